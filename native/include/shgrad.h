@@ -1,0 +1,141 @@
+/*
+ * shgrad.h - public C API of the shgrad native kernel.
+ *
+ * Analytic spherical-harmonic (SH) lighting coefficients of uniform planar
+ * polygonal lights, and their analytic spatial gradients, evaluated at many
+ * points (MATH.md sections 2 and 3).
+ *
+ * Naming: every symbol is shg_<object>_<verb> (or shg_<verb> for free
+ * functions); enums have explicit values; every array is passed as a pointer
+ * with an explicit element count. Nothing here aborts: every entry point
+ * returns an shg_status, and shg_last_error_message() gives the detail of the
+ * last failure on the calling thread.
+ *
+ * Conventions (DESIGN.md):
+ *   - real orthonormal SH without the Condon-Shortley phase, flat index
+ *     i = l*l + l + m, N bands (l = 0..N-1), 1 <= N <= SHG_MAX_BANDS;
+ *   - lighting coefficients describe incident radiance over the whole sphere
+ *     (no horizon clipping);
+ *   - a one-sided light emits toward its right-hand (Newell) normal, i.e. on
+ *     the side from which its vertices appear counter-clockwise.
+ *
+ * Precision: all inputs, outputs and internal arithmetic are IEEE double.
+ * float32 loses every digit on small lights (MATH.md 7.1); double costs
+ * about 2x in SIMD width on CPU, which we accept.
+ */
+#ifndef SHGRAD_H
+#define SHGRAD_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define SHG_VERSION_STRING "0.1.0"
+#define SHG_MAX_BANDS 16
+
+typedef enum shg_status {
+    SHG_OK = 0,
+    SHG_ERR_INVALID_ARGUMENT = 1, /* bad shape, size, NaN/Inf, order out of range */
+    SHG_ERR_INVALID_POLYGON = 2,  /* degenerate, non-planar or too few vertices */
+    SHG_ERR_OUT_OF_MEMORY = 3,
+    SHG_ERR_CANCELLED = 4,        /* shg_job_cancel() was called during the work */
+    SHG_ERR_UNSUPPORTED_ISA = 5,  /* a forced SIMD path this CPU cannot run */
+    SHG_ERR_INTERNAL = 6
+} shg_status;
+
+typedef enum shg_isa {
+    SHG_ISA_AUTO = -1,
+    SHG_ISA_SCALAR = 0,
+    SHG_ISA_AVX2 = 1,   /* AVX2 + FMA, 4 doubles per lane group */
+    SHG_ISA_AVX512 = 2, /* AVX-512F, 8 doubles per lane group */
+    SHG_ISA_COUNT = 3
+} shg_isa;
+
+/* Detail of the last error on this thread (never NULL; "" when none). */
+const char *shg_last_error_message(void);
+
+/* Name of an ISA ("scalar", "avx2", "avx512"); NULL when out of range. */
+const char *shg_isa_name(shg_isa isa);
+/* Nonzero when this CPU and OS can run the ISA's code path. */
+int shg_isa_supported(shg_isa isa);
+/* The path used for SHG_ISA_AUTO: the best supported one, unless the
+ * environment variable SHGRAD_ISA (scalar | avx2 | avx512) forces one. */
+shg_isa shg_isa_default(void);
+
+/* ---------------------------------------------------------------- lights */
+
+/* Opaque, immutable once created; safe to share between threads. */
+typedef struct shg_lightset shg_lightset;
+
+/*
+ * Creates a light set from P planar polygons.
+ *   vertices   : n_vertices * 3 doubles, xyz of each vertex, polygons stored
+ *                one after the other;
+ *   counts     : n_polygons vertex counts (each >= 3, sum == n_vertices);
+ *   radiance   : n_polygons * 3 doubles, RGB radiance (finite);
+ *   two_sided  : n_polygons bytes (0 = one-sided), or NULL for all one-sided.
+ * Validates every polygon: finite coordinates of magnitude <= 1e12, nonzero
+ * area, planarity within 1e-6 of its size. On failure returns
+ * SHG_ERR_INVALID_POLYGON and the message names the polygon index.
+ * P = 0 is allowed (an empty set lights nothing).
+ */
+shg_status shg_lightset_create(const double *vertices, size_t n_vertices,
+                               const int32_t *counts, size_t n_polygons,
+                               const double *radiance, const uint8_t *two_sided,
+                               shg_lightset **out);
+void shg_lightset_destroy(shg_lightset *lights);
+size_t shg_lightset_polygon_count(const shg_lightset *lights);
+
+/* ------------------------------------------------------------------ jobs */
+
+/*
+ * Progress and cancellation shared between the thread doing the work and
+ * any other thread. Zero-initialise (shg_job_init) before use; the caller
+ * owns the memory. progress counts finished points out of total.
+ */
+typedef struct shg_job {
+    volatile int64_t progress;
+    volatile int64_t total;
+    volatile int32_t cancel;
+    int32_t reserved_;
+} shg_job;
+
+void shg_job_init(shg_job *job);
+void shg_job_cancel(shg_job *job);
+int64_t shg_job_progress(const shg_job *job);
+
+/* ------------------------------------------------------------ evaluation */
+
+/*
+ * For n_points points (n_points * 3 doubles, xyz) writes the SH lighting
+ * coefficients summed over all lights, each weighted by its RGB radiance:
+ *   coeffs : n_points * N*N * 3 doubles, layout [point][coefficient][rgb];
+ *   grads  : n_points * N*N * 3 * 3 doubles, layout [point][coefficient][rgb][xyz]
+ *            (d/dx, d/dy, d/dz of each coefficient), or NULL to skip them
+ *            (about half the work).
+ * n_threads <= 0 means one per CPU. isa selects the SIMD path
+ * (SHG_ISA_AUTO for shg_isa_default()). job may be NULL.
+ * Results are deterministic: the same bits for any thread count.
+ * On SHG_ERR_CANCELLED the output arrays hold partial results.
+ */
+shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_points,
+                    int n_bands, double *coeffs, double *grads,
+                    int n_threads, shg_isa isa, shg_job *job);
+
+/* -------------------------------------------------------- lobe set data */
+
+/* The nested zonal lobe directions (band l uses the first 2l+1 of them) and
+ * the ZH->SH matrices A_l = (2l+1)/(4 pi) inv(M_l), M_l[d][m] = Y_lm(w_d),
+ * exposed so that tests can recompute their conditioning independently. */
+size_t shg_lobe_count(void);                          /* 2*SHG_MAX_BANDS-1 */
+void shg_lobe_directions(double *out);                /* shg_lobe_count()*3 */
+/* Copies A_l, (2l+1)^2 doubles, row = m+l (coefficient), column = lobe. */
+shg_status shg_zh2sh_matrix(int band, double *out, size_t out_len);
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* SHGRAD_H */

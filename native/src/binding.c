@@ -1,0 +1,357 @@
+/*
+ * binding.c - the CPython module shgrad_native: the only file that knows
+ * Python. Limited API (abi3, 3.11+) so one wheel serves every Blender from
+ * 4.2 (Python 3.11) to 5.x (3.13); arrays come in through the buffer
+ * protocol, so no numpy headers are needed. Every buffer is checked (format,
+ * dimensions, shape, contiguity) before C sees it; the GIL is released while
+ * the kernel runs.
+ */
+#define Py_LIMITED_API 0x030B0000
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include "shgrad.h"
+
+#include <stdlib.h>
+#include <string.h>
+
+/* ------------------------------------------------------------ buffers */
+
+typedef struct {
+    Py_buffer view;
+    int held;
+} held_buffer;
+
+static void release(held_buffer *b) {
+    if (b->held) PyBuffer_Release(&b->view);
+    b->held = 0;
+}
+
+/* Accepts native-order formats of the given kind ('d' double, 'i' int32,
+ * 'B'/'?' byte). */
+static int format_ok(const char *fmt, char kind, Py_ssize_t itemsize) {
+    if (!fmt) fmt = "B";
+    if (*fmt == '@' || *fmt == '=' || *fmt == '<') fmt++;
+    if (kind == 'd') return strcmp(fmt, "d") == 0 && itemsize == 8;
+    if (kind == 'i') return (strcmp(fmt, "i") == 0 || strcmp(fmt, "l") == 0) && itemsize == 4;
+    if (kind == 'B') return (strcmp(fmt, "B") == 0 || strcmp(fmt, "?") == 0 || strcmp(fmt, "b") == 0) && itemsize == 1;
+    return 0;
+}
+
+static const char *kind_name(char kind) {
+    return kind == 'd' ? "float64" : kind == 'i' ? "int32" : "uint8/bool";
+}
+
+/* Gets a C-contiguous buffer of `ndim` dimensions; shape[k] < 0 means any
+ * extent, otherwise it must match. Raises TypeError/ValueError naming `name`. */
+static int get_array(PyObject *obj, const char *name, char kind, int ndim, const Py_ssize_t *shape,
+                     int writable, held_buffer *out) {
+    out->held = 0;
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, &out->view, flags) != 0) {
+        PyErr_Clear();
+        /* Distinguish "not an array at all" from "wrong layout". */
+        Py_buffer probe;
+        if (PyObject_GetBuffer(obj, &probe, PyBUF_RECORDS_RO) == 0) {
+            PyBuffer_Release(&probe);
+            PyErr_Format(PyExc_ValueError, "%s must be a C-contiguous%s array", name, writable ? ", writable" : "");
+        } else {
+            PyErr_Clear();
+            PyErr_Format(PyExc_TypeError, "%s must be a %s array supporting the buffer protocol, not %R", name,
+                         kind_name(kind), (PyObject *)Py_TYPE(obj));
+        }
+        return -1;
+    }
+    out->held = 1;
+    if (!format_ok(out->view.format, kind, out->view.itemsize)) {
+        PyErr_Format(PyExc_TypeError, "%s must have dtype %s (got format '%s')", name, kind_name(kind),
+                     out->view.format ? out->view.format : "B");
+        release(out);
+        return -1;
+    }
+    if (out->view.ndim != ndim) {
+        PyErr_Format(PyExc_ValueError, "%s must have %d dimension(s), got %d", name, ndim, out->view.ndim);
+        release(out);
+        return -1;
+    }
+    for (int k = 0; k < ndim; k++) {
+        if (shape[k] >= 0 && out->view.shape[k] != shape[k]) {
+            PyErr_Format(PyExc_ValueError, "%s has extent %zd along axis %d, expected %zd", name,
+                         out->view.shape[k], k, shape[k]);
+            release(out);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+static PyObject *raise_status(shg_status st) {
+    PyObject *type = PyExc_RuntimeError;
+    if (st == SHG_ERR_INVALID_ARGUMENT || st == SHG_ERR_INVALID_POLYGON || st == SHG_ERR_UNSUPPORTED_ISA)
+        type = PyExc_ValueError;
+    else if (st == SHG_ERR_OUT_OF_MEMORY)
+        type = PyExc_MemoryError;
+    else if (st == SHG_ERR_CANCELLED) {
+        PyObject *mod = PyImport_ImportModule("shgrad_native");
+        PyObject *cancelled = mod ? PyObject_GetAttrString(mod, "Cancelled") : NULL;
+        Py_XDECREF(mod);
+        if (cancelled) {
+            PyErr_SetString(cancelled, "evaluation cancelled");
+            Py_DECREF(cancelled);
+            return NULL;
+        }
+        PyErr_Clear();
+    }
+    PyErr_SetString(type, shg_last_error_message());
+    return NULL;
+}
+
+/* ---------------------------------------------------------------- Job */
+
+typedef struct {
+    PyObject_HEAD
+    shg_job job;
+} JobObject;
+
+static PyObject *job_new(PyTypeObject *type, PyObject *args, PyObject *kw) {
+    (void)args; (void)kw;
+    allocfunc alloc = (allocfunc)PyType_GetSlot(type, Py_tp_alloc);
+    JobObject *self = (JobObject *)alloc(type, 0);
+    if (self) shg_job_init(&self->job);
+    return (PyObject *)self;
+}
+
+static void job_dealloc(PyObject *self) {
+    PyTypeObject *type = Py_TYPE(self);
+    freefunc tp_free = (freefunc)PyType_GetSlot(type, Py_tp_free);
+    tp_free(self);
+    Py_DECREF(type);
+}
+
+static PyObject *job_cancel(PyObject *self, PyObject *unused) {
+    (void)unused;
+    shg_job_cancel(&((JobObject *)self)->job);
+    Py_RETURN_NONE;
+}
+
+static PyObject *job_get_progress(PyObject *self, void *c) {
+    (void)c;
+    return PyLong_FromLongLong(shg_job_progress(&((JobObject *)self)->job));
+}
+static PyObject *job_get_total(PyObject *self, void *c) {
+    (void)c;
+    return PyLong_FromLongLong(((JobObject *)self)->job.total);
+}
+static PyObject *job_get_cancelled(PyObject *self, void *c) {
+    (void)c;
+    return PyBool_FromLong(((JobObject *)self)->job.cancel != 0);
+}
+
+static PyMethodDef job_methods[] = {
+    {"cancel", job_cancel, METH_NOARGS, "Ask the running evaluation to stop (safe from any thread)."},
+    {NULL, NULL, 0, NULL}};
+static PyGetSetDef job_getset[] = {
+    {"progress", job_get_progress, NULL, "points finished so far", NULL},
+    {"total", job_get_total, NULL, "points in the evaluation", NULL},
+    {"cancelled", job_get_cancelled, NULL, "whether cancel() was called", NULL},
+    {NULL, NULL, NULL, NULL, NULL}};
+static PyType_Slot job_slots[] = {
+    {Py_tp_doc, "Progress counter and cancel flag shared with a running evaluation."},
+    {Py_tp_new, job_new},
+    {Py_tp_dealloc, job_dealloc},
+    {Py_tp_methods, job_methods},
+    {Py_tp_getset, job_getset},
+    {0, NULL}};
+static PyType_Spec job_spec = {"shgrad_native.Job", sizeof(JobObject), 0, Py_TPFLAGS_DEFAULT, job_slots};
+static PyObject *g_job_type; /* owned by the module */
+
+/* ------------------------------------------------------------- lights */
+
+static const char *LIGHTSET_CAPSULE = "shgrad_native.lightset";
+
+static void lightset_capsule_free(PyObject *cap) {
+    shg_lightset_destroy(PyCapsule_GetPointer(cap, LIGHTSET_CAPSULE));
+}
+
+static PyObject *py_lightset_create(PyObject *mod, PyObject *args) {
+    (void)mod;
+    PyObject *ov, *oc, *orad, *otwo;
+    if (!PyArg_ParseTuple(args, "OOOO:lightset_create", &ov, &oc, &orad, &otwo)) return NULL;
+    held_buffer v = {0}, c = {0}, r = {0}, t = {0};
+    const Py_ssize_t sv[2] = {-1, 3}, sc[1] = {-1};
+    PyObject *result = NULL;
+    if (get_array(ov, "vertices", 'd', 2, sv, 0, &v) || get_array(oc, "counts", 'i', 1, sc, 0, &c)) goto done;
+    const Py_ssize_t P = c.view.shape[0];
+    const Py_ssize_t sr[2] = {P, 3}, st[1] = {P};
+    if (get_array(orad, "radiance", 'd', 2, sr, 0, &r)) goto done;
+    if (otwo != Py_None && get_array(otwo, "two_sided", 'B', 1, st, 0, &t)) goto done;
+    shg_lightset *ls = NULL;
+    shg_status status = shg_lightset_create(v.view.buf, (size_t)v.view.shape[0], c.view.buf, (size_t)P, r.view.buf,
+                                            t.held ? t.view.buf : NULL, &ls);
+    if (status != SHG_OK) {
+        raise_status(status);
+        goto done;
+    }
+    result = PyCapsule_New(ls, LIGHTSET_CAPSULE, lightset_capsule_free);
+    if (!result) shg_lightset_destroy(ls);
+done:
+    release(&v); release(&c); release(&r); release(&t);
+    return result;
+}
+
+/* --------------------------------------------------------------- eval */
+
+static int parse_isa(PyObject *obj, shg_isa *isa) {
+    if (obj == Py_None) {
+        *isa = SHG_ISA_AUTO;
+        return 0;
+    }
+    const char *name = PyUnicode_Check(obj) ? PyUnicode_AsUTF8AndSize(obj, NULL) : NULL;
+    if (!name) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "isa must be None or one of 'scalar', 'avx2', 'avx512'");
+        return -1;
+    }
+    for (int i = 0; i < SHG_ISA_COUNT; i++)
+        if (strcmp(name, shg_isa_name((shg_isa)i)) == 0) {
+            *isa = (shg_isa)i;
+            return 0;
+        }
+    PyErr_Format(PyExc_ValueError, "isa '%s' is unknown: use one of 'scalar', 'avx2', 'avx512'", name);
+    return -1;
+}
+
+static PyObject *py_eval(PyObject *mod, PyObject *args, PyObject *kw) {
+    (void)mod;
+    static char *kwlist[] = {"lights", "points", "order", "coeffs", "grads", "threads", "isa", "job", NULL};
+    PyObject *ocap, *opts, *ocoef, *ograd = Py_None, *oisa = Py_None, *ojob = Py_None;
+    int order, threads = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOiO|OiOO:eval", kwlist, &ocap, &opts, &order, &ocoef, &ograd,
+                                     &threads, &oisa, &ojob))
+        return NULL;
+    shg_lightset *ls = PyCapsule_GetPointer(ocap, LIGHTSET_CAPSULE);
+    if (!ls) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "lights must be a light set made by lightset_create");
+        return NULL;
+    }
+    if (order < 1 || order > SHG_MAX_BANDS) {
+        PyErr_Format(PyExc_ValueError, "order must be the number of SH bands, 1..%d (got %d)", SHG_MAX_BANDS, order);
+        return NULL;
+    }
+    shg_isa isa;
+    if (parse_isa(oisa, &isa)) return NULL;
+    shg_job *job = NULL;
+    if (ojob != Py_None) {
+        if (!PyObject_TypeCheck(ojob, (PyTypeObject *)g_job_type)) {
+            PyErr_SetString(PyExc_TypeError, "job must be None or a shgrad_native.Job");
+            return NULL;
+        }
+        job = &((JobObject *)ojob)->job;
+    }
+    held_buffer p = {0}, c = {0}, g = {0};
+    PyObject *result = NULL;
+    const Py_ssize_t sp[2] = {-1, 3};
+    if (get_array(opts, "points", 'd', 2, sp, 0, &p)) goto done;
+    const Py_ssize_t M = p.view.shape[0], nc = (Py_ssize_t)order * order;
+    const Py_ssize_t scf[3] = {M, nc, 3}, sgr[4] = {M, nc, 3, 3};
+    if (get_array(ocoef, "coeffs", 'd', 3, scf, 1, &c)) goto done;
+    if (ograd != Py_None && get_array(ograd, "grads", 'd', 4, sgr, 1, &g)) goto done;
+    shg_status status;
+    Py_BEGIN_ALLOW_THREADS
+    status = shg_eval(ls, p.view.buf, (size_t)M, order, c.view.buf, g.held ? g.view.buf : NULL, threads, isa, job);
+    Py_END_ALLOW_THREADS
+    if (status != SHG_OK) {
+        raise_status(status);
+        goto done;
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&p); release(&c); release(&g);
+    return result;
+}
+
+/* ------------------------------------------------------- information */
+
+static PyObject *py_default_isa(PyObject *mod, PyObject *unused) {
+    (void)mod; (void)unused;
+    return PyUnicode_FromString(shg_isa_name(shg_isa_default()));
+}
+
+static PyObject *py_available_isas(PyObject *mod, PyObject *unused) {
+    (void)mod; (void)unused;
+    PyObject *list = PyList_New(0);
+    for (int i = 0; list && i < SHG_ISA_COUNT; i++) {
+        if (!shg_isa_supported((shg_isa)i)) continue;
+        PyObject *s = PyUnicode_FromString(shg_isa_name((shg_isa)i));
+        if (!s || PyList_Append(list, s)) {
+            Py_XDECREF(s);
+            Py_DECREF(list);
+            return NULL;
+        }
+        Py_DECREF(s);
+    }
+    return list;
+}
+
+static PyObject *floats_to_list(const double *v, size_t n) {
+    PyObject *list = PyList_New((Py_ssize_t)n);
+    for (size_t i = 0; list && i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(v[i]);
+        if (!f) {
+            Py_DECREF(list);
+            return NULL;
+        }
+        PyList_SetItem(list, (Py_ssize_t)i, f);
+    }
+    return list;
+}
+
+static PyObject *py_lobe_directions(PyObject *mod, PyObject *unused) {
+    (void)mod; (void)unused;
+    double dirs[3 * (2 * SHG_MAX_BANDS - 1)];
+    shg_lobe_directions(dirs);
+    return floats_to_list(dirs, 3 * shg_lobe_count());
+}
+
+static PyObject *py_zh2sh_matrix(PyObject *mod, PyObject *arg) {
+    (void)mod;
+    int band = (int)PyLong_AsLong(arg);
+    if (band == -1 && PyErr_Occurred()) return NULL;
+    double m[(2 * SHG_MAX_BANDS - 1) * (2 * SHG_MAX_BANDS - 1)];
+    shg_status st = shg_zh2sh_matrix(band, m, sizeof m / sizeof m[0]);
+    if (st != SHG_OK) return raise_status(st);
+    return floats_to_list(m, (size_t)(2 * band + 1) * (size_t)(2 * band + 1));
+}
+
+static PyMethodDef methods[] = {
+    {"lightset_create", py_lightset_create, METH_VARARGS,
+     "lightset_create(vertices (V,3) f8, counts (P,) i4, radiance (P,3) f8, two_sided (P,) u1 or None) -> capsule"},
+    {"eval", (PyCFunction)(void (*)(void))py_eval, METH_VARARGS | METH_KEYWORDS,
+     "eval(lights, points (M,3) f8, order, coeffs (M,N*N,3) f8 out, grads (M,N*N,3,3) f8 out or None, "
+     "threads=0, isa=None, job=None)"},
+    {"default_isa", py_default_isa, METH_NOARGS, "The SIMD path used when none is asked for."},
+    {"available_isas", py_available_isas, METH_NOARGS, "SIMD paths this CPU can run."},
+    {"lobe_directions", py_lobe_directions, METH_NOARGS, "The nested lobe directions, flat xyz list."},
+    {"zh2sh_matrix", py_zh2sh_matrix, METH_O, "A_l for band l, flat row-major (2l+1)^2 list."},
+    {NULL, NULL, 0, NULL}};
+
+static int module_exec(PyObject *m) {
+    g_job_type = PyType_FromSpec(&job_spec);
+    if (!g_job_type || PyModule_AddObjectRef(m, "Job", g_job_type) < 0) return -1;
+    PyObject *cancelled = PyErr_NewException("shgrad_native.Cancelled", PyExc_RuntimeError, NULL);
+    if (!cancelled || PyModule_AddObject(m, "Cancelled", cancelled) < 0) return -1;
+    if (PyModule_AddStringConstant(m, "__version__", SHG_VERSION_STRING) < 0) return -1;
+    if (PyModule_AddIntConstant(m, "MAX_ORDER", SHG_MAX_BANDS) < 0) return -1;
+    const char *forced = getenv("SHGRAD_ISA");
+    if (PyModule_AddStringConstant(m, "forced_isa", forced ? forced : "") < 0) return -1;
+    return 0;
+}
+
+static PyModuleDef_Slot slots[] = {{Py_mod_exec, module_exec}, {0, NULL}};
+
+static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "shgrad_native",
+                                       "Analytic SH lighting coefficients and gradients of polygonal lights.", 0,
+                                       methods, slots, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit_shgrad_native(void) { return PyModuleDef_Init(&moduledef); }

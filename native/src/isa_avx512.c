@@ -1,0 +1,5 @@
+/* isa_avx512.c - the kernel compiled for the avx512 path (flags in native/setup.py). */
+#include "vec_avx512.h"
+#define SHG_ISA_NAME "avx512"
+#define SHG_KERNEL_SYMBOL shg_kernel_avx512
+#include "kernel_impl.h"

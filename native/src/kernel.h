@@ -1,0 +1,69 @@
+/*
+ * kernel.h - what the per-ISA kernels share with the dispatcher.
+ *
+ * A light set is stored as "pieces": polygons of at most SHG_PIECE_MAX
+ * vertices. Larger polygons are cut into fans of pieces that share the
+ * polygon's first vertex; SH integrals are additive over such a signed
+ * decomposition (each piece covers its part of the polygon with the winding
+ * number of the plane), so the sum is the polygon's integral while the
+ * kernel's per-light scratch stays a fixed, cache-sized array.
+ */
+#ifndef SHG_KERNEL_H
+#define SHG_KERNEL_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define SHG_PIECE_MAX 24
+#define SHG_NLOBES 31 /* 2*SHG_MAX_BANDS-1 */
+
+typedef struct shg_piece {
+    const double *verts;  /* count*3 doubles */
+    int32_t count;        /* 3..SHG_PIECE_MAX */
+    int32_t polygon;      /* index of the polygon it came from (for messages) */
+    int32_t two_sided;
+    int32_t pad_;
+    double normal[3];     /* the parent polygon's unit right-hand normal */
+    double safe_offset;   /* a distance in front of the plane where evaluation is benign */
+    double rgb[3];
+} shg_piece;
+
+struct shg_lightset {
+    size_t n_polygons;
+    size_t n_pieces;
+    shg_piece *pieces;
+    double *verts;        /* storage for all pieces' vertices */
+};
+
+/* Evaluates points [first, first+width) of the (n_points,3) array `points`
+ * (lanes past n_points are padded with the last point and not written), over
+ * every piece, and writes their coefficients (and gradients when grads is not
+ * NULL) in the public layout. `acc` is scratch of shg_kernel.acc_doubles(N)
+ * doubles, 64-byte aligned. */
+typedef void (*shg_block_fn)(const struct shg_lightset *lights, const double *points,
+                             size_t n_points, size_t first, int n_bands,
+                             double *coeffs, double *grads, double *acc);
+
+typedef struct shg_kernel {
+    const char *name;
+    int width;                   /* points per block (SIMD lanes) */
+    shg_block_fn eval_block;
+} shg_kernel;
+
+/* Doubles of scratch a block needs: N*N*(3 + 9) accumulators per lane. */
+static inline size_t shg_acc_doubles(int n_bands, int width) {
+    return (size_t)n_bands * (size_t)n_bands * 12u * (size_t)width;
+}
+
+extern const shg_kernel shg_kernel_scalar;
+#if defined(SHG_HAVE_X86_KERNELS)
+extern const shg_kernel shg_kernel_avx2;
+extern const shg_kernel shg_kernel_avx512;
+#endif
+
+/* The lobe set (lobes.c, from the generated lobes_data.h). */
+extern const double (*const shg_lobes)[3];
+extern const double *const shg_zh2sh_data;
+extern const int *const shg_zh2sh_offsets;
+
+#endif

@@ -1,0 +1,306 @@
+/*
+ * shgrad.c - the C API: validation, light preparation, ISA dispatch, the
+ * parallel loop over point blocks. The maths lives in kernel_impl.h.
+ */
+#include "shgrad.h"
+#include "kernel.h"
+#include "platform.h"
+#include "threadpool.h"
+
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* Coordinates beyond this are refused: squared distances must stay far from
+ * overflow, and no Blender scene is larger (its own clip limit is ~1e7). */
+#define SHG_MAX_COORD 1e12
+/* Radiance beyond this is refused: products with solid angles must not overflow. */
+#define SHG_MAX_RADIANCE 1e30
+/* A polygon whose vertices leave its best plane by more than this fraction
+ * of its size is not planar; the boundary formulas need a planar light. */
+#define SHG_PLANARITY_TOL 1e-6
+/* Area below this fraction of size^2 is a degenerate (zero-area) polygon. */
+#define SHG_AREA_TOL 1e-13
+
+/* ------------------------------------------------------------- errors */
+
+static SHG_THREAD_LOCAL char g_error[512];
+
+static shg_status fail(shg_status status, const char *fmt, ...) {
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(g_error, sizeof g_error, fmt, ap);
+    va_end(ap);
+    return status;
+}
+
+const char *shg_last_error_message(void) { return g_error; }
+
+/* ---------------------------------------------------------------- ISA */
+
+static const shg_kernel *kernel_for(shg_isa isa) {
+    switch (isa) {
+    case SHG_ISA_SCALAR: return &shg_kernel_scalar;
+#if defined(SHG_HAVE_X86_KERNELS)
+    case SHG_ISA_AVX2: return &shg_kernel_avx2;
+    case SHG_ISA_AVX512: return &shg_kernel_avx512;
+#endif
+    default: return NULL;
+    }
+}
+
+const char *shg_isa_name(shg_isa isa) {
+    static const char *names[SHG_ISA_COUNT] = {"scalar", "avx2", "avx512"};
+    return isa >= 0 && isa < SHG_ISA_COUNT ? names[isa] : NULL;
+}
+
+shg_isa shg_isa_default(void) {
+    const char *forced = getenv("SHGRAD_ISA");
+    if (forced && *forced) {
+        for (int i = 0; i < SHG_ISA_COUNT; i++)
+            if (strcmp(forced, shg_isa_name((shg_isa)i)) == 0 && shg_isa_supported((shg_isa)i)) return (shg_isa)i;
+        /* An unknown or unsupported forced path falls back to the automatic
+         * choice; the binding reports the variable's value so it is seen. */
+    }
+    for (int i = SHG_ISA_COUNT - 1; i > 0; i--)
+        if (kernel_for((shg_isa)i) && shg_isa_supported((shg_isa)i)) return (shg_isa)i;
+    return SHG_ISA_SCALAR;
+}
+
+/* ------------------------------------------------------------- lights */
+
+static int finite_within(double v, double limit) { return isfinite(v) && fabs(v) <= limit; }
+
+/* Validates polygon `index` and returns its unit normal and size (largest
+ * distance from vertex 0). */
+static shg_status check_polygon(const double *p, int E, size_t index, double normal[3], double *size) {
+    double nx = 0, ny = 0, nz = 0, diam = 0;
+    for (int i = 0; i < E; i++)
+        for (int k = 0; k < 3; k++)
+            if (!finite_within(p[3 * i + k], SHG_MAX_COORD))
+                return fail(SHG_ERR_INVALID_POLYGON,
+                            "polygon %zu: vertex %d coordinate %g is not finite or exceeds %g in magnitude",
+                            index, i, p[3 * i + k], SHG_MAX_COORD);
+    /* Newell normal about vertex 0 (translation-safe: offsets first). */
+    for (int i = 1; i + 1 < E; i++) {
+        const double ax = p[3 * i] - p[0], ay = p[3 * i + 1] - p[1], az = p[3 * i + 2] - p[2];
+        const double bx = p[3 * i + 3] - p[0], by = p[3 * i + 4] - p[1], bz = p[3 * i + 5] - p[2];
+        nx += ay * bz - az * by;
+        ny += az * bx - ax * bz;
+        nz += ax * by - ay * bx;
+    }
+    for (int i = 1; i < E; i++) {
+        const double dx = p[3 * i] - p[0], dy = p[3 * i + 1] - p[1], dz = p[3 * i + 2] - p[2];
+        const double d = sqrt(dx * dx + dy * dy + dz * dz);
+        if (d > diam) diam = d;
+    }
+    const double area2 = sqrt(nx * nx + ny * ny + nz * nz); /* twice the area */
+    if (!(diam > 1e-100) || !(area2 > 2.0 * SHG_AREA_TOL * diam * diam))
+        return fail(SHG_ERR_INVALID_POLYGON, "polygon %zu has zero area (degenerate: size %g, area %g)", index,
+                    diam, 0.5 * area2);
+    normal[0] = nx / area2;
+    normal[1] = ny / area2;
+    normal[2] = nz / area2;
+    for (int i = 1; i < E; i++) {
+        const double off = (p[3 * i] - p[0]) * normal[0] + (p[3 * i + 1] - p[1]) * normal[1] +
+                           (p[3 * i + 2] - p[2]) * normal[2];
+        if (fabs(off) > SHG_PLANARITY_TOL * diam)
+            return fail(SHG_ERR_INVALID_POLYGON,
+                        "polygon %zu is not planar: vertex %d lies %g off its plane (tolerance %g); "
+                        "triangulate it first",
+                        index, i, fabs(off), SHG_PLANARITY_TOL * diam);
+    }
+    *size = diam;
+    return SHG_OK;
+}
+
+/* Pieces a polygon of E vertices is cut into (fans sharing vertex 0). */
+static size_t piece_count(int E) {
+    if (E <= SHG_PIECE_MAX) return 1;
+    return (size_t)((E - 2 + (SHG_PIECE_MAX - 3)) / (SHG_PIECE_MAX - 2));
+}
+
+shg_status shg_lightset_create(const double *vertices, size_t n_vertices, const int32_t *counts,
+                               size_t n_polygons, const double *radiance, const uint8_t *two_sided,
+                               shg_lightset **out) {
+    if (!out) return fail(SHG_ERR_INVALID_ARGUMENT, "out is NULL");
+    *out = NULL;
+    if (n_polygons && (!counts || !radiance))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "counts and radiance must not be NULL");
+    if (n_vertices && !vertices) return fail(SHG_ERR_INVALID_ARGUMENT, "vertices is NULL");
+    size_t total = 0, n_pieces = 0, piece_verts = 0;
+    for (size_t i = 0; i < n_polygons; i++) {
+        if (counts[i] < 3)
+            return fail(SHG_ERR_INVALID_POLYGON, "polygon %zu has %d vertices (a polygon needs at least 3)", i,
+                        (int)counts[i]);
+        total += (size_t)counts[i];
+        if (total > n_vertices)
+            return fail(SHG_ERR_INVALID_ARGUMENT, "counts add up to more than the %zu vertices given (at polygon %zu)",
+                        n_vertices, i);
+        const size_t np = piece_count(counts[i]);
+        n_pieces += np;
+        piece_verts += (size_t)counts[i] + 2 * (np - 1);
+        for (int k = 0; k < 3; k++)
+            if (!finite_within(radiance[3 * i + k], SHG_MAX_RADIANCE))
+                return fail(SHG_ERR_INVALID_POLYGON, "polygon %zu: radiance[%d] = %g is not finite or exceeds %g", i, k,
+                            radiance[3 * i + k], SHG_MAX_RADIANCE);
+    }
+    if (total != n_vertices)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "counts add up to %zu but %zu vertices were given", total, n_vertices);
+
+    shg_lightset *ls = calloc(1, sizeof *ls);
+    if (!ls) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory creating a light set");
+    ls->pieces = calloc(n_pieces ? n_pieces : 1, sizeof *ls->pieces);
+    ls->verts = malloc((piece_verts ? piece_verts : 1) * 3 * sizeof(double));
+    if (!ls->pieces || !ls->verts) {
+        shg_lightset_destroy(ls);
+        return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory creating a light set of %zu polygons", n_polygons);
+    }
+    ls->n_polygons = n_polygons;
+    const double *src = vertices;
+    double *dst = ls->verts;
+    shg_piece *pc = ls->pieces;
+    for (size_t i = 0; i < n_polygons; i++) {
+        const int E = counts[i];
+        double normal[3], size = 0.0;
+        shg_status st = check_polygon(src, E, i, normal, &size);
+        if (st != SHG_OK) {
+            shg_lightset_destroy(ls);
+            return st;
+        }
+        /* Fan pieces: vertex 0 followed by a run of consecutive vertices,
+         * each run starting where the previous one ended. */
+        int start = 1;
+        do {
+            int stop = start + SHG_PIECE_MAX - 2; /* last vertex index of this run */
+            if (E <= SHG_PIECE_MAX || stop > E - 1) stop = E - 1;
+            const int count = 1 + (stop - start + 1);
+            memcpy(dst, src, 3 * sizeof(double));
+            memcpy(dst + 3, src + 3 * start, (size_t)(count - 1) * 3 * sizeof(double));
+            pc->verts = dst;
+            pc->count = count;
+            pc->polygon = (int32_t)i;
+            pc->two_sided = two_sided ? (two_sided[i] != 0) : 0;
+            memcpy(pc->normal, normal, sizeof normal);
+            pc->safe_offset = size;
+            memcpy(pc->rgb, radiance + 3 * i, 3 * sizeof(double));
+            dst += 3 * count;
+            pc++;
+            start = stop;
+        } while (start < E - 1);
+        src += 3 * (size_t)E;
+    }
+    ls->n_pieces = (size_t)(pc - ls->pieces);
+    *out = ls;
+    return SHG_OK;
+}
+
+void shg_lightset_destroy(shg_lightset *ls) {
+    if (!ls) return;
+    free(ls->pieces);
+    free(ls->verts);
+    free(ls);
+}
+
+size_t shg_lightset_polygon_count(const shg_lightset *ls) { return ls ? ls->n_polygons : 0; }
+
+/* --------------------------------------------------------------- jobs */
+
+void shg_job_init(shg_job *job) { memset(job, 0, sizeof *job); }
+void shg_job_cancel(shg_job *job) { shg_atomic_store32(&job->cancel, 1); }
+int64_t shg_job_progress(const shg_job *job) { return shg_atomic_load64(&job->progress); }
+
+/* --------------------------------------------------------- evaluation */
+
+typedef struct eval_ctx {
+    const shg_kernel *kernel;
+    const shg_lightset *lights;
+    const double *points;
+    size_t n_points;
+    size_t n_blocks;
+    int n_bands;
+    double *coeffs, *grads;
+    double *scratch;       /* one accumulator area per worker */
+    size_t scratch_stride; /* doubles */
+    shg_job *job;
+    volatile int64_t next_block;
+} eval_ctx;
+
+static void eval_worker(void *arg, int worker) {
+    eval_ctx *ctx = arg;
+    double *acc = ctx->scratch + (size_t)worker * ctx->scratch_stride;
+    const size_t width = (size_t)ctx->kernel->width;
+    for (;;) {
+        if (ctx->job && shg_atomic_load32(&ctx->job->cancel)) return;
+        const int64_t b = shg_atomic_add64(&ctx->next_block, 1) - 1;
+        if ((size_t)b >= ctx->n_blocks) return;
+        const size_t first = (size_t)b * width;
+        ctx->kernel->eval_block(ctx->lights, ctx->points, ctx->n_points, first, ctx->n_bands, ctx->coeffs,
+                                ctx->grads, acc);
+        if (ctx->job) {
+            const size_t done = first + width > ctx->n_points ? ctx->n_points - first : width;
+            shg_atomic_add64(&ctx->job->progress, (int64_t)done);
+        }
+    }
+}
+
+shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
+                    double *coeffs, double *grads, int n_threads, shg_isa isa, shg_job *job) {
+    if (!lights) return fail(SHG_ERR_INVALID_ARGUMENT, "lights is NULL");
+    if (n_bands < 1 || n_bands > SHG_MAX_BANDS)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "order %d is out of range: the number of SH bands must be 1..%d",
+                    n_bands, SHG_MAX_BANDS);
+    if (n_points && (!points || !coeffs)) return fail(SHG_ERR_INVALID_ARGUMENT, "points and coeffs must not be NULL");
+    if (isa == SHG_ISA_AUTO) isa = shg_isa_default();
+    const shg_kernel *kernel = kernel_for(isa);
+    if (!kernel || !shg_isa_supported(isa))
+        return fail(SHG_ERR_UNSUPPORTED_ISA, "SIMD path %s is not available on this CPU or build",
+                    shg_isa_name(isa) ? shg_isa_name(isa) : "(unknown)");
+    for (size_t i = 0; i < 3 * n_points; i++)
+        if (!finite_within(points[i], SHG_MAX_COORD))
+            return fail(SHG_ERR_INVALID_ARGUMENT, "points[%zu, %d] = %g is not finite or exceeds %g in magnitude",
+                        i / 3, (int)(i % 3), points[i], SHG_MAX_COORD);
+    if (job) {
+        shg_atomic_store64(&job->progress, 0);
+        shg_atomic_store64(&job->total, (int64_t)n_points);
+        if (shg_atomic_load32(&job->cancel)) return fail(SHG_ERR_CANCELLED, "cancelled");
+    }
+    if (n_points == 0) return SHG_OK;
+
+    eval_ctx ctx;
+    memset(&ctx, 0, sizeof ctx);
+    ctx.kernel = kernel;
+    ctx.lights = lights;
+    ctx.points = points;
+    ctx.n_points = n_points;
+    ctx.n_blocks = (n_points + (size_t)kernel->width - 1) / (size_t)kernel->width;
+    ctx.n_bands = n_bands;
+    ctx.coeffs = coeffs;
+    ctx.grads = grads;
+    ctx.job = job;
+    if (n_threads <= 0) n_threads = shg_cpu_count();
+    if (n_threads > shg_pool_max_workers()) n_threads = shg_pool_max_workers();
+    if ((size_t)n_threads > ctx.n_blocks) n_threads = (int)ctx.n_blocks;
+    /* Round each worker's scratch to whole cache lines so workers never share one. */
+    ctx.scratch_stride = (shg_acc_doubles(n_bands, kernel->width) + 7) & ~(size_t)7;
+    ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
+    if (!ctx.scratch) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for %d worker scratch areas", n_threads);
+
+    shg_pool_run(n_threads, eval_worker, &ctx);
+    shg_aligned_free(ctx.scratch);
+    if (job && shg_atomic_load32(&job->cancel)) return fail(SHG_ERR_CANCELLED, "cancelled");
+    return SHG_OK;
+}
+
+/* ------------------------------------------------------------- lobes */
+
+shg_status shg_zh2sh_matrix(int band, double *out, size_t out_len) {
+    if (band < 0 || band >= SHG_MAX_BANDS)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "band %d out of range 0..%d", band, SHG_MAX_BANDS - 1);
+    const size_t n = (size_t)(2 * band + 1) * (size_t)(2 * band + 1);
+    if (!out || out_len < n) return fail(SHG_ERR_INVALID_ARGUMENT, "output for band %d needs %zu doubles", band, n);
+    memcpy(out, shg_zh2sh_data + shg_zh2sh_offsets[band], n * sizeof(double));
+    return SHG_OK;
+}

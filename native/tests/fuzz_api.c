@@ -1,0 +1,103 @@
+/*
+ * fuzz_api.c - drives the C API with random and hostile polygons and points.
+ * Built by sanitize.sh with AddressSanitizer + UndefinedBehaviorSanitizer:
+ * any out-of-bounds access, leak or UB aborts the run. Every call must end
+ * in SHG_OK with finite outputs, or in a clean error code with a message.
+ *
+ * usage: fuzz_api [iterations]
+ */
+#include "shgrad.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+static unsigned long long rng_state = 88172645463325252ull;
+static unsigned long long next_u64(void) { /* xorshift64 */
+    rng_state ^= rng_state << 13;
+    rng_state ^= rng_state >> 7;
+    rng_state ^= rng_state << 17;
+    return rng_state;
+}
+static double uniform(void) { return (double)(next_u64() >> 11) * (1.0 / 9007199254740992.0); }
+static int below(int n) { return (int)(next_u64() % (unsigned long long)n); }
+
+static const double specials[] = {0.0, -0.0, 1.0, -1.0, 1e-300, 5e-324, 1e-12, 1e12, 1e13, 1e300, -1e300,
+                                  NAN, INFINITY, -INFINITY};
+
+static double hostile(void) {
+    return below(4) == 0 ? specials[below((int)(sizeof specials / sizeof specials[0]))] : uniform() * 4 - 2;
+}
+
+int main(int argc, char **argv) {
+    const int iterations = argc > 1 ? atoi(argv[1]) : 1000;
+    int ok = 0, refused = 0;
+    for (int it = 0; it < iterations; it++) {
+        const int P = below(4);
+        int32_t counts[4];
+        int V = 0;
+        for (int i = 0; i < P; i++) {
+            counts[i] = below(60) - 2; /* includes < 3 and > SHG_PIECE_MAX */
+            if (counts[i] > 0) V += counts[i];
+        }
+        double *verts = malloc((size_t)(V > 0 ? V : 1) * 3 * sizeof(double));
+        double radiance[12];
+        uint8_t sided[4];
+        const int style = below(5);
+        for (int k = 0; k < V; k++) {
+            double x = uniform() * 2 - 1, y = uniform() * 2 - 1;
+            switch (style) {
+            case 0: verts[3 * k] = x; verts[3 * k + 1] = y; verts[3 * k + 2] = 1.5; break;           /* planar */
+            case 1: verts[3 * k] = x * 1e-7; verts[3 * k + 1] = y * 1e-7; verts[3 * k + 2] = 1e-4; break; /* tiny */
+            case 2: verts[3 * k] = hostile(); verts[3 * k + 1] = hostile(); verts[3 * k + 2] = hostile(); break;
+            case 3: verts[3 * k] = 0.25; verts[3 * k + 1] = 0.5; verts[3 * k + 2] = 1.0; break;      /* one point */
+            default: verts[3 * k] = x; verts[3 * k + 1] = y; verts[3 * k + 2] = x * y; break;         /* curved */
+            }
+        }
+        for (int i = 0; i < 3 * P; i++) radiance[i] = below(6) ? uniform() : hostile();
+        for (int i = 0; i < P; i++) sided[i] = (uint8_t)below(2);
+        /* Sometimes lie about the vertex count. */
+        const size_t claimed = (size_t)V + (size_t)(below(8) == 0 ? below(3) : 0);
+        shg_lightset *ls = NULL;
+        shg_status st = shg_lightset_create(claimed ? verts : NULL, claimed, counts, (size_t)P, radiance, sided, &ls);
+        if (claimed > (size_t)V && st == SHG_OK) {
+            fprintf(stderr, "accepted a vertex count larger than the counts\n");
+            return 1;
+        }
+        if (st != SHG_OK) {
+            if (ls != NULL || shg_last_error_message()[0] == 0) {
+                fprintf(stderr, "error %d without message or with a handle\n", st);
+                return 1;
+            }
+            refused++;
+            free(verts);
+            continue;
+        }
+        const int M = 1 + below(20), N = below(18); /* N out of range sometimes */
+        double *pts = malloc((size_t)M * 3 * sizeof(double));
+        for (int k = 0; k < 3 * M; k++) pts[k] = below(10) ? uniform() * 4 - 2 : hostile();
+        const size_t nc = (size_t)(N > 0 ? N * N : 1);
+        double *coeffs = malloc((size_t)M * nc * 3 * sizeof(double));
+        double *grads = malloc((size_t)M * nc * 9 * sizeof(double));
+        st = shg_eval(ls, pts, (size_t)M, N, coeffs, below(2) ? grads : NULL, 1 + below(3),
+                      (shg_isa)(below(4) - 1), NULL);
+        if (st == SHG_OK) {
+            for (size_t k = 0; k < (size_t)M * nc * 3; k++)
+                if (!isfinite(coeffs[k])) {
+                    fprintf(stderr, "non-finite coefficient at iteration %d\n", it);
+                    return 1;
+                }
+            ok++;
+        } else if (st != SHG_ERR_INVALID_ARGUMENT && st != SHG_ERR_UNSUPPORTED_ISA) {
+            fprintf(stderr, "unexpected status %d: %s\n", st, shg_last_error_message());
+            return 1;
+        } else {
+            refused++;
+        }
+        shg_lightset_destroy(ls);
+        free(verts); free(pts); free(coeffs); free(grads);
+    }
+    printf("fuzz: ok (%d evaluations, %d clean refusals)\n", ok, refused);
+    return 0;
+}

@@ -1,0 +1,53 @@
+"""The single gateway to the compiled module `shgrad_native`.
+
+Nothing else in shgrad imports shgrad_native. This module loads it lazily
+(so that importing shgrad_addon.core is cheap and works even where only the
+pure-Python parts are needed), wraps each entry point and turns its errors
+into the core exception family.
+"""
+from __future__ import annotations
+
+import functools
+
+from .errors import Cancelled, InvalidInputError, InvalidTypeError, NativeModuleMissing
+
+
+@functools.lru_cache(maxsize=1)
+def module():
+    try:
+        import shgrad_native
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise NativeModuleMissing(
+            "the compiled module shgrad_native is not installed: run `bash scripts/setup.sh` "
+            f"(or install the shgrad_native wheel) ({exc})"
+        ) from exc
+    return shgrad_native
+
+
+def call(fn_name: str, *args, **kwargs):
+    """Calls shgrad_native.<fn_name>, mapping its exceptions onto core errors."""
+    mod = module()
+    try:
+        return getattr(mod, fn_name)(*args, **kwargs)
+    except mod.Cancelled as exc:
+        raise Cancelled(str(exc)) from None
+    except TypeError as exc:
+        raise InvalidTypeError(str(exc)) from None
+    except ValueError as exc:
+        raise InvalidInputError(str(exc)) from None
+
+
+def version() -> str:
+    return module().__version__
+
+
+def default_isa() -> str:
+    return module().default_isa()
+
+
+def available_isas() -> list[str]:
+    return list(module().available_isas())
+
+
+def new_job():
+    return module().Job()

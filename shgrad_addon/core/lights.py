@@ -1,0 +1,83 @@
+"""LightSet: uniform planar polygonal lights as plain arrays.
+
+A LightSet is immutable. It keeps the arrays it was built from (so later
+stages, e.g. incremental grid updates, can diff two sets) and the native
+handle in which every polygon has been validated and prepared once.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _native
+from ._arrays import real_array, xyz_array
+from .errors import InvalidInputError
+
+
+@dataclass(frozen=True, eq=False)
+class LightSet:
+    """P planar polygons with RGB radiance.
+
+    vertices (V, 3) float64, world space; counts (P,) int32, vertices per
+    polygon, consecutive in `vertices`; radiance (P, 3) float64, as Cycles
+    renders it (W sr^-1 m^-2 per channel); two_sided (P,) bool.
+
+    A one-sided polygon emits on the side from which its vertices appear
+    counter-clockwise (toward its right-hand normal); two-sided ones emit on
+    both sides. Radiance may be negative: lighting is linear in the lights,
+    and a negative copy of a light is how an update removes it.
+    """
+
+    vertices: np.ndarray
+    counts: np.ndarray
+    radiance: np.ndarray
+    two_sided: np.ndarray
+    _handle: object = field(repr=False, compare=False)
+
+    @classmethod
+    def from_polygons(cls, vertices, counts, radiance, two_sided=False) -> "LightSet":
+        """Validates and prepares polygons; raises InvalidInputError (a ValueError) naming the polygon."""
+        verts = xyz_array(np.reshape(vertices, (-1, 3)) if np.size(vertices) == 0 else vertices, "vertices")
+        cnt = real_array(counts, "counts", dtype=np.int64)
+        if cnt.ndim != 1:
+            raise InvalidInputError(f"counts must have shape (P,), got {cnt.shape}")
+        if np.any(np.asarray(counts) != cnt):
+            raise InvalidInputError("counts must be whole numbers")
+        small = np.flatnonzero(cnt < 3)
+        if small.size:
+            i = int(small[0])
+            raise InvalidInputError(f"polygon {i} has {int(cnt[i])} vertices (a polygon needs at least 3)")
+        if int(cnt.sum()) != verts.shape[0]:
+            raise InvalidInputError(f"counts add up to {int(cnt.sum())} but {verts.shape[0]} vertices were given")
+        if cnt.size and cnt.max() > np.iinfo(np.int32).max:
+            raise InvalidInputError("a polygon has too many vertices")
+        P = cnt.shape[0]
+        rad = real_array(radiance, "radiance")
+        if rad.shape != (P, 3):
+            raise InvalidInputError(f"radiance must have shape ({P}, 3), got {rad.shape}")
+        bad = ~np.isfinite(rad).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise InvalidInputError(f"polygon {i}: radiance {rad[i].tolist()} is not finite")
+        two = np.asarray(two_sided)
+        if two.dtype.kind not in "biu":
+            raise InvalidInputError(f"two_sided must be a bool or (P,) bools, got dtype {two.dtype}")
+        two = np.ascontiguousarray(np.broadcast_to(two.astype(bool), (P,)))
+        cnt32 = np.ascontiguousarray(cnt, dtype=np.int32)
+        handle = _native.call("lightset_create", verts, cnt32, rad, two.view(np.uint8))
+        for a in (verts, cnt32, rad, two):
+            a.setflags(write=False)
+        return cls(verts, cnt32, rad, two, handle)
+
+    @classmethod
+    def empty(cls) -> "LightSet":
+        return cls.from_polygons(np.zeros((0, 3)), np.zeros(0, np.int32), np.zeros((0, 3)))
+
+    def __len__(self) -> int:
+        return int(self.counts.shape[0])
+
+    def polygon(self, i: int) -> np.ndarray:
+        """Vertices (E, 3) of polygon i."""
+        start = int(self.counts[:i].sum())
+        return self.vertices[start:start + int(self.counts[i])]
