@@ -35,6 +35,11 @@ WIDE_ISAS = ["avx2", "avx512"] if IS_X86_64 else []
 
 class BuildWithIsaFlags(build_ext):
     def build_extension(self, ext):
+        # Always rebuild: the kernel lives in a header (kernel_impl.h) included
+        # by every isa_*.c, and stale objects from an old header are worse
+        # than the few seconds a full build takes.
+        self.force = True
+        self.compiler.force = True
         msvc = self.compiler.compiler_type == "msvc"
         base = MSVC_BASE if msvc else UNIX_BASE
         isa_flags = MSVC_ISA if msvc else UNIX_ISA

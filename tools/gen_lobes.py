@@ -44,9 +44,9 @@ ORDER = 16                    # SH bands l = 0 .. ORDER-1
 NLOBES = 2 * ORDER - 1
 SEED = 20240611
 STAGES = (4, 9, ORDER)        # prefixes (in bands) that are optimized in turn
-STARTS = (8, 8, 16)           # seeds tried per stage
+STARTS = (8, 8, 12)           # seeds tried per stage
 SLACK = 0.05                  # later stages may raise an earlier max by 5 %
-DESCENT_ITERS = 3000          # trial batches; a count, not a time, so runs repeat
+DESCENT_ITERS = 2000          # trial batches; a count, not a time, so runs repeat
 SQRT2 = math.sqrt(2.0)
 FOUR_PI = 4.0 * math.pi
 

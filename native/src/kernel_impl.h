@@ -40,6 +40,9 @@
 /* Edges whose projected arc has sin(gamma) below this are treated as
  * zero-length (duplicate vertices); their contribution is O(gamma). */
 #define SHG_EDGE_TINY 1e-200
+/* "Thin" lanes (near the light plane, outside the footprint): see eval_piece. */
+#define SHG_THIN_H 1e-7
+#define SHG_THIN_OMEGA 2e-7
 
 static inline vd v_neg(vd a) { return v_sub(v_set1(0.0), a); }
 
@@ -134,6 +137,7 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
      * integral (arc normals flip, arc integrals do not), so instead of
      * reversing lanes individually the result is multiplied by sigma. */
     const vd sigma = v_sel(valid, v_sel(v_lt(hs, zero), one, v_set1(-1.0)), zero);
+    const vd h = v_abs(hs);
 
     for (int i = 0; i < E; i++) {
         vd dx = v_sub(v_set1(V[3 * i]), X), dy = v_sub(v_set1(V[3 * i + 1]), Y),
@@ -169,22 +173,6 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
         ec->sg[e] = s;
         ec->cg[e] = c;
         ec->omc[e] = v_sel(v_gt(c, zero), v_div(v_mul(s, s), v_add(one, c)), v_sub(one, c));
-        if (with_grad) {
-            /* q = (n_hat.t)/h, the height rate along the arc per unit height.
-             * With t = (o_j - c o_e)/s and n_hat.o = h/r it is
-             * (1/r_j - c/r_e)/s, whose difference is rewritten so that no
-             * O(1) terms cancel for short arcs and no 1/h appears near the
-             * light plane: 1/r_j - c/r_e = (r_e - r_j)/(r_e r_j) + (1-c)/r_e,
-             * r_e - r_j = (p_e - p_j).(d_e + d_j)/(r_e + r_j). */
-            const vd ex = v_set1(V[3 * e] - V[3 * j]), ey = v_set1(V[3 * e + 1] - V[3 * j + 1]),
-                     ez = v_set1(V[3 * e + 2] - V[3 * j + 2]);
-            const vd sx = v_fma(ec->ox[e], ec->r[e], v_mul(ec->ox[j], ec->r[j]));
-            const vd sy = v_fma(ec->oy[e], ec->r[e], v_mul(ec->oy[j], ec->r[j]));
-            const vd sz = v_fma(ec->oz[e], ec->r[e], v_mul(ec->oz[j], ec->r[j]));
-            const vd dr = v_div(v_fma(ex, sx, v_fma(ey, sy, v_mul(ez, sz))), v_add(ec->r[e], ec->r[j]));
-            const vd diff = v_fma(v_mul(dr, ec->ip[e]), ec->ip[j], v_mul(ec->omc[e], ec->ip[e]));
-            ec->q[e] = v_mul(diff, inv_s);
-        }
     }
     /* Solid angle, Van Oosterom-Strackee fan from vertex 0, with the
      * determinant formed from differences to o_0 (relative accuracy). */
@@ -203,9 +191,44 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
         omega = v_fma(v_set1(2.0), v_atan2(det, den), omega);
     }
 
+    /* Points within ~1e-7 of the light's plane, outside its footprint, see
+     * a sliver whose boundary sums cancel from O(gamma) to O(h): relative
+     * error eps*r/h there. But L vanishes on the plane outside the footprint
+     * and is smooth in h, so L = hs * (n . grad L) + O(h^2): the (accurate)
+     * gradient gives L to a relative O(h/rho) <= ~1e-7 where the boundary
+     * sums would lose everything. Such lanes are "thin"; the test bounds
+     * h/rho both far from the light (h vs the nearest vertex) and near an
+     * edge (the sliver's solid angle is ~2h/rho there). */
+    vd rmin = ec->r[0];
+    for (int i = 1; i < E; i++) rmin = v_min(rmin, ec->r[i]);
+    const vmask thin = m_and(valid, m_and(v_le(h, v_mul(v_set1(SHG_THIN_H), rmin)),
+                                          v_le(v_abs(omega), v_set1(SHG_THIN_OMEGA))));
+    const int any_thin = m_any(thin);
+    const int need_grad = with_grad || any_thin;
+    if (need_grad) {
+        for (int e = 0; e < E; e++) {
+            const int j = e + 1 == E ? 0 : e + 1;
+            const vd inv_s = v_div(one, v_sel(v_gt(ec->sg[e], v_set1(SHG_EDGE_TINY)), ec->sg[e], one));
+            /* q = (n_hat.t)/h, the height rate along the arc per unit height.
+             * With t = (o_j - c o_e)/s and n_hat.o = h/r it is
+             * (1/r_j - c/r_e)/s, whose difference is rewritten so that no
+             * O(1) terms cancel for short arcs and no 1/h appears near the
+             * light plane: 1/r_j - c/r_e = (r_e - r_j)/(r_e r_j) + (1-c)/r_e,
+             * r_e - r_j = (p_e - p_j).(d_e + d_j)/(r_e + r_j). */
+            const vd ex = v_set1(V[3 * e] - V[3 * j]), ey = v_set1(V[3 * e + 1] - V[3 * j + 1]),
+                     ez = v_set1(V[3 * e + 2] - V[3 * j + 2]);
+            const vd sx = v_fma(ec->ox[e], ec->r[e], v_mul(ec->ox[j], ec->r[j]));
+            const vd sy = v_fma(ec->oy[e], ec->r[e], v_mul(ec->oy[j], ec->r[j]));
+            const vd sz = v_fma(ec->oz[e], ec->r[e], v_mul(ec->oz[j], ec->r[j]));
+            const vd dr = v_div(v_fma(ex, sx, v_fma(ey, sy, v_mul(ez, sz))), v_add(ec->r[e], ec->r[j]));
+            const vd diff = v_fma(v_mul(dr, ec->ip[e]), ec->ip[j], v_mul(ec->omc[e], ec->ip[e]));
+            ec->q[e] = v_mul(diff, inv_s);
+        }
+    }
+
     const vd rgb[3] = {v_mul(sigma, v_set1(pc->rgb[0])), v_mul(sigma, v_set1(pc->rgb[1])),
                        v_mul(sigma, v_set1(pc->rgb[2]))};
-    const int nsteps = with_grad ? N : N - 2;
+    const int nsteps = need_grad ? N : N - 2;
     const int nP = N > 2 ? N : 2; /* Legendre values P_0..P_{nP} at arc ends */
     vd Pfirst[SHG_MAX_BANDS + 2], PbufA[SHG_MAX_BANDS + 2], PbufB[SHG_MAX_BANDS + 2];
     vd T[SHG_MAX_BANDS], G[SHG_MAX_BANDS][3], S[SHG_MAX_BANDS];
@@ -242,7 +265,7 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
             vmask guard = v_lt(zero, zero);
             int any_guard = 0;
             const vd mx = ec->mx[e], my = ec->my[e], mz = ec->mz[e];
-            if (with_grad) {
+            if (need_grad) {
                 const vd pt = ec->ip[e], qt = ec->q[e];
                 const vd r2 = v_fma(a, a, v_mul(b, b));
                 guard = v_lt(r2, v_set1(SHG_RHO2_GUARD));
@@ -282,7 +305,7 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
                 const vd Dn = v_fma(v2n1, Bm1, Dm2);
                 const vd dPn = v_mul(v_fnma(vn1, dPm2, v_mul(v2n1, v_fma(z1, dPm1, v_mul(dz, Pcur[n - 1])))), inv_n);
                 if (n <= N - 2) T[n] = v_fma(c, Bn, T[n]);
-                if (with_grad) {
+                if (need_grad) {
                     const int l = n - 1;
                     const vd dQ = v_mul(v_sub(dPn, dPm2), v_set1(1.0 / (2.0 * n - 1.0)));
                     vd El = v_mul(v_fma(uwp, Cn1, v_mul(uwq, dQ)), inv_r2);
@@ -307,6 +330,9 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
         for (int n = 2; n < N; n++)
             S[n] = v_mul(v_fma(v_set1(2.0 * n - 1.0), T[n - 1], v_mul(v_set1((n - 2.0) * (n - 1.0)), S[n - 2])),
                          v_set1(1.0 / (n * (n + 1.0))));
+        if (any_thin)
+            for (int l = 0; l < N; l++)
+                S[l] = v_sel(thin, v_mul(hs, v_fma(nx, G[l][0], v_fma(ny, G[l][1], v_mul(nz, G[l][2])))), S[l]);
         /* Band l reads lobes 0..2l, so lobe d feeds bands l >= ceil(d/2). */
         for (int l = (d + 1) / 2; l < N; l++) {
             const int slot = l * l + d;

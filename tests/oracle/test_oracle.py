@@ -226,7 +226,7 @@ def test_rho2_guard_is_accurate_for_a_lobe_nearly_normal_to_an_edge_plane(N, eps
 
 # ------------------------------------------------------------------ stiff cases: mp self-consistency
 
-@pytest.mark.parametrize("case", ["tiny", "near_plane_outside", "sliver", "offset"])
+@pytest.mark.parametrize("case", ["tiny", "near_plane_outside", "near_plane_outside_far", "sliver", "offset"])
 def test_mpmath_oracle_is_converged_in_precision(case):
     R = random_rotation(np.random.default_rng(11))
     tri = np.array([[1, 0], [-0.5, 0.8], [-0.4, -0.9]], dtype=float)
@@ -234,6 +234,8 @@ def test_mpmath_oracle_is_converged_in_precision(case):
         V, x = place_polygon(tri, [0.3, 0.2, 2.0], R, 2e-6), np.zeros(3)
     elif case == "near_plane_outside":
         V, x = np.array([[-1, -0.7, 0], [1.2, -0.5, 0], [0.9, 1.1, 0.0]]), np.array([2.0, 0.3, 1e-9])
+    elif case == "near_plane_outside_far":
+        V, x = np.array([[-1, -0.75, 0], [1.25, -0.5, 0], [0.875, 1.125, 0.0]]), np.array([6.0, -5.0, 1e-9])
     elif case == "sliver":
         V, x = np.array([[-1, 0, 2.0], [1, -5e-7, 2.0], [0.3, 1e-6, 2.0]]), np.array([0.1, 0.2, 0.0])
     else:
@@ -247,6 +249,20 @@ def test_mpmath_oracle_is_converged_in_precision(case):
             # 40 digits minus <= ~12 lost to cancellation (O(size^2) from O(1)
             # terms at size 1e-6) minus ~3 to the lobe matrices
             assert num / den < 1e-22, case
+
+
+@pytest.mark.parametrize("h", [1e-6, 1e-9])
+@pytest.mark.parametrize("xy", [(2.0, 0.3), (6.0, -5.0)])
+def test_quadrature_confirms_the_mp_oracle_next_to_a_plane_outside_the_footprint(h, xy):
+    """Here L = O(h) and the boundary sums cancel from O(1) to O(h), but the
+    area integral h * int Y / r^3 dA has a smooth, positive integrand (r >= 1):
+    an independent, well-conditioned check of the stiff reference."""
+    V = np.array([[-1, -0.75, 0], [1.25, -0.5, 0], [0.875, 1.125, 0], [-0.75, 0.875, 0]])
+    x = np.array([xy[0], xy[1], h])
+    for N in (3, 16):
+        Lm, _ = polygon_sh_mp(x, V, N, grad=False)
+        # 30x30 Gauss points per fan triangle, integrand analytic on a disc of radius >= 1
+        assert relerr(polygon_sh_quad(x, V, N, n=30), Lm) < 1e-13
 
 
 def test_float64_oracle_degrades_on_tiny_lights_as_expected():

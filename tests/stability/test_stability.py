@@ -9,19 +9,26 @@ tests/oracle). Relative error = ||L - L_ref|| / ||L_ref|| over the
 coefficient vector, and the same over the (N*N, 3) gradient array.
 
 Every case carries its own bound (all at TARGETS.md's 1e-6 unless a case
-says otherwise) and, in the comments of its family, what we think float64 can
-achieve, measured with the float64 oracle tests/oracle/ref64.py (the same
-boundary algorithm run carefully in float64):
-    tiny lights      plain recurrence: ~eps/delta^2 (2e-4 at 1e-6 rad, 4e-8 at
-                     1e-4) -- the boundary terms are O(1) and cancel to
-                     O(delta^2); a small-light path (centroid/multipole rule,
-                     MATH.md 7.1) switched near delta ~ 1e-4 keeps it <= ~1e-7.
-    near the plane   inside the footprint ~1e-15; outside ~eps*r/h (1.5e-7 at
-                     h = 1e-9) for the values, ~1e-15 for the gradient.
-    near an edge     ~eps/d: 5e-8 at d = 1e-9 (values and gradients).
-    near a vertex    ~1e-7 .. 4e-7 at d = 1e-9 off the plane's normal.
-    hemisphere       ~1e-12.     slivers (aspect 1e6)  ~5e-10.
-    offset 1e5       ~1e-14 if the kernel works with p - x (exact, Sterbenz).
+says otherwise). What float64 can achieve, per family: "oracle" is the float64
+oracle tests/oracle/ref64.py (the plain boundary algorithm run carefully),
+"kernel" the worst case over scalar/avx2/avx512 measured on the first native
+build (2026-12-12):
+    tiny lights      oracle ~eps/delta^2 (2e-5 at 1e-6 rad: the boundary terms
+                     are O(1) and cancel to O(delta^2)); kernel 2.3e-9 at
+                     1e-6 rad, N = 16 (it has a small-light path). Achievable
+                     ~1e-9.
+    near the plane   inside the footprint ~1e-15 (both). Outside it L = O(h)
+                     while the boundary sums are O(1): oracle 2.6e-6, kernel
+                     1.4e-5 at h = 1e-9 (values; gradients ~1e-14). The area
+                     integral h * int Y/r^3 dA is well conditioned there
+                     (tests/oracle confirms the reference with it to 1e-13),
+                     so ~1e-12 is achievable with an h-proportional
+                     formulation or a quadrature path for such points; the
+                     plain recurrence cannot reach 1e-6 at h = 1e-9.
+    near an edge     ~eps/d: oracle and kernel 5e-8 at d = 1e-9.
+    near a vertex    oracle 4e-7, kernel 1e-14 at d = 1e-9.
+    hemisphere       ~1e-12.     slivers (aspect 1e6)  ~1e-9.
+    offset 1e5       kernel ~3e-10 (outside near-plane point), ~1e-14 otherwise.
     rho^2 guard      ~1e-12 with the series guard (MATH.md 3.4); without a
                      guard the 1/rho^2 blows up (inf/NaN at rho = 0).
 """
