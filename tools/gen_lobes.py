@@ -16,7 +16,7 @@ Search (deterministic, fixed seed):
      candidates, as in MATH §7.3), and then moves *all* directions with L-BFGS
      on a smooth stand-in for max_{l<N} cond(M_l) (a p-norm, p raised step by
      step). Earlier stages' maxima are kept by a penalty, with a little slack:
-     letting N = 4 give up a few percent buys much better later prefixes.
+     letting N = 4 give up a few percent leaves later stages room.
      Several seeds per stage; the best one is kept.
   2. Random-perturbation descent of single directions on the exact condition
      numbers (MATH §7.3), accepting only moves that raise no stage maximum.

@@ -43,6 +43,8 @@
 /* "Thin" lanes (near the light plane, outside the footprint): see eval_piece. */
 #define SHG_THIN_H 1e-7
 #define SHG_THIN_OMEGA 2e-7
+/* Below this height/distance the solid angle fan starts at the foot point. */
+#define SHG_FOOT_FAN_H 1e-2
 
 static inline vd v_neg(vd a) { return v_sub(v_set1(0.0), a); }
 
@@ -90,21 +92,49 @@ typedef struct edge_cache {
     vd q[SHG_PIECE_MAX]; /* (n_hat . t) / h: height rate along the arc, per unit height */
 } edge_cache;
 
+/* Per-degree constants of the recurrences, tabulated so that no division
+ * (or int-to-double conversion) sits in an inner loop. */
+typedef struct recur_consts {
+    double nm1[SHG_MAX_BANDS + 2];     /* n - 1 */
+    double tnm1[SHG_MAX_BANDS + 2];    /* 2n - 1 */
+    double bon_a[SHG_MAX_BANDS + 2];   /* (2n - 1) / n */
+    double bon_b[SHG_MAX_BANDS + 2];   /* (n - 1) / n */
+    double b_from_ct[SHG_MAX_BANDS + 2]; /* (2n - 1) / n^2 */
+    double dq[SHG_MAX_BANDS + 2];      /* n / (2n - 1) */
+    double inv_np1[SHG_MAX_BANDS + 2]; /* 1 / (n + 1) */
+    double s_a[SHG_MAX_BANDS + 2];     /* (2n - 1) / (n (n + 1)) */
+    double s_b[SHG_MAX_BANDS + 2];     /* (n - 2)(n - 1) / (n (n + 1)) */
+} recur_consts;
+
+static recur_consts make_recur_consts(void) {
+    recur_consts k;
+    for (int n = 0; n < SHG_MAX_BANDS + 2; n++) {
+        const double dn = n > 0 ? n : 1.0;
+        k.nm1[n] = n - 1.0;
+        k.tnm1[n] = 2.0 * n - 1.0;
+        k.bon_a[n] = (2.0 * n - 1.0) / dn;
+        k.bon_b[n] = (n - 1.0) / dn;
+        k.b_from_ct[n] = (2.0 * n - 1.0) / (dn * dn);
+        k.dq[n] = n / (2.0 * n - 1.0);
+        k.inv_np1[n] = 1.0 / (n + 1.0);
+        k.s_a[n] = (2.0 * n - 1.0) / (dn * (n + 1.0));
+        k.s_b[n] = (n - 2.0) * (n - 1.0) / (dn * (n + 1.0));
+    }
+    return k;
+}
+
 /* P_0..P_nmax at z (Bonnet). */
-static inline void legendre_column(vd z, int nmax, vd *P) {
+static inline void legendre_column(vd z, int nmax, const recur_consts *k, vd *P) {
     P[0] = v_set1(1.0);
     P[1] = z;
-    for (int n = 2; n <= nmax; n++) {
-        const double inv = 1.0 / n;
-        P[n] = v_mul(v_fnma(v_set1(n - 1.0), P[n - 2], v_mul(v_set1(2.0 * n - 1.0), v_mul(z, P[n - 1]))),
-                     v_set1(inv));
-    }
+    for (int n = 2; n <= nmax; n++)
+        P[n] = v_fnma(v_set1(k->bon_b[n]), P[n - 2], v_mul(v_set1(k->bon_a[n]), v_mul(z, P[n - 1])));
 }
 
 /* Evaluates one piece for the block's lanes and adds its radiance-weighted
  * ZH integrals (and their gradients) into the block accumulators. */
 static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_grad,
-                       const double *P0tab, const double *dP0tab,
+                       const double *P0tab, const double *dP0tab, const recur_consts *kc,
                        edge_cache *ec, vd *accv, vd *accg) {
     const int E = pc->count;
     const double *V = pc->verts;
@@ -191,6 +221,27 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
         omega = v_fma(v_set1(2.0), v_atan2(det, den), omega);
     }
 
+    vd rmin = ec->r[0];
+    for (int i = 1; i < E; i++) rmin = v_min(rmin, ec->r[i]);
+    /* Close to the plane, a point over a fan diagonal (from vertex 0) makes
+     * both atan2 arguments of two fan triangles O(h): error eps*r/h. There
+     * the fan is taken from the foot point instead (the direction n_hat,
+     * which lies in the plane's own decomposition), whose terms stay O(1)
+     * unless the point is on an edge line, which is singular anyway. */
+    const vmask near_plane = m_and(valid, v_lt(h, v_mul(v_set1(SHG_FOOT_FAN_H), rmin)));
+    if (m_any(near_plane)) {
+        const vd fx = v_sel(v_gt(hs, zero), v_neg(nx), nx), fy = v_sel(v_gt(hs, zero), v_neg(ny), ny),
+                 fz = v_sel(v_gt(hs, zero), v_neg(nz), nz);
+        vd omega_foot = zero;
+        for (int e = 0; e < E; e++) {
+            const int j = e + 1 == E ? 0 : e + 1;
+            const vd det = v_mul(ec->sg[e], v_fma(fx, ec->mx[e], v_fma(fy, ec->my[e], v_mul(fz, ec->mz[e]))));
+            const vd den = v_add(v_add(one, ec->cg[e]), v_mul(h, v_add(ec->ip[e], ec->ip[j])));
+            omega_foot = v_fma(v_set1(2.0), v_atan2(det, den), omega_foot);
+        }
+        omega = v_sel(near_plane, omega_foot, omega);
+    }
+
     /* Points within ~1e-7 of the light's plane, outside its footprint, see
      * a sliver whose boundary sums cancel from O(gamma) to O(h): relative
      * error eps*r/h there. But L vanishes on the plane outside the footprint
@@ -199,8 +250,6 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
      * sums would lose everything. Such lanes are "thin"; the test bounds
      * h/rho both far from the light (h vs the nearest vertex) and near an
      * edge (the sliver's solid angle is ~2h/rho there). */
-    vd rmin = ec->r[0];
-    for (int i = 1; i < E; i++) rmin = v_min(rmin, ec->r[i]);
     const vmask thin = m_and(valid, m_and(v_le(h, v_mul(v_set1(SHG_THIN_H), rmin)),
                                           v_le(v_abs(omega), v_set1(SHG_THIN_OMEGA))));
     const int any_thin = m_any(thin);
@@ -239,14 +288,14 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
             T[n] = zero;
             G[n][0] = zero; G[n][1] = zero; G[n][2] = zero;
         }
-        legendre_column(v_fma(wx, ec->ox[0], v_fma(wy, ec->oy[0], v_mul(wz, ec->oz[0]))), nP, Pfirst);
+        legendre_column(v_fma(wx, ec->ox[0], v_fma(wy, ec->oy[0], v_mul(wz, ec->oz[0]))), nP, kc, Pfirst);
         vd *Pcur = Pfirst;
         for (int e = 0; e < E; e++) {
             const int j = e + 1 == E ? 0 : e + 1;
             vd *Pnext = Pfirst;
             if (j != 0) {
                 Pnext = Pcur == PbufA ? PbufB : PbufA;
-                legendre_column(v_fma(wx, ec->ox[j], v_fma(wy, ec->oy[j], v_mul(wz, ec->oz[j]))), nP, Pnext);
+                legendre_column(v_fma(wx, ec->ox[j], v_fma(wy, ec->oy[j], v_mul(wz, ec->oz[j]))), nP, kc, Pnext);
             }
             const vd a = Pcur[1], z1 = Pnext[1];
             const vd b = v_fma(wx, ec->tx[e], v_fma(wy, ec->ty[e], v_mul(wz, ec->tz[e])));
@@ -254,25 +303,27 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
             const vd s = ec->sg[e], omc = ec->omc[e], gam = ec->gam[e];
             const vd c2 = v_mul(c, c);
             const vd dz = v_fnma(a, omc, v_mul(b, s));        /* z(gamma) - z(0) */
-            const vd dzp = v_neg(v_fma(a, s, v_mul(b, omc)));  /* z'(gamma) - z'(0) */
+            const vd ndzp = v_fma(a, s, v_mul(b, omc));        /* z'(0) - z'(gamma) */
             vd Bm2 = gam, Bm1 = v_fma(a, s, v_mul(b, omc));    /* B_0, B_1 */
             vd Dm2 = zero, Dm1 = gam;                          /* D_0, D_1 */
             vd dPm2 = zero, dPm1 = dz;                         /* dP_0, dP_1 */
             T[0] = v_fma(c, Bm2, T[0]);
             if (N > 2) T[1] = v_fma(c, Bm1, T[1]);
 
-            vd uwp = zero, uwq = zero, inv_r2 = zero, g0 = zero, g1 = zero, g2 = zero;
+            vd uwp = zero, uwq = zero, g0 = zero, g1 = zero, g2 = zero;
             vmask guard = v_lt(zero, zero);
             int any_guard = 0;
             const vd mx = ec->mx[e], my = ec->my[e], mz = ec->mz[e];
             if (need_grad) {
                 const vd pt = ec->ip[e], qt = ec->q[e];
                 const vd r2 = v_fma(a, a, v_mul(b, b));
+                vd inv_r2;
                 guard = v_lt(r2, v_set1(SHG_RHO2_GUARD));
                 any_guard = m_any(guard);
-                uwp = v_fma(pt, a, v_mul(qt, b));
-                uwq = v_fnma(qt, a, v_mul(pt, b));
                 inv_r2 = v_div(one, v_sel(guard, one, r2));
+                /* Both carry 1/rho^2 so that each band's edge term is two products. */
+                uwp = v_mul(v_fma(pt, a, v_mul(qt, b)), inv_r2);
+                uwq = v_mul(v_fnma(qt, a, v_mul(pt, b)), inv_r2);
                 if (any_guard) {
                     /* G_k = int z^k (n_hat.o)/h dphi, k = 0..2, for the series
                      * P_l(z) ~ P_l(0) + P_l'(0) z + P_l''(0) z^2 / 2. */
@@ -291,28 +342,29 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
                     g2 = v_fma(pt, v_fma(a2, Iccc, v_fma(ab2, Iccs, v_mul(b2, Icss))),
                                v_mul(qt, v_fma(a2, Iccs, v_fma(ab2, Icss, v_mul(b2, Isss)))));
                 }
-                vd El = v_mul(v_fma(uwp, Bm1, v_mul(uwq, dz)), inv_r2); /* l = 0: C_0 = B_1, dQ_0 = dz */
+                vd El = v_fma(uwp, Bm1, v_mul(uwq, dz)); /* l = 0: C_0 = B_1, dQ_0 = dz */
                 if (any_guard) El = v_sel(guard, v_fma(v_set1(P0tab[0]), g0, v_mul(v_set1(dP0tab[0]), g1)), El);
                 G[0][0] = v_fma(mx, El, G[0][0]);
                 G[0][1] = v_fma(my, El, G[0][1]);
                 G[0][2] = v_fma(mz, El, G[0][2]);
             }
+            /* Ct = n C_{n-1} and the gradient's edge term is carried as
+             * n E_{n-1}: the 1/n is applied once per band after the edges. */
             for (int n = 2; n <= nsteps; n++) {
-                const vd vn1 = v_set1(n - 1.0), v2n1 = v_set1(2.0 * n - 1.0), inv_n = v_set1(1.0 / n);
-                vd Cn1 = v_fma(vn1, Bm2, v_fnma(c2, Dm1, v_fnma(b, dPm1, v_neg(v_mul(dzp, Pnext[n - 1])))));
-                Cn1 = v_mul(Cn1, inv_n);
-                const vd Bn = v_mul(v_fnma(vn1, Bm2, v_mul(v2n1, Cn1)), inv_n);
+                const vd vn1 = v_set1(kc->nm1[n]), v2n1 = v_set1(kc->tnm1[n]);
+                const vd k2 = v_set1(kc->bon_b[n]);
+                const vd Ct = v_fma(vn1, Bm2, v_fnma(c2, Dm1, v_fnma(b, dPm1, v_mul(ndzp, Pnext[n - 1]))));
+                const vd Bn = v_fnma(k2, Bm2, v_mul(v_set1(kc->b_from_ct[n]), Ct));
                 const vd Dn = v_fma(v2n1, Bm1, Dm2);
-                const vd dPn = v_mul(v_fnma(vn1, dPm2, v_mul(v2n1, v_fma(z1, dPm1, v_mul(dz, Pcur[n - 1])))), inv_n);
+                const vd dPn = v_fnma(k2, dPm2, v_mul(v_set1(kc->bon_a[n]), v_fma(z1, dPm1, v_mul(dz, Pcur[n - 1]))));
                 if (n <= N - 2) T[n] = v_fma(c, Bn, T[n]);
                 if (need_grad) {
                     const int l = n - 1;
-                    const vd dQ = v_mul(v_sub(dPn, dPm2), v_set1(1.0 / (2.0 * n - 1.0)));
-                    vd El = v_mul(v_fma(uwp, Cn1, v_mul(uwq, dQ)), inv_r2);
+                    vd El = v_fma(uwp, Ct, v_mul(uwq, v_mul(v_sub(dPn, dPm2), v_set1(kc->dq[n]))));
                     if (any_guard) {
                         const double p0 = P0tab[l], dp0 = dP0tab[l], ddp0 = -(double)l * (l + 1) * p0;
                         vd ser = v_fma(v_set1(p0), g0, v_fma(v_set1(dp0), g1, v_mul(v_set1(0.5 * ddp0), g2)));
-                        El = v_sel(guard, ser, El);
+                        El = v_sel(guard, v_mul(v_set1((double)n), ser), El);
                     }
                     G[l][0] = v_fma(mx, El, G[l][0]);
                     G[l][1] = v_fma(my, El, G[l][1]);
@@ -324,12 +376,18 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
             }
             Pcur = Pnext;
         }
+        if (need_grad)
+            for (int l = 1; l < N; l++) {
+                const vd inv = v_set1(kc->inv_np1[l]);
+                G[l][0] = v_mul(G[l][0], inv);
+                G[l][1] = v_mul(G[l][1], inv);
+                G[l][2] = v_mul(G[l][2], inv);
+            }
         /* Surface integrals S_l(w_d) from the boundary sums (MATH.md 2.4). */
         S[0] = omega;
         if (N > 1) S[1] = v_mul(v_set1(0.5), T[0]);
         for (int n = 2; n < N; n++)
-            S[n] = v_mul(v_fma(v_set1(2.0 * n - 1.0), T[n - 1], v_mul(v_set1((n - 2.0) * (n - 1.0)), S[n - 2])),
-                         v_set1(1.0 / (n * (n + 1.0))));
+            S[n] = v_fma(v_set1(kc->s_a[n]), T[n - 1], v_mul(v_set1(kc->s_b[n]), S[n - 2]));
         if (any_thin)
             for (int l = 0; l < N; l++)
                 S[l] = v_sel(thin, v_mul(hs, v_fma(nx, G[l][0], v_fma(ny, G[l][1], v_mul(nz, G[l][2])))), S[l]);
@@ -361,6 +419,7 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
     _Alignas(64) double out[VW];
     double P0tab[SHG_MAX_BANDS + 1], dP0tab[SHG_MAX_BANDS + 1];
     int nlanes = 0;
+    const recur_consts kc = make_recur_consts();
 
     /* P_l(0) and P_l'(0), from Bonnet's recurrence and P_l' = l P_{l-1} + z P_{l-1}'. */
     P0tab[0] = 1.0; dP0tab[0] = 0.0;
@@ -382,7 +441,7 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
     for (size_t i = 0; i < nacc; i++) accv[i] = v_set1(0.0);
 
     for (size_t p = 0; p < lights->n_pieces; p++)
-        eval_piece(&lights->pieces[p], X, Y, Z, N, with_grad, P0tab, dP0tab, &ec, accv, accg);
+        eval_piece(&lights->pieces[p], X, Y, Z, N, with_grad, P0tab, dP0tab, &kc, &ec, accv, accg);
 
     /* ZH -> SH once per point, not per light (MATH.md 2.5). */
     for (int l = 0; l < N; l++) {

@@ -17,14 +17,18 @@ build (2026-12-12):
                      are O(1) and cancel to O(delta^2)); kernel 2.3e-9 at
                      1e-6 rad, N = 16 (it has a small-light path). Achievable
                      ~1e-9.
-    near the plane   inside the footprint ~1e-15 (both). Outside it L = O(h)
-                     while the boundary sums are O(1): oracle 2.6e-6, kernel
-                     1.4e-5 at h = 1e-9 (values; gradients ~1e-14). The area
-                     integral h * int Y/r^3 dA is well conditioned there
-                     (tests/oracle confirms the reference with it to 1e-13),
-                     so ~1e-12 is achievable with an h-proportional
-                     formulation or a quadrature path for such points; the
-                     plain recurrence cannot reach 1e-6 at h = 1e-9.
+    near the plane   inside the footprint ~1e-15 (both), except where x
+                     projects onto a diagonal of the Van Oosterom-Strackee
+                     fan (both atan2 arguments O(h)): ~eps/h, oracle 1.3e-9,
+                     kernel 1.2e-7 at h = 1e-9 (a fan apex chosen away from
+                     x's projection would give ~1e-15). Outside the footprint
+                     L = O(h) while the boundary sums are O(1): plain
+                     recurrence ~eps*r/h (oracle 2.6e-6, first kernel build
+                     1.4e-5 at h = 1e-9); the current kernel gets 1.9e-8
+                     (values; gradients ~1e-14). The area integral
+                     h * int Y/r^3 dA is well conditioned there (tests/oracle
+                     confirms the reference with it to 1e-13), so ~1e-12 is
+                     achievable.
     near an edge     ~eps/d: oracle and kernel 5e-8 at d = 1e-9.
     near a vertex    oracle 4e-7, kernel 1e-14 at d = 1e-9.
     hemisphere       ~1e-12.     slivers (aspect 1e6)  ~1e-9.
@@ -138,11 +142,15 @@ def _near_plane_cases():
     spots = {
         "quad": (FLAT_QUAD, np.array([0, 0, 1.0]),
                  {"inside": [0.1, 0.2, 0], "inside-near-edge": [0.0, -0.6, 0],
+                  # on the diagonals p0-p2 and p1-p3: where a triangle fan from a vertex
+                  # puts a spherical triangle's numerator and denominator both at O(h)
+                  "inside-diagonal02": [-0.0625, 0.1875, 0], "inside-diagonal13": [0.25, 0.1875, 0],
                   "outside": [2.0, 0.3, 0], "outside-far": [6.0, -5.0, 0]}),
         "lshape": (FLAT_L, np.array([0, 0, 1.0]),
                    {"inside-arm": [-0.6, 0.5, 0], "notch": [0.4, 0.4, 0]}),
         "tilted": (tilted, TILTED_N,
-                   {"inside": [1.0, 0.5, 0.5], "outside": [4.0, 0.5, -1.0]}),
+                   {"inside-diagonal": [1.0, 0.5, 0.5], "inside": [1.2, 0.5, 0.4],
+                    "outside": [4.0, 0.5, -1.0]}),
     }
     for lname, (V, n, pts) in spots.items():
         for pname, p in pts.items():
