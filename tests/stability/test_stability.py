@@ -20,8 +20,9 @@ build (2026-12-12):
     near the plane   inside the footprint ~1e-15 (both), except where x
                      projects onto a diagonal of the Van Oosterom-Strackee
                      fan (both atan2 arguments O(h)): ~eps/h, oracle 1.3e-9,
-                     kernel 1.2e-7 at h = 1e-9 (a fan apex chosen away from
-                     x's projection would give ~1e-15). Outside the footprint
+                     first kernel build 1.2e-7 at h = 1e-9; the kernel now
+                     takes the fan from the foot point near the plane:
+                     ~1e-15 down to h = 1e-13 (test_points_over_a_fan_diagonal). Outside the footprint
                      L = O(h) while the boundary sums are O(1): plain
                      recurrence ~eps*r/h (oracle 2.6e-6, first kernel build
                      1.4e-5 at h = 1e-9); the current kernel gets 1.9e-8
@@ -168,6 +169,27 @@ def _near_plane_cases():
 @pytest.mark.parametrize("isa", ISAS)
 @pytest.mark.parametrize("case", [c.param() for c in _near_plane_cases()])
 def test_points_very_near_a_light_plane(case, isa):
+    check(case, isa)
+
+
+def _fan_diagonal_cases():
+    """Over the diagonal from vertex 0 (the fan's apex) of a quad and of a
+    tilted quad, down to h = 1e-13: the fan must not lose digits there."""
+    out = []
+    for lname, V, n in (("quad", FLAT_QUAD, np.array([0, 0, 1.0])), ("tilted", TILTED, TILTED_N)):
+        if np.cross(V[1] - V[0], V[2] - V[0]) @ n < 0:
+            V = V[::-1].copy()
+        foot = 0.625 * V[0] + 0.375 * V[2]
+        for h in (1e-9, 1e-11, 1e-13):
+            for N in (3, 16):
+                # float64 loses nothing here any more: bound well below TARGET
+                out.append(Case(f"diag-{lname}-h{h:.0e}-N{N}", foot + h * n, V, N, bound=1e-12, gbound=1e-10))
+    return out
+
+
+@pytest.mark.parametrize("isa", ISAS)
+@pytest.mark.parametrize("case", [c.param() for c in _fan_diagonal_cases()])
+def test_points_over_a_fan_diagonal_close_to_the_plane(case, isa):
     check(case, isa)
 
 
