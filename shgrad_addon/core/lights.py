@@ -71,8 +71,20 @@ class LightSet:
         return cls(verts, cnt32, rad, two, handle)
 
     @classmethod
+    def from_triangles(cls, triangles, radiance, two_sided=False) -> "LightSet":
+        """P triangles given as a (P, 3, 3) array [triangle, corner, xyz]."""
+        tris = np.asarray(triangles)
+        if tris.ndim != 3 or tris.shape[1:] != (3, 3):
+            raise InvalidInputError(f"triangles must have shape (P, 3, 3), got {tris.shape}")
+        return cls.from_polygons(tris.reshape(-1, 3), np.full(tris.shape[0], 3), radiance, two_sided)
+
+    @classmethod
     def empty(cls) -> "LightSet":
         return cls.from_polygons(np.zeros((0, 3)), np.zeros(0, np.int32), np.zeros((0, 3)))
+
+    def __repr__(self) -> str:
+        return (f"LightSet({len(self)} polygons, {self.vertices.shape[0]} vertices, "
+                f"{int(self.two_sided.sum())} two-sided)")
 
     def __len__(self) -> int:
         return int(self.counts.shape[0])

@@ -1,6 +1,8 @@
 """Exact per-point SH lighting: the per-vertex baseline every faster path is measured against."""
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from . import _native
@@ -9,6 +11,11 @@ from .errors import InvalidInputError, InvalidTypeError
 from .lights import LightSet
 
 MAX_ORDER = 16
+
+# Above this many light-point pairs (~0.05-0.5 s of work) the native call runs
+# on a helper thread so that Ctrl-C in the calling thread cancels it cleanly
+# instead of waiting for the end; below it the thread would cost more than it saves.
+_INTERRUPTIBLE_PAIRS = 200_000
 
 
 def sh_eval(points, lights: LightSet, order: int, gradients: bool = True, *, threads: int | None = None,
@@ -39,5 +46,35 @@ def sh_eval(points, lights: LightSet, order: int, gradients: bool = True, *, thr
     n = int(order)
     coeffs = np.empty((pts.shape[0], n * n, 3))
     grads = np.empty((pts.shape[0], n * n, 3, 3)) if gradients else None
-    _native.call("eval", lights._handle, pts, n, coeffs, grads, threads=int(threads or 0), isa=isa, job=job)
+    args = (lights._handle, pts, n, coeffs, grads)
+    kwargs = dict(threads=int(threads or 0), isa=isa)
+    if pts.shape[0] * len(lights) < _INTERRUPTIBLE_PAIRS:
+        _native.call("eval", *args, job=job, **kwargs)
+    else:
+        _run_interruptibly(args, kwargs, job if job is not None else _native.new_job())
     return (coeffs, grads) if gradients else coeffs
+
+
+def _run_interruptibly(args, kwargs, job):
+    """Runs the native evaluation on a helper thread; KeyboardInterrupt (or any
+    exception) in the calling thread cancels it and waits for it to stop, so
+    no worker outlives the call and the outputs are never handed back half done."""
+    failure = []
+
+    def work():
+        try:
+            _native.call("eval", *args, job=job, **kwargs)
+        except BaseException as exc:  # re-raised in the calling thread
+            failure.append(exc)
+
+    worker = threading.Thread(target=work, name="shgrad-sh-eval", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.05)
+    except BaseException:
+        job.cancel()
+        worker.join()
+        raise
+    if failure:
+        raise failure[0]

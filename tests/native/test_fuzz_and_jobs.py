@@ -136,3 +136,20 @@ def test_the_c_api_survives_fuzzing_under_address_and_undefined_behaviour_saniti
                          text=True, timeout=600)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     assert "fuzz: ok" in run.stdout
+
+
+def test_ctrl_c_in_the_calling_thread_cancels_a_long_evaluation():
+    import _thread
+
+    lights, pts = busy_scene()
+    pts = np.repeat(pts, 20, axis=0)  # ~10 s of work at N = 9 if it were not cancelled
+    job = new_job()
+    threading.Timer(0.2, _thread.interrupt_main).start()
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        sh_eval(pts, lights, 9, job=job)
+    assert job.cancelled and 0 < job.progress < len(pts)
+    assert time.perf_counter() - t0 < 3.0
+    # the pool is free again and computes correctly afterwards
+    small = sh_eval(pts[:5], lights, 3, gradients=False)
+    assert np.isfinite(small).all()
