@@ -28,6 +28,11 @@ from shgrad_addon.core import LightSet, available_isas, native_version, sh_eval 
 # on 2 cores, and <= 0.35 us per pair with gradients at N = 9.
 TARGET_RATIO_N4 = 10.0
 TARGET_US_N9 = 0.35
+# TARGETS.md's anchor: a plain scalar float32 C port of MATH.md 2-3, one
+# thread, measured on this machine kind: ~1.1 us/pair with gradients at N = 4.
+# A figure from elsewhere, not remeasured here: our own scalar path (double,
+# measured in the same run) is the baseline of every ratio in the table.
+ANCHOR_PORT_US_N4 = 1.1
 
 
 def scene(n_lights: int, n_points: int, seed: int = 1):
@@ -54,7 +59,7 @@ def main(argv=None):
     ap.add_argument("--orders", default="3,4,6,9,16")
     ap.add_argument("--lights", type=int, default=64)
     ap.add_argument("--points", type=int, default=2048)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--json", type=Path, help="also write the results here")
     args = ap.parse_args(argv)
     if args.smoke:
@@ -99,8 +104,9 @@ def main(argv=None):
     b4, b9 = best(4), best(9)
     if b4:
         print(f"N=4 with gradients, best ({b4['isa']}, {b4['threads']} threads): {b4['us_per_pair']:.3f} µs/pair, "
-              f"{b4['ratio_vs_scalar_1t']:.1f}x the scalar path (target >= {TARGET_RATIO_N4:.0f}x the plain "
-              f"scalar port)")
+              f"{b4['ratio_vs_scalar_1t']:.1f}x our scalar path in this run, "
+              f"{ANCHOR_PORT_US_N4 / b4['us_per_pair']:.1f}x the TARGETS.md plain-scalar-port anchor "
+              f"({ANCHOR_PORT_US_N4} µs; target >= {TARGET_RATIO_N4:.0f}x)")
     if b9:
         print(f"N=9 with gradients, best ({b9['isa']}, {b9['threads']} threads): {b9['us_per_pair']:.3f} µs/pair "
               f"(target <= {TARGET_US_N9} µs/pair)")

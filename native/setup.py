@@ -19,7 +19,7 @@ IS_X86_64 = platform.machine().lower() in ("x86_64", "amd64")
 # Flags per compiler family. -ffp-contract=off: the only fused multiply-adds
 # are the explicit v_fma of the AVX paths, so results never depend on what
 # the optimiser chose to fuse (SIMD paths agree with scalar to ~1e-15).
-UNIX_BASE = ["-std=c11", "-O3", "-fno-math-errno", "-ffp-contract=off", "-fvisibility=hidden",
+UNIX_BASE = ["-std=c11", "-O3", "-funroll-loops", "-fno-math-errno", "-ffp-contract=off", "-fvisibility=hidden",
              "-Wall", "-Wextra", "-Wno-unused-parameter"]
 UNIX_ISA = {
     "scalar": ["-march=x86-64-v2"] if IS_X86_64 else [],
