@@ -112,3 +112,19 @@ def test_asking_for_an_unknown_path_is_a_clear_error(scene):
     lights, pts = scene
     with pytest.raises(ValueError, match="isa 'sse9' is unknown"):
         sh_eval(pts, lights, 3, isa="sse9")
+
+
+@pytest.mark.parametrize("isa", available_isas())
+def test_coefficients_alone_match_in_the_special_regimes_too(isa):
+    """Next to a light plane outside the footprint the kernel derives values
+    from gradients even when none are asked for; over a fan diagonal it
+    switches fans: neither may depend on whether gradients are returned."""
+    quad = np.array([[-1.0, -0.75, 0], [1.25, -0.5, 0], [0.875, 1.125, 0], [-0.75, 0.875, 0]])
+    lights = LightSet.from_polygons(quad, [4], [[1.0, 2.0, 3.0]], two_sided=True)
+    foot = 0.625 * quad[0] + 0.375 * quad[2]
+    pts = np.array([[6.0, -5.0, 1e-9], [6.0, -5.0, -1e-12], [2.0, 0.3, 1e-8], foot + [0, 0, 1e-11],
+                    [0.1, 0.2, 1e-9], [0.1, 0.2, 0.7]])
+    for order in (1, 2, 3, 9, 16):
+        c_only = sh_eval(pts, lights, order, gradients=False, isa=isa)
+        c_both, _ = sh_eval(pts, lights, order, isa=isa)
+        assert np.array_equal(c_only, c_both), order
