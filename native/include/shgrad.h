@@ -125,6 +125,49 @@ shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_p
                     int n_bands, double *coeffs, double *grads,
                     int n_threads, shg_isa isa, shg_job *job);
 
+/* ------------------------------------------------------ grid sampling */
+
+typedef enum shg_interp_method {
+    SHG_INTERP_TRILINEAR = 0, /* values only, 8 corners */
+    SHG_INTERP_HERMITE = 1,   /* tricubic Hermite from values + gradients (MATH.md 4.3 variant A) */
+    SHG_INTERP_HERMITE_FD = 2 /* + cross-derivatives xy, xz, yz, xyz (variant B) */
+} shg_interp_method;
+
+/*
+ * A regular grid of nodes lo + (i, j, k) * spacing, i < shape[0] etc., of
+ * which only some are stored (a sparse grid: only the corners of cells that
+ * hold receivers). node_slot[(i * shape[1] + j) * shape[2] + k] is the node's
+ * row in `nodes`, or -1 when it was not evaluated. Each stored node holds
+ * `blocks` consecutive arrays of N*N*3 doubles ([coefficient][rgb]):
+ *   block 0 the value, 1..3 d/dx, d/dy, d/dz, and with blocks == 8 also
+ *   4..7 the cross-derivatives d2/dxdy, d2/dxdz, d2/dydz, d3/dxdydz.
+ */
+typedef struct shg_grid_desc {
+    double lo[3];
+    double spacing[3];
+    int32_t shape[3];         /* nodes per axis, each >= 2 */
+    const int32_t *node_slot; /* shape[0]*shape[1]*shape[2] entries */
+    const double *nodes;      /* n_nodes * blocks * N*N * 3 */
+    size_t n_nodes;
+    int n_bands;
+    int blocks;               /* 1 (values only), 4 or 8 */
+} shg_grid_desc;
+
+/*
+ * Interpolates the grid at n_points points. Exactly one output form:
+ *   coeffs (n_points * N*N * 3, [point][coefficient][rgb]), or
+ *   the fused PRT form: radiance[p][c] = albedo[p][c] * sum_i transfer[p][i] * L_i,c(p),
+ *   with transfer n_points * N*N and albedo n_points * 3, radiance n_points * 3
+ *   (the interpolated coefficients are never stored).
+ * Points must lie in the grid's box (to 1e-9 of a cell) and in cells whose
+ * 8 corners are stored; otherwise SHG_ERR_INVALID_ARGUMENT names the first.
+ * The method must be supported by `blocks` (trilinear: any; hermite: >= 4;
+ * hermite_fd: 8). Every ISA path gives the same bits.
+ */
+shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
+                      double *coeffs, const double *transfer, const double *albedo, double *radiance,
+                      int n_threads, shg_isa isa, shg_job *job);
+
 /* -------------------------------------------------------- lobe set data */
 
 /* The nested zonal lobe directions (band l uses the first 2l+1 of them) and

@@ -271,6 +271,89 @@ done:
     return result;
 }
 
+/* -------------------------------------------------------------- interp */
+
+static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
+    (void)mod;
+    static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "points", "method", "coeffs", "transfer",
+                             "albedo", "radiance", "threads", "isa", "job", NULL};
+    PyObject *olo, *osp, *oslot, *onodes, *opts, *ocoef = Py_None, *otr = Py_None, *oalb = Py_None,
+             *orad = Py_None, *oisa = Py_None, *ojob = Py_None;
+    int method, threads = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOOi|OOOOiOO:interp", kwlist, &olo, &osp, &oslot, &onodes, &opts,
+                                     &method, &ocoef, &otr, &oalb, &orad, &threads, &oisa, &ojob))
+        return NULL;
+    shg_isa isa;
+    if (parse_isa(oisa, &isa)) return NULL;
+    shg_job *job = NULL;
+    if (ojob != Py_None) {
+        if (!PyObject_TypeCheck(ojob, (PyTypeObject *)g_job_type)) {
+            PyErr_SetString(PyExc_TypeError, "job must be None or a shgrad_native.Job");
+            return NULL;
+        }
+        job = &((JobObject *)ojob)->job;
+    }
+    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0};
+    PyObject *result = NULL;
+    const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[4] = {-1, -1, -1, 3}, spts[2] = {-1, 3};
+    if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
+        get_array(oslot, "node_slot", 'i', 3, sslot, 0, &slot) || get_array(onodes, "nodes", 'd', 4, snodes, 0, &nodes) ||
+        get_array(opts, "points", 'd', 2, spts, 0, &p))
+        goto done;
+    const Py_ssize_t nc = nodes.view.shape[2], M = p.view.shape[0];
+    int N = 0;
+    while ((Py_ssize_t)(N + 1) * (N + 1) <= nc) N++;
+    if ((Py_ssize_t)N * N != nc || N < 1 || N > SHG_MAX_BANDS) {
+        PyErr_Format(PyExc_ValueError, "nodes axis 2 must be N*N coefficients for 1 <= N <= %d (got %zd)",
+                     SHG_MAX_BANDS, nc);
+        goto done;
+    }
+    shg_grid_desc g;
+    memset(&g, 0, sizeof g);
+    for (int k = 0; k < 3; k++) {
+        g.lo[k] = ((const double *)lo.view.buf)[k];
+        g.spacing[k] = ((const double *)sp.view.buf)[k];
+        if (slot.view.shape[k] > 0x7fffffff) {
+            PyErr_SetString(PyExc_ValueError, "node_slot is too large");
+            goto done;
+        }
+        g.shape[k] = (int32_t)slot.view.shape[k];
+    }
+    g.node_slot = slot.view.buf;
+    g.nodes = nodes.view.buf;
+    g.n_nodes = (size_t)nodes.view.shape[0];
+    g.n_bands = N;
+    g.blocks = (int)nodes.view.shape[1];
+    if (ocoef != Py_None) {
+        const Py_ssize_t sc[3] = {M, nc, 3};
+        if (get_array(ocoef, "coeffs", 'd', 3, sc, 1, &c)) goto done;
+    } else {
+        const Py_ssize_t st[2] = {M, nc}, sa[2] = {M, 3};
+        if (otr == Py_None || oalb == Py_None || orad == Py_None) {
+            PyErr_SetString(PyExc_ValueError, "give coeffs, or transfer, albedo and radiance");
+            goto done;
+        }
+        if (get_array(otr, "transfer", 'd', 2, st, 0, &t) || get_array(oalb, "albedo", 'd', 2, sa, 0, &a) ||
+            get_array(orad, "radiance", 'd', 2, sa, 1, &r))
+            goto done;
+    }
+    shg_status status;
+    Py_BEGIN_ALLOW_THREADS
+    status = shg_interp(&g, p.view.buf, (size_t)M, (shg_interp_method)method, c.held ? c.view.buf : NULL,
+                        t.held ? t.view.buf : NULL, a.held ? a.view.buf : NULL, r.held ? r.view.buf : NULL, threads,
+                        isa, job);
+    Py_END_ALLOW_THREADS
+    if (status != SHG_OK) {
+        raise_status(status);
+        goto done;
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&lo); release(&sp); release(&slot); release(&nodes); release(&p);
+    release(&c); release(&t); release(&a); release(&r);
+    return result;
+}
+
 /* ------------------------------------------------------- information */
 
 static PyObject *py_default_isa(PyObject *mod, PyObject *unused) {
@@ -330,6 +413,9 @@ static PyMethodDef methods[] = {
     {"eval", (PyCFunction)(void (*)(void))py_eval, METH_VARARGS | METH_KEYWORDS,
      "eval(lights, points (M,3) f8, order, coeffs (M,N*N,3) f8 out, grads (M,N*N,3,3) f8 out or None, "
      "threads=0, isa=None, job=None)"},
+    {"interp", (PyCFunction)(void (*)(void))py_interp, METH_VARARGS | METH_KEYWORDS,
+     "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,N*N,3), points (M,3), method, "
+     "coeffs=None | transfer (M,N*N), albedo (M,3), radiance (M,3) out, threads=0, isa=None, job=None)"},
     {"default_isa", py_default_isa, METH_NOARGS, "The SIMD path used when none is asked for."},
     {"available_isas", py_available_isas, METH_NOARGS, "SIMD paths this CPU can run."},
     {"lobe_directions", py_lobe_directions, METH_NOARGS, "The nested lobe directions, flat xyz list."},
@@ -343,6 +429,10 @@ static int module_exec(PyObject *m) {
     if (!cancelled || PyModule_AddObject(m, "Cancelled", cancelled) < 0) return -1;
     if (PyModule_AddStringConstant(m, "__version__", SHG_VERSION_STRING) < 0) return -1;
     if (PyModule_AddIntConstant(m, "MAX_ORDER", SHG_MAX_BANDS) < 0) return -1;
+    if (PyModule_AddIntConstant(m, "INTERP_TRILINEAR", SHG_INTERP_TRILINEAR) < 0 ||
+        PyModule_AddIntConstant(m, "INTERP_HERMITE", SHG_INTERP_HERMITE) < 0 ||
+        PyModule_AddIntConstant(m, "INTERP_HERMITE_FD", SHG_INTERP_HERMITE_FD) < 0)
+        return -1;
     const char *forced = getenv("SHGRAD_ISA");
     if (PyModule_AddStringConstant(m, "forced_isa", forced ? forced : "") < 0) return -1;
     return 0;

@@ -14,6 +14,8 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "shgrad.h"
+
 #define SHG_PIECE_MAX 24
 #define SHG_NLOBES 31 /* 2*SHG_MAX_BANDS-1 */
 
@@ -44,10 +46,16 @@ typedef void (*shg_block_fn)(const struct shg_lightset *lights, const double *po
                              size_t n_points, size_t first, int n_bands,
                              double *coeffs, double *grads, double *acc);
 
+/* Interpolates points [first, first+count) of a validated grid (interp_impl.h). */
+typedef void (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,
+                              shg_interp_method method, double *coeffs, const double *transfer,
+                              const double *albedo, double *radiance, double *scratch);
+
 typedef struct shg_kernel {
     const char *name;
     int width;                   /* points per block (SIMD lanes) */
     shg_block_fn eval_block;
+    shg_interp_fn interp_range;
 } shg_kernel;
 
 /* Doubles of scratch a block needs: N*N*(3 + 9) accumulators per lane. */

@@ -467,4 +467,3 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
     }
 }
 
-const shg_kernel SHG_KERNEL_SYMBOL = {SHG_ISA_NAME, VW, eval_block};

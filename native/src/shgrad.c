@@ -6,6 +6,7 @@
 #include "kernel.h"
 #include "platform.h"
 #include "threadpool.h"
+#include "grid_locate.h"
 
 #include <math.h>
 #include <stdarg.h>
@@ -289,6 +290,118 @@ shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_p
     if (!ctx.scratch) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for %d worker scratch areas", n_threads);
 
     shg_pool_run(n_threads, eval_worker, &ctx);
+    shg_aligned_free(ctx.scratch);
+    if (job && shg_atomic_load32(&job->cancel)) return fail(SHG_ERR_CANCELLED, "cancelled");
+    return SHG_OK;
+}
+
+/* ------------------------------------------------------ interpolation */
+
+#define SHG_INTERP_CHUNK 512 /* points per task: a few microseconds of work each */
+
+typedef struct interp_ctx {
+    const shg_kernel *kernel;
+    const shg_grid_desc *grid;
+    const double *points;
+    size_t n_points, n_chunks;
+    shg_interp_method method;
+    double *coeffs, *radiance;
+    const double *transfer, *albedo;
+    double *scratch;
+    size_t scratch_stride;
+    shg_job *job;
+    volatile int64_t next_chunk;
+} interp_ctx;
+
+static void interp_worker(void *arg, int worker) {
+    interp_ctx *ctx = arg;
+    for (;;) {
+        if (ctx->job && shg_atomic_load32(&ctx->job->cancel)) return;
+        const int64_t c = shg_atomic_add64(&ctx->next_chunk, 1) - 1;
+        if ((size_t)c >= ctx->n_chunks) return;
+        const size_t first = (size_t)c * SHG_INTERP_CHUNK;
+        const size_t count = first + SHG_INTERP_CHUNK > ctx->n_points ? ctx->n_points - first : SHG_INTERP_CHUNK;
+        ctx->kernel->interp_range(ctx->grid, ctx->points, first, count, ctx->method, ctx->coeffs, ctx->transfer,
+                                  ctx->albedo, ctx->radiance, ctx->scratch + (size_t)worker * ctx->scratch_stride);
+        if (ctx->job) shg_atomic_add64(&ctx->job->progress, (int64_t)count);
+    }
+}
+
+static shg_status check_grid(const shg_grid_desc *g) {
+    if (!g) return fail(SHG_ERR_INVALID_ARGUMENT, "grid is NULL");
+    if (g->n_bands < 1 || g->n_bands > SHG_MAX_BANDS)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "grid order %d out of range 1..%d", g->n_bands, SHG_MAX_BANDS);
+    if (g->blocks != 1 && g->blocks != 4 && g->blocks != 8)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "grid node blocks must be 1, 4 or 8 (got %d)", g->blocks);
+    for (int a = 0; a < 3; a++) {
+        if (g->shape[a] < 2) return fail(SHG_ERR_INVALID_ARGUMENT, "grid shape[%d] = %d: need >= 2 nodes", a, g->shape[a]);
+        if (!(g->spacing[a] > 0) || !isfinite(g->spacing[a]) || !finite_within(g->lo[a], SHG_MAX_COORD))
+            return fail(SHG_ERR_INVALID_ARGUMENT, "grid axis %d: bad origin %g or spacing %g", a, g->lo[a],
+                        g->spacing[a]);
+    }
+    if (!g->node_slot || (g->n_nodes && !g->nodes)) return fail(SHG_ERR_INVALID_ARGUMENT, "grid arrays are NULL");
+    return SHG_OK;
+}
+
+shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
+                      double *coeffs, const double *transfer, const double *albedo, double *radiance,
+                      int n_threads, shg_isa isa, shg_job *job) {
+    shg_status st = check_grid(grid);
+    if (st != SHG_OK) return st;
+    if (method < SHG_INTERP_TRILINEAR || method > SHG_INTERP_HERMITE_FD)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "unknown interpolation method %d", (int)method);
+    if ((method == SHG_INTERP_HERMITE && grid->blocks < 4) || (method == SHG_INTERP_HERMITE_FD && grid->blocks < 8))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "the grid lacks the derivatives this interpolation method needs");
+    const int fused = coeffs == NULL;
+    if (n_points && (!points || (fused && (!transfer || !albedo || !radiance))))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer, albedo and radiance");
+    if (isa == SHG_ISA_AUTO) isa = shg_isa_default();
+    const shg_kernel *kernel = kernel_for(isa);
+    if (!kernel || !shg_isa_supported(isa))
+        return fail(SHG_ERR_UNSUPPORTED_ISA, "SIMD path %s is not available on this CPU or build",
+                    shg_isa_name(isa) ? shg_isa_name(isa) : "(unknown)");
+    for (size_t p = 0; p < n_points; p++) {
+        grid_cell cell;
+        for (int k = 0; k < 3; k++)
+            if (!finite_within(points[3 * p + k], SHG_MAX_COORD))
+                return fail(SHG_ERR_INVALID_ARGUMENT, "points[%zu, %d] = %g is not finite or exceeds %g in magnitude",
+                            p, k, points[3 * p + k], SHG_MAX_COORD);
+        const int where = grid_locate(grid, points + 3 * p, &cell);
+        if (where == 1)
+            return fail(SHG_ERR_INVALID_ARGUMENT, "points[%zu] = (%g, %g, %g) lies outside the grid", p,
+                        points[3 * p], points[3 * p + 1], points[3 * p + 2]);
+        if (where == 2)
+            return fail(SHG_ERR_INVALID_ARGUMENT,
+                        "points[%zu] = (%g, %g, %g) lies in a grid cell that was not evaluated (no receivers there "
+                        "at build time)",
+                        p, points[3 * p], points[3 * p + 1], points[3 * p + 2]);
+    }
+    if (job) {
+        shg_atomic_store64(&job->progress, 0);
+        shg_atomic_store64(&job->total, (int64_t)n_points);
+        if (shg_atomic_load32(&job->cancel)) return fail(SHG_ERR_CANCELLED, "cancelled");
+    }
+    if (n_points == 0) return SHG_OK;
+    interp_ctx ctx;
+    memset(&ctx, 0, sizeof ctx);
+    ctx.kernel = kernel;
+    ctx.grid = grid;
+    ctx.points = points;
+    ctx.n_points = n_points;
+    ctx.n_chunks = (n_points + SHG_INTERP_CHUNK - 1) / SHG_INTERP_CHUNK;
+    ctx.method = method;
+    ctx.coeffs = coeffs;
+    ctx.transfer = transfer;
+    ctx.albedo = albedo;
+    ctx.radiance = radiance;
+    ctx.job = job;
+    if (n_threads <= 0) n_threads = shg_cpu_count();
+    if (n_threads > shg_pool_max_workers()) n_threads = shg_pool_max_workers();
+    if ((size_t)n_threads > ctx.n_chunks) n_threads = (int)ctx.n_chunks;
+    ctx.scratch_stride = ((size_t)grid->n_bands * (size_t)grid->n_bands * 3 + 7) & ~(size_t)7;
+    ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
+    if (!ctx.scratch) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for interpolation scratch");
+    shg_pool_run(n_threads, interp_worker, &ctx);
     shg_aligned_free(ctx.scratch);
     if (job && shg_atomic_load32(&job->cancel)) return fail(SHG_ERR_CANCELLED, "cancelled");
     return SHG_OK;

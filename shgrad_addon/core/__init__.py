@@ -9,6 +9,7 @@ import numpy as np
 
 from . import _native
 from .errors import Cancelled, InvalidInputError, InvalidTypeError, NativeModuleMissing, ShgradError
+from .grid import SHGrid
 from .lights import LightSet
 from .sh import MAX_ORDER, sh_eval
 
@@ -44,7 +45,7 @@ def zh2sh_matrix(band: int) -> np.ndarray:
 
 
 __all__ = [
-    "LightSet", "sh_eval", "MAX_ORDER", "available_isas", "default_isa", "native_version", "new_job",
+    "LightSet", "SHGrid", "sh_eval", "MAX_ORDER", "available_isas", "default_isa", "native_version", "new_job",
     "lobe_directions", "zh2sh_matrix",
     "ShgradError", "InvalidInputError", "InvalidTypeError", "Cancelled", "NativeModuleMissing",
 ]

@@ -82,6 +82,25 @@ class LightSet:
     def empty(cls) -> "LightSet":
         return cls.from_polygons(np.zeros((0, 3)), np.zeros(0, np.int32), np.zeros((0, 3)))
 
+    def subset(self, indices) -> "LightSet":
+        """The polygons at `indices`, in that order."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        starts = np.concatenate([[0], np.cumsum(self.counts)])
+        verts = [self.vertices[starts[i]:starts[i + 1]] for i in idx]
+        return LightSet.from_polygons(np.concatenate(verts) if verts else np.zeros((0, 3)), self.counts[idx],
+                                      self.radiance[idx], self.two_sided[idx])
+
+    def scaled(self, factor: float) -> "LightSet":
+        """The same polygons with radiance times `factor` (-1 gives the set to subtract)."""
+        return LightSet.from_polygons(self.vertices, self.counts, self.radiance * factor, self.two_sided)
+
+    @staticmethod
+    def concatenate(*sets: "LightSet") -> "LightSet":
+        return LightSet.from_polygons(np.concatenate([s.vertices for s in sets]),
+                                      np.concatenate([s.counts for s in sets]),
+                                      np.concatenate([s.radiance for s in sets]),
+                                      np.concatenate([s.two_sided for s in sets]))
+
     def __repr__(self) -> str:
         return (f"LightSet({len(self)} polygons, {self.vertices.shape[0]} vertices, "
                 f"{int(self.two_sided.sum())} two-sided)")

@@ -24,14 +24,20 @@ def clamped_cosine_bands(order: int) -> np.ndarray:
     return 2 * np.pi * (legendre(order - 1, t) * t) @ w
 
 
-def diffuse_transfer(normals, albedo, order: int) -> np.ndarray:
-    """Per-receiver transfer vectors T (K, order*order, 3): radiance_rgb = sum_i T[:, i] * L[:, i]."""
+def diffuse_transfer_vectors(normals, order: int) -> np.ndarray:
+    """Albedo-free transfer (K, order*order): radiance_c = albedo_c * sum_i t_i L_i,c.
+    t_i = lambda_l Y_i(n) / pi for unshadowed diffuse receivers."""
     n = np.asarray(normals, dtype=np.float64)
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
-    bands = clamped_cosine_bands(order)
-    per_coeff = np.repeat(bands, 2 * np.arange(order) + 1)  # lambda_l for every (l, m)
-    alb = np.broadcast_to(np.asarray(albedo, dtype=np.float64), (n.shape[0], 3))
-    return sh_basis(order, n)[:, :, None] * per_coeff[None, :, None] * (alb[:, None, :] / np.pi)
+    per_coeff = np.repeat(clamped_cosine_bands(order), 2 * np.arange(order) + 1)  # lambda_l for every (l, m)
+    return sh_basis(order, n) * (per_coeff / np.pi)[None, :]
+
+
+def diffuse_transfer(normals, albedo, order: int) -> np.ndarray:
+    """Per-receiver transfer vectors T (K, order*order, 3): radiance_rgb = sum_i T[:, i] * L[:, i]."""
+    t = diffuse_transfer_vectors(normals, order)
+    alb = np.broadcast_to(np.asarray(albedo, dtype=np.float64), (t.shape[0], 3))
+    return t[:, :, None] * alb[:, None, :]
 
 
 def shade(coeffs, transfer) -> np.ndarray:

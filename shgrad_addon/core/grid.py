@@ -1,0 +1,259 @@
+"""SHGrid: SH lighting coefficients and their analytic gradients on a sparse
+3D grid, interpolated at receivers (MATH.md 4; Wu et al. 2020).
+
+The grid's nodes are lo + (i, j, k) * spacing. Only the corners of cells that
+contain receivers are evaluated and stored ("leave out what the scene does
+not need"). Each stored node holds 8 blocks of (N*N, 3) numbers: the value,
+d/dx, d/dy, d/dz (analytic, from the kernel), and the cross-derivatives
+d2/dxdy, d2/dxdz, d2/dydz, d3/dxdydz (finite differences of the analytic
+gradients, for "hermite_fd"). Precision: float64 throughout (the nodes are
+few; the interpolation is the per-vertex cost).
+
+Lighting is linear in the lights, so update() re-evaluates only the lights
+that changed (new minus old) and adds the difference; a bound on the
+accumulated rounding triggers an exact rebuild before it could reach 1e-11
+of the field.
+"""
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _native
+from ._arrays import real_array, xyz_array
+from .errors import InvalidInputError, InvalidTypeError
+from .lights import LightSet
+from .sh import MAX_ORDER, sh_eval
+
+METHODS = {"trilinear": 0, "hermite": 1, "hermite_fd": 2}
+BLOCKS = 8  # value, dx, dy, dz, dxdy, dxdz, dydz, dxdydz
+
+# Relative size of the rounding drift that update() tolerates before it
+# rebuilds exactly; the issue's promise is 1e-10 against a full rebuild.
+DRIFT_LIMIT = 1e-11
+_EPS = np.finfo(np.float64).eps
+
+
+def _corner_offsets() -> np.ndarray:
+    return np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=np.int64)
+
+
+@dataclass(eq=False)
+class SHGrid:
+    lo: np.ndarray          # (3,) first node
+    spacing: np.ndarray     # (3,) node spacing per axis
+    shape: tuple            # nodes per axis
+    order: int              # SH bands N
+    node_slot: np.ndarray   # (nx, ny, nz) int32: row in `nodes`, -1 where not stored
+    node_index: np.ndarray  # (K, 3) grid indices of the stored nodes
+    nodes: np.ndarray       # (K, 8, N*N, 3)
+    lights: LightSet        # the lights the nodes currently represent
+    updates_since_rebuild: int = 0
+    drift_bound: float = 0.0
+    _opts: dict = field(default_factory=dict, repr=False)
+
+    # ------------------------------------------------------------ build
+
+    @classmethod
+    def build(cls, lights: LightSet, lo, hi, shape, order: int, *, receivers=None, threads=None, isa=None,
+              job=None) -> "SHGrid":
+        """Evaluates `lights` at the grid's nodes.
+
+        lo, hi: the box (3,) the grid spans; shape: nodes per axis (each >= 2);
+        receivers: (M, 3) points -- when given, only the corners of cells that
+        hold a receiver are evaluated and stored. On Cancelled (through `job`)
+        nothing is returned, so whatever grid the caller had stays intact.
+        """
+        if not isinstance(lights, LightSet):
+            raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
+        lo = real_array(lo, "lo").reshape(-1)
+        hi = real_array(hi, "hi").reshape(-1)
+        shp = np.asarray(shape)
+        if lo.shape != (3,) or hi.shape != (3,) or shp.shape != (3,):
+            raise InvalidInputError("lo, hi and shape must each have 3 entries")
+        if shp.dtype.kind not in "iu" or np.any(shp < 2):
+            raise InvalidInputError(f"shape must be 3 integers >= 2 (nodes per axis), got {shape}")
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all() and np.all(hi > lo)):
+            raise InvalidInputError(f"the grid box needs finite lo < hi on every axis, got lo={lo}, hi={hi}")
+        if not 1 <= int(order) <= MAX_ORDER:
+            raise InvalidInputError(f"order must be the number of SH bands, 1..{MAX_ORDER}, got {order}")
+        shape = tuple(int(s) for s in shp)
+        spacing = (hi - lo) / (np.array(shape) - 1)
+        if receivers is None:
+            index = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), -1).reshape(-1, 3)
+        else:
+            index = cls._corners_of_cells_holding(xyz_array(receivers, "receivers"), lo, spacing, shape)
+        slot = np.full(shape, -1, dtype=np.int32)
+        slot[tuple(index.T)] = np.arange(index.shape[0], dtype=np.int32)
+        grid = cls(lo, spacing, shape, int(order), slot, index,
+                   np.zeros((index.shape[0], BLOCKS, int(order) ** 2, 3)), lights,
+                   _opts=dict(threads=threads, isa=isa))
+        grid.nodes[:] = grid._evaluate(lights, job)
+        return grid
+
+    @staticmethod
+    def _corners_of_cells_holding(points, lo, spacing, shape) -> np.ndarray:
+        f = (points - lo) / spacing
+        last = np.array(shape) - 2
+        if np.any(f < -1e-9) or np.any(f > last + 1 + 1e-9):
+            bad = int(np.flatnonzero(((f < -1e-9) | (f > last + 1 + 1e-9)).any(1))[0])
+            raise InvalidInputError(f"receivers[{bad}] = {points[bad].tolist()} lies outside the grid box")
+        cells = np.unique(np.clip(np.floor(f).astype(np.int64), 0, last), axis=0)
+        return np.unique((cells[:, None, :] + _corner_offsets()[None]).reshape(-1, 3), axis=0)
+
+    # ---------------------------------------------------------- evaluate
+
+    def node_positions(self) -> np.ndarray:
+        """World positions (K, 3) of the stored nodes."""
+        return self.lo + self.node_index * self.spacing
+
+    def _evaluate(self, lights: LightSet, job=None) -> np.ndarray:
+        """All 8 node blocks for `lights`: kernel values and gradients, FD cross terms."""
+        out = np.empty_like(self.nodes)
+        if len(lights) == 0:
+            out[:] = 0.0
+            return out
+        coeffs, grads = sh_eval(self.node_positions(), lights, self.order, job=job, **self._opts)
+        out[:, 0] = coeffs
+        out[:, 1:4] = np.moveaxis(grads, 3, 1)
+        self._cross_derivatives(out)
+        return out
+
+    def _axis_derivative(self, F: np.ndarray, axis: int) -> np.ndarray:
+        """d/d(axis) of node data F (K, ...) by finite differences over the stored nodes.
+
+        Central differences where both neighbours are stored; at the border
+        of the stored (sparse) region second-order one-sided differences
+        (-3 F0 + 4 F1 - F2) / 2h when two neighbours on one side are stored,
+        first-order ones when only one is. Every stored node is a corner of a
+        stored cell, so it always has at least one neighbour along each axis.
+        """
+        step = np.zeros(3, dtype=np.int64)
+        step[axis] = 1
+        h = self.spacing[axis]
+
+        def neighbour(k):
+            idx = self.node_index + k * step
+            inside = np.all((idx >= 0) & (idx < np.array(self.shape)), axis=1)
+            s = np.full(idx.shape[0], -1, dtype=np.int64)
+            s[inside] = self.node_slot[tuple(idx[inside].T)]
+            return s
+
+        p1, m1, p2, m2 = neighbour(1), neighbour(-1), neighbour(2), neighbour(-2)
+        D = np.zeros_like(F)
+        central = (p1 >= 0) & (m1 >= 0)
+        fwd2 = ~central & (p1 >= 0) & (p2 >= 0)
+        bwd2 = ~central & ~fwd2 & (m1 >= 0) & (m2 >= 0)
+        fwd1 = ~central & ~fwd2 & ~bwd2 & (p1 >= 0)
+        bwd1 = ~central & ~fwd2 & ~bwd2 & ~fwd1 & (m1 >= 0)
+        D[central] = (F[p1[central]] - F[m1[central]]) / (2 * h)
+        D[fwd2] = (-3 * F[fwd2] + 4 * F[p1[fwd2]] - F[p2[fwd2]]) / (2 * h)
+        D[bwd2] = (3 * F[bwd2] - 4 * F[m1[bwd2]] + F[m2[bwd2]]) / (2 * h)
+        D[fwd1] = (F[p1[fwd1]] - F[fwd1]) / h
+        D[bwd1] = (F[bwd1] - F[m1[bwd1]]) / h
+        return D
+
+    def _cross_derivatives(self, blocks: np.ndarray) -> None:
+        """Fills blocks 4..7 from the analytic gradients in blocks 1..3 (MATH.md 4.3, variant B)."""
+        fx, fy, fz = blocks[:, 1], blocks[:, 2], blocks[:, 3]
+        d = self._axis_derivative
+        dy_fx, dx_fy = d(fx, 1), d(fy, 0)
+        dz_fx, dx_fz = d(fx, 2), d(fz, 0)
+        dz_fy, dy_fz = d(fy, 2), d(fz, 1)
+        blocks[:, 4] = 0.5 * (dy_fx + dx_fy)
+        blocks[:, 5] = 0.5 * (dz_fx + dx_fz)
+        blocks[:, 6] = 0.5 * (dz_fy + dy_fz)
+        blocks[:, 7] = (d(dy_fx, 2) + d(dx_fy, 2) + d(dx_fz, 1)) / 3.0
+
+    # ------------------------------------------------------- interpolate
+
+    def _call_interp(self, points, method, **outputs):
+        if method not in METHODS:
+            raise InvalidInputError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+        blocks = {"trilinear": 1, "hermite": 4, "hermite_fd": 8}[method]
+        nodes = self.nodes if blocks == BLOCKS else np.ascontiguousarray(self.nodes[:, :blocks])
+        _native.call("interp", self.lo, self.spacing, self.node_slot, nodes, points, METHODS[method], **outputs,
+                     **{k: (v or 0) if k == "threads" else v for k, v in self._opts.items()})
+
+    def interpolate(self, points, method: str = "hermite") -> np.ndarray:
+        """Coefficients (M, N*N, 3) at points inside stored cells."""
+        pts = xyz_array(points, "points")
+        out = np.empty((pts.shape[0], self.order ** 2, 3))
+        self._call_interp(pts, method, coeffs=out)
+        return out
+
+    def radiance(self, points, transfer, albedo, method: str = "hermite") -> np.ndarray:
+        """Fused PRT shading: RGB radiance (M, 3) = albedo * sum_i transfer_i L_i(x),
+        without materialising the (M, N*N, 3) coefficients. transfer (M, N*N),
+        e.g. core.transfer.diffuse_transfer_vectors(normals, N); albedo (M, 3)."""
+        pts = xyz_array(points, "points")
+        M, nc = pts.shape[0], self.order ** 2
+        tr = real_array(transfer, "transfer")
+        if tr.shape != (M, nc):
+            raise InvalidInputError(f"transfer must have shape ({M}, {nc}), got {tr.shape}")
+        alb = np.ascontiguousarray(np.broadcast_to(real_array(albedo, "albedo"), (M, 3)))
+        out = np.empty((M, 3))
+        self._call_interp(pts, method, transfer=tr, albedo=alb, radiance=out)
+        return out
+
+    # ------------------------------------------------------------ update
+
+    def update(self, lights: LightSet, job=None) -> int:
+        """Makes the grid represent `lights`, evaluating only the polygons that
+        differ from the current set (moved, recoloured, added or deleted ones:
+        new minus old). Returns how many polygons were evaluated. On Cancelled
+        the grid is unchanged."""
+        if not isinstance(lights, LightSet):
+            raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
+        removed, added = _polygon_difference(self.lights, lights)
+        if not removed and not added:
+            self.lights = lights
+            return 0
+        delta_lights = LightSet.concatenate(self.lights.subset(removed).scaled(-1.0), lights.subset(added))
+        delta = self._evaluate(delta_lights, job)
+        scale = max(np.abs(self.nodes[:, 0]).max(initial=0.0), 1e-300)
+        self.nodes += delta
+        self.lights = lights
+        self.updates_since_rebuild += 1
+        # Each update rounds every node once, to about eps of the larger of the
+        # old field and the change; the sum bounds the drift from a rebuild.
+        self.drift_bound += 4 * _EPS * (scale + np.abs(delta[:, 0]).max(initial=0.0))
+        if self.drift_bound > DRIFT_LIMIT * max(np.abs(self.nodes[:, 0]).max(initial=0.0), 1e-300):
+            self.rebuild(job)
+        return len(removed) + len(added)
+
+    def rebuild(self, job=None) -> None:
+        """Re-evaluates every light exactly (clears the drift of incremental updates)."""
+        self.nodes = self._evaluate(self.lights, job)
+        self.updates_since_rebuild = 0
+        self.drift_bound = 0.0
+
+    @property
+    def memory_bytes(self) -> int:
+        return int(self.nodes.nbytes + self.node_slot.nbytes + self.node_index.nbytes)
+
+
+def _polygon_key(lights: LightSet, i: int, starts: np.ndarray) -> bytes:
+    s, e = starts[i], starts[i + 1]
+    return (lights.vertices[s:e].tobytes() + lights.radiance[i].tobytes() + bytes([bool(lights.two_sided[i])]))
+
+
+def _polygon_difference(old: LightSet, new: LightSet):
+    """Indices of polygons of `old` missing from `new`, and of `new` missing
+    from `old` (as multisets of exact polygons: vertices, radiance, sidedness)."""
+    so = np.concatenate([[0], np.cumsum(old.counts)])
+    sn = np.concatenate([[0], np.cumsum(new.counts)])
+    pool = collections.defaultdict(list)
+    for i in range(len(old)):
+        pool[_polygon_key(old, i, so)].append(i)
+    added = []
+    for j in range(len(new)):
+        bucket = pool.get(_polygon_key(new, j, sn))
+        if bucket:
+            bucket.pop()
+        else:
+            added.append(j)
+    removed = sorted(i for bucket in pool.values() for i in bucket)
+    return removed, added
