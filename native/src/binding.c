@@ -295,16 +295,16 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     }
     held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0};
     PyObject *result = NULL;
-    const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[4] = {-1, -1, -1, 3}, spts[2] = {-1, 3};
+    const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[4] = {-1, -1, 3, -1}, spts[2] = {-1, 3};
     if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
         get_array(oslot, "node_slot", 'i', 3, sslot, 0, &slot) || get_array(onodes, "nodes", 'd', 4, snodes, 0, &nodes) ||
         get_array(opts, "points", 'd', 2, spts, 0, &p))
         goto done;
-    const Py_ssize_t nc = nodes.view.shape[2], M = p.view.shape[0];
+    const Py_ssize_t nc = nodes.view.shape[3], M = p.view.shape[0];
     int N = 0;
     while ((Py_ssize_t)(N + 1) * (N + 1) <= nc) N++;
     if ((Py_ssize_t)N * N != nc || N < 1 || N > SHG_MAX_BANDS) {
-        PyErr_Format(PyExc_ValueError, "nodes axis 2 must be N*N coefficients for 1 <= N <= %d (got %zd)",
+        PyErr_Format(PyExc_ValueError, "nodes axis 3 must be N*N coefficients for 1 <= N <= %d (got %zd)",
                      SHG_MAX_BANDS, nc);
         goto done;
     }
@@ -414,7 +414,7 @@ static PyMethodDef methods[] = {
      "eval(lights, points (M,3) f8, order, coeffs (M,N*N,3) f8 out, grads (M,N*N,3,3) f8 out or None, "
      "threads=0, isa=None, job=None)"},
     {"interp", (PyCFunction)(void (*)(void))py_interp, METH_VARARGS | METH_KEYWORDS,
-     "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,N*N,3), points (M,3), method, "
+     "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,3,N*N), points (M,3), method, "
      "coeffs=None | transfer (M,N*N), albedo (M,3), radiance (M,3) out, threads=0, isa=None, job=None)"},
     {"default_isa", py_default_isa, METH_NOARGS, "The SIMD path used when none is asked for."},
     {"available_isas", py_available_isas, METH_NOARGS, "SIMD paths this CPU can run."},

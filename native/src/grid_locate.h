@@ -18,12 +18,15 @@ typedef struct grid_cell {
     double t[3];       /* local coordinates in [0,1] (up to the slack) */
 } grid_cell;
 
-/* 0 when the point is in the box and all 8 corners are stored; 1 outside
+/* inv_spacing = 1/spacing per axis, computed once by the caller (no division
+ * per point); validation and interpolation use the same numbers, so they
+ * agree on every cell. 0 when the point is in the box and all 8 corners are stored; 1 outside
  * the box; 2 in a cell with a missing corner. */
-static inline int grid_locate(const shg_grid_desc *g, const double *x, grid_cell *cell) {
+static inline int grid_locate(const shg_grid_desc *g, const double inv_spacing[3], const double *x,
+                              grid_cell *cell) {
     int32_t idx[3];
     for (int a = 0; a < 3; a++) {
-        const double f = (x[a] - g->lo[a]) / g->spacing[a];
+        const double f = (x[a] - g->lo[a]) * inv_spacing[a]; /* NaN/Inf end up outside */
         const int32_t last = g->shape[a] - 2;
         if (!(f >= -SHG_GRID_SLACK && f <= last + 1 + SHG_GRID_SLACK)) return 1;
         double fl = floor(f);

@@ -46,8 +46,9 @@ typedef void (*shg_block_fn)(const struct shg_lightset *lights, const double *po
                              size_t n_points, size_t first, int n_bands,
                              double *coeffs, double *grads, double *acc);
 
-/* Interpolates points [first, first+count) of a validated grid (interp_impl.h). */
-typedef void (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,
+/* Interpolates points [first, first+count) of a validated grid
+ * (interp_impl.h); returns the first point outside the stored cells, or SIZE_MAX. */
+typedef size_t (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,
                               shg_interp_method method, double *coeffs, const double *transfer,
                               const double *albedo, double *radiance, double *scratch);
 

@@ -44,6 +44,18 @@ static inline void shg_atomic_store64(volatile int64_t *p, int64_t v) {
     __atomic_store_n(p, v, __ATOMIC_RELEASE);
 #endif
 }
+/* Compare-and-swap: if *p == *expected set *p = desired and return 1, else
+ * load *p into *expected and return 0. */
+static inline int shg_atomic_cas64(volatile int64_t *p, int64_t *expected, int64_t desired) {
+#if defined(_MSC_VER)
+    const int64_t seen = _InterlockedCompareExchange64((volatile long long *)p, desired, *expected);
+    if (seen == *expected) return 1;
+    *expected = seen;
+    return 0;
+#else
+    return __atomic_compare_exchange_n(p, expected, desired, 0, __ATOMIC_ACQ_REL, __ATOMIC_ACQUIRE);
+#endif
+}
 static inline int32_t shg_atomic_load32(const volatile int32_t *p) {
 #if defined(_MSC_VER)
     return _InterlockedOr((volatile long *)p, 0);

@@ -311,6 +311,7 @@ typedef struct interp_ctx {
     size_t scratch_stride;
     shg_job *job;
     volatile int64_t next_chunk;
+    volatile int64_t first_bad; /* lowest point index outside the stored cells, or INT64_MAX */
 } interp_ctx;
 
 static void interp_worker(void *arg, int worker) {
@@ -321,8 +322,15 @@ static void interp_worker(void *arg, int worker) {
         if ((size_t)c >= ctx->n_chunks) return;
         const size_t first = (size_t)c * SHG_INTERP_CHUNK;
         const size_t count = first + SHG_INTERP_CHUNK > ctx->n_points ? ctx->n_points - first : SHG_INTERP_CHUNK;
-        ctx->kernel->interp_range(ctx->grid, ctx->points, first, count, ctx->method, ctx->coeffs, ctx->transfer,
-                                  ctx->albedo, ctx->radiance, ctx->scratch + (size_t)worker * ctx->scratch_stride);
+        const size_t bad = ctx->kernel->interp_range(ctx->grid, ctx->points, first, count, ctx->method, ctx->coeffs,
+                                                     ctx->transfer, ctx->albedo, ctx->radiance,
+                                                     ctx->scratch + (size_t)worker * ctx->scratch_stride);
+        if (bad != SIZE_MAX) {
+            /* keep the lowest index: deterministic messages whatever the scheduling */
+            int64_t cur = shg_atomic_load64(&ctx->first_bad);
+            while ((int64_t)bad < cur && !shg_atomic_cas64(&ctx->first_bad, &cur, (int64_t)bad)) {
+            }
+        }
         if (ctx->job) shg_atomic_add64(&ctx->job->progress, (int64_t)count);
     }
 }
@@ -360,22 +368,6 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     if (!kernel || !shg_isa_supported(isa))
         return fail(SHG_ERR_UNSUPPORTED_ISA, "SIMD path %s is not available on this CPU or build",
                     shg_isa_name(isa) ? shg_isa_name(isa) : "(unknown)");
-    for (size_t p = 0; p < n_points; p++) {
-        grid_cell cell;
-        for (int k = 0; k < 3; k++)
-            if (!finite_within(points[3 * p + k], SHG_MAX_COORD))
-                return fail(SHG_ERR_INVALID_ARGUMENT, "points[%zu, %d] = %g is not finite or exceeds %g in magnitude",
-                            p, k, points[3 * p + k], SHG_MAX_COORD);
-        const int where = grid_locate(grid, points + 3 * p, &cell);
-        if (where == 1)
-            return fail(SHG_ERR_INVALID_ARGUMENT, "points[%zu] = (%g, %g, %g) lies outside the grid", p,
-                        points[3 * p], points[3 * p + 1], points[3 * p + 2]);
-        if (where == 2)
-            return fail(SHG_ERR_INVALID_ARGUMENT,
-                        "points[%zu] = (%g, %g, %g) lies in a grid cell that was not evaluated (no receivers there "
-                        "at build time)",
-                        p, points[3 * p], points[3 * p + 1], points[3 * p + 2]);
-    }
     if (job) {
         shg_atomic_store64(&job->progress, 0);
         shg_atomic_store64(&job->total, (int64_t)n_points);
@@ -395,6 +387,7 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     ctx.albedo = albedo;
     ctx.radiance = radiance;
     ctx.job = job;
+    ctx.first_bad = INT64_MAX;
     if (n_threads <= 0) n_threads = shg_cpu_count();
     if (n_threads > shg_pool_max_workers()) n_threads = shg_pool_max_workers();
     if ((size_t)n_threads > ctx.n_chunks) n_threads = (int)ctx.n_chunks;
@@ -403,6 +396,23 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     if (!ctx.scratch) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for interpolation scratch");
     shg_pool_run(n_threads, interp_worker, &ctx);
     shg_aligned_free(ctx.scratch);
+    if (ctx.first_bad != INT64_MAX) {
+        /* Validation rides along with the work (a separate pass cost as much
+         * as trilinear interpolation itself); the outputs are then invalid. */
+        const size_t p = (size_t)ctx.first_bad;
+        const double *x = points + 3 * p;
+        const double inv_spacing[3] = {1.0 / grid->spacing[0], 1.0 / grid->spacing[1], 1.0 / grid->spacing[2]};
+        grid_cell cell;
+        if (!isfinite(x[0]) || !isfinite(x[1]) || !isfinite(x[2]))
+            return fail(SHG_ERR_INVALID_ARGUMENT, "points[%zu] = (%g, %g, %g) is not finite", p, x[0], x[1], x[2]);
+        if (grid_locate(grid, inv_spacing, x, &cell) == 1)
+            return fail(SHG_ERR_INVALID_ARGUMENT, "points[%zu] = (%g, %g, %g) lies outside the grid", p, x[0], x[1],
+                        x[2]);
+        return fail(SHG_ERR_INVALID_ARGUMENT,
+                    "points[%zu] = (%g, %g, %g) lies in a grid cell that was not evaluated (no receivers there at "
+                    "build time)",
+                    p, x[0], x[1], x[2]);
+    }
     if (job && shg_atomic_load32(&job->cancel)) return fail(SHG_ERR_CANCELLED, "cancelled");
     return SHG_OK;
 }

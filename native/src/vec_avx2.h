@@ -27,4 +27,6 @@ static inline vmask m_or(vmask a, vmask b) { return _mm256_or_pd(a, b); }
 static inline vmask m_andnot(vmask a, vmask b) { return _mm256_andnot_pd(a, b); }
 static inline vd v_sel(vmask m, vd a, vd b) { return _mm256_blendv_pd(b, a, m); }
 static inline int m_any(vmask m) { return _mm256_movemask_pd(m) != 0; }
+static inline vd v_loadu(const double *p) { return _mm256_loadu_pd(p); }
+static inline void v_storeu(double *p, vd a) { _mm256_storeu_pd(p, a); }
 #endif

@@ -27,4 +27,6 @@ static inline vmask m_or(vmask a, vmask b) { return (vmask)(a | b); }
 static inline vmask m_andnot(vmask a, vmask b) { return (vmask)(~a & b); }
 static inline vd v_sel(vmask m, vd a, vd b) { return _mm512_mask_blend_pd(m, b, a); }
 static inline int m_any(vmask m) { return m != 0; }
+static inline vd v_loadu(const double *p) { return _mm512_loadu_pd(p); }
+static inline void v_storeu(double *p, vd a) { _mm512_storeu_pd(p, a); }
 #endif

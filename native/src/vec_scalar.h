@@ -30,4 +30,6 @@ static inline vmask m_or(vmask a, vmask b) { return a || b; }
 static inline vmask m_andnot(vmask a, vmask b) { return !a && b; } /* ~a & b */
 static inline vd v_sel(vmask m, vd a, vd b) { return m ? a : b; }   /* m ? a : b */
 static inline int m_any(vmask m) { return m != 0; }
+static inline vd v_loadu(const double *p) { return *p; }
+static inline void v_storeu(double *p, vd a) { *p = a; }
 #endif

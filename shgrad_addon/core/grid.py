@@ -3,7 +3,9 @@
 
 The grid's nodes are lo + (i, j, k) * spacing. Only the corners of cells that
 contain receivers are evaluated and stored ("leave out what the scene does
-not need"). Each stored node holds 8 blocks of (N*N, 3) numbers: the value,
+not need"). Each stored node holds 8 blocks of (3, N*N) numbers (channel-major,
+the layout the native interpolator streams; `values` and `gradients` give the
+public [coefficient][rgb] views): the value,
 d/dx, d/dy, d/dz (analytic, from the kernel), and the cross-derivatives
 d2/dxdy, d2/dxdz, d2/dydz, d3/dxdydz (finite differences of the analytic
 gradients, for "hermite_fd"). Precision: float64 throughout (the nodes are
@@ -48,7 +50,7 @@ class SHGrid:
     order: int              # SH bands N
     node_slot: np.ndarray   # (nx, ny, nz) int32: row in `nodes`, -1 where not stored
     node_index: np.ndarray  # (K, 3) grid indices of the stored nodes
-    nodes: np.ndarray       # (K, 8, N*N, 3)
+    nodes: np.ndarray       # (K, 8, 3, N*N)
     lights: LightSet        # the lights the nodes currently represent
     updates_since_rebuild: int = 0
     drift_bound: float = 0.0
@@ -88,7 +90,7 @@ class SHGrid:
         slot = np.full(shape, -1, dtype=np.int32)
         slot[tuple(index.T)] = np.arange(index.shape[0], dtype=np.int32)
         grid = cls(lo, spacing, shape, int(order), slot, index,
-                   np.zeros((index.shape[0], BLOCKS, int(order) ** 2, 3)), lights,
+                   np.zeros((index.shape[0], BLOCKS, 3, int(order) ** 2)), lights,
                    _opts=dict(threads=threads, isa=isa))
         grid.nodes[:] = grid._evaluate(lights, job)
         return grid
@@ -97,13 +99,30 @@ class SHGrid:
     def _corners_of_cells_holding(points, lo, spacing, shape) -> np.ndarray:
         f = (points - lo) / spacing
         last = np.array(shape) - 2
-        if np.any(f < -1e-9) or np.any(f > last + 1 + 1e-9):
-            bad = int(np.flatnonzero(((f < -1e-9) | (f > last + 1 + 1e-9)).any(1))[0])
+        outside = ((f < -1e-9) | (f > last + 1 + 1e-9)).any(1)
+        if outside.any():
+            bad = int(np.flatnonzero(outside)[0])
             raise InvalidInputError(f"receivers[{bad}] = {points[bad].tolist()} lies outside the grid box")
-        cells = np.unique(np.clip(np.floor(f).astype(np.int64), 0, last), axis=0)
-        return np.unique((cells[:, None, :] + _corner_offsets()[None]).reshape(-1, 3), axis=0)
+        cells = np.clip(np.floor(f).astype(np.int64), 0, last)
+        # Occupancy arrays rather than unique() over rows: O(points + cells).
+        occupied = np.zeros(tuple(last + 1), dtype=bool)
+        occupied[tuple(cells.T)] = True
+        corner = np.zeros(shape, dtype=bool)
+        for a, b, c in _corner_offsets():
+            corner[a:a + last[0] + 1, b:b + last[1] + 1, c:c + last[2] + 1] |= occupied
+        return np.argwhere(corner)
 
     # ---------------------------------------------------------- evaluate
+
+    @property
+    def values(self) -> np.ndarray:
+        """Node coefficients (K, N*N, 3) (a view)."""
+        return self.nodes[:, 0].transpose(0, 2, 1)
+
+    @property
+    def gradients(self) -> np.ndarray:
+        """Node gradients (K, N*N, 3, 3) [node, coefficient, rgb, xyz] (a view)."""
+        return self.nodes[:, 1:4].transpose(0, 3, 2, 1)
 
     def node_positions(self) -> np.ndarray:
         """World positions (K, 3) of the stored nodes."""
@@ -116,8 +135,8 @@ class SHGrid:
             out[:] = 0.0
             return out
         coeffs, grads = sh_eval(self.node_positions(), lights, self.order, job=job, **self._opts)
-        out[:, 0] = coeffs
-        out[:, 1:4] = np.moveaxis(grads, 3, 1)
+        out[:, 0] = coeffs.transpose(0, 2, 1)
+        out[:, 1:4] = grads.transpose(0, 3, 2, 1)
         self._cross_derivatives(out)
         return out
 
