@@ -1,0 +1,120 @@
+"""PreviewBake: a plan carried out: the grid, the stiff-cell corrections and
+the receivers' transfer, giving per-vertex PRT radiance and following light
+edits incrementally.
+
+radiance(v) = albedo * t(v) . [ interp(grid of all kept lights)(v)
+              + sum over lights L stiff at v's cell of ( exact_L(v) - interp_L(v) ) ]
+
+interp_L is the same interpolation applied to L's own node values on the
+same nodes, so interp(all) - interp_L is exactly the interpolation of every
+light but L (interpolation is linear in node data): a stiff light is taken
+out of that cell's interpolation and added back exactly at its receivers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InvalidTypeError
+from .grid import SHGrid, _polygon_difference, _polygon_key
+from .lights import LightSet
+from .plan import BakePlan, Receivers
+from .sh import sh_eval
+from .transfer import diffuse_transfer_vectors
+
+
+@dataclass(eq=False)
+class PreviewBake:
+    plan: BakePlan
+    receivers: Receivers
+    lights: LightSet            # all lights of the scene (the plan's `kept` index into them)
+    grid: SHGrid
+    transfer: np.ndarray        # (M, N*N)
+    method: str
+    cell_of: np.ndarray         # (M,) flat cell index of each receiver
+    stiff: dict = field(default_factory=dict)   # polygon key -> [(vertex indices, radiance correction (V, 3))]
+    correction: np.ndarray = None               # (M, 3) sum of all stiff corrections
+
+    @classmethod
+    def build(cls, plan: BakePlan, lights: LightSet, receivers: Receivers, *, method: str = "hermite_fd",
+              job=None) -> "PreviewBake":
+        if not isinstance(lights, LightSet):
+            raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
+        kept = lights.subset(plan.kept)
+        grid = SHGrid.build(kept, plan.lo, plan.hi, plan.shape, plan.order, receivers=receivers.positions, job=job)
+        f = (receivers.positions - plan.lo) / plan.spacing
+        last = np.array(plan.shape) - 2
+        cells = np.clip(np.floor(f).astype(np.int64), 0, last)
+        cell_of = (cells[:, 0] * (last[1] + 1) + cells[:, 1]) * (last[2] + 1) + cells[:, 2]
+        bake = cls(plan, receivers, lights, grid, diffuse_transfer_vectors(receivers.normals, plan.order), method,
+                   cell_of)
+        bake.correction = np.zeros((len(receivers), 3))
+        by_light: dict = {}
+        for cell, light in plan.stiff_pairs.tolist():
+            by_light.setdefault(light, []).append(cell)
+        for light, cells_ in by_light.items():
+            verts = np.flatnonzero(np.isin(cell_of, cells_))
+            bake._add_stiff(lights.subset([light]), verts, job)
+        return bake
+
+    def _add_stiff(self, light: LightSet, verts: np.ndarray, job=None) -> None:
+        if verts.size == 0:
+            return
+        pos = self.receivers.positions[verts]
+        own = SHGrid.build(light, self.plan.lo, self.plan.hi, self.plan.shape, self.plan.order, receivers=pos,
+                           job=job)
+        exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
+        diff = exact - own.interpolate(pos, self.method)
+        corr = np.einsum("ki,kic->kc", self.transfer[verts], diff) * self.receivers.albedo[verts]
+        self.stiff.setdefault(_keys(light)[0], []).append((verts, corr))
+        np.add.at(self.correction, verts, corr)
+
+    def radiance(self) -> np.ndarray:
+        """RGB radiance (M, 3) at every receiver."""
+        r = self.grid.radiance(self.receivers.positions, self.transfer, self.receivers.albedo, self.method)
+        return r + self.correction
+
+    def update(self, lights: LightSet, job=None) -> int:
+        """Follows a light edit: re-evaluates only the changed polygons on the grid
+        and re-derives the stiff corrections of those polygons (their stiff cells
+        from the plan's criteria with the current field estimate). Returns the
+        number of polygons evaluated. Lights the plan dropped stay dropped until
+        the next plan (a moved light may need one: see plan_scene)."""
+        removed, added = _polygon_difference(self.lights, lights)
+        kept_new = lights.subset(_kept_indices(self.plan, self.lights, lights, added))
+        evaluated = self.grid.update(kept_new, job=job)
+        old_keys = _keys(self.lights)
+        for i in removed:
+            entries = self.stiff.get(old_keys[i])
+            if entries:  # one copy of this polygon goes away, with its correction
+                verts, corr = entries.pop()
+                np.subtract.at(self.correction, verts, corr)
+        if added:
+            from .plan import _polygon_arrays, _stiff_pairs  # the plan's own criteria, for the new polygons only
+            new = lights.subset(added)
+            _, centroid, radius, normal, area = _polygon_arrays(new)
+            occ_flat = np.unique(self.cell_of)
+            last = np.array(self.plan.shape) - 2
+            occ = np.stack(np.unravel_index(occ_flat, tuple(last + 1)), 1)
+            pairs = _stiff_pairs(new, np.arange(len(new)), centroid, radius, normal, area, self.plan.lo,
+                                 self.plan.spacing, occ, occ_flat, self.plan.tolerance)
+            for j in np.unique(pairs[:, 1]).tolist():
+                verts = np.flatnonzero(np.isin(self.cell_of, pairs[pairs[:, 1] == j, 0]))
+                self._add_stiff(new.subset([j]), verts, job)
+        self.lights = lights
+        return evaluated
+
+
+def _keys(lights: LightSet) -> list:
+    starts = np.concatenate([[0], np.cumsum(lights.counts)])
+    return [_polygon_key(lights, i, starts) for i in range(len(lights))]
+
+
+def _kept_indices(plan: BakePlan, old: LightSet, new: LightSet, added) -> np.ndarray:
+    """The plan's kept polygons as they are in `new`: unchanged kept ones plus every added one."""
+    old_keys = _keys(old)
+    dropped_keys = {old_keys[i] for i in np.setdiff1d(np.arange(len(old)), plan.kept).tolist()}
+    added = set(added)
+    new_keys = _keys(new)
+    return np.array([j for j in range(len(new)) if j in added or new_keys[j] not in dropped_keys], dtype=np.int64)

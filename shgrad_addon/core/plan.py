@@ -1,0 +1,308 @@
+"""plan_scene: the least work a scene needs, decided before any is done.
+
+A BakePlan is a plain, printable object: the SH order and why, the grid box
+and spacing, occupied cells and nodes, the lights dropped and why, the
+(cell, light) pairs too stiff for interpolation and how they are handled,
+predicted light-node pairs and memory. A plan over its memory budget is
+refused before any evaluation starts.
+
+The error models behind the choices (measured, see the error report):
+  - SH truncation of diffuse shading is estimated on sample receivers
+    against Lambert's exact polygon irradiance (horizon-clipped), so the
+    order rises only when this scene's lights need it;
+  - Hermite-FD interpolation of one light at distance d with spacing h errs
+    by about 0.4 (h/d)^4 of that light's contribution (MATH.md 4.5 tables),
+    which sets the spacing from the lights' distances;
+  - a cell closer to a light than the spacing allows, or cut by a light's
+    plane where the light's share of the field is above the tolerance, is
+    "stiff": that light is taken out of the cell's interpolation and added
+    exactly at the cell's receivers (MATH.md 3.6, 4.5b).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._arrays import real_array, xyz_array
+from .errors import InvalidInputError, ShgradError
+from .lights import LightSet
+from .sh import MAX_ORDER, sh_eval
+from .transfer import diffuse_transfer_vectors
+
+HERMITE_ERROR_CONSTANT = 0.4   # err ~ C (h/d)^4, fitted to MATH.md 4.5 (far-light table, variant B)
+DIFFUSE_ORDERS = (3, 5, 7, 9, 11, 13, 15)  # odd N: even bands l >= 3 add nothing to diffuse shading
+BYTES_PER_NODE_VALUE = 8
+
+
+class PlanRefused(ShgradError):
+    """The plan needs more memory (or work) than it was allowed; nothing was started."""
+
+
+@dataclass
+class Receivers:
+    """Receiver vertices as plain arrays: world positions, unit normals, diffuse albedo."""
+    positions: np.ndarray
+    normals: np.ndarray
+    albedo: np.ndarray
+
+    @classmethod
+    def from_arrays(cls, positions, normals, albedo=0.8) -> "Receivers":
+        pos = xyz_array(positions, "positions")
+        nrm = xyz_array(normals, "normals")
+        if nrm.shape != pos.shape:
+            raise InvalidInputError(f"normals must have shape {pos.shape}, got {nrm.shape}")
+        length = np.linalg.norm(nrm, axis=1)
+        if np.any(length == 0):
+            raise InvalidInputError(f"normals[{int(np.flatnonzero(length == 0)[0])}] is zero")
+        alb = np.ascontiguousarray(np.broadcast_to(real_array(albedo, "albedo"), pos.shape))
+        return cls(pos, nrm / length[:, None], alb)
+
+    def __len__(self) -> int:
+        return int(self.positions.shape[0])
+
+
+@dataclass
+class BakePlan:
+    order: int
+    order_reason: str
+    tolerance: float
+    lo: np.ndarray
+    hi: np.ndarray
+    shape: tuple
+    spacing: np.ndarray
+    occupied_cells: int
+    nodes: int
+    kept: np.ndarray                     # indices of the lights the bake evaluates
+    dropped: dict                        # reason -> indices
+    stiff_pairs: np.ndarray              # (S, 2) [flat cell index, light index]
+    stiff_receivers: int                 # receivers in stiff cells
+    stiff_vertex_light_pairs: int        # exact per-vertex evaluations they cost
+    light_node_pairs: int
+    memory_bytes: int
+    truncation_error: float              # estimated RMS relative error of diffuse shading at `order`
+    notes: list = field(default_factory=list)
+
+    def __str__(self) -> str:
+        lines = [
+            f"BakePlan (tolerance {self.tolerance:g})",
+            f"  SH order N = {self.order} ({self.order ** 2} coefficients): {self.order_reason}",
+            f"  grid box {np.round(self.lo, 4).tolist()} .. {np.round(self.hi, 4).tolist()}, "
+            f"{self.shape[0]} x {self.shape[1]} x {self.shape[2]} nodes, spacing {np.round(self.spacing, 4).tolist()}",
+            f"  occupied cells {self.occupied_cells}, stored nodes {self.nodes}",
+            f"  lights: {len(self.kept)} evaluated, "
+            + (", ".join(f"{len(v)} dropped ({k})" for k, v in self.dropped.items() if len(v)) or "none dropped"),
+            f"  stiff (cell, light) pairs {len(self.stiff_pairs)} in "
+            f"{len(np.unique(self.stiff_pairs[:, 0])) if len(self.stiff_pairs) else 0} cells: "
+            f"taken out of interpolation, added exactly at {self.stiff_receivers} receivers "
+            f"({self.stiff_vertex_light_pairs} vertex-light evaluations)",
+            f"  predicted work {self.light_node_pairs} light-node pairs; memory {self.memory_bytes / 2**20:.1f} MiB",
+            f"  estimated SH truncation error (diffuse, RMS) {self.truncation_error:.2e}",
+        ]
+        lines += [f"  note: {n}" for n in self.notes]
+        return "\n".join(lines)
+
+
+def _polygon_arrays(lights: LightSet):
+    starts = np.concatenate([[0], np.cumsum(lights.counts)])
+    centroid = np.array([lights.vertices[s:e].mean(0) for s, e in zip(starts[:-1], starts[1:])]).reshape(-1, 3)
+    radius = np.array([np.linalg.norm(lights.vertices[s:e] - c, axis=1).max()
+                       for s, e, c in zip(starts[:-1], starts[1:], centroid)])
+    normal = np.zeros((len(lights), 3))
+    area = np.zeros(len(lights))
+    for i, (s, e) in enumerate(zip(starts[:-1], starts[1:])):
+        v = lights.vertices[s:e] - lights.vertices[s]
+        nv = 0.5 * np.cross(v[1:-1], v[2:]).sum(0)
+        area[i] = np.linalg.norm(nv)
+        normal[i] = nv / max(area[i], 1e-300)
+    return starts, centroid, radius, normal, area
+
+
+def _lambert_irradiance(x, n, V):
+    """Exact irradiance at x (normal n) from a unit-radiance polygon V, clipped to x's horizon."""
+    # Sutherland-Hodgman against the plane n.(p - x) >= 0
+    d = (V - x) @ n
+    out = []
+    for i in range(len(V)):
+        j = (i + 1) % len(V)
+        if d[i] >= 0:
+            out.append(V[i])
+        if (d[i] >= 0) != (d[j] >= 0):
+            t = d[i] / (d[i] - d[j])
+            out.append(V[i] + t * (V[j] - V[i]))
+    if len(out) < 3:
+        return 0.0
+    w = np.array(out) - x
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    total = 0.0
+    for i in range(len(w)):
+        a, b = w[i], w[(i + 1) % len(w)]
+        c = np.cross(a, b)
+        s = np.linalg.norm(c)
+        if s > 0:
+            total += np.arctan2(s, a @ b) * (n @ c) / s
+    return abs(0.5 * total)
+
+
+def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng) -> dict:
+    """RMS relative error of SH-truncated diffuse shading per candidate order, on sample receivers."""
+    idx = rng.choice(len(receivers), size=min(samples, len(receivers)), replace=False)
+    x, n = receivers.positions[idx], receivers.normals[idx]
+    starts = np.concatenate([[0], np.cumsum(lights.counts)])
+    exact = np.zeros((len(idx), 3))
+    for k in range(len(idx)):
+        for i in range(len(lights)):
+            V = lights.vertices[starts[i]:starts[i + 1]]
+            facing = (x[k] - V[0]) @ np.cross(V[1] - V[0], V[2] - V[0]) > 0 or lights.two_sided[i]
+            if facing:
+                exact[k] += lights.radiance[i] * _lambert_irradiance(x[k], n[k], V) / np.pi
+    coeffs = sh_eval(x, lights, DIFFUSE_ORDERS[-1], gradients=False)
+    scale = np.sqrt(np.mean(exact ** 2)) or 1.0
+    errs = {}
+    for N in DIFFUSE_ORDERS:
+        t = diffuse_transfer_vectors(n, N)
+        approx = np.einsum("ki,kic->kc", t, coeffs[:, :N * N])
+        errs[N] = float(np.sqrt(np.mean((approx - exact) ** 2)) / scale)
+    return errs
+
+
+def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, *, order: int | None = None,
+               hidden=None, max_memory: int = 2 * 2**30, truncation_samples: int = 24,
+               max_nodes_per_axis: int = 64, seed: int = 0) -> BakePlan:
+    """Turns lights, receivers and a tolerance (relative RMS radiance error) into a BakePlan.
+
+    order: force the number of SH bands (else chosen from the estimated truncation error);
+    hidden: (P,) bools, lights hidden by the user (dropped and counted).
+    Raises PlanRefused when the bake would exceed max_memory bytes.
+    """
+    if not 0 < tolerance < 1:
+        raise InvalidInputError(f"tolerance must be in (0, 1), got {tolerance}")
+    if len(receivers) == 0:
+        raise InvalidInputError("the scene has no receivers: nothing to light")
+    P = len(lights)
+    notes = []
+    # ---- lights that cannot matter
+    dropped = {"hidden": [], "zero radiance": [], "facing away from every receiver": []}
+    hid = np.zeros(P, bool) if hidden is None else np.asarray(hidden, bool).reshape(P)
+    starts, centroid, radius, normal, area = _polygon_arrays(lights) if P else (None,) * 5
+    keep = []
+    lo_r, hi_r = receivers.positions.min(0), receivers.positions.max(0)
+    box_corners = np.array([[a, b, c] for a in (lo_r[0], hi_r[0]) for b in (lo_r[1], hi_r[1])
+                            for c in (lo_r[2], hi_r[2])])
+    for i in range(P):
+        if hid[i]:
+            dropped["hidden"].append(i)
+        elif not np.any(lights.radiance[i]):
+            dropped["zero radiance"].append(i)
+        elif not lights.two_sided[i] and np.all((box_corners - lights.vertices[starts[i]]) @ normal[i] <= 0):
+            dropped["facing away from every receiver"].append(i)
+        else:
+            keep.append(i)
+    kept = np.array(keep, dtype=np.int64)
+    active = lights.subset(kept)
+    # ---- order
+    rng = np.random.default_rng(seed)
+    if order is not None:
+        if not 1 <= int(order) <= MAX_ORDER:
+            raise InvalidInputError(f"order must be 1..{MAX_ORDER}, got {order}")
+        N = int(order)
+        errs = _truncation_errors(active, receivers, truncation_samples, rng) if len(active) else {}
+        trunc = errs.get(N, errs[min(errs, key=lambda k: abs(k - N))] if errs else 0.0)
+        reason = "fixed by the caller"
+    elif len(active) == 0:
+        N, trunc, reason = 1, 0.0, "no light reaches the receivers"
+    else:
+        errs = _truncation_errors(active, receivers, truncation_samples, rng)
+        # half the tolerance for truncation, half for interpolation
+        ok = [n for n in DIFFUSE_ORDERS if errs[n] <= 0.5 * tolerance]
+        N = ok[0] if ok else DIFFUSE_ORDERS[-1]
+        trunc = errs[N]
+        reason = (f"diffuse receivers; smallest odd order whose estimated truncation error "
+                  f"({errs[N]:.1e}) is within half the tolerance" if ok else
+                  f"diffuse receivers; even N = {N} leaves {errs[N]:.1e} > tolerance/2 (the lights are too sharp "
+                  f"for SH: see stiff handling)")
+    # ---- grid box and spacing
+    extent = np.maximum(hi_r - lo_r, 1e-6 * max(np.abs(hi_r - lo_r).max(), 1e-3))
+    pad = 1e-6 * extent
+    lo, hi = lo_r - pad, hi_r + pad
+    diag = float(np.linalg.norm(hi - lo))
+    if len(active):
+        c, r = centroid[kept], radius[kept]
+        nearest = np.clip(c, lo, hi)
+        dist = np.maximum(np.linalg.norm(c - nearest, axis=1) - r, 0.0)
+        far = dist[dist > 0]
+        d_eff = float(np.percentile(far, 10)) if far.size else diag / 8
+    else:
+        d_eff = diag
+    h_target = d_eff * (0.5 * tolerance / HERMITE_ERROR_CONSTANT) ** 0.25
+    h_target = float(np.clip(h_target, diag / (4 * max_nodes_per_axis), diag))
+    shape = tuple(int(s) for s in np.clip(np.ceil((hi - lo) / h_target).astype(int) + 1, 2, max_nodes_per_axis))
+    spacing = (hi - lo) / (np.array(shape) - 1)
+    # ---- occupied cells and nodes
+    f = (receivers.positions - lo) / spacing
+    last = np.array(shape) - 2
+    cells = np.clip(np.floor(f).astype(np.int64), 0, last)
+    flat = (cells[:, 0] * (last[1] + 1) + cells[:, 1]) * (last[2] + 1) + cells[:, 2]
+    occ_flat, per_cell = np.unique(flat, return_counts=True)
+    occ = np.stack(np.unravel_index(occ_flat, tuple(last + 1)), 1)
+    corner = np.zeros(shape, bool)
+    for a in (0, 1):
+        for b in (0, 1):
+            for cc in (0, 1):
+                corner[occ[:, 0] + a, occ[:, 1] + b, occ[:, 2] + cc] = True
+    n_nodes = int(corner.sum())
+    # ---- stiff (cell, light) pairs
+    stiff = _stiff_pairs(active, kept, centroid, radius, normal, area, lo, spacing, occ, occ_flat, tolerance)
+    rec_per_cell = dict(zip(occ_flat.tolist(), per_cell.tolist()))
+    stiff_vl = int(sum(rec_per_cell[c] for c in stiff[:, 0].tolist())) if len(stiff) else 0
+    stiff_rec = int(sum(rec_per_cell[c] for c in np.unique(stiff[:, 0]).tolist())) if len(stiff) else 0
+    # ---- memory: node blocks + per-receiver transfer and output + stiff corrections
+    nc = N * N
+    memory = (n_nodes * 8 * 3 * nc + len(receivers) * (nc + 9) + stiff_rec * 3 * nc) * BYTES_PER_NODE_VALUE \
+        + int(np.prod(shape)) * 4
+    plan = BakePlan(N, reason, tolerance, lo, hi, shape, spacing, len(occ_flat), n_nodes, kept,
+                    {k: np.array(v, dtype=np.int64) for k, v in dropped.items()}, stiff, stiff_rec, stiff_vl,
+                    n_nodes * len(kept), int(memory), float(trunc), notes)
+    if memory > max_memory:
+        raise PlanRefused(f"the bake needs {memory / 2**20:.0f} MiB, over the budget of {max_memory / 2**20:.0f} MiB "
+                          f"(order {N}, {n_nodes} nodes, {len(receivers)} receivers): raise the tolerance, lower "
+                          f"the order or split the scene")
+    return plan
+
+
+def _stiff_pairs(active, kept, centroid, radius, normal, area, lo, spacing, occ, occ_flat, tolerance,
+                 chunk: int = 1024):
+    """(cell, light) pairs whose interpolation error would exceed the tolerance.
+
+    Field estimate per cell: sum over lights of luminance * solid angle, the
+    solid angle approximated by min(2 pi, A |cos| / d^2 ...). A light is stiff
+    in a cell when
+      (a) near: 0.4 (h/gap)^4 of its own share of the field exceeds the
+          tolerance (gap = distance from the cell to the light's bounding sphere), or
+      (b) kink: its plane cuts the cell, where the normal derivative of its
+          contribution jumps by ~A/rho^3 (one-sided; 2A/rho^3 two-sided), so a
+          C1 interpolant errs by ~jump * h / 8 -- above the tolerance of the
+          cell's field (MATH.md 4.5b)."""
+    if len(kept) == 0 or len(occ) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    half_diag = 0.5 * float(np.linalg.norm(spacing))
+    h = float(spacing.max())
+    c, r, n, A = centroid[kept], radius[kept], normal[kept], area[kept]
+    lum = np.abs(active.radiance @ np.array([0.2126, 0.7152, 0.0722]))
+    sides = np.where(active.two_sided, 2.0, 1.0)
+    out = []
+    for start in range(0, len(occ), chunk):
+        centre = lo + (occ[start:start + chunk] + 0.5) * spacing          # (C, 3)
+        delta = centre[:, None, :] - c[None, :, :]                         # (C, P, 3)
+        d = np.linalg.norm(delta, axis=2)
+        gap = np.maximum(d - r[None] - half_diag, 1e-12 * h)
+        height = np.abs(np.einsum("cpk,pk->cp", delta, n))
+        solid = np.minimum(2 * np.pi, A[None] * (height + half_diag) / np.maximum(d, h) ** 3)
+        share = lum[None] * solid
+        total = share.sum(1, keepdims=True) + 1e-300
+        near = HERMITE_ERROR_CONSTANT * np.minimum(h / gap, 10.0) ** 4 * share > 0.5 * tolerance * total
+        kink_error = lum[None] * sides[None] * A[None] * h / (8 * np.maximum(gap, half_diag) ** 3)
+        kink = (height < half_diag) & (kink_error > 0.5 * tolerance * total)
+        ci, pi = np.nonzero(near | kink)
+        out.append(np.stack([occ_flat[start + ci], kept[pi]], 1))
+    return np.concatenate(out).astype(np.int64)
