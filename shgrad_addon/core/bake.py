@@ -35,6 +35,7 @@ class PreviewBake:
     cell_of: np.ndarray         # (M,) flat cell index of each receiver
     stiff: dict = field(default_factory=dict)   # polygon key -> [(vertex indices, radiance correction (V, 3))]
     correction: np.ndarray = None               # (M, 3) sum of all stiff corrections
+    plan_lights: LightSet = None                # the lights the plan was made for (its `kept` indexes them)
 
     @classmethod
     def build(cls, plan: BakePlan, lights: LightSet, receivers: Receivers, *, method: str = "hermite_fd",
@@ -51,6 +52,7 @@ class PreviewBake:
                    cell_of)
         bake.correction = np.zeros((len(receivers), 3))
         by_light: dict = {}
+        bake.plan_lights = lights
         for cell, light in plan.stiff_pairs.tolist():
             by_light.setdefault(light, []).append(cell)
         for light, cells_ in by_light.items():
@@ -70,6 +72,27 @@ class PreviewBake:
         self.stiff.setdefault(_keys(light)[0], []).append((verts, corr))
         np.add.at(self.correction, verts, corr)
 
+    def _stiff_vertices(self, lights: LightSet):
+        """(light index, receiver indices) for each light of `lights` that is stiff somewhere (plan's criteria)."""
+        from .plan import _polygon_arrays, _stiff_pairs
+
+        _, centroid, radius, normal, area = _polygon_arrays(lights)
+        last = np.array(self.plan.shape) - 2
+        occ = np.stack(np.unravel_index(self.plan.occupied, tuple(last + 1)), 1)
+        pairs = _stiff_pairs(lights, np.arange(len(lights)), (centroid, radius, normal, area), self.plan.lo,
+                             self.plan.spacing, occ, self.plan.occupied, self.plan.cell_field, self.plan.tolerance)
+        for j in np.unique(pairs[:, 1]).tolist():
+            yield j, np.flatnonzero(np.isin(self.cell_of, pairs[pairs[:, 1] == j, 0]))
+
+    def rebuild(self, job=None) -> None:
+        """Everything from scratch for the current lights (same grid geometry and
+        field reference): exact grid, stiff pairs and their corrections."""
+        self.grid.rebuild(job)
+        kept = self.lights.subset(_kept_indices(self.plan, self.plan_lights, self.lights, []))
+        self.stiff, self.correction = {}, np.zeros_like(self.correction)
+        for light, verts in self._stiff_vertices(kept):
+            self._add_stiff(kept.subset([light]), verts, job)
+
     def radiance(self) -> np.ndarray:
         """RGB radiance (M, 3) at every receiver."""
         r = self.grid.radiance(self.receivers.positions, self.transfer, self.receivers.albedo, self.method)
@@ -82,7 +105,7 @@ class PreviewBake:
         number of polygons evaluated. Lights the plan dropped stay dropped until
         the next plan (a moved light may need one: see plan_scene)."""
         removed, added = _polygon_difference(self.lights, lights)
-        kept_new = lights.subset(_kept_indices(self.plan, self.lights, lights, added))
+        kept_new = lights.subset(_kept_indices(self.plan, self.plan_lights, lights, added))
         evaluated = self.grid.update(kept_new, job=job)
         old_keys = _keys(self.lights)
         for i in removed:
@@ -91,17 +114,9 @@ class PreviewBake:
                 verts, corr = entries.pop()
                 np.subtract.at(self.correction, verts, corr)
         if added:
-            from .plan import _polygon_arrays, _stiff_pairs  # the plan's own criteria, for the new polygons only
             new = lights.subset(added)
-            _, centroid, radius, normal, area = _polygon_arrays(new)
-            occ_flat = np.unique(self.cell_of)
-            last = np.array(self.plan.shape) - 2
-            occ = np.stack(np.unravel_index(occ_flat, tuple(last + 1)), 1)
-            pairs = _stiff_pairs(new, np.arange(len(new)), centroid, radius, normal, area, self.plan.lo,
-                                 self.plan.spacing, occ, occ_flat, self.plan.tolerance)
-            for j in np.unique(pairs[:, 1]).tolist():
-                verts = np.flatnonzero(np.isin(self.cell_of, pairs[pairs[:, 1] == j, 0]))
-                self._add_stiff(new.subset([j]), verts, job)
+            for light, verts in self._stiff_vertices(new):
+                self._add_stiff(new.subset([light]), verts, job)
         self.lights = lights
         return evaluated
 

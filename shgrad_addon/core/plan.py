@@ -76,6 +76,8 @@ class BakePlan:
     kept: np.ndarray                     # indices of the lights the bake evaluates
     dropped: dict                        # reason -> indices
     stiff_pairs: np.ndarray              # (S, 2) [flat cell index, light index]
+    occupied: np.ndarray                 # (C,) flat indices of the occupied cells
+    cell_field: np.ndarray               # (C,) the field estimate stiffness is judged against (fixed per plan)
     stiff_receivers: int                 # receivers in stiff cells
     stiff_vertex_light_pairs: int        # exact per-vertex evaluations they cost
     light_node_pairs: int
@@ -252,7 +254,9 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
                 corner[occ[:, 0] + a, occ[:, 1] + b, occ[:, 2] + cc] = True
     n_nodes = int(corner.sum())
     # ---- stiff (cell, light) pairs
-    stiff = _stiff_pairs(active, kept, centroid, radius, normal, area, lo, spacing, occ, occ_flat, tolerance)
+    geometry = (centroid[kept], radius[kept], normal[kept], area[kept]) if len(kept) else None
+    cell_field = _field_estimate(active, geometry, lo, spacing, occ) if len(kept) else np.zeros(len(occ_flat))
+    stiff = _stiff_pairs(active, kept, geometry, lo, spacing, occ, occ_flat, cell_field, tolerance)
     rec_per_cell = dict(zip(occ_flat.tolist(), per_cell.tolist()))
     stiff_vl = int(sum(rec_per_cell[c] for c in stiff[:, 0].tolist())) if len(stiff) else 0
     stiff_rec = int(sum(rec_per_cell[c] for c in np.unique(stiff[:, 0]).tolist())) if len(stiff) else 0
@@ -261,7 +265,8 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     memory = (n_nodes * 8 * 3 * nc + len(receivers) * (nc + 9) + stiff_rec * 3 * nc) * BYTES_PER_NODE_VALUE \
         + int(np.prod(shape)) * 4
     plan = BakePlan(N, reason, tolerance, lo, hi, shape, spacing, len(occ_flat), n_nodes, kept,
-                    {k: np.array(v, dtype=np.int64) for k, v in dropped.items()}, stiff, stiff_rec, stiff_vl,
+                    {k: np.array(v, dtype=np.int64) for k, v in dropped.items()}, stiff, occ_flat, cell_field,
+                    stiff_rec, stiff_vl,
                     n_nodes * len(kept), int(memory), float(trunc), notes)
     if memory > max_memory:
         raise PlanRefused(f"the bake needs {memory / 2**20:.0f} MiB, over the budget of {max_memory / 2**20:.0f} MiB "
@@ -270,39 +275,50 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     return plan
 
 
-def _stiff_pairs(active, kept, centroid, radius, normal, area, lo, spacing, occ, occ_flat, tolerance,
-                 chunk: int = 1024):
-    """(cell, light) pairs whose interpolation error would exceed the tolerance.
+def _cell_terms(lights, geometry, lo, spacing, occ):
+    """Per (cell, light): luminance-weighted solid-angle share, gap to the light, height over its plane."""
+    c, r, n, A = geometry
+    half_diag = 0.5 * float(np.linalg.norm(spacing))
+    h = float(spacing.max())
+    lum = np.abs(lights.radiance @ np.array([0.2126, 0.7152, 0.0722]))
+    centre = lo + (occ + 0.5) * spacing                                   # (C, 3)
+    delta = centre[:, None, :] - c[None, :, :]                            # (C, P, 3)
+    d = np.linalg.norm(delta, axis=2)
+    gap = np.maximum(d - r[None] - half_diag, 1e-12 * h)
+    height = np.abs(np.einsum("cpk,pk->cp", delta, n))
+    share = lum[None] * np.minimum(2 * np.pi, A[None] * (height + half_diag) / np.maximum(d, h) ** 3)
+    return share, gap, height, lum, A, h, half_diag
 
-    Field estimate per cell: sum over lights of luminance * solid angle, the
-    solid angle approximated by min(2 pi, A |cos| / d^2 ...). A light is stiff
-    in a cell when
+
+def _field_estimate(lights, geometry, lo, spacing, occ, chunk: int = 1024) -> np.ndarray:
+    """A per-cell scale of the lighting: sum over lights of luminance * solid angle
+    (approximated by min(2 pi, A |cos| / d^2)). Stiffness is judged against it."""
+    out = [_cell_terms(lights, geometry, lo, spacing, occ[s:s + chunk])[0].sum(1) for s in range(0, len(occ), chunk)]
+    return np.concatenate(out) + 1e-300
+
+
+def _stiff_pairs(lights, light_ids, geometry, lo, spacing, occ, occ_flat, cell_field, tolerance,
+                 chunk: int = 1024):
+    """(cell, light) pairs whose interpolation error would exceed the tolerance of the cell's field.
+
+    A light is stiff in a cell when
       (a) near: 0.4 (h/gap)^4 of its own share of the field exceeds the
           tolerance (gap = distance from the cell to the light's bounding sphere), or
       (b) kink: its plane cuts the cell, where the normal derivative of its
           contribution jumps by ~A/rho^3 (one-sided; 2A/rho^3 two-sided), so a
-          C1 interpolant errs by ~jump * h / 8 -- above the tolerance of the
-          cell's field (MATH.md 4.5b)."""
-    if len(kept) == 0 or len(occ) == 0:
+          C1 interpolant errs by ~jump * h / 8 (MATH.md 4.5b).
+    Each light is judged on its own against the plan's fixed field estimate,
+    so an update decides exactly as a rebuild would."""
+    if len(light_ids) == 0 or len(occ) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    half_diag = 0.5 * float(np.linalg.norm(spacing))
-    h = float(spacing.max())
-    c, r, n, A = centroid[kept], radius[kept], normal[kept], area[kept]
-    lum = np.abs(active.radiance @ np.array([0.2126, 0.7152, 0.0722]))
-    sides = np.where(active.two_sided, 2.0, 1.0)
+    sides = np.where(lights.two_sided, 2.0, 1.0)
     out = []
     for start in range(0, len(occ), chunk):
-        centre = lo + (occ[start:start + chunk] + 0.5) * spacing          # (C, 3)
-        delta = centre[:, None, :] - c[None, :, :]                         # (C, P, 3)
-        d = np.linalg.norm(delta, axis=2)
-        gap = np.maximum(d - r[None] - half_diag, 1e-12 * h)
-        height = np.abs(np.einsum("cpk,pk->cp", delta, n))
-        solid = np.minimum(2 * np.pi, A[None] * (height + half_diag) / np.maximum(d, h) ** 3)
-        share = lum[None] * solid
-        total = share.sum(1, keepdims=True) + 1e-300
-        near = HERMITE_ERROR_CONSTANT * np.minimum(h / gap, 10.0) ** 4 * share > 0.5 * tolerance * total
+        share, gap, height, lum, A, h, half_diag = _cell_terms(lights, geometry, lo, spacing, occ[start:start + chunk])
+        limit = 0.5 * tolerance * cell_field[start:start + chunk, None]
+        near = HERMITE_ERROR_CONSTANT * np.minimum(h / gap, 10.0) ** 4 * share > limit
         kink_error = lum[None] * sides[None] * A[None] * h / (8 * np.maximum(gap, half_diag) ** 3)
-        kink = (height < half_diag) & (kink_error > 0.5 * tolerance * total)
+        kink = (height < half_diag) & (kink_error > limit)
         ci, pi = np.nonzero(near | kink)
-        out.append(np.stack([occ_flat[start + ci], kept[pi]], 1))
+        out.append(np.stack([occ_flat[start + ci], np.asarray(light_ids)[pi]], 1))
     return np.concatenate(out).astype(np.int64)

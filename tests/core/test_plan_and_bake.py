@@ -1,0 +1,132 @@
+"""plan_scene decisions on constructed scenes, and PreviewBake meeting the
+tolerance against exact per-vertex evaluation, also next to lights and on
+light planes, and following edits like a fresh bake."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shgrad_addon.core import LightSet, PlanRefused, Receivers, SHGrid, plan_scene, sh_eval
+from shgrad_addon.core.bake import PreviewBake
+from shgrad_addon.core.transfer import diffuse_transfer, shade
+
+
+def floor(n=40, size=1.5, bump=0.0):
+    g = np.linspace(-size, size, n)
+    xx, yy = np.meshgrid(g, g)
+    pos = np.c_[xx.ravel(), yy.ravel(), bump * np.sin(2 * xx.ravel())]
+    return Receivers.from_arrays(pos, np.tile([0, 0, 1.0], (len(pos), 1)), 0.8)
+
+
+def tri(centre, size=0.3, facing_down=True):
+    c = np.asarray(centre, float)
+    t = np.array([[0, 0, 0], [size, 0, 0], [0, size, 0]]) + c  # counter-clockwise from above: faces up
+    return t[[0, 2, 1]] if facing_down else t
+
+
+def exact_radiance(lights, rec, order):
+    return shade(sh_eval(rec.positions, lights, order, gradients=False), diffuse_transfer(rec.normals, rec.albedo, order))
+
+
+def test_lights_that_cannot_matter_are_dropped_with_their_reason():
+    rec = floor(10)
+    tris = np.array([tri([0, 0, 2]), tri([0.5, 0, 2]), tri([-0.5, 0, 2], facing_down=False), tri([0, 0.5, 2])])
+    lights = LightSet.from_triangles(tris, [[1, 1, 1], [0, 0, 0], [1, 1, 1], [1, 1, 1]], two_sided=False)
+    plan = plan_scene(lights, rec, 0.02, hidden=[False, False, False, True])
+    assert plan.kept.tolist() == [0]
+    assert plan.dropped["zero radiance"].tolist() == [1]
+    assert plan.dropped["facing away from every receiver"].tolist() == [2]
+    assert plan.dropped["hidden"].tolist() == [3]
+    text = str(plan)
+    assert "1 evaluated" in text and "dropped (zero radiance)" in text and "dropped (hidden)" in text
+
+
+def test_a_two_sided_light_facing_away_is_kept():
+    lights = LightSet.from_triangles([tri([0, 0, 2], facing_down=False)], [[1, 1, 1]], two_sided=True)
+    assert plan_scene(lights, floor(10), 0.02).kept.tolist() == [0]
+
+
+def test_the_order_follows_the_tolerance_or_the_caller():
+    rec = floor(20)
+    lights = LightSet.from_triangles([tri([0, 0, 1.0], 0.5), tri([0.7, 0.2, 1.3], 0.5)], [[2, 1, 1], [1, 1, 2]])
+    loose, tight = plan_scene(lights, rec, 0.1), plan_scene(lights, rec, 0.004)
+    assert loose.order % 2 == 1 and tight.order % 2 == 1  # even bands >= 3 are zero for diffuse shading
+    assert loose.order <= tight.order
+    assert tight.truncation_error <= 0.5 * 0.004 or tight.order == 15
+    assert plan_scene(lights, rec, 0.1, order=7).order == 7
+
+
+def test_occupied_cells_and_nodes_match_the_grid_that_is_built():
+    rec = floor(30, bump=0.3)
+    lights = LightSet.from_triangles([tri([0, 0, 2.0], 0.6)], [[1, 1, 1]])
+    plan = plan_scene(lights, rec, 0.01)
+    grid = SHGrid.build(lights, plan.lo, plan.hi, plan.shape, plan.order, receivers=rec.positions)
+    assert grid.nodes.shape[0] == plan.nodes
+    assert plan.light_node_pairs == plan.nodes * len(plan.kept)
+
+
+def test_a_plan_over_its_memory_budget_is_refused_before_any_work():
+    rec = floor(30)
+    lights = LightSet.from_triangles([tri([0, 0, 2.0])], [[1, 1, 1]])
+    with pytest.raises(PlanRefused, match="over the budget of"):
+        plan_scene(lights, rec, 0.01, max_memory=1000)
+
+
+def test_far_horizontal_lights_make_no_stiff_cells():
+    rec = floor(20)
+    tris = np.array([tri([x, y, 3.0], 0.4) for x in (-1, 0, 1) for y in (-1, 0, 1)])
+    assert len(plan_scene(LightSet.from_triangles(tris, np.ones((9, 3))), rec, 0.01).stiff_pairs) == 0
+
+
+def test_a_light_plane_cutting_the_receivers_makes_its_cells_stiff():
+    rec = floor(30, bump=0.4)
+    # a vertical panel standing beside the bumpy floor: its plane x = 1.9 is outside;
+    # tilted so that its plane slices through the receivers
+    panel = np.array([[1.2, -0.3, 0.05], [1.2, 0.3, 0.05], [0.9, 0.3, 0.6], [0.9, -0.3, 0.6]])
+    lights = LightSet.from_polygons(panel, [4], [[3, 3, 3]], two_sided=True)
+    plan = plan_scene(lights, rec, 0.01, order=3)
+    assert len(plan.stiff_pairs) > 0
+    stiff_cells = np.unique(plan.stiff_pairs[:, 0])
+    assert plan.stiff_receivers < len(rec)  # only the cells that need it
+    assert stiff_cells.size < plan.occupied_cells
+
+
+@pytest.mark.parametrize("tolerance", [0.02, 0.005])
+def test_a_near_light_scene_meets_its_tolerance_everywhere(tolerance):
+    """Lights among the receivers, some cutting them with their planes: the
+    bake's RMS and max error against exact per-vertex evaluation (same
+    order) stay within the tolerance, including at vertices next to lights."""
+    rng = np.random.default_rng(1)
+    rec = floor(50, bump=0.2)
+    centres = rng.uniform([-1.4, -1.4, 0.15], [1.4, 1.4, 0.9], (25, 1, 3))
+    lights = LightSet.from_triangles(centres + rng.uniform(-0.25, 0.25, (25, 3, 3)), rng.uniform(0.5, 2, (25, 3)),
+                                     two_sided=True)
+    plan = plan_scene(lights, rec, tolerance, order=3)
+    bake = PreviewBake.build(plan, lights, rec)
+    got, want = bake.radiance(), exact_radiance(lights, rec, 3)
+    rms = np.sqrt(np.mean((got - want) ** 2)) / np.sqrt(np.mean(want ** 2))
+    worst = np.abs(got - want).max() / np.abs(want).max()
+    assert rms <= tolerance and worst <= tolerance, (rms, worst)
+    plain = bake.grid.radiance(rec.positions, bake.transfer, rec.albedo, bake.method)
+    assert np.abs(plain - want).max() / np.abs(want).max() > worst  # the stiff handling is what did it
+
+
+def test_bake_updates_follow_edits_like_a_fresh_bake():
+    rng = np.random.default_rng(3)
+    rec = floor(30, bump=0.2)
+    tris = rng.uniform([-1.2, -1.2, 0.3], [1.2, 1.2, 0.9], (12, 1, 3)) + rng.uniform(-0.25, 0.25, (12, 3, 3))
+    lights = LightSet.from_triangles(tris, rng.uniform(0.5, 2, (12, 3)), two_sided=True)
+    plan = plan_scene(lights, rec, 0.01, order=3)
+    bake = PreviewBake.build(plan, lights, rec)
+    for step in range(6):
+        tris = tris.copy()
+        tris[step] += rng.normal(size=3) * [0.2, 0.2, 0.05]  # move one light
+        moved = LightSet.from_triangles(tris, lights.radiance, two_sided=True)
+        assert bake.update(moved) == 2
+        lights = moved
+    updated = bake.radiance()
+    bake.rebuild()  # everything from scratch for the current lights, same plan geometry and field reference
+    np.testing.assert_allclose(updated, bake.radiance(), rtol=0, atol=1e-9 * np.abs(updated).max())
+    # and the result is as accurate as a first bake
+    want = exact_radiance(lights, rec, 3)
+    assert np.abs(updated - want).max() / np.abs(want).max() <= 0.01
