@@ -1,11 +1,13 @@
 """Command-line entry points (no Blender binary needed).
 
-    python -m shgrad_addon demo [--out DIR] [--order N] [--lights P] [--resolution R]
+    python -m shgrad_addon demo [--out DIR] [--tolerance T] [--order N] [--lights P] [--receivers M]
 
-`demo` builds the embedded procedural scene, evaluates its SH lighting and
-gradients exactly at every receiver point, shades it (diffuse, unshadowed),
-and prints timings and a coarse picture of the floor. Later issues add the
-grid bake, the image render and `bake SCENE.blend`.
+`demo` builds the embedded procedural scene (713 coloured triangle lights,
+1.3 M receiver vertices by default), plans and bakes it (sparse SH grid with
+analytic gradients, Hermite interpolation, exact stiff cells), shades every
+vertex (diffuse, unshadowed), checks the result against exact per-vertex
+evaluation on a random subset, times a light edit, and writes the floor as
+an image with a report. Later issues add the camera render and `bake SCENE.blend`.
 """
 from __future__ import annotations
 
@@ -16,70 +18,94 @@ import time
 from pathlib import Path
 
 
-def _ascii_picture(values, resolution: int, width: int = 32) -> str:
-    import numpy as np
-
-    img = values.reshape(resolution, resolution)
-    step = max(1, resolution // width)
-    img = img[::step, ::step]
-    ramp = " .:-=+*#%@"
-    lo, hi = img.min(), img.max()
-    norm = (img - lo) / max(hi - lo, 1e-30)
-    return "\n".join("".join(ramp[min(len(ramp) - 1, int(v * (len(ramp) - 1) + 0.5))] * 2 for v in row)
-                     for row in norm[::-1])
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
 
 
 def cmd_demo(args) -> int:
     import numpy as np
 
-    from .core import default_isa, native_version, sh_eval
+    from .core import default_isa, native_version, plan_scene, sh_eval
+    from .core.bake import PreviewBake
     from .core.demo_scene import stained_glass
     from .core.transfer import diffuse_transfer, shade
 
-    t0 = time.perf_counter()
-    scene = stained_glass(lights=args.lights, resolution=args.resolution)
-    t1 = time.perf_counter()
-    coeffs, grads = sh_eval(scene.positions, scene.lights, args.order)
-    t2 = time.perf_counter()
-    radiance = shade(coeffs, diffuse_transfer(scene.normals, scene.albedo, args.order))
-    t3 = time.perf_counter()
-    pairs = len(scene.lights) * len(scene.positions)
-    luminance = radiance @ np.array([0.2126, 0.7152, 0.0722])
-    print(f"shgrad demo: {len(scene.lights)} triangle lights, {len(scene.positions)} receiver points, "
-          f"SH order N={args.order} ({args.order ** 2} coefficients), native {native_version()} [{default_isa()}]")
-    print(f"  scene built        {1e3 * (t1 - t0):8.1f} ms")
-    print(f"  exact SH + grads   {1e3 * (t2 - t1):8.1f} ms  ({pairs} light-point pairs, "
-          f"{1e6 * (t2 - t1) / pairs:.3f} us/pair)")
-    print(f"  diffuse shading    {1e3 * (t3 - t2):8.1f} ms")
-    print(f"  floor radiance (rgb) min {radiance.min(0).round(4).tolist()}  mean {radiance.mean(0).round(4).tolist()}"
-          f"  max {radiance.max(0).round(4).tolist()}")
-    print(f"  |grad L00| max {np.abs(grads[:, 0]).max():.4f} per unit length")
-    print("  floor luminance, seen from above:")
-    print("\n".join("    " + row for row in _ascii_picture(luminance, scene.resolution).splitlines()))
-    if args.out:
-        out = Path(args.out)
+    out = Path(args.out) if args.out else None
+    if out:
         out.mkdir(parents=True, exist_ok=True)
-        np.save(out / "radiance.npy", radiance.reshape(scene.resolution, scene.resolution, 3))
-        report = dict(lights=len(scene.lights), points=len(scene.positions), order=args.order,
-                      isa=default_isa(), native=native_version(),
-                      seconds=dict(scene=t1 - t0, sh_eval=t2 - t1, shade=t3 - t2),
-                      us_per_pair=1e6 * (t2 - t1) / pairs,
-                      radiance_mean=radiance.mean(0).tolist())
-        tmp = out / "report.json.tmp"
-        tmp.write_text(json.dumps(report, indent=1))
-        tmp.replace(out / "report.json")
-        print(f"  wrote {out / 'report.json'} and {out / 'radiance.npy'}")
+    times = {}
+
+    def stage(name, fn):
+        t0 = time.perf_counter()
+        result = fn()
+        times[name] = time.perf_counter() - t0
+        print(f"  {name:<28s} {1e3 * times[name]:9.1f} ms", flush=True)
+        return result
+
+    print(f"shgrad demo: native {native_version()} [{default_isa()}], tolerance {args.tolerance}")
+    scene = stage("scene", lambda: stained_glass(lights=args.lights, receivers=args.receivers))
+    print(f"  {len(scene.lights)} triangle lights, {len(scene.receivers)} receiver vertices")
+    plan = stage("plan", lambda: plan_scene(scene.lights, scene.receivers, args.tolerance, order=args.order))
+    bake = stage("bake (grid + stiff cells)", lambda: PreviewBake.build(plan, scene.lights, scene.receivers))
+    radiance = stage("radiance, all vertices", bake.radiance)
+    # exact per-vertex reference on a random subset (the full set would take minutes)
+    rng = np.random.default_rng(0)
+    sub = np.sort(rng.choice(len(scene.receivers), size=min(args.check, len(scene.receivers)), replace=False))
+    exact = stage(f"exact, {len(sub)} vertices", lambda: shade(
+        sh_eval(scene.positions[sub], scene.lights.subset(plan.kept), plan.order, gradients=False),
+        diffuse_transfer(scene.normals[sub], scene.albedo[sub], plan.order)))
+    err = radiance[sub] - exact
+    rms = float(np.sqrt(np.mean(err ** 2)) / np.sqrt(np.mean(exact ** 2)))
+    worst = float(np.abs(err).max() / np.abs(exact).max())
+    exact_all_s = times[f"exact, {len(sub)} vertices"] * len(scene.receivers) / len(sub)
+    # one light moved: incremental update of the grid, the stiff cells and every vertex's radiance
+    tris = scene.lights.vertices.reshape(-1, 3, 3).copy()
+    tris[0] += [0.05, 0.0, 0.0]
+    from .core import LightSet
+    moved = LightSet.from_triangles(tris, scene.lights.radiance, scene.lights.two_sided)
+    stage("update: move one light", lambda: bake.update(moved))
+    stage("radiance after the move", bake.radiance)
+    update_ms = 1e3 * (times["update: move one light"] + times["radiance after the move"])
+    print(plan)
+    print(f"  radiance error vs exact per-vertex (same order, {len(sub)} random vertices): "
+          f"RMS {rms:.2e}, max {worst:.2e} (tolerance {args.tolerance})")
+    print(f"  exact per-vertex for all vertices would take ~{exact_all_s:.1f} s (timed on the subset, scaled): "
+          f"the bake is {exact_all_s / (times['bake (grid + stiff cells)'] + times['radiance, all vertices']):.0f}x "
+          f"faster; a light edit costs {update_ms:.0f} ms")
+    if out:
+        from .render.image_io import write_exr, write_png
+
+        n = scene.floor_resolution
+        floor = radiance[: n * n].reshape(n, n, 3)[::-1]  # rows top-down: +y up in the image
+        write_exr(out / "floor.exr", floor)
+        write_png(out / "floor.png", floor)
+        report = dict(lights=len(scene.lights), receivers=len(scene.receivers), order=plan.order,
+                      tolerance=args.tolerance, isa=default_isa(), native=native_version(),
+                      seconds=times, rms_error=rms, max_error=worst, exact_all_estimate_s=exact_all_s,
+                      light_edit_ms=update_ms, grid_nodes=plan.nodes, stiff_pairs=int(len(plan.stiff_pairs)))
+        _write_text(out / "report.json", json.dumps(report, indent=1))
+        _write_text(out / "plan.txt", str(plan) + "\n")
+        md = ["# shgrad demo report", "", "| stage | ms |", "|---|---|"]
+        md += [f"| {k} | {1e3 * v:.1f} |" for k, v in times.items()]
+        md += ["", f"RMS error {rms:.2e}, max {worst:.2e} against exact per-vertex evaluation on {len(sub)} "
+               f"random vertices (same SH order); tolerance {args.tolerance}.", "", "```", str(plan), "```", ""]
+        _write_text(out / "report.md", "\n".join(md))
+        print(f"  wrote {out / 'floor.png'}, floor.exr, report.md, report.json, plan.txt")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m shgrad_addon", description="shgrad batch tools")
     sub = ap.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="evaluate and print the lighting of the embedded demo scene")
-    demo.add_argument("--out", help="directory for report.json and radiance.npy")
-    demo.add_argument("--order", type=int, default=4, help="SH bands N (default 4)")
-    demo.add_argument("--lights", type=int, default=48, help="number of triangle lights (default 48)")
-    demo.add_argument("--resolution", type=int, default=64, help="receiver grid is R x R points (default 64)")
+    demo = sub.add_parser("demo", help="plan, bake and shade the embedded demo scene; report error and timings")
+    demo.add_argument("--out", help="directory for floor.png/.exr, report.md/.json and plan.txt")
+    demo.add_argument("--order", type=int, default=None, help="SH bands N (default: the plan chooses)")
+    demo.add_argument("--lights", type=int, default=713, help="number of triangle lights (default 713)")
+    demo.add_argument("--receivers", type=int, default=1_300_000, help="receiver vertices (default 1.3 M)")
+    demo.add_argument("--tolerance", type=float, default=0.01, help="relative RMS radiance error (default 0.01)")
+    demo.add_argument("--check", type=int, default=2000, help="vertices checked against exact evaluation")
     demo.set_defaults(func=cmd_demo)
     return ap
 

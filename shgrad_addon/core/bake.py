@@ -50,30 +50,41 @@ class PreviewBake:
         cell_of = (cells[:, 0] * (last[1] + 1) + cells[:, 1]) * (last[2] + 1) + cells[:, 2]
         bake = cls(plan, receivers, lights, grid, diffuse_transfer_vectors(receivers.normals, plan.order), method,
                    cell_of)
+        # receivers grouped by cell (CSR), so a light's stiff vertices are a few slices
+        order = np.argsort(cell_of, kind="stable")
+        cells_sorted = cell_of[order]
+        bake._cell_order = order
+        bake._cell_keys, bake._cell_start = np.unique(cells_sorted, return_index=True)
+        bake._cell_end = np.r_[bake._cell_start[1:], len(order)]
         bake.correction = np.zeros((len(receivers), 3))
         by_light: dict = {}
         bake.plan_lights = lights
         for cell, light in plan.stiff_pairs.tolist():
             by_light.setdefault(light, []).append(cell)
         for light, cells_ in by_light.items():
-            verts = np.flatnonzero(np.isin(cell_of, cells_))
-            bake._add_stiff(lights.subset([light]), verts, job)
+            bake._add_stiff(lights.subset([light]), np.array(cells_, dtype=np.int64), job)
         return bake
 
-    def _add_stiff(self, light: LightSet, verts: np.ndarray, job=None) -> None:
+    def _vertices_in(self, cells: np.ndarray) -> np.ndarray:
+        pos = np.searchsorted(self._cell_keys, cells)
+        pos = pos[(pos < len(self._cell_keys)) & (self._cell_keys[np.minimum(pos, len(self._cell_keys) - 1)] == cells)]
+        return np.concatenate([self._cell_order[a:b] for a, b in zip(self._cell_start[pos], self._cell_end[pos])]) \
+            if len(pos) else np.zeros(0, dtype=np.int64)
+
+    def _add_stiff(self, light: LightSet, cells: np.ndarray, job=None) -> None:
+        verts = self._vertices_in(cells)
         if verts.size == 0:
             return
         pos = self.receivers.positions[verts]
-        own = SHGrid.build(light, self.plan.lo, self.plan.hi, self.plan.shape, self.plan.order, receivers=pos,
-                           job=job)
+        own = self.grid.part_for(light, cells, job=job)
         exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
         diff = exact - own.interpolate(pos, self.method)
         corr = np.einsum("ki,kic->kc", self.transfer[verts], diff) * self.receivers.albedo[verts]
         self.stiff.setdefault(_keys(light)[0], []).append((verts, corr))
-        np.add.at(self.correction, verts, corr)
+        self.correction[verts] += corr  # verts are distinct: cells partition the receivers
 
-    def _stiff_vertices(self, lights: LightSet):
-        """(light index, receiver indices) for each light of `lights` that is stiff somewhere (plan's criteria)."""
+    def _stiff_cells(self, lights: LightSet):
+        """(light index, flat cells) for each light of `lights` that is stiff somewhere (plan's criteria)."""
         from .plan import _polygon_arrays, _stiff_pairs
 
         _, centroid, radius, normal, area = _polygon_arrays(lights)
@@ -82,7 +93,7 @@ class PreviewBake:
         pairs = _stiff_pairs(lights, np.arange(len(lights)), (centroid, radius, normal, area), self.plan.lo,
                              self.plan.spacing, occ, self.plan.occupied, self.plan.cell_field, self.plan.tolerance)
         for j in np.unique(pairs[:, 1]).tolist():
-            yield j, np.flatnonzero(np.isin(self.cell_of, pairs[pairs[:, 1] == j, 0]))
+            yield j, pairs[pairs[:, 1] == j, 0]
 
     def rebuild(self, job=None) -> None:
         """Everything from scratch for the current lights (same grid geometry and
@@ -90,8 +101,8 @@ class PreviewBake:
         self.grid.rebuild(job)
         kept = self.lights.subset(_kept_indices(self.plan, self.plan_lights, self.lights, []))
         self.stiff, self.correction = {}, np.zeros_like(self.correction)
-        for light, verts in self._stiff_vertices(kept):
-            self._add_stiff(kept.subset([light]), verts, job)
+        for light, cells in self._stiff_cells(kept):
+            self._add_stiff(kept.subset([light]), cells, job)
 
     def radiance(self) -> np.ndarray:
         """RGB radiance (M, 3) at every receiver."""
@@ -112,11 +123,11 @@ class PreviewBake:
             entries = self.stiff.get(old_keys[i])
             if entries:  # one copy of this polygon goes away, with its correction
                 verts, corr = entries.pop()
-                np.subtract.at(self.correction, verts, corr)
+                self.correction[verts] -= corr
         if added:
             new = lights.subset(added)
-            for light, verts in self._stiff_vertices(new):
-                self._add_stiff(new.subset([light]), verts, job)
+            for light, cells in self._stiff_cells(new):
+                self._add_stiff(new.subset([light]), cells, job)
         self.lights = lights
         return evaluated
 

@@ -112,6 +112,31 @@ class SHGrid:
             corner[a:a + last[0] + 1, b:b + last[1] + 1, c:c + last[2] + 1] |= occupied
         return np.argwhere(corner)
 
+    def part_for(self, lights: LightSet, cells: np.ndarray, job=None) -> "SHGrid":
+        """A grid holding only `lights`' contribution, on this grid's nodes around
+        `cells` (flat cell indices): the corners of those cells and every stored
+        node within two steps of them, so that the finite-difference cross
+        terms at the corners use exactly this grid's stencils. Interpolating it
+        in those cells gives exactly `lights`' share of interpolating this grid
+        (interpolation and differences are linear in the node data)."""
+        last = np.array(self.shape) - 2
+        occ = np.stack(np.unravel_index(np.asarray(cells, dtype=np.int64), tuple(last + 1)), 1)
+        want = np.zeros(self.shape, dtype=bool)
+        for a in range(-2, 4):          # corners are at +0/+1; two more steps either way
+            for b in range(-2, 4):
+                for c in range(-2, 4):
+                    idx = occ + [a, b, c]
+                    ok = np.all((idx >= 0) & (idx < np.array(self.shape)), axis=1)
+                    want[tuple(idx[ok].T)] = True
+        want &= self.node_slot >= 0
+        index = np.argwhere(want)
+        slot = np.full(self.shape, -1, dtype=np.int32)
+        slot[tuple(index.T)] = np.arange(index.shape[0], dtype=np.int32)
+        part = SHGrid(self.lo, self.spacing, self.shape, self.order, slot, index,
+                      np.zeros((index.shape[0], BLOCKS, 3, self.order ** 2)), lights, _opts=dict(self._opts))
+        part.nodes[:] = part._evaluate(lights, job)
+        return part
+
     # ---------------------------------------------------------- evaluate
 
     @property

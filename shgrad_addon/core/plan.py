@@ -105,6 +105,24 @@ class BakePlan:
         return "\n".join(lines)
 
 
+def _grid_for_spacing(receivers, lo, hi, h, max_nodes_per_axis) -> dict:
+    """Grid shape, occupied cells and stored-node count for a target spacing h."""
+    shape = tuple(int(s) for s in np.clip(np.ceil((hi - lo) / h).astype(int) + 1, 2, max_nodes_per_axis))
+    spacing = (hi - lo) / (np.array(shape) - 1)
+    last = np.array(shape) - 2
+    cells = np.clip(np.floor((receivers.positions - lo) / spacing).astype(np.int64), 0, last)
+    flat = (cells[:, 0] * (last[1] + 1) + cells[:, 1]) * (last[2] + 1) + cells[:, 2]
+    occ_flat, per_cell = np.unique(flat, return_counts=True)
+    occ = np.stack(np.unravel_index(occ_flat, tuple(last + 1)), 1)
+    corner = np.zeros(shape, bool)
+    for a in (0, 1):
+        for b in (0, 1):
+            for c in (0, 1):
+                corner[occ[:, 0] + a, occ[:, 1] + b, occ[:, 2] + c] = True
+    return dict(shape=shape, spacing=spacing, occ=occ, occ_flat=occ_flat, per_cell=per_cell,
+                n_nodes=int(corner.sum()))
+
+
 def _polygon_arrays(lights: LightSet):
     starts = np.concatenate([[0], np.cumsum(lights.counts)])
     centroid = np.array([lights.vertices[s:e].mean(0) for s, e in zip(starts[:-1], starts[1:])]).reshape(-1, 3)
@@ -169,7 +187,7 @@ def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng
 
 
 def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, *, order: int | None = None,
-               hidden=None, max_memory: int = 2 * 2**30, truncation_samples: int = 24,
+               hidden=None, max_memory: int = 2 * 2**30, truncation_samples: int = 12,
                max_nodes_per_axis: int = 64, seed: int = 0) -> BakePlan:
     """Turns lights, receivers and a tolerance (relative RMS radiance error) into a BakePlan.
 
@@ -236,29 +254,30 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
         d_eff = float(np.percentile(far, 10)) if far.size else diag / 8
     else:
         d_eff = diag
-    h_target = d_eff * (0.5 * tolerance / HERMITE_ERROR_CONSTANT) ** 0.25
-    h_target = float(np.clip(h_target, diag / (4 * max_nodes_per_axis), diag))
-    shape = tuple(int(s) for s in np.clip(np.ceil((hi - lo) / h_target).astype(int) + 1, 2, max_nodes_per_axis))
-    spacing = (hi - lo) / (np.array(shape) - 1)
-    # ---- occupied cells and nodes
-    f = (receivers.positions - lo) / spacing
-    last = np.array(shape) - 2
-    cells = np.clip(np.floor(f).astype(np.int64), 0, last)
-    flat = (cells[:, 0] * (last[1] + 1) + cells[:, 1]) * (last[2] + 1) + cells[:, 2]
-    occ_flat, per_cell = np.unique(flat, return_counts=True)
-    occ = np.stack(np.unravel_index(occ_flat, tuple(last + 1)), 1)
-    corner = np.zeros(shape, bool)
-    for a in (0, 1):
-        for b in (0, 1):
-            for cc in (0, 1):
-                corner[occ[:, 0] + a, occ[:, 1] + b, occ[:, 2] + cc] = True
-    n_nodes = int(corner.sum())
-    # ---- stiff (cell, light) pairs
-    geometry = (centroid[kept], radius[kept], normal[kept], area[kept]) if len(kept) else None
-    cell_field = _field_estimate(active, geometry, lo, spacing, occ) if len(kept) else np.zeros(len(occ_flat))
-    stiff = _stiff_pairs(active, kept, geometry, lo, spacing, occ, occ_flat, cell_field, tolerance)
-    rec_per_cell = dict(zip(occ_flat.tolist(), per_cell.tolist()))
-    stiff_vl = int(sum(rec_per_cell[c] for c in stiff[:, 0].tolist())) if len(stiff) else 0
+    h_far = d_eff * (0.5 * tolerance / HERMITE_ERROR_CONSTANT) ** 0.25
+    h_far = float(np.clip(h_far, diag / (4 * max_nodes_per_axis), diag))
+    # Near lights make cells stiff, and stiff cells cost exact per-vertex work;
+    # finer grids cost nodes x lights. Try the far-field spacing and finer ones
+    # and keep the cheapest (the kernel's measured cost per light-node pair with
+    # gradients is ~2x that of a vertex-light pair without).
+    best = None
+    for k in range(4):
+        h_try = h_far / 2 ** k
+        if k and h_try < diag / (4 * max_nodes_per_axis):
+            break
+        cand = _grid_for_spacing(receivers, lo, hi, h_try, max_nodes_per_axis)
+        geometry = (centroid[kept], radius[kept], normal[kept], area[kept]) if len(kept) else None
+        field_ = _field_estimate(active, geometry, lo, cand["spacing"], cand["occ"]) if len(kept) \
+            else np.zeros(len(cand["occ_flat"]))
+        pairs = _stiff_pairs(active, kept, geometry, lo, cand["spacing"], cand["occ"], cand["occ_flat"], field_,
+                             tolerance)
+        rec_per_cell = dict(zip(cand["occ_flat"].tolist(), cand["per_cell"].tolist()))
+        stiff_vl = int(sum(rec_per_cell[c] for c in pairs[:, 0].tolist())) if len(pairs) else 0
+        cost = 2.0 * cand["n_nodes"] * len(kept) + stiff_vl
+        if best is None or cost < best[0]:
+            best = (cost, cand, field_, pairs, stiff_vl, rec_per_cell)
+    _, cand, cell_field, stiff, stiff_vl, rec_per_cell = best
+    shape, spacing, occ, occ_flat, n_nodes = cand["shape"], cand["spacing"], cand["occ"], cand["occ_flat"], cand["n_nodes"]
     stiff_rec = int(sum(rec_per_cell[c] for c in np.unique(stiff[:, 0]).tolist())) if len(stiff) else 0
     # ---- memory: node blocks + per-receiver transfer and output + stiff corrections
     nc = N * N
