@@ -80,7 +80,9 @@ def cmd_demo(args) -> int:
         n = scene.floor_resolution
         floor = radiance[: n * n].reshape(n, n, 3)[::-1]  # rows top-down: +y up in the image
         write_exr(out / "floor.exr", floor)
-        write_png(out / "floor.png", floor)
+        # exposure so that the 99th percentile of the floor maps to 0.9 before the view transform
+        exposure = float(np.log2(0.9 / max(np.percentile(floor, 99), 1e-12)))
+        write_png(out / "floor.png", floor, exposure=exposure)
         report = dict(lights=len(scene.lights), receivers=len(scene.receivers), order=plan.order,
                       tolerance=args.tolerance, isa=default_isa(), native=native_version(),
                       seconds=times, rms_error=rms, max_error=worst, exact_all_estimate_s=exact_all_s,

@@ -133,7 +133,8 @@ class SHGrid:
         slot = np.full(self.shape, -1, dtype=np.int32)
         slot[tuple(index.T)] = np.arange(index.shape[0], dtype=np.int32)
         part = SHGrid(self.lo, self.spacing, self.shape, self.order, slot, index,
-                      np.zeros((index.shape[0], BLOCKS, 3, self.order ** 2)), lights, _opts=dict(self._opts))
+                      np.zeros((index.shape[0], BLOCKS, 3, self.order ** 2)), lights,
+                      _opts={k: v for k, v in self._opts.items() if not k.startswith("_")})
         part.nodes[:] = part._evaluate(lights, job)
         return part
 
@@ -159,7 +160,8 @@ class SHGrid:
         if len(lights) == 0:
             out[:] = 0.0
             return out
-        coeffs, grads = sh_eval(self.node_positions(), lights, self.order, job=job, **self._opts)
+        opts = {k: v for k, v in self._opts.items() if not k.startswith("_")}
+        coeffs, grads = sh_eval(self.node_positions(), lights, self.order, job=job, **opts)
         out[:, 0] = coeffs.transpose(0, 2, 1)
         out[:, 1:4] = grads.transpose(0, 3, 2, 1)
         self._cross_derivatives(out)
@@ -174,9 +176,25 @@ class SHGrid:
         first-order ones when only one is. Every stored node is a corner of a
         stored cell, so it always has at least one neighbour along each axis.
         """
+        h = self.spacing[axis]
+        st = self._stencil(axis)
+        D = np.zeros_like(F)
+        c, f2, b2, f1, b1 = st["central"], st["fwd2"], st["bwd2"], st["fwd1"], st["bwd1"]
+        D[c] = (F[st["p1"][c]] - F[st["m1"][c]]) / (2 * h)
+        D[f2] = (-3 * F[f2] + 4 * F[st["p1"][f2]] - F[st["p2"][f2]]) / (2 * h)
+        D[b2] = (3 * F[b2] - 4 * F[st["m1"][b2]] + F[st["m2"][b2]]) / (2 * h)
+        D[f1] = (F[st["p1"][f1]] - F[f1]) / h
+        D[b1] = (F[b1] - F[st["m1"][b1]]) / h
+        return D
+
+    def _stencil(self, axis: int) -> dict:
+        """Neighbour rows and the stencil chosen at each stored node along `axis`
+        (cached: it depends only on which nodes are stored)."""
+        cache = self._opts.setdefault("_stencils", {})
+        if axis in cache:
+            return cache[axis]
         step = np.zeros(3, dtype=np.int64)
         step[axis] = 1
-        h = self.spacing[axis]
 
         def neighbour(k):
             idx = self.node_index + k * step
@@ -186,18 +204,14 @@ class SHGrid:
             return s
 
         p1, m1, p2, m2 = neighbour(1), neighbour(-1), neighbour(2), neighbour(-2)
-        D = np.zeros_like(F)
         central = (p1 >= 0) & (m1 >= 0)
         fwd2 = ~central & (p1 >= 0) & (p2 >= 0)
         bwd2 = ~central & ~fwd2 & (m1 >= 0) & (m2 >= 0)
         fwd1 = ~central & ~fwd2 & ~bwd2 & (p1 >= 0)
         bwd1 = ~central & ~fwd2 & ~bwd2 & ~fwd1 & (m1 >= 0)
-        D[central] = (F[p1[central]] - F[m1[central]]) / (2 * h)
-        D[fwd2] = (-3 * F[fwd2] + 4 * F[p1[fwd2]] - F[p2[fwd2]]) / (2 * h)
-        D[bwd2] = (3 * F[bwd2] - 4 * F[m1[bwd2]] + F[m2[bwd2]]) / (2 * h)
-        D[fwd1] = (F[p1[fwd1]] - F[fwd1]) / h
-        D[bwd1] = (F[bwd1] - F[m1[bwd1]]) / h
-        return D
+        cache[axis] = dict(p1=p1, m1=m1, p2=p2, m2=m2, central=np.flatnonzero(central), fwd2=np.flatnonzero(fwd2),
+                           bwd2=np.flatnonzero(bwd2), fwd1=np.flatnonzero(fwd1), bwd1=np.flatnonzero(bwd1))
+        return cache[axis]
 
     def _cross_derivatives(self, blocks: np.ndarray) -> None:
         """Fills blocks 4..7 from the analytic gradients in blocks 1..3 (MATH.md 4.3, variant B)."""
@@ -219,7 +233,7 @@ class SHGrid:
         blocks = {"trilinear": 1, "hermite": 4, "hermite_fd": 8}[method]
         nodes = self.nodes if blocks == BLOCKS else np.ascontiguousarray(self.nodes[:, :blocks])
         _native.call("interp", self.lo, self.spacing, self.node_slot, nodes, points, METHODS[method], **outputs,
-                     **{k: (v or 0) if k == "threads" else v for k, v in self._opts.items()})
+                     threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"))
 
     def interpolate(self, points, method: str = "hermite") -> np.ndarray:
         """Coefficients (M, N*N, 3) at points inside stored cells."""

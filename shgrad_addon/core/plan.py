@@ -33,6 +33,7 @@ from .transfer import diffuse_transfer_vectors
 HERMITE_ERROR_CONSTANT = 0.4   # err ~ C (h/d)^4, fitted to MATH.md 4.5 (far-light table, variant B)
 DIFFUSE_ORDERS = (3, 5, 7, 9, 11, 13, 15)  # odd N: even bands l >= 3 add nothing to diffuse shading
 BYTES_PER_NODE_VALUE = 8
+STIFF_PAIR_COST = 25.0   # a stiff vertex-light pair costs ~25 light-node pairs (measured, see plan_scene)
 
 
 class PlanRefused(ShgradError):
@@ -258,10 +259,11 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     h_far = float(np.clip(h_far, diag / (4 * max_nodes_per_axis), diag))
     # Near lights make cells stiff, and stiff cells cost exact per-vertex work;
     # finer grids cost nodes x lights. Try the far-field spacing and finer ones
-    # and keep the cheapest (the kernel's measured cost per light-node pair with
-    # gradients is ~2x that of a vertex-light pair without).
+    # and keep the cheapest. Measured (bench/report_grid.py): a light-node pair
+    # (kernel with gradients) ~0.1-0.3 us; a stiff vertex-light pair (exact
+    # evaluation, the light's own interpolation, the transfer contraction) ~5 us.
     best = None
-    for k in range(4):
+    for k in range(6):
         h_try = h_far / 2 ** k
         if k and h_try < diag / (4 * max_nodes_per_axis):
             break
@@ -273,7 +275,7 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
                              tolerance)
         rec_per_cell = dict(zip(cand["occ_flat"].tolist(), cand["per_cell"].tolist()))
         stiff_vl = int(sum(rec_per_cell[c] for c in pairs[:, 0].tolist())) if len(pairs) else 0
-        cost = 2.0 * cand["n_nodes"] * len(kept) + stiff_vl
+        cost = cand["n_nodes"] * len(kept) + STIFF_PAIR_COST * stiff_vl
         if best is None or cost < best[0]:
             best = (cost, cand, field_, pairs, stiff_vl, rec_per_cell)
     _, cand, cell_field, stiff, stiff_vl, rec_per_cell = best
