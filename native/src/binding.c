@@ -221,6 +221,17 @@ static int parse_isa(PyObject *obj, shg_isa *isa) {
     return -1;
 }
 
+static int parse_job(PyObject *obj, shg_job **job) {
+    *job = NULL;
+    if (obj == Py_None) return 0;
+    if (!PyObject_TypeCheck(obj, (PyTypeObject *)g_job_type)) {
+        PyErr_SetString(PyExc_TypeError, "job must be None or a shgrad_native.Job");
+        return -1;
+    }
+    *job = &((JobObject *)obj)->job;
+    return 0;
+}
+
 static PyObject *py_eval(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lights", "points", "order", "coeffs", "grads", "threads", "isa", "job", NULL};
@@ -240,15 +251,8 @@ static PyObject *py_eval(PyObject *mod, PyObject *args, PyObject *kw) {
         return NULL;
     }
     shg_isa isa;
-    if (parse_isa(oisa, &isa)) return NULL;
-    shg_job *job = NULL;
-    if (ojob != Py_None) {
-        if (!PyObject_TypeCheck(ojob, (PyTypeObject *)g_job_type)) {
-            PyErr_SetString(PyExc_TypeError, "job must be None or a shgrad_native.Job");
-            return NULL;
-        }
-        job = &((JobObject *)ojob)->job;
-    }
+    shg_job *job;
+    if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
     held_buffer p = {0}, c = {0}, g = {0};
     PyObject *result = NULL;
     const Py_ssize_t sp[2] = {-1, 3};
@@ -284,15 +288,8 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
                                      &method, &ocoef, &otr, &oalb, &orad, &threads, &oisa, &ojob))
         return NULL;
     shg_isa isa;
-    if (parse_isa(oisa, &isa)) return NULL;
-    shg_job *job = NULL;
-    if (ojob != Py_None) {
-        if (!PyObject_TypeCheck(ojob, (PyTypeObject *)g_job_type)) {
-            PyErr_SetString(PyExc_TypeError, "job must be None or a shgrad_native.Job");
-            return NULL;
-        }
-        job = &((JobObject *)ojob)->job;
-    }
+    shg_job *job;
+    if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
     held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0};
     PyObject *result = NULL;
     const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[4] = {-1, -1, 3, -1}, spts[2] = {-1, 3};

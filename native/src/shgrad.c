@@ -70,6 +70,32 @@ shg_isa shg_isa_default(void) {
     return SHG_ISA_SCALAR;
 }
 
+/* The kernel of a requested path (SHG_ISA_AUTO: the default one). */
+static shg_status pick_kernel(shg_isa isa, const shg_kernel **out) {
+    if (isa == SHG_ISA_AUTO) isa = shg_isa_default();
+    *out = kernel_for(isa);
+    if (!*out || !shg_isa_supported(isa))
+        return fail(SHG_ERR_UNSUPPORTED_ISA, "SIMD path %s is not available on this CPU or build",
+                    shg_isa_name(isa) ? shg_isa_name(isa) : "(unknown)");
+    return SHG_OK;
+}
+
+/* Resets a job's counters for n units of work; SHG_ERR_CANCELLED if it was cancelled already. */
+static shg_status job_begin(shg_job *job, size_t n) {
+    if (!job) return SHG_OK;
+    shg_atomic_store64(&job->progress, 0);
+    shg_atomic_store64(&job->total, (int64_t)n);
+    return shg_atomic_load32(&job->cancel) ? fail(SHG_ERR_CANCELLED, "cancelled") : SHG_OK;
+}
+
+/* Workers for n_tasks tasks: the request (<= 0: one per CPU), capped by the pool and the tasks. */
+static int worker_count(int requested, size_t n_tasks) {
+    int n = requested > 0 ? requested : shg_cpu_count();
+    if (n > shg_pool_max_workers()) n = shg_pool_max_workers();
+    if ((size_t)n > n_tasks) n = (int)n_tasks;
+    return n < 1 ? 1 : n;
+}
+
 /* ------------------------------------------------------------- lights */
 
 static int finite_within(double v, double limit) { return isfinite(v) && fabs(v) <= limit; }
@@ -254,20 +280,14 @@ shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_p
         return fail(SHG_ERR_INVALID_ARGUMENT, "order %d is out of range: the number of SH bands must be 1..%d",
                     n_bands, SHG_MAX_BANDS);
     if (n_points && (!points || !coeffs)) return fail(SHG_ERR_INVALID_ARGUMENT, "points and coeffs must not be NULL");
-    if (isa == SHG_ISA_AUTO) isa = shg_isa_default();
-    const shg_kernel *kernel = kernel_for(isa);
-    if (!kernel || !shg_isa_supported(isa))
-        return fail(SHG_ERR_UNSUPPORTED_ISA, "SIMD path %s is not available on this CPU or build",
-                    shg_isa_name(isa) ? shg_isa_name(isa) : "(unknown)");
+    const shg_kernel *kernel;
+    shg_status picked = pick_kernel(isa, &kernel);
+    if (picked != SHG_OK) return picked;
     for (size_t i = 0; i < 3 * n_points; i++)
         if (!finite_within(points[i], SHG_MAX_COORD))
             return fail(SHG_ERR_INVALID_ARGUMENT, "points[%zu, %d] = %g is not finite or exceeds %g in magnitude",
                         i / 3, (int)(i % 3), points[i], SHG_MAX_COORD);
-    if (job) {
-        shg_atomic_store64(&job->progress, 0);
-        shg_atomic_store64(&job->total, (int64_t)n_points);
-        if (shg_atomic_load32(&job->cancel)) return fail(SHG_ERR_CANCELLED, "cancelled");
-    }
+    if (job_begin(job, n_points) != SHG_OK) return SHG_ERR_CANCELLED;
     if (n_points == 0) return SHG_OK;
 
     eval_ctx ctx;
@@ -281,9 +301,7 @@ shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_p
     ctx.coeffs = coeffs;
     ctx.grads = grads;
     ctx.job = job;
-    if (n_threads <= 0) n_threads = shg_cpu_count();
-    if (n_threads > shg_pool_max_workers()) n_threads = shg_pool_max_workers();
-    if ((size_t)n_threads > ctx.n_blocks) n_threads = (int)ctx.n_blocks;
+    n_threads = worker_count(n_threads, ctx.n_blocks);
     /* Round each worker's scratch to whole cache lines so workers never share one. */
     ctx.scratch_stride = (shg_acc_doubles(n_bands, kernel->width) + 7) & ~(size_t)7;
     ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
@@ -363,16 +381,10 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     const int fused = coeffs == NULL;
     if (n_points && (!points || (fused && (!transfer || !albedo || !radiance))))
         return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer, albedo and radiance");
-    if (isa == SHG_ISA_AUTO) isa = shg_isa_default();
-    const shg_kernel *kernel = kernel_for(isa);
-    if (!kernel || !shg_isa_supported(isa))
-        return fail(SHG_ERR_UNSUPPORTED_ISA, "SIMD path %s is not available on this CPU or build",
-                    shg_isa_name(isa) ? shg_isa_name(isa) : "(unknown)");
-    if (job) {
-        shg_atomic_store64(&job->progress, 0);
-        shg_atomic_store64(&job->total, (int64_t)n_points);
-        if (shg_atomic_load32(&job->cancel)) return fail(SHG_ERR_CANCELLED, "cancelled");
-    }
+    const shg_kernel *kernel;
+    shg_status picked = pick_kernel(isa, &kernel);
+    if (picked != SHG_OK) return picked;
+    if (job_begin(job, n_points) != SHG_OK) return SHG_ERR_CANCELLED;
     if (n_points == 0) return SHG_OK;
     interp_ctx ctx;
     memset(&ctx, 0, sizeof ctx);
@@ -388,9 +400,7 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     ctx.radiance = radiance;
     ctx.job = job;
     ctx.first_bad = INT64_MAX;
-    if (n_threads <= 0) n_threads = shg_cpu_count();
-    if (n_threads > shg_pool_max_workers()) n_threads = shg_pool_max_workers();
-    if ((size_t)n_threads > ctx.n_chunks) n_threads = (int)ctx.n_chunks;
+    n_threads = worker_count(n_threads, ctx.n_chunks);
     ctx.scratch_stride = ((size_t)grid->n_bands * (size_t)grid->n_bands * 3 + 7) & ~(size_t)7;
     ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
     if (!ctx.scratch) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for interpolation scratch");
