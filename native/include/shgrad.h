@@ -138,8 +138,11 @@ typedef enum shg_interp_method {
  * which only some are stored (a sparse grid: only the corners of cells that
  * hold receivers). node_slot[(i * shape[1] + j) * shape[2] + k] is the node's
  * row in `nodes`, or -1 when it was not evaluated. Each stored node holds
- * `blocks` consecutive arrays of 3*N*N doubles, channel-major ([rgb][coefficient],
- * so that the fused PRT contraction runs over contiguous coefficients):
+ * `blocks` consecutive blocks of `block_stride` doubles, each starting with
+ * 3*N*N values channel-major ([rgb][coefficient], so that the fused PRT
+ * contraction runs over contiguous coefficients) and padded (the padding is
+ * never read into results; a stride that is a multiple of 8 lets every SIMD
+ * path keep a point's accumulators in registers):
  *   block 0 the value, 1..3 d/dx, d/dy, d/dz, and with blocks == 8 also
  *   4..7 the cross-derivatives d2/dxdy, d2/dxdz, d2/dydz, d3/dxdydz.
  */
@@ -148,8 +151,9 @@ typedef struct shg_grid_desc {
     double spacing[3];
     int32_t shape[3];         /* nodes per axis, each >= 2 */
     const int32_t *node_slot; /* shape[0]*shape[1]*shape[2] entries */
-    const double *nodes;      /* n_nodes * blocks * 3 * N*N */
+    const double *nodes;      /* n_nodes * blocks * block_stride */
     size_t n_nodes;
+    size_t block_stride;      /* >= 3*N*N */
     int n_bands;
     int blocks;               /* 1 (values only), 4 or 8 */
 } shg_grid_desc;

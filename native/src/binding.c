@@ -279,30 +279,33 @@ done:
 
 static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
-    static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "points", "method", "coeffs", "transfer",
-                             "albedo", "radiance", "threads", "isa", "job", NULL};
+    static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "coeffs",
+                             "transfer", "albedo", "radiance", "threads", "isa", "job", NULL};
     PyObject *olo, *osp, *oslot, *onodes, *opts, *ocoef = Py_None, *otr = Py_None, *oalb = Py_None,
              *orad = Py_None, *oisa = Py_None, *ojob = Py_None;
-    int method, threads = 0;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOOi|OOOOiOO:interp", kwlist, &olo, &osp, &oslot, &onodes, &opts,
-                                     &method, &ocoef, &otr, &oalb, &orad, &threads, &oisa, &ojob))
+    int method, order, threads = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOiOO:interp", kwlist, &olo, &osp, &oslot, &onodes, &order,
+                                     &opts, &method, &ocoef, &otr, &oalb, &orad, &threads, &oisa, &ojob))
         return NULL;
     shg_isa isa;
     shg_job *job;
     if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
     held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0};
     PyObject *result = NULL;
-    const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[4] = {-1, -1, 3, -1}, spts[2] = {-1, 3};
+    const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3};
     if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
-        get_array(oslot, "node_slot", 'i', 3, sslot, 0, &slot) || get_array(onodes, "nodes", 'd', 4, snodes, 0, &nodes) ||
+        get_array(oslot, "node_slot", 'i', 3, sslot, 0, &slot) || get_array(onodes, "nodes", 'd', 3, snodes, 0, &nodes) ||
         get_array(opts, "points", 'd', 2, spts, 0, &p))
         goto done;
-    const Py_ssize_t nc = nodes.view.shape[3], M = p.view.shape[0];
-    int N = 0;
-    while ((Py_ssize_t)(N + 1) * (N + 1) <= nc) N++;
-    if ((Py_ssize_t)N * N != nc || N < 1 || N > SHG_MAX_BANDS) {
-        PyErr_Format(PyExc_ValueError, "nodes axis 3 must be N*N coefficients for 1 <= N <= %d (got %zd)",
-                     SHG_MAX_BANDS, nc);
+    if (order < 1 || order > SHG_MAX_BANDS) {
+        PyErr_Format(PyExc_ValueError, "order must be 1..%d (got %d)", SHG_MAX_BANDS, order);
+        goto done;
+    }
+    const int N = order;
+    const Py_ssize_t nc = (Py_ssize_t)N * N, M = p.view.shape[0];
+    if (nodes.view.shape[2] < 3 * nc) {
+        PyErr_Format(PyExc_ValueError, "nodes axis 2 holds %zd values per block, fewer than 3*N*N = %zd",
+                     nodes.view.shape[2], 3 * nc);
         goto done;
     }
     shg_grid_desc g;
@@ -321,6 +324,7 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     g.n_nodes = (size_t)nodes.view.shape[0];
     g.n_bands = N;
     g.blocks = (int)nodes.view.shape[1];
+    g.block_stride = (size_t)nodes.view.shape[2];
     if (ocoef != Py_None) {
         const Py_ssize_t sc[3] = {M, nc, 3};
         if (get_array(ocoef, "coeffs", 'd', 3, sc, 1, &c)) goto done;
@@ -411,7 +415,7 @@ static PyMethodDef methods[] = {
      "eval(lights, points (M,3) f8, order, coeffs (M,N*N,3) f8 out, grads (M,N*N,3,3) f8 out or None, "
      "threads=0, isa=None, job=None)"},
     {"interp", (PyCFunction)(void (*)(void))py_interp, METH_VARARGS | METH_KEYWORDS,
-     "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,3,N*N), points (M,3), method, "
+     "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,stride >= 3*N*N), order, points (M,3), method, "
      "coeffs=None | transfer (M,N*N), albedo (M,3), radiance (M,3) out, threads=0, isa=None, job=None)"},
     {"default_isa", py_default_isa, METH_NOARGS, "The SIMD path used when none is asked for."},
     {"available_isas", py_available_isas, METH_NOARGS, "SIMD paths this CPU can run."},

@@ -24,24 +24,27 @@ typedef struct grid_cell {
  * the box; 2 in a cell with a missing corner. */
 static inline int grid_locate(const shg_grid_desc *g, const double inv_spacing[3], const double *x,
                               grid_cell *cell) {
-    int32_t idx[3];
+    int64_t idx[3];
     for (int a = 0; a < 3; a++) {
         const double f = (x[a] - g->lo[a]) * inv_spacing[a]; /* NaN/Inf end up outside */
-        const int32_t last = g->shape[a] - 2;
+        const double last = (double)(g->shape[a] - 2);
         if (!(f >= -SHG_GRID_SLACK && f <= last + 1 + SHG_GRID_SLACK)) return 1;
         double fl = floor(f);
-        if (fl < 0) fl = 0;
-        if (fl > last) fl = last;
-        idx[a] = (int32_t)fl;
+        fl = fl < 0 ? 0 : fl > last ? last : fl;
+        idx[a] = (int64_t)fl;
         cell->t[a] = f - fl;
     }
+    /* corner (a,b,c) = base + a*sx + b*sy + c */
+    const int64_t sy = g->shape[2], sx = (int64_t)g->shape[1] * g->shape[2];
+    const int32_t *base = g->node_slot + idx[0] * sx + idx[1] * sy + idx[2];
+    const int64_t off[8] = {0, 1, sy, sy + 1, sx, sx + 1, sx + sy, sx + sy + 1};
+    int32_t any_missing = 0;
     for (int c = 0; c < 8; c++) {
-        const int64_t i = idx[0] + (c >> 2), j = idx[1] + ((c >> 1) & 1), k = idx[2] + (c & 1);
-        const int32_t s = g->node_slot[(i * g->shape[1] + j) * g->shape[2] + k];
-        if (s < 0 || (size_t)s >= g->n_nodes) return 2;
+        const int32_t s = base[off[c]];
         cell->slot[c] = s;
+        any_missing |= s < 0 || (size_t)s >= g->n_nodes;
     }
-    return 0;
+    return any_missing ? 2 : 0;
 }
 
 /* Per corner, the weights of the node blocks (value, d/dx, d/dy, d/dz,
@@ -51,28 +54,36 @@ static inline int grid_locate(const shg_grid_desc *g, const double inv_spacing[3
  * MATH.md 4.3; trilinear uses the linear hat functions on values only. */
 static inline int grid_weights(const shg_grid_desc *g, const grid_cell *cell, shg_interp_method method,
                                double w[8][8]) {
-    double phi[3][2][2]; /* [axis][corner 0/1][value, derivative] */
+    double v[3][2], d[3][2]; /* [axis][corner]: value basis, derivative basis * spacing */
     for (int a = 0; a < 3; a++) {
-        const double t = cell->t[a], t2 = t * t, t3 = t2 * t, h = g->spacing[a];
+        const double t = cell->t[a];
         if (method == SHG_INTERP_TRILINEAR) {
-            phi[a][0][0] = 1.0 - t;
-            phi[a][1][0] = t;
-            phi[a][0][1] = phi[a][1][1] = 0.0;
+            v[a][0] = 1.0 - t;
+            v[a][1] = t;
+            d[a][0] = d[a][1] = 0.0;
         } else {
-            phi[a][0][0] = 2 * t3 - 3 * t2 + 1;
-            phi[a][1][0] = 3 * t2 - 2 * t3;
-            phi[a][0][1] = h * (t3 - 2 * t2 + t);
-            phi[a][1][1] = h * (t3 - t2);
+            const double t2 = t * t, t3 = t2 * t, h = g->spacing[a];
+            v[a][0] = 2 * t3 - 3 * t2 + 1;
+            v[a][1] = 3 * t2 - 2 * t3;
+            d[a][0] = h * (t3 - 2 * t2 + t);
+            d[a][1] = h * (t3 - t2);
         }
     }
-    /* (dx, dy, dz) derivative orders of each block */
-    static const int order[8][3] = {{0, 0, 0}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1},
-                                    {1, 1, 0}, {1, 0, 1}, {0, 1, 1}, {1, 1, 1}};
     const int nb = method == SHG_INTERP_TRILINEAR ? 1 : method == SHG_INTERP_HERMITE ? 4 : 8;
     for (int c = 0; c < 8; c++) {
-        const int ca = c >> 2, cb = (c >> 1) & 1, cc = c & 1;
-        for (int b = 0; b < nb; b++)
-            w[c][b] = phi[0][ca][order[b][0]] * phi[1][cb][order[b][1]] * phi[2][cc][order[b][2]];
+        const int i = c >> 2, j = (c >> 1) & 1, k = c & 1;
+        const double vx = v[0][i], vy = v[1][j], vz = v[2][k];
+        w[c][0] = vx * vy * vz;
+        if (nb == 1) continue;
+        const double dx = d[0][i], dy = d[1][j], dz = d[2][k];
+        w[c][1] = dx * vy * vz;
+        w[c][2] = vx * dy * vz;
+        w[c][3] = vx * vy * dz;
+        if (nb == 4) continue;
+        w[c][4] = dx * dy * vz;
+        w[c][5] = dx * vy * dz;
+        w[c][6] = vx * dy * dz;
+        w[c][7] = dx * dy * dz;
     }
     return nb;
 }

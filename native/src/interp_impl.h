@@ -31,24 +31,11 @@ SHG_INLINE void add_corner(double *SHG_RESTRICT acc, const double *SHG_RESTRICT 
     }
 }
 
-/* One point, for a compile-time `nq` when called from the switch below:
- * then the accumulator is a handful of vector registers, not memory. */
-SHG_INLINE int interp_point(const shg_grid_desc *g, const double inv_spacing[3], const double *x,
-                            shg_interp_method method, size_t nc, size_t nq, size_t stride, double *acc) {
-    grid_cell cell;
-    double w[8][8];
-    if (grid_locate(g, inv_spacing, x, &cell) != 0) return 0;
-    const int nb = grid_weights(g, &cell, method, w);
-    for (size_t q = 0; q < nq; q++) acc[q] = 0.0;
-    for (int c = 0; c < 8; c++) add_corner(acc, g->nodes + (size_t)cell.slot[c] * stride, w[c], nb, nq);
-    (void)nc;
-    return 1;
-}
-
-SHG_INLINE void emit_point(size_t p, size_t nc, size_t nq, const double *acc, double *coeffs, const double *transfer,
+/* The outputs of one point from its accumulated [rgb][coefficient] row. */
+SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeffs, const double *transfer,
                            const double *albedo, double *radiance) {
     if (coeffs) {
-        double *out = coeffs + p * nq; /* public layout [coefficient][rgb] */
+        double *out = coeffs + p * 3 * nc; /* public layout [coefficient][rgb] */
         for (size_t i = 0; i < nc; i++) {
             out[3 * i] = acc[i];
             out[3 * i + 1] = acc[nc + i];
@@ -65,37 +52,44 @@ SHG_INLINE void emit_point(size_t p, size_t nc, size_t nq, const double *acc, do
     }
 }
 
-SHG_INLINE size_t interp_loop(const shg_grid_desc *g, const double *points, size_t first, size_t count,
-                              shg_interp_method method, size_t nc, double *coeffs, const double *transfer,
-                              const double *albedo, double *radiance, double *scratch) {
-    const size_t nq = 3 * nc, stride = (size_t)g->blocks * nq;
+/* Any block stride: accumulators in memory (scratch). */
+static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, size_t first, size_t count,
+                                 shg_interp_method method, double *coeffs, const double *transfer,
+                                 const double *albedo, double *radiance, double *scratch) {
+    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
+    const size_t stride = (size_t)g->blocks * bs;
     const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
     size_t bad = SIZE_MAX;
     for (size_t p = first; p < first + count; p++) {
-        if (!interp_point(g, inv_spacing, points + 3 * p, method, nc, nq, stride, scratch)) {
+        grid_cell cell;
+        double w[8][8];
+        for (size_t q = 0; q < bs; q++) scratch[q] = 0.0;
+        if (grid_locate(g, inv_spacing, points + 3 * p, &cell) != 0) {
             if (bad == SIZE_MAX) bad = p;
-            for (size_t q = 0; q < nq; q++) scratch[q] = 0.0;
+        } else {
+            const int nb = grid_weights(g, &cell, method, w);
+            for (int c = 0; c < 8; c++) add_corner(scratch, g->nodes + (size_t)cell.slot[c] * stride, w[c], nb, bs);
         }
-        emit_point(p, nc, nq, scratch, coeffs, transfer, albedo, radiance);
+        emit_point(p, nc, scratch, coeffs, transfer, albedo, radiance);
     }
     return bad;
 }
 
-/* Register-resident variant: when each channel is exactly NVC vectors
- * (N*N = NVC * VW) and the 3*NVC accumulators fit in registers, a point is
- * 8 corners x blocks x 3*NVC fused multiply-adds with no memory traffic but
- * the node rows themselves. (N = 4 on AVX-512 and AVX2, N = 2 on AVX2.) */
+/* Block stride = NV vectors (NV <= 12, a compile-time constant through the
+ * switch below): a point is 8 corners x blocks x NV fused multiply-adds on
+ * register-resident accumulators, reading only the node rows. */
 SHG_INLINE size_t interp_loop_regs(const shg_grid_desc *g, const double *points, size_t first, size_t count,
-                                   shg_interp_method method, const int NVC, double *coeffs, const double *transfer,
+                                   shg_interp_method method, const int NV, double *coeffs, const double *transfer,
                                    const double *albedo, double *radiance, double *scratch) {
-    const size_t nc = (size_t)NVC * VW, nq = 3 * nc, stride = (size_t)g->blocks * nq;
+    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = (size_t)NV * VW;
+    const size_t stride = (size_t)g->blocks * bs;
     const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
     size_t bad = SIZE_MAX;
     for (size_t p = first; p < first + count; p++) {
         grid_cell cell;
         double w[8][8];
         vd acc[12];
-        for (int v = 0; v < 3 * NVC; v++) acc[v] = v_set1(0.0);
+        for (int v = 0; v < NV; v++) acc[v] = v_set1(0.0);
         if (grid_locate(g, inv_spacing, points + 3 * p, &cell) != 0) {
             if (bad == SIZE_MAX) bad = p;
         } else {
@@ -104,52 +98,33 @@ SHG_INLINE size_t interp_loop_regs(const shg_grid_desc *g, const double *points,
                 const double *node = g->nodes + (size_t)cell.slot[c] * stride;
                 for (int b = 0; b < nb; b++) {
                     const vd wb = v_set1(w[c][b]);
-                    const double *blk = node + (size_t)b * nq;
-                    for (int v = 0; v < 3 * NVC; v++) acc[v] = v_fma(wb, v_loadu(blk + (size_t)v * VW), acc[v]);
+                    const double *blk = node + (size_t)b * bs;
+                    for (int v = 0; v < NV; v++) acc[v] = v_fma(wb, v_loadu(blk + (size_t)v * VW), acc[v]);
                 }
             }
         }
-        if (coeffs) {
-            for (int v = 0; v < 3 * NVC; v++) v_storeu(scratch + (size_t)v * VW, acc[v]);
-            emit_point(p, nc, nq, scratch, coeffs, transfer, albedo, radiance);
-            continue;
-        }
-        const double *t = transfer + p * nc;
-        for (int ch = 0; ch < 3; ch++) {
-            vd sum = v_mul(v_loadu(t), acc[ch * NVC]);
-            for (int v = 1; v < NVC; v++) sum = v_fma(v_loadu(t + (size_t)v * VW), acc[ch * NVC + v], sum);
-            _Alignas(64) double lanes[VW];
-            v_store(lanes, sum);
-            double r = 0.0;
-            for (int k = 0; k < VW; k++) r += lanes[k];
-            radiance[3 * p + ch] = albedo[3 * p + ch] * r;
-        }
+        for (int v = 0; v < NV; v++) v_storeu(scratch + (size_t)v * VW, acc[v]);
+        emit_point(p, nc, scratch, coeffs, transfer, albedo, radiance);
     }
     return bad;
 }
 
 /* Points [first, first+count): coefficients, or fused radiance. `scratch`
- * holds 3*N*N doubles. Returns the index of the first point that is not in
- * a stored cell (its outputs are zero), or SIZE_MAX when all were. The
- * low orders, where per-point overhead dominates, get specialised loops. */
+ * holds block_stride doubles. Returns the index of the first point that is
+ * not in a stored cell (its outputs are zero), or SIZE_MAX when all were. */
 static size_t interp_range(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                            shg_interp_method method, double *coeffs, const double *transfer, const double *albedo,
                            double *radiance, double *scratch) {
-    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands;
-    if (nc % VW == 0 && nc / VW == 1 && VW > 1)
-        return interp_loop_regs(g, points, first, count, method, 1, coeffs, transfer, albedo, radiance, scratch);
-    if (nc % VW == 0 && nc / VW == 2)
-        return interp_loop_regs(g, points, first, count, method, 2, coeffs, transfer, albedo, radiance, scratch);
-    if (nc % VW == 0 && nc / VW == 4)
-        return interp_loop_regs(g, points, first, count, method, 4, coeffs, transfer, albedo, radiance, scratch);
-    switch (g->n_bands) {
-    case 1: return interp_loop(g, points, first, count, method, 1, coeffs, transfer, albedo, radiance, scratch);
-    case 2: return interp_loop(g, points, first, count, method, 4, coeffs, transfer, albedo, radiance, scratch);
-    case 3: return interp_loop(g, points, first, count, method, 9, coeffs, transfer, albedo, radiance, scratch);
-    case 4: return interp_loop(g, points, first, count, method, 16, coeffs, transfer, albedo, radiance, scratch);
-    case 5: return interp_loop(g, points, first, count, method, 25, coeffs, transfer, albedo, radiance, scratch);
-    default:
-        return interp_loop(g, points, first, count, method, (size_t)g->n_bands * (size_t)g->n_bands, coeffs,
-                           transfer, albedo, radiance, scratch);
+    const size_t bs = g->block_stride;
+    if (bs % VW == 0) {
+        switch (bs / VW) {
+#define SHG_REGS_CASE(nv) \
+    case nv: return interp_loop_regs(g, points, first, count, method, nv, coeffs, transfer, albedo, radiance, scratch);
+            SHG_REGS_CASE(1) SHG_REGS_CASE(2) SHG_REGS_CASE(3) SHG_REGS_CASE(4) SHG_REGS_CASE(5) SHG_REGS_CASE(6)
+            SHG_REGS_CASE(7) SHG_REGS_CASE(8) SHG_REGS_CASE(9) SHG_REGS_CASE(10) SHG_REGS_CASE(11) SHG_REGS_CASE(12)
+#undef SHG_REGS_CASE
+        default: break;
+        }
     }
+    return interp_loop_memory(g, points, first, count, method, coeffs, transfer, albedo, radiance, scratch);
 }

@@ -366,6 +366,9 @@ static shg_status check_grid(const shg_grid_desc *g) {
                         g->spacing[a]);
     }
     if (!g->node_slot || (g->n_nodes && !g->nodes)) return fail(SHG_ERR_INVALID_ARGUMENT, "grid arrays are NULL");
+    if (g->block_stride < (size_t)3 * (size_t)g->n_bands * (size_t)g->n_bands)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "grid block stride %zu is below 3*N*N = %d", g->block_stride,
+                    3 * g->n_bands * g->n_bands);
     return SHG_OK;
 }
 
@@ -401,7 +404,7 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     ctx.job = job;
     ctx.first_bad = INT64_MAX;
     n_threads = worker_count(n_threads, ctx.n_chunks);
-    ctx.scratch_stride = ((size_t)grid->n_bands * (size_t)grid->n_bands * 3 + 7) & ~(size_t)7;
+    ctx.scratch_stride = (grid->block_stride + 7) & ~(size_t)7;
     ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
     if (!ctx.scratch) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for interpolation scratch");
     shg_pool_run(n_threads, interp_worker, &ctx);

@@ -29,4 +29,9 @@ static inline vd v_sel(vmask m, vd a, vd b) { return _mm256_blendv_pd(b, a, m); 
 static inline int m_any(vmask m) { return _mm256_movemask_pd(m) != 0; }
 static inline vd v_loadu(const double *p) { return _mm256_loadu_pd(p); }
 static inline void v_storeu(double *p, vd a) { _mm256_storeu_pd(p, a); }
+static inline double v_hsum(vd a) {
+    __m128d lo = _mm256_castpd256_pd128(a), hi = _mm256_extractf128_pd(a, 1);
+    lo = _mm_add_pd(lo, hi);
+    return _mm_cvtsd_f64(_mm_add_sd(lo, _mm_unpackhi_pd(lo, lo)));
+}
 #endif

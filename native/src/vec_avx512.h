@@ -29,4 +29,5 @@ static inline vd v_sel(vmask m, vd a, vd b) { return _mm512_mask_blend_pd(m, b, 
 static inline int m_any(vmask m) { return m != 0; }
 static inline vd v_loadu(const double *p) { return _mm512_loadu_pd(p); }
 static inline void v_storeu(double *p, vd a) { _mm512_storeu_pd(p, a); }
+static inline double v_hsum(vd a) { return _mm512_reduce_add_pd(a); }
 #endif

@@ -32,4 +32,5 @@ static inline vd v_sel(vmask m, vd a, vd b) { return m ? a : b; }   /* m ? a : b
 static inline int m_any(vmask m) { return m != 0; }
 static inline vd v_loadu(const double *p) { return *p; }
 static inline void v_storeu(double *p, vd a) { *p = a; }
+static inline double v_hsum(vd a) { return a; }
 #endif

@@ -29,3 +29,12 @@ def xyz_array(value, name: str) -> np.ndarray:
         row = int(np.flatnonzero(bad)[0])
         raise InvalidInputError(f"{name}[{row}] = {arr[row].tolist()} is not finite")
     return arr
+
+
+def xyz_array_unchecked(value, name: str) -> np.ndarray:
+    """An (n, 3) float64 array, leaving NaN/Inf to the native call (which names
+    the first bad row while it works): for per-frame calls on millions of points."""
+    arr = real_array(value, name)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise InvalidInputError(f"{name} must have shape (n, 3), got {arr.shape}")
+    return arr

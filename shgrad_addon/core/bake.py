@@ -30,7 +30,7 @@ class PreviewBake:
     receivers: Receivers
     lights: LightSet            # all lights of the scene (the plan's `kept` index into them)
     grid: SHGrid
-    transfer: np.ndarray        # (M, N*N)
+    transfer: np.ndarray        # (M, N*N), rows in cell order (see _cell_order)
     method: str
     cell_of: np.ndarray         # (M,) flat cell index of each receiver
     stiff: dict = field(default_factory=dict)   # polygon key -> [(vertex indices, radiance correction (V, 3))]
@@ -48,10 +48,16 @@ class PreviewBake:
         last = np.array(plan.shape) - 2
         cells = np.clip(np.floor(f).astype(np.int64), 0, last)
         cell_of = (cells[:, 0] * (last[1] + 1) + cells[:, 1]) * (last[2] + 1) + cells[:, 2]
-        bake = cls(plan, receivers, lights, grid, diffuse_transfer_vectors(receivers.normals, plan.order), method,
-                   cell_of)
-        # receivers grouped by cell (CSR), so a light's stiff vertices are a few slices
+        # Receivers are shaded in cell order (consecutive vertices then share
+        # their corner nodes in cache; in arbitrary order shading is ~4x slower)
+        # and grouped by cell (CSR), so a light's stiff vertices are a few slices.
         order = np.argsort(cell_of, kind="stable")
+        bake = cls(plan, receivers, lights, grid, diffuse_transfer_vectors(receivers.normals[order], plan.order),
+                   method, cell_of)
+        bake._rank = np.empty_like(order)
+        bake._rank[order] = np.arange(len(order))
+        bake._pos_sorted = np.ascontiguousarray(receivers.positions[order])
+        bake._albedo_sorted = np.ascontiguousarray(receivers.albedo[order])
         cells_sorted = cell_of[order]
         bake._cell_order = order
         bake._cell_keys, bake._cell_start = np.unique(cells_sorted, return_index=True)
@@ -79,7 +85,7 @@ class PreviewBake:
         own = self.grid.part_for(light, cells, job=job)
         exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
         diff = exact - own.interpolate(pos, self.method)
-        corr = np.einsum("ki,kic->kc", self.transfer[verts], diff) * self.receivers.albedo[verts]
+        corr = np.einsum("ki,kic->kc", self.transfer[self._rank[verts]], diff) * self.receivers.albedo[verts]
         self.stiff.setdefault(_keys(light)[0], []).append((verts, corr))
         self.correction[verts] += corr  # verts are distinct: cells partition the receivers
 
@@ -106,8 +112,8 @@ class PreviewBake:
 
     def radiance(self) -> np.ndarray:
         """RGB radiance (M, 3) at every receiver."""
-        r = self.grid.radiance(self.receivers.positions, self.transfer, self.receivers.albedo, self.method)
-        return r + self.correction
+        sorted_rgb = self.grid.radiance(self._pos_sorted, self.transfer, self._albedo_sorted, self.method)
+        return sorted_rgb[self._rank] + self.correction
 
     def update(self, lights: LightSet, job=None) -> int:
         """Follows a light edit: re-evaluates only the changed polygons on the grid

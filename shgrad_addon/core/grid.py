@@ -3,9 +3,9 @@
 
 The grid's nodes are lo + (i, j, k) * spacing. Only the corners of cells that
 contain receivers are evaluated and stored ("leave out what the scene does
-not need"). Each stored node holds 8 blocks of (3, N*N) numbers (channel-major,
-the layout the native interpolator streams; `values` and `gradients` give the
-public [coefficient][rgb] views): the value,
+not need"). Each stored node holds 8 blocks of 3*N*N numbers (channel-major,
+padded to a multiple of 8: the layout the native interpolator streams; `values`,
+`gradients` and `block()` give the public [coefficient][rgb] views): the value,
 d/dx, d/dy, d/dz (analytic, from the kernel), and the cross-derivatives
 d2/dxdy, d2/dxdz, d2/dydz, d3/dxdydz (finite differences of the analytic
 gradients, for "hermite_fd"). Precision: float64 throughout (the nodes are
@@ -24,13 +24,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _native
-from ._arrays import real_array, xyz_array
+from ._arrays import real_array, xyz_array, xyz_array_unchecked
 from .errors import InvalidInputError, InvalidTypeError
 from .lights import LightSet
 from .sh import MAX_ORDER, sh_eval
 
 METHODS = {"trilinear": 0, "hermite": 1, "hermite_fd": 2}
 BLOCKS = 8  # value, dx, dy, dz, dxdy, dxdz, dydz, dxdydz
+
+
+def block_stride(order: int) -> int:
+    """Doubles per node block: 3*N*N rounded up to 8, one AVX-512 vector (and two AVX2 ones)."""
+    return -(-3 * order * order // 8) * 8
 
 # Relative size of the rounding drift that update() tolerates before it
 # rebuilds exactly; the issue's promise is 1e-10 against a full rebuild.
@@ -50,7 +55,7 @@ class SHGrid:
     order: int              # SH bands N
     node_slot: np.ndarray   # (nx, ny, nz) int32: row in `nodes`, -1 where not stored
     node_index: np.ndarray  # (K, 3) grid indices of the stored nodes
-    nodes: np.ndarray       # (K, 8, 3, N*N)
+    nodes: np.ndarray       # (K, 8, S): per block 3*N*N values [rgb][coefficient], zero-padded to S
     lights: LightSet        # the lights the nodes currently represent
     updates_since_rebuild: int = 0
     drift_bound: float = 0.0
@@ -90,7 +95,7 @@ class SHGrid:
         slot = np.full(shape, -1, dtype=np.int32)
         slot[tuple(index.T)] = np.arange(index.shape[0], dtype=np.int32)
         grid = cls(lo, spacing, shape, int(order), slot, index,
-                   np.zeros((index.shape[0], BLOCKS, 3, int(order) ** 2)), lights,
+                   np.zeros((index.shape[0], BLOCKS, block_stride(int(order)))), lights,
                    _opts=dict(threads=threads, isa=isa))
         grid.nodes[:] = grid._evaluate(lights, job)
         return grid
@@ -133,22 +138,27 @@ class SHGrid:
         slot = np.full(self.shape, -1, dtype=np.int32)
         slot[tuple(index.T)] = np.arange(index.shape[0], dtype=np.int32)
         part = SHGrid(self.lo, self.spacing, self.shape, self.order, slot, index,
-                      np.zeros((index.shape[0], BLOCKS, 3, self.order ** 2)), lights,
+                      np.zeros((index.shape[0], BLOCKS, block_stride(self.order))), lights,
                       _opts={k: v for k, v in self._opts.items() if not k.startswith("_")})
         part.nodes[:] = part._evaluate(lights, job)
         return part
 
     # ---------------------------------------------------------- evaluate
 
+    def block(self, b: int) -> np.ndarray:
+        """Node block b (0 value, 1-3 d/dx d/dy d/dz, 4-7 cross terms) as (K, N*N, 3) (a view)."""
+        nc = self.order ** 2
+        return self.nodes[:, b, :3 * nc].reshape(-1, 3, nc).transpose(0, 2, 1)
+
     @property
     def values(self) -> np.ndarray:
         """Node coefficients (K, N*N, 3) (a view)."""
-        return self.nodes[:, 0].transpose(0, 2, 1)
+        return self.block(0)
 
     @property
     def gradients(self) -> np.ndarray:
-        """Node gradients (K, N*N, 3, 3) [node, coefficient, rgb, xyz] (a view)."""
-        return self.nodes[:, 1:4].transpose(0, 3, 2, 1)
+        """Node gradients (K, N*N, 3, 3) [node, coefficient, rgb, xyz]."""
+        return np.stack([self.block(1 + a) for a in range(3)], axis=-1)
 
     def node_positions(self) -> np.ndarray:
         """World positions (K, 3) of the stored nodes."""
@@ -156,14 +166,15 @@ class SHGrid:
 
     def _evaluate(self, lights: LightSet, job=None) -> np.ndarray:
         """All 8 node blocks for `lights`: kernel values and gradients, FD cross terms."""
-        out = np.empty_like(self.nodes)
+        out = np.zeros_like(self.nodes)
         if len(lights) == 0:
-            out[:] = 0.0
             return out
         opts = {k: v for k, v in self._opts.items() if not k.startswith("_")}
         coeffs, grads = sh_eval(self.node_positions(), lights, self.order, job=job, **opts)
-        out[:, 0] = coeffs.transpose(0, 2, 1)
-        out[:, 1:4] = grads.transpose(0, 3, 2, 1)
+        K, nc = coeffs.shape[0], self.order ** 2
+        out[:, 0, :3 * nc] = coeffs.transpose(0, 2, 1).reshape(K, 3 * nc)
+        for a in range(3):
+            out[:, 1 + a, :3 * nc] = grads[..., a].transpose(0, 2, 1).reshape(K, 3 * nc)
         self._cross_derivatives(out)
         return out
 
@@ -230,14 +241,13 @@ class SHGrid:
     def _call_interp(self, points, method, **outputs):
         if method not in METHODS:
             raise InvalidInputError(f"method must be one of {sorted(METHODS)}, got {method!r}")
-        blocks = {"trilinear": 1, "hermite": 4, "hermite_fd": 8}[method]
-        nodes = self.nodes if blocks == BLOCKS else np.ascontiguousarray(self.nodes[:, :blocks])
-        _native.call("interp", self.lo, self.spacing, self.node_slot, nodes, points, METHODS[method], **outputs,
-                     threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"))
+        # all 8 blocks go in; each method reads the ones it needs
+        _native.call("interp", self.lo, self.spacing, self.node_slot, self.nodes, self.order, points,
+                     METHODS[method], **outputs, threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"))
 
     def interpolate(self, points, method: str = "hermite") -> np.ndarray:
         """Coefficients (M, N*N, 3) at points inside stored cells."""
-        pts = xyz_array(points, "points")
+        pts = xyz_array_unchecked(points, "points")
         out = np.empty((pts.shape[0], self.order ** 2, 3))
         self._call_interp(pts, method, coeffs=out)
         return out
@@ -246,12 +256,14 @@ class SHGrid:
         """Fused PRT shading: RGB radiance (M, 3) = albedo * sum_i transfer_i L_i(x),
         without materialising the (M, N*N, 3) coefficients. transfer (M, N*N),
         e.g. core.transfer.diffuse_transfer_vectors(normals, N); albedo (M, 3)."""
-        pts = xyz_array(points, "points")
+        pts = xyz_array_unchecked(points, "points")
         M, nc = pts.shape[0], self.order ** 2
         tr = real_array(transfer, "transfer")
         if tr.shape != (M, nc):
             raise InvalidInputError(f"transfer must have shape ({M}, {nc}), got {tr.shape}")
-        alb = np.ascontiguousarray(np.broadcast_to(real_array(albedo, "albedo"), (M, 3)))
+        alb = real_array(albedo, "albedo")
+        if alb.shape != (M, 3):
+            alb = np.ascontiguousarray(np.broadcast_to(alb, (M, 3)))
         out = np.empty((M, 3))
         self._call_interp(pts, method, transfer=tr, albedo=alb, radiance=out)
         return out

@@ -74,7 +74,7 @@ def test_native_interpolation_matches_the_numpy_reference_on_random_cells(method
     grid._opts["isa"] = isa
 
     def node_at(i, j, k, order):
-        return grid.nodes[grid.node_slot[i, j, k], BLOCK_OF[order]].T  # (N*N, 3)
+        return grid.block(BLOCK_OF[order])[grid.node_slot[i, j, k]]  # (N*N, 3)
 
     pts = rng.uniform([-1, -2, 0.5], [2, 1, 1.5], (25, 3))
     got = grid.interpolate(pts, method)
@@ -228,3 +228,11 @@ def test_an_unknown_method_is_refused(setup):
     _, recv, grid = setup
     with pytest.raises(InvalidInputError, match="method must be one of"):
         grid.interpolate(recv[:2], "cubic")
+
+
+def test_non_finite_points_are_refused_by_name(setup):
+    _, recv, grid = setup
+    pts = recv[:5].copy()
+    pts[3, 1] = np.nan
+    with pytest.raises(InvalidInputError, match=r"points\[3\].*not finite"):
+        grid.interpolate(pts)

@@ -8,7 +8,7 @@ import pytest
 
 from shgrad_addon.core import LightSet, PlanRefused, Receivers, SHGrid, plan_scene, sh_eval
 from shgrad_addon.core.bake import PreviewBake
-from shgrad_addon.core.transfer import diffuse_transfer, shade
+from shgrad_addon.core.transfer import diffuse_transfer, diffuse_transfer_vectors, shade
 
 
 def floor(n=40, size=1.5, bump=0.0):
@@ -107,7 +107,7 @@ def test_a_near_light_scene_meets_its_tolerance_everywhere(tolerance):
     rms = np.sqrt(np.mean((got - want) ** 2)) / np.sqrt(np.mean(want ** 2))
     worst = np.abs(got - want).max() / np.abs(want).max()
     assert rms <= tolerance and worst <= tolerance, (rms, worst)
-    plain = bake.grid.radiance(rec.positions, bake.transfer, rec.albedo, bake.method)
+    plain = bake.grid.radiance(rec.positions, diffuse_transfer_vectors(rec.normals, 3), rec.albedo, bake.method)
     assert np.abs(plain - want).max() / np.abs(want).max() > worst  # the stiff handling is what did it
 
 
