@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InvalidTypeError
-from .grid import SHGrid, _polygon_difference, _polygon_key
+from .grid import SHGrid, _polygon_difference, _polygon_key, cell_of_points, flat_cell_index
 from .lights import LightSet
 from .plan import BakePlan, Receivers
 from .sh import sh_eval
@@ -44,10 +44,7 @@ class PreviewBake:
             raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
         kept = lights.subset(plan.kept)
         grid = SHGrid.build(kept, plan.lo, plan.hi, plan.shape, plan.order, receivers=receivers.positions, job=job)
-        f = (receivers.positions - plan.lo) / plan.spacing
-        last = np.array(plan.shape) - 2
-        cells = np.clip(np.floor(f).astype(np.int64), 0, last)
-        cell_of = (cells[:, 0] * (last[1] + 1) + cells[:, 1]) * (last[2] + 1) + cells[:, 2]
+        cell_of = flat_cell_index(cell_of_points(receivers.positions, plan.lo, plan.spacing, plan.shape), plan.shape)
         # Receivers are shaded in cell order (consecutive vertices then share
         # their corner nodes in cache; in arbitrary order shading is ~4x slower)
         # and grouped by cell (CSR), so a light's stiff vertices are a few slices.
@@ -97,7 +94,8 @@ class PreviewBake:
         last = np.array(self.plan.shape) - 2
         occ = np.stack(np.unravel_index(self.plan.occupied, tuple(last + 1)), 1)
         pairs = _stiff_pairs(lights, np.arange(len(lights)), (centroid, radius, normal, area), self.plan.lo,
-                             self.plan.spacing, occ, self.plan.occupied, self.plan.cell_field, self.plan.tolerance)
+                             self.plan.spacing, occ, self.plan.occupied, self.plan.cell_field,
+                             self.plan.stiff_tolerance)
         for j in np.unique(pairs[:, 1]).tolist():
             yield j, pairs[pairs[:, 1] == j, 0]
 

@@ -43,6 +43,20 @@ DRIFT_LIMIT = 1e-11
 _EPS = np.finfo(np.float64).eps
 
 
+def cell_of_points(points, lo, spacing, shape) -> np.ndarray:
+    """Cell indices (M, 3) of points, computed with exactly the native
+    interpolator's arithmetic ((x - lo) * (1/spacing), floor, clamp), so that
+    Python and C always agree on which cell a point on a boundary belongs to."""
+    f = (np.asarray(points, dtype=np.float64) - lo) * (1.0 / np.asarray(spacing, dtype=np.float64))
+    return np.clip(np.floor(f), 0, np.array(shape) - 2).astype(np.int64)
+
+
+def flat_cell_index(cells: np.ndarray, shape) -> np.ndarray:
+    """Row-major flat index of cells (M, 3) in a grid of `shape` nodes."""
+    last = np.array(shape) - 2
+    return (cells[:, 0] * (last[1] + 1) + cells[:, 1]) * (last[2] + 1) + cells[:, 2]
+
+
 def _corner_offsets() -> np.ndarray:
     return np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=np.int64)
 
@@ -102,13 +116,13 @@ class SHGrid:
 
     @staticmethod
     def _corners_of_cells_holding(points, lo, spacing, shape) -> np.ndarray:
-        f = (points - lo) / spacing
+        f = (points - lo) * (1.0 / spacing)
         last = np.array(shape) - 2
         outside = ((f < -1e-9) | (f > last + 1 + 1e-9)).any(1)
         if outside.any():
             bad = int(np.flatnonzero(outside)[0])
             raise InvalidInputError(f"receivers[{bad}] = {points[bad].tolist()} lies outside the grid box")
-        cells = np.clip(np.floor(f).astype(np.int64), 0, last)
+        cells = cell_of_points(points, lo, spacing, shape)
         # Occupancy arrays rather than unique() over rows: O(points + cells).
         occupied = np.zeros(tuple(last + 1), dtype=bool)
         occupied[tuple(cells.T)] = True

@@ -26,6 +26,7 @@ import numpy as np
 
 from ._arrays import real_array, xyz_array
 from .errors import InvalidInputError, ShgradError
+from .grid import cell_of_points, flat_cell_index
 from .lights import LightSet
 from .sh import MAX_ORDER, sh_eval
 from .transfer import diffuse_transfer_vectors
@@ -34,6 +35,7 @@ HERMITE_ERROR_CONSTANT = 0.4   # err ~ C (h/d)^4, fitted to MATH.md 4.5 (far-lig
 DIFFUSE_ORDERS = (3, 5, 7, 9, 11, 13, 15)  # odd N: even bands l >= 3 add nothing to diffuse shading
 BYTES_PER_NODE_VALUE = 8
 STIFF_PAIR_COST = 25.0   # a stiff vertex-light pair costs ~25 light-node pairs (measured, see plan_scene)
+STIFF_SLACKS = (1.0, 8.0, 64.0)  # multiples of the modelled stiff threshold that a plan may try
 
 
 class PlanRefused(ShgradError):
@@ -79,6 +81,7 @@ class BakePlan:
     stiff_pairs: np.ndarray              # (S, 2) [flat cell index, light index]
     occupied: np.ndarray                 # (C,) flat indices of the occupied cells
     cell_field: np.ndarray               # (C,) the field estimate stiffness is judged against (fixed per plan)
+    stiff_tolerance: float               # the threshold the stiff pairs were chosen with (tolerance x trial slack)
     stiff_receivers: int                 # receivers in stiff cells
     stiff_vertex_light_pairs: int        # exact per-vertex evaluations they cost
     light_node_pairs: int
@@ -106,13 +109,34 @@ class BakePlan:
         return "\n".join(lines)
 
 
+def _trial_error(active, receivers, sample, lo, hi, cand, cell_field, pairs, kept, order, tolerance,
+                 stiff_tolerance):
+    """RMS and max relative radiance error of a candidate grid (with its stiff
+    cells) on sample receivers, against exact evaluation at the same order."""
+    from .bake import PreviewBake  # the bake itself, on a few receivers
+
+    sub = Receivers(receivers.positions[sample], receivers.normals[sample], receivers.albedo[sample])
+    flat = np.unique(flat_cell_index(cell_of_points(sub.positions, lo, cand["spacing"], cand["shape"]), cand["shape"]))
+    pos = np.searchsorted(cand["occ_flat"], flat)
+    remap = {int(k): i for i, k in enumerate(kept)}
+    mine = pairs[np.isin(pairs[:, 0], flat)]
+    trial = BakePlan(order, "trial", tolerance, lo, hi, cand["shape"], cand["spacing"], len(flat), 0,
+                     np.arange(len(active)), {}, np.stack([mine[:, 0], [remap[int(j)] for j in mine[:, 1]]], 1)
+                     .astype(np.int64).reshape(-1, 2), flat, cell_field[pos], stiff_tolerance, 0, 0, 0, 0, 0.0)
+    bake = PreviewBake.build(trial, active, sub)
+    exact = np.einsum("ki,kic->kc", diffuse_transfer_vectors(sub.normals, order),
+                      sh_eval(sub.positions, active, order, gradients=False)) * sub.albedo
+    err = bake.radiance() - exact
+    scale = np.sqrt(np.mean(exact ** 2)) or 1.0
+    return float(np.sqrt(np.mean(err ** 2)) / scale), float(np.abs(err).max() / (np.abs(exact).max() or 1.0))
+
+
 def _grid_for_spacing(receivers, lo, hi, h, max_nodes_per_axis) -> dict:
     """Grid shape, occupied cells and stored-node count for a target spacing h."""
     shape = tuple(int(s) for s in np.clip(np.ceil((hi - lo) / h).astype(int) + 1, 2, max_nodes_per_axis))
     spacing = (hi - lo) / (np.array(shape) - 1)
     last = np.array(shape) - 2
-    cells = np.clip(np.floor((receivers.positions - lo) / spacing).astype(np.int64), 0, last)
-    flat = (cells[:, 0] * (last[1] + 1) + cells[:, 1]) * (last[2] + 1) + cells[:, 2]
+    flat = flat_cell_index(cell_of_points(receivers.positions, lo, spacing, shape), shape)
     occ_flat, per_cell = np.unique(flat, return_counts=True)
     occ = np.stack(np.unravel_index(occ_flat, tuple(last + 1)), 1)
     corner = np.zeros(shape, bool)
@@ -189,11 +213,12 @@ def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng
 
 def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, *, order: int | None = None,
                hidden=None, max_memory: int = 2 * 2**30, truncation_samples: int = 12,
-               max_nodes_per_axis: int = 64, seed: int = 0) -> BakePlan:
+               max_nodes_per_axis: int = 64, verify_samples: int = 256, seed: int = 0) -> BakePlan:
     """Turns lights, receivers and a tolerance (relative RMS radiance error) into a BakePlan.
 
     order: force the number of SH bands (else chosen from the estimated truncation error);
-    hidden: (P,) bools, lights hidden by the user (dropped and counted).
+    hidden: (P,) bools, lights hidden by the user (dropped and counted);
+    verify_samples: receivers on which each candidate grid is tried (0: trust the error model).
     Raises PlanRefused when the bake would exceed max_memory bytes.
     """
     if not 0 < tolerance < 1:
@@ -256,29 +281,48 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     else:
         d_eff = diag
     h_far = d_eff * (0.5 * tolerance / HERMITE_ERROR_CONSTANT) ** 0.25
-    h_far = float(np.clip(h_far, diag / (4 * max_nodes_per_axis), diag))
-    # Near lights make cells stiff, and stiff cells cost exact per-vertex work;
-    # finer grids cost nodes x lights. Try the far-field spacing and finer ones
-    # and keep the cheapest. Measured (bench/report_grid.py): a light-node pair
-    # (kernel with gradients) ~0.1-0.3 us; a stiff vertex-light pair (exact
-    # evaluation, the light's own interpolation, the transfer contraction) ~5 us.
-    best = None
-    for k in range(6):
-        h_try = h_far / 2 ** k
-        if k and h_try < diag / (4 * max_nodes_per_axis):
-            break
+    h_min = diag / (4 * max_nodes_per_axis)
+    # Candidate spacings around the far-field estimate, each with its stiff
+    # pairs and predicted cost. Near lights make cells stiff, and stiff cells
+    # cost exact per-vertex work; finer grids cost nodes x lights. Measured
+    # (bench/report_grid.py): a light-node pair (kernel with gradients)
+    # ~0.1-0.3 us, a stiff vertex-light pair ~5 us. The error model behind
+    # these choices is conservative, so the cheapest candidate that a trial
+    # bake on sample receivers shows to meet the tolerance wins.
+    geometry = (centroid[kept], radius[kept], normal[kept], area[kept]) if len(kept) else None
+    candidates = []
+    for h_try in sorted({float(np.clip(h_far * 2.0 ** j, h_min, diag)) for j in range(2, -6, -1)}, reverse=True):
         cand = _grid_for_spacing(receivers, lo, hi, h_try, max_nodes_per_axis)
-        geometry = (centroid[kept], radius[kept], normal[kept], area[kept]) if len(kept) else None
         field_ = _field_estimate(active, geometry, lo, cand["spacing"], cand["occ"]) if len(kept) \
             else np.zeros(len(cand["occ_flat"]))
-        pairs = _stiff_pairs(active, kept, geometry, lo, cand["spacing"], cand["occ"], cand["occ_flat"], field_,
-                             tolerance)
         rec_per_cell = dict(zip(cand["occ_flat"].tolist(), cand["per_cell"].tolist()))
-        stiff_vl = int(sum(rec_per_cell[c] for c in pairs[:, 0].tolist())) if len(pairs) else 0
-        cost = cand["n_nodes"] * len(kept) + STIFF_PAIR_COST * stiff_vl
-        if best is None or cost < best[0]:
-            best = (cost, cand, field_, pairs, stiff_vl, rec_per_cell)
-    _, cand, cell_field, stiff, stiff_vl, rec_per_cell = best
+        # slack: how much more error than the model predicts a stiff pair may
+        # keep; only the trial bake can say which slack the tolerance allows
+        for slack in (STIFF_SLACKS if verify_samples else (1.0,)):
+            pairs = _stiff_pairs(active, kept, geometry, lo, cand["spacing"], cand["occ"], cand["occ_flat"],
+                                 field_, tolerance * slack)
+            stiff_vl = int(sum(rec_per_cell[c] for c in pairs[:, 0].tolist())) if len(pairs) else 0
+            cost = cand["n_nodes"] * len(kept) + STIFF_PAIR_COST * stiff_vl
+            candidates.append((cost, cand, field_, pairs, stiff_vl, rec_per_cell, tolerance * slack))
+    candidates.sort(key=lambda c: c[0])
+    chosen, verified = candidates[0], None
+    if len(kept) and verify_samples:
+        sample = rng.choice(len(receivers), size=min(verify_samples, len(receivers)), replace=False)
+        tried = []
+        for c in candidates:
+            rms, worst = _trial_error(active, receivers, sample, lo, hi, c[1], c[2], c[3], kept, N, tolerance, c[6])
+            tried.append((rms, worst, c))
+            if rms <= 0.5 * tolerance and worst <= tolerance:
+                chosen, verified = c, (rms, worst)
+                break
+        else:
+            rms, worst, chosen = min(tried, key=lambda t: t[0])
+            verified = (rms, worst)
+            notes.append(f"no candidate grid met the tolerance on the sample receivers; using the most accurate "
+                         f"(RMS {rms:.1e}, max {worst:.1e})")
+        notes.append(f"trial bake on {len(sample)} sample receivers: RMS {verified[0]:.1e}, max {verified[1]:.1e} "
+                     f"(relative, vs exact evaluation at this order)")
+    _, cand, cell_field, stiff, stiff_vl, rec_per_cell, stiff_tol = chosen
     shape, spacing, occ, occ_flat, n_nodes = cand["shape"], cand["spacing"], cand["occ"], cand["occ_flat"], cand["n_nodes"]
     stiff_rec = int(sum(rec_per_cell[c] for c in np.unique(stiff[:, 0]).tolist())) if len(stiff) else 0
     # ---- memory: node blocks + per-receiver transfer and output + stiff corrections
@@ -287,7 +331,7 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
         + int(np.prod(shape)) * 4
     plan = BakePlan(N, reason, tolerance, lo, hi, shape, spacing, len(occ_flat), n_nodes, kept,
                     {k: np.array(v, dtype=np.int64) for k, v in dropped.items()}, stiff, occ_flat, cell_field,
-                    stiff_rec, stiff_vl,
+                    stiff_tol, stiff_rec, stiff_vl,
                     n_nodes * len(kept), int(memory), float(trunc), notes)
     if memory > max_memory:
         raise PlanRefused(f"the bake needs {memory / 2**20:.0f} MiB, over the budget of {max_memory / 2**20:.0f} MiB "

@@ -236,3 +236,20 @@ def test_non_finite_points_are_refused_by_name(setup):
     pts[3, 1] = np.nan
     with pytest.raises(InvalidInputError, match=r"points\[3\].*not finite"):
         grid.interpolate(pts)
+
+
+def test_receivers_on_cell_boundaries_always_find_their_stored_cell():
+    """Python decides which cells to store, C which cell a point falls in: on
+    boundaries (node planes with inexact spacings) they must agree exactly."""
+    rng = np.random.default_rng(8)
+    lights = far_lights(rng, P=2)
+    lo, hi = np.array([-1.0, -0.3, 0.1]), np.array([1.0, 0.7, 0.8])
+    shape = (8, 6, 5)
+    spacing = (hi - lo) / (np.array(shape) - 1)
+    k = rng.integers(0, np.array(shape), (500, 3))
+    on_nodes = lo + k * spacing                          # exactly on node planes, as Python rounds them
+    jitter = on_nodes + rng.choice([-1, 0, 1], (500, 3)) * np.spacing(np.abs(on_nodes) + 1)
+    pts = np.clip(np.vstack([on_nodes, jitter]), lo, hi)
+    for sub in (pts[:50], pts[::7], pts):
+        grid = SHGrid.build(lights, lo, hi, shape, 2, receivers=sub)
+        assert np.isfinite(grid.interpolate(sub, "hermite_fd")).all()
