@@ -164,6 +164,10 @@ typedef struct shg_grid_desc {
  *   the fused PRT form: radiance[p][c] = albedo[p][c] * sum_i transfer[p][i] * L_i,c(p),
  *   with transfer n_points * N*N and albedo n_points * 3, radiance n_points * 3
  *   (the interpolated coefficients are never stored).
+ * In the fused form, radiance_rows (or NULL) gives the radiance row of each
+ * point, so points can be processed in cell order and the results land in
+ * the caller's order (it should be a permutation of 0..n_points-1); with
+ * accumulate nonzero the value is added to the row instead of stored.
  * Points must lie in the grid's box (to 1e-9 of a cell) and in cells whose
  * 8 corners are stored; otherwise SHG_ERR_INVALID_ARGUMENT names the first.
  * The method must be supported by `blocks` (trilinear: any; hermite: >= 4;
@@ -171,7 +175,7 @@ typedef struct shg_grid_desc {
  */
 shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
                       double *coeffs, const double *transfer, const double *albedo, double *radiance,
-                      int n_threads, shg_isa isa, shg_job *job);
+                      const int64_t *radiance_rows, int accumulate, int n_threads, shg_isa isa, shg_job *job);
 
 /* -------------------------------------------------------- lobe set data */
 

@@ -35,11 +35,12 @@ static int format_ok(const char *fmt, char kind, Py_ssize_t itemsize) {
     if (kind == 'd') return strcmp(fmt, "d") == 0 && itemsize == 8;
     if (kind == 'i') return (strcmp(fmt, "i") == 0 || strcmp(fmt, "l") == 0) && itemsize == 4;
     if (kind == 'B') return (strcmp(fmt, "B") == 0 || strcmp(fmt, "?") == 0 || strcmp(fmt, "b") == 0) && itemsize == 1;
+    if (kind == 'q') return (strcmp(fmt, "q") == 0 || strcmp(fmt, "l") == 0) && itemsize == 8;
     return 0;
 }
 
 static const char *kind_name(char kind) {
-    return kind == 'd' ? "float64" : kind == 'i' ? "int32" : "uint8/bool";
+    return kind == 'd' ? "float64" : kind == 'i' ? "int32" : kind == 'q' ? "int64" : "uint8/bool";
 }
 
 /* Gets a C-contiguous buffer of `ndim` dimensions; shape[k] < 0 means any
@@ -280,17 +281,18 @@ done:
 static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "coeffs",
-                             "transfer", "albedo", "radiance", "threads", "isa", "job", NULL};
+                             "transfer", "albedo", "radiance", "rows", "accumulate", "threads", "isa", "job", NULL};
     PyObject *olo, *osp, *oslot, *onodes, *opts, *ocoef = Py_None, *otr = Py_None, *oalb = Py_None,
-             *orad = Py_None, *oisa = Py_None, *ojob = Py_None;
-    int method, order, threads = 0;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOiOO:interp", kwlist, &olo, &osp, &oslot, &onodes, &order,
-                                     &opts, &method, &ocoef, &otr, &oalb, &orad, &threads, &oisa, &ojob))
+             *orad = Py_None, *orows = Py_None, *oisa = Py_None, *ojob = Py_None;
+    int method, order, accumulate = 0, threads = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOO:interp", kwlist, &olo, &osp, &oslot, &onodes,
+                                     &order, &opts, &method, &ocoef, &otr, &oalb, &orad, &orows, &accumulate,
+                                     &threads, &oisa, &ojob))
         return NULL;
     shg_isa isa;
     shg_job *job;
     if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
-    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0};
+    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0}, rw = {0};
     PyObject *result = NULL;
     const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3};
     if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
@@ -334,15 +336,17 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
             PyErr_SetString(PyExc_ValueError, "give coeffs, or transfer, albedo and radiance");
             goto done;
         }
+        const Py_ssize_t srow[1] = {M};
         if (get_array(otr, "transfer", 'd', 2, st, 0, &t) || get_array(oalb, "albedo", 'd', 2, sa, 0, &a) ||
-            get_array(orad, "radiance", 'd', 2, sa, 1, &r))
+            get_array(orad, "radiance", 'd', 2, sa, 1, &r) ||
+            (orows != Py_None && get_array(orows, "rows", 'q', 1, srow, 0, &rw)))
             goto done;
     }
     shg_status status;
     Py_BEGIN_ALLOW_THREADS
     status = shg_interp(&g, p.view.buf, (size_t)M, (shg_interp_method)method, c.held ? c.view.buf : NULL,
-                        t.held ? t.view.buf : NULL, a.held ? a.view.buf : NULL, r.held ? r.view.buf : NULL, threads,
-                        isa, job);
+                        t.held ? t.view.buf : NULL, a.held ? a.view.buf : NULL, r.held ? r.view.buf : NULL,
+                        rw.held ? rw.view.buf : NULL, accumulate, threads, isa, job);
     Py_END_ALLOW_THREADS
     if (status != SHG_OK) {
         raise_status(status);
@@ -351,7 +355,7 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     result = Py_NewRef(Py_None);
 done:
     release(&lo); release(&sp); release(&slot); release(&nodes); release(&p);
-    release(&c); release(&t); release(&a); release(&r);
+    release(&c); release(&t); release(&a); release(&r); release(&rw);
     return result;
 }
 

@@ -33,7 +33,7 @@ SHG_INLINE void add_corner(double *SHG_RESTRICT acc, const double *SHG_RESTRICT 
 
 /* The outputs of one point from its accumulated [rgb][coefficient] row. */
 SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeffs, const double *transfer,
-                           const double *albedo, double *radiance) {
+                           const double *albedo, const shg_radiance_out *out) {
     if (coeffs) {
         double *out = coeffs + p * 3 * nc; /* public layout [coefficient][rgb] */
         for (size_t i = 0; i < nc; i++) {
@@ -44,18 +44,19 @@ SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeff
         return;
     }
     const double *t = transfer + p * nc;
+    double *row = out->radiance + 3 * (out->rows ? (size_t)out->rows[p] : p);
     for (int ch = 0; ch < 3; ch++) {
         const double *a = acc + (size_t)ch * nc;
         double r = 0.0;
         for (size_t i = 0; i < nc; i++) r += t[i] * a[i];
-        radiance[3 * p + ch] = albedo[3 * p + ch] * r;
+        row[ch] = albedo[3 * p + ch] * r + (out->accumulate ? row[ch] : 0.0);
     }
 }
 
 /* Any block stride: accumulators in memory (scratch). */
 static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                  shg_interp_method method, double *coeffs, const double *transfer,
-                                 const double *albedo, double *radiance, double *scratch) {
+                                 const double *albedo, const shg_radiance_out *out, double *scratch) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
     const size_t stride = (size_t)g->blocks * bs;
     const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
@@ -70,7 +71,7 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
             const int nb = grid_weights(g, &cell, method, w);
             for (int c = 0; c < 8; c++) add_corner(scratch, g->nodes + (size_t)cell.slot[c] * stride, w[c], nb, bs);
         }
-        emit_point(p, nc, scratch, coeffs, transfer, albedo, radiance);
+        emit_point(p, nc, scratch, coeffs, transfer, albedo, out);
     }
     return bad;
 }
@@ -80,7 +81,7 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
  * register-resident accumulators, reading only the node rows. */
 SHG_INLINE size_t interp_loop_regs(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                    shg_interp_method method, const int NV, double *coeffs, const double *transfer,
-                                   const double *albedo, double *radiance, double *scratch) {
+                                   const double *albedo, const shg_radiance_out *out, double *scratch) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = (size_t)NV * VW;
     const size_t stride = (size_t)g->blocks * bs;
     const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
@@ -104,7 +105,7 @@ SHG_INLINE size_t interp_loop_regs(const shg_grid_desc *g, const double *points,
             }
         }
         for (int v = 0; v < NV; v++) v_storeu(scratch + (size_t)v * VW, acc[v]);
-        emit_point(p, nc, scratch, coeffs, transfer, albedo, radiance);
+        emit_point(p, nc, scratch, coeffs, transfer, albedo, out);
     }
     return bad;
 }
@@ -114,17 +115,17 @@ SHG_INLINE size_t interp_loop_regs(const shg_grid_desc *g, const double *points,
  * not in a stored cell (its outputs are zero), or SIZE_MAX when all were. */
 static size_t interp_range(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                            shg_interp_method method, double *coeffs, const double *transfer, const double *albedo,
-                           double *radiance, double *scratch) {
+                           const shg_radiance_out *out, double *scratch) {
     const size_t bs = g->block_stride;
     if (bs % VW == 0) {
         switch (bs / VW) {
 #define SHG_REGS_CASE(nv) \
-    case nv: return interp_loop_regs(g, points, first, count, method, nv, coeffs, transfer, albedo, radiance, scratch);
+    case nv: return interp_loop_regs(g, points, first, count, method, nv, coeffs, transfer, albedo, out, scratch);
             SHG_REGS_CASE(1) SHG_REGS_CASE(2) SHG_REGS_CASE(3) SHG_REGS_CASE(4) SHG_REGS_CASE(5) SHG_REGS_CASE(6)
             SHG_REGS_CASE(7) SHG_REGS_CASE(8) SHG_REGS_CASE(9) SHG_REGS_CASE(10) SHG_REGS_CASE(11) SHG_REGS_CASE(12)
 #undef SHG_REGS_CASE
         default: break;
         }
     }
-    return interp_loop_memory(g, points, first, count, method, coeffs, transfer, albedo, radiance, scratch);
+    return interp_loop_memory(g, points, first, count, method, coeffs, transfer, albedo, out, scratch);
 }

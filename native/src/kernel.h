@@ -48,9 +48,16 @@ typedef void (*shg_block_fn)(const struct shg_lightset *lights, const double *po
 
 /* Interpolates points [first, first+count) of a validated grid
  * (interp_impl.h); returns the first point outside the stored cells, or SIZE_MAX. */
+/* Where and how fused radiance is written (see shg_interp). */
+typedef struct shg_radiance_out {
+    double *radiance;
+    const int64_t *rows; /* NULL: row p */
+    int accumulate;
+} shg_radiance_out;
+
 typedef size_t (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,
                               shg_interp_method method, double *coeffs, const double *transfer,
-                              const double *albedo, double *radiance, double *scratch);
+                              const double *albedo, const shg_radiance_out *out, double *scratch);
 
 typedef struct shg_kernel {
     const char *name;

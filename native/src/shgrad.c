@@ -323,7 +323,8 @@ typedef struct interp_ctx {
     const double *points;
     size_t n_points, n_chunks;
     shg_interp_method method;
-    double *coeffs, *radiance;
+    double *coeffs;
+    shg_radiance_out out;
     const double *transfer, *albedo;
     double *scratch;
     size_t scratch_stride;
@@ -341,7 +342,7 @@ static void interp_worker(void *arg, int worker) {
         const size_t first = (size_t)c * SHG_INTERP_CHUNK;
         const size_t count = first + SHG_INTERP_CHUNK > ctx->n_points ? ctx->n_points - first : SHG_INTERP_CHUNK;
         const size_t bad = ctx->kernel->interp_range(ctx->grid, ctx->points, first, count, ctx->method, ctx->coeffs,
-                                                     ctx->transfer, ctx->albedo, ctx->radiance,
+                                                     ctx->transfer, ctx->albedo, &ctx->out,
                                                      ctx->scratch + (size_t)worker * ctx->scratch_stride);
         if (bad != SIZE_MAX) {
             /* keep the lowest index: deterministic messages whatever the scheduling */
@@ -374,7 +375,7 @@ static shg_status check_grid(const shg_grid_desc *g) {
 
 shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
                       double *coeffs, const double *transfer, const double *albedo, double *radiance,
-                      int n_threads, shg_isa isa, shg_job *job) {
+                      const int64_t *radiance_rows, int accumulate, int n_threads, shg_isa isa, shg_job *job) {
     shg_status st = check_grid(grid);
     if (st != SHG_OK) return st;
     if (method < SHG_INTERP_TRILINEAR || method > SHG_INTERP_HERMITE_FD)
@@ -384,6 +385,11 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     const int fused = coeffs == NULL;
     if (n_points && (!points || (fused && (!transfer || !albedo || !radiance))))
         return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer, albedo and radiance");
+    if (fused && radiance_rows)
+        for (size_t p = 0; p < n_points; p++)
+            if (radiance_rows[p] < 0 || (size_t)radiance_rows[p] >= n_points)
+                return fail(SHG_ERR_INVALID_ARGUMENT, "radiance_rows[%zu] = %lld is not a row of the output", p,
+                            (long long)radiance_rows[p]);
     const shg_kernel *kernel;
     shg_status picked = pick_kernel(isa, &kernel);
     if (picked != SHG_OK) return picked;
@@ -400,7 +406,9 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     ctx.coeffs = coeffs;
     ctx.transfer = transfer;
     ctx.albedo = albedo;
-    ctx.radiance = radiance;
+    ctx.out.radiance = radiance;
+    ctx.out.rows = radiance_rows;
+    ctx.out.accumulate = accumulate;
     ctx.job = job;
     ctx.first_bad = INT64_MAX;
     n_threads = worker_count(n_threads, ctx.n_chunks);

@@ -38,7 +38,7 @@ class PreviewBake:
     plan_lights: LightSet = None                # the lights the plan was made for (its `kept` indexes them)
 
     @classmethod
-    def build(cls, plan: BakePlan, lights: LightSet, receivers: Receivers, *, method: str = "hermite_fd",
+    def build(cls, plan: BakePlan, lights: LightSet, receivers: Receivers, *, method: str = "hermite",
               job=None) -> "PreviewBake":
         if not isinstance(lights, LightSet):
             raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
@@ -110,8 +110,8 @@ class PreviewBake:
 
     def radiance(self) -> np.ndarray:
         """RGB radiance (M, 3) at every receiver."""
-        sorted_rgb = self.grid.radiance(self._pos_sorted, self.transfer, self._albedo_sorted, self.method)
-        return sorted_rgb[self._rank] + self.correction
+        return self.grid.radiance(self._pos_sorted, self.transfer, self._albedo_sorted, self.method,
+                                  rows=self._cell_order, add_to=self.correction.copy())
 
     def update(self, lights: LightSet, job=None) -> int:
         """Follows a light edit: re-evaluates only the changed polygons on the grid

@@ -266,10 +266,15 @@ class SHGrid:
         self._call_interp(pts, method, coeffs=out)
         return out
 
-    def radiance(self, points, transfer, albedo, method: str = "hermite") -> np.ndarray:
+    def radiance(self, points, transfer, albedo, method: str = "hermite", *, rows=None, add_to=None) -> np.ndarray:
         """Fused PRT shading: RGB radiance (M, 3) = albedo * sum_i transfer_i L_i(x),
         without materialising the (M, N*N, 3) coefficients. transfer (M, N*N),
-        e.g. core.transfer.diffuse_transfer_vectors(normals, N); albedo (M, 3)."""
+        e.g. core.transfer.diffuse_transfer_vectors(normals, N); albedo (M, 3).
+
+        rows: (M,) int64, the output row of each point (a permutation), so that
+        points can be given in cell order (much faster) and results come back
+        in the caller's order; add_to: an (M, 3) float64 array the radiance is
+        added into (and returned) instead of a new one."""
         pts = xyz_array_unchecked(points, "points")
         M, nc = pts.shape[0], self.order ** 2
         tr = real_array(transfer, "transfer")
@@ -278,8 +283,18 @@ class SHGrid:
         alb = real_array(albedo, "albedo")
         if alb.shape != (M, 3):
             alb = np.ascontiguousarray(np.broadcast_to(alb, (M, 3)))
-        out = np.empty((M, 3))
-        self._call_interp(pts, method, transfer=tr, albedo=alb, radiance=out)
+        if add_to is not None:
+            if not (isinstance(add_to, np.ndarray) and add_to.shape == (M, 3) and add_to.dtype == np.float64
+                    and add_to.flags.c_contiguous):
+                raise InvalidInputError(f"add_to must be a C-contiguous float64 array of shape ({M}, 3)")
+            out = add_to
+        else:
+            out = np.empty((M, 3))
+        row_index = None if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
+        if row_index is not None and row_index.shape != (M,):
+            raise InvalidInputError(f"rows must have shape ({M},), got {row_index.shape}")
+        self._call_interp(pts, method, transfer=tr, albedo=alb, radiance=out, rows=row_index,
+                          accumulate=add_to is not None)
         return out
 
     # ------------------------------------------------------------ update

@@ -253,3 +253,16 @@ def test_receivers_on_cell_boundaries_always_find_their_stored_cell():
     for sub in (pts[:50], pts[::7], pts):
         grid = SHGrid.build(lights, lo, hi, shape, 2, receivers=sub)
         assert np.isfinite(grid.interpolate(sub, "hermite_fd")).all()
+
+
+def test_fused_radiance_can_take_points_in_any_order_and_accumulate(setup):
+    _, recv, grid = setup
+    rng = np.random.default_rng(6)
+    tr, alb = diffuse_transfer_vectors(rng.normal(size=recv.shape), 4), rng.uniform(0, 1, recv.shape)
+    plain = grid.radiance(recv, tr, alb)
+    perm = rng.permutation(len(recv))
+    base = rng.normal(size=recv.shape)
+    got = grid.radiance(recv[perm], tr[perm], alb[perm], rows=perm, add_to=base.copy())
+    np.testing.assert_allclose(got, plain + base, rtol=0, atol=1e-15 * np.abs(plain).max() + 1e-15)
+    with pytest.raises(InvalidInputError, match=r"rows\[0\] = -1 is not a row"):
+        grid.radiance(recv, tr, alb, rows=np.r_[-1, perm[1:]])
