@@ -98,6 +98,69 @@ int main(int argc, char **argv) {
         shg_lightset_destroy(ls);
         free(verts); free(pts); free(coeffs); free(grads);
     }
-    printf("fuzz: ok (%d evaluations, %d clean refusals)\n", ok, refused);
+    /* Grid interpolation: random shapes, sparse slot maps (some -1, some out
+     * of range), hostile points and strides, every method and output form. */
+    int interp_ok = 0, interp_refused = 0;
+    for (int it = 0; it < iterations; it++) {
+        shg_grid_desc g;
+        memset(&g, 0, sizeof g);
+        const int sane = below(4) != 0; /* most grids valid, so the loops themselves get exercised */
+        for (int a = 0; a < 3; a++) {
+            g.shape[a] = sane ? 2 + below(4) : below(5);
+            g.lo[a] = sane || below(2) ? uniform() * 2 - 1 : hostile();
+            g.spacing[a] = sane || below(2) ? 0.1 + uniform() : hostile();
+        }
+        g.n_bands = sane ? 1 + below(16) : below(18);
+        g.blocks = sane ? 8 : (int[]){1, 4, 8, 3}[below(4)];
+        const size_t n3 = (size_t)(g.n_bands > 0 ? 3 * g.n_bands * g.n_bands : 3);
+        g.block_stride = n3 + (size_t)below(9) - (!sane && below(4) == 0 ? 2 : 0);
+        const size_t cells = (size_t)(g.shape[0] > 0 ? g.shape[0] : 1) * (size_t)(g.shape[1] > 0 ? g.shape[1] : 1) *
+                             (size_t)(g.shape[2] > 0 ? g.shape[2] : 1);
+        g.n_nodes = (size_t)(1 + below(20));
+        int32_t *slot = malloc(cells * sizeof(int32_t));
+        for (size_t k = 0; k < cells; k++)
+            slot[k] = sane ? below((int)g.n_nodes) : below(6) ? below((int)g.n_nodes + 2) - 1 : below(1000) - 500;
+        g.node_slot = slot;
+        double *nodes = malloc((g.n_nodes ? g.n_nodes : 1) * (size_t)g.blocks * (g.block_stride + 16) * sizeof(double));
+        for (size_t k = 0; k < (g.n_nodes ? g.n_nodes : 1) * (size_t)g.blocks * (g.block_stride + 16); k++)
+            nodes[k] = uniform();
+        g.nodes = nodes;
+        const int M = 1 + below(30);
+        double *pts = malloc((size_t)M * 3 * sizeof(double));
+        for (int k = 0; k < 3 * M; k++) {
+            const int a = k % 3;
+            const double extent = g.spacing[a] * (g.shape[a] - 1);
+            pts[k] = sane && below(20) ? g.lo[a] + uniform() * extent : below(4) ? uniform() * 4 - 2 : hostile();
+        }
+        const size_t nq = (g.n_bands > 0 ? (size_t)g.n_bands * (size_t)g.n_bands : 1);
+        double *coeffs = malloc((size_t)M * nq * 3 * sizeof(double));
+        double *transfer = malloc((size_t)M * nq * sizeof(double));
+        double *albedo = malloc((size_t)M * 3 * sizeof(double));
+        double *rad = calloc((size_t)M * 3, sizeof(double));
+        int64_t *rows = malloc((size_t)M * sizeof(int64_t));
+        for (size_t k = 0; k < (size_t)M * nq; k++) transfer[k] = uniform();
+        for (int k = 0; k < 3 * M; k++) albedo[k] = uniform();
+        for (int k = 0; k < M; k++) rows[k] = sane || below(12) ? (M - 1 - k) : below(3 * M) - M;
+        const int fused = below(2);
+        shg_status st = shg_interp(&g, pts, (size_t)M, (shg_interp_method)(sane ? below(3) : below(4) - (below(9) == 0)),
+                                   fused ? NULL : coeffs, transfer, albedo, rad, below(2) ? rows : NULL, below(2),
+                                   1 + below(3), (shg_isa)(below(4) - 1), NULL);
+        if (st == SHG_OK) {
+            for (int k = 0; k < 3 * M; k++)
+                if (fused && !isfinite(rad[k])) {
+                    fprintf(stderr, "non-finite radiance at interpolation iteration %d\n", it);
+                    return 1;
+                }
+            interp_ok++;
+        } else if (st != SHG_ERR_INVALID_ARGUMENT && st != SHG_ERR_UNSUPPORTED_ISA) {
+            fprintf(stderr, "unexpected interpolation status %d: %s\n", st, shg_last_error_message());
+            return 1;
+        } else {
+            interp_refused++;
+        }
+        free(slot); free(nodes); free(pts); free(coeffs); free(transfer); free(albedo); free(rad); free(rows);
+    }
+    printf("fuzz: ok (%d evaluations, %d clean refusals; %d interpolations, %d clean refusals)\n", ok, refused,
+           interp_ok, interp_refused);
     return 0;
 }
