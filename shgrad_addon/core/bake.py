@@ -19,7 +19,7 @@ import numpy as np
 from .errors import InvalidTypeError
 from .grid import SHGrid, _polygon_difference, _polygon_key, cell_of_points, flat_cell_index
 from .lights import LightSet
-from .plan import BakePlan, Receivers
+from .plan import BakePlan, Receivers, _polygon_arrays, _stiff_pairs
 from .sh import sh_eval
 from .transfer import diffuse_transfer_vectors
 
@@ -88,8 +88,6 @@ class PreviewBake:
 
     def _stiff_cells(self, lights: LightSet):
         """(light index, flat cells) for each light of `lights` that is stiff somewhere (plan's criteria)."""
-        from .plan import _polygon_arrays, _stiff_pairs
-
         _, centroid, radius, normal, area = _polygon_arrays(lights)
         last = np.array(self.plan.shape) - 2
         occ = np.stack(np.unravel_index(self.plan.occupied, tuple(last + 1)), 1)

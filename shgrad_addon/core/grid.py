@@ -73,7 +73,8 @@ class SHGrid:
     lights: LightSet        # the lights the nodes currently represent
     updates_since_rebuild: int = 0
     drift_bound: float = 0.0
-    _opts: dict = field(default_factory=dict, repr=False)
+    _opts: dict = field(default_factory=dict, repr=False)    # threads / isa for the native calls
+    _cache: dict = field(default_factory=dict, repr=False)   # FD stencils (depend only on the stored nodes)
 
     # ------------------------------------------------------------ build
 
@@ -152,8 +153,7 @@ class SHGrid:
         slot = np.full(self.shape, -1, dtype=np.int32)
         slot[tuple(index.T)] = np.arange(index.shape[0], dtype=np.int32)
         part = SHGrid(self.lo, self.spacing, self.shape, self.order, slot, index,
-                      np.zeros((index.shape[0], BLOCKS, block_stride(self.order))), lights,
-                      _opts={k: v for k, v in self._opts.items() if not k.startswith("_")})
+                      np.zeros((index.shape[0], BLOCKS, block_stride(self.order))), lights, _opts=dict(self._opts))
         part.nodes[:] = part._evaluate(lights, job)
         return part
 
@@ -183,8 +183,7 @@ class SHGrid:
         out = np.zeros_like(self.nodes)
         if len(lights) == 0:
             return out
-        opts = {k: v for k, v in self._opts.items() if not k.startswith("_")}
-        coeffs, grads = sh_eval(self.node_positions(), lights, self.order, job=job, **opts)
+        coeffs, grads = sh_eval(self.node_positions(), lights, self.order, job=job, **self._opts)
         K, nc = coeffs.shape[0], self.order ** 2
         out[:, 0, :3 * nc] = coeffs.transpose(0, 2, 1).reshape(K, 3 * nc)
         for a in range(3):
@@ -215,7 +214,7 @@ class SHGrid:
     def _stencil(self, axis: int) -> dict:
         """Neighbour rows and the stencil chosen at each stored node along `axis`
         (cached: it depends only on which nodes are stored)."""
-        cache = self._opts.setdefault("_stencils", {})
+        cache = self._cache
         if axis in cache:
             return cache[axis]
         step = np.zeros(3, dtype=np.int64)
