@@ -189,18 +189,40 @@ def _lambert_irradiance(x, n, V):
     return abs(0.5 * total)
 
 
+def _exact_irradiance(lights: LightSet, normal: np.ndarray, x: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """RGB irradiance / pi at x (normal n) from every lit polygon, by Lambert's
+    formula: vectorised over polygons wholly above x's horizon, clipped one by
+    one for the few that straddle it."""
+    starts = np.concatenate([[0], np.cumsum(lights.counts)])
+    total = np.zeros(3)
+    for E in np.unique(lights.counts).tolist():
+        ids = np.flatnonzero(lights.counts == E)
+        V = np.stack([lights.vertices[starts[i]:starts[i] + E] for i in ids])          # (G, E, 3)
+        facing = ((x - V[:, 0]) * normal[ids]).sum(1) > 0
+        facing |= lights.two_sided[ids]
+        d = (V - x) @ n                                                                # (G, E)
+        above = facing & np.all(d >= 0, axis=1)
+        straddle = facing & ~above & np.any(d > 0, axis=1)
+        if above.any():
+            w = V[above] - x
+            w /= np.linalg.norm(w, axis=2, keepdims=True)
+            c = np.cross(w, np.roll(w, -1, axis=1))
+            sn = np.linalg.norm(c, axis=2)
+            gamma = np.arctan2(sn, (w * np.roll(w, -1, axis=1)).sum(2))
+            term = np.where(sn > 0, gamma * (c @ n) / np.where(sn > 0, sn, 1.0), 0.0)
+            irr = np.abs(0.5 * term.sum(1))
+            total += irr @ lights.radiance[ids[above]]
+        for g in np.flatnonzero(straddle):
+            total += lights.radiance[ids[g]] * _lambert_irradiance(x, n, V[g])
+    return total / np.pi
+
+
 def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng) -> dict:
     """RMS relative error of SH-truncated diffuse shading per candidate order, on sample receivers."""
     idx = rng.choice(len(receivers), size=min(samples, len(receivers)), replace=False)
     x, n = receivers.positions[idx], receivers.normals[idx]
-    starts = np.concatenate([[0], np.cumsum(lights.counts)])
-    exact = np.zeros((len(idx), 3))
-    for k in range(len(idx)):
-        for i in range(len(lights)):
-            V = lights.vertices[starts[i]:starts[i + 1]]
-            facing = (x[k] - V[0]) @ np.cross(V[1] - V[0], V[2] - V[0]) > 0 or lights.two_sided[i]
-            if facing:
-                exact[k] += lights.radiance[i] * _lambert_irradiance(x[k], n[k], V) / np.pi
+    normal = _polygon_arrays(lights)[3]
+    exact = np.array([_exact_irradiance(lights, normal, x[k], n[k]) for k in range(len(idx))])
     coeffs = sh_eval(x, lights, DIFFUSE_ORDERS[-1], gradients=False)
     scale = np.sqrt(np.mean(exact ** 2)) or 1.0
     errs = {}
@@ -212,7 +234,7 @@ def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng
 
 
 def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, *, order: int | None = None,
-               hidden=None, max_memory: int = 2 * 2**30, truncation_samples: int = 12,
+               hidden=None, max_memory: int = 2 * 2**30, truncation_samples: int = 64,
                max_nodes_per_axis: int = 64, verify_samples: int = 256, seed: int = 0) -> BakePlan:
     """Turns lights, receivers and a tolerance (relative RMS radiance error) into a BakePlan.
 
@@ -293,14 +315,16 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     candidates = []
     for h_try in sorted({float(np.clip(h_far * 2.0 ** j, h_min, diag)) for j in range(2, -6, -1)}, reverse=True):
         cand = _grid_for_spacing(receivers, lo, hi, h_try, max_nodes_per_axis)
-        field_ = _field_estimate(active, geometry, lo, cand["spacing"], cand["occ"]) if len(kept) \
-            else np.zeros(len(cand["occ_flat"]))
         rec_per_cell = dict(zip(cand["occ_flat"].tolist(), cand["per_cell"].tolist()))
         # slack: how much more error than the model predicts a stiff pair may
         # keep; only the trial bake can say which slack the tolerance allows
-        for slack in (STIFF_SLACKS if verify_samples else (1.0,)):
-            pairs = _stiff_pairs(active, kept, geometry, lo, cand["spacing"], cand["occ"], cand["occ_flat"],
-                                 field_, tolerance * slack)
+        slacks = STIFF_SLACKS if verify_samples else (1.0,)
+        if len(kept):
+            field_, all_pairs = _stiff_analysis(active, kept, geometry, lo, cand["spacing"], cand["occ"],
+                                                cand["occ_flat"], [tolerance * sl for sl in slacks])
+        else:
+            field_, all_pairs = np.zeros(len(cand["occ_flat"])), [np.zeros((0, 2), np.int64) for _ in slacks]
+        for slack, pairs in zip(slacks, all_pairs):
             stiff_vl = int(sum(rec_per_cell[c] for c in pairs[:, 0].tolist())) if len(pairs) else 0
             cost = cand["n_nodes"] * len(kept) + STIFF_PAIR_COST * stiff_vl
             candidates.append((cost, cand, field_, pairs, stiff_vl, rec_per_cell, tolerance * slack))
@@ -355,16 +379,16 @@ def _cell_terms(lights, geometry, lo, spacing, occ):
     return share, gap, height, lum, A, h, half_diag
 
 
-def _field_estimate(lights, geometry, lo, spacing, occ, chunk: int = 1024) -> np.ndarray:
-    """A per-cell scale of the lighting: sum over lights of luminance * solid angle
-    (approximated by min(2 pi, A |cos| / d^2)). Stiffness is judged against it."""
-    out = [_cell_terms(lights, geometry, lo, spacing, occ[s:s + chunk])[0].sum(1) for s in range(0, len(occ), chunk)]
-    return np.concatenate(out) + 1e-300
+def _stiff_pairs(lights, light_ids, geometry, lo, spacing, occ, occ_flat, cell_field, tolerance):
+    """(cell, light) pairs whose interpolation error would exceed `tolerance` of the cell's field
+    (see _stiff_analysis), judged against a given per-cell field estimate."""
+    return _stiff_analysis(lights, light_ids, geometry, lo, spacing, occ, occ_flat, (tolerance,), cell_field)[1][0]
 
 
-def _stiff_pairs(lights, light_ids, geometry, lo, spacing, occ, occ_flat, cell_field, tolerance,
-                 chunk: int = 1024):
-    """(cell, light) pairs whose interpolation error would exceed the tolerance of the cell's field.
+def _stiff_analysis(lights, light_ids, geometry, lo, spacing, occ, occ_flat, tolerances, cell_field=None,
+                    chunk: int = 1024):
+    """One pass over (cell, light) terms giving the per-cell field estimate
+    (unless given) and, for each tolerance, the stiff (cell, light) pairs.
 
     A light is stiff in a cell when
       (a) near: 0.4 (h/gap)^4 of its own share of the field exceeds the
@@ -372,18 +396,26 @@ def _stiff_pairs(lights, light_ids, geometry, lo, spacing, occ, occ_flat, cell_f
       (b) kink: its plane cuts the cell, where the normal derivative of its
           contribution jumps by ~A/rho^3 (one-sided; 2A/rho^3 two-sided), so a
           C1 interpolant errs by ~jump * h / 8 (MATH.md 4.5b).
-    Each light is judged on its own against the plan's fixed field estimate,
-    so an update decides exactly as a rebuild would."""
-    if len(light_ids) == 0 or len(occ) == 0:
-        return np.zeros((0, 2), dtype=np.int64)
+    Each light is judged on its own against the field estimate, so with the
+    plan's fixed estimate an update decides exactly as a rebuild would."""
+    n_cells = len(occ)
+    field_out = np.zeros(n_cells) if cell_field is None else np.asarray(cell_field)
+    pairs_out = [[] for _ in tolerances]
+    if len(light_ids) == 0 or n_cells == 0:
+        return field_out + 1e-300 * (cell_field is None), [np.zeros((0, 2), np.int64) for _ in tolerances]
     sides = np.where(lights.two_sided, 2.0, 1.0)
-    out = []
-    for start in range(0, len(occ), chunk):
+    ids = np.asarray(light_ids)
+    for start in range(0, n_cells, chunk):
         share, gap, height, lum, A, h, half_diag = _cell_terms(lights, geometry, lo, spacing, occ[start:start + chunk])
-        limit = 0.5 * tolerance * cell_field[start:start + chunk, None]
-        near = HERMITE_ERROR_CONSTANT * np.minimum(h / gap, 10.0) ** 4 * share > limit
-        kink_error = lum[None] * sides[None] * A[None] * h / (8 * np.maximum(gap, half_diag) ** 3)
-        kink = (height < half_diag) & (kink_error > limit)
-        ci, pi = np.nonzero(near | kink)
-        out.append(np.stack([occ_flat[start + ci], np.asarray(light_ids)[pi]], 1))
-    return np.concatenate(out).astype(np.int64)
+        if cell_field is None:
+            field_out[start:start + chunk] = share.sum(1) + 1e-300
+        if not tolerances:
+            continue
+        near_error = HERMITE_ERROR_CONSTANT * np.minimum(h / gap, 10.0) ** 4 * share
+        kink_error = np.where(height < half_diag,
+                              lum[None] * sides[None] * A[None] * h / (8 * np.maximum(gap, half_diag) ** 3), 0.0)
+        worst = np.maximum(near_error, kink_error)
+        for k, tol in enumerate(tolerances):
+            ci, pi = np.nonzero(worst > 0.5 * tol * field_out[start:start + chunk, None])
+            pairs_out[k].append(np.stack([occ_flat[start + ci], ids[pi]], 1))
+    return field_out, [np.concatenate(p).astype(np.int64) if p else np.zeros((0, 2), np.int64) for p in pairs_out]
