@@ -130,3 +130,20 @@ def test_bake_updates_follow_edits_like_a_fresh_bake():
     # and the result is as accurate as a first bake
     want = exact_radiance(lights, rec, 3)
     assert np.abs(updated - want).max() / np.abs(want).max() <= 0.01
+
+
+def test_the_plan_verifies_its_grid_on_sample_receivers_unless_told_not_to():
+    rng = np.random.default_rng(5)
+    rec = floor(40, bump=0.2)
+    tris = rng.uniform([-1.2, -1.2, 0.3], [1.2, 1.2, 0.9], (10, 1, 3)) + rng.uniform(-0.25, 0.25, (10, 3, 3))
+    lights = LightSet.from_triangles(tris, rng.uniform(0.5, 2, (10, 3)), two_sided=True)
+    verified = plan_scene(lights, rec, 0.01, order=3)
+    assert any("trial bake on" in n for n in verified.notes)
+    unverified = plan_scene(lights, rec, 0.01, order=3, verify_samples=0)
+    assert not any("trial bake" in n for n in unverified.notes)
+    assert unverified.stiff_tolerance == 0.01  # the modelled threshold, no slack
+    # both plans keep their promise against exact evaluation
+    want = exact_radiance(lights, rec, 3)
+    for plan in (verified, unverified):
+        got = PreviewBake.build(plan, lights, rec).radiance()
+        assert np.sqrt(np.mean((got - want) ** 2)) / np.sqrt(np.mean(want ** 2)) <= 0.01
