@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from shgrad_addon.core import LightSet, Receivers, SHGrid, native_version, plan_scene, sh_eval  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake  # noqa: E402
 from shgrad_addon.core.demo_scene import stained_glass  # noqa: E402
+from shgrad_addon.core.metrics import relative_errors  # noqa: E402
 from shgrad_addon.core.transfer import diffuse_transfer_vectors  # noqa: E402
 
 
@@ -52,11 +53,6 @@ def timed(fn, repeats=1):
     return out, best
 
 
-def errors(got, want):
-    return (float(np.sqrt(np.mean((got - want) ** 2)) / np.sqrt(np.mean(want ** 2))),
-            float(np.abs(got - want).max() / np.abs(want).max()))
-
-
 def study(name, lights, rec, orders, sizes, check, log):
     rng = np.random.default_rng(0)
     sub = np.sort(rng.choice(len(rec), size=min(check, len(rec)), replace=False))
@@ -74,7 +70,7 @@ def study(name, lights, rec, orders, sizes, check, log):
             grid, tb = timed(lambda: SHGrid.build(lights, lo, hi, shape, N, receivers=rec.positions))
             for method in ("trilinear", "hermite", "hermite_fd"):
                 rad, ts = timed(lambda: grid.radiance(rec.positions, t, rec.albedo, method), repeats=2)
-                rms, mx = errors(rad[sub], exact)
+                rms, mx = relative_errors(rad[sub], exact)
                 # trilinear needs only values: its node evaluation could skip gradients (~half the time)
                 rows.append(dict(scene=name, order=N, method=method, nodes=int(grid.nodes.shape[0]), build_s=tb,
                                  shade_s=ts, total_s=tb + ts, rms=rms, max=mx, memory_mb=grid.memory_bytes / 2**20,
@@ -85,7 +81,7 @@ def study(name, lights, rec, orders, sizes, check, log):
             plan = plan_scene(lights, rec, tol, order=N)
             bake, tb = timed(lambda: PreviewBake.build(plan, lights, rec))
             rad, ts = timed(bake.radiance, repeats=2)
-            rms, mx = errors(rad[sub], exact)
+            rms, mx = relative_errors(rad[sub], exact)
             rows.append(dict(scene=name, order=N, method=f"plan (tol {tol})", nodes=plan.nodes, build_s=tb,
                              shade_s=ts, total_s=tb + ts, rms=rms, max=mx, memory_mb=plan.memory_bytes / 2**20,
                              scaled=False, shape=plan.shape, stiff_pairs=int(len(plan.stiff_pairs)),

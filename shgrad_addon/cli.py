@@ -30,6 +30,7 @@ def cmd_demo(args) -> int:
     from .core import default_isa, native_version, plan_scene, sh_eval
     from .core.bake import PreviewBake
     from .core.demo_scene import stained_glass
+    from .core.metrics import relative_errors
     from .core.transfer import diffuse_transfer, shade
 
     out = Path(args.out) if args.out else None
@@ -56,9 +57,7 @@ def cmd_demo(args) -> int:
     exact = stage(f"exact, {len(sub)} vertices", lambda: shade(
         sh_eval(scene.positions[sub], scene.lights.subset(plan.kept), plan.order, gradients=False),
         diffuse_transfer(scene.normals[sub], scene.albedo[sub], plan.order)))
-    err = radiance[sub] - exact
-    rms = float(np.sqrt(np.mean(err ** 2)) / np.sqrt(np.mean(exact ** 2)))
-    worst = float(np.abs(err).max() / np.abs(exact).max())
+    rms, worst = relative_errors(radiance[sub], exact)
     exact_all_s = times[f"exact, {len(sub)} vertices"] * len(scene.receivers) / len(sub)
     # one light moved: incremental update of the grid, the stiff cells and every vertex's radiance
     tris = scene.lights.vertices.reshape(-1, 3, 3).copy()

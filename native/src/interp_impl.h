@@ -53,6 +53,17 @@ SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeff
     }
 }
 
+/* The cell and corner weights of point p: the number of node blocks the
+ * method reads, or 0 (and `bad` updated) when p is outside the stored cells. */
+SHG_INLINE int locate_and_weigh(const shg_grid_desc *g, const double inv_spacing[3], const double *points, size_t p,
+                                shg_interp_method method, grid_cell *cell, double w[8][8], size_t *bad) {
+    if (grid_locate(g, inv_spacing, points + 3 * p, cell) != 0) {
+        if (*bad == SIZE_MAX) *bad = p;
+        return 0;
+    }
+    return grid_weights(g, cell, method, w);
+}
+
 /* Any block stride: accumulators in memory (scratch). */
 static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                  shg_interp_method method, double *coeffs, const double *transfer,
@@ -65,12 +76,9 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
         grid_cell cell;
         double w[8][8];
         for (size_t q = 0; q < bs; q++) scratch[q] = 0.0;
-        if (grid_locate(g, inv_spacing, points + 3 * p, &cell) != 0) {
-            if (bad == SIZE_MAX) bad = p;
-        } else {
-            const int nb = grid_weights(g, &cell, method, w);
+        const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w, &bad);
+        if (nb)
             for (int c = 0; c < 8; c++) add_corner(scratch, g->nodes + (size_t)cell.slot[c] * stride, w[c], nb, bs);
-        }
         emit_point(p, nc, scratch, coeffs, transfer, albedo, out);
     }
     return bad;
@@ -91,10 +99,8 @@ SHG_INLINE size_t interp_loop_regs(const shg_grid_desc *g, const double *points,
         double w[8][8];
         vd acc[12];
         for (int v = 0; v < NV; v++) acc[v] = v_set1(0.0);
-        if (grid_locate(g, inv_spacing, points + 3 * p, &cell) != 0) {
-            if (bad == SIZE_MAX) bad = p;
-        } else {
-            const int nb = grid_weights(g, &cell, method, w);
+        const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w, &bad);
+        if (nb) {
             for (int c = 0; c < 8; c++) {
                 const double *node = g->nodes + (size_t)cell.slot[c] * stride;
                 for (int b = 0; b < nb; b++) {

@@ -28,6 +28,7 @@ from ._arrays import real_array, xyz_array
 from .errors import InvalidInputError, ShgradError
 from .grid import cell_of_points, flat_cell_index
 from .lights import LightSet
+from .metrics import relative_errors
 from .sh import MAX_ORDER, sh_eval
 from .transfer import diffuse_transfer_vectors
 
@@ -126,9 +127,7 @@ def _trial_error(active, receivers, sample, lo, hi, cand, cell_field, pairs, kep
     bake = PreviewBake.build(trial, active, sub)
     exact = np.einsum("ki,kic->kc", diffuse_transfer_vectors(sub.normals, order),
                       sh_eval(sub.positions, active, order, gradients=False)) * sub.albedo
-    err = bake.radiance() - exact
-    scale = np.sqrt(np.mean(exact ** 2)) or 1.0
-    return float(np.sqrt(np.mean(err ** 2)) / scale), float(np.abs(err).max() / (np.abs(exact).max() or 1.0))
+    return relative_errors(bake.radiance(), exact)
 
 
 def _grid_for_spacing(receivers, lo, hi, h, max_nodes_per_axis) -> dict:
@@ -224,12 +223,10 @@ def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng
     normal = _polygon_arrays(lights)[3]
     exact = np.array([_exact_irradiance(lights, normal, x[k], n[k]) for k in range(len(idx))])
     coeffs = sh_eval(x, lights, DIFFUSE_ORDERS[-1], gradients=False)
-    scale = np.sqrt(np.mean(exact ** 2)) or 1.0
     errs = {}
     for N in DIFFUSE_ORDERS:
-        t = diffuse_transfer_vectors(n, N)
-        approx = np.einsum("ki,kic->kc", t, coeffs[:, :N * N])
-        errs[N] = float(np.sqrt(np.mean((approx - exact) ** 2)) / scale)
+        approx = np.einsum("ki,kic->kc", diffuse_transfer_vectors(n, N), coeffs[:, :N * N])
+        errs[N] = relative_errors(approx, exact)[0]
     return errs
 
 

@@ -24,6 +24,18 @@ def tri(centre, size=0.3, facing_down=True):
     return t[[0, 2, 1]] if facing_down else t
 
 
+def hanging_lights(rng, P):
+    """P two-sided coloured triangles hanging 0.3-0.9 above the floor."""
+    tris = rng.uniform([-1.2, -1.2, 0.3], [1.2, 1.2, 0.9], (P, 1, 3)) + rng.uniform(-0.25, 0.25, (P, 3, 3))
+    return tris, LightSet.from_triangles(tris, rng.uniform(0.5, 2, (P, 3)), two_sided=True)
+
+
+def rms_and_max(got, want):
+    """Relative RMS and max error, computed here independently of the product."""
+    return (np.sqrt(np.mean((got - want) ** 2)) / np.sqrt(np.mean(want ** 2)),
+            np.abs(got - want).max() / np.abs(want).max())
+
+
 def exact_radiance(lights, rec, order):
     return shade(sh_eval(rec.positions, lights, order, gradients=False), diffuse_transfer(rec.normals, rec.albedo, order))
 
@@ -104,8 +116,7 @@ def test_a_near_light_scene_meets_its_tolerance_everywhere(tolerance):
     plan = plan_scene(lights, rec, tolerance, order=3)
     bake = PreviewBake.build(plan, lights, rec)
     got, want = bake.radiance(), exact_radiance(lights, rec, 3)
-    rms = np.sqrt(np.mean((got - want) ** 2)) / np.sqrt(np.mean(want ** 2))
-    worst = np.abs(got - want).max() / np.abs(want).max()
+    rms, worst = rms_and_max(got, want)
     assert rms <= tolerance and worst <= tolerance, (rms, worst)
     plain = bake.grid.radiance(rec.positions, diffuse_transfer_vectors(rec.normals, 3), rec.albedo, bake.method)
     assert np.abs(plain - want).max() / np.abs(want).max() > worst  # the stiff handling is what did it
@@ -114,8 +125,7 @@ def test_a_near_light_scene_meets_its_tolerance_everywhere(tolerance):
 def test_bake_updates_follow_edits_like_a_fresh_bake():
     rng = np.random.default_rng(3)
     rec = floor(30, bump=0.2)
-    tris = rng.uniform([-1.2, -1.2, 0.3], [1.2, 1.2, 0.9], (12, 1, 3)) + rng.uniform(-0.25, 0.25, (12, 3, 3))
-    lights = LightSet.from_triangles(tris, rng.uniform(0.5, 2, (12, 3)), two_sided=True)
+    tris, lights = hanging_lights(rng, 12)
     plan = plan_scene(lights, rec, 0.01, order=3)
     bake = PreviewBake.build(plan, lights, rec)
     for step in range(6):
@@ -135,8 +145,7 @@ def test_bake_updates_follow_edits_like_a_fresh_bake():
 def test_the_plan_verifies_its_grid_on_sample_receivers_unless_told_not_to():
     rng = np.random.default_rng(5)
     rec = floor(40, bump=0.2)
-    tris = rng.uniform([-1.2, -1.2, 0.3], [1.2, 1.2, 0.9], (10, 1, 3)) + rng.uniform(-0.25, 0.25, (10, 3, 3))
-    lights = LightSet.from_triangles(tris, rng.uniform(0.5, 2, (10, 3)), two_sided=True)
+    _, lights = hanging_lights(rng, 10)
     verified = plan_scene(lights, rec, 0.01, order=3)
     assert any("trial bake on" in n for n in verified.notes)
     unverified = plan_scene(lights, rec, 0.01, order=3, verify_samples=0)
@@ -146,4 +155,4 @@ def test_the_plan_verifies_its_grid_on_sample_receivers_unless_told_not_to():
     want = exact_radiance(lights, rec, 3)
     for plan in (verified, unverified):
         got = PreviewBake.build(plan, lights, rec).radiance()
-        assert np.sqrt(np.mean((got - want) ** 2)) / np.sqrt(np.mean(want ** 2)) <= 0.01
+        assert rms_and_max(got, want)[0] <= 0.01
