@@ -19,6 +19,7 @@ Also importable: ``build_extension(out_dir) -> Path`` (used by the tests).
 from __future__ import annotations
 
 import argparse
+import fcntl
 import fnmatch
 import importlib.util
 import os
@@ -70,6 +71,14 @@ def read_manifest() -> dict:
         return tomllib.load(fh)
 
 
+def _show(path: Path) -> str:
+    """path relative to the repository when it is inside it (for messages)."""
+    try:
+        return str(path.relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
 def _excluded(name: str) -> bool:
     return any(fnmatch.fnmatch(name, pat) for pat in EXCLUDED_NAMES)
 
@@ -92,25 +101,29 @@ def _native_newer_than(wheel: Path) -> list[str]:
 def ensure_wheel(filename: str, *, build_missing: bool = True, log=print) -> Path:
     """build/wheels/<filename>, building it (the same pip command as scripts/setup.sh) if missing."""
     wheel = WHEEL_DIR / filename
-    if not wheel.is_file() and build_missing:
-        others = sorted(p.name for p in WHEEL_DIR.glob("shgrad_native-*.whl")) if WHEEL_DIR.is_dir() else []
-        if others:
-            raise BuildError(
-                f"blender_manifest.toml lists wheels/{filename} but build/wheels/ holds {', '.join(others)}: "
-                "update the `wheels` entry in blender_manifest.toml to the wheel's name"
-            )
-        log(f"build_extension: {wheel.relative_to(ROOT)} missing; building it from native/")
-        WHEEL_DIR.mkdir(parents=True, exist_ok=True)
-        proc = subprocess.run(
-            [sys.executable, "-m", "pip", "wheel", "-q", "--disable-pip-version-check",
-             "--no-build-isolation", "--no-deps", str(NATIVE), "-w", str(WHEEL_DIR)],
-            cwd=ROOT, capture_output=True, text=True,
+    others = sorted(p.name for p in WHEEL_DIR.glob("shgrad_native-*.whl")) if WHEEL_DIR.is_dir() else []
+    if not wheel.is_file() and others:
+        raise BuildError(
+            f"blender_manifest.toml lists wheels/{filename} but build/wheels/ holds {', '.join(others)}: "
+            "make the `wheels` entry in blender_manifest.toml name the wheel native/ builds"
         )
+    if not wheel.is_file() and build_missing:
+        log(f"build_extension: {_show(wheel)} missing; building it from native/")
+        WHEEL_DIR.mkdir(parents=True, exist_ok=True)
+        (ROOT / "build").mkdir(exist_ok=True)
+        # scripts/setup.sh's lock: never build native/ while setup.sh does.
+        with open(ROOT / "build" / ".setup.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            proc = subprocess.run(
+                [sys.executable, "-m", "pip", "wheel", "-q", "--disable-pip-version-check",
+                 "--no-build-isolation", "--no-deps", str(NATIVE), "-w", str(WHEEL_DIR)],
+                cwd=ROOT, capture_output=True, text=True,
+            )
         if proc.returncode != 0:
             raise BuildError("building the native wheel failed; run `bash scripts/setup.sh` and retry:\n"
                              + proc.stdout + proc.stderr)
     if not wheel.is_file():
-        raise BuildError(f"native wheel {wheel.relative_to(ROOT)} not found: run `bash scripts/setup.sh` "
+        raise BuildError(f"native wheel {_show(wheel)} not found: run `bash scripts/setup.sh` "
                          "(it builds build/wheels/shgrad_native-*.whl), then build again")
     stale = _native_newer_than(wheel)
     if stale:
