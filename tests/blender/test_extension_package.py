@@ -38,10 +38,17 @@ EXT_SITE = os.path.join(USER, "extensions", ".local", "lib",
 VENV_SITES = {os.path.realpath(p) for p in site.getsitepackages()}
 
 
-class OnlyExtensionNative:
-    """shgrad_native may come from anywhere but the test venv's site-packages."""
+# In the test venv but not in Blender's own Python (which bundles numpy and OpenImageIO).
+BLENDER_LACKS = {"moderngl", "glcontext"}
+
+
+class LikeBlender:
+    """shgrad_native may come from anywhere but the test venv's site-packages;
+    moderngl and glcontext, which Blender does not ship, are not importable at all."""
 
     def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in BLENDER_LACKS:
+            raise ModuleNotFoundError("No module named %r (Blender's Python has none)" % name, name=name)
         if name != "shgrad_native":
             return None
         dirs = [p for p in sys.path if os.path.realpath(p or ".") not in VENV_SITES]
@@ -51,7 +58,7 @@ class OnlyExtensionNative:
         return spec
 
 
-sys.meta_path.insert(0, OnlyExtensionNative())
+sys.meta_path.insert(0, LikeBlender())
 
 import bpy
 
@@ -77,6 +84,10 @@ def registered_names(prefix):
     return sorted(out)
 
 
+def scene_props():
+    return sorted(k for k in bpy.types.Scene.bl_rna.properties.keys() if k.startswith("shgrad"))
+
+
 def handlers_from(prefix):
     found = []
     for hname in dir(bpy.app.handlers):
@@ -95,12 +106,17 @@ def native_files():
 def use_package(pkg):
     """Imports the add-on's modules under their Blender name and runs the kernel once."""
     mod = importlib.import_module(pkg)
-    failed = {}
+    failed, headless_only = {}, []
     for info in pkgutil.walk_packages(mod.__path__, pkg + "."):
         if info.name.endswith(".__main__"):  # runs the CLI when imported
             continue
         try:
             importlib.import_module(info.name)
+        except ModuleNotFoundError as exc:
+            if (exc.name or "").partition(".")[0] in BLENDER_LACKS:
+                headless_only.append(info.name)  # the moderngl renderer: CLI only, never loaded in Blender
+            else:
+                failed[info.name] = "%s: %s" % (type(exc).__name__, exc)
         except Exception as exc:
             failed[info.name] = "%s: %s" % (type(exc).__name__, exc)
     core = importlib.import_module(pkg + ".core")
@@ -111,6 +127,7 @@ def use_package(pkg):
     coeffs = coeffs[0] if isinstance(coeffs, tuple) else coeffs
     return {
         "import_failures": failed,
+        "headless_only_modules": headless_only,
         "native_file": native.__file__,
         "native_version": core.native_version(),
         "dc_coeff": float(coeffs[0, 0, 0]),
@@ -244,11 +261,14 @@ def test_disable_and_uninstall_leave_nothing(ext_zip, tmp_path):
     R["native_enabled"] = native_files()
     R["classes_before"] = registered_names({PKG!r})
     R["ops_before"] = sorted(dir(bpy.ops.shgrad))
+    R_before_props = scene_props()
     R["disable"] = sorted(bpy.ops.preferences.addon_disable(module={PKG!r}))
     R["enabled_after_disable"] = enabled({PKG!r})
     R["classes_after"] = registered_names({PKG!r})
     R["ops_after"] = sorted(dir(bpy.ops.shgrad))
     R["handlers_after"] = handlers_from({PKG!r})
+    R["scene_props_before"] = R_before_props
+    R["scene_props_after"] = scene_props()
     R["uninstall"] = sorted(bpy.ops.extensions.package_uninstall(
         repo_index=repo_index("user_default"), pkg_id="shgrad"))
     R["pkg_dir_after"] = os.path.exists(os.path.join(USER, "extensions", "user_default", "shgrad"))
@@ -262,6 +282,7 @@ def test_disable_and_uninstall_leave_nothing(ext_zip, tmp_path):
     assert r["classes_after"] == [], f"still registered after disable: {r['classes_after']} (before: {r['classes_before']})"
     assert r["ops_after"] == [], f"operators left after disable: {r['ops_after']} (before: {r['ops_before']})"
     assert r["handlers_after"] == [], f"handlers left after disable: {r['handlers_after']}"
+    assert r["scene_props_after"] == [], f"Scene properties left after disable: {r['scene_props_after']}"
     assert "shgrad_native.abi3.so" in r["native_enabled"], "the wheel was not unpacked"
     assert r["uninstall"] == ["FINISHED"], output
     assert not r["pkg_dir_after"], "the extension's files are still installed"
