@@ -1,0 +1,153 @@
+"""The bake, end to end, as the operator and the live handler both run it:
+collect on the main thread, plan + bake on a worker (or inline when headless),
+install on the main thread.
+
+Blender's data is not thread-safe, so the split is strict: ``collect_for_bake``
+and ``finish_bake`` run on the main thread and touch bpy; ``BakeJob.run``
+(state.py) sees only the collected numpy arrays.
+"""
+from __future__ import annotations
+
+import bpy
+
+from ..core import InvalidInputError, ShgradError
+from . import overlay, state
+
+# Bakes in flight, by scene name (one at a time per scene).
+running: dict[str, state.BakeJob] = {}
+
+
+def _collect_module():
+    # Imported when first needed, not at add-on import: collection is its own
+    # module (owned separately) and needs a depsgraph anyway.
+    from . import collect
+    return collect
+
+
+def settings_of(scene) -> state.BakeSettings:
+    p = scene.shgrad
+    return state.BakeSettings(tolerance=float(p.tolerance),
+                              order=None if p.order_mode == 'AUTO' else int(p.order),
+                              max_nodes_per_axis=int(p.grid_detail))
+
+
+def collect_scene(depsgraph):
+    return _collect_module().collect_scene(depsgraph)
+
+
+def collect_lights(depsgraph):
+    return _collect_module().collect_lights(depsgraph)
+
+
+def check_lights(lights, left_out) -> None:
+    if len(lights) == 0:
+        skipped = "; ".join(f"{name}: {why}" for name, why in list(left_out)[:5])
+        raise InvalidInputError("no polygonal lights found (emissive meshes or Area lights)"
+                                + (f"; left out: {skipped}" if skipped else ""))
+
+
+def check_collected(collected) -> None:
+    """Refuses scenes the plan cannot do anything useful with, naming what was left out."""
+    if len(collected.receivers) == 0:
+        raise InvalidInputError("no receivers: the scene has no visible non-emissive mesh to light")
+    check_lights(collected.lights, collected.left_out)
+
+
+def collect_for_bake(context_or_scene, depsgraph=None):
+    """Main thread. Returns (collected, settings); raises ShgradError/ValueError with a message for the user."""
+    scene = getattr(context_or_scene, "scene", context_or_scene)
+    if depsgraph is None:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+    collected = collect_scene(depsgraph)
+    check_collected(collected)
+    return collected, settings_of(scene)
+
+
+def start_job(scene, collected, settings, *, threaded: bool) -> state.BakeJob:
+    job = state.BakeJob(collected, settings)
+    running[scene.name] = job
+    if threaded:
+        job.start()
+    else:
+        job.run()
+    return job
+
+
+def finish_bake(scene, job: state.BakeJob) -> tuple[str, str]:
+    """Main thread, after the job ended. Installs a successful result; on failure
+    or cancel leaves the previous preview untouched. Returns (level, message)
+    with level one of 'INFO', 'WARNING', 'ERROR', 'CANCELLED'."""
+    if running.get(scene.name) is job:
+        del running[scene.name]
+    if job.error is not None:
+        from ..core import Cancelled
+        if isinstance(job.error, Cancelled):
+            return 'CANCELLED', "Bake cancelled; the previous preview is kept"
+        msg = state.describe_error(job.error)
+        if job.error_detail:
+            print("shgrad: bake failed\n" + job.error_detail)  # the traceback goes to the console only
+        return 'ERROR', msg + ("; the previous preview is kept" if state.get(scene.name) else "")
+    r, c = job.result, job.collected
+    preview = state.Preview(r.bake, c, r.radiance, c.light_key, c.receiver_key, job.settings,
+                            bake_seconds=r.bake_seconds, plan_seconds=r.plan_seconds,
+                            light_fingerprint=state.light_fingerprint(c.lights),
+                            light_objects=list(c.light_objects),
+                            light_left_out=list(c.left_out), light_notes=list(c.notes))
+    state.install(scene.name, preview)
+    overlay.sync()
+    plan = r.bake.plan
+    return 'INFO', (f"shgrad: baked {len(plan.kept)} of {len(c.lights)} lights onto {len(c.receivers)} vertices "
+                    f"in {r.plan_seconds + r.bake_seconds:.2f} s (order {plan.order}, {plan.nodes} nodes)")
+
+
+def bake_now(scene, depsgraph=None) -> tuple[str, str]:
+    """Synchronous bake (headless, batch, EXEC_DEFAULT, re-bake in background mode)."""
+    try:
+        collected, settings = collect_for_bake(scene, depsgraph)
+    except (ShgradError, ValueError) as exc:
+        return 'ERROR', state.describe_error(exc)
+    return finish_bake(scene, start_job(scene, collected, settings, threaded=False))
+
+
+# ------------------------------------------------------ timer-driven re-bake
+
+def _poll_background_job(scene_name: str, job: state.BakeJob):
+    """bpy.app.timers callback for a re-bake started by the live handler (no operator to drive it)."""
+    if not job.done():
+        return 0.2
+    scene = bpy.data.scenes.get(scene_name)
+    if scene is None or running.get(scene_name) is not job:
+        return None  # the scene went away, or a file load cancelled the job
+    level, msg = finish_bake(scene, job)
+    state.set_message(scene_name, level, msg)
+    overlay.tag_redraw()
+    return None
+
+
+def rebake_in_background(scene, depsgraph) -> None:
+    """Re-plan after a receiver change. With a UI: a worker thread polled by a
+    timer, the old preview hidden meanwhile. Headless (no event loop to run
+    timers): inline."""
+    if scene.name in running:
+        return
+    if bpy.app.background:
+        level, msg = bake_now(scene, depsgraph)
+        state.set_message(scene.name, level, msg)
+        return
+    try:
+        collected, settings = collect_for_bake(scene, depsgraph)
+    except (ShgradError, ValueError) as exc:
+        state.set_message(scene.name, 'ERROR', state.describe_error(exc))
+        return
+    job = start_job(scene, collected, settings, threaded=True)
+    name = scene.name  # not the scene itself: undo may replace the ID while the job runs
+    bpy.app.timers.register(lambda: _poll_background_job(name, job), first_interval=0.2)
+
+
+def cancel_all(wait: bool = True) -> None:
+    """Stops every bake in flight (file load, unregister): no thread outlives its job."""
+    for name, job in list(running.items()):
+        job.cancel()
+        if wait:
+            job.join()
+        running.pop(name, None)

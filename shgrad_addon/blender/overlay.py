@@ -1,0 +1,194 @@
+"""The viewport overlay: receivers drawn with their PRT radiance.
+
+One POST_VIEW draw handler on SpaceView3D, present only while some preview is
+shown. GPU objects are cached per scene and rebuilt only when the preview's
+version numbers say the data changed: positions and triangles when the
+receivers change (a new bake), the radiance buffer alone when a light edit
+changed the radiance. Each frame is then one batch draw.
+
+The shader is the shared one in shgrad_addon/render/shaders (render/glsl.py
+gives the sources); this module only declares its interface to Blender.
+"""
+from __future__ import annotations
+
+import bpy
+import gpu
+import numpy as np
+
+from ..render import glsl
+from . import state
+
+# Blender's names for the GLSL types the shader interface uses.
+_GPU_TYPES = {"vec3": 'VEC3', "vec4": 'VEC4', "mat4": 'MAT4', "float": 'FLOAT', "int": 'INT'}
+
+# NDC depth offset toward the camera: enough to beat the solid-shaded copy of
+# the same triangles at 24-bit depth, far too small to lift the preview over
+# anything actually in front of it.
+DEPTH_BIAS = 2e-5
+
+_shader = None
+_handle = None
+_cache: dict[str, "_GPUPreview"] = {}
+
+
+def shader():
+    """The preview shader, compiled on first use (needs a GPU context, so never at import)."""
+    global _shader
+    if _shader is None:
+        iface = gpu.types.GPUStageInterfaceInfo("shgrad_preview_iface")
+        for name, typ in glsl.VARYINGS:
+            iface.smooth(_GPU_TYPES[typ], name)
+        info = gpu.types.GPUShaderCreateInfo()
+        for name, typ in glsl.UNIFORMS:
+            info.push_constant(_GPU_TYPES[typ], name)
+        for slot, (name, typ) in enumerate(glsl.VERTEX_INPUTS):
+            info.vertex_in(slot, _GPU_TYPES[typ], name)
+        info.vertex_out(iface)
+        for slot, (name, typ) in enumerate(glsl.FRAGMENT_OUTPUTS):
+            info.fragment_out(slot, _GPU_TYPES[typ], name)
+        info.vertex_source(glsl.vertex_body())
+        info.fragment_source(glsl.fragment_body())
+        _shader = gpu.shader.create_from_info(info)
+    return _shader
+
+
+def _vertex_buffer(name: str, data: np.ndarray):
+    fmt = gpu.types.GPUVertFormat()
+    fmt.attr_add(id=name, comp_type='F32', len=3, fetch_mode='FLOAT')
+    vbo = gpu.types.GPUVertBuf(fmt, len(data))
+    # float32 on the GPU: display precision; the radiance itself stays float64 in the core
+    vbo.attr_fill(name, np.ascontiguousarray(data, dtype=np.float32))
+    return vbo
+
+
+class _GPUPreview:
+    """One scene's GPU objects: positions and indices (per bake), radiance (per edit)."""
+
+    def __init__(self):
+        self.geometry_version = -1
+        self.radiance_version = -1
+        self.positions = None
+        self.indices = None
+        self.batch = None
+        self.uploads = 0   # radiance uploads, for tests and the panel
+
+    def update(self, positions: np.ndarray, triangles: np.ndarray, radiance: np.ndarray,
+               geometry_version: int, radiance_version: int) -> None:
+        if geometry_version != self.geometry_version:
+            self.positions = _vertex_buffer("pos", positions)
+            self.indices = gpu.types.GPUIndexBuf(type='TRIS', seq=np.ascontiguousarray(triangles, dtype=np.uint32))
+            self.geometry_version = geometry_version
+            self.radiance_version = -1
+        if radiance_version != self.radiance_version:
+            # a new batch over the kept position and index buffers: only the radiance is uploaded
+            self.batch = gpu.types.GPUBatch(type='TRIS', buf=self.positions, elem=self.indices)
+            self.batch.vertbuf_add(_vertex_buffer("radiance", radiance))
+            self.radiance_version = radiance_version
+            self.uploads += 1
+
+
+def draw_preview(key: str, positions, triangles, radiance, view_projection, *, exposure: float = 0.0,
+                 srgb_target: bool = True, geometry_version: int = 0, radiance_version: int = 0) -> _GPUPreview:
+    """Draws receivers into the bound framebuffer with depth testing; restores the GPU state it changed.
+
+    view_projection: world -> clip (4x4, mathutils.Matrix or nested sequence).
+    srgb_target: True for Blender's viewport overlay buffer (sRGB-encoded: the
+    hardware applies the transfer function); False for a linear target.
+    """
+    entry = _cache.get(key)
+    if entry is None:
+        entry = _cache[key] = _GPUPreview()
+    entry.update(positions, triangles, radiance, geometry_version, radiance_version)
+    sh = shader()
+    gpu.state.depth_test_set('LESS_EQUAL')
+    gpu.state.depth_mask_set(True)   # so receivers of the preview also hide each other
+    gpu.state.blend_set('NONE')
+    try:
+        sh.bind()
+        sh.uniform_float("view_projection", view_projection)
+        sh.uniform_float("exposure", float(exposure))
+        sh.uniform_float("depth_bias", DEPTH_BIAS)
+        sh.uniform_int("srgb_target", int(bool(srgb_target)))
+        entry.batch.draw(sh)
+    finally:
+        gpu.state.depth_mask_set(False)
+        gpu.state.depth_test_set('NONE')
+    return entry
+
+
+def _draw_callback() -> None:
+    """POST_VIEW handler: the current scene's preview, if there is one and it is current."""
+    try:
+        scene = bpy.context.scene
+        if scene is None or not scene.shgrad.show_preview:
+            return
+        preview = state.get(scene.name)
+        if preview is None or preview.stale:
+            return  # a stale preview would show lighting for geometry that is no longer there
+        c = preview.collected
+        vp = gpu.matrix.get_projection_matrix() @ gpu.matrix.get_model_view_matrix()
+        draw_preview(scene.name, c.receivers.positions, c.receiver_triangles, preview.radiance, vp,
+                     exposure=scene.shgrad.exposure, srgb_target=True,
+                     geometry_version=preview.geometry_version, radiance_version=preview.radiance_version)
+    except Exception as exc:  # never let a draw error spam every frame: switch the overlay off
+        print(f"shgrad: overlay disabled after a drawing error: {exc}")
+        disable()
+
+
+def wanted() -> bool:
+    """Whether any scene has a preview to show (a preview exists and its toggle is on)."""
+    try:
+        scenes = {s.name: s for s in bpy.data.scenes}
+    except AttributeError:  # bpy.data is restricted while add-ons register
+        return False
+    return any(name in scenes and scenes[name].shgrad.show_preview for name in state.scene_names())
+
+
+def enable() -> None:
+    global _handle
+    if _handle is None:
+        _handle = bpy.types.SpaceView3D.draw_handler_add(_draw_callback, (), 'WINDOW', 'POST_VIEW')
+
+
+def release(key: str | None = None) -> None:
+    """Frees GPU objects of one scene (or all). Dropping the Python objects frees them in Blender."""
+    if key is None:
+        _cache.clear()
+    else:
+        _cache.pop(key, None)
+
+
+def disable() -> None:
+    """Removes the draw handler and frees every GPU object, shader included."""
+    global _handle, _shader
+    if _handle is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(_handle, 'WINDOW')
+        _handle = None
+    release()
+    _shader = None
+
+
+def is_enabled() -> bool:
+    return _handle is not None
+
+
+def sync() -> None:
+    """Handler present iff some preview exists; GPU objects of scenes without a preview freed."""
+    for key in list(_cache):
+        if state.get(key) is None:
+            release(key)
+    if wanted():
+        enable()
+    else:
+        disable()
+    tag_redraw()
+
+
+def tag_redraw() -> None:
+    wm = getattr(bpy.context, "window_manager", None)
+    if wm is None:
+        return
+    for window in wm.windows:
+        for area in window.screen.areas:
+            if area.type == 'VIEW_3D':
+                area.tag_redraw()

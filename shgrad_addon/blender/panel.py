@@ -1,0 +1,104 @@
+"""The sidebar panel (3D viewport > N > shgrad): settings, Bake/Clear, and
+what the plan decided for the current preview."""
+from __future__ import annotations
+
+import bpy
+
+from . import baking, state
+
+_ICON = {'INFO': 'INFO', 'WARNING': 'ERROR', 'ERROR': 'CANCEL', 'CANCELLED': 'X'}
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:.1f} MiB"
+
+
+class SHGRAD_PT_preview(bpy.types.Panel):
+    bl_label = "shgrad Preview"
+    bl_idname = "SHGRAD_PT_preview"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "shgrad"
+
+    def draw(self, context):
+        layout = self.layout
+        scene = context.scene
+        props = scene.shgrad
+
+        col = layout.column(align=True)
+        col.prop(props, "order_mode", expand=True)
+        sub = col.row()
+        sub.enabled = props.order_mode == 'FIXED'
+        sub.prop(props, "order")
+        col = layout.column(align=True)
+        col.prop(props, "tolerance")
+        col.prop(props, "grid_detail")
+        col = layout.column(align=True)
+        col.prop(props, "show_preview")
+        col.prop(props, "exposure")
+        col.prop(props, "live_update")
+        col.prop(props, "auto_rebake")
+
+        row = layout.row(align=True)
+        if scene.name in baking.running:
+            job = baking.running[scene.name]
+            row.label(text=f"Baking: {job.phase} {100 * job.progress():.0f}% (Esc cancels)", icon='TIME')
+        else:
+            row.operator("shgrad.bake", icon='LIGHT_AREA')
+            row.operator("shgrad.clear", icon='X', text="Clear")
+
+        msg = state.message(scene.name)
+        if msg:
+            layout.label(text=msg[1], icon=_ICON.get(msg[0], 'INFO'))
+
+        preview = state.get(scene.name)
+        if preview is None:
+            layout.label(text="No preview baked")
+            return
+        self._draw_preview(layout, preview)
+
+    @staticmethod
+    def _draw_preview(layout, preview: state.Preview) -> None:
+        plan, c, bake = preview.plan, preview.collected, preview.bake
+        if preview.stale:
+            layout.label(text=preview.stale, icon='ERROR')
+        box = layout.box()
+        found = len(bake.lights)
+        # the plan's kept indices refer to the lights it was made for; edits since then follow them
+        dropped = {k: len(v) for k, v in plan.dropped.items() if len(v)}
+        box.label(text=f"Lights: {found} found, {len(plan.kept)} previewed, "
+                       f"{len(preview.light_left_out)} objects left out")
+        for reason, n in dropped.items():
+            box.label(text=f"  {n} dropped: {reason}")
+        for name, why in preview.light_left_out[:8]:
+            box.label(text=f"  {name}: {why}", icon='LIGHT')
+        if len(preview.light_left_out) > 8:
+            box.label(text=f"  ... and {len(preview.light_left_out) - 8} more")
+        for note in list(preview.light_notes)[:6] + list(plan.notes)[:4]:
+            box.label(text=note, icon='INFO')
+
+        box = layout.box()
+        box.label(text=f"Receivers: {len(c.receivers)} vertices in {len(c.receiver_objects)} objects")
+        box.label(text=f"SH order {plan.order} ({plan.order ** 2} coefficients)")
+        box.label(text=f"Grid: {plan.nodes} nodes, {plan.occupied_cells} cells "
+                       f"({plan.shape[0]}x{plan.shape[1]}x{plan.shape[2]})")
+        box.label(text=f"Memory: {_mib(plan.memory_bytes)}")
+        box.label(text=f"Bake: {preview.plan_seconds + preview.bake_seconds:.2f} s "
+                       f"(plan {preview.plan_seconds:.2f} s)")
+        box.label(text=f"Estimated error: {plan.truncation_error:.1e} truncation, tolerance {plan.tolerance:g}")
+        if preview.updates:
+            box.label(text=f"Last light edit: {1000 * preview.last_update_seconds:.1f} ms, "
+                           f"{preview.last_update_polygons} polygons evaluated")
+
+
+classes = (SHGRAD_PT_preview,)
+
+
+def register() -> None:
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister() -> None:
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

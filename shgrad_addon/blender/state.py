@@ -1,0 +1,225 @@
+"""Runtime state of the preview: what was baked, for which scene, and the
+work in flight.
+
+A PreviewBake holds numpy arrays and native handles, which Blender's
+properties cannot store, and it must never be saved into a .blend (a file
+opened later would show lighting for whatever the scene was when it was
+saved). So the preview lives here, in module memory, keyed by scene name,
+and is dropped on file load. ``Scene.shgrad`` holds only the user's settings.
+
+Replacing a preview is one dictionary assignment on the main thread: a bake
+that fails or is cancelled never reaches it, so the previous preview stays
+exactly as it was.
+"""
+from __future__ import annotations
+
+import hashlib
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core import Cancelled, PlanRefused, ShgradError, new_job, plan_scene
+from ..core.bake import PreviewBake
+
+
+def light_fingerprint(lights) -> bytes:
+    """Identity of a light set's content (geometry, radiance, sidedness).
+
+    collect_lights() returns the lights without collect's light_key, so the
+    cheap light-only path of the live handler compares this instead; both
+    paths use it, so they agree with each other."""
+    h = hashlib.blake2b(digest_size=16)
+    for a in (lights.vertices, lights.counts, lights.radiance, lights.two_sided):
+        arr = np.ascontiguousarray(a)
+        h.update(str(arr.dtype).encode() + str(arr.shape).encode())
+        h.update(arr.tobytes())
+    return h.digest()
+
+
+@dataclass
+class BakeSettings:
+    """The user's choices, read from Scene.shgrad on the main thread."""
+    tolerance: float = 0.01
+    order: int | None = None          # None: the plan chooses
+    max_nodes_per_axis: int = 64
+
+
+@dataclass(eq=False)
+class Preview:
+    """One scene's baked preview and what the panel says about it."""
+    bake: PreviewBake
+    collected: object                 # the CollectedScene the bake was made from (lights updated live)
+    radiance: np.ndarray              # (M, 3) float64, receivers' original order
+    light_key: bytes
+    receiver_key: bytes
+    settings: BakeSettings
+    bake_seconds: float
+    plan_seconds: float
+    # Bumped on every change, so the overlay re-uploads only what changed.
+    radiance_version: int = 0
+    geometry_version: int = 0
+    stale: str = ""                   # non-empty: why the preview no longer matches the scene
+    light_fingerprint: bytes = b""    # of the lights the radiance is for (see light_fingerprint())
+    light_objects: list = field(default_factory=list)     # names of the objects that gave lights
+    light_left_out: list = field(default_factory=list)    # (object, reason) for lights collect skipped
+    light_notes: list = field(default_factory=list)
+    last_update_seconds: float = 0.0  # the latest live light edit, handler time
+    last_update_polygons: int = 0     # polygons that edit evaluated
+    updates: int = 0
+
+    @property
+    def plan(self):
+        return self.bake.plan
+
+
+_previews: dict[str, Preview] = {}
+_lock = threading.Lock()   # guards _previews against the panel/overlay reading mid-swap
+
+
+def get(scene_name: str) -> Preview | None:
+    return _previews.get(scene_name)
+
+
+def install(scene_name: str, preview: Preview) -> None:
+    old = _previews.get(scene_name)
+    if old is not None:
+        # versions keep counting, so an overlay holding the old numbers re-uploads
+        preview.radiance_version = old.radiance_version + 1
+        preview.geometry_version = old.geometry_version + 1
+    with _lock:
+        _previews[scene_name] = preview
+
+
+def clear(scene_name: str) -> bool:
+    with _lock:
+        return _previews.pop(scene_name, None) is not None
+
+
+def clear_all() -> None:
+    with _lock:
+        _previews.clear()
+
+
+def scene_names() -> list[str]:
+    return list(_previews)
+
+
+# The latest outcome per scene (level, text), for the panel. Kept here and not
+# in a Scene property: writing a property from a depsgraph handler would tag
+# the scene and trigger another depsgraph update.
+_messages: dict[str, tuple[str, str]] = {}
+
+
+def set_message(scene_name: str, level: str, text: str) -> None:
+    _messages[scene_name] = (level, text)
+
+
+def message(scene_name: str) -> tuple[str, str] | None:
+    return _messages.get(scene_name)
+
+
+def clear_messages() -> None:
+    _messages.clear()
+
+
+# ---------------------------------------------------------------- bake work
+
+@dataclass(eq=False)
+class BakeResult:
+    bake: PreviewBake
+    radiance: np.ndarray
+    plan_seconds: float
+    bake_seconds: float
+
+
+class BakeJob:
+    """Plan + bake of already-collected arrays, on any thread.
+
+    Touches no bpy: the scene was collected on the main thread before, and the
+    result is installed on the main thread after (``finish_bake``). The native
+    Job reports progress and stops the native loops on cancel; the plan itself
+    runs in Python/numpy without a cancel hook, so a cancel during planning
+    takes effect when the plan returns (the bake then never starts).
+    """
+
+    def __init__(self, collected, settings: BakeSettings):
+        self.collected = collected
+        self.settings = settings
+        self.job = new_job()
+        self.result: BakeResult | None = None
+        self.error: BaseException | None = None
+        self.error_detail = ""
+        self.phase = "waiting"
+        self._cancel = False
+        self._thread: threading.Thread | None = None
+
+    # -- control (main thread)
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self.run, name="shgrad-bake", daemon=True)
+        self._thread.start()
+
+    def cancel(self) -> None:
+        """Safe from any thread; returns at once. The worker stops at its next check."""
+        self._cancel = True
+        self.job.cancel()
+
+    @property
+    def cancelled(self) -> bool:
+        return self._cancel
+
+    def done(self) -> bool:
+        return self._thread is None or not self._thread.is_alive()
+
+    def join(self, timeout=None) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def progress(self) -> float:
+        """0..1, for the progress bar: planning counts as the first tenth."""
+        if self.phase == "planning" or self.phase == "waiting":
+            return 0.0
+        if self.phase == "done":
+            return 1.0
+        total = max(int(self.job.total), 1)
+        return 0.1 + 0.9 * min(int(self.job.progress) / total, 1.0)
+
+    # -- the work (worker thread, or the caller's thread when run synchronously)
+    def run(self) -> None:
+        try:
+            self.result = self._work()
+        except BaseException as exc:  # every outcome is reported by finish_bake on the main thread
+            self.error = exc
+            if not isinstance(exc, ShgradError):
+                self.error_detail = traceback.format_exc()
+        finally:
+            self.phase = "done"
+
+    def _work(self) -> BakeResult:
+        c, s = self.collected, self.settings
+        if self._cancel:
+            raise Cancelled("cancelled before planning")
+        self.phase = "planning"
+        t0 = time.perf_counter()
+        plan = plan_scene(c.lights, c.receivers, s.tolerance, order=s.order,
+                          max_nodes_per_axis=s.max_nodes_per_axis)
+        t1 = time.perf_counter()
+        if self._cancel:
+            raise Cancelled("cancelled after planning")
+        self.phase = "baking"
+        bake = PreviewBake.build(plan, c.lights, c.receivers, job=self.job)
+        radiance = bake.radiance()
+        if self._cancel or self.job.cancelled:
+            raise Cancelled("cancelled")
+        return BakeResult(bake, radiance, t1 - t0, time.perf_counter() - t1)
+
+
+def describe_error(exc: BaseException) -> str:
+    """One line for the user. Core errors already name the object or polygon."""
+    if isinstance(exc, PlanRefused):
+        return f"Bake refused: {exc}"
+    if isinstance(exc, (ShgradError, ValueError)):
+        return str(exc)
+    return f"Unexpected error ({type(exc).__name__}): {exc}"

@@ -1,0 +1,18 @@
+/* The PRT preview's shading body. The core has already contracted each
+ * vertex's lighting coefficients with its transfer vector (float64 on the
+ * CPU), so what reaches the GPU is per-vertex RGB radiance, interpolated
+ * linearly across each triangle. Here it becomes a display colour.
+ *
+ * srgb_target: whether the colour attachment is sRGB-encoded. Blender's
+ * viewport overlay buffer is (SRGBA8): the hardware applies the sRGB
+ * transfer function on write, so the shader must hand it the clamped,
+ * exposed *linear* value, or the curve would be applied twice. A plain
+ * (linear) target such as an RGBA32F offscreen or an 8-bit PNG buffer gets
+ * the encoded value from the shader. */
+
+vec4 shgrad_shade(vec3 vertex_radiance, float exposure, int srgb_target)
+{
+  vec3 display = (srgb_target != 0) ? shgrad_exposed(vertex_radiance, exposure)
+                                    : shgrad_standard_view(vertex_radiance, exposure);
+  return vec4(display, 1.0);
+}
