@@ -133,6 +133,16 @@ def ensure_wheel(filename: str, *, build_missing: bool = True, log=print) -> Pat
     return wheel
 
 
+def _untracked_in_package() -> list[str]:
+    """Files under shgrad_addon/ that git does not track (they would ship too)."""
+    try:
+        proc = subprocess.run(["git", "ls-files", "--others", "--exclude-standard", "--", str(PACKAGE)],
+                              cwd=ROOT, capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return proc.stdout.split() if proc.returncode == 0 else []
+
+
 def stage(stage_dir: Path, *, build_missing_wheel: bool = True, log=print) -> list[str]:
     """Fill stage_dir with the manifest, the package contents and the wheels.
 
@@ -140,6 +150,10 @@ def stage(stage_dir: Path, *, build_missing_wheel: bool = True, log=print) -> li
     """
     manifest = read_manifest()
     shutil.copy2(MANIFEST, stage_dir / MANIFEST.name)
+    untracked = _untracked_in_package()
+    if untracked:
+        log(f"build_extension: warning: shipping {len(untracked)} file(s) git does not track: "
+            f"{', '.join(untracked[:5])}{', ...' if len(untracked) > 5 else ''}")
 
     def ignore(_dir, names):
         return [n for n in names if _excluded(n)]

@@ -19,7 +19,8 @@ Then register DIR as a local repository, once:
           name="shgrad dev", module="shgrad_dev", custom_directory=DIR, source='USER')
       bpy.ops.preferences.addon_enable(module="bl_ext.shgrad_dev.shgrad")
 
-  e.g. `blender -b --python tools/dev_install.py -- --register`.
+  e.g. `blender -b --python tools/dev_install.py -- --register`. (The bpy Python module
+  starts from factory preferences every time, so there it lasts for one process only.)
 
 Blender unpacks the native wheel into its extensions' site-packages when it enables the
 add-on, as for a zip install.
@@ -98,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--copy", action="store_true", help="copy files instead of linking them")
     parser.add_argument("--register", action="store_true",
                         help="also add the repository to Blender's preferences, enable shgrad and save "
-                             "the preferences (needs bpy: run inside Blender or with the bpy module)")
+                             "the preferences (run inside Blender: blender -b --python tools/dev_install.py "
+                             "-- --register)")
     args = parser.parse_args(argv)
     repo_dir = make_dev_repo(args.dir, copy=args.copy)
     print(f"dev_install: local extension repository ready: {repo_dir} (package {repo_dir / PKG_ID})")
