@@ -12,6 +12,7 @@ import hashlib
 import importlib
 import sys
 import types
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,7 +144,9 @@ def emission_material(name, colour, strength):
     import bpy
 
     m = bpy.data.materials.new(name)
-    m.use_nodes = True
+    with warnings.catch_warnings():   # deprecated in 5.0, yet new materials still need it for a node tree
+        warnings.simplefilter("ignore", DeprecationWarning)
+        m.use_nodes = True
     nodes = m.node_tree.nodes
     nodes.clear()
     em = nodes.new("ShaderNodeEmission")
@@ -155,12 +158,20 @@ def emission_material(name, colour, strength):
 
 
 def add_quad(name, centre, size, material, rotation=(0.0, 0.0, 0.0)):
+    """A one-face plane facing +Z (before rotation), made through bpy.data so that
+    linking it is one depsgraph update (an operator would first add a bare,
+    non-emissive plane: a receiver)."""
     import bpy
+    from mathutils import Euler
 
-    bpy.ops.mesh.primitive_plane_add(size=size, location=centre, rotation=rotation)
-    ob = bpy.context.object
-    ob.name = name
-    ob.data.materials.append(material)
+    h = size / 2
+    me = bpy.data.meshes.new(name)
+    me.from_pydata([(-h, -h, 0), (h, -h, 0), (h, h, 0), (-h, h, 0)], [], [(0, 1, 2, 3)])
+    me.materials.append(material)
+    ob = bpy.data.objects.new(name, me)
+    ob.location = centre
+    ob.rotation_euler = Euler(rotation)
+    bpy.context.scene.collection.objects.link(ob)
     return ob
 
 
