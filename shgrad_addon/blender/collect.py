@@ -1,0 +1,919 @@
+"""collect: the evaluated Blender scene as plain arrays for the bpy-free core.
+
+Reads the *evaluated* depsgraph (modifiers, instancing and geometry nodes
+applied) in world space and returns a CollectedScene: a LightSet of polygonal
+lights with the radiance Cycles renders, and Receivers (vertex positions,
+split normals, diffuse albedo) with triangles for drawing. Everything that is
+not previewed is listed in ``left_out`` with a reason, and every approximation
+is stated in ``notes``; nothing is dropped or simplified silently.
+
+Conventions, each measured against Cycles 5.0 renders (tests/blender/test_collect.py
+pins them, so a Blender version that changes one fails a test):
+
+Emissive meshes
+  - Emission shader: radiance = Color x Strength. Principled BSDF:
+    Emission Color x Emission Strength.
+  - Emissive mesh faces emit from both sides in Cycles. A face is one-sided only
+    when the material makes it so, which we detect as a Mix Shader whose Fac is
+    Geometry > Backfacing: its first shader input is the front side, its second
+    the back side (either may carry the emission; a back-only emitter becomes a
+    polygon with reversed winding; different emission on the two sides gives
+    two one-sided polygons). ``material.cycles.emission_sampling`` ('FRONT',
+    'BACK', 'NONE', ...) is only a sampling hint: a face with 'FRONT' still
+    lights what lies behind it in a render (measured), so it does not change
+    sidedness here.
+  - A material that only emits (Emission, or a mix of emission and nothing)
+    makes a light and not a receiver. A material that emits and also has a
+    reflecting BSDF (Principled with emission, Add/Mix of Emission and a BSDF)
+    makes both: Cycles lights other surfaces with it and it reflects light.
+  - Planar faces stay whole polygons (CCW = Blender's face normal, flipped for
+    negative-determinant transforms so that the front stays where Cycles puts
+    it); non-planar faces are replaced by their loop triangles; zero-area faces
+    are skipped and listed in left_out (they emit nothing).
+  - Textured or node-driven emission colour uses the image's mean colour (or
+    the socket's own value for other nodes) and says so in notes.
+  - An object whose ray visibility for diffuse rays is off does not light
+    diffuse surfaces in Cycles: left out.
+
+Area lights
+  - radiance = Power x 2^Exposure / (pi x Area) x Color (x blackbody colour when
+    "use temperature" is on), emitted only toward the light's local -Z (the
+    world direction of the transformed -Z axis: a light mirrored in Z emits the
+    other way, one mirrored in X does not). Area = |X axis| x |Y axis| x size x
+    size_y in world units (object scale applies), x pi/4 for disks and
+    ellipses. With "normalize" off, radiance = Power x 2^Exposure / pi x Color
+    (no division by the area). ``diffuse_factor`` does not change Cycles renders
+    (measured) and is ignored.
+  - Disks and ellipses become regular polygons with the same area as the true
+    shape, so the light's power and its radiance (the brightness a camera sees)
+    are both exact. The side count is the smallest multiple of 4 for which the
+    polygon's boundary stays within ``polygon_tolerance`` x radius of the true
+    ellipse: an equal-area N-gon deviates by at most pi^2 / (3 N^2) of the
+    radius, so N = ceil(pi / sqrt(3 tol)) (60 sides at the default 1e-3). The
+    irradiance error is of that order at receivers next to the rim and far
+    smaller elsewhere.
+  - spread < 180 deg (not a uniform emitter), portals, zero power or colour,
+    zero size, invisible to diffuse rays: left out with the reason. Light node
+    trees are not evaluated (noted).
+  - Point, spot and sun lights are not polygonal: left out, "not polygonal:
+    not previewed".
+
+Receivers
+  - Meshes (and curves, text, metaballs: anything with to_mesh()) whose faces
+    have a reflecting material. One output vertex per distinct (mesh vertex,
+    material slot, split normal): smooth meshes keep their vertex count, hard
+    edges and material borders split. Normals are Blender's corner normals
+    (custom and sharp edges included), transformed by the inverse transpose.
+  - Albedo: Principled "Base Color", Diffuse "Color" (linear RGB). An Image
+    Texture on it is sampled at each corner's UV (nearest texel, repeat) and
+    averaged per output vertex; colour-managed sRGB byte images are decoded to
+    linear. No material: Cycles' default surface, which in Cycles 5.0 is a
+    Principled BSDF with base colour 0.8 (measured: it renders up to ~10 %
+    brighter than a Diffuse 0.8 where its specular highlight is); we preview it
+    as diffuse 0.8 and say so in notes.
+
+Hidden (eye icon), disabled in viewports, in hidden collections, or in a
+collection excluded from the view layer: left out and listed by name (the
+viewport depsgraph omits them, so they are found by scanning the view layer).
+
+Bad input: a face that the LightSet would refuse (zero area) is skipped with a
+left_out entry; if LightSet still refuses a polygon, the error names the object
+and face: InvalidInputError("object 'X' face 12: ...").
+
+Precision: Blender stores float32; everything here is converted to float64
+before transforming, because the kernel needs double-precision light vertices
+(MATH.md 7) and planarity is judged in float64.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+from ..core.errors import InvalidInputError
+from ..core.lights import LightSet
+from ..core.plan import Receivers
+
+__all__ = ["CollectedScene", "collect_scene", "collect_lights", "disk_side_count", "DEFAULT_ALBEDO"]
+
+DEFAULT_ALBEDO = 0.8          # Cycles' default surface: Principled BSDF, base colour 0.8
+NOT_POLYGONAL = "not polygonal: not previewed"
+ZERO_STRENGTH = "zero strength"
+# A face is kept whole when no vertex leaves its Newell plane by more than this
+# fraction of its size (the kernel refuses beyond 1e-6; float32 meshes rotated in
+# float64 land around 1e-7, so this leaves margin both ways).
+PLANAR_TOL = 1e-7
+# Zero-area test, a little stricter than the kernel's (area < 1e-13 size^2).
+AREA_TOL = 1e-12
+# Split normals are grouped on a grid of 2^-19 (2e-6, invisible in shading); each
+# component then needs 0 .. 2^20 after the offset: three 21-bit fields in an int64.
+NORMAL_QUANTUM_BITS = 19
+GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
+
+
+@dataclass
+class CollectedScene:
+    lights: LightSet
+    light_owner: np.ndarray                 # (P,) int64: index into light_objects, per polygon
+    light_objects: list                     # object names ("Name" or "Name [instance i]")
+    receivers: Receivers
+    receiver_triangles: np.ndarray          # (T, 3) uint32 indices into receivers
+    receiver_objects: list                  # (name, first receiver vertex, count)
+    left_out: list                          # (object name, reason)
+    notes: list                             # user-facing statements about approximations
+    receiver_key: bytes                     # digest of receiver positions, normals, albedo, triangles
+    light_key: bytes                        # digest of the lights
+
+    def summary(self) -> str:
+        return (f"{len(self.lights)} light polygons from {len(self.light_objects)} objects, "
+                f"{len(self.receivers)} receiver vertices / {len(self.receiver_triangles)} triangles "
+                f"from {len(self.receiver_objects)} objects, {len(self.left_out)} left out")
+
+
+# --------------------------------------------------------------------------- materials
+
+@dataclass
+class _Surface:
+    """What a shader (sub)tree means for the preview."""
+    front: np.ndarray                        # emitted radiance seen on the front side (3,)
+    back: np.ndarray                         # ... on the back side
+    albedo: np.ndarray | None = None         # diffuse colour; None: the surface does not reflect
+    albedo_texture: tuple | None = None      # (image, uv map name or None) sampled for the albedo
+    notes: list = field(default_factory=list)
+    has_emission: bool = False               # an Emission shader is present (maybe at strength 0)
+
+    @property
+    def emits(self) -> bool:
+        return bool(np.any(self.front != 0) or np.any(self.back != 0))
+
+
+_BLACK = np.zeros(3)
+
+
+def _nothing() -> _Surface:
+    return _Surface(_BLACK.copy(), _BLACK.copy())
+
+
+def _srgb_to_linear(c):
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+class _Images:
+    """Image pixels as float64 linear RGB (H, W, 3), read once per collect."""
+
+    def __init__(self):
+        self._pixels = {}
+
+    def pixels(self, image, notes, who):
+        key = image.as_pointer()
+        if key not in self._pixels:
+            self._pixels[key] = self._read(image, notes, who)
+        return self._pixels[key]
+
+    @staticmethod
+    def _read(image, notes, who):
+        n = len(image.pixels)            # loads the buffer of a file image if needed
+        w, h = image.size
+        ch = image.channels
+        if n == 0 or n != w * h * ch:
+            notes.append(f"{who}: image '{image.name}' has no pixels (missing file?); "
+                         f"previewed as magenta like Cycles")
+            return np.array([[[1.0, 0.0, 1.0]]])
+        buf = np.empty(w * h * ch, dtype=np.float32)
+        image.pixels.foreach_get(buf)
+        px = buf.reshape(h, w, ch).astype(np.float64)
+        rgb = px[..., :3] if ch >= 3 else np.repeat(px[..., :1], 3, axis=2)
+        space = image.colorspace_settings.name
+        if not image.is_float and space in ("sRGB",):
+            # Byte images are handed out as encoded values; Cycles decodes sRGB to linear.
+            rgb = _srgb_to_linear(rgb)
+        elif space not in ("sRGB", "Linear Rec.709", "Linear", "Non-Color", "Raw", "Linear CIE-XYZ E"):
+            notes.append(f"{who}: image '{image.name}' colour space '{space}' is not converted")
+        return rgb
+
+
+def _follow(socket):
+    """The socket feeding `socket` (through reroutes), or None."""
+    seen = 0
+    while socket is not None and socket.is_linked and seen < 64:
+        link = socket.links[0]
+        if not link.is_valid or link.is_muted:
+            return None
+        node = link.from_node
+        if node.bl_idname == "NodeReroute":
+            socket = node.inputs[0]
+            seen += 1
+            continue
+        return link.from_socket
+    return None
+
+
+class _Materials:
+    """Per-material analysis, cached for one collect."""
+
+    def __init__(self, images: _Images):
+        self.images = images
+        self._cache = {}
+
+    def surface(self, material, who: str) -> _Surface:
+        key = material.as_pointer() if material is not None else 0
+        if key not in self._cache:
+            self._cache[key] = self._analyse(material)
+        s = self._cache[key]
+        return s
+
+    # -- inputs
+    def _color(self, node, name, notes, where):
+        sock = node.inputs[name]
+        src = _follow(sock)
+        if src is None:
+            return np.array(sock.default_value[:3], dtype=np.float64), None
+        fn = src.node
+        if fn.bl_idname == "ShaderNodeRGB":
+            return np.array(fn.outputs[0].default_value[:3], dtype=np.float64), None
+        if fn.bl_idname == "ShaderNodeValue":
+            return np.full(3, float(fn.outputs[0].default_value)), None
+        if fn.bl_idname == "ShaderNodeTexImage" and fn.image is not None and src.name == "Color":
+            px = self.images.pixels(fn.image, notes, where)
+            return px.reshape(-1, 3).mean(axis=0), (fn.image, _uv_map_of(fn))
+        notes.append(f"{where}: {name} is driven by node '{fn.name}' ({fn.bl_idname}); "
+                     f"previewed with the socket's own value {tuple(round(v, 4) for v in sock.default_value[:3])}")
+        return np.array(sock.default_value[:3], dtype=np.float64), None
+
+    def _value(self, node, name, notes, where):
+        sock = node.inputs[name]
+        src = _follow(sock)
+        if src is None:
+            return float(sock.default_value)
+        if src.node.bl_idname == "ShaderNodeValue":
+            return float(src.node.outputs[0].default_value)
+        notes.append(f"{where}: {name} is driven by node '{src.node.name}' ({src.node.bl_idname}); "
+                     f"previewed with the socket's own value {float(sock.default_value):g}")
+        return float(sock.default_value)
+
+    # -- shaders
+    def _analyse(self, material) -> _Surface:
+        if material is None:
+            s = _nothing()
+            s.albedo = np.full(3, DEFAULT_ALBEDO)
+            s.notes.append("no material: Cycles' default surface (Principled, base colour 0.8) "
+                           "previewed as diffuse 0.8")
+            return s
+        where = f"material '{material.name}'"
+        tree = material.node_tree
+        if tree is None or not _uses_nodes(material):
+            s = _nothing()
+            s.albedo = np.array(material.diffuse_color[:3], dtype=np.float64)
+            return s
+        outputs = [n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial"
+                   and n.target in ("ALL", "CYCLES")]
+        if not outputs:
+            s = _nothing()
+            s.albedo = _BLACK.copy()
+            s.notes.append(f"{where}: no material output for Cycles (renders black)")
+            return s
+        out = next((n for n in outputs if n.is_active_output), outputs[0])
+        src = _follow(out.inputs["Surface"])
+        if src is None:
+            s = _nothing()
+            s.albedo = _BLACK.copy()
+            s.notes.append(f"{where}: nothing is connected to Surface (renders black)")
+            return s
+        return self._shader(src, where, 0)
+
+    def _shader(self, out_socket, where, depth) -> _Surface:
+        if out_socket is None:
+            return _nothing()
+        node = out_socket.node
+        kind = node.bl_idname
+        notes = []
+        if depth > 32:
+            s = _nothing()
+            s.notes.append(f"{where}: shader tree too deep; rest ignored")
+            return s
+        if kind == "ShaderNodeEmission":
+            c, tex = self._color(node, "Color", notes, where)
+            if tex is not None:
+                notes.append(f"{where}: emission is textured; previewed with its average colour")
+            L = c * self._value(node, "Strength", notes, where)
+            return _Surface(L.copy(), L.copy(), notes=notes, has_emission=True)
+        if kind == "ShaderNodeBsdfPrincipled":
+            base, tex = self._color(node, "Base Color", notes, where)
+            ec, etex = self._color(node, "Emission Color", notes, where)
+            if etex is not None:
+                notes.append(f"{where}: emission is textured; previewed with its average colour")
+            L = ec * self._value(node, "Emission Strength", notes, where)
+            return _Surface(L.copy(), L.copy(), base, tex, notes)
+        if kind == "ShaderNodeBsdfDiffuse":
+            base, tex = self._color(node, "Color", notes, where)
+            return _Surface(_BLACK.copy(), _BLACK.copy(), base, tex, notes)
+        if kind == "ShaderNodeAddShader":
+            a = self._shader(_follow(node.inputs[0]), where, depth + 1)
+            b = self._shader(_follow(node.inputs[1]), where, depth + 1)
+            return _combine(a, b, 1.0, 1.0, notes)
+        if kind == "ShaderNodeMixShader":
+            a = self._shader(_follow(node.inputs[1]), where, depth + 1)
+            b = self._shader(_follow(node.inputs[2]), where, depth + 1)
+            fac_src = _follow(node.inputs[0])
+            if fac_src is not None and fac_src.node.bl_idname == "ShaderNodeNewGeometry" \
+                    and fac_src.name == "Backfacing":
+                # Fac = 0 on the front, 1 on the back: the first shader is the front side.
+                s = _Surface(a.front.copy(), b.back.copy(), notes=a.notes + b.notes + notes,
+                             has_emission=a.has_emission or b.has_emission)
+                s.albedo, s.albedo_texture = (a.albedo, a.albedo_texture) if a.albedo is not None \
+                    else (b.albedo, b.albedo_texture)
+                if a.albedo is not None and b.albedo is not None and not np.allclose(a.albedo, b.albedo):
+                    s.notes.append(f"{where}: front and back reflect differently; previewed with the front")
+                return s
+            f = min(max(self._value(node, "Fac", notes, where), 0.0), 1.0)
+            return _combine(a, b, 1.0 - f, f, notes)
+        if kind in ("ShaderNodeBsdfTransparent", "ShaderNodeHoldout", "ShaderNodeBackground"):
+            return _Surface(_BLACK.copy(), _BLACK.copy(), notes=notes)
+        if kind == "ShaderNodeGroup":
+            s = _nothing()
+            s.albedo = np.full(3, DEFAULT_ALBEDO)
+            s.notes.append(f"{where}: node group '{node.name}' is not evaluated; previewed as diffuse 0.8")
+            return s
+        # Another BSDF (glossy, glass, toon, sss, ...): diffuse with its colour, said so.
+        s = _nothing()
+        if "Color" in node.inputs and node.inputs["Color"].type == "RGBA":
+            s.albedo, s.albedo_texture = self._color(node, "Color", notes, where)
+        elif "Base Color" in node.inputs:
+            s.albedo, s.albedo_texture = self._color(node, "Base Color", notes, where)
+        else:
+            s.albedo = np.full(3, DEFAULT_ALBEDO)
+        s.notes = notes + [f"{where}: shader '{node.name}' ({kind}) is previewed as diffuse with its colour"]
+        return s
+
+
+def _uses_nodes(material) -> bool:
+    # Blender 5.0 deprecates Material.use_nodes (always True there); 4.2 still honours it.
+    if bpy.app.version >= (5, 0, 0):
+        return True
+    return bool(material.use_nodes)
+
+
+def _uv_map_of(image_node):
+    src = _follow(image_node.inputs["Vector"])
+    if src is None:
+        return None                              # the default (active render) UV map
+    if src.node.bl_idname == "ShaderNodeUVMap":
+        return src.node.uv_map or None
+    if src.node.bl_idname == "ShaderNodeTexCoord" and src.name == "UV":
+        return None
+    return False                                 # other coordinates: not sampled
+
+
+def _combine(a: _Surface, b: _Surface, wa: float, wb: float, notes) -> _Surface:
+    s = _Surface(wa * a.front + wb * b.front, wa * a.back + wb * b.back, notes=a.notes + b.notes + notes,
+                 has_emission=a.has_emission or b.has_emission)
+    parts = [(w, x) for w, x in ((wa, a), (wb, b)) if x.albedo is not None and w > 0]
+    if parts:
+        s.albedo = sum(w * x.albedo for w, x in parts)
+        textured = [x for _, x in parts if x.albedo_texture is not None]
+        if len(parts) == 1 and textured:
+            s.albedo_texture = textured[0].albedo_texture
+            if parts[0][0] != 1.0:
+                s.notes.append("a textured colour inside a Mix is previewed with its mean")
+                s.albedo_texture = None
+        elif textured:
+            s.notes.append("textured colours mixed with others are previewed with their mean")
+    return s
+
+
+# --------------------------------------------------------------------------- geometry
+
+@dataclass
+class _Mesh:
+    """One evaluated mesh in local space, arrays only (the bpy mesh is freed at once)."""
+    co: np.ndarray            # (V, 3) float64
+    corner_vert: np.ndarray   # (C,) int64
+    loop_start: np.ndarray    # (F,) int64
+    loop_total: np.ndarray    # (F,) int64
+    mat_index: np.ndarray     # (F,) int64, clamped to the slots
+    tri_corners: np.ndarray   # (T, 3) int64 corner indices
+    tri_face: np.ndarray      # (T,) int64
+    corner_normals: np.ndarray | None = None   # (C, 3) float32, receivers only
+    uv: dict = field(default_factory=dict)     # uv map name -> (C, 2) float32
+    uv_default: str | None = None
+
+
+def _read_mesh(mesh, n_slots: int, want_receiver: bool, uv_names) -> _Mesh:
+    V, C, F = len(mesh.vertices), len(mesh.loops), len(mesh.polygons)
+    co = np.empty(V * 3, np.float32)
+    mesh.vertices.foreach_get("co", co)
+    cv = np.empty(C, np.int32)
+    mesh.loops.foreach_get("vertex_index", cv)
+    ls = np.empty(F, np.int32)
+    lt = np.empty(F, np.int32)
+    mesh.polygons.foreach_get("loop_start", ls)
+    mesh.polygons.foreach_get("loop_total", lt)
+    mi = np.empty(F, np.int32)
+    mesh.polygons.foreach_get("material_index", mi)
+    # Cycles (like Blender) clamps out-of-range material indices to the last slot.
+    mi = np.clip(mi, 0, max(n_slots - 1, 0))
+    mesh.calc_loop_triangles()
+    T = len(mesh.loop_triangles)
+    tl = np.empty(T * 3, np.int32)
+    mesh.loop_triangles.foreach_get("loops", tl)
+    tp = np.empty(T, np.int32)
+    mesh.loop_triangles.foreach_get("polygon_index", tp)
+    m = _Mesh(co.reshape(V, 3).astype(np.float64), cv.astype(np.int64), ls.astype(np.int64), lt.astype(np.int64),
+              mi.astype(np.int64), tl.reshape(T, 3).astype(np.int64), tp.astype(np.int64))
+    if want_receiver:
+        n = np.empty(C * 3, np.float32)
+        mesh.corner_normals.foreach_get("vector", n)   # Blender 4.1+ (4.2 LTS and 5.0 have it)
+        m.corner_normals = n.reshape(C, 3)
+        active = mesh.uv_layers.active_render if hasattr(mesh.uv_layers, "active_render") else None
+        if active is None:
+            active = next((u for u in mesh.uv_layers if u.active_render), None)
+        m.uv_default = active.name if active is not None else None
+        for name in uv_names:
+            layer = mesh.uv_layers.get(name if name is not None else (m.uv_default or ""))
+            if layer is not None and layer.name not in m.uv:
+                uv = np.empty(C * 2, np.float32)
+                layer.uv.foreach_get("vector", uv)
+                m.uv[layer.name] = uv.reshape(C, 2)
+    return m
+
+
+def _faces_corners(loop_start, loop_total, faces):
+    """Corner indices of `faces`, concatenated, and each corner's position in its face."""
+    counts = loop_total[faces]
+    total = int(counts.sum())
+    first = np.repeat(np.cumsum(counts) - counts, counts)
+    within = np.arange(total) - first
+    return np.repeat(loop_start[faces], counts) + within, counts
+
+
+def _transform(M, pts):
+    return pts @ M[:3, :3].T + M[:3, 3]
+
+
+def _polygon_shape(P, counts):
+    """Per polygon of P (ragged, `counts`): twice the area, size (max distance
+    from vertex 0) and the largest distance of a vertex from the Newell plane,
+    all about vertex 0 like the kernel's own check."""
+    n_poly = len(counts)
+    starts = np.cumsum(counts) - counts
+    v0 = np.repeat(P[starts], counts, axis=0)
+    d = P - v0
+    nxt = np.arange(len(P)) + 1
+    last = starts + counts - 1
+    nxt[last] = starts
+    nrm = np.add.reduceat(np.cross(d, d[nxt]), starts, axis=0) if n_poly else np.zeros((0, 3))
+    area2 = np.linalg.norm(nrm, axis=1)
+    size = np.maximum.reduceat(np.linalg.norm(d, axis=1), starts) if n_poly else np.zeros(0)
+    unit = nrm / np.where(area2 > 0, area2, 1.0)[:, None]
+    off = np.abs(np.einsum("ij,ij->i", d, np.repeat(unit, counts, axis=0)))
+    off = np.maximum.reduceat(off, starts) if n_poly else np.zeros(0)
+    return area2, size, off
+
+
+# --------------------------------------------------------------------------- area lights
+
+def disk_side_count(tolerance: float) -> int:
+    """Sides of the equal-area polygon standing in for a disk or ellipse: its
+    boundary stays within `tolerance` x radius of the true curve
+    (deviation <= pi^2 / (3 N^2)), at least 8, a multiple of 4 for symmetry."""
+    tol = min(max(float(tolerance), 1e-8), 0.1)
+    n = math.ceil(math.pi / math.sqrt(3.0 * tol))
+    return int(max(8, 4 * math.ceil(n / 4)))
+
+
+def _area_light_polygon(light, M, tolerance):
+    """World vertices (E, 3) CCW toward the emission side, and the world area Cycles divides by."""
+    ax = float(np.linalg.norm(M[:3, 0]))
+    ay = float(np.linalg.norm(M[:3, 1]))
+    sx = float(light.size)
+    sy = float(light.size_y) if light.shape in ("RECTANGLE", "ELLIPSE") else sx
+    if light.shape in ("SQUARE", "RECTANGLE"):
+        a, b = sx / 2, sy / 2
+        local = np.array([[-a, -b], [a, -b], [a, b], [-a, b]])
+        area = ax * ay * sx * sy
+    else:
+        n = disk_side_count(tolerance)
+        t = 2.0 * np.pi * np.arange(n) / n
+        # circumradius of the regular n-gon with the disk's area
+        grow = math.sqrt(2.0 * math.pi / (n * math.sin(2.0 * math.pi / n)))
+        local = np.stack([sx / 2 * grow * np.cos(t), sy / 2 * grow * np.sin(t)], axis=1)
+        area = ax * ay * math.pi * sx * sy / 4.0
+    P = _transform(M, np.column_stack([local, np.zeros(len(local))]))
+    emit = -M[:3, 2]                       # world direction of local -Z (measured: Cycles uses this)
+    newell = np.cross(P, np.roll(P, -1, axis=0)).sum(axis=0)
+    if newell @ emit < 0:
+        P = P[::-1].copy()
+    return P, area
+
+
+def _area_light_radiance(light, area):
+    color = np.array(light.color[:3], dtype=np.float64)
+    if getattr(light, "use_temperature", False):
+        color = color * np.array(light.temperature_color[:3], dtype=np.float64)
+    power = float(light.energy) * 2.0 ** float(getattr(light, "exposure", 0.0))
+    if getattr(light, "normalize", True):
+        return power / (math.pi * area) * color if area > 0 else None
+    return power / math.pi * color
+
+
+# --------------------------------------------------------------------------- the walk
+
+class _Collector:
+    def __init__(self, depsgraph, tolerance, want_receivers):
+        self.dg = depsgraph
+        self.tol = tolerance
+        self.want_receivers = want_receivers
+        self.images = _Images()
+        self.mats = _Materials(self.images)
+        self.left_out: list = []
+        self.notes: list = []
+        self._note_set = set()
+        # lights
+        self.l_verts, self.l_counts, self.l_rad, self.l_two, self.l_owner, self.l_where = [], [], [], [], [], []
+        self.light_objects: list = []
+        # receivers
+        self.r_pos, self.r_nrm, self.r_alb, self.r_tri = [], [], [], []
+        self.receiver_objects: list = []
+        self.r_total = 0
+        self._mesh_cache = {}
+
+    def note(self, text):
+        if text not in self._note_set:
+            self._note_set.add(text)
+            self.notes.append(text)
+
+    # -- invisible objects (the viewport depsgraph omits them)
+    def scan_hidden(self):
+        vl = self.dg.view_layer
+        listed = set()
+
+        def relevant(o):
+            if o.type in GEOMETRY_TYPES or o.type == "LIGHT":
+                return True
+            return o.type == "EMPTY" and o.instance_type == "COLLECTION" and o.instance_collection is not None
+
+        in_layer = set()
+        for o in vl.objects:
+            in_layer.add(o.name)
+            if not relevant(o) or o.visible_get(view_layer=vl):
+                continue
+            if o.hide_viewport:
+                why = "disabled in viewports"
+            elif o.hide_get(view_layer=vl):
+                why = "hidden"
+            else:
+                why = "in a hidden collection"
+            self.left_out.append((o.name, why))
+            listed.add(o.name)
+
+        def walk(lc):
+            for child in lc.children:
+                if child.exclude:
+                    for o in child.collection.all_objects:
+                        if o.name not in in_layer and o.name not in listed and relevant(o):
+                            self.left_out.append((o.name, f"collection '{child.collection.name}' "
+                                                          f"is excluded from the view layer"))
+                            listed.add(o.name)
+                else:
+                    walk(child)
+        walk(vl.layer_collection)
+
+    def run(self):
+        self.scan_hidden()
+        counters: dict = {}
+        for inst in self.dg.object_instances:
+            obj = inst.object
+            if obj is None or not inst.show_self:
+                continue
+            base = obj.original.name if obj.original is not None else obj.name
+            if inst.is_instance:
+                k = counters.get(base, 0)
+                counters[base] = k + 1
+                name = f"{base} [instance {k}]"
+            else:
+                name = base
+            M = np.array(inst.matrix_world, dtype=np.float64)
+            if obj.type == "LIGHT":
+                self.area_light(name, obj, M)
+            elif obj.type in GEOMETRY_TYPES:
+                self.geometry(name, base, obj, M)
+
+    # -- lights
+    def add_polys(self, name, polys, rad, two, where):
+        """polys: list of (E, 3) arrays; rad (P, 3); two (P,) bool; where: per-polygon labels."""
+        if not polys:
+            return
+        owner = len(self.light_objects)
+        self.light_objects.append(name)
+        self.l_verts.extend(polys)
+        self.l_counts.extend(len(p) for p in polys)
+        self.l_rad.append(np.asarray(rad, dtype=np.float64).reshape(-1, 3))
+        self.l_two.append(np.asarray(two, dtype=bool).reshape(-1))
+        self.l_owner.append(np.full(len(polys), owner, dtype=np.int64))
+        self.l_where.extend(where)
+
+    def area_light(self, name, obj, M):
+        light = obj.data
+        if light.type != "AREA":
+            self.left_out.append((name, NOT_POLYGONAL))
+            return
+        if light.cycles.is_portal:
+            self.left_out.append((name, "light portal: guides sampling, emits nothing"))
+            return
+        if light.spread < math.pi - 1e-6:
+            self.left_out.append((name, f"spread {math.degrees(light.spread):.1f} deg < 180 deg: "
+                                        f"not a uniform polygon light"))
+            return
+        if not obj.visible_diffuse:
+            self.left_out.append((name, "not visible to diffuse rays (Object > Visibility)"))
+            return
+        P, area = _area_light_polygon(light, M, self.tol)
+        if area <= 0 or not np.all(np.isfinite(P)):
+            self.left_out.append((name, "zero size"))
+            return
+        L = _area_light_radiance(light, area)
+        if L is None or not np.any(L != 0):
+            self.left_out.append((name, ZERO_STRENGTH))
+            return
+        a2, size, _ = _polygon_shape(P, np.array([len(P)]))
+        if not a2[0] > 2 * AREA_TOL * size[0] ** 2:
+            self.left_out.append((name, "zero size"))
+            return
+        if getattr(light, "use_nodes", False) and light.node_tree is not None:
+            self.note(f"'{name}': light shader nodes are not evaluated; previewed with its colour and power")
+        self.add_polys(name, [P], L[None, :], [False], ["area light"])
+
+    # -- meshes
+    def geometry(self, name, base, obj, M):
+        slots = [s.material for s in obj.material_slots]
+        if not slots and getattr(obj.data, "materials", None) is not None:
+            slots = list(obj.data.materials)
+        if not slots:
+            slots = [None]
+        surfaces = [self.mats.surface(m, name) for m in slots]
+        for s, m in zip(surfaces, slots):
+            for t in s.notes:
+                self.note(f"'{base}': {t}")
+        emits = [s.emits for s in surfaces]
+        reflects = [s.albedo is not None for s in surfaces]
+        if not any(emits) and not any(reflects):
+            if any(s.has_emission for s in surfaces):
+                self.left_out.append((name, ZERO_STRENGTH))
+            elif self.want_receivers:
+                self.left_out.append((name, "its material neither emits nor reflects"))
+            return
+        if not any(emits) and not self.want_receivers:
+            return
+        if any(emits) and not obj.visible_diffuse:
+            # Cycles: diffuse surfaces do not see it, so it lights nothing in this preview.
+            self.left_out.append((name, "emits but is not visible to diffuse rays (Object > Visibility)"))
+            emits = [False] * len(emits)
+            if not (self.want_receivers and any(reflects)):
+                return
+        uv_names = {s.albedo_texture[1] for s in surfaces
+                    if s.albedo_texture is not None and s.albedo_texture[1] is not False}
+        want_rec = self.want_receivers and any(reflects)
+        key = (obj.original.as_pointer() if obj.original is not None else 0,
+               obj.data.as_pointer() if obj.data is not None else 0,
+               tuple(m.as_pointer() if m is not None else 0 for m in slots), want_rec)
+        mesh = self._mesh_cache.get(key)
+        if mesh is None:
+            try:
+                bm = obj.to_mesh()
+            except RuntimeError:
+                bm = None
+            if bm is None:
+                self.left_out.append((name, "has no mesh geometry"))
+                return
+            try:
+                mesh = _read_mesh(bm, len(slots), want_rec, uv_names)
+            finally:
+                obj.to_mesh_clear()
+            self._mesh_cache[key] = mesh
+        if len(mesh.loop_total) == 0:
+            self.left_out.append((name, "has no faces"))
+            return
+        flip = np.linalg.det(M[:3, :3]) < 0
+        if any(emits):
+            self.mesh_lights(name, mesh, M, surfaces, flip)
+        if want_rec:
+            self.receiver(name, mesh, M, surfaces, reflects, flip)
+
+    def mesh_lights(self, name, mesh, M, surfaces, flip):
+        emit_mask = np.array([s.emits for s in surfaces])[mesh.mat_index]
+        faces = np.flatnonzero(emit_mask)
+        if faces.size == 0:
+            return
+        world = _transform(M, mesh.co)
+        corners, counts = _faces_corners(mesh.loop_start, mesh.loop_total, faces)
+        P = world[mesh.corner_vert[corners]]
+        area2, size, off = _polygon_shape(P, counts)
+        degenerate = ~(area2 > 2 * AREA_TOL * size ** 2)
+        nonplanar = (off > PLANAR_TOL * size) & ~degenerate
+        keep = ~degenerate & ~nonplanar
+        for f in faces[degenerate][:20]:
+            self.left_out.append((name, f"face {int(f)} has zero area: skipped"))
+        if degenerate.sum() > 20:
+            self.left_out.append((name, f"{int(degenerate.sum()) - 20} more zero-area faces skipped"))
+        # whole planar faces
+        starts = np.cumsum(counts) - counts
+        polys, face_of = [], []
+        keep_idx = np.flatnonzero(keep)
+        if keep_idx.size:
+            split = np.split(P, starts[1:]) if len(starts) > 1 else [P]
+            polys = [split[i] for i in keep_idx]
+            face_of = list(faces[keep_idx])
+        # non-planar faces: their loop triangles (planar by construction)
+        if nonplanar.any():
+            bad_faces = faces[nonplanar]
+            sel = np.isin(mesh.tri_face, bad_faces)
+            tris = world[mesh.corner_vert[mesh.tri_corners[sel]]]       # (t, 3, 3)
+            tri_face = mesh.tri_face[sel]
+            ta2, tsize, _ = _polygon_shape(tris.reshape(-1, 3), np.full(len(tris), 3))
+            ok = ta2 > 2 * AREA_TOL * tsize ** 2
+            polys += list(tris[ok])
+            face_of += list(tri_face[ok])
+            self.note(f"'{name}': {int(nonplanar.sum())} non-planar emissive faces triangulated")
+        if not polys:
+            return
+        face_of = np.asarray(face_of, dtype=np.int64)
+        front = np.array([s.front for s in surfaces])[mesh.mat_index[face_of]]
+        back = np.array([s.back for s in surfaces])[mesh.mat_index[face_of]]
+        # Blender's CCW (face normal) is the front; a mirroring transform reverses the
+        # world winding, so reverse the vertices to keep CCW on the front side.
+        fwd = [p[::-1].copy() if flip else p for p in polys]
+        out_p, out_L, out_two, out_w = [], [], [], []
+        same = np.all(front == back, axis=1)
+        for i, p in enumerate(fwd):
+            w = f"face {int(face_of[i])}"
+            if same[i]:
+                out_p.append(p); out_L.append(front[i]); out_two.append(True); out_w.append(w)
+                continue
+            if np.any(front[i] != 0):
+                out_p.append(p); out_L.append(front[i]); out_two.append(False); out_w.append(w)
+            if np.any(back[i] != 0):
+                out_p.append(p[::-1].copy()); out_L.append(back[i]); out_two.append(False); out_w.append(w)
+        self.add_polys(name, out_p, np.array(out_L).reshape(-1, 3), out_two, out_w)
+
+    def receiver(self, name, mesh, M, surfaces, reflects, flip):
+        rec_face = np.array(reflects)[mesh.mat_index]
+        if not rec_face.any():
+            return
+        C = len(mesh.corner_vert)
+        corner_face = np.repeat(np.arange(len(mesh.loop_total)), mesh.loop_total)
+        corner_ok = rec_face[corner_face]
+        cmat = mesh.mat_index[corner_face]
+        cv = mesh.corner_vert
+        nrm = mesh.corner_normals
+        # One output vertex per (vertex, material, split normal). Normals are compared
+        # quantized (2^-19): flat coplanar faces get float32 normals that differ in the
+        # last bits and must not split. Fast path: a corner equal to its vertex's
+        # representative corner maps to that vertex; only the rest (hard edges,
+        # material borders) is grouped by a sort.
+        V = len(mesh.co)
+        q = np.rint(nrm * np.float32(1 << NORMAL_QUANTUM_BITS)).astype(np.int64) + (1 << NORMAL_QUANTUM_BITS)
+        nkey = (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]          # 3 x 21 bits, no carries
+        idx = np.flatnonzero(corner_ok)
+        rep = np.full(V, -1, dtype=np.int64)
+        rep[cv[idx]] = idx
+        rc = rep[cv[idx]]
+        same = np.zeros(C, dtype=bool)
+        same[idx] = (cmat[idx] == cmat[rc]) & (nkey[idx] == nkey[rc])
+        used = rep >= 0
+        vid = np.cumsum(used) - 1                   # output id of each used vertex
+        n_main = int(used.sum())
+        out = np.full(C, -1, dtype=np.int64)
+        out[same] = vid[cv[same]]
+        rest = np.flatnonzero(corner_ok & ~same)
+        if rest.size:
+            ncls, ninv = np.unique(nkey[rest], return_inverse=True)
+            n_mat = int(mesh.mat_index.max()) + 1 if len(mesh.mat_index) else 1
+            if float(V) * n_mat * len(ncls) < 2.0 ** 62:
+                full = (cv[rest] * n_mat + cmat[rest]) * len(ncls) + ninv.reshape(-1)
+                _, rinv = np.unique(full, return_inverse=True)
+            else:   # keys would overflow int64: group rows instead (slower, same result)
+                _, rinv = np.unique(np.stack([cv[rest], cmat[rest], ninv.reshape(-1)], 1), axis=0,
+                                    return_inverse=True)
+            out[rest] = n_main + rinv.reshape(-1)
+        n_out = int(out.max()) + 1
+        first = np.full(n_out, -1, dtype=np.int64)
+        sel = np.flatnonzero(corner_ok)
+        first[out[sel]] = sel                       # a representative corner per output vertex
+        pos = _transform(M, mesh.co[cv[first]])
+        normal_matrix = np.linalg.inv(M[:3, :3]).T
+        n_out_nrm = nrm[first].astype(np.float64) @ normal_matrix.T
+        length = np.linalg.norm(n_out_nrm, axis=1)
+        bad = ~(length > 1e-30) | ~np.isfinite(length)
+        if bad.any():
+            # degenerate faces have no normal; any unit vector keeps the arrays valid
+            n_out_nrm[bad] = (0.0, 0.0, 1.0)
+            length[bad] = 1.0
+            self.note(f"'{name}': {int(bad.sum())} vertices of degenerate faces have no normal; +Z used")
+        n_out_nrm /= length[:, None]
+        # albedo per output vertex
+        alb = np.zeros((n_out, 3))
+        mats_alb = np.array([s.albedo if s.albedo is not None else _BLACK for s in surfaces])
+        alb[:] = mats_alb[cmat[first]]
+        for mi, s in enumerate(surfaces):
+            if s.albedo_texture is None or not reflects[mi]:
+                continue
+            image, uvname = s.albedo_texture
+            mc = sel[cmat[sel] == mi]
+            if mc.size == 0:
+                continue
+            layer = (uvname if uvname else mesh.uv_default) if uvname is not False else None
+            px = self.images.pixels(image, self.notes, f"'{name}'")
+            if layer is None or layer not in mesh.uv:
+                self.note(f"'{name}': colour texture '{image.name}' has no UV map to sample; "
+                          f"previewed with its mean colour")
+                continue
+            uv = mesh.uv[layer][mc].astype(np.float64)
+            h, w = px.shape[:2]
+            # nearest texel, repeat extension (Cycles' default)
+            x = np.floor(uv[:, 0] * w).astype(np.int64) % w
+            y = np.floor(uv[:, 1] * h).astype(np.int64) % h
+            samples = px[y, x]
+            ids = out[mc]
+            cnt = np.bincount(ids, minlength=n_out).astype(np.float64)
+            acc = np.stack([np.bincount(ids, weights=samples[:, k], minlength=n_out) for k in range(3)], 1)
+            has = cnt > 0
+            alb[has] = acc[has] / cnt[has, None]
+            self.note(f"'{name}': base colour is textured ('{image.name}'); sampled at the corners "
+                      f"and averaged per vertex")
+        tri_ok = rec_face[mesh.tri_face]
+        tris = out[mesh.tri_corners[tri_ok]]
+        if flip:
+            tris = tris[:, ::-1]   # keep triangles CCW around the (transformed) normal
+        self.r_pos.append(pos)
+        self.r_nrm.append(n_out_nrm)
+        self.r_alb.append(alb)
+        self.r_tri.append((tris + self.r_total).astype(np.uint32))
+        self.receiver_objects.append((name, self.r_total, n_out))
+        self.r_total += n_out
+
+    # -- results
+    def lightset(self):
+        if not self.l_verts:
+            return LightSet.empty(), np.zeros(0, np.int64)
+        verts = np.concatenate(self.l_verts)
+        counts = np.array(self.l_counts, dtype=np.int64)
+        rad = np.concatenate(self.l_rad)
+        two = np.concatenate(self.l_two)
+        owner = np.concatenate(self.l_owner)
+        try:
+            ls = LightSet.from_polygons(verts, counts, rad, two)
+        except InvalidInputError as e:
+            m = re.search(r"polygon (\d+)", str(e))
+            if not m:
+                raise
+            i = int(m.group(1))
+            raise InvalidInputError(f"object '{self.light_objects[owner[i]]}' {self.l_where[i]}: {e}") from e
+        return ls, owner
+
+    def receivers(self):
+        if not self.r_pos:
+            z = np.zeros((0, 3))
+            return Receivers.from_arrays(z, z, z), np.zeros((0, 3), np.uint32)
+        return (Receivers.from_arrays(np.concatenate(self.r_pos), np.concatenate(self.r_nrm),
+                                      np.concatenate(self.r_alb)),
+                np.concatenate(self.r_tri))
+
+
+def _digest(*arrays) -> bytes:
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(a.tobytes())
+    return h.digest()
+
+
+def _light_key(ls: LightSet) -> bytes:
+    return _digest(ls.vertices, ls.counts, ls.radiance, ls.two_sided)
+
+
+def collect_lights(depsgraph, *, polygon_tolerance: float = 1e-3):
+    """Lights only (for live updates): (lights, light_owner, light_objects, left_out, notes).
+
+    Meshes whose materials cannot emit are not converted at all."""
+    c = _Collector(depsgraph, polygon_tolerance, want_receivers=False)
+    c.run()
+    ls, owner = c.lightset()
+    return ls, owner, c.light_objects, c.left_out, c.notes
+
+
+def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3) -> CollectedScene:
+    """The evaluated scene as lights and receivers (see the module docstring for every convention)."""
+    c = _Collector(depsgraph, polygon_tolerance, want_receivers=True)
+    c.run()
+    ls, owner = c.lightset()
+    rec, tris = c.receivers()
+    return CollectedScene(
+        lights=ls, light_owner=owner, light_objects=c.light_objects, receivers=rec,
+        receiver_triangles=tris, receiver_objects=c.receiver_objects, left_out=c.left_out, notes=c.notes,
+        receiver_key=_digest(rec.positions, rec.normals, rec.albedo, tris), light_key=_light_key(ls))
