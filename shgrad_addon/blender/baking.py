@@ -77,8 +77,11 @@ def finish_bake(scene, job: state.BakeJob) -> tuple[str, str]:
     """Main thread, after the job ended. Installs a successful result; on failure
     or cancel leaves the previous preview untouched. Returns (level, message)
     with level one of 'INFO', 'WARNING', 'ERROR', 'CANCELLED'."""
-    if running.get(scene.name) is job:
-        del running[scene.name]
+    if running.get(scene.name) is not job:
+        # cancel_all() let go of it (a file was loaded, the add-on disabled):
+        # its result belongs to data that is gone
+        return 'CANCELLED', "Bake abandoned: the file or add-on changed while it ran"
+    del running[scene.name]
     if job.error is not None:
         from ..core import Cancelled
         if isinstance(job.error, Cancelled):

@@ -115,6 +115,16 @@ def test_a_cancel_mid_bake_stops_the_native_work(scene):
     assert np.array_equal(before.radiance, snapshot)
 
 
+def test_a_bake_abandoned_by_a_file_load_is_never_installed(scene):
+    from shgrad_addon.blender import baking, handlers
+    collected, settings = baking.collect_for_bake(scene)
+    job = baking.start_job(scene, collected, settings, threaded=True)
+    handlers.on_load_pre()            # what loading a file does while a bake runs: stop and wait
+    assert job.done() and scene.name not in baking.running
+    level, _ = baking.finish_bake(scene, job)
+    assert level == 'CANCELLED' and _state().get(scene.name) is None
+
+
 def test_a_scene_without_lights_reports_an_error_and_keeps_the_preview(scene):
     bpy.ops.shgrad.bake()
     before = _state().get(scene.name)
