@@ -36,7 +36,7 @@ def main(argv=None):
     lights = LightSet.from_triangles(tris, rng.uniform(0, 1, (20, 3)), True)
     lo, hi, shape = np.array([-2.0, -2, 0]), np.array([2.0, 2, 1.5]), (33, 33, 7)
     pts = rng.uniform(lo, hi, (args.points, 3))
-    pts = np.ascontiguousarray(pts[np.argsort(flat_cell_index(cell_of_points(pts, lo, (hi - lo) / 32, shape),
+    pts = np.ascontiguousarray(pts[np.argsort(flat_cell_index(cell_of_points(pts, lo, (hi - lo) / (np.array(shape) - 1), shape),
                                                               shape))])
     albedo = np.full((args.points, 3), 0.8)
     print(f"{args.points} vertices sorted by cell, grid {shape}, path {default_isa()}, median of {args.repeats}")

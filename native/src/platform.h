@@ -21,6 +21,17 @@
 #  define SHG_INLINE static inline __attribute__((always_inline))
 #endif
 
+/* Unroll the next loop completely: register-resident accumulator arrays stay
+ * in registers only when their loops are fully unrolled, and gcc stops
+ * unrolling by itself at 16 trips. */
+#if defined(__clang__)
+#  define SHG_UNROLL_FULL _Pragma("unroll")
+#elif defined(__GNUC__)
+#  define SHG_UNROLL_FULL _Pragma("GCC unroll 32")
+#else
+#  define SHG_UNROLL_FULL
+#endif
+
 /* Relaxed-enough atomics on plain int64/int32 cells: progress counters and
  * cancel flags are read by another thread while the work runs. */
 static inline int64_t shg_atomic_add64(volatile int64_t *p, int64_t v) {

@@ -412,7 +412,12 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     ctx.job = job;
     ctx.first_bad = INT64_MAX;
     n_threads = worker_count(n_threads, ctx.n_chunks);
-    ctx.scratch_stride = (grid->block_stride + 7) & ~(size_t)7;
+    /* per worker: one point's accumulators, then (lane path, interp_impl.h)
+     * the transfer and radiance of `width` points */
+    {
+        const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands, lanes = (size_t)kernel->width;
+        ctx.scratch_stride = (((grid->block_stride + 7) & ~(size_t)7) + (nc + 3) * lanes + 7) & ~(size_t)7;
+    }
     ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
     if (!ctx.scratch) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for interpolation scratch");
     shg_pool_run(n_threads, interp_worker, &ctx);

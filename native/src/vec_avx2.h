@@ -2,6 +2,7 @@
 #ifndef SHG_VEC_AVX2_H
 #define SHG_VEC_AVX2_H
 #include <immintrin.h>
+#include <math.h>
 typedef __m256d vd;
 typedef __m256d vmask;
 #define VW 4
@@ -16,6 +17,7 @@ static inline vd v_fma(vd a, vd b, vd c) { return _mm256_fmadd_pd(a, b, c); }
 static inline vd v_fnma(vd a, vd b, vd c) { return _mm256_fnmadd_pd(a, b, c); }
 static inline vd v_sqrt(vd a) { return _mm256_sqrt_pd(a); }
 static inline vd v_abs(vd a) { return _mm256_andnot_pd(_mm256_set1_pd(-0.0), a); }
+static inline vd v_floor(vd a) { return _mm256_floor_pd(a); }
 static inline vd v_min(vd a, vd b) { return _mm256_min_pd(a, b); }
 static inline vd v_max(vd a, vd b) { return _mm256_max_pd(a, b); }
 static inline vmask v_lt(vd a, vd b) { return _mm256_cmp_pd(a, b, _CMP_LT_OQ); }
@@ -27,6 +29,7 @@ static inline vmask m_or(vmask a, vmask b) { return _mm256_or_pd(a, b); }
 static inline vmask m_andnot(vmask a, vmask b) { return _mm256_andnot_pd(a, b); }
 static inline vd v_sel(vmask m, vd a, vd b) { return _mm256_blendv_pd(b, a, m); }
 static inline int m_any(vmask m) { return _mm256_movemask_pd(m) != 0; }
+static inline int m_all(vmask m) { return _mm256_movemask_pd(m) == 0xF; }
 static inline vd v_loadu(const double *p) { return _mm256_loadu_pd(p); }
 static inline void v_storeu(double *p, vd a) { _mm256_storeu_pd(p, a); }
 static inline double v_hsum(vd a) {
@@ -34,4 +37,6 @@ static inline double v_hsum(vd a) {
     lo = _mm_add_pd(lo, hi);
     return _mm_cvtsd_f64(_mm_add_sd(lo, _mm_unpackhi_pd(lo, lo)));
 }
+/* One double, fused like v_fma (scalar tails of vector loops must round the same way). */
+static inline double s_fma(double a, double b, double c) { return fma(a, b, c); }
 #endif

@@ -19,6 +19,7 @@ static inline vd v_fma(vd a, vd b, vd c) { return a * b + c; }   /* a*b+c */
 static inline vd v_fnma(vd a, vd b, vd c) { return c - a * b; }  /* c-a*b */
 static inline vd v_sqrt(vd a) { return sqrt(a); }
 static inline vd v_abs(vd a) { return fabs(a); }
+static inline vd v_floor(vd a) { return floor(a); }
 static inline vd v_min(vd a, vd b) { return a < b ? a : b; }
 static inline vd v_max(vd a, vd b) { return a > b ? a : b; }
 static inline vmask v_lt(vd a, vd b) { return a < b; }
@@ -30,7 +31,9 @@ static inline vmask m_or(vmask a, vmask b) { return a || b; }
 static inline vmask m_andnot(vmask a, vmask b) { return !a && b; } /* ~a & b */
 static inline vd v_sel(vmask m, vd a, vd b) { return m ? a : b; }   /* m ? a : b */
 static inline int m_any(vmask m) { return m != 0; }
+static inline int m_all(vmask m) { return m != 0; }
 static inline vd v_loadu(const double *p) { return *p; }
 static inline void v_storeu(double *p, vd a) { *p = a; }
 static inline double v_hsum(vd a) { return a; }
+static inline double s_fma(double a, double b, double c) { return a * b + c; } /* unfused, as v_fma */
 #endif

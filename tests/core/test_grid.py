@@ -9,6 +9,7 @@ import pytest
 from oracle.interp import ORDERS_B, interpolate as ref_interpolate
 
 from shgrad_addon.core import Cancelled, InvalidInputError, LightSet, SHGrid, available_isas, new_job, sh_eval
+from shgrad_addon.core.grid import cell_of_points, flat_cell_index
 from shgrad_addon.core.transfer import diffuse_transfer, diffuse_transfer_vectors, shade
 
 BLOCK_OF = {o: b for b, o in enumerate(ORDERS_B)}
@@ -266,3 +267,31 @@ def test_fused_radiance_can_take_points_in_any_order_and_accumulate(setup):
     np.testing.assert_allclose(got, plain + base, rtol=0, atol=1e-15 * np.abs(plain).max() + 1e-15)
     with pytest.raises(InvalidInputError, match=r"rows\[0\] = -1 is not a row"):
         grid.radiance(recv, tr, alb, rows=np.r_[-1, perm[1:]])
+
+
+@pytest.mark.parametrize("method", ["trilinear", "hermite", "hermite_fd"])
+def test_a_vertex_gets_the_same_bits_whatever_its_neighbours_and_wide_path(method):
+    """Sorted by cell, the wide paths shade several vertices per vector
+    (interp_impl.h's lane path); shuffled, one at a time. A vertex's radiance
+    must not depend on that, nor on AVX2 vs AVX-512 (both fuse the same
+    multiply-adds)."""
+    rng = np.random.default_rng(11)
+    lights = LightSet.from_triangles(rng.uniform([-2, -2, 2], [2, 2, 3], (6, 3, 3)), rng.uniform(0, 1, (6, 3)))
+    lo, hi, shape = np.array([-1.0, -1, 0]), np.array([1.0, 1, 1]), (5, 5, 3)
+    pts = rng.uniform(lo, hi, (4000, 3))
+    pts = pts[np.argsort(flat_cell_index(cell_of_points(pts, lo, (hi - lo) / (np.array(shape) - 1), shape), shape))]
+    for order in (3, 4):
+        grid = SHGrid.build(lights, lo, hi, shape, order, receivers=pts)
+        tr, alb = diffuse_transfer_vectors(rng.normal(size=pts.shape), order), rng.uniform(0, 1, pts.shape)
+        perm = rng.permutation(len(pts))
+        wide = [isa for isa in available_isas() if isa != "scalar"]
+        results = []
+        for isa in wide:
+            grid._opts["isa"] = isa
+            sorted_ = grid.radiance(pts, tr, alb, method)
+            shuffled = grid.radiance(pts[perm], tr[perm], alb[perm], method, rows=perm)
+            assert np.array_equal(sorted_, shuffled), (isa, order)
+            results.append(sorted_)
+        grid._opts["isa"] = None
+        for r in results[1:]:
+            assert np.array_equal(r, results[0]), order
