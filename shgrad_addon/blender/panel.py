@@ -55,40 +55,43 @@ class SHGRAD_PT_preview(bpy.types.Panel):
         if preview is None:
             layout.label(text="No preview baked")
             return
-        self._draw_preview(layout, preview)
+        _draw_preview(layout, preview)
 
-    @staticmethod
-    def _draw_preview(layout, preview: state.Preview) -> None:
-        plan, c, bake = preview.plan, preview.collected, preview.bake
-        if preview.stale:
-            layout.label(text=preview.stale, icon='ERROR')
-        box = layout.box()
-        found = len(bake.lights)
-        # the plan's kept indices refer to the lights it was made for; edits since then follow them
-        dropped = {k: len(v) for k, v in plan.dropped.items() if len(v)}
-        box.label(text=f"Lights: {found} found, {len(plan.kept)} previewed, "
-                       f"{len(preview.light_left_out)} objects left out")
-        for reason, n in dropped.items():
-            box.label(text=f"  {n} dropped: {reason}")
-        for name, why in preview.light_left_out[:8]:
-            box.label(text=f"  {name}: {why}", icon='LIGHT')
-        if len(preview.light_left_out) > 8:
-            box.label(text=f"  ... and {len(preview.light_left_out) - 8} more")
-        for note in list(preview.light_notes)[:6] + list(plan.notes)[:4]:
-            box.label(text=note, icon='INFO')
 
-        box = layout.box()
-        box.label(text=f"Receivers: {len(c.receivers)} vertices in {len(c.receiver_objects)} objects")
-        box.label(text=f"SH order {plan.order} ({plan.order ** 2} coefficients)")
-        box.label(text=f"Grid: {plan.nodes} nodes, {plan.occupied_cells} cells "
-                       f"({plan.shape[0]}x{plan.shape[1]}x{plan.shape[2]})")
-        box.label(text=f"Memory: {_mib(plan.memory_bytes)}")
-        box.label(text=f"Bake: {preview.plan_seconds + preview.bake_seconds:.2f} s "
-                       f"(plan {preview.plan_seconds:.2f} s)")
-        box.label(text=f"Estimated error: {plan.truncation_error:.1e} truncation, tolerance {plan.tolerance:g}")
-        if preview.updates:
-            box.label(text=f"Last light edit: {1000 * preview.last_update_seconds:.1f} ms, "
-                           f"{preview.last_update_polygons} polygons evaluated")
+def _draw_preview(layout, preview: state.Preview) -> None:
+    plan, c, bake = preview.plan, preview.collected, preview.bake
+    if preview.stale:
+        layout.label(text=preview.stale, icon='ERROR')
+    box = layout.box()
+    found = len(bake.lights)
+    # the grid holds the lights being previewed, live edits included (plan.kept is as planned)
+    previewed = len(bake.grid.lights)
+    dropped = {k: len(v) for k, v in plan.dropped.items() if len(v)}
+    box.label(text=f"Lights: {found} found, {previewed} previewed, "
+                   f"{len(preview.light_left_out)} objects left out")
+    for reason, n in dropped.items():
+        box.label(text=f"  {n} dropped: {reason}")
+    for name, why in preview.light_left_out[:8]:
+        box.label(text=f"  {name}: {why}", icon='LIGHT')
+    if len(preview.light_left_out) > 8:
+        box.label(text=f"  ... and {len(preview.light_left_out) - 8} more")
+    for note in list(preview.light_notes)[:6] + list(plan.notes)[:4]:
+        box.label(text=note, icon='INFO')
+
+    box = layout.box()
+    box.label(text=f"Receivers: {len(c.receivers)} vertices in {len(c.receiver_objects)} objects")
+    box.label(text=f"SH order {plan.order} ({plan.order ** 2} coefficients)")
+    box.label(text=f"Grid: {plan.nodes} nodes, {plan.occupied_cells} cells "
+                   f"({plan.shape[0]}x{plan.shape[1]}x{plan.shape[2]})")
+    box.label(text=f"Memory: {_mib(plan.memory_bytes)}")
+    box.label(text=f"Bake: {preview.plan_seconds + preview.bake_seconds:.2f} s "
+                   f"(plan {preview.plan_seconds:.2f} s)")
+    box.label(text=f"Estimated error: {plan.truncation_error:.1e} truncation, tolerance {plan.tolerance:g}")
+    if preview.updates:
+        box.label(text=f"Last light edit: {1000 * preview.last_update_seconds:.1f} ms, "
+                       f"{preview.last_update_polygons} polygons evaluated")
+
+
 
 
 classes = (SHGRAD_PT_preview,)
