@@ -451,6 +451,28 @@ def _faces_corners(loop_start, loop_total, faces):
     return np.repeat(loop_start[faces], counts) + within, counts
 
 
+def _group(a, b):
+    """Group ids (0 .. G-1) of the pairs (a[i], b[i]), int64 arrays.
+
+    One quicksort of a 64-bit mix of both keys (np.unique on pairs is ~5x slower
+    on millions of corners). Equal pairs always get the same id; two different
+    pairs never do (neighbours are compared on both keys, not on the mix). A mix
+    collision can only split one group in two, which duplicates a vertex and
+    changes no shading."""
+    n = len(a)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    h = a.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15) ^ b.astype(np.uint64)   # wraps mod 2^64
+    order = np.argsort(h)
+    hs, as_, bs = h[order], a[order], b[order]
+    new = np.empty(n, dtype=bool)
+    new[0] = True
+    new[1:] = (hs[1:] != hs[:-1]) | (as_[1:] != as_[:-1]) | (bs[1:] != bs[:-1])
+    ids = np.empty(n, dtype=np.int64)
+    ids[order] = np.cumsum(new) - 1
+    return ids
+
+
 def _transform(M, pts):
     return pts @ M[:3, :3].T + M[:3, 3]
 
@@ -553,8 +575,12 @@ class _Collector:
         listed = set()
 
         def relevant(o):
-            if o.type in GEOMETRY_TYPES or o.type == "LIGHT":
+            if o.type == "LIGHT":
                 return True
+            if o.type in GEOMETRY_TYPES:
+                # the lights-only path reports only meshes that would emit
+                return self.want_receivers or any(
+                    self.mats.surface(s.material, o.name).emits for s in o.material_slots)
             return o.type == "EMPTY" and o.instance_type == "COLLECTION" and o.instance_collection is not None
 
         in_layer = set()
@@ -791,15 +817,8 @@ class _Collector:
         out[same] = vid[cv[same]]
         rest = np.flatnonzero(corner_ok & ~same)
         if rest.size:
-            ncls, ninv = np.unique(nkey[rest], return_inverse=True)
             n_mat = int(mesh.mat_index.max()) + 1 if len(mesh.mat_index) else 1
-            if float(V) * n_mat * len(ncls) < 2.0 ** 62:
-                full = (cv[rest] * n_mat + cmat[rest]) * len(ncls) + ninv.reshape(-1)
-                _, rinv = np.unique(full, return_inverse=True)
-            else:   # keys would overflow int64: group rows instead (slower, same result)
-                _, rinv = np.unique(np.stack([cv[rest], cmat[rest], ninv.reshape(-1)], 1), axis=0,
-                                    return_inverse=True)
-            out[rest] = n_main + rinv.reshape(-1)
+            out[rest] = n_main + _group(cv[rest] * n_mat + cmat[rest], nkey[rest])
         n_out = int(out.max()) + 1
         first = np.full(n_out, -1, dtype=np.int64)
         sel = np.flatnonzero(corner_ok)

@@ -7,10 +7,12 @@ Two kinds of tests:
   floor, orthographic top view) against the floor radiance that the *collected*
   LightSet gives through Lambert's exact polygon formula (tests/oracle/lambert.py,
   independent of the SH code). A wrong convention (power / pi / area, sidedness,
-  colour, emission direction, mirrored transforms) moves the mean by far more
-  than the 0.5 % asserted; MC noise at 256 spp on these 24 x 24 images is about
-  0.05 % per pixel for area lights and 0.3 % for mesh lights (measured with two
-  seeds), so the mean over hundreds of pixels is well inside the tolerance.
+  colour, emission direction, mirrored transforms, a disk polygon without its
+  area correction) moves the mean by more than the 0.1 % asserted. Measured
+  (Cycles 5.0, 24 x 24, 256 spp, seeds 7 and 8): MC noise per pixel 0.04 %
+  (squares) to 0.3 % (disks, mesh lights), i.e. at most 1.3e-4 on the mean over
+  the ~570 lit pixels; the Cycles / collected ratio of means is 0.9998-0.99997
+  in every case, so 1e-3 leaves > 5 sigma.
 """
 from __future__ import annotations
 
@@ -393,6 +395,10 @@ def test_hidden_disabled_excluded_and_zero_strength_objects_are_counted(collect_
     assert "excluded" in r["Excluded"] and r["InHidden"] == "in a hidden collection"
     assert r["Dark"] == ZERO_STRENGTH
     assert cs.light_objects == ["Visible"] and len(cs.left_out) == 6
+    # the lights-only path lists what could light: not the hidden diffuse quads
+    _, _, objs, left, _ = collect_lights(bpy.context.evaluated_depsgraph_get())
+    assert objs == ["Visible"]
+    assert sorted(n for n, _ in left) == ["Dark", "Disabled", "Hidden", "HiddenLight"]
 
 
 def test_split_normals_smooth_keeps_vertices_hard_edges_split(collect_fresh):
@@ -596,7 +602,7 @@ def _floor_from_collected(cs, sub=3):
     return albedo / np.pi * E
 
 
-def _assert_matches(render, predicted, mean_tol=0.005, pixel_tol=0.03):
+def _assert_matches(render, predicted, mean_tol=1e-3, pixel_tol=0.02):
     lit = predicted[..., 1] > 0.05 * predicted[..., 1].max()
     assert lit.sum() > 100
     ratio = render[lit].mean(axis=0) / predicted[lit].mean(axis=0)
