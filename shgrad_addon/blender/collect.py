@@ -308,6 +308,9 @@ class _Materials:
             if etex is not None:
                 notes.append(f"{where}: emission is textured; previewed with its average colour")
             L = ec * self._value(node, "Emission Strength", notes, where)
+            for name in ("Metallic", "Transmission Weight"):
+                if name in node.inputs and (node.inputs[name].is_linked or node.inputs[name].default_value > 0):
+                    notes.append(f"{where}: {name} is not previewed (diffuse with the base colour)")
             return _Surface(L.copy(), L.copy(), base, tex, notes)
         if kind == "ShaderNodeBsdfDiffuse":
             base, tex = self._color(node, "Color", notes, where)
