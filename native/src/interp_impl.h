@@ -6,6 +6,8 @@
  */
 #include "grid_locate.h"
 
+#include <string.h>
+
 /* Per corner, the weights of the node blocks (value, d/dx, d/dy, d/dz,
  * d2/dxdy, d2/dxdz, d2/dydz, d3/dxdydz) for the method, per lane: products
  * of the 1D cubic Hermite basis H_0 = 2t^3 - 3t^2 + 1, H_1 = 3t^2 - 2t^3
@@ -85,25 +87,14 @@ SHG_INLINE void add_corner(double *SHG_RESTRICT acc, const double *SHG_RESTRICT 
     }
 }
 
-/* The outputs of one point from its accumulated [rgb][coefficient] row. */
-SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeffs, const double *transfer,
-                           const double *albedo, const shg_radiance_out *out) {
-    if (coeffs) {
-        double *out = coeffs + p * 3 * nc; /* public layout [coefficient][rgb] */
-        for (size_t i = 0; i < nc; i++) {
-            out[3 * i] = acc[i];
-            out[3 * i + 1] = acc[nc + i];
-            out[3 * i + 2] = acc[2 * nc + i];
-        }
-        return;
-    }
-    const double *t = transfer + p * nc;
-    double *row = out->radiance + 3 * (out->rows ? (size_t)out->rows[p] : p);
-    for (int ch = 0; ch < 3; ch++) {
-        const double *a = acc + (size_t)ch * nc;
-        double r = 0.0;
-        for (size_t i = 0; i < nc; i++) r += t[i] * a[i];
-        row[ch] = albedo[3 * p + ch] * r + (out->accumulate ? row[ch] : 0.0);
+/* One point's interpolated coefficients, from its [rgb][coefficient] accumulators
+ * to the public layout [coefficient][rgb]. */
+SHG_INLINE void emit_coefficients(size_t p, size_t nc, const double *acc, double *coeffs) {
+    double *out = coeffs + p * 3 * nc;
+    for (size_t i = 0; i < nc; i++) {
+        out[3 * i] = acc[i];
+        out[3 * i + 1] = acc[nc + i];
+        out[3 * i + 2] = acc[2 * nc + i];
     }
 }
 
@@ -121,8 +112,7 @@ SHG_INLINE int locate_and_weigh(const shg_grid_desc *g, const double inv_spacing
 
 /* Any block stride: accumulators in memory (scratch). */
 static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, size_t first, size_t count,
-                                 shg_interp_method method, double *coeffs, const double *transfer,
-                                 const double *albedo, const shg_radiance_out *out, double *scratch) {
+                                 shg_interp_method method, double *coeffs, double *scratch) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
     const size_t stride = (size_t)g->blocks * bs;
     const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
@@ -134,7 +124,7 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
         const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w, &bad);
         if (nb)
             for (int c = 0; c < 8; c++) add_corner(scratch, g->nodes + (size_t)cell.slot[c] * stride, w[c], nb, bs);
-        emit_point(p, nc, scratch, coeffs, transfer, albedo, out);
+        emit_coefficients(p, nc, scratch, coeffs);
     }
     return bad;
 }
@@ -143,8 +133,7 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
  * switch below): a point is 8 corners x blocks x NV fused multiply-adds on
  * register-resident accumulators, reading only the node rows. */
 SHG_INLINE size_t interp_loop_regs(const shg_grid_desc *g, const double *points, size_t first, size_t count,
-                                   shg_interp_method method, const int NV, double *coeffs, const double *transfer,
-                                   const double *albedo, const shg_radiance_out *out, double *scratch) {
+                                   shg_interp_method method, const int NV, double *coeffs, double *scratch) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = (size_t)NV * VW;
     const size_t stride = (size_t)g->blocks * bs;
     const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
@@ -166,78 +155,123 @@ SHG_INLINE size_t interp_loop_regs(const shg_grid_desc *g, const double *points,
             }
         }
         for (int v = 0; v < NV; v++) v_storeu(scratch + (size_t)v * VW, acc[v]);
-        emit_point(p, nc, scratch, coeffs, transfer, albedo, out);
+        emit_coefficients(p, nc, scratch, coeffs);
     }
     return bad;
 }
 
-/* Points one at a time (any order, any stride): coefficients or fused radiance. */
-static size_t interp_points(const shg_grid_desc *g, const double *points, size_t first, size_t count,
-                            shg_interp_method method, double *coeffs, const double *transfer, const double *albedo,
-                            const shg_radiance_out *out, double *scratch) {
+/* Interpolated coefficients of points [first, first+count), one point at a time. */
+static size_t interp_coefficients(const shg_grid_desc *g, const double *points, size_t first, size_t count,
+                                  shg_interp_method method, double *coeffs, double *scratch) {
     const size_t bs = g->block_stride;
     if (bs % VW == 0) {
         switch (bs / VW) {
 #define SHG_REGS_CASE(nv) \
-    case nv: return interp_loop_regs(g, points, first, count, method, nv, coeffs, transfer, albedo, out, scratch);
+    case nv: return interp_loop_regs(g, points, first, count, method, nv, coeffs, scratch);
             SHG_REGS_CASE(1) SHG_REGS_CASE(2) SHG_REGS_CASE(3) SHG_REGS_CASE(4) SHG_REGS_CASE(5) SHG_REGS_CASE(6)
             SHG_REGS_CASE(7) SHG_REGS_CASE(8) SHG_REGS_CASE(9) SHG_REGS_CASE(10) SHG_REGS_CASE(11) SHG_REGS_CASE(12)
 #undef SHG_REGS_CASE
         default: break;
         }
     }
-    return interp_loop_memory(g, points, first, count, method, coeffs, transfer, albedo, out, scratch);
+    return interp_loop_memory(g, points, first, count, method, coeffs, scratch);
 }
 
-#if VW > 1
 /*
- * Fused radiance, VW points per vector lane set. A bake shades receivers in
- * cell order, so VW consecutive points nearly always share one cell; then
- * their corner data is common (broadcast from memory) and only the weights,
- * transfer and results differ per lane. Everything runs vertically: the
- * weights are not broadcast one by one, the PRT contraction needs no
- * horizontal sums, and the padding of the node rows is skipped. Per lane the
- * operations are exactly those of interp_points (the same multiply-adds in
- * the same order, the same unfused contraction), so a point's result never
- * depends on which path or which neighbours it had.
+ * Fused PRT radiance. The contraction with the transfer vector t comes first,
+ * per corner block:
+ *     s[b][c][ch] = sum_i t_i D_{c,b}[ch][i]          (i ascending, fused)
+ *     radiance[ch] = albedo[ch] * sum_{b, c} w_{c,b} s[b][c][ch]   (b-major)
+ * which is the interpolation of t . L, exactly as linear as interpolating L
+ * and then contracting, but lets vertices that share a transfer vector share
+ * the s sums. Receivers on a flat surface all have one normal, hence one
+ * diffuse transfer vector: a run of them in one cell costs the s sums once
+ * and then 8 x blocks x 3 multiply-adds per vertex instead of 8 x blocks x
+ * 3 N^2. Vertices come VW per vector when they share a cell (a bake gives
+ * them in cell order); every path (shared s, per-lane s, one point at a
+ * time) performs the same operations in the same order for a vertex, so its
+ * bits never depend on its neighbours or on the path taken.
  */
-#if VW >= 8
-#define SHG_LANE_ROWS 24 /* accumulators of one chunk: 24 of the 32 zmm registers */
-#else
-#define SHG_LANE_ROWS 12 /* 12 of the 16 ymm registers */
-#endif
 
-/* Rows [j0, j0 + QC) of the interpolated [rgb][coefficient] vector for the
- * VW lanes, contracted at once into rad[channel]; (ch, i) is row j0's place. */
-SHG_INLINE void lane_rows(const double *const corner[8], int nb, size_t bs, const vd w[8][8], size_t j0,
-                          const int QC, const double *tt, size_t nc, size_t n3, size_t *ch, size_t *i, vd rad[3]) {
-    vd acc[SHG_LANE_ROWS];
-    SHG_UNROLL_FULL
-    for (int j = 0; j < QC; j++) acc[j] = v_set1(0.0);
-    for (int c = 0; c < 8; c++) {
-        for (int b = 0; b < nb; b++) {
-            const vd wcb = w[c][b];
-            const double *row = corner[c] + (size_t)b * bs + j0;
-            SHG_UNROLL_FULL
-            for (int j = 0; j < QC; j++) acc[j] = v_fma(wcb, v_set1(row[j]), acc[j]);
+/* The s sums of one cell for one transfer vector t (scalar: a shared set,
+ * or one point's). Eight corner chains run side by side. */
+static void cell_sums(const double *const corner[8], int nb, size_t bs, const double *t, size_t nc,
+                      double s[8][8][3]) {
+    for (int b = 0; b < nb; b++)
+        for (int ch = 0; ch < 3; ch++) {
+            double acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+            const size_t off = (size_t)b * bs + (size_t)ch * nc;
+            for (size_t i = 0; i < nc; i++)
+                for (int c = 0; c < 8; c++) acc[c] = s_fma(t[i], corner[c][off + i], acc[c]);
+            for (int c = 0; c < 8; c++) s[b][c][ch] = acc[c];
         }
-    }
-    SHG_UNROLL_FULL
-    for (int j = 0; j < QC; j++) {
-        if (j0 + (size_t)j >= n3) break; /* padding rows */
-        rad[*ch] = v_add(rad[*ch], v_mul(v_loadu(tt + *i * VW), acc[j]));
-        if (++*i == nc) *i = 0, ++*ch;
-    }
 }
 
-static size_t interp_fused_lanes(const shg_grid_desc *g, const double *points, size_t first, size_t count,
-                                 shg_interp_method method, const double *transfer, const double *albedo,
-                                 const shg_radiance_out *out, double *scratch) {
-    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, n3 = 3 * nc, bs = g->block_stride;
-    const size_t rows4 = (n3 + 3) & ~(size_t)3, stride = (size_t)g->blocks * bs;
-    if (rows4 > bs) return interp_points(g, points, first, count, method, NULL, transfer, albedo, out, scratch);
+SHG_INLINE void cell_corners(const shg_grid_desc *g, const grid_cell *cell, const double *corner[8]) {
+    const size_t stride = (size_t)g->blocks * g->block_stride;
+    for (int c = 0; c < 8; c++) corner[c] = g->nodes + (size_t)cell->slot[c] * stride;
+}
+
+SHG_INLINE void store_radiance(const shg_radiance_out *out, size_t q, const double *albedo, double r0, double r1,
+                               double r2) {
+    double *row = out->radiance + 3 * (out->rows ? (size_t)out->rows[q] : q);
+    const double r[3] = {r0, r1, r2};
+    for (int c = 0; c < 3; c++) row[c] = albedo[3 * q + c] * r[c] + (out->accumulate ? row[c] : 0.0);
+}
+
+/* Point p alone (a cell border in a vector of points, or points not in cell order). */
+static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], const double *points, size_t p,
+                       shg_interp_method method, const double *transfer, const double *albedo,
+                       const shg_radiance_out *out) {
+    grid_cell cell;
+    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands;
+    if (grid_locate(g, inv_spacing, points + 3 * p, &cell) != 0) {
+        store_radiance(out, p, albedo, 0.0, 0.0, 0.0);
+        return 0;
+    }
+    const vd tv[3] = {v_set1(cell.t[0]), v_set1(cell.t[1]), v_set1(cell.t[2])};
+    vd w[8][8];
+    const int nb = corner_weights(tv, g->spacing, method, w);
+    const double *corner[8];
+    cell_corners(g, &cell, corner);
+    double s[8][8][3];
+    cell_sums(corner, nb, g->block_stride, transfer + p * nc, nc, s);
+    double r[3] = {0.0, 0.0, 0.0};
+    for (int b = 0; b < nb; b++)
+        for (int c = 0; c < 8; c++) {
+            double lanes[VW];
+            v_storeu(lanes, w[c][b]);
+            for (int ch = 0; ch < 3; ch++) r[ch] = s_fma(lanes[0], s[b][c][ch], r[ch]);
+        }
+    store_radiance(out, p, albedo, r[0], r[1], r[2]);
+    return 1;
+}
+
+/* VW points of one cell, each with its own transfer vector (tt: [i][lane]):
+ * the s sums per lane, eight corner chains at a time. */
+static void lanes_own_transfer(const double *const corner[8], int nb, size_t bs, const double *tt, size_t nc,
+                               const vd w[8][8], vd rad[3]) {
+    for (int b = 0; b < nb; b++)
+        for (int ch = 0; ch < 3; ch++) {
+            vd acc[8];
+            for (int c = 0; c < 8; c++) acc[c] = v_set1(0.0);
+            const size_t off = (size_t)b * bs + (size_t)ch * nc;
+            for (size_t i = 0; i < nc; i++) {
+                const vd ti = v_loadu(tt + i * VW);
+                for (int c = 0; c < 8; c++) acc[c] = v_fma(ti, v_set1(corner[c][off + i]), acc[c]);
+            }
+            for (int c = 0; c < 8; c++) rad[ch] = v_fma(w[c][b], acc[c], rad[ch]);
+        }
+}
+
+static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t first, size_t count,
+                           shg_interp_method method, const double *transfer, const double *albedo,
+                           const shg_radiance_out *out, double *scratch) {
+    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
     const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
-    double *tt = scratch + ((bs + 7) & ~(size_t)7), *radbuf = tt + nc * VW;
+    double *tt = scratch, *shared_t = tt + nc * VW, *radbuf = shared_t + nc;
+    double s[8][8][3];
+    int32_t s_slot = -1; /* the cell whose s sums (for shared_t) are in s; -1: none */
     size_t bad = SIZE_MAX, p = first;
     const size_t end = first + count;
     for (; p + VW <= end; p += VW) {
@@ -245,8 +279,8 @@ static size_t interp_fused_lanes(const shg_grid_desc *g, const double *points, s
         const double *x = points + 3 * p;
         vd t[3];
         int64_t idx[3];
-        int shared = 1;
-        for (int a = 0; a < 3 && shared; a++) {
+        int same_cell = 1;
+        for (int a = 0; a < 3 && same_cell; a++) {
             double xa[VW], fl_lanes[VW];
             for (int l = 0; l < VW; l++) xa[l] = x[3 * l + a];
             const vd f = v_mul(v_sub(v_loadu(xa), v_set1(g->lo[a])), v_set1(inv_spacing[a]));
@@ -255,64 +289,57 @@ static size_t interp_fused_lanes(const shg_grid_desc *g, const double *points, s
             const vmask inside = m_and(v_le(v_set1(-SHG_GRID_SLACK), f), v_le(f, v_set1(last + 1 + SHG_GRID_SLACK)));
             const vd fl = v_min(v_max(v_floor(f), v_set1(0.0)), v_set1(last));
             v_storeu(fl_lanes, fl);
-            shared = m_all(inside) && !m_any(v_ne(fl, v_set1(fl_lanes[0])));
+            same_cell = m_all(inside) && !m_any(v_ne(fl, v_set1(fl_lanes[0])));
             idx[a] = (int64_t)fl_lanes[0];
             t[a] = v_sub(f, fl);
         }
-        grid_cell cell0;
-        if (shared) shared = grid_slots(g, idx, &cell0) == 0;
-        if (!shared) { /* a cell border, or a point outside the stored cells: one point at a time */
-            const size_t b = interp_points(g, points, p, VW, method, NULL, transfer, albedo, out, scratch);
-            if (b < bad) bad = b;
+        grid_cell cell;
+        if (same_cell) same_cell = grid_slots(g, idx, &cell) == 0;
+        if (!same_cell) {
+            for (size_t q = p; q < p + VW; q++)
+                if (!fused_point(g, inv_spacing, points, q, method, transfer, albedo, out) && q < bad) bad = q;
             continue;
         }
         vd w[8][8];
         const int nb = corner_weights(t, g->spacing, method, w);
-        for (int l = 0; l < VW; l++) {
-            const double *tl = transfer + (p + (size_t)l) * nc;
-            for (size_t i = 0; i < nc; i++) tt[i * VW + l] = tl[i];
-        }
         const double *corner[8];
-        for (int c = 0; c < 8; c++) corner[c] = g->nodes + (size_t)cell0.slot[c] * stride;
+        cell_corners(g, &cell, corner);
+        /* one transfer vector for all lanes? (bitwise: flat receivers) */
+        const double *t0 = transfer + p * nc;
+        int shared = 1;
+        for (int l = 1; l < VW && shared; l++) shared = memcmp(t0, t0 + (size_t)l * nc, nc * sizeof(double)) == 0;
         vd rad[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
-        size_t ch = 0, i = 0;
-        for (size_t j0 = 0; j0 < rows4; j0 += SHG_LANE_ROWS) {
-            const size_t qc = rows4 - j0 < SHG_LANE_ROWS ? rows4 - j0 : SHG_LANE_ROWS;
-            switch (qc) {
-#define SHG_LANE_CASE(q) \
-    case q: lane_rows(corner, nb, bs, w, j0, q, tt, nc, n3, &ch, &i, rad); break;
-                SHG_LANE_CASE(4) SHG_LANE_CASE(8) SHG_LANE_CASE(12)
-#if SHG_LANE_ROWS > 12
-                SHG_LANE_CASE(16) SHG_LANE_CASE(20) SHG_LANE_CASE(24)
-#endif
-#undef SHG_LANE_CASE
-            default: break; /* qc is a multiple of 4 up to SHG_LANE_ROWS */
+        if (shared) {
+            if (s_slot != cell.slot[0] || memcmp(shared_t, t0, nc * sizeof(double)) != 0) {
+                memcpy(shared_t, t0, nc * sizeof(double));
+                cell_sums(corner, nb, bs, shared_t, nc, s);
+                s_slot = cell.slot[0];
             }
+            for (int b = 0; b < nb; b++)
+                for (int c = 0; c < 8; c++)
+                    for (int ch = 0; ch < 3; ch++) rad[ch] = v_fma(w[c][b], v_set1(s[b][c][ch]), rad[ch]);
+        } else {
+            for (int l = 0; l < VW; l++) {
+                const double *tl = t0 + (size_t)l * nc;
+                for (size_t i = 0; i < nc; i++) tt[i * VW + l] = tl[i];
+            }
+            lanes_own_transfer(corner, nb, bs, tt, nc, (const vd(*)[8])w, rad);
         }
         for (int c = 0; c < 3; c++) v_storeu(radbuf + (size_t)c * VW, rad[c]);
-        for (int l = 0; l < VW; l++) {
-            const size_t q = p + (size_t)l;
-            double *row = out->radiance + 3 * (out->rows ? (size_t)out->rows[q] : q);
-            for (int c = 0; c < 3; c++)
-                row[c] = albedo[3 * q + c] * radbuf[(size_t)c * VW + l] + (out->accumulate ? row[c] : 0.0);
-        }
+        for (int l = 0; l < VW; l++)
+            store_radiance(out, p + (size_t)l, albedo, radbuf[l], radbuf[VW + l], radbuf[2 * VW + l]);
     }
-    if (p < end) {
-        const size_t b = interp_points(g, points, p, end - p, method, NULL, transfer, albedo, out, scratch);
-        if (b < bad) bad = b;
-    }
+    for (; p < end; p++)
+        if (!fused_point(g, inv_spacing, points, p, method, transfer, albedo, out) && p < bad) bad = p;
     return bad;
 }
-#endif
 
-/* Points [first, first+count): coefficients, or fused radiance. `scratch`
- * is sized by shg_interp (shgrad.c). Returns the index of the first
- * point that is not in a stored cell (its outputs are zero), or SIZE_MAX. */
+/* Points [first, first+count): coefficients, or fused radiance. `scratch` is
+ * sized by shg_interp (shgrad.c). Returns the index of the first point that
+ * is not in a stored cell (its outputs are zero), or SIZE_MAX. */
 static size_t interp_range(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                            shg_interp_method method, double *coeffs, const double *transfer, const double *albedo,
                            const shg_radiance_out *out, double *scratch) {
-#if VW > 1
-    if (!coeffs) return interp_fused_lanes(g, points, first, count, method, transfer, albedo, out, scratch);
-#endif
-    return interp_points(g, points, first, count, method, coeffs, transfer, albedo, out, scratch);
+    if (!coeffs) return interp_fused(g, points, first, count, method, transfer, albedo, out, scratch);
+    return interp_coefficients(g, points, first, count, method, coeffs, scratch);
 }

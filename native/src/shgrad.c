@@ -412,11 +412,13 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     ctx.job = job;
     ctx.first_bad = INT64_MAX;
     n_threads = worker_count(n_threads, ctx.n_chunks);
-    /* per worker: one point's accumulators, then (lane path, interp_impl.h)
-     * the transfer and radiance of `width` points */
+    /* per worker: one point's accumulators (coefficients), or (fused,
+     * interp_impl.h) the transfer of `width` points, a shared transfer vector
+     * and `width` radiances */
     {
         const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands, lanes = (size_t)kernel->width;
-        ctx.scratch_stride = (((grid->block_stride + 7) & ~(size_t)7) + (nc + 3) * lanes + 7) & ~(size_t)7;
+        const size_t need = fused ? nc * lanes + nc + 3 * lanes : grid->block_stride;
+        ctx.scratch_stride = (need + 7) & ~(size_t)7;
     }
     ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
     if (!ctx.scratch) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for interpolation scratch");

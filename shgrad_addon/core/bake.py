@@ -106,10 +106,21 @@ class PreviewBake:
         for light, cells in self._stiff_cells(kept):
             self._add_stiff(kept.subset([light]), cells, job)
 
-    def radiance(self) -> np.ndarray:
-        """RGB radiance (M, 3) at every receiver."""
+    def radiance(self, out: np.ndarray | None = None) -> np.ndarray:
+        """RGB radiance (M, 3) at every receiver, in the receivers' order.
+
+        out: an (M, 3) C-contiguous float64 array to write into and return
+        (a viewport keeps one: a fresh 1.3 M-vertex array costs its page
+        faults again at every light edit)."""
+        M = len(self.receivers)
+        if out is None:
+            out = np.empty((M, 3))
+        elif not (isinstance(out, np.ndarray) and out.shape == (M, 3) and out.dtype == np.float64
+                  and out.flags.c_contiguous):
+            raise InvalidTypeError(f"out must be a C-contiguous float64 array of shape ({M}, 3)")
+        np.copyto(out, self.correction)
         return self.grid.radiance(self._pos_sorted, self.transfer, self._albedo_sorted, self.method,
-                                  rows=self._cell_order, add_to=self.correction.copy())
+                                  rows=self._cell_order, add_to=out)
 
     def update(self, lights: LightSet, job=None) -> int:
         """Follows a light edit: re-evaluates only the changed polygons on the grid

@@ -69,10 +69,15 @@ class SHGrid:
     order: int              # SH bands N
     node_slot: np.ndarray   # (nx, ny, nz) int32: row in `nodes`, -1 where not stored
     node_index: np.ndarray  # (K, 3) grid indices of the stored nodes
-    nodes: np.ndarray       # (K, 8, S): per block 3*N*N values [rgb][coefficient], zero-padded to S
+    _node_blocks: np.ndarray  # (K, 8, S): per block 3*N*N values [rgb][coefficient], zero-padded to S (see `nodes`)
     lights: LightSet        # the lights the nodes currently represent
     updates_since_rebuild: int = 0
     drift_bound: float = 0.0
+    # Blocks 4..7 (FD cross terms) are derived from the gradients and only
+    # "hermite_fd" reads them, so builds and light edits leave them stale
+    # (an edit then costs its own evaluation, not an FD pass over every node)
+    # and they are filled on first use.
+    _cross_stale: bool = False
     _opts: dict = field(default_factory=dict, repr=False)    # threads / isa for the native calls
     _cache: dict = field(default_factory=dict, repr=False)   # FD stencils (depend only on the stored nodes)
 
@@ -112,7 +117,8 @@ class SHGrid:
         grid = cls(lo, spacing, shape, int(order), slot, index,
                    np.zeros((index.shape[0], BLOCKS, block_stride(int(order)))), lights,
                    _opts=dict(threads=threads, isa=isa))
-        grid.nodes[:] = grid._evaluate(lights, job)
+        grid._node_blocks[:, :4] = grid._evaluate(lights, job, cross=False)
+        grid._cross_stale = True
         return grid
 
     @staticmethod
@@ -154,15 +160,34 @@ class SHGrid:
         slot[tuple(index.T)] = np.arange(index.shape[0], dtype=np.int32)
         part = SHGrid(self.lo, self.spacing, self.shape, self.order, slot, index,
                       np.zeros((index.shape[0], BLOCKS, block_stride(self.order))), lights, _opts=dict(self._opts))
-        part.nodes[:] = part._evaluate(lights, job)
+        part._node_blocks[:, :4] = part._evaluate(lights, job, cross=False)
+        part._cross_stale = True
         return part
 
     # ---------------------------------------------------------- evaluate
 
+    @property
+    def nodes(self) -> np.ndarray:
+        """All node blocks (K, 8, S), cross terms included (computed now if stale)."""
+        self._ensure_cross_terms()
+        return self._node_blocks
+
+    @nodes.setter
+    def nodes(self, data: np.ndarray) -> None:
+        """Replaces all node data, cross terms included as given."""
+        self._node_blocks = data
+        self._cross_stale = False
+
+    def _ensure_cross_terms(self) -> None:
+        if self._cross_stale:
+            self._cross_derivatives(self._node_blocks)
+            self._cross_stale = False
+
     def block(self, b: int) -> np.ndarray:
         """Node block b (0 value, 1-3 d/dx d/dy d/dz, 4-7 cross terms) as (K, N*N, 3) (a view)."""
         nc = self.order ** 2
-        return self.nodes[:, b, :3 * nc].reshape(-1, 3, nc).transpose(0, 2, 1)
+        data = self._node_blocks if b < 4 else self.nodes
+        return data[:, b, :3 * nc].reshape(-1, 3, nc).transpose(0, 2, 1)
 
     @property
     def values(self) -> np.ndarray:
@@ -178,9 +203,11 @@ class SHGrid:
         """World positions (K, 3) of the stored nodes."""
         return self.lo + self.node_index * self.spacing
 
-    def _evaluate(self, lights: LightSet, job=None) -> np.ndarray:
-        """All 8 node blocks for `lights`: kernel values and gradients, FD cross terms."""
-        out = np.zeros_like(self.nodes)
+    def _evaluate(self, lights: LightSet, job=None, cross: bool = True) -> np.ndarray:
+        """Node blocks for `lights`: kernel values and gradients, then (cross=True,
+        all 8 blocks) the FD cross terms, else only blocks 0..3 (K, 4, S)."""
+        K, S = self._node_blocks.shape[0], self._node_blocks.shape[2]
+        out = np.zeros((K, BLOCKS if cross else 4, S))
         if len(lights) == 0:
             return out
         coeffs, grads = sh_eval(self.node_positions(), lights, self.order, job=job, **self._opts)
@@ -188,7 +215,8 @@ class SHGrid:
         out[:, 0, :3 * nc] = coeffs.transpose(0, 2, 1).reshape(K, 3 * nc)
         for a in range(3):
             out[:, 1 + a, :3 * nc] = grads[..., a].transpose(0, 2, 1).reshape(K, 3 * nc)
-        self._cross_derivatives(out)
+        if cross:
+            self._cross_derivatives(out)
         return out
 
     def _axis_derivative(self, F: np.ndarray, axis: int) -> np.ndarray:
@@ -255,7 +283,9 @@ class SHGrid:
         if method not in METHODS:
             raise InvalidInputError(f"method must be one of {sorted(METHODS)}, got {method!r}")
         # all 8 blocks go in; each method reads the ones it needs
-        _native.call("interp", self.lo, self.spacing, self.node_slot, self.nodes, self.order, points,
+        if method == "hermite_fd":
+            self._ensure_cross_terms()
+        _native.call("interp", self.lo, self.spacing, self.node_slot, self._node_blocks, self.order, points,
                      METHODS[method], **outputs, threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"))
 
     def interpolate(self, points, method: str = "hermite") -> np.ndarray:
@@ -310,27 +340,30 @@ class SHGrid:
             self.lights = lights
             return 0
         delta_lights = LightSet.concatenate(self.lights.subset(removed).scaled(-1.0), lights.subset(added))
-        delta = self._evaluate(delta_lights, job)
-        scale = max(np.abs(self.nodes[:, 0]).max(initial=0.0), 1e-300)
-        self.nodes += delta
+        delta = self._evaluate(delta_lights, job, cross=False)
+        nodes = self._node_blocks
+        scale = max(np.abs(nodes[:, 0]).max(initial=0.0), 1e-300)
+        nodes[:, :4] += delta
+        self._cross_stale = True
         self.lights = lights
         self.updates_since_rebuild += 1
         # Each update rounds every node once, to about eps of the larger of the
         # old field and the change; the sum bounds the drift from a rebuild.
         self.drift_bound += 4 * _EPS * (scale + np.abs(delta[:, 0]).max(initial=0.0))
-        if self.drift_bound > DRIFT_LIMIT * max(np.abs(self.nodes[:, 0]).max(initial=0.0), 1e-300):
+        if self.drift_bound > DRIFT_LIMIT * max(np.abs(nodes[:, 0]).max(initial=0.0), 1e-300):
             self.rebuild(job)
         return len(removed) + len(added)
 
     def rebuild(self, job=None) -> None:
         """Re-evaluates every light exactly (clears the drift of incremental updates)."""
-        self.nodes = self._evaluate(self.lights, job)
+        self._node_blocks[:, :4] = self._evaluate(self.lights, job, cross=False)  # (the old data survives a cancel)
+        self._cross_stale = True
         self.updates_since_rebuild = 0
         self.drift_bound = 0.0
 
     @property
     def memory_bytes(self) -> int:
-        return int(self.nodes.nbytes + self.node_slot.nbytes + self.node_index.nbytes)
+        return int(self._node_blocks.nbytes + self.node_slot.nbytes + self.node_index.nbytes)
 
 
 def _polygon_key(lights: LightSet, i: int, starts: np.ndarray) -> bytes:
