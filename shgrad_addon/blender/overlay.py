@@ -109,6 +109,7 @@ def draw_preview(key: str, positions, triangles, radiance, view_projection, *, e
         sh.uniform_float("exposure", float(exposure))
         sh.uniform_float("depth_bias", DEPTH_BIAS)
         sh.uniform_int("srgb_target", int(bool(srgb_target)))
+        sh.uniform_int("output_linear", 0)   # display values always: linear output is the headless path's
         entry.batch.draw(sh)
     finally:
         gpu.state.depth_mask_set(False)

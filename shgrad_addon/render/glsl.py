@@ -26,6 +26,7 @@ UNIFORMS = (
     ("exposure", "float"),         # stops: radiance is scaled by 2^exposure
     ("depth_bias", "float"),       # NDC offset toward the camera (see preview_vert.glsl)
     ("srgb_target", "int"),        # 1 when the colour attachment encodes sRGB in hardware
+    ("output_linear", "int"),      # 1: write exposed scene-linear radiance, unclamped (headless EXR)
 )
 FRAGMENT_OUTPUTS = (("frag_colour", "vec4"),)
 

@@ -1,4 +1,4 @@
 void main()
 {
-  frag_colour = shgrad_shade(v_radiance, exposure, srgb_target);
+  frag_colour = shgrad_shade(v_radiance, exposure, srgb_target, output_linear);
 }

@@ -8,11 +8,17 @@
  * transfer function on write, so the shader must hand it the clamped,
  * exposed *linear* value, or the curve would be applied twice. A plain
  * (linear) target such as an RGBA32F offscreen or an 8-bit PNG buffer gets
- * the encoded value from the shader. */
+ * the encoded value from the shader.
+ *
+ * output_linear: the headless renderer's float image (written to EXR, and
+ * through the view transform in numpy for PNG) wants scene-linear radiance
+ * scaled by 2^exposure, neither clamped nor encoded: it overrides
+ * srgb_target. The viewport overlay leaves it 0. */
 
-vec4 shgrad_shade(vec3 vertex_radiance, float exposure, int srgb_target)
+vec4 shgrad_shade(vec3 vertex_radiance, float exposure, int srgb_target, int output_linear)
 {
-  vec3 display = (srgb_target != 0) ? shgrad_exposed(vertex_radiance, exposure)
-                                    : shgrad_standard_view(vertex_radiance, exposure);
+  vec3 display = (output_linear != 0) ? vertex_radiance * exp2(exposure)
+               : (srgb_target != 0)   ? shgrad_exposed(vertex_radiance, exposure)
+                                      : shgrad_standard_view(vertex_radiance, exposure);
   return vec4(display, 1.0);
 }

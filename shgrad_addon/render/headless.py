@@ -1,0 +1,283 @@
+"""The headless preview renderer: receivers with their PRT radiance, seen by a scene camera.
+
+Draws with moderngl on a standalone EGL context (Mesa llvmpipe works: no
+display, no GPU needed) using the same GLSL as the viewport overlay
+(``render/glsl.py``), into an RGBA32F colour attachment with a depth buffer.
+The shader runs in its linear mode (``output_linear``): pixels are radiance
+x 2^exposure, neither clamped nor view-transformed, ready for EXR; PNGs go
+through ``image_io.write_png`` (the Standard view transform, in numpy).
+
+Pixels, as Cycles has them with a BOX filter of width 1: pixel (i, j) covers
+the square [i, i+1] x [j, j+1] of the view plane and its value is the
+average over that square. The rasteriser point-samples: with ``samples`` =
+N it evaluates the N x N sub-pixel centres (i + (k + 1/2)/N, ...) and
+averages them, so N = 1 samples the pixel centre and larger N converges to
+the box average (edges antialiased, coverage fractional).
+
+Alpha is coverage: a sample on a receiver counts (radiance, 1), a sample off
+every receiver counts ``background``; the pixel is their mean. With the
+default transparent black background that is premultiplied colour and
+alpha = covered fraction, as Cycles' transparent film gives.
+
+GL context: one per process, created on first use and reused. moderngl and
+Blender's ``gpu`` module share the thread's current GL context (STACK.md),
+so every GL call here runs inside ``with ctx:`` (which makes this context
+current and restores the caller's afterwards) and creating the context puts
+back whatever EGL context was current before. So this never draws into, or
+unbinds, Blender's context.
+
+Precision: positions are uploaded as float32 *relative to the centre of
+their bounding box* (the offset is folded into the float64 view-projection
+matrix), so a scene far from the origin keeps sub-millimetre vertices.
+Never imports bpy.
+"""
+from __future__ import annotations
+
+import ctypes
+import threading
+
+import numpy as np
+
+from ..core.errors import InvalidInputError, ShgradError
+from . import glsl
+from .camera import Camera
+
+# Tiles of at most this many rendered (super-sampled) pixels a side: bounds
+# the attachment's memory (4096^2 RGBA32F = 256 MB) whatever the image size
+# and sample count, and stays far below GL_MAX_TEXTURE_SIZE.
+MAX_TILE = 4096
+
+_lock = threading.Lock()
+_ctx = None
+
+
+class HeadlessGLError(ShgradError, RuntimeError):
+    """No headless OpenGL context could be created (moderngl or EGL missing or failing)."""
+
+
+# -- the process's context ---------------------------------------------------
+def _egl_current():
+    """(library, (display, draw, read, context)) of the EGL context current on this thread,
+    or (None, None) when libEGL cannot be loaded (then nothing needs restoring)."""
+    try:
+        egl = ctypes.CDLL("libEGL.so.1")
+    except OSError:
+        return None, None
+    for name in ("eglGetCurrentDisplay", "eglGetCurrentContext", "eglGetCurrentSurface"):
+        getattr(egl, name).restype = ctypes.c_void_p
+    egl.eglGetCurrentSurface.argtypes = [ctypes.c_int]
+    egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
+    egl.eglMakeCurrent.restype = ctypes.c_uint
+    EGL_DRAW, EGL_READ = 0x3059, 0x305A
+    return egl, (egl.eglGetCurrentDisplay(), egl.eglGetCurrentSurface(EGL_DRAW),
+                 egl.eglGetCurrentSurface(EGL_READ), egl.eglGetCurrentContext())
+
+
+def context():
+    """The process's moderngl context (standalone EGL, GL >= 3.3), created on first call.
+
+    Creating a standalone context leaves it current; the EGL state found
+    before (Blender's context, or none) is put back, so only ``with ctx:``
+    blocks ever have ours current."""
+    global _ctx
+    with _lock:
+        if _ctx is None:
+            try:
+                import moderngl
+            except ImportError as exc:
+                raise HeadlessGLError(f"the headless renderer needs moderngl: {exc}") from exc
+            egl, before = _egl_current()
+            try:
+                ctx = moderngl.create_standalone_context(backend="egl", require=330)
+            except Exception as exc:
+                raise HeadlessGLError(f"cannot create a headless EGL OpenGL context: {exc}") from exc
+            finally:
+                if egl is not None:
+                    dpy, draw, read, old = before
+                    if old:
+                        egl.eglMakeCurrent(dpy, draw, read, old)
+                    else:
+                        now = egl.eglGetCurrentDisplay()
+                        if now:
+                            egl.eglMakeCurrent(now, None, None, None)
+            _ctx = ctx
+        return _ctx
+
+
+# -- input checks --------------------------------------------------------------
+def _check(positions, triangles, radiance=None):
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise InvalidInputError(f"positions must be (M, 3), got shape {pos.shape}")
+    if not np.isfinite(pos).all():
+        raise InvalidInputError("positions contain NaN or infinity")
+    tri = np.asarray(triangles)
+    if tri.ndim != 2 or tri.shape[1] != 3:
+        raise InvalidInputError(f"triangles must be (T, 3), got shape {tri.shape}")
+    if tri.size and not np.issubdtype(tri.dtype, np.integer):
+        raise InvalidInputError(f"triangles must hold integer vertex indices, got {tri.dtype}")
+    if tri.size and (tri.min() < 0 or tri.max() >= len(pos)):
+        raise InvalidInputError(f"triangle indices must lie in [0, {len(pos)}), got [{tri.min()}, {tri.max()}]")
+    if radiance is not None:
+        _check_radiance(radiance, len(pos))
+    return pos, np.ascontiguousarray(tri, dtype=np.uint32)
+
+
+def _check_radiance(radiance, m):
+    rad = np.asarray(radiance)
+    if rad.shape != (m, 3):
+        raise InvalidInputError(f"radiance must be ({m}, 3) like positions, got shape {rad.shape}")
+    if not np.isfinite(rad).all():
+        raise InvalidInputError("radiance contains NaN or infinity")
+    return rad
+
+
+def _tile_matrix(x0, x1, y0, y1, w, h) -> np.ndarray:
+    """Clip-space remap that stretches the NDC window of output pixels [x0, x1) x [y0, y1)
+    (y counted from the bottom, as GL does) onto the whole viewport."""
+    sx, sy = w / (x1 - x0), h / (y1 - y0)
+    cx, cy = (x0 + x1) / w - 1.0, (y0 + y1) / h - 1.0
+    t = np.eye(4)
+    t[0, 0], t[0, 3] = sx, -sx * cx
+    t[1, 1], t[1, 3] = sy, -sy * cy
+    return t
+
+
+# -- the renderer -----------------------------------------------------------------
+class PreviewRenderer:
+    """A receiver mesh on the headless GPU: positions and triangles uploaded once, radiance
+    replaceable (a light edit or a new frame uploads only the radiance), drawn from any camera."""
+
+    def __init__(self, positions, triangles, radiance=None):
+        pos, tri = _check(positions, triangles)
+        self.vertex_count = len(pos)
+        self.triangle_count = len(tri)
+        # float32 on the GPU, relative to the bounding-box centre: the float64 offset goes into
+        # the view-projection matrix instead, where it cancels against the camera's position
+        self.origin = 0.5 * (pos.min(axis=0) + pos.max(axis=0)) if len(pos) else np.zeros(3)
+        rel = np.ascontiguousarray(pos - self.origin, dtype=np.float32)
+        self.ctx = context()
+        self._fbo = self._fbo_size = None
+        self._rad = self._vao = None
+        with self.ctx:
+            vs, fs = glsl.standalone_sources(330)
+            self.program = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
+            self._pos = self.ctx.buffer(rel) if len(rel) else None
+            self._ibo = self.ctx.buffer(tri) if len(tri) else None
+        if radiance is not None:
+            self.set_radiance(radiance)
+
+    def set_radiance(self, radiance) -> None:
+        """Per-vertex linear RGB radiance (M, 3); uploaded as float32 (display precision)."""
+        rad = np.ascontiguousarray(_check_radiance(radiance, self.vertex_count), dtype=np.float32)
+        if self._pos is None or self._ibo is None:
+            self._have_radiance = True
+            return
+        with self.ctx:
+            if self._rad is None:
+                self._rad = self.ctx.buffer(rad)
+                self._vao = self.ctx.vertex_array(
+                    self.program, [(self._pos, "3f", "pos"), (self._rad, "3f", "radiance")],
+                    index_buffer=self._ibo, index_element_size=4)
+            else:
+                self._rad.write(rad)
+        self._have_radiance = True
+
+    def _framebuffer(self, w, h):
+        if self._fbo_size != (w, h):
+            if self._fbo is not None:
+                self._release_fbo()
+            colour = self.ctx.texture((w, h), 4, dtype="f4")         # RGBA32F: linear, unclamped
+            depth = self.ctx.depth_renderbuffer((w, h))
+            self._fbo = self.ctx.framebuffer(color_attachments=[colour], depth_attachment=depth)
+            self._fbo_size = (w, h)
+        return self._fbo
+
+    def _release_fbo(self):
+        for a in (*self._fbo.color_attachments, self._fbo.depth_attachment):
+            a.release()
+        self._fbo.release()
+        self._fbo = self._fbo_size = None
+
+    def render(self, camera: Camera, *, exposure: float = 0.0, background=(0.0, 0.0, 0.0, 0.0),
+               samples: int = 1) -> np.ndarray:
+        """(H, W, 4) float32: linear RGB x 2^exposure and alpha (coverage), rows top-down."""
+        if not getattr(self, "_have_radiance", False):
+            raise InvalidInputError("set_radiance() before render()")
+        if not isinstance(camera, Camera):
+            raise InvalidInputError(f"camera must be a shgrad Camera, got {type(camera).__name__}")
+        n = int(samples)
+        if n < 1 or n != samples:
+            raise InvalidInputError(f"samples must be a positive integer (N x N per pixel), got {samples!r}")
+        bg = tuple(float(c) for c in background)
+        if len(bg) != 4:
+            raise InvalidInputError(f"background must be RGBA, got {background!r}")
+        w, h = camera.pixel_size()
+        image = np.empty((h, w, 4), np.float32)           # GL order (rows bottom-up) until the end
+        if self._vao is None:                             # nothing to draw: background everywhere
+            image[:] = bg
+            return image
+        shift = np.eye(4)
+        shift[:3, 3] = self.origin
+        vp = camera.view_projection() @ shift             # float64; float32 only on upload
+        step = max(1, MAX_TILE // n)                      # output pixels per tile side
+        tw, th = min(w, step), min(h, step)
+        import moderngl
+
+        with self.ctx:
+            fbo = self._framebuffer(tw * n, th * n)
+            p = self.program
+            p["exposure"].value = float(exposure)
+            p["depth_bias"].value = 0.0                    # no solid-shaded copy to win against here
+            p["srgb_target"].value = 0
+            p["output_linear"].value = 1
+            self.ctx.enable(moderngl.DEPTH_TEST)
+            self.ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)   # receivers are seen from both sides
+            self.ctx.depth_func = "<"
+            for y0 in range(0, h, th):
+                y1 = min(h, y0 + th)
+                for x0 in range(0, w, tw):
+                    x1 = min(w, x0 + tw)
+                    vw, vh = (x1 - x0) * n, (y1 - y0) * n
+                    m = _tile_matrix(x0, x1, y0, y1, w, h) @ vp
+                    # GLSL mat4 uniforms are column-major: numpy's transpose, row-major bytes
+                    p["view_projection"].write(np.ascontiguousarray(m.T, dtype=np.float32).tobytes())
+                    fbo.use()
+                    fbo.viewport = (0, 0, vw, vh)
+                    fbo.clear(*bg, depth=1.0, viewport=(0, 0, vw, vh))
+                    self._vao.render(moderngl.TRIANGLES)
+                    sub = np.empty((vh, vw, 4), np.float32)
+                    fbo.read_into(sub, viewport=(0, 0, vw, vh), components=4, dtype="f4")
+                    if n > 1:   # the box filter: mean of the N x N sub-pixel samples
+                        sub = sub.reshape(y1 - y0, n, x1 - x0, n, 4).mean(axis=(1, 3), dtype=np.float64)
+                    image[y0:y1, x0:x1] = sub
+        return image[::-1].copy()
+
+    def release(self) -> None:
+        """Frees this mesh's GPU objects (the context itself stays for the next renderer)."""
+        with self.ctx:
+            if self._fbo is not None:
+                self._release_fbo()
+            for obj in (self._vao, self._rad, self._pos, self._ibo, self.program):
+                if obj is not None:
+                    obj.release()
+        self._vao = self._rad = self._pos = self._ibo = self.program = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def render_preview(camera: Camera, positions, triangles, radiance, *, exposure: float = 0.0,
+                   background=(0.0, 0.0, 0.0, 0.0), samples: int = 1) -> np.ndarray:
+    """Renders receivers (positions (M, 3) world, triangles (T, 3) vertex indices, radiance (M, 3)
+    linear RGB per vertex) from ``camera``.
+
+    Returns (H, W, 4) float32, rows top-down: RGB = radiance x 2^exposure interpolated
+    linearly (perspective-correct) across each triangle, nearest surface wins (depth test),
+    alpha = coverage; (H, W) = camera.pixel_size()[::-1]. samples = N averages N x N
+    sub-pixel samples (box filter); 1 samples pixel centres."""
+    with PreviewRenderer(positions, triangles, radiance) as r:
+        return r.render(camera, exposure=exposure, background=background, samples=samples)
