@@ -108,6 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--tolerance", type=float, default=0.01, help="relative RMS radiance error (default 0.01)")
     demo.add_argument("--check", type=int, default=2000, help="vertices checked against exact evaluation")
     demo.set_defaults(func=cmd_demo)
+    from .batch import add_parser as add_bake_parser  # bpy is imported only when `bake` runs
+    add_bake_parser(sub)
     return ap
 
 

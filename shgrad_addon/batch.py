@@ -1,0 +1,632 @@
+"""``python -m shgrad_addon bake SCENE.blend --out DIR``: batch bakes of a real .blend.
+
+Loads the file with the ``bpy`` module (no Blender binary), and for each frame:
+``scene.frame_set(f)``, collect the evaluated depsgraph, plan (once, and again
+whenever the receivers change), bake -- between frames where only lights
+changed, incrementally (only the changed light polygons are evaluated) --,
+and writes into DIR:
+
+  cache_fNNNN.npz     the lighting cache (format below)
+  preview_fNNNN.exr   the preview from the scene camera: linear RGBA float
+  preview_fNNNN.png   the same through the Standard view transform (--exposure)
+  with --cycles SPP:
+  cycles_fNNNN.exr    Cycles, set up to match the preview (blender/cycles_reference.py)
+  diff_fNNNN.exr      |preview - Cycles| on the compared pixels, linear RGB
+  diff_fNNNN.png      its luminance in false colour (white = 10 % of the reference's mean)
+  report.json, report.md  rewritten after every frame ("complete": false until the end)
+
+Every file is written to a hidden temporary name in DIR and renamed into
+place, so an interrupted run leaves only complete files (plus, at worst, a
+hidden ``.*.tmp*`` file) and a report that lists the frames that finished.
+
+Exit codes (one line on stderr for every non-zero one):
+  0  success
+  2  bad command line (argparse's usage errors, bad --frames, out-of-range options)
+  3  the input file: missing, not a file, not a .blend, or Blender cannot read it
+  4  the scene: no camera, no polygonal light, no receiver, or the scene cannot be
+     baked (a bad polygon, a plan over its memory budget)
+  5  the output directory cannot be created or written
+  6  anything else failed (renderer, Cycles); the message says what
+  130 interrupted (Ctrl-C): finished frames are complete, nothing else looks complete
+
+Lighting cache format ``shgrad-lighting-cache`` version 1
+---------------------------------------------------------
+A NumPy ``.npz`` archive (no pickled objects: read it with
+``numpy.load(path, allow_pickle=False)`` or with ``load_cache``). Units are
+Blender's (world space, radiance as Cycles renders it); floats are float64.
+
+  format            str   "shgrad-lighting-cache"
+  version           int   1 (a reader must refuse other versions; a new field
+                          that old readers can ignore does not change it)
+  meta_json         str   JSON: frame, scene, source file, sh_convention,
+                          coefficient_layout, block_names, method, plan
+                          (printable text + figures), light/receiver keys,
+                          shgrad version, creation time
+  sh_order          int   N, the number of SH bands; N*N coefficients
+  grid_lo           (3,)  world position of node (0, 0, 0)
+  grid_spacing      (3,)  node spacing per axis; node (i,j,k) is at lo + (i,j,k)*spacing
+  grid_shape        (3,)  nodes per axis (int64)
+  node_slot         (nx, ny, nz) int32: row of node (i,j,k) in node_blocks, -1 if not stored
+                          (only corners of cells holding receivers are stored)
+  node_index        (K, 3) int64: grid indices of the stored nodes (inverse of node_slot)
+  node_blocks       (K, 4, N*N, 3): per node the SH coefficients of incident radiance
+                          [block, coefficient, rgb] for block 0 = value, 1..3 =
+                          d/dx, d/dy, d/dz (analytic gradients). The tricubic
+                          Hermite interpolation of DESIGN.md reads these; the FD
+                          cross terms of "hermite_fd" are derived from them.
+  lights_vertices   (V, 3), lights_counts (P,), lights_radiance (P, 3), lights_two_sided (P,) bool:
+                          the polygons the grid holds (the plan's kept lights;
+                          one-sided polygons emit on their counter-clockwise side)
+  receiver_positions (M, 3), receiver_normals (M, 3), receiver_albedo (M, 3),
+  receiver_triangles (T, 3) uint32: the receivers as collected
+  receiver_radiance (M, 3): the preview's outgoing radiance per receiver vertex
+                          (diffuse, unshadowed), stiff-cell corrections included:
+                          the grid alone, interpolated, lacks those corrections
+
+SH convention (meta_json "sh_convention"): real orthonormal spherical harmonics
+without the Condon-Shortley phase, coefficient index i = l*l + l + m, over the
+whole sphere of incident directions (no horizon clipping).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import re
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+CACHE_FORMAT = "shgrad-lighting-cache"
+CACHE_VERSION = 1
+SH_CONVENTION = ("real orthonormal SH, no Condon-Shortley phase, index i = l*l + l + m, "
+                 "incident radiance over the whole sphere (no horizon clipping)")
+BLOCK_NAMES = ("value", "d/dx", "d/dy", "d/dz")
+
+EXIT_OK, EXIT_USAGE, EXIT_INPUT, EXIT_SCENE, EXIT_OUTPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 6, 130
+
+# A .blend starts with "BLENDER"; compressed ones with the gzip or zstd magic.
+BLEND_MAGICS = (b"BLENDER", b"\x1f\x8b", b"\x28\xb5\x2f\xfd")
+DIFF_SCALE = 0.1   # the false-colour diff saturates at this fraction of the reference's mean luminance
+
+
+class BatchError(Exception):
+    """A failure with the exit code and the one line a script sees."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+# --------------------------------------------------------------------------- command line
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "bake", help="bake a .blend: lighting cache, preview images and a report per frame",
+        description="Batch bake of a .blend with the bpy module: per frame the lighting cache "
+                    "(cache_fNNNN.npz), the preview from the scene camera (preview_fNNNN.exr/.png) and "
+                    "report.json/report.md; with --cycles also a Cycles render set up like the preview and "
+                    "the difference. Exit codes: 0 ok, 2 bad arguments, 3 bad input file, 4 scene cannot be "
+                    "baked (no camera/light/receiver), 5 output not writable, 6 other failure, 130 interrupted.")
+    p.add_argument("blend", metavar="SCENE.blend", help="the .blend file to bake (never modified)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
+    p.add_argument("--frames", metavar="A-B", help="frame or inclusive range, e.g. 1-24 (default: the file's current frame)")
+    p.add_argument("--order", type=int, default=None, help="SH bands N (default: the plan chooses from the tolerance)")
+    p.add_argument("--tolerance", type=float, default=0.01, help="relative RMS radiance error the plan aims at (default 0.01)")
+    p.add_argument("--cycles", type=int, default=None, metavar="SPP",
+                   help="also render Cycles at SPP samples (direct light, unshadowed) and compare")
+    p.add_argument("--resolution-percentage", type=int, default=None, metavar="P",
+                   help="scale the scene's output resolution (default: the scene's own percentage)")
+    p.add_argument("--exposure", type=float, default=None,
+                   help="exposure in stops for the PNG (default: the scene's view exposure); EXRs stay linear")
+    p.add_argument("--polygon-tolerance", type=float, default=1e-3,
+                   help="disk/ellipse area lights: boundary error as a fraction of the radius (default 1e-3)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines (errors still go to stderr)")
+    p.set_defaults(func=cmd_bake)
+    return p
+
+
+def cmd_bake(args) -> int:
+    try:
+        return run(args)
+    except BatchError as exc:
+        print(f"shgrad bake: error: {exc}", file=sys.stderr)
+        return exc.code
+    except KeyboardInterrupt:
+        print("shgrad bake: interrupted; frames already reported are complete", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def parse_frames(text: str | None):
+    """'A-B' or 'A' (negative frames allowed: '-3--1') -> (A, B), or None for the current frame."""
+    if text is None:
+        return None
+    m = re.fullmatch(r"\s*(-?\d+)\s*(?:-\s*(-?\d+)\s*)?", text)
+    if not m:
+        raise BatchError(EXIT_USAGE, f"bad --frames '{text}': expected A-B or A (integers)")
+    a = int(m.group(1))
+    b = int(m.group(2)) if m.group(2) is not None else a
+    if b < a:
+        raise BatchError(EXIT_USAGE, f"bad --frames '{text}': the range ends before it starts")
+    return a, b
+
+
+def _check_arguments(args) -> None:
+    from .core import MAX_ORDER
+
+    if args.order is not None and not 1 <= args.order <= MAX_ORDER:
+        raise BatchError(EXIT_USAGE, f"--order must be 1..{MAX_ORDER}, got {args.order}")
+    if not 0 < args.tolerance < 1:
+        raise BatchError(EXIT_USAGE, f"--tolerance must be in (0, 1), got {args.tolerance}")
+    if args.cycles is not None and args.cycles < 1:
+        raise BatchError(EXIT_USAGE, f"--cycles needs at least 1 sample, got {args.cycles}")
+    if args.resolution_percentage is not None and not 1 <= args.resolution_percentage <= 1000:
+        raise BatchError(EXIT_USAGE, f"--resolution-percentage must be 1..1000, got {args.resolution_percentage}")
+    if args.exposure is not None and not math.isfinite(args.exposure):
+        raise BatchError(EXIT_USAGE, f"--exposure must be finite, got {args.exposure}")
+    if not 0 < args.polygon_tolerance < 1:
+        raise BatchError(EXIT_USAGE, f"--polygon-tolerance must be in (0, 1), got {args.polygon_tolerance}")
+
+
+def check_blend_file(path: Path) -> None:
+    if not path.exists():
+        raise BatchError(EXIT_INPUT, f"no such file: {path}")
+    if not path.is_file():
+        raise BatchError(EXIT_INPUT, f"not a file: {path}")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError as exc:
+        raise BatchError(EXIT_INPUT, f"cannot read {path}: {exc.strerror or exc}") from exc
+    if not any(head.startswith(m) for m in BLEND_MAGICS):
+        raise BatchError(EXIT_INPUT, f"not a .blend file: {path}")
+
+
+def prepare_output(out: Path) -> None:
+    """Creates DIR and proves it writable (a probe file) before any work starts."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".shgrad-probe-", dir=out)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise BatchError(EXIT_OUTPUT, f"cannot write to the output directory {out}: {exc.strerror or exc}") from exc
+
+
+# --------------------------------------------------------------------------- atomic writes
+
+def _tmp_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp{os.getpid()}")
+
+
+def _atomic(path: Path, write) -> None:
+    """write(tmp_path) then rename onto path; the temporary goes away on any failure."""
+    tmp = _tmp_name(path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+
+
+def write_text(path: Path, text: str) -> None:
+    try:
+        _atomic(Path(path), lambda t: t.write_text(text, encoding="utf-8"))
+    except OSError as exc:
+        raise BatchError(EXIT_OUTPUT, f"cannot write {path}: {exc.strerror or exc}") from exc
+
+
+def _write_image(kind, path: Path, pixels, **kw) -> None:
+    from .render import image_io
+
+    try:
+        getattr(image_io, kind)(path, pixels, **kw)   # image_io writes atomically itself
+    except OSError as exc:
+        raise BatchError(EXIT_OUTPUT, f"cannot write {path}: {exc}") from exc
+
+
+# --------------------------------------------------------------------------- the lighting cache
+
+@dataclass
+class LightingCache:
+    """A loaded lighting cache (see the module docstring for every field)."""
+    version: int
+    meta: dict
+    order: int
+    lo: np.ndarray
+    spacing: np.ndarray
+    shape: tuple
+    node_slot: np.ndarray
+    node_index: np.ndarray
+    node_blocks: np.ndarray          # (K, 4, N*N, 3)
+    lights: object                   # core.LightSet
+    receiver_positions: np.ndarray
+    receiver_normals: np.ndarray
+    receiver_albedo: np.ndarray
+    receiver_triangles: np.ndarray
+    receiver_radiance: np.ndarray
+
+    @property
+    def frame(self):
+        return self.meta.get("frame")
+
+    def grid(self):
+        """The cached grid as a core SHGrid (interpolate it at any point inside the box)."""
+        from .core.grid import BLOCKS, SHGrid, block_stride
+
+        K, nb, nc, _ = self.node_blocks.shape
+        blocks = np.zeros((K, BLOCKS, block_stride(self.order)))
+        # the grid's native layout: per block [rgb][coefficient], channel-major, zero-padded
+        blocks[:, :nb, :3 * nc] = self.node_blocks.transpose(0, 1, 3, 2).reshape(K, nb, 3 * nc)
+        return SHGrid(self.lo.copy(), self.spacing.copy(), tuple(self.shape), self.order, self.node_slot.copy(),
+                      self.node_index.copy(), blocks, self.lights, _cross_stale=True)
+
+
+class CacheFormatError(Exception):
+    """Not a shgrad lighting cache, or one of a version this reader does not know."""
+
+
+def write_cache(path, bake, radiance, *, triangles=None, meta: dict | None = None) -> None:
+    """Writes a PreviewBake's lighting cache (format above) atomically. bpy-free."""
+    grid = bake.grid
+    nc = grid.order ** 2
+    K = grid.node_index.shape[0]
+    blocks = np.stack([grid.block(b) for b in range(len(BLOCK_NAMES))], axis=1)   # (K, 4, N*N, 3)
+    info = dict(meta or {})
+    info.update(sh_convention=SH_CONVENTION, coefficient_layout="[node, block, coefficient, rgb]",
+                block_names=list(BLOCK_NAMES), method=bake.method, precision="float64",
+                plan=plan_summary(bake.plan), created=datetime.datetime.now(datetime.timezone.utc).isoformat())
+    lights = grid.lights
+    rec = bake.receivers
+    tris = np.zeros((0, 3), np.uint32) if triangles is None else np.ascontiguousarray(triangles, np.uint32)
+    arrays = dict(
+        format=np.array(CACHE_FORMAT), version=np.array(CACHE_VERSION, np.int64), meta_json=np.array(json.dumps(info)),
+        sh_order=np.array(grid.order, np.int64), grid_lo=np.asarray(grid.lo, np.float64),
+        grid_spacing=np.asarray(grid.spacing, np.float64), grid_shape=np.asarray(grid.shape, np.int64),
+        node_slot=np.asarray(grid.node_slot, np.int32), node_index=np.asarray(grid.node_index, np.int64),
+        node_blocks=np.ascontiguousarray(blocks.reshape(K, len(BLOCK_NAMES), nc, 3)),
+        lights_vertices=lights.vertices, lights_counts=np.asarray(lights.counts, np.int64),
+        lights_radiance=lights.radiance, lights_two_sided=np.asarray(lights.two_sided, bool),
+        receiver_positions=rec.positions, receiver_normals=rec.normals, receiver_albedo=rec.albedo,
+        receiver_triangles=tris, receiver_radiance=np.asarray(radiance, np.float64))
+
+    def save(tmp):
+        with open(tmp, "wb") as f:   # a file object: np.savez would otherwise append ".npz" to the name
+            np.savez(f, **arrays)
+
+    try:
+        _atomic(Path(path), save)
+    except OSError as exc:
+        raise BatchError(EXIT_OUTPUT, f"cannot write {path}: {exc.strerror or exc}") from exc
+
+
+def load_cache(path) -> LightingCache:
+    """Reads a lighting cache; raises CacheFormatError for anything that is not
+    a version-1 shgrad cache (never unpickles)."""
+    from .core.lights import LightSet
+
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise CacheFormatError(f"{path}: not a shgrad lighting cache ({exc})") from exc
+    with z:
+        if "format" not in z.files or str(z["format"]) != CACHE_FORMAT:
+            raise CacheFormatError(f"{path}: not a shgrad lighting cache")
+        version = int(z["version"])
+        if version != CACHE_VERSION:
+            raise CacheFormatError(f"{path}: lighting cache version {version}; this reader knows version "
+                                   f"{CACHE_VERSION}")
+        d = {k: z[k] for k in z.files}
+    lights = LightSet.from_polygons(d["lights_vertices"], d["lights_counts"], d["lights_radiance"],
+                                    d["lights_two_sided"]) if len(d["lights_counts"]) else LightSet.empty()
+    return LightingCache(
+        version=version, meta=json.loads(str(d["meta_json"])), order=int(d["sh_order"]), lo=d["grid_lo"],
+        spacing=d["grid_spacing"], shape=tuple(int(s) for s in d["grid_shape"]), node_slot=d["node_slot"],
+        node_index=d["node_index"], node_blocks=d["node_blocks"], lights=lights,
+        receiver_positions=d["receiver_positions"], receiver_normals=d["receiver_normals"],
+        receiver_albedo=d["receiver_albedo"], receiver_triangles=d["receiver_triangles"],
+        receiver_radiance=d["receiver_radiance"])
+
+
+def plan_summary(plan) -> dict:
+    """The plan's figures as JSON-ready values, with its printable text."""
+    return dict(
+        text=str(plan), order=int(plan.order), order_reason=plan.order_reason, tolerance=float(plan.tolerance),
+        grid_lo=[float(x) for x in plan.lo], grid_hi=[float(x) for x in plan.hi],
+        grid_shape=[int(s) for s in plan.shape], spacing=[float(x) for x in plan.spacing],
+        occupied_cells=int(plan.occupied_cells), nodes=int(plan.nodes), lights_kept=int(len(plan.kept)),
+        dropped={k: [int(i) for i in v] for k, v in plan.dropped.items() if len(v)},
+        stiff_pairs=int(len(plan.stiff_pairs)), stiff_receivers=int(plan.stiff_receivers),
+        light_node_pairs=int(plan.light_node_pairs), memory_bytes=int(plan.memory_bytes),
+        truncation_error=float(plan.truncation_error), notes=list(plan.notes))
+
+
+# --------------------------------------------------------------------------- the run
+
+@dataclass
+class _Stages:
+    quiet: bool
+    prefix: str = ""
+    seconds: dict = field(default_factory=dict)
+
+    def __call__(self, name, fn, detail=None):
+        t0 = time.perf_counter()
+        result = fn()
+        dt = time.perf_counter() - t0
+        self.seconds[name] = self.seconds.get(name, 0.0) + dt
+        if not self.quiet:
+            extra = f"  {detail(result)}" if detail else ""
+            print(f"  {self.prefix}{name:<22s} {1e3 * dt:9.1f} ms{extra}", flush=True)
+        return result
+
+
+def _say(args, text):
+    if not args.quiet:
+        print(text, flush=True)
+
+
+def _import_bpy():
+    # STACK.md: bpy writes into ~/.config/blender unless told otherwise before import
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="shgrad-blender-user-"))
+    try:
+        import bpy
+    except ImportError as exc:
+        raise BatchError(EXIT_FAILED, f"the bpy module is not available: {exc}") from exc
+    return bpy
+
+
+def _fan_triangles(counts) -> np.ndarray:
+    """Triangles (T, 3) covering each polygon of a LightSet (for the light mask only)."""
+    tris, start = [], 0
+    for c in np.asarray(counts).tolist():
+        tris += [(start, start + i, start + i + 1) for i in range(1, c - 1)]
+        start += c
+    return np.array(tris, dtype=np.uint32).reshape(-1, 3)
+
+
+def _renderer():
+    try:
+        from .blender.camera import camera_from_scene
+        from .render.headless import render_preview
+    except ImportError as exc:
+        raise BatchError(EXIT_FAILED, f"the headless preview renderer is not available: {exc}") from exc
+    return camera_from_scene, render_preview
+
+
+def run(args) -> int:
+    t_start = time.perf_counter()
+    frames = parse_frames(args.frames)
+    _check_arguments(args)
+    blend = Path(args.blend)
+    out = Path(args.out)
+    check_blend_file(blend)
+    prepare_output(out)
+
+    from .core.errors import ShgradError
+
+    stages = _Stages(args.quiet)
+    bpy = stages("import bpy", _import_bpy)
+    try:
+        stages("load", lambda: bpy.ops.wm.open_mainfile(filepath=str(blend.resolve()), load_ui=False,
+                                                        use_scripts=False))
+    except RuntimeError as exc:
+        raise BatchError(EXIT_INPUT, f"Blender cannot read {blend}: {str(exc).strip().splitlines()[-1]}") from exc
+    scene = bpy.context.scene
+    if scene.camera is None:
+        raise BatchError(EXIT_SCENE, f"scene '{scene.name}' has no camera")
+    if args.resolution_percentage is not None:
+        scene.render.resolution_percentage = args.resolution_percentage   # the file is never saved
+    exposure = float(scene.view_settings.exposure) if args.exposure is None else float(args.exposure)
+    first, last = frames if frames is not None else (scene.frame_current, scene.frame_current)
+    _say(args, f"shgrad bake: {blend} scene '{scene.name}', frames {first}-{last}, tolerance {args.tolerance}"
+               + (f", order {args.order}" if args.order else "") + (f", Cycles {args.cycles} spp" if args.cycles else ""))
+    try:
+        report = _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_start)
+    except ShgradError as exc:
+        raise BatchError(EXIT_SCENE, f"the scene cannot be baked: {exc}") from exc
+    _say(args, f"shgrad bake: {len(report['frames'])} frame(s) in {report['seconds_total']:.2f} s; "
+               f"wrote {out / 'report.md'}")
+    return EXIT_OK
+
+
+def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_start) -> dict:
+    from .blender.collect import collect_scene
+    from .core import native_version, plan_scene
+    from .core.bake import PreviewBake
+
+    camera_from_scene, render_preview = _renderer()
+    report = dict(tool="shgrad bake", native=native_version(), blend=str(blend.resolve()), scene=scene.name,
+                  frames_requested=[first, last], arguments={k: v for k, v in vars(args).items() if k != "func"},
+                  exit_codes=dict(ok=0, usage=2, input=3, scene=4, output=5, failed=6, interrupted=130),
+                  complete=False, plans=[], frames=[], seconds=stages.seconds, notes=[])
+    if args.cycles:
+        from .blender.cycles_reference import REFERENCE_NOTES
+        report["notes"] += list(REFERENCE_NOTES)
+    bake, receiver_key, plan_index = None, None, -1
+    n_frames = last - first + 1
+    for k, f in enumerate(range(first, last + 1)):
+        _say(args, f"frame {f} ({k + 1}/{n_frames})")
+        stages.prefix = ""
+        t_frame = time.perf_counter()
+        fs = dict(frame=f)
+        st = _Stages(args.quiet, seconds={})
+
+        def both(name, fn, detail=None):
+            r = st(name, fn, detail)
+            stages.seconds[name] = stages.seconds.get(name, 0.0) + st.seconds[name]
+            return r
+
+        both("frame_set", lambda: scene.frame_set(f))
+        if scene.camera is None:
+            raise BatchError(EXIT_SCENE, f"scene '{scene.name}' has no camera at frame {f}")
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        col = both("collect", lambda: collect_scene(depsgraph, polygon_tolerance=args.polygon_tolerance),
+                   lambda c: c.summary())
+        if len(col.lights) == 0:
+            skipped = "; ".join(f"{n}: {why}" for n, why in list(col.left_out)[:4])
+            raise BatchError(EXIT_SCENE, f"no polygonal light (emissive mesh or Area light) in scene '{scene.name}' "
+                                         f"at frame {f}" + (f"; left out: {skipped}" if skipped else ""))
+        if len(col.receivers) == 0:
+            raise BatchError(EXIT_SCENE, f"no receiver in scene '{scene.name}' at frame {f}: no visible "
+                                         f"non-emissive mesh to light")
+        if bake is None or col.receiver_key != receiver_key:
+            plan = both("plan", lambda: plan_scene(col.lights, col.receivers, args.tolerance, order=args.order),
+                        lambda p: f"order {p.order}, {p.nodes} nodes, {len(p.kept)} lights kept")
+            bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers))
+            receiver_key = col.receiver_key
+            evaluated, replanned = int(len(plan.kept)), True
+            plan_index += 1
+            report["plans"].append(dict(first_frame=f, **plan_summary(plan)))
+            _say(args, f"  planned: {len(plan.kept)} light polygons evaluated on {plan.nodes} nodes")
+        else:
+            evaluated = both("update", lambda: bake.update(col.lights),
+                             lambda n: f"{n} polygon(s) evaluated (only the changed lights)")
+            replanned = False
+        radiance = both("radiance", bake.radiance)
+        plan = bake.plan
+        # ---- the cache
+        meta = dict(frame=f, scene=scene.name, source=str(blend.resolve()), receiver_key=col.receiver_key.hex(),
+                    light_key=col.light_key.hex(), receiver_objects=[list(r) for r in col.receiver_objects],
+                    shgrad_format=f"{CACHE_FORMAT} v{CACHE_VERSION}")
+        cache_path = out / f"cache_f{f:04d}.npz"
+        both("write cache", lambda: write_cache(cache_path, bake, radiance, triangles=col.receiver_triangles,
+                                                meta=meta))
+        # ---- the preview
+        camera = camera_from_scene(scene, depsgraph)
+        preview = both("preview render", lambda: np.asarray(render_preview(
+            camera, col.receivers.positions, col.receiver_triangles, radiance, exposure=0.0), np.float32),
+            lambda im: f"{im.shape[1]} x {im.shape[0]}")
+        files = dict(cache=cache_path.name, preview_exr=f"preview_f{f:04d}.exr", preview_png=f"preview_f{f:04d}.png")
+        both("write preview", lambda: (_write_image("write_exr", out / files["preview_exr"], preview),
+                                       _write_image("write_png", out / files["preview_png"], preview,
+                                                    exposure=exposure)))
+        lit = preview[..., 3] > 0.5
+        fs.update(
+            replanned=replanned, plan=plan_index, polygons_evaluated=int(evaluated),
+            lights_found=int(len(col.lights)), light_objects=list(col.light_objects),
+            lights_previewed=int(len(bake.grid.lights)),
+            lights_dropped_by_plan={k: int(len(v)) for k, v in plan.dropped.items() if len(v)},
+            left_out=[dict(object=n, reason=why) for n, why in col.left_out], notes=list(col.notes),
+            receivers=int(len(col.receivers)), triangles=int(len(col.receiver_triangles)),
+            radiance=dict(min=float(radiance.min()), mean=float(radiance.mean()), max=float(radiance.max())),
+            image=dict(width=int(preview.shape[1]), height=int(preview.shape[0]), covered_pixels=int(lit.sum())),
+            error_estimate=dict(tolerance=float(plan.tolerance), sh_truncation_rms=float(plan.truncation_error),
+                                trial_bake=[n for n in plan.notes if n.startswith("trial bake")]))
+        # ---- Cycles
+        if args.cycles:
+            fs["cycles"] = _compare_with_cycles(args, scene, col, camera, render_preview, preview, out, f, both)
+            files.update(fs["cycles"].pop("files"))
+        fs["files"] = files
+        fs["seconds"] = dict(st.seconds, total=time.perf_counter() - t_frame)
+        report["frames"].append(fs)
+        report["seconds_total"] = time.perf_counter() - t_start
+        _write_reports(out, report)   # after every frame: an interrupted run still says what finished
+        _say(args, f"  frame {f}: {evaluated} polygon(s) evaluated, {fs['seconds']['total']:.2f} s"
+                   + (f", vs Cycles rel. RMSE {fs['cycles']['rel_rmse']:.3g}" if args.cycles else ""))
+    report["complete"] = True
+    report["seconds_total"] = time.perf_counter() - t_start
+    _write_reports(out, report)
+    return report
+
+
+def _compare_with_cycles(args, scene, col, camera, render_preview, preview, out, f, both) -> dict:
+    from .blender.cycles_reference import render_reference
+    from .core.errors import ShgradError
+    from .render.compare import LUMA, comparison_mask, compare_images, diff_image, false_colour, srgb_to_linear
+
+    try:
+        ref = both("cycles render", lambda: render_reference(scene, args.cycles, unshadowed=True),
+                   lambda im: f"{im.shape[1]} x {im.shape[0]}, {args.cycles} spp")
+    except (RuntimeError, ShgradError) as exc:
+        raise BatchError(EXIT_FAILED, f"the Cycles reference render failed at frame {f}: {exc}") from exc
+    if ref.shape != preview.shape:
+        raise BatchError(EXIT_FAILED, f"Cycles rendered {ref.shape[1]} x {ref.shape[0]} but the preview is "
+                                      f"{preview.shape[1]} x {preview.shape[0]}: the cameras disagree")
+    # pixels that see an emitter: draw every light polygon (depth ignored: a light
+    # hidden behind a receiver drops a few pixels more than needed, never fewer)
+    lights = col.lights
+    light_cov = np.asarray(render_preview(camera, lights.vertices, _fan_triangles(lights.counts),
+                                          np.ones((len(lights.vertices), 3)), exposure=0.0))[..., 3]
+    mask = comparison_mask(preview[..., 3], ref[..., 3], light_cov)
+    stats = both("compare", lambda: compare_images(preview, ref, mask),
+                 lambda s: f"rel. RMSE {s['rel_rmse']:.3g}, PSNR {s['psnr']:.1f} dB, mean ratio "
+                           f"{s['mean_ratio']:.4f} over {s['pixels']} px")
+    d = diff_image(preview, ref, mask)
+    vmax = DIFF_SCALE * stats["mean_reference"] if stats["pixels"] else 1.0
+    files = dict(cycles_exr=f"cycles_f{f:04d}.exr", diff_exr=f"diff_f{f:04d}.exr", diff_png=f"diff_f{f:04d}.png")
+    _write_image("write_exr", out / files["cycles_exr"], ref)
+    _write_image("write_exr", out / files["diff_exr"], d)
+    _write_image("write_png", out / files["diff_png"], srgb_to_linear(false_colour(d @ LUMA, vmax, mask)))
+    stats.update(samples=int(args.cycles), light_pixels_excluded=int((light_cov > 0).sum()),
+                 diff_png_white_at=float(vmax), files=files)
+    return stats
+
+
+# --------------------------------------------------------------------------- reports
+
+def _write_reports(out: Path, report: dict) -> None:
+    write_text(out / "report.json", json.dumps(report, indent=1, default=_json_default, allow_nan=True) + "\n")
+    write_text(out / "report.md", _markdown(report))
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, bytes):
+        return o.hex()
+    return str(o)
+
+
+def _markdown(r: dict) -> str:
+    md = [f"# shgrad bake report{'' if r['complete'] else ' (incomplete: the run stopped or is still going)'}", "",
+          f"- file: `{r['blend']}`, scene '{r['scene']}', frames {r['frames_requested'][0]}-{r['frames_requested'][1]} "
+          f"({len(r['frames'])} done), total {r.get('seconds_total', 0.0):.2f} s, native {r['native']}", ""]
+    if r["frames"]:
+        f0 = r["frames"][-1]
+        md += ["## Lights", "",
+               f"{f0['lights_found']} light polygons found from {len(f0['light_objects'])} objects; "
+               f"{f0['lights_previewed']} previewed"
+               + "".join(f", {n} dropped by the plan ({why})" for why, n in f0["lights_dropped_by_plan"].items()) + ".",
+               ""]
+        if f0["left_out"]:
+            md += ["Left out (not previewed):", ""] + [f"- {e['object']}: {e['reason']}" for e in f0["left_out"]] + [""]
+        if f0["notes"]:
+            md += ["Notes from collection:", ""] + [f"- {n}" for n in f0["notes"]] + [""]
+    for p in r["plans"]:
+        md += [f"## Plan (from frame {p['first_frame']})", "", "```", p["text"], "```", "",
+               f"Error estimate: the plan aims at a relative RMS radiance error of {p['tolerance']:g}; "
+               f"estimated SH truncation error (diffuse, RMS) {p['truncation_error']:.2e}.", ""]
+    md += ["## Frames", "",
+           "| frame | re-planned | polygons evaluated | receivers | collect ms | plan+bake / update ms | "
+           "radiance ms | preview ms | total s | vs Cycles rel. RMSE | PSNR dB | mean ratio |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for f in r["frames"]:
+        s = f["seconds"]
+        bake_ms = 1e3 * (s.get("plan", 0) + s.get("bake", 0) + s.get("update", 0))
+        c = f.get("cycles")
+        md.append(f"| {f['frame']} | {'yes' if f['replanned'] else 'no'} | {f['polygons_evaluated']} | {f['receivers']} "
+                  f"| {1e3 * s.get('collect', 0):.1f} | {bake_ms:.1f} | {1e3 * s.get('radiance', 0):.1f} "
+                  f"| {1e3 * s.get('preview render', 0):.1f} | {s['total']:.2f} "
+                  + (f"| {c['rel_rmse']:.3g} | {c['psnr']:.1f} | {c['mean_ratio']:.4f} |" if c else "| - | - | - |"))
+    md += ["", "## Time per stage (all frames)", "", "| stage | ms |", "|---|---|"]
+    md += [f"| {k} | {1e3 * v:.1f} |" for k, v in r["seconds"].items()]
+    if any(f.get("cycles") for f in r["frames"]):
+        md += ["", "## Cycles comparison", ""] + [f"- {n}" for n in r["notes"]] + [
+            "- compared pixels: receivers covered in both images, not within one pixel of a directly visible light",
+            "- lights the preview leaves out (see above) still light the Cycles image",
+            "- flip: " + str(next((f["cycles"].get("flip_note") for f in r["frames"] if f.get("cycles")), "")), ""]
+    return "\n".join(md) + "\n"
