@@ -548,6 +548,14 @@ def _area_light_radiance(light, area):
 
 # --------------------------------------------------------------------------- the walk
 
+def slot_materials(obj) -> list:
+    """The materials a geometry object's faces use, by slot ([None] for no material)."""
+    slots = [s.material for s in obj.material_slots]
+    if not slots and getattr(obj.data, "materials", None) is not None:
+        slots = list(obj.data.materials)
+    return slots or [None]
+
+
 class _Collector:
     def __init__(self, depsgraph, tolerance, want_receivers):
         self.dg = depsgraph
@@ -626,11 +634,15 @@ class _Collector:
                 name = f"{base} [instance {k}]"
             else:
                 name = base
-            M = np.array(inst.matrix_world, dtype=np.float64)
-            if obj.type == "LIGHT":
-                self.area_light(name, obj, M)
-            elif obj.type in GEOMETRY_TYPES:
-                self.geometry(name, base, obj, M)
+            self.collect_object(name, base, obj, np.array(inst.matrix_world, dtype=np.float64))
+
+    def collect_object(self, name, base, obj, M):
+        """One evaluated object (light or geometry) at world matrix M; others give nothing.
+        The incremental light cache (light_cache.py) calls this per changed object."""
+        if obj.type == "LIGHT":
+            self.area_light(name, obj, M)
+        elif obj.type in GEOMETRY_TYPES:
+            self.geometry(name, base, obj, M)
 
     # -- lights
     def add_polys(self, name, polys, rad, two, where):
@@ -679,11 +691,7 @@ class _Collector:
 
     # -- meshes
     def geometry(self, name, base, obj, M):
-        slots = [s.material for s in obj.material_slots]
-        if not slots and getattr(obj.data, "materials", None) is not None:
-            slots = list(obj.data.materials)
-        if not slots:
-            slots = [None]
+        slots = slot_materials(obj)
         surfaces = [self.mats.surface(m, name) for m in slots]
         for s, m in zip(surfaces, slots):
             for t in s.notes:

@@ -1,18 +1,24 @@
 """Live updates and file/undo safety.
 
-depsgraph_update_post follows light edits: it re-collects the lights (cheap:
-proportional to the lights, not the receivers), compares a fingerprint of
-them with the baked one (collect_lights gives no light_key; state.py) and,
-when it differs, lets PreviewBake.update evaluate only
-the changed polygons, then bumps the radiance version so the overlay uploads
-the new radiance once. Edits that may touch receivers (a receiver mesh moved
-or reshaped, objects added or deleted, materials changed) take the full
-collect and compare receiver_key: a change re-plans (re-bake), and until then
-the preview is marked stale and not drawn.
+depsgraph_update_post follows light edits through a per-scene LightCache
+(light_cache.py): from depsgraph.updates it re-collects only the light objects
+that changed, appeared or vanished and patches its per-object light table, so
+an edit costs the changed lights, not all of them (a full walk when it cannot
+tell what changed). When the resulting lights' fingerprint differs from the
+baked one (collect_lights gives no light_key; state.py), PreviewBake.update
+evaluates only the changed polygons, the radiance is written into the
+preview's own buffer, and the radiance version is bumped so the overlay
+uploads it once. Edits that may touch receivers (a receiver moved, reshaped,
+added, deleted, or its material changed: the cache says 'scene') take the
+full collect and compare receiver_key: a change re-plans (re-bake), and until
+then the preview is marked stale and not drawn.
 
-Undo/redo swap the whole of bpy.data, so afterwards both keys are checked
-again. Loading a file drops every preview (load_pre and load_post): a preview
-never outlives the data it was baked from.
+The cache must see every update to stay true: an update this module skips
+(live updates off, a bake in flight) drops it, and the next edit rebuilds it.
+Undo/redo swap the whole of bpy.data (every pointer changes), so afterwards
+the caches are dropped and both keys are checked again. Loading a file drops
+every preview and cache (load_pre and load_post): a preview never outlives
+the data it was baked from.
 
 Handlers never raise: a failed update keeps the previous preview, marks it
 stale and says why in the panel.
@@ -22,47 +28,66 @@ from __future__ import annotations
 import time
 
 import bpy
+import numpy as np
 from bpy.app.handlers import persistent
 
 from ..core import ShgradError
 from . import baking, overlay, state
 
-# ID types whose updates can change lights or receivers. Scene-only updates
-# (frame, render settings, our own exposure slider) are ignored at once.
-_LIGHT_OR_GEOMETRY_TYPES = (bpy.types.Object, bpy.types.Mesh, bpy.types.Light, bpy.types.Material,
-                            bpy.types.NodeTree, bpy.types.Collection, bpy.types.Scene)
+# Per scene name: the LightCache that follows its depsgraph (see the module docstring).
+_caches: dict = {}
+
+# Stage times of the latest live light edit (seconds), for the bench and the panel's curious:
+# 'collect' (depsgraph.updates -> LightSet), 'update' (PreviewBake.update), 'radiance'.
+last_timing: dict = {}
 
 
-def _classify(depsgraph, light_objects: set) -> str:
-    """'none', 'lights' (only light objects/data changed) or 'scene' (receivers may have changed)."""
-    kind = "none"
-    for u in depsgraph.updates:
-        idb = u.id
-        if isinstance(idb, bpy.types.Scene):
-            if u.is_updated_geometry or u.is_updated_transform:
-                return "scene"        # objects linked/unlinked (added, deleted)
-            continue
-        if not isinstance(idb, _LIGHT_OR_GEOMETRY_TYPES):
-            continue
-        if isinstance(idb, bpy.types.Light):
-            kind = "lights"
-        elif isinstance(idb, bpy.types.Object):
-            if idb.name in light_objects or idb.type == 'LIGHT':
-                kind = "lights"
-            elif idb.type == 'MESH' and (u.is_updated_geometry or u.is_updated_transform):
-                return "scene"        # a receiver (or a mesh becoming a light) changed
-        elif isinstance(idb, (bpy.types.Material, bpy.types.NodeTree)):
-            return "scene"            # emission or albedo may have changed, or a mesh started/stopped emitting
-        elif isinstance(idb, bpy.types.Collection):
-            if u.is_updated_geometry:
-                return "scene"        # membership changed
-    return kind
+def drop_caches(scene_name: str | None = None) -> None:
+    if scene_name is None:
+        _caches.clear()
+    else:
+        _caches.pop(scene_name, None)
+
+
+def _cache(scene_name: str, depsgraph=None):
+    """The scene's cache. Only the depsgraph of the scene and view layer being
+    edited reports updates, so caches of other scenes (or another view layer)
+    may have missed some: they are dropped."""
+    layer = depsgraph.view_layer.name if depsgraph is not None else None
+    for name in [n for n in _caches if n != scene_name]:
+        del _caches[name]
+    c = _caches.get(scene_name)
+    if c is not None and layer is not None and getattr(c, "view_layer", layer) != layer:
+        c = None
+    if c is None:
+        from .light_cache import LightCache
+        c = _caches[scene_name] = LightCache()
+    if layer is not None:
+        c.view_layer = layer
+    return c
+
+
+def _rebuild_cache(scene_name: str, depsgraph) -> None:
+    """After a full collect: refreshes the cache now, so the next light edit is incremental."""
+    try:
+        _cache(scene_name, depsgraph).rebuild(depsgraph)
+    except Exception:
+        drop_caches(scene_name)   # rebuilt (or the error reported) at the next edit
 
 
 def _apply_lights(scene, preview: state.Preview, lights, light_key, light_objects, left_out, notes) -> None:
     t0 = time.perf_counter()
     evaluated = preview.bake.update(lights)
-    preview.radiance = preview.bake.radiance()
+    t1 = time.perf_counter()
+    # Into the preview's own buffer: a fresh 1.3 M-vertex array would cost its page faults every edit.
+    out = preview.radiance
+    M = len(preview.bake.receivers)
+    if not (isinstance(out, np.ndarray) and out.shape == (M, 3) and out.dtype == np.float64
+            and out.flags.c_contiguous and out.flags.writeable):
+        out = None
+    preview.radiance = preview.bake.radiance(out=out)
+    last_timing["update"] = t1 - t0
+    last_timing["radiance"] = time.perf_counter() - t1
     preview.light_key = light_key
     preview.light_fingerprint = state.light_fingerprint(lights)
     preview.stale = ""
@@ -86,29 +111,42 @@ def sync(scene, depsgraph, *, force: bool = False) -> str:
     ('nothing', 'lights', 'rebake', 'stale', 'error'), for tests and timing."""
     preview = state.get(scene.name)
     if preview is None or scene.name in baking.running:
+        drop_caches(scene.name)   # this update is not followed: the cache would go stale
         return "nothing"   # a bake in flight is re-synced when it is installed
     props = scene.shgrad
     if not force and not props.live_update:
+        drop_caches(scene.name)
         return "nothing"
     t0 = time.perf_counter()
-    kind = "scene" if force else _classify(depsgraph, set(preview.light_objects))
-    if kind == "none":
-        return "nothing"
     try:
-        if kind == "lights":
-            lights, _, objects, left_out, notes = baking.collect_lights(depsgraph)
-            if state.light_fingerprint(lights) == preview.light_fingerprint:
+        if not force:
+            cache = _cache(scene.name, depsgraph)
+            what = cache.update(depsgraph)
+            if what == "none":
                 return "nothing"
-            baking.check_lights(lights, left_out)   # e.g. the last light was deleted: say so, keep the preview
-            _apply_lights(scene, preview, lights, preview.light_key, objects, left_out, notes)
-            preview.last_update_seconds = time.perf_counter() - t0
-            overlay.tag_redraw()
-            return "lights"
-        return _sync_collected(scene, preview, baking.collect_scene(depsgraph), depsgraph, t0)
+            if what != "scene":
+                lights, _, objects, left_out, notes = cache.result()
+                last_timing.clear()
+                last_timing["collect"] = time.perf_counter() - t0
+                last_timing["cache"] = what
+                if state.light_fingerprint(lights) == preview.light_fingerprint:
+                    if preview.stale.startswith("Light edit not applied"):
+                        preview.stale = ""   # the bad light was put back as it was baked
+                        overlay.tag_redraw()
+                    return "nothing"
+                baking.check_lights(lights, left_out)   # e.g. the last light was deleted: say so, keep the preview
+                _apply_lights(scene, preview, lights, preview.light_key, objects, left_out, notes)
+                preview.last_update_seconds = time.perf_counter() - t0
+                overlay.tag_redraw()
+                return "lights"
+        c = baking.collect_scene(depsgraph)
+        _rebuild_cache(scene.name, depsgraph)
+        return _sync_collected(scene, preview, c, depsgraph, t0)
     except (ShgradError, ValueError) as exc:
         _mark_stale(scene, preview, f"Light edit not applied: {state.describe_error(exc)}")
         return "error"
     except Exception as exc:  # a handler must never take Blender down with it
+        drop_caches(scene.name)
         _mark_stale(scene, preview, f"Live update failed ({type(exc).__name__}: {exc}); bake again")
         return "error"
 
@@ -143,12 +181,15 @@ def resync(scene) -> str:
 @persistent
 def on_depsgraph_update(scene, depsgraph=None, *args) -> None:
     if depsgraph is None or not state.scene_names():
+        if _caches:
+            drop_caches()   # nothing baked: nothing follows the edits, so no cache may outlive them
         return   # nothing baked: the cheapest possible exit
     sync(scene, depsgraph)
 
 
 @persistent
 def on_undo_redo(scene=None, *args) -> None:
+    drop_caches()   # every ID was replaced: cached pointers mean nothing now
     if not state.scene_names():
         return
     try:
@@ -170,6 +211,7 @@ def on_undo_redo(scene=None, *args) -> None:
 @persistent
 def on_load_pre(*args) -> None:
     baking.cancel_all(wait=True)
+    drop_caches()
     state.clear_all()
     state.clear_messages()
     overlay.disable()
@@ -178,6 +220,7 @@ def on_load_pre(*args) -> None:
 @persistent
 def on_load_post(*args) -> None:
     state.clear_all()     # again: a failed load_pre must not leave a preview of the old file
+    drop_caches()
     overlay.sync()
 
 
