@@ -57,8 +57,21 @@ def _vertex_buffer(name: str, data: np.ndarray):
     fmt.attr_add(id=name, comp_type='F32', len=3, fetch_mode='FLOAT')
     vbo = gpu.types.GPUVertBuf(fmt, len(data))
     # float32 on the GPU: display precision; the radiance itself stays float64 in the core
-    vbo.attr_fill(name, np.ascontiguousarray(data, dtype=np.float32))
+    vbo.attr_fill(name, data if data.dtype == np.float32 and data.flags.c_contiguous
+                  else np.ascontiguousarray(data, dtype=np.float32))
     return vbo
+
+
+def radiance_for_upload(radiance: np.ndarray, buffer: np.ndarray | None) -> np.ndarray:
+    """The radiance as a C-contiguous (M, 3) float32 array, written into `buffer`
+    when it has that shape (a live edit then allocates nothing: a fresh 1.3 M-vertex
+    float32 copy costs ~15 MB of page faults per edit), else into a new one."""
+    radiance = np.asarray(radiance)
+    shape = (radiance.shape[0], 3)
+    if buffer is None or buffer.shape != shape or buffer.dtype != np.float32 or not buffer.flags.c_contiguous:
+        buffer = np.empty(shape, dtype=np.float32)
+    np.copyto(buffer, radiance.reshape(shape), casting="same_kind")
+    return buffer
 
 
 class _GPUPreview:
@@ -71,6 +84,7 @@ class _GPUPreview:
         self.indices = None
         self.batch = None
         self.uploads = 0   # radiance uploads, for tests and the panel
+        self.radiance32 = None   # host-side float32 copy, reused by every upload of this preview
 
     def update(self, positions: np.ndarray, triangles: np.ndarray, radiance: np.ndarray,
                geometry_version: int, radiance_version: int) -> None:
@@ -82,7 +96,11 @@ class _GPUPreview:
         if radiance_version != self.radiance_version:
             # a new batch over the kept position and index buffers: only the radiance is uploaded
             self.batch = gpu.types.GPUBatch(type='TRIS', buf=self.positions, elem=self.indices)
-            self.batch.vertbuf_add(_vertex_buffer("radiance", radiance))
+            # A new vertex buffer each time (Blender frees a static buffer's host copy
+            # after upload, so one already drawn is not refilled); the float32 staging
+            # array it is filled from is the persistent one.
+            self.radiance32 = radiance_for_upload(radiance, self.radiance32)
+            self.batch.vertbuf_add(_vertex_buffer("radiance", self.radiance32))
             self.radiance_version = radiance_version
             self.uploads += 1
 
