@@ -125,6 +125,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="scale the scene's output resolution (default: the scene's own percentage)")
     p.add_argument("--exposure", type=float, default=None,
                    help="exposure in stops for the PNG (default: the scene's view exposure); EXRs stay linear")
+    p.add_argument("--preview-samples", type=int, default=1, metavar="N",
+                   help="preview antialiasing: N x N samples per pixel, box-filtered like Cycles (default 1)")
     p.add_argument("--polygon-tolerance", type=float, default=1e-3,
                    help="disk/ellipse area lights: boundary error as a fraction of the radius (default 1e-3)")
     p.add_argument("--quiet", action="store_true", help="no progress lines (errors still go to stderr)")
@@ -170,6 +172,8 @@ def _check_arguments(args) -> None:
         raise BatchError(EXIT_USAGE, f"--resolution-percentage must be 1..1000, got {args.resolution_percentage}")
     if args.exposure is not None and not math.isfinite(args.exposure):
         raise BatchError(EXIT_USAGE, f"--exposure must be finite, got {args.exposure}")
+    if not 1 <= args.preview_samples <= 16:
+        raise BatchError(EXIT_USAGE, f"--preview-samples must be 1..16, got {args.preview_samples}")
     if not 0 < args.polygon_tolerance < 1:
         raise BatchError(EXIT_USAGE, f"--polygon-tolerance must be in (0, 1), got {args.polygon_tolerance}")
 
@@ -375,6 +379,29 @@ def _say(args, text):
         print(text, flush=True)
 
 
+class _Silenced:
+    """With --quiet, Blender's own log lines (it prints from C to fd 1) go to /dev/null too."""
+
+    def __init__(self, on: bool):
+        self.on = on
+
+    def __enter__(self):
+        if self.on:
+            sys.stdout.flush()
+            self._saved = os.dup(1)
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+            os.close(devnull)
+        return self
+
+    def __exit__(self, *exc):
+        if self.on:
+            sys.stdout.flush()
+            os.dup2(self._saved, 1)
+            os.close(self._saved)
+        return False
+
+
 def _import_bpy():
     # STACK.md: bpy writes into ~/.config/blender unless told otherwise before import
     os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="shgrad-blender-user-"))
@@ -417,10 +444,14 @@ def run(args) -> int:
     stages = _Stages(args.quiet)
     bpy = stages("import bpy", _import_bpy)
     try:
-        stages("load", lambda: bpy.ops.wm.open_mainfile(filepath=str(blend.resolve()), load_ui=False,
-                                                        use_scripts=False))
+        with _Silenced(args.quiet):
+            stages("load", lambda: bpy.ops.wm.open_mainfile(filepath=str(blend.resolve()), load_ui=False,
+                                                            use_scripts=False))
     except RuntimeError as exc:
-        raise BatchError(EXIT_INPUT, f"Blender cannot read {blend}: {str(exc).strip().splitlines()[-1]}") from exc
+        # Blender's message repeats the path twice ("Error: Loading ... failed: Failed to read
+        # blend file '...': Missing DNA block"): keep the reason
+        reason = (str(exc).strip().splitlines() or ["unknown error"])[-1].rsplit(": ", 1)[-1]
+        raise BatchError(EXIT_INPUT, f"Blender cannot read {blend}: {reason}") from exc
     scene = bpy.context.scene
     if scene.camera is None:
         raise BatchError(EXIT_SCENE, f"scene '{scene.name}' has no camera")
@@ -504,7 +535,8 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
         # ---- the preview
         camera = camera_from_scene(scene, depsgraph)
         preview = both("preview render", lambda: np.asarray(render_preview(
-            camera, col.receivers.positions, col.receiver_triangles, radiance, exposure=0.0), np.float32),
+            camera, col.receivers.positions, col.receiver_triangles, radiance, exposure=0.0,
+            samples=args.preview_samples), np.float32),
             lambda im: f"{im.shape[1]} x {im.shape[0]}")
         files = dict(cache=cache_path.name, preview_exr=f"preview_f{f:04d}.exr", preview_png=f"preview_f{f:04d}.png")
         both("write preview", lambda: (_write_image("write_exr", out / files["preview_exr"], preview),
@@ -545,8 +577,9 @@ def _compare_with_cycles(args, scene, col, camera, render_preview, preview, out,
     from .render.compare import LUMA, comparison_mask, compare_images, diff_image, false_colour, srgb_to_linear
 
     try:
-        ref = both("cycles render", lambda: render_reference(scene, args.cycles, unshadowed=True),
-                   lambda im: f"{im.shape[1]} x {im.shape[0]}, {args.cycles} spp")
+        with _Silenced(args.quiet):
+            ref = both("cycles render", lambda: render_reference(scene, args.cycles, unshadowed=True),
+                       lambda im: f"{im.shape[1]} x {im.shape[0]}, {args.cycles} spp")
     except (RuntimeError, ShgradError) as exc:
         raise BatchError(EXIT_FAILED, f"the Cycles reference render failed at frame {f}: {exc}") from exc
     if ref.shape != preview.shape:
