@@ -21,10 +21,10 @@ alpha = covered fraction, as Cycles' transparent film gives.
 
 GL context: one per process, created on first use and reused. moderngl and
 Blender's ``gpu`` module share the thread's current GL context (STACK.md),
-so every GL call here runs inside ``with ctx:`` (which makes this context
-current and restores the caller's afterwards) and creating the context puts
-back whatever EGL context was current before. So this never draws into, or
-unbinds, Blender's context.
+so every GL call here runs inside ``gl()``: ``with ctx:`` makes this context
+current, and the EGL context current before (Blender's, or none) is put back
+afterwards, as it is after creating the context. So this never draws into,
+or unbinds, Blender's context.
 
 Precision: positions are uploaded as float32 *relative to the centre of
 their bounding box* (the offset is folded into the float64 view-projection
@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import ctypes
 import threading
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -47,7 +48,7 @@ from .camera import Camera
 # and sample count, and stays far below GL_MAX_TEXTURE_SIZE.
 MAX_TILE = 4096
 
-_lock = threading.Lock()
+_lock = threading.RLock()
 _ctx = None
 
 
@@ -56,29 +57,53 @@ class HeadlessGLError(ShgradError, RuntimeError):
 
 
 # -- the process's context ---------------------------------------------------
-def _egl_current():
-    """(library, (display, draw, read, context)) of the EGL context current on this thread,
-    or (None, None) when libEGL cannot be loaded (then nothing needs restoring)."""
-    try:
-        egl = ctypes.CDLL("libEGL.so.1")
-    except OSError:
-        return None, None
-    for name in ("eglGetCurrentDisplay", "eglGetCurrentContext", "eglGetCurrentSurface"):
-        getattr(egl, name).restype = ctypes.c_void_p
-    egl.eglGetCurrentSurface.argtypes = [ctypes.c_int]
-    egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
-    egl.eglMakeCurrent.restype = ctypes.c_uint
-    EGL_DRAW, EGL_READ = 0x3059, 0x305A
-    return egl, (egl.eglGetCurrentDisplay(), egl.eglGetCurrentSurface(EGL_DRAW),
-                 egl.eglGetCurrentSurface(EGL_READ), egl.eglGetCurrentContext())
+_EGL_DRAW, _EGL_READ = 0x3059, 0x305A
+_egl = False   # libEGL through ctypes once loaded; None where it cannot be loaded
+
+
+def _egl_lib():
+    global _egl
+    if _egl is False:
+        try:
+            egl = ctypes.CDLL("libEGL.so.1")
+        except OSError:
+            egl = None
+        else:
+            for name in ("eglGetCurrentDisplay", "eglGetCurrentContext", "eglGetCurrentSurface"):
+                getattr(egl, name).restype = ctypes.c_void_p
+            egl.eglGetCurrentSurface.argtypes = [ctypes.c_int]
+            egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
+            egl.eglMakeCurrent.restype = ctypes.c_uint
+        _egl = egl
+    return _egl
+
+
+def _egl_save():
+    """(display, draw, read, context) current on this thread; None without libEGL."""
+    egl = _egl_lib()
+    if egl is None:
+        return None
+    return (egl.eglGetCurrentDisplay(), egl.eglGetCurrentSurface(_EGL_DRAW),
+            egl.eglGetCurrentSurface(_EGL_READ), egl.eglGetCurrentContext())
+
+
+def _egl_restore(saved) -> None:
+    """Makes `saved` current again: the caller's context (Blender's), or none at all."""
+    egl = _egl_lib()
+    if egl is None or saved is None:
+        return
+    dpy, draw, read, old = saved
+    if old:
+        egl.eglMakeCurrent(dpy, draw, read, old)
+    else:
+        now = egl.eglGetCurrentDisplay()
+        if now:
+            egl.eglMakeCurrent(now, None, None, None)
 
 
 def context():
     """The process's moderngl context (standalone EGL, GL >= 3.3), created on first call.
-
-    Creating a standalone context leaves it current; the EGL state found
-    before (Blender's context, or none) is put back, so only ``with ctx:``
-    blocks ever have ours current."""
+    Use it only inside ``with gl():``."""
     global _ctx
     with _lock:
         if _ctx is None:
@@ -86,22 +111,34 @@ def context():
                 import moderngl
             except ImportError as exc:
                 raise HeadlessGLError(f"the headless renderer needs moderngl: {exc}") from exc
-            egl, before = _egl_current()
+            saved = _egl_save()
             try:
-                ctx = moderngl.create_standalone_context(backend="egl", require=330)
+                # creating a standalone context leaves it current: put the caller's back
+                _ctx = moderngl.create_standalone_context(backend="egl", require=330)
             except Exception as exc:
                 raise HeadlessGLError(f"cannot create a headless EGL OpenGL context: {exc}") from exc
             finally:
-                if egl is not None:
-                    dpy, draw, read, old = before
-                    if old:
-                        egl.eglMakeCurrent(dpy, draw, read, old)
-                    else:
-                        now = egl.eglGetCurrentDisplay()
-                        if now:
-                            egl.eglMakeCurrent(now, None, None, None)
-            _ctx = ctx
+                _egl_restore(saved)
         return _ctx
+
+
+@contextmanager
+def gl():
+    """Our context current for the block, the thread's previous EGL context current again after.
+
+    ``with ctx:`` alone is not enough in a Blender process: glcontext's EGL
+    backend releases the context on exit instead of restoring the one that
+    was current, which leaves Blender's GPU module without its context
+    (GPUOffScreen then fails). So the previous EGL state is saved and put
+    back here. The lock keeps two threads from sharing the context at once."""
+    ctx = context()
+    with _lock:
+        saved = _egl_save()
+        try:
+            with ctx:
+                yield ctx
+        finally:
+            _egl_restore(saved)
 
 
 # -- input checks --------------------------------------------------------------
@@ -159,7 +196,7 @@ class PreviewRenderer:
         self.ctx = context()
         self._fbo = self._fbo_size = None
         self._rad = self._vao = None
-        with self.ctx:
+        with gl():
             vs, fs = glsl.standalone_sources(330)
             self.program = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
             self._pos = self.ctx.buffer(rel) if len(rel) else None
@@ -173,7 +210,7 @@ class PreviewRenderer:
         if self._pos is None or self._ibo is None:
             self._have_radiance = True
             return
-        with self.ctx:
+        with gl():
             if self._rad is None:
                 self._rad = self.ctx.buffer(rad)
                 self._vao = self.ctx.vertex_array(
@@ -224,7 +261,7 @@ class PreviewRenderer:
         tw, th = min(w, step), min(h, step)
         import moderngl
 
-        with self.ctx:
+        with gl():
             fbo = self._framebuffer(tw * n, th * n)
             p = self.program
             p["exposure"].value = float(exposure)
@@ -255,7 +292,7 @@ class PreviewRenderer:
 
     def release(self) -> None:
         """Frees this mesh's GPU objects (the context itself stays for the next renderer)."""
-        with self.ctx:
+        with gl():
             if self._fbo is not None:
                 self._release_fbo()
             for obj in (self._vao, self._rad, self._pos, self._ibo, self.program):
