@@ -21,8 +21,9 @@ What an update touches, from depsgraph.updates (observed on Blender 5.0):
 - Light / Mesh data: the entries using that data-block (linked duplicates);
 - Material, or a material's own node tree: the entries using that material;
 - Scene or Collection (link, unlink, hide, exclude; also frame and our own
-  settings, which change nothing): a membership scan of depsgraph.object_instances
-  (~0.5 ms) plus the hidden-object scan, then the entries that appeared or vanished.
+  settings, which change nothing), an unknown object, or an update listing no
+  ID at all: a membership scan of depsgraph.object_instances (~0.5 ms for 713
+  objects) plus the hidden-object scan, then the entries that appeared or vanished.
 
 The cache answers 'scene' (receivers may have changed: the caller re-collects
 everything and compares receiver keys) whenever a receiver (geometry whose
@@ -233,8 +234,13 @@ class LightCache:
         structural = False
         receivers_changed = False
         scan_hidden = False
-        unknown_objects = []
-        for u in depsgraph.updates:
+        updates = list(depsgraph.updates)
+        if not updates:
+            # No per-ID information (seen when a viewport-disabled object is renamed:
+            # it is not in the depsgraph). Visible objects' lights change only with an
+            # ID update, so what can differ is membership and the hidden list: scan both.
+            structural = scan_hidden = True
+        for u in updates:
             idb = u.id
             p = _ptr(idb)
             if p in self.instancing:
@@ -242,7 +248,6 @@ class LightCache:
             if isinstance(idb, bpy.types.Object):
                 e = self.entries.get(p)
                 if e is None:
-                    unknown_objects.append(idb)
                     structural = True
                     continue
                 if u.is_updated_transform or u.is_updated_geometry:
