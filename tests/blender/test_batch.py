@@ -312,22 +312,25 @@ def test_interrupted_write_leaves_no_file(tmp_path):
 
 # --------------------------------------------------------------------------- Cycles
 
-# Tolerance for the 32 x 32 test scene against Cycles at 64 spp (measured, Cycles 5.0):
-#   Monte Carlo noise at 64 spp: rel. RMSE 0.0095 against a 4096-spp render
-#     (seeds 0, 1, 2: 0.0081-0.0095; it is an RMS over ~750 pixels x 3 channels,
-#     so it hardly moves with the seed, and the fixed seed makes it deterministic);
-#   preview against the 4096-spp render: 0.0094, of which
-#     SH truncation at the plan's order 7 ~0.007 (exact per-vertex N = 15: 0.0062;
-#     the plan's own estimate 0.0046), and
-#     per-vertex (Gouraud) shading of the 0.25 m floor quads ~0.006 (a 96 x 96
-#     floor with N = 15 agrees to 0.0008: camera, power, colour, sidedness right);
-#   expected total sqrt(0.0095^2 + 0.0094^2) = 0.013 (measured 0.013).
-# Asserting 0.025 leaves ~2x margin; a wrong convention (a factor pi, power
-# x2, a colour channel swapped, one-sided light emitting the wrong way, a
-# camera off by a pixel) moves it past 0.05. The mean ratio's budget: MC 2e-4,
-# truncation + Gouraud bias 4e-3 (measured 1.004): asserted within 1 %.
+# Tolerance for the 32 x 32 test scene against Cycles at 64 spp, measured
+# (Cycles 5.0; 707 compared pixels; "converged" = 4096 spp, itself ~0.002 noisy):
+#   Monte Carlo noise at 64 spp vs converged: rel. RMSE 0.0138-0.0148 (seeds 0-2;
+#     an RMS over ~700 pixels x 3 channels hardly moves with the seed, and the
+#     fixed seed makes the test deterministic);
+#   preview vs converged: 0.0077, made of
+#     SH truncation at the plan's order 7: ~0.005 (the plan's estimate 0.0043;
+#       exact per-vertex shading at N = 7 gives 0.0076, so the grid adds ~nothing),
+#     per-vertex (Gouraud) shading of the 0.25 m floor quads: ~0.0055 (exact
+#       N = 15 on this floor 0.0057, on a 96 x 96 floor 0.0013, i.e. the
+#       reference's own noise: camera, power, colour and sidedness agree);
+#   expected total sqrt(0.0145^2 + 0.0077^2) = 0.0164; measured 0.0164.
+# The tolerance 0.03 leaves 1.8x; what it catches (measured on these images):
+# the preview one pixel off (0.07-0.10), 5 % too bright (0.048), red and blue
+# swapped (0.22); a factor pi, power x2 or a light emitting the wrong way are
+# far beyond. Mean ratio: MC 5e-4 + truncation/Gouraud bias 1e-3 (measured
+# 1.0016), asserted within 1 %.
 CYCLES_SPP = 64
-REL_RMSE_TOLERANCE = 0.025
+REL_RMSE_TOLERANCE = 0.03
 MEAN_RATIO_TOLERANCE = 0.01
 
 
