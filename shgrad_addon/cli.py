@@ -7,7 +7,8 @@
 analytic gradients, Hermite interpolation, exact stiff cells), shades every
 vertex (diffuse, unshadowed), checks the result against exact per-vertex
 evaluation on a random subset, times a light edit, and writes the floor as
-an image with a report. Later issues add the camera render and `bake SCENE.blend`.
+an image, the preview from a fixed camera (headless moderngl render of the
+floor and spheres: preview.exr linear, preview.png) and a report.
 """
 from __future__ import annotations
 
@@ -22,6 +23,49 @@ def _write_text(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text)
     tmp.replace(path)
+
+
+# The demo's fixed camera: above the floor's -y corner, looking at the spheres under the rose window.
+DEMO_CAMERA = dict(eye=(3.4, -4.6, 2.9), target=(-0.05, -0.1, 0.35), lens=32.0,
+                   resolution_x=960, resolution_y=540, clip_start=0.1, clip_end=50.0)
+DEMO_SAMPLES = 2   # 2 x 2 samples per pixel: the box filter's antialiasing on sphere silhouettes
+
+
+def _demo_preview(scene, radiance, out: Path, stage) -> dict:
+    """Renders the demo's receivers from DEMO_CAMERA into preview.exr (linear RGBA) and
+    preview.png (Standard view transform); returns what the report says about it. A machine
+    without a headless GL context loses only these two images, with one line saying why."""
+    import numpy as np
+
+    from .core.demo_scene import receiver_triangles
+    from .render.camera import Camera
+    from .render.image_io import write_exr, write_png
+
+    try:
+        import scipy.spatial  # noqa: F401  (sphere triangulation)
+        spheres = True
+    except ImportError:
+        spheres = False
+    tris = stage("triangulate receivers", lambda: receiver_triangles(scene, spheres=spheres))
+    settings = dict(DEMO_CAMERA)
+    camera = Camera.look_at(settings.pop("eye"), settings.pop("target"), **settings)
+    try:
+        from .render.headless import render_preview
+
+        img = stage("render preview (camera)", lambda: render_preview(
+            camera, scene.positions, tris, radiance, samples=DEMO_SAMPLES))
+    except Exception as exc:  # no EGL / moderngl here: the rest of the demo stands
+        print(f"  preview render skipped: {exc}")
+        return dict(written=False, reason=str(exc))
+    write_exr(out / "preview.exr", img)
+    covered = img[..., 3] > 0
+    # as floor.png: the 99th percentile of what the camera sees maps to 0.9 before the view transform
+    level = np.percentile(img[..., :3][covered], 99) if covered.any() else 1.0
+    exposure = float(np.log2(0.9 / max(level, 1e-12)))
+    write_png(out / "preview.png", img[..., :3], exposure=exposure)   # premultiplied over black
+    w, h = camera.pixel_size()
+    return dict(written=True, width=w, height=h, samples=DEMO_SAMPLES, triangles=int(len(tris)),
+                spheres=spheres, png_exposure=exposure, camera=DEMO_CAMERA)
 
 
 def cmd_demo(args) -> int:
@@ -82,10 +126,12 @@ def cmd_demo(args) -> int:
         # exposure so that the 99th percentile of the floor maps to 0.9 before the view transform
         exposure = float(np.log2(0.9 / max(np.percentile(floor, 99), 1e-12)))
         write_png(out / "floor.png", floor, exposure=exposure)
+        preview = _demo_preview(scene, radiance, out, stage)
         report = dict(lights=len(scene.lights), receivers=len(scene.receivers), order=plan.order,
                       tolerance=args.tolerance, isa=default_isa(), native=native_version(),
                       seconds=times, rms_error=rms, max_error=worst, exact_all_estimate_s=exact_all_s,
-                      light_edit_ms=update_ms, grid_nodes=plan.nodes, stiff_pairs=int(len(plan.stiff_pairs)))
+                      light_edit_ms=update_ms, grid_nodes=plan.nodes, stiff_pairs=int(len(plan.stiff_pairs)),
+                      preview=preview)
         _write_text(out / "report.json", json.dumps(report, indent=1))
         _write_text(out / "plan.txt", str(plan) + "\n")
         md = ["# shgrad demo report", "", "| stage | ms |", "|---|---|"]
@@ -93,7 +139,8 @@ def cmd_demo(args) -> int:
         md += ["", f"RMS error {rms:.2e}, max {worst:.2e} against exact per-vertex evaluation on {len(sub)} "
                f"random vertices (same SH order); tolerance {args.tolerance}.", "", "```", str(plan), "```", ""]
         _write_text(out / "report.md", "\n".join(md))
-        print(f"  wrote {out / 'floor.png'}, floor.exr, report.md, report.json, plan.txt")
+        shots = ", preview.png, preview.exr" if preview.get("written") else ""
+        print(f"  wrote {out / 'floor.png'}, floor.exr{shots}, report.md, report.json, plan.txt")
     return 0
 
 

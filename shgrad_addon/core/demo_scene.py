@@ -24,6 +24,7 @@ class DemoScene:
     receivers: Receivers
     floor_resolution: int   # the first floor_resolution^2 receivers are the floor, row-major in y then x
     floor_size: float
+    sphere_counts: tuple = ()   # receivers after the floor: this many per sphere of SPHERES, in order
 
     @property
     def positions(self):
@@ -95,7 +96,37 @@ def stained_glass(lights: int = 713, receivers: int = 1_300_000, seed: int = 5, 
         p, n = _sphere_points(max(8, int(rest * r * r / sum(s[3] ** 2 for s in SPHERES))), cx, cy, cz, r)
         pos.append(p)
         nrm.append(n)
+    pos_parts = pos
     pos, nrm = np.concatenate(pos), np.concatenate(nrm)
     albedo = np.full((pos.shape[0], 3), 0.8)
     albedo[floor_pos.shape[0]:] = [0.9, 0.85, 0.75]
-    return DemoScene(light_set, Receivers.from_arrays(pos, nrm, albedo), res, floor_size)
+    return DemoScene(light_set, Receivers.from_arrays(pos, nrm, albedo), res, floor_size,
+                     tuple(len(p) for p in pos_parts[1:]))
+
+
+def floor_triangles(resolution: int, first: int = 0) -> np.ndarray:
+    """(2 (r-1)^2, 3) uint32 triangles of an r x r row-major vertex grid starting at index `first`."""
+    r = int(resolution)
+    a = (np.arange(r - 1)[:, None] * r + np.arange(r - 1)[None, :]).ravel() + first
+    return np.concatenate([np.stack([a, a + 1, a + r + 1], 1), np.stack([a, a + r + 1, a + r], 1)]).astype(np.uint32)
+
+
+def receiver_triangles(scene: DemoScene, spheres: bool = True) -> np.ndarray:
+    """Triangles over the demo's receiver vertices (for drawing them): the floor grid, and each
+    sphere's points joined by their convex hull (points on a sphere: the hull is their
+    spherical Delaunay triangulation). The hull also bridges the small hole cut where a sphere
+    meets the floor; that patch faces the floor and is hidden from any camera above it.
+
+    The sphere part needs scipy (imported here only: the demo and tests have it, Blender's
+    Python need not); spheres=False gives the floor alone (the demo's choice without scipy)."""
+    parts = [floor_triangles(scene.floor_resolution)]
+    if spheres and scene.sphere_counts:
+        from scipy.spatial import ConvexHull
+
+        start = scene.floor_resolution ** 2
+        for count in scene.sphere_counts:
+            if count >= 4:
+                hull = ConvexHull(scene.positions[start:start + count])
+                parts.append(hull.simplices.astype(np.uint32) + np.uint32(start))
+            start += count
+    return np.concatenate(parts)

@@ -302,3 +302,25 @@ def test_headless_rendering_leaves_blenders_gpu_context_working():
 
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     assert res == {"before": 0.25, "headless": 0.5, "after": 0.75, "headless_again": 0.125, "after_again": 0.5}
+
+
+def test_demo_receivers_are_triangulated_floor_and_spheres():
+    pytest.importorskip("scipy")
+    from shgrad_addon.core.demo_scene import SPHERES, receiver_triangles, stained_glass
+
+    scene = stained_glass(lights=20, receivers=12000)
+    tris = receiver_triangles(scene)
+    pos = scene.positions
+    r = scene.floor_resolution
+    assert tris.dtype == np.uint32 and tris.max() < len(pos)
+    floor = tris[: 2 * (r - 1) ** 2]
+    assert floor.max() < r * r
+    area = lambda t: 0.5 * np.linalg.norm(np.cross(pos[t[:, 1]] - pos[t[:, 0]], pos[t[:, 2]] - pos[t[:, 0]]), axis=1)
+    extent = scene.floor_size * (r - 1) / r                      # vertex centres span one cell less than the floor
+    assert abs(area(floor).sum() - extent ** 2) < 1e-9
+    start = r * r
+    for count, (_, _, _, radius) in zip(scene.sphere_counts, SPHERES):
+        t = tris[(tris.min(axis=1) >= start) & (tris.max(axis=1) < start + count)]
+        assert abs(area(t).sum() / (4 * np.pi * radius ** 2) - 1) < 0.02   # closed hull of the sphere's points
+        start += count
+    assert start == len(pos) and len(tris) == len(floor) + sum(2 * c - 4 for c in scene.sphere_counts)
