@@ -177,6 +177,19 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
                       double *coeffs, const double *transfer, const double *albedo, double *radiance,
                       const int64_t *radiance_rows, int accumulate, int n_threads, shg_isa isa, shg_job *job);
 
+/*
+ * The fused PRT form of shg_interp for unshadowed diffuse receivers, with
+ * the transfer vector made from each point's unit normal instead of read:
+ *   transfer_i = band_weights[l] * Y_lm(normals[p])   (i = l*l + l + m)
+ * e.g. band_weights[l] = lambda_l / pi, the clamped-cosine factors. Saves the
+ * n_points * N*N transfer array; bands whose weight is 0 cost nothing. Same
+ * rules and errors as shg_interp's fused form otherwise.
+ */
+shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, size_t n_points,
+                              shg_interp_method method, const double *normals, const double *band_weights,
+                              const double *albedo, double *radiance, const int64_t *radiance_rows, int accumulate,
+                              int n_threads, shg_isa isa, shg_job *job);
+
 /* -------------------------------------------------------- lobe set data */
 
 /* The nested zonal lobe directions (band l uses the first 2l+1 of them) and

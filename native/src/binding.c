@@ -281,18 +281,21 @@ done:
 static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "coeffs",
-                             "transfer", "albedo", "radiance", "rows", "accumulate", "threads", "isa", "job", NULL};
+                             "transfer", "albedo", "radiance", "rows", "accumulate", "threads", "isa", "job",
+                             "normals", "band_weights", NULL};
     PyObject *olo, *osp, *oslot, *onodes, *opts, *ocoef = Py_None, *otr = Py_None, *oalb = Py_None,
-             *orad = Py_None, *orows = Py_None, *oisa = Py_None, *ojob = Py_None;
+             *orad = Py_None, *orows = Py_None, *oisa = Py_None, *ojob = Py_None, *onrm = Py_None,
+             *obw = Py_None;
     int method, order, accumulate = 0, threads = 0;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOO:interp", kwlist, &olo, &osp, &oslot, &onodes,
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOOOO:interp", kwlist, &olo, &osp, &oslot, &onodes,
                                      &order, &opts, &method, &ocoef, &otr, &oalb, &orad, &orows, &accumulate,
-                                     &threads, &oisa, &ojob))
+                                     &threads, &oisa, &ojob, &onrm, &obw))
         return NULL;
     shg_isa isa;
     shg_job *job;
     if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
-    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0}, rw = {0};
+    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0}, rw = {0},
+                n = {0}, bw = {0};
     PyObject *result = NULL;
     const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3};
     if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
@@ -331,22 +334,32 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
         const Py_ssize_t sc[3] = {M, nc, 3};
         if (get_array(ocoef, "coeffs", 'd', 3, sc, 1, &c)) goto done;
     } else {
-        const Py_ssize_t st[2] = {M, nc}, sa[2] = {M, 3};
-        if (otr == Py_None || oalb == Py_None || orad == Py_None) {
-            PyErr_SetString(PyExc_ValueError, "give coeffs, or transfer, albedo and radiance");
+        const Py_ssize_t st[2] = {M, nc}, sa[2] = {M, 3}, sbw[1] = {N};
+        if ((otr == Py_None) == (onrm == Py_None) || oalb == Py_None || orad == Py_None ||
+            ((onrm == Py_None) != (obw == Py_None))) {
+            PyErr_SetString(PyExc_ValueError,
+                            "give coeffs, or one of transfer | (normals, band_weights), with albedo and radiance");
             goto done;
         }
         const Py_ssize_t srow[1] = {M};
-        if (get_array(otr, "transfer", 'd', 2, st, 0, &t) || get_array(oalb, "albedo", 'd', 2, sa, 0, &a) ||
+        if ((otr != Py_None && get_array(otr, "transfer", 'd', 2, st, 0, &t)) ||
+            (onrm != Py_None && (get_array(onrm, "normals", 'd', 2, sa, 0, &n) ||
+                                 get_array(obw, "band_weights", 'd', 1, sbw, 0, &bw))) ||
+            get_array(oalb, "albedo", 'd', 2, sa, 0, &a) ||
             get_array(orad, "radiance", 'd', 2, sa, 1, &r) ||
             (orows != Py_None && get_array(orows, "rows", 'q', 1, srow, 0, &rw)))
             goto done;
     }
     shg_status status;
     Py_BEGIN_ALLOW_THREADS
-    status = shg_interp(&g, p.view.buf, (size_t)M, (shg_interp_method)method, c.held ? c.view.buf : NULL,
-                        t.held ? t.view.buf : NULL, a.held ? a.view.buf : NULL, r.held ? r.view.buf : NULL,
-                        rw.held ? rw.view.buf : NULL, accumulate, threads, isa, job);
+    if (n.held)
+        status = shg_interp_diffuse(&g, p.view.buf, (size_t)M, (shg_interp_method)method, n.view.buf, bw.view.buf,
+                                    a.view.buf, r.view.buf, rw.held ? rw.view.buf : NULL, accumulate, threads, isa,
+                                    job);
+    else
+        status = shg_interp(&g, p.view.buf, (size_t)M, (shg_interp_method)method, c.held ? c.view.buf : NULL,
+                            t.held ? t.view.buf : NULL, a.held ? a.view.buf : NULL, r.held ? r.view.buf : NULL,
+                            rw.held ? rw.view.buf : NULL, accumulate, threads, isa, job);
     Py_END_ALLOW_THREADS
     if (status != SHG_OK) {
         raise_status(status);
@@ -355,7 +368,7 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     result = Py_NewRef(Py_None);
 done:
     release(&lo); release(&sp); release(&slot); release(&nodes); release(&p);
-    release(&c); release(&t); release(&a); release(&r); release(&rw);
+    release(&c); release(&t); release(&a); release(&r); release(&rw); release(&n); release(&bw);
     return result;
 }
 
@@ -420,7 +433,8 @@ static PyMethodDef methods[] = {
      "threads=0, isa=None, job=None)"},
     {"interp", (PyCFunction)(void (*)(void))py_interp, METH_VARARGS | METH_KEYWORDS,
      "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,stride >= 3*N*N), order, points (M,3), method, "
-     "coeffs=None | transfer (M,N*N), albedo (M,3), radiance (M,3) out, threads=0, isa=None, job=None)"},
+     "coeffs=None | transfer (M,N*N) | normals (M,3) + band_weights (N,), albedo (M,3), radiance (M,3) out, "
+     "rows=None, accumulate=False, threads=0, isa=None, job=None)"},
     {"default_isa", py_default_isa, METH_NOARGS, "The SIMD path used when none is asked for."},
     {"available_isas", py_available_isas, METH_NOARGS, "SIMD paths this CPU can run."},
     {"lobe_directions", py_lobe_directions, METH_NOARGS, "The nested lobe directions, flat xyz list."},

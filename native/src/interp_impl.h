@@ -193,16 +193,125 @@ static size_t interp_coefficients(const shg_grid_desc *g, const double *points, 
  * bits never depend on its neighbours or on the path taken.
  */
 
+/* Where a point's transfer vector comes from: rows given by the caller, or
+ * (unshadowed diffuse) band_weights[l] * Y_lm(normal) made here. `active`
+ * lists the coefficients that can be nonzero (a zero band weight, such as
+ * the clamped cosine's odd bands above 1, drops its band). */
+typedef struct transfer_src {
+    const double *rows;    /* [point][coefficient], or NULL */
+    const double *normals; /* [point][xyz] when rows is NULL */
+    size_t nc, key_len;    /* coefficients; doubles that identify a point's transfer */
+    int n_bands, n_active;
+    int active[SHG_MAX_BANDS * SHG_MAX_BANDS];
+    double kw[SHG_MAX_BANDS * SHG_MAX_BANDS];     /* K_lm (x sqrt 2 for m != 0) x band weight */
+    double rec_a[SHG_MAX_BANDS * SHG_MAX_BANDS];  /* P_l^m = a z P_(l-1)^m - b P_(l-2)^m, at index (l, m >= 0) */
+    double rec_b[SHG_MAX_BANDS * SHG_MAX_BANDS];
+} transfer_src;
+
+static void transfer_src_init(transfer_src *src, const shg_grid_desc *g, const double *rows,
+                              const shg_radiance_out *out) {
+    const int N = g->n_bands;
+    src->rows = rows;
+    src->normals = out->normals;
+    src->n_bands = N;
+    src->nc = (size_t)N * (size_t)N;
+    src->key_len = rows ? src->nc : 3;
+    src->n_active = 0;
+    for (int l = 0; l < N; l++)
+        for (int m = -l; m <= l; m++)
+            if (rows || out->band_weights[l] != 0.0) src->active[src->n_active++] = l * l + l + m;
+    if (rows) return;
+    const double pi = 3.14159265358979323846;
+    for (int l = 0; l < N; l++)
+        for (int m = 0; m <= l; m++) {
+            double span = 1.0; /* (l+m)! / (l-m)! */
+            for (int j = l - m + 1; j <= l + m; j++) span *= (double)j;
+            const double k = sqrt((2 * l + 1) / (4 * pi) / span) * (m ? sqrt(2.0) : 1.0) * out->band_weights[l];
+            const int i = l * l + l + m;
+            src->kw[i] = k;
+            src->kw[l * l + l - m] = k;
+            src->rec_a[i] = l > m ? (double)(2 * l - 1) / (double)(l - m) : 0.0;
+            src->rec_b[i] = l > m ? (double)(l + m - 1) / (double)(l - m) : 0.0;
+        }
+}
+
+/* tt[i][lane] = band weight x Y_i(n_lane), by the recurrences of
+ * core/basis.py: (x + i y)^m for the azimuth, P_l^m upward in l. */
+static void diffuse_transfer_lanes(const transfer_src *src, const vd n[3], double *tt) {
+    const int N = src->n_bands;
+    vd cm = v_set1(1.0), sm = v_set1(0.0), pmm = v_set1(1.0);
+    for (int m = 0; m < N; m++) {
+        if (m > 0) {
+            const vd c2 = v_sub(v_mul(n[0], cm), v_mul(n[1], sm));
+            sm = v_add(v_mul(n[0], sm), v_mul(n[1], cm));
+            cm = c2;
+            pmm = v_mul(pmm, v_set1((double)(2 * m - 1)));
+        }
+        vd pprev = v_set1(0.0), pcur = pmm;
+        for (int l = m; l < N; l++) {
+            const int i = l * l + l + m;
+            if (l > m) {
+                const vd next = v_sub(v_mul(v_mul(v_set1(src->rec_a[i]), n[2]), pcur), v_mul(v_set1(src->rec_b[i]), pprev));
+                pprev = pcur;
+                pcur = next;
+            }
+            const vd kp = v_mul(v_set1(src->kw[i]), pcur);
+            if (m == 0) {
+                v_storeu(tt + (size_t)i * VW, kp);
+            } else {
+                v_storeu(tt + (size_t)i * VW, v_mul(kp, cm));
+                v_storeu(tt + (size_t)(l * l + l - m) * VW, v_mul(kp, sm));
+            }
+        }
+    }
+}
+
+/* The transfer of points p .. p+VW-1 into tt [coefficient][lane]. */
+static void lanes_transfer(const transfer_src *src, size_t p, double *tt) {
+    if (src->rows) {
+        for (int l = 0; l < VW; l++) {
+            const double *row = src->rows + (p + (size_t)l) * src->nc;
+            for (size_t i = 0; i < src->nc; i++) tt[i * VW + l] = row[i];
+        }
+        return;
+    }
+    vd n[3];
+    for (int a = 0; a < 3; a++) {
+        double lanes[VW];
+        for (int l = 0; l < VW; l++) lanes[l] = src->normals[3 * (p + (size_t)l) + a];
+        n[a] = v_loadu(lanes);
+    }
+    diffuse_transfer_lanes(src, n, tt);
+}
+
+/* Point p's transfer vector: the caller's row, or made in t (through tt, as
+ * the lanes are, so that both give the same bits). */
+static const double *point_transfer(const transfer_src *src, size_t p, double *t, double *tt) {
+    if (src->rows) return src->rows + p * src->nc;
+    const double *x = src->normals + 3 * p;
+    const vd n[3] = {v_set1(x[0]), v_set1(x[1]), v_set1(x[2])};
+    diffuse_transfer_lanes(src, n, tt);
+    for (size_t i = 0; i < src->nc; i++) t[i] = tt[i * VW];
+    return t;
+}
+
+SHG_INLINE const double *transfer_key(const transfer_src *src, size_t p) {
+    return src->rows ? src->rows + p * src->nc : src->normals + 3 * p;
+}
+
 /* The s sums of one cell for one transfer vector t (scalar: a shared set,
  * or one point's). Eight corner chains run side by side. */
-static void cell_sums(const double *const corner[8], int nb, size_t bs, const double *t, size_t nc,
+static void cell_sums(const double *const corner[8], int nb, size_t bs, const double *t, const transfer_src *src,
                       double s[8][8][3]) {
+    const size_t nc = src->nc;
     for (int b = 0; b < nb; b++)
         for (int ch = 0; ch < 3; ch++) {
             double acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
             const size_t off = (size_t)b * bs + (size_t)ch * nc;
-            for (size_t i = 0; i < nc; i++)
+            for (int k = 0; k < src->n_active; k++) {
+                const size_t i = (size_t)src->active[k];
                 for (int c = 0; c < 8; c++) acc[c] = s_fma(t[i], corner[c][off + i], acc[c]);
+            }
             for (int c = 0; c < 8; c++) s[b][c][ch] = acc[c];
         }
 }
@@ -221,10 +330,9 @@ SHG_INLINE void store_radiance(const shg_radiance_out *out, size_t q, const doub
 
 /* Point p alone (a cell border in a vector of points, or points not in cell order). */
 static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], const double *points, size_t p,
-                       shg_interp_method method, const double *transfer, const double *albedo,
-                       const shg_radiance_out *out) {
+                       shg_interp_method method, const transfer_src *src, const double *albedo,
+                       const shg_radiance_out *out, double *t, double *tt) {
     grid_cell cell;
-    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands;
     if (grid_locate(g, inv_spacing, points + 3 * p, &cell) != 0) {
         store_radiance(out, p, albedo, 0.0, 0.0, 0.0);
         return 0;
@@ -235,7 +343,7 @@ static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], cons
     const double *corner[8];
     cell_corners(g, &cell, corner);
     double s[8][8][3];
-    cell_sums(corner, nb, g->block_stride, transfer + p * nc, nc, s);
+    cell_sums(corner, nb, g->block_stride, point_transfer(src, p, t, tt), src, s);
     double r[3] = {0.0, 0.0, 0.0};
     for (int b = 0; b < nb; b++)
         for (int c = 0; c < 8; c++) {
@@ -249,14 +357,16 @@ static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], cons
 
 /* VW points of one cell, each with its own transfer vector (tt: [i][lane]):
  * the s sums per lane, eight corner chains at a time. */
-static void lanes_own_transfer(const double *const corner[8], int nb, size_t bs, const double *tt, size_t nc,
-                               const vd w[8][8], vd rad[3]) {
+static void lanes_own_transfer(const double *const corner[8], int nb, size_t bs, const double *tt,
+                               const transfer_src *src, const vd w[8][8], vd rad[3]) {
+    const size_t nc = src->nc;
     for (int b = 0; b < nb; b++)
         for (int ch = 0; ch < 3; ch++) {
             vd acc[8];
             for (int c = 0; c < 8; c++) acc[c] = v_set1(0.0);
             const size_t off = (size_t)b * bs + (size_t)ch * nc;
-            for (size_t i = 0; i < nc; i++) {
+            for (int k = 0; k < src->n_active; k++) {
+                const size_t i = (size_t)src->active[k];
                 const vd ti = v_loadu(tt + i * VW);
                 for (int c = 0; c < 8; c++) acc[c] = v_fma(ti, v_set1(corner[c][off + i]), acc[c]);
             }
@@ -267,11 +377,13 @@ static void lanes_own_transfer(const double *const corner[8], int nb, size_t bs,
 static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                            shg_interp_method method, const double *transfer, const double *albedo,
                            const shg_radiance_out *out, double *scratch) {
-    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
+    transfer_src src;
+    transfer_src_init(&src, g, transfer, out);
+    const size_t nc = src.nc, bs = g->block_stride, key_bytes = src.key_len * sizeof(double);
     const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
-    double *tt = scratch, *shared_t = tt + nc * VW, *radbuf = shared_t + nc;
+    double *tt = scratch, *shared_t = tt + nc * VW, *shared_key = shared_t + nc, *radbuf = shared_key + nc;
     double s[8][8][3];
-    int32_t s_slot = -1; /* the cell whose s sums (for shared_t) are in s; -1: none */
+    int32_t s_slot = -1; /* the cell whose s sums (for shared_key's transfer) are in s; -1: none */
     size_t bad = SIZE_MAX, p = first;
     const size_t end = first + count;
     for (; p + VW <= end; p += VW) {
@@ -297,7 +409,9 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
         if (same_cell) same_cell = grid_slots(g, idx, &cell) == 0;
         if (!same_cell) {
             for (size_t q = p; q < p + VW; q++)
-                if (!fused_point(g, inv_spacing, points, q, method, transfer, albedo, out) && q < bad) bad = q;
+                if (!fused_point(g, inv_spacing, points, q, method, &src, albedo, out, shared_t, tt) && q < bad)
+                    bad = q;
+            s_slot = -1; /* fused_point used shared_t as scratch */
             continue;
         }
         vd w[8][8];
@@ -305,32 +419,29 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
         const double *corner[8];
         cell_corners(g, &cell, corner);
         /* one transfer vector for all lanes? (bitwise: flat receivers) */
-        const double *t0 = transfer + p * nc;
+        const double *key0 = transfer_key(&src, p);
         int shared = 1;
-        for (int l = 1; l < VW && shared; l++) shared = memcmp(t0, t0 + (size_t)l * nc, nc * sizeof(double)) == 0;
+        for (int l = 1; l < VW && shared; l++) shared = memcmp(key0, transfer_key(&src, p + (size_t)l), key_bytes) == 0;
         vd rad[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
         if (shared) {
-            if (s_slot != cell.slot[0] || memcmp(shared_t, t0, nc * sizeof(double)) != 0) {
-                memcpy(shared_t, t0, nc * sizeof(double));
-                cell_sums(corner, nb, bs, shared_t, nc, s);
+            if (s_slot != cell.slot[0] || memcmp(shared_key, key0, key_bytes) != 0) {
+                memcpy(shared_key, key0, key_bytes);
+                cell_sums(corner, nb, bs, point_transfer(&src, p, shared_t, tt), &src, s);
                 s_slot = cell.slot[0];
             }
             for (int b = 0; b < nb; b++)
                 for (int c = 0; c < 8; c++)
                     for (int ch = 0; ch < 3; ch++) rad[ch] = v_fma(w[c][b], v_set1(s[b][c][ch]), rad[ch]);
         } else {
-            for (int l = 0; l < VW; l++) {
-                const double *tl = t0 + (size_t)l * nc;
-                for (size_t i = 0; i < nc; i++) tt[i * VW + l] = tl[i];
-            }
-            lanes_own_transfer(corner, nb, bs, tt, nc, (const vd(*)[8])w, rad);
+            lanes_transfer(&src, p, tt);
+            lanes_own_transfer(corner, nb, bs, tt, &src, (const vd(*)[8])w, rad);
         }
         for (int c = 0; c < 3; c++) v_storeu(radbuf + (size_t)c * VW, rad[c]);
         for (int l = 0; l < VW; l++)
             store_radiance(out, p + (size_t)l, albedo, radbuf[l], radbuf[VW + l], radbuf[2 * VW + l]);
     }
     for (; p < end; p++)
-        if (!fused_point(g, inv_spacing, points, p, method, transfer, albedo, out) && p < bad) bad = p;
+        if (!fused_point(g, inv_spacing, points, p, method, &src, albedo, out, shared_t, tt) && p < bad) bad = p;
     return bad;
 }
 

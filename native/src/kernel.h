@@ -53,6 +53,10 @@ typedef struct shg_radiance_out {
     double *radiance;
     const int64_t *rows; /* NULL: row p */
     int accumulate;
+    /* Unshadowed diffuse receivers (transfer == NULL): the transfer vector of
+     * a point is band_weights[l] * Y_lm(normal), made on the fly. */
+    const double *normals;
+    const double *band_weights;
 } shg_radiance_out;
 
 typedef size_t (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,

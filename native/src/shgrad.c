@@ -373,9 +373,11 @@ static shg_status check_grid(const shg_grid_desc *g) {
     return SHG_OK;
 }
 
-shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
-                      double *coeffs, const double *transfer, const double *albedo, double *radiance,
-                      const int64_t *radiance_rows, int accumulate, int n_threads, shg_isa isa, shg_job *job) {
+static shg_status interp_common(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                shg_interp_method method, double *coeffs, const double *transfer,
+                                const double *normals, const double *band_weights, const double *albedo,
+                                double *radiance, const int64_t *radiance_rows, int accumulate, int n_threads,
+                                shg_isa isa, shg_job *job) {
     shg_status st = check_grid(grid);
     if (st != SHG_OK) return st;
     if (method < SHG_INTERP_TRILINEAR || method > SHG_INTERP_HERMITE_FD)
@@ -383,8 +385,27 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     if ((method == SHG_INTERP_HERMITE && grid->blocks < 4) || (method == SHG_INTERP_HERMITE_FD && grid->blocks < 8))
         return fail(SHG_ERR_INVALID_ARGUMENT, "the grid lacks the derivatives this interpolation method needs");
     const int fused = coeffs == NULL;
-    if (n_points && (!points || (fused && (!transfer || !albedo || !radiance))))
-        return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer, albedo and radiance");
+    if (n_points && (!points || (fused && ((!transfer && !(normals && band_weights)) || !albedo || !radiance))))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer (or normals), albedo and radiance");
+    if (fused && !transfer) {
+        for (int l = 0; l < grid->n_bands; l++)
+            if (!isfinite(band_weights[l]))
+                return fail(SHG_ERR_INVALID_ARGUMENT, "band_weights[%d] = %g is not finite", l, band_weights[l]);
+        /* the basis is a polynomial in the normal's components: unit length
+         * (to rounding) keeps it bounded; NaN fails the test too */
+        int all_unit = 1;
+        for (size_t p = 0; p < n_points; p++) {
+            const double *n = normals + 3 * p, q = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
+            all_unit &= fabs(q - 1.0) <= 1e-6;
+        }
+        if (!all_unit)
+            for (size_t p = 0; p < n_points; p++) {
+                const double *n = normals + 3 * p, q = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
+                if (!(fabs(q - 1.0) <= 1e-6))
+                    return fail(SHG_ERR_INVALID_ARGUMENT, "normals[%zu] = (%g, %g, %g) is not a unit vector", p, n[0],
+                                n[1], n[2]);
+            }
+    }
     if (fused && radiance_rows)
         for (size_t p = 0; p < n_points; p++)
             if (radiance_rows[p] < 0 || (size_t)radiance_rows[p] >= n_points)
@@ -410,14 +431,16 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     ctx.out.rows = radiance_rows;
     ctx.out.accumulate = accumulate;
     ctx.job = job;
+    ctx.out.normals = normals;
+    ctx.out.band_weights = band_weights;
     ctx.first_bad = INT64_MAX;
     n_threads = worker_count(n_threads, ctx.n_chunks);
     /* per worker: one point's accumulators (coefficients), or (fused,
      * interp_impl.h) the transfer of `width` points, a shared transfer vector
-     * and `width` radiances */
+     * and its key (row or normal), and `width` radiances */
     {
         const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands, lanes = (size_t)kernel->width;
-        const size_t need = fused ? nc * lanes + nc + 3 * lanes : grid->block_stride;
+        const size_t need = fused ? nc * lanes + 2 * nc + 3 * lanes : grid->block_stride;
         ctx.scratch_stride = (need + 7) & ~(size_t)7;
     }
     ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
@@ -446,6 +469,25 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
 }
 
 /* ------------------------------------------------------------- lobes */
+shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
+                      double *coeffs, const double *transfer, const double *albedo, double *radiance,
+                      const int64_t *radiance_rows, int accumulate, int n_threads, shg_isa isa, shg_job *job) {
+    if (!coeffs && !transfer && n_points)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer, albedo and radiance");
+    return interp_common(grid, points, n_points, method, coeffs, transfer, NULL, NULL, albedo, radiance,
+                         radiance_rows, accumulate, n_threads, isa, job);
+}
+
+shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, size_t n_points,
+                              shg_interp_method method, const double *normals, const double *band_weights,
+                              const double *albedo, double *radiance, const int64_t *radiance_rows, int accumulate,
+                              int n_threads, shg_isa isa, shg_job *job) {
+    if (n_points && (!normals || !band_weights))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "give normals and band_weights");
+    return interp_common(grid, points, n_points, method, NULL, NULL, normals, band_weights, albedo, radiance,
+                         radiance_rows, accumulate, n_threads, isa, job);
+}
+
 
 shg_status shg_zh2sh_matrix(int band, double *out, size_t out_len) {
     if (band < 0 || band >= SHG_MAX_BANDS)

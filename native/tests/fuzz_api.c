@@ -141,10 +141,25 @@ int main(int argc, char **argv) {
         for (size_t k = 0; k < (size_t)M * nq; k++) transfer[k] = uniform();
         for (int k = 0; k < 3 * M; k++) albedo[k] = uniform();
         for (int k = 0; k < M; k++) rows[k] = sane || below(12) ? (M - 1 - k) : below(3 * M) - M;
-        const int fused = below(2);
-        shg_status st = shg_interp(&g, pts, (size_t)M, (shg_interp_method)(sane ? below(3) : below(4) - (below(9) == 0)),
-                                   fused ? NULL : coeffs, transfer, albedo, rad, below(2) ? rows : NULL, below(2),
-                                   1 + below(3), (shg_isa)(below(4) - 1), NULL);
+        const int fused = below(2), diffuse = fused && below(2);
+        const shg_interp_method method = (shg_interp_method)(sane ? below(3) : below(4) - (below(9) == 0));
+        shg_status st;
+        if (diffuse) { /* normals in place of transfer rows: unit, or hostile; band weights with zeros */
+            double *normals = malloc((size_t)M * 3 * sizeof(double));
+            double weights[SHG_MAX_BANDS + 1];
+            for (int k = 0; k < M; k++) { /* unit, or (rarely) anything */
+                double *n = normals + 3 * k, q = 0;
+                for (int a = 0; a < 3; a++) q += (n[a] = uniform() * 2 - 1) * n[a];
+                for (int a = 0; a < 3; a++) n[a] = q > 0 && (sane || below(4)) ? n[a] / sqrt(q) : hostile();
+            }
+            for (int l = 0; l <= SHG_MAX_BANDS; l++) weights[l] = below(3) ? uniform() : sane || below(6) ? 0.0 : hostile();
+            st = shg_interp_diffuse(&g, pts, (size_t)M, method, normals, weights, albedo, rad, below(2) ? rows : NULL,
+                                    below(2), 1 + below(3), (shg_isa)(below(4) - 1), NULL);
+            free(normals);
+        } else {
+            st = shg_interp(&g, pts, (size_t)M, method, fused ? NULL : coeffs, transfer, albedo, rad,
+                            below(2) ? rows : NULL, below(2), 1 + below(3), (shg_isa)(below(4) - 1), NULL);
+        }
         if (st == SHG_OK) {
             for (int k = 0; k < 3 * M; k++)
                 if (fused && !isfinite(rad[k])) {

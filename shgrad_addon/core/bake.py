@@ -30,7 +30,6 @@ class PreviewBake:
     receivers: Receivers
     lights: LightSet            # all lights of the scene (the plan's `kept` index into them)
     grid: SHGrid
-    transfer: np.ndarray        # (M, N*N), rows in cell order (see _cell_order)
     method: str
     cell_of: np.ndarray         # (M,) flat cell index of each receiver
     stiff: dict = field(default_factory=dict)   # polygon key -> [(vertex indices, radiance correction (V, 3))]
@@ -49,10 +48,10 @@ class PreviewBake:
         # their corner nodes in cache; in arbitrary order shading is ~4x slower)
         # and grouped by cell (CSR), so a light's stiff vertices are a few slices.
         order = np.argsort(cell_of, kind="stable")
-        bake = cls(plan, receivers, lights, grid, diffuse_transfer_vectors(receivers.normals[order], plan.order),
-                   method, cell_of)
-        bake._rank = np.empty_like(order)
-        bake._rank[order] = np.arange(len(order))
+        # Unshadowed diffuse: the kernel makes each vertex's transfer vector
+        # from its normal (no (M, N*N) array: 260 MB at 1.3 M vertices, N = 5).
+        bake = cls(plan, receivers, lights, grid, method, cell_of)
+        bake._nrm_sorted = np.ascontiguousarray(receivers.normals[order])
         bake._pos_sorted = np.ascontiguousarray(receivers.positions[order])
         bake._albedo_sorted = np.ascontiguousarray(receivers.albedo[order])
         cells_sorted = cell_of[order]
@@ -82,7 +81,8 @@ class PreviewBake:
         own = self.grid.part_for(light, cells, job=job)
         exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
         diff = exact - own.interpolate(pos, self.method)
-        corr = np.einsum("ki,kic->kc", self.transfer[self._rank[verts]], diff) * self.receivers.albedo[verts]
+        transfer = diffuse_transfer_vectors(self.receivers.normals[verts], self.plan.order)
+        corr = np.einsum("ki,kic->kc", transfer, diff) * self.receivers.albedo[verts]
         self.stiff.setdefault(_keys(light)[0], []).append((verts, corr))
         self.correction[verts] += corr  # verts are distinct: cells partition the receivers
 
@@ -119,8 +119,8 @@ class PreviewBake:
                   and out.flags.c_contiguous):
             raise InvalidTypeError(f"out must be a C-contiguous float64 array of shape ({M}, 3)")
         np.copyto(out, self.correction)
-        return self.grid.radiance(self._pos_sorted, self.transfer, self._albedo_sorted, self.method,
-                                  rows=self._cell_order, add_to=out)
+        return self.grid.diffuse_radiance(self._pos_sorted, self._nrm_sorted, self._albedo_sorted, self.method,
+                                          rows=self._cell_order, add_to=out)
 
     def update(self, lights: LightSet, job=None) -> int:
         """Follows a light edit: re-evaluates only the changed polygons on the grid

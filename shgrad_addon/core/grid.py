@@ -28,6 +28,7 @@ from ._arrays import real_array, xyz_array, xyz_array_unchecked
 from .errors import InvalidInputError, InvalidTypeError
 from .lights import LightSet
 from .sh import MAX_ORDER, sh_eval
+from .transfer import clamped_cosine_bands
 
 METHODS = {"trilinear": 0, "hermite": 1, "hermite_fd": 2}
 BLOCKS = 8  # value, dx, dy, dz, dxdy, dxdz, dydz, dxdydz
@@ -303,12 +304,30 @@ class SHGrid:
         rows: (M,) int64, the output row of each point (a permutation), so that
         points can be given in cell order (much faster) and results come back
         in the caller's order; add_to: an (M, 3) float64 array the radiance is
-        added into (and returned) instead of a new one."""
+        added into (and returned) instead of a new one. Vertices that share a
+        cell and a transfer vector (a flat receiver) share most of the work."""
         pts = xyz_array_unchecked(points, "points")
         M, nc = pts.shape[0], self.order ** 2
         tr = real_array(transfer, "transfer")
         if tr.shape != (M, nc):
             raise InvalidInputError(f"transfer must have shape ({M}, {nc}), got {tr.shape}")
+        return self._fused(pts, method, albedo, rows, add_to, transfer=tr)
+
+    def diffuse_radiance(self, points, normals, albedo, method: str = "hermite", *, rows=None,
+                         add_to=None) -> np.ndarray:
+        """radiance() for unshadowed diffuse receivers, with each vertex's
+        transfer vector made in the kernel from its unit normal (the same
+        vectors as diffuse_transfer_vectors, to rounding): no (M, N*N)
+        transfer array, and the clamped cosine's zero bands cost nothing."""
+        pts = xyz_array_unchecked(points, "points")
+        nrm = xyz_array_unchecked(normals, "normals")
+        if nrm.shape != pts.shape:
+            raise InvalidInputError(f"normals must have shape {pts.shape}, got {nrm.shape}")
+        weights = clamped_cosine_bands(self.order) / np.pi
+        return self._fused(pts, method, albedo, rows, add_to, normals=nrm, band_weights=weights)
+
+    def _fused(self, pts, method, albedo, rows, add_to, **transfer) -> np.ndarray:
+        M = pts.shape[0]
         alb = real_array(albedo, "albedo")
         if alb.shape != (M, 3):
             alb = np.ascontiguousarray(np.broadcast_to(alb, (M, 3)))
@@ -322,8 +341,8 @@ class SHGrid:
         row_index = None if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
         if row_index is not None and row_index.shape != (M,):
             raise InvalidInputError(f"rows must have shape ({M},), got {row_index.shape}")
-        self._call_interp(pts, method, transfer=tr, albedo=alb, radiance=out, rows=row_index,
-                          accumulate=add_to is not None)
+        self._call_interp(pts, method, albedo=alb, radiance=out, rows=row_index, accumulate=add_to is not None,
+                          **transfer)
         return out
 
     # ------------------------------------------------------------ update

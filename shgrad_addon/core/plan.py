@@ -346,9 +346,10 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     _, cand, cell_field, stiff, stiff_vl, rec_per_cell, stiff_tol = chosen
     shape, spacing, occ, occ_flat, n_nodes = cand["shape"], cand["spacing"], cand["occ"], cand["occ_flat"], cand["n_nodes"]
     stiff_rec = int(sum(rec_per_cell[c] for c in np.unique(stiff[:, 0]).tolist())) if len(stiff) else 0
-    # ---- memory: node blocks + per-receiver transfer and output + stiff corrections
+    # ---- memory: node blocks + per receiver (cell-ordered position, normal, albedo; correction; output; two
+    # indices; the kernel makes diffuse transfer vectors from normals) + stiff corrections
     nc = N * N
-    memory = (n_nodes * 8 * 3 * nc + len(receivers) * (nc + 9) + stiff_rec * 3 * nc) * BYTES_PER_NODE_VALUE \
+    memory = (n_nodes * 8 * 3 * nc + len(receivers) * 17 + stiff_rec * 3 * nc) * BYTES_PER_NODE_VALUE \
         + int(np.prod(shape)) * 4
     plan = BakePlan(N, reason, tolerance, lo, hi, shape, spacing, len(occ_flat), n_nodes, kept,
                     {k: np.array(v, dtype=np.int64) for k, v in dropped.items()}, stiff, occ_flat, cell_field,

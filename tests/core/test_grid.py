@@ -283,6 +283,10 @@ def test_a_vertex_gets_the_same_bits_whatever_its_neighbours_and_wide_path(metho
     for order in (3, 4):
         grid = SHGrid.build(lights, lo, hi, shape, order, receivers=pts)
         tr, alb = diffuse_transfer_vectors(rng.normal(size=pts.shape), order), rng.uniform(0, 1, pts.shape)
+        normals = rng.normal(size=pts.shape)
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        normals[: len(pts) // 2] = [0.0, 0.0, 1.0]  # a flat half: runs that share one transfer vector
+        tr[: len(pts) // 2] = diffuse_transfer_vectors(normals[:1], order)
         perm = rng.permutation(len(pts))
         wide = [isa for isa in available_isas() if isa != "scalar"]
         results = []
@@ -291,7 +295,30 @@ def test_a_vertex_gets_the_same_bits_whatever_its_neighbours_and_wide_path(metho
             sorted_ = grid.radiance(pts, tr, alb, method)
             shuffled = grid.radiance(pts[perm], tr[perm], alb[perm], method, rows=perm)
             assert np.array_equal(sorted_, shuffled), (isa, order)
-            results.append(sorted_)
+            diffuse = grid.diffuse_radiance(pts, normals, alb, method)
+            assert np.array_equal(diffuse, grid.diffuse_radiance(pts[perm], normals[perm], alb[perm], method,
+                                                                 rows=perm)), (isa, order)
+            results.append((sorted_, diffuse))
         grid._opts["isa"] = None
         for r in results[1:]:
-            assert np.array_equal(r, results[0]), order
+            assert np.array_equal(r[0], results[0][0]) and np.array_equal(r[1], results[0][1]), order
+
+
+@pytest.mark.parametrize("isa", available_isas())
+def test_diffuse_radiance_from_normals_equals_shading_with_the_transfer_vectors(isa):
+    """The kernel's own SH basis x clamped-cosine bands (grid.diffuse_radiance)
+    against core.transfer's numpy transfer vectors, for every order the
+    zero-band skipping changes (odd bands above 1 vanish)."""
+    rng = np.random.default_rng(12)
+    lights = LightSet.from_triangles(rng.uniform([-2, -2, 2], [2, 2, 3], (5, 3, 3)), rng.uniform(0, 1, (5, 3)))
+    lo, hi = np.array([-1.0, -1, 0]), np.array([1.0, 1, 1])
+    pts = rng.uniform(lo, hi, (3000, 3))
+    normals = rng.normal(size=pts.shape)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    alb = rng.uniform(0, 1, pts.shape)
+    for order in (1, 2, 3, 4, 5, 8, 12):
+        grid = SHGrid.build(lights, lo, hi, (4, 4, 3), order, receivers=pts, isa=isa)
+        for method in ("trilinear", "hermite", "hermite_fd"):
+            ref = grid.radiance(pts, diffuse_transfer_vectors(normals, order), alb, method)
+            got = grid.diffuse_radiance(pts, normals, alb, method)
+            np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13 * np.abs(ref).max())
