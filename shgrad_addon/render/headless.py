@@ -196,6 +196,7 @@ class PreviewRenderer:
         self.ctx = context()
         self._fbo = self._fbo_size = None
         self._rad = self._vao = None
+        self._have_radiance = False
         with gl():
             vs, fs = glsl.standalone_sources(330)
             self.program = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
@@ -239,7 +240,7 @@ class PreviewRenderer:
     def render(self, camera: Camera, *, exposure: float = 0.0, background=(0.0, 0.0, 0.0, 0.0),
                samples: int = 1) -> np.ndarray:
         """(H, W, 4) float32: linear RGB x 2^exposure and alpha (coverage), rows top-down."""
-        if not getattr(self, "_have_radiance", False):
+        if not self._have_radiance:
             raise InvalidInputError("set_radiance() before render()")
         if not isinstance(camera, Camera):
             raise InvalidInputError(f"camera must be a shgrad Camera, got {type(camera).__name__}")
