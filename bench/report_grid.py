@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from shgrad_addon.core import LightSet, Receivers, SHGrid, native_version, plan_scene, sh_eval  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake  # noqa: E402
 from shgrad_addon.core.demo_scene import stained_glass  # noqa: E402
+from shgrad_addon.core.grid import cell_of_points, flat_cell_index  # noqa: E402
 from shgrad_addon.core.metrics import relative_errors  # noqa: E402
 from shgrad_addon.core.transfer import diffuse_transfer_vectors  # noqa: E402
 
@@ -42,6 +43,13 @@ def near_light_scene(receivers: int, seed: int = 1):
     lights = LightSet.from_triangles(centres + rng.uniform(-0.25, 0.25, (25, 3, 3)), rng.uniform(0.5, 2, (25, 3)),
                                      two_sided=True)
     return lights, rec
+
+
+def cell_ordered(rec, grid):
+    """The receivers in the grid's cell order (what PreviewBake shades in), and that order."""
+    order = np.argsort(flat_cell_index(cell_of_points(rec.positions, grid.lo, grid.spacing, grid.shape), grid.shape),
+                       kind="stable")
+    return order, *(np.ascontiguousarray(a[order]) for a in (rec.positions, rec.normals, rec.albedo))
 
 
 def timed(fn, repeats=1):
@@ -67,23 +75,36 @@ def study(name, lights, rec, orders, sizes, check, log):
                          total_s=exact_all, rms=0.0, max=0.0, memory_mb=0.0, scaled=True))
         for n in sizes:
             shape = tuple(int(max(2, round(n * e / (hi - lo).max()))) for e in (hi - lo))
-            grid, tb = timed(lambda: SHGrid.build(lights, lo, hi, shape, N, receivers=rec.positions))
+            # Per receiver geometry, once (as PRT precomputes transfer): the
+            # occupied cells and the cell order the bake shades in. Per
+            # lighting: node evaluation (grid.rebuild) and shading.
+            grid, t_first = timed(lambda: SHGrid.build(lights, lo, hi, shape, N, receivers=rec.positions))
+            _, tb = timed(grid.rebuild, repeats=2)
+            (order, pts_s, nrm_s, alb_s), t_sort = timed(lambda: cell_ordered(rec, grid))
+            out = np.empty((len(rec), 3))
             for method in ("trilinear", "hermite", "hermite_fd"):
-                rad, ts = timed(lambda: grid.radiance(rec.positions, t, rec.albedo, method), repeats=2)
+                def shade():
+                    out[:] = 0.0
+                    return grid.diffuse_radiance(pts_s, nrm_s, alb_s, method, rows=order, add_to=out)
+                rad, ts = timed(shade, repeats=3)
                 rms, mx = relative_errors(rad[sub], exact)
                 # trilinear needs only values: its node evaluation could skip gradients (~half the time)
                 rows.append(dict(scene=name, order=N, method=method, nodes=int(grid.nodes.shape[0]), build_s=tb,
-                                 shade_s=ts, total_s=tb + ts, rms=rms, max=mx, memory_mb=grid.memory_bytes / 2**20,
-                                 scaled=False, shape=shape))
+                                 geometry_s=max(t_first - tb, 0.0) + t_sort, shade_s=ts, total_s=tb + ts, rms=rms,
+                                 max=mx, memory_mb=grid.memory_bytes / 2**20, scaled=False, shape=shape))
                 log(f"  {name:6s} N={N} {method:10s} {str(shape):14s} nodes {grid.nodes.shape[0]:6d} "
-                    f"build {tb:7.3f}s shade {ts:7.3f}s  rms {rms:.1e} max {mx:.1e}")
+                    f"nodes {tb:7.3f}s shade {ts:7.3f}s (geometry once {t_first - tb + t_sort:6.3f}s) "
+                    f"rms {rms:.1e} max {mx:.1e}")
         for tol in (0.02, 0.005):
             plan = plan_scene(lights, rec, tol, order=N)
-            bake, tb = timed(lambda: PreviewBake.build(plan, lights, rec))
-            rad, ts = timed(bake.radiance, repeats=2)
+            bake, t_first = timed(lambda: PreviewBake.build(plan, lights, rec))
+            _, tb = timed(bake.rebuild)  # per lighting: grid nodes + the stiff cells' exact corrections
+            out = np.empty((len(rec), 3))
+            rad, ts = timed(lambda: bake.radiance(out=out), repeats=3)
             rms, mx = relative_errors(rad[sub], exact)
             rows.append(dict(scene=name, order=N, method=f"plan (tol {tol})", nodes=plan.nodes, build_s=tb,
-                             shade_s=ts, total_s=tb + ts, rms=rms, max=mx, memory_mb=plan.memory_bytes / 2**20,
+                             geometry_s=max(t_first - tb, 0.0), shade_s=ts, total_s=tb + ts, rms=rms, max=mx,
+                             memory_mb=plan.memory_bytes / 2**20,
                              scaled=False, shape=plan.shape, stiff_pairs=int(len(plan.stiff_pairs)),
                              stiff_receivers=plan.stiff_receivers))
             log(f"  {name:6s} N={N} plan tol {tol}: {plan.shape} nodes {plan.nodes} stiff pairs "
@@ -95,7 +116,7 @@ def study(name, lights, rec, orders, sizes, check, log):
                 tris_v[: lights.counts[0]] += [0.05, 0.0, 0.0]
                 moved = LightSet.from_polygons(tris_v, lights.counts, lights.radiance, lights.two_sided)
                 _, tu = timed(lambda: bake.update(moved))
-                rad2, ts2 = timed(bake.radiance)
+                rad2, ts2 = timed(lambda: bake.radiance(out=out), repeats=3)
                 upd = bake.radiance()
                 bake.rebuild()
                 drift = float(np.abs(upd - bake.radiance()).max() / np.abs(bake.radiance()).max())
@@ -132,7 +153,7 @@ def plot(rows, path):
                   and r["method"] == "exact per-vertex"]
             if ex:
                 ax.axvline(ex[0], color="gray", linestyle=":", label=f"exact per-vertex, N={order} (scaled)")
-        ax.set_xlabel("wall time, build + shade all vertices (s, 2 cores)")
+        ax.set_xlabel("wall time per lighting: node evaluation + shading every vertex (s, 2 cores)")
         ax.set_ylabel("RMS radiance error relative to exact")
         ax.set_title(f"{scene} scene")
         ax.grid(True, which="both", alpha=0.3)
@@ -148,14 +169,17 @@ def markdown(rows, meta) -> str:
            f"native {meta['native']}, {meta['receivers_demo']} demo receivers, {meta['lights_demo']} demo lights; "
            f"exact per-vertex times are measured on {meta['check']} random vertices and scaled to all (marked *).",
            "Errors: radiance at vertices vs exact per-vertex evaluation at the same SH order (RMS and max, relative).",
-           "", "| scene | N | method | grid | nodes | build s | shade s | total s | RMS | max | MiB |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+           "Per lighting (what a new light configuration costs): node evaluation (`nodes s`, for plans with the "
+           "stiff cells' exact corrections) + shading every vertex (`shade s`) = `total s`. Per receiver geometry, "
+           "once (occupied cells, cell order; like PRT's transfer precomputation): `geometry s`.",
+           "", "| scene | N | method | grid | nodes | nodes s | shade s | total s | geometry s | RMS | max | MiB |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["method"].startswith("update"):
             continue
         out.append(f"| {r['scene']} | {r['order']} | {r['method']} | {r.get('shape', '')} | {r['nodes']} | "
                    f"{r['build_s']:.3f} | {r['shade_s']:.3f}{'*' if r['scaled'] else ''} | {r['total_s']:.3f} | "
-                   f"{r['rms']:.1e} | {r['max']:.1e} | {r['memory_mb']:.1f} |")
+                   f"{r.get('geometry_s', 0.0):.3f} | {r['rms']:.1e} | {r['max']:.1e} | {r['memory_mb']:.1f} |")
     out += ["", "## Hermite vs trilinear at equal node count", ""]
     for scene in sorted({r["scene"] for r in rows}):
         for N in sorted({r["order"] for r in rows if r["scene"] == scene}):
