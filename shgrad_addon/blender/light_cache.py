@@ -111,7 +111,8 @@ class LightCache:
         self.full_rebuilds = 0               # for tests and the bench
         self.patched_objects = 0             # entries re-collected by the latest update
         self.last = "full"                   # what the latest update did: 'none', 'patch', 'full', 'scene'
-        self._flat = None                    # (verts, counts, rad, two, owner, offsets) of self.order
+        self._flat = None                    # (verts, counts, rad, two, offsets) of self.order
+        self._meta = None                    # (light_objects, owner, where, left_out, notes) of self.order
         self._result = None
 
     # ---------------------------------------------------------------- walks
@@ -179,6 +180,7 @@ class LightCache:
             order.append(p)
         self.entries, self.order, self.hidden, self.instancing = entries, order, hidden, instancing
         self._flat = None
+        self._meta = None
         self._result = None
         self.valid = True
         self.full_rebuilds += 1
@@ -220,15 +222,8 @@ class LightCache:
     def _patch(self, depsgraph) -> str:
         import bpy
 
-        by_data: dict = {}
-        by_mat: dict = {}
+        users = None                # (by data pointer, by material pointer), built when first needed
         by_tree: dict = {}
-        for p in self.order:
-            e = self.entries[p]
-            if e.data:
-                by_data.setdefault(e.data, []).append(p)
-            for m in e.materials:
-                by_mat.setdefault(m, []).append(p)
         dirty: set = set()
         shading: dict = {}          # entry pointer -> original object, shading-only updates
         structural = False
@@ -264,7 +259,8 @@ class LightCache:
                     raise _NeedFull   # membership of an instanced collection may have changed
             elif isinstance(idb, bpy.types.Material):
                 scan_hidden = True    # a hidden object may have started or stopped emitting
-                for q in by_mat.get(p, ()):
+                users = users or self._users()
+                for q in users[1].get(p, ()):
                     dirty.add(q)
                     receivers_changed |= self.entries[q].kind == "receiver"
             elif isinstance(idb, bpy.types.NodeTree):
@@ -275,11 +271,13 @@ class LightCache:
                     # not a material's own tree (a node group, ...): receivers' albedo may depend on it
                     return self._give_up_to_scene()
                 scan_hidden = True
-                for q in by_mat.get(owner, ()):
+                users = users or self._users()
+                for q in users[1].get(owner, ()):
                     dirty.add(q)
                     receivers_changed |= self.entries[q].kind == "receiver"
             elif isinstance(idb, (bpy.types.Light, bpy.types.Mesh, bpy.types.Curve, bpy.types.MetaBall)):
-                for q in by_data.get(p, ()):
+                users = users or self._users()
+                for q in users[0].get(p, ()):
                     dirty.add(q)
                     receivers_changed |= self.entries[q].kind == "receiver"
             elif isinstance(idb, bpy.types.Image):
@@ -333,10 +331,14 @@ class LightCache:
         if not fresh and new_order == self.order and hidden == self.hidden:
             return "none"      # e.g. a frame change or a setting: the scan found nothing new
         changed_sizes = structural and new_order != self.order
+        same_meta = not changed_sizes and hidden == self.hidden
         for p, e in fresh.items():
             old = self.entries.get(p)
             if old is None or old.polygons != e.polygons or old.verts.shape != e.verts.shape:
                 changed_sizes = True
+            elif (old.name, old.left_out, old.notes, old.where, old.light_names) != \
+                    (e.name, e.left_out, e.notes, e.where, e.light_names):
+                same_meta = False
         # commit
         if structural:
             for p in set(self.order) - set(new_order):
@@ -349,8 +351,21 @@ class LightCache:
             self._splice(fresh)
         self.order = new_order
         self._result = None
+        if changed_sizes or not same_meta:
+            self._meta = None
         self.patched_objects = len(fresh)
         return "patch"
+
+    def _users(self):
+        """Entries by the data-block and by the materials they use."""
+        by_data, by_mat = {}, {}
+        for p in self.order:
+            e = self.entries[p]
+            if e.data:
+                by_data.setdefault(e.data, []).append(p)
+            for m in e.materials:
+                by_mat.setdefault(m, []).append(p)
+        return by_data, by_mat
 
     @staticmethod
     def _tree_owners() -> dict:
@@ -419,6 +434,26 @@ class LightCache:
             two[pi:pi + e.polygons] = e.two
         self._flat = (verts, counts, rad, two, offsets)
 
+    def _build_meta(self):
+        # Names, owners, labels, left_out and notes change only with membership or
+        # an entry's own reasons: a moved light keeps them, so they are cached.
+        light_objects, per, where = [], [], []
+        left_out = list(self.hidden)
+        notes, seen = [], set()
+        for p in self.order:
+            e = self.entries[p]
+            left_out.extend(e.left_out)
+            for n in e.notes:
+                if n not in seen:
+                    seen.add(n)
+                    notes.append(n)
+            if e.polygons:
+                per.append(e.polygons)
+                light_objects.append(e.light_names[0] if e.light_names else e.name)
+                where.extend(e.where)
+        owner = np.repeat(np.arange(len(per), dtype=np.int64), per)
+        return light_objects, owner, where, left_out, notes
+
     def result(self):
         """(lights, light_owner, light_objects, left_out, notes), as collect_lights returns them."""
         if self._result is not None:
@@ -426,21 +461,11 @@ class LightCache:
         if self._flat is None:
             self._build_flat()
         verts, counts, rad, two, _ = self._flat
-        ents = [self.entries[p] for p in self.order]
-        light_objects, owner, where = [], [], []
-        left_out = list(self.hidden)
-        notes, seen = [], set()
-        for e in ents:
-            left_out.extend(e.left_out)
-            for n in e.notes:
-                if n not in seen:
-                    seen.add(n)
-                    notes.append(n)
-            if e.polygons:
-                owner.append(np.full(e.polygons, len(light_objects), dtype=np.int64))
-                light_objects.append(e.light_names[0] if e.light_names else e.name)
-                where.extend(e.where)
-        owner = np.concatenate(owner) if owner else np.zeros(0, np.int64)
+        if self._meta is None:
+            self._meta = self._build_meta()
+        light_objects, owner, where, left_out, notes = self._meta
+        # copies: callers keep them (the preview stores the lists) and must not alias the cache
+        left_out, notes, light_objects, owner = list(left_out), list(notes), list(light_objects), owner.copy()
         if len(counts) == 0:
             ls = LightSet.empty()
         else:
