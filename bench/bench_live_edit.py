@@ -91,7 +91,8 @@ def main(argv=None):
           f"scene {t2 - t1 + t1 - t0:.1f} s (build {t1 - t0:.1f} s, bake + resync {t2 - t1:.1f} s)")
 
     stages = {k: [] for k in ("collect", "update", "radiance", "upload", "handler", "view_layer.update")}
-    before = {k: [] for k in ("full collect_lights", "radiance (fresh array)", "upload (fresh float32)")}
+    before = {k: [] for k in ("full collect_lights", "radiance (fresh array)", "radiance (persistent buffer, same spot)",
+                              "upload (fresh float32)")}
     caches = []
     staging = None
     names = [f"Area{i}" for i in range(0, args.areas, max(1, args.areas // args.edits))][:args.edits]
@@ -117,9 +118,13 @@ def main(argv=None):
         tc = time.perf_counter()
         collect_lights(dg)
         before["full collect_lights"].append(time.perf_counter() - tc)
+        # fresh vs persistent buffer at the same point (after the edit, caches alike), alternating
         tc = time.perf_counter()
         p.bake.radiance()
         before["radiance (fresh array)"].append(time.perf_counter() - tc)
+        tc = time.perf_counter()
+        p.bake.radiance(out=p.radiance)
+        before["radiance (persistent buffer, same spot)"].append(time.perf_counter() - tc)
         tc = time.perf_counter()
         np.ascontiguousarray(p.radiance, dtype=np.float32)
         before["upload (fresh float32)"].append(time.perf_counter() - tc)
@@ -132,7 +137,7 @@ def main(argv=None):
     for k, v in med.items():
         print(f"| {k} | {1e3 * v:.2f} |")
     print(f"| handler + upload | {1e3 * (med['handler'] + med['upload']):.2f} |")
-    print("same run, the previous way:")
+    print("same run, the previous way (and the persistent radiance buffer timed at the same spot):")
     print("| stage | ms |")
     print("|---|---|")
     for k, v in old.items():
