@@ -8,7 +8,7 @@ and writes into DIR:
 
   cache_fNNNN.npz     the lighting cache (format below)
   preview_fNNNN.exr   the preview from the scene camera: linear RGBA float
-  preview_fNNNN.png   the same through the Standard view transform (--exposure)
+  preview_fNNNN.png   the same through the Standard view transform (--exposure), RGB over black
   with --cycles SPP:
   cycles_fNNNN.exr    Cycles, set up to match the preview (blender/cycles_reference.py)
   diff_fNNNN.exr      |preview - Cycles| on the compared pixels, linear RGB
@@ -28,6 +28,7 @@ Exit codes (one line on stderr for every non-zero one):
   5  the output directory cannot be created or written
   6  anything else failed (renderer, Cycles); the message says what
   130 interrupted (Ctrl-C): finished frames are complete, nothing else looks complete
+  (1 with a Python traceback would be a bug in shgrad: please report it)
 
 Lighting cache format ``shgrad-lighting-cache`` version 1
 ---------------------------------------------------------
@@ -135,8 +136,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def cmd_bake(args) -> int:
+    from .core.errors import NativeModuleMissing
+
     try:
         return run(args)
+    except NativeModuleMissing as exc:
+        print(f"shgrad bake: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except BatchError as exc:
         print(f"shgrad bake: error: {exc}", file=sys.stderr)
         return exc.code
@@ -427,7 +433,15 @@ def _renderer():
         from .render.headless import render_preview
     except ImportError as exc:
         raise BatchError(EXIT_FAILED, f"the headless preview renderer is not available: {exc}") from exc
-    return camera_from_scene, render_preview
+
+    def render(*a, **kw):
+        # a GL failure (no EGL, no moderngl) is the machine's, not the scene's: exit 6, not 4
+        try:
+            return render_preview(*a, **kw)
+        except Exception as exc:
+            raise BatchError(EXIT_FAILED, f"the preview render failed: {exc}") from exc
+
+    return camera_from_scene, render
 
 
 def run(args) -> int:
@@ -540,7 +554,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
             lambda im: f"{im.shape[1]} x {im.shape[0]}")
         files = dict(cache=cache_path.name, preview_exr=f"preview_f{f:04d}.exr", preview_png=f"preview_f{f:04d}.png")
         both("write preview", lambda: (_write_image("write_exr", out / files["preview_exr"], preview),
-                                       _write_image("write_png", out / files["preview_png"], preview,
+                                       _write_image("write_png", out / files["preview_png"], preview[..., :3],
                                                     exposure=exposure)))
         lit = preview[..., 3] > 0.5
         fs.update(

@@ -62,7 +62,8 @@ def _mesh(name, verts, faces, material, location=(0, 0, 0)):
     return ob
 
 
-def build_scene(path, *, lights=True, camera=True, moving=False, resolution=32, cuts=16, size=4.0):
+def build_scene(path, *, lights=True, camera=True, moving=False, floor_moves=False, resolution=32, cuts=16,
+                size=4.0):
     """Builds the test scene in this process's bpy and saves it to `path` (a copy: the session stays)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
@@ -70,7 +71,11 @@ def build_scene(path, *, lights=True, camera=True, moving=False, resolution=32, 
     xs = np.linspace(-size / 2, size / 2, n)
     verts = [(x, y, 0.0) for y in xs for x in xs]
     faces = [(j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i) for j in range(cuts) for i in range(cuts)]
-    _mesh("Floor", verts, faces, _diffuse(0.8))
+    floor = _mesh("Floor", verts, faces, _diffuse(0.8))
+    if floor_moves:
+        floor.keyframe_insert("location", frame=1)
+        floor.location = (0.0, 0.0, -0.2)
+        floor.keyframe_insert("location", frame=2)
     if lights:
         L = bpy.data.lights.new("Area", "AREA")
         L.shape, L.size, L.energy = "SQUARE", 1.0, 100.0
@@ -113,7 +118,8 @@ def scenes(tmp_path_factory):
     d = tmp_path_factory.mktemp("scenes")
     out = dict(static=build_scene(d / "static.blend"), moving=build_scene(d / "moving.blend", moving=True),
                no_lights=build_scene(d / "nolights.blend", lights=False),
-               no_camera=build_scene(d / "nocamera.blend", camera=False))
+               no_camera=build_scene(d / "nocamera.blend", camera=False),
+               floor_moves=build_scene(d / "floor_moves.blend", floor_moves=True))
     bpy.ops.wm.read_factory_settings(use_empty=True)
     return out
 
@@ -238,6 +244,15 @@ def test_frames_incremental_cache_and_fresh_bake(scenes, tmp_path):
     pts = c3.receivers.positions[::7]
     np.testing.assert_allclose(caches[2].grid().interpolate(pts), fresh.grid.interpolate(pts), rtol=0,
                                atol=1e-9 * np.abs(fresh.grid.values).max())
+
+
+def test_receivers_that_change_are_re_planned(scenes, tmp_path):
+    p = bake(scenes["floor_moves"], "--out", tmp_path, "--frames", "1-2", "--quiet")
+    assert p.returncode == 0, p.stderr
+    r = json.loads((tmp_path / "report.json").read_text())
+    assert [f["replanned"] for f in r["frames"]] == [True, True]
+    assert [p["first_frame"] for p in r["plans"]] == [1, 2]
+    assert [f["polygons_evaluated"] for f in r["frames"]] == [3, 3]
 
 
 def _core_bake():
