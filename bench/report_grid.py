@@ -107,6 +107,11 @@ def study(name, lights, rec, orders, sizes, check, log):
                              memory_mb=plan.memory_bytes / 2**20,
                              scaled=False, shape=plan.shape, stiff_pairs=int(len(plan.stiff_pairs)),
                              stiff_receivers=plan.stiff_receivers))
+            # the same plan (nodes and stiff cells) shaded trilinearly: Hermite's gain once stiff cells are handled
+            tri = PreviewBake.build(plan, lights, rec, method="trilinear")
+            rms_t, mx_t = relative_errors(tri.radiance()[sub], exact)
+            rows[-1].update(trilinear_same_plan_rms=rms_t, trilinear_same_plan_max=mx_t)
+            del tri
             log(f"  {name:6s} N={N} plan tol {tol}: {plan.shape} nodes {plan.nodes} stiff pairs "
                 f"{len(plan.stiff_pairs)} ({plan.stiff_receivers} receivers) build {tb:.3f}s shade {ts:.3f}s "
                 f"rms {rms:.1e} max {mx:.1e}")
@@ -190,6 +195,12 @@ def markdown(rows, meta) -> str:
             for nodes, m in sorted(by.items()):
                 out.append(f"- {scene} N={N}, {nodes} nodes: trilinear/hermite {m['trilinear'] / m['hermite']:.0f}x, "
                            f"trilinear/hermite_fd {m['trilinear'] / m['hermite_fd']:.0f}x")
+    out += ["", "## Hermite vs trilinear on the same plan (same nodes, stiff cells handled the same way)", ""]
+    for r in rows:
+        if "trilinear_same_plan_rms" in r:
+            out.append(f"- {r['scene']} N={r['order']} {r['method']} {r.get('shape', '')}: RMS hermite "
+                       f"{r['rms']:.1e}, trilinear {r['trilinear_same_plan_rms']:.1e}: "
+                       f"{r['trilinear_same_plan_rms'] / max(r['rms'], 1e-300):.0f}x")
     out += ["", "## Speed-up against exact per-vertex evaluation at <= 1 % RMS error", ""]
     for scene in sorted({r["scene"] for r in rows}):
         for N in sorted({r["order"] for r in rows if r["scene"] == scene}):

@@ -187,7 +187,8 @@ static size_t interp_coefficients(const shg_grid_desc *g, const double *points, 
  * the s sums. Receivers on a flat surface all have one normal, hence one
  * diffuse transfer vector: a run of them in one cell costs the s sums once
  * and then 8 x blocks x 3 multiply-adds per vertex instead of 8 x blocks x
- * 3 N^2. Vertices come VW per vector when they share a cell (a bake gives
+ * 3 N^2. The sum over corners runs per block (b) and the blocks' partial
+ * sums are then added in order, so the chains a vertex waits on stay short. Vertices come VW per vector when they share a cell (a bake gives
  * them in cell order); every path (shared s, per-lane s, one point at a
  * time) performs the same operations in the same order for a vertex, so its
  * bits never depend on its neighbours or on the path taken.
@@ -295,6 +296,17 @@ static const double *point_transfer(const transfer_src *src, size_t p, double *t
     return t;
 }
 
+/* Bitwise equality of two keys (a normal, or a transfer row). */
+SHG_INLINE int same_key(const double *a, const double *b, size_t n) {
+    for (size_t k = 0; k < n; k++) {
+        uint64_t x, y;
+        memcpy(&x, a + k, sizeof x);
+        memcpy(&y, b + k, sizeof y);
+        if (x != y) return 0;
+    }
+    return 1;
+}
+
 SHG_INLINE const double *transfer_key(const transfer_src *src, size_t p) {
     return src->rows ? src->rows + p * src->nc : src->normals + 3 * p;
 }
@@ -345,12 +357,15 @@ static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], cons
     double s[8][8][3];
     cell_sums(corner, nb, g->block_stride, point_transfer(src, p, t, tt), src, s);
     double r[3] = {0.0, 0.0, 0.0};
-    for (int b = 0; b < nb; b++)
+    for (int b = 0; b < nb; b++) {
+        double part[3] = {0.0, 0.0, 0.0};
         for (int c = 0; c < 8; c++) {
             double lanes[VW];
             v_storeu(lanes, w[c][b]);
-            for (int ch = 0; ch < 3; ch++) r[ch] = s_fma(lanes[0], s[b][c][ch], r[ch]);
+            for (int ch = 0; ch < 3; ch++) part[ch] = s_fma(lanes[0], s[b][c][ch], part[ch]);
         }
+        for (int ch = 0; ch < 3; ch++) r[ch] = r[ch] + part[ch];
+    }
     store_radiance(out, p, albedo, r[0], r[1], r[2]);
     return 1;
 }
@@ -370,7 +385,9 @@ static void lanes_own_transfer(const double *const corner[8], int nb, size_t bs,
                 const vd ti = v_loadu(tt + i * VW);
                 for (int c = 0; c < 8; c++) acc[c] = v_fma(ti, v_set1(corner[c][off + i]), acc[c]);
             }
-            for (int c = 0; c < 8; c++) rad[ch] = v_fma(w[c][b], acc[c], rad[ch]);
+            vd part = v_set1(0.0);
+            for (int c = 0; c < 8; c++) part = v_fma(w[c][b], acc[c], part);
+            rad[ch] = v_add(rad[ch], part);
         }
 }
 
@@ -421,17 +438,20 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
         /* one transfer vector for all lanes? (bitwise: flat receivers) */
         const double *key0 = transfer_key(&src, p);
         int shared = 1;
-        for (int l = 1; l < VW && shared; l++) shared = memcmp(key0, transfer_key(&src, p + (size_t)l), key_bytes) == 0;
+        for (int l = 1; l < VW && shared; l++) shared = same_key(key0, transfer_key(&src, p + (size_t)l), src.key_len);
         vd rad[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
         if (shared) {
-            if (s_slot != cell.slot[0] || memcmp(shared_key, key0, key_bytes) != 0) {
+            if (s_slot != cell.slot[0] || !same_key(shared_key, key0, src.key_len)) {
                 memcpy(shared_key, key0, key_bytes);
                 cell_sums(corner, nb, bs, point_transfer(&src, p, shared_t, tt), &src, s);
                 s_slot = cell.slot[0];
             }
-            for (int b = 0; b < nb; b++)
+            for (int b = 0; b < nb; b++) {
+                vd part[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
                 for (int c = 0; c < 8; c++)
-                    for (int ch = 0; ch < 3; ch++) rad[ch] = v_fma(w[c][b], v_set1(s[b][c][ch]), rad[ch]);
+                    for (int ch = 0; ch < 3; ch++) part[ch] = v_fma(w[c][b], v_set1(s[b][c][ch]), part[ch]);
+                for (int ch = 0; ch < 3; ch++) rad[ch] = v_add(rad[ch], part[ch]);
+            }
         } else {
             lanes_transfer(&src, p, tt);
             lanes_own_transfer(corner, nb, bs, tt, &src, (const vd(*)[8])w, rad);

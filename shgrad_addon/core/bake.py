@@ -85,6 +85,7 @@ class PreviewBake:
         corr = np.einsum("ki,kic->kc", transfer, diff) * self.receivers.albedo[verts]
         self.stiff.setdefault(_keys(light)[0], []).append((verts, corr))
         self.correction[verts] += corr  # verts are distinct: cells partition the receivers
+        self._rows_cache = None
 
     def _stiff_cells(self, lights: LightSet):
         """(light index, flat cells) for each light of `lights` that is stiff somewhere (plan's criteria)."""
@@ -103,6 +104,7 @@ class PreviewBake:
         self.grid.rebuild(job)
         kept = self.lights.subset(_kept_indices(self.plan, self.plan_lights, self.lights, []))
         self.stiff, self.correction = {}, np.zeros_like(self.correction)
+        self._rows_cache = None
         for light, cells in self._stiff_cells(kept):
             self._add_stiff(kept.subset([light]), cells, job)
 
@@ -118,9 +120,18 @@ class PreviewBake:
         elif not (isinstance(out, np.ndarray) and out.shape == (M, 3) and out.dtype == np.float64
                   and out.flags.c_contiguous):
             raise InvalidTypeError(f"out must be a C-contiguous float64 array of shape ({M}, 3)")
-        np.copyto(out, self.correction)
-        return self.grid.diffuse_radiance(self._pos_sorted, self._nrm_sorted, self._albedo_sorted, self.method,
-                                          rows=self._cell_order, add_to=out)
+        self.grid.diffuse_radiance(self._pos_sorted, self._nrm_sorted, self._albedo_sorted, self.method,
+                                   rows=self._cell_order, add_to=out, accumulate=False)
+        rows = self._corrected_rows()
+        out[rows] += self.correction[rows]  # the stiff cells' vertices only (a few %), not a pass over all
+        return out
+
+    def _corrected_rows(self) -> np.ndarray:
+        """Receivers that carry a stiff correction (cached until the corrections change)."""
+        if getattr(self, "_rows_cache", None) is None:
+            parts = [verts for entries in self.stiff.values() for verts, _ in entries]
+            self._rows_cache = np.unique(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int64)
+        return self._rows_cache
 
     def update(self, lights: LightSet, job=None) -> int:
         """Follows a light edit: re-evaluates only the changed polygons on the grid
@@ -137,6 +148,7 @@ class PreviewBake:
             if entries:  # one copy of this polygon goes away, with its correction
                 verts, corr = entries.pop()
                 self.correction[verts] -= corr
+                self._rows_cache = None
         if added:
             new = lights.subset(added)
             for light, cells in self._stiff_cells(new):

@@ -314,19 +314,21 @@ class SHGrid:
         return self._fused(pts, method, albedo, rows, add_to, transfer=tr)
 
     def diffuse_radiance(self, points, normals, albedo, method: str = "hermite", *, rows=None,
-                         add_to=None) -> np.ndarray:
+                         add_to=None, accumulate: bool = True) -> np.ndarray:
         """radiance() for unshadowed diffuse receivers, with each vertex's
         transfer vector made in the kernel from its unit normal (the same
         vectors as diffuse_transfer_vectors, to rounding): no (M, N*N)
-        transfer array, and the clamped cosine's zero bands cost nothing."""
+        transfer array, and the clamped cosine's zero bands cost nothing.
+        accumulate=False overwrites add_to instead of adding to it."""
         pts = xyz_array_unchecked(points, "points")
         nrm = xyz_array_unchecked(normals, "normals")
         if nrm.shape != pts.shape:
             raise InvalidInputError(f"normals must have shape {pts.shape}, got {nrm.shape}")
         weights = clamped_cosine_bands(self.order) / np.pi
-        return self._fused(pts, method, albedo, rows, add_to, normals=nrm, band_weights=weights)
+        return self._fused(pts, method, albedo, rows, add_to, normals=nrm, band_weights=weights,
+                           accumulate=accumulate)
 
-    def _fused(self, pts, method, albedo, rows, add_to, **transfer) -> np.ndarray:
+    def _fused(self, pts, method, albedo, rows, add_to, accumulate=True, **transfer) -> np.ndarray:
         M = pts.shape[0]
         alb = real_array(albedo, "albedo")
         if alb.shape != (M, 3):
@@ -341,8 +343,8 @@ class SHGrid:
         row_index = None if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
         if row_index is not None and row_index.shape != (M,):
             raise InvalidInputError(f"rows must have shape ({M},), got {row_index.shape}")
-        self._call_interp(pts, method, albedo=alb, radiance=out, rows=row_index, accumulate=add_to is not None,
-                          **transfer)
+        self._call_interp(pts, method, albedo=alb, radiance=out, rows=row_index,
+                          accumulate=add_to is not None and accumulate, **transfer)
         return out
 
     # ------------------------------------------------------------ update

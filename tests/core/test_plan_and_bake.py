@@ -122,6 +122,22 @@ def test_a_near_light_scene_meets_its_tolerance_everywhere(tolerance):
     assert np.abs(plain - want).max() / np.abs(want).max() > worst  # the stiff handling is what did it
 
 
+def test_radiance_into_a_reused_buffer_overwrites_it_completely():
+    """A viewport hands the same (M, 3) buffer to every light edit: whatever it
+    held (here NaN) must not leak into the result, stiff vertices included."""
+    rng = np.random.default_rng(3)
+    rec = floor(30, bump=0.2)
+    _, lights = hanging_lights(rng, 12)
+    bake = PreviewBake.build(plan_scene(lights, rec, 0.01, order=3), lights, rec)
+    assert len(bake.plan.stiff_pairs) > 0
+    buf = np.full((len(rec), 3), np.nan)
+    got = bake.radiance(out=buf)
+    assert got is buf
+    np.testing.assert_array_equal(got, bake.radiance())
+    with pytest.raises(TypeError, match="out must be"):
+        bake.radiance(out=np.zeros((len(rec), 3), np.float32))
+
+
 def test_bake_updates_follow_edits_like_a_fresh_bake():
     rng = np.random.default_rng(3)
     rec = floor(30, bump=0.2)
