@@ -501,7 +501,6 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
     n_frames = last - first + 1
     for k, f in enumerate(range(first, last + 1)):
         _say(args, f"frame {f} ({k + 1}/{n_frames})")
-        stages.prefix = ""
         t_frame = time.perf_counter()
         fs = dict(frame=f)
         st = _Stages(args.quiet, seconds={})
