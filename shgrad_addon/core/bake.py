@@ -142,9 +142,9 @@ class PreviewBake:
         removed, added = _polygon_difference(self.lights, lights)
         kept_new = lights.subset(_kept_indices(self.plan, self.plan_lights, lights, added))
         evaluated = self.grid.update(kept_new, job=job)
-        old_keys = _keys(self.lights)
+        starts = np.concatenate([[0], np.cumsum(self.lights.counts)])
         for i in removed:
-            entries = self.stiff.get(old_keys[i])
+            entries = self.stiff.get(_polygon_key(self.lights, i, starts))
             if entries:  # one copy of this polygon goes away, with its correction
                 verts, corr = entries.pop()
                 self.correction[verts] -= corr
@@ -164,8 +164,11 @@ def _keys(lights: LightSet) -> list:
 
 def _kept_indices(plan: BakePlan, old: LightSet, new: LightSet, added) -> np.ndarray:
     """The plan's kept polygons as they are in `new`: unchanged kept ones plus every added one."""
-    old_keys = _keys(old)
-    dropped_keys = {old_keys[i] for i in np.setdiff1d(np.arange(len(old)), plan.kept).tolist()}
+    dropped = np.setdiff1d(np.arange(len(old)), plan.kept)
+    if dropped.size == 0:  # the plan dropped nothing: every polygon of `new` is kept
+        return np.arange(len(new), dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(old.counts)])
+    dropped_keys = {_polygon_key(old, i, starts) for i in dropped.tolist()}
     added = set(added)
     new_keys = _keys(new)
     return np.array([j for j in range(len(new)) if j in added or new_keys[j] not in dropped_keys], dtype=np.int64)

@@ -392,9 +392,32 @@ def _polygon_key(lights: LightSet, i: int, starts: np.ndarray) -> bytes:
     return (lights.vertices[s:e].tobytes() + lights.radiance[i].tobytes() + bytes([bool(lights.two_sided[i])]))
 
 
+def _changed_in_place(old: LightSet, new: LightSet):
+    """When both sets list polygons of the same sizes in the same order (a
+    light moved, resized or recoloured), the indices whose polygon differs
+    bit for bit, found without a Python loop; None when the layouts differ."""
+    if len(old) != len(new) or not np.array_equal(old.counts, new.counts):
+        return None
+    if len(old) == 0:
+        return np.zeros(0, dtype=np.int64)
+    bits = lambda a: np.ascontiguousarray(a, dtype=np.float64).view(np.int64)  # noqa: E731  (-0.0 != 0.0, as bytes)
+    vert_diff = np.any(bits(old.vertices) != bits(new.vertices), axis=1)
+    starts = np.concatenate([[0], np.cumsum(old.counts)[:-1]])
+    changed = np.logical_or.reduceat(vert_diff, starts)
+    changed |= np.any(bits(old.radiance) != bits(new.radiance), axis=1)
+    changed |= old.two_sided != new.two_sided
+    return np.flatnonzero(changed)
+
+
 def _polygon_difference(old: LightSet, new: LightSet):
     """Indices of polygons of `old` missing from `new`, and of `new` missing
-    from `old` (as multisets of exact polygons: vertices, radiance, sidedness)."""
+    from `old` (as multisets of exact polygons: vertices, radiance, sidedness).
+    Same layout (the usual light edit): the polygons changed in place, which
+    is the multiset difference or, if an edit only reordered equal polygons,
+    a superset of it (still exact, as old and new are both evaluated)."""
+    in_place = _changed_in_place(old, new)
+    if in_place is not None:
+        return in_place.tolist(), in_place.tolist()
     so = np.concatenate([[0], np.cumsum(old.counts)])
     sn = np.concatenate([[0], np.cumsum(new.counts)])
     pool = collections.defaultdict(list)

@@ -86,9 +86,11 @@ class LightSet:
         """The polygons at `indices`, in that order."""
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         starts = np.concatenate([[0], np.cumsum(self.counts)])
-        verts = [self.vertices[starts[i]:starts[i + 1]] for i in idx]
-        return LightSet.from_polygons(np.concatenate(verts) if verts else np.zeros((0, 3)), self.counts[idx],
-                                      self.radiance[idx], self.two_sided[idx])
+        counts = self.counts[idx].astype(np.int64)
+        # vertex rows of the chosen polygons, in order, without a loop per polygon
+        first_out = np.concatenate([[0], np.cumsum(counts)[:-1]]) if len(idx) else np.zeros(0, np.int64)
+        rows = np.repeat(starts[idx] - first_out, counts) + np.arange(int(counts.sum()))
+        return LightSet.from_polygons(self.vertices[rows], self.counts[idx], self.radiance[idx], self.two_sided[idx])
 
     def scaled(self, factor: float) -> "LightSet":
         """The same polygons with radiance times `factor` (-1 gives the set to subtract)."""
