@@ -29,7 +29,8 @@ UNIX_ISA = {
 MSVC_BASE = ["/O2", "/std:c11", "/fp:precise"]
 MSVC_ISA = {"scalar": [], "avx2": ["/arch:AVX2"], "avx512": ["/arch:AVX512"]}
 
-COMMON_SOURCES = ["binding.c", "shgrad.c", "lobes.c", "cpu.c", "threadpool_pthread.c", "isa_scalar.c"]
+COMMON_SOURCES = ["binding.c", "shgrad.c", "lobes.c", "cpu.c", "threadpool_pthread.c", "isa_scalar.c",
+                  "bvh.c", "trace.c"]  # bvh.c, trace.c: the occlusion tracer (baseline build, SSE lanes)
 WIDE_ISAS = ["avx2", "avx512"] if IS_X86_64 else []
 
 

@@ -190,6 +190,81 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
                               const double *albedo, double *radiance, const int64_t *radiance_rows, int accumulate,
                               int n_threads, shg_isa isa, shg_job *job);
 
+/* ------------------------------------------------------- occlusion */
+
+/*
+ * An occlusion scene: triangles in a 4-wide BVH (float32 relative to the
+ * scene's centre, watertight ray-triangle test), for shadow rays and the
+ * shadowed diffuse transfer. Opaque, immutable once created; safe to share
+ * between threads. Built on the calling thread (about 1 s per 1 M triangles).
+ */
+typedef struct shg_scene shg_scene;
+
+/*
+ * vertices  : n_vertices * 3 doubles (finite, magnitude <= 1e12);
+ * triangles : n_triangles * 3 int32 vertex indices (each in 0..n_vertices-1).
+ * n_triangles = 0 is refused (an empty scene occludes nothing: use the
+ * unshadowed transfer). Degenerate (zero-area) triangles are accepted and
+ * can never be hit. Errors name the first bad vertex or triangle.
+ */
+shg_status shg_scene_create(const double *vertices, size_t n_vertices, const int32_t *triangles,
+                            size_t n_triangles, shg_scene **out);
+void shg_scene_destroy(shg_scene *scene);
+size_t shg_scene_triangle_count(const shg_scene *scene);
+/* Bounds of the triangles, the centre the float coordinates are relative to,
+ * and the tree's size (any pointer may be NULL). */
+shg_status shg_scene_info(const shg_scene *scene, double lo[3], double hi[3], double centre[3], size_t *n_nodes,
+                          size_t *n_leaves, int *depth);
+
+/*
+ * For n_rays rays o + t d (origins, directions: n_rays * 3 doubles; d need
+ * not be unit, t is in units of |d|) writes hits_out[i] = 1 when some
+ * triangle is hit at t in (tnear[i], tfar[i]], else 0. tnear/tfar may be NULL
+ * (0 and +inf). Any-hit traversal: stops at the first hit found. The answer
+ * is that of the float32 ray (o - centre, d) rounded once, so it is the same
+ * for any thread count. progress counts rays.
+ */
+shg_status shg_occluded(const shg_scene *scene, const double *origins, const double *directions,
+                        const double *tnear, const double *tfar, size_t n_rays, uint8_t *hits_out,
+                        int n_threads, shg_job *job);
+
+/*
+ * Shadowed diffuse transfer (MATH.md 5.1) of n_points receivers
+ * (positions, normals: n_points * 3 doubles; normals need not be unit but
+ * must be nonzero), albedo not applied:
+ *   transfer_out[p][i] = (1/pi) int Y_i(w) V(x_p, w) max(0, n_p.w) dw,
+ * n_points * N*N doubles, the same normalisation as the unshadowed
+ * diffuse_transfer_vectors (lambda_l Y_i(n) / pi) to which it reduces when
+ * nothing is hit.
+ * Rays: rays_per_point cosine-weighted directions per receiver from the
+ * Hammersley set (u1 = (k + 1/2)/R, u2 = radical inverse of k), toroidally
+ * shifted per receiver by a hash of seed and the bits of its position and
+ * normal (deterministic, independent of order, subsets and thread count).
+ * Estimator: (1/R) sum of Y_i over the visible rays, or, when fewer rays are
+ * occluded than visible, the exact unshadowed transfer minus (1/R) sum over
+ * the occluded rays (exact for an unoccluded receiver).
+ * Self-intersection: each ray starts at x + delta n with
+ *   delta = offset_scale * 2^-15 * max(|x - centre|_inf, extent / 16),
+ * where centre and extent (largest side) are the scene's bounds: 256 float
+ * ulps of the coordinates the tracer works with (offset_scale 1 is the
+ * default; 0 starts on the surface). progress counts receivers.
+ * Deterministic: the same bits for any thread count.
+ */
+shg_status shg_shadowed_transfer(const shg_scene *scene, const double *positions, const double *normals,
+                                 size_t n_points, int n_bands, int rays_per_point, uint64_t seed,
+                                 double offset_scale, double *transfer_out, int n_threads, shg_job *job);
+
+/*
+ * For incremental updates: mask_out[p] = 1 when one of the rays that
+ * shg_shadowed_transfer shoots from receiver p (same rays_per_point and seed;
+ * from x itself, t >= 0) meets one of the n_boxes boxes (n_boxes * 6 doubles,
+ * lo xyz then hi xyz), or p lies inside one. A receiver with mask 0 cannot
+ * see a change of the triangles inside those boxes.
+ */
+shg_status shg_transfer_rays_meet_boxes(const double *positions, const double *normals, size_t n_points,
+                                        int rays_per_point, uint64_t seed, const double *boxes, size_t n_boxes,
+                                        uint8_t *mask_out, int n_threads, shg_job *job);
+
 /* -------------------------------------------------------- lobe set data */
 
 /* The nested zonal lobe directions (band l uses the first 2l+1 of them) and

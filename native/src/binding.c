@@ -372,6 +372,170 @@ done:
     return result;
 }
 
+/* ----------------------------------------------------------- occlusion */
+
+static const char *SCENE_CAPSULE = "shgrad_native.scene";
+
+static void scene_capsule_free(PyObject *cap) { shg_scene_destroy(PyCapsule_GetPointer(cap, SCENE_CAPSULE)); }
+
+static shg_scene *get_scene(PyObject *cap) {
+    shg_scene *s = PyCapsule_GetPointer(cap, SCENE_CAPSULE);
+    if (!s) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "scene must be an occlusion scene made by scene_create");
+    }
+    return s;
+}
+
+static PyObject *py_scene_create(PyObject *mod, PyObject *args) {
+    (void)mod;
+    PyObject *ov, *ot;
+    if (!PyArg_ParseTuple(args, "OO:scene_create", &ov, &ot)) return NULL;
+    held_buffer v = {0}, t = {0};
+    const Py_ssize_t s3[2] = {-1, 3};
+    PyObject *result = NULL;
+    if (get_array(ov, "vertices", 'd', 2, s3, 0, &v) || get_array(ot, "triangles", 'i', 2, s3, 0, &t)) goto done;
+    shg_scene *scene = NULL;
+    shg_status status;
+    Py_BEGIN_ALLOW_THREADS
+    status = shg_scene_create(v.view.buf, (size_t)v.view.shape[0], t.view.buf, (size_t)t.view.shape[0], &scene);
+    Py_END_ALLOW_THREADS
+    if (status != SHG_OK) {
+        raise_status(status);
+        goto done;
+    }
+    result = PyCapsule_New(scene, SCENE_CAPSULE, scene_capsule_free);
+    if (!result) shg_scene_destroy(scene);
+done:
+    release(&v); release(&t);
+    return result;
+}
+
+static PyObject *py_scene_info(PyObject *mod, PyObject *cap) {
+    (void)mod;
+    shg_scene *s = get_scene(cap);
+    if (!s) return NULL;
+    double lo[3], hi[3], c[3];
+    size_t nodes, leaves;
+    int depth;
+    shg_scene_info(s, lo, hi, c, &nodes, &leaves, &depth);
+    return Py_BuildValue("{s:n,s:(ddd),s:(ddd),s:(ddd),s:n,s:n,s:i}", "triangles",
+                         (Py_ssize_t)shg_scene_triangle_count(s), "lo", lo[0], lo[1], lo[2], "hi", hi[0], hi[1],
+                         hi[2], "centre", c[0], c[1], c[2], "nodes", (Py_ssize_t)nodes, "leaves",
+                         (Py_ssize_t)leaves, "depth", depth);
+}
+
+static PyObject *py_occluded(PyObject *mod, PyObject *args, PyObject *kw) {
+    (void)mod;
+    static char *kwlist[] = {"scene", "origins", "directions", "hits", "tnear", "tfar", "threads", "job", NULL};
+    PyObject *ocap, *oo, *od, *oh, *otn = Py_None, *otf = Py_None, *ojob = Py_None;
+    int threads = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOO|OOiO:occluded", kwlist, &ocap, &oo, &od, &oh, &otn, &otf,
+                                     &threads, &ojob))
+        return NULL;
+    shg_scene *scene = get_scene(ocap);
+    shg_job *job;
+    if (!scene || parse_job(ojob, &job)) return NULL;
+    held_buffer o = {0}, d = {0}, h = {0}, tn = {0}, tf = {0};
+    PyObject *result = NULL;
+    const Py_ssize_t s3[2] = {-1, 3};
+    if (get_array(oo, "origins", 'd', 2, s3, 0, &o)) goto done;
+    const Py_ssize_t M = o.view.shape[0];
+    const Py_ssize_t sd[2] = {M, 3}, s1[1] = {M};
+    if (get_array(od, "directions", 'd', 2, sd, 0, &d) || get_array(oh, "hits", 'B', 1, s1, 1, &h) ||
+        (otn != Py_None && get_array(otn, "tnear", 'd', 1, s1, 0, &tn)) ||
+        (otf != Py_None && get_array(otf, "tfar", 'd', 1, s1, 0, &tf)))
+        goto done;
+    shg_status status;
+    Py_BEGIN_ALLOW_THREADS
+    status = shg_occluded(scene, o.view.buf, d.view.buf, tn.held ? tn.view.buf : NULL, tf.held ? tf.view.buf : NULL,
+                          (size_t)M, h.view.buf, threads, job);
+    Py_END_ALLOW_THREADS
+    if (status != SHG_OK) {
+        raise_status(status);
+        goto done;
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&o); release(&d); release(&h); release(&tn); release(&tf);
+    return result;
+}
+
+static PyObject *py_shadowed_transfer(PyObject *mod, PyObject *args, PyObject *kw) {
+    (void)mod;
+    static char *kwlist[] = {"scene", "positions", "normals", "order", "rays", "seed", "offset_scale", "transfer",
+                             "threads", "job", NULL};
+    PyObject *ocap, *op, *on, *ot, *ojob = Py_None;
+    int order, rays, threads = 0;
+    unsigned long long seed;
+    double offset_scale;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOiiKdO|iO:shadowed_transfer", kwlist, &ocap, &op, &on, &order,
+                                     &rays, &seed, &offset_scale, &ot, &threads, &ojob))
+        return NULL;
+    shg_scene *scene = get_scene(ocap);
+    shg_job *job;
+    if (!scene || parse_job(ojob, &job)) return NULL;
+    if (order < 1 || order > SHG_MAX_BANDS) {
+        PyErr_Format(PyExc_ValueError, "order must be the number of SH bands, 1..%d (got %d)", SHG_MAX_BANDS, order);
+        return NULL;
+    }
+    held_buffer p = {0}, n = {0}, t = {0};
+    PyObject *result = NULL;
+    const Py_ssize_t s3[2] = {-1, 3};
+    if (get_array(op, "positions", 'd', 2, s3, 0, &p)) goto done;
+    const Py_ssize_t M = p.view.shape[0];
+    const Py_ssize_t sn[2] = {M, 3}, st[2] = {M, (Py_ssize_t)order * order};
+    if (get_array(on, "normals", 'd', 2, sn, 0, &n) || get_array(ot, "transfer", 'd', 2, st, 1, &t)) goto done;
+    shg_status status;
+    Py_BEGIN_ALLOW_THREADS
+    status = shg_shadowed_transfer(scene, p.view.buf, n.view.buf, (size_t)M, order, rays, (uint64_t)seed,
+                                   offset_scale, t.view.buf, threads, job);
+    Py_END_ALLOW_THREADS
+    if (status != SHG_OK) {
+        raise_status(status);
+        goto done;
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&p); release(&n); release(&t);
+    return result;
+}
+
+static PyObject *py_transfer_rays_meet_boxes(PyObject *mod, PyObject *args, PyObject *kw) {
+    (void)mod;
+    static char *kwlist[] = {"positions", "normals", "rays", "seed", "boxes", "mask", "threads", "job", NULL};
+    PyObject *op, *on, *ob, *om, *ojob = Py_None;
+    int rays, threads = 0;
+    unsigned long long seed;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOiKOO|iO:transfer_rays_meet_boxes", kwlist, &op, &on, &rays, &seed,
+                                     &ob, &om, &threads, &ojob))
+        return NULL;
+    shg_job *job;
+    if (parse_job(ojob, &job)) return NULL;
+    held_buffer p = {0}, n = {0}, b = {0}, m = {0};
+    PyObject *result = NULL;
+    const Py_ssize_t s3[2] = {-1, 3}, s6[2] = {-1, 6};
+    if (get_array(op, "positions", 'd', 2, s3, 0, &p)) goto done;
+    const Py_ssize_t M = p.view.shape[0];
+    const Py_ssize_t sn[2] = {M, 3}, sm[1] = {M};
+    if (get_array(on, "normals", 'd', 2, sn, 0, &n) || get_array(ob, "boxes", 'd', 2, s6, 0, &b) ||
+        get_array(om, "mask", 'B', 1, sm, 1, &m))
+        goto done;
+    shg_status status;
+    Py_BEGIN_ALLOW_THREADS
+    status = shg_transfer_rays_meet_boxes(p.view.buf, n.view.buf, (size_t)M, rays, (uint64_t)seed, b.view.buf,
+                                          (size_t)b.view.shape[0], m.view.buf, threads, job);
+    Py_END_ALLOW_THREADS
+    if (status != SHG_OK) {
+        raise_status(status);
+        goto done;
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&p); release(&n); release(&b); release(&m);
+    return result;
+}
+
 /* ------------------------------------------------------- information */
 
 static PyObject *py_default_isa(PyObject *mod, PyObject *unused) {
@@ -439,6 +603,18 @@ static PyMethodDef methods[] = {
     {"available_isas", py_available_isas, METH_NOARGS, "SIMD paths this CPU can run."},
     {"lobe_directions", py_lobe_directions, METH_NOARGS, "The nested lobe directions, flat xyz list."},
     {"zh2sh_matrix", py_zh2sh_matrix, METH_O, "A_l for band l, flat row-major (2l+1)^2 list."},
+    {"scene_create", py_scene_create, METH_VARARGS,
+     "scene_create(vertices (V,3) f8, triangles (T,3) i4) -> capsule (occlusion BVH)"},
+    {"scene_info", py_scene_info, METH_O, "scene_info(scene) -> dict(triangles, lo, hi, centre, nodes, leaves, depth)"},
+    {"occluded", (PyCFunction)(void (*)(void))py_occluded, METH_VARARGS | METH_KEYWORDS,
+     "occluded(scene, origins (M,3) f8, directions (M,3) f8, hits (M,) u1 out, tnear=None (M,), tfar=None (M,), "
+     "threads=0, job=None)"},
+    {"shadowed_transfer", (PyCFunction)(void (*)(void))py_shadowed_transfer, METH_VARARGS | METH_KEYWORDS,
+     "shadowed_transfer(scene, positions (M,3), normals (M,3), order, rays, seed, offset_scale, transfer (M,N*N) out, "
+     "threads=0, job=None)"},
+    {"transfer_rays_meet_boxes", (PyCFunction)(void (*)(void))py_transfer_rays_meet_boxes, METH_VARARGS | METH_KEYWORDS,
+     "transfer_rays_meet_boxes(positions (M,3), normals (M,3), rays, seed, boxes (B,6), mask (M,) u1 out, threads=0, "
+     "job=None)"},
     {NULL, NULL, 0, NULL}};
 
 static int module_exec(PyObject *m) {

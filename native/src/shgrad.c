@@ -7,6 +7,7 @@
 #include "platform.h"
 #include "threadpool.h"
 #include "grid_locate.h"
+#include "bvh.h"
 
 #include <math.h>
 #include <stdarg.h>
@@ -497,3 +498,17 @@ shg_status shg_zh2sh_matrix(int band, double *out, size_t out_len) {
     memcpy(out, shg_zh2sh_data + shg_zh2sh_offsets[band], n * sizeof(double));
     return SHG_OK;
 }
+
+/* ------------------------------------------- helpers for trace.c / bvh.c */
+
+/* The occlusion code (bvh.c, trace.c) reports errors, begins jobs and sizes
+ * its worker teams exactly like the entry points above. */
+shg_status shg_fail_(shg_status status, const char *fmt, ...) {
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(g_error, sizeof g_error, fmt, ap);
+    va_end(ap);
+    return status;
+}
+shg_status shg_job_begin_(shg_job *job, size_t n) { return job_begin(job, n); }
+int shg_worker_count_(int requested, size_t n_tasks) { return worker_count(requested, n_tasks); }

@@ -30,6 +30,91 @@ static double hostile(void) {
     return below(4) == 0 ? specials[below((int)(sizeof specials / sizeof specials[0]))] : uniform() * 4 - 2;
 }
 
+/* Occlusion scenes (bvh.c, trace.c): random, degenerate and hostile
+ * triangles, bad indices; rays and receivers with hostile values; every
+ * entry point must end in SHG_OK with 0/1 hits and finite transfer, or in a
+ * clean refusal with a message. */
+static int fuzz_occlusion(int iterations, int *ok_out, int *refused_out) {
+    int ok = 0, refused = 0;
+    for (int it = 0; it < iterations; it++) {
+        const int V = below(40), T = below(30);
+        double *verts = malloc((size_t)(V > 0 ? V : 1) * 3 * sizeof(double));
+        int32_t *tris = malloc((size_t)(T > 0 ? T : 1) * 3 * sizeof(int32_t));
+        const int style = below(6);
+        for (int k = 0; k < 3 * V; k++)
+            verts[k] = style == 0 ? (below(10) ? uniform() : hostile()) : style == 1 ? (uniform() * 2 - 1) * 1e4 + 1e4
+                     : style == 2 ? floor(uniform() * 3) : uniform() * 2 - 1; /* 2: many coincident vertices and edges */
+        const int bad_index = below(5) == 0;
+        for (int k = 0; k < 3 * T; k++)
+            tris[k] = !bad_index || below(12) ? (V > 0 ? below(V) : 0) : below(2 * V + 3) - V - 1;
+        shg_scene *scene = NULL;
+        shg_status st = shg_scene_create(V ? verts : NULL, (size_t)V, tris, (size_t)T, &scene);
+        if (st != SHG_OK) {
+            if (scene || !shg_last_error_message()[0] || st != SHG_ERR_INVALID_ARGUMENT) {
+                fprintf(stderr, "scene_create: status %d, handle %p, message '%s'\n", st, (void *)scene,
+                        shg_last_error_message());
+                return 1;
+            }
+            refused++;
+            free(verts); free(tris);
+            continue;
+        }
+        const int M = 1 + below(40);
+        double *o = malloc((size_t)M * 3 * sizeof(double)), *d = malloc((size_t)M * 3 * sizeof(double));
+        double *tn = malloc((size_t)M * sizeof(double)), *tf = malloc((size_t)M * sizeof(double));
+        uint8_t *hits = malloc((size_t)M);
+        for (int k = 0; k < 3 * M; k++) {
+            o[k] = below(8) ? uniform() * 4 - 2 : hostile();
+            d[k] = below(8) ? uniform() * 2 - 1 : hostile();
+        }
+        for (int k = 0; k < M; k++) {
+            tn[k] = below(8) ? uniform() * 0.1 : hostile();
+            tf[k] = below(8) ? 1 + uniform() * 10 : hostile();
+        }
+        st = shg_occluded(scene, o, d, below(2) ? tn : NULL, below(2) ? tf : NULL, (size_t)M, hits, 1 + below(3),
+                          NULL);
+        if (st == SHG_OK) {
+            for (int k = 0; k < M; k++)
+                if (hits[k] > 1) { fprintf(stderr, "hit flag %d\n", hits[k]); return 1; }
+            ok++;
+        } else if (st != SHG_ERR_INVALID_ARGUMENT) {
+            fprintf(stderr, "occluded: unexpected status %d: %s\n", st, shg_last_error_message());
+            return 1;
+        } else {
+            refused++;
+        }
+        const int N = below(18), R = below(40) - 2;
+        double *tr = malloc((size_t)M * (size_t)(N > 0 ? N * N : 1) * sizeof(double));
+        double off = below(6) ? uniform() * 2 : hostile();
+        st = shg_shadowed_transfer(scene, o, d, (size_t)M, N, R, next_u64(), off, tr, 1 + below(3), NULL);
+        if (st == SHG_OK) {
+            for (size_t k = 0; k < (size_t)M * (size_t)(N * N); k++)
+                if (!isfinite(tr[k])) { fprintf(stderr, "non-finite transfer at occlusion iteration %d\n", it); return 1; }
+            ok++;
+        } else if (st != SHG_ERR_INVALID_ARGUMENT) {
+            fprintf(stderr, "shadowed_transfer: unexpected status %d: %s\n", st, shg_last_error_message());
+            return 1;
+        } else {
+            refused++;
+        }
+        double boxes[12];
+        for (int k = 0; k < 12; k++) boxes[k] = below(6) ? uniform() * 4 - 2 : hostile();
+        for (int k = 0; k < 3; k++) /* mostly well-ordered boxes */
+            if (below(4) && boxes[k] > boxes[3 + k]) { const double t = boxes[k]; boxes[k] = boxes[3 + k]; boxes[3 + k] = t; }
+        st = shg_transfer_rays_meet_boxes(o, d, (size_t)M, R, next_u64(), boxes, (size_t)below(3), hits, 1 + below(3), NULL);
+        if (st == SHG_OK) ok++;
+        else if (st != SHG_ERR_INVALID_ARGUMENT) {
+            fprintf(stderr, "rays_meet_boxes: unexpected status %d: %s\n", st, shg_last_error_message());
+            return 1;
+        } else refused++;
+        shg_scene_destroy(scene);
+        free(verts); free(tris); free(o); free(d); free(tn); free(tf); free(hits); free(tr);
+    }
+    *ok_out = ok;
+    *refused_out = refused;
+    return 0;
+}
+
 int main(int argc, char **argv) {
     const int iterations = argc > 1 ? atoi(argv[1]) : 1000;
     int ok = 0, refused = 0;
@@ -175,6 +260,9 @@ int main(int argc, char **argv) {
         }
         free(slot); free(nodes); free(pts); free(coeffs); free(transfer); free(albedo); free(rad); free(rows);
     }
+    int occ_ok = 0, occ_refused = 0;
+    if (fuzz_occlusion(iterations, &occ_ok, &occ_refused)) return 1;
+    printf("fuzz: occlusion ok (%d calls, %d clean refusals)\n", occ_ok, occ_refused);
     printf("fuzz: ok (%d evaluations, %d clean refusals; %d interpolations, %d clean refusals)\n", ok, refused,
            interp_ok, interp_refused);
     return 0;

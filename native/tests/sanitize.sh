@@ -11,7 +11,7 @@ CC="${CC:-gcc}"
 FLAGS=(-std=c11 -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined -fno-sanitize-recover=all
        -DSHG_HAVE_X86_KERNELS -I"$NATIVE/include" -I"$NATIVE/src")
 objs=()
-for src in shgrad lobes cpu threadpool_pthread isa_scalar; do
+for src in shgrad lobes cpu threadpool_pthread isa_scalar bvh trace; do
     "$CC" "${FLAGS[@]}" -march=x86-64-v2 -c "$NATIVE/src/$src.c" -o "$OUT/$src.o"; objs+=("$OUT/$src.o")
 done
 "$CC" "${FLAGS[@]}" -march=x86-64-v2 -mavx2 -mfma -c "$NATIVE/src/isa_avx2.c" -o "$OUT/isa_avx2.o"

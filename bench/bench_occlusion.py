@@ -1,0 +1,193 @@
+"""Occlusion rays/s and shadowed-transfer vertices/s of the native tracer.
+
+Scene: a generated ~1 M-triangle mesh (a tessellated floor, UV spheres resting
+on it, and a cloud of small random triangles above it); rays start at
+receiver vertices (floor and spheres) and go over each vertex's hemisphere,
+cosine-weighted, one vertex's rays after another (what the fused transfer
+shoots). Reports, in one run so the ratios are fair on a shared machine:
+
+- native occlusion rays/s with 1 and 2 threads (median of --repeats runs);
+- the in-run baseline: brute-force numpy ray-triangle tests (every ray
+  against every triangle, float64, vectorised over triangles) on a few rays;
+- shadowed-transfer receivers/s at the ray count rays_for_tolerance(1e-2).
+
+usage: python bench/bench_occlusion.py [--smoke] [--triangles N] [--threads 1,2]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from shgrad_addon.core.shadow import OcclusionScene, rays_for_tolerance, shadowed_transfer_vectors  # noqa: E402
+
+
+def grid_floor(n, half):
+    """(n+1)^2 vertices on z = 0, 2 n^2 triangles, normals +z."""
+    u = np.linspace(-half, half, n + 1)
+    x, y = np.meshgrid(u, u, indexing="ij")
+    v = np.c_[x.ravel(), y.ravel(), np.zeros(x.size)]
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a = (i * (n + 1) + j).ravel()
+    b, c, d = a + (n + 1), a + (n + 2), a + 1
+    tris = np.r_[np.c_[a, b, c], np.c_[a, c, d]]
+    return v, tris, np.tile([0.0, 0.0, 1.0], (len(v), 1))
+
+
+def uv_sphere(centre, radius, n_lat, n_lon):
+    th = np.linspace(0, np.pi, n_lat + 1)[1:-1]
+    ph = np.linspace(0, 2 * np.pi, n_lon, endpoint=False)
+    t, p = np.meshgrid(th, ph, indexing="ij")
+    nrm = np.c_[(np.sin(t) * np.cos(p)).ravel(), (np.sin(t) * np.sin(p)).ravel(), np.cos(t).ravel()]
+    nrm = np.r_[[[0, 0, 1.0]], nrm, [[0, 0, -1.0]]]
+    ring = lambda r: 1 + r * n_lon + (np.arange(n_lon)) % n_lon  # noqa: E731
+    tris = []
+    top, bottom = 0, len(nrm) - 1
+    for k in range(n_lon):
+        tris.append([top, ring(0)[k], ring(0)[(k + 1) % n_lon]])
+        last = n_lat - 2
+        tris.append([bottom, ring(last)[(k + 1) % n_lon], ring(last)[k]])
+    for r in range(n_lat - 2):
+        a, b = ring(r), ring(r + 1)
+        for k in range(n_lon):
+            k1 = (k + 1) % n_lon
+            tris.append([a[k], b[k], b[k1]])
+            tris.append([a[k], b[k1], a[k1]])
+    return np.asarray(centre) + radius * nrm, np.array(tris), nrm
+
+
+def bench_scene(n_triangles, seed=1):
+    """Floor (~30 %), spheres (~50 %), random small triangles (~20 %): vertices, triangles, receivers."""
+    rng = np.random.default_rng(seed)
+    n_floor = int(np.sqrt(0.3 * n_triangles / 2))
+    fv, ft, fn = grid_floor(max(n_floor, 2), 10.0)
+    verts, tris, recv_p, recv_n = [fv], [ft], [fv], [fn]
+    base = len(fv)
+    n_sph = 12
+    per = max(int(0.5 * n_triangles / n_sph), 64)
+    lat = max(int(np.sqrt(per / 4)), 4)
+    for _ in range(n_sph):
+        r = rng.uniform(0.4, 1.5)
+        c = np.r_[rng.uniform(-8, 8, 2), r]
+        sv, st, sn = uv_sphere(c, r, lat, 2 * lat)
+        verts.append(sv)
+        tris.append(st + base)
+        recv_p.append(sv)
+        recv_n.append(sn)
+        base += len(sv)
+    n_rand = max(n_triangles - sum(len(t) for t in tris), 0)
+    cen = np.c_[rng.uniform(-10, 10, (n_rand, 2)), rng.uniform(1.5, 6, n_rand)]
+    rv = (cen[:, None, :] + rng.normal(scale=0.05, size=(n_rand, 3, 3))).reshape(-1, 3)
+    verts.append(rv)
+    tris.append(np.arange(3 * n_rand).reshape(-1, 3) + base)
+    return (np.concatenate(verts), np.concatenate(tris).astype(np.int32), np.concatenate(recv_p),
+            np.concatenate(recv_n))
+
+
+def hemisphere_rays(points, normals, rays, rng):
+    """Cosine-weighted directions, `rays` consecutive ones per point."""
+    n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    a = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    t1 = np.cross(n, a)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(n, t1)
+    u1, u2 = rng.random((len(n), rays)), rng.random((len(n), rays))
+    r, phi = np.sqrt(u1), 2 * np.pi * u2
+    d = (r * np.cos(phi))[..., None] * t1[:, None] + (r * np.sin(phi))[..., None] * t2[:, None] \
+        + np.sqrt(1 - u1)[..., None] * n[:, None]
+    o = np.repeat(points + 1e-4 * n, rays, axis=0)
+    return o, d.reshape(-1, 3)
+
+
+def brute_force_occluded(verts, tris, origins, directions):
+    """float64 Moller-Trumbore of each ray against every triangle (numpy): the baseline."""
+    v0, v1, v2 = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+    e1, e2 = v1 - v0, v2 - v0
+    out = np.zeros(len(origins), dtype=bool)
+    for i, (o, d) in enumerate(zip(origins, directions)):
+        p = np.cross(d, e2)
+        det = np.einsum("ij,ij->i", e1, p)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / det
+            s = o - v0
+            u = np.einsum("ij,ij->i", s, p) * inv
+            q = np.cross(s, e1)
+            v = (q @ d) * inv
+            t = np.einsum("ij,ij->i", e2, q) * inv
+        out[i] = bool(np.any((det != 0) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)))
+    return out
+
+
+def timed(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--smoke", action="store_true", help="tiny sizes (CI)")
+    ap.add_argument("--triangles", type=int, default=1_000_000)
+    ap.add_argument("--receivers", type=int, default=2000, help="receiver vertices whose rays are timed")
+    ap.add_argument("--rays", type=int, default=256, help="rays per receiver for the occlusion timing")
+    ap.add_argument("--threads", default="1,2")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--baseline-rays", type=int, default=8)
+    args = ap.parse_args(argv)
+    if args.smoke:
+        args.triangles, args.receivers, args.rays, args.repeats, args.baseline_rays = 20_000, 200, 32, 1, 4
+    threads = [int(t) for t in args.threads.split(",")]
+    rng = np.random.default_rng(0)
+
+    t0 = time.perf_counter()
+    verts, tris, rp, rn = bench_scene(args.triangles)
+    t1 = time.perf_counter()
+    scene = OcclusionScene.from_triangles(verts, tris)
+    t_build = time.perf_counter() - t1
+    info = scene.info()
+    print(f"scene: {len(tris)} triangles, {len(rp)} receiver vertices (generated in {t1 - t0:.1f} s); "
+          f"BVH build {t_build:.2f} s ({info['nodes']} nodes, {info['leaves']} leaves, depth {info['depth']})")
+
+    pick = rng.choice(len(rp), size=min(args.receivers, len(rp)), replace=False)
+    o, d = hemisphere_rays(rp[pick], rn[pick], args.rays, rng)
+    n_rays = len(o)
+    hits = None
+    rates = {}
+    for th in threads:
+        sec = timed(lambda: scene.occluded(o, d, threads=th), args.repeats)
+        rates[th] = n_rays / sec
+        hits = scene.occluded(o, d, threads=th)
+    print(f"native occlusion: {n_rays} rays ({hits.mean() * 100:.0f} % occluded): " +
+          ", ".join(f"{th} thread{'s' if th > 1 else ''} {rates[th] / 1e6:.2f} M rays/s" for th in threads))
+
+    nb = args.baseline_rays
+    sel = rng.choice(n_rays, size=nb, replace=False)
+    t2 = time.perf_counter()
+    ref = brute_force_occluded(verts, tris, o[sel], d[sel])
+    base_rate = nb / (time.perf_counter() - t2)
+    agree = int((ref == hits[sel]).sum())
+    print(f"baseline numpy brute force (float64, 1 thread): {base_rate:.1f} rays/s on {nb} rays "
+          f"(agrees with native on {agree}/{nb}); native 1 thread is {rates[threads[0]] / base_rate:.0f}x")
+
+    tol = 1e-2
+    R = rays_for_tolerance(tol)
+    n_tr = max(len(pick) // 4, 16)
+    for order in (3,):
+        sec = timed(lambda: shadowed_transfer_vectors(scene, rp[pick[:n_tr]], rn[pick[:n_tr]], order, R,
+                                                      threads=max(threads)), args.repeats)
+        print(f"shadowed transfer: order {order}, {R} rays/vertex (tolerance {tol}), {max(threads)} threads: "
+              f"{n_tr / sec:.0f} vertices/s ({n_tr * R / sec / 1e6:.2f} M rays/s incl. SH sums)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,75 @@
+/*
+ * bvh.h - the occlusion scene: a 4-wide bounding volume hierarchy over
+ * triangles, shared by bvh.c (the build) and trace.c (traversal, the public
+ * occlusion and shadowed-transfer entry points).
+ *
+ * Precision. Everything the traversal reads is float32, stored relative to
+ * the scene's centre `centre` (double): a scene 1e4 units from the origin
+ * keeps float32's 24 bits for its own extent instead of spending them on the
+ * offset. Conversions round boxes outward, so a float box always contains
+ * the float triangles inside it; the triangle test (Woop, Benthin & Wald
+ * 2013) is watertight on those float triangles. Rays arrive in double and are
+ * rounded once to float relative to `centre`.
+ *
+ * Layout. A node holds four children's boxes as structure-of-arrays
+ * (box[2*axis + 0] = lower bounds, box[2*axis + 1] = upper bounds of the four
+ * children on that axis), so one child test is one 4-lane operation. A child
+ * >= 0 is an inner node; a child < 0 is a leaf: one group of up to four
+ * triangles, index ~child. Unused slots have an empty box (+inf, -inf) and
+ * are never entered. 128 bytes per node: two cache lines, aligned.
+ */
+#ifndef SHG_BVH_H
+#define SHG_BVH_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "shgrad.h"
+
+#define SHG_BVH_WIDTH 4
+#define SHG_LEAF_MAX 4        /* triangles per leaf: one SIMD group */
+#define SHG_TRACE_STACK 512
+
+/* A hint to fetch a node's cache lines before it is popped. */
+#if defined(__GNUC__) || defined(__clang__)
+#  define SHG_PREFETCH(p) (__builtin_prefetch((const char *)(p)), __builtin_prefetch((const char *)(p) + 64))
+#else
+#  define SHG_PREFETCH(p) ((void)(p))
+#endif   /* traversal stack; the build bounds the depth to fit (bvh.c) */
+
+typedef struct shg_node4 {
+    float box[6][SHG_BVH_WIDTH];
+    int32_t child[SHG_BVH_WIDTH];
+    int32_t pad_[4];
+} shg_node4;
+
+/* Up to four triangles; v[vertex][axis][lane]. Lanes past `count` are NaN,
+ * for which every comparison of the test is false (never a hit). */
+typedef struct shg_tri4 {
+    float v[3][3][SHG_BVH_WIDTH];
+    int32_t prim[SHG_BVH_WIDTH];  /* input triangle index, -1 for empty lanes */
+} shg_tri4;
+
+struct shg_scene {
+    double centre[3];      /* float coordinates are relative to this */
+    double lo[3], hi[3];   /* bounds of the triangles (world, double) */
+    double extent;         /* largest side of the bounds */
+    size_t n_triangles;    /* input triangles (degenerate ones included) */
+    shg_node4 *nodes;      /* nodes[0] is the root */
+    size_t n_nodes;
+    shg_tri4 *groups;
+    size_t n_groups;
+    int depth;             /* deepest node level (root = 1) */
+};
+
+/* bvh.c: builds nodes and groups of `s` from world-space triangles (already
+ * validated: finite, indices in range). Sets centre/lo/hi/extent too. */
+shg_status shg_bvh_build(struct shg_scene *s, const double *vertices, const int32_t *triangles,
+                         size_t n_triangles);
+
+/* shgrad.c: internal helpers shared with trace.c (same semantics as there). */
+shg_status shg_fail_(shg_status status, const char *fmt, ...);
+shg_status shg_job_begin_(shg_job *job, size_t n);
+int shg_worker_count_(int requested, size_t n_tasks);
+
+#endif

@@ -1,0 +1,753 @@
+/*
+ * trace.c - occlusion rays against the BVH of bvh.h, and the fused shadowed
+ * diffuse transfer (MATH.md 5.1) built on them.
+ *
+ * Precision: traversal and triangle test in float32 relative to the scene's
+ * centre (bvh.h says why that keeps scenes far from the origin exact
+ * enough); everything per receiver (directions, SH basis, sums) in double.
+ * The answer of an occlusion query is a boolean fixed by the float triangle
+ * test alone (boxes are conservative), so it does not depend on the tree's
+ * shape, the traversal order or the thread count; the transfer sums each
+ * receiver's rays in a fixed order, so its bits do not either.
+ *
+ * Compiled once, for the baseline: a BVH4 child test is 4 float lanes, the
+ * SSE width every x86-64 CPU has (vec_f4.h).
+ */
+#include "bvh.h"
+#include "platform.h"
+#include "threadpool.h"
+#include "vec_f4.h"
+
+#include <float.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#ifndef M_PI
+#define M_PI 3.14159265358979323846
+#endif
+
+/* Coordinates beyond this are refused (as for lights, shgrad.c). */
+#define SHG_MAX_COORD 1e12
+#define SHG_MAX_RAYS_PER_POINT (1 << 20)
+/* Self-intersection offset of the fused transfer, in units of the larger of
+ * |x - centre|_inf and SHG_OFFSET_FLOOR * extent (see shg_shadowed_transfer). */
+#define SHG_OFFSET_REL 3.0517578125e-05 /* 2^-15: 256 float32 ulps */
+#define SHG_OFFSET_FLOOR 0.0625
+
+/* ------------------------------------------------------------- scenes */
+
+static int finite_within(double v, double limit) { return isfinite(v) && fabs(v) <= limit; }
+
+shg_status shg_scene_create(const double *vertices, size_t n_vertices, const int32_t *triangles, size_t n_triangles,
+                            shg_scene **out) {
+    if (!out) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "out is NULL");
+    *out = NULL;
+    if (n_triangles == 0)
+        return shg_fail_(SHG_ERR_INVALID_ARGUMENT,
+                         "an occlusion scene needs at least one triangle (with no occluders use the unshadowed "
+                         "transfer)");
+    if (!triangles) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "triangles is NULL");
+    if (n_vertices == 0 || !vertices) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "vertices is empty or NULL");
+    if (n_triangles > (size_t)INT32_MAX / 2 || n_vertices > (size_t)INT32_MAX)
+        return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "too many triangles (%zu) or vertices (%zu)", n_triangles,
+                         n_vertices);
+    for (size_t i = 0; i < 3 * n_vertices; i++)
+        if (!finite_within(vertices[i], SHG_MAX_COORD))
+            return shg_fail_(SHG_ERR_INVALID_ARGUMENT,
+                             "vertices[%zu, %d] = %g is not finite or exceeds %g in magnitude", i / 3, (int)(i % 3),
+                             vertices[i], SHG_MAX_COORD);
+    for (size_t i = 0; i < 3 * n_triangles; i++)
+        if (triangles[i] < 0 || (size_t)triangles[i] >= n_vertices)
+            return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "triangle %zu: vertex index %d is out of range 0..%zu", i / 3,
+                             (int)triangles[i], n_vertices - 1);
+    shg_scene *s = calloc(1, sizeof *s);
+    if (!s) return shg_fail_(SHG_ERR_OUT_OF_MEMORY, "out of memory creating a scene");
+    s->n_triangles = n_triangles;
+    shg_status st = shg_bvh_build(s, vertices, triangles, n_triangles);
+    if (st != SHG_OK) {
+        free(s);
+        return st;
+    }
+    *out = s;
+    return SHG_OK;
+}
+
+void shg_scene_destroy(shg_scene *s) {
+    if (!s) return;
+    shg_aligned_free(s->nodes);
+    free(s->groups);
+    free(s);
+}
+
+size_t shg_scene_triangle_count(const shg_scene *s) { return s ? s->n_triangles : 0; }
+
+shg_status shg_scene_info(const shg_scene *s, double lo[3], double hi[3], double centre[3], size_t *n_nodes,
+                          size_t *n_leaves, int *depth) {
+    if (!s) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "scene is NULL");
+    for (int a = 0; a < 3; a++) {
+        if (lo) lo[a] = s->lo[a];
+        if (hi) hi[a] = s->hi[a];
+        if (centre) centre[a] = s->centre[a];
+    }
+    if (n_nodes) *n_nodes = s->n_nodes;
+    if (n_leaves) *n_leaves = s->n_groups;
+    if (depth) *depth = s->depth;
+    return SHG_OK;
+}
+
+/* ---------------------------------------------------------- one ray */
+
+typedef struct ray_f {
+    float o[3];
+    float d[3];
+    float tnear, tfar;
+} ray_f;
+
+/* Per-ray constants of the traversal and of the watertight test. */
+typedef struct ray_pre {
+    vf4 ox, oy, oz, idx, idy, idz;
+    int near[3], far[3]; /* box rows of the entry and exit planes per axis */
+    int kx, ky, kz;
+    float sx, sy, sz;
+    float o[3];
+    float tnear, tfar;
+} ray_pre;
+
+static void ray_prepare(const ray_f *r, ray_pre *p) {
+    float inv[3];
+    for (int a = 0; a < 3; a++) {
+        /* a zero component becomes a tiny one: 1/d stays finite, so no 0*inf */
+        const float d = fabsf(r->d[a]) < 1e-30f ? (r->d[a] < 0 ? -1e-30f : 1e-30f) : r->d[a];
+        inv[a] = 1.0f / d;
+        p->near[a] = 2 * a + (d < 0);
+        p->far[a] = 2 * a + (d >= 0);
+        p->o[a] = r->o[a];
+    }
+    p->ox = f4_set1(r->o[0]);
+    p->oy = f4_set1(r->o[1]);
+    p->oz = f4_set1(r->o[2]);
+    p->idx = f4_set1(inv[0]);
+    p->idy = f4_set1(inv[1]);
+    p->idz = f4_set1(inv[2]);
+    /* watertight test: kz = the dominant axis, shear the other two onto it */
+    const float ax = fabsf(r->d[0]), ay = fabsf(r->d[1]), az = fabsf(r->d[2]);
+    p->kz = ax > ay ? (ax > az ? 0 : 2) : (ay > az ? 1 : 2);
+    p->kx = (p->kz + 1) % 3;
+    p->ky = (p->kx + 1) % 3;
+    p->sz = 1.0f / r->d[p->kz];
+    p->sx = r->d[p->kx] * p->sz;
+    p->sy = r->d[p->ky] * p->sz;
+    p->tnear = r->tnear;
+    p->tfar = r->tfar;
+}
+
+/* Edge function e = bx*ay - by*ax of the sheared vertices, redone in double
+ * where the float result is exactly zero (Woop et al. 2013, section 4): the
+ * products of floats are exact in double, so only the subtraction rounds.
+ * A nonzero double result is kept with its sign even if it underflows float. */
+static float edge_double(float ax, float ay, float bx, float by) {
+    const double e = (double)bx * (double)ay - (double)by * (double)ax;
+    float f = (float)e;
+    if (f == 0.0f && e != 0.0) f = e > 0 ? FLT_MIN : -FLT_MIN;
+    return f;
+}
+
+/* Any hit among the (up to) four triangles of a group with t in (tnear, tfar]. */
+static int group_hit(const shg_tri4 *g, const ray_pre *p) {
+    const vf4 sx = f4_set1(p->sx), sy = f4_set1(p->sy), sz = f4_set1(p->sz);
+    const vf4 okx = f4_set1(p->o[p->kx]), oky = f4_set1(p->o[p->ky]), okz = f4_set1(p->o[p->kz]);
+    const vf4 az = f4_sub(f4_load(g->v[0][p->kz]), okz);
+    const vf4 bz = f4_sub(f4_load(g->v[1][p->kz]), okz);
+    const vf4 cz = f4_sub(f4_load(g->v[2][p->kz]), okz);
+    const vf4 ax = f4_sub(f4_sub(f4_load(g->v[0][p->kx]), okx), f4_mul(sx, az));
+    const vf4 ay = f4_sub(f4_sub(f4_load(g->v[0][p->ky]), oky), f4_mul(sy, az));
+    const vf4 bx = f4_sub(f4_sub(f4_load(g->v[1][p->kx]), okx), f4_mul(sx, bz));
+    const vf4 by = f4_sub(f4_sub(f4_load(g->v[1][p->ky]), oky), f4_mul(sy, bz));
+    const vf4 cx = f4_sub(f4_sub(f4_load(g->v[2][p->kx]), okx), f4_mul(sx, cz));
+    const vf4 cy = f4_sub(f4_sub(f4_load(g->v[2][p->ky]), oky), f4_mul(sy, cz));
+    vf4 u = f4_sub(f4_mul(cx, by), f4_mul(cy, bx));
+    vf4 v = f4_sub(f4_mul(ax, cy), f4_mul(ay, cx));
+    vf4 w = f4_sub(f4_mul(bx, ay), f4_mul(by, ax));
+    const vf4 zero = f4_set1(0.0f);
+    const int zeros = f4_movemask(f4_or(f4_or(f4_eq(u, zero), f4_eq(v, zero)), f4_eq(w, zero)));
+    if (zeros) {
+        float U[4], V[4], W[4], AX[4], AY[4], BX[4], BY[4], CX[4], CY[4];
+        f4_store(U, u); f4_store(V, v); f4_store(W, w);
+        f4_store(AX, ax); f4_store(AY, ay); f4_store(BX, bx); f4_store(BY, by); f4_store(CX, cx); f4_store(CY, cy);
+        for (int k = 0; k < 4; k++) {
+            if (!((zeros >> k) & 1)) continue;
+            U[k] = edge_double(BX[k], BY[k], CX[k], CY[k]);
+            V[k] = edge_double(CX[k], CY[k], AX[k], AY[k]);
+            W[k] = edge_double(AX[k], AY[k], BX[k], BY[k]);
+        }
+        u = f4_load(U); v = f4_load(V); w = f4_load(W);
+    }
+    /* inside: no edge function of either sign against the others */
+    const vf4 neg = f4_or(f4_or(f4_lt(u, zero), f4_lt(v, zero)), f4_lt(w, zero));
+    const vf4 pos = f4_or(f4_or(f4_gt(u, zero), f4_gt(v, zero)), f4_gt(w, zero));
+    const int outside = f4_movemask(f4_and(neg, pos));
+    if (outside == 0xF) return 0;
+    const vf4 det = f4_add(f4_add(u, v), w);
+    const vf4 t = f4_add(f4_add(f4_mul(u, f4_mul(sz, az)), f4_mul(v, f4_mul(sz, bz))), f4_mul(w, f4_mul(sz, cz)));
+    /* t / det in (tnear, tfar], sign of det folded into t */
+    const vf4 sign = f4_signbits(det);
+    const vf4 tt = f4_xor(t, sign), dd = f4_abs(det);
+    const vf4 ok = f4_and(f4_and(f4_gt(tt, f4_mul(f4_set1(p->tnear), dd)), f4_le(tt, f4_mul(f4_set1(p->tfar), dd))),
+                          f4_gt(dd, zero));
+    return (f4_movemask(ok) & ~outside & 0xF) != 0;
+}
+
+#ifdef SHG_TRACE_STATS
+SHG_THREAD_LOCAL int64_t shg_stat_nodes, shg_stat_groups;
+#  define STAT(x) (x)
+#else
+#  define STAT(x) ((void)0)
+#endif
+
+/* 1 when some triangle of the scene is hit with t in (tnear, tfar]. */
+static int occluded_one(const shg_scene *s, const ray_f *r) {
+    ray_pre p;
+    ray_prepare(r, &p);
+    int32_t stack[SHG_TRACE_STACK];
+    int sp = 0;
+    stack[sp++] = 0;
+    const vf4 tnear = f4_set1(p.tnear);
+    /* widened exit distance: float slab distances carry a few ulps of error,
+     * and a box must never be skipped that its float triangles would hit */
+    const vf4 tfar = f4_set1(p.tfar);
+    const vf4 widen = f4_set1(1.0f + 9.5367431640625e-07f); /* 2^-20 */
+    while (sp > 0) {
+        const shg_node4 *n = &s->nodes[stack[--sp]];
+        STAT(shg_stat_nodes++);
+        const vf4 t0x = f4_mul(f4_sub(f4_load(n->box[p.near[0]]), p.ox), p.idx);
+        const vf4 t1x = f4_mul(f4_sub(f4_load(n->box[p.far[0]]), p.ox), p.idx);
+        const vf4 t0y = f4_mul(f4_sub(f4_load(n->box[p.near[1]]), p.oy), p.idy);
+        const vf4 t1y = f4_mul(f4_sub(f4_load(n->box[p.far[1]]), p.oy), p.idy);
+        const vf4 t0z = f4_mul(f4_sub(f4_load(n->box[p.near[2]]), p.oz), p.idz);
+        const vf4 t1z = f4_mul(f4_sub(f4_load(n->box[p.far[2]]), p.oz), p.idz);
+        const vf4 tmin = f4_max(f4_max(t0x, t0y), f4_max(t0z, tnear));
+        const vf4 tmax = f4_mul(f4_min(f4_min(t1x, t1y), f4_min(t1z, tfar)), widen);
+        int mask = f4_movemask(f4_le(tmin, tmax));
+        if (!mask) continue;
+        /* leaves now (any hit ends the ray); inner children pushed far to
+         * near, so the nearest is entered first and finds occluders soonest */
+        float tk[SHG_BVH_WIDTH];
+        f4_store(tk, tmin);
+        int32_t kid[SHG_BVH_WIDTH];
+        float kt[SHG_BVH_WIDTH];
+        int nk = 0;
+        while (mask) {
+            const int k = mask & 1 ? 0 : mask & 2 ? 1 : mask & 4 ? 2 : 3;
+            mask &= mask - 1;
+            const int32_t c = n->child[k];
+            if (c < 0) {
+                STAT(shg_stat_groups++);
+                if (group_hit(&s->groups[~c], &p)) return 1;
+            } else {
+                SHG_PREFETCH(&s->nodes[c]);
+                int j = nk++;
+                while (j > 0 && kt[j - 1] < tk[k]) { /* keep descending tmin */
+                    kid[j] = kid[j - 1];
+                    kt[j] = kt[j - 1];
+                    j--;
+                }
+                kid[j] = c;
+                kt[j] = tk[k];
+            }
+        }
+        for (int j = 0; j < nk; j++) stack[sp++] = kid[j];
+    }
+    return 0;
+}
+
+/* -------------------------------------------------------- ray batches */
+
+#define SHG_RAY_CHUNK 2048
+
+typedef struct occ_ctx {
+    const shg_scene *scene;
+    const double *o, *d, *tn, *tf;
+    size_t n, n_chunks;
+    uint8_t *hits;
+    shg_job *job;
+    volatile int64_t next;
+} occ_ctx;
+
+static void occ_worker(void *arg, int worker) {
+    (void)worker;
+    occ_ctx *c = arg;
+    const double *ctr = c->scene->centre;
+    for (;;) {
+        if (c->job && shg_atomic_load32(&c->job->cancel)) return;
+        const int64_t k = shg_atomic_add64(&c->next, 1) - 1;
+        if ((size_t)k >= c->n_chunks) return;
+        const size_t first = (size_t)k * SHG_RAY_CHUNK;
+        const size_t last = first + SHG_RAY_CHUNK > c->n ? c->n : first + SHG_RAY_CHUNK;
+        for (size_t i = first; i < last; i++) {
+            ray_f r;
+            for (int a = 0; a < 3; a++) {
+                r.o[a] = (float)(c->o[3 * i + a] - ctr[a]);
+                r.d[a] = (float)c->d[3 * i + a];
+            }
+            r.tnear = c->tn ? (float)c->tn[i] : 0.0f;
+            r.tfar = c->tf ? (c->tf[i] > FLT_MAX ? INFINITY : (float)c->tf[i]) : INFINITY;
+            c->hits[i] = (uint8_t)occluded_one(c->scene, &r);
+        }
+        if (c->job) shg_atomic_add64(&c->job->progress, (int64_t)(last - first));
+    }
+}
+
+shg_status shg_occluded(const shg_scene *scene, const double *origins, const double *directions, const double *tnear,
+                        const double *tfar, size_t n_rays, uint8_t *hits_out, int n_threads, shg_job *job) {
+    if (!scene) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "scene is NULL");
+    if (n_rays && (!origins || !directions || !hits_out))
+        return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "origins, directions and hits must not be NULL");
+    for (size_t i = 0; i < n_rays; i++) {
+        const double *o = origins + 3 * i, *d = directions + 3 * i;
+        for (int a = 0; a < 3; a++)
+            if (!finite_within(o[a], SHG_MAX_COORD))
+                return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "origins[%zu] = (%g, %g, %g) is not finite or too large",
+                                 i, o[0], o[1], o[2]);
+        const double dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+        if (!isfinite(dd) || !((float)fabs(d[0]) > 0 || (float)fabs(d[1]) > 0 || (float)fabs(d[2]) > 0) ||
+            !(fabs(d[0]) < 1e30 && fabs(d[1]) < 1e30 && fabs(d[2]) < 1e30))
+            return shg_fail_(SHG_ERR_INVALID_ARGUMENT,
+                             "directions[%zu] = (%g, %g, %g) is zero, not finite or out of float range", i, d[0], d[1],
+                             d[2]);
+        const double lo = tnear ? tnear[i] : 0.0, hi = tfar ? tfar[i] : INFINITY;
+        if (!(lo >= 0) || !isfinite(lo) || lo > FLT_MAX || isnan(hi) || !(hi >= lo))
+            return shg_fail_(SHG_ERR_INVALID_ARGUMENT,
+                             "ray %zu: need 0 <= tnear <= tfar (tnear finite), got tnear %g, tfar %g", i, lo, hi);
+    }
+    if (shg_job_begin_(job, n_rays) != SHG_OK) return SHG_ERR_CANCELLED;
+    if (n_rays == 0) return SHG_OK;
+    occ_ctx c;
+    memset(&c, 0, sizeof c);
+    c.scene = scene;
+    c.o = origins;
+    c.d = directions;
+    c.tn = tnear;
+    c.tf = tfar;
+    c.n = n_rays;
+    c.n_chunks = (n_rays + SHG_RAY_CHUNK - 1) / SHG_RAY_CHUNK;
+    c.hits = hits_out;
+    c.job = job;
+    shg_pool_run(shg_worker_count_(n_threads, c.n_chunks), occ_worker, &c);
+    if (job && shg_atomic_load32(&job->cancel)) return shg_fail_(SHG_ERR_CANCELLED, "cancelled");
+    return SHG_OK;
+}
+
+/* ------------------------------------------------- receiver directions */
+
+/* splitmix64 finaliser: a well-mixed 64-bit hash step */
+static uint64_t mix64(uint64_t z) {
+    z += 0x9e3779b97f4a7c15ull;
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+    return z ^ (z >> 31);
+}
+
+static uint64_t bits_of(double x) {
+    uint64_t u;
+    if (x == 0) x = 0.0; /* -0 and +0 seed alike */
+    memcpy(&u, &x, sizeof u);
+    return u;
+}
+
+/* The receiver's Cranley-Patterson shift (s1, s2) in [0,1)^2: a hash of the
+ * seed and the bits of its position and normal, so a receiver keeps its rays
+ * whatever its index, its neighbours or the thread count. */
+static void receiver_shift(uint64_t seed, const double x[3], const double n[3], double *s1, double *s2) {
+    uint64_t h = mix64(seed ^ 0x5348475241440001ull);
+    for (int a = 0; a < 3; a++) h = mix64(h ^ bits_of(x[a]));
+    for (int a = 0; a < 3; a++) h = mix64(h ^ bits_of(n[a]));
+    *s1 = (double)(h >> 40) * (1.0 / 16777216.0);            /* top 24 bits */
+    *s2 = (double)((h >> 8) & 0xffffffu) * (1.0 / 16777216.0); /* next 24 bits */
+}
+
+static double radical_inverse2(uint32_t k) {
+    k = (k << 16) | (k >> 16);
+    k = ((k & 0x00ff00ffu) << 8) | ((k & 0xff00ff00u) >> 8);
+    k = ((k & 0x0f0f0f0fu) << 4) | ((k & 0xf0f0f0f0u) >> 4);
+    k = ((k & 0x33333333u) << 2) | ((k & 0xccccccccu) >> 2);
+    k = ((k & 0x55555555u) << 1) | ((k & 0xaaaaaaaau) >> 1);
+    return (double)k * (1.0 / 4294967296.0);
+}
+
+/* Orthonormal tangents of a unit normal, continuous except at n.z = -1's
+ * sign flip (Duff et al. 2017, "Building an orthonormal basis, revisited"). */
+static void tangent_frame(const double n[3], double t1[3], double t2[3]) {
+    const double sign = n[2] >= 0 ? 1.0 : -1.0;
+    const double a = -1.0 / (sign + n[2]);
+    const double b = n[0] * n[1] * a;
+    t1[0] = 1.0 + sign * n[0] * n[0] * a;
+    t1[1] = sign * b;
+    t1[2] = -sign * n[0];
+    t2[0] = b;
+    t2[1] = sign + n[1] * n[1] * a;
+    t2[2] = -n[1];
+}
+
+/* The unshifted point set shared by every receiver: Hammersley,
+ * u1 = (k + 1/2)/R, u2 = radical inverse of k; u2 enters only as the angle
+ * phi = 2 pi u2, so it is tabulated as (cos, sin). */
+typedef struct point_set {
+    int R;
+    double *u1, *cphi, *sphi;
+} point_set;
+
+static int point_set_init(point_set *ps, int R) {
+    ps->R = R;
+    ps->u1 = malloc((size_t)R * 3 * sizeof(double));
+    if (!ps->u1) return -1;
+    ps->cphi = ps->u1 + R;
+    ps->sphi = ps->u1 + 2 * (size_t)R;
+    for (int k = 0; k < R; k++) {
+        ps->u1[k] = (k + 0.5) / R;
+        const double phi = 2.0 * M_PI * radical_inverse2((uint32_t)k);
+        ps->cphi[k] = cos(phi);
+        ps->sphi[k] = sin(phi);
+    }
+    return 0;
+}
+
+/* Direction k of a receiver: cosine-weighted over the hemisphere of n,
+ * u1' = frac(u1 + s1) -> sin^2(theta), phi' = phi + 2 pi s2 (the s2 shift is
+ * a rotation of the tangent frame, done once per receiver). */
+static void receiver_direction(const point_set *ps, int k, double s1, const double n[3], const double t1[3],
+                               const double t2[3], double dir[3]) {
+    double u = ps->u1[k] + s1;
+    if (u >= 1.0) u -= 1.0;
+    const double r = sqrt(u), z = sqrt(1.0 - u);
+    const double lx = r * ps->cphi[k], ly = r * ps->sphi[k];
+    for (int a = 0; a < 3; a++) dir[a] = lx * t1[a] + ly * t2[a] + z * n[a];
+}
+
+/* Normalised normal and rotated frame of a receiver; 0 if the normal is zero. */
+static int receiver_frame(const double *nin, uint64_t seed, const double x[3], double n[3], double t1[3],
+                          double t2[3], double *s1) {
+    const double len = sqrt(nin[0] * nin[0] + nin[1] * nin[1] + nin[2] * nin[2]);
+    if (!(len > 0) || !isfinite(len)) return 0;
+    for (int a = 0; a < 3; a++) n[a] = nin[a] / len;
+    double s2, a1[3], a2[3];
+    receiver_shift(seed, x, nin, s1, &s2);
+    tangent_frame(n, a1, a2);
+    const double c = cos(2.0 * M_PI * s2), s = sin(2.0 * M_PI * s2);
+    for (int a = 0; a < 3; a++) {
+        t1[a] = c * a1[a] + s * a2[a];
+        t2[a] = -s * a1[a] + c * a2[a];
+    }
+    return 1;
+}
+
+/* ------------------------------------------------------------- SH basis */
+
+/* Real SH without the Condon-Shortley phase, index l*l + l + m (MATH.md 1),
+ * by the same recurrences as shgrad_addon/core/basis.py: (x + i y)^m for the
+ * azimuth, P_l^m / sin^m built upward in l. */
+typedef struct sh_table {
+    int N;
+    double k[SHG_MAX_BANDS][SHG_MAX_BANDS]; /* k[l][m], sqrt(2) folded in for m > 0 */
+    double lambda_over_pi[SHG_MAX_BANDS];   /* clamped-cosine band factors / pi */
+} sh_table;
+
+static void sh_table_init(sh_table *t, int N) {
+    t->N = N;
+    for (int l = 0; l < N; l++)
+        for (int m = 0; m <= l; m++) {
+            double ratio = 1.0; /* (l-m)!/(l+m)! */
+            for (int j = l - m + 1; j <= l + m; j++) ratio /= j;
+            t->k[l][m] = sqrt((2 * l + 1) / (4 * M_PI) * ratio) * (m > 0 ? sqrt(2.0) : 1.0);
+        }
+    /* lambda_l = 2 pi int_0^1 t P_l(t) dt (Funk-Hecke factor of max(0, cos)),
+     * from J_l = int_0^1 P_l = (P_{l-1}(0) - P_{l+1}(0)) / (2l+1) and
+     * t P_l = ((l+1) P_{l+1} + l P_{l-1}) / (2l+1). */
+    double p0[SHG_MAX_BANDS + 2], J[SHG_MAX_BANDS + 1];
+    p0[0] = 1.0;
+    p0[1] = 0.0;
+    for (int l = 2; l < SHG_MAX_BANDS + 2; l++) p0[l] = -(double)(l - 1) / l * p0[l - 2];
+    J[0] = 1.0;
+    for (int l = 1; l <= SHG_MAX_BANDS; l++) J[l] = (p0[l - 1] - p0[l + 1]) / (2 * l + 1);
+    for (int l = 0; l < N; l++) {
+        const double I = ((l + 1) * J[l + 1] + (l > 0 ? l * J[l - 1] : 0.0)) / (2 * l + 1);
+        t->lambda_over_pi[l] = 2.0 * I;
+    }
+}
+
+static void sh_basis(const sh_table *t, const double d[3], double *out) {
+    const int N = t->N;
+    const double x = d[0], y = d[1], z = d[2];
+    double cm = 1.0, sm = 0.0, pmm = 1.0;
+    for (int m = 0; m < N; m++) {
+        if (m > 0) {
+            const double c2 = x * cm - y * sm;
+            sm = x * sm + y * cm;
+            cm = c2;
+            pmm *= (2 * m - 1);
+        }
+        double prev = 0.0, cur = pmm;
+        for (int l = m; l < N; l++) {
+            if (l > m) {
+                const double next = ((2 * l - 1) * z * cur - (l + m - 1) * prev) / (l - m);
+                prev = cur;
+                cur = next;
+            }
+            const double v = t->k[l][m] * cur;
+            if (m == 0) {
+                out[l * l + l] = v;
+            } else {
+                out[l * l + l + m] = v * cm;
+                out[l * l + l - m] = v * sm;
+            }
+        }
+    }
+}
+
+/* ----------------------------------------------------------- transfer */
+
+#define SHG_TRANSFER_CHUNK 16 /* receivers per task */
+
+typedef struct transfer_ctx {
+    const shg_scene *scene;
+    const double *x, *n;
+    size_t n_points, n_chunks;
+    int N;
+    uint64_t seed;
+    double offset_scale;
+    double *out;
+    point_set ps;
+    sh_table sh;
+    uint8_t *hit_scratch; /* R bytes per worker */
+    double *dir_scratch;  /* 3 R doubles per worker */
+    double *y_scratch;    /* N*N doubles per worker (padded) */
+    shg_job *job;
+    volatile int64_t next;
+} transfer_ctx;
+
+/* Self-intersection offset of a receiver at x (see shg_shadowed_transfer). */
+static double receiver_offset(const shg_scene *s, const double x[3], double scale) {
+    double m = SHG_OFFSET_FLOOR * s->extent;
+    for (int a = 0; a < 3; a++) {
+        const double d = fabs(x[a] - s->centre[a]);
+        if (d > m) m = d;
+    }
+    return scale * SHG_OFFSET_REL * m;
+}
+
+static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, double *dirs, double *y) {
+    const int R = c->ps.R, nc = c->N * c->N;
+    const double *x = c->x + 3 * i;
+    double *T = c->out + (size_t)nc * i;
+    double n[3], t1[3], t2[3], s1;
+    receiver_frame(c->n + 3 * i, c->seed, x, n, t1, t2, &s1); /* normals validated non-zero */
+    const double delta = receiver_offset(c->scene, x, c->offset_scale);
+    ray_f r;
+    for (int a = 0; a < 3; a++) r.o[a] = (float)(x[a] + delta * n[a] - c->scene->centre[a]);
+    r.tnear = 0.0f;
+    r.tfar = INFINITY;
+    int n_hit = 0;
+    for (int k = 0; k < R; k++) {
+        double *d = dirs + 3 * k;
+        receiver_direction(&c->ps, k, s1, n, t1, t2, d);
+        for (int a = 0; a < 3; a++) r.d[a] = (float)d[a];
+        hit[k] = (uint8_t)occluded_one(c->scene, &r);
+        n_hit += hit[k];
+    }
+    /* With cosine-weighted directions, pdf = cos/pi, so
+     *   T_i = (1/pi) int Y_i V cos  ~  (1/R) sum_k V_k Y_i(w_k).
+     * Sum whichever class of rays is smaller: the visible ones, or the
+     * occluded ones subtracted from the exact unoccluded transfer
+     * lambda_l Y_i(n) / pi (a control variate: exact when nothing is hit). */
+    const int sum_visible = 2 * n_hit > R;
+    for (int j = 0; j < nc; j++) T[j] = 0.0;
+    for (int k = 0; k < R; k++) {
+        if ((hit[k] != 0) == sum_visible) continue;
+        sh_basis(&c->sh, dirs + 3 * k, y);
+        for (int j = 0; j < nc; j++) T[j] += y[j];
+    }
+    const double inv = 1.0 / R;
+    if (sum_visible) {
+        for (int j = 0; j < nc; j++) T[j] *= inv;
+    } else {
+        sh_basis(&c->sh, n, y);
+        for (int l = 0; l < c->N; l++)
+            for (int j = l * l; j < (l + 1) * (l + 1); j++) T[j] = c->sh.lambda_over_pi[l] * y[j] - T[j] * inv;
+    }
+}
+
+static void transfer_worker(void *arg, int worker) {
+    transfer_ctx *c = arg;
+    const int R = c->ps.R;
+    uint8_t *hit = c->hit_scratch + (size_t)worker * (size_t)((R + 63) & ~63);
+    double *dirs = c->dir_scratch + (size_t)worker * 3 * (size_t)R;
+    double *y = c->y_scratch + (size_t)worker * SHG_MAX_BANDS * SHG_MAX_BANDS;
+    for (;;) {
+        if (c->job && shg_atomic_load32(&c->job->cancel)) return;
+        const int64_t k = shg_atomic_add64(&c->next, 1) - 1;
+        if ((size_t)k >= c->n_chunks) return;
+        const size_t first = (size_t)k * SHG_TRANSFER_CHUNK;
+        const size_t last = first + SHG_TRANSFER_CHUNK > c->n_points ? c->n_points : first + SHG_TRANSFER_CHUNK;
+        for (size_t i = first; i < last; i++) transfer_point(c, i, hit, dirs, y);
+        if (c->job) shg_atomic_add64(&c->job->progress, (int64_t)(last - first));
+    }
+}
+
+static shg_status check_receivers(const double *positions, const double *normals, size_t n_points) {
+    if (n_points && (!positions || !normals))
+        return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "positions and normals must not be NULL");
+    for (size_t i = 0; i < n_points; i++) {
+        const double *x = positions + 3 * i, *n = normals + 3 * i;
+        for (int a = 0; a < 3; a++)
+            if (!finite_within(x[a], SHG_MAX_COORD))
+                return shg_fail_(SHG_ERR_INVALID_ARGUMENT,
+                                 "positions[%zu] = (%g, %g, %g) is not finite or exceeds %g in magnitude", i, x[0],
+                                 x[1], x[2], SHG_MAX_COORD);
+        const double len2 = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
+        if (!isfinite(len2) || !(len2 > 1e-200))
+            return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "normals[%zu] = (%g, %g, %g) is zero or not finite", i, n[0],
+                             n[1], n[2]);
+    }
+    return SHG_OK;
+}
+
+shg_status shg_shadowed_transfer(const shg_scene *scene, const double *positions, const double *normals,
+                                 size_t n_points, int n_bands, int rays_per_point, uint64_t seed, double offset_scale,
+                                 double *transfer_out, int n_threads, shg_job *job) {
+    if (!scene) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "scene is NULL");
+    if (n_bands < 1 || n_bands > SHG_MAX_BANDS)
+        return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "order %d is out of range: the number of SH bands must be 1..%d",
+                         n_bands, SHG_MAX_BANDS);
+    if (rays_per_point < 1 || rays_per_point > SHG_MAX_RAYS_PER_POINT)
+        return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "rays_per_point %d is out of range 1..%d", rays_per_point,
+                         SHG_MAX_RAYS_PER_POINT);
+    if (!(offset_scale >= 0) || !(offset_scale <= 1e6))
+        return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "offset_scale %g is out of range 0..1e6", offset_scale);
+    if (n_points && !transfer_out) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "transfer_out is NULL");
+    shg_status st = check_receivers(positions, normals, n_points);
+    if (st != SHG_OK) return st;
+    if (shg_job_begin_(job, n_points) != SHG_OK) return SHG_ERR_CANCELLED;
+    if (n_points == 0) return SHG_OK;
+    transfer_ctx c;
+    memset(&c, 0, sizeof c);
+    c.scene = scene;
+    c.x = positions;
+    c.n = normals;
+    c.n_points = n_points;
+    c.n_chunks = (n_points + SHG_TRANSFER_CHUNK - 1) / SHG_TRANSFER_CHUNK;
+    c.N = n_bands;
+    c.seed = seed;
+    c.offset_scale = offset_scale;
+    c.out = transfer_out;
+    c.job = job;
+    sh_table_init(&c.sh, n_bands);
+    const int workers = shg_worker_count_(n_threads, c.n_chunks);
+    const size_t R = (size_t)rays_per_point;
+    c.hit_scratch = malloc((size_t)workers * ((R + 63) & ~(size_t)63));
+    c.dir_scratch = malloc((size_t)workers * 3 * R * sizeof(double));
+    c.y_scratch = malloc((size_t)workers * SHG_MAX_BANDS * SHG_MAX_BANDS * sizeof(double));
+    if (!c.hit_scratch || !c.dir_scratch || !c.y_scratch || point_set_init(&c.ps, rays_per_point)) {
+        free(c.hit_scratch); free(c.dir_scratch); free(c.y_scratch); free(c.ps.u1);
+        return shg_fail_(SHG_ERR_OUT_OF_MEMORY, "out of memory for %d workers of %d rays", workers, rays_per_point);
+    }
+    shg_pool_run(workers, transfer_worker, &c);
+    free(c.hit_scratch); free(c.dir_scratch); free(c.y_scratch); free(c.ps.u1);
+    if (job && shg_atomic_load32(&job->cancel)) return shg_fail_(SHG_ERR_CANCELLED, "cancelled");
+    return SHG_OK;
+}
+
+/* ------------------------------------------- which rays cross which boxes */
+
+typedef struct boxes_ctx {
+    const double *x, *n, *boxes;
+    size_t n_points, n_boxes, n_chunks;
+    uint64_t seed;
+    point_set ps;
+    uint8_t *mask;
+    shg_job *job;
+    volatile int64_t next;
+} boxes_ctx;
+
+static int ray_meets_box(const double o[3], const double d[3], const double *b) {
+    double t0 = 0.0, t1 = INFINITY;
+    for (int a = 0; a < 3; a++) {
+        if (d[a] == 0.0) {
+            if (o[a] < b[a] || o[a] > b[3 + a]) return 0;
+            continue;
+        }
+        const double inv = 1.0 / d[a];
+        double ta = (b[a] - o[a]) * inv, tb = (b[3 + a] - o[a]) * inv;
+        if (ta > tb) { const double s = ta; ta = tb; tb = s; }
+        if (ta > t0) t0 = ta;
+        if (tb < t1) t1 = tb;
+        if (t0 > t1 * (1.0 + 1e-9)) return 0;
+    }
+    return 1;
+}
+
+static void boxes_worker(void *arg, int worker) {
+    (void)worker;
+    boxes_ctx *c = arg;
+    for (;;) {
+        if (c->job && shg_atomic_load32(&c->job->cancel)) return;
+        const int64_t k = shg_atomic_add64(&c->next, 1) - 1;
+        if ((size_t)k >= c->n_chunks) return;
+        const size_t first = (size_t)k * SHG_TRANSFER_CHUNK;
+        const size_t last = first + SHG_TRANSFER_CHUNK > c->n_points ? c->n_points : first + SHG_TRANSFER_CHUNK;
+        for (size_t i = first; i < last; i++) {
+            const double *x = c->x + 3 * i;
+            double n[3], t1[3], t2[3], s1, d[3];
+            receiver_frame(c->n + 3 * i, c->seed, x, n, t1, t2, &s1);
+            uint8_t any = 0;
+            for (size_t b = 0; b < c->n_boxes && !any; b++) {
+                /* a box around the receiver itself is always crossed */
+                const double *bx = c->boxes + 6 * b;
+                int inside = 1;
+                for (int a = 0; a < 3; a++) inside &= x[a] >= bx[a] && x[a] <= bx[3 + a];
+                if (inside) { any = 1; break; }
+                for (int r = 0; r < c->ps.R && !any; r++) {
+                    receiver_direction(&c->ps, r, s1, n, t1, t2, d);
+                    any = (uint8_t)ray_meets_box(x, d, bx);
+                }
+            }
+            c->mask[i] = any;
+        }
+        if (c->job) shg_atomic_add64(&c->job->progress, (int64_t)(last - first));
+    }
+}
+
+shg_status shg_transfer_rays_meet_boxes(const double *positions, const double *normals, size_t n_points,
+                                        int rays_per_point, uint64_t seed, const double *boxes, size_t n_boxes,
+                                        uint8_t *mask_out, int n_threads, shg_job *job) {
+    if (rays_per_point < 1 || rays_per_point > SHG_MAX_RAYS_PER_POINT)
+        return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "rays_per_point %d is out of range 1..%d", rays_per_point,
+                         SHG_MAX_RAYS_PER_POINT);
+    if (n_points && !mask_out) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "mask_out is NULL");
+    if (n_boxes && !boxes) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "boxes is NULL");
+    for (size_t b = 0; b < n_boxes; b++)
+        for (int a = 0; a < 3; a++)
+            if (!finite_within(boxes[6 * b + a], SHG_MAX_COORD) || !finite_within(boxes[6 * b + 3 + a], SHG_MAX_COORD) ||
+                !(boxes[6 * b + a] <= boxes[6 * b + 3 + a]))
+                return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "box %zu is not finite or has lo > hi on axis %d", b, a);
+    shg_status st = check_receivers(positions, normals, n_points);
+    if (st != SHG_OK) return st;
+    if (shg_job_begin_(job, n_points) != SHG_OK) return SHG_ERR_CANCELLED;
+    if (n_points == 0) return SHG_OK;
+    boxes_ctx c;
+    memset(&c, 0, sizeof c);
+    c.x = positions;
+    c.n = normals;
+    c.boxes = boxes;
+    c.n_points = n_points;
+    c.n_boxes = n_boxes;
+    c.n_chunks = (n_points + SHG_TRANSFER_CHUNK - 1) / SHG_TRANSFER_CHUNK;
+    c.seed = seed;
+    c.mask = mask_out;
+    c.job = job;
+    if (point_set_init(&c.ps, rays_per_point))
+        return shg_fail_(SHG_ERR_OUT_OF_MEMORY, "out of memory for %d rays", rays_per_point);
+    shg_pool_run(shg_worker_count_(n_threads, c.n_chunks), boxes_worker, &c);
+    free(c.ps.u1);
+    if (job && shg_atomic_load32(&job->cancel)) return shg_fail_(SHG_ERR_CANCELLED, "cancelled");
+    return SHG_OK;
+}

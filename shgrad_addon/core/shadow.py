@@ -1,0 +1,312 @@
+"""Shadowed diffuse PRT transfer (MATH.md 5.1) from occlusion rays.
+
+    T_i(x) = (1/pi) * integral of Y_i(w) V(x, w) max(0, n.w) dw      (albedo applied later)
+
+the same normalisation as transfer.diffuse_transfer_vectors, to which it
+reduces when nothing occludes. The rays are traced by the native BVH
+(native/src/bvh.c, trace.c); this module validates, picks the ray count from
+a tolerance and caches the vectors by geometry, so light edits never re-trace
+and a geometry edit re-traces only the receivers it can affect.
+
+Estimator (native shg_shadowed_transfer): R cosine-weighted directions per
+receiver from the Hammersley set with a per-receiver random toroidal shift
+(a hash of the seed and the receiver's position and normal bits, so the rays
+of a receiver never depend on its index, its neighbours or the thread
+count); T = (1/R) sum of Y_i over the visible rays, or the exact unshadowed
+vector minus (1/R) sum over the occluded rays when those are fewer (a
+control variate: exact for unoccluded receivers, 0 for fully occluded ones).
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _native
+from ._arrays import real_array, xyz_array
+from .errors import InvalidInputError, InvalidTypeError
+
+MAX_RAYS = 1 << 20
+
+# Error model of the visible (cosine-weighted) fraction f of one receiver,
+# f = T_00 / Y_00 (what shadowing does to uniform light; every coefficient's
+# error is of the same size, |Y_i| <= |Y_00| * sqrt(2l+1) bounds it):
+#   plain Monte Carlo: each ray is a Bernoulli(f) trial, RMS error
+#     sqrt(f (1 - f) / R) <= 1 / (2 sqrt(R));
+#   stratified (Hammersley + random shift): visibility is an indicator with a
+#     boundary, whose error falls as R^-3/4: RMS <= C / R^(3/4). C = 0.6 is
+#     the 95th percentile of the RMS error times R^(3/4) measured over receivers
+#     near disk, plane-edge and random-triangle occluders (tests/core/test_shadow.py
+#     re-measures it) rounded up.
+_STRATIFIED_C = 0.6
+
+
+def rays_for_tolerance(tol: float) -> int:
+    """Rays per receiver so that the RMS error of its visible fraction is <= tol.
+
+    Rule: the least power of two R (at least 16) with min(1/(2 sqrt R), C R^-3/4) <= tol,
+    C = 0.6 (stratified rate, measured; see the module's error model). Powers of two
+    keep the Hammersley set a (0, m, 2)-net. tol = 1e-2 gives 256 rays (plain Monte
+    Carlo would need 2500).
+    """
+    tol = float(tol)
+    if not (0 < tol < 1) or not math.isfinite(tol):
+        raise InvalidInputError(f"tolerance must lie in (0, 1), got {tol}")
+    need = min((_STRATIFIED_C / tol) ** (4.0 / 3.0), 1.0 / (4.0 * tol * tol))
+    R = 16
+    while R < need and R < MAX_RAYS:
+        R *= 2
+    return R
+
+
+class OcclusionScene:
+    """Triangles in the native BVH, for occlusion rays and shadowed transfer. Immutable."""
+
+    def __init__(self, handle, n_triangles: int):
+        self._handle = handle
+        self.n_triangles = n_triangles
+
+    @classmethod
+    def from_triangles(cls, vertices, triangles) -> "OcclusionScene":
+        """vertices (V, 3) float; triangles (T, 3) int vertex indices, T >= 1.
+
+        NaN/Inf vertices, indices out of range and an empty triangle list raise
+        InvalidInputError naming the culprit. Zero-area triangles are kept (and never hit).
+        """
+        verts = xyz_array(np.reshape(vertices, (-1, 3)) if np.size(vertices) == 0 else vertices, "vertices")
+        tri = np.asarray(triangles)
+        if tri.dtype.kind not in "iu":
+            raise InvalidTypeError(f"triangles must hold integer vertex indices, got dtype {tri.dtype}")
+        tri = tri.reshape(-1, 3) if tri.size == 0 else tri
+        if tri.ndim != 2 or tri.shape[1] != 3:
+            raise InvalidInputError(f"triangles must have shape (T, 3), got {tri.shape}")
+        if tri.shape[0] == 0:
+            raise InvalidInputError("an occlusion scene needs at least one triangle "
+                                    "(with no occluders use the unshadowed transfer)")
+        bad = (tri < 0) | (tri >= verts.shape[0])
+        if bad.any():
+            row = int(np.flatnonzero(bad.any(axis=1))[0])
+            raise InvalidInputError(f"triangle {row} = {tri[row].tolist()} has a vertex index outside "
+                                    f"0..{verts.shape[0] - 1}")
+        handle = _native.call("scene_create", verts, np.ascontiguousarray(tri, dtype=np.int32))
+        return cls(handle, int(tri.shape[0]))
+
+    def info(self) -> dict:
+        """triangles, lo, hi, centre (the float coordinates are relative to it), nodes, leaves, depth."""
+        return _native.call("scene_info", self._handle)
+
+    def occluded(self, origins, directions, tnear=None, tfar=None, *, threads: int | None = None,
+                 job=None) -> np.ndarray:
+        """bool (M,): is some triangle hit at t in (tnear, tfar] along o + t d (d need not be unit)."""
+        o = xyz_array(origins, "origins")
+        d = xyz_array(directions, "directions")
+        if d.shape != o.shape:
+            raise InvalidInputError(f"directions must have shape {o.shape}, got {d.shape}")
+        lim = []
+        for name, v in (("tnear", tnear), ("tfar", tfar)):
+            if v is None:
+                lim.append(None)
+                continue
+            arr = np.ascontiguousarray(np.broadcast_to(real_array(v, name), (o.shape[0],)))
+            lim.append(arr)
+        hits = np.zeros(o.shape[0], dtype=np.uint8)
+        _native.call("occluded", self._handle, o, d, hits, tnear=lim[0], tfar=lim[1],
+                     threads=_threads(threads), job=job)
+        return hits.astype(bool)
+
+
+def _threads(threads) -> int:
+    if threads is None:
+        return 0
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise InvalidInputError(f"threads must be None or a positive int, got {threads!r}")
+    return int(threads)
+
+
+def _check_order_rays(order, rays):
+    for name, v, lo, hi in (("order", order, 1, _native.module().MAX_ORDER), ("rays", rays, 1, MAX_RAYS)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise InvalidTypeError(f"{name} must be an int, got {type(v).__name__}")
+        if not lo <= int(v) <= hi:
+            raise InvalidInputError(f"{name} must lie in {lo}..{hi}, got {v}")
+
+
+def _receivers(positions, normals):
+    p = xyz_array(positions, "positions")
+    n = xyz_array(normals, "normals")
+    if n.shape != p.shape:
+        raise InvalidInputError(f"normals must have shape {p.shape}, got {n.shape}")
+    zero = np.flatnonzero(~(np.einsum("ij,ij->i", n, n) > 1e-200))
+    if zero.size:
+        raise InvalidInputError(f"normals[{int(zero[0])}] = {n[zero[0]].tolist()} is zero")
+    return p, n
+
+
+def shadowed_transfer_vectors(scene: OcclusionScene, positions, normals, order: int, rays: int, seed: int = 0,
+                              job=None, *, threads: int | None = None, offset_scale: float = 1.0) -> np.ndarray:
+    """Albedo-free shadowed diffuse transfer (K, order*order), float64.
+
+    rays per receiver (rays_for_tolerance picks it); seed selects the random
+    shifts (same seed, same bits, for any thread count); offset_scale scales
+    the self-intersection offset delta = 2^-15 * max(|x - centre|_inf, extent/16)
+    along the normal (shgrad.h, shg_shadowed_transfer). job: progress in
+    receivers, cancel() raises Cancelled and nothing is returned.
+    """
+    if not isinstance(scene, OcclusionScene):
+        raise InvalidTypeError(f"scene must be an OcclusionScene, got {type(scene).__name__}")
+    _check_order_rays(order, rays)
+    p, n = _receivers(positions, normals)
+    N = int(order)
+    out = np.empty((p.shape[0], N * N))
+    _native.call("shadowed_transfer", scene._handle, p, n, N, int(rays), int(seed) & (2 ** 64 - 1),
+                 float(offset_scale), out, threads=_threads(threads), job=job)
+    return out
+
+
+# --------------------------------------------------------------------- cache
+
+@dataclass(frozen=True)
+class ObjectRanges:
+    """Where one object's data lies in the concatenated arrays: receiver vertices
+    [receivers[0], receivers[1]) and occluder triangles [triangles[0], triangles[1])."""
+    receivers: tuple
+    triangles: tuple
+
+
+def _digest(*arrays) -> bytes:
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(memoryview(a).cast("B"))
+    return h.digest()
+
+
+class ShadowedTransferCache:
+    """Shadowed transfer vectors kept until the geometry changes.
+
+    compute(vertices, triangles, positions, normals) returns the cached vectors
+    when the occluder triangles, the receivers, the order, the ray count and
+    the seed are unchanged (light edits never re-trace). With `objects`
+    (object key -> ObjectRanges) it re-traces only:
+      - the receivers of objects whose receivers or triangles changed (or are new);
+      - receivers of unchanged objects some of whose rays meet the old or the new
+        bounding box of a changed, new or removed object's triangles;
+    and copies every other receiver's vector from the previous result: the same
+    rays from the same receivers through unchanged triangles. When it cannot
+    bound the change (no previous objects, settings changed) it re-traces
+    everything and says why in `message`. A cancelled or failed compute leaves
+    the previous vectors and state as they were.
+    """
+
+    def __init__(self, order: int, rays: int, seed: int = 0, offset_scale: float = 1.0):
+        _check_order_rays(order, rays)
+        self.order, self.rays, self.seed, self.offset_scale = int(order), int(rays), int(seed), float(offset_scale)
+        self.vectors = None
+        self.message = "empty"
+        self.retraced = 0
+        self._key = None
+        self._objects = None      # key -> (ObjectRanges, receiver digest, triangle digest, bbox or None)
+
+    def _settings(self):
+        return (self.order, self.rays, self.seed, self.offset_scale)
+
+    def compute(self, vertices, triangles, positions, normals, objects: dict | None = None, *, job=None,
+                threads: int | None = None) -> np.ndarray:
+        verts = xyz_array(np.reshape(vertices, (-1, 3)) if np.size(vertices) == 0 else vertices, "vertices")
+        tri = np.ascontiguousarray(np.asarray(triangles).reshape(-1, 3))
+        p, n = _receivers(positions, normals)
+        key = (_digest(verts, tri, p, n), self._settings())
+        if key == self._key:
+            self.message, self.retraced = "cached: geometry unchanged, nothing re-traced", 0
+            return self.vectors
+        scene = OcclusionScene.from_triangles(verts, tri)
+        per_obj = self._describe(objects, verts, tri, p, n) if objects is not None else None
+        plan, why = self._incremental_plan(per_obj, scene, p, n, job, threads)
+        N2 = self.order * self.order
+        if plan is None:
+            out = shadowed_transfer_vectors(scene, p, n, self.order, self.rays, self.seed, job,
+                                            threads=threads, offset_scale=self.offset_scale)
+            retraced, message = p.shape[0], f"full re-trace of {p.shape[0]} receivers: {why}"
+        else:
+            redo, copies = plan
+            out = np.empty((p.shape[0], N2))
+            for new_sl, old_sl in copies:
+                out[new_sl] = self.vectors[old_sl]
+            idx = np.flatnonzero(redo)
+            if idx.size:
+                out[idx] = shadowed_transfer_vectors(scene, p[idx], n[idx], self.order, self.rays, self.seed, job,
+                                                     threads=threads, offset_scale=self.offset_scale)
+            retraced, message = int(idx.size), f"re-traced {idx.size} of {p.shape[0]} receivers: {why}"
+        # only now, with every native call done, replace the state
+        self.vectors, self._key, self._objects = out, key, per_obj
+        self.retraced, self.message = retraced, message
+        return out
+
+    @staticmethod
+    def _describe(objects, verts, tri, p, n):
+        out = {}
+        for k, r in objects.items():
+            if not isinstance(r, ObjectRanges):
+                r = ObjectRanges(*r)
+            (r0, r1), (t0, t1) = r.receivers, r.triangles
+            if not (0 <= r0 <= r1 <= p.shape[0] and 0 <= t0 <= t1 <= tri.shape[0]):
+                raise InvalidInputError(f"object {k!r}: ranges {r} fall outside the arrays "
+                                        f"({p.shape[0]} receivers, {tri.shape[0]} triangles)")
+            tv = verts[tri[t0:t1]].reshape(-1, 3)
+            box = np.r_[tv.min(axis=0), tv.max(axis=0)] if len(tv) else None
+            out[k] = (r, _digest(p[r0:r1], n[r0:r1]), _digest(tv), box)
+        return out
+
+    def _incremental_plan(self, per_obj, scene, p, n, job, threads):
+        """(redo mask, [(new slice, old slice)]) or (None, why)."""
+        if self.vectors is None:
+            return None, "nothing cached yet"
+        if self._key[1] != self._settings():
+            return None, "order, rays or seed changed"
+        if per_obj is None or self._objects is None:
+            return None, "no per-object layout to bound the change"
+        covered = np.zeros(p.shape[0], dtype=bool)
+        for r, *_ in per_obj.values():
+            covered[r.receivers[0]:r.receivers[1]] = True
+        if not covered.all():
+            return None, "some receivers belong to no object"
+        old = self._objects
+        changed = [k for k, v in per_obj.items() if k not in old or old[k][1:3] != v[1:3]]
+        removed = [k for k in old if k not in per_obj]
+        boxes = []
+        for k in changed + removed:
+            for src in (old.get(k), per_obj.get(k)):
+                if src is not None and src[3] is not None:
+                    boxes.append(src[3])
+        boxes = np.array(boxes, dtype=np.float64).reshape(-1, 6)
+        if boxes.size and not np.isfinite(boxes).all():
+            return None, "a changed object's bounds are not finite"
+        redo = np.zeros(p.shape[0], dtype=bool)
+        copies = []
+        for k, (r, *_rest) in per_obj.items():
+            sl = slice(*r.receivers)
+            if k in changed:
+                redo[sl] = True
+            else:
+                copies.append((sl, slice(*old[k][0].receivers)))
+        if boxes.size:
+            # rays start delta along the normal (native offset rule); grow the boxes by
+            # twice the largest delta so the test from x itself stays conservative
+            info = scene.info()
+            c = np.asarray(info["centre"])
+            extent = float(np.max(np.subtract(info["hi"], info["lo"])))
+            far = max(float(np.abs(p - c).max(initial=0.0)), extent / 16)
+            margin = 2 * self.offset_scale * 2.0 ** -15 * far + 1e-9 * extent
+            boxes = boxes + np.r_[[-margin] * 3, [margin] * 3]
+            keep = ~redo
+            idx = np.flatnonzero(keep)
+            if idx.size:
+                mask = np.zeros(idx.size, dtype=np.uint8)
+                _native.call("transfer_rays_meet_boxes", p[idx], n[idx], self.rays, self.seed & (2 ** 64 - 1),
+                             np.ascontiguousarray(boxes), mask, threads=_threads(threads), job=job)
+                redo[idx[mask.astype(bool)]] = True
+        what = f"{len(changed)} changed/new and {len(removed)} removed object(s)"
+        return (redo, copies), what
