@@ -502,6 +502,19 @@ def _polygon_shape(P, counts):
 
 # --------------------------------------------------------------------------- area lights
 
+def light_set_of_objects(verts, counts, radiance, two_sided, owner, object_names, where) -> LightSet:
+    """LightSet.from_polygons, with a refused polygon named by its object and
+    face (`where[i]`) rather than by its index in the whole scene."""
+    try:
+        return LightSet.from_polygons(verts, counts, radiance, two_sided)
+    except InvalidInputError as exc:
+        m = re.search(r"polygon (\d+)", str(exc))
+        if not m:
+            raise
+        i = int(m.group(1))
+        raise InvalidInputError(f"object '{object_names[owner[i]]}' {where[i]}: {exc}") from exc
+
+
 def disk_side_count(tolerance: float) -> int:
     """Sides of the equal-area polygon standing in for a disk or ellipse: its
     boundary stays within `tolerance` x radius of the true curve
@@ -895,15 +908,7 @@ class _Collector:
         rad = np.concatenate(self.l_rad)
         two = np.concatenate(self.l_two)
         owner = np.concatenate(self.l_owner)
-        try:
-            ls = LightSet.from_polygons(verts, counts, rad, two)
-        except InvalidInputError as e:
-            m = re.search(r"polygon (\d+)", str(e))
-            if not m:
-                raise
-            i = int(m.group(1))
-            raise InvalidInputError(f"object '{self.light_objects[owner[i]]}' {self.l_where[i]}: {e}") from e
-        return ls, owner
+        return light_set_of_objects(verts, counts, rad, two, owner, self.light_objects, self.l_where), owner
 
     def receivers(self):
         if not self.r_pos:

@@ -41,12 +41,10 @@ skipped an update (live updates off, a bake in flight).
 """
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.errors import InvalidInputError
 from ..core.lights import LightSet
 from . import collect as _collect
 
@@ -469,14 +467,7 @@ class LightCache:
         if len(counts) == 0:
             ls = LightSet.empty()
         else:
-            try:
-                ls = LightSet.from_polygons(verts, counts, rad, two)
-            except InvalidInputError as exc:
-                m = re.search(r"polygon (\d+)", str(exc))
-                if not m:
-                    raise
-                i = int(m.group(1))
-                raise InvalidInputError(f"object '{light_objects[owner[i]]}' {where[i]}: {exc}") from exc
+            ls = _collect.light_set_of_objects(verts, counts, rad, two, owner, light_objects, where)
         self._result = (ls, owner, light_objects, left_out, notes)
         return self._result
 

@@ -143,11 +143,5 @@ class SHGRAD_OT_clear(bpy.types.Operator):
 classes = (SHGRAD_OT_bake, SHGRAD_OT_clear)
 
 
-def register() -> None:
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+# registers in order, unregisters in reverse (Blender's own helper)
+register, unregister = bpy.utils.register_classes_factory(classes)

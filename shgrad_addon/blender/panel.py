@@ -97,11 +97,5 @@ def _draw_preview(layout, preview: state.Preview) -> None:
 classes = (SHGRAD_PT_preview,)
 
 
-def register() -> None:
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+# registers in order, unregisters in reverse (Blender's own helper)
+register, unregister = bpy.utils.register_classes_factory(classes)
