@@ -37,7 +37,7 @@ def _standard(radiance, exposure):
 def _run(body: str, timeout=120) -> dict:
     prelude = f"""
 import os, sys, json, tempfile
-sys.path[:0] = [{str(ROOT)!r}, {str(HERE)!r}]
+sys.path[:0] = [{str(ROOT)!r}, {str(HERE)!r}, {str(HERE.parent)!r}]
 """
     env = dict(os.environ, BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="shgrad-overlay-"))
     proc = subprocess.run([sys.executable, "-c", prelude + textwrap.dedent(body)], capture_output=True, text=True,
@@ -54,18 +54,7 @@ import _ui_helpers as H
 H.register_addon()
 from shgrad_addon.blender import overlay
 
-def gpu_ready():
-    # one tiny Workbench render makes the gpu module usable in background mode (STACK.md),
-    # in a scene of its own so the scene under test keeps its settings
-    sc = bpy.data.scenes.new("shgrad-gpu-warmup")
-    cam = bpy.data.objects.new("warmup-camera", bpy.data.cameras.new("warmup-camera"))
-    sc.collection.objects.link(cam)
-    sc.camera = cam
-    sc.render.engine = 'BLENDER_WORKBENCH'
-    sc.render.resolution_x = sc.render.resolution_y = 8
-    sc.render.filepath = os.path.join(tempfile.mkdtemp(), "warmup.png")
-    bpy.ops.render.render(write_still=True, scene=sc.name)
-    bpy.data.scenes.remove(sc)
+from gpu_warmup import make_gpu_usable as gpu_ready
 
 def read_float(fb, w, h):
     # into a numpy-backed Buffer: np.asarray(read_color()) would scramble rows (STACK.md)

@@ -258,15 +258,7 @@ import bpy, gpu
 from shgrad_addon.render.camera import Camera
 from shgrad_addon.render import headless
 
-def gpu_ready():
-    sc = bpy.data.scenes.new("warmup")
-    cam = bpy.data.objects.new("warmup", bpy.data.cameras.new("warmup"))
-    sc.collection.objects.link(cam)
-    sc.camera = cam
-    sc.render.engine = 'BLENDER_WORKBENCH'
-    sc.render.resolution_x = sc.render.resolution_y = 8
-    sc.render.filepath = os.path.join(tempfile.mkdtemp(), "warmup.png")
-    bpy.ops.render.render(write_still=True, scene=sc.name)
+from gpu_warmup import make_gpu_usable as gpu_ready
 
 def offscreen_clear(value):
     off = gpu.types.GPUOffScreen(4, 4, format='RGBA32F')
@@ -294,7 +286,8 @@ print(json.dumps(res))
 
 def test_headless_rendering_leaves_blenders_gpu_context_working():
     pytest.importorskip("bpy")
-    env = dict(os.environ, PYTHONPATH=str(ROOT), BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="shgrad-hl-"))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "tests")]),
+               BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="shgrad-hl-"))
     proc = subprocess.run([sys.executable, "-c", BLENDER_CHILD], capture_output=True, text=True, timeout=120,
                           env=env, cwd=str(ROOT))
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
