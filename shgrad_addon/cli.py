@@ -108,15 +108,21 @@ def cmd_demo(args) -> int:
     tris[0] += [0.05, 0.0, 0.0]
     from .core import LightSet
     moved = LightSet.from_triangles(tris, scene.lights.radiance, scene.lights.two_sided)
+    edited = radiance.copy()  # a viewport keeps its radiance buffer from frame to frame
     stage("update: move one light", lambda: bake.update(moved))
-    stage("radiance after the move", bake.radiance)
+    stage("radiance after the move", lambda: bake.radiance(out=edited))
     update_ms = 1e3 * (times["update: move one light"] + times["radiance after the move"])
+    # a whole new lighting on the same geometry: every light re-evaluated (grid + stiff cells), every vertex shaded
+    stage("all lights again (same geometry)", bake.rebuild)
+    stage("radiance after that", lambda: bake.radiance(out=edited))
+    relight_s = times["all lights again (same geometry)"] + times["radiance after that"]
     print(plan)
     print(f"  radiance error vs exact per-vertex (same order, {len(sub)} random vertices): "
           f"RMS {rms:.2e}, max {worst:.2e} (tolerance {args.tolerance})")
     print(f"  exact per-vertex for all vertices would take ~{exact_all_s:.1f} s (timed on the subset, scaled): "
-          f"the bake is {exact_all_s / (times['bake (grid + stiff cells)'] + times['radiance, all vertices']):.0f}x "
-          f"faster; a light edit costs {update_ms:.0f} ms")
+          f"the first bake is {exact_all_s / (times['bake (grid + stiff cells)'] + times['radiance, all vertices']):.0f}x "
+          f"faster, a new lighting of the same geometry {exact_all_s / relight_s:.0f}x "
+          f"({1e3 * relight_s:.0f} ms); a light edit costs {update_ms:.0f} ms")
     if out:
         from .render.image_io import write_exr, write_png
 
@@ -130,7 +136,8 @@ def cmd_demo(args) -> int:
         report = dict(lights=len(scene.lights), receivers=len(scene.receivers), order=plan.order,
                       tolerance=args.tolerance, isa=default_isa(), native=native_version(),
                       seconds=times, rms_error=rms, max_error=worst, exact_all_estimate_s=exact_all_s,
-                      light_edit_ms=update_ms, grid_nodes=plan.nodes, stiff_pairs=int(len(plan.stiff_pairs)),
+                      light_edit_ms=update_ms, relight_ms=1e3 * relight_s, grid_nodes=plan.nodes,
+                      stiff_pairs=int(len(plan.stiff_pairs)),
                       preview=preview)
         _write_text(out / "report.json", json.dumps(report, indent=1))
         _write_text(out / "plan.txt", str(plan) + "\n")
