@@ -201,6 +201,16 @@ def markdown(rows, meta) -> str:
             out.append(f"- {r['scene']} N={r['order']} {r['method']} {r.get('shape', '')}: RMS hermite "
                        f"{r['rms']:.1e}, trilinear {r['trilinear_same_plan_rms']:.1e}: "
                        f"{r['trilinear_same_plan_rms'] / max(r['rms'], 1e-300):.0f}x")
+    out += ["", "## Stiff cells: why exact per-vertex corrections", "",
+            "Near a light the field varies faster than a cell and its gradient grows like 1/distance; across a "
+            "light's plane the gradient jumps. Refining the grid there would have to resolve a kink of zero width "
+            "(the error falls only like h^1.7 across planes, MATH.md 4.5b), and refined cells would still straddle "
+            "the plane. Instead the plan finds the (cell, light) pairs whose modelled error exceeds the tolerance, "
+            "takes those lights out of those cells' interpolation and adds their exact per-vertex contribution. It "
+            "costs one exact evaluation per affected (vertex, light) pair, only in the affected cells (a few % of "
+            "the vertices in the demo), and it is exact by construction: vertices next to a light or on its plane "
+            "get the analytic value of that light. The rows above show what it buys at equal nodes: compare a "
+            "plan row with the plain grid of similar node count (same scene, same order).", ""]
     out += ["", "## Speed-up against exact per-vertex evaluation at <= 1 % RMS error", ""]
     for scene in sorted({r["scene"] for r in rows}):
         for N in sorted({r["order"] for r in rows if r["scene"] == scene}):
