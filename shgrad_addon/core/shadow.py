@@ -36,10 +36,11 @@ MAX_RAYS = 1 << 20
 #   plain Monte Carlo: each ray is a Bernoulli(f) trial, RMS error
 #     sqrt(f (1 - f) / R) <= 1 / (2 sqrt(R));
 #   stratified (Hammersley + random shift): visibility is an indicator with a
-#     boundary, whose error falls as R^-3/4: RMS <= C / R^(3/4). C = 0.6 is
-#     the 95th percentile of the RMS error times R^(3/4) measured over receivers
-#     near disk, plane-edge and random-triangle occluders (tests/core/test_shadow.py
-#     re-measures it) rounded up.
+#     boundary, whose error falls as R^-3/4: RMS <= C / R^(3/4). Measured
+#     (tests/core/test_shadow.py, receivers under random squares, R = 16..16384):
+#     exponent -0.755, RMS * R^(3/4) = 0.33-0.35; C = 0.6 leaves a 1.8x margin
+#     for occluders with more edge per solid angle (at R = 256 the measured RMS
+#     is 5.3e-3 and the 95th percentile of single receivers 1.06e-2).
 _STRATIFIED_C = 0.6
 
 
@@ -47,7 +48,7 @@ def rays_for_tolerance(tol: float) -> int:
     """Rays per receiver so that the RMS error of its visible fraction is <= tol.
 
     Rule: the least power of two R (at least 16) with min(1/(2 sqrt R), C R^-3/4) <= tol,
-    C = 0.6 (stratified rate, measured; see the module's error model). Powers of two
+    C = 0.6 (stratified rate; measured 0.34, see the error model above). Powers of two
     keep the Hammersley set a (0, m, 2)-net. tol = 1e-2 gives 256 rays (plain Monte
     Carlo would need 2500).
     """
