@@ -431,9 +431,9 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     ctx.out.radiance = radiance;
     ctx.out.rows = radiance_rows;
     ctx.out.accumulate = accumulate;
-    ctx.job = job;
     ctx.out.normals = normals;
     ctx.out.band_weights = band_weights;
+    ctx.job = job;
     ctx.first_bad = INT64_MAX;
     n_threads = worker_count(n_threads, ctx.n_chunks);
     /* per worker: one point's accumulators (coefficients), or (fused,
@@ -469,7 +469,6 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     return SHG_OK;
 }
 
-/* ------------------------------------------------------------- lobes */
 shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
                       double *coeffs, const double *transfer, const double *albedo, double *radiance,
                       const int64_t *radiance_rows, int accumulate, int n_threads, shg_isa isa, shg_job *job) {
@@ -489,6 +488,7 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
                          radiance_rows, accumulate, n_threads, isa, job);
 }
 
+/* ------------------------------------------------------------- lobes */
 
 shg_status shg_zh2sh_matrix(int band, double *out, size_t out_len) {
     if (band < 0 || band >= SHG_MAX_BANDS)
