@@ -10,7 +10,8 @@ and writes into DIR:
   preview_fNNNN.exr   the preview from the scene camera: linear RGBA float
   preview_fNNNN.png   the same through the Standard view transform (--exposure), RGB over black
   with --cycles SPP:
-  cycles_fNNNN.exr    Cycles, set up to match the preview (blender/cycles_reference.py)
+  cycles_fNNNN.exr    Cycles, set up to match the preview (blender/cycles_reference.py):
+                      unshadowed, or with --shadows shadowed like the preview
   diff_fNNNN.exr      |preview - Cycles| on the compared pixels, linear RGB
   diff_fNNNN.png      its luminance in false colour (white = 10 % of the reference's mean)
   report.json, report.md  rewritten after every frame ("complete": false until the end)
@@ -61,8 +62,15 @@ Blender's (world space, radiance as Cycles renders it); floats are float64.
   receiver_positions (M, 3), receiver_normals (M, 3), receiver_albedo (M, 3),
   receiver_triangles (T, 3) uint32: the receivers as collected
   receiver_radiance (M, 3): the preview's outgoing radiance per receiver vertex
-                          (diffuse, unshadowed), stiff-cell corrections included:
-                          the grid alone, interpolated, lacks those corrections
+                          (diffuse; unshadowed, or shadowed with --shadows: meta_json
+                          "shadows"), stiff-cell corrections included: the grid
+                          alone, interpolated, lacks those corrections
+
+--shadows: shadowed diffuse transfer (core/shadow.py) from occlusion rays against
+the receivers' own triangles (emissive faces do not occlude), traced once per
+receiver geometry and kept across frames: frames where only lights move never
+trace, and a frame whose receivers changed re-traces only the changed objects
+and the receivers whose rays reach them.
 
 SH convention (meta_json "sh_convention"): real orthonormal spherical harmonics
 without the Condon-Shortley phase, coefficient index i = l*l + l + m, over the
@@ -121,7 +129,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--order", type=int, default=None, help="SH bands N (default: the plan chooses from the tolerance)")
     p.add_argument("--tolerance", type=float, default=0.01, help="relative RMS radiance error the plan aims at (default 0.01)")
     p.add_argument("--cycles", type=int, default=None, metavar="SPP",
-                   help="also render Cycles at SPP samples (direct light, unshadowed) and compare")
+                   help="also render Cycles at SPP samples (direct light; unshadowed, or shadowed with --shadows) "
+                        "and compare")
+    p.add_argument("--shadows", action="store_true",
+                   help="shadowed diffuse transfer from occlusion rays (the plan picks the ray count from the "
+                        "tolerance; emitters do not occlude)")
     p.add_argument("--resolution-percentage", type=int, default=None, metavar="P",
                    help="scale the scene's output resolution (default: the scene's own percentage)")
     p.add_argument("--exposure", type=float, default=None,
@@ -474,7 +486,8 @@ def run(args) -> int:
     exposure = float(scene.view_settings.exposure) if args.exposure is None else float(args.exposure)
     first, last = frames if frames is not None else (scene.frame_current, scene.frame_current)
     _say(args, f"shgrad bake: {blend} scene '{scene.name}', frames {first}-{last}, tolerance {args.tolerance}"
-               + (f", order {args.order}" if args.order else "") + (f", Cycles {args.cycles} spp" if args.cycles else ""))
+               + (f", order {args.order}" if args.order else "") + (f", Cycles {args.cycles} spp" if args.cycles else "")
+               + (", shadows" if getattr(args, "shadows", False) else ""))
     try:
         report = _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_start)
     except ShgradError as exc:
@@ -487,9 +500,11 @@ def run(args) -> int:
 def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_start) -> dict:
     from .blender.collect import collect_scene
     from .core import native_version, plan_scene
-    from .core.bake import PreviewBake
+    from .core.bake import PreviewBake, ShadowInputs
 
     camera_from_scene, render_preview = _renderer()
+    shadows_on = bool(getattr(args, "shadows", False))
+    shadow_cache = None   # kept across re-plans: only changed receiver objects re-trace
     report = dict(tool="shgrad bake", native=native_version(), blend=str(blend.resolve()), scene=scene.name,
                   frames_requested=[first, last], arguments={k: v for k, v in vars(args).items() if k != "func"},
                   exit_codes=dict(ok=0, usage=2, input=3, scene=4, output=5, failed=6, interrupted=130),
@@ -524,9 +539,22 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
             raise BatchError(EXIT_SCENE, f"no receiver in scene '{scene.name}' at frame {f}: no visible "
                                          f"non-emissive mesh to light")
         if bake is None or col.receiver_key != receiver_key:
-            plan = both("plan", lambda: plan_scene(col.lights, col.receivers, args.tolerance, order=args.order),
-                        lambda p: f"order {p.order}, {p.nodes} nodes, {len(p.kept)} lights kept")
-            bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers))
+            plan = both("plan", lambda: plan_scene(col.lights, col.receivers, args.tolerance, order=args.order,
+                                                   shadows=shadows_on,
+                                                   occluder_triangles=len(col.receiver_triangles)),
+                        lambda p: f"order {p.order}, {p.nodes} nodes, {len(p.kept)} lights kept"
+                                  + (f", {p.shadow_rays} shadow rays/vertex" if p.shadow_rays else ""))
+            if shadows_on:
+                occluders = ShadowInputs.from_receiver_mesh(col.receivers, col.receiver_triangles,
+                                                            col.receiver_objects)
+                bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers, shadows=occluders,
+                                                              shadow_cache=shadow_cache),
+                            lambda b: f"shadows: {b.shadow_cache.message}")
+                shadow_cache = bake.shadow_cache
+                fs["shadows"] = dict(rays=int(plan.shadow_rays), retraced=int(shadow_cache.retraced),
+                                     message=shadow_cache.message, estimated_seconds=float(plan.shadow_seconds))
+            else:
+                bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers))
             receiver_key = col.receiver_key
             evaluated, replanned = int(len(plan.kept)), True
             plan_index += 1
@@ -541,6 +569,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
         # ---- the cache
         meta = dict(frame=f, scene=scene.name, source=str(blend.resolve()), receiver_key=col.receiver_key.hex(),
                     light_key=col.light_key.hex(), receiver_objects=[list(r) for r in col.receiver_objects],
+                    shadows=shadows_on,
                     shgrad_format=f"{CACHE_FORMAT} v{CACHE_VERSION}")
         cache_path = out / f"cache_f{f:04d}.npz"
         both("write cache", lambda: write_cache(cache_path, bake, radiance, triangles=col.receiver_triangles,
@@ -591,7 +620,8 @@ def _compare_with_cycles(args, scene, col, camera, render_preview, preview, out,
 
     try:
         with _Silenced(args.quiet):
-            ref = both("cycles render", lambda: render_reference(scene, args.cycles, unshadowed=True),
+            ref = both("cycles render", lambda: render_reference(scene, args.cycles,
+                                                                 unshadowed=not getattr(args, "shadows", False)),
                        lambda im: f"{im.shape[1]} x {im.shape[0]}, {args.cycles} spp")
     except (RuntimeError, ShgradError) as exc:
         raise BatchError(EXIT_FAILED, f"the Cycles reference render failed at frame {f}: {exc}") from exc

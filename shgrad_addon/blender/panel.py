@@ -33,6 +33,7 @@ class SHGRAD_PT_preview(bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(props, "tolerance")
         col.prop(props, "grid_detail")
+        col.prop(props, "shadows")
         col = layout.column(align=True)
         col.prop(props, "show_preview")
         col.prop(props, "exposure")
@@ -87,6 +88,8 @@ def _draw_preview(layout, preview: state.Preview) -> None:
     box.label(text=f"Bake: {preview.plan_seconds + preview.bake_seconds:.2f} s "
                    f"(plan {preview.plan_seconds:.2f} s)")
     box.label(text=f"Estimated error: {plan.truncation_error:.1e} truncation, tolerance {plan.tolerance:g}")
+    if getattr(bake, "shadowed", False):
+        box.label(text=f"Shadows: {plan.shadow_rays} rays/vertex; {bake.shadow_cache.message}")
     if preview.updates:
         box.label(text=f"Last light edit: {1000 * preview.last_update_seconds:.1f} ms, "
                        f"{preview.last_update_polygons} polygons evaluated")

@@ -46,6 +46,13 @@ class ShgradSceneSettings(bpy.types.PropertyGroup):
     live_update: BoolProperty(
         name="Live Update", description="Follow light edits (move, colour, strength, shape, add, delete) at once",
         default=True)
+    shadows: BoolProperty(
+        name="Shadows",
+        description="Shadowed diffuse transfer: occlusion rays from every receiver vertex against the receivers' "
+                    "triangles (emitters do not occlude). Off by default: the first bake traces about 256 rays per "
+                    "vertex (~10 s per million vertices on two cores) and holds N x N numbers more per vertex; "
+                    "light edits stay as fast, geometry edits re-trace only what changed",
+        default=False)
     auto_rebake: BoolProperty(
         name="Re-bake on Geometry Change",
         description="Plan and bake again when receiver geometry changes (else the preview is hidden as stale)",

@@ -9,6 +9,15 @@ interp_L is the same interpolation applied to L's own node values on the
 same nodes, so interp(all) - interp_L is exactly the interpolation of every
 light but L (interpolation is linear in node data): a stiff light is taken
 out of that cell's interpolation and added back exactly at its receivers.
+
+Shadows (build(..., shadows=ShadowInputs(...))): t(v) is then the shadowed
+transfer row of v (core/shadow.py, traced once per geometry through a
+ShadowedTransferCache) instead of the unshadowed vector the kernel makes from
+the normal, in the shading and in the stiff corrections alike. Visibility is
+light-independent, so light edits (update) never trace. Occluders are the
+receivers' own triangles: emitting faces never occlude (a light cannot shadow
+itself, and PRT visibility cannot tell which light a ray is going to), see
+ShadowInputs.
 """
 from __future__ import annotations
 
@@ -21,6 +30,7 @@ from .grid import SHGrid, _polygon_difference, _polygon_key, cell_of_points, fla
 from .lights import LightSet
 from .plan import BakePlan, Receivers, _polygon_arrays, _stiff_pairs
 from .sh import sh_eval
+from .shadow import ObjectRanges, ShadowedTransferCache, rays_for_tolerance
 from .transfer import diffuse_transfer_vectors
 
 
@@ -35,10 +45,22 @@ class PreviewBake:
     stiff: dict = field(default_factory=dict)   # polygon key -> [(vertex indices, radiance correction (V, 3))]
     correction: np.ndarray = None               # (M, 3) sum of all stiff corrections
     plan_lights: LightSet = None                # the lights the plan was made for (its `kept` indexes them)
+    shadow_cache: ShadowedTransferCache = None  # shadowed bakes: the cache their transfer came from (pass it on)
+
+    # shadowed bakes only (None: unshadowed, the kernel makes t(v) from the normal)
+    _shadow_transfer = None     # (M, N*N) shadowed transfer rows, receivers' order (the cache's array)
+    _transfer_sorted = None     # (M, N*N) the same rows in cell order, for the fused shading
 
     @classmethod
     def build(cls, plan: BakePlan, lights: LightSet, receivers: Receivers, *, method: str = "hermite",
-              job=None) -> "PreviewBake":
+              job=None, shadows: "ShadowInputs | None" = None, shadow_cache: ShadowedTransferCache | None = None,
+              threads: int | None = None) -> "PreviewBake":
+        """shadows: occluder triangles (ShadowInputs) for shadowed diffuse transfer, traced
+        through `shadow_cache` (a previous bake's .shadow_cache: only changed objects and what
+        their rays reach re-trace; a new cache when None or when its order or ray count differ
+        from the plan's). None: unshadowed, exactly as without the argument. job: progress and
+        cancel of every stage (the trace counts receivers); a cancel raises Cancelled and
+        leaves the cache as it was."""
         if not isinstance(lights, LightSet):
             raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
         kept = lights.subset(plan.kept)
@@ -61,6 +83,8 @@ class PreviewBake:
         bake.correction = np.zeros((len(receivers), 3))
         by_light: dict = {}
         bake.plan_lights = lights
+        if shadows is not None:
+            bake._set_shadows(shadows, shadow_cache, job, threads)
         for cell, light in plan.stiff_pairs.tolist():
             by_light.setdefault(light, []).append(cell)
         for light, cells_ in by_light.items():
@@ -81,7 +105,8 @@ class PreviewBake:
         own = self.grid.part_for(light, cells, job=job)
         exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
         diff = exact - own.interpolate(pos, self.method)
-        transfer = diffuse_transfer_vectors(self.receivers.normals[verts], self.plan.order)
+        transfer = (diffuse_transfer_vectors(self.receivers.normals[verts], self.plan.order)
+                    if self._shadow_transfer is None else self._shadow_transfer[verts])
         corr = np.einsum("ki,kic->kc", transfer, diff) * self.receivers.albedo[verts]
         self.stiff.setdefault(_keys(light)[0], []).append((verts, corr))
         self.correction[verts] += corr  # verts are distinct: cells partition the receivers
@@ -120,11 +145,29 @@ class PreviewBake:
         elif not (isinstance(out, np.ndarray) and out.shape == (M, 3) and out.dtype == np.float64
                   and out.flags.c_contiguous):
             raise InvalidTypeError(f"out must be a C-contiguous float64 array of shape ({M}, 3)")
-        self.grid.diffuse_radiance(self._pos_sorted, self._nrm_sorted, self._albedo_sorted, self.method,
-                                   rows=self._cell_order, add_to=out, accumulate=False)
+        if self._transfer_sorted is not None:   # shadowed: the traced transfer rows, in cell order
+            self.grid._fused(self._pos_sorted, self.method, self._albedo_sorted, self._cell_order, out,
+                             accumulate=False, transfer=self._transfer_sorted)
+        else:
+            self.grid.diffuse_radiance(self._pos_sorted, self._nrm_sorted, self._albedo_sorted, self.method,
+                                       rows=self._cell_order, add_to=out, accumulate=False)
         rows = self._corrected_rows()
         out[rows] += self.correction[rows]  # the stiff cells' vertices only (a few %), not a pass over all
         return out
+
+    # ------------------------------------------------------------ shadows
+
+    @property
+    def shadowed(self) -> bool:
+        return self._shadow_transfer is not None
+
+    def _set_shadows(self, shadows, cache, job, threads) -> None:
+        vectors, cache = shadowed_transfer(self.plan, self.receivers, shadows, cache, job=job, threads=threads)
+        self.shadow_cache = cache
+        if vectors is None:   # no occluder triangle: the unshadowed transfer is the exact answer
+            return
+        self._shadow_transfer = vectors
+        self._transfer_sorted = np.ascontiguousarray(vectors[self._cell_order])
 
     def _corrected_rows(self) -> np.ndarray:
         """Receivers that carry a stiff correction (cached until the corrections change)."""
@@ -155,6 +198,69 @@ class PreviewBake:
                 self._add_stiff(new.subset([light]), cells, job)
         self.lights = lights
         return evaluated
+
+
+@dataclass(frozen=True)
+class ShadowInputs:
+    """Occluders for shadowed transfer: triangles (T, 3) int indices into vertices (V, 3),
+    and optionally objects {key: ObjectRanges((first receiver, end), (first triangle, end))}
+    so that a geometry edit re-traces only the changed objects' receivers and the receivers
+    whose rays reach them (core/shadow.ShadowedTransferCache).
+
+    Emitters: what a bake is given as occluders is up to the caller; the add-on and the
+    bake command give the receivers' triangles only (from_receiver_mesh), so emissive
+    faces never occlude. A light must not shadow itself, and PRT visibility is
+    light-independent (it cannot let light A's rays through A and stop B's), so the rule
+    is: no emitter shadows anything. Where an emitter stands between another light and a
+    receiver, Cycles shows a shadow the preview does not (measured in
+    tests/blender/test_shadows_vs_cycles.py)."""
+    triangles: np.ndarray
+    vertices: np.ndarray
+    objects: dict | None = None
+
+    @classmethod
+    def from_receiver_mesh(cls, receivers: Receivers, triangles, receiver_objects=None) -> "ShadowInputs":
+        """The receivers' own triangles as occluders (collect's receiver_triangles, which index
+        the receivers' vertices and are listed object by object). receiver_objects: collect's
+        [(name, first vertex, count)], for per-object re-tracing; the object of a triangle is
+        the one owning its first vertex."""
+        tri = np.ascontiguousarray(np.asarray(triangles).reshape(-1, 3), dtype=np.int64)
+        objects = None
+        if receiver_objects and len(tri):
+            first = np.array([int(r[1]) for r in receiver_objects], dtype=np.int64)
+            count = np.array([int(r[2]) for r in receiver_objects], dtype=np.int64)
+            owner = np.searchsorted(first, tri[:, 0], side="right") - 1
+            if np.all(np.diff(owner) >= 0) and np.all(np.diff(first) >= 0):   # listed object by object
+                t_end = np.searchsorted(owner, np.arange(len(first)), side="right")
+                t_start = np.r_[0, t_end[:-1]]
+                objects, seen = {}, {}
+                for k, r in enumerate(receiver_objects):
+                    name = str(r[0])
+                    seen[name] = seen.get(name, 0) + 1
+                    key = name if seen[name] == 1 else f"{name} #{seen[name]}"
+                    objects[key] = ObjectRanges((int(first[k]), int(first[k] + count[k])),
+                                                (int(t_start[k]), int(t_end[k])))
+        return cls(tri, receivers.positions, objects)
+
+
+def shadowed_transfer(plan: BakePlan, receivers: Receivers, shadows: ShadowInputs,
+                      cache: ShadowedTransferCache | None = None, *, job=None, threads: int | None = None):
+    """(vectors, cache): albedo-free shadowed transfer rows (M, N*N) of the receivers (their
+    order) at the plan's order and ray count (plan.shadow_rays, else rays_for_tolerance of
+    the plan's tolerance), through `cache` when its settings match, else a new cache with
+    its seed. vectors is None when there is no occluder triangle. Raises Cancelled (the
+    cache unchanged) when the job is cancelled."""
+    if not isinstance(shadows, ShadowInputs):
+        raise InvalidTypeError(f"shadows must be a ShadowInputs, got {type(shadows).__name__}")
+    rays = int(getattr(plan, "shadow_rays", 0) or rays_for_tolerance(plan.tolerance))
+    if cache is None or (cache.order, cache.rays) != (plan.order, rays):
+        cache = ShadowedTransferCache(plan.order, rays, seed=0 if cache is None else cache.seed)
+    if len(shadows.triangles) == 0:
+        cache.message, cache.retraced = "no occluder triangles: unshadowed transfer", 0
+        return None, cache
+    vectors = cache.compute(shadows.vertices, shadows.triangles, receivers.positions, receivers.normals,
+                            objects=shadows.objects, job=job, threads=threads)
+    return vectors, cache
 
 
 def _keys(lights: LightSet) -> list:

@@ -16,7 +16,11 @@ The error models behind the choices (measured, see the error report):
   - a cell closer to a light than the spacing allows, or cut by a light's
     plane where the light's share of the field is above the tolerance, is
     "stiff": that light is taken out of the cell's interpolation and added
-    exactly at the cell's receivers (MATH.md 3.6, 4.5b).
+    exactly at the cell's receivers (MATH.md 3.6, 4.5b);
+  - shadowed transfer (shadows=True): the ray count from the tolerance
+    (core/shadow.rays_for_tolerance: RMS error of a receiver's visible
+    fraction <= tolerance), its memory and its estimated trace time from a
+    measured rate (SHADOW_RAYS_PER_SECOND).
 """
 from __future__ import annotations
 
@@ -30,6 +34,7 @@ from .grid import cell_of_points, flat_cell_index
 from .lights import LightSet
 from .metrics import relative_errors
 from .sh import MAX_ORDER, sh_eval
+from .shadow import rays_for_tolerance
 from .transfer import diffuse_transfer_vectors
 
 HERMITE_ERROR_CONSTANT = 0.4   # err ~ C (h/d)^4, fitted to MATH.md 4.5 (far-light table, variant B)
@@ -37,6 +42,13 @@ DIFFUSE_ORDERS = (3, 5, 7, 9, 11, 13, 15)  # odd N: even bands l >= 3 add nothin
 BYTES_PER_NODE_VALUE = 8
 STIFF_PAIR_COST = 25.0   # a stiff vertex-light pair costs ~25 light-node pairs (measured, see plan_scene)
 STIFF_SLACKS = (1.0, 8.0, 64.0)  # multiples of the modelled stiff threshold that a plan may try
+# Shadowed transfer, measured on the 2-core machine (bench/bench_shadowed_bake.py, both cores, N = 5):
+# the demo scene's floor + spheres over their own triangles traces ~SHADOW_RAYS_PER_SECOND occlusion
+# rays/s in the fused transfer (256 rays: ~SHADOW_RAYS_PER_SECOND / 256 vertices/s); the BVH builds
+# at ~BVH_TRIANGLES_PER_SECOND and holds ~BVH_BYTES_PER_TRIANGLE (float32 triangles, 4-wide nodes).
+SHADOW_RAYS_PER_SECOND = 12e6
+BVH_TRIANGLES_PER_SECOND = 1.2e6
+BVH_BYTES_PER_TRIANGLE = 96
 
 
 class PlanRefused(ShgradError):
@@ -89,6 +101,8 @@ class BakePlan:
     memory_bytes: int
     truncation_error: float              # estimated RMS relative error of diffuse shading at `order`
     notes: list = field(default_factory=list)
+    shadow_rays: int = 0                 # occlusion rays per receiver (0: unshadowed transfer)
+    shadow_seconds: float = 0.0          # estimated trace time (BVH + rays) at SHADOW_RAYS_PER_SECOND
 
     def __str__(self) -> str:
         lines = [
@@ -232,12 +246,16 @@ def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng
 
 def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, *, order: int | None = None,
                hidden=None, max_memory: int = 2 * 2**30, truncation_samples: int = 64,
-               max_nodes_per_axis: int = 64, verify_samples: int = 256, seed: int = 0) -> BakePlan:
+               max_nodes_per_axis: int = 64, verify_samples: int = 256, seed: int = 0,
+               shadows: bool = False, occluder_triangles: int | None = None) -> BakePlan:
     """Turns lights, receivers and a tolerance (relative RMS radiance error) into a BakePlan.
 
     order: force the number of SH bands (else chosen from the estimated truncation error);
     hidden: (P,) bools, lights hidden by the user (dropped and counted);
-    verify_samples: receivers on which each candidate grid is tried (0: trust the error model).
+    verify_samples: receivers on which each candidate grid is tried (0: trust the error model);
+    shadows: plan shadowed diffuse transfer (ray count, memory, estimated trace time; a note
+    says them), occluder_triangles: how many triangles occlude (for the estimate; 0 means
+    nothing occludes and the plan stays unshadowed; None: about two per receiver).
     Raises PlanRefused when the bake would exceed max_memory bytes.
     """
     if not 0 < tolerance < 1:
@@ -351,10 +369,24 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     nc = N * N
     memory = (n_nodes * 8 * 3 * nc + len(receivers) * 17 + stiff_rec * 3 * nc) * BYTES_PER_NODE_VALUE \
         + int(np.prod(shape)) * 4
+    shadow_rays, shadow_seconds = 0, 0.0
+    if shadows and occluder_triangles == 0:
+        notes.append("shadows: no occluder triangles, so the transfer stays unshadowed (it is exact)")
+    elif shadows:
+        shadow_rays = rays_for_tolerance(tolerance)
+        T = 2 * len(receivers) if occluder_triangles is None else int(occluder_triangles)
+        shadow_bytes = 2 * len(receivers) * nc * BYTES_PER_NODE_VALUE + T * BVH_BYTES_PER_TRIANGLE
+        memory += shadow_bytes   # transfer rows (the cache's + their cell-ordered copy) and the BVH
+        shadow_seconds = len(receivers) * shadow_rays / SHADOW_RAYS_PER_SECOND + T / BVH_TRIANGLES_PER_SECOND
+        notes.append(f"shadows: {shadow_rays} rays per receiver (visible-fraction RMS error <= {tolerance:g}), "
+                     f"{len(receivers)} receivers x {T} occluder triangles, estimated trace {shadow_seconds:.1f} s "
+                     f"at {SHADOW_RAYS_PER_SECOND / 1e6:.0f} M rays/s, {shadow_bytes / 2**20:.0f} MiB; "
+                     f"emitters do not occlude, glossy lobes stay unshadowed")
     plan = BakePlan(N, reason, tolerance, lo, hi, shape, spacing, len(occ_flat), n_nodes, kept,
                     {k: np.array(v, dtype=np.int64) for k, v in dropped.items()}, stiff, occ_flat, cell_field,
                     stiff_tol, stiff_rec, stiff_vl,
                     n_nodes * len(kept), int(memory), float(trunc), notes)
+    plan.shadow_rays, plan.shadow_seconds = int(shadow_rays), float(shadow_seconds)
     if memory > max_memory:
         raise PlanRefused(f"the bake needs {memory / 2**20:.0f} MiB, over the budget of {max_memory / 2**20:.0f} MiB "
                           f"(order {N}, {n_nodes} nodes, {len(receivers)} receivers): raise the tolerance, lower "

@@ -1,0 +1,308 @@
+"""Shadowed previews against Cycles with shadows (direct light only).
+
+Each scene is built with bpy here: a diffuse floor (subdivided, normal +Z),
+an occluder that is itself a receiver, an Area light, and an orthographic
+camera from above. Three images from the scene camera, 48 x 48 px:
+
+  C  Cycles with shadows (render_reference(..., unshadowed=False): direct light
+     only, BOX filter, fixed seeds), as two seeds at SPP/2 averaged; the two
+     halves measure this run's noise: sigma = rel_rmse(C_0, C_1) / 2;
+  P  the shadowed preview: collect -> plan_scene(shadows=True) -> PreviewBake
+     (shadows = the receivers' triangles, fixed seed) -> render_preview;
+  U  the unshadowed preview of the same scene (the shadow must be there: P is
+     much closer to C than U is).
+
+Tolerance of P vs C (rel_rmse over receiver pixels seen in both, no light in
+the pixel or its neighbours), per scene:
+
+  sqrt(e_model^2 + (1.3 sigma)^2),   e_model = e_sh + e_rays + e_mesh
+
+  e_sh    SH truncation of a shadowed transfer row at the order used: a
+          visibility edge is a step, its SH series converges slowly, so a
+          shadow at order N is blurred by ~pi/N rad; the measured part of the
+          error at each order is in the SCENES table (this is the term that
+          dominates, and why shadowed scenes are tested at N = 9 as well);
+  e_rays  Monte Carlo error of the traced rows: rays_for_tolerance(tol) keeps
+          the visible fraction's RMS error <= tol (0.01: 256 rays);
+  e_mesh  Gouraud interpolation between vertices 4 cm apart, across a
+          penumbra (measured with exact unshadowed lighting on the same mesh
+          in tests/blender/test_vs_cycles.py: ~2e-3).
+
+e_model per scene and order is set from the errors measured when this was
+written (printed by the tests; Cycles 5.0) with a 1.3-1.5x margin, and the
+scene table says what each term contributes. Emitters do not occlude in the
+preview (core/bake.ShadowInputs); the emitter test measures what that costs
+where an emissive panel stands between another light and the floor.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+pytest.importorskip("moderngl")
+pytest.importorskip("OpenImageIO")
+
+from mathutils import Matrix  # noqa: E402
+
+from shgrad_addon.blender.camera import camera_from_scene  # noqa: E402
+from shgrad_addon.blender.collect import collect_scene  # noqa: E402
+from shgrad_addon.blender.cycles_reference import render_reference  # noqa: E402
+from shgrad_addon.core import plan_scene  # noqa: E402
+from shgrad_addon.core.bake import PreviewBake, ShadowInputs  # noqa: E402
+from shgrad_addon.core.shadow import ShadowedTransferCache  # noqa: E402
+from shgrad_addon.render.compare import compare_images, comparison_mask  # noqa: E402
+from shgrad_addon.render.headless import render_preview  # noqa: E402
+
+SPP = 512          # per image, as two seeds of SPP / 2
+RES = 48
+TOL = 0.01
+
+
+# --------------------------------------------------------------------------- scene building
+
+def _material(name, diffuse=None, emission=None, front_only=False):
+    m = bpy.data.materials.new(name)
+    if m.node_tree is None:
+        m.use_nodes = True
+    nt = m.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    if diffuse is not None:
+        d = nt.nodes.new("ShaderNodeBsdfDiffuse")
+        d.inputs["Color"].default_value = (*diffuse, 1)
+        nt.links.new(d.outputs[0], out.inputs["Surface"])
+    else:
+        e = nt.nodes.new("ShaderNodeEmission")
+        e.inputs["Color"].default_value = (1, 1, 1, 1)
+        e.inputs["Strength"].default_value = emission
+        if front_only:   # STACK.md: emissive meshes are two-sided in Cycles unless told otherwise
+            mix = nt.nodes.new("ShaderNodeMixShader")
+            geo = nt.nodes.new("ShaderNodeNewGeometry")
+            nt.links.new(geo.outputs["Backfacing"], mix.inputs[0])
+            nt.links.new(e.outputs[0], mix.inputs[1])
+            nt.links.new(mix.outputs[0], out.inputs["Surface"])
+            m.cycles.emission_sampling = 'FRONT'
+        else:
+            nt.links.new(e.outputs[0], out.inputs["Surface"])
+    return m
+
+
+def _mesh(name, verts, faces, material):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata([tuple(map(float, v)) for v in verts], [], [tuple(f) for f in faces])
+    me.update()
+    me.materials.append(material)
+    ob = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def _grid(cx, cy, z, hx, hy, cuts):
+    xs, ys = np.linspace(cx - hx, cx + hx, cuts + 1), np.linspace(cy - hy, cy + hy, cuts + 1)
+    verts = [(x, y, z) for y in ys for x in xs]
+    n = cuts + 1
+    return verts, [(j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i)
+                   for j in range(cuts) for i in range(cuts)]
+
+
+def _floor():
+    v, f = _grid(0, 0, 0, 1.0, 1.0, 48)
+    _mesh("Floor", v, f, _material("Floor", diffuse=(0.8, 0.8, 0.8)))
+
+
+def _box(name, lo, hi, cuts=6):
+    """A closed box of six subdivided faces (outward normals)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    verts, faces = [], []
+    for axis in range(3):
+        for side in (0, 1):
+            a, b = [k for k in range(3) if k != axis]
+            u = np.linspace(lo[a], hi[a], cuts + 1)
+            w = np.linspace(lo[b], hi[b], cuts + 1)
+            base = len(verts)
+            for j in range(cuts + 1):
+                for i in range(cuts + 1):
+                    p = np.zeros(3)
+                    p[axis], p[a], p[b] = (hi if side else lo)[axis], u[i], w[j]
+                    verts.append(p)
+            n = cuts + 1
+            for j in range(cuts):
+                for i in range(cuts):
+                    q = (base + j * n + i, base + j * n + i + 1, base + (j + 1) * n + i + 1, base + (j + 1) * n + i)
+                    # (a, b, axis) right-handed for axis 0 and 2, left-handed for 1: flip to face outward
+                    outward = side == 1 if axis != 1 else side == 0
+                    faces.append(q if outward else q[::-1])
+    return _mesh(name, verts, faces, _material(name, diffuse=(0.6, 0.6, 0.6)))
+
+
+def _area(name, size, energy, location, rotation=(0, 0, 0), size_y=None, shape="SQUARE"):
+    L = bpy.data.lights.new(name, "AREA")
+    L.shape, L.size, L.energy = shape, size, energy
+    if size_y is not None:
+        L.size_y = size_y
+    ob = bpy.data.objects.new(name, L)
+    ob.location, ob.rotation_euler = location, rotation
+    ob.visible_camera = False
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def _camera():
+    from shgrad_addon.render.camera import Camera
+
+    cam = bpy.data.cameras.new("Camera")
+    cam.type, cam.ortho_scale = "ORTHO", 2.0
+    cam.clip_start, cam.clip_end = 0.1, 20.0
+    ob = bpy.data.objects.new("Camera", cam)
+    sc = bpy.context.scene
+    sc.collection.objects.link(ob)
+    ob.matrix_world = Matrix([list(r) for r in Camera.look_at((0, 0, 4.0), (0, 0, 0), up=(0, 1, 0)).matrix_world])
+    sc.camera = ob
+    sc.render.resolution_x = sc.render.resolution_y = RES
+    sc.render.resolution_percentage = 100
+
+
+def scene_soft():
+    """A 0.4 m plate 0.5 m over the floor, lit obliquely by a 0.5 m square light: a soft
+    shadow displaced to +x, beside the plate (seen from above)."""
+    _floor()
+    v, f = _grid(-0.35, 0.0, 0.5, 0.2, 0.2, 6)
+    _mesh("Plate", v, f, _material("Plate", diffuse=(0.7, 0.7, 0.7)))
+    _area("Key", 0.5, 120.0, (-0.9, 0.0, 1.3), rotation=(0.0, -0.6, 0.0))
+
+
+def scene_contact():
+    """A 0.4 m box resting on the floor (1 mm gap), lit from above and to the side: contact
+    shadows along its base and a cast shadow."""
+    _floor()
+    _box("Box", (-0.2, -0.2, 0.001), (0.2, 0.2, 0.401))
+    _area("Key", 0.6, 100.0, (-0.6, -0.3, 1.2), rotation=(0.25, -0.45, 0.0))
+
+
+def scene_partial():
+    """A wall (0.6 m tall) under a long light that straddles it: floor beyond the wall
+    sees only part of the light (a partly blocked light)."""
+    _floor()
+    v = [(0.0, -0.8, 0.0), (0.0, 0.8, 0.0), (0.0, 0.8, 0.6), (0.0, -0.8, 0.6)]
+    verts, faces = [], []
+    cuts = 8
+    for j in range(cuts + 1):
+        for i in range(cuts + 1):
+            verts.append((0.0, -0.8 + 1.6 * i / cuts, 0.6 * j / cuts))
+    n = cuts + 1
+    faces = [(j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i) for j in range(cuts) for i in range(cuts)]
+    _mesh("Wall", verts, faces, _material("Wall", diffuse=(0.7, 0.7, 0.7)))   # normal -X
+    _area("Strip", 1.0, 90.0, (-0.15, 0.0, 0.9), size_y=0.3, shape="RECTANGLE")
+
+
+def scene_emitter():
+    """An emissive panel (one-sided, shining down, strength 1.5) 0.55 m over the floor, under
+    a 100 W square light: in Cycles the panel also shadows the light above it."""
+    _floor()
+    v, f = _grid(0.0, 0.0, 0.55, 0.22, 0.22, 1)
+    f = [tuple(reversed(q)) for q in f]    # front side down
+    _mesh("Panel", v, f, _material("Panel", emission=1.5, front_only=True))
+    _area("Key", 0.5, 100.0, (0.15, 0.0, 1.5))
+
+
+SCENES = {"soft": scene_soft, "contact": scene_contact, "partial": scene_partial, "emitter": scene_emitter}
+
+
+# --------------------------------------------------------------------------- measuring
+
+def _render_preview_of(scene, col, radiance):
+    cam = camera_from_scene(scene, bpy.context.evaluated_depsgraph_get())
+    return np.asarray(render_preview(cam, col.receivers.positions, col.receiver_triangles, radiance,
+                                     exposure=0.0, samples=4), np.float64)
+
+
+def measure(name, orders=(None,), extra_occluders=False) -> dict:
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    SCENES[name]()
+    _camera()
+    scene = bpy.context.scene
+    col = collect_scene(bpy.context.evaluated_depsgraph_get())
+    halves = [render_reference(scene, SPP // 2, unshadowed=False, seed=s).astype(np.float64) for s in (1, 2)]
+    C = 0.5 * (halves[0] + halves[1])
+    occ = ShadowInputs.from_receiver_mesh(col.receivers, col.receiver_triangles, col.receiver_objects)
+    out = dict(scene=name, rows=[])
+    for order in orders:
+        plan = plan_scene(col.lights, col.receivers, TOL, order=order, shadows=True,
+                          occluder_triangles=len(col.receiver_triangles))
+        P = _render_preview_of(scene, col, PreviewBake.build(plan, col.lights, col.receivers,
+                                                             shadows=occ).radiance())
+        U = _render_preview_of(scene, col, PreviewBake.build(plan, col.lights, col.receivers).radiance())
+        mask = comparison_mask(P[..., 3], C[..., 3])
+        other_seed = PreviewBake.build(plan, col.lights, col.receivers, shadows=occ,
+                                       shadow_cache=ShadowedTransferCache(plan.order, plan.shadow_rays, seed=1))
+        P1 = _render_preview_of(scene, col, other_seed.radiance())
+        row = dict(order=plan.order, rays=plan.shadow_rays, pixels=int(mask.sum()),
+                   sigma=compare_images(halves[0], halves[1], mask)["rel_rmse"] / 2,
+                   shadowed=compare_images(P, C, mask)["rel_rmse"],
+                   unshadowed=compare_images(U, C, mask)["rel_rmse"],
+                   mean_ratio=compare_images(P, C, mask)["mean_ratio"],
+                   rays_noise=compare_images(P, P1, mask)["rel_rmse"] / math.sqrt(2))
+        if extra_occluders:
+            # the rule not taken: emitter polygons occlude too (they then block their own light)
+            # (emissive mesh polygons only: an Area light is no geometry in Cycles either)
+            lv, lc = col.lights.vertices, col.lights.counts
+            starts = np.r_[0, np.cumsum(lc)[:-1]]
+            mesh_poly = [col.light_objects[o] == "Panel" for o in col.light_owner]
+            fan = np.array([(s, s + i, s + i + 1) for s, c, m in zip(starts, lc, mesh_poly) if m
+                            for i in range(1, c - 1)])
+            V = np.r_[col.receivers.positions, lv]
+            T = np.r_[occ.triangles, fan + len(col.receivers)]
+            E = _render_preview_of(scene, col, PreviewBake.build(plan, col.lights, col.receivers,
+                                                                 shadows=ShadowInputs(T, V)).radiance())
+            row["emitters_occlude"] = compare_images(E, C, mask)["rel_rmse"]
+        out["rows"].append(row)
+    print(name, out["rows"])
+    return out
+
+
+# --------------------------------------------------------------------------- tests
+
+# scene: {order: e_model}, 1.3-1.5x what was measured (Cycles 5.0, 48 px, 512 spp, 256 rays, seed 0).
+# Measured rel_rmse P vs C by order (3, 5, 7, 9, 13) -- the SH truncation of the shadow dominates:
+#   soft    0.196 0.141 0.082 0.053 0.035   (unshadowed preview 0.25; plan picks 9)
+#   contact 0.124 0.066 0.041 0.028 0.015   (unshadowed 0.22; plan picks 9)
+#   partial 0.103 0.065 0.049 0.046 0.045   (unshadowed 0.35; plan picks 7; mesh-limited past 7)
+# Cycles noise sigma 0.25-0.36 %; ray noise of the preview (two seeds) 0.3-1.8 %, growing with the
+# order (higher bands of a row have larger Monte Carlo variance).
+BUDGET = {
+    "soft": {9: 0.075, 13: 0.05},
+    "contact": {9: 0.04, 13: 0.022},
+    "partial": {7: 0.065, 13: 0.06},
+}
+RAY_NOISE = 0.025   # measured <= 0.018 (soft, order 13)
+
+
+@pytest.mark.parametrize("name", ["soft", "contact", "partial"])
+def test_shadowed_preview_matches_cycles_with_shadows(name):
+    res = measure(name, orders=tuple(BUDGET[name]))
+    for row, (order, e_model) in zip(res["rows"], BUDGET[name].items()):
+        tol = math.hypot(e_model, 1.3 * row["sigma"])
+        assert row["order"] == order
+        assert row["shadowed"] <= tol, (name, row, tol)
+        assert row["rays_noise"] <= RAY_NOISE, (name, row)
+        # the shadow is really there: far closer than the unshadowed preview
+        assert row["shadowed"] < 0.5 * row["unshadowed"], (name, row)
+
+
+def test_an_emitter_between_a_light_and_the_floor_casts_no_shadow_in_the_preview():
+    """The rule (emitters never occlude) measured where it costs most: a dim emissive panel
+    (strength 1.5) under a 100 W light. Cycles shows the panel's shadow of the light; the
+    preview does not (it is as bright as unshadowed: mean ratio 1.20, rel_rmse 0.485 at
+    N = 9). Letting emitters occlude instead blocks the panel's own light and measures 0.096
+    here -- better for a dim emitter, worse for a bright one (it then loses its own light);
+    the fix is two transfer sets (see the report)."""
+    row = measure("emitter", orders=(9,), extra_occluders=True)["rows"][0]
+    assert abs(row["shadowed"] - row["unshadowed"]) < 1e-9      # nothing but the floor is an occluder
+    assert 1.1 < row["mean_ratio"] < 1.3, row                     # the missing shadow: measured 1.20
+    assert row["shadowed"] < 0.6, row                             # measured 0.485
+    assert row["emitters_occlude"] < row["shadowed"], row         # measured 0.096
