@@ -1,0 +1,321 @@
+"""Scenes and independent reference images for tests/blender/test_vs_cycles.py.
+
+Each scene is a horizontal diffuse floor (a subdivided quad, normal +Z) lit
+from above by polygonal lights, built with bpy in the running process, plus a
+scene camera. Besides Blender objects, a scene returns the floor as plain
+numbers (centre, half sizes, albedo) so that an exact image can be computed
+here without any shgrad code:
+
+  exact_image(): every pixel's box average (sub x sub point samples) of
+      albedo / pi x sum_k L_k E_k(x), E_k by Lambert's polygon formula
+      (tests/oracle/lambert.py) at the point where the pixel's ray meets the
+      floor. It uses the *collected* lights, so Cycles against it checks the
+      conventions of collect (radiance, sidedness, colour, area-light power)
+      and of the camera, and the preview against it checks the SH/PRT side.
+
+Rays come from the same Camera numbers the preview uses (render/camera.py,
+itself checked against Blender in tests/render/test_camera.py), built here
+from the view plane by hand, not from the GL matrices.
+"""
+from __future__ import annotations
+
+import math
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+from oracle.lambert import polygon_irradiance
+
+
+# --------------------------------------------------------------------------- bpy building blocks
+
+def reset() -> None:
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def _tree(name):
+    m = bpy.data.materials.new(name)
+    if m.node_tree is None:
+        m.use_nodes = True
+    nt = m.node_tree
+    nt.nodes.clear()
+    return m, nt, nt.nodes.new("ShaderNodeOutputMaterial")
+
+
+def diffuse(color, name="Floor"):
+    m, nt, out = _tree(name)
+    d = nt.nodes.new("ShaderNodeBsdfDiffuse")
+    d.inputs["Color"].default_value = (*color, 1)
+    nt.links.new(d.outputs[0], out.inputs["Surface"])
+    return m
+
+
+def emission(color=(1, 1, 1), strength=1.0, front_only=False, name="Emit"):
+    """Plain Emission (two-sided in Cycles), or front side only: Mix(Backfacing, Emission, black)."""
+    m, nt, out = _tree(name)
+    e = nt.nodes.new("ShaderNodeEmission")
+    e.inputs["Color"].default_value = (*color, 1)
+    e.inputs["Strength"].default_value = strength
+    if front_only:
+        mix = nt.nodes.new("ShaderNodeMixShader")
+        geo = nt.nodes.new("ShaderNodeNewGeometry")
+        nt.links.new(geo.outputs["Backfacing"], mix.inputs[0])
+        nt.links.new(e.outputs[0], mix.inputs[1])
+        nt.links.new(mix.outputs[0], out.inputs["Surface"])
+    else:
+        nt.links.new(e.outputs[0], out.inputs["Surface"])
+    return m
+
+
+def mesh(name, verts, faces, materials, location=(0, 0, 0), rotation=(0, 0, 0), scale=(1, 1, 1)):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata([tuple(map(float, v)) for v in verts], [], [tuple(f) for f in faces])
+    me.update()
+    for m in materials:
+        me.materials.append(m)
+    ob = bpy.data.objects.new(name, me)
+    ob.location, ob.rotation_euler, ob.scale = location, rotation, scale
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def area_light(name, shape, size, energy, location, rotation=(0, 0, 0), size_y=None, color=(1, 1, 1),
+               camera_visible=True):
+    L = bpy.data.lights.new(name, "AREA")
+    L.shape, L.size, L.energy, L.color = shape, size, energy, color
+    if size_y is not None:
+        L.size_y = size_y
+    ob = bpy.data.objects.new(name, L)
+    ob.location, ob.rotation_euler = location, rotation
+    ob.visible_camera = camera_visible
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def floor(center, half, cuts, albedo):
+    """A horizontal floor: (cuts x cuts) quads over [c - half, c + half]^2 at height c_z, normal +Z."""
+    cx, cy, cz = center
+    n = cuts + 1
+    xs = np.linspace(-half, half, n)
+    verts = [(cx + x, cy + y, cz) for y in xs for x in xs]
+    faces = [(j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i) for j in range(cuts) for i in range(cuts)]
+    mesh("Floor", verts, faces, [diffuse(albedo)])
+    return dict(center=np.array(center, float), half=float(half), albedo=np.array(albedo, float))
+
+
+def camera(location, target, resolution, lens=50.0, ortho_scale=None, clip=(0.1, 100.0), up=(0, 0, 1)):
+    """A scene camera at `location` looking at `target` (image up along `up`)."""
+    from shgrad_addon.render.camera import Camera
+
+    m = Camera.look_at(location, target, up=up).matrix_world
+    cam = bpy.data.cameras.new("Camera")
+    if ortho_scale is not None:
+        cam.type, cam.ortho_scale = "ORTHO", ortho_scale
+    cam.lens = lens
+    cam.clip_start, cam.clip_end = clip
+    ob = bpy.data.objects.new("Camera", cam)
+    sc = bpy.context.scene
+    sc.collection.objects.link(ob)
+    ob.matrix_world = Matrix([list(r) for r in m])   # after linking: an unlinked object keeps identity
+    sc.camera = ob
+    sc.render.resolution_x = sc.render.resolution_y = resolution
+    sc.render.resolution_percentage = 100
+    return ob
+
+
+# --------------------------------------------------------------------------- the exact image
+
+def pixel_rays(cam, sub: int):
+    """World-space ray origins and unit directions (H, W, sub*sub, 3) through the sub x sub
+    point samples (k + 1/2) / sub of every pixel (rows top-down, as the preview's image)."""
+    w, h = cam.pixel_size()
+    l, r, b, t = cam.viewplane()
+    s = (np.arange(sub) + 0.5) / sub
+    u = (np.arange(w)[:, None] + s[None, :]).ravel() / w           # (w*sub,) left to right
+    v = (np.arange(h)[:, None] + s[None, :]).ravel() / h           # (h*sub,) top to bottom
+    X = l + u * (r - l)
+    Y = t - v * (t - b)
+    YY, XX = np.meshgrid(Y, X, indexing="ij")                       # (h*sub, w*sub)
+    m = cam.camera_to_world()
+    R, o = m[:3, :3], m[:3, 3]
+    if cam.type == "ORTHO":
+        local = np.stack([XX, YY, np.zeros_like(XX)], -1)
+        origins = local @ R.T + o
+        dirs = np.broadcast_to(R @ np.array([0.0, 0.0, -1.0]), origins.shape)
+    else:
+        local = np.stack([XX, YY, np.full_like(XX, -cam.clip_start)], -1)
+        dirs = local @ R.T
+        dirs = dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
+        origins = np.broadcast_to(o, dirs.shape)
+
+    def per_pixel(a):
+        return np.ascontiguousarray(a.reshape(h, sub, w, sub, 3).transpose(0, 2, 1, 3, 4).reshape(h, w, sub * sub, 3))
+
+    return per_pixel(origins), per_pixel(dirs)
+
+
+def exact_image(cam, fl: dict, lights, sub: int = 4) -> np.ndarray:
+    """(H, W, 4) float64: albedo/pi x exact irradiance of `lights` on the floor `fl`, box-averaged over
+    sub x sub samples per pixel; alpha = fraction of samples on the floor."""
+    org, dirs = pixel_rays(cam, sub)
+    h, w, n, _ = org.shape
+    o, d = org.reshape(-1, 3), dirs.reshape(-1, 3)
+    c, half = fl["center"], fl["half"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tt = (c[2] - o[:, 2]) / d[:, 2]
+    p = o + tt[:, None] * d
+    hit = (tt > 0) & (np.abs(p[:, 0] - c[0]) <= half) & (np.abs(p[:, 1] - c[1]) <= half)
+    pts = p[hit]
+    # relative to the floor centre: the same geometry, better conditioned far from the origin
+    rel = pts - c
+    nrm = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    E = np.zeros((len(pts), 3))
+    for i in range(len(lights)):
+        E += polygon_irradiance(rel, nrm, lights.polygon(i) - c, one_sided=not lights.two_sided[i])[:, None] \
+            * lights.radiance[i][None, :]
+    rgb = np.zeros((len(o), 3))
+    rgb[hit] = fl["albedo"] / np.pi * E
+    out = np.zeros((h, w, 4))
+    out[..., :3] = rgb.reshape(h, w, n, 3).mean(axis=2)
+    out[..., 3] = hit.reshape(h, w, n).mean(axis=2)
+    return out
+
+
+def exact_vertex_radiance(receivers, lights, origin) -> np.ndarray:
+    """(M, 3) albedo/pi x exact irradiance at the receivers' vertices (for a Gouraud-shaded image of
+    the exact answer: separates the mesh's interpolation error from the SH error)."""
+    rel = receivers.positions - origin
+    E = np.zeros((len(rel), 3))
+    for i in range(len(lights)):
+        E += polygon_irradiance(rel, receivers.normals, lights.polygon(i) - origin,
+                                one_sided=not lights.two_sided[i])[:, None] * lights.radiance[i][None, :]
+    return receivers.albedo / np.pi * E
+
+
+def fan_triangles(counts) -> np.ndarray:
+    tris, start = [], 0
+    for k in np.asarray(counts).tolist():
+        tris += [(start, start + i, start + i + 1) for i in range(1, k - 1)]
+        start += k
+    return np.array(tris, dtype=np.uint32).reshape(-1, 3)
+
+
+# --------------------------------------------------------------------------- the scenes
+
+def _quad_verts(half):
+    return [(-half, -half, 0), (half, -half, 0), (half, half, 0), (-half, half, 0)]
+
+
+def scene_quad(facing_floor=True, **_):
+    """One one-sided emissive quad (0.6 m, strength 5) 0.9 m over a 2 x 2 m grey floor, tilted;
+    front side toward the floor (or, facing_floor=False, the same quad turned over)."""
+    fl = floor((0, 0, 0), 1.0, 48, (0.8, 0.8, 0.8))
+    faces = [(3, 2, 1, 0)] if facing_floor else [(0, 1, 2, 3)]     # CW from above = front side down
+    mesh("Panel", _quad_verts(0.3), faces, [emission((1, 1, 1), 5.0, front_only=True)],
+         location=(0.15, -0.1, 0.9), rotation=(0.35, 0.0, 0.3))
+    camera((0, 0, 3.0), (0, 0, 0), 48, lens=60.0, up=(0, 1, 0))
+    return fl
+
+
+def scene_disk(**_):
+    """A 60 W disk Area light (size 0.8) 0.7 m over a warm floor, oblique perspective camera."""
+    fl = floor((0, 0, 0), 1.2, 56, (0.7, 0.55, 0.4))
+    area_light("Disk", "DISK", 0.8, 60.0, (0.1, 0.05, 0.7), rotation=(0.2, -0.15, 0.0))
+    camera((0.4, -2.4, 2.6), (0, -0.1, 0), 48, lens=42.0)
+    return fl
+
+
+def scene_rectangle(**_):
+    """A 37 W orange rectangle Area light (0.7 x 0.25) over a blue-green floor, orthographic camera."""
+    fl = floor((0, 0, 0), 1.0, 48, (0.25, 0.6, 0.8))
+    area_light("Strip", "RECTANGLE", 0.7, 37.0, (-0.1, 0.2, 0.6), rotation=(0.25, 0.1, 0.6), size_y=0.25,
+               color=(1.0, 0.45, 0.12))
+    camera((0, 0, 4.0), (0, 0, 0), 48, ortho_scale=1.9, up=(0, 1, 0))
+    return fl
+
+
+def scene_many(count=120, seed=3, keep=None, **_):
+    """`count` two-sided emissive triangles, 12 colours x strengths, random orientation, 0.7-1.5 m up."""
+    rng = np.random.default_rng(seed)
+    fl = floor((0, 0, 0), 1.0, 48, (0.8, 0.8, 0.8))
+    mats = [emission(tuple(rng.uniform(0.1, 1.0, 3)), float(rng.uniform(2, 8)), name=f"E{k}") for k in range(12)]
+    verts, faces = [], []
+    for t in range(count):
+        c = np.array([rng.uniform(-1.1, 1.1), rng.uniform(-1.1, 1.1), rng.uniform(0.7, 1.5)])
+        a, b = rng.normal(size=3), rng.normal(size=3)
+        a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+        r = rng.uniform(0.05, 0.14)
+        tri = [c + r * a, c + r * b, c - r * (a + b) / max(np.linalg.norm(a + b), 0.3)]
+        # keep every vertex well above the floor (Lambert's formula needs the light above the horizon)
+        tri = [np.array([p[0], p[1], max(p[2], 0.4)]) for p in tri]
+        if keep is not None and not keep(t, np.array(tri)):
+            continue
+        faces.append((len(verts), len(verts) + 1, len(verts) + 2))
+        verts += [tuple(p) for p in tri]
+    ob = mesh("Triangles", verts, faces, mats)
+    for t, poly in enumerate(ob.data.polygons):
+        poly.material_index = t % 12
+    ob.visible_camera = False        # the floor under them is what is compared
+    camera((0, 0, 3.0), (0, 0, 0), 48, lens=60.0, up=(0, 1, 0))
+    # measured here: without the light tree Cycles is 1.6x faster on this scene and a little less
+    # noisy (seeds 0/1 at 1024 spp: 5.9e-3 vs 6.5e-3); the reference render leaves this setting alone
+    bpy.context.scene.cycles.use_light_tree = False
+    return fl
+
+
+def scene_grazing(**_):
+    """A vertical emissive strip (two-sided, strength 12) standing 2 cm above the floor, 0.3 m beyond
+    its -X edge, lighting it at grazing angles (elevation 1-30 deg over the seen floor)."""
+    fl = floor((0, 0, 0), 1.0, 48, (0.8, 0.8, 0.8))
+    mesh("Strip", [(-1.3, -0.6, 0.02), (-1.3, 0.6, 0.02), (-1.3, 0.6, 0.35), (-1.3, -0.6, 0.35)],
+         [(0, 1, 2, 3)], [emission((1, 0.9, 0.8), 12.0)])
+    camera((0, 0, 3.0), (0, 0, 0), 48, lens=60.0, up=(0, 1, 0))
+    return fl
+
+
+def scene_close(**_):
+    """A 100 W square Area light (0.3 m) 4 cm over the floor (the stiff case), invisible to the camera
+    so that the floor under it is compared; the camera frames the 1.2 m around it."""
+    fl = floor((0, 0, 0), 0.6, 72, (0.8, 0.8, 0.8))
+    area_light("Close", "SQUARE", 0.3, 100.0, (0.05, 0.02, 0.04), rotation=(0.0, 0.0, 0.4), camera_visible=False)
+    camera((0, 0, 2.0), (0, 0, 0), 48, lens=65.0, up=(0, 1, 0))
+    return fl
+
+
+def scene_scaled(scale=1000.0, **_):
+    """A square Area light (100 W x scale^2) and a two-sided emissive quad over a floor, everything
+    x `scale` (2 km floor); irradiance does not change with scale, so neither should the image."""
+    s = scale
+    fl = floor((0, 0, 0), 1.0 * s, 48, (0.8, 0.8, 0.8))
+    area_light("Area", "SQUARE", 0.5 * s, 100.0 * s * s, (-0.3 * s, 0.2 * s, 0.9 * s), rotation=(0.2, 0, 0))
+    mesh("Panel", [tuple(s * np.array(v)) for v in _quad_verts(0.2)], [(0, 1, 2, 3)], [emission((1, 0.6, 0.3), 4.0)],
+         location=(0.5 * s, -0.4 * s, 0.7 * s))
+    camera((0, 0, 3.0 * s), (0, 0, 0), 48, lens=60.0, clip=(0.1 * s, 100.0 * s), up=(0, 1, 0))
+    return fl
+
+
+FAR = np.array([6000.0, -8000.0, 0.0])     # |FAR| = 1e4
+
+
+def scene_far(**_):
+    """The scaled scene's lights at scale 1, the whole scene moved 1e4 m from the origin."""
+    o = FAR
+    fl = floor(tuple(o), 1.0, 48, (0.8, 0.8, 0.8))
+    area_light("Area", "SQUARE", 0.5, 100.0, tuple(o + [-0.3, 0.2, 0.9]), rotation=(0.2, 0, 0))
+    mesh("Panel", _quad_verts(0.2), [(0, 1, 2, 3)], [emission((1, 0.6, 0.3), 4.0)], location=tuple(o + [0.5, -0.4, 0.7]))
+    camera(tuple(o + [0, 0, 3.0]), tuple(o), 48, lens=60.0, up=(0, 1, 0))
+    return fl
+
+
+SCENES = {
+    "quad": scene_quad,
+    "disk": scene_disk,
+    "rectangle": scene_rectangle,
+    "many_triangles": scene_many,
+    "grazing": scene_grazing,
+    "close": scene_close,
+    "facing_away": lambda **kw: scene_quad(facing_floor=False),
+    "scaled_x1000": scene_scaled,
+    "far_1e4": scene_far,
+}
