@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import glossy as _glossy
 from .errors import InvalidTypeError
 from .grid import SHGrid, _polygon_difference, _polygon_key, cell_of_points, flat_cell_index
 from .lights import LightSet
@@ -75,7 +76,10 @@ class PreviewBake:
         bake = cls(plan, receivers, lights, grid, method, cell_of)
         bake._nrm_sorted = np.ascontiguousarray(receivers.normals[order])
         bake._pos_sorted = np.ascontiguousarray(receivers.positions[order])
-        bake._albedo_sorted = np.ascontiguousarray(receivers.albedo[order])
+        # Diffuse albedo: the receivers' own, except where a glossy material takes part of
+        # it (Principled metallic, Glossy BSDF): see core/glossy.py
+        bake._setup_glossy(order)
+        bake._albedo_sorted = np.ascontiguousarray(bake._diffuse_albedo[order])
         cells_sorted = cell_of[order]
         bake._cell_order = order
         bake._cell_keys, bake._cell_start = np.unique(cells_sorted, return_index=True)
@@ -107,10 +111,18 @@ class PreviewBake:
         diff = exact - own.interpolate(pos, self.method)
         transfer = (diffuse_transfer_vectors(self.receivers.normals[verts], self.plan.order)
                     if self._shadow_transfer is None else self._shadow_transfer[verts])
-        corr = np.einsum("ki,kic->kc", transfer, diff) * self.receivers.albedo[verts]
-        self.stiff.setdefault(_keys(light)[0], []).append((verts, corr))
+        corr = np.einsum("ki,kic->kc", transfer, diff) * self._diffuse_albedo[verts]
+        key = _keys(light)[0]
+        self.stiff.setdefault(key, []).append((verts, corr))
         self.correction[verts] += corr  # verts are distinct: cells partition the receivers
         self._rows_cache = None
+        # the same exact-minus-interpolated difference, as coefficients, for glossy receivers
+        # (kept in step with `stiff`: one entry per stiff entry, maybe empty)
+        g = self._glossy_row[verts]
+        sel = g >= 0
+        self.stiff_glossy.setdefault(key, []).append((g[sel], diff[sel]))
+        if sel.any():
+            self.glossy_correction[g[sel]] += diff[sel]
 
     def _stiff_cells(self, lights: LightSet):
         """(light index, flat cells) for each light of `lights` that is stiff somewhere (plan's criteria)."""
@@ -129,6 +141,7 @@ class PreviewBake:
         self.grid.rebuild(job)
         kept = self.lights.subset(_kept_indices(self.plan, self.plan_lights, self.lights, []))
         self.stiff, self.correction = {}, np.zeros_like(self.correction)
+        self.stiff_glossy, self.glossy_correction = {}, np.zeros_like(self.glossy_correction)
         self._rows_cache = None
         for light, cells in self._stiff_cells(kept):
             self._add_stiff(kept.subset([light]), cells, job)
@@ -153,6 +166,38 @@ class PreviewBake:
                                        rows=self._cell_order, add_to=out, accumulate=False)
         rows = self._corrected_rows()
         out[rows] += self.correction[rows]  # the stiff cells' vertices only (a few %), not a pass over all
+        return out
+
+    # ------------------------------------------------------------ glossy receivers
+
+    def _setup_glossy(self, cell_order: np.ndarray) -> None:
+        """Glossy receivers (core/glossy.py), listed in cell order (their interpolation then
+        shares corner nodes in cache like the diffuse shading), with their material weights."""
+        rec = self.receivers
+        f0, f90, f0d, albedo = _glossy.material_weights(rec)
+        self._diffuse_albedo = albedo
+        chosen = np.zeros(len(rec), bool)
+        chosen[_glossy.glossy_indices(rec)] = True
+        self.glossy_index = cell_order[chosen[cell_order]]        # (G,) receiver index of each glossy row
+        self._glossy_row = np.full(len(rec), -1, dtype=np.int64)  # receiver -> glossy row, -1: not glossy
+        self._glossy_row[self.glossy_index] = np.arange(len(self.glossy_index))
+        self._glossy_pos = np.ascontiguousarray(rec.positions[self.glossy_index])
+        gi = self.glossy_index
+        self.glossy_material = dict(
+            roughness=(np.asarray(rec.roughness, np.float64)[gi] if rec.roughness is not None
+                       else np.zeros(len(gi))),
+            f0=f0[gi], f90=f90[gi], f0d=f0d[gi])
+        self.stiff_glossy = {}
+        self.glossy_correction = np.zeros((len(gi), self.plan.order ** 2, 3))
+
+    def glossy_coefficients(self) -> np.ndarray:
+        """Lighting coefficients (G, N*N, 3) at the glossy receivers (rows in `glossy_index`
+        order): the grid's interpolation plus the stiff cells' exact corrections, so a glossy
+        highlight near a light sees the same exact lighting as the diffuse shading there."""
+        if len(self.glossy_index) == 0:
+            return np.zeros((0, self.plan.order ** 2, 3))
+        out = self.grid.interpolate(self._glossy_pos, self.method)
+        out += self.glossy_correction
         return out
 
     # ------------------------------------------------------------ shadows
@@ -187,11 +232,15 @@ class PreviewBake:
         evaluated = self.grid.update(kept_new, job=job)
         starts = np.concatenate([[0], np.cumsum(self.lights.counts)])
         for i in removed:
-            entries = self.stiff.get(_polygon_key(self.lights, i, starts))
+            key = _polygon_key(self.lights, i, starts)
+            entries = self.stiff.get(key)
             if entries:  # one copy of this polygon goes away, with its correction
                 verts, corr = entries.pop()
                 self.correction[verts] -= corr
                 self._rows_cache = None
+                rows, cdiff = self.stiff_glossy[key].pop()
+                if len(rows):
+                    self.glossy_correction[rows] -= cdiff
         if added:
             new = lights.subset(added)
             for light, cells in self._stiff_cells(new):

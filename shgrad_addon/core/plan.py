@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import glossy as _glossy
 from ._arrays import real_array, xyz_array
 from .errors import InvalidInputError, ShgradError
 from .grid import cell_of_points, flat_cell_index
@@ -57,13 +58,27 @@ class PlanRefused(ShgradError):
 
 @dataclass
 class Receivers:
-    """Receiver vertices as plain arrays: world positions, unit normals, diffuse albedo."""
+    """Receiver vertices as plain arrays: world positions, unit normals, diffuse albedo.
+
+    Optional glossy material fields (None: every receiver is diffuse; see core/glossy.py
+    for how they become the preview's specular lobe): bsdf (M,) int8 0 diffuse, 1
+    Principled, 2 Glossy BSDF; roughness (M,) Blender roughness; metallic (M,);
+    specular_level (M,) Principled "Specular IOR Level"; ior (M,); specular_colour
+    (M, 3) Glossy BSDF colour / Principled base colour. For Principled, `albedo` is the
+    base colour (the diffuse part (1 - metallic) x albedo is derived in core/glossy.py)."""
     positions: np.ndarray
     normals: np.ndarray
     albedo: np.ndarray
+    bsdf: np.ndarray | None = None
+    roughness: np.ndarray | None = None
+    metallic: np.ndarray | None = None
+    specular_level: np.ndarray | None = None
+    ior: np.ndarray | None = None
+    specular_colour: np.ndarray | None = None
 
     @classmethod
-    def from_arrays(cls, positions, normals, albedo=0.8) -> "Receivers":
+    def from_arrays(cls, positions, normals, albedo=0.8, *, bsdf=None, roughness=0.5, metallic=0.0,
+                    specular_level=0.5, ior=1.5, specular_colour=None) -> "Receivers":
         pos = xyz_array(positions, "positions")
         nrm = xyz_array(normals, "normals")
         if nrm.shape != pos.shape:
@@ -72,7 +87,19 @@ class Receivers:
         if np.any(length == 0):
             raise InvalidInputError(f"normals[{int(np.flatnonzero(length == 0)[0])}] is zero")
         alb = np.ascontiguousarray(np.broadcast_to(real_array(albedo, "albedo"), pos.shape))
-        return cls(pos, nrm / length[:, None], alb)
+        rec = cls(pos, nrm / length[:, None], alb)
+        if bsdf is not None:
+            M = len(pos)
+            rec.bsdf = np.ascontiguousarray(np.broadcast_to(np.asarray(bsdf, dtype=np.int8), (M,)))
+            if np.any((rec.bsdf < 0) | (rec.bsdf > 2)):
+                raise InvalidInputError("bsdf must be 0 (diffuse), 1 (Principled) or 2 (Glossy BSDF)")
+            for name, value in (("roughness", roughness), ("metallic", metallic),
+                                ("specular_level", specular_level), ("ior", ior)):
+                arr = np.ascontiguousarray(np.broadcast_to(real_array(value, name), (M,)))
+                setattr(rec, name, arr)
+            rec.specular_colour = np.ascontiguousarray(np.broadcast_to(
+                real_array(alb if specular_colour is None else specular_colour, "specular_colour"), pos.shape))
+        return rec
 
     def __len__(self) -> int:
         return int(self.positions.shape[0])
@@ -101,6 +128,9 @@ class BakePlan:
     memory_bytes: int
     truncation_error: float              # estimated RMS relative error of diffuse shading at `order`
     notes: list = field(default_factory=list)
+    glossy_receivers: int = 0            # receivers with a specular lobe (core/glossy.py)
+    glossy_order: int = 0                # bands the glossy shading uses (<= order, <= MAX_GLOSSY_ORDER)
+    glossy_energy_beyond: float = 0.0    # the sharpest lobe's energy fraction beyond glossy_order
     shadow_rays: int = 0                 # occlusion rays per receiver (0: unshadowed transfer)
     shadow_seconds: float = 0.0          # estimated trace time (BVH + rays) at SHADOW_RAYS_PER_SECOND
 
@@ -304,6 +334,32 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
                   f"({errs[N]:.1e}) is within half the tolerance" if ok else
                   f"diffuse receivers; even N = {N} leaves {errs[N]:.1e} > tolerance/2 (the lights are too sharp "
                   f"for SH: see stiff handling)")
+    # ---- glossy lobes: the sharpest material sets the bands it needs (lobe energy beyond N
+    # within the tolerance), capped by the shader's limit and by the memory the per-vertex
+    # coefficients of the glossy receivers may take (half the budget)
+    g_idx = _glossy.glossy_indices(receivers)
+    g_order, g_beyond = 0, 0.0
+    if len(g_idx) and len(active):
+        rough = np.asarray(receivers.roughness, np.float64)[g_idx]
+        sharp, dull = float(rough.min()), float(rough.max())
+        per_vertex = lambda n: len(g_idx) * n * n * 3 * (8 + 8 + 4)   # coefficients, corrections, texture
+        afford = max([n for n in range(1, _glossy.MAX_GLOSSY_ORDER + 1) if per_vertex(n) <= max_memory // 2]
+                     or [1])
+        need = _glossy.order_for(sharp, tolerance, max_order=MAX_ORDER)
+        if order is None and min(need, afford) > N:
+            N = min(need, afford)
+            trunc = errs[min(errs, key=lambda k: abs(k - N))]
+            reason += f"; raised to {N} for the sharpest glossy lobe (roughness {sharp:g})"
+        g_order = min(N, _glossy.MAX_GLOSSY_ORDER, afford)
+        g_beyond = _glossy.energy_beyond(sharp, g_order)
+        notes.append(f"glossy: {len(g_idx)} receivers, roughness {sharp:g} .. {dull:g}; lobes shaded with "
+                     f"{g_order} bands (the roughest needs {_glossy.order_for(dull, tolerance, max_order=MAX_ORDER)}"
+                     f", the sharpest {need})")
+        if g_beyond > tolerance:
+            cap = ("the shader's limit" if afford >= _glossy.MAX_GLOSSY_ORDER else "the memory budget")
+            notes.append(f"glossy: roughness {sharp:g} is too sharp for {g_order} bands ({cap}): "
+                         f"{100 * g_beyond:.0f} % of its lobe's energy lies beyond, so its highlights are "
+                         f"blurred and may ring (it would need {need} bands)")
     # ---- grid box and spacing
     extent = np.maximum(hi_r - lo_r, 1e-6 * max(np.abs(hi_r - lo_r).max(), 1e-3))
     pad = 1e-6 * extent
@@ -369,6 +425,8 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     nc = N * N
     memory = (n_nodes * 8 * 3 * nc + len(receivers) * 17 + stiff_rec * 3 * nc) * BYTES_PER_NODE_VALUE \
         + int(np.prod(shape)) * 4
+    if len(g_idx):   # interpolated coefficients + their stiff corrections (float64), texture (float32)
+        memory += len(g_idx) * 3 * (nc * 16 + g_order * g_order * 4)
     shadow_rays, shadow_seconds = 0, 0.0
     if shadows and occluder_triangles == 0:
         notes.append("shadows: no occluder triangles, so the transfer stays unshadowed (it is exact)")
@@ -385,7 +443,8 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     plan = BakePlan(N, reason, tolerance, lo, hi, shape, spacing, len(occ_flat), n_nodes, kept,
                     {k: np.array(v, dtype=np.int64) for k, v in dropped.items()}, stiff, occ_flat, cell_field,
                     stiff_tol, stiff_rec, stiff_vl,
-                    n_nodes * len(kept), int(memory), float(trunc), notes)
+                    n_nodes * len(kept), int(memory), float(trunc), notes,
+                    int(len(g_idx)), int(g_order), float(g_beyond))
     plan.shadow_rays, plan.shadow_seconds = int(shadow_rays), float(shadow_seconds)
     if memory > max_memory:
         raise PlanRefused(f"the bake needs {memory / 2**20:.0f} MiB, over the budget of {max_memory / 2**20:.0f} MiB "

@@ -1,0 +1,315 @@
+"""Glossy (GGX) reflection as zonal harmonics about the mirror direction.
+
+The approximation. Cycles' GGX BRDF times the cosine, for a view w_o at a
+receiver with normal n, is a lobe K(w_i) around (not exactly symmetric about)
+the mirror direction R = reflect(-w_o, n). It is replaced by its azimuthal
+average about an axis a in the plane of incidence (the best zonal approximation
+about a, in L2), with a at axis(r, mu) x theta_o from the normal toward R, the
+axis fitted per (r, mu) to capture the most of the lobe's L2 norm (sharp lobes:
+a = R; rough ones lean toward the normal, the "dominant direction"); the
+per-band coefficients depend on roughness r and mu = n.w_o. With Schlick's
+Fresnel F = F0 + (F90 - F0)(1 - w_o.h)^5 split into its two weights,
+
+    L_o(w_o) ~= sum_l (F0 A_l(r, mu) + F90 B_l(r, mu)) w_l sum_m L_lm Y_lm(a)
+
+with A_l, B_l tabulated by tools/gen_ggx_zh.py (GGX, alpha = r^2, height-
+correlated Smith G2, numerical quadrature) in ggx_zh_table.npz over 21 roughness
+rows x 17 mu columns x 16 bands (plus the axis) and read bilinearly (`lookup`, the shader does
+the same arithmetic). w_l is an optional window (`window`). A_0 + B_0 is the
+lobe's directional albedo exactly, so a uniform environment is reproduced
+exactly; the error is the lobe's asymmetry about R (largest at grazing views
+and high roughness) plus band truncation (largest for sharp lobes: see
+`energy_beyond`). Errors against the true BRDF integral: see the tests
+(tests/core/test_glossy.py) and the report.
+
+Materials (Receivers' optional fields, filled by the collector):
+  - Glossy BSDF (bsdf = 2): F0 = F90 = colour, no diffuse part. No Fresnel, as Cycles.
+  - Principled (bsdf = 1): metallic m mixes a metal (F0 = base colour,
+    F90 = 1: Cycles' F82-tint model with the default white tint is Schlick)
+    with a dielectric of F0_d = ((ior-1)/(ior+1))^2 * 2 * specular_level
+    (Cycles' Specular IOR Level scales F0), F90_d = min(1, 50 F0_d) (so a
+    zero specular level reflects nothing, not even at grazing; real Fresnel
+    is approximated by Schlick). Weights: F0 = m base + (1-m) F0_d, F90 = m +
+    (1-m) F90_d; the diffuse part is (1-m) base, dimmed by 1 - E_d(mu) with E_d
+    = F0_d A_0 + F90_d B_0 the dielectric layer's albedo (Cycles' energy-
+    conserving layering).
+  A Principled surface with metallic = 0 is previewed diffuse (its dielectric
+  highlight is left out so that default materials keep the diffuse order).
+  Not modelled: specular tint, coat, sheen, anisotropy, multiscatter GGX's
+  extra energy (Cycles' default distribution; tests use 'GGX').
+
+Precision: the table is float64; shading happens in float32 on the GPU (display
+precision); `shade` is its float64 numpy twin.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from .basis import sh_basis
+
+TABLE_PATH = Path(__file__).resolve().parent / "ggx_zh_table.npz"
+MAX_GLOSSY_ORDER = 8          # the shader's loop bound (64 coefficients)
+TEXTURE_WIDTH = 4096          # texels per row of the coefficient texture
+HEADER_TEXELS = 2             # (F0.rgb, roughness), (F90.rgb, F0_d) per glossy vertex
+WINDOWS = ("none", "hanning", "lanczos")
+DEFAULT_WINDOW = "none"       # see the report: windowing did not lower the error against Cycles
+
+BSDF_DIFFUSE, BSDF_PRINCIPLED, BSDF_GLOSSY = 0, 1, 2
+
+
+@lru_cache(maxsize=1)
+def table() -> dict:
+    """The committed ZH table: roughness (R,), mu (U,), A and B (R, U, 16), and its stated errors."""
+    with np.load(TABLE_PATH) as z:
+        return {k: np.array(z[k]) for k in z.files}
+
+
+def lookup(roughness, mu, order: int):
+    """(A, B, axis): A and B (K, order) and the lobe axis fraction (K,), the table read
+    bilinearly at (roughness, mu), clamped to [0, 1]. Exactly the shader's arithmetic
+    (cell index from floor, clamped to the last cell)."""
+    t = table()
+    A, B = t["A"], t["B"]
+    nr, nu = A.shape[0], A.shape[1]
+    fr = np.clip(np.asarray(roughness, np.float64), 0.0, 1.0) * (nr - 1)
+    fu = np.clip(np.asarray(mu, np.float64), 0.0, 1.0) * (nu - 1)
+    i0 = np.minimum(np.floor(fr).astype(np.int64), nr - 2)
+    j0 = np.minimum(np.floor(fu).astype(np.int64), nu - 2)
+    tr, tu = (fr - i0)[:, None], (fu - j0)[:, None]
+
+    def bil(T):
+        T = T[:, :, :order]
+        return ((1 - tr) * (1 - tu) * T[i0, j0] + tr * (1 - tu) * T[i0 + 1, j0]
+                + (1 - tr) * tu * T[i0, j0 + 1] + tr * tu * T[i0 + 1, j0 + 1])
+    return bil(A), bil(B), bil(t["axis"][:, :, None])[:, 0]
+
+
+def lobe_axes(normals, views, axis_fraction) -> np.ndarray:
+    """Unit lobe axes (K, 3): in the plane of incidence at axis_fraction * theta_o from the
+    normal toward the mirror direction (1: the mirror direction itself)."""
+    mu = np.clip(np.sum(normals * views, axis=1), -1.0, 1.0)
+    R = 2 * mu[:, None] * normals - views
+    t = R - mu[:, None] * normals
+    tl = np.linalg.norm(t, axis=1)
+    t = np.where(tl[:, None] > 1e-7, t / np.maximum(tl, 1e-30)[:, None], 0.0)
+    ta = axis_fraction * np.arccos(mu)
+    return np.cos(ta)[:, None] * normals + np.sin(ta)[:, None] * t
+
+
+def window(order: int, kind: str = DEFAULT_WINDOW) -> np.ndarray:
+    """Per-band factors w_l, l < order: none (1), Hanning (1 + cos(pi l / order)) / 2, or
+    Lanczos sigma factors sinc(l / order)."""
+    if kind not in WINDOWS:
+        raise ValueError(f"window must be one of {WINDOWS}, got {kind!r}")
+    l = np.arange(order, dtype=np.float64)
+    if kind == "hanning":
+        return 0.5 * (1.0 + np.cos(np.pi * l / order))
+    if kind == "lanczos":
+        return np.sinc(l / order)
+    return np.ones(order)
+
+
+def energy_beyond(roughness: float, order: int) -> float:
+    """Fraction of the lobe's squared L2 norm (normal view) in bands l >= order.
+
+    ||K||^2 = sum_l (2l+1)/(4 pi) g_l^2 over all bands; the table stores the norm
+    itself ('norm2', by quadrature), so bands beyond the table count too."""
+    t = table()
+    r = float(np.clip(roughness, 0.0, 1.0))
+    if r <= 0.0:
+        return 1.0
+    rows = t["roughness"]
+    g = np.array([np.interp(r, rows, t["A"][:, -1, l] + t["B"][:, -1, l]) for l in range(t["A"].shape[2])])
+    norm2 = float(np.exp(np.interp(r, rows[1:], np.log(t["norm2"][1:]))))
+    kept = float(np.sum((2 * np.arange(order) + 1) / (4 * np.pi) * g[:order] ** 2))
+    return float(np.clip(1.0 - kept / norm2, 0.0, 1.0))
+
+
+def order_for(roughness: float, tolerance: float, max_order: int = MAX_GLOSSY_ORDER) -> int:
+    """Smallest N whose lobe energy beyond N is within `tolerance` (max_order if none is)."""
+    for n in range(1, max_order + 1):
+        if energy_beyond(roughness, n) <= tolerance:
+            return n
+    return max_order
+
+
+# ----------------------------------------------------------------------- materials
+
+def is_glossy(receivers) -> bool:
+    return getattr(receivers, "bsdf", None) is not None and bool(np.any(receivers.bsdf != BSDF_DIFFUSE))
+
+
+def material_weights(receivers):
+    """Per receiver: (F0 (M, 3), F90 (M, 3), F0_d (M,), diffuse albedo (M, 3)) as the module
+    docstring derives them; receivers without glossy fields get zeros and their albedo."""
+    M = len(receivers)
+    f0 = np.zeros((M, 3))
+    f90 = np.zeros((M, 3))
+    f0d = np.zeros(M)
+    albedo = np.array(receivers.albedo, dtype=np.float64, copy=True)
+    if not is_glossy(receivers):
+        return f0, f90, f0d, albedo
+    kind = np.asarray(receivers.bsdf)
+    colour = _field(receivers, "specular_colour", (M, 3), 0.0)
+    metallic = np.clip(_field(receivers, "metallic", (M,), 0.0), 0.0, 1.0)
+    level = np.maximum(_field(receivers, "specular_level", (M,), 0.5), 0.0)
+    ior = np.maximum(_field(receivers, "ior", (M,), 1.5), 1.0)
+    gl = kind == BSDF_GLOSSY
+    f0[gl] = colour[gl]
+    f90[gl] = colour[gl]
+    albedo[gl] = 0.0
+    # A Principled surface with no metal stays diffuse: its ~4 % dielectric highlight alone
+    # would raise every default material's scene to a glossy order and cost (left out, as
+    # before); with some metal the dielectric part is shaded too.
+    pr = (kind == BSDF_PRINCIPLED) & (metallic > 0)
+    d = np.minimum(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * level, 1.0)
+    d90 = np.minimum(1.0, 50.0 * d)
+    m = metallic[:, None]
+    f0[pr] = (m * colour + (1 - m) * d[:, None])[pr]
+    f90[pr] = (m + (1 - m) * d90[:, None])[pr]
+    f0d[pr] = d[pr]
+    albedo[pr] = ((1 - m) * albedo)[pr]
+    return f0, f90, f0d, albedo
+
+
+def glossy_indices(receivers) -> np.ndarray:
+    """Receivers that reflect a specular lobe (some F0 or F90 above zero)."""
+    if not is_glossy(receivers):
+        return np.zeros(0, dtype=np.int64)
+    f0, f90, _, _ = material_weights(receivers)
+    return np.flatnonzero(np.any(f0 > 0, axis=1) | np.any(f90 > 0, axis=1))
+
+
+def _field(receivers, name, shape, default):
+    v = getattr(receivers, name, None)
+    if v is None:
+        return np.full(shape, default, dtype=np.float64)
+    return np.broadcast_to(np.asarray(v, dtype=np.float64), shape)
+
+
+# ----------------------------------------------------------------------- shading (numpy twin)
+
+def view_directions(positions, view_origin) -> np.ndarray:
+    """Unit vectors toward the viewer: view_origin = (x, y, z, 1) a camera position,
+    (dx, dy, dz, 0) a direction toward an orthographic camera."""
+    vo = np.asarray(view_origin, dtype=np.float64)
+    v = vo[:3] - np.asarray(positions, dtype=np.float64) * vo[3]
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def shade(coeffs, normals, positions, view_origin, roughness, f0, f90, f0d, diffuse, *,
+          window_factors=None) -> np.ndarray:
+    """RGB radiance (K, 3) the glossy shader writes: diffuse (K, 3) dimmed by the dielectric
+    layer plus the clamped glossy lobe, from lighting coefficients (K, N*N, 3)."""
+    coeffs = np.asarray(coeffs, dtype=np.float64)
+    N = int(round(math.sqrt(coeffs.shape[1])))
+    n = np.asarray(normals, dtype=np.float64)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    v = view_directions(positions, view_origin)
+    mu = np.sum(n * v, axis=1)
+    A, B, S = lookup(roughness, mu, N)
+    w = np.ones(N) if window_factors is None else np.asarray(window_factors, np.float64)[:N]
+    Y = sh_basis(N, lobe_axes(n, v, S))
+    band = np.repeat(np.arange(N), 2 * np.arange(N) + 1)
+    ga = (A * w)[:, band] * Y                      # (K, N*N)
+    gb = (B * w)[:, band] * Y
+    spec = np.einsum("ki,kic->kc", ga, coeffs) * f0 + np.einsum("ki,kic->kc", gb, coeffs) * f90
+    f0d = np.asarray(f0d, np.float64)
+    dim = 1.0 - (f0d * A[:, 0] + np.minimum(1.0, 50.0 * f0d) * B[:, 0])
+    out = np.asarray(diffuse, np.float64) * dim[:, None] + np.maximum(spec, 0.0)
+    back = mu <= 0.0                                 # seen from behind: diffuse only
+    out[back] = np.asarray(diffuse, np.float64)[back]
+    return out
+
+
+# ----------------------------------------------------------------------- GPU layout
+
+def texels_per_vertex(order: int) -> int:
+    return HEADER_TEXELS + 3 * (-(-order * order // 4))
+
+
+def pack_texture(coeffs, roughness, f0, f90, f0d, out: np.ndarray | None = None) -> np.ndarray:
+    """The coefficient texture (H, TEXTURE_WIDTH, 4) float32, one glossy vertex after another:
+    texel 0 = (F0.rgb, roughness), texel 1 = (F90.rgb, F0_d), then the coefficients
+    channel-major (R, G, B), each channel padded to a multiple of 4 (one vec4 holds
+    coefficients 4j .. 4j+3). Vertex g starts at texel g * texels_per_vertex(N)."""
+    coeffs = np.asarray(coeffs)
+    G, NN = coeffs.shape[0], coeffs.shape[1]
+    N = int(round(math.sqrt(NN)))
+    per = texels_per_vertex(N)
+    quads = -(-NN // 4)
+    rows = max(1, -(-G * per // TEXTURE_WIDTH))
+    shape = (rows, TEXTURE_WIDTH, 4)
+    if out is None or out.shape != shape or out.dtype != np.float32:
+        out = np.zeros(shape, np.float32)
+    flat = out.reshape(-1, 4)
+    block = flat[:G * per].reshape(G, per, 4)
+    block[:, 0, :3] = f0
+    block[:, 0, 3] = roughness
+    block[:, 1, :3] = f90
+    block[:, 1, 3] = f0d
+    chan = np.zeros((G, 3, quads * 4), np.float32)
+    chan[:, :, :NN] = np.transpose(coeffs, (0, 2, 1))
+    block[:, HEADER_TEXELS:, :] = chan.reshape(G, 3 * quads, 4)
+    return out
+
+
+def table_texture(order: int, window_kind: str = DEFAULT_WINDOW) -> np.ndarray:
+    """The lobe table for the shader, (R * U, 2 * order + 1) float32 (R32F): row i * U + j holds
+    w_l A_l, then w_l B_l for l < order (the window folded in), then the axis fraction, at
+    roughness row i, mu column j."""
+    t = table()
+    A, B = t["A"][:, :, :order], t["B"][:, :, :order]
+    w = window(order, window_kind)
+    R, U = A.shape[:2]
+    cols = np.concatenate([A * w, B * w, t["axis"][:, :, None]], axis=2)
+    return np.ascontiguousarray(cols.reshape(R * U, 2 * order + 1), np.float32)
+
+
+# ----------------------------------------------------------------------- what the drawing paths upload
+
+@dataclass
+class GlossyDraw:
+    """Everything the glossy shader variant needs besides positions and diffuse radiance.
+
+    normals (M, 3) float32 and gloss_index (M,) int32 per drawn vertex (-1: diffuse only);
+    texture: pack_texture's (H, TEXTURE_WIDTH, 4) float32; table: table_texture's float32;
+    order: bands the lobe sum uses (<= MAX_GLOSSY_ORDER)."""
+    normals: np.ndarray
+    gloss_index: np.ndarray
+    texture: np.ndarray
+    table: np.ndarray
+    order: int
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.normals.nbytes + self.gloss_index.nbytes + self.texture.nbytes + self.table.nbytes)
+
+
+def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WINDOW,
+                previous: GlossyDraw | None = None) -> GlossyDraw | None:
+    """GlossyDraw for a PreviewBake (None when it has no glossy receiver): the bake's
+    interpolated + stiff-corrected coefficients, truncated to `order` bands (default the
+    plan's glossy order, else min(plan order, MAX_GLOSSY_ORDER)). `previous`: reuse its
+    per-vertex arrays and texture buffer (a light edit only repacks the coefficients)."""
+    gi = bake.glossy_index
+    if len(gi) == 0:
+        return None
+    N = order or getattr(bake.plan, "glossy_order", 0) or min(bake.plan.order, MAX_GLOSSY_ORDER)
+    N = int(min(N, bake.plan.order, MAX_GLOSSY_ORDER))
+    coeffs = bake.glossy_coefficients()[:, :N * N]
+    m = bake.glossy_material
+    if previous is not None and previous.order == N and len(previous.gloss_index) == len(bake.receivers):
+        normals, index, buf = previous.normals, previous.gloss_index, previous.texture
+    else:
+        normals = np.ascontiguousarray(bake.receivers.normals, dtype=np.float32)
+        index = np.full(len(bake.receivers), -1, dtype=np.int32)
+        index[gi] = np.arange(len(gi), dtype=np.int32)
+        buf = None
+    tex = pack_texture(coeffs, m["roughness"], m["f0"], m["f90"], m["f0d"], out=buf)
+    return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N)

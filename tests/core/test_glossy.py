@@ -1,0 +1,276 @@
+"""The GGX zonal-harmonic table and glossy shading (core/glossy.py) against direct
+numerical integration of the GGX BRDF, written here independently of
+tools/gen_ggx_zh.py: this file integrates over the incident direction in the
+normal's frame (polar Gauss-Legendre on [0, pi/2], trapezoid in azimuth), the
+generator over the half vector with GGX's own CDF."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shgrad_addon.core import LightSet, plan_scene, sh_eval
+from shgrad_addon.core import glossy
+from shgrad_addon.core.basis import sh_basis
+from shgrad_addon.core.bake import PreviewBake
+from shgrad_addon.core.plan import Receivers
+from shgrad_addon.core.transfer import diffuse_transfer_vectors
+
+
+def _lambda(a2, c):
+    return 0.5 * (np.sqrt(1.0 + a2 * (1.0 - c * c) / (c * c)) - 1.0)
+
+
+def ggx_kernel(wi, wo, alpha, fresnel_weight=None):
+    """f(wi, wo) * max(0, n.wi) with n = z: GGX D, height-correlated Smith G2, F = 1."""
+    a2 = alpha * alpha
+    h = wi + wo
+    h = h / np.linalg.norm(h, axis=-1, keepdims=True)
+    D = a2 / (np.pi * (h[..., 2] ** 2 * (a2 - 1.0) + 1.0) ** 2)
+    mui, muo = wi[..., 2], wo[2]
+    G = 1.0 / (1.0 + _lambda(a2, np.maximum(mui, 1e-12)) + _lambda(a2, muo))
+    k = np.where(mui > 0, D * G / (4.0 * muo), 0.0)
+    if fresnel_weight == "schlick":
+        k = k * (1.0 - np.sum(wi * h, axis=-1)) ** 5
+    return k
+
+
+def hemisphere_rule(n_theta=500, n_phi=1000):
+    x, w = np.polynomial.legendre.leggauss(n_theta)
+    t, wt = (x + 1.0) * np.pi / 4, w * np.pi / 4
+    phi = (np.arange(n_phi) + 0.5) * 2 * np.pi / n_phi
+    T, P = np.meshgrid(t, phi, indexing="ij")
+    wi = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1)
+    dw = np.sin(T) * wt[:, None] * (2 * np.pi / n_phi)
+    return wi, dw
+
+
+def legendre(n, t):
+    out = [np.ones_like(t), t]
+    for k in range(2, n):
+        out.append(((2 * k - 1) * t * out[-1] - (k - 1) * out[-2]) / k)
+    return np.array(out[:n])
+
+
+def direct_moments(r, mu, bands=9):
+    """A_l, B_l about the table's own axis, by direct quadrature over w_i."""
+    wi, dw = hemisphere_rule()
+    wo = np.array([np.sqrt(1 - mu * mu), 0.0, mu])
+    _, _, S = glossy.lookup([r], [mu], 1)
+    ta = S[0] * np.arccos(mu)
+    axis = np.array([-np.sin(ta), 0.0, np.cos(ta)])
+    k = ggx_kernel(wi, wo, r * r)
+    ks = ggx_kernel(wi, wo, r * r, "schlick")
+    P = legendre(bands, wi @ axis)
+    return (P * ((k - ks) * dw)).sum((1, 2)), (P * (ks * dw)).sum((1, 2))
+
+
+# The table's own quadrature error is 8.8e-4 at its sharpest rows (stored, measured by
+# halving the rules); for r >= 0.3 both integrations agree far better: 1e-5 leaves room
+# for this file's coarser rule.
+@pytest.mark.parametrize("r,mu", [(0.3, 1.0), (0.5, 0.5), (0.7, 0.25), (1.0, 0.75), (0.4, 0.125)])
+def test_table_nodes_equal_direct_integration_of_ggx(r, mu):
+    a, b = direct_moments(r, mu)
+    A, B, _ = glossy.lookup([r], [mu], 9)
+    np.testing.assert_allclose(A[0], a, atol=1e-5)
+    np.testing.assert_allclose(B[0], b, atol=1e-5)
+
+
+def test_directional_albedo_is_exact_at_nodes():
+    """A_0 + B_0 is the lobe's albedo: a uniform white environment reflects exactly that."""
+    wi, dw = hemisphere_rule()
+    for r, mu in [(0.2, 1.0), (0.6, 0.5), (0.9, 0.3125)]:
+        wo = np.array([np.sqrt(1 - mu * mu), 0.0, mu])
+        albedo = float(np.sum(ggx_kernel(wi, wo, r * r) * dw))
+        A, B, _ = glossy.lookup([r], [mu], 1)
+        assert abs(A[0, 0] + B[0, 0] - albedo) < 2e-5
+
+
+def test_bilinear_lookup_between_nodes_within_the_stated_error():
+    """Cell midpoints (the worst place for bilinear interpolation) against direct integration,
+    relative to the albedo, bands l <= 8, views with mu >= 1/16: within the generator's stated
+    bilinear_error (stored with the table)."""
+    stated = float(glossy.table()["bilinear_error"])
+    assert stated < 0.02
+    for r, mu in [(0.325, 0.53125), (0.675, 0.21875), (0.925, 0.90625)]:
+        a, b = direct_moments(r, mu)
+        A, B, _ = glossy.lookup([r], [mu], 9)
+        alb = a[0] + b[0]
+        assert np.abs(A[0] - a).max() / alb <= stated + 1e-4
+        assert np.abs(B[0] - b).max() / alb <= stated + 1e-4
+
+
+# ----------------------------------------------------------------------- against the true BRDF integral
+
+QUAD = np.array([[-0.5, -0.5, 1.5], [0.5, -0.5, 1.5], [0.5, 0.5, 1.5], [-0.5, 0.5, 1.5]])
+VIEWS = [((0, 0, 0), (0, 0, 1)), ((0.6, 0, 0), (-0.6, 0, 1)), ((1.0, 0.3, 0), (1, 0.3, 1.2)),
+         ((0.3, 0, 0), (-1, 0, 0.5)), ((2, 0, 0), (2, 0, 1.5))]
+
+
+def true_glossy(x, wo, r, nq=160):
+    """Radiance from the unit-radiance square QUAD reflected by a GGX floor (n = z, F = 1)."""
+    u, w = np.polynomial.legendre.leggauss(nq)
+    u, w = 0.5 * (u + 1), 0.5 * w
+    p0, e1, e2 = QUAD[0], QUAD[1] - QUAD[0], QUAD[3] - QUAD[0]
+    P = p0 + u[:, None, None] * e1 + u[None, :, None] * e2
+    d = P - x
+    dist = np.linalg.norm(d, axis=-1)
+    wi = d / dist[..., None]
+    dA = w[:, None] * w[None, :] * np.linalg.norm(np.cross(e1, e2))
+    return float(np.sum(ggx_kernel(wi, wo, r * r) * np.abs(wi[..., 2]) / dist ** 2 * dA))
+
+
+def zh_glossy(x, wo, r, N):
+    ls = LightSet.from_polygons(QUAD, [4], [[1.0, 1.0, 1.0]], two_sided=True)
+    coeffs = sh_eval(x[None], ls, N, gradients=False)
+    one = np.ones((1, 3))
+    return float(glossy.shade(coeffs, [[0, 0, 1.0]], x[None], np.r_[x + wo, 1.0], [r], one, one, [0.0],
+                              np.zeros((1, 3)))[0, 0])
+
+
+def _errors(r, N):
+    out, peak = [], 0.0
+    for x, v in VIEWS:
+        x, wo = np.array(x, float), np.array(v, float) / np.linalg.norm(v)
+        t = true_glossy(x, wo, r)
+        out.append(zh_glossy(x, wo, r, N) - t)
+        peak = max(peak, t)
+    return np.abs(out) / peak
+
+
+# Measured (error / brightest view, 5 views of a 1 m square 1.5 m above the floor), with
+# the table's fitted axis; each bound is the measured worst plus ~30 %. What remains at
+# N = 16 is the zonal approximation's own error: the lobe's asymmetry, worst for rough lobes
+# seen obliquely with the light in the lobe's tail toward the normal (r = 0.7, mu = 0.45:
+# 18 %; with the axis fixed on the mirror direction it was 29 %, and 57 % at r = 1, now
+# 0.7 %). r = 0.4 at N = 8 adds band truncation (8 % of the lobe's energy lies beyond).
+# Measured worst: (0.4, 16) 0.026, (0.7, 8) 0.178, (0.7, 16) 0.179, (1.0, 8) 0.007, (0.4, 8) 0.139.
+ZH_BOUNDS = {(0.4, 16): 0.035, (0.7, 8): 0.23, (0.7, 16): 0.23, (1.0, 8): 0.015, (0.4, 8): 0.18}
+
+
+@pytest.mark.parametrize("r,N", sorted(ZH_BOUNDS))
+def test_zonal_lobe_matches_the_true_brdf_integral_of_an_area_light(r, N):
+    err = _errors(r, N)
+    assert err.max() <= ZH_BOUNDS[(r, N)], err
+
+
+# ----------------------------------------------------------------------- windows, order choice
+
+def test_windows_are_one_at_band_zero_and_decrease():
+    for kind in glossy.WINDOWS:
+        w = glossy.window(6, kind)
+        assert w[0] == 1.0 and np.all(np.diff(w) <= 0) and np.all(w > 0)
+
+
+def test_sharper_lobes_need_more_bands():
+    assert glossy.energy_beyond(0.7, 5) < 0.01 < glossy.energy_beyond(0.4, 5)
+    # (r = 1 needs a band more than r = 0.7: its horizon-clipped lobe is less smooth)
+    orders = [glossy.order_for(r, 0.01, max_order=16) for r in (0.7, 0.5, 0.4)]
+    assert orders == sorted(orders) and orders[-1] > orders[0]
+    assert glossy.order_for(0.2, 0.01) == glossy.MAX_GLOSSY_ORDER   # beyond what the shader affords
+
+
+def _floor(n=12, size=4.0, **material):
+    t = np.linspace(-size / 2, size / 2, n + 1)
+    X, Y = np.meshgrid(t, t)
+    pos = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], 1)
+    return Receivers.from_arrays(pos, np.tile([0, 0, 1.0], (len(pos), 1)), 0.8, **material)
+
+
+def _light(z=1.5, s=0.5, L=10.0):
+    V = np.array([[-s, -s, z], [-s, s, z], [s, s, z], [s, -s, z]])   # facing down
+    return LightSet.from_polygons(V, [4], [[L, L, L]])
+
+
+def test_plan_raises_the_order_for_glossy_and_says_when_a_lobe_is_too_sharp():
+    diffuse = plan_scene(_light(), _floor(), 0.02, verify_samples=0)
+    rough = plan_scene(_light(), _floor(bsdf=2, roughness=0.8), 0.02, verify_samples=0)
+    sharp = plan_scene(_light(), _floor(bsdf=2, roughness=0.2), 0.02, verify_samples=0)
+    assert diffuse.glossy_receivers == 0 and diffuse.glossy_order == 0
+    assert rough.glossy_receivers == len(_floor()) and rough.order >= diffuse.order
+    assert sharp.order >= rough.order and sharp.glossy_order == glossy.MAX_GLOSSY_ORDER
+    assert not any("too sharp" in n for n in rough.notes)
+    assert any("too sharp" in n for n in sharp.notes)
+    assert sharp.glossy_energy_beyond > 0.5
+
+
+def test_principled_and_glossy_weights():
+    rec = _floor(n=1, bsdf=[1, 1, 2, 0], roughness=0.5, metallic=[1.0, 0.25, 0.0, 0.0],
+                 specular_level=[0.5, 0.5, 0.5, 0.5], ior=1.5, specular_colour=[0.9, 0.5, 0.1])
+    f0, f90, f0d, albedo = glossy.material_weights(rec)
+    np.testing.assert_allclose(f0[0], [0.9, 0.5, 0.1])          # metal: F0 = base colour
+    np.testing.assert_allclose(f90[0], 1.0)
+    np.testing.assert_allclose(albedo[0], 0.0)                  # no diffuse part
+    # a quarter metal: F0 mixes the base colour with the dielectric's 0.04 (IOR 1.5)
+    np.testing.assert_allclose(f0[1], 0.25 * np.array([0.9, 0.5, 0.1]) + 0.75 * 0.04)
+    np.testing.assert_allclose(f90[1], 1.0)
+    np.testing.assert_allclose(f0d[1], 0.04)
+    np.testing.assert_allclose(albedo[1], 0.75 * 0.8)
+    plain = _floor(n=1, bsdf=1, metallic=0.0)                    # no metal: previewed diffuse
+    assert len(glossy.glossy_indices(plain)) == 0
+    np.testing.assert_allclose(glossy.material_weights(plain)[3], 0.8)
+    np.testing.assert_allclose(f0[2], [0.9, 0.5, 0.1])          # Glossy BSDF: colour, no Fresnel
+    np.testing.assert_allclose(f90[2], [0.9, 0.5, 0.1])
+    np.testing.assert_allclose(albedo[2], 0.0)
+    assert np.all(f0[3] == 0) and albedo[3, 0] == 0.8           # diffuse receiver
+    assert list(glossy.glossy_indices(rec)) == [0, 1, 2]
+
+
+# ----------------------------------------------------------------------- the bake's coefficients
+
+def test_glossy_coefficients_carry_the_stiff_corrections_and_follow_edits():
+    # half metal: a diffuse part (albedo 0.4) and a lobe on the same receivers
+    rec = _floor(n=16, bsdf=1, roughness=0.5, metallic=0.5)
+    near = _light(z=0.15, s=0.3)                   # close to the floor: stiff cells under it
+    plan = plan_scene(near, rec, 0.02, order=5)
+    assert len(plan.stiff_pairs) > 0
+    bake = PreviewBake.build(plan, near, rec)
+    assert len(bake.glossy_index) == len(rec)
+    exact = sh_eval(rec.positions[bake.glossy_index], near, 5, gradients=False)
+    got = bake.glossy_coefficients()
+    stiff = np.isin(bake.glossy_index, bake._corrected_rows())
+    assert stiff.any()
+    # one light, stiff at these vertices: it is evaluated exactly there
+    np.testing.assert_allclose(got[stiff], exact[stiff], rtol=0, atol=1e-9 * np.abs(exact).max())
+
+    def consistent(b):
+        """The diffuse shading of the glossy rows' coefficients is the bake's own radiance."""
+        rows = b.glossy_index
+        t = diffuse_transfer_vectors(rec.normals[rows], 5)
+        mine = np.einsum("ki,kic->kc", t, b.glossy_coefficients()) * b._diffuse_albedo[rows]
+        np.testing.assert_allclose(mine, b.radiance()[rows], rtol=0, atol=1e-9 * np.abs(mine).max())
+    consistent(bake)
+    # light edits (move, then add a second light, then remove the first): still consistent
+    moved = LightSet.from_polygons(near.vertices + [0.4, 0.1, 0.05], near.counts, near.radiance)
+    bake.update(moved)
+    consistent(bake)
+    two = LightSet.from_polygons(np.vstack([moved.vertices, near.vertices - [0.6, 0, 0]]), [4, 4],
+                                 np.vstack([moved.radiance, near.radiance]))
+    bake.update(two)
+    consistent(bake)
+    bake.update(LightSet.from_polygons(near.vertices - [0.6, 0, 0], [4], near.radiance))
+    consistent(bake)
+
+
+def test_diffuse_only_bakes_are_unchanged_by_the_glossy_fields():
+    base = _floor()
+    plan = plan_scene(_light(), base, 0.02, verify_samples=0)
+    a = PreviewBake.build(plan, _light(), base).radiance()
+    # a Principled receiver with no metal is diffuse: same radiance, bit for bit
+    b = PreviewBake.build(plan, _light(), _floor(bsdf=1, specular_level=0.5)).radiance()
+    assert np.array_equal(a, b)
+    assert len(PreviewBake.build(plan, _light(), base).glossy_index) == 0
+
+
+def test_texture_layout_round_trips():
+    rng = np.random.default_rng(1)
+    G, N = 7, 5
+    coeffs = rng.normal(size=(G, N * N, 3))
+    tex = glossy.pack_texture(coeffs, np.linspace(0, 1, G), rng.random((G, 3)), rng.random((G, 3)), rng.random(G))
+    per = glossy.texels_per_vertex(N)
+    quads = -(-N * N // 4)
+    flat = tex.reshape(-1, 4)
+    for g in range(G):
+        block = flat[g * per:(g + 1) * per]
+        for c in range(3):
+            vals = block[2 + c * quads:2 + (c + 1) * quads].reshape(-1)[:N * N]
+            np.testing.assert_allclose(vals, coeffs[g, :, c], rtol=1e-6)
