@@ -71,6 +71,10 @@ Receivers
     Principled BSDF with base colour 0.8 (measured: it renders up to ~10 %
     brighter than a Diffuse 0.8 where its specular highlight is); we preview it
     as diffuse 0.8 and say so in notes.
+  - Specular lobe (Receivers' optional glossy fields; core/glossy.py makes the
+    weights): Principled roughness, metallic, Specular IOR Level, IOR and base
+    colour; Glossy BSDF colour and roughness (no diffuse part). Multiscatter GGX,
+    anisotropy, specular tint and coat are not previewed (noted).
 
 Hidden (eye icon), disabled in viewports, in hidden collections, or in a
 collection excluded from the view layer: left out and listed by name (the
@@ -145,6 +149,13 @@ class _Surface:
     albedo_texture: tuple | None = None      # (image, uv map name or None) sampled for the albedo
     notes: list = field(default_factory=list)
     has_emission: bool = False               # an Emission shader is present (maybe at strength 0)
+    # the specular lobe, as the material states it (core/glossy.py turns it into weights)
+    bsdf: int = 0                            # 0 diffuse only, 1 Principled, 2 Glossy BSDF
+    roughness: float = 0.5
+    metallic: float = 0.0
+    specular_level: float = 0.5              # Principled "Specular IOR Level"
+    ior: float = 1.5
+    specular_colour: np.ndarray | None = None   # Glossy BSDF colour / Principled base colour
 
     @property
     def emits(self) -> bool:
@@ -256,6 +267,23 @@ class _Materials:
                      f"previewed with the socket's own value {float(sock.default_value):g}")
         return float(sock.default_value)
 
+    def _specular(self, s: _Surface, node, bsdf: int, colour, where) -> None:
+        """Copies a Principled / Glossy node's specular inputs onto the surface (values only)."""
+        notes = s.notes
+        s.bsdf, s.specular_colour = bsdf, np.array(colour, dtype=np.float64)
+        s.roughness = self._value(node, "Roughness", notes, where) if "Roughness" in node.inputs else 0.5
+        if bsdf == 1:
+            s.metallic = self._value(node, "Metallic", notes, where) if "Metallic" in node.inputs else 0.0
+            s.specular_level = (self._value(node, "Specular IOR Level", notes, where)
+                                if "Specular IOR Level" in node.inputs else 0.5)
+            s.ior = self._value(node, "IOR", notes, where) if "IOR" in node.inputs else 1.5
+        if getattr(node, "distribution", "GGX") not in ("GGX", "SHARP"):
+            notes.append(f"{where}: {node.distribution} reflection is previewed as single-scatter GGX "
+                         f"(multiscatter adds up to ~10-30 % at high roughness)")
+        if "Anisotropy" in node.inputs and (node.inputs["Anisotropy"].is_linked
+                                            or node.inputs["Anisotropy"].default_value != 0):
+            notes.append(f"{where}: anisotropy is not previewed (isotropic GGX)")
+
     # -- shaders
     def _analyse(self, material) -> _Surface:
         if material is None:
@@ -308,10 +336,19 @@ class _Materials:
             if etex is not None:
                 notes.append(f"{where}: emission is textured; previewed with its average colour")
             L = ec * self._value(node, "Emission Strength", notes, where)
-            for name in ("Metallic", "Transmission Weight"):
+            for name in ("Transmission Weight",):
                 if name in node.inputs and (node.inputs[name].is_linked or node.inputs[name].default_value > 0):
                     notes.append(f"{where}: {name} is not previewed (diffuse with the base colour)")
-            return _Surface(L.copy(), L.copy(), base, tex, notes)
+            s = _Surface(L.copy(), L.copy(), base, tex, notes)
+            self._specular(s, node, 1, base, where)
+            return s
+        if kind in ("ShaderNodeBsdfGlossy", "ShaderNodeBsdfAnisotropic"):
+            colour, tex = self._color(node, "Color", notes, where)
+            if tex is not None:
+                notes.append(f"{where}: glossy colour is textured; previewed with its average colour")
+            s = _Surface(_BLACK.copy(), _BLACK.copy(), _BLACK.copy(), None, notes)
+            self._specular(s, node, 2, colour, where)
+            return s
         if kind == "ShaderNodeBsdfDiffuse":
             base, tex = self._color(node, "Color", notes, where)
             return _Surface(_BLACK.copy(), _BLACK.copy(), base, tex, notes)
@@ -376,6 +413,15 @@ def _combine(a: _Surface, b: _Surface, wa: float, wb: float, notes) -> _Surface:
     s = _Surface(wa * a.front + wb * b.front, wa * a.back + wb * b.back, notes=a.notes + b.notes + notes,
                  has_emission=a.has_emission or b.has_emission)
     parts = [(w, x) for w, x in ((wa, a), (wb, b)) if x.albedo is not None and w > 0]
+    glossy = [(w, x) for w, x in parts if x.bsdf]
+    if glossy:   # one lobe kept: the first, its colour weighted by its share of the mix
+        w, g = glossy[0]
+        s.bsdf, s.roughness, s.metallic, s.specular_level, s.ior = g.bsdf, g.roughness, g.metallic, \
+            g.specular_level, g.ior
+        s.specular_colour = w * g.specular_colour
+        if len(glossy) > 1 or (g.bsdf == 1 and w != 1.0):
+            s.notes.append("mixed glossy shaders are previewed with the first lobe only (Principled inside a "
+                           "mix: its dielectric specular is not weighted)")
     if parts:
         s.albedo = sum(w * x.albedo for w, x in parts)
         textured = [x for _, x in parts if x.albedo_texture is not None]
@@ -584,6 +630,7 @@ class _Collector:
         self.light_objects: list = []
         # receivers
         self.r_pos, self.r_nrm, self.r_alb, self.r_tri = [], [], [], []
+        self.r_spec = []   # per receiver object: (bsdf, roughness, metallic, level, ior, colour) per vertex
         self.receiver_objects: list = []
         self.r_total = 0
         self._mesh_cache = {}
@@ -895,6 +942,14 @@ class _Collector:
         self.r_pos.append(pos)
         self.r_nrm.append(n_out_nrm)
         self.r_alb.append(alb)
+        vm = cmat[first]   # the material slot of each output vertex
+        self.r_spec.append((np.array([s.bsdf for s in surfaces], np.int8)[vm],
+                            np.array([s.roughness for s in surfaces])[vm],
+                            np.array([s.metallic for s in surfaces])[vm],
+                            np.array([s.specular_level for s in surfaces])[vm],
+                            np.array([s.ior for s in surfaces])[vm],
+                            np.array([s.specular_colour if s.specular_colour is not None else _BLACK
+                                      for s in surfaces])[vm]))
         self.r_tri.append((tris + self.r_total).astype(np.uint32))
         self.receiver_objects.append((name, self.r_total, n_out))
         self.r_total += n_out
@@ -914,8 +969,12 @@ class _Collector:
         if not self.r_pos:
             z = np.zeros((0, 3))
             return Receivers.from_arrays(z, z, z), np.zeros((0, 3), np.uint32)
+        spec = {}
+        if any(np.any(b != 0) for b, *_ in self.r_spec):   # glossy fields only where a lobe exists
+            cols = [np.concatenate(c) for c in zip(*self.r_spec)]
+            spec = dict(zip(("bsdf", "roughness", "metallic", "specular_level", "ior", "specular_colour"), cols))
         return (Receivers.from_arrays(np.concatenate(self.r_pos), np.concatenate(self.r_nrm),
-                                      np.concatenate(self.r_alb)),
+                                      np.concatenate(self.r_alb), **spec),
                 np.concatenate(self.r_tri))
 
 
@@ -951,4 +1010,7 @@ def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3) -> CollectedSce
     return CollectedScene(
         lights=ls, light_owner=owner, light_objects=c.light_objects, receivers=rec,
         receiver_triangles=tris, receiver_objects=c.receiver_objects, left_out=c.left_out, notes=c.notes,
-        receiver_key=_digest(rec.positions, rec.normals, rec.albedo, tris), light_key=_light_key(ls))
+        receiver_key=_digest(rec.positions, rec.normals, rec.albedo, tris,
+                             *([rec.bsdf, rec.roughness, rec.metallic, rec.specular_level, rec.ior,
+                                rec.specular_colour] if rec.bsdf is not None else [])),
+        light_key=_light_key(ls))

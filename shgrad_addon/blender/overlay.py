@@ -8,6 +8,10 @@ changed the radiance. Each frame is then one batch draw.
 
 The shader is the shared one in shgrad_addon/render/shaders (render/glsl.py
 gives the sources); this module only declares its interface to Blender.
+Scenes with glossy receivers draw with the shader's glossy variant: normals and
+per-vertex glossy indices (per bake) plus the coefficient texture and the lobe
+table (per light edit) come from core.glossy.draw_inputs, computed here on the
+first draw after the radiance changed (core maths; this module only calls it).
 """
 from __future__ import annotations
 
@@ -27,29 +31,37 @@ _GPU_TYPES = {"vec3": 'VEC3', "vec4": 'VEC4', "mat4": 'MAT4', "float": 'FLOAT', 
 DEPTH_BIAS = 2e-5
 
 _shader = None
+_glossy_shader = None
 _handle = None
 _cache: dict[str, "_GPUPreview"] = {}
 
 
-def shader():
-    """The preview shader, compiled on first use (needs a GPU context, so never at import)."""
-    global _shader
-    if _shader is None:
-        iface = gpu.types.GPUStageInterfaceInfo("shgrad_preview_iface")
+def shader(glossy: bool = False):
+    """The preview shader (or its glossy variant), compiled on first use (needs a GPU
+    context, so never at import)."""
+    global _shader, _glossy_shader
+    if (_glossy_shader if glossy else _shader) is None:
+        iface = gpu.types.GPUStageInterfaceInfo("shgrad_preview_glossy_iface" if glossy else "shgrad_preview_iface")
         for name, typ in glsl.VARYINGS:
             iface.smooth(_GPU_TYPES[typ], name)
         info = gpu.types.GPUShaderCreateInfo()
-        for name, typ in glsl.UNIFORMS:
+        for name, typ in glsl.UNIFORMS + (glsl.GLOSSY_UNIFORMS if glossy else ()):
             info.push_constant(_GPU_TYPES[typ], name)
-        for slot, (name, typ) in enumerate(glsl.VERTEX_INPUTS):
+        for slot, (name, typ) in enumerate(glsl.VERTEX_INPUTS + (glsl.GLOSSY_VERTEX_INPUTS if glossy else ())):
             info.vertex_in(slot, _GPU_TYPES[typ], name)
+        if glossy:
+            for slot, (name, _typ) in enumerate(glsl.GLOSSY_SAMPLERS):
+                info.sampler(slot, 'FLOAT_2D', name)
         info.vertex_out(iface)
         for slot, (name, typ) in enumerate(glsl.FRAGMENT_OUTPUTS):
             info.fragment_out(slot, _GPU_TYPES[typ], name)
-        info.vertex_source(glsl.vertex_body())
+        info.vertex_source(glsl.glossy_vertex_body() if glossy else glsl.vertex_body())
         info.fragment_source(glsl.fragment_body())
-        _shader = gpu.shader.create_from_info(info)
-    return _shader
+        if glossy:
+            _glossy_shader = gpu.shader.create_from_info(info)
+        else:
+            _shader = gpu.shader.create_from_info(info)
+    return _glossy_shader if glossy else _shader
 
 
 def _vertex_buffer(name: str, data: np.ndarray):
@@ -60,6 +72,20 @@ def _vertex_buffer(name: str, data: np.ndarray):
     vbo.attr_fill(name, data if data.dtype == np.float32 and data.flags.c_contiguous
                   else np.ascontiguousarray(data, dtype=np.float32))
     return vbo
+
+
+def _index_buffer(name: str, data: np.ndarray):
+    fmt = gpu.types.GPUVertFormat()
+    fmt.attr_add(id=name, comp_type='I32', len=1, fetch_mode='INT')
+    vbo = gpu.types.GPUVertBuf(fmt, len(data))
+    vbo.attr_fill(name, np.ascontiguousarray(data, dtype=np.int32))
+    return vbo
+
+
+def _float_texture(data: np.ndarray, fmt: str, comps: int):
+    h, w = data.shape[0], data.shape[1]
+    flat = np.ascontiguousarray(data, dtype=np.float32).reshape(-1)
+    return gpu.types.GPUTexture((w, h), format=fmt, data=gpu.types.Buffer('FLOAT', h * w * comps, flat))
 
 
 def radiance_for_upload(radiance: np.ndarray, buffer: np.ndarray | None) -> np.ndarray:
@@ -85,14 +111,19 @@ class _GPUPreview:
         self.batch = None
         self.uploads = 0   # radiance uploads, for tests and the panel
         self.radiance32 = None   # host-side float32 copy, reused by every upload of this preview
+        self.glossy = None       # core.glossy.GlossyDraw of the radiance version drawn
+        self.glossy_order = 0
+        self.glossy_buffers = None   # (normals, indices) vertex buffers, per geometry
+        self.glossy_textures = None  # (coefficients, table) textures, per radiance version
 
     def update(self, positions: np.ndarray, triangles: np.ndarray, radiance: np.ndarray,
-               geometry_version: int, radiance_version: int) -> None:
+               geometry_version: int, radiance_version: int, glossy=None) -> None:
         if geometry_version != self.geometry_version:
             self.positions = _vertex_buffer("pos", positions)
             self.indices = gpu.types.GPUIndexBuf(type='TRIS', seq=np.ascontiguousarray(triangles, dtype=np.uint32))
             self.geometry_version = geometry_version
             self.radiance_version = -1
+            self.glossy_buffers = None
         if radiance_version != self.radiance_version:
             # a new batch over the kept position and index buffers: only the radiance is uploaded
             self.batch = gpu.types.GPUBatch(type='TRIS', buf=self.positions, elem=self.indices)
@@ -103,21 +134,37 @@ class _GPUPreview:
             self.batch.vertbuf_add(_vertex_buffer("radiance", self.radiance32))
             self.radiance_version = radiance_version
             self.uploads += 1
+            self.glossy, self.glossy_textures, self.glossy_order = glossy, None, 0
+            if glossy is not None:
+                # the glossy variant reads normals and indices too (kept per geometry; a batch
+                # holds its buffers, so the same ones join each new batch)
+                if self.glossy_buffers is None:
+                    self.glossy_buffers = (_vertex_buffer("normal", glossy.normals),
+                                           _index_buffer("gloss_index", glossy.gloss_index))
+                for vbo in self.glossy_buffers:
+                    self.batch.vertbuf_add(vbo)
+                self.glossy_textures = (_float_texture(glossy.texture, 'RGBA32F', 4),
+                                        _float_texture(glossy.table, 'R32F', 1))
+                self.glossy_order = int(glossy.order)
 
 
 def draw_preview(key: str, positions, triangles, radiance, view_projection, *, exposure: float = 0.0,
-                 srgb_target: bool = True, geometry_version: int = 0, radiance_version: int = 0) -> _GPUPreview:
+                 srgb_target: bool = True, geometry_version: int = 0, radiance_version: int = 0,
+                 glossy=None, view_origin=(0.0, 0.0, 1.0, 0.0)) -> _GPUPreview:
     """Draws receivers into the bound framebuffer with depth testing; restores the GPU state it changed.
 
     view_projection: world -> clip (4x4, mathutils.Matrix or nested sequence).
     srgb_target: True for Blender's viewport overlay buffer (sRGB-encoded: the
     hardware applies the transfer function); False for a linear target.
+    glossy: a core.glossy.GlossyDraw for this radiance version (None: diffuse only), shaded
+    toward view_origin = (camera position, 1) or (direction toward an ortho camera, 0), world.
     """
     entry = _cache.get(key)
     if entry is None:
         entry = _cache[key] = _GPUPreview()
-    entry.update(positions, triangles, radiance, geometry_version, radiance_version)
-    sh = shader()
+    entry.update(positions, triangles, radiance, geometry_version, radiance_version, glossy)
+    glossy_on = entry.glossy_textures is not None
+    sh = shader(glossy_on)
     gpu.state.depth_test_set('LESS_EQUAL')
     gpu.state.depth_mask_set(True)   # so receivers of the preview also hide each other
     gpu.state.blend_set('NONE')
@@ -128,6 +175,11 @@ def draw_preview(key: str, positions, triangles, radiance, view_projection, *, e
         sh.uniform_float("depth_bias", DEPTH_BIAS)
         sh.uniform_int("srgb_target", int(bool(srgb_target)))
         sh.uniform_int("output_linear", 0)   # display values always: linear output is the headless path's
+        if glossy_on:
+            sh.uniform_float("view_origin", tuple(float(c) for c in view_origin))
+            sh.uniform_int("glossy_order", entry.glossy_order)
+            for (name, _typ), tex in zip(glsl.GLOSSY_SAMPLERS, entry.glossy_textures):
+                sh.uniform_sampler(name, tex)
         entry.batch.draw(sh)
     finally:
         gpu.state.depth_mask_set(False)
@@ -145,13 +197,43 @@ def _draw_callback() -> None:
         if preview is None or preview.stale:
             return  # a stale preview would show lighting for geometry that is no longer there
         c = preview.collected
-        vp = gpu.matrix.get_projection_matrix() @ gpu.matrix.get_model_view_matrix()
+        view = gpu.matrix.get_model_view_matrix()
+        vp = gpu.matrix.get_projection_matrix() @ view
         draw_preview(scene.name, c.receivers.positions, c.receiver_triangles, preview.radiance, vp,
                      exposure=scene.shgrad.exposure, srgb_target=True,
-                     geometry_version=preview.geometry_version, radiance_version=preview.radiance_version)
+                     geometry_version=preview.geometry_version, radiance_version=preview.radiance_version,
+                     glossy=_glossy_for(scene.name, preview), view_origin=_view_origin(view))
     except Exception as exc:  # never let a draw error spam every frame: switch the overlay off
         print(f"shgrad: overlay disabled after a drawing error: {exc}")
         disable()
+
+
+def _glossy_for(key: str, preview):
+    """The GlossyDraw of the preview's current radiance version (None without glossy receivers),
+    made by the core only when the radiance changed since the last draw."""
+    from ..core import glossy
+
+    entry = _cache.get(key)
+    bake = getattr(preview, "bake", None)
+    if bake is None or len(getattr(bake, "glossy_index", ())) == 0:
+        return None
+    if entry is not None and entry.radiance_version == preview.radiance_version \
+            and entry.geometry_version == preview.geometry_version:
+        return entry.glossy
+    previous = entry.glossy if entry is not None and entry.geometry_version == preview.geometry_version else None
+    return glossy.draw_inputs(bake, previous=previous)
+
+
+def _view_origin(view) -> tuple:
+    """(eye position, 1) for a perspective viewport, (direction toward the viewer, 0) for an
+    orthographic one, in world space, from the view matrix."""
+    inv = view.inverted()
+    rv3d = getattr(bpy.context, "region_data", None)
+    if rv3d is not None and not rv3d.is_perspective:
+        z = inv.col[2].xyz.normalized()
+        return (z.x, z.y, z.z, 0.0)
+    t = inv.translation
+    return (t.x, t.y, t.z, 1.0)
 
 
 def wanted() -> bool:
@@ -179,12 +261,12 @@ def release(key: str | None = None) -> None:
 
 def disable() -> None:
     """Removes the draw handler and frees every GPU object, shader included."""
-    global _handle, _shader
+    global _handle, _shader, _glossy_shader
     if _handle is not None:
         bpy.types.SpaceView3D.draw_handler_remove(_handle, 'WINDOW')
         _handle = None
     release()
-    _shader = None
+    _shader = _glossy_shader = None
 
 
 def is_enabled() -> bool:

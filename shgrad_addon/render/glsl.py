@@ -33,6 +33,20 @@ FRAGMENT_OUTPUTS = (("frag_colour", "vec4"),)
 # Libraries in dependency order: each may call the ones before it.
 LIBRARY_FILES = ("view_transform.glsl", "prt_shade.glsl")
 
+# The glossy variant (receivers with a GGX lobe, core/glossy.py): a second program with
+# the diffuse-only interface plus these, and its own vertex stage. The diffuse-only
+# program above is unchanged (same sources, same interface), so scenes without glossy
+# materials draw exactly as before.
+GLOSSY_VERTEX_INPUTS = (("normal", "vec3"),     # unit normal (world frame, like pos)
+                        ("gloss_index", "int"))  # row in glossy_coeffs, -1: diffuse only
+GLOSSY_UNIFORMS = (
+    ("view_origin", "vec4"),       # (camera position, 1) or (direction toward an ortho camera, 0)
+    ("glossy_order", "int"),       # SH bands of the lobe sum (0: no glossy shading)
+)
+GLOSSY_SAMPLERS = (("glossy_coeffs", "sampler2D"),   # RGBA32F per-vertex header + coefficients
+                   ("glossy_table", "sampler2D"))    # R32F ZH table of the GGX lobe
+GLOSSY_LIBRARY_FILES = ("sh_basis.glsl", "glossy_shade.glsl")
+
 
 @lru_cache(maxsize=None)
 def source(name: str) -> str:
@@ -55,12 +69,37 @@ def fragment_body() -> str:
     return library() + "\n" + source("preview_frag.glsl")
 
 
-def standalone_sources(version: int = 330) -> tuple[str, str]:
+def glossy_constants() -> str:
+    """Compile-time sizes the glossy stage needs (from the committed ZH table and core/glossy.py)."""
+    from ..core import glossy
+
+    t = glossy.table()
+    return (f"#define SHGRAD_MAX_GLOSSY_ORDER {glossy.MAX_GLOSSY_ORDER}\n"
+            f"#define SHGRAD_MAX_GLOSSY_COEFFS {glossy.MAX_GLOSSY_ORDER ** 2}\n"
+            f"#define SHGRAD_COEFF_TEXTURE_WIDTH {glossy.TEXTURE_WIDTH}\n"
+            f"#define SHGRAD_GGX_ROWS {t['A'].shape[0]}\n"
+            f"#define SHGRAD_GGX_COLUMNS {t['A'].shape[1]}\n")
+
+
+def glossy_vertex_body() -> str:
+    """The glossy vertex stage: sizes, SH basis and lobe library, then main(); declarations left
+    to the caller (Blender: GPUShaderCreateInfo; plain GL: standalone_sources(glossy=True))."""
+    return (glossy_constants() + "\n".join(source(n) for n in GLOSSY_LIBRARY_FILES) + "\n"
+            + source("preview_vert_glossy.glsl"))
+
+
+def standalone_sources(version: int = 330, *, glossy: bool = False) -> tuple[str, str]:
     """Complete (vertex, fragment) sources for a plain OpenGL context such as moderngl's."""
     head = f"#version {version}\n"
     uniforms = "".join(f"uniform {t} {n};\n" for n, t in UNIFORMS)
-    vert = (head + "".join(f"in {t} {n};\n" for n, t in VERTEX_INPUTS)
-            + "".join(f"out {t} {n};\n" for n, t in VARYINGS) + uniforms + vertex_body())
+    if glossy:
+        vert = (head + "".join(f"in {t} {n};\n" for n, t in VERTEX_INPUTS + GLOSSY_VERTEX_INPUTS)
+                + "".join(f"out {t} {n};\n" for n, t in VARYINGS) + uniforms
+                + "".join(f"uniform {t} {n};\n" for n, t in GLOSSY_UNIFORMS + GLOSSY_SAMPLERS)
+                + glossy_vertex_body())
+    else:
+        vert = (head + "".join(f"in {t} {n};\n" for n, t in VERTEX_INPUTS)
+                + "".join(f"out {t} {n};\n" for n, t in VARYINGS) + uniforms + vertex_body())
     frag = (head + "".join(f"in {t} {n};\n" for n, t in VARYINGS)
             + "".join(f"layout(location = {i}) out {t} {n};\n" for i, (n, t) in enumerate(FRAGMENT_OUTPUTS))
             + uniforms + fragment_body())

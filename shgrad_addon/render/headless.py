@@ -197,6 +197,7 @@ class PreviewRenderer:
         self._fbo = self._fbo_size = None
         self._rad = self._vao = None
         self._have_radiance = False
+        self._glossy = None          # dict of the glossy variant's GL objects (set_glossy)
         with gl():
             vs, fs = glsl.standalone_sources(330)
             self.program = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
@@ -220,6 +221,59 @@ class PreviewRenderer:
             else:
                 self._rad.write(rad)
         self._have_radiance = True
+
+    def set_glossy(self, glossy) -> None:
+        """Glossy receivers (a core.glossy.GlossyDraw, or None for diffuse only): drawn with the
+        glossy variant of the shared shader, the lobe evaluated per vertex toward the camera.
+        Normals and indices are uploaded once per mesh; a later call with the same sizes only
+        rewrites the coefficient texture and the table."""
+        if glossy is None:
+            self._release_glossy()
+            return
+        m = self.vertex_count
+        if glossy.normals.shape != (m, 3) or glossy.gloss_index.shape != (m,):
+            raise InvalidInputError(f"glossy normals/gloss_index must be ({m}, 3) / ({m},)")
+        if self._pos is None or self._ibo is None:
+            return
+        if not self._have_radiance:
+            raise InvalidInputError("set_radiance() before set_glossy()")
+        tex = np.ascontiguousarray(glossy.texture, dtype=np.float32)
+        table = np.ascontiguousarray(glossy.table, dtype=np.float32)
+        g = self._glossy
+        with gl():
+            if g is None:
+                vs, fs = glsl.standalone_sources(330, glossy=True)
+                prog = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
+                nrm = self.ctx.buffer(np.ascontiguousarray(glossy.normals, dtype=np.float32))
+                idx = self.ctx.buffer(np.ascontiguousarray(glossy.gloss_index, dtype=np.int32))
+                vao = self.ctx.vertex_array(
+                    prog, [(self._pos, "3f", "pos"), (self._rad, "3f", "radiance"), (nrm, "3f", "normal"),
+                           (idx, "1i", "gloss_index")], index_buffer=self._ibo, index_element_size=4)
+                g = self._glossy = dict(program=prog, normals=nrm, index=idx, vao=vao, tex=None, table=None)
+            else:
+                g["normals"].write(np.ascontiguousarray(glossy.normals, dtype=np.float32))
+                g["index"].write(np.ascontiguousarray(glossy.gloss_index, dtype=np.int32))
+            for key, data, comps in (("tex", tex, 4), ("table", table, 1)):
+                size = (data.shape[1], data.shape[0])
+                if g[key] is None or g[key].size != size:
+                    if g[key] is not None:
+                        g[key].release()
+                    g[key] = self.ctx.texture(size, comps, data=data.tobytes(), dtype="f4")
+                    import moderngl
+
+                    g[key].filter = (moderngl.NEAREST, moderngl.NEAREST)   # texelFetch only
+                else:
+                    g[key].write(data.tobytes())
+            g["order"] = int(glossy.order)
+
+    def _release_glossy(self) -> None:
+        g, self._glossy = self._glossy, None
+        if g is None:
+            return
+        with gl():
+            for key in ("vao", "normals", "index", "tex", "table", "program"):
+                if g.get(key) is not None:
+                    g[key].release()
 
     def _framebuffer(self, w, h):
         if self._fbo_size != (w, h):
@@ -264,7 +318,22 @@ class PreviewRenderer:
 
         with gl():
             fbo = self._framebuffer(tw * n, th * n)
-            p = self.program
+            g = self._glossy
+            p = self.program if g is None else g["program"]
+            vao = self._vao if g is None else g["vao"]
+            if g is not None:
+                # the viewer in the uploaded (origin-relative) frame, float64 until the upload
+                mw = camera.matrix_world
+                if camera.type == "ORTHO":
+                    back = mw[:3, 2] / np.linalg.norm(mw[:3, 2])     # the camera looks down its -Z
+                    p["view_origin"].value = (*back.tolist(), 0.0)
+                else:
+                    p["view_origin"].value = (*(mw[:3, 3] - self.origin).tolist(), 1.0)
+                p["glossy_order"].value = g["order"]
+                g["tex"].use(location=0)
+                g["table"].use(location=1)
+                p["glossy_coeffs"].value = 0
+                p["glossy_table"].value = 1
             p["exposure"].value = float(exposure)
             p["depth_bias"].value = 0.0                    # no solid-shaded copy to win against here
             p["srgb_target"].value = 0
@@ -283,7 +352,7 @@ class PreviewRenderer:
                     fbo.use()
                     fbo.viewport = (0, 0, vw, vh)
                     fbo.clear(*bg, depth=1.0, viewport=(0, 0, vw, vh))
-                    self._vao.render(moderngl.TRIANGLES)
+                    vao.render(moderngl.TRIANGLES)
                     sub = np.empty((vh, vw, 4), np.float32)
                     fbo.read_into(sub, viewport=(0, 0, vw, vh), components=4, dtype="f4")
                     if n > 1:   # the box filter: mean of the N x N sub-pixel samples
@@ -293,6 +362,7 @@ class PreviewRenderer:
 
     def release(self) -> None:
         """Frees this mesh's GPU objects (the context itself stays for the next renderer)."""
+        self._release_glossy()
         with gl():
             if self._fbo is not None:
                 self._release_fbo()
@@ -309,13 +379,16 @@ class PreviewRenderer:
 
 
 def render_preview(camera: Camera, positions, triangles, radiance, *, exposure: float = 0.0,
-                   background=(0.0, 0.0, 0.0, 0.0), samples: int = 1) -> np.ndarray:
+                   background=(0.0, 0.0, 0.0, 0.0), samples: int = 1, glossy=None) -> np.ndarray:
     """Renders receivers (positions (M, 3) world, triangles (T, 3) vertex indices, radiance (M, 3)
     linear RGB per vertex) from ``camera``.
 
     Returns (H, W, 4) float32, rows top-down: RGB = radiance x 2^exposure interpolated
     linearly (perspective-correct) across each triangle, nearest surface wins (depth test),
     alpha = coverage; (H, W) = camera.pixel_size()[::-1]. samples = N averages N x N
-    sub-pixel samples (box filter); 1 samples pixel centres."""
+    sub-pixel samples (box filter); 1 samples pixel centres. glossy: a core.glossy.GlossyDraw
+    for receivers with a GGX lobe (evaluated per vertex toward the camera), else diffuse only."""
     with PreviewRenderer(positions, triangles, radiance) as r:
+        if glossy is not None:
+            r.set_glossy(glossy)
         return r.render(camera, exposure=exposure, background=background, samples=samples)

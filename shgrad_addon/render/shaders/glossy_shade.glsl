@@ -1,0 +1,93 @@
+/* Glossy (GGX) reflection from per-vertex SH lighting (shgrad_addon/core/glossy.py
+ * derives it; core.glossy.shade is this function's numpy twin).
+ *
+ *   L_o = diffuse * (1 - (F0_d A_0 + min(1, 50 F0_d) B_0))
+ *       + max(0, sum_lm (F0 A_l + F90 B_l) L_lm Y_lm(a)),
+ * a = the lobe axis, in the plane of incidence at axis x theta_o from n toward
+ * R = reflect(-v, n) (core.glossy.lobe_axes).
+ *
+ * A_l, B_l, axis: the ZH table (glossy_table, R32F, row = roughness row * columns + mu
+ * column, columns 0..order-1 = A, order..2 order-1 = B, window folded in, 2 order = axis), read
+ * bilinearly at (roughness, n.v) with texelFetch so it matches numpy exactly.
+ * glossy_coeffs (RGBA32F, SHGRAD_COEFF_TEXTURE_WIDTH texels a row) holds per
+ * glossy vertex: (F0.rgb, roughness), (F90.rgb, F0_d), then the lighting
+ * coefficients channel-major in vec4 quads (core.glossy.pack_texture).
+ * view_origin: (camera position, 1), or (direction toward an orthographic camera, 0),
+ * in the same frame as `pos`. Seen from behind (n.v <= 0) only the diffuse part shows. */
+
+vec4 shgrad_coeff_texel(int t)
+{
+  return texelFetch(glossy_coeffs, ivec2(t % SHGRAD_COEFF_TEXTURE_WIDTH, t / SHGRAD_COEFF_TEXTURE_WIDTH), 0);
+}
+
+float shgrad_lobe(int column, int i0, int j0, float tr, float tu)
+{
+  int r0 = i0 * SHGRAD_GGX_COLUMNS + j0;
+  int r1 = r0 + SHGRAD_GGX_COLUMNS;
+  float a = texelFetch(glossy_table, ivec2(column, r0), 0).r;
+  float b = texelFetch(glossy_table, ivec2(column, r1), 0).r;
+  float c = texelFetch(glossy_table, ivec2(column, r0 + 1), 0).r;
+  float e = texelFetch(glossy_table, ivec2(column, r1 + 1), 0).r;
+  return (1.0 - tr) * (1.0 - tu) * a + tr * (1.0 - tu) * b + (1.0 - tr) * tu * c + tr * tu * e;
+}
+
+vec3 shgrad_glossy_radiance(vec3 diffuse, vec3 p, vec3 normal_in, int gidx, int order)
+{
+  vec3 n = normalize(normal_in);
+  vec3 v = normalize(view_origin.xyz - p * view_origin.w);
+  float mu = dot(n, v);
+  if (mu <= 0.0) {
+    return diffuse;
+  }
+  int nn = order * order;
+  int quads = (nn + 3) / 4;
+  int base = gidx * (2 + 3 * quads);
+  vec4 h0 = shgrad_coeff_texel(base);
+  vec4 h1 = shgrad_coeff_texel(base + 1);
+  float fr = clamp(h0.w, 0.0, 1.0) * float(SHGRAD_GGX_ROWS - 1);
+  float fu = clamp(mu, 0.0, 1.0) * float(SHGRAD_GGX_COLUMNS - 1);
+  int i0 = min(int(floor(fr)), SHGRAD_GGX_ROWS - 2);
+  int j0 = min(int(floor(fu)), SHGRAD_GGX_COLUMNS - 2);
+  float tr = fr - float(i0), tu = fu - float(j0);
+  vec3 R = 2.0 * mu * n - v;
+  vec3 t = R - mu * n;
+  float tl = length(t);
+  t = (tl > 1e-7) ? t / tl : vec3(0.0);
+  float ta = shgrad_lobe(2 * order, i0, j0, tr, tu) * acos(clamp(mu, -1.0, 1.0));
+  vec3 axis = cos(ta) * n + sin(ta) * t;
+  float Y[SHGRAD_MAX_GLOSSY_COEFFS];
+  shgrad_sh_basis(order, axis, Y);
+  float wa[SHGRAD_MAX_GLOSSY_COEFFS];
+  float wb[SHGRAD_MAX_GLOSSY_COEFFS];
+  float a0 = 0.0, b0 = 0.0;
+  for (int l = 0; l < order; l++) {
+    float a = shgrad_lobe(l, i0, j0, tr, tu);
+    float b = shgrad_lobe(order + l, i0, j0, tr, tu);
+    if (l == 0) {
+      a0 = a;
+      b0 = b;
+    }
+    for (int i = l * l; i < (l + 1) * (l + 1); i++) {
+      wa[i] = a * Y[i];
+      wb[i] = b * Y[i];
+    }
+  }
+  vec3 sa = vec3(0.0), sb = vec3(0.0);
+  for (int q = 0; q < quads; q++) {
+    vec4 cr = shgrad_coeff_texel(base + 2 + q);
+    vec4 cg = shgrad_coeff_texel(base + 2 + quads + q);
+    vec4 cb = shgrad_coeff_texel(base + 2 + 2 * quads + q);
+    for (int k = 0; k < 4; k++) {
+      int i = 4 * q + k;
+      if (i < nn) {
+        vec3 L = vec3(cr[k], cg[k], cb[k]);
+        sa += wa[i] * L;
+        sb += wb[i] * L;
+      }
+    }
+  }
+  vec3 spec = h0.rgb * sa + h1.rgb * sb;
+  float f0d = h1.w;
+  float dim = 1.0 - (f0d * a0 + min(1.0, 50.0 * f0d) * b0);
+  return diffuse * dim + max(spec, vec3(0.0));
+}
