@@ -50,7 +50,8 @@ class ShgradSceneSettings(bpy.types.PropertyGroup):
         name="Shadows",
         description="Shadowed diffuse transfer: occlusion rays from every receiver vertex against the receivers' "
                     "triangles (emitters do not occlude). Off by default: the first bake traces about 256 rays per "
-                    "vertex (~10 s per million vertices on two cores) and holds N x N numbers more per vertex; "
+                    "vertex (measured ~12 k vertices/s on two cores: about 80 s per million vertices) and holds "
+                    "2 x N x N numbers more per vertex; "
                     "light edits stay as fast, geometry edits re-trace only what changed",
         default=False)
     auto_rebake: BoolProperty(
