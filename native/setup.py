@@ -30,7 +30,7 @@ MSVC_BASE = ["/O2", "/std:c11", "/fp:precise"]
 MSVC_ISA = {"scalar": [], "avx2": ["/arch:AVX2"], "avx512": ["/arch:AVX512"]}
 
 COMMON_SOURCES = ["binding.c", "shgrad.c", "lobes.c", "cpu.c", "threadpool_pthread.c", "isa_scalar.c",
-                  "bvh.c", "trace.c"]  # bvh.c, trace.c: the occlusion tracer (baseline build, SSE lanes)
+                  "bvh.c", "trace.c"]  # bvh.c, trace.c: the occlusion tracer (baseline build; trace_avx2.c is per ISA)
 WIDE_ISAS = ["avx2", "avx512"] if IS_X86_64 else []
 
 
@@ -47,8 +47,10 @@ class BuildWithIsaFlags(build_ext):
         ext.extra_compile_args = base + isa_flags["scalar"]
         objects = []
         for isa in WIDE_ISAS:
+            # trace_<isa>.c: the occlusion traversal for that path (trace_impl.h)
+            extra = [f"trace_{isa}.c"] if os.path.exists(os.path.join(HERE, SRC, f"trace_{isa}.c")) else []
             objects += self.compiler.compile(
-                [os.path.join(SRC, f"isa_{isa}.c")],
+                [os.path.join(SRC, f) for f in [f"isa_{isa}.c"] + extra],
                 output_dir=self.build_temp,
                 macros=ext.define_macros,
                 include_dirs=ext.include_dirs,

@@ -3,13 +3,13 @@
  *
  * Top-down binned SAH (surface area heuristic): a range of triangles is cut
  * in two at the best of 32 bins per axis over the triangles' centroids, and
- * a node of four children is grown by cutting, three times, the child whose
- * box has the largest area. Ranges of at most SHG_LEAF_MAX triangles become
+ * a node of (up to) eight children is grown by cutting, seven times, the
+ * child whose box has the largest area. Ranges of at most SHG_LEAF_MAX triangles become
  * leaves (one SIMD group each).
  *
  * Depth bound: after SHG_SAH_DEPTH binary cuts a range is halved by count
  * instead, so no path has more than SHG_SAH_DEPTH + 32 cuts and no node
- * level more than that; the traversal stack (3 entries per level + 1) fits.
+ * level more than that; the traversal stack (7 entries per level + 1) fits.
  *
  * Deterministic: no randomness, no threads; the same input gives the same
  * tree, bit for bit.
@@ -48,7 +48,7 @@ typedef struct build_ctx {
     float *cent;            /* per triangle centroid, 3 floats */
     int32_t *index;         /* permutation being partitioned */
     int32_t *prim_id;       /* input index of each kept triangle */
-    shg_node4 *nodes;
+    shg_node *nodes;
     size_t n_nodes, cap_nodes;
     shg_tri4 *groups;
     size_t n_groups, cap_groups;
@@ -159,7 +159,7 @@ static int32_t make_leaf(build_ctx *c, const range *r) {
         c->cap_groups = cap;
     }
     shg_tri4 *g = &c->groups[c->n_groups];
-    for (int k = 0; k < SHG_BVH_WIDTH; k++) {
+    for (int k = 0; k < SHG_LEAF_MAX; k++) {
         const size_t i = r->begin + (size_t)k;
         if (i < r->end) {
             const int32_t t = c->index[i];
@@ -178,14 +178,14 @@ static int32_t make_leaf(build_ctx *c, const range *r) {
 static size_t new_node(build_ctx *c) {
     if (c->n_nodes == c->cap_nodes) {
         size_t cap = c->cap_nodes ? 2 * c->cap_nodes : 1024;
-        shg_node4 *n = shg_aligned_alloc(cap * sizeof *n);
+        shg_node *n = shg_aligned_alloc(cap * sizeof *n);
         if (!n) { c->failed = 1; return 0; }
         if (c->nodes) memcpy(n, c->nodes, c->n_nodes * sizeof *n);
         shg_aligned_free(c->nodes);
         c->nodes = n;
         c->cap_nodes = cap;
     }
-    shg_node4 *n = &c->nodes[c->n_nodes];
+    shg_node *n = &c->nodes[c->n_nodes];
     for (int k = 0; k < SHG_BVH_WIDTH; k++) {
         for (int a = 0; a < 3; a++) {
             n->box[2 * a][k] = INFINITY;
@@ -227,7 +227,7 @@ static void build_node(build_ctx *c, size_t node, const range *r, int level) {
             build_node(c, child, &kids[k], level + 1);
             code = (int32_t)child;
         }
-        shg_node4 *n = &c->nodes[node]; /* re-fetched: the recursion may have moved the array */
+        shg_node *n = &c->nodes[node]; /* re-fetched: the recursion may have moved the array */
         for (int a = 0; a < 3; a++) {
             n->box[2 * a][k] = kids[k].box.lo[a];
             n->box[2 * a + 1][k] = kids[k].box.hi[a];

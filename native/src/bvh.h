@@ -11,12 +11,14 @@
  * 2013) is watertight on those float triangles. Rays arrive in double and are
  * rounded once to float relative to `centre`.
  *
- * Layout. A node holds four children's boxes as structure-of-arrays
- * (box[2*axis + 0] = lower bounds, box[2*axis + 1] = upper bounds of the four
- * children on that axis), so one child test is one 4-lane operation. A child
+ * Layout. A node holds eight children's boxes as structure-of-arrays
+ * (box[2*axis + 0] = lower bounds, box[2*axis + 1] = upper bounds of the
+ * eight children on that axis), so one child test is one 8-lane operation
+ * (one AVX2 register, two SSE ones in the baseline; vec_f8.h). A child
  * >= 0 is an inner node; a child < 0 is a leaf: one group of up to four
  * triangles, index ~child. Unused slots have an empty box (+inf, -inf) and
- * are never entered. 128 bytes per node: two cache lines, aligned.
+ * are never entered. 256 bytes per node: four cache lines, aligned. Nodes
+ * and groups are stored in depth-first order of the build.
  */
 #ifndef SHG_BVH_H
 #define SHG_BVH_H
@@ -26,28 +28,28 @@
 
 #include "shgrad.h"
 
-#define SHG_BVH_WIDTH 4
+#define SHG_BVH_WIDTH 8
 #define SHG_LEAF_MAX 4        /* triangles per leaf: one SIMD group */
-#define SHG_TRACE_STACK 512
+#define SHG_TRACE_STACK 1024 /* traversal stack; the build bounds the depth to fit (bvh.c) */
 
 /* A hint to fetch a node's cache lines before it is popped. */
 #if defined(__GNUC__) || defined(__clang__)
 #  define SHG_PREFETCH(p) (__builtin_prefetch((const char *)(p)), __builtin_prefetch((const char *)(p) + 64))
 #else
 #  define SHG_PREFETCH(p) ((void)(p))
-#endif   /* traversal stack; the build bounds the depth to fit (bvh.c) */
+#endif
 
-typedef struct shg_node4 {
+typedef struct shg_node {
     float box[6][SHG_BVH_WIDTH];
     int32_t child[SHG_BVH_WIDTH];
-    int32_t pad_[4];
-} shg_node4;
+    int32_t pad_[8];
+} shg_node;
 
 /* Up to four triangles; v[vertex][axis][lane]. Lanes past `count` are NaN,
  * for which every comparison of the test is false (never a hit). */
 typedef struct shg_tri4 {
-    float v[3][3][SHG_BVH_WIDTH];
-    int32_t prim[SHG_BVH_WIDTH];  /* input triangle index, -1 for empty lanes */
+    float v[3][3][4];
+    int32_t prim[4];  /* input triangle index, -1 for empty lanes */
 } shg_tri4;
 
 struct shg_scene {
@@ -55,12 +57,27 @@ struct shg_scene {
     double lo[3], hi[3];   /* bounds of the triangles (world, double) */
     double extent;         /* largest side of the bounds */
     size_t n_triangles;    /* input triangles (degenerate ones included) */
-    shg_node4 *nodes;      /* nodes[0] is the root */
+    shg_node *nodes;       /* nodes[0] is the root */
     size_t n_nodes;
     shg_tri4 *groups;
     size_t n_groups;
     int depth;             /* deepest node level (root = 1) */
 };
+
+/* A ray in the scene's float frame (relative to centre). */
+typedef struct ray_f {
+    float o[3];
+    float d[3];
+    float tnear, tfar;
+} ray_f;
+
+/* trace_impl.h, once per ISA: 1 when some triangle is hit with t in
+ * (tnear, tfar]; the same answer from every one. */
+int shg_occluded_one_base(const struct shg_scene *s, const ray_f *r);
+int shg_occluded_one_avx2(const struct shg_scene *s, const ray_f *r);
+/* The same answers for n rays at once, several in flight (trace_impl.h). */
+void shg_occluded_batch_base(const struct shg_scene *s, const ray_f *rays, size_t n, uint8_t *hits);
+void shg_occluded_batch_avx2(const struct shg_scene *s, const ray_f *rays, size_t n, uint8_t *hits);
 
 /* bvh.c: builds nodes and groups of `s` from world-space triangles (already
  * validated: finite, indices in range). Sets centre/lo/hi/extent too. */

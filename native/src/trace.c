@@ -10,13 +10,13 @@
  * shape, the traversal order or the thread count; the transfer sums each
  * receiver's rays in a fixed order, so its bits do not either.
  *
- * Compiled once, for the baseline: a BVH4 child test is 4 float lanes, the
- * SSE width every x86-64 CPU has (vec_f4.h).
+ * The traversal itself (trace_impl.h) is compiled per ISA: here for the
+ * baseline (8-wide node tests as two SSE halves) and in trace_avx2.c with
+ * AVX2; pick_occluded() chooses by shg_isa_default() (SHGRAD_ISA overrides).
  */
 #include "bvh.h"
 #include "platform.h"
 #include "threadpool.h"
-#include "vec_f4.h"
 
 #include <float.h>
 #include <math.h>
@@ -98,168 +98,30 @@ shg_status shg_scene_info(const shg_scene *s, double lo[3], double hi[3], double
 
 /* ---------------------------------------------------------- one ray */
 
-typedef struct ray_f {
-    float o[3];
-    float d[3];
-    float tnear, tfar;
-} ray_f;
-
-/* Per-ray constants of the traversal and of the watertight test. */
-typedef struct ray_pre {
-    vf4 ox, oy, oz, idx, idy, idz;
-    int near[3], far[3]; /* box rows of the entry and exit planes per axis */
-    int kx, ky, kz;
-    float sx, sy, sz;
-    float o[3];
-    float tnear, tfar;
-} ray_pre;
-
-static void ray_prepare(const ray_f *r, ray_pre *p) {
-    float inv[3];
-    for (int a = 0; a < 3; a++) {
-        /* a zero component becomes a tiny one: 1/d stays finite, so no 0*inf */
-        const float d = fabsf(r->d[a]) < 1e-30f ? (r->d[a] < 0 ? -1e-30f : 1e-30f) : r->d[a];
-        inv[a] = 1.0f / d;
-        p->near[a] = 2 * a + (d < 0);
-        p->far[a] = 2 * a + (d >= 0);
-        p->o[a] = r->o[a];
-    }
-    p->ox = f4_set1(r->o[0]);
-    p->oy = f4_set1(r->o[1]);
-    p->oz = f4_set1(r->o[2]);
-    p->idx = f4_set1(inv[0]);
-    p->idy = f4_set1(inv[1]);
-    p->idz = f4_set1(inv[2]);
-    /* watertight test: kz = the dominant axis, shear the other two onto it */
-    const float ax = fabsf(r->d[0]), ay = fabsf(r->d[1]), az = fabsf(r->d[2]);
-    p->kz = ax > ay ? (ax > az ? 0 : 2) : (ay > az ? 1 : 2);
-    p->kx = (p->kz + 1) % 3;
-    p->ky = (p->kx + 1) % 3;
-    p->sz = 1.0f / r->d[p->kz];
-    p->sx = r->d[p->kx] * p->sz;
-    p->sy = r->d[p->ky] * p->sz;
-    p->tnear = r->tnear;
-    p->tfar = r->tfar;
-}
-
-/* Edge function e = bx*ay - by*ax of the sheared vertices, redone in double
- * where the float result is exactly zero (Woop et al. 2013, section 4): the
- * products of floats are exact in double, so only the subtraction rounds.
- * A nonzero double result is kept with its sign even if it underflows float. */
-static float edge_double(float ax, float ay, float bx, float by) {
-    const double e = (double)bx * (double)ay - (double)by * (double)ax;
-    float f = (float)e;
-    if (f == 0.0f && e != 0.0) f = e > 0 ? FLT_MIN : -FLT_MIN;
-    return f;
-}
-
-/* Any hit among the (up to) four triangles of a group with t in (tnear, tfar]. */
-static int group_hit(const shg_tri4 *g, const ray_pre *p) {
-    const vf4 sx = f4_set1(p->sx), sy = f4_set1(p->sy), sz = f4_set1(p->sz);
-    const vf4 okx = f4_set1(p->o[p->kx]), oky = f4_set1(p->o[p->ky]), okz = f4_set1(p->o[p->kz]);
-    const vf4 az = f4_sub(f4_load(g->v[0][p->kz]), okz);
-    const vf4 bz = f4_sub(f4_load(g->v[1][p->kz]), okz);
-    const vf4 cz = f4_sub(f4_load(g->v[2][p->kz]), okz);
-    const vf4 ax = f4_sub(f4_sub(f4_load(g->v[0][p->kx]), okx), f4_mul(sx, az));
-    const vf4 ay = f4_sub(f4_sub(f4_load(g->v[0][p->ky]), oky), f4_mul(sy, az));
-    const vf4 bx = f4_sub(f4_sub(f4_load(g->v[1][p->kx]), okx), f4_mul(sx, bz));
-    const vf4 by = f4_sub(f4_sub(f4_load(g->v[1][p->ky]), oky), f4_mul(sy, bz));
-    const vf4 cx = f4_sub(f4_sub(f4_load(g->v[2][p->kx]), okx), f4_mul(sx, cz));
-    const vf4 cy = f4_sub(f4_sub(f4_load(g->v[2][p->ky]), oky), f4_mul(sy, cz));
-    vf4 u = f4_sub(f4_mul(cx, by), f4_mul(cy, bx));
-    vf4 v = f4_sub(f4_mul(ax, cy), f4_mul(ay, cx));
-    vf4 w = f4_sub(f4_mul(bx, ay), f4_mul(by, ax));
-    const vf4 zero = f4_set1(0.0f);
-    const int zeros = f4_movemask(f4_or(f4_or(f4_eq(u, zero), f4_eq(v, zero)), f4_eq(w, zero)));
-    if (zeros) {
-        float U[4], V[4], W[4], AX[4], AY[4], BX[4], BY[4], CX[4], CY[4];
-        f4_store(U, u); f4_store(V, v); f4_store(W, w);
-        f4_store(AX, ax); f4_store(AY, ay); f4_store(BX, bx); f4_store(BY, by); f4_store(CX, cx); f4_store(CY, cy);
-        for (int k = 0; k < 4; k++) {
-            if (!((zeros >> k) & 1)) continue;
-            U[k] = edge_double(BX[k], BY[k], CX[k], CY[k]);
-            V[k] = edge_double(CX[k], CY[k], AX[k], AY[k]);
-            W[k] = edge_double(AX[k], AY[k], BX[k], BY[k]);
-        }
-        u = f4_load(U); v = f4_load(V); w = f4_load(W);
-    }
-    /* inside: no edge function of either sign against the others */
-    const vf4 neg = f4_or(f4_or(f4_lt(u, zero), f4_lt(v, zero)), f4_lt(w, zero));
-    const vf4 pos = f4_or(f4_or(f4_gt(u, zero), f4_gt(v, zero)), f4_gt(w, zero));
-    const int outside = f4_movemask(f4_and(neg, pos));
-    if (outside == 0xF) return 0;
-    const vf4 det = f4_add(f4_add(u, v), w);
-    const vf4 t = f4_add(f4_add(f4_mul(u, f4_mul(sz, az)), f4_mul(v, f4_mul(sz, bz))), f4_mul(w, f4_mul(sz, cz)));
-    /* t / det in (tnear, tfar], sign of det folded into t */
-    const vf4 sign = f4_signbits(det);
-    const vf4 tt = f4_xor(t, sign), dd = f4_abs(det);
-    const vf4 ok = f4_and(f4_and(f4_gt(tt, f4_mul(f4_set1(p->tnear), dd)), f4_le(tt, f4_mul(f4_set1(p->tfar), dd))),
-                          f4_gt(dd, zero));
-    return (f4_movemask(ok) & ~outside & 0xF) != 0;
-}
-
+/* The traversal kernel per ISA (trace_impl.h): the baseline one compiled
+ * here, the AVX2 one in trace_avx2.c with its own flags. Both read the same
+ * tree and give the same answers (the answer is fixed by the float triangle
+ * test; bvh.h), so the choice only changes the speed. */
 #ifdef SHG_TRACE_STATS
 SHG_THREAD_LOCAL int64_t shg_stat_nodes, shg_stat_groups;
-#  define STAT(x) (x)
-#else
-#  define STAT(x) ((void)0)
 #endif
+#define SHG_TRACE_FN shg_occluded_one_base
+#define SHG_TRACE_BATCH_FN shg_occluded_batch_base
+#include "trace_impl.h"
 
-/* 1 when some triangle of the scene is hit with t in (tnear, tfar]. */
-static int occluded_one(const shg_scene *s, const ray_f *r) {
-    ray_pre p;
-    ray_prepare(r, &p);
-    int32_t stack[SHG_TRACE_STACK];
-    int sp = 0;
-    stack[sp++] = 0;
-    const vf4 tnear = f4_set1(p.tnear);
-    /* widened exit distance: float slab distances carry a few ulps of error,
-     * and a box must never be skipped that its float triangles would hit */
-    const vf4 tfar = f4_set1(p.tfar);
-    const vf4 widen = f4_set1(1.0f + 9.5367431640625e-07f); /* 2^-20 */
-    while (sp > 0) {
-        const shg_node4 *n = &s->nodes[stack[--sp]];
-        STAT(shg_stat_nodes++);
-        const vf4 t0x = f4_mul(f4_sub(f4_load(n->box[p.near[0]]), p.ox), p.idx);
-        const vf4 t1x = f4_mul(f4_sub(f4_load(n->box[p.far[0]]), p.ox), p.idx);
-        const vf4 t0y = f4_mul(f4_sub(f4_load(n->box[p.near[1]]), p.oy), p.idy);
-        const vf4 t1y = f4_mul(f4_sub(f4_load(n->box[p.far[1]]), p.oy), p.idy);
-        const vf4 t0z = f4_mul(f4_sub(f4_load(n->box[p.near[2]]), p.oz), p.idz);
-        const vf4 t1z = f4_mul(f4_sub(f4_load(n->box[p.far[2]]), p.oz), p.idz);
-        const vf4 tmin = f4_max(f4_max(t0x, t0y), f4_max(t0z, tnear));
-        const vf4 tmax = f4_mul(f4_min(f4_min(t1x, t1y), f4_min(t1z, tfar)), widen);
-        int mask = f4_movemask(f4_le(tmin, tmax));
-        if (!mask) continue;
-        /* leaves now (any hit ends the ray); inner children pushed far to
-         * near, so the nearest is entered first and finds occluders soonest */
-        float tk[SHG_BVH_WIDTH];
-        f4_store(tk, tmin);
-        int32_t kid[SHG_BVH_WIDTH];
-        float kt[SHG_BVH_WIDTH];
-        int nk = 0;
-        while (mask) {
-            const int k = mask & 1 ? 0 : mask & 2 ? 1 : mask & 4 ? 2 : 3;
-            mask &= mask - 1;
-            const int32_t c = n->child[k];
-            if (c < 0) {
-                STAT(shg_stat_groups++);
-                if (group_hit(&s->groups[~c], &p)) return 1;
-            } else {
-                SHG_PREFETCH(&s->nodes[c]);
-                int j = nk++;
-                while (j > 0 && kt[j - 1] < tk[k]) { /* keep descending tmin */
-                    kid[j] = kid[j - 1];
-                    kt[j] = kt[j - 1];
-                    j--;
-                }
-                kid[j] = c;
-                kt[j] = tk[k];
-            }
-        }
-        for (int j = 0; j < nk; j++) stack[sp++] = kid[j];
-    }
-    return 0;
+typedef void (*occluded_fn)(const shg_scene *, const ray_f *, size_t, uint8_t *);
+
+/* The kernel of the path shg_isa_default() picks (SHGRAD_ISA=scalar forces
+ * the baseline one). */
+static occluded_fn pick_occluded(void) {
+#if defined(SHG_HAVE_X86_KERNELS)
+    if (shg_isa_default() >= SHG_ISA_AVX2) return shg_occluded_batch_avx2;
+#endif
+    return shg_occluded_batch_base;
 }
+
+/* Rays handed to the batch kernel at once (a stack array per worker). */
+#define SHG_RAY_BATCH 256
 
 /* -------------------------------------------------------- ray batches */
 
@@ -267,6 +129,7 @@ static int occluded_one(const shg_scene *s, const ray_f *r) {
 
 typedef struct occ_ctx {
     const shg_scene *scene;
+    occluded_fn occluded;
     const double *o, *d, *tn, *tf;
     size_t n, n_chunks;
     uint8_t *hits;
@@ -284,15 +147,20 @@ static void occ_worker(void *arg, int worker) {
         if ((size_t)k >= c->n_chunks) return;
         const size_t first = (size_t)k * SHG_RAY_CHUNK;
         const size_t last = first + SHG_RAY_CHUNK > c->n ? c->n : first + SHG_RAY_CHUNK;
-        for (size_t i = first; i < last; i++) {
-            ray_f r;
-            for (int a = 0; a < 3; a++) {
-                r.o[a] = (float)(c->o[3 * i + a] - ctr[a]);
-                r.d[a] = (float)c->d[3 * i + a];
+        for (size_t b = first; b < last; b += SHG_RAY_BATCH) {
+            const size_t nb = last - b < SHG_RAY_BATCH ? last - b : SHG_RAY_BATCH;
+            ray_f rays[SHG_RAY_BATCH];
+            for (size_t j = 0; j < nb; j++) {
+                const size_t i = b + j;
+                ray_f *r = &rays[j];
+                for (int a = 0; a < 3; a++) {
+                    r->o[a] = (float)(c->o[3 * i + a] - ctr[a]);
+                    r->d[a] = (float)c->d[3 * i + a];
+                }
+                r->tnear = c->tn ? (float)c->tn[i] : 0.0f;
+                r->tfar = c->tf ? (c->tf[i] > FLT_MAX ? INFINITY : (float)c->tf[i]) : INFINITY;
             }
-            r.tnear = c->tn ? (float)c->tn[i] : 0.0f;
-            r.tfar = c->tf ? (c->tf[i] > FLT_MAX ? INFINITY : (float)c->tf[i]) : INFINITY;
-            c->hits[i] = (uint8_t)occluded_one(c->scene, &r);
+            c->occluded(c->scene, rays, nb, c->hits + b);
         }
         if (c->job) shg_atomic_add64(&c->job->progress, (int64_t)(last - first));
     }
@@ -333,6 +201,7 @@ shg_status shg_occluded(const shg_scene *scene, const double *origins, const dou
     c.n_chunks = (n_rays + SHG_RAY_CHUNK - 1) / SHG_RAY_CHUNK;
     c.hits = hits_out;
     c.job = job;
+    c.occluded = pick_occluded();
     shg_pool_run(shg_worker_count_(n_threads, c.n_chunks), occ_worker, &c);
     if (job && shg_atomic_load32(&job->cancel)) return shg_fail_(SHG_ERR_CANCELLED, "cancelled");
     return SHG_OK;
@@ -510,6 +379,7 @@ static void sh_basis(const sh_table *t, const double d[3], double *out) {
 
 typedef struct transfer_ctx {
     const shg_scene *scene;
+    occluded_fn occluded;
     const double *x, *n;
     size_t n_points, n_chunks;
     int N;
@@ -542,18 +412,26 @@ static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, double *dirs
     double n[3], t1[3], t2[3], s1;
     receiver_frame(c->n + 3 * i, c->seed, x, n, t1, t2, &s1); /* normals validated non-zero */
     const double delta = receiver_offset(c->scene, x, c->offset_scale);
-    ray_f r;
-    for (int a = 0; a < 3; a++) r.o[a] = (float)(x[a] + delta * n[a] - c->scene->centre[a]);
-    r.tnear = 0.0f;
-    r.tfar = INFINITY;
-    int n_hit = 0;
-    for (int k = 0; k < R; k++) {
-        double *d = dirs + 3 * k;
-        receiver_direction(&c->ps, k, s1, n, t1, t2, d);
-        for (int a = 0; a < 3; a++) r.d[a] = (float)d[a];
-        hit[k] = (uint8_t)occluded_one(c->scene, &r);
-        n_hit += hit[k];
+    float o[3];
+    for (int a = 0; a < 3; a++) o[a] = (float)(x[a] + delta * n[a] - c->scene->centre[a]);
+    ray_f rays[SHG_RAY_BATCH];
+    for (int b = 0; b < R; b += SHG_RAY_BATCH) {
+        const int nb = R - b < SHG_RAY_BATCH ? R - b : SHG_RAY_BATCH;
+        for (int j = 0; j < nb; j++) {
+            double *d = dirs + 3 * (b + j);
+            receiver_direction(&c->ps, b + j, s1, n, t1, t2, d);
+            ray_f *r = &rays[j];
+            for (int a = 0; a < 3; a++) {
+                r->o[a] = o[a];
+                r->d[a] = (float)d[a];
+            }
+            r->tnear = 0.0f;
+            r->tfar = INFINITY;
+        }
+        c->occluded(c->scene, rays, (size_t)nb, hit + b);
     }
+    int n_hit = 0;
+    for (int k = 0; k < R; k++) n_hit += hit[k];
     /* With cosine-weighted directions, pdf = cos/pi, so
      *   T_i = (1/pi) int Y_i V cos  ~  (1/R) sum_k V_k Y_i(w_k).
      * Sum whichever class of rays is smaller: the visible ones, or the
@@ -640,6 +518,7 @@ shg_status shg_shadowed_transfer(const shg_scene *scene, const double *positions
     c.offset_scale = offset_scale;
     c.out = transfer_out;
     c.job = job;
+    c.occluded = pick_occluded();
     sh_table_init(&c.sh, n_bands);
     const int workers = shg_worker_count_(n_threads, c.n_chunks);
     const size_t R = (size_t)rays_per_point;

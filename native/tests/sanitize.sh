@@ -16,5 +16,6 @@ for src in shgrad lobes cpu threadpool_pthread isa_scalar bvh trace; do
 done
 "$CC" "${FLAGS[@]}" -march=x86-64-v2 -mavx2 -mfma -c "$NATIVE/src/isa_avx2.c" -o "$OUT/isa_avx2.o"
 "$CC" "${FLAGS[@]}" -march=x86-64-v2 -mavx2 -mfma -mavx512f -c "$NATIVE/src/isa_avx512.c" -o "$OUT/isa_avx512.o"
-"$CC" "${FLAGS[@]}" "$HERE/fuzz_api.c" "${objs[@]}" "$OUT/isa_avx2.o" "$OUT/isa_avx512.o" -o "$OUT/fuzz_api" -lm -lpthread
+"$CC" "${FLAGS[@]}" -march=x86-64-v2 -mavx2 -mfma -c "$NATIVE/src/trace_avx2.c" -o "$OUT/trace_avx2.o"
+"$CC" "${FLAGS[@]}" "$HERE/fuzz_api.c" "${objs[@]}" "$OUT/isa_avx2.o" "$OUT/isa_avx512.o" "$OUT/trace_avx2.o" -o "$OUT/fuzz_api" -lm -lpthread
 ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1 "$OUT/fuzz_api" "${1:-2000}"

@@ -1,0 +1,302 @@
+/*
+ * trace_impl.h - the occlusion traversal of one ray, included once per ISA:
+ * by trace.c (baseline, SHG_TRACE_FN = shg_occluded_one_base) and by
+ * trace_avx2.c (compiled with -mavx2, SHG_TRACE_FN = shg_occluded_one_avx2).
+ * The node test is 8 lanes (vec_f8.h: one AVX2 register, or two SSE
+ * registers in the baseline), the triangle test 4 lanes (vec_f4.h); both
+ * without fused multiply-adds, so every build computes the same floats.
+ */
+#include "bvh.h"
+#include "platform.h"
+#include "vec_f4.h"
+#include "vec_f8.h"
+
+#include <float.h>
+#include <math.h>
+
+#if !defined(SHG_TRACE_FN) || !defined(SHG_TRACE_BATCH_FN)
+#  error "define SHG_TRACE_FN and SHG_TRACE_BATCH_FN before including trace_impl.h"
+#endif
+
+/* Rays in flight per thread in the batch traversal (see SHG_TRACE_BATCH_FN). */
+#ifndef SHG_TRACE_SLOTS
+#  define SHG_TRACE_SLOTS 16
+#endif
+
+/* Per-ray constants of the traversal and of the watertight test. */
+typedef struct ray_pre {
+    vf8 ox, oy, oz, idx, idy, idz;
+    int near[3], far[3]; /* box rows of the entry and exit planes per axis */
+    int kx, ky, kz;
+    float sx, sy, sz;
+    float o[3];
+    float tnear, tfar;
+} ray_pre;
+
+SHG_INLINE void ray_prepare(const ray_f *r, ray_pre *p) {
+    float inv[3];
+    for (int a = 0; a < 3; a++) {
+        /* a zero component becomes a tiny one: 1/d stays finite, so no 0*inf */
+        const float d = fabsf(r->d[a]) < 1e-30f ? (r->d[a] < 0 ? -1e-30f : 1e-30f) : r->d[a];
+        inv[a] = 1.0f / d;
+        p->near[a] = 2 * a + (d < 0);
+        p->far[a] = 2 * a + (d >= 0);
+        p->o[a] = r->o[a];
+    }
+    p->ox = f8_set1(r->o[0]);
+    p->oy = f8_set1(r->o[1]);
+    p->oz = f8_set1(r->o[2]);
+    p->idx = f8_set1(inv[0]);
+    p->idy = f8_set1(inv[1]);
+    p->idz = f8_set1(inv[2]);
+    /* watertight test: kz = the dominant axis, shear the other two onto it */
+    const float ax = fabsf(r->d[0]), ay = fabsf(r->d[1]), az = fabsf(r->d[2]);
+    p->kz = ax > ay ? (ax > az ? 0 : 2) : (ay > az ? 1 : 2);
+    p->kx = (p->kz + 1) % 3;
+    p->ky = (p->kx + 1) % 3;
+    p->sz = 1.0f / r->d[p->kz];
+    p->sx = r->d[p->kx] * p->sz;
+    p->sy = r->d[p->ky] * p->sz;
+    p->tnear = r->tnear;
+    p->tfar = r->tfar;
+}
+
+/* Edge function e = bx*ay - by*ax of the sheared vertices, redone in double
+ * where the float result is exactly zero (Woop et al. 2013, section 4): the
+ * products of floats are exact in double, so only the subtraction rounds.
+ * A nonzero double result is kept with its sign even if it underflows float. */
+static float edge_double(float ax, float ay, float bx, float by) {
+    const double e = (double)bx * (double)ay - (double)by * (double)ax;
+    float f = (float)e;
+    if (f == 0.0f && e != 0.0) f = e > 0 ? FLT_MIN : -FLT_MIN;
+    return f;
+}
+
+/* Any hit among the (up to) four triangles of a group with t in (tnear, tfar]. */
+SHG_INLINE int group_hit(const shg_tri4 *g, const ray_pre *p) {
+    const vf4 sx = f4_set1(p->sx), sy = f4_set1(p->sy), sz = f4_set1(p->sz);
+    const vf4 okx = f4_set1(p->o[p->kx]), oky = f4_set1(p->o[p->ky]), okz = f4_set1(p->o[p->kz]);
+    const vf4 az = f4_sub(f4_load(g->v[0][p->kz]), okz);
+    const vf4 bz = f4_sub(f4_load(g->v[1][p->kz]), okz);
+    const vf4 cz = f4_sub(f4_load(g->v[2][p->kz]), okz);
+    const vf4 ax = f4_sub(f4_sub(f4_load(g->v[0][p->kx]), okx), f4_mul(sx, az));
+    const vf4 ay = f4_sub(f4_sub(f4_load(g->v[0][p->ky]), oky), f4_mul(sy, az));
+    const vf4 bx = f4_sub(f4_sub(f4_load(g->v[1][p->kx]), okx), f4_mul(sx, bz));
+    const vf4 by = f4_sub(f4_sub(f4_load(g->v[1][p->ky]), oky), f4_mul(sy, bz));
+    const vf4 cx = f4_sub(f4_sub(f4_load(g->v[2][p->kx]), okx), f4_mul(sx, cz));
+    const vf4 cy = f4_sub(f4_sub(f4_load(g->v[2][p->ky]), oky), f4_mul(sy, cz));
+    vf4 u = f4_sub(f4_mul(cx, by), f4_mul(cy, bx));
+    vf4 v = f4_sub(f4_mul(ax, cy), f4_mul(ay, cx));
+    vf4 w = f4_sub(f4_mul(bx, ay), f4_mul(by, ax));
+    const vf4 zero = f4_set1(0.0f);
+    const int zeros = f4_movemask(f4_or(f4_or(f4_eq(u, zero), f4_eq(v, zero)), f4_eq(w, zero)));
+    if (zeros) {
+        float U[4], V[4], W[4], AX[4], AY[4], BX[4], BY[4], CX[4], CY[4];
+        f4_store(U, u); f4_store(V, v); f4_store(W, w);
+        f4_store(AX, ax); f4_store(AY, ay); f4_store(BX, bx); f4_store(BY, by); f4_store(CX, cx); f4_store(CY, cy);
+        for (int k = 0; k < 4; k++) {
+            if (!((zeros >> k) & 1)) continue;
+            U[k] = edge_double(BX[k], BY[k], CX[k], CY[k]);
+            V[k] = edge_double(CX[k], CY[k], AX[k], AY[k]);
+            W[k] = edge_double(AX[k], AY[k], BX[k], BY[k]);
+        }
+        u = f4_load(U); v = f4_load(V); w = f4_load(W);
+    }
+    /* inside: no edge function of either sign against the others */
+    const vf4 neg = f4_or(f4_or(f4_lt(u, zero), f4_lt(v, zero)), f4_lt(w, zero));
+    const vf4 pos = f4_or(f4_or(f4_gt(u, zero), f4_gt(v, zero)), f4_gt(w, zero));
+    const int outside = f4_movemask(f4_and(neg, pos));
+    if (outside == 0xF) return 0;
+    const vf4 det = f4_add(f4_add(u, v), w);
+    const vf4 t = f4_add(f4_add(f4_mul(u, f4_mul(sz, az)), f4_mul(v, f4_mul(sz, bz))), f4_mul(w, f4_mul(sz, cz)));
+    /* t / det in (tnear, tfar], sign of det folded into t */
+    const vf4 sign = f4_signbits(det);
+    const vf4 tt = f4_xor(t, sign), dd = f4_abs(det);
+    const vf4 ok = f4_and(f4_and(f4_gt(tt, f4_mul(f4_set1(p->tnear), dd)), f4_le(tt, f4_mul(f4_set1(p->tfar), dd))),
+                          f4_gt(dd, zero));
+    return (f4_movemask(ok) & ~outside & 0xF) != 0;
+}
+
+/* Counters for profiling builds (-DSHG_TRACE_STATS): nodes and groups visited. */
+#ifdef SHG_TRACE_STATS
+extern SHG_THREAD_LOCAL int64_t shg_stat_nodes, shg_stat_groups;
+#  define SHG_STAT(x) (x)
+#else
+#  define SHG_STAT(x) ((void)0)
+#endif
+
+/* 1 when some triangle of the scene is hit with t in (tnear, tfar]. */
+int SHG_TRACE_FN(const shg_scene *s, const ray_f *r) {
+    ray_pre p;
+    ray_prepare(r, &p);
+    int32_t stack[SHG_TRACE_STACK];
+    int sp = 0;
+    stack[sp++] = 0;
+    const vf8 tnear = f8_set1(p.tnear);
+    /* widened exit distance: float slab distances carry a few ulps of error,
+     * and a box must never be skipped that its float triangles would hit */
+    const vf8 tfar = f8_set1(p.tfar);
+    const vf8 widen = f8_set1(1.0f + 9.5367431640625e-07f); /* 2^-20 */
+    const shg_node *nodes = s->nodes;
+    while (sp > 0) {
+        const shg_node *n = &nodes[stack[--sp]];
+        SHG_STAT(shg_stat_nodes++);
+        const vf8 t0x = f8_mul(f8_sub(f8_load(n->box[p.near[0]]), p.ox), p.idx);
+        const vf8 t1x = f8_mul(f8_sub(f8_load(n->box[p.far[0]]), p.ox), p.idx);
+        const vf8 t0y = f8_mul(f8_sub(f8_load(n->box[p.near[1]]), p.oy), p.idy);
+        const vf8 t1y = f8_mul(f8_sub(f8_load(n->box[p.far[1]]), p.oy), p.idy);
+        const vf8 t0z = f8_mul(f8_sub(f8_load(n->box[p.near[2]]), p.oz), p.idz);
+        const vf8 t1z = f8_mul(f8_sub(f8_load(n->box[p.far[2]]), p.oz), p.idz);
+        const vf8 tmin = f8_max(f8_max(t0x, t0y), f8_max(t0z, tnear));
+        const vf8 tmax = f8_mul(f8_min(f8_min(t1x, t1y), f8_min(t1z, tfar)), widen);
+        unsigned mask = (unsigned)f8_movemask(f8_le(tmin, tmax));
+        if (!mask) continue;
+        /* leaves now (any hit ends the ray); inner children pushed far to
+         * near, so the nearest is entered first and finds occluders soonest */
+        float tk[SHG_BVH_WIDTH];
+        f8_store(tk, tmin);
+        int32_t kid[SHG_BVH_WIDTH];
+        float kt[SHG_BVH_WIDTH];
+        int nk = 0;
+        while (mask) {
+            const int k = shg_ctz_(mask);
+            mask &= mask - 1;
+            const int32_t c = n->child[k];
+            if (c < 0) {
+                SHG_STAT(shg_stat_groups++);
+                if (group_hit(&s->groups[~c], &p)) return 1;
+            } else {
+                int j = nk++;
+                while (j > 0 && kt[j - 1] < tk[k]) { /* keep descending tmin */
+                    kid[j] = kid[j - 1];
+                    kt[j] = kt[j - 1];
+                    j--;
+                }
+                kid[j] = c;
+                kt[j] = tk[k];
+            }
+        }
+        for (int j = 0; j < nk; j++) stack[sp++] = kid[j];
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------ ray batches */
+
+/* The batch traversal keeps SHG_TRACE_SLOTS rays in flight and advances them
+ * in turn, one node or group each: the next item of a ray is prefetched when
+ * it is popped and visited only after the other rays have had their step, so
+ * the cache misses of several rays overlap instead of following each other
+ * (a ray's walk through a tree larger than the caches is a chain of misses,
+ * each address known only once the previous node is read). Each ray's answer
+ * is the one SHG_TRACE_FN gives: the same float tests, in a different order
+ * across rays only. */
+typedef struct trace_slot {
+    ray_pre p;
+    size_t ray;     /* the ray being traced; SIZE_MAX when the slot is idle */
+    int32_t item;   /* the next thing to visit: a node (>= 0) or a group (~g) */
+    int sp;
+    int32_t stack[SHG_TRACE_STACK];
+} trace_slot;
+
+SHG_INLINE void prefetch_item(const shg_scene *s, int32_t item) {
+    if (item >= 0) {
+        const char *q = (const char *)&s->nodes[item];
+        SHG_PREFETCH(q);
+        SHG_PREFETCH(q + 128);
+    } else {
+        const char *q = (const char *)&s->groups[~item];
+        SHG_PREFETCH(q);
+        SHG_PREFETCH(q + sizeof(shg_tri4) - 128); /* the rest of its 160 bytes */
+    }
+}
+
+/* Visits the slot's item: 1 when it decides the ray is occluded. Children of
+ * a node go on the stack: inner ones far to near, then the leaves, so the
+ * leaves are tested first (any hit ends the ray) and then the nearest node. */
+SHG_INLINE int slot_visit(const shg_scene *s, trace_slot *sl) {
+    const ray_pre *p = &sl->p;
+    if (sl->item < 0) return group_hit(&s->groups[~sl->item], p);
+    const shg_node *n = &s->nodes[sl->item];
+    SHG_STAT(shg_stat_nodes++);
+    const vf8 t0x = f8_mul(f8_sub(f8_load(n->box[p->near[0]]), p->ox), p->idx);
+    const vf8 t1x = f8_mul(f8_sub(f8_load(n->box[p->far[0]]), p->ox), p->idx);
+    const vf8 t0y = f8_mul(f8_sub(f8_load(n->box[p->near[1]]), p->oy), p->idy);
+    const vf8 t1y = f8_mul(f8_sub(f8_load(n->box[p->far[1]]), p->oy), p->idy);
+    const vf8 t0z = f8_mul(f8_sub(f8_load(n->box[p->near[2]]), p->oz), p->idz);
+    const vf8 t1z = f8_mul(f8_sub(f8_load(n->box[p->far[2]]), p->oz), p->idz);
+    const vf8 tmin = f8_max(f8_max(t0x, t0y), f8_max(t0z, f8_set1(p->tnear)));
+    const vf8 tmax = f8_mul(f8_min(f8_min(t1x, t1y), f8_min(t1z, f8_set1(p->tfar))),
+                            f8_set1(1.0f + 9.5367431640625e-07f)); /* widened by 2^-20, as in SHG_TRACE_FN */
+    unsigned mask = (unsigned)f8_movemask(f8_le(tmin, tmax));
+    if (!mask) return 0;
+    float tk[SHG_BVH_WIDTH];
+    f8_store(tk, tmin);
+    int32_t kid[SHG_BVH_WIDTH], leaf[SHG_BVH_WIDTH];
+    float kt[SHG_BVH_WIDTH];
+    int nk = 0, nl = 0;
+    while (mask) {
+        const int k = shg_ctz_(mask);
+        mask &= mask - 1;
+        const int32_t c = n->child[k];
+        if (c < 0) {
+            leaf[nl++] = c;
+        } else {
+            int j = nk++;
+            while (j > 0 && kt[j - 1] < tk[k]) { /* keep descending tmin */
+                kid[j] = kid[j - 1];
+                kt[j] = kt[j - 1];
+                j--;
+            }
+            kid[j] = c;
+            kt[j] = tk[k];
+        }
+    }
+    int32_t *st = sl->stack + sl->sp;
+    for (int j = 0; j < nk; j++) *st++ = kid[j];
+    for (int j = nl - 1; j >= 0; j--) *st++ = leaf[j];
+    sl->sp += nk + nl;
+    return 0;
+}
+
+/* hits[i] = 1 when ray i hits some triangle with t in (tnear, tfar]. */
+void SHG_TRACE_BATCH_FN(const shg_scene *s, const ray_f *rays, size_t n, uint8_t *hits) {
+    trace_slot slots[SHG_TRACE_SLOTS];
+    size_t next = 0;
+    int active = 0;
+    for (int k = 0; k < SHG_TRACE_SLOTS; k++) {
+        trace_slot *sl = &slots[k];
+        if (next < n) {
+            ray_prepare(&rays[next], &sl->p);
+            sl->ray = next++;
+            sl->item = 0;
+            sl->sp = 0;
+            active++;
+        } else {
+            sl->ray = SIZE_MAX;
+        }
+    }
+    while (active > 0) {
+        for (int k = 0; k < SHG_TRACE_SLOTS; k++) {
+            trace_slot *sl = &slots[k];
+            if (sl->ray == SIZE_MAX) continue;
+            SHG_STAT(sl->item < 0 ? shg_stat_groups++ : 0);
+            const int hit = slot_visit(s, sl);
+            if (!hit && sl->sp > 0) {
+                sl->item = sl->stack[--sl->sp];
+                prefetch_item(s, sl->item);
+                continue;
+            }
+            hits[sl->ray] = (uint8_t)hit;
+            if (next < n) { /* the slot takes the next ray, from the root */
+                ray_prepare(&rays[next], &sl->p);
+                sl->ray = next++;
+                sl->item = 0;
+                sl->sp = 0;
+            } else {
+                sl->ray = SIZE_MAX;
+                active--;
+            }
+        }
+    }
+}
