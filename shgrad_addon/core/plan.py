@@ -193,17 +193,25 @@ def _grid_for_spacing(receivers, lo, hi, h, max_nodes_per_axis) -> dict:
 
 
 def _polygon_arrays(lights: LightSet):
-    starts = np.concatenate([[0], np.cumsum(lights.counts)])
-    centroid = np.array([lights.vertices[s:e].mean(0) for s, e in zip(starts[:-1], starts[1:])]).reshape(-1, 3)
-    radius = np.array([np.linalg.norm(lights.vertices[s:e] - c, axis=1).max()
-                       for s, e, c in zip(starts[:-1], starts[1:], centroid)])
-    normal = np.zeros((len(lights), 3))
-    area = np.zeros(len(lights))
-    for i, (s, e) in enumerate(zip(starts[:-1], starts[1:])):
-        v = lights.vertices[s:e] - lights.vertices[s]
-        nv = 0.5 * np.cross(v[1:-1], v[2:]).sum(0)
-        area[i] = np.linalg.norm(nv)
-        normal[i] = nv / max(area[i], 1e-300)
+    """Per polygon: vertex starts, centroid, bounding radius about it, unit
+    Newell normal and area (fan from the first vertex), without a loop per polygon."""
+    counts = lights.counts.astype(np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    P = len(counts)
+    if P == 0:
+        return starts, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0)
+    V = lights.vertices
+    owner = np.repeat(np.arange(P), counts)
+    centroid = np.add.reduceat(V, starts[:-1], axis=0) / counts[:, None]
+    radius = np.maximum.reduceat(np.linalg.norm(V - centroid[owner], axis=1), starts[:-1])
+    # fan triangles (v0, v_k, v_k+1) for k = 1 .. count-2 of every polygon
+    rel = V - V[starts[:-1]][owner]
+    k = np.arange(len(V)) - starts[:-1][owner]
+    fan = np.flatnonzero((k >= 1) & (k <= counts[owner] - 2))
+    nv = np.zeros((P, 3))
+    np.add.at(nv, owner[fan], 0.5 * np.cross(rel[fan], rel[fan + 1]))
+    area = np.linalg.norm(nv, axis=1)
+    normal = nv / np.maximum(area, 1e-300)[:, None]
     return starts, centroid, radius, normal, area
 
 
