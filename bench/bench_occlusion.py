@@ -6,18 +6,32 @@ receiver vertices (floor and spheres) and go over each vertex's hemisphere,
 cosine-weighted, one vertex's rays after another (what the fused transfer
 shoots). Reports, in one run so the ratios are fair on a shared machine:
 
-- native occlusion rays/s with 1 and 2 threads (median of --repeats runs);
+- native occlusion rays/s with 1 and 2 threads for every path: the default
+  (AVX2 traversal where the CPU has it) and the baseline (SHGRAD_ISA=scalar),
+  timed round-robin (median of --repeats runs), as wall-clock rays/s and as
+  rays per CPU-second of the process (the fairer figure when other work
+  shares the cores: see the load average printed);
+- the same rays from receivers taken in mesh order (neighbouring vertices
+  one after another, as the fused transfer shoots them);
+- Embree 4 (the copy bpy bundles) on the same triangles and rays, through
+  bench/embree_probe when its harness is built (bash bench/embree_probe/build.sh):
+  rtcOccluded1/4/8/16, robust scene flag, same thread counts;
 - the in-run baseline: brute-force numpy ray-triangle tests (every ray
   against every triangle, float64, vectorised over triangles) on a few rays;
 - shadowed-transfer receivers/s at the ray count rays_for_tolerance(1e-2).
 
-usage: python bench/bench_occlusion.py [--smoke] [--triangles N] [--threads 1,2]
+usage: python bench/bench_occlusion.py [--smoke] [--triangles N] [--threads 1,2] [--no-embree]
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -25,6 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from shgrad_addon.core import default_isa  # noqa: E402
 from shgrad_addon.core.shadow import OcclusionScene, rays_for_tolerance, shadowed_transfer_vectors  # noqa: E402
 
 
@@ -124,6 +139,57 @@ def brute_force_occluded(verts, tris, origins, directions):
     return out
 
 
+ROOT = Path(__file__).resolve().parents[1]
+PROBE = ROOT / "build" / "embree_probe" / "probe"
+PROBE_LIB = ROOT / "build" / "embree_probe" / "libpath"
+
+
+@contextlib.contextmanager
+def isa_forced(name):
+    """SHGRAD_ISA=name for the calls inside (None: the default path)."""
+    old = os.environ.get("SHGRAD_ISA")
+    if name is None:
+        os.environ.pop("SHGRAD_ISA", None)
+    else:
+        os.environ["SHGRAD_ISA"] = name
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("SHGRAD_ISA", None)
+        else:
+            os.environ["SHGRAD_ISA"] = old
+
+
+def dump_scene(path, verts, tris, origins, directions):
+    """The binary input of bench/embree_probe/probe.c (float32 / uint32, little endian)."""
+    with open(path, "wb") as f:
+        f.write(b"SHGOCC01")
+        f.write(np.array([len(verts), len(tris), len(origins)], "<u8").tobytes())
+        for a, dt in ((verts, "<f4"), (tris, "<u4"), (origins, "<f4"), (directions, "<f4")):
+            f.write(np.ascontiguousarray(a, dtype=dt).tobytes())
+
+
+def run_embree_probe(verts, tris, o, d, threads, repeats):
+    """Embree's rates on the same rays (list of dicts), or None with the reason."""
+    if not PROBE.exists() or not PROBE_LIB.exists():
+        return None, "not built (bash bench/embree_probe/build.sh)"
+    lib = PROBE_LIB.read_text().strip()
+    if not Path(lib).exists():
+        return None, f"library {lib} is gone"
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "scene.bin")
+        dump_scene(path, verts, tris, o, d)
+        proc = subprocess.run([str(PROBE), path, lib, ",".join(map(str, threads)), str(repeats), "robust"],
+                              capture_output=True, text=True, timeout=1800)
+    if proc.returncode != 0:
+        return None, f"probe failed: {proc.stderr.strip()[-300:]}"
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("JSON ")]
+    if not line:
+        return None, "probe printed no JSON"
+    return json.loads(line[-1][5:]), proc.stderr.strip()
+
+
 def timed(fn, repeats):
     times = []
     for _ in range(repeats):
@@ -142,6 +208,7 @@ def main(argv=None):
     ap.add_argument("--threads", default="1,2")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--baseline-rays", type=int, default=8)
+    ap.add_argument("--no-embree", action="store_true", help="skip the Embree probe even when it is built")
     args = ap.parse_args(argv)
     if args.smoke:
         args.triangles, args.receivers, args.rays, args.repeats, args.baseline_rays = 20_000, 200, 32, 1, 4
@@ -160,14 +227,57 @@ def main(argv=None):
     pick = rng.choice(len(rp), size=min(args.receivers, len(rp)), replace=False)
     o, d = hemisphere_rays(rp[pick], rn[pick], args.rays, rng)
     n_rays = len(o)
-    hits = None
-    rates = {}
-    for th in threads:
-        sec = timed(lambda: scene.occluded(o, d, threads=th), args.repeats)
-        rates[th] = n_rays / sec
-        hits = scene.occluded(o, d, threads=th)
-    print(f"native occlusion: {n_rays} rays ({hits.mean() * 100:.0f} % occluded): " +
-          ", ".join(f"{th} thread{'s' if th > 1 else ''} {rates[th] / 1e6:.2f} M rays/s" for th in threads))
+    # mesh order: a run of consecutive receiver vertices (as the transfer shoots them)
+    start = int(rng.integers(0, max(len(rp) - len(pick), 1)))
+    run = np.arange(start, start + len(pick)) % len(rp)
+    o_mesh, d_mesh = hemisphere_rays(rp[run], rn[run], args.rays, rng)
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (others' work lowers wall-clock rates; "
+          "rays per CPU-second less so)")
+
+    # every native path and thread count, round-robin, median of the repeats
+    paths = [("default", None, o, d), ("baseline", "scalar", o, d), ("default, mesh order", None, o_mesh, d_mesh)]
+    isa = default_isa()
+    default_kernel = "avx2 traversal" if isa in ("avx2", "avx512") else "baseline traversal"
+    wall = {(p[0], th): [] for p in paths for th in threads}
+    cpu = {(p[0], th): [] for p in paths for th in threads}
+    hits = {}
+    for _ in range(args.repeats):
+        for name, isa, oo, dd in paths:
+            for th in threads:
+                with isa_forced(isa):
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    h = scene.occluded(oo, dd, threads=th)
+                    wall[name, th].append(time.perf_counter() - t0)
+                    cpu[name, th].append(time.process_time() - c0)
+                hits[name, th] = h
+    for name, isa, oo, dd in paths:
+        agree = all(np.array_equal(hits[name, th], hits[name, threads[0]]) for th in threads)
+        kernel = "baseline traversal, SHGRAD_ISA=scalar" if isa else f"{default_kernel}, default_isa {default_isa()}"
+        print(f"native {name} ({kernel}): {len(oo)} rays "
+              f"({hits[name, threads[0]].mean() * 100:.0f} % occluded, same hits for every thread count: {agree}): " +
+              ", ".join(f"{th} thread{'s' if th > 1 else ''} {len(oo) / statistics.median(wall[name, th]) / 1e6:.2f} "
+                        f"M rays/s ({len(oo) / statistics.median(cpu[name, th]) / 1e6:.2f} per CPU-s)"
+                        for th in threads))
+    for name, *_ in paths[1:2]:
+        if not np.array_equal(hits[name, threads[0]], hits["default", threads[0]]):
+            print(f"  WARNING: the {name} path's hits differ from the default path's")
+    rates = {th: n_rays / statistics.median(wall["default", th]) for th in threads}
+    hits = hits["default", threads[0]]
+
+    if args.no_embree:
+        print("embree: skipped (--no-embree)")
+    else:
+        res, note = run_embree_probe(verts, tris, o, d, threads, args.repeats)
+        if res is None:
+            print(f"embree: {note}")
+        else:
+            print(f"embree {res['version']} (bpy's libembree4, robust flag, high-quality build; {note}), same {res['rays']} "
+                  f"rays; occluded {res['results'][0]['occluded']} vs native {int(hits.sum())}:")
+            for q in ("rtcOccluded1", "rtcOccluded4", "rtcOccluded8", "rtcOccluded16"):
+                rs = [r for r in res["results"] if r["query"] == q]
+                print(f"  {q}: " + ", ".join(f"{r['threads']} thread{'s' if r['threads'] > 1 else ''} "
+                                              f"{r['rays_per_s'] / 1e6:.2f} M rays/s "
+                                              f"({r['rays_per_cpu_s'] / 1e6:.2f} per CPU-s)" for r in rs))
 
     nb = args.baseline_rays
     sel = rng.choice(n_rays, size=nb, replace=False)

@@ -153,8 +153,10 @@ static void split_range(build_ctx *c, const range *r, range *left, range *right)
 static int32_t make_leaf(build_ctx *c, const range *r) {
     if (c->n_groups == c->cap_groups) {
         size_t cap = c->cap_groups ? 2 * c->cap_groups : 1024;
-        shg_tri4 *g = realloc(c->groups, cap * sizeof *g);
+        shg_tri4 *g = shg_aligned_alloc(cap * sizeof *g);
         if (!g) { c->failed = 1; return 0; }
+        if (c->groups) memcpy(g, c->groups, c->n_groups * sizeof *g);
+        shg_aligned_free(c->groups);
         c->groups = g;
         c->cap_groups = cap;
     }
@@ -305,7 +307,7 @@ shg_status shg_bvh_build(struct shg_scene *s, const double *vertices, const int3
     if (c.failed) {
         st = shg_fail_(SHG_ERR_OUT_OF_MEMORY, "out of memory building the BVH of %zu triangles", n_triangles);
         shg_aligned_free(c.nodes);
-        free(c.groups);
+        shg_aligned_free(c.groups);
         goto done;
     }
     s->nodes = c.nodes;

@@ -18,7 +18,10 @@
  * >= 0 is an inner node; a child < 0 is a leaf: one group of up to four
  * triangles, index ~child. Unused slots have an empty box (+inf, -inf) and
  * are never entered. 256 bytes per node: four cache lines, aligned. Nodes
- * and groups are stored in depth-first order of the build.
+ * and groups are stored in depth-first order of the build. (Nodes quantised
+ * to bytes, 128 bytes each, were measured: 5 % more nodes and 16 % more
+ * groups visited through the looser boxes and the decode cost more than
+ * the halved node traffic saved, -10 % rays/s; not kept.)
  */
 #ifndef SHG_BVH_H
 #define SHG_BVH_H
@@ -32,11 +35,13 @@
 #define SHG_LEAF_MAX 4        /* triangles per leaf: one SIMD group */
 #define SHG_TRACE_STACK 1024 /* traversal stack; the build bounds the depth to fit (bvh.c) */
 
-/* A hint to fetch a node's cache lines before it is popped. */
+/* Hints to fetch two cache lines or one ahead of use. */
 #if defined(__GNUC__) || defined(__clang__)
 #  define SHG_PREFETCH(p) (__builtin_prefetch((const char *)(p)), __builtin_prefetch((const char *)(p) + 64))
+#  define SHG_PREFETCH1(p) __builtin_prefetch((const char *)(p))
 #else
 #  define SHG_PREFETCH(p) ((void)(p))
+#  define SHG_PREFETCH1(p) ((void)(p))
 #endif
 
 typedef struct shg_node {
@@ -50,6 +55,7 @@ typedef struct shg_node {
 typedef struct shg_tri4 {
     float v[3][3][4];
     int32_t prim[4];  /* input triangle index, -1 for empty lanes */
+    int32_t pad_[8];  /* 192 bytes, 64-byte aligned: three cache lines */
 } shg_tri4;
 
 struct shg_scene {

@@ -76,7 +76,7 @@ shg_status shg_scene_create(const double *vertices, size_t n_vertices, const int
 void shg_scene_destroy(shg_scene *s) {
     if (!s) return;
     shg_aligned_free(s->nodes);
-    free(s->groups);
+    shg_aligned_free(s->groups);
     free(s);
 }
 

@@ -207,7 +207,7 @@ SHG_INLINE void prefetch_item(const shg_scene *s, int32_t item) {
     } else {
         const char *q = (const char *)&s->groups[~item];
         SHG_PREFETCH(q);
-        SHG_PREFETCH(q + sizeof(shg_tri4) - 128); /* the rest of its 160 bytes */
+        SHG_PREFETCH1(q + 128); /* its three lines */
     }
 }
 
