@@ -141,6 +141,7 @@ class Preview:
         self.bake = self.renderer = self.plan = self.collected = None
         self.first = []          # per first bake: {stage: s}
         self.per_lighting = []   # per pass: {stage: s}
+        self.edits = []          # per one-light edit: {stage: s}
         self.image = None
 
     def first_bake(self):
@@ -189,6 +190,29 @@ class Preview:
         # the stiff pairs and their exact corrections that rebuild() also does
         _, st["grid nodes only"] = timed(self.bake.grid.rebuild)
         self.per_lighting.append(st)
+        return st
+
+
+    def light_edit_pass(self):
+        """One light moved, as a user drags it: incremental update + shade + render (then moved back)."""
+        from shgrad_addon.core.lights import LightSet
+
+        lights = self.collected.lights
+        v = lights.vertices.copy()
+        v[: int(lights.counts[0])] += [0.01, 0.0, 0.0]
+        moved = LightSet.from_polygons(v, lights.counts, lights.radiance, lights.two_sided)
+        st = {}
+        _, st["update"] = timed(lambda: self.bake.update(moved))
+        rad, st["shade"] = timed(lambda: self.bake.radiance(out=self._out))
+
+        def render():
+            self.renderer.set_radiance(rad)
+            return self.renderer.render(self.camera, samples=self.samples)
+
+        _, st["render"] = timed(render)
+        st["total"] = sum(st.values())
+        self.bake.update(lights)   # back (a later lighting pass rebuilds exactly)
+        self.edits.append(st)
         return st
 
 
@@ -264,6 +288,7 @@ def run(cfg, out: Path):
                 raise RuntimeError(f"Cycles at {spp} spp, seed {LADDER_SEED}, is not deterministic")
             img = im
             times.append(t)
+            preview.light_edit_pass()
             passes.append(preview.lighting_pass()["total"])   # right after each render: same load
         bake_s = preview.first_bake()["total"]                 # and one first bake per rung
         c = compare_images(img, reference, mask)
@@ -277,6 +302,7 @@ def run(cfg, out: Path):
             f"  | preview beside it: per lighting {p_med:.3f} s, first bake {bake_s:.2f} s")
 
     first, per = median_stages(preview.first), median_stages(preview.per_lighting)
+    edit = median_stages(preview.edits)
     spp_a = np.array([r["spp"] for r in rungs], dtype=np.float64)
     err_a = np.array([r["rel_rmse"] for r in rungs])
     t_a = np.array([r["seconds"] for r in rungs])
@@ -297,7 +323,8 @@ def run(cfg, out: Path):
         how=how, target=100.0, cycles_spp_at_preview_error=spp_eq,
         paired=paired,
         cycles_seconds_at_preview_error=t_interp,
-        median=dict(per_lighting=t_interp / per["total"], first_bake=t_interp / first["total"]),
+        median=dict(per_lighting=t_interp / per["total"], first_bake=t_interp / first["total"],
+                    light_edit=t_interp / edit["total"]),
         cycles_fixed_cost_per_render_s=a_icept, cycles_seconds_per_spp=b_slope,
         sampling_only=dict(per_lighting=b_slope * spp_eq / per["total"], first_bake=b_slope * spp_eq / first["total"]))
     meta["load_average_end"] = list(os.getloadavg())
@@ -314,6 +341,7 @@ def run(cfg, out: Path):
         reference=dict(spp=cfg["reference_spp"], seeds=list(REFERENCE_SEEDS), seconds=[t for _, t in refs],
                        rel_rmse_between_seeds=ab, residual_noise_rel_rmse=ref_noise),
         preview=dict(samples=cfg["preview_samples"], error=pv, first_bake_s=first, per_lighting_s=per,
+                     light_edit_s=edit, light_edit_runs=preview.edits,
                      first_bake_runs=preview.first, per_lighting_runs=preview.per_lighting),
         ladder=rungs, ratios=ratios)
 
@@ -331,7 +359,8 @@ def run(cfg, out: Path):
     _write(out / "report.md", markdown(result))
     log(f"ratio at equal error ({how}, ~{spp_eq:.0f} spp), side by side: per lighting "
         f"{paired['per_lighting']:.0f}x, first bake {paired['first_bake']:.0f}x (target >= 100x); from medians: "
-        f"{ratios['median']['per_lighting']:.0f}x, {ratios['median']['first_bake']:.0f}x")
+        f"{ratios['median']['per_lighting']:.0f}x, {ratios['median']['first_bake']:.0f}x; one light edit "
+        f"(update + shade + render, median {edit['total']:.3f} s): {ratios['median']['light_edit']:.0f}x")
     log(f"wrote {out / 'report.md'}, report.json, error_vs_time.png, preview/reference .png/.exr")
     return result
 
@@ -433,6 +462,9 @@ def markdown(r) -> str:
         f"render; median {f['total']:.2f} s).",
         f"- From the medians ({ra['cycles_seconds_at_preview_error']:.1f} s over the median preview times): "
         f"{ra['median']['per_lighting']:.0f}x per lighting, {ra['median']['first_bake']:.0f}x first bake.",
+        f"- **One light edit** (one of the {s['lights']} lights moved: incremental update + shade + render, what "
+        f"a viewport drag costs; median {pv['light_edit_s']['total']:.3f} s): "
+        f"**{ra['median']['light_edit']:.0f}x** (Cycles has no incremental path: any edit costs it a new render).",
         f"- Cycles-favourable variant (a fit time = a + b spp over the rungs gives a fixed cost "
         f"a = {ra['cycles_fixed_cost_per_render_s']:.2f} s per render for sync/BVH/EXR and "
         f"b = {1e3 * ra['cycles_seconds_per_spp']:.1f} ms per spp; only b x spp counted): "
