@@ -8,7 +8,7 @@ rays through a fresh ShadowedTransferCache), grid + stiff cells (the rest of
 PreviewBake.build; the cache is hit), radiance, then a light edit (update +
 radiance, never traced) and the same light edit without shadows for comparison.
 
-usage: python bench/bench_shadowed_bake.py [--receivers N] [--lights L] [--trace-only]
+usage: python bench/bench_shadowed_bake.py [--receivers N] [--lights L] [--trace-only] [--smoke]
 """
 from __future__ import annotations
 
@@ -32,7 +32,10 @@ def main():
     ap.add_argument("--lights", type=int, default=713)
     ap.add_argument("--tolerance", type=float, default=0.01)
     ap.add_argument("--trace-only", action="store_true")
+    ap.add_argument("--smoke", action="store_true", help="tiny sizes (CI)")
     a = ap.parse_args()
+    if a.smoke:
+        a.receivers, a.lights = 3000, 40
     sc = stained_glass(lights=a.lights, receivers=a.receivers)
     rec, tris = sc.receivers, receiver_triangles(sc)
     sh = ShadowInputs.from_receiver_mesh(rec, tris)
