@@ -20,7 +20,7 @@ shoots). Reports, in one run so the ratios are fair on a shared machine:
   against every triangle, float64, vectorised over triangles) on a few rays;
 - shadowed-transfer receivers/s at the ray count rays_for_tolerance(1e-2).
 
-usage: python bench/bench_occlusion.py [--smoke] [--triangles N] [--threads 1,2] [--no-embree]
+usage: python bench/bench_occlusion.py [--smoke] [--triangles N] [--threads 1,2] [--no-cloud] [--no-embree]
 """
 from __future__ import annotations
 
@@ -77,15 +77,16 @@ def uv_sphere(centre, radius, n_lat, n_lon):
     return np.asarray(centre) + radius * nrm, np.array(tris), nrm
 
 
-def bench_scene(n_triangles, seed=1):
-    """Floor (~30 %), spheres (~50 %), random small triangles (~20 %): vertices, triangles, receivers."""
+def bench_scene(n_triangles, seed=1, cloud=True):
+    """Floor (~30 %), spheres (~50 %), random small triangles (~20 %): vertices, triangles, receivers.
+    cloud=False: floor (~30 %) and spheres (~70 %) only, closed meshes without the foliage-like cloud."""
     rng = np.random.default_rng(seed)
     n_floor = int(np.sqrt(0.3 * n_triangles / 2))
     fv, ft, fn = grid_floor(max(n_floor, 2), 10.0)
     verts, tris, recv_p, recv_n = [fv], [ft], [fv], [fn]
     base = len(fv)
     n_sph = 12
-    per = max(int(0.5 * n_triangles / n_sph), 64)
+    per = max(int((0.5 if cloud else 0.7) * n_triangles / n_sph), 64)
     lat = max(int(np.sqrt(per / 4)), 4)
     for _ in range(n_sph):
         r = rng.uniform(0.4, 1.5)
@@ -96,7 +97,7 @@ def bench_scene(n_triangles, seed=1):
         recv_p.append(sv)
         recv_n.append(sn)
         base += len(sv)
-    n_rand = max(n_triangles - sum(len(t) for t in tris), 0)
+    n_rand = max(n_triangles - sum(len(t) for t in tris), 0) if cloud else 0
     cen = np.c_[rng.uniform(-10, 10, (n_rand, 2)), rng.uniform(1.5, 6, n_rand)]
     rv = (cen[:, None, :] + rng.normal(scale=0.05, size=(n_rand, 3, 3))).reshape(-1, 3)
     verts.append(rv)
@@ -208,6 +209,8 @@ def main(argv=None):
     ap.add_argument("--threads", default="1,2")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--baseline-rays", type=int, default=8)
+    ap.add_argument("--no-cloud", action="store_true",
+                    help="floor and spheres only (closed meshes), without the cloud of random triangles")
     ap.add_argument("--no-embree", action="store_true", help="skip the Embree probe even when it is built")
     args = ap.parse_args(argv)
     if args.smoke:
@@ -216,7 +219,7 @@ def main(argv=None):
     rng = np.random.default_rng(0)
 
     t0 = time.perf_counter()
-    verts, tris, rp, rn = bench_scene(args.triangles)
+    verts, tris, rp, rn = bench_scene(args.triangles, cloud=not args.no_cloud)
     t1 = time.perf_counter()
     scene = OcclusionScene.from_triangles(verts, tris)
     t_build = time.perf_counter() - t1
