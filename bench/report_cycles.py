@@ -406,6 +406,9 @@ def plot(r, path: Path) -> None:
               label=f"preview, first bake (collect+plan+bake+shade+render) {pv['first_bake_s']['total']:.2f} s")
     ax.loglog([pv["per_lighting_s"]["total"]], [err], "D", color="tab:orange", markersize=9,
               label=f"preview, per lighting (grid+shade+render) {pv['per_lighting_s']['total']:.3f} s")
+    ax.loglog([pv["light_edit_s"]["total"]], [err], "^", color="tab:green", markersize=9,
+              label=f"preview, one light edit (update+shade+render) {pv['light_edit_s']['total']:.3f} s: "
+                    f"{ra['median']['light_edit']:.0f}x")
     ax.axhline(err, color="gray", linestyle="--", linewidth=0.8)
     ax.axhline(r["reference"]["residual_noise_rel_rmse"], color="gray", linestyle=":", linewidth=0.8,
                label=f"reference's residual noise ({r['reference']['spp']} spp x 2 seeds)")
