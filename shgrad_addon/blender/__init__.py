@@ -2,7 +2,7 @@
 
 Collects the evaluated scene into plain arrays for ``core`` (collect.py), and
 holds the settings (properties.py), the bake and clear operators
-(operators.py, with the bake flow in baking.py and the runtime preview in
+(operators/, with the bake flow in baking.py and the runtime preview in
 state.py), the sidebar panel (panel.py), the viewport overlay (overlay.py) and
 the live/undo/load handlers (handlers.py). It converts between Blender data
 and arrays; the maths lives in ``core``.

@@ -1,48 +1,19 @@
-"""shgrad.bake and shgrad.clear.
+"""shgrad.bake: plan and bake the PRT preview.
 
 The bake is a modal operator when there is a window: invoke collects the scene
 (main thread), starts the plan + bake on a worker thread, and a window timer
 drives the progress bar until the worker ends; Esc cancels the native job.
 Without a window (background mode, scripts calling EXEC_DEFAULT) execute runs
-the same job inline. Either way errors become one self.report here, and a
-failed or cancelled bake leaves the previous preview as it was.
+the same job inline. Either way errors become one self.report, and a failed
+or cancelled bake leaves the previous preview as it was.
 """
 from __future__ import annotations
 
 import bpy
 
-from ..core import ShgradError
-from . import baking, overlay, state
-
-_LEVEL = {'INFO': {'INFO'}, 'WARNING': {'WARNING'}, 'ERROR': {'ERROR'}, 'CANCELLED': {'WARNING'}}
-
-
-def _check_scene(cls, context) -> bool:
-    if context.scene is None:
-        cls.poll_message_set("No active scene")
-        return False
-    return True
-
-
-def _check_not_baking(cls, context) -> bool:
-    if context.scene.name in baking.running:
-        cls.poll_message_set("A bake of this scene is already running (Esc cancels it)")
-        return False
-    return True
-
-
-def _check_has_preview(cls, context) -> bool:
-    if state.get(context.scene.name) is None:
-        cls.poll_message_set("This scene has no shgrad preview to clear")
-        return False
-    return True
-
-
-def _report(op, scene, level: str, message: str):
-    state.set_message(scene.name, level, message)
-    op.report(_LEVEL[level], message)
-    return {'CANCELLED'} if level in ('ERROR', 'CANCELLED') else {'FINISHED'}
-
+from ...core import ShgradError
+from .. import baking, overlay, state
+from ._checks import check_not_baking, check_scene, report_result
 
 class SHGRAD_OT_bake(bpy.types.Operator):
     """Plan and bake the PRT preview of this scene's polygonal lights (Esc cancels)"""
@@ -52,15 +23,15 @@ class SHGRAD_OT_bake(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return _check_scene(cls, context) and _check_not_baking(cls, context)
+        return check_scene(cls, context) and check_not_baking(cls, context)
 
     def execute(self, context):
         scene = context.scene
         level, message = baking.bake_now(scene, context.evaluated_depsgraph_get())
         if level == 'INFO':
-            from . import handlers
+            from .. import handlers
             handlers.resync(scene)  # lights edited meanwhile (a script may have changed them)
-        return _report(self, scene, level, message)
+        return report_result(self, scene, level, message)
 
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
@@ -69,7 +40,7 @@ class SHGRAD_OT_bake(bpy.types.Operator):
         try:
             collected, settings = baking.collect_for_bake(context, context.evaluated_depsgraph_get())
         except (ShgradError, ValueError) as exc:
-            return _report(self, scene, 'ERROR', state.describe_error(exc))
+            return report_result(self, scene, 'ERROR', state.describe_error(exc))
         self._scene_name = scene.name
         self._job = baking.start_job(scene, collected, settings, threaded=True)
         wm = context.window_manager
@@ -110,10 +81,10 @@ class SHGRAD_OT_bake(bpy.types.Operator):
             return {'CANCELLED'}
         level, message = baking.finish_bake(scene, job)
         if level == 'INFO':
-            from . import handlers
+            from .. import handlers
             handlers.resync(scene)  # lights the user moved while the worker baked
         overlay.tag_redraw()
-        return _report(self, scene, level, message)
+        return report_result(self, scene, level, message)
 
     def cancel(self, context):
         # Blender ends the operator (window closed, file loaded): stop the worker and wait for it
@@ -121,27 +92,3 @@ class SHGRAD_OT_bake(bpy.types.Operator):
         self._job.join()
         baking.running.pop(self._scene_name, None)
         self._cleanup(context)
-
-
-class SHGRAD_OT_clear(bpy.types.Operator):
-    """Remove this scene's shgrad preview from the viewport"""
-    bl_idname = "shgrad.clear"
-    bl_label = "Clear shgrad Preview"
-    bl_options = {'REGISTER'}
-
-    @classmethod
-    def poll(cls, context):
-        return _check_scene(cls, context) and _check_not_baking(cls, context) and _check_has_preview(cls, context)
-
-    def execute(self, context):
-        scene = context.scene
-        state.clear(scene.name)
-        overlay.sync()
-        return _report(self, scene, 'INFO', "shgrad preview cleared")
-
-
-classes = (SHGRAD_OT_bake, SHGRAD_OT_clear)
-
-
-# registers in order, unregisters in reverse (Blender's own helper)
-register, unregister = bpy.utils.register_classes_factory(classes)
