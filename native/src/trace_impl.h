@@ -23,6 +23,19 @@
 #  define SHG_TRACE_SLOTS 16
 #endif
 
+/* Inner child c (entry distance t) into kid/kt[0..n], which stay sorted by
+ * descending t: popped from the back of a stack, the nearest comes first. */
+static inline void insert_by_descending_t(int32_t *kid, float *kt, int n, int32_t c, float t) {
+    int j = n;
+    while (j > 0 && kt[j - 1] < t) {
+        kid[j] = kid[j - 1];
+        kt[j] = kt[j - 1];
+        j--;
+    }
+    kid[j] = c;
+    kt[j] = t;
+}
+
 /* Per-ray constants of the traversal and of the watertight test. */
 typedef struct ray_pre {
     vf8 ox, oy, oz, idx, idy, idz;
@@ -166,14 +179,7 @@ int SHG_TRACE_FN(const shg_scene *s, const ray_f *r) {
                 SHG_STAT(shg_stat_groups++);
                 if (group_hit(&s->groups[~c], &p)) return 1;
             } else {
-                int j = nk++;
-                while (j > 0 && kt[j - 1] < tk[k]) { /* keep descending tmin */
-                    kid[j] = kid[j - 1];
-                    kt[j] = kt[j - 1];
-                    j--;
-                }
-                kid[j] = c;
-                kt[j] = tk[k];
+                insert_by_descending_t(kid, kt, nk++, c, tk[k]);
             }
         }
         for (int j = 0; j < nk; j++) stack[sp++] = kid[j];
@@ -242,14 +248,7 @@ SHG_INLINE int slot_visit(const shg_scene *s, trace_slot *sl) {
         if (c < 0) {
             leaf[nl++] = c;
         } else {
-            int j = nk++;
-            while (j > 0 && kt[j - 1] < tk[k]) { /* keep descending tmin */
-                kid[j] = kid[j - 1];
-                kt[j] = kt[j - 1];
-                j--;
-            }
-            kid[j] = c;
-            kt[j] = tk[k];
+            insert_by_descending_t(kid, kt, nk++, c, tk[k]);
         }
     }
     int32_t *st = sl->stack + sl->sp;
