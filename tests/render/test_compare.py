@@ -101,3 +101,21 @@ def test_diff_image_and_false_colour():
     # display-referred values survive write_png's view transform
     x = np.linspace(0, 1, 101)
     np.testing.assert_allclose(standard_view_transform(srgb_to_linear(x)), x, atol=1e-12)
+
+
+def test_the_perceptual_metric_is_computed_and_orders_differences():
+    """The pinned FLIP package is installed (requirements.txt): the metric must
+    not be skipped, is near 0 for identical images (HDR-FLIP's tone-mapping
+    exposures leave ~1e-3 there, measured) and grows with the difference."""
+    import numpy as np
+
+    from shgrad_addon.render.compare import compare_images
+
+    rng = np.random.default_rng(3)
+    ref = np.concatenate([rng.uniform(0.05, 1.0, (24, 24, 3)), np.ones((24, 24, 1))], axis=2).astype(np.float32)
+    mask = np.ones((24, 24), bool)
+    same = compare_images(ref, ref, mask)
+    assert same["flip"] is not None, same.get("flip_note")
+    small = compare_images(ref * np.float32(1.02), ref, mask)["flip"]
+    large = compare_images(ref * np.float32(1.3), ref, mask)["flip"]
+    assert same["flip"] < 0.005 and same["flip"] < small < large
