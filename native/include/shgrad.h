@@ -190,6 +190,20 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
                               const double *albedo, double *radiance, const int64_t *radiance_rows, int accumulate,
                               int n_threads, shg_isa isa, shg_job *job);
 
+/*
+ * shg_interp's coefficients written as float32 straight into a caller's
+ * layout (e.g. a GPU texture): point p's coefficient i < n_coeffs of channel
+ * ch (0..2) goes to out[p * point_stride + ch * chan_stride + i], nothing
+ * else of `out` is written. n_coeffs <= N*N keeps the first bands (a lower
+ * order); chan_stride >= n_coeffs and point_stride >= 2 * chan_stride +
+ * n_coeffs (nothing overlaps). Each value is the float64 coefficient
+ * shg_interp gives, rounded once to float32. Same point rules and errors as
+ * shg_interp.
+ */
+shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                 shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
+                                 size_t n_coeffs, int n_threads, shg_isa isa, shg_job *job);
+
 /* ------------------------------------------------------- occlusion */
 
 /*

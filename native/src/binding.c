@@ -36,11 +36,13 @@ static int format_ok(const char *fmt, char kind, Py_ssize_t itemsize) {
     if (kind == 'i') return (strcmp(fmt, "i") == 0 || strcmp(fmt, "l") == 0) && itemsize == 4;
     if (kind == 'B') return (strcmp(fmt, "B") == 0 || strcmp(fmt, "?") == 0 || strcmp(fmt, "b") == 0) && itemsize == 1;
     if (kind == 'q') return (strcmp(fmt, "q") == 0 || strcmp(fmt, "l") == 0) && itemsize == 8;
+    if (kind == 'f') return strcmp(fmt, "f") == 0 && itemsize == 4;
     return 0;
 }
 
 static const char *kind_name(char kind) {
-    return kind == 'd' ? "float64" : kind == 'i' ? "int32" : kind == 'q' ? "int64" : "uint8/bool";
+    return kind == 'd' ? "float64" : kind == 'f' ? "float32" : kind == 'i' ? "int32" : kind == 'q' ? "int64"
+                                                                                     : "uint8/bool";
 }
 
 /* Gets a C-contiguous buffer of `ndim` dimensions; shape[k] < 0 means any
@@ -372,6 +374,88 @@ done:
     return result;
 }
 
+/* interp_f32: the grid's coefficients as float32 into a flat caller's array
+ * (a GPU texture's texels): point p's coefficient i of channel ch at
+ * out[offset + p * point_stride + ch * chan_stride + i], i < n_coeffs. */
+static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
+    (void)mod;
+    static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "out", "offset",
+                             "point_stride", "chan_stride", "n_coeffs", "threads", "isa", "job", NULL};
+    PyObject *olo, *osp, *oslot, *onodes, *opts, *oout, *oisa = Py_None, *ojob = Py_None;
+    int method, order, threads = 0;
+    Py_ssize_t offset, pstride, cstride, ncoef;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOiOnnnn|iOO:interp_f32", kwlist, &olo, &osp, &oslot, &onodes,
+                                     &order, &opts, &method, &oout, &offset, &pstride, &cstride, &ncoef, &threads,
+                                     &oisa, &ojob))
+        return NULL;
+    shg_isa isa;
+    shg_job *job;
+    if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
+    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, o = {0};
+    PyObject *result = NULL;
+    const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3}, sout[1] = {-1};
+    if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
+        get_array(oslot, "node_slot", 'i', 3, sslot, 0, &slot) || get_array(onodes, "nodes", 'd', 3, snodes, 0, &nodes) ||
+        get_array(opts, "points", 'd', 2, spts, 0, &p) || get_array(oout, "out", 'f', 1, sout, 1, &o))
+        goto done;
+    if (order < 1 || order > SHG_MAX_BANDS) {
+        PyErr_Format(PyExc_ValueError, "order must be 1..%d (got %d)", SHG_MAX_BANDS, order);
+        goto done;
+    }
+    const Py_ssize_t nc = (Py_ssize_t)order * order, M = p.view.shape[0], len = o.view.shape[0];
+    if (nodes.view.shape[2] < 3 * nc) {
+        PyErr_Format(PyExc_ValueError, "nodes axis 2 holds %zd values per block, fewer than 3*N*N = %zd",
+                     nodes.view.shape[2], 3 * nc);
+        goto done;
+    }
+    if (offset < 0 || pstride < 0 || cstride < 0 || ncoef < 1 || ncoef > nc) {
+        PyErr_Format(PyExc_ValueError, "need offset, point_stride, chan_stride >= 0 and 1 <= n_coeffs <= %zd", nc);
+        goto done;
+    }
+    if (cstride < ncoef || pstride < 2 * cstride + ncoef) {
+        PyErr_SetString(PyExc_ValueError, "need chan_stride >= n_coeffs and point_stride >= 2*chan_stride + n_coeffs");
+        goto done;
+    }
+    /* the last point's last value must lie inside out (no overflow: each term is below len) */
+    if (M > 0 && (offset > len || (M - 1 > 0 && pstride > (len - offset) / (M - 1)) ||
+                  (M - 1) * pstride + 2 * cstride + ncoef > len - offset)) {
+        PyErr_Format(PyExc_ValueError, "out holds %zd floats, too few for %zd points at offset %zd, point_stride %zd",
+                     len, M, offset, pstride);
+        goto done;
+    }
+    shg_grid_desc g;
+    memset(&g, 0, sizeof g);
+    for (int k = 0; k < 3; k++) {
+        g.lo[k] = ((const double *)lo.view.buf)[k];
+        g.spacing[k] = ((const double *)sp.view.buf)[k];
+        if (slot.view.shape[k] > 0x7fffffff) {
+            PyErr_SetString(PyExc_ValueError, "node_slot is too large");
+            goto done;
+        }
+        g.shape[k] = (int32_t)slot.view.shape[k];
+    }
+    g.node_slot = slot.view.buf;
+    g.nodes = nodes.view.buf;
+    g.n_nodes = (size_t)nodes.view.shape[0];
+    g.n_bands = order;
+    g.blocks = (int)nodes.view.shape[1];
+    g.block_stride = (size_t)nodes.view.shape[2];
+    shg_status status;
+    float *dst = (float *)o.view.buf + (M > 0 ? offset : 0);
+    Py_BEGIN_ALLOW_THREADS
+    status = shg_interp_coeffs_f32(&g, p.view.buf, (size_t)M, (shg_interp_method)method, dst, (size_t)pstride,
+                                   (size_t)cstride, (size_t)ncoef, threads, isa, job);
+    Py_END_ALLOW_THREADS
+    if (status != SHG_OK) {
+        raise_status(status);
+        goto done;
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&lo); release(&sp); release(&slot); release(&nodes); release(&p); release(&o);
+    return result;
+}
+
 /* ----------------------------------------------------------- occlusion */
 
 static const char *SCENE_CAPSULE = "shgrad_native.scene";
@@ -599,6 +683,9 @@ static PyMethodDef methods[] = {
      "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,stride >= 3*N*N), order, points (M,3), method, "
      "coeffs=None | transfer (M,N*N) | normals (M,3) + band_weights (N,), albedo (M,3), radiance (M,3) out, "
      "rows=None, accumulate=False, threads=0, isa=None, job=None)"},
+    {"interp_f32", (PyCFunction)(void (*)(void))py_interp_f32, METH_VARARGS | METH_KEYWORDS,
+     "interp_f32(lo, spacing, node_slot, nodes, order, points (M,3), method, out (L,) f4 flat, offset, point_stride, "
+     "chan_stride, n_coeffs, threads=0, isa=None, job=None): float32 coefficients into out's layout"},
     {"default_isa", py_default_isa, METH_NOARGS, "The SIMD path used when none is asked for."},
     {"available_isas", py_available_isas, METH_NOARGS, "SIMD paths this CPU can run."},
     {"lobe_directions", py_lobe_directions, METH_NOARGS, "The nested lobe directions, flat xyz list."},

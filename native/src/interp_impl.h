@@ -98,6 +98,22 @@ SHG_INLINE void emit_coefficients(size_t p, size_t nc, const double *acc, double
     }
 }
 
+/* One point's accumulators ([rgb][coefficient]) to whichever coefficient
+ * output was asked for: the public float64 layout, or the caller's float32 one. */
+SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeffs, const shg_radiance_out *out) {
+    if (coeffs) {
+        emit_coefficients(p, nc, acc, coeffs);
+        return;
+    }
+    float *dst = out->coeffs_f32 + p * out->f32_point_stride;
+    const size_t n = out->f32_coeffs;
+    for (int ch = 0; ch < 3; ch++) {
+        float *row = dst + (size_t)ch * out->f32_chan_stride;
+        const double *src = acc + (size_t)ch * nc;
+        for (size_t i = 0; i < n; i++) row[i] = (float)src[i];
+    }
+}
+
 /* The cell and corner weights of point p: the number of node blocks the
  * method reads, or 0 (and `bad` updated) when p is outside the stored cells. */
 SHG_INLINE int locate_and_weigh(const shg_grid_desc *g, const double inv_spacing[3], const double *points, size_t p,
@@ -112,7 +128,8 @@ SHG_INLINE int locate_and_weigh(const shg_grid_desc *g, const double inv_spacing
 
 /* Any block stride: accumulators in memory (scratch). */
 static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, size_t first, size_t count,
-                                 shg_interp_method method, double *coeffs, double *scratch) {
+                                 shg_interp_method method, double *coeffs, const shg_radiance_out *out,
+                                 double *scratch) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
     const size_t stride = (size_t)g->blocks * bs;
     const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
@@ -124,7 +141,7 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
         const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w, &bad);
         if (nb)
             for (int c = 0; c < 8; c++) add_corner(scratch, g->nodes + (size_t)cell.slot[c] * stride, w[c], nb, bs);
-        emit_coefficients(p, nc, scratch, coeffs);
+        emit_point(p, nc, scratch, coeffs, out);
     }
     return bad;
 }
@@ -133,7 +150,8 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
  * switch below): a point is 8 corners x blocks x NV fused multiply-adds on
  * register-resident accumulators, reading only the node rows. */
 SHG_INLINE size_t interp_loop_regs(const shg_grid_desc *g, const double *points, size_t first, size_t count,
-                                   shg_interp_method method, const int NV, double *coeffs, double *scratch) {
+                                   shg_interp_method method, const int NV, double *coeffs,
+                                   const shg_radiance_out *out, double *scratch) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = (size_t)NV * VW;
     const size_t stride = (size_t)g->blocks * bs;
     const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
@@ -155,26 +173,81 @@ SHG_INLINE size_t interp_loop_regs(const shg_grid_desc *g, const double *points,
             }
         }
         for (int v = 0; v < NV; v++) v_storeu(scratch + (size_t)v * VW, acc[v]);
-        emit_coefficients(p, nc, scratch, coeffs);
+        emit_point(p, nc, scratch, coeffs, out);
     }
     return bad;
 }
 
-/* Interpolated coefficients of points [first, first+count), one point at a time. */
+/* Vectors [v0, v0+NC) of one point's accumulators in registers, over its 8
+ * corners and nb blocks (corner-major, block within: add_corner's order, so
+ * every path gives the same bits), stored to scratch. */
+SHG_INLINE void chunk_regs(const double *const corner[8], const vd w[8][8], int nb, size_t bs, size_t v0,
+                           const int NC, double *scratch) {
+    vd acc[12];
+    for (int v = 0; v < NC; v++) acc[v] = v_set1(0.0);
+    for (int c = 0; c < 8; c++)
+        for (int b = 0; b < nb; b++) {
+            const vd wb = w[c][b];
+            const double *blk = corner[c] + (size_t)b * bs + v0 * VW;
+            for (int v = 0; v < NC; v++) acc[v] = v_fma(wb, v_loadu(blk + (size_t)v * VW), acc[v]);
+        }
+    for (int v = 0; v < NC; v++) v_storeu(scratch + (v0 + (size_t)v) * VW, acc[v]);
+}
+
+/* Block stride = more than 12 vectors (high orders): the accumulators in
+ * register-sized chunks of 12 vectors, each over all corners and blocks (the
+ * node rows stay in L1/L2 across a cell's points in cell order). */
+static size_t interp_loop_chunks(const shg_grid_desc *g, const double *points, size_t first, size_t count,
+                                 shg_interp_method method, double *coeffs, const shg_radiance_out *out,
+                                 double *scratch) {
+    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride, nv = bs / VW;
+    const size_t stride = (size_t)g->blocks * bs;
+    const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
+    size_t bad = SIZE_MAX;
+    for (size_t p = first; p < first + count; p++) {
+        grid_cell cell;
+        vd w[8][8];
+        const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w, &bad);
+        if (!nb) {
+            for (size_t q = 0; q < bs; q++) scratch[q] = 0.0;
+        } else {
+            const double *corner[8];
+            for (int c = 0; c < 8; c++) corner[c] = g->nodes + (size_t)cell.slot[c] * stride;
+            size_t v0 = 0;
+            for (; v0 + 12 <= nv; v0 += 12) chunk_regs(corner, (const vd(*)[8])w, nb, bs, v0, 12, scratch);
+            switch (nv - v0) {
+#define SHG_CHUNK_CASE(k) \
+    case k: chunk_regs(corner, (const vd(*)[8])w, nb, bs, v0, k, scratch); break;
+                SHG_CHUNK_CASE(1) SHG_CHUNK_CASE(2) SHG_CHUNK_CASE(3) SHG_CHUNK_CASE(4) SHG_CHUNK_CASE(5)
+                SHG_CHUNK_CASE(6) SHG_CHUNK_CASE(7) SHG_CHUNK_CASE(8) SHG_CHUNK_CASE(9) SHG_CHUNK_CASE(10)
+                SHG_CHUNK_CASE(11)
+#undef SHG_CHUNK_CASE
+            default: break;
+            }
+        }
+        emit_point(p, nc, scratch, coeffs, out);
+    }
+    return bad;
+}
+
+/* Interpolated coefficients of points [first, first+count), one point at a
+ * time, into coeffs (float64, public layout) or, when coeffs is NULL, into
+ * out's float32 layout. */
 static size_t interp_coefficients(const shg_grid_desc *g, const double *points, size_t first, size_t count,
-                                  shg_interp_method method, double *coeffs, double *scratch) {
+                                  shg_interp_method method, double *coeffs, const shg_radiance_out *out,
+                                  double *scratch) {
     const size_t bs = g->block_stride;
     if (bs % VW == 0) {
         switch (bs / VW) {
 #define SHG_REGS_CASE(nv) \
-    case nv: return interp_loop_regs(g, points, first, count, method, nv, coeffs, scratch);
+    case nv: return interp_loop_regs(g, points, first, count, method, nv, coeffs, out, scratch);
             SHG_REGS_CASE(1) SHG_REGS_CASE(2) SHG_REGS_CASE(3) SHG_REGS_CASE(4) SHG_REGS_CASE(5) SHG_REGS_CASE(6)
             SHG_REGS_CASE(7) SHG_REGS_CASE(8) SHG_REGS_CASE(9) SHG_REGS_CASE(10) SHG_REGS_CASE(11) SHG_REGS_CASE(12)
 #undef SHG_REGS_CASE
-        default: break;
+        default: return interp_loop_chunks(g, points, first, count, method, coeffs, out, scratch);
         }
     }
-    return interp_loop_memory(g, points, first, count, method, coeffs, scratch);
+    return interp_loop_memory(g, points, first, count, method, coeffs, out, scratch);
 }
 
 /*
@@ -471,6 +544,6 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
 static size_t interp_range(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                            shg_interp_method method, double *coeffs, const double *transfer, const double *albedo,
                            const shg_radiance_out *out, double *scratch) {
-    if (!coeffs) return interp_fused(g, points, first, count, method, transfer, albedo, out, scratch);
-    return interp_coefficients(g, points, first, count, method, coeffs, scratch);
+    if (!coeffs && !out->coeffs_f32) return interp_fused(g, points, first, count, method, transfer, albedo, out, scratch);
+    return interp_coefficients(g, points, first, count, method, coeffs, out, scratch);
 }

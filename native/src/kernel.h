@@ -57,6 +57,12 @@ typedef struct shg_radiance_out {
      * a point is band_weights[l] * Y_lm(normal), made on the fly. */
     const double *normals;
     const double *band_weights;
+    /* Coefficients as float32 in the caller's layout (coeffs == NULL and
+     * coeffs_f32 != NULL): point p's coefficient i < f32_coeffs of channel ch
+     * lands at coeffs_f32[p * f32_point_stride + ch * f32_chan_stride + i]
+     * (the rest of the caller's array is left alone). */
+    float *coeffs_f32;
+    size_t f32_point_stride, f32_chan_stride, f32_coeffs;
 } shg_radiance_out;
 
 typedef size_t (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,

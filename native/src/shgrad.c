@@ -377,15 +377,15 @@ static shg_status check_grid(const shg_grid_desc *g) {
 static shg_status interp_common(const shg_grid_desc *grid, const double *points, size_t n_points,
                                 shg_interp_method method, double *coeffs, const double *transfer,
                                 const double *normals, const double *band_weights, const double *albedo,
-                                double *radiance, const int64_t *radiance_rows, int accumulate, int n_threads,
-                                shg_isa isa, shg_job *job) {
+                                double *radiance, const int64_t *radiance_rows, int accumulate,
+                                const shg_radiance_out *f32, int n_threads, shg_isa isa, shg_job *job) {
     shg_status st = check_grid(grid);
     if (st != SHG_OK) return st;
     if (method < SHG_INTERP_TRILINEAR || method > SHG_INTERP_HERMITE_FD)
         return fail(SHG_ERR_INVALID_ARGUMENT, "unknown interpolation method %d", (int)method);
     if ((method == SHG_INTERP_HERMITE && grid->blocks < 4) || (method == SHG_INTERP_HERMITE_FD && grid->blocks < 8))
         return fail(SHG_ERR_INVALID_ARGUMENT, "the grid lacks the derivatives this interpolation method needs");
-    const int fused = coeffs == NULL;
+    const int fused = coeffs == NULL && f32 == NULL;
     if (n_points && (!points || (fused && ((!transfer && !(normals && band_weights)) || !albedo || !radiance))))
         return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer (or normals), albedo and radiance");
     if (fused && !transfer) {
@@ -433,6 +433,12 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     ctx.out.accumulate = accumulate;
     ctx.out.normals = normals;
     ctx.out.band_weights = band_weights;
+    if (f32) {
+        ctx.out.coeffs_f32 = f32->coeffs_f32;
+        ctx.out.f32_point_stride = f32->f32_point_stride;
+        ctx.out.f32_chan_stride = f32->f32_chan_stride;
+        ctx.out.f32_coeffs = f32->f32_coeffs;
+    }
     ctx.job = job;
     ctx.first_bad = INT64_MAX;
     n_threads = worker_count(n_threads, ctx.n_chunks);
@@ -475,7 +481,7 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     if (!coeffs && !transfer && n_points)
         return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer, albedo and radiance");
     return interp_common(grid, points, n_points, method, coeffs, transfer, NULL, NULL, albedo, radiance,
-                         radiance_rows, accumulate, n_threads, isa, job);
+                         radiance_rows, accumulate, NULL, n_threads, isa, job);
 }
 
 shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, size_t n_points,
@@ -485,7 +491,34 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
     if (n_points && (!normals || !band_weights))
         return fail(SHG_ERR_INVALID_ARGUMENT, "give normals and band_weights");
     return interp_common(grid, points, n_points, method, NULL, NULL, normals, band_weights, albedo, radiance,
-                         radiance_rows, accumulate, n_threads, isa, job);
+                         radiance_rows, accumulate, NULL, n_threads, isa, job);
+}
+
+shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                 shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
+                                 size_t n_coeffs, int n_threads, shg_isa isa, shg_job *job) {
+    shg_status st = check_grid(grid);
+    if (st != SHG_OK) return st;
+    const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands;
+    if (n_coeffs < 1 || n_coeffs > nc)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "n_coeffs = %zu: need 1..N*N = %zu", n_coeffs, nc);
+    if (chan_stride < n_coeffs)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "chan_stride %zu is below n_coeffs %zu (channels would overlap)",
+                    chan_stride, n_coeffs);
+    if (chan_stride > SIZE_MAX / 4 || point_stride < 2 * chan_stride + n_coeffs)
+        return fail(SHG_ERR_INVALID_ARGUMENT,
+                    "point_stride %zu is below 2*chan_stride + n_coeffs (points would overlap)", point_stride);
+    if (n_points && !out) return fail(SHG_ERR_INVALID_ARGUMENT, "out is NULL");
+    if (n_points && point_stride > SIZE_MAX / sizeof(float) / n_points)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "n_points * point_stride overflows");
+    shg_radiance_out f32;
+    memset(&f32, 0, sizeof f32);
+    f32.coeffs_f32 = out;
+    f32.f32_point_stride = point_stride;
+    f32.f32_chan_stride = chan_stride;
+    f32.f32_coeffs = n_coeffs;
+    return interp_common(grid, points, n_points, method, NULL, NULL, NULL, NULL, NULL, NULL, NULL, 0,
+                         n_points ? &f32 : NULL, n_threads, isa, job);
 }
 
 /* ------------------------------------------------------------- lobes */

@@ -245,6 +245,30 @@ int main(int argc, char **argv) {
             st = shg_interp(&g, pts, (size_t)M, method, fused ? NULL : coeffs, transfer, albedo, rad,
                             below(2) ? rows : NULL, below(2), 1 + below(3), (shg_isa)(below(4) - 1), NULL);
         }
+        if (st == SHG_OK && !fused && below(2)) {
+            /* the float32 layout form: random (sometimes overlapping) strides into a buffer
+             * sized exactly for them (ASan names any write past it); each value must be the
+             * float64 coefficient just computed, rounded once */
+            const size_t n = nq - (size_t)below((int)nq) * (below(3) == 0), cs = n + (size_t)below(5) - (below(8) == 0);
+            const size_t ps = 2 * cs + n + (size_t)below(9) - (below(8) == 0 ? 1 + (size_t)below(3) : 0);
+            const size_t len = (size_t)(M - 1) * ps + 2 * cs + n;
+            float *f32 = malloc((len ? len : 1) * sizeof(float));
+            const shg_status s2 = shg_interp_coeffs_f32(&g, pts, (size_t)M, method, f32, ps, cs, n, 1 + below(3),
+                                                        (shg_isa)(below(4) - 1), NULL);
+            if (s2 == SHG_OK) {
+                for (int p = 0; p < M; p++)
+                    for (int ch = 0; ch < 3; ch++)
+                        for (size_t i = 0; i < n; i++)
+                            if (f32[(size_t)p * ps + (size_t)ch * cs + i] != (float)coeffs[((size_t)p * nq + i) * 3 + (size_t)ch]) {
+                                fprintf(stderr, "float32 coefficients differ at interpolation iteration %d\n", it);
+                                return 1;
+                            }
+            } else if (s2 != SHG_ERR_INVALID_ARGUMENT && s2 != SHG_ERR_UNSUPPORTED_ISA) {
+                fprintf(stderr, "unexpected float32 interpolation status %d: %s\n", s2, shg_last_error_message());
+                return 1;
+            }
+            free(f32);
+        }
         if (st == SHG_OK) {
             for (int k = 0; k < 3 * M; k++)
                 if (fused && !isfinite(rad[k])) {

@@ -189,6 +189,7 @@ class PreviewBake:
             f0=f0[gi], f90=f90[gi], f0d=f0d[gi])
         self.stiff_glossy = {}
         self.glossy_correction = np.zeros((len(gi), self.plan.order ** 2, 3))
+        self.glossy_token = object()   # names this bake's glossy rows and materials (glossy.GlossyDraw.source)
 
     def glossy_coefficients(self) -> np.ndarray:
         """Lighting coefficients (G, N*N, 3) at the glossy receivers (rows in `glossy_index`
@@ -197,7 +198,40 @@ class PreviewBake:
         if len(self.glossy_index) == 0:
             return np.zeros((0, self.plan.order ** 2, 3))
         out = self.grid.interpolate(self._glossy_pos, self.method)
-        out += self.glossy_correction
+        rows = self.glossy_corrected_rows()
+        out[rows] += self.glossy_correction[rows]   # the stiff cells' glossy rows only, as radiance() does
+        return out
+
+    def glossy_corrected_rows(self) -> np.ndarray:
+        """Glossy rows (indices into `glossy_index`) that carry a stiff correction, ascending
+        (follows _corrected_rows: recomputed when the corrections change)."""
+        receivers = self._corrected_rows()
+        cached = getattr(self, "_glossy_rows_cache", None)
+        if cached is None or cached[0] is not receivers:
+            g = self._glossy_row[receivers]
+            cached = self._glossy_rows_cache = (receivers, np.sort(g[g >= 0]))
+        return cached[1]
+
+    def glossy_coefficients_f32(self, out: np.ndarray, *, offset: int, point_stride: int, chan_stride: int,
+                                n_coeffs: int) -> np.ndarray:
+        """glossy_coefficients() rounded to float32 and written straight into the flat float32
+        array `out` (the GPU texture's layout, see core/glossy.py): glossy row g's coefficient
+        i < n_coeffs of channel c at out[offset + g * point_stride + c * chan_stride + i];
+        nothing else is written. The grid's interpolation goes there natively (in cell order,
+        no float64 intermediate); the few stiff-corrected rows are then rewritten from their
+        float64 sums, so every value is the float64 coefficient rounded once. Returns out."""
+        G = len(self.glossy_index)
+        if G == 0:
+            return out
+        self.grid.interpolate_f32(self._glossy_pos, out, offset=offset, point_stride=point_stride,
+                                  chan_stride=chan_stride, n_coeffs=n_coeffs, method=self.method)
+        rows = self.glossy_corrected_rows()
+        if len(rows):
+            exact = self.grid.interpolate(self._glossy_pos[rows], self.method)[:, :n_coeffs]
+            exact += self.glossy_correction[rows, :n_coeffs]
+            where = (offset + rows[:, None, None] * point_stride + np.arange(3)[None, :, None] * chan_stride
+                     + np.arange(n_coeffs)[None, None, :])
+            out[where] = np.transpose(exact, (0, 2, 1))
         return out
 
     # ------------------------------------------------------------ shadows

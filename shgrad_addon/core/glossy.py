@@ -233,6 +233,28 @@ def texels_per_vertex(order: int) -> int:
     return HEADER_TEXELS + 3 * (-(-order * order // 4))
 
 
+def texture_shape(count: int, order: int) -> tuple:
+    """Shape (H, TEXTURE_WIDTH, 4) of the coefficient texture for `count` glossy vertices."""
+    return (max(1, -(-count * texels_per_vertex(order) // TEXTURE_WIDTH)), TEXTURE_WIDTH, 4)
+
+
+def coefficient_layout(order: int) -> dict:
+    """Where pack_texture puts the coefficients, in floats of the flattened texture: vertex g's
+    coefficient i of channel c at offset + g * point_stride + c * chan_stride + i."""
+    quads = -(-order * order // 4)
+    return dict(offset=4 * HEADER_TEXELS, point_stride=4 * texels_per_vertex(order), chan_stride=4 * quads,
+                n_coeffs=order * order)
+
+
+def _write_header(out, G, per, roughness, f0, f90, f0d):
+    block = out.reshape(-1, 4)[:G * per].reshape(G, per, 4)
+    block[:, 0, :3] = f0
+    block[:, 0, 3] = roughness
+    block[:, 1, :3] = f90
+    block[:, 1, 3] = f0d
+    return out
+
+
 def pack_texture(coeffs, roughness, f0, f90, f0d, out: np.ndarray | None = None) -> np.ndarray:
     """The coefficient texture (H, TEXTURE_WIDTH, 4) float32, one glossy vertex after another:
     texel 0 = (F0.rgb, roughness), texel 1 = (F90.rgb, F0_d), then the coefficients
@@ -243,22 +265,18 @@ def pack_texture(coeffs, roughness, f0, f90, f0d, out: np.ndarray | None = None)
     N = int(round(math.sqrt(NN)))
     per = texels_per_vertex(N)
     quads = -(-NN // 4)
-    rows = max(1, -(-G * per // TEXTURE_WIDTH))
-    shape = (rows, TEXTURE_WIDTH, 4)
+    shape = texture_shape(G, N)
     if out is None or out.shape != shape or out.dtype != np.float32:
         out = np.zeros(shape, np.float32)
-    flat = out.reshape(-1, 4)
-    block = flat[:G * per].reshape(G, per, 4)
-    block[:, 0, :3] = f0
-    block[:, 0, 3] = roughness
-    block[:, 1, :3] = f90
-    block[:, 1, 3] = f0d
+    _write_header(out, G, per, roughness, f0, f90, f0d)
+    block = out.reshape(-1, 4)[:G * per].reshape(G, per, 4)
     chan = np.zeros((G, 3, quads * 4), np.float32)
     chan[:, :, :NN] = np.transpose(coeffs, (0, 2, 1))
     block[:, HEADER_TEXELS:, :] = chan.reshape(G, 3 * quads, 4)
     return out
 
 
+@lru_cache(maxsize=32)
 def table_texture(order: int, window_kind: str = DEFAULT_WINDOW) -> np.ndarray:
     """The lobe table for the shader, (R * U, 2 * order + 1) float32 (R32F): row i * U + j holds
     w_l A_l, then w_l B_l for l < order (the window folded in), then the axis fraction, at
@@ -268,7 +286,9 @@ def table_texture(order: int, window_kind: str = DEFAULT_WINDOW) -> np.ndarray:
     w = window(order, window_kind)
     R, U = A.shape[:2]
     cols = np.concatenate([A * w, B * w, t["axis"][:, :, None]], axis=2)
-    return np.ascontiguousarray(cols.reshape(R * U, 2 * order + 1), np.float32)
+    out = np.ascontiguousarray(cols.reshape(R * U, 2 * order + 1), np.float32)
+    out.flags.writeable = False   # cached and shared (a light edit reuses it, and its upload)
+    return out
 
 
 # ----------------------------------------------------------------------- what the drawing paths upload
@@ -278,13 +298,17 @@ class GlossyDraw:
     """Everything the glossy shader variant needs besides positions and diffuse radiance.
 
     normals (M, 3) float32 and gloss_index (M,) int32 per drawn vertex (-1: diffuse only);
-    texture: pack_texture's (H, TEXTURE_WIDTH, 4) float32; table: table_texture's float32;
-    order: bands the lobe sum uses (<= MAX_GLOSSY_ORDER)."""
+    texture: pack_texture's (H, TEXTURE_WIDTH, 4) float32; table: table_texture's float32
+    (cached: the same object while order and window stay); order: bands the lobe sum uses
+    (<= MAX_GLOSSY_ORDER). source: the glossy_token of the bake whose per-vertex arrays
+    and texture headers these are (a light edit on it rewrites only the texture's
+    coefficients; a token, not the bake, so that a GlossyDraw pickles)."""
     normals: np.ndarray
     gloss_index: np.ndarray
     texture: np.ndarray
     table: np.ndarray
     order: int
+    source: object = None
 
     @property
     def nbytes(self) -> int:
@@ -295,21 +319,30 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
                 previous: GlossyDraw | None = None) -> GlossyDraw | None:
     """GlossyDraw for a PreviewBake (None when it has no glossy receiver): the bake's
     interpolated + stiff-corrected coefficients, truncated to `order` bands (default the
-    plan's glossy order, else min(plan order, MAX_GLOSSY_ORDER)). `previous`: reuse its
-    per-vertex arrays and texture buffer (a light edit only repacks the coefficients)."""
+    plan's glossy order, else min(plan order, MAX_GLOSSY_ORDER)), written as float32 into
+    the texture by the native interpolation (PreviewBake.glossy_coefficients_f32): the same
+    texture as pack_texture(bake.glossy_coefficients()[:, :N*N], ...). `previous`: reuse
+    its per-vertex arrays and texture buffer (of the same bake, its headers too: a light
+    edit then rewrites only the coefficients)."""
     gi = bake.glossy_index
     if len(gi) == 0:
         return None
     N = order or getattr(bake.plan, "glossy_order", 0) or min(bake.plan.order, MAX_GLOSSY_ORDER)
     N = int(min(N, bake.plan.order, MAX_GLOSSY_ORDER))
-    coeffs = bake.glossy_coefficients()[:, :N * N]
     m = bake.glossy_material
-    if previous is not None and previous.order == N and len(previous.gloss_index) == len(bake.receivers):
-        normals, index, buf = previous.normals, previous.gloss_index, previous.texture
+    shape = texture_shape(len(gi), N)
+    if (previous is not None and previous.order == N and len(previous.gloss_index) == len(bake.receivers)
+            and previous.texture.shape == shape and previous.texture.dtype == np.float32
+            and previous.texture.flags.c_contiguous):
+        tex, same_bake = previous.texture, previous.source is bake.glossy_token
+    else:
+        tex, same_bake = np.zeros(shape, np.float32), False   # padding and the unused tail stay zero
+    if same_bake:
+        normals, index = previous.normals, previous.gloss_index
     else:
         normals = np.ascontiguousarray(bake.receivers.normals, dtype=np.float32)
         index = np.full(len(bake.receivers), -1, dtype=np.int32)
         index[gi] = np.arange(len(gi), dtype=np.int32)
-        buf = None
-    tex = pack_texture(coeffs, m["roughness"], m["f0"], m["f90"], m["f0d"], out=buf)
-    return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N)
+        _write_header(tex, len(gi), texels_per_vertex(N), m["roughness"], m["f0"], m["f90"], m["f0d"])
+    bake.glossy_coefficients_f32(tex.reshape(-1), **coefficient_layout(N))
+    return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, source=bake.glossy_token)

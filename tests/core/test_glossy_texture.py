@@ -1,0 +1,104 @@
+"""The glossy texture written natively (PreviewBake.glossy_coefficients_f32 through
+SHGrid.interpolate_f32, shg_interp_coeffs_f32): the same texels as packing the float64
+coefficients with glossy.pack_texture, for every order, ISA and method, across edits."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shgrad_addon.core import InvalidInputError, LightSet, available_isas, plan_scene
+from shgrad_addon.core import glossy
+from shgrad_addon.core.bake import PreviewBake
+from shgrad_addon.core.plan import Receivers
+
+
+def _floor(n=16, size=4.0, **material):
+    t = np.linspace(-size / 2, size / 2, n + 1)
+    X, Y = np.meshgrid(t, t)
+    pos = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], 1)
+    return Receivers.from_arrays(pos, np.tile([0, 0, 1.0], (len(pos), 1)), 0.8, **material)
+
+
+def _light(z=0.15, s=0.3, L=10.0, dx=0.0):
+    V = np.array([[-s, -s, z], [-s, s, z], [s, s, z], [s, -s, z]]) + [dx, 0, 0]
+    return LightSet.from_polygons(V, [4], [[L, L, L]])
+
+
+def _packed(bake, N):
+    m = bake.glossy_material
+    return glossy.pack_texture(bake.glossy_coefficients()[:, :N * N], m["roughness"], m["f0"], m["f90"], m["f0d"])
+
+
+@pytest.fixture(scope="module", params=[5, 8])
+def bake(request):
+    # half metal, every other vertex diffuse: glossy rows are a subset, some stiff-corrected
+    rec = _floor(bsdf=[1, 0] * (17 * 17 // 2) + [1], roughness=0.5, metallic=0.5)
+    near = _light()
+    plan = plan_scene(near, rec, 0.02, order=request.param)
+    return PreviewBake.build(plan, near, rec)
+
+
+def test_native_texture_is_the_packed_float64_coefficients(bake):
+    assert len(bake.glossy_corrected_rows()) > 0
+    for N in range(1, bake.plan.order + 1):
+        d = glossy.draw_inputs(bake, order=N)
+        assert np.array_equal(d.texture, _packed(bake, N)), N
+
+
+def test_light_edits_rewrite_only_the_coefficients_of_the_reused_texture(bake):
+    N = bake.plan.order
+    d = glossy.draw_inputs(bake, order=N)
+    lights = bake.lights
+    for edit in (_light(dx=0.4), LightSet.from_polygons(np.vstack([_light(dx=0.4).vertices, _light(dx=-0.6).vertices]),
+                                                        [4, 4], [[10.0] * 3] * 2), _light(dx=-0.6)):
+        bake.update(edit)
+        d2 = glossy.draw_inputs(bake, order=N, previous=d)
+        assert d2.texture is d.texture and d2.table is d.table and d2.normals is d.normals
+        assert np.array_equal(d2.texture, _packed(bake, N))
+        d = d2
+    bake.update(lights)
+    assert np.array_equal(glossy.draw_inputs(bake, order=N, previous=d).texture, _packed(bake, N))
+
+
+def test_sparse_correction_matches_the_dense_one(bake):
+    dense = bake.grid.interpolate(bake._glossy_pos, bake.method) + bake.glossy_correction
+    np.testing.assert_allclose(bake.glossy_coefficients(), dense, rtol=0, atol=1e-12 * np.abs(dense).max())
+
+
+@pytest.mark.parametrize("isa", available_isas())
+@pytest.mark.parametrize("method", ["trilinear", "hermite", "hermite_fd"])
+def test_interpolate_f32_is_interpolate_rounded_once(bake, isa, method):
+    grid, pts = bake.grid, bake._glossy_pos
+    grid._opts["isa"] = isa
+    try:
+        ref = grid.interpolate(pts, method)
+        nc = bake.plan.order ** 2
+        for n, cs, ps in ((nc, nc, 3 * nc), (nc - 1, nc + 3, 3 * nc + 11), (1, 2, 7)):
+            off = 5
+            out = np.full(off + (len(pts) - 1) * ps + 2 * cs + n + 3, -7.0, np.float32)
+            grid.interpolate_f32(pts, out, offset=off, point_stride=ps, chan_stride=cs, n_coeffs=n, method=method)
+            idx = off + np.arange(len(pts))[:, None, None] * ps + np.arange(3)[None, :, None] * cs + np.arange(n)
+            assert np.array_equal(out[idx], np.transpose(ref[:, :n], (0, 2, 1)).astype(np.float32))
+            untouched = np.ones(len(out), bool)
+            untouched[idx.ravel()] = False
+            assert np.all(out[untouched] == -7.0)   # nothing else written
+    finally:
+        grid._opts["isa"] = None
+
+
+def test_interpolate_f32_refuses_bad_layouts(bake):
+    grid, pts = bake.grid, bake._glossy_pos[:3]
+    nc = bake.plan.order ** 2
+    ok = dict(offset=0, point_stride=3 * nc, chan_stride=nc, n_coeffs=nc)
+    out = np.zeros(9 * nc, np.float32)
+    grid.interpolate_f32(pts, out, **ok)
+    for bad in (dict(n_coeffs=nc + 1, chan_stride=nc + 1, point_stride=3 * nc + 3), dict(n_coeffs=0),
+                dict(chan_stride=nc - 1), dict(point_stride=3 * nc - 1), dict(offset=1), dict(offset=-1)):
+        with pytest.raises(InvalidInputError):
+            grid.interpolate_f32(pts, out, **{**ok, **bad})
+    with pytest.raises(InvalidInputError):
+        grid.interpolate_f32(pts, np.zeros(9 * nc), **ok)                # float64
+    with pytest.raises(InvalidInputError):
+        grid.interpolate_f32(pts, np.zeros((3, 3 * nc), np.float32), **ok)   # not flat
+    with pytest.raises(InvalidInputError):
+        grid.interpolate_f32([[99.0, 0, 0]], out, **ok)                # outside the grid
