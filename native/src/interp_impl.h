@@ -146,107 +146,105 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
     return bad;
 }
 
-/* Block stride = NV vectors (NV <= 12, a compile-time constant through the
- * switch below): a point is 8 corners x blocks x NV fused multiply-adds on
- * register-resident accumulators, reading only the node rows. */
-SHG_INLINE size_t interp_loop_regs(const shg_grid_desc *g, const double *points, size_t first, size_t count,
-                                   shg_interp_method method, const int NV, double *coeffs,
-                                   const shg_radiance_out *out, double *scratch) {
-    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = (size_t)NV * VW;
-    const size_t stride = (size_t)g->blocks * bs;
-    const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
-    size_t bad = SIZE_MAX;
-    for (size_t p = first; p < first + count; p++) {
-        grid_cell cell;
-        vd w[8][8];
-        vd acc[12];
-        for (int v = 0; v < NV; v++) acc[v] = v_set1(0.0);
-        const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w, &bad);
-        if (nb) {
-            for (int c = 0; c < 8; c++) {
-                const double *node = g->nodes + (size_t)cell.slot[c] * stride;
-                for (int b = 0; b < nb; b++) {
-                    const vd wb = w[c][b];
-                    const double *blk = node + (size_t)b * bs;
-                    for (int v = 0; v < NV; v++) acc[v] = v_fma(wb, v_loadu(blk + (size_t)v * VW), acc[v]);
-                }
-            }
-        }
-        for (int v = 0; v < NV; v++) v_storeu(scratch + (size_t)v * VW, acc[v]);
-        emit_point(p, nc, scratch, coeffs, out);
-    }
-    return bad;
-}
+/* Block stride = a whole number of vectors: up to SHG_GROUP consecutive
+ * points that share a cell (a bake gives them in cell order) are done
+ * together, so each node vector is loaded once for all of them, with
+ * register accumulators for SHG_GROUP_NC vectors of each point at a time.
+ * Per point the multiply-adds run corner-major, block within (add_corner's
+ * order): its bits do not depend on its neighbours or on the path. */
+#define SHG_GROUP_MAX 4 /* scratch: shgrad.c sizes it for this many points */
+#define SHG_GROUP 4
+#define SHG_GROUP_NC (VW >= 8 ? 6 : 2) /* 24 accumulators of AVX-512's 32 registers, 8 of AVX2's 16 */
 
-/* Vectors [v0, v0+NC) of one point's accumulators in registers, over its 8
- * corners and nb blocks (corner-major, block within: add_corner's order, so
- * every path gives the same bits), stored to scratch. */
-SHG_INLINE void chunk_regs(const double *const corner[8], const vd w[8][8], int nb, size_t bs, size_t v0,
-                           const int NC, double *scratch) {
-    vd acc[12];
-    for (int v = 0; v < NC; v++) acc[v] = v_set1(0.0);
+SHG_INLINE void group_chunk(const double *const corner[8], const vd w[][8][8], int nb, size_t bs, size_t v0,
+                            const int P, const int NC, double *scratch) {
+    vd acc[SHG_GROUP][SHG_GROUP_NC];
+    for (int q = 0; q < P; q++)
+        for (int v = 0; v < NC; v++) acc[q][v] = v_set1(0.0);
     for (int c = 0; c < 8; c++)
         for (int b = 0; b < nb; b++) {
-            const vd wb = w[c][b];
             const double *blk = corner[c] + (size_t)b * bs + v0 * VW;
-            for (int v = 0; v < NC; v++) acc[v] = v_fma(wb, v_loadu(blk + (size_t)v * VW), acc[v]);
+            for (int v = 0; v < NC; v++) {
+                const vd x = v_loadu(blk + (size_t)v * VW);
+                for (int q = 0; q < P; q++) acc[q][v] = v_fma(w[q][c][b], x, acc[q][v]);
+            }
         }
-    for (int v = 0; v < NC; v++) v_storeu(scratch + (v0 + (size_t)v) * VW, acc[v]);
+    for (int q = 0; q < P; q++)
+        for (int v = 0; v < NC; v++) v_storeu(scratch + (size_t)q * bs + (v0 + (size_t)v) * VW, acc[q][v]);
 }
 
-/* Block stride = more than 12 vectors (high orders): the accumulators in
- * register-sized chunks of 12 vectors, each over all corners and blocks (the
- * node rows stay in L1/L2 across a cell's points in cell order). */
-static size_t interp_loop_chunks(const shg_grid_desc *g, const double *points, size_t first, size_t count,
+/* P points (1..SHG_GROUP) of one cell: all their vectors, NC at a time. */
+static void group_points(const double *const corner[8], const vd w[][8][8], int nb, size_t bs, const int P,
+                         double *scratch) {
+    const size_t nv = bs / VW;
+    size_t v0 = 0;
+    for (; v0 + SHG_GROUP_NC <= nv; v0 += SHG_GROUP_NC) group_chunk(corner, w, nb, bs, v0, P, SHG_GROUP_NC, scratch);
+    switch (nv - v0) {
+    case 0: break;
+    case 1: group_chunk(corner, w, nb, bs, v0, P, 1, scratch); break;
+#if VW >= 8
+    case 2: group_chunk(corner, w, nb, bs, v0, P, 2, scratch); break;
+    case 3: group_chunk(corner, w, nb, bs, v0, P, 3, scratch); break;
+    case 4: group_chunk(corner, w, nb, bs, v0, P, 4, scratch); break;
+    case 5: group_chunk(corner, w, nb, bs, v0, P, 5, scratch); break;
+#endif
+    default: break;
+    }
+}
+
+static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                  shg_interp_method method, double *coeffs, const shg_radiance_out *out,
                                  double *scratch) {
-    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride, nv = bs / VW;
+    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
     const size_t stride = (size_t)g->blocks * bs;
     const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
     size_t bad = SIZE_MAX;
-    for (size_t p = first; p < first + count; p++) {
+    const size_t end = first + count;
+    for (size_t p = first; p < end;) {
         grid_cell cell;
-        vd w[8][8];
-        const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w, &bad);
+        vd w[SHG_GROUP][8][8];
+        const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w[0], &bad);
         if (!nb) {
             for (size_t q = 0; q < bs; q++) scratch[q] = 0.0;
-        } else {
-            const double *corner[8];
-            for (int c = 0; c < 8; c++) corner[c] = g->nodes + (size_t)cell.slot[c] * stride;
-            size_t v0 = 0;
-            for (; v0 + 12 <= nv; v0 += 12) chunk_regs(corner, (const vd(*)[8])w, nb, bs, v0, 12, scratch);
-            switch (nv - v0) {
-#define SHG_CHUNK_CASE(k) \
-    case k: chunk_regs(corner, (const vd(*)[8])w, nb, bs, v0, k, scratch); break;
-                SHG_CHUNK_CASE(1) SHG_CHUNK_CASE(2) SHG_CHUNK_CASE(3) SHG_CHUNK_CASE(4) SHG_CHUNK_CASE(5)
-                SHG_CHUNK_CASE(6) SHG_CHUNK_CASE(7) SHG_CHUNK_CASE(8) SHG_CHUNK_CASE(9) SHG_CHUNK_CASE(10)
-                SHG_CHUNK_CASE(11)
-#undef SHG_CHUNK_CASE
-            default: break;
-            }
+            emit_point(p, nc, scratch, coeffs, out);
+            p++;
+            continue;
         }
-        emit_point(p, nc, scratch, coeffs, out);
+        /* the following points of the same cell (a point elsewhere, or outside, ends the group
+         * and starts the next one) */
+        int n = 1;
+        while (n < SHG_GROUP && p + (size_t)n < end) {
+            grid_cell other;
+            if (grid_locate(g, inv_spacing, points + 3 * (p + (size_t)n), &other) != 0 ||
+                memcmp(other.slot, cell.slot, sizeof cell.slot) != 0) /* (same corner rows: same data) */
+                break;
+            const vd t[3] = {v_set1(other.t[0]), v_set1(other.t[1]), v_set1(other.t[2])};
+            corner_weights(t, g->spacing, method, w[n]);
+            n++;
+        }
+        const double *corner[8];
+        for (int c = 0; c < 8; c++) corner[c] = g->nodes + (size_t)cell.slot[c] * stride;
+        switch (n) {
+#define SHG_GROUP_CASE(k) \
+    case k: group_points(corner, (const vd(*)[8][8])w, nb, bs, k, scratch); break;
+            SHG_GROUP_CASE(1) SHG_GROUP_CASE(2) SHG_GROUP_CASE(3) SHG_GROUP_CASE(4)
+#undef SHG_GROUP_CASE
+        default: break;
+        }
+        for (int q = 0; q < n; q++) emit_point(p + (size_t)q, nc, scratch + (size_t)q * bs, coeffs, out);
+        p += (size_t)n;
     }
     return bad;
 }
 
-/* Interpolated coefficients of points [first, first+count), one point at a
- * time, into coeffs (float64, public layout) or, when coeffs is NULL, into
- * out's float32 layout. */
+/* Interpolated coefficients of points [first, first+count) into coeffs
+ * (float64, public layout) or, when coeffs is NULL, into out's float32
+ * layout. `scratch`: SHG_GROUP_MAX block strides. */
 static size_t interp_coefficients(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                   shg_interp_method method, double *coeffs, const shg_radiance_out *out,
                                   double *scratch) {
-    const size_t bs = g->block_stride;
-    if (bs % VW == 0) {
-        switch (bs / VW) {
-#define SHG_REGS_CASE(nv) \
-    case nv: return interp_loop_regs(g, points, first, count, method, nv, coeffs, out, scratch);
-            SHG_REGS_CASE(1) SHG_REGS_CASE(2) SHG_REGS_CASE(3) SHG_REGS_CASE(4) SHG_REGS_CASE(5) SHG_REGS_CASE(6)
-            SHG_REGS_CASE(7) SHG_REGS_CASE(8) SHG_REGS_CASE(9) SHG_REGS_CASE(10) SHG_REGS_CASE(11) SHG_REGS_CASE(12)
-#undef SHG_REGS_CASE
-        default: return interp_loop_chunks(g, points, first, count, method, coeffs, out, scratch);
-        }
-    }
+    if (VW > 1 && g->block_stride % VW == 0) /* (the scalar build runs faster on the memory loop) */
+        return interp_loop_groups(g, points, first, count, method, coeffs, out, scratch);
     return interp_loop_memory(g, points, first, count, method, coeffs, out, scratch);
 }
 

@@ -442,12 +442,12 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     ctx.job = job;
     ctx.first_bad = INT64_MAX;
     n_threads = worker_count(n_threads, ctx.n_chunks);
-    /* per worker: one point's accumulators (coefficients), or (fused,
+    /* per worker: SHG_GROUP_MAX (4) points' accumulators (coefficients), or (fused,
      * interp_impl.h) the transfer of `width` points, a shared transfer vector
      * and its key (row or normal), and `width` radiances */
     {
         const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands, lanes = (size_t)kernel->width;
-        const size_t need = fused ? nc * lanes + 2 * nc + 3 * lanes : grid->block_stride;
+        const size_t need = fused ? nc * lanes + 2 * nc + 3 * lanes : 4 * grid->block_stride; /* SHG_GROUP_MAX points */
         ctx.scratch_stride = (need + 7) & ~(size_t)7;
     }
     ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
