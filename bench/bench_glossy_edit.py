@@ -1,7 +1,7 @@
 """Light edit with glossy receivers: the per-edit stages, before and after, in one run.
 
 A floor of ~200 k vertices, all glossy (Principled, half metal, roughness 0.5),
-under 40 small area lights, baked at grid order N = 5 and N = 8 (the glossy
+under 40 small area lights (a quarter of them low: stiff cells, exact corrections), baked at grid order N = 5 and N = 8 (the glossy
 lobe uses all N bands). Each edit moves one light; per edit (medians):
 
   grid update         PreviewBake.update (the changed polygon's nodes and stiff cells)
@@ -49,8 +49,9 @@ def scene(cuts: int, n_lights: int, seed: int = 0):
                                 metallic=0.5)
     rng = np.random.default_rng(seed)
     verts, rad = [], []
-    for _ in range(n_lights):
-        c = np.r_[rng.uniform(-3.5, 3.5, 2), rng.uniform(0.6, 2.0)]
+    for i in range(n_lights):
+        # every fourth light low over the floor: stiff cells there, exact glossy corrections
+        c = np.r_[rng.uniform(-3.5, 3.5, 2), 0.15 if i % 4 == 0 else rng.uniform(0.6, 2.0)]
         sx, sy = rng.uniform(0.05, 0.2, 2)
         verts.append(c + np.array([[-sx, -sy, 0], [-sx, sy, 0], [sx, sy, 0], [sx, -sy, 0]]))   # facing down
         rad.append(rng.uniform(2, 8, 3))

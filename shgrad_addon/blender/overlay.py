@@ -115,6 +115,7 @@ class _GPUPreview:
         self.glossy_order = 0
         self.glossy_buffers = None   # (normals, indices) vertex buffers, per geometry
         self.glossy_textures = None  # (coefficients, table) textures, per radiance version
+        self._glossy_table = None    # (table array, its texture): kept while the array stays
 
     def update(self, positions: np.ndarray, triangles: np.ndarray, radiance: np.ndarray,
                geometry_version: int, radiance_version: int, glossy=None) -> None:
@@ -143,8 +144,11 @@ class _GPUPreview:
                                            _index_buffer("gloss_index", glossy.gloss_index))
                 for vbo in self.glossy_buffers:
                     self.batch.vertbuf_add(vbo)
-                self.glossy_textures = (_float_texture(glossy.texture, 'RGBA32F', 4),
-                                        _float_texture(glossy.table, 'R32F', 1))
+                # the lobe table is one cached array per order: uploaded again only when it changes
+                table = (self._glossy_table[1] if self._glossy_table is not None
+                         and self._glossy_table[0] is glossy.table else _float_texture(glossy.table, 'R32F', 1))
+                self._glossy_table = (glossy.table, table)
+                self.glossy_textures = (_float_texture(glossy.texture, 'RGBA32F', 4), table)
                 self.glossy_order = int(glossy.order)
 
 

@@ -226,7 +226,9 @@ class PreviewRenderer:
         """Glossy receivers (a core.glossy.GlossyDraw, or None for diffuse only): drawn with the
         glossy variant of the shared shader, the lobe evaluated per vertex toward the camera.
         Normals and indices are uploaded once per mesh; a later call with the same sizes only
-        rewrites the coefficient texture and the table."""
+        rewrites the coefficient texture, and the normals, indices and table only when they
+        are other arrays than last time (a light edit: glossy.draw_inputs(previous=...) keeps
+        them, so only the texture goes up, straight from its buffer)."""
         if glossy is None:
             self._release_glossy()
             return
@@ -251,19 +253,23 @@ class PreviewRenderer:
                            (idx, "1i", "gloss_index")], index_buffer=self._ibo, index_element_size=4)
                 g = self._glossy = dict(program=prog, normals=nrm, index=idx, vao=vao, tex=None, table=None)
             else:
-                g["normals"].write(np.ascontiguousarray(glossy.normals, dtype=np.float32))
-                g["index"].write(np.ascontiguousarray(glossy.gloss_index, dtype=np.int32))
+                if g.get("normals_src") is not glossy.normals:
+                    g["normals"].write(np.ascontiguousarray(glossy.normals, dtype=np.float32))
+                if g.get("index_src") is not glossy.gloss_index:
+                    g["index"].write(np.ascontiguousarray(glossy.gloss_index, dtype=np.int32))
+            g["normals_src"], g["index_src"] = glossy.normals, glossy.gloss_index
             for key, data, comps in (("tex", tex, 4), ("table", table, 1)):
                 size = (data.shape[1], data.shape[0])
                 if g[key] is None or g[key].size != size:
                     if g[key] is not None:
                         g[key].release()
-                    g[key] = self.ctx.texture(size, comps, data=data.tobytes(), dtype="f4")
+                    g[key] = self.ctx.texture(size, comps, data=data, dtype="f4")
                     import moderngl
 
                     g[key].filter = (moderngl.NEAREST, moderngl.NEAREST)   # texelFetch only
-                else:
-                    g[key].write(data.tobytes())
+                elif key == "tex" or g.get("table_src") is not glossy.table:
+                    g[key].write(data)
+            g["table_src"] = glossy.table
             g["order"] = int(glossy.order)
 
     def _release_glossy(self) -> None:

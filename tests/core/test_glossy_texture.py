@@ -102,3 +102,24 @@ def test_interpolate_f32_refuses_bad_layouts(bake):
         grid.interpolate_f32(pts, np.zeros((3, 3 * nc), np.float32), **ok)   # not flat
     with pytest.raises(InvalidInputError):
         grid.interpolate_f32([[99.0, 0, 0]], out, **ok)                # outside the grid
+
+
+def test_f32_coefficients_into_a_tight_buffer_with_the_last_row_corrected(bake):
+    nc = bake.plan.order ** 2
+    G = len(bake.glossy_index)
+    rows = bake.glossy_corrected_rows()
+    ref = bake.glossy_coefficients().astype(np.float32)
+    for last_corrected in (False, True):
+        if last_corrected:   # make the last glossy row a corrected one (its own code path)
+            bake._glossy_rows_cache = (bake._corrected_rows(), np.r_[rows, G - 1] if rows[-1] != G - 1 else rows)
+            want = bake.grid.interpolate(bake._glossy_pos, bake.method)
+            want[bake._glossy_rows_cache[1]] += bake.glossy_correction[bake._glossy_rows_cache[1]]
+            want = want.astype(np.float32)
+        else:
+            want = ref
+        ps, cs = 3 * nc + 2, nc
+        out = np.full(3 + (G - 1) * ps + 3 * nc, np.nan, np.float32)   # ends right after the last value
+        bake.glossy_coefficients_f32(out, offset=3, point_stride=ps, chan_stride=cs, n_coeffs=nc)
+        idx = 3 + np.arange(G)[:, None, None] * ps + np.arange(3)[None, :, None] * cs + np.arange(nc)
+        assert np.array_equal(out[idx], np.transpose(want, (0, 2, 1)))
+    bake._glossy_rows_cache = None
