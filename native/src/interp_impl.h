@@ -174,7 +174,7 @@ SHG_INLINE void group_chunk(const double *const corner[8], const vd w[][8][8], i
 }
 
 /* P points (1..SHG_GROUP) of one cell: all their vectors, NC at a time. */
-static void group_points(const double *const corner[8], const vd w[][8][8], int nb, size_t bs, const int P,
+SHG_INLINE void group_points(const double *const corner[8], const vd w[][8][8], int nb, size_t bs, const int P,
                          double *scratch) {
     const size_t nv = bs / VW;
     size_t v0 = 0;
