@@ -280,6 +280,29 @@ done:
 
 /* -------------------------------------------------------------- interp */
 
+/* The grid descriptor over checked buffers (lo, spacing, node_slot, nodes);
+ * -1 with a ValueError set when node_slot is too large for int32 shapes. */
+static int grid_desc_of(shg_grid_desc *g, const held_buffer *lo, const held_buffer *sp, const held_buffer *slot,
+                        const held_buffer *nodes, int n_bands) {
+    memset(g, 0, sizeof *g);
+    for (int k = 0; k < 3; k++) {
+        g->lo[k] = ((const double *)lo->view.buf)[k];
+        g->spacing[k] = ((const double *)sp->view.buf)[k];
+        if (slot->view.shape[k] > 0x7fffffff) {
+            PyErr_SetString(PyExc_ValueError, "node_slot is too large");
+            return -1;
+        }
+        g->shape[k] = (int32_t)slot->view.shape[k];
+    }
+    g->node_slot = slot->view.buf;
+    g->nodes = nodes->view.buf;
+    g->n_nodes = (size_t)nodes->view.shape[0];
+    g->n_bands = n_bands;
+    g->blocks = (int)nodes->view.shape[1];
+    g->block_stride = (size_t)nodes->view.shape[2];
+    return 0;
+}
+
 static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "coeffs",
@@ -316,22 +339,7 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
         goto done;
     }
     shg_grid_desc g;
-    memset(&g, 0, sizeof g);
-    for (int k = 0; k < 3; k++) {
-        g.lo[k] = ((const double *)lo.view.buf)[k];
-        g.spacing[k] = ((const double *)sp.view.buf)[k];
-        if (slot.view.shape[k] > 0x7fffffff) {
-            PyErr_SetString(PyExc_ValueError, "node_slot is too large");
-            goto done;
-        }
-        g.shape[k] = (int32_t)slot.view.shape[k];
-    }
-    g.node_slot = slot.view.buf;
-    g.nodes = nodes.view.buf;
-    g.n_nodes = (size_t)nodes.view.shape[0];
-    g.n_bands = N;
-    g.blocks = (int)nodes.view.shape[1];
-    g.block_stride = (size_t)nodes.view.shape[2];
+    if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, N)) goto done;
     if (ocoef != Py_None) {
         const Py_ssize_t sc[3] = {M, nc, 3};
         if (get_array(ocoef, "coeffs", 'd', 3, sc, 1, &c)) goto done;
@@ -424,22 +432,7 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
         goto done;
     }
     shg_grid_desc g;
-    memset(&g, 0, sizeof g);
-    for (int k = 0; k < 3; k++) {
-        g.lo[k] = ((const double *)lo.view.buf)[k];
-        g.spacing[k] = ((const double *)sp.view.buf)[k];
-        if (slot.view.shape[k] > 0x7fffffff) {
-            PyErr_SetString(PyExc_ValueError, "node_slot is too large");
-            goto done;
-        }
-        g.shape[k] = (int32_t)slot.view.shape[k];
-    }
-    g.node_slot = slot.view.buf;
-    g.nodes = nodes.view.buf;
-    g.n_nodes = (size_t)nodes.view.shape[0];
-    g.n_bands = order;
-    g.blocks = (int)nodes.view.shape[1];
-    g.block_stride = (size_t)nodes.view.shape[2];
+    if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, order)) goto done;
     shg_status status;
     float *dst = (float *)o.view.buf + (M > 0 ? offset : 0);
     Py_BEGIN_ALLOW_THREADS
