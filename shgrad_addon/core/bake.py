@@ -106,7 +106,7 @@ class PreviewBake:
         if verts.size == 0:
             return
         pos = self.receivers.positions[verts]
-        own = self.grid.part_for(light, cells, job=job)
+        own = self.grid.part_for(light, cells, job=job, method=self.method)
         exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
         diff = exact - own.interpolate(pos, self.method)
         transfer = (diffuse_transfer_vectors(self.receivers.normals[verts], self.plan.order)

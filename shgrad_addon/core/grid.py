@@ -139,22 +139,22 @@ class SHGrid:
             corner[a:a + last[0] + 1, b:b + last[1] + 1, c:c + last[2] + 1] |= occupied
         return np.argwhere(corner)
 
-    def part_for(self, lights: LightSet, cells: np.ndarray, job=None) -> "SHGrid":
+    def part_for(self, lights: LightSet, cells: np.ndarray, job=None, method: str = "hermite_fd") -> "SHGrid":
         """A grid holding only `lights`' contribution, on this grid's nodes around
-        `cells` (flat cell indices): the corners of those cells and every stored
-        node within two steps of them, so that the finite-difference cross
-        terms at the corners use exactly this grid's stencils. Interpolating it
-        in those cells gives exactly `lights`' share of interpolating this grid
-        (interpolation and differences are linear in the node data)."""
+        `cells` (flat cell indices): the corners of those cells and, for
+        "hermite_fd", every stored node within two steps of them, so that the
+        finite-difference cross terms at the corners use exactly this grid's
+        stencils. Interpolating it with `method` in those cells gives exactly
+        `lights`' share of interpolating this grid (interpolation and
+        differences are linear in the node data)."""
         last = np.array(self.shape) - 2
         occ = np.stack(np.unravel_index(np.asarray(cells, dtype=np.int64), tuple(last + 1)), 1)
+        reach = np.arange(-2, 4) if method == "hermite_fd" else np.arange(0, 2)  # corners are at +0/+1
+        steps = np.stack(np.meshgrid(reach, reach, reach, indexing="ij"), -1).reshape(-1, 3)
+        idx = (occ[:, None, :] + steps[None, :, :]).reshape(-1, 3)
+        idx = idx[np.all((idx >= 0) & (idx < np.array(self.shape)), axis=1)]
         want = np.zeros(self.shape, dtype=bool)
-        for a in range(-2, 4):          # corners are at +0/+1; two more steps either way
-            for b in range(-2, 4):
-                for c in range(-2, 4):
-                    idx = occ + [a, b, c]
-                    ok = np.all((idx >= 0) & (idx < np.array(self.shape)), axis=1)
-                    want[tuple(idx[ok].T)] = True
+        want[tuple(idx.T)] = True
         want &= self.node_slot >= 0
         index = np.argwhere(want)
         slot = np.full(self.shape, -1, dtype=np.int32)
