@@ -172,3 +172,43 @@ def test_the_plan_verifies_its_grid_on_sample_receivers_unless_told_not_to():
     for plan in (verified, unverified):
         got = PreviewBake.build(plan, lights, rec).radiance()
         assert rms_and_max(got, want)[0] <= 0.01
+
+
+def test_polygon_geometry_of_the_plan_matches_a_per_polygon_computation():
+    """plan._polygon_arrays is vectorised over polygons of mixed sizes: each
+    centroid, bounding radius, Newell normal and area equals the direct
+    computation on that polygon alone."""
+    from shgrad_addon.core.plan import _polygon_arrays
+
+    rng = np.random.default_rng(8)
+    polys = []
+    for _ in range(60):
+        n = int(rng.integers(3, 10))
+        a = np.sort(rng.uniform(0, 2 * np.pi, n))
+        flat = np.c_[np.cos(a), np.sin(a), np.zeros(n)] * rng.uniform(0.2, 3)
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        polys.append(flat @ q.T + rng.normal(size=3) * 5)
+    lights = LightSet.from_polygons(np.concatenate(polys), [len(p) for p in polys], rng.uniform(0, 1, (60, 3)))
+    _, centroid, radius, normal, area = _polygon_arrays(lights)
+    for i, v in enumerate(polys):
+        c = v.mean(0)
+        w = v - v[0]
+        nv = 0.5 * np.cross(w[1:-1], w[2:]).sum(0)
+        np.testing.assert_allclose(centroid[i], c, rtol=0, atol=1e-12)
+        assert abs(radius[i] - np.linalg.norm(v - c, axis=1).max()) < 1e-12
+        assert abs(area[i] - np.linalg.norm(nv)) < 1e-12
+        np.testing.assert_allclose(normal[i], nv / np.linalg.norm(nv), rtol=0, atol=1e-12)
+
+
+def test_an_edit_that_only_reorders_polygons_still_equals_a_fresh_bake():
+    """Same sizes in another order: the in-place diff re-evaluates the moved
+    slots (old out, new in), which must leave exactly the same lighting."""
+    rng = np.random.default_rng(4)
+    rec = floor(20, bump=0.1)
+    tris, lights = hanging_lights(rng, 8)
+    bake = PreviewBake.build(plan_scene(lights, rec, 0.01, order=3), lights, rec)
+    before = bake.radiance()
+    perm = rng.permutation(len(tris))
+    shuffled = LightSet.from_triangles(tris[perm], lights.radiance[perm], two_sided=True)
+    bake.update(shuffled)
+    np.testing.assert_allclose(bake.radiance(), before, rtol=0, atol=1e-12 * np.abs(before).max())
