@@ -34,6 +34,12 @@ static inline int grid_slots(const shg_grid_desc *g, const int64_t idx[3], grid_
     return any_missing ? 2 : 0;
 }
 
+/* 1/spacing per axis: every caller of grid_locate takes it from here, so
+ * validation and every interpolation path divide by the same numbers. */
+static inline void grid_inv_spacing(const shg_grid_desc *g, double inv[3]) {
+    for (int a = 0; a < 3; a++) inv[a] = 1.0 / g->spacing[a];
+}
+
 /* inv_spacing = 1/spacing per axis, computed once by the caller (no division
  * per point); validation and interpolation use the same numbers, so they
  * agree on every cell. 0 when the point is in the box and all 8 corners are stored; 1 outside

@@ -132,7 +132,8 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
                                  double *scratch) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
     const size_t stride = (size_t)g->blocks * bs;
-    const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
+    double inv_spacing[3];
+    grid_inv_spacing(g, inv_spacing);
     size_t bad = SIZE_MAX;
     for (size_t p = first; p < first + count; p++) {
         grid_cell cell;
@@ -197,7 +198,8 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
                                  double *scratch) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
     const size_t stride = (size_t)g->blocks * bs;
-    const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
+    double inv_spacing[3];
+    grid_inv_spacing(g, inv_spacing);
     size_t bad = SIZE_MAX;
     const size_t end = first + count;
     for (size_t p = first; p < end;) {
@@ -468,7 +470,8 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
     transfer_src src;
     transfer_src_init(&src, g, transfer, out);
     const size_t nc = src.nc, bs = g->block_stride, key_bytes = src.key_len * sizeof(double);
-    const double inv_spacing[3] = {1.0 / g->spacing[0], 1.0 / g->spacing[1], 1.0 / g->spacing[2]};
+    double inv_spacing[3];
+    grid_inv_spacing(g, inv_spacing);
     double *tt = scratch, *shared_t = tt + nc * VW, *shared_key = shared_t + nc, *radbuf = shared_key + nc;
     double s[8][8][3];
     int32_t s_slot = -1; /* the cell whose s sums (for shared_key's transfer) are in s; -1: none */

@@ -459,7 +459,8 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
          * as trilinear interpolation itself); the outputs are then invalid. */
         const size_t p = (size_t)ctx.first_bad;
         const double *x = points + 3 * p;
-        const double inv_spacing[3] = {1.0 / grid->spacing[0], 1.0 / grid->spacing[1], 1.0 / grid->spacing[2]};
+        double inv_spacing[3];
+        grid_inv_spacing(grid, inv_spacing);
         grid_cell cell;
         if (!isfinite(x[0]) || !isfinite(x[1]) || !isfinite(x[2]))
             return fail(SHG_ERR_INVALID_ARGUMENT, "points[%zu] = (%g, %g, %g) is not finite", p, x[0], x[1], x[2]);
