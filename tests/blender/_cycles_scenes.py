@@ -25,6 +25,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
+from bpy_helpers import material_tree
 from oracle.lambert import polygon_irradiance
 
 
@@ -34,17 +35,10 @@ def reset() -> None:
     bpy.ops.wm.read_factory_settings(use_empty=True)
 
 
-def _tree(name):
-    m = bpy.data.materials.new(name)
-    if m.node_tree is None:
-        m.use_nodes = True
-    nt = m.node_tree
-    nt.nodes.clear()
-    return m, nt, nt.nodes.new("ShaderNodeOutputMaterial")
 
 
 def diffuse(color, name="Floor"):
-    m, nt, out = _tree(name)
+    m, nt, out = material_tree(name)
     d = nt.nodes.new("ShaderNodeBsdfDiffuse")
     d.inputs["Color"].default_value = (*color, 1)
     nt.links.new(d.outputs[0], out.inputs["Surface"])
@@ -53,7 +47,7 @@ def diffuse(color, name="Floor"):
 
 def emission(color=(1, 1, 1), strength=1.0, front_only=False, name="Emit"):
     """Plain Emission (two-sided in Cycles), or front side only: Mix(Backfacing, Emission, black)."""
-    m, nt, out = _tree(name)
+    m, nt, out = material_tree(name)
     e = nt.nodes.new("ShaderNodeEmission")
     e.inputs["Color"].default_value = (*color, 1)
     e.inputs["Strength"].default_value = strength

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
+from bpy_helpers import material_tree  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
@@ -25,17 +26,10 @@ PYTHON = sys.executable
 
 # --------------------------------------------------------------------------- scenes
 
-def _tree(name):
-    m = bpy.data.materials.new(name)
-    if m.node_tree is None:
-        m.use_nodes = True
-    nt = m.node_tree
-    nt.nodes.clear()
-    return m, nt, nt.nodes.new("ShaderNodeOutputMaterial")
 
 
 def _diffuse(albedo=0.8):
-    m, nt, out = _tree("Floor")
+    m, nt, out = material_tree("Floor")
     d = nt.nodes.new("ShaderNodeBsdfDiffuse")
     d.inputs["Color"].default_value = (albedo, albedo, albedo, 1)
     nt.links.new(d.outputs[0], out.inputs["Surface"])
@@ -43,7 +37,7 @@ def _diffuse(albedo=0.8):
 
 
 def _emission(strength, color=(1, 1, 1)):
-    m, nt, out = _tree("Emit")
+    m, nt, out = material_tree("Emit")
     e = nt.nodes.new("ShaderNodeEmission")
     e.inputs["Color"].default_value = (*color, 1)
     e.inputs["Strength"].default_value = strength

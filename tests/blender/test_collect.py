@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
+from bpy_helpers import material_tree  # noqa: E402
 oiio = pytest.importorskip("OpenImageIO")
 
 from oracle.lambert import newell, polygon_irradiance  # noqa: E402
@@ -65,18 +66,11 @@ def quad(name, center=(0, 0, 0), half=0.5, up=True, **kw):
     return add_mesh(name, v, [(0, 1, 2, 3) if up else (3, 2, 1, 0)], **kw)
 
 
-def _tree(name):
-    m = bpy.data.materials.new(name)
-    if m.node_tree is None:      # Blender 4.2: materials start without nodes (5.0 deprecates use_nodes)
-        m.use_nodes = True
-    nt = m.node_tree
-    nt.nodes.clear()
-    return m, nt, nt.nodes.new("ShaderNodeOutputMaterial")
 
 
 def emission(color=(1, 1, 1), strength=1.0, sides=None, name="Emit"):
     """sides None: plain Emission (two-sided); 'front'/'back': Mix(Backfacing) with black on the other side."""
-    m, nt, out = _tree(name)
+    m, nt, out = material_tree(name)
     e = nt.nodes.new("ShaderNodeEmission")
     e.inputs["Color"].default_value = (*color, 1)
     e.inputs["Strength"].default_value = strength
@@ -92,7 +86,7 @@ def emission(color=(1, 1, 1), strength=1.0, sides=None, name="Emit"):
 
 
 def diffuse(color=(0.8, 0.8, 0.8), name="Diffuse"):
-    m, nt, out = _tree(name)
+    m, nt, out = material_tree(name)
     d = nt.nodes.new("ShaderNodeBsdfDiffuse")
     d.inputs["Color"].default_value = (*color, 1)
     nt.links.new(d.outputs[0], out.inputs["Surface"])
@@ -100,7 +94,7 @@ def diffuse(color=(0.8, 0.8, 0.8), name="Diffuse"):
 
 
 def principled(base=(0.8, 0.8, 0.8), emit=(0, 0, 0), strength=0.0, name="Principled"):
-    m, nt, out = _tree(name)
+    m, nt, out = material_tree(name)
     p = nt.nodes.new("ShaderNodeBsdfPrincipled")
     p.inputs["Base Color"].default_value = (*base, 1)
     p.inputs["Emission Color"].default_value = (*emit, 1)
@@ -179,7 +173,7 @@ def test_backfacing_mix_pattern_makes_one_sided_lights_on_the_right_side(collect
 
 
 def test_different_emission_on_each_side_gives_two_one_sided_polygons(collect_fresh):
-    m, nt, out = _tree("TwoFaced")
+    m, nt, out = material_tree("TwoFaced")
     e1, e2 = nt.nodes.new("ShaderNodeEmission"), nt.nodes.new("ShaderNodeEmission")
     e1.inputs["Strength"].default_value, e2.inputs["Strength"].default_value = 1.0, 5.0
     mix, geo = nt.nodes.new("ShaderNodeMixShader"), nt.nodes.new("ShaderNodeNewGeometry")
@@ -448,7 +442,7 @@ def test_receiver_albedo_defaults_and_base_colours(collect_fresh):
 def test_textured_base_colour_is_sampled_per_vertex_in_linear_rgb(collect_fresh):
     img = bpy.data.images.new("Checker", 2, 1)                 # byte, sRGB: left red-ish, right grey
     img.pixels.foreach_set(np.array([1.0, 0.5, 0.0, 1.0, 0.5, 0.5, 0.5, 1.0], dtype=np.float32))
-    m, nt, out = _tree("Tex")
+    m, nt, out = material_tree("Tex")
     d = nt.nodes.new("ShaderNodeBsdfDiffuse")
     tex = nt.nodes.new("ShaderNodeTexImage")
     tex.image = img
@@ -471,7 +465,7 @@ def test_textured_base_colour_is_sampled_per_vertex_in_linear_rgb(collect_fresh)
 def test_textured_emission_uses_the_image_mean_and_says_so(collect_fresh):
     img = bpy.data.images.new("Glow", 2, 2, float_buffer=True)
     img.pixels.foreach_set(np.array([1, 0, 0, 1, 0, 1, 0, 1, 0, 0, 1, 1, 1, 1, 1, 1], dtype=np.float32))
-    m, nt, out = _tree("TexEmit")
+    m, nt, out = material_tree("TexEmit")
     e = nt.nodes.new("ShaderNodeEmission")
     e.inputs["Strength"].default_value = 2.0
     tex = nt.nodes.new("ShaderNodeTexImage")
