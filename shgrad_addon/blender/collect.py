@@ -99,6 +99,8 @@ import bpy
 import numpy as np
 
 from ..core.errors import InvalidInputError
+from ..core.light_shapes import (area_light_polygon, area_light_radiance, disk_side_count,  # noqa: F401
+                                 polygon_shape, transform)
 from ..core.lights import LightSet
 from ..core.plan import Receivers
 
@@ -522,31 +524,18 @@ def _group(a, b):
     return ids
 
 
-def _transform(M, pts):
-    return pts @ M[:3, :3].T + M[:3, 3]
-
-
-def _polygon_shape(P, counts):
-    """Per polygon of P (ragged, `counts`): twice the area, size (max distance
-    from vertex 0) and the largest distance of a vertex from the Newell plane,
-    all about vertex 0 like the kernel's own check."""
-    n_poly = len(counts)
-    starts = np.cumsum(counts) - counts
-    v0 = np.repeat(P[starts], counts, axis=0)
-    d = P - v0
-    nxt = np.arange(len(P)) + 1
-    last = starts + counts - 1
-    nxt[last] = starts
-    nrm = np.add.reduceat(np.cross(d, d[nxt]), starts, axis=0) if n_poly else np.zeros((0, 3))
-    area2 = np.linalg.norm(nrm, axis=1)
-    size = np.maximum.reduceat(np.linalg.norm(d, axis=1), starts) if n_poly else np.zeros(0)
-    unit = nrm / np.where(area2 > 0, area2, 1.0)[:, None]
-    off = np.abs(np.einsum("ij,ij->i", d, np.repeat(unit, counts, axis=0)))
-    off = np.maximum.reduceat(off, starts) if n_poly else np.zeros(0)
-    return area2, size, off
-
-
 # --------------------------------------------------------------------------- area lights
+
+def _area_light_polygon(light, M, tolerance):
+    return area_light_polygon(M, light.shape, light.size, light.size_y, tolerance)
+
+
+def _area_light_radiance(light, area):
+    temp = light.temperature_color if getattr(light, "use_temperature", False) else None
+    return area_light_radiance(light.color, light.energy, getattr(light, "exposure", 0.0),
+                               getattr(light, "normalize", True), area, temperature_color=temp)
+
+
 
 def light_set_of_objects(verts, counts, radiance, two_sided, owner, object_names, where) -> LightSet:
     """LightSet.from_polygons, with a refused polygon named by its object and
@@ -559,50 +548,6 @@ def light_set_of_objects(verts, counts, radiance, two_sided, owner, object_names
             raise
         i = int(m.group(1))
         raise InvalidInputError(f"object '{object_names[owner[i]]}' {where[i]}: {exc}") from exc
-
-
-def disk_side_count(tolerance: float) -> int:
-    """Sides of the equal-area polygon standing in for a disk or ellipse: its
-    boundary stays within `tolerance` x radius of the true curve
-    (deviation <= pi^2 / (3 N^2)), at least 8, a multiple of 4 for symmetry."""
-    tol = min(max(float(tolerance), 1e-8), 0.1)
-    n = math.ceil(math.pi / math.sqrt(3.0 * tol))
-    return int(max(8, 4 * math.ceil(n / 4)))
-
-
-def _area_light_polygon(light, M, tolerance):
-    """World vertices (E, 3) CCW toward the emission side, and the world area Cycles divides by."""
-    ax = float(np.linalg.norm(M[:3, 0]))
-    ay = float(np.linalg.norm(M[:3, 1]))
-    sx = float(light.size)
-    sy = float(light.size_y) if light.shape in ("RECTANGLE", "ELLIPSE") else sx
-    if light.shape in ("SQUARE", "RECTANGLE"):
-        a, b = sx / 2, sy / 2
-        local = np.array([[-a, -b], [a, -b], [a, b], [-a, b]])
-        area = ax * ay * sx * sy
-    else:
-        n = disk_side_count(tolerance)
-        t = 2.0 * np.pi * np.arange(n) / n
-        # circumradius of the regular n-gon with the disk's area
-        grow = math.sqrt(2.0 * math.pi / (n * math.sin(2.0 * math.pi / n)))
-        local = np.stack([sx / 2 * grow * np.cos(t), sy / 2 * grow * np.sin(t)], axis=1)
-        area = ax * ay * math.pi * sx * sy / 4.0
-    P = _transform(M, np.column_stack([local, np.zeros(len(local))]))
-    emit = -M[:3, 2]                       # world direction of local -Z (measured: Cycles uses this)
-    newell = np.cross(P, np.roll(P, -1, axis=0)).sum(axis=0)
-    if newell @ emit < 0:
-        P = P[::-1].copy()
-    return P, area
-
-
-def _area_light_radiance(light, area):
-    color = np.array(light.color[:3], dtype=np.float64)
-    if getattr(light, "use_temperature", False):
-        color = color * np.array(light.temperature_color[:3], dtype=np.float64)
-    power = float(light.energy) * 2.0 ** float(getattr(light, "exposure", 0.0))
-    if getattr(light, "normalize", True):
-        return power / (math.pi * area) * color if area > 0 else None
-    return power / math.pi * color
 
 
 # --------------------------------------------------------------------------- the walk
@@ -741,7 +686,7 @@ class _Collector:
         if L is None or not np.any(L != 0):
             self.left_out.append((name, ZERO_STRENGTH))
             return
-        a2, size, _ = _polygon_shape(P, np.array([len(P)]))
+        a2, size, _ = polygon_shape(P, np.array([len(P)]))
         if not a2[0] > 2 * AREA_TOL * size[0] ** 2:
             self.left_out.append((name, "zero size"))
             return
@@ -806,10 +751,10 @@ class _Collector:
         faces = np.flatnonzero(emit_mask)
         if faces.size == 0:
             return
-        world = _transform(M, mesh.co)
+        world = transform(M, mesh.co)
         corners, counts = _faces_corners(mesh.loop_start, mesh.loop_total, faces)
         P = world[mesh.corner_vert[corners]]
-        area2, size, off = _polygon_shape(P, counts)
+        area2, size, off = polygon_shape(P, counts)
         degenerate = ~(area2 > 2 * AREA_TOL * size ** 2)
         nonplanar = (off > PLANAR_TOL * size) & ~degenerate
         keep = ~degenerate & ~nonplanar
@@ -831,7 +776,7 @@ class _Collector:
             sel = np.isin(mesh.tri_face, bad_faces)
             tris = world[mesh.corner_vert[mesh.tri_corners[sel]]]       # (t, 3, 3)
             tri_face = mesh.tri_face[sel]
-            ta2, tsize, _ = _polygon_shape(tris.reshape(-1, 3), np.full(len(tris), 3))
+            ta2, tsize, _ = polygon_shape(tris.reshape(-1, 3), np.full(len(tris), 3))
             ok = ta2 > 2 * AREA_TOL * tsize ** 2
             polys += list(tris[ok])
             face_of += list(tri_face[ok])
@@ -894,7 +839,7 @@ class _Collector:
         first = np.full(n_out, -1, dtype=np.int64)
         sel = np.flatnonzero(corner_ok)
         first[out[sel]] = sel                       # a representative corner per output vertex
-        pos = _transform(M, mesh.co[cv[first]])
+        pos = transform(M, mesh.co[cv[first]])
         normal_matrix = np.linalg.inv(M[:3, :3]).T
         n_out_nrm = nrm[first].astype(np.float64) @ normal_matrix.T
         length = np.linalg.norm(n_out_nrm, axis=1)

@@ -1,0 +1,91 @@
+"""Polygon lights from their parameters: the geometry behind the Blender
+collector's conversions (bpy-free, so the maths stays out of blender/).
+
+- polygon_shape: per polygon twice the area, size and non-planarity, as the
+  kernel checks them (decides whether a face is split into triangles);
+- disk_side_count / area_light_polygon: Blender area lights (square,
+  rectangle, disk, ellipse) as world polygons, disks and ellipses as regular
+  polygons of equal area;
+- area_light_radiance: the radiance Cycles gives an area light
+  (Power / (pi * Area) x colour, emitted toward the light's local -Z).
+Each conversion is pinned by a Cycles render in tests/blender/test_collect.py.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def transform(M, pts):
+    """Points (n, 3) through the 4x4 affine matrix M."""
+    return pts @ M[:3, :3].T + M[:3, 3]
+
+
+def polygon_shape(P, counts):
+    """Per polygon of P (ragged, `counts`): twice the area, size (max distance
+    from vertex 0) and the largest distance of a vertex from the Newell plane,
+    all about vertex 0 like the kernel's own check."""
+    n_poly = len(counts)
+    starts = np.cumsum(counts) - counts
+    v0 = np.repeat(P[starts], counts, axis=0)
+    d = P - v0
+    nxt = np.arange(len(P)) + 1
+    last = starts + counts - 1
+    nxt[last] = starts
+    nrm = np.add.reduceat(np.cross(d, d[nxt]), starts, axis=0) if n_poly else np.zeros((0, 3))
+    area2 = np.linalg.norm(nrm, axis=1)
+    size = np.maximum.reduceat(np.linalg.norm(d, axis=1), starts) if n_poly else np.zeros(0)
+    unit = nrm / np.where(area2 > 0, area2, 1.0)[:, None]
+    off = np.abs(np.einsum("ij,ij->i", d, np.repeat(unit, counts, axis=0)))
+    off = np.maximum.reduceat(off, starts) if n_poly else np.zeros(0)
+    return area2, size, off
+
+
+def disk_side_count(tolerance: float) -> int:
+    """Sides of the equal-area polygon standing in for a disk or ellipse: its
+    boundary stays within `tolerance` x radius of the true curve
+    (deviation <= pi^2 / (3 N^2)), at least 8, a multiple of 4 for symmetry."""
+    tol = min(max(float(tolerance), 1e-8), 0.1)
+    n = math.ceil(math.pi / math.sqrt(3.0 * tol))
+    return int(max(8, 4 * math.ceil(n / 4)))
+
+
+def area_light_polygon(M, shape: str, size: float, size_y: float, tolerance: float):
+    """World vertices (E, 3) of an area light with object matrix M (4x4),
+    counter-clockwise toward its emission side (local -Z), and the world area
+    Cycles divides its power by."""
+    M = np.asarray(M, dtype=np.float64)
+    ax = float(np.linalg.norm(M[:3, 0]))
+    ay = float(np.linalg.norm(M[:3, 1]))
+    sx = float(size)
+    sy = float(size_y) if shape in ("RECTANGLE", "ELLIPSE") else sx
+    if shape in ("SQUARE", "RECTANGLE"):
+        a, b = sx / 2, sy / 2
+        local = np.array([[-a, -b], [a, -b], [a, b], [-a, b]])
+        area = ax * ay * sx * sy
+    else:
+        n = disk_side_count(tolerance)
+        t = 2.0 * np.pi * np.arange(n) / n
+        # circumradius of the regular n-gon with the disk's area
+        grow = math.sqrt(2.0 * math.pi / (n * math.sin(2.0 * math.pi / n)))
+        local = np.stack([sx / 2 * grow * np.cos(t), sy / 2 * grow * np.sin(t)], axis=1)
+        area = ax * ay * math.pi * sx * sy / 4.0
+    P = transform(M, np.column_stack([local, np.zeros(len(local))]))
+    emit = -M[:3, 2]                       # world direction of local -Z (measured: Cycles uses this)
+    newell = np.cross(P, np.roll(P, -1, axis=0)).sum(axis=0)
+    if newell @ emit < 0:
+        P = P[::-1].copy()
+    return P, area
+
+
+def area_light_radiance(color, energy: float, exposure: float, normalize: bool, area: float,
+                        temperature_color=None):
+    """RGB radiance of an area light, or None when a normalised light has no area."""
+    c = np.array(color[:3], dtype=np.float64)
+    if temperature_color is not None:
+        c = c * np.array(temperature_color[:3], dtype=np.float64)
+    power = float(energy) * 2.0 ** float(exposure)
+    if normalize:
+        return power / (math.pi * area) * c if area > 0 else None
+    return power / math.pi * c
