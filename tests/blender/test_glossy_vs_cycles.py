@@ -39,13 +39,13 @@ from shgrad_addon.render.headless import render_preview
 from shgrad_addon.render.compare import comparison_mask, compare_images
 
 def glossy_mat(r, colour=(0.8, 0.8, 0.8)):
-    m, nt, out = S._tree("Gloss")
+    m, nt, out = S.material_tree("Gloss")
     g = nt.nodes.new("ShaderNodeBsdfGlossy"); g.distribution = "GGX"
     g.inputs["Color"].default_value = (*colour, 1); g.inputs["Roughness"].default_value = r
     nt.links.new(g.outputs[0], out.inputs["Surface"]); return m
 
 def metal_mat(r, colour=(0.9, 0.6, 0.3)):
-    m, nt, out = S._tree("Metal")
+    m, nt, out = S.material_tree("Metal")
     p = nt.nodes.new("ShaderNodeBsdfPrincipled"); p.distribution = "GGX"
     p.inputs["Base Color"].default_value = (*colour, 1); p.inputs["Metallic"].default_value = 1.0
     p.inputs["Roughness"].default_value = r
