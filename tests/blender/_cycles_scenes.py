@@ -313,3 +313,148 @@ SCENES = {
     "scaled_x1000": scene_scaled,
     "far_1e4": scene_far,
 }
+
+
+# --------------------------------------------------------------------------- shadowed scenes
+# tests/blender/test_shadows_vs_cycles.py and bench/report_prt.py: a diffuse floor (2 x 2 m,
+# 48 x 48 quads, normal +Z), an occluder that is itself a receiver, an Area light invisible to the
+# camera, and shadow_camera(): orthographic, from above.
+
+def grid_quads(cx, cy, z, hx, hy, cuts):
+    """(verts, quads) of a horizontal (cuts x cuts) grid over [cx - hx, cx + hx] x [cy - hy, cy + hy] at z,
+    counter-clockwise from above (normal +Z)."""
+    xs, ys = np.linspace(cx - hx, cx + hx, cuts + 1), np.linspace(cy - hy, cy + hy, cuts + 1)
+    verts = [(x, y, z) for y in ys for x in xs]
+    n = cuts + 1
+    return verts, [(j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i)
+                   for j in range(cuts) for i in range(cuts)]
+
+
+def box(name, lo, hi, cuts=6, albedo=(0.6, 0.6, 0.6)):
+    """A closed box of six subdivided faces (outward normals)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    verts, faces = [], []
+    for axis in range(3):
+        for side in (0, 1):
+            a, b = [k for k in range(3) if k != axis]
+            u = np.linspace(lo[a], hi[a], cuts + 1)
+            w = np.linspace(lo[b], hi[b], cuts + 1)
+            base = len(verts)
+            for j in range(cuts + 1):
+                for i in range(cuts + 1):
+                    p = np.zeros(3)
+                    p[axis], p[a], p[b] = (hi if side else lo)[axis], u[i], w[j]
+                    verts.append(p)
+            n = cuts + 1
+            for j in range(cuts):
+                for i in range(cuts):
+                    q = (base + j * n + i, base + j * n + i + 1, base + (j + 1) * n + i + 1, base + (j + 1) * n + i)
+                    # (a, b, axis) right-handed for axis 0 and 2, left-handed for 1: flip to face outward
+                    outward = side == 1 if axis != 1 else side == 0
+                    faces.append(q if outward else q[::-1])
+    return mesh(name, verts, faces, [diffuse(albedo, name=name)])
+
+
+def shadow_camera(resolution):
+    """Orthographic, 4 m above the origin looking down, framing the 2 x 2 m floor (image up = +Y)."""
+    return camera((0, 0, 4.0), (0, 0, 0), resolution, ortho_scale=2.0, clip=(0.1, 20.0), up=(0, 1, 0))
+
+
+def scene_soft_shadow():
+    """A 0.4 m plate 0.5 m over the floor, lit obliquely by a 0.5 m square light: a soft
+    shadow displaced to +x, beside the plate (seen from above)."""
+    floor((0, 0, 0), 1.0, 48, (0.8, 0.8, 0.8))
+    v, f = grid_quads(-0.35, 0.0, 0.5, 0.2, 0.2, 6)
+    mesh("Plate", v, f, [diffuse((0.7, 0.7, 0.7), name="Plate")])
+    area_light("Key", "SQUARE", 0.5, 120.0, (-0.9, 0.0, 1.3), rotation=(0.0, -0.6, 0.0), camera_visible=False)
+
+
+def scene_contact_shadow():
+    """A 0.4 m box resting on the floor (1 mm gap), lit from above and to the side: contact
+    shadows along its base and a cast shadow."""
+    floor((0, 0, 0), 1.0, 48, (0.8, 0.8, 0.8))
+    box("Box", (-0.2, -0.2, 0.001), (0.2, 0.2, 0.401))
+    area_light("Key", "SQUARE", 0.6, 100.0, (-0.6, -0.3, 1.2), rotation=(0.25, -0.45, 0.0), camera_visible=False)
+
+
+def scene_partly_blocked():
+    """A wall (0.6 m tall) under a long light that straddles it: floor beyond the wall
+    sees only part of the light (a partly blocked light)."""
+    floor((0, 0, 0), 1.0, 48, (0.8, 0.8, 0.8))
+    cuts = 8
+    verts = [(0.0, -0.8 + 1.6 * i / cuts, 0.6 * j / cuts) for j in range(cuts + 1) for i in range(cuts + 1)]
+    n = cuts + 1
+    faces = [(j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i) for j in range(cuts) for i in range(cuts)]
+    mesh("Wall", verts, faces, [diffuse((0.7, 0.7, 0.7), name="Wall")])   # normal -X
+    area_light("Strip", "RECTANGLE", 1.0, 90.0, (-0.15, 0.0, 0.9), size_y=0.3, camera_visible=False)
+
+
+def scene_emitter_between():
+    """An emissive panel (one-sided, shining down, strength 1.5) 0.55 m over the floor, under
+    a 100 W square light: in Cycles the panel also shadows the light above it."""
+    floor((0, 0, 0), 1.0, 48, (0.8, 0.8, 0.8))
+    v, f = grid_quads(0.0, 0.0, 0.55, 0.22, 0.22, 1)
+    f = [tuple(reversed(q)) for q in f]    # front side down
+    m = emission((1, 1, 1), 1.5, front_only=True, name="Panel")
+    m.cycles.emission_sampling = 'FRONT'   # a sampling hint: the Mix(Backfacing) already blacks the back
+    mesh("Panel", v, f, [m])
+    area_light("Key", "SQUARE", 0.5, 100.0, (0.15, 0.0, 1.5), camera_visible=False)
+
+
+SHADOW_SCENES = {"soft": scene_soft_shadow, "contact": scene_contact_shadow, "partial": scene_partly_blocked,
+                 "emitter": scene_emitter_between}
+
+
+# --------------------------------------------------------------------------- glossy scenes
+# tests/blender/test_glossy_vs_cycles.py and bench/report_prt.py: a Glossy BSDF floor (GGX) under a
+# rectangular Area light seen at a glancing angle (the light's reflection in view), and a metallic
+# Principled sphere. Each builder resets the file and takes the roughness and the image size.
+
+def glossy_material(roughness, colour=(0.8, 0.8, 0.8)):
+    m, nt, out = material_tree("Gloss")
+    g = nt.nodes.new("ShaderNodeBsdfGlossy")
+    g.distribution = "GGX"
+    g.inputs["Color"].default_value = (*colour, 1)
+    g.inputs["Roughness"].default_value = roughness
+    nt.links.new(g.outputs[0], out.inputs["Surface"])
+    return m
+
+
+def metal_material(roughness, colour=(0.9, 0.6, 0.3)):
+    m, nt, out = material_tree("Metal")
+    p = nt.nodes.new("ShaderNodeBsdfPrincipled")
+    p.distribution = "GGX"
+    p.inputs["Base Color"].default_value = (*colour, 1)
+    p.inputs["Metallic"].default_value = 1.0
+    p.inputs["Roughness"].default_value = roughness
+    nt.links.new(p.outputs[0], out.inputs["Surface"])
+    return m
+
+
+def glossy_floor_scene(roughness, resolution):
+    """A 4 x 4 m Glossy BSDF floor (40 x 40 quads) under a 1 x 0.5 m, 60 W rectangle light."""
+    reset()
+    n, half = 40, 2.0
+    xs = np.linspace(-half, half, n + 1)
+    verts = [(x, y, 0.0) for y in xs for x in xs]
+    faces = [(j * (n + 1) + i, j * (n + 1) + i + 1, (j + 1) * (n + 1) + i + 1, (j + 1) * (n + 1) + i)
+             for j in range(n) for i in range(n)]
+    mesh("Floor", verts, faces, [glossy_material(roughness)])
+    area_light("Area", "RECTANGLE", 1.0, 60.0, (0, 0.6, 1.2), size_y=0.5, camera_visible=False)
+    camera((0, -3.2, 1.6), (0, 0.6, 0), resolution, lens=40)
+
+
+def metal_sphere_scene(roughness, resolution):
+    """A smooth-shaded UV sphere (64 x 32, radius 1) of metallic Principled under an 80 W square light."""
+    reset()
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=64, ring_count=32, radius=1.0, location=(0, 0, 0))
+    ob = bpy.context.active_object
+    ob.data.materials.append(metal_material(roughness))
+    bpy.ops.object.shade_smooth()
+    area_light("Area", "SQUARE", 1.0, 80.0, (0.8, -1.2, 2.0), rotation=(0.6, 0.35, 0), camera_visible=False)
+    camera((0, -4.0, 0.6), (0, 0, 0), resolution, lens=50)
+
+
+# name -> (builder, roughness)
+GLOSSY_SCENES = {"floor0.2": (glossy_floor_scene, 0.2), "floor0.4": (glossy_floor_scene, 0.4),
+                 "floor0.7": (glossy_floor_scene, 0.7), "sphere0.4": (metal_sphere_scene, 0.4)}

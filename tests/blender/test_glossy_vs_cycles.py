@@ -38,35 +38,8 @@ from shgrad_addon.core.bake import PreviewBake
 from shgrad_addon.render.headless import render_preview
 from shgrad_addon.render.compare import comparison_mask, compare_images
 
-def glossy_mat(r, colour=(0.8, 0.8, 0.8)):
-    m, nt, out = S.material_tree("Gloss")
-    g = nt.nodes.new("ShaderNodeBsdfGlossy"); g.distribution = "GGX"
-    g.inputs["Color"].default_value = (*colour, 1); g.inputs["Roughness"].default_value = r
-    nt.links.new(g.outputs[0], out.inputs["Surface"]); return m
-
-def metal_mat(r, colour=(0.9, 0.6, 0.3)):
-    m, nt, out = S.material_tree("Metal")
-    p = nt.nodes.new("ShaderNodeBsdfPrincipled"); p.distribution = "GGX"
-    p.inputs["Base Color"].default_value = (*colour, 1); p.inputs["Metallic"].default_value = 1.0
-    p.inputs["Roughness"].default_value = r
-    nt.links.new(p.outputs[0], out.inputs["Surface"]); return m
-
-def floor_scene(r, res):
-    S.reset()
-    n = 40; half = 2.0
-    xs = np.linspace(-half, half, n + 1)
-    verts = [(x, y, 0.0) for y in xs for x in xs]
-    faces = [(j*(n+1)+i, j*(n+1)+i+1, (j+1)*(n+1)+i+1, (j+1)*(n+1)+i) for j in range(n) for i in range(n)]
-    S.mesh("Floor", verts, faces, [glossy_mat(r)])
-    S.area_light("Area", "RECTANGLE", 1.0, 60.0, (0, 0.6, 1.2), size_y=0.5, camera_visible=False)
-    S.camera((0, -3.2, 1.6), (0, 0.6, 0), res, lens=40)
-
-def sphere_scene(r, res):
-    S.reset()
-    bpy.ops.mesh.primitive_uv_sphere_add(segments=64, ring_count=32, radius=1.0, location=(0, 0, 0))
-    ob = bpy.context.active_object; ob.data.materials.append(metal_mat(r)); bpy.ops.object.shade_smooth()
-    S.area_light("Area", "SQUARE", 1.0, 80.0, (0.8, -1.2, 2.0), rotation=(0.6, 0.35, 0), camera_visible=False)
-    S.camera((0, -4.0, 0.6), (0, 0, 0), res, lens=50)
+# the scenes: _cycles_scenes.py (shared with bench/report_prt.py)
+floor_scene, sphere_scene = S.glossy_floor_scene, S.metal_sphere_scene
 
 def run(scene_fn, r, orders, windows=("none",), res=48, spp=256, tol=0.01):
     scene_fn(r, res)

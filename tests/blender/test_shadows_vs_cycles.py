@@ -1,8 +1,9 @@
 """Shadowed previews against Cycles with shadows (direct light only).
 
-Each scene is built with bpy here: a diffuse floor (subdivided, normal +Z),
-an occluder that is itself a receiver, an Area light, and an orthographic
-camera from above. Three images from the scene camera, 48 x 48 px:
+Each scene is built with bpy (tests/blender/_cycles_scenes.py, SHADOW_SCENES):
+a diffuse floor (subdivided, normal +Z), an occluder that is itself a
+receiver, an Area light, and an orthographic camera from above. Three
+images from the scene camera, 48 x 48 px:
 
   C  Cycles with shadows (render_reference(..., unshadowed=False): direct light
      only, BOX filter, fixed seeds), as two seeds at SPP/2 averaged; the two
@@ -47,7 +48,8 @@ bpy = pytest.importorskip("bpy")
 pytest.importorskip("moderngl")
 pytest.importorskip("OpenImageIO")
 
-from mathutils import Matrix  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _cycles_scenes as S  # noqa: E402
 
 from shgrad_addon.blender.camera import camera_from_scene  # noqa: E402
 from shgrad_addon.blender.collect import collect_scene  # noqa: E402
@@ -63,154 +65,14 @@ RES = 48
 TOL = 0.01
 
 
-# --------------------------------------------------------------------------- scene building
+# --------------------------------------------------------------------------- scenes
+# (tests/blender/_cycles_scenes.py: shared with bench/report_prt.py, which measures them by SH order)
 
-def _material(name, diffuse=None, emission=None, front_only=False):
-    m = bpy.data.materials.new(name)
-    if m.node_tree is None:
-        m.use_nodes = True
-    nt = m.node_tree
-    nt.nodes.clear()
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
-    if diffuse is not None:
-        d = nt.nodes.new("ShaderNodeBsdfDiffuse")
-        d.inputs["Color"].default_value = (*diffuse, 1)
-        nt.links.new(d.outputs[0], out.inputs["Surface"])
-    else:
-        e = nt.nodes.new("ShaderNodeEmission")
-        e.inputs["Color"].default_value = (1, 1, 1, 1)
-        e.inputs["Strength"].default_value = emission
-        if front_only:   # STACK.md: emissive meshes are two-sided in Cycles unless told otherwise
-            mix = nt.nodes.new("ShaderNodeMixShader")
-            geo = nt.nodes.new("ShaderNodeNewGeometry")
-            nt.links.new(geo.outputs["Backfacing"], mix.inputs[0])
-            nt.links.new(e.outputs[0], mix.inputs[1])
-            nt.links.new(mix.outputs[0], out.inputs["Surface"])
-            m.cycles.emission_sampling = 'FRONT'
-        else:
-            nt.links.new(e.outputs[0], out.inputs["Surface"])
-    return m
-
-
-def _mesh(name, verts, faces, material):
-    me = bpy.data.meshes.new(name)
-    me.from_pydata([tuple(map(float, v)) for v in verts], [], [tuple(f) for f in faces])
-    me.update()
-    me.materials.append(material)
-    ob = bpy.data.objects.new(name, me)
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
-
-
-def _grid(cx, cy, z, hx, hy, cuts):
-    xs, ys = np.linspace(cx - hx, cx + hx, cuts + 1), np.linspace(cy - hy, cy + hy, cuts + 1)
-    verts = [(x, y, z) for y in ys for x in xs]
-    n = cuts + 1
-    return verts, [(j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i)
-                   for j in range(cuts) for i in range(cuts)]
-
-
-def _floor():
-    v, f = _grid(0, 0, 0, 1.0, 1.0, 48)
-    _mesh("Floor", v, f, _material("Floor", diffuse=(0.8, 0.8, 0.8)))
-
-
-def _box(name, lo, hi, cuts=6):
-    """A closed box of six subdivided faces (outward normals)."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    verts, faces = [], []
-    for axis in range(3):
-        for side in (0, 1):
-            a, b = [k for k in range(3) if k != axis]
-            u = np.linspace(lo[a], hi[a], cuts + 1)
-            w = np.linspace(lo[b], hi[b], cuts + 1)
-            base = len(verts)
-            for j in range(cuts + 1):
-                for i in range(cuts + 1):
-                    p = np.zeros(3)
-                    p[axis], p[a], p[b] = (hi if side else lo)[axis], u[i], w[j]
-                    verts.append(p)
-            n = cuts + 1
-            for j in range(cuts):
-                for i in range(cuts):
-                    q = (base + j * n + i, base + j * n + i + 1, base + (j + 1) * n + i + 1, base + (j + 1) * n + i)
-                    # (a, b, axis) right-handed for axis 0 and 2, left-handed for 1: flip to face outward
-                    outward = side == 1 if axis != 1 else side == 0
-                    faces.append(q if outward else q[::-1])
-    return _mesh(name, verts, faces, _material(name, diffuse=(0.6, 0.6, 0.6)))
-
-
-def _area(name, size, energy, location, rotation=(0, 0, 0), size_y=None, shape="SQUARE"):
-    L = bpy.data.lights.new(name, "AREA")
-    L.shape, L.size, L.energy = shape, size, energy
-    if size_y is not None:
-        L.size_y = size_y
-    ob = bpy.data.objects.new(name, L)
-    ob.location, ob.rotation_euler = location, rotation
-    ob.visible_camera = False
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
+SCENES = S.SHADOW_SCENES
 
 
 def _camera():
-    from shgrad_addon.render.camera import Camera
-
-    cam = bpy.data.cameras.new("Camera")
-    cam.type, cam.ortho_scale = "ORTHO", 2.0
-    cam.clip_start, cam.clip_end = 0.1, 20.0
-    ob = bpy.data.objects.new("Camera", cam)
-    sc = bpy.context.scene
-    sc.collection.objects.link(ob)
-    ob.matrix_world = Matrix([list(r) for r in Camera.look_at((0, 0, 4.0), (0, 0, 0), up=(0, 1, 0)).matrix_world])
-    sc.camera = ob
-    sc.render.resolution_x = sc.render.resolution_y = RES
-    sc.render.resolution_percentage = 100
-
-
-def scene_soft():
-    """A 0.4 m plate 0.5 m over the floor, lit obliquely by a 0.5 m square light: a soft
-    shadow displaced to +x, beside the plate (seen from above)."""
-    _floor()
-    v, f = _grid(-0.35, 0.0, 0.5, 0.2, 0.2, 6)
-    _mesh("Plate", v, f, _material("Plate", diffuse=(0.7, 0.7, 0.7)))
-    _area("Key", 0.5, 120.0, (-0.9, 0.0, 1.3), rotation=(0.0, -0.6, 0.0))
-
-
-def scene_contact():
-    """A 0.4 m box resting on the floor (1 mm gap), lit from above and to the side: contact
-    shadows along its base and a cast shadow."""
-    _floor()
-    _box("Box", (-0.2, -0.2, 0.001), (0.2, 0.2, 0.401))
-    _area("Key", 0.6, 100.0, (-0.6, -0.3, 1.2), rotation=(0.25, -0.45, 0.0))
-
-
-def scene_partial():
-    """A wall (0.6 m tall) under a long light that straddles it: floor beyond the wall
-    sees only part of the light (a partly blocked light)."""
-    _floor()
-    v = [(0.0, -0.8, 0.0), (0.0, 0.8, 0.0), (0.0, 0.8, 0.6), (0.0, -0.8, 0.6)]
-    verts, faces = [], []
-    cuts = 8
-    for j in range(cuts + 1):
-        for i in range(cuts + 1):
-            verts.append((0.0, -0.8 + 1.6 * i / cuts, 0.6 * j / cuts))
-    n = cuts + 1
-    faces = [(j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i) for j in range(cuts) for i in range(cuts)]
-    _mesh("Wall", verts, faces, _material("Wall", diffuse=(0.7, 0.7, 0.7)))   # normal -X
-    _area("Strip", 1.0, 90.0, (-0.15, 0.0, 0.9), size_y=0.3, shape="RECTANGLE")
-
-
-def scene_emitter():
-    """An emissive panel (one-sided, shining down, strength 1.5) 0.55 m over the floor, under
-    a 100 W square light: in Cycles the panel also shadows the light above it."""
-    _floor()
-    v, f = _grid(0.0, 0.0, 0.55, 0.22, 0.22, 1)
-    f = [tuple(reversed(q)) for q in f]    # front side down
-    _mesh("Panel", v, f, _material("Panel", emission=1.5, front_only=True))
-    _area("Key", 0.5, 100.0, (0.15, 0.0, 1.5))
-
-
-SCENES = {"soft": scene_soft, "contact": scene_contact, "partial": scene_partial, "emitter": scene_emitter}
+    S.shadow_camera(RES)
 
 
 # --------------------------------------------------------------------------- measuring
