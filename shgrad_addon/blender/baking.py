@@ -8,13 +8,10 @@ and ``finish_bake`` run on the main thread and touch bpy; ``BakeJob.run``
 """
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass
-
 import bpy
 
-from ..core import Cancelled, InvalidInputError, ShgradError, plan_scene
-from ..core.bake import PreviewBake, ShadowInputs, shadowed_transfer
+from ..core import InvalidInputError, ShgradError
+from ..core.shadow import describe_blocked_behind
 from . import overlay, state
 
 # Bakes in flight, by scene name (one at a time per scene).
@@ -28,67 +25,12 @@ def _collect_module():
     return collect
 
 
-@dataclass
-class Settings(state.BakeSettings):
-    """BakeSettings plus the shadow switch (Scene.shgrad.shadows)."""
-    shadows: bool = False
-
-
 def settings_of(scene) -> state.BakeSettings:
     p = scene.shgrad
-    return Settings(tolerance=float(p.tolerance),
-                    order=None if p.order_mode == 'AUTO' else int(p.order),
-                    max_nodes_per_axis=int(p.grid_detail),
-                    shadows=bool(getattr(p, "shadows", False)))
-
-
-class ShadowedBakeJob(state.BakeJob):
-    """state.BakeJob with shadowed transfer: plan (with the ray count), trace (phase
-    "tracing shadows", through the previous preview's ShadowedTransferCache so that only
-    changed objects re-trace), then the bake, which finds the traced rows in the cache.
-    One progress bar: planning is the first tenth, the trace and the bake share the rest
-    by the plan's estimates. No bpy here either: it runs on the worker thread."""
-
-    def __init__(self, collected, settings, shadow_cache=None):
-        super().__init__(collected, settings)
-        self.shadow_cache = shadow_cache
-        self.trace_seconds = 0.0
-        self._trace_share = 0.5
-
-    def progress(self) -> float:
-        base = super().progress()
-        if self.phase == "tracing shadows":
-            return 0.1 + self._trace_share * (base - 0.1)
-        if self.phase == "baking":
-            return 0.1 + 0.9 * self._trace_share + (1 - self._trace_share) * (base - 0.1)
-        return base
-
-    def _work(self) -> state.BakeResult:
-        c, s = self.collected, self.settings
-        if self._cancel:
-            raise Cancelled("cancelled before planning")
-        self.phase = "planning"
-        t0 = time.perf_counter()
-        plan = plan_scene(c.lights, c.receivers, s.tolerance, order=s.order, max_nodes_per_axis=s.max_nodes_per_axis,
-                          shadows=True, occluder_triangles=len(c.receiver_triangles))
-        t1 = time.perf_counter()
-        if self._cancel:
-            raise Cancelled("cancelled after planning")
-        shadows = ShadowInputs.from_receiver_mesh(c.receivers, c.receiver_triangles, c.receiver_objects)
-        grid_guess = 0.3e-6 * plan.light_node_pairs + 5e-6 * plan.stiff_vertex_light_pairs
-        self._trace_share = plan.shadow_seconds / max(plan.shadow_seconds + grid_guess, 1e-9)
-        self.phase = "tracing shadows"
-        _, cache = shadowed_transfer(plan, c.receivers, shadows, self.shadow_cache, job=self.job)
-        self.shadow_cache = cache
-        self.trace_seconds = time.perf_counter() - t1
-        if self._cancel or self.job.cancelled:
-            raise Cancelled("cancelled")
-        self.phase = "baking"
-        bake = PreviewBake.build(plan, c.lights, c.receivers, job=self.job, shadows=shadows, shadow_cache=cache)
-        radiance = bake.radiance()
-        if self._cancel or self.job.cancelled:
-            raise Cancelled("cancelled")
-        return state.BakeResult(bake, radiance, t1 - t0, time.perf_counter() - t1)
+    return state.BakeSettings(tolerance=float(p.tolerance),
+                              order=None if p.order_mode == 'AUTO' else int(p.order),
+                              max_nodes_per_axis=int(p.grid_detail),
+                              shadows=bool(getattr(p, "shadows", False)))
 
 
 def collect_scene(depsgraph):
@@ -124,12 +66,9 @@ def collect_for_bake(context_or_scene, depsgraph=None):
 
 
 def start_job(scene, collected, settings, *, threaded: bool) -> state.BakeJob:
-    if getattr(settings, "shadows", False):
-        previous = state.get(scene.name)
-        job = ShadowedBakeJob(collected, settings,
-                              getattr(previous.bake, "shadow_cache", None) if previous is not None else None)
-    else:
-        job = state.BakeJob(collected, settings)
+    previous = state.get(scene.name) if settings.shadows else None
+    job = state.BakeJob(collected, settings,
+                        getattr(previous.bake, "shadow_cache", None) if previous is not None else None)
     running[scene.name] = job
     if threaded:
         job.start()
@@ -164,12 +103,15 @@ def finish_bake(scene, job: state.BakeJob) -> tuple[str, str]:
     state.install(scene.name, preview)
     overlay.sync()
     plan = r.bake.plan
-    shadow = ""
+    shadow, level = "", 'INFO'
     if getattr(r.bake, "shadowed", False):
         cache = r.bake.shadow_cache
-        shadow = (f"; shadows {plan.shadow_rays} rays/vertex, {getattr(job, 'trace_seconds', 0.0):.2f} s "
+        shadow = (f"; shadows {plan.shadow_rays} rays/vertex, {job.trace_seconds:.2f} s "
                   f"({cache.message})")
-    return 'INFO', (f"shgrad: baked {len(plan.kept)} of {len(c.lights)} lights onto {len(c.receivers)} vertices "
+        warning = describe_blocked_behind(r.bake.shadow_blocked, lambda j: c.light_objects[c.light_owner[j]])
+        if warning:
+            shadow, level = f"{shadow}. Warning: {warning}", 'WARNING'
+    return level, (f"shgrad: baked {len(plan.kept)} of {len(c.lights)} lights onto {len(c.receivers)} vertices "
                     f"in {r.plan_seconds + r.bake_seconds:.2f} s (order {plan.order}, {plan.nodes} nodes){shadow}")
 
 

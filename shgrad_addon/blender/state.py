@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core import Cancelled, PlanRefused, ShgradError, new_job, plan_scene
-from ..core.bake import PreviewBake
+from ..core.bake import PreviewBake, ShadowInputs, shadowed_transfer
 
 
 def light_fingerprint(lights) -> bytes:
@@ -45,6 +45,7 @@ class BakeSettings:
     tolerance: float = 0.01
     order: int | None = None          # None: the plan chooses
     max_nodes_per_axis: int = 64
+    shadows: bool = False             # shadowed diffuse transfer (Scene.shgrad.shadows)
 
 
 @dataclass(eq=False)
@@ -136,18 +137,26 @@ class BakeResult:
 
 
 class BakeJob:
-    """Plan + bake of already-collected arrays, on any thread.
+    """Plan + (shadow trace) + bake of already-collected arrays, on any thread.
 
     Touches no bpy: the scene was collected on the main thread before, and the
     result is installed on the main thread after (``finish_bake``). The native
     Job reports progress and stops the native loops on cancel; the plan itself
     runs in Python/numpy without a cancel hook, so a cancel during planning
     takes effect when the plan returns (the bake then never starts).
+
+    With settings.shadows the trace runs between plan and bake (phase "tracing
+    shadows"), through the previous preview's ShadowedTransferCache
+    (``shadow_cache``) so that only changed objects re-trace; the bake then
+    finds the traced rows in the cache. One progress bar: planning is the first
+    tenth, the trace and the bake share the rest by the plan's estimates.
     """
 
-    def __init__(self, collected, settings: BakeSettings):
+    def __init__(self, collected, settings: BakeSettings, shadow_cache=None):
         self.collected = collected
         self.settings = settings
+        self.shadow_cache = shadow_cache
+        self.trace_seconds = 0.0
         self.job = new_job()
         self.result: BakeResult | None = None
         self.error: BaseException | None = None
@@ -155,6 +164,7 @@ class BakeJob:
         self.phase = "waiting"
         self._cancel = False
         self._thread: threading.Thread | None = None
+        self._trace_share = 0.0      # the trace's part of the progress after planning
 
     # -- control (main thread)
     def start(self) -> None:
@@ -184,7 +194,11 @@ class BakeJob:
         if self.phase == "done":
             return 1.0
         total = max(int(self.job.total), 1)
-        return 0.1 + 0.9 * min(int(self.job.progress) / total, 1.0)
+        native = min(int(self.job.progress) / total, 1.0)
+        share = self._trace_share
+        if self.phase == "tracing shadows":
+            return 0.1 + 0.9 * share * native
+        return 0.1 + 0.9 * (share + (1 - share) * native)
 
     # -- the work (worker thread, or the caller's thread when run synchronously)
     def run(self) -> None:
@@ -197,22 +211,36 @@ class BakeJob:
         finally:
             self.phase = "done"
 
+    def _check_cancel(self, when: str) -> None:
+        if self._cancel or self.job.cancelled:
+            raise Cancelled(f"cancelled {when}")
+
     def _work(self) -> BakeResult:
         c, s = self.collected, self.settings
-        if self._cancel:
-            raise Cancelled("cancelled before planning")
+        self._check_cancel("before planning")
         self.phase = "planning"
         t0 = time.perf_counter()
+        shadows = None
+        if s.shadows:
+            shadows = ShadowInputs.from_receiver_mesh(c.receivers, c.receiver_triangles, c.receiver_objects,
+                                                      casts_shadow=getattr(c, "receiver_casts_shadow", None))
         plan = plan_scene(c.lights, c.receivers, s.tolerance, order=s.order,
-                          max_nodes_per_axis=s.max_nodes_per_axis)
+                          max_nodes_per_axis=s.max_nodes_per_axis, shadows=s.shadows,
+                          occluder_triangles=None if shadows is None else len(shadows.triangles))
         t1 = time.perf_counter()
-        if self._cancel:
-            raise Cancelled("cancelled after planning")
+        self._check_cancel("after planning")
+        if shadows is not None:
+            grid_guess = 0.3e-6 * plan.light_node_pairs + 5e-6 * plan.stiff_vertex_light_pairs
+            self._trace_share = plan.shadow_seconds / max(plan.shadow_seconds + grid_guess, 1e-9)
+            self.phase = "tracing shadows"
+            _, self.shadow_cache = shadowed_transfer(plan, c.receivers, shadows, self.shadow_cache, job=self.job)
+            self.trace_seconds = time.perf_counter() - t1
+            self._check_cancel("after tracing")
         self.phase = "baking"
-        bake = PreviewBake.build(plan, c.lights, c.receivers, job=self.job)
+        bake = PreviewBake.build(plan, c.lights, c.receivers, job=self.job, shadows=shadows,
+                                 shadow_cache=self.shadow_cache if shadows is not None else None)
         radiance = bake.radiance()
-        if self._cancel or self.job.cancelled:
-            raise Cancelled("cancelled")
+        self._check_cancel("")
         return BakeResult(bake, radiance, t1 - t0, time.perf_counter() - t1)
 
 
