@@ -501,6 +501,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
     from .blender.collect import collect_scene
     from .core import native_version, plan_scene
     from .core.bake import PreviewBake, ShadowInputs
+    from .core.shadow import describe_blocked_behind
 
     camera_from_scene, render_preview = _renderer()
     shadows_on = bool(getattr(args, "shadows", False))
@@ -539,26 +540,37 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
             raise BatchError(EXIT_SCENE, f"no receiver in scene '{scene.name}' at frame {f}: no visible "
                                          f"non-emissive mesh to light")
         if bake is None or col.receiver_key != receiver_key:
+            occluders = (ShadowInputs.from_receiver_mesh(col.receivers, col.receiver_triangles, col.receiver_objects,
+                                                         casts_shadow=col.receiver_casts_shadow)
+                         if shadows_on else None)
             plan = both("plan", lambda: plan_scene(col.lights, col.receivers, args.tolerance, order=args.order,
                                                    shadows=shadows_on,
-                                                   occluder_triangles=len(col.receiver_triangles)),
+                                                   occluder_triangles=len(occluders.triangles) if shadows_on else 0),
                         lambda p: f"order {p.order}, {p.nodes} nodes, {len(p.kept)} lights kept"
                                   + (f", {p.shadow_rays} shadow rays/vertex" if p.shadow_rays else ""))
+            shadow_warning = ""
             if shadows_on:
-                occluders = ShadowInputs.from_receiver_mesh(col.receivers, col.receiver_triangles,
-                                                            col.receiver_objects)
                 bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers, shadows=occluders,
                                                               shadow_cache=shadow_cache),
                             lambda b: f"shadows: {b.shadow_cache.message}")
                 shadow_cache = bake.shadow_cache
                 fs["shadows"] = dict(rays=int(plan.shadow_rays), retraced=int(shadow_cache.retraced),
-                                     message=shadow_cache.message, estimated_seconds=float(plan.shadow_seconds))
+                                     message=shadow_cache.message, estimated_seconds=float(plan.shadow_seconds),
+                                     blocked_behind=[dict(light=col.light_objects[col.light_owner[b.light]],
+                                                          fraction=b.fraction, occluders=list(b.objects))
+                                                     for b in bake.shadow_blocked])
+                shadow_warning = describe_blocked_behind(bake.shadow_blocked,
+                                                         lambda j: col.light_objects[col.light_owner[j]])
+                if shadow_warning:
+                    print(f"bake: warning: {shadow_warning}", file=sys.stderr)
             else:
                 bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers))
             receiver_key = col.receiver_key
             evaluated, replanned = int(len(plan.kept)), True
             plan_index += 1
             report["plans"].append(dict(first_frame=f, **plan_summary(plan)))
+            if shadows_on and shadow_warning:
+                report["plans"][-1]["warnings"] = [shadow_warning]
             _say(args, f"  planned: {len(plan.kept)} light polygons evaluated on {plan.nodes} nodes")
         else:
             evaluated = both("update", lambda: bake.update(col.lights),
@@ -686,6 +698,7 @@ def _markdown(r: dict) -> str:
         md += [f"## Plan (from frame {p['first_frame']})", "", "```", p["text"], "```", "",
                f"Error estimate: the plan aims at a relative RMS radiance error of {p['tolerance']:g}; "
                f"estimated SH truncation error (diffuse, RMS) {p['truncation_error']:.2e}.", ""]
+        md += [f"**Warning:** {w}" for w in p.get("warnings", [])] + ([""] if p.get("warnings") else [])
     md += ["## Frames", "",
            "| frame | re-planned | polygons evaluated | receivers | collect ms | plan+bake / update ms | "
            "radiance ms | preview ms | total s | vs Cycles rel. RMSE | PSNR dB | mean ratio |",

@@ -34,6 +34,9 @@ Emissive meshes
     the socket's own value for other nodes) and says so in notes.
   - An object whose ray visibility for diffuse rays is off does not light
     diffuse surfaces in Cycles: left out.
+  - A receiver whose ray visibility for shadows is off (Object > Visibility >
+    Ray Visibility > Shadow) casts no shadow with shadows on, as in Cycles
+    (receiver_casts_shadow); it is still lit and shadowed by others.
 
 Area lights
   - radiance = Power x 2^Exposure / (pi x Area) x Color (x blackbody colour when
@@ -133,6 +136,9 @@ class CollectedScene:
     notes: list                             # user-facing statements about approximations
     receiver_key: bytes                     # digest of receiver positions, normals, albedo, triangles
     light_key: bytes                        # digest of the lights
+    # per receiver object (parallel to receiver_objects): does it cast shadows
+    # (Object > Visibility > Ray Visibility > Shadow, which Cycles honours too)
+    receiver_casts_shadow: list = field(default_factory=list)
 
     def summary(self) -> str:
         return (f"{len(self.lights)} light polygons from {len(self.light_objects)} objects, "
@@ -577,6 +583,7 @@ class _Collector:
         self.r_pos, self.r_nrm, self.r_alb, self.r_tri = [], [], [], []
         self.r_spec = []   # per receiver object: (bsdf, roughness, metallic, level, ior, colour) per vertex
         self.receiver_objects: list = []
+        self.receiver_casts: list = []
         self.r_total = 0
         self._mesh_cache = {}
 
@@ -744,7 +751,8 @@ class _Collector:
         if any(emits):
             self.mesh_lights(name, mesh, M, surfaces, flip)
         if want_rec:
-            self.receiver(name, mesh, M, surfaces, reflects, flip)
+            self.receiver(name, mesh, M, surfaces, reflects, flip,
+                          casts_shadow=bool(getattr(obj, "visible_shadow", True)))
 
     def mesh_lights(self, name, mesh, M, surfaces, flip):
         emit_mask = np.array([s.emits for s in surfaces])[mesh.mat_index]
@@ -802,7 +810,7 @@ class _Collector:
                 out_p.append(p[::-1].copy()); out_L.append(back[i]); out_two.append(False); out_w.append(w)
         self.add_polys(name, out_p, np.array(out_L).reshape(-1, 3), out_two, out_w)
 
-    def receiver(self, name, mesh, M, surfaces, reflects, flip):
+    def receiver(self, name, mesh, M, surfaces, reflects, flip, casts_shadow=True):
         rec_face = np.array(reflects)[mesh.mat_index]
         if not rec_face.any():
             return
@@ -897,6 +905,7 @@ class _Collector:
                                       for s in surfaces])[vm]))
         self.r_tri.append((tris + self.r_total).astype(np.uint32))
         self.receiver_objects.append((name, self.r_total, n_out))
+        self.receiver_casts.append(casts_shadow)
         self.r_total += n_out
 
     # -- results
@@ -955,7 +964,8 @@ def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3) -> CollectedSce
     return CollectedScene(
         lights=ls, light_owner=owner, light_objects=c.light_objects, receivers=rec,
         receiver_triangles=tris, receiver_objects=c.receiver_objects, left_out=c.left_out, notes=c.notes,
-        receiver_key=_digest(rec.positions, rec.normals, rec.albedo, tris,
+        receiver_casts_shadow=list(c.receiver_casts),
+        receiver_key=_digest(rec.positions, rec.normals, rec.albedo, tris, np.array(c.receiver_casts, bool),
                              *([rec.bsdf, rec.roughness, rec.metallic, rec.specular_level, rec.ior,
                                 rec.specular_colour] if rec.bsdf is not None else [])),
         light_key=_light_key(ls))

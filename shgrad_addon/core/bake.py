@@ -26,12 +26,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import glossy as _glossy
-from .errors import InvalidTypeError
+from .errors import InvalidInputError, InvalidTypeError
 from .grid import SHGrid, _polygon_difference, _polygon_key, cell_of_points, flat_cell_index
 from .lights import LightSet
 from .plan import BakePlan, Receivers, _polygon_arrays, _stiff_pairs
 from .sh import sh_eval
-from .shadow import ObjectRanges, ShadowedTransferCache, rays_for_tolerance
+from .shadow import ObjectRanges, ShadowedTransferCache, occluders_behind_lights, rays_for_tolerance
 from .transfer import diffuse_transfer_vectors
 
 
@@ -51,6 +51,7 @@ class PreviewBake:
     # shadowed bakes only (None: unshadowed, the kernel makes t(v) from the normal)
     _shadow_transfer = None     # (M, N*N) shadowed transfer rows, receivers' order (the cache's array)
     _transfer_sorted = None     # (M, N*N) the same rows in cell order, for the fused shading
+    shadow_blocked = ()         # shadow.BlockedBehind: lights that occluders behind them shadow
 
     @classmethod
     def build(cls, plan: BakePlan, lights: LightSet, receivers: Receivers, *, method: str = "hermite",
@@ -270,6 +271,10 @@ class PreviewBake:
             return
         self._shadow_transfer = vectors
         self._transfer_sorted = np.ascontiguousarray(vectors[self._cell_order])
+        # lights that geometry behind them would shadow (visibility is traced to infinity)
+        self.shadow_blocked = occluders_behind_lights(cache.scene, self.lights, self.receivers.positions,
+                                                      self.receivers.normals, shadows.objects,
+                                                      triangles=shadows.triangles, vertices=shadows.vertices)
 
     def _corrected_rows(self) -> np.ndarray:
         """Receivers that carry a stiff correction (cached until the corrections change)."""
@@ -325,17 +330,27 @@ class ShadowInputs:
     objects: dict | None = None
 
     @classmethod
-    def from_receiver_mesh(cls, receivers: Receivers, triangles, receiver_objects=None) -> "ShadowInputs":
+    def from_receiver_mesh(cls, receivers: Receivers, triangles, receiver_objects=None, *,
+                           casts_shadow=None) -> "ShadowInputs":
         """The receivers' own triangles as occluders (collect's receiver_triangles, which index
         the receivers' vertices and are listed object by object). receiver_objects: collect's
         [(name, first vertex, count)], for per-object re-tracing; the object of a triangle is
-        the one owning its first vertex."""
+        the one owning its first vertex. casts_shadow: one bool per receiver object (collect's
+        receiver_casts_shadow, Blender's Ray Visibility > Shadow): the triangles of objects
+        marked False are no occluders (the object is still a receiver)."""
         tri = np.ascontiguousarray(np.asarray(triangles).reshape(-1, 3), dtype=np.int64)
         objects = None
         if receiver_objects and len(tri):
             first = np.array([int(r[1]) for r in receiver_objects], dtype=np.int64)
             count = np.array([int(r[2]) for r in receiver_objects], dtype=np.int64)
             owner = np.searchsorted(first, tri[:, 0], side="right") - 1
+            if casts_shadow is not None:
+                casts = np.asarray(casts_shadow, dtype=bool).reshape(-1)
+                if casts.shape != first.shape:
+                    raise InvalidInputError(f"casts_shadow has {casts.size} entries for "
+                                            f"{first.size} receiver objects")
+                keep = casts[np.clip(owner, 0, len(casts) - 1)] & (owner >= 0)
+                tri, owner = tri[keep], owner[keep]
             if np.all(np.diff(owner) >= 0) and np.all(np.diff(first) >= 0):   # listed object by object
                 t_end = np.searchsorted(owner, np.arange(len(first)), side="right")
                 t_start = np.r_[0, t_end[:-1]]

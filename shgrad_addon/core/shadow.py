@@ -181,7 +181,8 @@ def _digest(*arrays) -> bytes:
     for a in arrays:
         a = np.ascontiguousarray(a)
         h.update(str((a.dtype.str, a.shape)).encode())
-        h.update(memoryview(a).cast("B"))
+        if a.size:     # (a zero-size view cannot be cast: an object without occluder triangles)
+            h.update(memoryview(a).cast("B"))
     return h.digest()
 
 
@@ -206,6 +207,7 @@ class ShadowedTransferCache:
         _check_order_rays(order, rays)
         self.order, self.rays, self.seed, self.offset_scale = int(order), int(rays), int(seed), float(offset_scale)
         self.vectors = None
+        self.scene = None         # the OcclusionScene the vectors were traced against (kept for checks)
         self.message = "empty"
         self.retraced = 0
         self._key = None
@@ -242,7 +244,7 @@ class ShadowedTransferCache:
                                                      threads=threads, offset_scale=self.offset_scale)
             retraced, message = int(idx.size), f"re-traced {idx.size} of {p.shape[0]} receivers: {why}"
         # only now, with every native call done, replace the state
-        self.vectors, self._key, self._objects = out, key, per_obj
+        self.vectors, self._key, self._objects, self.scene = out, key, per_obj, scene
         self.retraced, self.message = retraced, message
         return out
 
@@ -311,3 +313,131 @@ class ShadowedTransferCache:
                 redo[idx[mask.astype(bool)]] = True
         what = f"{len(changed)} changed/new and {len(removed)} removed object(s)"
         return (redo, copies), what
+
+
+# ------------------------------------------------------- occluders behind lights
+
+@dataclass(frozen=True)
+class BlockedBehind:
+    """A light whose sight lines, continued past it, end on an occluder.
+
+    light: index into the light set checked; fraction: of the sampled receiver-to-light
+    sight lines that, prolonged beyond the light, meet an occluder triangle; objects:
+    keys of the occluder objects whose bounding boxes those prolonged lines meet first
+    (most lines first; the likely culprits)."""
+    light: int
+    fraction: float
+    objects: tuple
+
+
+def occluders_behind_lights(scene: OcclusionScene, lights, positions, normals, objects=None, *,
+                            triangles=None, vertices=None, sight_lines: int = 64, threshold: float = 0.05,
+                            seed: int = 0) -> list:
+    """The lights that the shadowed transfer blocks by geometry *behind* them.
+
+    PRT visibility is traced to infinity and independent of the lights (MATH.md 5.2, caveats:
+    that is what lets a light move without a re-trace), so an occluder beyond a
+    near-field light -- the ceiling above a ceiling panel, the wall behind a wall
+    lamp -- shadows it, where Cycles' shadow ray stops at the light. This samples,
+    per light, up to `sight_lines` receivers on its emitting side (from a fixed
+    strided subsample of the receivers) and a point on the light each, and traces
+    the line receiver -> point onward from the point: the fraction that meets an
+    occluder is how much of the light the shadowed preview loses for those
+    receivers. Returns BlockedBehind for each light at or above `threshold`,
+    worst first. objects/triangles/vertices (ShadowInputs' fields) name the likely
+    occluders by bounding box. Deterministic for a given seed.
+    """
+    from .plan import _polygon_arrays   # local: plan imports this module
+
+    p, n = _receivers(positions, normals)
+    P = len(lights)
+    if P == 0 or p.shape[0] == 0:
+        return []
+    starts, centroid, _, normal, _ = _polygon_arrays(lights)
+    rng = np.random.default_rng(seed)
+    sub = np.unique(np.linspace(0, p.shape[0] - 1, min(p.shape[0], 4096)).astype(np.int64))
+    ps, ns = p[sub], n[sub]
+    info = scene.info()
+    extent = float(np.max(np.subtract(info["hi"], info["lo"])))
+    far = max(float(np.abs(centroid - np.asarray(info["centre"])).max(initial=0.0)), extent / 16)
+    eps = 2.0 ** -15 * far + 1e-9 * extent
+    origins, dirs, owner = [], [], []
+    two = np.asarray(lights.two_sided, dtype=bool)
+    for j in range(P):
+        vj = lights.vertices[starts[j]:starts[j + 1]]
+        to_c = centroid[j] - ps
+        cand = np.flatnonzero((np.einsum("ij,ij->i", ns, to_c) > 0) & ((to_c @ normal[j] < 0) | two[j]))
+        if cand.size == 0:
+            continue
+        i = cand[rng.integers(0, cand.size, sight_lines)]
+        # points spread over the polygon: blends of the centroid and a vertex
+        y = centroid[j] + rng.random(sight_lines)[:, None] * (vj[rng.integers(0, len(vj), sight_lines)] - centroid[j])
+        d = y - ps[i]
+        side = d @ normal[j]            # < 0: the receiver is on the front (emitting) side
+        ok = (np.einsum("ij,ij->i", ns[i], d) > 0) & ((side < 0) | two[j]) \
+            & (np.abs(side) > 1e-9 * np.linalg.norm(d, axis=1))
+        if not ok.any():
+            continue
+        du = d[ok] / np.linalg.norm(d[ok], axis=1, keepdims=True)
+        origins.append(y[ok] + eps * du)
+        dirs.append(du)
+        owner.append(np.full(int(ok.sum()), j))
+    if not origins:
+        return []
+    o, d, owner = np.concatenate(origins), np.concatenate(dirs), np.concatenate(owner)
+    hit = scene.occluded(o, d)
+    lines = np.bincount(owner, minlength=P)
+    blocked = np.bincount(owner, weights=hit.astype(np.float64), minlength=P)
+    frac = np.divide(blocked, lines, out=np.zeros(P), where=lines > 0)
+    worst = [int(j) for j in np.argsort(-frac, kind="stable") if frac[j] >= threshold and lines[j] > 0]
+    boxes = _object_boxes(objects, triangles, vertices)
+    out = []
+    for j in worst:
+        sel = (owner == j) & hit
+        out.append(BlockedBehind(j, float(frac[j]), _first_boxes_met(o[sel], d[sel], boxes)))
+    return out
+
+
+def _object_boxes(objects, triangles, vertices):
+    if not objects or triangles is None or vertices is None:
+        return []
+    tri = np.asarray(triangles)
+    out = []
+    for key, r in objects.items():
+        t0, t1 = (r.triangles if isinstance(r, ObjectRanges) else r[1])
+        if t1 > t0:
+            v = np.asarray(vertices)[tri[t0:t1].reshape(-1)]
+            out.append((key, v.min(axis=0), v.max(axis=0)))
+    return out
+
+
+def _first_boxes_met(o, d, boxes, most: int = 3) -> tuple:
+    """Keys of the boxes that the rays meet first, by how many rays meet each first."""
+    if not boxes or len(o) == 0:
+        return ()
+    inv = 1.0 / np.where(d == 0, 1e-300, d)
+    first = np.full((len(o),), np.inf)
+    who = np.full((len(o),), -1)
+    for b, (_, lo, hi) in enumerate(boxes):
+        t0, t1 = (lo - o) * inv, (hi - o) * inv
+        tn = np.minimum(t0, t1).max(axis=1)
+        tf = np.maximum(t0, t1).min(axis=1)
+        meet = (tf >= np.maximum(tn, 0)) & (np.maximum(tn, 0) < first)
+        first[meet], who[meet] = np.maximum(tn[meet], 0), b
+    counts = np.bincount(who[who >= 0], minlength=len(boxes))
+    return tuple(boxes[b][0] for b in np.argsort(-counts, kind="stable")[:most] if counts[b] > 0)
+
+
+def describe_blocked_behind(found: list, light_name=lambda j: f"light {j}") -> str:
+    """One line for the user about occluders_behind_lights' findings ('' when none)."""
+    if not found:
+        return ""
+    worst = found[0]
+    culprits = sorted({k for f in found for k in f.objects})
+    where = f" (behind them: {', '.join(repr(str(c)) for c in culprits[:3])})" if culprits else ""
+    names = ", ".join(repr(str(light_name(f.light))) for f in found[:3]) + (" ..." if len(found) > 3 else "")
+    return (f"shadows: {len(found)} light(s) have occluding geometry behind them{where}: {names}; up to "
+            f"{100 * worst.fraction:.0f} % of their sight lines end on it, and PRT visibility (traced to "
+            f"infinity, independent of the lights) lets it shadow them, unlike Cycles. Turn off "
+            f"Object > Visibility > Ray Visibility > Shadow on that geometry (Cycles renders the same: its "
+            f"shadow rays stop at the light) or move the light away from it")

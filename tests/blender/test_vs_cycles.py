@@ -80,7 +80,7 @@ from shgrad_addon.blender.camera import camera_from_scene  # noqa: E402
 from shgrad_addon.blender.collect import collect_scene  # noqa: E402
 from shgrad_addon.blender.cycles_reference import render_reference  # noqa: E402
 from shgrad_addon.core import LightSet, Receivers, plan_scene, sh_eval  # noqa: E402
-from shgrad_addon.core.bake import PreviewBake  # noqa: E402
+from shgrad_addon.core.bake import PreviewBake, ShadowInputs  # noqa: E402
 from shgrad_addon.core.metrics import relative_errors  # noqa: E402
 from shgrad_addon.core.transfer import diffuse_transfer_vectors  # noqa: E402
 from shgrad_addon.render.compare import comparison_mask, compare_images  # noqa: E402
@@ -300,6 +300,42 @@ def test_preview_matches_cycles(scenes, name):
     assert sh["rel_rmse"] <= r.tol_sh, f"SH error {sh['rel_rmse']:.4g} > {r.tol_sh:.4g} (order {r.plan.order})"
     assert mesh["rel_rmse"] <= r.tol_mesh, f"mesh interpolation error {mesh['rel_rmse']:.4g} > {r.tol_mesh:.4g}"
     assert r.end_to_end_failures(r.P) == [], r.end_to_end_failures(r.P)
+
+
+# The near-light and light-plane cases with shadows on (the plain quad for contrast): a flat
+# floor cannot shadow itself, so the traced transfer must come out as the exact unshadowed rows
+# (control variate: no ray is blocked), the preview must be the unshadowed image, and Cycles
+# with shadows must match it within the same end-to-end tolerance.
+SHADOWED = ["quad", "grazing", "close"]
+
+
+@pytest.mark.parametrize("name", SHADOWED)
+def test_light_plane_and_near_light_cases_hold_with_shadows_on(scenes, name):
+    r = scenes(name)
+    S.reset()
+    S.SCENES[name]()
+    scene = bpy.context.scene
+    col = collect_scene(bpy.context.evaluated_depsgraph_get())
+    occ = ShadowInputs.from_receiver_mesh(col.receivers, col.receiver_triangles, col.receiver_objects,
+                                          casts_shadow=col.receiver_casts_shadow)
+    assert len(occ.triangles) == len(col.receiver_triangles) > 0
+    plan = plan_scene(col.lights, col.receivers, TOL, order=r.plan.order, shadows=True,
+                      occluder_triangles=len(occ.triangles))
+    bake = PreviewBake.build(plan, col.lights, col.receivers, shadows=occ)
+    assert bake.shadowed and bake.shadow_cache.retraced == len(col.receivers)
+    assert bake.shadow_blocked == []
+    P = _render(r.cam, col.receivers.positions, col.receiver_triangles, bake.radiance())
+    half = SCENE_SPP[name] // 2
+    Cs = [render_reference(scene, half, unshadowed=False, seed=s).astype(np.float64) for s in (0, 1)]
+    S.reset()
+    C = 0.5 * (Cs[0] + Cs[1])
+    sigma = compare_images(Cs[0], Cs[1], r.mask)["rel_rmse"] / 2
+    same = r.rel(P, r.P)
+    assert same["rel_rmse"] < 1e-6, f"shadowed preview differs from the unshadowed one: {same}"
+    got = r.rel(P, C)
+    tol = math.hypot(r.tol_sh + r.tol_mesh + OCCLUSION.get(name, 0.0), 1.3 * sigma)
+    assert got["rel_rmse"] <= tol, f"vs Cycles with shadows {got['rel_rmse']:.4g} > {tol:.4g} (noise {sigma:.3g})"
+    assert abs(got["mean_ratio"] - 1) <= r.tol_mean + 4 * sigma / math.sqrt(r.px), got
 
 
 def test_one_sided_light_facing_away_is_black_in_both(scenes):

@@ -16,7 +16,9 @@ from shgrad_addon.core.bake import PreviewBake, ShadowInputs, shadowed_transfer
 from shgrad_addon.core.shadow import ShadowedTransferCache, rays_for_tolerance
 from shgrad_addon.core.transfer import diffuse_transfer_vectors
 
-TRACER_CALLS = {"shadowed_transfer", "scene_create", "transfer_rays_meet_boxes", "occluded"}
+# what re-tracing the transfer costs ("occluded" rays are also the light-dependent
+# behind-the-light check of a bake, which a light edit never runs; counted apart)
+TRACER_CALLS = {"shadowed_transfer", "scene_create", "transfer_rays_meet_boxes"}
 
 
 def grid(n, half, z=0.0, centre=(0.0, 0.0)):
