@@ -501,7 +501,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
     from .blender.collect import collect_scene
     from .core import native_version, plan_scene
     from .core.bake import PreviewBake, ShadowInputs
-    from .core.shadow import describe_blocked_behind
+    from .core.shadow import describe_band_limit, describe_blocked_behind
 
     camera_from_scene, render_preview = _renderer()
     shadows_on = bool(getattr(args, "shadows", False))
@@ -556,6 +556,8 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
                 shadow_cache = bake.shadow_cache
                 fs["shadows"] = dict(rays=int(plan.shadow_rays), retraced=int(shadow_cache.retraced),
                                      message=shadow_cache.message, estimated_seconds=float(plan.shadow_seconds),
+                                     band_limit=bake.shadow_band_error,
+                                     band_limit_note=describe_band_limit(bake.shadow_band_error),
                                      blocked_behind=[dict(light=col.light_objects[col.light_owner[b.light]],
                                                           fraction=b.fraction, occluders=list(b.objects))
                                                      for b in bake.shadow_blocked])
@@ -569,8 +571,10 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
             evaluated, replanned = int(len(plan.kept)), True
             plan_index += 1
             report["plans"].append(dict(first_frame=f, **plan_summary(plan)))
-            if shadows_on and shadow_warning:
-                report["plans"][-1]["warnings"] = [shadow_warning]
+            if shadows_on:
+                report["plans"][-1]["shadow_band_limit"] = describe_band_limit(bake.shadow_band_error)
+                if shadow_warning:
+                    report["plans"][-1]["warnings"] = [shadow_warning]
             _say(args, f"  planned: {len(plan.kept)} light polygons evaluated on {plan.nodes} nodes")
         else:
             evaluated = both("update", lambda: bake.update(col.lights),
@@ -698,6 +702,8 @@ def _markdown(r: dict) -> str:
         md += [f"## Plan (from frame {p['first_frame']})", "", "```", p["text"], "```", "",
                f"Error estimate: the plan aims at a relative RMS radiance error of {p['tolerance']:g}; "
                f"estimated SH truncation error (diffuse, RMS) {p['truncation_error']:.2e}.", ""]
+        if p.get("shadow_band_limit"):
+            md += [f"Shadows: {p['shadow_band_limit']}.", ""]
         md += [f"**Warning:** {w}" for w in p.get("warnings", [])] + ([""] if p.get("warnings") else [])
     md += ["## Frames", "",
            "| frame | re-planned | polygons evaluated | receivers | collect ms | plan+bake / update ms | "

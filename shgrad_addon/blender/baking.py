@@ -11,7 +11,7 @@ from __future__ import annotations
 import bpy
 
 from ..core import InvalidInputError, ShgradError
-from ..core.shadow import describe_blocked_behind
+from ..core.shadow import describe_band_limit, describe_blocked_behind
 from . import overlay, state
 
 # Bakes in flight, by scene name (one at a time per scene).
@@ -107,7 +107,10 @@ def finish_bake(scene, job: state.BakeJob) -> tuple[str, str]:
     if getattr(r.bake, "shadowed", False):
         cache = r.bake.shadow_cache
         shadow = (f"; shadows {plan.shadow_rays} rays/vertex, {job.trace_seconds:.2f} s "
-                  f"({cache.message})")
+                  f"({job.trace_message or cache.message})")
+        band = describe_band_limit(r.bake.shadow_band_error)
+        if band:
+            shadow = f"{shadow}; {band}"
         warning = describe_blocked_behind(r.bake.shadow_blocked, lambda j: c.light_objects[c.light_owner[j]])
         if warning:
             shadow, level = f"{shadow}. Warning: {warning}", 'WARNING'

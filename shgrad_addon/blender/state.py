@@ -157,6 +157,7 @@ class BakeJob:
         self.settings = settings
         self.shadow_cache = shadow_cache
         self.trace_seconds = 0.0
+        self.trace_message = ""
         self.job = new_job()
         self.result: BakeResult | None = None
         self.error: BaseException | None = None
@@ -235,6 +236,7 @@ class BakeJob:
             self.phase = "tracing shadows"
             _, self.shadow_cache = shadowed_transfer(plan, c.receivers, shadows, self.shadow_cache, job=self.job)
             self.trace_seconds = time.perf_counter() - t1
+            self.trace_message = self.shadow_cache.message   # the bake's own lookup then says "cached"
             self._check_cancel("after tracing")
         self.phase = "baking"
         bake = PreviewBake.build(plan, c.lights, c.receivers, job=self.job, shadows=shadows,

@@ -31,7 +31,8 @@ from .grid import SHGrid, _polygon_difference, _polygon_key, cell_of_points, fla
 from .lights import LightSet
 from .plan import BakePlan, Receivers, _polygon_arrays, _stiff_pairs
 from .sh import sh_eval
-from .shadow import ObjectRanges, ShadowedTransferCache, occluders_behind_lights, rays_for_tolerance
+from .shadow import (ObjectRanges, ShadowedTransferCache, occluders_behind_lights, rays_for_tolerance,
+                     shadow_band_limit)
 from .transfer import diffuse_transfer_vectors
 
 
@@ -52,6 +53,7 @@ class PreviewBake:
     _shadow_transfer = None     # (M, N*N) shadowed transfer rows, receivers' order (the cache's array)
     _transfer_sorted = None     # (M, N*N) the same rows in cell order, for the fused shading
     shadow_blocked = ()         # shadow.BlockedBehind: lights that occluders behind them shadow
+    shadow_band_error = None    # shadow.shadow_band_limit's estimate at the plan's order
 
     @classmethod
     def build(cls, plan: BakePlan, lights: LightSet, receivers: Receivers, *, method: str = "hermite",
@@ -275,6 +277,11 @@ class PreviewBake:
         self.shadow_blocked = occluders_behind_lights(cache.scene, self.lights, self.receivers.positions,
                                                       self.receivers.normals, shadows.objects,
                                                       triangles=shadows.triangles, vertices=shadows.vertices)
+        # what the SH band limit does to the shadows (the plan's estimate is unshadowed)
+        self.shadow_band_error = shadow_band_limit(cache.band_pilot(self.receivers.positions, self.receivers.normals,
+                                                                    threads=threads),
+                                                   self.grid.lights, self.receivers.positions, self._diffuse_albedo,
+                                                   threads=threads)
 
     def _corrected_rows(self) -> np.ndarray:
         """Receivers that carry a stiff correction (cached until the corrections change)."""

@@ -208,6 +208,7 @@ class ShadowedTransferCache:
         self.order, self.rays, self.seed, self.offset_scale = int(order), int(rays), int(seed), float(offset_scale)
         self.vectors = None
         self.scene = None         # the OcclusionScene the vectors were traced against (kept for checks)
+        self._pilot = None        # band_pilot of the same geometry (shadow_band_limit), made on demand
         self.message = "empty"
         self.retraced = 0
         self._key = None
@@ -245,8 +246,18 @@ class ShadowedTransferCache:
             retraced, message = int(idx.size), f"re-traced {idx.size} of {p.shape[0]} receivers: {why}"
         # only now, with every native call done, replace the state
         self.vectors, self._key, self._objects, self.scene = out, key, per_obj, scene
+        self._pilot = None
         self.retraced, self.message = retraced, message
         return out
+
+    def band_pilot(self, positions, normals, *, threads: int | None = None) -> "BandPilot | None":
+        """band_pilot of the cached geometry at this cache's order (traced once per geometry:
+        light edits and re-bakes of the same geometry reuse it). None before any compute."""
+        if self.scene is None:
+            return None
+        if self._pilot is None:
+            self._pilot = band_pilot(self.scene, positions, normals, self.order, seed=self.seed, threads=threads)
+        return self._pilot
 
     @staticmethod
     def _describe(objects, verts, tri, p, n):
@@ -441,3 +452,80 @@ def describe_blocked_behind(found: list, light_name=lambda j: f"light {j}") -> s
             f"infinity, independent of the lights) lets it shadow them, unlike Cycles. Turn off "
             f"Object > Visibility > Ray Visibility > Shadow on that geometry (Cycles renders the same: its "
             f"shadow rays stop at the light) or move the light away from it")
+
+
+# ------------------------------------------------------------ band-limit estimate
+
+@dataclass(frozen=True)
+class BandPilot:
+    """Receivers traced at a higher order for shadow_band_limit: indices into the receivers,
+    their transfer rows at reference_order (rays each) and the order they were traced for."""
+    index: np.ndarray
+    transfer: np.ndarray
+    order: int
+    reference_order: int
+
+
+def band_pilot(scene: OcclusionScene, positions, normals, order: int, *, extra_bands: int = 4,
+               samples: int = 128, rays: int = 4096, seed: int = 0, threads: int | None = None) -> BandPilot:
+    """The geometry half of shadow_band_limit (the trace), to keep while lights change."""
+    from .sh import MAX_ORDER
+
+    p, n = _receivers(positions, normals)
+    N = int(order)
+    ref = min(N + int(extra_bands), MAX_ORDER)
+    idx = np.unique(np.linspace(0, max(p.shape[0] - 1, 0), min(p.shape[0], int(samples))).astype(np.int64))
+    T = (shadowed_transfer_vectors(scene, p[idx], n[idx], ref, int(rays), seed, threads=threads)
+         if idx.size else np.zeros((0, ref * ref)))
+    return BandPilot(idx, T, N, ref)
+
+
+def shadow_band_limit(pilot: BandPilot, lights, positions, albedo, *, threads: int | None = None) -> dict:
+    """Estimated error of shadowed diffuse PRT from its SH band limit, at the pilot's order and below.
+
+    A visibility edge is a step, whose SH series converges slowly (~1/N), so a shadow
+    at order N is blurred by about pi/N rad; the plan's truncation estimate (unshadowed
+    lighting) does not see it. The pilot (band_pilot) holds a fixed strided subset of
+    the receivers traced at reference order N_ref = N + extra_bands with many rays; here
+    their exact lighting coefficients at N_ref are evaluated, and the result is
+      {"order": N, "reference_order": N_ref, "by_order": {n: e_n for n = 1..N}}
+    with e_n the relative RMS luminance difference of the order-n radiance (transfer and
+    lighting both truncated, as the preview shades) from the reference-order one: the
+    error that bands n .. N_ref - 1 make, a lower estimate of the whole band-limit error
+    (the series goes on past N_ref). Measured against a Monte Carlo oracle of the
+    shadowed radiance (tests/core/test_shadow_behind_lights.py): within ~20 % of the
+    preview's actual error at N = 3..9.
+    """
+    from .sh import sh_eval
+
+    N, ref = pilot.order, pilot.reference_order
+    out = {"order": N, "reference_order": ref, "by_order": {}}
+    idx = pilot.index
+    if len(lights) == 0 or idx.size == 0:
+        return out
+    p = xyz_array(positions, "positions")
+    L = sh_eval(p[idx], lights, ref, gradients=False, threads=threads)          # (K, ref^2, 3)
+    alb = np.broadcast_to(np.asarray(albedo, np.float64), p.shape)[idx]
+    weight = alb * np.array([0.2126, 0.7152, 0.0722])            # luminance of albedo x radiance
+    # each coefficient's share of each sample's luminance, then partial sums by order
+    per_coeff = np.einsum("ki,kic,kc->ki", pilot.transfer, L, weight)
+    by_band = np.add.reduceat(per_coeff, np.arange(ref) ** 2, axis=1)   # band l: coefficients l^2 .. (l+1)^2 - 1
+    partial = np.cumsum(by_band, axis=1)       # partial[:, n-1] = order-n radiance
+    full = partial[:, -1]
+    scale = np.sqrt(np.mean(full * full))
+    if not scale > 0:
+        return out
+    for k in range(1, N + 1):
+        out["by_order"][k] = float(np.sqrt(np.mean((partial[:, k - 1] - full) ** 2)) / scale)
+    return out
+
+
+def describe_band_limit(estimate: dict | None) -> str:
+    """One line for the user about shadow_band_limit's estimate ('' when there is none)."""
+    if not estimate or estimate["order"] not in estimate.get("by_order", {}):
+        return ""
+    N, ref = estimate["order"], estimate["reference_order"]
+    e = estimate["by_order"][N]
+    return (f"the shadowed preview at order {N} is band-limited: estimated error >= {100 * e:.1f} % RMS "
+            f"(what bands {N}..{ref - 1} add to lighting x visibility; shadow edges blur by "
+            f"~{180 / max(N, 1):.0f} deg; a higher order sharpens them)")

@@ -1,0 +1,112 @@
+"""Shadowed bakes through the add-on (Scene.shgrad.shadows, the shgrad.bake operator,
+state.BakeJob) and the bake command (--shadows), on scenes built with bpy.
+
+What is checked against something independent: the floor under an occluding plate is
+darker than in the unshadowed bake; with the plate's Ray Visibility > Shadow off nothing
+else occludes the flat floor, so the floor's radiance is the unshadowed bake's (the
+estimator's control variate makes it exact); a re-bake after a light move re-traces
+nothing; a ceiling just above an Area light makes the bake warn, naming both.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _ui_helpers as H  # noqa: E402
+
+
+def _state():
+    from shgrad_addon.blender import state
+    return state
+
+
+def _plate(name="Plate", z=0.45, half=0.5, down=False):
+    cuts, verts = 4, []
+    for j in range(cuts + 1):
+        for i in range(cuts + 1):
+            verts.append((-half + 2 * half * i / cuts, -half + 2 * half * j / cuts, z))
+    n = cuts + 1
+    faces = [(j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i) for j in range(cuts) for i in range(cuts)]
+    if down:
+        faces = [tuple(reversed(f)) for f in faces]
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(verts, [], faces)
+    me.update()
+    ob = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(ob)
+    bpy.context.view_layer.update()
+    return ob
+
+
+@pytest.fixture
+def scene():
+    sc = H.build_scene(floor_cuts=24, quads=2)
+    _plate()
+    sc.shgrad.order_mode = 'FIXED'
+    sc.shgrad.order = 5
+    return sc
+
+
+def _floor_rows(preview):
+    name, first, count = next(r for r in preview.collected.receiver_objects if r[0] == "Floor")
+    return slice(first, first + count)
+
+
+def _bake(scene, shadows):
+    scene.shgrad.shadows = shadows
+    assert bpy.ops.shgrad.bake() == {'FINISHED'}
+    return _state().get(scene.name), _state().message(scene.name)
+
+
+def test_shadows_darken_the_floor_under_the_plate_and_say_what_they_cost(scene):
+    plain, _ = _bake(scene, False)
+    shadowed, (level, text) = _bake(scene, True)
+    assert shadowed.bake.shadowed and not plain.bake.shadowed
+    assert level == 'INFO', text
+    assert "rays/vertex" in text and "band-limited" in text and "full re-trace" in text
+    floor = _floor_rows(shadowed)
+    pos = shadowed.collected.receivers.positions[floor]
+    under = (np.abs(pos[:, 0]) < 0.3) & (np.abs(pos[:, 1]) < 0.3)
+    lum = lambda a: a @ [0.2126, 0.7152, 0.0722]   # noqa: E731
+    assert lum(shadowed.radiance[floor][under]).mean() < 0.7 * lum(plain.radiance[floor][under]).mean()
+    assert np.all(np.isfinite(shadowed.radiance))
+    assert shadowed.bake.shadow_band_error["order"] == 5
+
+
+def test_a_rebake_after_a_light_move_traces_nothing(scene):
+    _bake(scene, True)
+    bpy.data.objects["Area"].location.x += 0.3
+    bpy.context.view_layer.update()
+    moved, (level, text) = _bake(scene, True)
+    assert moved.bake.shadow_cache.retraced == 0, moved.bake.shadow_cache.message
+    assert "cached" in text
+
+
+def test_a_plate_that_casts_no_shadow_leaves_the_floor_unshadowed(scene):
+    plain, _ = _bake(scene, False)
+    bpy.data.objects["Plate"].visible_shadow = False
+    bpy.context.view_layer.update()
+    shadowed, _ = _bake(scene, True)
+    assert shadowed.collected.receiver_casts_shadow == [True, False]
+    floor = _floor_rows(shadowed)
+    ref = plain.radiance[floor]
+    np.testing.assert_allclose(shadowed.radiance[floor], ref, rtol=0, atol=1e-9 * np.abs(ref).max())
+
+
+def test_a_ceiling_behind_an_area_light_is_warned_about(scene):
+    bpy.data.objects.remove(bpy.data.objects["Plate"])
+    _plate("Ceiling", z=1.6, half=2.0, down=True)         # the Area light is at z = 1.5
+    _, (level, text) = _bake(scene, True)
+    assert level == 'WARNING', text
+    assert "'Area'" in text and "'Ceiling'" in text and "Ray Visibility > Shadow" in text
+    bpy.data.objects["Ceiling"].visible_shadow = False
+    bpy.context.view_layer.update()
+    _, (level, text) = _bake(scene, True)
+    assert level == 'INFO', text
