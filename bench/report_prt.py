@@ -59,6 +59,7 @@ from report_cycles import _Quiet, _json_default, _write  # noqa: E402
 
 from shgrad_addon.core import native_version, plan_scene  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs, shadowed_transfer  # noqa: E402
+from shgrad_addon.core import shadow as shadow_mod  # noqa: E402
 from shgrad_addon.core.shadow import OcclusionScene, ShadowedTransferCache, shadowed_transfer_vectors  # noqa: E402
 from shgrad_addon.render.compare import compare_images, comparison_mask  # noqa: E402
 
@@ -147,15 +148,18 @@ def shadow_study(cfg):
                     raise RuntimeError(f"{name}: no pixel to compare")
                 noise = compare_images(A, B, mask)["rel_rmse"] / 2
             cp, cu = compare_images(P, C, mask), compare_images(U, C, mask)
+            band = (getattr(bake, "shadow_band_error", None) or {}).get("by_order", {})
             rows.append(dict(order=plan.order, rays=plan.shadow_rays, shadowed=cp["rel_rmse"],
                              shadowed_minus_noise=_noise_free(cp["rel_rmse"], noise), unshadowed=cu["rel_rmse"],
                              mean_ratio=cp["mean_ratio"], mean_ratio_unshadowed=cu["mean_ratio"], flip=cp.get("flip"),
                              ray_noise=compare_images(P, P1, mask)["rel_rmse"] / math.sqrt(2),
                              plan_s=t_plan, bake_s=t_bake, shade_s=t_shade,
-                             sh_truncation_estimate=float(plan.truncation_error)))
+                             sh_truncation_estimate=float(plan.truncation_error),
+                             band_limit_estimate=band.get(plan.order, band.get(str(plan.order)))))
             r = rows[-1]
             log(f"  shadowed {name:8s} N={N:2d}: rel.RMSE {r['shadowed']:.4f} (unshadowed {r['unshadowed']:.4f}, "
-                f"mean ratio {r['mean_ratio']:.3f}, ray noise {r['ray_noise']:.4f}); bake {t_bake:.2f} s")
+                f"mean ratio {r['mean_ratio']:.3f}, ray noise {r['ray_noise']:.4f}, the bake's band-limit "
+                f"estimate {_f(r['band_limit_estimate'], '.4f')}); bake {t_bake:.2f} s")
         out[name] = dict(vertices=len(col.receivers), occluder_triangles=int(len(col.receiver_triangles)),
                          lights=len(col.lights), pixels=int(mask.sum()), cycles_noise=noise, cycles_s=secs,
                          plan_order=int(auto.order), rows=rows)
@@ -273,6 +277,11 @@ def precompute_study(cfg):
         bvh_times.append(t)
         info = scene.info()
     bvh = float(np.median(bvh_times))
+    # the band-limit pilot that a shadowed PreviewBake.build traces besides the transfer (in the grid stage)
+    pilot_s = None
+    if hasattr(shadow_mod, "band_pilot"):
+        _, pilot_s = timed(lambda: shadow_mod.band_pilot(scene, col.receivers.positions, col.receivers.normals,
+                                                         plan_s.order))
     M, R = len(col.receivers), plan_s.shadow_rays
     trace = med["shadows"]["trace"]
     rays_only = max(trace - bvh, 1e-9)
@@ -280,12 +289,17 @@ def precompute_study(cfg):
     rng = np.random.default_rng(0)
     idx = np.sort(rng.choice(M, size=min(cfg["rate_subset"], M), replace=False))
     p, n = col.receivers.positions[idx], col.receivers.normals[idx]
+    times = {N: [] for N in cfg["rate_orders"]}
+    for _ in range(3):                       # round-robin over the orders, medians: the machine is shared
+        for N in cfg["rate_orders"]:
+            times[N].append(timed(lambda: shadowed_transfer_vectors(scene, p, n, N, R))[1])
     by_order = []
-    for N in cfg["rate_orders"]:
-        _, t = timed(lambda: shadowed_transfer_vectors(scene, p, n, N, R))
-        by_order.append(dict(order=N, seconds=t, rays_per_s=len(idx) * R / t, vertices_per_s=len(idx) / t))
+    for N, ts in times.items():
+        t = float(np.median(ts))
+        by_order.append(dict(order=N, seconds=t, seconds_all=ts, rays_per_s=len(idx) * R / t,
+                             vertices_per_s=len(idx) / t))
         log(f"  trace rate at N = {N:2d}: {len(idx) * R / t / 1e6:.2f} M rays/s, {len(idx) / t:.0f} vertices/s "
-            f"({len(idx)} receivers x {R} rays, {t:.2f} s)")
+            f"({len(idx)} receivers x {R} rays, median {t:.2f} s of {', '.join(f'{x:.2f}' for x in ts)})")
     # how much the shadows change the demo's lighting (a check that they are there)
     shadow_effect = float(np.sqrt(np.mean((rad_s - rad_u) ** 2) / np.mean(rad_u ** 2)))
     res = dict(lights=len(col.lights), lights_kept=int(len(plan_s.kept)), receivers=M,
@@ -294,7 +308,7 @@ def precompute_study(cfg):
                    plan_s.shadow_seconds), bvh_s=bvh, bvh_s_all=bvh_times,
                bvh=dict(nodes=int(info.get("nodes", 0)), leaves=int(info.get("leaves", 0)),
                         depth=int(info.get("depth", 0))),
-               trace_s=trace, rays=M * R, rays_per_s_with_bvh=M * R / trace, rays_per_s=M * R / rays_only,
+               band_pilot_s=pilot_s, trace_s=trace, rays=M * R, rays_per_s_with_bvh=M * R / trace, rays_per_s=M * R / rays_only,
                vertices_per_s_with_bvh=M / trace, vertices_per_s=M / rays_only,
                median=med, runs=runs, rate_by_order=by_order, rate_subset=int(len(idx)),
                shadowed_vs_unshadowed_radiance_rel_rms=shadow_effect)
@@ -324,7 +338,12 @@ def plot(r, path: Path) -> None:
         if any(x["ray_noise"] > 0 for x in s["rows"]):   # none where nothing occludes (emitter: the floor only)
             a1.semilogy(o, [x["ray_noise"] for x in s["rows"]], "x-", color=c, linewidth=0.6, markersize=4,
                         alpha=0.7)
+        est = [(x["order"], x.get("band_limit_estimate")) for x in s["rows"]]
+        est = [(a, b) for a, b in est if b is not None and b > 0]
+        if est:
+            a1.semilogy(*zip(*est), "v", color=c, markersize=5, mfc="none", alpha=0.8)
         a1.axhline(s["cycles_noise"], color=c, linestyle=":", linewidth=0.9)
+    a1.plot([], [], "kv", markersize=5, mfc="none", label="the bake's own band-limit estimate (lower bound)")
     a1.plot([], [], "k--", linewidth=1, label="unshadowed preview (emitter: the same)")
     a1.plot([], [], "kx-", linewidth=0.6, markersize=4, label="the preview's ray noise (2 ray seeds)")
     a1.plot([], [], "k:", linewidth=0.9, label="Cycles noise of the reference (2 seeds)")
@@ -399,7 +418,10 @@ def precompute_table(p) -> list:
                      ("occluders", "occluders (ShadowInputs)"),
                      ("trace", f"trace: BVH ({p['bvh_s']:.2f} s apart) + {p['rays_per_receiver']} rays x "
                                f"{p['receivers']} vertices"),
-                     ("grid", "grid + stiff cells (rest of PreviewBake.build)"), ("shade", "shade every vertex"),
+                     ("grid", "grid + stiff cells (rest of PreviewBake.build" + (
+                         f"; with shadows also the band-limit pilot, {p['band_pilot_s']:.2f} s apart, and the "
+                         "occluders-behind-lights check)" if p.get("band_pilot_s") is not None else ")")),
+                     ("shade", "shade every vertex"),
                      ("total", "**time to first preview (first radiance)**")):
         out.append(f"| {label} | {_f(sh.get(k), '.2f')} | {_f(un.get(k), '.2f')} |")
     return out
@@ -423,14 +445,17 @@ def markdown(r) -> str:
         *shadow_table(r), "",
         "Unshadowed: the unshadowed preview at the highest order, against the same shadowed Cycles image. "
         "Per order, the mean brightness ratio (preview / Cycles), the preview's own ray noise (a second ray seed: "
-        "rel.RMSE(P0, P1) / sqrt 2) and the bake time (plan excluded: trace + grid + stiff cells):", "",
-        "| scene | N | rel. RMSE | minus Cycles noise | mean ratio | ray noise | HDR-FLIP | bake s |",
-        "|---|---|---|---|---|---|---|---|"]
+        "rel.RMSE(P0, P1) / sqrt 2), the bake's own estimate of its shadows' band-limit error "
+        "(PreviewBake.shadow_band_error: pilot receivers traced at N + 4, a lower estimate) and the bake time "
+        "(plan excluded: trace + grid + stiff cells + the pilot):", "",
+        "| scene | N | rel. RMSE | minus Cycles noise | the bake's band-limit estimate | mean ratio | ray noise | "
+        "HDR-FLIP | bake s |",
+        "|---|---|---|---|---|---|---|---|---|"]
     for name, s in r["shadowed"].items():
         for x in s["rows"]:
             out.append(f"| {name} | {x['order']} | {_f(x['shadowed'], '.4f')} | {_f(x['shadowed_minus_noise'], '.4f')} "
-                       f"| {_f(x['mean_ratio'])} | {_f(x['ray_noise'], '.4f')} | {_f(x['flip'])} | "
-                       f"{_f(x['bake_s'], '.2f')} |")
+                       f"| {_f(x.get('band_limit_estimate'), '.4f')} | {_f(x['mean_ratio'])} | "
+                       f"{_f(x['ray_noise'], '.4f')} | {_f(x['flip'])} | {_f(x['bake_s'], '.2f')} |")
     out += ["", "- `emitter`: an emissive panel between a 100 W light and the floor. Emitters never occlude in the "
             "preview (core/bake.ShadowInputs), so its shadow of the light is missing at every order (mean ratio "
             "> 1): the error there is that rule, not the SH order.", "",
@@ -465,7 +490,7 @@ def markdown(r) -> str:
             f"- The shadows change the demo's per-vertex radiance by {100 * p['shadowed_vs_unshadowed_radiance_rel_rms']:.1f} % "
             "(relative RMS, shadowed vs unshadowed).", "",
             f"Trace rate by SH order ({p['rate_subset']} random receivers x {p['rays_per_receiver']} rays, the BVH "
-            "reused):", "", "| N | M rays/s | vertices/s | s |", "|---|---|---|---|"]
+            "reused; 3 runs per order, round-robin, median):", "", "| N | M rays/s | vertices/s | s |", "|---|---|---|---|"]
     for x in p["rate_by_order"]:
         out.append(f"| {x['order']} | {x['rays_per_s'] / 1e6:.2f} | {x['vertices_per_s']:.0f} | {x['seconds']:.2f} |")
     out += ["", "## How it was measured", "",
