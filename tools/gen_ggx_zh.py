@@ -21,6 +21,21 @@ azimuthal average about R (its best zonal approximation in L2),
   L_o ~= sum_lm (F0 A_l + F90 B_l) L_lm Y_lm(R)          (addition theorem)
 and A_0 + B_0 is the lobe's directional albedo (F = 1), exactly.
 
+Three lobes (what the preview shades). One zonal lobe cannot follow GGX's
+asymmetry at oblique views (stretched in the plane of incidence, leaning toward
+the normal): 18 % of the peak at r = 0.7, mu = 0.45. So the kernel's band-l part
+is also fitted, in L2, by a sum of LOBES = 3 zonal lobes on axes in the plane of
+incidence at angles theta_j = axis * theta_o + s_j * delta (s = 0, +1, -1; delta
+= DELTA_SCALE * max(alpha, DELTA_FLOOR), about the lobe's width):
+  K_l(w) ~= sum_j W_jl sum_m Y_lm(a_j) Y_lm(w),
+  L_o ~= sum_j sum_l (F0 WA_jl + F90 WB_jl) sum_m L_lm Y_lm(a_j)
+with the weights from the kernel's own SH coefficients in the local frame
+(n = z, w_o in the xz plane), k_lm = integral of K Y_lm, by least squares per
+band with a small ridge (weights stay smooth across the table, so bilinear
+lookup holds). Band 0 keeps the single lobe's exact albedo on the centre lobe.
+This cuts the zonal residual (relative L2 over bands < 8) from 0.27 to ~0.03 at
+r = 0.7, mu = 0.45.
+
 Quadrature: over the half vector h, with GGX's own CDF as the polar variable
 (xi = tan^2 t / (alpha^2 + tan^2 t), so D(h) cos(t_h) dw_h = dxi dphi / 2 pi)
 and w_i = reflect(-w_o, h), dw_i = 4 (w_o.h) dw_h: the sharp lobe is spread
@@ -37,12 +52,15 @@ Run from the repository root: .venv/bin/python tools/gen_ggx_zh.py [--out PATH]
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))      # core.basis: the project's own SH basis (the shader's convention)
+from shgrad_addon.core.basis import sh_basis  # noqa: E402
 OUT = ROOT / "shgrad_addon" / "core" / "ggx_zh_table.npz"
 
 ROUGHNESS = np.linspace(0.0, 1.0, 21)     # Blender roughness rows (alpha = r^2)
@@ -50,6 +68,10 @@ MU = np.linspace(0.0, 1.0, 17)            # n.w_o columns
 BANDS = 16                                 # l = 0..15 (N <= 16, core.sh.MAX_ORDER)
 MU_FLOOR = 1e-3                            # mu = 0 is evaluated here (the limit is finite)
 ALPHA_FLOOR = 1e-4                         # Cycles clamps alpha the same way
+LOBES = 3                                  # zonal lobes per (r, mu) in the shaded sum
+LOBE_SIGNS = (0.0, 1.0, -1.0)              # axis offsets, in units of delta
+DELTA_SCALE, DELTA_FLOOR = 0.6, 0.05       # delta = DELTA_SCALE * max(alpha, DELTA_FLOOR) rad
+RIDGE = 1e-4                               # relative ridge of the per-band least squares
 
 
 def legendre_all(n_bands: int, t: np.ndarray) -> np.ndarray:
@@ -77,23 +99,34 @@ def lobe_moments(roughness: float, mu: float, n_xi: int = 192, n_phi: int = 384,
     if roughness == 0.0:
         s = (1.0 - mu) ** 5
         return np.full(bands, 1.0 - s), np.full(bands, s)
+    wi, val, s, kernel = _half_vector_rule(roughness, mu, n_xi, n_phi)
+    if norm2:
+        return float(np.sum(val * kernel))
+    t_axis = axis * np.arccos(mu)
+    R = np.array([-np.sin(t_axis), 0.0, np.cos(t_axis)])
+    P = legendre_all(bands, np.clip(wi @ R, -1.0, 1.0))
+    return P @ (val * (1.0 - s)), P @ (val * s)
+
+
+def _half_vector_rule(roughness: float, mu: float, n_xi: int, n_phi: int):
+    """The quadrature over the half vector as samples: (w_i (S, 3), quadrature weight times K
+    with F = 1 (S,), Schlick's s (S,), K itself (S,)) in the frame n = z,
+    w_o = (sqrt(1 - mu^2), 0, mu)."""
+    mu = max(float(mu), MU_FLOOR)
     alpha = max(roughness * roughness, ALPHA_FLOOR)
     a2 = alpha * alpha
     x, w = np.polynomial.legendre.leggauss(n_xi)
     phi = (np.arange(n_phi) + 0.5) * (2 * np.pi / n_phi)
     wphi = 2 * np.pi / n_phi
-    # frame: n = z, w_o in the xz plane
     so = np.sqrt(1.0 - mu * mu)
     wo = np.array([so, 0.0, mu])
-    t_axis = axis * np.arccos(mu)
-    R = np.array([-np.sin(t_axis), 0.0, np.cos(t_axis)])
     # The horizon n.w_i = 0 in half-vector angles: n.w_i = s_o cos(phi) sin(2t) + mu cos(2t),
     # zero at t* = (pi/2 + atan2(s_o cos phi, mu)) / 2. Integrating xi over [0, xi*(phi)]
     # keeps the integrand smooth (no discontinuity for the rules to straddle).
     t_star = 0.5 * (0.5 * np.pi + np.arctan2(so * np.cos(phi), mu))
     tan2 = np.tan(t_star) ** 2
-    xi_star = tan2 / (a2 + tan2)                                   # (n_phi,)
-    xi = xi_star[None, :] * (0.5 * (x[:, None] + 1.0))              # (n_xi, n_phi)
+    xi_star = tan2 / (a2 + tan2)
+    xi = xi_star[None, :] * (0.5 * (x[:, None] + 1.0))
     wxi = xi_star[None, :] * (0.5 * w[:, None])
     cos_h = np.sqrt((1.0 - xi) / (1.0 - xi + a2 * xi))
     sin_h = np.sqrt(np.maximum(0.0, 1.0 - cos_h ** 2))
@@ -106,14 +139,74 @@ def lobe_moments(roughness: float, mu: float, n_xi: int = 192, n_phi: int = 384,
     # K dw_i = D G / (4 mu) dw_i = D G / (4 mu) 4 (w_o.h) dw_h = G (w_o.h) / mu * [D cos_h dw_h] / cos_h
     # and D cos_h dw_h = dxi dphi / (2 pi)
     val = np.where(ok, G * oh / (mu * cos_h), 0.0) * (wxi * wphi / (2 * np.pi))
-    if norm2:
-        D = a2 / (np.pi * (cos_h ** 2 * (a2 - 1.0) + 1.0) ** 2)
-        return float(np.sum(val * np.where(ok, D * G / (4 * mu), 0.0)))
+    D = a2 / (np.pi * (cos_h ** 2 * (a2 - 1.0) + 1.0) ** 2)
+    kernel = np.where(ok, D * G / (4 * mu), 0.0)
     s = np.clip(1.0 - oh, 0.0, 1.0) ** 5
-    P = legendre_all(bands, np.clip(wi @ R, -1.0, 1.0))
-    A = (P * (val * (1.0 - s))[None]).sum(axis=(1, 2))
-    B = (P * (val * s)[None]).sum(axis=(1, 2))
-    return A, B
+    return wi.reshape(-1, 3), val.ravel(), s.ravel(), kernel.ravel()
+
+
+def local_sh(roughness: float, mu: float, n_xi: int = 192, n_phi: int = 384, bands: int = BANDS):
+    """(kA, kB) (bands^2,): the kernel's real SH coefficients in the local frame (n = z,
+    w_o in the xz plane toward +x, so R lies toward -x), F0 and F90 parts."""
+    wi, val, s, _ = _half_vector_rule(roughness, mu, n_xi, n_phi)
+    Y = sh_basis(bands, wi)
+    return Y.T @ (val * (1.0 - s)), Y.T @ (val * s)
+
+
+def lobe_delta(roughness) -> np.ndarray:
+    return DELTA_SCALE * np.maximum(np.asarray(roughness, np.float64) ** 2, DELTA_FLOOR)
+
+
+def lobe_axis_local(theta: float) -> np.ndarray:
+    """The local-frame axis at angle theta from n toward R (theta < 0: toward the view)."""
+    return np.array([-np.sin(theta), 0.0, np.cos(theta)])
+
+
+def fit_lobes(kA, kB, theta0: float, delta: float, bands: int = BANDS):
+    """(WA, WB) (LOBES, bands): per band, least-squares weights of the zonal lobes on axes
+    theta0 + s_j delta that best reproduce the kernel's band (ridge RIDGE relative to the
+    design's trace); band 0 all on the centre lobe (its albedo, exactly)."""
+    Y = sh_basis(bands, np.array([lobe_axis_local(theta0 + sj * delta) for sj in LOBE_SIGNS]))  # (J, bands^2)
+    WA, WB = np.zeros((LOBES, bands)), np.zeros((LOBES, bands))
+    WA[0, 0] = kA[0] / Y[0, 0]
+    WB[0, 0] = kB[0] / Y[0, 0]
+    for l in range(1, bands):
+        sl = slice(l * l, (l + 1) * (l + 1))
+        M = Y[:, sl].T                                   # (2l+1, J)
+        MtM = M.T @ M
+        lam = RIDGE * np.trace(MtM) / LOBES
+        inv = np.linalg.inv(MtM + lam * np.eye(LOBES))
+        WA[:, l] = inv @ (M.T @ kA[sl])
+        WB[:, l] = inv @ (M.T @ kB[sl])
+    return WA, WB
+
+
+def lobe_residual(kA, kB, WA, WB, theta0: float, delta: float, bands: int) -> float:
+    """Relative L2 residual (F = 1) of the lobe sum against the kernel, bands < `bands`."""
+    Y = sh_basis(bands, np.array([lobe_axis_local(theta0 + sj * delta) for sj in LOBE_SIGNS]))
+    k = (kA + kB)[:bands * bands]
+    band = np.repeat(np.arange(bands), 2 * np.arange(bands) + 1)
+    model = np.einsum("jb,jb->b", (WA + WB)[:, band], Y)
+    return float(np.linalg.norm(model - k) / max(np.linalg.norm(k), 1e-300))
+
+
+def build_lobes(S, n_xi: int, n_phi: int):
+    """(WA, WB) (R, U, LOBES, BANDS) and the fits' residuals (R, U) over l < 9."""
+    WA = np.zeros((len(ROUGHNESS), len(MU), LOBES, BANDS))
+    WB = np.zeros_like(WA)
+    res = np.zeros((len(ROUGHNESS), len(MU)))
+    for i, r in enumerate(ROUGHNESS):
+        d = float(lobe_delta(r))
+        for j, m in enumerate(MU):
+            if r == 0.0:       # the mirror: a delta on R; the centre lobe (axis 1 = R) carries it all
+                a, b = lobe_moments(0.0, float(m))
+                WA[i, j, 0], WB[i, j, 0] = a, b
+                continue
+            t0 = float(S[i, j]) * float(np.arccos(max(m, MU_FLOOR)))
+            kA, kB = local_sh(float(r), float(m), n_xi, n_phi)
+            WA[i, j], WB[i, j] = fit_lobes(kA, kB, t0, d)
+            res[i, j] = lobe_residual(kA, kB, WA[i, j], WB[i, j], t0, d, 9)
+    return WA, WB, res
 
 
 def captured(r: float, mu: float, axis: float, n_xi: int = 96, n_phi: int = 192) -> float:
@@ -193,7 +286,24 @@ def main(argv=None) -> int:
             e = max(np.abs(bilinear(A, r, m) - a)[:9].max(), np.abs(bilinear(B, r, m) - b)[:9].max()) / alb
             key = "grazing" if MU[j] < 1 / 16 else "main"
             worst[key] = max(worst[key], float(e))
+    # the three-lobe sum (what the preview shades); its lookup error at the cell midpoints: the
+    # relative L2 residual of the bilinearly read weights and axis against the kernel there
+    WA, WB, lobe_res = build_lobes(S, 192, 384)
+    lobe_worst = {"main": 0.0, "grazing": 0.0}
+    delta = lobe_delta(ROUGHNESS)
+    for i in range(len(ROUGHNESS) - 1):
+        for j in range(len(MU) - 1):
+            r, m = 0.5 * (ROUGHNESS[i] + ROUGHNESS[i + 1]), 0.5 * (MU[j] + MU[j + 1])
+            t0 = float(bilinear(S[:, :, None], r, m)[0]) * float(np.arccos(m))
+            d = float(np.interp(r, ROUGHNESS, delta))
+            kA, kB = local_sh(r, m, 192, 384)
+            e = lobe_residual(kA, kB, bilinear(WA, r, m), bilinear(WB, r, m), t0, d, 9)
+            key = "grazing" if MU[j] < 1 / 16 else "main"
+            lobe_worst[key] = max(lobe_worst[key], e)
     np.savez(args.out, roughness=ROUGHNESS, mu=MU, A=A, B=B, axis=S, norm2=norm2, quadrature_error=quad_err,
+             lobe_A=WA, lobe_B=WB, lobe_delta=delta, lobe_signs=np.array(LOBE_SIGNS),
+             lobe_residual=lobe_res, lobe_midpoint_residual=lobe_worst["main"],
+             lobe_midpoint_residual_grazing=lobe_worst["grazing"],
              quadrature_error_grazing=quad_err_grazing,
              bilinear_error=worst["main"], bilinear_error_grazing=worst["grazing"],
              generator="tools/gen_ggx_zh.py")
@@ -203,6 +313,11 @@ def main(argv=None) -> int:
           f"{quad_err_grazing:.1e} at grazing views")
     print(f"bilinear lookup error at cell midpoints (l <= 8), relative to the albedo: {worst['main']:.2e} "
           f"for mu >= 1/16, {worst['grazing']:.2e} at grazing views")
+    main_res = lobe_res[1:][:, main_cols]
+    print(f"{LOBES}-lobe fit, relative L2 residual (l <= 8) at the nodes: median {np.median(main_res):.3f}, "
+          f"worst {main_res.max():.3f} for mu >= 1/16 (worst {lobe_res.max():.3f} at grazing views); at cell "
+          f"midpoints through the bilinear lookup: worst {lobe_worst['main']:.3f} "
+          f"({lobe_worst['grazing']:.3f} at grazing views)")
     return 0
 
 

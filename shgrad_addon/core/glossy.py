@@ -17,9 +17,17 @@ correlated Smith G2, numerical quadrature) in ggx_zh_table.npz over 21 roughness
 rows x 17 mu columns x 16 bands (plus the axis) and read bilinearly (`lookup`, the shader does
 the same arithmetic). w_l is an optional window (`window`). A_0 + B_0 is the
 lobe's directional albedo exactly, so a uniform environment is reproduced
-exactly; the error is the lobe's asymmetry about R (largest at grazing views
-and high roughness) plus band truncation (largest for sharp lobes: see
-`energy_beyond`). Errors against the true BRDF integral: see the tests
+exactly. One zonal lobe cannot follow the lobe's asymmetry about R (18 % of the
+peak at r = 0.7, mu = 0.45), so what is shaded is a sum of LOBES = 3 zonal lobes
+on axes theta_j = axis x theta_o + s_j delta(r) in the plane of incidence (s = 0,
++1, -1), with per-band weights fitted in L2 to the kernel's SH coefficients
+(`lookup_lobes`; the generator's docstring derives it):
+
+    L_o(w_o) ~= sum_j sum_l (F0 WA_jl + F90 WB_jl) w_l sum_m L_lm Y_lm(a_j)
+
+Band 0 sits on the centre lobe with the exact albedo. What remains is band
+truncation (largest for sharp lobes: see `energy_beyond`) and the fit's
+residual. Errors against the true BRDF integral: see the tests
 (tests/core/test_glossy.py) and the report.
 
 Materials (Receivers' optional fields, filled by the collector):
@@ -89,15 +97,42 @@ def lookup(roughness, mu, order: int):
     return bil(A), bil(B), bil(t["axis"][:, :, None])[:, 0]
 
 
-def lobe_axes(normals, views, axis_fraction) -> np.ndarray:
-    """Unit lobe axes (K, 3): in the plane of incidence at axis_fraction * theta_o from the
-    normal toward the mirror direction (1: the mirror direction itself)."""
+def lookup_lobes(roughness, mu, order: int):
+    """(WA, WB, axis, delta): the three-lobe weights WA, WB (K, LOBES, order), the centre
+    axis fraction (K,) and the lobe spacing delta (K,) in radians, read bilinearly at
+    (roughness, mu) like `lookup` (and the shader)."""
+    t = table()
+    nr, nu = t["lobe_A"].shape[:2]
+    fr = np.clip(np.asarray(roughness, np.float64), 0.0, 1.0) * (nr - 1)
+    fu = np.clip(np.asarray(mu, np.float64), 0.0, 1.0) * (nu - 1)
+    i0 = np.minimum(np.floor(fr).astype(np.int64), nr - 2)
+    j0 = np.minimum(np.floor(fu).astype(np.int64), nu - 2)
+    tr, tu = fr - i0, fu - j0
+
+    def bil(T):
+        sh = (-1,) + (1,) * (T.ndim - 2)
+        a, b = tr.reshape(sh), tu.reshape(sh)
+        return ((1 - a) * (1 - b) * T[i0, j0] + a * (1 - b) * T[i0 + 1, j0]
+                + (1 - a) * b * T[i0, j0 + 1] + a * b * T[i0 + 1, j0 + 1])
+    delta = np.broadcast_to(t["lobe_delta"][:, None], (nr, nu))
+    return (bil(t["lobe_A"][:, :, :, :order]), bil(t["lobe_B"][:, :, :, :order]), bil(t["axis"]), bil(delta))
+
+
+def lobe_signs() -> np.ndarray:
+    """Each lobe's axis offset in units of delta (the table's; the shader's constants)."""
+    return np.asarray(table()["lobe_signs"], np.float64)
+
+
+def lobe_axes(normals, views, axis_fraction, offset=0.0) -> np.ndarray:
+    """Unit lobe axes (K, 3): in the plane of incidence at axis_fraction * theta_o + offset
+    (radians) from the normal toward the mirror direction (1, 0: the mirror direction itself;
+    a negative angle leans toward the view)."""
     mu = np.clip(np.sum(normals * views, axis=1), -1.0, 1.0)
     R = 2 * mu[:, None] * normals - views
     t = R - mu[:, None] * normals
     tl = np.linalg.norm(t, axis=1)
     t = np.where(tl[:, None] > 1e-7, t / np.maximum(tl, 1e-30)[:, None], 0.0)
-    ta = axis_fraction * np.arccos(mu)
+    ta = axis_fraction * np.arccos(mu) + offset
     return np.cos(ta)[:, None] * normals + np.sin(ta)[:, None] * t
 
 
@@ -212,15 +247,18 @@ def shade(coeffs, normals, positions, view_origin, roughness, f0, f90, f0d, diff
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
     v = view_directions(positions, view_origin)
     mu = np.sum(n * v, axis=1)
-    A, B, S = lookup(roughness, mu, N)
+    WA, WB, S, delta = lookup_lobes(roughness, mu, N)
     w = np.ones(N) if window_factors is None else np.asarray(window_factors, np.float64)[:N]
-    Y = sh_basis(N, lobe_axes(n, v, S))
     band = np.repeat(np.arange(N), 2 * np.arange(N) + 1)
-    ga = (A * w)[:, band] * Y                      # (K, N*N)
-    gb = (B * w)[:, band] * Y
+    ga = np.zeros((len(n), N * N))                 # sum over the lobes of weight x basis at its axis
+    gb = np.zeros((len(n), N * N))
+    for j, sj in enumerate(lobe_signs()):
+        Y = sh_basis(N, lobe_axes(n, v, S, sj * delta))
+        ga += (WA[:, j] * w)[:, band] * Y
+        gb += (WB[:, j] * w)[:, band] * Y
     spec = np.einsum("ki,kic->kc", ga, coeffs) * f0 + np.einsum("ki,kic->kc", gb, coeffs) * f90
     f0d = np.asarray(f0d, np.float64)
-    dim = 1.0 - (f0d * A[:, 0] + np.minimum(1.0, 50.0 * f0d) * B[:, 0])
+    dim = 1.0 - (f0d * WA[:, 0, 0] + np.minimum(1.0, 50.0 * f0d) * WB[:, 0, 0])   # band 0: the centre lobe
     out = np.asarray(diffuse, np.float64) * dim[:, None] + np.maximum(spec, 0.0)
     back = mu <= 0.0                                 # seen from behind: diffuse only
     out[back] = np.asarray(diffuse, np.float64)[back]
@@ -278,15 +316,18 @@ def pack_texture(coeffs, roughness, f0, f90, f0d, out: np.ndarray | None = None)
 
 @lru_cache(maxsize=32)
 def table_texture(order: int, window_kind: str = DEFAULT_WINDOW) -> np.ndarray:
-    """The lobe table for the shader, (R * U, 2 * order + 1) float32 (R32F): row i * U + j holds
-    w_l A_l, then w_l B_l for l < order (the window folded in), then the axis fraction, at
+    """The lobe table for the shader, (R * U, 2 * LOBES * order + 2) float32 (R32F): row
+    i * U + j holds w_l WA_jl for lobe j = 0.. and l < order (lobe after lobe), then w_l WB_jl
+    the same way (the window folded in), then the centre axis fraction and delta, at
     roughness row i, mu column j."""
     t = table()
-    A, B = t["A"][:, :, :order], t["B"][:, :, :order]
+    WA, WB = t["lobe_A"][:, :, :, :order], t["lobe_B"][:, :, :, :order]
     w = window(order, window_kind)
-    R, U = A.shape[:2]
-    cols = np.concatenate([A * w, B * w, t["axis"][:, :, None]], axis=2)
-    out = np.ascontiguousarray(cols.reshape(R * U, 2 * order + 1), np.float32)
+    R, U, J = WA.shape[:3]
+    delta = np.broadcast_to(t["lobe_delta"][:, None, None], (R, U, 1))
+    cols = np.concatenate([(WA * w).reshape(R, U, J * order), (WB * w).reshape(R, U, J * order),
+                           t["axis"][:, :, None], delta], axis=2)
+    out = np.ascontiguousarray(cols.reshape(R * U, 2 * J * order + 2), np.float32)
     out.flags.writeable = False   # cached and shared (a light edit reuses it, and its upload)
     return out
 

@@ -74,11 +74,17 @@ def glossy_constants() -> str:
     from ..core import glossy
 
     t = glossy.table()
+    # the lobe offsets are written into the shader as an expression (no global const array:
+    # not every backend Blender compiles for takes one)
+    if [float(x) for x in t["lobe_signs"]] != [0.0, 1.0, -1.0]:
+        raise RuntimeError(f"glossy table lobe_signs {t['lobe_signs']} do not match the shader's (0, 1, -1)")
     return (f"#define SHGRAD_MAX_GLOSSY_ORDER {glossy.MAX_GLOSSY_ORDER}\n"
             f"#define SHGRAD_MAX_GLOSSY_COEFFS {glossy.MAX_GLOSSY_ORDER ** 2}\n"
             f"#define SHGRAD_COEFF_TEXTURE_WIDTH {glossy.TEXTURE_WIDTH}\n"
             f"#define SHGRAD_GGX_ROWS {t['A'].shape[0]}\n"
-            f"#define SHGRAD_GGX_COLUMNS {t['A'].shape[1]}\n")
+            f"#define SHGRAD_GGX_COLUMNS {t['A'].shape[1]}\n"
+            f"#define SHGRAD_GGX_LOBES {t['lobe_A'].shape[2]}\n"
+            "#define SHGRAD_LOBE_SIGN(j) ((j) == 0 ? 0.0 : ((j) == 1 ? 1.0 : -1.0))\n")
 
 
 def glossy_vertex_body() -> str:

@@ -91,21 +91,23 @@ def results():
 
 
 # Tolerances on relative RMSE over the covered pixels at N = 8 bands (what the plan picks:
-# the shader's limit). Each is the measured error plus ~30 %, and the measured error is
+# the shader's limit). Each is the measured error plus ~30-40 %, and the measured error is
 # accounted for as follows (Cycles' own noise at 256 spp, measured here with a second
-# seed, is 0.1 % on the floor and 1.4 % on the sphere: negligible):
-#  - roughness 0.7 (measured 0.19, mean ratio 0.91): not truncation (0.03 % of the lobe's
-#    energy lies beyond N = 8; N = 4 and 8 give the same error) but the zonal lobe's
-#    asymmetry at oblique views, which test_glossy measures at up to 18 % of the peak
-#    against the true GGX integral;
-#  - roughness 0.4 (measured 0.25): truncation (8 % of the lobe's energy beyond N = 8;
-#    0.57 at N = 4) plus the same asymmetry (14 % at N = 8 in test_glossy);
+# seed, is 0.1 % on the floor and 1.4 % on the sphere). Cycles itself matches an exact GGX
+# integral over the light (numpy, per pixel) to 0.2-0.4 % on these floors, and the exact
+# lobe evaluated per vertex and Gouraud-shaded is within 0.4 % (r = 0.7) / 1.7 % (r = 0.4)
+# of it: what is left is the lobe's representation.
+#  - roughness 0.7 (measured 0.022, mean ratio 1.005; 0.19 with one zonal lobe): the
+#    three-lobe sum follows the lobe's asymmetry at this oblique view; truncation is
+#    negligible (0.03 % of the lobe's energy lies beyond N = 8);
+#  - roughness 0.4 (measured 0.20; 0.25 with one lobe): band truncation (8 % of the
+#    lobe's energy beyond N = 8; 0.59 at N = 4);
 #  - roughness 0.2 (measured 0.63): too sharp for 8 bands (77 % of the energy beyond): the
 #    plan says so in a note, and the highlight is a blurred, ringing blob: only checked
 #    loosely (the note is the real check);
-#  - metallic sphere, roughness 0.4 (measured 0.14, mean ratio 1.01): as the floor at 0.4,
-#    with the view spread over every angle.
-TOLERANCE = {"floor0.2": 0.80, "floor0.4": 0.33, "floor0.7": 0.25, "sphere0.4": 0.19}
+#  - metallic sphere, roughness 0.4 (measured 0.12, mean ratio 1.07; 0.14 with one lobe):
+#    as the floor at 0.4, with the view spread over every angle.
+TOLERANCE = {"floor0.2": 0.80, "floor0.4": 0.27, "floor0.7": 0.03, "sphere0.4": 0.16}
 
 
 @pytest.mark.parametrize("name", sorted(TOLERANCE))

@@ -138,13 +138,13 @@ def _errors(r, N):
 
 
 # Measured (error / brightest view, 5 views of a 1 m square 1.5 m above the floor), with
-# the table's fitted axis; each bound is the measured worst plus ~30 %. What remains at
-# N = 16 is the zonal approximation's own error: the lobe's asymmetry, worst for rough lobes
-# seen obliquely with the light in the lobe's tail toward the normal (r = 0.7, mu = 0.45:
-# 18 %; with the axis fixed on the mirror direction it was 29 %, and 57 % at r = 1, now
-# 0.7 %). r = 0.4 at N = 8 adds band truncation (8 % of the lobe's energy lies beyond).
-# Measured worst: (0.4, 16) 0.026, (0.7, 8) 0.178, (0.7, 16) 0.179, (1.0, 8) 0.007, (0.4, 8) 0.139.
-ZH_BOUNDS = {(0.4, 16): 0.035, (0.7, 8): 0.23, (0.7, 16): 0.23, (1.0, 8): 0.015, (0.4, 8): 0.18}
+# the table's three-lobe sum; each bound is the measured worst plus ~30 % (and at least
+# 0.01). What a single zonal lobe left at N = 16 -- the lobe's asymmetry, worst for rough
+# lobes seen obliquely (r = 0.7: 18 % with one lobe about the fitted axis, 29 % about the
+# mirror direction) -- is now 0.4-0.8 %; r = 0.4 at N = 8 is band truncation (8 % of the
+# lobe's energy lies beyond), which more lobes cannot change.
+# Measured worst: (0.4, 16) 0.0077, (0.7, 8) 0.0053, (0.7, 16) 0.0036, (1.0, 8) 0.0073, (0.4, 8) 0.142.
+ZH_BOUNDS = {(0.4, 16): 0.011, (0.7, 8): 0.01, (0.7, 16): 0.01, (1.0, 8): 0.01, (0.4, 8): 0.18}
 
 
 @pytest.mark.parametrize("r,N", sorted(ZH_BOUNDS))
@@ -274,3 +274,54 @@ def test_texture_layout_round_trips():
         for c in range(3):
             vals = block[2 + c * quads:2 + (c + 1) * quads].reshape(-1)[:N * N]
             np.testing.assert_allclose(vals, coeffs[g, :, c], rtol=1e-6)
+
+
+# ----------------------------------------------------------------------- the three-lobe sum
+
+def _kernel_sh(r, mu, bands=8):
+    """The F = 1 kernel's SH coefficients in the frame n = z, w_o in the xz plane (+x), by this
+    file's own quadrature over w_i."""
+    wi, dw = hemisphere_rule()
+    wo = np.array([np.sqrt(1 - mu * mu), 0.0, mu])
+    k = ggx_kernel(wi, wo, r * r) * dw
+    return sh_basis(bands, wi.reshape(-1, 3)).T @ k.ravel()
+
+
+def _lobe_sum_sh(r, mu, bands=8, lobes=True):
+    """What the shader's lobe sum is, as SH coefficients in the same frame (F = 1)."""
+    n, v = np.array([[0.0, 0.0, 1.0]]), np.array([[np.sqrt(1 - mu * mu), 0.0, mu]])
+    band = np.repeat(np.arange(bands), 2 * np.arange(bands) + 1)
+    if not lobes:
+        A, B, S = glossy.lookup([r], [mu], bands)
+        return ((A + B)[0][band] * sh_basis(bands, glossy.lobe_axes(n, v, S))[0])
+    WA, WB, S, d = glossy.lookup_lobes([r], [mu], bands)
+    out = np.zeros(bands * bands)
+    for j, sj in enumerate(glossy.lobe_signs()):
+        out += (WA + WB)[0, j][band] * sh_basis(bands, glossy.lobe_axes(n, v, S, sj * d))[0]
+    return out
+
+
+# (r, mu): at nodes and between them (the bilinear lookup); relative L2 residual of the lobe
+# sum over bands l < 8 against this file's projection of GGX. Measured when written (single
+# zonal lobe -> three lobes): (0.4, 0.4375) 0.175 -> 0.024, (0.425, 0.53125) 0.163 -> 0.018,
+# (0.7, 0.21875) 0.326 -> 0.043, (0.7, 0.4375) 0.272 -> 0.032, (0.9, 0.3) 0.162 -> 0.055;
+# bounds ~1.4x the three-lobe figures.
+LOBE_CASES = {(0.7, 0.4375): 0.045, (0.7, 0.21875): 0.06, (0.4, 0.4375): 0.034, (0.425, 0.53125): 0.026,
+              (0.9, 0.3): 0.077}
+
+
+@pytest.mark.parametrize("r,mu", sorted(LOBE_CASES))
+def test_three_lobes_follow_the_asymmetric_ggx_lobe(r, mu):
+    k = _kernel_sh(r, mu)
+    got = np.linalg.norm(_lobe_sum_sh(r, mu) - k) / np.linalg.norm(k)
+    one = np.linalg.norm(_lobe_sum_sh(r, mu, lobes=False) - k) / np.linalg.norm(k)
+    assert got <= LOBE_CASES[(r, mu)], (got, one)
+    assert got < 0.5 * one or one < 0.01, (got, one)
+
+
+def test_three_lobes_keep_the_exact_albedo_on_the_centre_lobe():
+    for r, mu in [(0.2, 1.0), (0.6, 0.5), (0.9, 0.3125), (0.45, 0.2)]:
+        A, B, _ = glossy.lookup([r], [mu], 1)
+        WA, WB, _, _ = glossy.lookup_lobes([r], [mu], 1)
+        assert abs(WA[0, 0, 0] - A[0, 0]) < 1e-12 and abs(WB[0, 0, 0] - B[0, 0]) < 1e-12
+        assert np.all(WA[0, 1:, 0] == 0) and np.all(WB[0, 1:, 0] == 0)

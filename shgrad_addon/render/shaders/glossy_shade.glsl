@@ -1,14 +1,15 @@
 /* Glossy (GGX) reflection from per-vertex SH lighting (shgrad_addon/core/glossy.py
  * derives it; core.glossy.shade is this function's numpy twin).
  *
- *   L_o = diffuse * (1 - (F0_d A_0 + min(1, 50 F0_d) B_0))
- *       + max(0, sum_lm (F0 A_l + F90 B_l) L_lm Y_lm(a)),
- * a = the lobe axis, in the plane of incidence at axis x theta_o from n toward
- * R = reflect(-v, n) (core.glossy.lobe_axes).
+ *   L_o = diffuse * (1 - (F0_d WA_00 + min(1, 50 F0_d) WB_00))
+ *       + max(0, sum_j sum_lm (F0 WA_jl + F90 WB_jl) L_lm Y_lm(a_j)),
+ * a_j = lobe j's axis, in the plane of incidence at axis x theta_o + s_j delta from n
+ * toward R = reflect(-v, n) (core.glossy.lobe_axes; s_j = SHGRAD_LOBE_SIGN(j)).
  *
- * A_l, B_l, axis: the ZH table (glossy_table, R32F, row = roughness row * columns + mu
- * column, columns 0..order-1 = A, order..2 order-1 = B, window folded in, 2 order = axis), read
- * bilinearly at (roughness, n.v) with texelFetch so it matches numpy exactly.
+ * WA, WB, axis, delta: the lobe table (glossy_table, R32F, row = roughness row * columns +
+ * mu column; columns j * order + l = WA_jl, (LOBES + j) * order + l = WB_jl, window folded
+ * in; 2 LOBES order = axis, + 1 = delta), read bilinearly at (roughness, n.v) with
+ * texelFetch so it matches numpy exactly.
  * glossy_coeffs (RGBA32F, SHGRAD_COEFF_TEXTURE_WIDTH texels a row) holds per
  * glossy vertex: (F0.rgb, roughness), (F90.rgb, F0_d), then the lighting
  * coefficients channel-major in vec4 quads (core.glossy.pack_texture).
@@ -53,25 +54,31 @@ vec3 shgrad_glossy_radiance(vec3 diffuse, vec3 p, vec3 normal_in, int gidx, int 
   vec3 t = R - mu * n;
   float tl = length(t);
   t = (tl > 1e-7) ? t / tl : vec3(0.0);
-  float ta = shgrad_lobe(2 * order, i0, j0, tr, tu) * acos(clamp(mu, -1.0, 1.0));
-  vec3 axis = cos(ta) * n + sin(ta) * t;
+  int lobes_b = SHGRAD_GGX_LOBES * order;      /* first WB column */
+  float ta = shgrad_lobe(2 * lobes_b, i0, j0, tr, tu) * acos(clamp(mu, -1.0, 1.0));
+  float delta = shgrad_lobe(2 * lobes_b + 1, i0, j0, tr, tu);
   float Y[SHGRAD_MAX_GLOSSY_COEFFS];
-  shgrad_sh_basis(order, axis, Y);
   float wa[SHGRAD_MAX_GLOSSY_COEFFS];
   float wb[SHGRAD_MAX_GLOSSY_COEFFS];
-  float a0 = 0.0, b0 = 0.0;
-  for (int l = 0; l < order; l++) {
-    float a = shgrad_lobe(l, i0, j0, tr, tu);
-    float b = shgrad_lobe(order + l, i0, j0, tr, tu);
-    if (l == 0) {
-      a0 = a;
-      b0 = b;
-    }
-    for (int i = l * l; i < (l + 1) * (l + 1); i++) {
-      wa[i] = a * Y[i];
-      wb[i] = b * Y[i];
+  for (int i = 0; i < nn; i++) {
+    wa[i] = 0.0;
+    wb[i] = 0.0;
+  }
+  /* the lobes' weights times their bases, summed first: the coefficients are read once */
+  for (int j = 0; j < SHGRAD_GGX_LOBES; j++) {
+    float tj = ta + SHGRAD_LOBE_SIGN(j) * delta;
+    shgrad_sh_basis(order, cos(tj) * n + sin(tj) * t, Y);
+    for (int l = 0; l < order; l++) {
+      float a = shgrad_lobe(j * order + l, i0, j0, tr, tu);
+      float b = shgrad_lobe(lobes_b + j * order + l, i0, j0, tr, tu);
+      for (int i = l * l; i < (l + 1) * (l + 1); i++) {
+        wa[i] += a * Y[i];
+        wb[i] += b * Y[i];
+      }
     }
   }
+  float a0 = shgrad_lobe(0, i0, j0, tr, tu);          /* band 0: the centre lobe's, the albedo */
+  float b0 = shgrad_lobe(lobes_b, i0, j0, tr, tu);
   vec3 sa = vec3(0.0), sb = vec3(0.0);
   for (int q = 0; q < quads; q++) {
     vec4 cr = shgrad_coeff_texel(base + 2 + q);
