@@ -125,6 +125,24 @@ shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_p
                     int n_bands, double *coeffs, double *grads,
                     int n_threads, shg_isa isa, shg_job *job);
 
+/*
+ * shg_eval written straight into a grid's node blocks (the layout of
+ * shg_grid_desc below), for building and incrementally updating grids:
+ * point p's row is nodes + p * node_stride; its 3*N*N values go to block 0
+ * ([rgb][coefficient]) and, with with_grads, d/dx, d/dy, d/dz to blocks
+ * 1..3 (block b at + b * block_stride). accumulate = 0 stores them,
+ * nonzero adds them to what the rows hold (old + new, one rounding: the
+ * same bits as evaluating with shg_eval and adding). Nothing else of a row
+ * is written. stats (3 doubles, or NULL): max over the block-0 entries
+ * written of |old entry|, |evaluated value| and |new entry|.
+ * node_stride >= (with_grads ? 4 : 1) * block_stride, block_stride >= 3*N*N.
+ * On SHG_ERR_CANCELLED some rows hold the new values and some the old: a
+ * caller that must keep its grid intact on cancel evaluates into a copy.
+ */
+shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
+                          double *nodes, size_t node_stride, size_t block_stride, int with_grads, int accumulate,
+                          double stats[3], int n_threads, shg_isa isa, shg_job *job);
+
 /* ------------------------------------------------------ grid sampling */
 
 typedef enum shg_interp_method {

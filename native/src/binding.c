@@ -278,6 +278,60 @@ done:
     return result;
 }
 
+/* eval_nodes(lights, points, order, nodes, grads=True, accumulate=False, ...):
+ * the lights at `points` (K, 3) into blocks 0 (and 1..3) of nodes (K, B, S)
+ * float64, stored or added; returns (max |old|, max |value|, max |new|) of
+ * the block-0 entries written. */
+static PyObject *py_eval_nodes(PyObject *mod, PyObject *args, PyObject *kw) {
+    (void)mod;
+    static char *kwlist[] = {"lights", "points", "order", "nodes", "grads", "accumulate", "threads", "isa", "job",
+                             NULL};
+    PyObject *ocap, *opts, *onodes, *oisa = Py_None, *ojob = Py_None;
+    int order, grads = 1, accumulate = 0, threads = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOiO|ppiOO:eval_nodes", kwlist, &ocap, &opts, &order, &onodes, &grads,
+                                     &accumulate, &threads, &oisa, &ojob))
+        return NULL;
+    shg_lightset *ls = PyCapsule_GetPointer(ocap, LIGHTSET_CAPSULE);
+    if (!ls) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "lights must be a light set made by lightset_create");
+        return NULL;
+    }
+    if (order < 1 || order > SHG_MAX_BANDS) {
+        PyErr_Format(PyExc_ValueError, "order must be the number of SH bands, 1..%d (got %d)", SHG_MAX_BANDS, order);
+        return NULL;
+    }
+    shg_isa isa;
+    shg_job *job;
+    if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
+    held_buffer p = {0}, n = {0};
+    PyObject *result = NULL;
+    const Py_ssize_t sp[2] = {-1, 3};
+    if (get_array(opts, "points", 'd', 2, sp, 0, &p)) goto done;
+    const Py_ssize_t M = p.view.shape[0], nc = (Py_ssize_t)order * order;
+    const Py_ssize_t sn[3] = {M, -1, -1};
+    if (get_array(onodes, "nodes", 'd', 3, sn, 1, &n)) goto done;
+    if (n.view.shape[2] < 3 * nc || n.view.shape[1] < (grads ? 4 : 1)) {
+        PyErr_Format(PyExc_ValueError, "nodes (K, %zd, %zd) needs >= %d blocks of >= 3*N*N = %zd values", n.view.shape[1],
+                     n.view.shape[2], grads ? 4 : 1, 3 * nc);
+        goto done;
+    }
+    double stats[3] = {0.0, 0.0, 0.0};
+    shg_status status;
+    Py_BEGIN_ALLOW_THREADS
+    status = shg_eval_nodes(ls, p.view.buf, (size_t)M, order, n.view.buf, (size_t)(n.view.shape[1] * n.view.shape[2]),
+                            (size_t)n.view.shape[2], grads, accumulate, stats, threads, isa, job);
+    Py_END_ALLOW_THREADS
+    if (status != SHG_OK) {
+        raise_status(status);
+        goto done;
+    }
+    result = Py_BuildValue("(ddd)", stats[0], stats[1], stats[2]);
+done:
+    release(&p); release(&n);
+    return result;
+}
+
 /* -------------------------------------------------------------- interp */
 
 /* The grid descriptor over checked buffers (lo, spacing, node_slot, nodes);
@@ -672,6 +726,9 @@ static PyMethodDef methods[] = {
     {"eval", (PyCFunction)(void (*)(void))py_eval, METH_VARARGS | METH_KEYWORDS,
      "eval(lights, points (M,3) f8, order, coeffs (M,N*N,3) f8 out, grads (M,N*N,3,3) f8 out or None, "
      "threads=0, isa=None, job=None)"},
+    {"eval_nodes", (PyCFunction)(void (*)(void))py_eval_nodes, METH_VARARGS | METH_KEYWORDS,
+     "eval_nodes(lights, points, order, nodes, grads=True, accumulate=False, threads=0, isa=None, job=None) -> "
+     "(max |old|, max |value|, max |new|): the lights into grid node blocks (K, B, S), stored or added."},
     {"interp", (PyCFunction)(void (*)(void))py_interp, METH_VARARGS | METH_KEYWORDS,
      "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,stride >= 3*N*N), order, points (M,3), method, "
      "coeffs=None | transfer (M,N*N) | normals (M,3) + band_weights (N,), albedo (M,3), radiance (M,3) out, "

@@ -37,14 +37,28 @@ struct shg_lightset {
     double *verts;        /* storage for all pieces' vertices */
 };
 
+/* Where a block's results go: the public layout (coeffs, and grads when not
+ * NULL), or, when nodes is not NULL, a grid's node blocks (shg_grid_desc):
+ * point p's value at nodes[p * node_stride + ch * N*N + i] and, with_grad,
+ * d/dx, d/dy, d/dz in the next three blocks (+ (1 + xyz) * block_stride),
+ * stored or (accumulate) added to what is there. stats (nodes only, or
+ * NULL): running maxima of |value before|, |value written or added| and
+ * |value after| over the block-0 entries written. */
+typedef struct shg_eval_dest {
+    double *coeffs, *grads;
+    double *nodes;
+    size_t node_stride, block_stride;
+    int with_grad, accumulate;
+    double *stats; /* 3 doubles */
+} shg_eval_dest;
+
 /* Evaluates points [first, first+width) of the (n_points,3) array `points`
  * (lanes past n_points are padded with the last point and not written), over
- * every piece, and writes their coefficients (and gradients when grads is not
- * NULL) in the public layout. `acc` is scratch of shg_kernel.acc_doubles(N)
- * doubles, 64-byte aligned. */
+ * every piece, and writes their coefficients (and gradients) to `dst`.
+ * `acc` is scratch of shg_kernel.acc_doubles(N) doubles, 64-byte aligned. */
 typedef void (*shg_block_fn)(const struct shg_lightset *lights, const double *points,
                              size_t n_points, size_t first, int n_bands,
-                             double *coeffs, double *grads, double *acc);
+                             const shg_eval_dest *dst, double *acc);
 
 /* Interpolates points [first, first+count) of a validated grid
  * (interp_impl.h); returns the first point outside the stored cells, or SIZE_MAX. */

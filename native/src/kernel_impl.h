@@ -408,9 +408,36 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
     }
 }
 
+/* One lane group's coefficient `coef` of channel ch (values in out[lane]) to
+ * the destination: block `b` (0 value, 1..3 gradient) of the node layout, or
+ * the public coefficient / gradient arrays (b = 1 + xyz). */
+SHG_INLINE void emit_lanes(const shg_eval_dest *dst, size_t first, int nlanes, int nc, int coef, int ch, int b,
+                           const double *out) {
+    if (dst->nodes) {
+        double *base = dst->nodes + first * dst->node_stride + (size_t)b * dst->block_stride + (size_t)(ch * nc + coef);
+        double *st = dst->stats;
+        for (int k = 0; k < nlanes; k++) {
+            double *q = base + (size_t)k * dst->node_stride;
+            const double old = *q, v = dst->accumulate ? old + out[k] : out[k];
+            *q = v;
+            if (b == 0 && st) {
+                const double ao = old < 0 ? -old : old, ad = out[k] < 0 ? -out[k] : out[k], an = v < 0 ? -v : v;
+                if (ao > st[0]) st[0] = ao;
+                if (ad > st[1]) st[1] = ad;
+                if (an > st[2]) st[2] = an;
+            }
+        }
+        return;
+    }
+    if (b == 0)
+        for (int k = 0; k < nlanes; k++) dst->coeffs[((first + k) * nc + coef) * 3 + ch] = out[k];
+    else
+        for (int k = 0; k < nlanes; k++) dst->grads[(((first + k) * nc + coef) * 3 + ch) * 3 + (b - 1)] = out[k];
+}
+
 static void eval_block(const struct shg_lightset *lights, const double *points, size_t n_points,
-                       size_t first, int N, double *coeffs, double *grads, double *acc) {
-    const int with_grad = grads != NULL;
+                       size_t first, int N, const shg_eval_dest *dst, double *acc) {
+    const int with_grad = dst->with_grad;
     const int nc = N * N;
     vd *accv = (vd *)acc;
     vd *accg = accv + 3 * nc;
@@ -453,17 +480,16 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
                 vd sum = v_set1(0.0);
                 for (int d = 0; d < w; d++) sum = v_fma(v_set1(A[row * w + d]), accv[3 * (l * l + d) + ch], sum);
                 v_store(out, sum);
-                for (int k = 0; k < nlanes; k++) coeffs[((first + k) * nc + coef) * 3 + ch] = out[k];
+                emit_lanes(dst, first, nlanes, nc, coef, ch, 0, out);
                 if (!with_grad) continue;
                 for (int xyz = 0; xyz < 3; xyz++) {
                     vd gs = v_set1(0.0);
                     for (int d = 0; d < w; d++)
                         gs = v_fma(v_set1(A[row * w + d]), accg[9 * (l * l + d) + 3 * ch + xyz], gs);
                     v_store(out, gs);
-                    for (int k = 0; k < nlanes; k++) grads[(((first + k) * nc + coef) * 3 + ch) * 3 + xyz] = out[k];
+                    emit_lanes(dst, first, nlanes, nc, coef, ch, 1 + xyz, out);
                 }
             }
         }
     }
 }
-

@@ -249,7 +249,8 @@ typedef struct eval_ctx {
     size_t n_points;
     size_t n_blocks;
     int n_bands;
-    double *coeffs, *grads;
+    shg_eval_dest dest;    /* stats: per worker, in stats_all */
+    double *stats_all;     /* 8 doubles per worker (3 used: a cache line each), or NULL */
     double *scratch;       /* one accumulator area per worker */
     size_t scratch_stride; /* doubles */
     shg_job *job;
@@ -260,13 +261,14 @@ static void eval_worker(void *arg, int worker) {
     eval_ctx *ctx = arg;
     double *acc = ctx->scratch + (size_t)worker * ctx->scratch_stride;
     const size_t width = (size_t)ctx->kernel->width;
+    shg_eval_dest dest = ctx->dest;
+    dest.stats = ctx->stats_all ? ctx->stats_all + 8 * (size_t)worker : NULL;
     for (;;) {
         if (ctx->job && shg_atomic_load32(&ctx->job->cancel)) return;
         const int64_t b = shg_atomic_add64(&ctx->next_block, 1) - 1;
         if ((size_t)b >= ctx->n_blocks) return;
         const size_t first = (size_t)b * width;
-        ctx->kernel->eval_block(ctx->lights, ctx->points, ctx->n_points, first, ctx->n_bands, ctx->coeffs,
-                                ctx->grads, acc);
+        ctx->kernel->eval_block(ctx->lights, ctx->points, ctx->n_points, first, ctx->n_bands, &dest, acc);
         if (ctx->job) {
             const size_t done = first + width > ctx->n_points ? ctx->n_points - first : width;
             shg_atomic_add64(&ctx->job->progress, (int64_t)done);
@@ -274,13 +276,16 @@ static void eval_worker(void *arg, int worker) {
     }
 }
 
-shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
-                    double *coeffs, double *grads, int n_threads, shg_isa isa, shg_job *job) {
+/* The checks and the parallel loop shared by shg_eval and shg_eval_nodes;
+ * stats (or NULL) receives the maxima of the workers' dest stats. */
+static shg_status eval_common(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
+                              const shg_eval_dest *dest, double stats[3], int n_threads, shg_isa isa,
+                              shg_job *job) {
     if (!lights) return fail(SHG_ERR_INVALID_ARGUMENT, "lights is NULL");
     if (n_bands < 1 || n_bands > SHG_MAX_BANDS)
         return fail(SHG_ERR_INVALID_ARGUMENT, "order %d is out of range: the number of SH bands must be 1..%d",
                     n_bands, SHG_MAX_BANDS);
-    if (n_points && (!points || !coeffs)) return fail(SHG_ERR_INVALID_ARGUMENT, "points and coeffs must not be NULL");
+    if (n_points && !points) return fail(SHG_ERR_INVALID_ARGUMENT, "points must not be NULL");
     const shg_kernel *kernel;
     shg_status picked = pick_kernel(isa, &kernel);
     if (picked != SHG_OK) return picked;
@@ -288,6 +293,7 @@ shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_p
         if (!finite_within(points[i], SHG_MAX_COORD))
             return fail(SHG_ERR_INVALID_ARGUMENT, "points[%zu, %d] = %g is not finite or exceeds %g in magnitude",
                         i / 3, (int)(i % 3), points[i], SHG_MAX_COORD);
+    if (stats) stats[0] = stats[1] = stats[2] = 0.0;
     if (job_begin(job, n_points) != SHG_OK) return SHG_ERR_CANCELLED;
     if (n_points == 0) return SHG_OK;
 
@@ -299,19 +305,57 @@ shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_p
     ctx.n_points = n_points;
     ctx.n_blocks = (n_points + (size_t)kernel->width - 1) / (size_t)kernel->width;
     ctx.n_bands = n_bands;
-    ctx.coeffs = coeffs;
-    ctx.grads = grads;
+    ctx.dest = *dest;
     ctx.job = job;
     n_threads = worker_count(n_threads, ctx.n_blocks);
     /* Round each worker's scratch to whole cache lines so workers never share one. */
     ctx.scratch_stride = (shg_acc_doubles(n_bands, kernel->width) + 7) & ~(size_t)7;
-    ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
+    ctx.scratch = shg_aligned_alloc((ctx.scratch_stride + 8) * (size_t)n_threads * sizeof(double));
     if (!ctx.scratch) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for %d worker scratch areas", n_threads);
+    if (stats) {
+        ctx.stats_all = ctx.scratch + ctx.scratch_stride * (size_t)n_threads;
+        memset(ctx.stats_all, 0, 8 * (size_t)n_threads * sizeof(double));
+    }
 
     shg_pool_run(n_threads, eval_worker, &ctx);
+    if (stats)
+        for (int w = 0; w < n_threads; w++)
+            for (int k = 0; k < 3; k++)
+                if (ctx.stats_all[8 * w + k] > stats[k]) stats[k] = ctx.stats_all[8 * w + k];
     shg_aligned_free(ctx.scratch);
     if (job && shg_atomic_load32(&job->cancel)) return fail(SHG_ERR_CANCELLED, "cancelled");
     return SHG_OK;
+}
+
+shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
+                    double *coeffs, double *grads, int n_threads, shg_isa isa, shg_job *job) {
+    if (n_points && !coeffs) return fail(SHG_ERR_INVALID_ARGUMENT, "points and coeffs must not be NULL");
+    shg_eval_dest dest;
+    memset(&dest, 0, sizeof dest);
+    dest.coeffs = coeffs;
+    dest.grads = grads;
+    dest.with_grad = grads != NULL;
+    return eval_common(lights, points, n_points, n_bands, &dest, NULL, n_threads, isa, job);
+}
+
+shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
+                          double *nodes, size_t node_stride, size_t block_stride, int with_grads, int accumulate,
+                          double stats[3], int n_threads, shg_isa isa, shg_job *job) {
+    if (n_points && !nodes) return fail(SHG_ERR_INVALID_ARGUMENT, "nodes must not be NULL");
+    if (n_bands >= 1 && n_bands <= SHG_MAX_BANDS && block_stride < (size_t)(3 * n_bands * n_bands))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "block stride %zu is below 3*N*N = %d", block_stride,
+                    3 * n_bands * n_bands);
+    if (block_stride > SIZE_MAX / 4 || node_stride < (with_grads ? 4 : 1) * block_stride)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "node stride %zu is below the %d block(s) of %zu written", node_stride,
+                    with_grads ? 4 : 1, block_stride);
+    shg_eval_dest dest;
+    memset(&dest, 0, sizeof dest);
+    dest.nodes = nodes;
+    dest.node_stride = node_stride;
+    dest.block_stride = block_stride;
+    dest.with_grad = with_grads != 0;
+    dest.accumulate = accumulate != 0;
+    return eval_common(lights, points, n_points, n_bands, &dest, stats, n_threads, isa, job);
 }
 
 /* ------------------------------------------------------ interpolation */

@@ -9,16 +9,21 @@ padded to a multiple of 8: the layout the native interpolator streams; `values`,
 d/dx, d/dy, d/dz (analytic, from the kernel), and the cross-derivatives
 d2/dxdy, d2/dxdz, d2/dydz, d3/dxdydz (finite differences of the analytic
 gradients, for "hermite_fd"). Precision: float64 throughout (the nodes are
-few; the interpolation is the per-vertex cost).
+few; the interpolation is the per-vertex cost; the kernel needs float64 for
+small lights, MATH.md 7.1).
 
 Lighting is linear in the lights, so update() re-evaluates only the lights
 that changed (new minus old) and adds the difference; a bound on the
 accumulated rounding triggers an exact rebuild before it could reach 1e-11
-of the field.
+of the field. The native kernel writes straight into the node blocks
+(shg_eval_nodes): an edit adds the changed lights' values in place, with the
+maxima the drift bound needs from the same pass, so its cost is the kernel's
+alone (no (K, 4, S) temporary, no transposes, no whole-grid numpy passes).
 """
 from __future__ import annotations
 
 import collections
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,7 +32,7 @@ from . import _native
 from ._arrays import real_array, xyz_array, xyz_array_unchecked
 from .errors import InvalidInputError, InvalidTypeError
 from .lights import LightSet
-from .sh import MAX_ORDER, sh_eval
+from .sh import _INTERRUPTIBLE_PAIRS, MAX_ORDER
 from .transfer import clamped_cosine_bands
 
 METHODS = {"trilinear": 0, "hermite": 1, "hermite_fd": 2}
@@ -118,7 +123,7 @@ class SHGrid:
         grid = cls(lo, spacing, shape, int(order), slot, index,
                    np.zeros((index.shape[0], BLOCKS, block_stride(int(order)))), lights,
                    _opts=dict(threads=threads, isa=isa))
-        grid._node_blocks[:, :4] = grid._evaluate(lights, job, cross=False)
+        grid._eval_into(grid._node_blocks, lights, job)   # a fresh array: a cancel loses nothing
         grid._cross_stale = True
         return grid
 
@@ -161,7 +166,7 @@ class SHGrid:
         slot[tuple(index.T)] = np.arange(index.shape[0], dtype=np.int32)
         part = SHGrid(self.lo, self.spacing, self.shape, self.order, slot, index,
                       np.zeros((index.shape[0], BLOCKS, block_stride(self.order))), lights, _opts=dict(self._opts))
-        part._node_blocks[:, :4] = part._evaluate(lights, job, cross=False)
+        part._eval_into(part._node_blocks, lights, job)
         part._cross_stale = True
         return part
 
@@ -204,18 +209,34 @@ class SHGrid:
         """World positions (K, 3) of the stored nodes."""
         return self.lo + self.node_index * self.spacing
 
+    def _positions(self) -> np.ndarray:
+        """node_positions(), computed once (the stored nodes never change)."""
+        pos = self._cache.get("positions")
+        if pos is None:
+            pos = self._cache["positions"] = np.ascontiguousarray(self.node_positions())
+        return pos
+
+    def _eval_into(self, blocks: np.ndarray, lights: LightSet, job=None, accumulate: bool = False):
+        """Kernel values and gradients of `lights` at the stored nodes, written natively
+        into blocks 0..3 of `blocks` (K, B >= 4, S) (stored, or added with accumulate);
+        returns (max |old|, max |value|, max |new|) over the block-0 entries."""
+        if len(lights) == 0:
+            if not accumulate:
+                blocks[:, :4] = 0.0
+            return (0.0, 0.0, 0.0)
+        args = (lights._handle, self._positions(), self.order, blocks)
+        kwargs = dict(grads=True, accumulate=accumulate, threads=int(self._opts.get("threads") or 0),
+                      isa=self._opts.get("isa"))
+        if blocks.shape[0] * len(lights) < _INTERRUPTIBLE_PAIRS:
+            return _native.call("eval_nodes", *args, job=job, **kwargs)
+        return _eval_interruptibly(args, kwargs, job if job is not None else _native.new_job())
+
     def _evaluate(self, lights: LightSet, job=None, cross: bool = True) -> np.ndarray:
         """Node blocks for `lights`: kernel values and gradients, then (cross=True,
         all 8 blocks) the FD cross terms, else only blocks 0..3 (K, 4, S)."""
         K, S = self._node_blocks.shape[0], self._node_blocks.shape[2]
         out = np.zeros((K, BLOCKS if cross else 4, S))
-        if len(lights) == 0:
-            return out
-        coeffs, grads = sh_eval(self.node_positions(), lights, self.order, job=job, **self._opts)
-        K, nc = coeffs.shape[0], self.order ** 2
-        out[:, 0, :3 * nc] = coeffs.transpose(0, 2, 1).reshape(K, 3 * nc)
-        for a in range(3):
-            out[:, 1 + a, :3 * nc] = grads[..., a].transpose(0, 2, 1).reshape(K, 3 * nc)
+        self._eval_into(out, lights, job)
         if cross:
             self._cross_derivatives(out)
         return out
@@ -381,23 +402,32 @@ class SHGrid:
             self.lights = lights
             return 0
         delta_lights = LightSet.concatenate(self.lights.subset(removed).scaled(-1.0), lights.subset(added))
-        delta = self._evaluate(delta_lights, job, cross=False)
         nodes = self._node_blocks
-        scale = max(np.abs(nodes[:, 0]).max(initial=0.0), 1e-300)
-        nodes[:, :4] += delta
+        if job is None:
+            # in place: old + new, the same bits as adding a separate delta, in the kernel's own pass
+            scale, delta_max, new_max = self._eval_into(nodes, delta_lights, accumulate=True)
+        else:
+            # a cancellable edit evaluates aside first, so that a cancel leaves the grid untouched
+            delta = self._evaluate(delta_lights, job, cross=False)
+            scale = np.abs(nodes[:, 0]).max(initial=0.0)
+            delta_max = np.abs(delta[:, 0]).max(initial=0.0)
+            nodes[:, :4] += delta
+            new_max = np.abs(nodes[:, 0]).max(initial=0.0)
         self._cross_stale = True
         self.lights = lights
         self.updates_since_rebuild += 1
         # Each update rounds every node once, to about eps of the larger of the
         # old field and the change; the sum bounds the drift from a rebuild.
-        self.drift_bound += 4 * _EPS * (scale + np.abs(delta[:, 0]).max(initial=0.0))
-        if self.drift_bound > DRIFT_LIMIT * max(np.abs(nodes[:, 0]).max(initial=0.0), 1e-300):
+        self.drift_bound += 4 * _EPS * (max(scale, 1e-300) + delta_max)
+        if self.drift_bound > DRIFT_LIMIT * max(new_max, 1e-300):
             self.rebuild(job)
         return len(removed) + len(added)
 
     def rebuild(self, job=None) -> None:
         """Re-evaluates every light exactly (clears the drift of incremental updates)."""
-        self._node_blocks[:, :4] = self._evaluate(self.lights, job, cross=False)  # (the old data survives a cancel)
+        fresh = np.zeros((self._node_blocks.shape[0], 4, self._node_blocks.shape[2]))
+        self._eval_into(fresh, self.lights, job)
+        self._node_blocks[:, :4] = fresh  # (the old data survives a cancel)
         self._cross_stale = True
         self.updates_since_rebuild = 0
         self.drift_bound = 0.0
@@ -405,6 +435,31 @@ class SHGrid:
     @property
     def memory_bytes(self) -> int:
         return int(self._node_blocks.nbytes + self.node_slot.nbytes + self.node_index.nbytes)
+
+
+def _eval_interruptibly(args, kwargs, job):
+    """eval_nodes on a helper thread (as sh_eval does for large evaluations): KeyboardInterrupt
+    (or any exception) in the calling thread cancels it and waits for it to stop."""
+    result, failure = [], []
+
+    def work():
+        try:
+            result.append(_native.call("eval_nodes", *args, job=job, **kwargs))
+        except BaseException as exc:  # re-raised in the calling thread
+            failure.append(exc)
+
+    worker = threading.Thread(target=work, name="shgrad-eval-nodes", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.05)
+    except BaseException:
+        job.cancel()
+        worker.join()
+        raise
+    if failure:
+        raise failure[0]
+    return result[0]
 
 
 def _polygon_key(lights: LightSet, i: int, starts: np.ndarray) -> bytes:

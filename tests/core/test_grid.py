@@ -322,3 +322,18 @@ def test_diffuse_radiance_from_normals_equals_shading_with_the_transfer_vectors(
             ref = grid.radiance(pts, diffuse_transfer_vectors(normals, order), alb, method)
             got = grid.diffuse_radiance(pts, normals, alb, method)
             np.testing.assert_allclose(got, ref, rtol=0, atol=1e-13 * np.abs(ref).max())
+
+
+def test_in_place_and_cancellable_updates_give_the_same_bits():
+    """update() without a job adds natively in place; with one it evaluates aside first
+    (a cancel must leave the grid intact): both are old + new, rounded once."""
+    rng = np.random.default_rng(31)
+    lights = far_lights(rng, P=8)
+    recv = rng.uniform([-1, -1, 0], [1, 1, 1], (300, 3))
+    a = SHGrid.build(lights, [-1, -1, 0], [1, 1, 1], (6, 6, 4), 5, receivers=recv)
+    b = SHGrid.build(lights, [-1, -1, 0], [1, 1, 1], (6, 6, 4), 5, receivers=recv)
+    for step in range(12):
+        lights, _ = _apply_random_edit(rng, lights)
+        a.update(lights)
+        b.update(lights, job=new_job())
+        assert np.array_equal(a.nodes, b.nodes) and a.drift_bound == b.drift_bound, step
