@@ -413,10 +413,23 @@ SHG_INLINE void store_radiance(const shg_radiance_out *out, size_t q, const doub
     for (int c = 0; c < 3; c++) row[c] = albedo[3 * q + c] * r[c] + (out->accumulate ? row[c] : 0.0);
 }
 
-/* Point p alone (a cell border in a vector of points, or points not in cell order). */
+/* The s sums last computed, for one cell (slot: its corner-0 node row, -1: none)
+ * and one transfer vector (key: the normal or the transfer row it came from):
+ * consecutive vertices of a flat receiver in one cell reuse them, whether they
+ * come VW at a time or one by one (at the cell's borders). */
+typedef struct s_cache {
+    double s[8][8][3];
+    int32_t slot;
+    double *key; /* src->key_len doubles of scratch */
+} s_cache;
+
+/* Point p alone (a cell border in a vector of points, or points not in cell order).
+ * Its s sums come from `sc` when they are there (same cell and transfer key:
+ * the same numbers, cell_sums being a function of those alone), else they are
+ * computed and left in `sc` for the next point. */
 static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], const double *points, size_t p,
                        shg_interp_method method, const transfer_src *src, const double *albedo,
-                       const shg_radiance_out *out, double *t, double *tt) {
+                       const shg_radiance_out *out, double *t, double *tt, s_cache *sc) {
     grid_cell cell;
     if (grid_locate(g, inv_spacing, points + 3 * p, &cell) != 0) {
         store_radiance(out, p, albedo, 0.0, 0.0, 0.0);
@@ -425,10 +438,15 @@ static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], cons
     const vd tv[3] = {v_set1(cell.t[0]), v_set1(cell.t[1]), v_set1(cell.t[2])};
     vd w[8][8];
     const int nb = corner_weights(tv, g->spacing, method, w);
-    const double *corner[8];
-    cell_corners(g, &cell, corner);
-    double s[8][8][3];
-    cell_sums(corner, nb, g->block_stride, point_transfer(src, p, t, tt), src, s);
+    const double *key = transfer_key(src, p);
+    if (sc->slot != cell.slot[0] || !same_key(sc->key, key, src->key_len)) {
+        const double *corner[8];
+        cell_corners(g, &cell, corner);
+        memcpy(sc->key, key, src->key_len * sizeof(double));
+        cell_sums(corner, nb, g->block_stride, point_transfer(src, p, t, tt), src, sc->s);
+        sc->slot = cell.slot[0];
+    }
+    double (*s)[8][3] = sc->s;
     double r[3] = {0.0, 0.0, 0.0};
     for (int b = 0; b < nb; b++) {
         double part[3] = {0.0, 0.0, 0.0};
@@ -472,9 +490,11 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
     const size_t nc = src.nc, bs = g->block_stride, key_bytes = src.key_len * sizeof(double);
     double inv_spacing[3];
     grid_inv_spacing(g, inv_spacing);
-    double *tt = scratch, *shared_t = tt + nc * VW, *shared_key = shared_t + nc, *radbuf = shared_key + nc;
-    double s[8][8][3];
-    int32_t s_slot = -1; /* the cell whose s sums (for shared_key's transfer) are in s; -1: none */
+    /* scratch (sized in shgrad.c): tt, the shared transfer, its key (a row, or a normal: >= 3), VW radiances */
+    double *tt = scratch, *shared_t = tt + nc * VW, *radbuf = shared_t + nc + (nc > 3 ? nc : 3);
+    s_cache sc;
+    sc.slot = -1;
+    sc.key = shared_t + nc;
     size_t bad = SIZE_MAX, p = first;
     const size_t end = first + count;
     for (; p + VW <= end; p += VW) {
@@ -500,9 +520,8 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
         if (same_cell) same_cell = grid_slots(g, idx, &cell) == 0;
         if (!same_cell) {
             for (size_t q = p; q < p + VW; q++)
-                if (!fused_point(g, inv_spacing, points, q, method, &src, albedo, out, shared_t, tt) && q < bad)
+                if (!fused_point(g, inv_spacing, points, q, method, &src, albedo, out, shared_t, tt, &sc) && q < bad)
                     bad = q;
-            s_slot = -1; /* fused_point used shared_t as scratch */
             continue;
         }
         vd w[8][8];
@@ -515,15 +534,15 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
         for (int l = 1; l < VW && shared; l++) shared = same_key(key0, transfer_key(&src, p + (size_t)l), src.key_len);
         vd rad[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
         if (shared) {
-            if (s_slot != cell.slot[0] || !same_key(shared_key, key0, src.key_len)) {
-                memcpy(shared_key, key0, key_bytes);
-                cell_sums(corner, nb, bs, point_transfer(&src, p, shared_t, tt), &src, s);
-                s_slot = cell.slot[0];
+            if (sc.slot != cell.slot[0] || !same_key(sc.key, key0, src.key_len)) {
+                memcpy(sc.key, key0, key_bytes);
+                cell_sums(corner, nb, bs, point_transfer(&src, p, shared_t, tt), &src, sc.s);
+                sc.slot = cell.slot[0];
             }
             for (int b = 0; b < nb; b++) {
                 vd part[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
                 for (int c = 0; c < 8; c++)
-                    for (int ch = 0; ch < 3; ch++) part[ch] = v_fma(w[c][b], v_set1(s[b][c][ch]), part[ch]);
+                    for (int ch = 0; ch < 3; ch++) part[ch] = v_fma(w[c][b], v_set1(sc.s[b][c][ch]), part[ch]);
                 for (int ch = 0; ch < 3; ch++) rad[ch] = v_add(rad[ch], part[ch]);
             }
         } else {
@@ -535,7 +554,7 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
             store_radiance(out, p + (size_t)l, albedo, radbuf[l], radbuf[VW + l], radbuf[2 * VW + l]);
     }
     for (; p < end; p++)
-        if (!fused_point(g, inv_spacing, points, p, method, &src, albedo, out, shared_t, tt) && p < bad) bad = p;
+        if (!fused_point(g, inv_spacing, points, p, method, &src, albedo, out, shared_t, tt, &sc) && p < bad) bad = p;
     return bad;
 }
 

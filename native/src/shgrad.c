@@ -491,7 +491,8 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
      * and its key (row or normal), and `width` radiances */
     {
         const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands, lanes = (size_t)kernel->width;
-        const size_t need = fused ? nc * lanes + 2 * nc + 3 * lanes : 4 * grid->block_stride; /* SHG_GROUP_MAX points */
+        const size_t need = fused ? nc * lanes + nc + (nc > 3 ? nc : 3) + 3 * lanes
+                                  : 4 * grid->block_stride; /* SHG_GROUP_MAX points */
         ctx.scratch_stride = (need + 7) & ~(size_t)7;
     }
     ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
