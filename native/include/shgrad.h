@@ -222,6 +222,19 @@ shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points
                                  shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
                                  size_t n_coeffs, int n_threads, shg_isa isa, shg_job *job);
 
+/*
+ * shg_interp_coeffs_f32 where some points carry a float64 addend (e.g. the
+ * exact corrections of stiff cells): for the points add_rows[0..n_add_rows)
+ * (strictly ascending indices below n_points), each value written is
+ * (interpolated coefficient + addend[p][i][ch]) in float64, rounded once to
+ * float32. addend: n_points * N*N * 3 doubles, [point][coefficient][rgb]; only
+ * the listed points' rows are read.
+ */
+shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                     shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
+                                     size_t n_coeffs, const int64_t *add_rows, size_t n_add_rows,
+                                     const double *addend, int n_threads, shg_isa isa, shg_job *job);
+
 /* ------------------------------------------------------- occlusion */
 
 /*

@@ -442,18 +442,20 @@ done:
 static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "out", "offset",
-                             "point_stride", "chan_stride", "n_coeffs", "threads", "isa", "job", NULL};
-    PyObject *olo, *osp, *oslot, *onodes, *opts, *oout, *oisa = Py_None, *ojob = Py_None;
+                             "point_stride", "chan_stride", "n_coeffs", "threads", "isa", "job", "add_rows",
+                             "addend", NULL};
+    PyObject *olo, *osp, *oslot, *onodes, *opts, *oout, *oisa = Py_None, *ojob = Py_None, *orows = Py_None,
+             *oadd = Py_None;
     int method, order, threads = 0;
     Py_ssize_t offset, pstride, cstride, ncoef;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOiOnnnn|iOO:interp_f32", kwlist, &olo, &osp, &oslot, &onodes,
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOiOnnnn|iOOOO:interp_f32", kwlist, &olo, &osp, &oslot, &onodes,
                                      &order, &opts, &method, &oout, &offset, &pstride, &cstride, &ncoef, &threads,
-                                     &oisa, &ojob))
+                                     &oisa, &ojob, &orows, &oadd))
         return NULL;
     shg_isa isa;
     shg_job *job;
     if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
-    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, o = {0};
+    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, o = {0}, ar = {0}, ad = {0};
     PyObject *result = NULL;
     const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3}, sout[1] = {-1};
     if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
@@ -485,13 +487,24 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
                      len, M, offset, pstride);
         goto done;
     }
+    if ((orows == Py_None) != (oadd == Py_None)) {
+        PyErr_SetString(PyExc_ValueError, "give both add_rows and addend, or neither");
+        goto done;
+    }
+    if (orows != Py_None) {
+        const Py_ssize_t srows[1] = {-1}, sadd[3] = {M, nc, 3};
+        if (get_array(orows, "add_rows", 'q', 1, srows, 0, &ar) || get_array(oadd, "addend", 'd', 3, sadd, 0, &ad))
+            goto done;
+    }
     shg_grid_desc g;
     if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, order)) goto done;
     shg_status status;
     float *dst = (float *)o.view.buf + (M > 0 ? offset : 0);
     Py_BEGIN_ALLOW_THREADS
-    status = shg_interp_coeffs_f32(&g, p.view.buf, (size_t)M, (shg_interp_method)method, dst, (size_t)pstride,
-                                   (size_t)cstride, (size_t)ncoef, threads, isa, job);
+    status = shg_interp_coeffs_f32_add(&g, p.view.buf, (size_t)M, (shg_interp_method)method, dst, (size_t)pstride,
+                                       (size_t)cstride, (size_t)ncoef, ar.held ? ar.view.buf : NULL,
+                                       ar.held ? (size_t)ar.view.shape[0] : 0, ad.held ? ad.view.buf : NULL, threads,
+                                       isa, job);
     Py_END_ALLOW_THREADS
     if (status != SHG_OK) {
         raise_status(status);
@@ -499,7 +512,8 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
     }
     result = Py_NewRef(Py_None);
 done:
-    release(&lo); release(&sp); release(&slot); release(&nodes); release(&p); release(&o);
+    release(&lo); release(&sp); release(&slot); release(&nodes); release(&p); release(&o); release(&ar);
+    release(&ad);
     return result;
 }
 

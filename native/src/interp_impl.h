@@ -98,19 +98,39 @@ SHG_INLINE void emit_coefficients(size_t p, size_t nc, const double *acc, double
     }
 }
 
+/* The float32 output's addend rows (shg_radiance_out.add_rows) met so far in a
+ * run of ascending points. */
+typedef struct add_cursor {
+    const int64_t *rows;
+    size_t n, k;
+} add_cursor;
+
+/* Point p's addend row ([coefficient][rgb]), or NULL (points come in ascending order). */
+SHG_INLINE const double *addend_of(add_cursor *ac, const shg_radiance_out *out, size_t p, size_t nc) {
+    if (!ac) return NULL;
+    while (ac->k < ac->n && (size_t)ac->rows[ac->k] < p) ac->k++;
+    return ac->k < ac->n && (size_t)ac->rows[ac->k] == p ? out->addend + p * 3 * nc : NULL;
+}
+
 /* One point's accumulators ([rgb][coefficient]) to whichever coefficient
- * output was asked for: the public float64 layout, or the caller's float32 one. */
-SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeffs, const shg_radiance_out *out) {
+ * output was asked for: the public float64 layout, or the caller's float32 one
+ * (plus the point's addend, in float64, when it has one: then rounded once). */
+SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeffs, const shg_radiance_out *out,
+                           add_cursor *ac) {
     if (coeffs) {
         emit_coefficients(p, nc, acc, coeffs);
         return;
     }
     float *dst = out->coeffs_f32 + p * out->f32_point_stride;
     const size_t n = out->f32_coeffs;
+    const double *add = addend_of(ac, out, p, nc);
     for (int ch = 0; ch < 3; ch++) {
         float *row = dst + (size_t)ch * out->f32_chan_stride;
         const double *src = acc + (size_t)ch * nc;
-        for (size_t i = 0; i < n; i++) row[i] = (float)src[i];
+        if (add)
+            for (size_t i = 0; i < n; i++) row[i] = (float)(src[i] + add[3 * i + (size_t)ch]);
+        else
+            for (size_t i = 0; i < n; i++) row[i] = (float)src[i];
     }
 }
 
@@ -129,7 +149,7 @@ SHG_INLINE int locate_and_weigh(const shg_grid_desc *g, const double inv_spacing
 /* Any block stride: accumulators in memory (scratch). */
 static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                  shg_interp_method method, double *coeffs, const shg_radiance_out *out,
-                                 double *scratch) {
+                                 double *scratch, add_cursor *ac) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
     const size_t stride = (size_t)g->blocks * bs;
     double inv_spacing[3];
@@ -142,7 +162,7 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
         const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w, &bad);
         if (nb)
             for (int c = 0; c < 8; c++) add_corner(scratch, g->nodes + (size_t)cell.slot[c] * stride, w[c], nb, bs);
-        emit_point(p, nc, scratch, coeffs, out);
+        emit_point(p, nc, scratch, coeffs, out, ac);
     }
     return bad;
 }
@@ -195,7 +215,7 @@ SHG_INLINE void group_points(const double *const corner[8], const vd w[][8][8], 
 
 static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                  shg_interp_method method, double *coeffs, const shg_radiance_out *out,
-                                 double *scratch) {
+                                 double *scratch, add_cursor *ac) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
     const size_t stride = (size_t)g->blocks * bs;
     double inv_spacing[3];
@@ -208,7 +228,7 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
         const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w[0], &bad);
         if (!nb) {
             for (size_t q = 0; q < bs; q++) scratch[q] = 0.0;
-            emit_point(p, nc, scratch, coeffs, out);
+            emit_point(p, nc, scratch, coeffs, out, ac);
             p++;
             continue;
         }
@@ -233,7 +253,7 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
 #undef SHG_GROUP_CASE
         default: break;
         }
-        for (int q = 0; q < n; q++) emit_point(p + (size_t)q, nc, scratch + (size_t)q * bs, coeffs, out);
+        for (int q = 0; q < n; q++) emit_point(p + (size_t)q, nc, scratch + (size_t)q * bs, coeffs, out, ac);
         p += (size_t)n;
     }
     return bad;
@@ -245,9 +265,22 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
 static size_t interp_coefficients(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                   shg_interp_method method, double *coeffs, const shg_radiance_out *out,
                                   double *scratch) {
+    add_cursor cursor, *ac = NULL;
+    if (!coeffs && out->add_rows && out->n_add_rows) {
+        /* the first addend row at or after `first` */
+        size_t lo = 0, hi = out->n_add_rows;
+        while (lo < hi) {
+            const size_t mid = lo + (hi - lo) / 2;
+            if ((size_t)out->add_rows[mid] < first) lo = mid + 1; else hi = mid;
+        }
+        cursor.rows = out->add_rows;
+        cursor.n = out->n_add_rows;
+        cursor.k = lo;
+        ac = &cursor;
+    }
     if (VW > 1 && g->block_stride % VW == 0) /* (the scalar build runs faster on the memory loop) */
-        return interp_loop_groups(g, points, first, count, method, coeffs, out, scratch);
-    return interp_loop_memory(g, points, first, count, method, coeffs, out, scratch);
+        return interp_loop_groups(g, points, first, count, method, coeffs, out, scratch, ac);
+    return interp_loop_memory(g, points, first, count, method, coeffs, out, scratch, ac);
 }
 
 /*

@@ -77,6 +77,11 @@ typedef struct shg_radiance_out {
      * (the rest of the caller's array is left alone). */
     float *coeffs_f32;
     size_t f32_point_stride, f32_chan_stride, f32_coeffs;
+    /* float32 output only: the points add_rows[0..n_add_rows) (ascending) get
+     * addend[p][i][ch] (float64, [point][coefficient][rgb]) added before rounding. */
+    const double *addend;
+    const int64_t *add_rows;
+    size_t n_add_rows;
 } shg_radiance_out;
 
 typedef size_t (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,

@@ -482,6 +482,9 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
         ctx.out.f32_point_stride = f32->f32_point_stride;
         ctx.out.f32_chan_stride = f32->f32_chan_stride;
         ctx.out.f32_coeffs = f32->f32_coeffs;
+        ctx.out.addend = f32->addend;
+        ctx.out.add_rows = f32->add_rows;
+        ctx.out.n_add_rows = f32->n_add_rows;
     }
     ctx.job = job;
     ctx.first_bad = INT64_MAX;
@@ -540,9 +543,10 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
                          radiance_rows, accumulate, NULL, n_threads, isa, job);
 }
 
-shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                 shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
-                                 size_t n_coeffs, int n_threads, shg_isa isa, shg_job *job) {
+shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                     shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
+                                     size_t n_coeffs, const int64_t *add_rows, size_t n_add_rows,
+                                     const double *addend, int n_threads, shg_isa isa, shg_job *job) {
     shg_status st = check_grid(grid);
     if (st != SHG_OK) return st;
     const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands;
@@ -557,14 +561,30 @@ shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points
     if (n_points && !out) return fail(SHG_ERR_INVALID_ARGUMENT, "out is NULL");
     if (n_points && point_stride > SIZE_MAX / sizeof(float) / n_points)
         return fail(SHG_ERR_INVALID_ARGUMENT, "n_points * point_stride overflows");
+    if (n_add_rows && (!add_rows || !addend)) return fail(SHG_ERR_INVALID_ARGUMENT, "add_rows and addend are NULL");
+    for (size_t k = 0; k < n_add_rows; k++)
+        if (add_rows[k] < 0 || (size_t)add_rows[k] >= n_points || (k && add_rows[k] <= add_rows[k - 1]))
+            return fail(SHG_ERR_INVALID_ARGUMENT,
+                        "add_rows[%zu] = %lld: rows must be ascending point indices below %zu", k,
+                        (long long)add_rows[k], n_points);
     shg_radiance_out f32;
     memset(&f32, 0, sizeof f32);
     f32.coeffs_f32 = out;
     f32.f32_point_stride = point_stride;
     f32.f32_chan_stride = chan_stride;
     f32.f32_coeffs = n_coeffs;
+    f32.addend = addend;
+    f32.add_rows = n_add_rows ? add_rows : NULL;
+    f32.n_add_rows = n_add_rows;
     return interp_common(grid, points, n_points, method, NULL, NULL, NULL, NULL, NULL, NULL, NULL, 0,
                          n_points ? &f32 : NULL, n_threads, isa, job);
+}
+
+shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                 shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
+                                 size_t n_coeffs, int n_threads, shg_isa isa, shg_job *job) {
+    return shg_interp_coeffs_f32_add(grid, points, n_points, method, out, point_stride, chan_stride, n_coeffs, NULL,
+                                     0, NULL, n_threads, isa, job);
 }
 
 /* ------------------------------------------------------------- lobes */

@@ -212,49 +212,22 @@ class PreviewBake:
             cached = self._glossy_rows_cache = (receivers, np.sort(g[g >= 0]))
         return cached[1]
 
-    def _glossy_fix_inputs(self):
-        """(positions, corrections, a float64 buffer) of the stiff-corrected glossy rows, kept
-        until the corrections change (a light edit away from stiff cells reuses them: no gather
-        from the dense correction array, no fresh buffer's page faults)."""
-        rows = self.glossy_corrected_rows()
-        cached = getattr(self, "_glossy_fix_cache", None)
-        if cached is None or cached[0] is not rows:
-            cached = self._glossy_fix_cache = (rows, np.ascontiguousarray(self._glossy_pos[rows]),
-                                               self.glossy_correction[rows], np.empty_like(self.glossy_correction[:len(rows)]))
-        return cached[1:]
-
     def glossy_coefficients_f32(self, out: np.ndarray, *, offset: int, point_stride: int, chan_stride: int,
                                 n_coeffs: int) -> np.ndarray:
         """glossy_coefficients() rounded to float32 and written straight into the flat float32
         array `out` (the GPU texture's layout, see core/glossy.py): glossy row g's coefficient
         i < n_coeffs of channel c at out[offset + g * point_stride + c * chan_stride + i];
-        nothing else is written. The grid's interpolation goes there natively (in cell order,
-        no float64 intermediate); the few stiff-corrected rows are then rewritten from their
-        float64 sums, so every value is the float64 coefficient rounded once. Returns out."""
+        nothing else is written. One native pass (in cell order, no float64 intermediate): the
+        grid's interpolation, with the few stiff-corrected rows' float64 corrections added in
+        float64 before the one rounding, so every value is the float64 coefficient rounded
+        once. Returns out."""
         G = len(self.glossy_index)
         if G == 0:
             return out
-        self.grid.interpolate_f32(self._glossy_pos, out, offset=offset, point_stride=point_stride,
-                                  chan_stride=chan_stride, n_coeffs=n_coeffs, method=self.method)
         rows = self.glossy_corrected_rows()
-        if len(rows):
-            pos, corr, exact = self._glossy_fix_inputs()
-            self.grid._call_interp(pos, self.method, coeffs=exact)
-            exact += corr
-            # channel-major float32 rows (R, 3, n_coeffs), as they sit in out
-            vals = np.ascontiguousarray(np.transpose(exact[:, :n_coeffs], (0, 2, 1)), dtype=np.float32)
-            # vertex g's values as row g of a (rows, point_stride) view of out; a last vertex whose
-            # row would run past the end of out is written on its own
-            fit = min(G, (len(out) - offset) // point_stride)
-            view = out[offset:offset + fit * point_stride].reshape(fit, point_stride)
-            inside = rows < fit
-            r_in, v_in = (rows, vals) if inside.all() else (rows[inside], vals[inside])
-            for c in range(3):
-                view[r_in, c * chan_stride:c * chan_stride + n_coeffs] = v_in[:, c]
-            for k in np.flatnonzero(~inside):
-                base = offset + int(rows[k]) * point_stride
-                for c in range(3):
-                    out[base + c * chan_stride:base + c * chan_stride + n_coeffs] = vals[k, c]
+        self.grid.interpolate_f32(self._glossy_pos, out, offset=offset, point_stride=point_stride,
+                                  chan_stride=chan_stride, n_coeffs=n_coeffs, method=self.method,
+                                  **(dict(add_rows=rows, addend=self.glossy_correction) if len(rows) else {}))
         return out
 
     # ------------------------------------------------------------ shadows

@@ -318,12 +318,14 @@ class SHGrid:
         return out
 
     def interpolate_f32(self, points, out: np.ndarray, *, offset: int, point_stride: int, chan_stride: int,
-                        n_coeffs: int, method: str = "hermite") -> np.ndarray:
+                        n_coeffs: int, method: str = "hermite", add_rows=None, addend=None) -> np.ndarray:
         """interpolate() written as float32 straight into a flat float32 array `out` (e.g. a
         GPU texture's texels, reshaped to 1-D): point p's coefficient i < n_coeffs of channel
         c goes to out[offset + p * point_stride + c * chan_stride + i], nothing else is
         written. Each value is interpolate()'s float64 one rounded to float32; n_coeffs <= N*N
-        keeps the first bands. Returns out."""
+        keeps the first bands. add_rows (R,) int64 ascending point indices with addend
+        (M, N*N, 3) float64: those points get (interpolated + addend[p]) in float64, rounded
+        once (only their addend rows are read). Returns out."""
         if method not in METHODS:
             raise InvalidInputError(f"method must be one of {sorted(METHODS)}, got {method!r}")
         if not (isinstance(out, np.ndarray) and out.dtype == np.float32 and out.ndim == 1
@@ -332,9 +334,10 @@ class SHGrid:
         pts = xyz_array_unchecked(points, "points")
         if method == "hermite_fd":
             self._ensure_cross_terms()
+        extra = {} if add_rows is None else dict(add_rows=add_rows, addend=addend)
         _native.call("interp_f32", self.lo, self.spacing, self.node_slot, self._node_blocks, self.order, pts,
                      METHODS[method], out, int(offset), int(point_stride), int(chan_stride), int(n_coeffs),
-                     threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"))
+                     threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"), **extra)
         return out
 
     def radiance(self, points, transfer, albedo, method: str = "hermite", *, rows=None, add_to=None) -> np.ndarray:

@@ -123,3 +123,30 @@ def test_f32_coefficients_into_a_tight_buffer_with_the_last_row_corrected(bake):
         idx = 3 + np.arange(G)[:, None, None] * ps + np.arange(3)[None, :, None] * cs + np.arange(nc)
         assert np.array_equal(out[idx], np.transpose(want, (0, 2, 1)))
     bake._glossy_rows_cache = None
+
+
+@pytest.mark.parametrize("isa", available_isas())
+def test_interpolate_f32_adds_the_listed_rows_addends_before_its_one_rounding(bake, isa):
+    grid, pts = bake.grid, bake._glossy_pos
+    nc = bake.plan.order ** 2
+    rng = np.random.default_rng(3)
+    addend = rng.normal(size=(len(pts), nc, 3)) * 1e-3
+    rows = np.sort(rng.choice(len(pts), size=len(pts) // 5, replace=False)).astype(np.int64)
+    rows = np.unique(np.r_[0, rows, len(pts) - 1])       # the first and last points too
+    grid._opts["isa"] = isa
+    try:
+        want = grid.interpolate(pts, bake.method)
+        want[rows] += addend[rows]
+        out = np.zeros(len(pts) * 3 * nc, np.float32)
+        grid.interpolate_f32(pts, out, offset=0, point_stride=3 * nc, chan_stride=nc, n_coeffs=nc,
+                             method=bake.method, add_rows=rows, addend=addend)
+        assert np.array_equal(out.reshape(-1, 3, nc), np.transpose(want, (0, 2, 1)).astype(np.float32))
+    finally:
+        grid._opts["isa"] = None
+    ok = dict(offset=0, point_stride=3 * nc, chan_stride=nc, n_coeffs=nc)
+    for bad_rows in (rows[::-1].copy(), np.array([0, 0], np.int64), np.array([len(pts)], np.int64),
+                     np.array([-1], np.int64)):
+        with pytest.raises(InvalidInputError, match="add_rows"):
+            grid.interpolate_f32(pts, out, **ok, add_rows=bad_rows, addend=addend)
+    with pytest.raises(InvalidInputError, match="addend"):
+        grid.interpolate_f32(pts, out, **ok, add_rows=rows, addend=addend[:-1])
