@@ -4,20 +4,27 @@ A floor of ~200 k vertices, all glossy (Principled, half metal, roughness 0.5),
 under 40 small area lights (a quarter of them low: stiff cells, exact corrections), baked at grid order N = 5 and N = 8 (the glossy
 lobe uses all N bands). Each edit moves one light; per edit (medians):
 
-  grid update         PreviewBake.update (the changed polygon's nodes and stiff cells)
+  grid nodes          SHGrid.update inside PreviewBake.update: the moved polygon (old
+                      out, new in) at every stored node. now: the kernel adds into the
+                      node blocks in place (shg_eval_nodes, the drift bound's maxima in
+                      the same pass); previous: sh_eval into fresh arrays, transposes to
+                      the node layout, a (K, 4, S) delta added in numpy, whole-grid maxima
+                      (timed on a copy of the same nodes; the results are checked equal)
+  stiff cells         the rest of PreviewBake.update (the moved polygon's stiff cells:
+                      part grid, exact values, corrections)
   diffuse radiance    PreviewBake.radiance into a persistent buffer (the diffuse part)
-  glossy coeffs       before: grid.interpolate (float64 (G, N*N, 3)) + the dense stiff
-                      correction, as PreviewBake.glossy_coefficients did
-  texture packing     before: glossy.pack_texture into the previous texture buffer
-  coeffs -> texture   after: glossy.draw_inputs(previous=...), i.e. the native float32
-                      interpolation straight into the texture + the sparse stiff rows
-  upload prep         before: table_texture rebuilt, texture and table copied to bytes
-                      (what render/headless did per edit); after: the cached table (not
-                      re-uploaded) and the texture handed over as a buffer (no copy)
+  coeffs -> texture   now: glossy.draw_inputs(previous=...): one native float32 pass
+                      straight into the texture, the stiff rows' float64 corrections added
+                      before the rounding (shg_interp_coeffs_f32_add); previous: the same
+                      pass without them, then the stiff rows interpolated again in float64,
+                      corrected, transposed and scattered in numpy (checked equal)
+  glossy coeffs + texture packing (oldest): grid.interpolate (float64 (G, N*N, 3)) + the
+                      dense stiff correction + glossy.pack_texture (checked close)
+  upload prep         oldest: table_texture rebuilt, texture and table copied to bytes;
+                      now: the cached table (not re-uploaded) and the texture handed over
+                      as a buffer (no copy)
 
-"before" and "after" run alternately on the same bake state, and the after
-texture is checked equal to the before one (every value the float64
-coefficient rounded once to float32).
+Every path runs on the same bake state within each edit.
 
     .venv/bin/python bench/bench_glossy_edit.py            # ~200 k glossy vertices, 40 lights
     .venv/bin/python bench/bench_glossy_edit.py --smoke    # CI: seconds
@@ -35,9 +42,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from shgrad_addon.core import LightSet, plan_scene  # noqa: E402
+from shgrad_addon.core import LightSet, plan_scene, sh_eval  # noqa: E402
 from shgrad_addon.core import glossy  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake  # noqa: E402
+from shgrad_addon.core.grid import _polygon_difference  # noqa: E402
 from shgrad_addon.core.plan import Receivers  # noqa: E402
 
 
@@ -71,6 +79,53 @@ def old_coefficients(bake) -> np.ndarray:
     return out
 
 
+def previous_grid_nodes(grid, old: LightSet, new: LightSet, nodes: np.ndarray) -> None:
+    """SHGrid.update's node work as it was before shg_eval_nodes, on `nodes` (a copy of
+    the grid's): sh_eval of new minus old into fresh arrays, transposed into a (K, 4, S)
+    delta, added in numpy, with the drift bound's whole-grid maxima."""
+    removed, added = _polygon_difference(old, new)
+    delta_lights = LightSet.concatenate(old.subset(removed).scaled(-1.0), new.subset(added))
+    K, S, nc = nodes.shape[0], nodes.shape[2], grid.order ** 2
+    coeffs, grads = sh_eval(grid.node_positions(), delta_lights, grid.order)
+    delta = np.zeros((K, 4, S))
+    delta[:, 0, :3 * nc] = coeffs.transpose(0, 2, 1).reshape(K, 3 * nc)
+    for a in range(3):
+        delta[:, 1 + a, :3 * nc] = grads[..., a].transpose(0, 2, 1).reshape(K, 3 * nc)
+    scale = max(np.abs(nodes[:, 0]).max(initial=0.0), 1e-300)
+    nodes[:, :4] += delta
+    _ = scale + np.abs(delta[:, 0]).max(initial=0.0) + np.abs(nodes[:, 0]).max(initial=0.0)
+
+
+def previous_texture(bake, tex: np.ndarray, lay: dict, cache: dict) -> None:
+    """PreviewBake.glossy_coefficients_f32 as it was: the native float32 pass without the
+    corrections, then the stiff rows again (float64 interpolation + correction, transposed,
+    scattered into the texture); its inputs cached until the corrections change, as they were."""
+    flat = tex.reshape(-1)
+    bake.grid.interpolate_f32(bake._glossy_pos, flat, **lay, method=bake.method)
+    rows = bake.glossy_corrected_rows()
+    if not len(rows):
+        return
+    if cache.get("rows") is not rows:
+        cache.update(rows=rows, pos=np.ascontiguousarray(bake._glossy_pos[rows]), corr=bake.glossy_correction[rows],
+                     exact=np.empty_like(bake.glossy_correction[:len(rows)]))
+    pos, corr, exact = cache["pos"], cache["corr"], cache["exact"]
+    bake.grid._call_interp(pos, bake.method, coeffs=exact)
+    exact += corr
+    n, ps, cs, off = lay["n_coeffs"], lay["point_stride"], lay["chan_stride"], lay["offset"]
+    vals = np.ascontiguousarray(np.transpose(exact[:, :n], (0, 2, 1)), dtype=np.float32)
+    G = len(bake.glossy_index)
+    fit = min(G, (len(flat) - off) // ps)
+    view = flat[off:off + fit * ps].reshape(fit, ps)
+    inside = rows < fit
+    r_in, v_in = (rows, vals) if inside.all() else (rows[inside], vals[inside])
+    for c in range(3):
+        view[r_in, c * cs:c * cs + n] = v_in[:, c]
+    for k in np.flatnonzero(~inside):
+        base = off + int(rows[k]) * ps
+        for c in range(3):
+            flat[base + c * cs:base + c * cs + n] = vals[k, c]
+
+
 def old_upload_prep(d) -> int:
     table = glossy.table_texture.__wrapped__(d.order)      # rebuilt per edit
     return len(np.ascontiguousarray(d.texture, np.float32).tobytes()) + len(table.tobytes())
@@ -83,6 +138,11 @@ def new_upload_prep(d, last_table) -> int:
     return n
 
 
+STAGES = ("grid nodes (previous)", "grid nodes", "stiff cells", "diffuse radiance", "texture (previous)",
+          "coeffs -> texture", "glossy coeffs (oldest)", "texture packing (oldest)", "upload prep (oldest)",
+          "upload prep")
+
+
 def run(order: int, rec, lights, edits: int, rng) -> dict:
     t0 = time.perf_counter()
     plan = plan_scene(lights, rec, 0.02, order=order, verify_samples=0)
@@ -93,30 +153,57 @@ def run(order: int, rec, lights, edits: int, rng) -> dict:
     rad = np.empty((len(rec), 3))
     prev = glossy.draw_inputs(bake, order=N)
     old_tex = prev.texture.copy()
-    st = {k: [] for k in ("grid update", "diffuse radiance", "glossy coeffs (before)", "texture packing (before)",
-                          "coeffs -> texture (after)", "upload prep (before)", "upload prep (after)")}
+    prev_tex, lay, tex_cache = prev.texture.copy(), glossy.coefficient_layout(N), {}
+    st = {k: [] for k in STAGES}
+    grid_s = []
+    grid = bake.grid
+    real_update = grid.update
+
+    def timed_update(lights_, job=None):   # the grid's share of PreviewBake.update
+        t = time.perf_counter()
+        r = real_update(lights_, job=job)
+        grid_s.append(time.perf_counter() - t)
+        return r
+
+    grid.update = timed_update
     cur = lights
     for e in range(edits):
-        cur = moved(cur, int(rng.integers(len(cur.counts))), np.r_[rng.uniform(-0.2, 0.2, 2), 0.0])
-        t = time.perf_counter(); bake.update(cur); st["grid update"].append(time.perf_counter() - t)
+        new = moved(cur, int(rng.integers(len(cur.counts))), np.r_[rng.uniform(-0.2, 0.2, 2), 0.0])
+        scratch = grid._node_blocks.copy()
+        drift = grid.drift_bound
+        t = time.perf_counter(); previous_grid_nodes(grid, cur, new, scratch)
+        st["grid nodes (previous)"].append(time.perf_counter() - t)
+        t = time.perf_counter(); bake.update(new); whole = time.perf_counter() - t
+        st["grid nodes"].append(grid_s[-1])
+        st["stiff cells"].append(whole - grid_s[-1])
+        if grid.drift_bound > drift and not np.array_equal(scratch[:, :4], grid._node_blocks[:, :4]):
+            raise SystemExit(f"N={order}: the in-place node update differs from the previous numpy path")
+        del scratch
+        cur = new
         t = time.perf_counter(); bake.radiance(out=rad); st["diffuse radiance"].append(time.perf_counter() - t)
-        t = time.perf_counter(); c = old_coefficients(bake); st["glossy coeffs (before)"].append(time.perf_counter() - t)
+        t = time.perf_counter(); c = old_coefficients(bake); st["glossy coeffs (oldest)"].append(time.perf_counter() - t)
         t = time.perf_counter()
         glossy.pack_texture(c[:, :N * N], m["roughness"], m["f0"], m["f90"], m["f0d"], out=old_tex)
-        st["texture packing (before)"].append(time.perf_counter() - t)
+        st["texture packing (oldest)"].append(time.perf_counter() - t)
         del c
+        t = time.perf_counter(); previous_texture(bake, prev_tex, lay, tex_cache)
+        st["texture (previous)"].append(time.perf_counter() - t)
         last_table = prev.table
         t = time.perf_counter(); prev = glossy.draw_inputs(bake, order=N, previous=prev)
-        st["coeffs -> texture (after)"].append(time.perf_counter() - t)
-        t = time.perf_counter(); old_upload_prep(prev); st["upload prep (before)"].append(time.perf_counter() - t)
-        t = time.perf_counter(); new_upload_prep(prev, last_table); st["upload prep (after)"].append(time.perf_counter() - t)
+        st["coeffs -> texture"].append(time.perf_counter() - t)
+        t = time.perf_counter(); old_upload_prep(prev); st["upload prep (oldest)"].append(time.perf_counter() - t)
+        t = time.perf_counter(); new_upload_prep(prev, last_table); st["upload prep"].append(time.perf_counter() - t)
+        if not np.array_equal(prev.texture, prev_tex):
+            raise SystemExit(f"N={order}: the one-pass texture differs from the previous two-pass one")
         # the dense correction keeps rounding residue of removed stiff entries that the sparse one drops
         if not np.allclose(prev.texture, old_tex, rtol=1e-6, atol=1e-6 * float(np.abs(old_tex).max())):
             raise SystemExit(f"N={order}: the native texture differs from pack_texture's")
+    grid.update = real_update
     med = {k: 1e3 * statistics.median(v) for k, v in st.items()}
     med["_build_s"] = build_s
     med["_glossy"] = len(bake.glossy_index)
     med["_stiff_rows"] = len(bake.glossy_corrected_rows())
+    med["_nodes"] = grid._node_blocks.shape[0]
     return med
 
 
@@ -135,21 +222,30 @@ def main(argv=None):
     for order in args.orders:
         r = run(order, rec, lights, args.edits, rng)
         print(f"N = {order}: {r['_glossy']} glossy vertices ({r['_stiff_rows']} stiff-corrected), "
-              f"{args.lights} lights, bake {r['_build_s']:.1f} s; median of {args.edits} edits")
-        print("| stage | before ms | after ms | before / after |")
+              f"{args.lights} lights, {r['_nodes']} grid nodes, bake {r['_build_s']:.1f} s; median of {args.edits} edits")
+        print("| stage | previous ms | now ms | previous / now |")
         print("|---|---|---|---|")
-        for k in ("grid update", "diffuse radiance"):
-            print(f"| {k} | {r[k]:.2f} | {r[k]:.2f} | (unchanged) |")
-        b = r["glossy coeffs (before)"] + r["texture packing (before)"]
-        a = r["coeffs -> texture (after)"]
-        print(f"| glossy coeffs | {r['glossy coeffs (before)']:.2f} | - | |")
-        print(f"| texture packing | {r['texture packing (before)']:.2f} | - | |")
-        print(f"| glossy coeffs + texture packing | {b:.2f} | {a:.2f} | {b / a:.1f}x |")
-        ub, ua = r["upload prep (before)"], r["upload prep (after)"]
-        print(f"| upload prep | {ub:.2f} | {ua:.2f} | {ub / max(ua, 1e-6):.1f}x |")
-        base = r["grid update"] + r["diffuse radiance"]
-        print(f"| whole edit (update + radiance + glossy + upload prep) | {base + b + ub:.2f} | {base + a + ua:.2f} "
-              f"| {(base + b + ub) / (base + a + ua):.1f}x |")
+
+        def row(name, before, after):
+            ratio = f"{before / max(after, 1e-6):.1f}x" if before is not None else "(same code)"
+            print(f"| {name} | {before if before is not None else after:.2f} | {after:.2f} | {ratio} |")
+
+        row("grid nodes (SHGrid.update)", r["grid nodes (previous)"], r["grid nodes"])
+        row("stiff cells (rest of PreviewBake.update)", None, r["stiff cells"])
+        row("diffuse radiance", None, r["diffuse radiance"])
+        row("coeffs -> texture (stiff rows in the native pass)", r["texture (previous)"], r["coeffs -> texture"])
+        row("upload prep", None, r["upload prep"])
+        now = r["grid nodes"] + r["stiff cells"] + r["diffuse radiance"] + r["coeffs -> texture"] + r["upload prep"]
+        before = (r["grid nodes (previous)"] + r["stiff cells"] + r["diffuse radiance"] + r["texture (previous)"]
+                  + r["upload prep"])
+        row("whole edit (update + radiance + texture + upload prep)", before, now)
+        oldest = (r["grid nodes (previous)"] + r["stiff cells"] + r["diffuse radiance"] + r["glossy coeffs (oldest)"]
+                  + r["texture packing (oldest)"] + r["upload prep (oldest)"])
+        print(f"oldest path (float64 coefficients + pack_texture + bytes copies, same run): glossy coeffs "
+              f"{r['glossy coeffs (oldest)']:.2f} + packing {r['texture packing (oldest)']:.2f} + upload prep "
+              f"{r['upload prep (oldest)']:.2f} ms; whole edit {oldest:.2f} ms ({oldest / now:.1f}x now). "
+              f"Diffuse radiance and the texture pass also gained from native changes not timed side by side "
+              f"here (compare an older build).")
     return 0
 
 
