@@ -96,6 +96,29 @@ def previous_grid_nodes(grid, old: LightSet, new: LightSet, nodes: np.ndarray) -
     _ = scale + np.abs(delta[:, 0]).max(initial=0.0) + np.abs(nodes[:, 0]).max(initial=0.0)
 
 
+def time_grid_updates(grid, st: dict, name: str):
+    """Wraps grid.update (called by PreviewBake.update) so that each call first runs the
+    previous node path on a copy of the same nodes (st["grid nodes (previous)"]), then
+    the real update (st["grid nodes"]), and checks both left the same numbers (unless
+    the drift bound made the update rebuild). Returns the function that unwraps it."""
+    real = grid.update
+
+    def timed(lights_, job=None):
+        t_all = time.perf_counter()
+        scratch, drift, old = grid._node_blocks.copy(), grid.drift_bound, grid.lights
+        t = time.perf_counter(); previous_grid_nodes(grid, old, lights_, scratch)
+        st["grid nodes (previous)"].append(time.perf_counter() - t)
+        t = time.perf_counter(); r = real(lights_, job=job)
+        st["grid nodes"].append(time.perf_counter() - t)
+        if grid.drift_bound > drift and not np.array_equal(scratch[:, :4], grid._node_blocks[:, :4]):
+            raise SystemExit(f"{name}: the in-place node update differs from the previous numpy path")
+        st.setdefault("_wrapper", []).append(time.perf_counter() - t_all)
+        return r
+
+    grid.update = timed
+    return lambda: setattr(grid, "update", real)
+
+
 def previous_texture(bake, tex: np.ndarray, lay: dict, cache: dict) -> None:
     """PreviewBake.glossy_coefficients_f32 as it was: the native float32 pass without the
     corrections, then the stiff rows again (float64 interpolation + correction, transposed,
@@ -155,31 +178,14 @@ def run(order: int, rec, lights, edits: int, rng) -> dict:
     old_tex = prev.texture.copy()
     prev_tex, lay, tex_cache = prev.texture.copy(), glossy.coefficient_layout(N), {}
     st = {k: [] for k in STAGES}
-    grid_s = []
     grid = bake.grid
-    real_update = grid.update
-
-    def timed_update(lights_, job=None):   # the grid's share of PreviewBake.update
-        t = time.perf_counter()
-        r = real_update(lights_, job=job)
-        grid_s.append(time.perf_counter() - t)
-        return r
-
-    grid.update = timed_update
+    undo = time_grid_updates(grid, st, f"N={order}")
     cur = lights
     for e in range(edits):
-        new = moved(cur, int(rng.integers(len(cur.counts))), np.r_[rng.uniform(-0.2, 0.2, 2), 0.0])
-        scratch = grid._node_blocks.copy()
-        drift = grid.drift_bound
-        t = time.perf_counter(); previous_grid_nodes(grid, cur, new, scratch)
-        st["grid nodes (previous)"].append(time.perf_counter() - t)
-        t = time.perf_counter(); bake.update(new); whole = time.perf_counter() - t
-        st["grid nodes"].append(grid_s[-1])
-        st["stiff cells"].append(whole - grid_s[-1])
-        if grid.drift_bound > drift and not np.array_equal(scratch[:, :4], grid._node_blocks[:, :4]):
-            raise SystemExit(f"N={order}: the in-place node update differs from the previous numpy path")
-        del scratch
-        cur = new
+        cur = moved(cur, int(rng.integers(len(cur.counts))), np.r_[rng.uniform(-0.2, 0.2, 2), 0.0])
+        t = time.perf_counter(); bake.update(cur); whole = time.perf_counter() - t
+        # (whole includes the wrapper: the copy, the previous node path, the check; take it out)
+        st["stiff cells"].append(whole - st["_wrapper"][-1])
         t = time.perf_counter(); bake.radiance(out=rad); st["diffuse radiance"].append(time.perf_counter() - t)
         t = time.perf_counter(); c = old_coefficients(bake); st["glossy coeffs (oldest)"].append(time.perf_counter() - t)
         t = time.perf_counter()
@@ -198,7 +204,7 @@ def run(order: int, rec, lights, edits: int, rng) -> dict:
         # the dense correction keeps rounding residue of removed stiff entries that the sparse one drops
         if not np.allclose(prev.texture, old_tex, rtol=1e-6, atol=1e-6 * float(np.abs(old_tex).max())):
             raise SystemExit(f"N={order}: the native texture differs from pack_texture's")
-    grid.update = real_update
+    undo()
     med = {k: 1e3 * statistics.median(v) for k, v in st.items()}
     med["_build_s"] = build_s
     med["_glossy"] = len(bake.glossy_index)

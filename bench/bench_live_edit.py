@@ -15,8 +15,17 @@ and, measured in the same run alternating with the edits, what those stages
 cost the way they were done before: a full collect_lights, radiance into a
 fresh array, a fresh float32 copy. "x" is incremental over full collect.
 
+Then the same edit in the core alone on curved receivers: the embedded demo
+scene (713 triangle lights, 1.3 M vertices of which ~30 % on spheres, each
+with its own transfer vector; near lights make stiff cells) baked at N = 5 and
+N = 3, one light moved per edit; stages (medians): grid nodes (SHGrid.update;
+with the previous node path -- sh_eval, transposes, a numpy delta -- timed on
+a copy of the same nodes and checked equal), stiff cells (the rest of
+PreviewBake.update) and radiance into a persistent buffer.
+
     .venv/bin/python bench/bench_live_edit.py            # 713 lights, ~1.3 M vertices (minutes: the bake)
     .venv/bin/python bench/bench_live_edit.py --smoke    # CI: seconds
+    .venv/bin/python bench/bench_live_edit.py --curved-only   # the core's curved-receiver edit alone (no bpy)
 """
 from __future__ import annotations
 
@@ -64,6 +73,48 @@ def build(floor_cuts: int, areas: int, triangles: int, seed: int = 0):
     return bpy.context.scene
 
 
+def curved_edits(receivers: int, lights: int, edits: int, orders=(5, 3)) -> None:
+    """The core's light edit on the demo scene (floor + spheres), stage by stage, at each order."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from bench_glossy_edit import time_grid_updates
+    from shgrad_addon.core import LightSet, plan_scene
+    from shgrad_addon.core.bake import PreviewBake
+    from shgrad_addon.core.demo_scene import stained_glass
+
+    scene = stained_glass(lights=lights, receivers=receivers)
+    for order in orders:
+        t0 = time.perf_counter()
+        plan = plan_scene(scene.lights, scene.receivers, 0.01, order=order)
+        bake = PreviewBake.build(plan, scene.lights, scene.receivers)
+        rad = bake.radiance()
+        build_s = time.perf_counter() - t0
+        grid = bake.grid
+        st = {k: [] for k in ("grid nodes (previous)", "grid nodes", "stiff cells", "radiance")}
+        undo = time_grid_updates(grid, st, f"curved N={order}")
+        tris = scene.lights.vertices.reshape(-1, 3, 3).copy()
+        rng = np.random.default_rng(order)
+        for e in range(edits):
+            tris[int(rng.integers(len(tris)))] += [float(rng.uniform(-0.05, 0.05)), 0.0, 0.0]
+            new = LightSet.from_triangles(tris, scene.lights.radiance, scene.lights.two_sided)
+            t = time.perf_counter(); bake.update(new); whole = time.perf_counter() - t
+            st["stiff cells"].append(whole - st["_wrapper"][-1])   # (the wrapper: copy, previous path, check)
+            t = time.perf_counter(); bake.radiance(out=rad); st["radiance"].append(time.perf_counter() - t)
+        undo()
+        med = {k: 1e3 * statistics.median(v) for k, v in st.items()}
+        now = med["grid nodes"] + med["stiff cells"] + med["radiance"]
+        before = med["grid nodes (previous)"] + med["stiff cells"] + med["radiance"]
+        print(f"curved receivers (demo scene: {len(scene.lights)} lights, {len(scene.receivers)} vertices, "
+              f"{sum(scene.sphere_counts)} on spheres), N = {order}, {grid._node_blocks.shape[0]} nodes, "
+              f"{len(plan.stiff_pairs)} stiff pairs, bake {build_s:.1f} s; median of {edits} edits")
+        print("| stage | previous ms | now ms | previous / now |")
+        print("|---|---|---|---|")
+        print(f"| grid nodes (SHGrid.update) | {med['grid nodes (previous)']:.2f} | {med['grid nodes']:.2f} | "
+              f"{med['grid nodes (previous)'] / max(med['grid nodes'], 1e-6):.1f}x |")
+        print(f"| stiff cells (rest of PreviewBake.update) | {med['stiff cells']:.2f} | {med['stiff cells']:.2f} | (same code) |")
+        print(f"| radiance (persistent buffer) | {med['radiance']:.2f} | {med['radiance']:.2f} | (same code) |")
+        print(f"| whole edit (update + radiance) | {before:.2f} | {now:.2f} | {before / now:.1f}x |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--floor-cuts", type=int, default=1139, help="grid subdivisions: (cuts+1)^2 vertices")
@@ -71,9 +122,16 @@ def main(argv=None):
     ap.add_argument("--triangles", type=int, default=13)
     ap.add_argument("--edits", type=int, default=9)
     ap.add_argument("--smoke", action="store_true", help="tiny scene, 3 edits (CI)")
+    ap.add_argument("--curved-only", action="store_true", help="only the core's curved-receiver edit (no bpy)")
+    ap.add_argument("--curved-receivers", type=int, default=1_300_000, help="demo scene vertices")
     args = ap.parse_args(argv)
     if args.smoke:
         args.floor_cuts, args.areas, args.triangles, args.edits = 30, 12, 3, 3
+        args.curved_receivers = 20_000
+    curved = (args.curved_receivers, 60 if args.smoke else args.areas + args.triangles, args.edits)
+    if args.curved_only:
+        curved_edits(*curved)
+        return 0
 
     import bpy
     from shgrad_addon.blender import handlers, overlay, state
@@ -147,6 +205,7 @@ def main(argv=None):
     if "patch" not in caches:
         print("error: no edit took the incremental path", file=sys.stderr)
         return 1
+    curved_edits(*curved)
     return 0
 
 
