@@ -98,19 +98,39 @@ SHG_INLINE void emit_coefficients(size_t p, size_t nc, const double *acc, double
     }
 }
 
+/* The float32 output's addend rows (shg_radiance_out.add_rows) met so far in a
+ * run of ascending points. */
+typedef struct add_cursor {
+    const int64_t *rows;
+    size_t n, k;
+} add_cursor;
+
+/* Point p's addend row ([coefficient][rgb]), or NULL (points come in ascending order). */
+SHG_INLINE const double *addend_of(add_cursor *ac, const shg_radiance_out *out, size_t p, size_t nc) {
+    if (!ac) return NULL;
+    while (ac->k < ac->n && (size_t)ac->rows[ac->k] < p) ac->k++;
+    return ac->k < ac->n && (size_t)ac->rows[ac->k] == p ? out->addend + p * 3 * nc : NULL;
+}
+
 /* One point's accumulators ([rgb][coefficient]) to whichever coefficient
- * output was asked for: the public float64 layout, or the caller's float32 one. */
-SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeffs, const shg_radiance_out *out) {
+ * output was asked for: the public float64 layout, or the caller's float32 one
+ * (plus the point's addend, in float64, when it has one: then rounded once). */
+SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeffs, const shg_radiance_out *out,
+                           add_cursor *ac) {
     if (coeffs) {
         emit_coefficients(p, nc, acc, coeffs);
         return;
     }
     float *dst = out->coeffs_f32 + p * out->f32_point_stride;
     const size_t n = out->f32_coeffs;
+    const double *add = addend_of(ac, out, p, nc);
     for (int ch = 0; ch < 3; ch++) {
         float *row = dst + (size_t)ch * out->f32_chan_stride;
         const double *src = acc + (size_t)ch * nc;
-        for (size_t i = 0; i < n; i++) row[i] = (float)src[i];
+        if (add)
+            for (size_t i = 0; i < n; i++) row[i] = (float)(src[i] + add[3 * i + (size_t)ch]);
+        else
+            for (size_t i = 0; i < n; i++) row[i] = (float)src[i];
     }
 }
 
@@ -129,7 +149,7 @@ SHG_INLINE int locate_and_weigh(const shg_grid_desc *g, const double inv_spacing
 /* Any block stride: accumulators in memory (scratch). */
 static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                  shg_interp_method method, double *coeffs, const shg_radiance_out *out,
-                                 double *scratch) {
+                                 double *scratch, add_cursor *ac) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
     const size_t stride = (size_t)g->blocks * bs;
     double inv_spacing[3];
@@ -142,7 +162,7 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
         const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w, &bad);
         if (nb)
             for (int c = 0; c < 8; c++) add_corner(scratch, g->nodes + (size_t)cell.slot[c] * stride, w[c], nb, bs);
-        emit_point(p, nc, scratch, coeffs, out);
+        emit_point(p, nc, scratch, coeffs, out, ac);
     }
     return bad;
 }
@@ -195,7 +215,7 @@ SHG_INLINE void group_points(const double *const corner[8], const vd w[][8][8], 
 
 static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                  shg_interp_method method, double *coeffs, const shg_radiance_out *out,
-                                 double *scratch) {
+                                 double *scratch, add_cursor *ac) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
     const size_t stride = (size_t)g->blocks * bs;
     double inv_spacing[3];
@@ -208,7 +228,7 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
         const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w[0], &bad);
         if (!nb) {
             for (size_t q = 0; q < bs; q++) scratch[q] = 0.0;
-            emit_point(p, nc, scratch, coeffs, out);
+            emit_point(p, nc, scratch, coeffs, out, ac);
             p++;
             continue;
         }
@@ -233,7 +253,7 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
 #undef SHG_GROUP_CASE
         default: break;
         }
-        for (int q = 0; q < n; q++) emit_point(p + (size_t)q, nc, scratch + (size_t)q * bs, coeffs, out);
+        for (int q = 0; q < n; q++) emit_point(p + (size_t)q, nc, scratch + (size_t)q * bs, coeffs, out, ac);
         p += (size_t)n;
     }
     return bad;
@@ -245,9 +265,22 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
 static size_t interp_coefficients(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                   shg_interp_method method, double *coeffs, const shg_radiance_out *out,
                                   double *scratch) {
+    add_cursor cursor, *ac = NULL;
+    if (!coeffs && out->add_rows && out->n_add_rows) {
+        /* the first addend row at or after `first` */
+        size_t lo = 0, hi = out->n_add_rows;
+        while (lo < hi) {
+            const size_t mid = lo + (hi - lo) / 2;
+            if ((size_t)out->add_rows[mid] < first) lo = mid + 1; else hi = mid;
+        }
+        cursor.rows = out->add_rows;
+        cursor.n = out->n_add_rows;
+        cursor.k = lo;
+        ac = &cursor;
+    }
     if (VW > 1 && g->block_stride % VW == 0) /* (the scalar build runs faster on the memory loop) */
-        return interp_loop_groups(g, points, first, count, method, coeffs, out, scratch);
-    return interp_loop_memory(g, points, first, count, method, coeffs, out, scratch);
+        return interp_loop_groups(g, points, first, count, method, coeffs, out, scratch, ac);
+    return interp_loop_memory(g, points, first, count, method, coeffs, out, scratch, ac);
 }
 
 /*
@@ -413,10 +446,23 @@ SHG_INLINE void store_radiance(const shg_radiance_out *out, size_t q, const doub
     for (int c = 0; c < 3; c++) row[c] = albedo[3 * q + c] * r[c] + (out->accumulate ? row[c] : 0.0);
 }
 
-/* Point p alone (a cell border in a vector of points, or points not in cell order). */
+/* The s sums last computed, for one cell (slot: its corner-0 node row, -1: none)
+ * and one transfer vector (key: the normal or the transfer row it came from):
+ * consecutive vertices of a flat receiver in one cell reuse them, whether they
+ * come VW at a time or one by one (at the cell's borders). */
+typedef struct s_cache {
+    double s[8][8][3];
+    int32_t slot;
+    double *key; /* src->key_len doubles of scratch */
+} s_cache;
+
+/* Point p alone (a cell border in a vector of points, or points not in cell order).
+ * Its s sums come from `sc` when they are there (same cell and transfer key:
+ * the same numbers, cell_sums being a function of those alone), else they are
+ * computed and left in `sc` for the next point. */
 static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], const double *points, size_t p,
                        shg_interp_method method, const transfer_src *src, const double *albedo,
-                       const shg_radiance_out *out, double *t, double *tt) {
+                       const shg_radiance_out *out, double *t, double *tt, s_cache *sc) {
     grid_cell cell;
     if (grid_locate(g, inv_spacing, points + 3 * p, &cell) != 0) {
         store_radiance(out, p, albedo, 0.0, 0.0, 0.0);
@@ -425,10 +471,15 @@ static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], cons
     const vd tv[3] = {v_set1(cell.t[0]), v_set1(cell.t[1]), v_set1(cell.t[2])};
     vd w[8][8];
     const int nb = corner_weights(tv, g->spacing, method, w);
-    const double *corner[8];
-    cell_corners(g, &cell, corner);
-    double s[8][8][3];
-    cell_sums(corner, nb, g->block_stride, point_transfer(src, p, t, tt), src, s);
+    const double *key = transfer_key(src, p);
+    if (sc->slot != cell.slot[0] || !same_key(sc->key, key, src->key_len)) {
+        const double *corner[8];
+        cell_corners(g, &cell, corner);
+        memcpy(sc->key, key, src->key_len * sizeof(double));
+        cell_sums(corner, nb, g->block_stride, point_transfer(src, p, t, tt), src, sc->s);
+        sc->slot = cell.slot[0];
+    }
+    double (*s)[8][3] = sc->s;
     double r[3] = {0.0, 0.0, 0.0};
     for (int b = 0; b < nb; b++) {
         double part[3] = {0.0, 0.0, 0.0};
@@ -472,9 +523,11 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
     const size_t nc = src.nc, bs = g->block_stride, key_bytes = src.key_len * sizeof(double);
     double inv_spacing[3];
     grid_inv_spacing(g, inv_spacing);
-    double *tt = scratch, *shared_t = tt + nc * VW, *shared_key = shared_t + nc, *radbuf = shared_key + nc;
-    double s[8][8][3];
-    int32_t s_slot = -1; /* the cell whose s sums (for shared_key's transfer) are in s; -1: none */
+    /* scratch (sized in shgrad.c): tt, the shared transfer, its key (a row, or a normal: >= 3), VW radiances */
+    double *tt = scratch, *shared_t = tt + nc * VW, *radbuf = shared_t + nc + (nc > 3 ? nc : 3);
+    s_cache sc;
+    sc.slot = -1;
+    sc.key = shared_t + nc;
     size_t bad = SIZE_MAX, p = first;
     const size_t end = first + count;
     for (; p + VW <= end; p += VW) {
@@ -500,9 +553,8 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
         if (same_cell) same_cell = grid_slots(g, idx, &cell) == 0;
         if (!same_cell) {
             for (size_t q = p; q < p + VW; q++)
-                if (!fused_point(g, inv_spacing, points, q, method, &src, albedo, out, shared_t, tt) && q < bad)
+                if (!fused_point(g, inv_spacing, points, q, method, &src, albedo, out, shared_t, tt, &sc) && q < bad)
                     bad = q;
-            s_slot = -1; /* fused_point used shared_t as scratch */
             continue;
         }
         vd w[8][8];
@@ -515,15 +567,15 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
         for (int l = 1; l < VW && shared; l++) shared = same_key(key0, transfer_key(&src, p + (size_t)l), src.key_len);
         vd rad[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
         if (shared) {
-            if (s_slot != cell.slot[0] || !same_key(shared_key, key0, src.key_len)) {
-                memcpy(shared_key, key0, key_bytes);
-                cell_sums(corner, nb, bs, point_transfer(&src, p, shared_t, tt), &src, s);
-                s_slot = cell.slot[0];
+            if (sc.slot != cell.slot[0] || !same_key(sc.key, key0, src.key_len)) {
+                memcpy(sc.key, key0, key_bytes);
+                cell_sums(corner, nb, bs, point_transfer(&src, p, shared_t, tt), &src, sc.s);
+                sc.slot = cell.slot[0];
             }
             for (int b = 0; b < nb; b++) {
                 vd part[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
                 for (int c = 0; c < 8; c++)
-                    for (int ch = 0; ch < 3; ch++) part[ch] = v_fma(w[c][b], v_set1(s[b][c][ch]), part[ch]);
+                    for (int ch = 0; ch < 3; ch++) part[ch] = v_fma(w[c][b], v_set1(sc.s[b][c][ch]), part[ch]);
                 for (int ch = 0; ch < 3; ch++) rad[ch] = v_add(rad[ch], part[ch]);
             }
         } else {
@@ -535,7 +587,7 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
             store_radiance(out, p + (size_t)l, albedo, radbuf[l], radbuf[VW + l], radbuf[2 * VW + l]);
     }
     for (; p < end; p++)
-        if (!fused_point(g, inv_spacing, points, p, method, &src, albedo, out, shared_t, tt) && p < bad) bad = p;
+        if (!fused_point(g, inv_spacing, points, p, method, &src, albedo, out, shared_t, tt, &sc) && p < bad) bad = p;
     return bad;
 }
 
