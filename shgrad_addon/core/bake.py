@@ -233,6 +233,15 @@ class PreviewBake:
                                   **(dict(add_rows=rows, addend=self.glossy_correction) if len(rows) else {}))
         return out
 
+    def glossy_visibility_rows(self, order: int) -> np.ndarray | None:
+        """(G, order*order) shadowed minus unshadowed diffuse transfer at the glossy receivers
+        (glossy_index order), None when the bake is unshadowed: what the glossy shader's
+        specular occlusion reads (core/glossy.py). Light-independent: written once per bake."""
+        if self._shadow_transfer is None or len(self.glossy_index) == 0:
+            return None
+        gi, nn = self.glossy_index, order * order
+        return self._shadow_transfer[gi, :nn] - diffuse_transfer_vectors(self.receivers.normals[gi], order)
+
     # ------------------------------------------------------------ shadows
 
     @property

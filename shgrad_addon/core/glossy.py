@@ -46,6 +46,20 @@ Materials (Receivers' optional fields, filled by the collector):
   Not modelled: specular tint, coat, sheen, anisotropy, multiscatter GGX's
   extra energy (Cycles' default distribution; tests use 'GGX').
 
+Shadows (approximate). Shadowed glossy PRT proper needs an N^2 x N^2 transfer matrix
+per vertex (1 M vertices x 64 x 64 floats: 16 GB), so the lobe is instead dimmed by the
+vertex's diffuse visibility of the current lighting,
+
+    s = lum(sum_i T_sh,i L_i) / lum(sum_i T_un,i L_i),  clamped to [0, 1],
+
+T_sh the traced (shadowed) diffuse transfer, T_un the unshadowed one (lambda_l Y_i(n)
+/ pi): the fraction of the lighting the vertex sees, as its cosine weighs it. Exact for
+one small light; for several it is their visibility averaged by diffuse weight. The
+texture carries D = T_sh - T_un per glossy vertex (zero when unshadowed, so s = 1:
+nothing changes), written once per bake, so light edits cost nothing more. Measured on
+a glossy floor with an occluding plate against Cycles with shadows: relative RMSE 0.38
+-> 0.12 at roughness 0.7, 1.09 -> 0.39 at 0.4 (tests/blender/test_glossy_shadows.py).
+
 Precision: the table is float64; shading happens in float32 on the GPU (display
 precision); `shade` is its float64 numpy twin.
 """
@@ -64,6 +78,7 @@ TABLE_PATH = Path(__file__).resolve().parent / "ggx_zh_table.npz"
 MAX_GLOSSY_ORDER = 8          # the shader's loop bound (64 coefficients)
 TEXTURE_WIDTH = 4096          # texels per row of the coefficient texture
 HEADER_TEXELS = 2             # (F0.rgb, roughness), (F90.rgb, F0_d) per glossy vertex
+LUMA = (0.2126, 0.7152, 0.0722)   # Rec. 709: how the specular occlusion weighs the channels
 WINDOWS = ("none", "hanning", "lanczos")
 DEFAULT_WINDOW = "none"       # see the report: windowing did not lower the error against Cycles
 
@@ -237,10 +252,25 @@ def view_directions(positions, view_origin) -> np.ndarray:
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
+def specular_occlusion(coeffs, normals, visibility) -> np.ndarray:
+    """s (K,) in [0, 1] (module docstring): 1 + lum(sum D_i L_i) / lum(sum T_un,i L_i) with
+    visibility D = T_sh - T_un (K, N*N); 1 where the unshadowed lighting is not positive."""
+    coeffs = np.asarray(coeffs, dtype=np.float64)
+    N = int(round(math.sqrt(coeffs.shape[1])))
+    from .transfer import diffuse_transfer_vectors
+
+    luma = np.asarray(LUMA)
+    den = np.einsum("ki,kic->kc", diffuse_transfer_vectors(normals, N), coeffs) @ luma
+    num = np.einsum("ki,kic->kc", np.asarray(visibility, np.float64)[:, :N * N], coeffs) @ luma
+    ok = den > 1e-30
+    return np.where(ok, np.clip((den + num) / np.where(ok, den, 1.0), 0.0, 1.0), 1.0)
+
+
 def shade(coeffs, normals, positions, view_origin, roughness, f0, f90, f0d, diffuse, *,
-          window_factors=None) -> np.ndarray:
+          window_factors=None, visibility=None) -> np.ndarray:
     """RGB radiance (K, 3) the glossy shader writes: diffuse (K, 3) dimmed by the dielectric
-    layer plus the clamped glossy lobe, from lighting coefficients (K, N*N, 3)."""
+    layer plus the clamped glossy lobe, from lighting coefficients (K, N*N, 3); visibility
+    (K, N*N): shadowed minus unshadowed diffuse transfer, for the specular occlusion."""
     coeffs = np.asarray(coeffs, dtype=np.float64)
     N = int(round(math.sqrt(coeffs.shape[1])))
     n = np.asarray(normals, dtype=np.float64)
@@ -257,6 +287,8 @@ def shade(coeffs, normals, positions, view_origin, roughness, f0, f90, f0d, diff
         ga += (WA[:, j] * w)[:, band] * Y
         gb += (WB[:, j] * w)[:, band] * Y
     spec = np.einsum("ki,kic->kc", ga, coeffs) * f0 + np.einsum("ki,kic->kc", gb, coeffs) * f90
+    if visibility is not None:
+        spec = spec * specular_occlusion(coeffs, n, visibility)[:, None]
     f0d = np.asarray(f0d, np.float64)
     dim = 1.0 - (f0d * WA[:, 0, 0] + np.minimum(1.0, 50.0 * f0d) * WB[:, 0, 0])   # band 0: the centre lobe
     out = np.asarray(diffuse, np.float64) * dim[:, None] + np.maximum(spec, 0.0)
@@ -268,7 +300,8 @@ def shade(coeffs, normals, positions, view_origin, roughness, f0, f90, f0d, diff
 # ----------------------------------------------------------------------- GPU layout
 
 def texels_per_vertex(order: int) -> int:
-    return HEADER_TEXELS + 3 * (-(-order * order // 4))
+    """Header, the R, G, B coefficients and the visibility rows D, each in vec4 quads."""
+    return HEADER_TEXELS + 4 * (-(-order * order // 4))
 
 
 def texture_shape(count: int, order: int) -> tuple:
@@ -284,20 +317,29 @@ def coefficient_layout(order: int) -> dict:
                 n_coeffs=order * order)
 
 
-def _write_header(out, G, per, roughness, f0, f90, f0d):
+def _write_header(out, G, per, roughness, f0, f90, f0d, visibility=None, order: int = 0):
+    """The per-bake parts of each record: header texels and the visibility rows (zero when
+    None: unshadowed)."""
     block = out.reshape(-1, 4)[:G * per].reshape(G, per, 4)
     block[:, 0, :3] = f0
     block[:, 0, 3] = roughness
     block[:, 1, :3] = f90
     block[:, 1, 3] = f0d
+    if order:
+        quads = -(-order * order // 4)
+        vis = np.zeros((G, 4 * quads), np.float32)
+        if visibility is not None:
+            vis[:, :order * order] = np.asarray(visibility)[:, :order * order]
+        block[:, HEADER_TEXELS + 3 * quads:, :] = vis.reshape(G, quads, 4)
     return out
 
 
-def pack_texture(coeffs, roughness, f0, f90, f0d, out: np.ndarray | None = None) -> np.ndarray:
+def pack_texture(coeffs, roughness, f0, f90, f0d, out: np.ndarray | None = None, visibility=None) -> np.ndarray:
     """The coefficient texture (H, TEXTURE_WIDTH, 4) float32, one glossy vertex after another:
     texel 0 = (F0.rgb, roughness), texel 1 = (F90.rgb, F0_d), then the coefficients
     channel-major (R, G, B), each channel padded to a multiple of 4 (one vec4 holds
-    coefficients 4j .. 4j+3). Vertex g starts at texel g * texels_per_vertex(N)."""
+    coefficients 4j .. 4j+3), then the visibility rows D the same way (zero: unshadowed).
+    Vertex g starts at texel g * texels_per_vertex(N)."""
     coeffs = np.asarray(coeffs)
     G, NN = coeffs.shape[0], coeffs.shape[1]
     N = int(round(math.sqrt(NN)))
@@ -306,20 +348,20 @@ def pack_texture(coeffs, roughness, f0, f90, f0d, out: np.ndarray | None = None)
     shape = texture_shape(G, N)
     if out is None or out.shape != shape or out.dtype != np.float32:
         out = np.zeros(shape, np.float32)
-    _write_header(out, G, per, roughness, f0, f90, f0d)
+    _write_header(out, G, per, roughness, f0, f90, f0d, visibility, N)
     block = out.reshape(-1, 4)[:G * per].reshape(G, per, 4)
     chan = np.zeros((G, 3, quads * 4), np.float32)
     chan[:, :, :NN] = np.transpose(coeffs, (0, 2, 1))
-    block[:, HEADER_TEXELS:, :] = chan.reshape(G, 3 * quads, 4)
+    block[:, HEADER_TEXELS:HEADER_TEXELS + 3 * quads, :] = chan.reshape(G, 3 * quads, 4)
     return out
 
 
 @lru_cache(maxsize=32)
 def table_texture(order: int, window_kind: str = DEFAULT_WINDOW) -> np.ndarray:
-    """The lobe table for the shader, (R * U, 2 * LOBES * order + 2) float32 (R32F): row
+    """The lobe table for the shader, (R * U + 1, 2 * LOBES * order + 2) float32 (R32F): row
     i * U + j holds w_l WA_jl for lobe j = 0.. and l < order (lobe after lobe), then w_l WB_jl
     the same way (the window folded in), then the centre axis fraction and delta, at
-    roughness row i, mu column j."""
+    roughness row i, mu column j; the last row holds lambda_l / pi in its first order columns."""
     t = table()
     WA, WB = t["lobe_A"][:, :, :, :order], t["lobe_B"][:, :, :, :order]
     w = window(order, window_kind)
@@ -327,7 +369,13 @@ def table_texture(order: int, window_kind: str = DEFAULT_WINDOW) -> np.ndarray:
     delta = np.broadcast_to(t["lobe_delta"][:, None, None], (R, U, 1))
     cols = np.concatenate([(WA * w).reshape(R, U, J * order), (WB * w).reshape(R, U, J * order),
                            t["axis"][:, :, None], delta], axis=2)
-    out = np.ascontiguousarray(cols.reshape(R * U, 2 * J * order + 2), np.float32)
+    # one more row: lambda_l / pi, l < order (the unshadowed diffuse transfer's band weights,
+    # for the specular occlusion)
+    from .transfer import clamped_cosine_bands
+
+    extra = np.zeros((1, 2 * J * order + 2))
+    extra[0, :order] = clamped_cosine_bands(order) / np.pi
+    out = np.ascontiguousarray(np.r_[cols.reshape(R * U, 2 * J * order + 2), extra], np.float32)
     out.flags.writeable = False   # cached and shared (a light edit reuses it, and its upload)
     return out
 
@@ -384,6 +432,7 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
         normals = np.ascontiguousarray(bake.receivers.normals, dtype=np.float32)
         index = np.full(len(bake.receivers), -1, dtype=np.int32)
         index[gi] = np.arange(len(gi), dtype=np.int32)
-        _write_header(tex, len(gi), texels_per_vertex(N), m["roughness"], m["f0"], m["f90"], m["f0d"])
+        _write_header(tex, len(gi), texels_per_vertex(N), m["roughness"], m["f0"], m["f90"], m["f0d"],
+                      bake.glossy_visibility_rows(N), N)
     bake.glossy_coefficients_f32(tex.reshape(-1), **coefficient_layout(N))
     return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, source=bake.glossy_token)

@@ -110,5 +110,46 @@ def test_windowed_table_changes_only_the_lobe_sum():
     hann = glossy.draw_inputs(bake, window_kind="hanning")
     assert np.array_equal(plain.texture, hann.texture)
     w = glossy.window(6, "hanning")
-    np.testing.assert_allclose(hann.table[:, :6], plain.table[:, :6] * w, rtol=1e-6)
-    np.testing.assert_allclose(hann.table[:, -1], plain.table[:, -1])
+    # lobe weights (every row but the last, the cosine's band weights) are windowed; the axis
+    # and delta columns and the cosine row are not
+    np.testing.assert_allclose(hann.table[:-1, :6], plain.table[:-1, :6] * w, rtol=1e-6)
+    np.testing.assert_allclose(hann.table[:, -2:], plain.table[:, -2:])
+    np.testing.assert_array_equal(hann.table[-1], plain.table[-1])
+
+
+def test_specular_occlusion_of_a_shadowed_bake_equals_the_numpy_formula():
+    """A shadowed bake (a plate over part of the floor, an occluder only): the texture
+    carries D = T_sh - T_un, and the shader's dimmed lobe equals core.glossy.shade with
+    visibility=D at every vertex; the dimming is really there under the plate."""
+    from shgrad_addon.core.bake import ShadowInputs
+
+    pos, tris, rec, plain_bake = _scene(6)
+    plate = np.array([[-0.8, -0.8, 0.6], [0.4, -0.8, 0.6], [0.4, 0.4, 0.6], [-0.8, 0.4, 0.6]])
+    occ = ShadowInputs(np.array([[0, 1, 2], [0, 2, 3], [0, 2, 1], [0, 3, 2]]), plate)
+    plan = plain_bake.plan
+    bake = PreviewBake.build(plan, plain_bake.lights, rec, shadows=occ)
+    assert bake.shadowed
+    rad = bake.radiance()
+    gd = glossy.draw_inputs(bake)
+    N = gd.order
+    ortho = Camera(matrix_world=np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 3.0], [0, 0, 0, 1]]),
+                   type="ORTHO", ortho_scale=4.1, resolution_x=41, resolution_y=41)
+    got = _render([("ortho", ortho, pos, tris, rad, gd)])["ortho"]
+    rows, m = bake.glossy_index, bake.glossy_material
+    vis = bake.glossy_visibility_rows(N)
+    args = (bake.glossy_coefficients()[:, :N * N], rec.normals[rows], rec.positions[rows], (0, 0, 1.0, 0.0),
+            m["roughness"], m["f0"], m["f90"], m["f0d"], rad[rows])
+    want, lit = rad.copy(), rad.copy()
+    want[rows] = glossy.shade(*args, visibility=vis)
+    lit[rows] = glossy.shade(*args)
+    inner = np.all(np.abs(pos[:, :2]) < 1.99, axis=1)
+    i = np.round((pos[:, 0] + 2.05) / 0.1 - 0.5).astype(int)
+    j = 40 - np.round((pos[:, 1] + 2.05) / 0.1 - 0.5).astype(int)
+    # (the deep shadow's SH ringing goes below 0 in the diffuse part: the shader clamps it)
+    np.testing.assert_allclose(got[j, i, :3][inner], np.maximum(want[inner], 0), rtol=0, atol=2e-4 * want.max())
+    # the lobe (what F0 and F90 add over the dimmed diffuse part) is scaled by s, nothing else
+    zero = np.zeros_like(m["f0"])
+    base = glossy.shade(*args[:5], zero, zero, *args[7:])
+    s = glossy.specular_occlusion(args[0], args[1], vis)
+    assert s.min() < 0.5 and s.max() == 1.0 and np.all((0 <= s) & (s <= 1))
+    np.testing.assert_allclose(want[rows] - base, (lit[rows] - base) * s[:, None], rtol=1e-9, atol=1e-12)

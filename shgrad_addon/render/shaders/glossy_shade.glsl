@@ -12,7 +12,11 @@
  * texelFetch so it matches numpy exactly.
  * glossy_coeffs (RGBA32F, SHGRAD_COEFF_TEXTURE_WIDTH texels a row) holds per
  * glossy vertex: (F0.rgb, roughness), (F90.rgb, F0_d), then the lighting
- * coefficients channel-major in vec4 quads (core.glossy.pack_texture).
+ * coefficients channel-major in vec4 quads, then the visibility rows D = T_sh - T_un
+ * the same way (core.glossy.pack_texture; zero when unshadowed). The lobe is dimmed by
+ * the specular occlusion s = clamp(1 + lum(D.L) / lum(T_un.L), 0, 1), T_un,i =
+ * lambda_l / pi Y_i(n) with lambda_l / pi in the table's last row
+ * (core.glossy.specular_occlusion).
  * view_origin: (camera position, 1), or (direction toward an orthographic camera, 0),
  * in the same frame as `pos`. Seen from behind (n.v <= 0) only the diffuse part shows. */
 
@@ -42,7 +46,7 @@ vec3 shgrad_glossy_radiance(vec3 diffuse, vec3 p, vec3 normal_in, int gidx, int 
   }
   int nn = order * order;
   int quads = (nn + 3) / 4;
-  int base = gidx * (2 + 3 * quads);
+  int base = gidx * (2 + 4 * quads);
   vec4 h0 = shgrad_coeff_texel(base);
   vec4 h1 = shgrad_coeff_texel(base + 1);
   float fr = clamp(h0.w, 0.0, 1.0) * float(SHGRAD_GGX_ROWS - 1);
@@ -79,21 +83,36 @@ vec3 shgrad_glossy_radiance(vec3 diffuse, vec3 p, vec3 normal_in, int gidx, int 
   }
   float a0 = shgrad_lobe(0, i0, j0, tr, tu);          /* band 0: the centre lobe's, the albedo */
   float b0 = shgrad_lobe(lobes_b, i0, j0, tr, tu);
-  vec3 sa = vec3(0.0), sb = vec3(0.0);
+  /* the unshadowed diffuse transfer, lambda_l / pi Y_lm(n), for the specular occlusion (Y reused) */
+  shgrad_sh_basis(order, n, Y);
+  int cosine_row = SHGRAD_GGX_ROWS * SHGRAD_GGX_COLUMNS;
+  for (int l = 0; l < order; l++) {
+    float lam = texelFetch(glossy_table, ivec2(l, cosine_row), 0).r;
+    for (int i = l * l; i < (l + 1) * (l + 1); i++) {
+      Y[i] *= lam;
+    }
+  }
+  vec3 sa = vec3(0.0), sb = vec3(0.0), un = vec3(0.0), dv = vec3(0.0);
   for (int q = 0; q < quads; q++) {
     vec4 cr = shgrad_coeff_texel(base + 2 + q);
     vec4 cg = shgrad_coeff_texel(base + 2 + quads + q);
     vec4 cb = shgrad_coeff_texel(base + 2 + 2 * quads + q);
+    vec4 cv = shgrad_coeff_texel(base + 2 + 3 * quads + q);
     for (int k = 0; k < 4; k++) {
       int i = 4 * q + k;
       if (i < nn) {
         vec3 L = vec3(cr[k], cg[k], cb[k]);
         sa += wa[i] * L;
         sb += wb[i] * L;
+        un += Y[i] * L;
+        dv += cv[k] * L;
       }
     }
   }
-  vec3 spec = h0.rgb * sa + h1.rgb * sb;
+  const vec3 luma = vec3(0.2126, 0.7152, 0.0722);
+  float den = dot(un, luma);
+  float occlusion = (den > 1e-30) ? clamp((den + dot(dv, luma)) / den, 0.0, 1.0) : 1.0;
+  vec3 spec = (h0.rgb * sa + h1.rgb * sb) * occlusion;
   float f0d = h1.w;
   float dim = 1.0 - (f0d * a0 + min(1.0, 50.0 * f0d) * b0);
   return diffuse * dim + max(spec, vec3(0.0));
