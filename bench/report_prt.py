@@ -55,7 +55,7 @@ for _p in (ROOT, ROOT / "bench", ROOT / "tests", ROOT / "tests" / "blender"):
     sys.path.insert(0, str(_p))
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="shgrad-blender-user-"))
 
-from report_cycles import _Quiet, _json_default, _write  # noqa: E402
+from report_cycles import _Quiet, _json_default, _write, log, timed  # noqa: E402
 
 from shgrad_addon.core import native_version, plan_scene  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs, shadowed_transfer  # noqa: E402
@@ -75,16 +75,6 @@ SIZES = {
 }
 SEEDS = (1, 2)          # the two Cycles renders of every reference (spp each)
 TOL = 0.01              # the plan's tolerance (the add-on's default): 256 rays per receiver
-
-
-def log(text):
-    print(text, flush=True)
-
-
-def timed(fn):
-    t0 = time.perf_counter()
-    out = fn()
-    return out, time.perf_counter() - t0
 
 
 def _noise_free(err, noise):

@@ -235,6 +235,23 @@ static int parse_job(PyObject *obj, shg_job **job) {
     return 0;
 }
 
+/* The arguments eval and eval_nodes share: the light set capsule, the order, the ISA
+ * and the job. Returns 0, or -1 with the Python error set. */
+static int parse_eval_common(PyObject *ocap, int order, PyObject *oisa, PyObject *ojob, shg_lightset **ls,
+                             shg_isa *isa, shg_job **job) {
+    *ls = PyCapsule_GetPointer(ocap, LIGHTSET_CAPSULE);
+    if (!*ls) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "lights must be a light set made by lightset_create");
+        return -1;
+    }
+    if (order < 1 || order > SHG_MAX_BANDS) {
+        PyErr_Format(PyExc_ValueError, "order must be the number of SH bands, 1..%d (got %d)", SHG_MAX_BANDS, order);
+        return -1;
+    }
+    return (parse_isa(oisa, isa) || parse_job(ojob, job)) ? -1 : 0;
+}
+
 static PyObject *py_eval(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lights", "points", "order", "coeffs", "grads", "threads", "isa", "job", NULL};
@@ -243,19 +260,10 @@ static PyObject *py_eval(PyObject *mod, PyObject *args, PyObject *kw) {
     if (!PyArg_ParseTupleAndKeywords(args, kw, "OOiO|OiOO:eval", kwlist, &ocap, &opts, &order, &ocoef, &ograd,
                                      &threads, &oisa, &ojob))
         return NULL;
-    shg_lightset *ls = PyCapsule_GetPointer(ocap, LIGHTSET_CAPSULE);
-    if (!ls) {
-        PyErr_Clear();
-        PyErr_SetString(PyExc_TypeError, "lights must be a light set made by lightset_create");
-        return NULL;
-    }
-    if (order < 1 || order > SHG_MAX_BANDS) {
-        PyErr_Format(PyExc_ValueError, "order must be the number of SH bands, 1..%d (got %d)", SHG_MAX_BANDS, order);
-        return NULL;
-    }
+    shg_lightset *ls;
     shg_isa isa;
     shg_job *job;
-    if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
+    if (parse_eval_common(ocap, order, oisa, ojob, &ls, &isa, &job)) return NULL;
     held_buffer p = {0}, c = {0}, g = {0};
     PyObject *result = NULL;
     const Py_ssize_t sp[2] = {-1, 3};
@@ -291,19 +299,10 @@ static PyObject *py_eval_nodes(PyObject *mod, PyObject *args, PyObject *kw) {
     if (!PyArg_ParseTupleAndKeywords(args, kw, "OOiO|ppiOO:eval_nodes", kwlist, &ocap, &opts, &order, &onodes, &grads,
                                      &accumulate, &threads, &oisa, &ojob))
         return NULL;
-    shg_lightset *ls = PyCapsule_GetPointer(ocap, LIGHTSET_CAPSULE);
-    if (!ls) {
-        PyErr_Clear();
-        PyErr_SetString(PyExc_TypeError, "lights must be a light set made by lightset_create");
-        return NULL;
-    }
-    if (order < 1 || order > SHG_MAX_BANDS) {
-        PyErr_Format(PyExc_ValueError, "order must be the number of SH bands, 1..%d (got %d)", SHG_MAX_BANDS, order);
-        return NULL;
-    }
+    shg_lightset *ls;
     shg_isa isa;
     shg_job *job;
-    if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
+    if (parse_eval_common(ocap, order, oisa, ojob, &ls, &isa, &job)) return NULL;
     held_buffer p = {0}, n = {0};
     PyObject *result = NULL;
     const Py_ssize_t sp[2] = {-1, 3};

@@ -37,6 +37,34 @@ def call(fn_name: str, *args, **kwargs):
         raise InvalidInputError(str(exc)) from None
 
 
+def call_interruptibly(fn_name: str, *args, job, **kwargs):
+    """call() on a helper thread, for long native work: KeyboardInterrupt (or any exception)
+    in the calling thread cancels `job` and waits for the worker to stop, so no worker
+    outlives the call and outputs are never handed back half done. Returns call()'s result."""
+    import threading
+
+    result, failure = [], []
+
+    def work():
+        try:
+            result.append(call(fn_name, *args, job=job, **kwargs))
+        except BaseException as exc:  # re-raised in the calling thread
+            failure.append(exc)
+
+    worker = threading.Thread(target=work, name=f"shgrad-{fn_name}", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.05)
+    except BaseException:
+        job.cancel()
+        worker.join()
+        raise
+    if failure:
+        raise failure[0]
+    return result[0]
+
+
 def version() -> str:
     return module().__version__
 

@@ -23,7 +23,6 @@ alone (no (K, 4, S) temporary, no transposes, no whole-grid numpy passes).
 from __future__ import annotations
 
 import collections
-import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -229,7 +228,8 @@ class SHGrid:
                       isa=self._opts.get("isa"))
         if blocks.shape[0] * len(lights) < _INTERRUPTIBLE_PAIRS:
             return _native.call("eval_nodes", *args, job=job, **kwargs)
-        return _eval_interruptibly(args, kwargs, job if job is not None else _native.new_job())
+        return _native.call_interruptibly("eval_nodes", *args, job=job if job is not None else _native.new_job(),
+                                          **kwargs)
 
     def _evaluate(self, lights: LightSet, job=None, cross: bool = True) -> np.ndarray:
         """Node blocks for `lights`: kernel values and gradients, then (cross=True,
@@ -438,31 +438,6 @@ class SHGrid:
     @property
     def memory_bytes(self) -> int:
         return int(self._node_blocks.nbytes + self.node_slot.nbytes + self.node_index.nbytes)
-
-
-def _eval_interruptibly(args, kwargs, job):
-    """eval_nodes on a helper thread (as sh_eval does for large evaluations): KeyboardInterrupt
-    (or any exception) in the calling thread cancels it and waits for it to stop."""
-    result, failure = [], []
-
-    def work():
-        try:
-            result.append(_native.call("eval_nodes", *args, job=job, **kwargs))
-        except BaseException as exc:  # re-raised in the calling thread
-            failure.append(exc)
-
-    worker = threading.Thread(target=work, name="shgrad-eval-nodes", daemon=True)
-    worker.start()
-    try:
-        while worker.is_alive():
-            worker.join(0.05)
-    except BaseException:
-        job.cancel()
-        worker.join()
-        raise
-    if failure:
-        raise failure[0]
-    return result[0]
 
 
 def _polygon_key(lights: LightSet, i: int, starts: np.ndarray) -> bytes:

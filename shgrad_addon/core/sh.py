@@ -1,8 +1,6 @@
 """Exact per-point SH lighting: the per-vertex baseline every faster path is measured against."""
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 
 from . import _native
@@ -51,30 +49,8 @@ def sh_eval(points, lights: LightSet, order: int, gradients: bool = True, *, thr
     if pts.shape[0] * len(lights) < _INTERRUPTIBLE_PAIRS:
         _native.call("eval", *args, job=job, **kwargs)
     else:
-        _run_interruptibly(args, kwargs, job if job is not None else _native.new_job())
+        # on a helper thread: Ctrl-C cancels the native work (see _native.call_interruptibly)
+        _native.call_interruptibly("eval", *args, job=job if job is not None else _native.new_job(), **kwargs)
     return (coeffs, grads) if gradients else coeffs
 
 
-def _run_interruptibly(args, kwargs, job):
-    """Runs the native evaluation on a helper thread; KeyboardInterrupt (or any
-    exception) in the calling thread cancels it and waits for it to stop, so
-    no worker outlives the call and the outputs are never handed back half done."""
-    failure = []
-
-    def work():
-        try:
-            _native.call("eval", *args, job=job, **kwargs)
-        except BaseException as exc:  # re-raised in the calling thread
-            failure.append(exc)
-
-    worker = threading.Thread(target=work, name="shgrad-sh-eval", daemon=True)
-    worker.start()
-    try:
-        while worker.is_alive():
-            worker.join(0.05)
-    except BaseException:
-        job.cancel()
-        worker.join()
-        raise
-    if failure:
-        raise failure[0]

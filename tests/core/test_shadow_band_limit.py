@@ -14,22 +14,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from oracle.meshes import sheet
 from shgrad_addon.core import LightSet, Receivers, plan_scene
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs
 
 ALBEDO, RADIANCE = 0.8, 10.0
 PLATE_Z, PLATE_HALF, PLATE_X = 0.5, 0.2, -0.1
 LIGHT_Z, LIGHT_HALF, LIGHT_X = 1.3, 0.25, -0.5
-
-
-def sheet(z, x0, x1, y0, y1, n, up):
-    xs, ys = np.linspace(x0, x1, n + 1), np.linspace(y0, y1, n + 1)
-    x, y = np.meshgrid(xs, ys, indexing="ij")
-    v = np.c_[x.ravel(), y.ravel(), np.full(x.size, z)]
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    a = (i * (n + 1) + j).ravel()
-    t = np.r_[np.c_[a, a + n + 1, a + n + 2], np.c_[a, a + n + 2, a + 1]]
-    return v, (t if up else t[:, ::-1]), np.tile([0.0, 0.0, 1.0 if up else -1.0], (len(v), 1))
 
 
 def light(shift=0.0):

@@ -13,25 +13,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from oracle.meshes import sheet
 from shgrad_addon.core import InvalidInputError, LightSet, Receivers, plan_scene
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs
 from shgrad_addon.core.shadow import OcclusionScene, describe_blocked_behind, occluders_behind_lights
 
 CEILING_Z = 2.0
 LIGHT_Z = 1.9
-
-
-def sheet(z, x0, x1, y0, y1, n, up):
-    """An n x n grid of quads on z, as triangles; normals +z (up) or -z."""
-    xs, ys = np.linspace(x0, x1, n + 1), np.linspace(y0, y1, n + 1)
-    x, y = np.meshgrid(xs, ys, indexing="ij")
-    v = np.c_[x.ravel(), y.ravel(), np.full(x.size, z)]
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    a = (i * (n + 1) + j).ravel()
-    t = np.r_[np.c_[a, a + n + 1, a + n + 2], np.c_[a, a + n + 2, a + 1]]
-    if not up:
-        t = t[:, ::-1]
-    return v, t, np.tile([0.0, 0.0, 1.0 if up else -1.0], (len(v), 1))
 
 
 def room(ceiling_x1=1.0):

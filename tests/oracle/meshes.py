@@ -28,3 +28,16 @@ def icosphere(subdivisions, radius=1.0, centre=(0.0, 0.0, 0.0)):
             nf += [[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]
         f = nf
     return np.asarray(centre) + radius * np.array(v), np.array(f, dtype=np.int32)
+
+
+def sheet(z, x0, x1, y0, y1, n, up):
+    """An n x n grid of quads on the plane z over [x0, x1] x [y0, y1], as (vertices, triangles,
+    normals): triangles counter-clockwise seen from +z when `up` (normals +z), else flipped
+    (normals -z)."""
+    xs, ys = np.linspace(x0, x1, n + 1), np.linspace(y0, y1, n + 1)
+    x, y = np.meshgrid(xs, ys, indexing="ij")
+    v = np.c_[x.ravel(), y.ravel(), np.full(x.size, z)]
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a = (i * (n + 1) + j).ravel()
+    t = np.r_[np.c_[a, a + n + 1, a + n + 2], np.c_[a, a + n + 2, a + 1]]
+    return v, (t if up else t[:, ::-1]), np.tile([0.0, 0.0, 1.0 if up else -1.0], (len(v), 1))
