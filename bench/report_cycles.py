@@ -423,9 +423,16 @@ def plot(r, path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+
+
+def save_figure(fig, path: Path, dpi: int) -> None:
+    """Writes a matplotlib figure atomically (a temporary name, then a rename) and closes it."""
+    import matplotlib.pyplot as plt
+
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.png")
     try:
-        fig.savefig(tmp, dpi=110)
+        fig.savefig(tmp, dpi=dpi)
         os.replace(tmp, path)
     finally:
         plt.close(fig)

@@ -55,7 +55,7 @@ for _p in (ROOT, ROOT / "bench", ROOT / "tests", ROOT / "tests" / "blender"):
     sys.path.insert(0, str(_p))
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="shgrad-blender-user-"))
 
-from report_cycles import _Quiet, _json_default, _write, log, timed  # noqa: E402
+from report_cycles import _Quiet, _json_default, _write, log, save_figure, timed  # noqa: E402
 
 from shgrad_addon.core import native_version, plan_scene  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs, shadowed_transfer  # noqa: E402
@@ -366,14 +366,7 @@ def plot(r, path: Path) -> None:
     a2.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, frameon=False)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.png")
-    try:
-        fig.savefig(tmp, dpi=100)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if tmp.exists():
-            tmp.unlink()
+    save_figure(fig, path, dpi=100)
 
 
 def _f(x, fmt=".3f"):
