@@ -112,8 +112,8 @@ class PreviewBake:
         own = self.grid.part_for(light, cells, job=job, method=self.method)
         exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
         diff = exact - own.interpolate(pos, self.method)
-        transfer = (diffuse_transfer_vectors(self.receivers.normals[verts], self.plan.order)
-                    if self._shadow_transfer is None else self._shadow_transfer[verts])
+        transfer = (self._unshadowed_rows(cells, verts) if self._shadow_transfer is None
+                    else self._shadow_transfer[verts])
         corr = np.einsum("ki,kic->kc", transfer, diff) * self._diffuse_albedo[verts]
         key = _keys(light)[0]
         self.stiff.setdefault(key, []).append((verts, corr))
@@ -126,6 +126,22 @@ class PreviewBake:
         self.stiff_glossy.setdefault(key, []).append((g[sel], diff[sel]))
         if sel.any():
             self.glossy_correction[g[sel]] += diff[sel]
+
+    _STIFF_ROWS_BYTES = 64 << 20     # what the unshadowed rows of stiff cells may keep cached
+
+    def _unshadowed_rows(self, cells: np.ndarray, verts: np.ndarray) -> np.ndarray:
+        """Unshadowed transfer rows of the vertices of `cells` (a light's stiff cells), kept by
+        cell set: the same light re-derived (a rebuild, a light moved and moved back) or a
+        light with the same stiff cells needs them again, and the normals never change."""
+        cache = self.__dict__.setdefault("_rows_by_cells", {})
+        key = cells.tobytes()
+        rows = cache.get(key)
+        if rows is None:
+            rows = diffuse_transfer_vectors(self.receivers.normals[verts], self.plan.order)
+            used = sum(r.nbytes for r in cache.values())
+            if used + rows.nbytes <= self._STIFF_ROWS_BYTES:
+                cache[key] = rows
+        return rows
 
     def _stiff_cells(self, lights: LightSet):
         """(light index, flat cells) for each light of `lights` that is stiff somewhere (plan's criteria)."""
