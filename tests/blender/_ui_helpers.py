@@ -73,3 +73,39 @@ def build_scene(floor_cuts: int = 20, quads: int = 3, area_light: bool = True, f
         light.data.color = (0.8, 0.9, 1.0)
     bpy.context.view_layer.update()
     return bpy.context.scene
+
+
+class _Layout:
+    """Records what a panel draws; checks that every property and operator it names exists."""
+
+    def __init__(self, lines):
+        self.lines, self.enabled = lines, True
+
+    def column(self, **kw):
+        return self
+
+    row = box = column
+
+    def prop(self, data, name, **kw):
+        assert name in data.bl_rna.properties, name
+        self.lines.append(f"prop {name}")
+
+    def operator(self, idname, **kw):
+        import bpy
+
+        group, name = idname.split(".")
+        assert hasattr(getattr(bpy.ops, group), name), idname
+        self.lines.append(f"op {idname}")
+
+    def label(self, text="", **kw):
+        self.lines.append(text)
+
+
+def draw_panel():
+    """The lines the shgrad sidebar panel draws now (labels, and "prop NAME" / "op IDNAME")."""
+    import bpy
+
+    from shgrad_addon.blender.panel import SHGRAD_PT_preview
+    lines = []
+    SHGRAD_PT_preview.draw(type("P", (), {"layout": _Layout(lines)})(), bpy.context)
+    return lines

@@ -202,44 +202,13 @@ def test_operators_have_labels_and_descriptions_for_search():
         assert rna.name and rna.description
 
 
-class _Layout:
-    """Records what a panel draws; checks that every property and operator it names exists."""
-
-    def __init__(self, lines):
-        self.lines, self.enabled = lines, True
-
-    def column(self, **kw):
-        return self
-
-    row = box = column
-
-    def prop(self, data, name, **kw):
-        assert name in data.bl_rna.properties, name
-        self.lines.append(f"prop {name}")
-
-    def operator(self, idname, **kw):
-        group, name = idname.split(".")
-        assert hasattr(getattr(bpy.ops, group), name), idname
-        self.lines.append(f"op {idname}")
-
-    def label(self, text="", **kw):
-        self.lines.append(text)
-
-
-def _draw_panel():
-    from shgrad_addon.blender.panel import SHGRAD_PT_preview
-    lines = []
-    SHGRAD_PT_preview.draw(type("P", (), {"layout": _Layout(lines)})(), bpy.context)
-    return lines
-
-
 def test_panel_shows_settings_buttons_and_what_the_plan_decided(scene):
-    before = _draw_panel()
+    before = H.draw_panel()
     assert "op shgrad.bake" in before and "No preview baked" in before
     bpy.ops.object.light_add(type='POINT', location=(0, 0, 3))
     bpy.context.view_layer.update()
     bpy.ops.shgrad.bake()
-    text = "\n".join(_draw_panel())
+    text = "\n".join(H.draw_panel())
     for prop in ("order_mode", "order", "tolerance", "grid_detail", "show_preview", "exposure"):
         assert f"prop {prop}" in text
     assert "Lights: 4 found, 4 previewed, 1 objects left out" in text

@@ -78,6 +78,9 @@ def test_shadows_darken_the_floor_under_the_plate_and_say_what_they_cost(scene):
     assert lum(shadowed.radiance[floor][under]).mean() < 0.7 * lum(plain.radiance[floor][under]).mean()
     assert np.all(np.isfinite(shadowed.radiance))
     assert shadowed.bake.shadow_band_error["order"] == 5
+    panel = "\n".join(H.draw_panel())
+    assert "Shadows: 256 rays/vertex" in panel and "Shadow band limit at order 5" in panel
+    assert "behind it" not in panel
 
 
 def test_a_rebake_after_a_light_move_traces_nothing(scene):
@@ -106,6 +109,7 @@ def test_a_ceiling_behind_an_area_light_is_warned_about(scene):
     _, (level, text) = _bake(scene, True)
     assert level == 'WARNING', text
     assert "'Area'" in text and "'Ceiling'" in text and "Ray Visibility > Shadow" in text
+    assert any("'Area'" in line and "'Ceiling' behind it" in line for line in H.draw_panel())
     bpy.data.objects["Ceiling"].visible_shadow = False
     bpy.context.view_layer.update()
     _, (level, text) = _bake(scene, True)
