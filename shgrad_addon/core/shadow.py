@@ -451,7 +451,8 @@ def describe_blocked_behind(found: list, light_name=lambda j: f"light {j}") -> s
             f"{100 * worst.fraction:.0f} % of their sight lines end on it, and PRT visibility (traced to "
             f"infinity, independent of the lights) lets it shadow them, unlike Cycles. Turn off "
             f"Object > Visibility > Ray Visibility > Shadow on that geometry (Cycles renders the same: its "
-            f"shadow rays stop at the light) or move the light away from it")
+            f"shadow rays stop at the light; if the object also shadows other things, separate the part "
+            f"behind the light first) or move the light away from it")
 
 
 # ------------------------------------------------------------ band-limit estimate
