@@ -1,5 +1,5 @@
 /*
- * bvh.h - the occlusion scene: a 4-wide bounding volume hierarchy over
+ * bvh.h - the occlusion scene: an 8-wide bounding volume hierarchy over
  * triangles, shared by bvh.c (the build) and trace.c (traversal, the public
  * occlusion and shadowed-transfer entry points).
  *
@@ -68,6 +68,8 @@ struct shg_scene {
     shg_tri4 *groups;
     size_t n_groups;
     int depth;             /* deepest node level (root = 1) */
+    void *arena;           /* when not NULL: one mapping holding nodes and groups (bvh.c) */
+    size_t arena_bytes;
 };
 
 /* A ray in the scene's float frame (relative to centre). */
@@ -89,6 +91,9 @@ void shg_occluded_batch_avx2(const struct shg_scene *s, const ray_f *rays, size_
  * validated: finite, indices in range). Sets centre/lo/hi/extent too. */
 shg_status shg_bvh_build(struct shg_scene *s, const double *vertices, const int32_t *triangles,
                          size_t n_triangles);
+
+/* bvh.c: frees the scene's nodes and groups (wherever the build put them). */
+void shg_bvh_free(struct shg_scene *s);
 
 /* shgrad.c: internal helpers shared with trace.c (same semantics as there). */
 shg_status shg_fail_(shg_status status, const char *fmt, ...);

@@ -75,8 +75,7 @@ shg_status shg_scene_create(const double *vertices, size_t n_vertices, const int
 
 void shg_scene_destroy(shg_scene *s) {
     if (!s) return;
-    shg_aligned_free(s->nodes);
-    shg_aligned_free(s->groups);
+    shg_bvh_free(s);
     free(s);
 }
 
@@ -376,6 +375,15 @@ static void sh_basis(const sh_table *t, const double d[3], double *out) {
 /* ----------------------------------------------------------- transfer */
 
 #define SHG_TRANSFER_CHUNK 16 /* receivers per task */
+
+/* Ray order. Each receiver's rays are traced in its own order, receiver
+ * after receiver. Tracing them coherently instead was measured (receivers in
+ * Morton order, tiles of 8k-128k rays bucketed by 4-256 octahedral direction
+ * cells, bit-identical results): within +-8 % rays per CPU-second, no
+ * consistent gain. With 16 rays in flight the traversal is bound by the work
+ * per node (about 70 cycles a visit, the same with the tree in L2), not by
+ * memory; and diffuse rays share few nodes below the top levels: a cell
+ * wide enough to hold many rays spans directions whose rays diverge. */
 
 typedef struct transfer_ctx {
     const shg_scene *scene;
