@@ -24,10 +24,16 @@
 #endif
 
 /* Inner child c (entry distance t) into kid/kt[0..n], which stay sorted by
- * descending t: popped from the back of a stack, the nearest comes first. */
-static inline void insert_by_descending_t(int32_t *kid, float *kt, int n, int32_t c, float t) {
+ * ascending t: popped from the back of a stack, the farthest comes first.
+ * Farthest entry first, for occlusion: measured on the bench scenes (a
+ * floor, spheres and a cloud of small triangles; rays leaving receivers on
+ * those surfaces) 9-28 % fewer nodes and groups visited per ray than
+ * nearest first. The nearest box is mostly the receiver's own surrounding
+ * (entry 0, the ray leaving it), where an occluder is least likely; far
+ * boxes that the ray still enters hold what stands in its way. */
+static inline void insert_by_ascending_t(int32_t *kid, float *kt, int n, int32_t c, float t) {
     int j = n;
-    while (j > 0 && kt[j - 1] < t) {
+    while (j > 0 && kt[j - 1] > t) {
         kid[j] = kid[j - 1];
         kt[j] = kt[j - 1];
         j--;
@@ -164,8 +170,8 @@ int SHG_TRACE_FN(const shg_scene *s, const ray_f *r) {
         const vf8 tmax = f8_mul(f8_min(f8_min(t1x, t1y), f8_min(t1z, tfar)), widen);
         unsigned mask = (unsigned)f8_movemask(f8_le(tmin, tmax));
         if (!mask) continue;
-        /* leaves now (any hit ends the ray); inner children pushed far to
-         * near, so the nearest is entered first and finds occluders soonest */
+        /* leaves now (any hit ends the ray); inner children pushed near to
+         * far, so the farthest is entered first (insert_by_ascending_t) */
         float tk[SHG_BVH_WIDTH];
         f8_store(tk, tmin);
         int32_t kid[SHG_BVH_WIDTH];
@@ -179,7 +185,7 @@ int SHG_TRACE_FN(const shg_scene *s, const ray_f *r) {
                 SHG_STAT(shg_stat_groups++);
                 if (group_hit(&s->groups[~c], &p)) return 1;
             } else {
-                insert_by_descending_t(kid, kt, nk++, c, tk[k]);
+                insert_by_ascending_t(kid, kt, nk++, c, tk[k]);
             }
         }
         for (int j = 0; j < nk; j++) stack[sp++] = kid[j];
@@ -202,7 +208,7 @@ typedef struct trace_slot {
     size_t ray;     /* the ray being traced; SIZE_MAX when the slot is idle */
     int32_t item;   /* the next thing to visit: a node (>= 0) or a group (~g) */
     int sp;
-    int32_t stack[SHG_TRACE_STACK];
+    int32_t *stack; /* this slot's part of the shared stack block */
 } trace_slot;
 
 SHG_INLINE void prefetch_item(const shg_scene *s, int32_t item) {
@@ -218,8 +224,9 @@ SHG_INLINE void prefetch_item(const shg_scene *s, int32_t item) {
 }
 
 /* Visits the slot's item: 1 when it decides the ray is occluded. Children of
- * a node go on the stack: inner ones far to near, then the leaves, so the
- * leaves are tested first (any hit ends the ray) and then the nearest node. */
+ * a node go on the stack: inner ones near to far, then the leaves, so the
+ * leaves are tested first (any hit ends the ray) and then the farthest node
+ * (see insert_by_ascending_t). */
 SHG_INLINE int slot_visit(const shg_scene *s, trace_slot *sl) {
     const ray_pre *p = &sl->p;
     if (sl->item < 0) return group_hit(&s->groups[~sl->item], p);
@@ -234,37 +241,62 @@ SHG_INLINE int slot_visit(const shg_scene *s, trace_slot *sl) {
     const vf8 tmin = f8_max(f8_max(t0x, t0y), f8_max(t0z, f8_set1(p->tnear)));
     const vf8 tmax = f8_mul(f8_min(f8_min(t1x, t1y), f8_min(t1z, f8_set1(p->tfar))),
                             f8_set1(1.0f + 9.5367431640625e-07f)); /* widened by 2^-20, as in SHG_TRACE_FN */
-    unsigned mask = (unsigned)f8_movemask(f8_le(tmin, tmax));
+    const unsigned mask = (unsigned)f8_movemask(f8_le(tmin, tmax));
     if (!mask) return 0;
-    float tk[SHG_BVH_WIDTH];
-    f8_store(tk, tmin);
-    int32_t kid[SHG_BVH_WIDTH], leaf[SHG_BVH_WIDTH];
-    float kt[SHG_BVH_WIDTH];
-    int nk = 0, nl = 0;
-    while (mask) {
-        const int k = shg_ctz_(mask);
-        mask &= mask - 1;
-        const int32_t c = n->child[k];
-        if (c < 0) {
-            leaf[nl++] = c;
+    const unsigned leaves = mask & i8_signmask(n->child);
+    unsigned inner = mask & ~leaves;
+    int32_t *st = sl->stack + sl->sp;
+    if (inner) {
+        const int k0 = shg_ctz_(inner);
+        inner &= inner - 1;
+        if (!inner) {
+            *st++ = n->child[k0];
         } else {
-            insert_by_descending_t(kid, kt, nk++, c, tk[k]);
+            float tk[SHG_BVH_WIDTH];
+            f8_store(tk, tmin);
+            const int k1 = shg_ctz_(inner);
+            inner &= inner - 1;
+            if (!inner) { /* two: the nearer below the farther */
+                const int far = tk[k1] > tk[k0] ? k1 : k0;
+                *st++ = n->child[far == k0 ? k1 : k0];
+                *st++ = n->child[far];
+            } else {
+                int32_t kid[SHG_BVH_WIDTH];
+                float kt[SHG_BVH_WIDTH];
+                int nk = 0;
+                insert_by_ascending_t(kid, kt, nk++, n->child[k0], tk[k0]);
+                insert_by_ascending_t(kid, kt, nk++, n->child[k1], tk[k1]);
+                while (inner) {
+                    const int k = shg_ctz_(inner);
+                    inner &= inner - 1;
+                    insert_by_ascending_t(kid, kt, nk++, n->child[k], tk[k]);
+                }
+                for (int j = 0; j < nk; j++) *st++ = kid[j];
+            }
         }
     }
-    int32_t *st = sl->stack + sl->sp;
-    for (int j = 0; j < nk; j++) *st++ = kid[j];
-    for (int j = nl - 1; j >= 0; j--) *st++ = leaf[j];
-    sl->sp += nk + nl;
+    /* leaves on top: tested first, any hit ends the ray */
+    for (unsigned m = leaves; m; m &= m - 1) *st++ = n->child[shg_ctz_(m)];
+    sl->sp = (int)(st - sl->stack);
     return 0;
 }
 
 /* hits[i] = 1 when ray i hits some triangle with t in (tnear, tfar]. */
 void SHG_TRACE_BATCH_FN(const shg_scene *s, const ray_f *rays, size_t n, uint8_t *hits) {
     trace_slot slots[SHG_TRACE_SLOTS];
+    /* The slots' stacks in one block, each as deep as this tree needs (a
+     * node visit pops one entry and pushes at most 8: 7 per level + 1).
+     * Compact, not SHG_TRACE_STACK apart: stacks (and slot states) 4 KiB
+     * apart would all fall into the same few L1 sets. */
+    int32_t stack_block[SHG_TRACE_SLOTS * SHG_TRACE_STACK];
+    int depth = s->depth < 1 ? 1 : s->depth;
+    size_t stride = (size_t)(7 * depth + 8 + 15) & ~(size_t)15;
+    if (stride > SHG_TRACE_STACK) stride = SHG_TRACE_STACK;
     size_t next = 0;
     int active = 0;
     for (int k = 0; k < SHG_TRACE_SLOTS; k++) {
         trace_slot *sl = &slots[k];
+        sl->stack = stack_block + (size_t)k * stride;
         if (next < n) {
             ray_prepare(&rays[next], &sl->p);
             sl->ray = next++;

@@ -36,6 +36,10 @@ SHG_INLINE vf8 f8_min(vf8 a, vf8 b) { return _mm256_min_ps(a, b); }
 SHG_INLINE vf8 f8_max(vf8 a, vf8 b) { return _mm256_max_ps(a, b); }
 SHG_INLINE vf8 f8_le(vf8 a, vf8 b) { return _mm256_cmp_ps(a, b, _CMP_LE_OQ); }
 SHG_INLINE int f8_movemask(vf8 m) { return _mm256_movemask_ps(m); } /* bit k = lane k */
+/* bit k = sign bit of p[k] (8 int32, 32-byte aligned): which children are leaves */
+SHG_INLINE unsigned i8_signmask(const int32_t *p) {
+    return (unsigned)_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_load_si256((const __m256i *)p)));
+}
 #else
 typedef struct { vf4 lo, hi; } vf8;
 SHG_INLINE vf8 f8_set1(float x) { vf8 r = {f4_set1(x), f4_set1(x)}; return r; }
@@ -49,6 +53,11 @@ SHG_INLINE vf8 f8_max(vf8 a, vf8 b) { F8_PAIR(f4_max); }
 SHG_INLINE vf8 f8_le(vf8 a, vf8 b) { F8_PAIR(f4_le); }
 #  undef F8_PAIR
 SHG_INLINE int f8_movemask(vf8 m) { return f4_movemask(m.lo) | (f4_movemask(m.hi) << 4); }
+SHG_INLINE unsigned i8_signmask(const int32_t *p) {
+    unsigned m = 0;
+    for (int k = 0; k < 8; k++) m |= (unsigned)(p[k] < 0) << k;
+    return m;
+}
 #endif
 
 #endif
