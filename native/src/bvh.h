@@ -15,7 +15,7 @@
  * (box[2*axis + 0] = lower bounds, box[2*axis + 1] = upper bounds of the
  * eight children on that axis), so one child test is one 8-lane operation
  * (one AVX2 register, two SSE ones in the baseline; vec_f8.h). A child
- * >= 0 is an inner node; a child < 0 is a leaf: one group of up to four
+ * >= 0 is an inner node; a child < 0 is a leaf: one group of up to eight
  * triangles, index ~child. Unused slots have an empty box (+inf, -inf) and
  * are never entered. 256 bytes per node: four cache lines, aligned. Nodes
  * and groups are stored in depth-first order of the build. (Nodes quantised
@@ -32,7 +32,7 @@
 #include "shgrad.h"
 
 #define SHG_BVH_WIDTH 8
-#define SHG_LEAF_MAX 4        /* triangles per leaf: one SIMD group */
+#define SHG_LEAF_MAX 8        /* triangles per leaf: one SIMD group */
 #define SHG_TRACE_STACK 1024 /* traversal stack; the build bounds the depth to fit (bvh.c) */
 
 /* Hints to fetch two cache lines or one ahead of use. */
@@ -50,13 +50,15 @@ typedef struct shg_node {
     int32_t pad_[8];
 } shg_node;
 
-/* Up to four triangles; v[vertex][axis][lane]. Lanes past `count` are NaN,
- * for which every comparison of the test is false (never a hit). */
-typedef struct shg_tri4 {
-    float v[3][3][4];
-    int32_t prim[4];  /* input triangle index, -1 for empty lanes */
-    int32_t pad_[8];  /* 192 bytes, 64-byte aligned: three cache lines */
-} shg_tri4;
+/* Up to eight triangles; v[vertex][axis][lane]. Lanes past the leaf's count
+ * are NaN, for which every comparison of the test is false (never a hit).
+ * 288 bytes, 32-byte aligned (one 8-lane load per row). Tested as one
+ * 8-lane group (vec_f8.h). (Groups of four, 192 bytes with the input
+ * triangle indexes the traversal never read: more leaves and a deeper tree,
+ * see bvh.c.) */
+typedef struct shg_tri8 {
+    float v[3][3][SHG_LEAF_MAX];
+} shg_tri8;
 
 struct shg_scene {
     double centre[3];      /* float coordinates are relative to this */
@@ -65,7 +67,7 @@ struct shg_scene {
     size_t n_triangles;    /* input triangles (degenerate ones included) */
     shg_node *nodes;       /* nodes[0] is the root */
     size_t n_nodes;
-    shg_tri4 *groups;
+    shg_tri8 *groups;
     size_t n_groups;
     int depth;             /* deepest node level (root = 1) */
     void *arena;           /* when not NULL: one mapping holding nodes and groups (bvh.c) */

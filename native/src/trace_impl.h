@@ -3,7 +3,7 @@
  * by trace.c (baseline, SHG_TRACE_FN = shg_occluded_one_base) and by
  * trace_avx2.c (compiled with -mavx2, SHG_TRACE_FN = shg_occluded_one_avx2).
  * The node test is 8 lanes (vec_f8.h: one AVX2 register, or two SSE
- * registers in the baseline), the triangle test 4 lanes (vec_f4.h); both
+ * registers in the baseline), the triangle test 8 lanes too; both
  * without fused multiply-adds, so every build computes the same floats.
  */
 #include "bvh.h"
@@ -91,49 +91,50 @@ static float edge_double(float ax, float ay, float bx, float by) {
     return f;
 }
 
-/* Any hit among the (up to) four triangles of a group with t in (tnear, tfar]. */
-SHG_INLINE int group_hit(const shg_tri4 *g, const ray_pre *p) {
-    const vf4 sx = f4_set1(p->sx), sy = f4_set1(p->sy), sz = f4_set1(p->sz);
-    const vf4 okx = f4_set1(p->o[p->kx]), oky = f4_set1(p->o[p->ky]), okz = f4_set1(p->o[p->kz]);
-    const vf4 az = f4_sub(f4_load(g->v[0][p->kz]), okz);
-    const vf4 bz = f4_sub(f4_load(g->v[1][p->kz]), okz);
-    const vf4 cz = f4_sub(f4_load(g->v[2][p->kz]), okz);
-    const vf4 ax = f4_sub(f4_sub(f4_load(g->v[0][p->kx]), okx), f4_mul(sx, az));
-    const vf4 ay = f4_sub(f4_sub(f4_load(g->v[0][p->ky]), oky), f4_mul(sy, az));
-    const vf4 bx = f4_sub(f4_sub(f4_load(g->v[1][p->kx]), okx), f4_mul(sx, bz));
-    const vf4 by = f4_sub(f4_sub(f4_load(g->v[1][p->ky]), oky), f4_mul(sy, bz));
-    const vf4 cx = f4_sub(f4_sub(f4_load(g->v[2][p->kx]), okx), f4_mul(sx, cz));
-    const vf4 cy = f4_sub(f4_sub(f4_load(g->v[2][p->ky]), oky), f4_mul(sy, cz));
-    vf4 u = f4_sub(f4_mul(cx, by), f4_mul(cy, bx));
-    vf4 v = f4_sub(f4_mul(ax, cy), f4_mul(ay, cx));
-    vf4 w = f4_sub(f4_mul(bx, ay), f4_mul(by, ax));
-    const vf4 zero = f4_set1(0.0f);
-    const int zeros = f4_movemask(f4_or(f4_or(f4_eq(u, zero), f4_eq(v, zero)), f4_eq(w, zero)));
+/* Any hit among the (up to) eight triangles of a group with t in (tnear, tfar]. */
+SHG_INLINE int group_hit(const shg_tri8 *g, const ray_pre *p) {
+    const vf8 sx = f8_set1(p->sx), sy = f8_set1(p->sy), sz = f8_set1(p->sz);
+    const vf8 okx = f8_set1(p->o[p->kx]), oky = f8_set1(p->o[p->ky]), okz = f8_set1(p->o[p->kz]);
+    const vf8 az = f8_sub(f8_load(g->v[0][p->kz]), okz);
+    const vf8 bz = f8_sub(f8_load(g->v[1][p->kz]), okz);
+    const vf8 cz = f8_sub(f8_load(g->v[2][p->kz]), okz);
+    const vf8 ax = f8_sub(f8_sub(f8_load(g->v[0][p->kx]), okx), f8_mul(sx, az));
+    const vf8 ay = f8_sub(f8_sub(f8_load(g->v[0][p->ky]), oky), f8_mul(sy, az));
+    const vf8 bx = f8_sub(f8_sub(f8_load(g->v[1][p->kx]), okx), f8_mul(sx, bz));
+    const vf8 by = f8_sub(f8_sub(f8_load(g->v[1][p->ky]), oky), f8_mul(sy, bz));
+    const vf8 cx = f8_sub(f8_sub(f8_load(g->v[2][p->kx]), okx), f8_mul(sx, cz));
+    const vf8 cy = f8_sub(f8_sub(f8_load(g->v[2][p->ky]), oky), f8_mul(sy, cz));
+    vf8 u = f8_sub(f8_mul(cx, by), f8_mul(cy, bx));
+    vf8 v = f8_sub(f8_mul(ax, cy), f8_mul(ay, cx));
+    vf8 w = f8_sub(f8_mul(bx, ay), f8_mul(by, ax));
+    const vf8 zero = f8_set1(0.0f);
+    const int zeros = f8_movemask(f8_or(f8_or(f8_eq(u, zero), f8_eq(v, zero)), f8_eq(w, zero)));
     if (zeros) {
-        float U[4], V[4], W[4], AX[4], AY[4], BX[4], BY[4], CX[4], CY[4];
-        f4_store(U, u); f4_store(V, v); f4_store(W, w);
-        f4_store(AX, ax); f4_store(AY, ay); f4_store(BX, bx); f4_store(BY, by); f4_store(CX, cx); f4_store(CY, cy);
-        for (int k = 0; k < 4; k++) {
+        union { vf8 align_; float f[8]; } Ub, Vb, Wb; /* 32-byte aligned for f8_load */
+        float *U = Ub.f, *V = Vb.f, *W = Wb.f, AX[8], AY[8], BX[8], BY[8], CX[8], CY[8];
+        f8_store(U, u); f8_store(V, v); f8_store(W, w);
+        f8_store(AX, ax); f8_store(AY, ay); f8_store(BX, bx); f8_store(BY, by); f8_store(CX, cx); f8_store(CY, cy);
+        for (int k = 0; k < 8; k++) {
             if (!((zeros >> k) & 1)) continue;
             U[k] = edge_double(BX[k], BY[k], CX[k], CY[k]);
             V[k] = edge_double(CX[k], CY[k], AX[k], AY[k]);
             W[k] = edge_double(AX[k], AY[k], BX[k], BY[k]);
         }
-        u = f4_load(U); v = f4_load(V); w = f4_load(W);
+        u = f8_load(U); v = f8_load(V); w = f8_load(W);
     }
     /* inside: no edge function of either sign against the others */
-    const vf4 neg = f4_or(f4_or(f4_lt(u, zero), f4_lt(v, zero)), f4_lt(w, zero));
-    const vf4 pos = f4_or(f4_or(f4_gt(u, zero), f4_gt(v, zero)), f4_gt(w, zero));
-    const int outside = f4_movemask(f4_and(neg, pos));
-    if (outside == 0xF) return 0;
-    const vf4 det = f4_add(f4_add(u, v), w);
-    const vf4 t = f4_add(f4_add(f4_mul(u, f4_mul(sz, az)), f4_mul(v, f4_mul(sz, bz))), f4_mul(w, f4_mul(sz, cz)));
+    const vf8 neg = f8_or(f8_or(f8_lt(u, zero), f8_lt(v, zero)), f8_lt(w, zero));
+    const vf8 pos = f8_or(f8_or(f8_gt(u, zero), f8_gt(v, zero)), f8_gt(w, zero));
+    const int outside = f8_movemask(f8_and(neg, pos));
+    if (outside == 0xFF) return 0;
+    const vf8 det = f8_add(f8_add(u, v), w);
+    const vf8 t = f8_add(f8_add(f8_mul(u, f8_mul(sz, az)), f8_mul(v, f8_mul(sz, bz))), f8_mul(w, f8_mul(sz, cz)));
     /* t / det in (tnear, tfar], sign of det folded into t */
-    const vf4 sign = f4_signbits(det);
-    const vf4 tt = f4_xor(t, sign), dd = f4_abs(det);
-    const vf4 ok = f4_and(f4_and(f4_gt(tt, f4_mul(f4_set1(p->tnear), dd)), f4_le(tt, f4_mul(f4_set1(p->tfar), dd))),
-                          f4_gt(dd, zero));
-    return (f4_movemask(ok) & ~outside & 0xF) != 0;
+    const vf8 sign = f8_signbits(det);
+    const vf8 tt = f8_xor(t, sign), dd = f8_abs(det);
+    const vf8 ok = f8_and(f8_and(f8_gt(tt, f8_mul(f8_set1(p->tnear), dd)), f8_le(tt, f8_mul(f8_set1(p->tfar), dd))),
+                          f8_gt(dd, zero));
+    return (f8_movemask(ok) & ~outside & 0xFF) != 0;
 }
 
 /* Counters for profiling builds (-DSHG_TRACE_STATS): nodes and groups visited. */
@@ -219,7 +220,8 @@ SHG_INLINE void prefetch_item(const shg_scene *s, int32_t item) {
     } else {
         const char *q = (const char *)&s->groups[~item];
         SHG_PREFETCH(q);
-        SHG_PREFETCH1(q + 128); /* its three lines */
+        SHG_PREFETCH(q + 128);
+        SHG_PREFETCH1(q + 256); /* the (up to) five lines of its 288 bytes */
     }
 }
 

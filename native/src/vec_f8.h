@@ -36,6 +36,15 @@ SHG_INLINE vf8 f8_min(vf8 a, vf8 b) { return _mm256_min_ps(a, b); }
 SHG_INLINE vf8 f8_max(vf8 a, vf8 b) { return _mm256_max_ps(a, b); }
 SHG_INLINE vf8 f8_le(vf8 a, vf8 b) { return _mm256_cmp_ps(a, b, _CMP_LE_OQ); }
 SHG_INLINE int f8_movemask(vf8 m) { return _mm256_movemask_ps(m); } /* bit k = lane k */
+SHG_INLINE vf8 f8_add(vf8 a, vf8 b) { return _mm256_add_ps(a, b); }
+SHG_INLINE vf8 f8_xor(vf8 a, vf8 b) { return _mm256_xor_ps(a, b); }
+SHG_INLINE vf8 f8_and(vf8 a, vf8 b) { return _mm256_and_ps(a, b); }
+SHG_INLINE vf8 f8_or(vf8 a, vf8 b) { return _mm256_or_ps(a, b); }
+SHG_INLINE vf8 f8_abs(vf8 a) { return _mm256_andnot_ps(_mm256_set1_ps(-0.0f), a); }
+SHG_INLINE vf8 f8_signbits(vf8 a) { return _mm256_and_ps(_mm256_set1_ps(-0.0f), a); }
+SHG_INLINE vf8 f8_lt(vf8 a, vf8 b) { return _mm256_cmp_ps(a, b, _CMP_LT_OQ); }
+SHG_INLINE vf8 f8_gt(vf8 a, vf8 b) { return _mm256_cmp_ps(a, b, _CMP_GT_OQ); }
+SHG_INLINE vf8 f8_eq(vf8 a, vf8 b) { return _mm256_cmp_ps(a, b, _CMP_EQ_OQ); }
 /* bit k = sign bit of p[k] (8 int32, 32-byte aligned): which children are leaves */
 SHG_INLINE unsigned i8_signmask(const int32_t *p) {
     return (unsigned)_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_load_si256((const __m256i *)p)));
@@ -51,6 +60,15 @@ SHG_INLINE vf8 f8_mul(vf8 a, vf8 b) { F8_PAIR(f4_mul); }
 SHG_INLINE vf8 f8_min(vf8 a, vf8 b) { F8_PAIR(f4_min); }
 SHG_INLINE vf8 f8_max(vf8 a, vf8 b) { F8_PAIR(f4_max); }
 SHG_INLINE vf8 f8_le(vf8 a, vf8 b) { F8_PAIR(f4_le); }
+SHG_INLINE vf8 f8_add(vf8 a, vf8 b) { F8_PAIR(f4_add); }
+SHG_INLINE vf8 f8_xor(vf8 a, vf8 b) { F8_PAIR(f4_xor); }
+SHG_INLINE vf8 f8_and(vf8 a, vf8 b) { F8_PAIR(f4_and); }
+SHG_INLINE vf8 f8_or(vf8 a, vf8 b) { F8_PAIR(f4_or); }
+SHG_INLINE vf8 f8_lt(vf8 a, vf8 b) { F8_PAIR(f4_lt); }
+SHG_INLINE vf8 f8_gt(vf8 a, vf8 b) { F8_PAIR(f4_gt); }
+SHG_INLINE vf8 f8_eq(vf8 a, vf8 b) { F8_PAIR(f4_eq); }
+SHG_INLINE vf8 f8_abs(vf8 a) { vf8 r = {f4_abs(a.lo), f4_abs(a.hi)}; return r; }
+SHG_INLINE vf8 f8_signbits(vf8 a) { vf8 r = {f4_signbits(a.lo), f4_signbits(a.hi)}; return r; }
 #  undef F8_PAIR
 SHG_INLINE int f8_movemask(vf8 m) { return f4_movemask(m.lo) | (f4_movemask(m.hi) << 4); }
 SHG_INLINE unsigned i8_signmask(const int32_t *p) {
