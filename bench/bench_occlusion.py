@@ -18,7 +18,9 @@ shoots). Reports, in one run so the ratios are fair on a shared machine:
   rtcOccluded1/4/8/16, robust scene flag, same thread counts;
 - the in-run baseline: brute-force numpy ray-triangle tests (every ray
   against every triangle, float64, vectorised over triangles) on a few rays;
-- shadowed-transfer receivers/s at the ray count rays_for_tolerance(1e-2).
+- the shadowed transfer's own rays (traced inside it, SH sums included) at
+  the ray count rays_for_tolerance(1e-2), random receivers and a mesh-order
+  run of vertices: rays/s and per CPU-second, vertices/s, every thread count.
 
 usage: python bench/bench_occlusion.py [--smoke] [--triangles N] [--threads 1,2] [--no-cloud] [--no-embree]
 """
@@ -291,14 +293,30 @@ def main(argv=None):
     print(f"baseline numpy brute force (float64, 1 thread): {base_rate:.1f} rays/s on {nb} rays "
           f"(agrees with native on {agree}/{nb}); native 1 thread is {rates[threads[0]] / base_rate:.0f}x")
 
+    # The rays the fused transfer shoots (per receiver R Hammersley directions,
+    # shifted per receiver), traced inside shg_shadowed_transfer, SH sums
+    # included: receivers picked at random, and a run of consecutive vertices
+    # in mesh order (how a bake passes a mesh's vertices).
     tol = 1e-2
     R = rays_for_tolerance(tol)
     n_tr = max(len(pick) // 4, 16)
-    for order in (3,):
-        sec = timed(lambda: shadowed_transfer_vectors(scene, rp[pick[:n_tr]], rn[pick[:n_tr]], order, R,
-                                                      threads=max(threads)), args.repeats)
-        print(f"shadowed transfer: order {order}, {R} rays/vertex (tolerance {tol}), {max(threads)} threads: "
-              f"{n_tr / sec:.0f} vertices/s ({n_tr * R / sec / 1e6:.2f} M rays/s incl. SH sums)")
+    sets = [("random receivers", rp[pick[:n_tr]], rn[pick[:n_tr]]),
+            ("mesh-order run", rp[run[:n_tr]], rn[run[:n_tr]])]
+    order = 3
+    for label, pp, nn in sets:
+        tw = {th: [] for th in threads}
+        tc = {th: [] for th in threads}
+        for _ in range(args.repeats):
+            for th in threads:
+                t0, c0 = time.perf_counter(), time.process_time()
+                shadowed_transfer_vectors(scene, pp, nn, order, R, threads=th)
+                tw[th].append(time.perf_counter() - t0)
+                tc[th].append(time.process_time() - c0)
+        n_r = len(pp) * R
+        print(f"shadowed transfer, {label}: order {order}, {len(pp)} vertices x {R} rays (tolerance {tol}): " +
+              ", ".join(f"{th} thread{'s' if th > 1 else ''} {n_r / statistics.median(tw[th]) / 1e6:.2f} M rays/s "
+                        f"({n_r / statistics.median(tc[th]) / 1e6:.2f} per CPU-s, "
+                        f"{len(pp) / statistics.median(tw[th]):.0f} vertices/s)" for th in threads))
     return 0
 
 
