@@ -43,12 +43,13 @@ DIFFUSE_ORDERS = (3, 5, 7, 9, 11, 13, 15)  # odd N: even bands l >= 3 add nothin
 BYTES_PER_NODE_VALUE = 8
 STIFF_PAIR_COST = 25.0   # a stiff vertex-light pair costs ~25 light-node pairs (measured, see plan_scene)
 STIFF_SLACKS = (1.0, 8.0, 64.0)  # multiples of the modelled stiff threshold that a plan may try
-# Shadowed transfer, measured on the 2-core machine (bench/bench_shadowed_bake.py, N = 5, 256 rays):
-# the demo scene (floor + three spheres over their own triangles) traced 3.0-3.3 M rays/s, i.e.
-# ~12 k vertices/s, at 100 k and 400 k receivers (a shared machine, load ~6.5 on 2 cores); a floor
-# under a plate traces 18-23 M rays/s. The estimate uses the demo's rate (rounded up, to 4 M/s: a
-# quieter machine). The BVH builds at ~BVH_TRIANGLES_PER_SECOND and holds ~BVH_BYTES_PER_TRIANGLE.
-SHADOW_RAYS_PER_SECOND = 4e6
+# Shadowed transfer, measured on the 2-core machine (bench/report_prt.py, bench/bench_occlusion.py,
+# N = 5, 256 rays): the 200 k-vertex demo scene (398 k triangles) traces 14.6-18.7 M rays/s on a
+# quiet machine (N = 13 .. 3), closed meshes 12.5-12.7 M rays/s, and a foliage-like cloud of small
+# random triangles over a floor only ~2.8 M rays/s (~22 node visits per ray). The estimate uses
+# 10 M/s: the demo's rate with room for a loaded machine. The BVH builds at
+# ~BVH_TRIANGLES_PER_SECOND and holds ~BVH_BYTES_PER_TRIANGLE.
+SHADOW_RAYS_PER_SECOND = 10e6
 BVH_TRIANGLES_PER_SECOND = 1.2e6
 BVH_BYTES_PER_TRIANGLE = 96
 
