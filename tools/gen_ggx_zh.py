@@ -191,22 +191,27 @@ def lobe_residual(kA, kB, WA, WB, theta0: float, delta: float, bands: int) -> fl
 
 
 def build_lobes(S, n_xi: int, n_phi: int):
-    """(WA, WB) (R, U, LOBES, BANDS) and the fits' residuals (R, U) over l < 9."""
+    """(WA, WB) (R, U, LOBES, BANDS), the fits' residuals (R, U) over l < 9, and the kernel's
+    energy per band (R, U, BANDS), sum over m of k_lm^2 (F = 1): how many bands a view needs."""
     WA = np.zeros((len(ROUGHNESS), len(MU), LOBES, BANDS))
     WB = np.zeros_like(WA)
     res = np.zeros((len(ROUGHNESS), len(MU)))
+    energy = np.zeros((len(ROUGHNESS), len(MU), BANDS))
     for i, r in enumerate(ROUGHNESS):
         d = float(lobe_delta(r))
         for j, m in enumerate(MU):
             if r == 0.0:       # the mirror: a delta on R; the centre lobe (axis 1 = R) carries it all
                 a, b = lobe_moments(0.0, float(m))
                 WA[i, j, 0], WB[i, j, 0] = a, b
+                energy[i, j] = np.inf      # a delta: its energy never ends
                 continue
             t0 = float(S[i, j]) * float(np.arccos(max(m, MU_FLOOR)))
             kA, kB = local_sh(float(r), float(m), n_xi, n_phi)
             WA[i, j], WB[i, j] = fit_lobes(kA, kB, t0, d)
             res[i, j] = lobe_residual(kA, kB, WA[i, j], WB[i, j], t0, d, 9)
-    return WA, WB, res
+            k = kA + kB
+            energy[i, j] = [np.sum(k[l * l:(l + 1) * (l + 1)] ** 2) for l in range(BANDS)]
+    return WA, WB, res, energy
 
 
 def captured(r: float, mu: float, axis: float, n_xi: int = 96, n_phi: int = 192) -> float:
@@ -288,20 +293,20 @@ def main(argv=None) -> int:
             worst[key] = max(worst[key], float(e))
     # the three-lobe sum (what the preview shades); its lookup error at the cell midpoints: the
     # relative L2 residual of the bilinearly read weights and axis against the kernel there
-    WA, WB, lobe_res = build_lobes(S, 192, 384)
+    WA, WB, lobe_res, band_energy = build_lobes(S, 192, 384)
     lobe_worst = {"main": 0.0, "grazing": 0.0}
     delta = lobe_delta(ROUGHNESS)
     for i in range(len(ROUGHNESS) - 1):
         for j in range(len(MU) - 1):
             r, m = 0.5 * (ROUGHNESS[i] + ROUGHNESS[i + 1]), 0.5 * (MU[j] + MU[j + 1])
-            t0 = float(bilinear(S[:, :, None], r, m)[0]) * float(np.arccos(m))
+            theta0 = float(bilinear(S[:, :, None], r, m)[0]) * float(np.arccos(m))
             d = float(np.interp(r, ROUGHNESS, delta))
             kA, kB = local_sh(r, m, 192, 384)
-            e = lobe_residual(kA, kB, bilinear(WA, r, m), bilinear(WB, r, m), t0, d, 9)
+            e = lobe_residual(kA, kB, bilinear(WA, r, m), bilinear(WB, r, m), theta0, d, 9)
             key = "grazing" if MU[j] < 1 / 16 else "main"
             lobe_worst[key] = max(lobe_worst[key], e)
     np.savez(args.out, roughness=ROUGHNESS, mu=MU, A=A, B=B, axis=S, norm2=norm2, quadrature_error=quad_err,
-             lobe_A=WA, lobe_B=WB, lobe_delta=delta, lobe_signs=np.array(LOBE_SIGNS),
+             lobe_A=WA, lobe_B=WB, lobe_delta=delta, lobe_signs=np.array(LOBE_SIGNS), band_energy=band_energy,
              lobe_residual=lobe_res, lobe_midpoint_residual=lobe_worst["main"],
              lobe_midpoint_residual_grazing=lobe_worst["grazing"],
              quadrature_error_grazing=quad_err_grazing,

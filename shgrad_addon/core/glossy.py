@@ -164,11 +164,19 @@ def window(order: int, kind: str = DEFAULT_WINDOW) -> np.ndarray:
     return np.ones(order)
 
 
-def energy_beyond(roughness: float, order: int) -> float:
-    """Fraction of the lobe's squared L2 norm (normal view) in bands l >= order.
+REFERENCE_MU = 0.5     # the view the plan sizes a lobe's bands for: 60 degrees from the normal
 
-    ||K||^2 = sum_l (2l+1)/(4 pi) g_l^2 over all bands; the table stores the norm
-    itself ('norm2', by quadrature), so bands beyond the table count too."""
+
+def energy_beyond(roughness: float, order: int, mu: float = REFERENCE_MU) -> float:
+    """Fraction of the lobe's squared L2 norm in bands l >= order, seen at n.w_o = mu.
+
+    A lobe seen obliquely is narrower across the plane of incidence and needs more bands
+    than seen along the normal (at r = 0.7: 8.6 % beyond N = 4 at mu = 0.45 against
+    0.4 % at mu = 1), and the three-lobe sum follows its shape, so what is left is this
+    truncation. Two estimates, the larger returned: the tabulated per-band energies at mu
+    (bands < 16, read linearly between roughness rows and mu columns; beyond 16 bands
+    unseen), and the normal view's from 'norm2', the lobe's whole squared norm by
+    quadrature (so bands beyond the table count for sharp lobes)."""
     t = table()
     r = float(np.clip(roughness, 0.0, 1.0))
     if r <= 0.0:
@@ -177,11 +185,17 @@ def energy_beyond(roughness: float, order: int) -> float:
     g = np.array([np.interp(r, rows, t["A"][:, -1, l] + t["B"][:, -1, l]) for l in range(t["A"].shape[2])])
     norm2 = float(np.exp(np.interp(r, rows[1:], np.log(t["norm2"][1:]))))
     kept = float(np.sum((2 * np.arange(order) + 1) / (4 * np.pi) * g[:order] ** 2))
-    return float(np.clip(1.0 - kept / norm2, 0.0, 1.0))
+    normal = float(np.clip(1.0 - kept / norm2, 0.0, 1.0))
+    E = t["band_energy"][1:]                                    # (R - 1, U, bands): r = 0 is a delta
+    frac = 1.0 - np.sum(E[:, :, :order], axis=2) / np.sum(E, axis=2)   # (R - 1, U)
+    by_row = np.array([np.interp(float(np.clip(mu, 0.0, 1.0)), t["mu"], f) for f in frac])
+    oblique = float(np.interp(r, rows[1:], by_row)) if r >= rows[1] else float(by_row[0])
+    return float(np.clip(max(normal, oblique), 0.0, 1.0))
 
 
 def order_for(roughness: float, tolerance: float, max_order: int = MAX_GLOSSY_ORDER) -> int:
-    """Smallest N whose lobe energy beyond N is within `tolerance` (max_order if none is)."""
+    """Smallest N whose lobe energy beyond N, at the reference view (REFERENCE_MU), is within
+    `tolerance` (max_order if none is)."""
     for n in range(1, max_order + 1):
         if energy_beyond(roughness, n) <= tolerance:
             return n

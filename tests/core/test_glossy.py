@@ -162,7 +162,7 @@ def test_windows_are_one_at_band_zero_and_decrease():
 
 
 def test_sharper_lobes_need_more_bands():
-    assert glossy.energy_beyond(0.7, 5) < 0.01 < glossy.energy_beyond(0.4, 5)
+    assert glossy.energy_beyond(0.7, 8) < 0.01 < glossy.energy_beyond(0.4, 8)
     # (r = 1 needs a band more than r = 0.7: its horizon-clipped lobe is less smooth)
     orders = [glossy.order_for(r, 0.01, max_order=16) for r in (0.7, 0.5, 0.4)]
     assert orders == sorted(orders) and orders[-1] > orders[0]
@@ -325,3 +325,20 @@ def test_three_lobes_keep_the_exact_albedo_on_the_centre_lobe():
         WA, WB, _, _ = glossy.lookup_lobes([r], [mu], 1)
         assert abs(WA[0, 0, 0] - A[0, 0]) < 1e-12 and abs(WB[0, 0, 0] - B[0, 0]) < 1e-12
         assert np.all(WA[0, 1:, 0] == 0) and np.all(WB[0, 1:, 0] == 0)
+
+
+@pytest.mark.parametrize("r,mu", [(0.7, 0.5), (0.4, 0.75), (0.9, 0.25)])
+def test_energy_beyond_an_order_matches_this_files_own_projection(r, mu):
+    """At a table node: the fraction of the F = 1 kernel's squared norm (this file's
+    quadrature of K^2) outside the SH bands l < n (this file's projection), n = 3..8; and an
+    oblique view needs more bands than the normal one. The table's oblique figures count
+    bands < 16 only: at r = 0.4 that reads 4 % (relative) low, hence the 5 %."""
+    wi, dw = hemisphere_rule()
+    wo = np.array([np.sqrt(1 - mu * mu), 0.0, mu])
+    K = ggx_kernel(wi, wo, r * r)
+    norm2 = float(np.sum(K * K * dw))
+    k = _kernel_sh(r, mu, bands=8)
+    for n in range(3, 9):
+        want = 1.0 - float(np.sum(k[:n * n] ** 2)) / norm2
+        assert abs(glossy.energy_beyond(r, n, mu=mu) - want) < 2e-3 + 0.05 * want, (n, want)
+        assert glossy.energy_beyond(r, n, mu=mu) >= glossy.energy_beyond(r, n, mu=1.0) - 1e-12
