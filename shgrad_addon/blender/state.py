@@ -242,7 +242,7 @@ class BakeJob:
         bake = PreviewBake.build(plan, c.lights, c.receivers, job=self.job, shadows=shadows,
                                  shadow_cache=self.shadow_cache if shadows is not None else None)
         radiance = bake.radiance()
-        self._check_cancel("")
+        self._check_cancel("after baking")
         return BakeResult(bake, radiance, t1 - t0, time.perf_counter() - t1)
 
 

@@ -401,7 +401,9 @@ def occluders_behind_lights(scene: OcclusionScene, lights, positions, normals, o
     blocked = np.bincount(owner, weights=hit.astype(np.float64), minlength=P)
     frac = np.divide(blocked, lines, out=np.zeros(P), where=lines > 0)
     worst = [int(j) for j in np.argsort(-frac, kind="stable") if frac[j] >= threshold and lines[j] > 0]
-    boxes = _object_boxes(objects, triangles, vertices)
+    if not worst:
+        return []
+    boxes = _object_boxes(objects, triangles, vertices)   # only to name culprits: a pass over the triangles
     out = []
     for j in worst:
         sel = (owner == j) & hit
