@@ -76,7 +76,8 @@ from .basis import sh_basis
 
 TABLE_PATH = Path(__file__).resolve().parent / "ggx_zh_table.npz"
 MAX_GLOSSY_ORDER = 8          # the shader's loop bound (64 coefficients)
-TEXTURE_WIDTH = 4096          # texels per row of the coefficient texture
+TEXTURE_WIDTH = 8192          # texels per row of the coefficient texture
+MAX_TEXTURE_ROWS = 16384      # GL_MAX_TEXTURE_SIZE of every GPU (and llvmpipe) shgrad targets
 HEADER_TEXELS = 2             # (F0.rgb, roughness), (F90.rgb, F0_d) per glossy vertex
 LUMA = (0.2126, 0.7152, 0.0722)   # Rec. 709: how the specular occlusion weighs the channels
 WINDOWS = ("none", "hanning", "lanczos")
@@ -319,8 +320,18 @@ def texels_per_vertex(order: int) -> int:
 
 
 def texture_shape(count: int, order: int) -> tuple:
-    """Shape (H, TEXTURE_WIDTH, 4) of the coefficient texture for `count` glossy vertices."""
-    return (max(1, -(-count * texels_per_vertex(order) // TEXTURE_WIDTH)), TEXTURE_WIDTH, 4)
+    """Shape (H, TEXTURE_WIDTH, 4) of the coefficient texture for `count` glossy vertices.
+    Raises InvalidInputError when it would pass MAX_TEXTURE_ROWS rows (2 M glossy vertices
+    at N = 8, 4.5 M at N = 5): one texture is what the shader reads."""
+    rows = max(1, -(-count * texels_per_vertex(order) // TEXTURE_WIDTH))
+    if rows > MAX_TEXTURE_ROWS:
+        from .errors import InvalidInputError
+
+        most = MAX_TEXTURE_ROWS * TEXTURE_WIDTH // texels_per_vertex(order)
+        raise InvalidInputError(f"{count} glossy vertices at {order} bands need a {rows}-row coefficient texture "
+                                f"(at most {MAX_TEXTURE_ROWS}): at most {most} glossy vertices at this order; "
+                                f"lower the order or make some materials diffuse")
+    return (rows, TEXTURE_WIDTH, 4)
 
 
 def coefficient_layout(order: int) -> dict:

@@ -353,8 +353,14 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
         rough = np.asarray(receivers.roughness, np.float64)[g_idx]
         sharp, dull = float(rough.min()), float(rough.max())
         per_vertex = lambda n: len(g_idx) * n * n * 3 * (8 + 8 + 4)   # coefficients, corrections, texture
-        afford = max([n for n in range(1, _glossy.MAX_GLOSSY_ORDER + 1) if per_vertex(n) <= max_memory // 2]
-                     or [1])
+        # and the shader reads one coefficient texture, of at most MAX_TEXTURE_ROWS rows
+        fits = lambda n: (len(g_idx) * _glossy.texels_per_vertex(n)   # noqa: E731
+                          <= _glossy.MAX_TEXTURE_ROWS * _glossy.TEXTURE_WIDTH)
+        afford = max([n for n in range(1, _glossy.MAX_GLOSSY_ORDER + 1)
+                      if per_vertex(n) <= max_memory // 2 and fits(n)] or [1])
+        if not fits(1):
+            raise PlanRefused(f"{len(g_idx)} glossy receivers do not fit the shader's coefficient texture even at "
+                              f"1 band; make some materials diffuse")
         need = _glossy.order_for(sharp, tolerance, max_order=MAX_ORDER)
         if order is None and min(need, afford) > N:
             N = min(need, afford)
@@ -366,7 +372,8 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
                      f"{g_order} bands (the roughest needs {_glossy.order_for(dull, tolerance, max_order=MAX_ORDER)}"
                      f", the sharpest {need})")
         if g_beyond > tolerance:
-            cap = ("the shader's limit" if afford >= _glossy.MAX_GLOSSY_ORDER else "the memory budget")
+            cap = ("the shader's limit" if afford >= _glossy.MAX_GLOSSY_ORDER
+                   else "the memory budget or the coefficient texture's size")
             notes.append(f"glossy: roughness {sharp:g} is too sharp for {g_order} bands ({cap}): "
                          f"{100 * g_beyond:.0f} % of its lobe's energy lies beyond, so its highlights are "
                          f"blurred and may ring (it would need {need} bands)")

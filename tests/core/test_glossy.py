@@ -342,3 +342,14 @@ def test_energy_beyond_an_order_matches_this_files_own_projection(r, mu):
         want = 1.0 - float(np.sum(k[:n * n] ** 2)) / norm2
         assert abs(glossy.energy_beyond(r, n, mu=mu) - want) < 2e-3 + 0.05 * want, (n, want)
         assert glossy.energy_beyond(r, n, mu=mu) >= glossy.energy_beyond(r, n, mu=1.0) - 1e-12
+
+
+def test_the_plan_lowers_the_glossy_order_to_fit_the_coefficient_texture(monkeypatch):
+    """With a (patched) texture of 8 rows, a 169-vertex glossy floor fits 12 texels a vertex:
+    the plan picks the largest order whose records fit, and says why it is capped."""
+    monkeypatch.setattr(glossy, "MAX_TEXTURE_ROWS", 1)
+    monkeypatch.setattr(glossy, "TEXTURE_WIDTH", 169 * glossy.texels_per_vertex(3))
+    plan = plan_scene(_light(), _floor(bsdf=2, roughness=0.2), 0.02, verify_samples=0)
+    assert plan.glossy_order == 3
+    glossy.texture_shape(169, plan.glossy_order)     # fits
+    assert any("coefficient texture" in n for n in plan.notes)

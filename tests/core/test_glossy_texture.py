@@ -150,3 +150,13 @@ def test_interpolate_f32_adds_the_listed_rows_addends_before_its_one_rounding(ba
             grid.interpolate_f32(pts, out, **ok, add_rows=bad_rows, addend=addend)
     with pytest.raises(InvalidInputError, match="addend"):
         grid.interpolate_f32(pts, out, **ok, add_rows=rows, addend=addend[:-1])
+
+
+def test_a_texture_too_large_for_the_gpu_is_refused_with_the_numbers():
+    from shgrad_addon.core import InvalidInputError
+
+    per = glossy.texels_per_vertex(8)
+    most = glossy.MAX_TEXTURE_ROWS * glossy.TEXTURE_WIDTH // per
+    assert glossy.texture_shape(most, 8)[0] <= glossy.MAX_TEXTURE_ROWS
+    with pytest.raises(InvalidInputError, match=f"at most {most} glossy vertices"):
+        glossy.texture_shape(most + glossy.TEXTURE_WIDTH, 8)
