@@ -430,15 +430,6 @@ def _import_bpy():
     return bpy
 
 
-def _fan_triangles(counts) -> np.ndarray:
-    """Triangles (T, 3) covering each polygon of a LightSet (for the light mask only)."""
-    tris, start = [], 0
-    for c in np.asarray(counts).tolist():
-        tris += [(start, start + i, start + i + 1) for i in range(1, c - 1)]
-        start += c
-    return np.array(tris, dtype=np.uint32).reshape(-1, 3)
-
-
 def _renderer():
     try:
         from .blender.camera import camera_from_scene
@@ -632,6 +623,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
 def _compare_with_cycles(args, scene, col, camera, render_preview, preview, out, f, both) -> dict:
     from .blender.cycles_reference import render_reference
     from .core.errors import ShgradError
+    from .core.lights import fan_triangles
     from .render.compare import LUMA, comparison_mask, compare_images, diff_image, false_colour, srgb_to_linear
 
     try:
@@ -647,7 +639,7 @@ def _compare_with_cycles(args, scene, col, camera, render_preview, preview, out,
     # pixels that see an emitter: draw every light polygon (depth ignored: a light
     # hidden behind a receiver drops a few pixels more than needed, never fewer)
     lights = col.lights
-    light_cov = np.asarray(render_preview(camera, lights.vertices, _fan_triangles(lights.counts),
+    light_cov = np.asarray(render_preview(camera, lights.vertices, fan_triangles(lights.counts),
                                           np.ones((len(lights.vertices), 3)), exposure=0.0))[..., 3]
     mask = comparison_mask(preview[..., 3], ref[..., 3], light_cov)
     stats = both("compare", lambda: compare_images(preview, ref, mask),

@@ -114,3 +114,15 @@ class LightSet:
         """Vertices (E, 3) of polygon i."""
         start = int(self.counts[:i].sum())
         return self.vertices[start:start + int(self.counts[i])]
+
+
+def fan_triangles(counts) -> np.ndarray:
+    """Triangles (T, 3) uint32 covering polygons stored one after another (a LightSet's
+    vertices, counts): the fan (s, s + i, s + i + 1) of every polygon starting at vertex s."""
+    counts = np.asarray(counts, dtype=np.int64).reshape(-1)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    per = np.maximum(counts - 2, 0)
+    owner = np.repeat(np.arange(len(counts)), per)
+    i = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per) + 1   # 1 .. count-2 per polygon
+    s = starts[owner]
+    return np.stack([s, s + i, s + i + 1], axis=1).astype(np.uint32).reshape(-1, 3)

@@ -187,14 +187,6 @@ def exact_vertex_radiance(receivers, lights, origin) -> np.ndarray:
     return receivers.albedo / np.pi * E
 
 
-def fan_triangles(counts) -> np.ndarray:
-    tris, start = [], 0
-    for k in np.asarray(counts).tolist():
-        tris += [(start, start + i, start + i + 1) for i in range(1, k - 1)]
-        start += k
-    return np.array(tris, dtype=np.uint32).reshape(-1, 3)
-
-
 # --------------------------------------------------------------------------- the scenes
 
 def _quad_verts(half):

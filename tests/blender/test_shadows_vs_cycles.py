@@ -56,6 +56,7 @@ from shgrad_addon.blender.collect import collect_scene  # noqa: E402
 from shgrad_addon.blender.cycles_reference import render_reference  # noqa: E402
 from shgrad_addon.core import plan_scene  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs  # noqa: E402
+from shgrad_addon.core.lights import fan_triangles  # noqa: E402
 from shgrad_addon.core.shadow import ShadowedTransferCache  # noqa: E402
 from shgrad_addon.render.compare import compare_images, comparison_mask  # noqa: E402
 from shgrad_addon.render.headless import render_preview  # noqa: E402
@@ -113,10 +114,9 @@ def measure(name, orders=(None,), extra_occluders=False) -> dict:
             # the rule not taken: emitter polygons occlude too (they then block their own light)
             # (emissive mesh polygons only: an Area light is no geometry in Cycles either)
             lv, lc = col.lights.vertices, col.lights.counts
-            starts = np.r_[0, np.cumsum(lc)[:-1]]
-            mesh_poly = [col.light_objects[o] == "Panel" for o in col.light_owner]
-            fan = np.array([(s, s + i, s + i + 1) for s, c, m in zip(starts, lc, mesh_poly) if m
-                            for i in range(1, c - 1)])
+            mesh_poly = np.array([col.light_objects[o] == "Panel" for o in col.light_owner])
+            fan = fan_triangles(lc).astype(np.int64)
+            fan = fan[mesh_poly[np.searchsorted(np.cumsum(lc), fan[:, 0], side="right")]]
             V = np.r_[col.receivers.positions, lv]
             T = np.r_[occ.triangles, fan + len(col.receivers)]
             E = _render_preview_of(scene, col, PreviewBake.build(plan, col.lights, col.receivers,

@@ -81,6 +81,7 @@ from shgrad_addon.blender.collect import collect_scene  # noqa: E402
 from shgrad_addon.blender.cycles_reference import render_reference  # noqa: E402
 from shgrad_addon.core import LightSet, Receivers, plan_scene, sh_eval  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs  # noqa: E402
+from shgrad_addon.core.lights import fan_triangles  # noqa: E402
 from shgrad_addon.core.metrics import relative_errors  # noqa: E402
 from shgrad_addon.core.transfer import diffuse_transfer_vectors  # noqa: E402
 from shgrad_addon.render.compare import comparison_mask, compare_images  # noqa: E402
@@ -199,7 +200,7 @@ def _light_mask(col, cam):
     if not vis:
         return None
     sub = col.lights.subset(vis)
-    return _render(cam, sub.vertices, S.fan_triangles(sub.counts), np.ones((len(sub.vertices), 3)))[..., 3]
+    return _render(cam, sub.vertices, fan_triangles(sub.counts), np.ones((len(sub.vertices), 3)))[..., 3]
 
 
 def _grid_error(plan, lights, receivers, radiance) -> float:

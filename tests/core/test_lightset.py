@@ -34,3 +34,16 @@ def test_the_arrays_of_a_light_set_cannot_be_changed_behind_its_back():
     with pytest.raises(ValueError):
         lights.vertices[0, 0] = 5.0
     np.testing.assert_array_equal(lights.polygon(0), [[0, 0, 1.0], [0, 1, 1], [1, 0, 1]])
+
+
+def test_fan_triangles_cover_each_polygon_from_its_first_vertex():
+    from shgrad_addon.core.lights import fan_triangles
+
+    counts = [3, 5, 4, 60, 3]
+    want, start = [], 0
+    for c in counts:
+        want += [[start, start + i, start + i + 1] for i in range(1, c - 1)]
+        start += c
+    got = fan_triangles(counts)
+    assert got.dtype == np.uint32 and got.tolist() == want
+    assert fan_triangles([]).shape == (0, 3)
