@@ -209,6 +209,22 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
                               int n_threads, shg_isa isa, shg_job *job);
 
 /*
+ * The fused PRT forms of shg_interp (transfer given) and shg_interp_diffuse
+ * (transfer NULL: made from normals and band_weights) for some of the points
+ * only: those p with ranges[2r] <= p < ranges[2r+1] for some r < n_ranges
+ * (ascending, disjoint pairs within n_points), each stored to radiance row
+ * radiance_rows[p] (required, < n_points) of radiance (n_points * 3). Nothing
+ * of the other points is read and no other radiance row is written: what
+ * reshades the cells a light edit changed, in place, with the same bits as a
+ * whole-array call gives those points. n_ranges = 0 does nothing.
+ */
+shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                   shg_interp_method method, const double *transfer, const double *normals,
+                                   const double *band_weights, const double *albedo, double *radiance,
+                                   const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
+                                   int n_threads, shg_isa isa, shg_job *job);
+
+/*
  * shg_interp's coefficients written as float32 straight into a caller's
  * layout (e.g. a GPU texture): point p's coefficient i < n_coeffs of channel
  * ch (0..2) goes to out[p * point_stride + ch * chan_stride + i], nothing

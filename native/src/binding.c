@@ -360,20 +360,20 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "coeffs",
                              "transfer", "albedo", "radiance", "rows", "accumulate", "threads", "isa", "job",
-                             "normals", "band_weights", NULL};
+                             "normals", "band_weights", "ranges", NULL};
     PyObject *olo, *osp, *oslot, *onodes, *opts, *ocoef = Py_None, *otr = Py_None, *oalb = Py_None,
              *orad = Py_None, *orows = Py_None, *oisa = Py_None, *ojob = Py_None, *onrm = Py_None,
-             *obw = Py_None;
+             *obw = Py_None, *orng = Py_None;
     int method, order, accumulate = 0, threads = 0;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOOOO:interp", kwlist, &olo, &osp, &oslot, &onodes,
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOOOOO:interp", kwlist, &olo, &osp, &oslot, &onodes,
                                      &order, &opts, &method, &ocoef, &otr, &oalb, &orad, &orows, &accumulate,
-                                     &threads, &oisa, &ojob, &onrm, &obw))
+                                     &threads, &oisa, &ojob, &onrm, &obw, &orng))
         return NULL;
     shg_isa isa;
     shg_job *job;
     if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
     held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0}, rw = {0},
-                n = {0}, bw = {0};
+                n = {0}, bw = {0}, rg = {0};
     PyObject *result = NULL;
     const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3};
     if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
@@ -413,9 +413,22 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
             (orows != Py_None && get_array(orows, "rows", 'q', 1, srow, 0, &rw)))
             goto done;
     }
+    if (orng != Py_None) {
+        const Py_ssize_t srng[2] = {-1, 2};
+        if (ocoef != Py_None || orows == Py_None || accumulate) {
+            PyErr_SetString(PyExc_ValueError, "ranges: the fused form with rows, without accumulate");
+            goto done;
+        }
+        if (get_array(orng, "ranges", 'q', 2, srng, 0, &rg)) goto done;
+    }
     shg_status status;
     Py_BEGIN_ALLOW_THREADS
-    if (n.held)
+    if (rg.held)
+        status = shg_interp_fused_ranges(&g, p.view.buf, (size_t)M, (shg_interp_method)method,
+                                         t.held ? t.view.buf : NULL, n.held ? n.view.buf : NULL,
+                                         bw.held ? bw.view.buf : NULL, a.view.buf, r.view.buf, rw.view.buf,
+                                         rg.view.buf, (size_t)rg.view.shape[0], threads, isa, job);
+    else if (n.held)
         status = shg_interp_diffuse(&g, p.view.buf, (size_t)M, (shg_interp_method)method, n.view.buf, bw.view.buf,
                                     a.view.buf, r.view.buf, rw.held ? rw.view.buf : NULL, accumulate, threads, isa,
                                     job);
@@ -431,7 +444,7 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     result = Py_NewRef(Py_None);
 done:
     release(&lo); release(&sp); release(&slot); release(&nodes); release(&p);
-    release(&c); release(&t); release(&a); release(&r); release(&rw); release(&n); release(&bw);
+    release(&c); release(&t); release(&a); release(&r); release(&rw); release(&n); release(&bw); release(&rg);
     return result;
 }
 
@@ -745,7 +758,8 @@ static PyMethodDef methods[] = {
     {"interp", (PyCFunction)(void (*)(void))py_interp, METH_VARARGS | METH_KEYWORDS,
      "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,stride >= 3*N*N), order, points (M,3), method, "
      "coeffs=None | transfer (M,N*N) | normals (M,3) + band_weights (N,), albedo (M,3), radiance (M,3) out, "
-     "rows=None, accumulate=False, threads=0, isa=None, job=None)"},
+     "rows=None, accumulate=False, threads=0, isa=None, job=None, ranges=None): ranges (R, 2) i8 [start, end) "
+     "shades only those points (fused, with rows)"},
     {"interp_f32", (PyCFunction)(void (*)(void))py_interp_f32, METH_VARARGS | METH_KEYWORDS,
      "interp_f32(lo, spacing, node_slot, nodes, order, points (M,3), method, out (L,) f4 flat, offset, point_stride, "
      "chan_stride, n_coeffs, threads=0, isa=None, job=None): float32 coefficients into out's layout"},

@@ -374,6 +374,8 @@ typedef struct interp_ctx {
     double *scratch;
     size_t scratch_stride;
     shg_job *job;
+    const size_t *chunk_first; /* with point ranges: chunk c is chunk_first[c] .. + chunk_count[c] */
+    const uint32_t *chunk_count;
     volatile int64_t next_chunk;
     volatile int64_t first_bad; /* lowest point index outside the stored cells, or INT64_MAX */
 } interp_ctx;
@@ -384,8 +386,14 @@ static void interp_worker(void *arg, int worker) {
         if (ctx->job && shg_atomic_load32(&ctx->job->cancel)) return;
         const int64_t c = shg_atomic_add64(&ctx->next_chunk, 1) - 1;
         if ((size_t)c >= ctx->n_chunks) return;
-        const size_t first = (size_t)c * SHG_INTERP_CHUNK;
-        const size_t count = first + SHG_INTERP_CHUNK > ctx->n_points ? ctx->n_points - first : SHG_INTERP_CHUNK;
+        size_t first, count;
+        if (ctx->chunk_first) {
+            first = ctx->chunk_first[c];
+            count = ctx->chunk_count[c];
+        } else {
+            first = (size_t)c * SHG_INTERP_CHUNK;
+            count = first + SHG_INTERP_CHUNK > ctx->n_points ? ctx->n_points - first : SHG_INTERP_CHUNK;
+        }
         const size_t bad = ctx->kernel->interp_range(ctx->grid, ctx->points, first, count, ctx->method, ctx->coeffs,
                                                      ctx->transfer, ctx->albedo, &ctx->out,
                                                      ctx->scratch + (size_t)worker * ctx->scratch_stride);
@@ -418,13 +426,47 @@ static shg_status check_grid(const shg_grid_desc *g) {
     return SHG_OK;
 }
 
+/* The points a call works on: [0, n_points), or the listed ranges of it. */
+typedef struct point_ranges {
+    const int64_t *bounds; /* NULL: all points; else [start, end) pairs, ascending, disjoint */
+    size_t n;
+} point_ranges;
+
+static const point_ranges ALL_POINTS = {NULL, 0};
+
+#define FOR_EACH_POINT(pr, n_points, p)                                                                 \
+    for (size_t r_ = 0, n_r_ = (pr).bounds ? (pr).n : 1; r_ < n_r_; r_++)                               \
+        for (size_t p = (pr).bounds ? (size_t)(pr).bounds[2 * r_] : 0,                                  \
+                    end_ = (pr).bounds ? (size_t)(pr).bounds[2 * r_ + 1] : (n_points);                  \
+             p < end_; p++)
+
+static shg_status check_ranges(const point_ranges *pr, size_t n_points, size_t *total) {
+    *total = n_points;
+    if (!pr->bounds) return SHG_OK;
+    *total = 0;
+    int64_t prev = 0;
+    for (size_t r = 0; r < pr->n; r++) {
+        const int64_t a = pr->bounds[2 * r], b = pr->bounds[2 * r + 1];
+        if (a < prev || b < a || (uint64_t)b > (uint64_t)n_points)
+            return fail(SHG_ERR_INVALID_ARGUMENT,
+                        "point range %zu = [%lld, %lld) is not ascending, disjoint and within the %zu points", r,
+                        (long long)a, (long long)b, n_points);
+        *total += (size_t)(b - a);
+        prev = b;
+    }
+    return SHG_OK;
+}
+
 static shg_status interp_common(const shg_grid_desc *grid, const double *points, size_t n_points,
                                 shg_interp_method method, double *coeffs, const double *transfer,
                                 const double *normals, const double *band_weights, const double *albedo,
                                 double *radiance, const int64_t *radiance_rows, int accumulate,
-                                const shg_radiance_out *f32, int n_threads, shg_isa isa, shg_job *job) {
+                                const shg_radiance_out *f32, point_ranges pr, int n_threads, shg_isa isa,
+                                shg_job *job) {
     shg_status st = check_grid(grid);
     if (st != SHG_OK) return st;
+    size_t n_work;
+    if ((st = check_ranges(&pr, n_points, &n_work)) != SHG_OK) return st;
     if (method < SHG_INTERP_TRILINEAR || method > SHG_INTERP_HERMITE_FD)
         return fail(SHG_ERR_INVALID_ARGUMENT, "unknown interpolation method %d", (int)method);
     if ((method == SHG_INTERP_HERMITE && grid->blocks < 4) || (method == SHG_INTERP_HERMITE_FD && grid->blocks < 8))
@@ -439,12 +481,12 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
         /* the basis is a polynomial in the normal's components: unit length
          * (to rounding) keeps it bounded; NaN fails the test too */
         int all_unit = 1;
-        for (size_t p = 0; p < n_points; p++) {
+        FOR_EACH_POINT(pr, n_points, p) {
             const double *n = normals + 3 * p, q = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
             all_unit &= fabs(q - 1.0) <= 1e-6;
         }
         if (!all_unit)
-            for (size_t p = 0; p < n_points; p++) {
+            FOR_EACH_POINT(pr, n_points, p) {
                 const double *n = normals + 3 * p, q = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
                 if (!(fabs(q - 1.0) <= 1e-6))
                     return fail(SHG_ERR_INVALID_ARGUMENT, "normals[%zu] = (%g, %g, %g) is not a unit vector", p, n[0],
@@ -452,15 +494,15 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
             }
     }
     if (fused && radiance_rows)
-        for (size_t p = 0; p < n_points; p++)
+        FOR_EACH_POINT(pr, n_points, p)
             if (radiance_rows[p] < 0 || (size_t)radiance_rows[p] >= n_points)
                 return fail(SHG_ERR_INVALID_ARGUMENT, "radiance_rows[%zu] = %lld is not a row of the output", p,
                             (long long)radiance_rows[p]);
     const shg_kernel *kernel;
     shg_status picked = pick_kernel(isa, &kernel);
     if (picked != SHG_OK) return picked;
-    if (job_begin(job, n_points) != SHG_OK) return SHG_ERR_CANCELLED;
-    if (n_points == 0) return SHG_OK;
+    if (job_begin(job, n_work) != SHG_OK) return SHG_ERR_CANCELLED;
+    if (n_work == 0) return SHG_OK;
     interp_ctx ctx;
     memset(&ctx, 0, sizeof ctx);
     ctx.kernel = kernel;
@@ -468,6 +510,29 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     ctx.points = points;
     ctx.n_points = n_points;
     ctx.n_chunks = (n_points + SHG_INTERP_CHUNK - 1) / SHG_INTERP_CHUNK;
+    size_t *chunk_first = NULL;
+    uint32_t *chunk_count = NULL;
+    if (pr.bounds) { /* chunks that never straddle a range's end */
+        size_t n_chunks = 0;
+        for (size_t r = 0; r < pr.n; r++)
+            n_chunks += ((size_t)(pr.bounds[2 * r + 1] - pr.bounds[2 * r]) + SHG_INTERP_CHUNK - 1) / SHG_INTERP_CHUNK;
+        chunk_first = malloc(n_chunks * sizeof *chunk_first);
+        chunk_count = malloc(n_chunks * sizeof *chunk_count);
+        if (!chunk_first || !chunk_count) {
+            free(chunk_first);
+            free(chunk_count);
+            return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for %zu interpolation chunks", n_chunks);
+        }
+        size_t c = 0;
+        for (size_t r = 0; r < pr.n; r++)
+            for (size_t a = (size_t)pr.bounds[2 * r], b = (size_t)pr.bounds[2 * r + 1]; a < b; a += SHG_INTERP_CHUNK) {
+                chunk_first[c] = a;
+                chunk_count[c++] = (uint32_t)(b - a < SHG_INTERP_CHUNK ? b - a : SHG_INTERP_CHUNK);
+            }
+        ctx.n_chunks = n_chunks;
+        ctx.chunk_first = chunk_first;
+        ctx.chunk_count = chunk_count;
+    }
     ctx.method = method;
     ctx.coeffs = coeffs;
     ctx.transfer = transfer;
@@ -499,9 +564,15 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
         ctx.scratch_stride = (need + 7) & ~(size_t)7;
     }
     ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
-    if (!ctx.scratch) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for interpolation scratch");
+    if (!ctx.scratch) {
+        free(chunk_first);
+        free(chunk_count);
+        return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for interpolation scratch");
+    }
     shg_pool_run(n_threads, interp_worker, &ctx);
     shg_aligned_free(ctx.scratch);
+    free(chunk_first);
+    free(chunk_count);
     if (ctx.first_bad != INT64_MAX) {
         /* Validation rides along with the work (a separate pass cost as much
          * as trilinear interpolation itself); the outputs are then invalid. */
@@ -524,13 +595,29 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     return SHG_OK;
 }
 
+shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                   shg_interp_method method, const double *transfer, const double *normals,
+                                   const double *band_weights, const double *albedo, double *radiance,
+                                   const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
+                                   int n_threads, shg_isa isa, shg_job *job) {
+    if (!ranges && n_ranges) return fail(SHG_ERR_INVALID_ARGUMENT, "ranges is NULL");
+    if (!radiance_rows && n_points) return fail(SHG_ERR_INVALID_ARGUMENT, "radiance_rows is NULL");
+    if (!transfer && !(normals && band_weights))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "give transfer, or normals and band_weights");
+    static const int64_t no_range[2] = {0, 0}; /* n_ranges == 0: no point at all (NULL would mean all) */
+    const point_ranges pr = {n_ranges ? ranges : no_range, n_ranges};
+    return interp_common(grid, points, n_points, method, NULL, transfer, transfer ? NULL : normals,
+                         transfer ? NULL : band_weights, albedo, radiance, radiance_rows, 0, NULL, pr, n_threads,
+                         isa, job);
+}
+
 shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
                       double *coeffs, const double *transfer, const double *albedo, double *radiance,
                       const int64_t *radiance_rows, int accumulate, int n_threads, shg_isa isa, shg_job *job) {
     if (!coeffs && !transfer && n_points)
         return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer, albedo and radiance");
     return interp_common(grid, points, n_points, method, coeffs, transfer, NULL, NULL, albedo, radiance,
-                         radiance_rows, accumulate, NULL, n_threads, isa, job);
+                         radiance_rows, accumulate, NULL, ALL_POINTS, n_threads, isa, job);
 }
 
 shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, size_t n_points,
@@ -540,7 +627,7 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
     if (n_points && (!normals || !band_weights))
         return fail(SHG_ERR_INVALID_ARGUMENT, "give normals and band_weights");
     return interp_common(grid, points, n_points, method, NULL, NULL, normals, band_weights, albedo, radiance,
-                         radiance_rows, accumulate, NULL, n_threads, isa, job);
+                         radiance_rows, accumulate, NULL, ALL_POINTS, n_threads, isa, job);
 }
 
 shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *points, size_t n_points,
@@ -577,7 +664,7 @@ shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *po
     f32.add_rows = n_add_rows ? add_rows : NULL;
     f32.n_add_rows = n_add_rows;
     return interp_common(grid, points, n_points, method, NULL, NULL, NULL, NULL, NULL, NULL, NULL, 0,
-                         n_points ? &f32 : NULL, n_threads, isa, job);
+                         n_points ? &f32 : NULL, ALL_POINTS, n_threads, isa, job);
 }
 
 shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points, size_t n_points,

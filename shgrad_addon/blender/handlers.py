@@ -85,9 +85,12 @@ def _apply_lights(scene, preview: state.Preview, lights, light_key, light_object
     if not (isinstance(out, np.ndarray) and out.shape == (M, 3) and out.dtype == np.float64
             and out.flags.c_contiguous and out.flags.writeable):
         out = None
-    preview.radiance = preview.bake.radiance(out=out)
+    # Only the cells the edit changed by more than the bake's edit tolerance are reshaded
+    # (core/bake.py: every vertex stays within it of a full shade).
+    preview.radiance = preview.bake.radiance(out=out, incremental=True)
     last_timing["update"] = t1 - t0
     last_timing["radiance"] = time.perf_counter() - t1
+    last_timing["reshaded"] = preview.bake.last_shade.vertices
     preview.light_key = light_key
     preview.light_fingerprint = state.light_fingerprint(lights)
     preview.stale = ""

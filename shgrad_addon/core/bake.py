@@ -18,8 +18,22 @@ light-independent, so light edits (update) never trace. Occluders are the
 receivers' own triangles: emitting faces never occlude (a light cannot shadow
 itself, and PRT visibility cannot tell which light a ray is going to), see
 ShadowInputs.
+
+Light edits, incrementally (radiance(out, incremental=True) after update):
+interpolation is linear in the node data, so the change a light edit makes at
+any point of a cell is bounded by the change of the cell's 8 corner nodes
+(SHGrid.change_bound_per_cell), and the change of a vertex's radiance by that
+times |albedo| * ||t(v)||_2 (Cauchy-Schwarz). Each cell holding receivers keeps
+the sum of these bounds since it was last shaded; a shade recomputes exactly
+the cells whose sum exceeds edit_tolerance x the RMS radiance (and every cell
+whose stiff corrections changed) and leaves the rest as they were. So every
+vertex stays within edit_tolerance x RMS of a full shade, however many edits
+went by, and an edit of one small light among hundreds reshades the few cells
+its change is large in instead of every vertex.
 """
 from __future__ import annotations
+
+import weakref
 
 from dataclasses import dataclass, field
 
@@ -33,7 +47,7 @@ from .plan import BakePlan, Receivers, _polygon_arrays, _stiff_pairs
 from .sh import sh_eval
 from .shadow import (ObjectRanges, ShadowedTransferCache, occluders_behind_lights, rays_for_tolerance,
                      shadow_band_limit)
-from .transfer import diffuse_transfer_vectors
+from .transfer import clamped_cosine_bands, diffuse_transfer_vectors
 
 
 @dataclass(eq=False)
@@ -48,6 +62,11 @@ class PreviewBake:
     correction: np.ndarray = None               # (M, 3) sum of all stiff corrections
     plan_lights: LightSet = None                # the lights the plan was made for (its `kept` indexes them)
     shadow_cache: ShadowedTransferCache = None  # shadowed bakes: the cache their transfer came from (pass it on)
+    # incremental shading (see the module's note): the largest change an incremental shade
+    # may leave out at a vertex, relative to the RMS radiance; None: the plan's tolerance / 4;
+    # 0: every shade recomputes every vertex
+    edit_tolerance: float | None = None
+    last_shade: "ShadeReport | None" = None     # what the latest radiance() call recomputed
 
     # shadowed bakes only (None: unshadowed, the kernel makes t(v) from the normal)
     _shadow_transfer = None     # (M, N*N) shadowed transfer rows, receivers' order (the cache's array)
@@ -118,6 +137,7 @@ class PreviewBake:
         key = _keys(light)[0]
         self.stiff.setdefault(key, []).append((verts, corr))
         self.correction[verts] += corr  # verts are distinct: cells partition the receivers
+        self._mark_vertices(verts)
         self._rows_cache = None
         # the same exact-minus-interpolated difference, as coefficients, for glossy receivers
         # (kept in step with `stiff`: one entry per stiff entry, maybe empty)
@@ -160,23 +180,32 @@ class PreviewBake:
         self.grid.rebuild(job)
         kept = self.lights.subset(_kept_indices(self.plan, self.plan_lights, self.lights, []))
         self.stiff, self.correction = {}, np.zeros_like(self.correction)
+        self._pending = self._tracked = None   # everything is recomputed: the next shade is a full one
         self.stiff_glossy, self.glossy_correction = {}, np.zeros_like(self.glossy_correction)
         self._rows_cache = None
         for light, cells in self._stiff_cells(kept):
             self._add_stiff(kept.subset([light]), cells, job)
 
-    def radiance(self, out: np.ndarray | None = None) -> np.ndarray:
+    def radiance(self, out: np.ndarray | None = None, *, incremental: bool = False) -> np.ndarray:
         """RGB radiance (M, 3) at every receiver, in the receivers' order.
 
         out: an (M, 3) C-contiguous float64 array to write into and return
         (a viewport keeps one: a fresh 1.3 M-vertex array costs its page
-        faults again at every light edit)."""
+        faults again at every light edit).
+
+        incremental: when `out` is the array this bake's previous radiance() call
+        returned, untouched since, only the cells whose change since then may exceed
+        edit_tolerance x the RMS radiance are recomputed (the module's note); every
+        vertex is then within that of a full shade. Any other `out` (or none) gets a
+        full shade. last_shade says which was done."""
         M = len(self.receivers)
         if out is None:
             out = np.empty((M, 3))
         elif not (isinstance(out, np.ndarray) and out.shape == (M, 3) and out.dtype == np.float64
                   and out.flags.c_contiguous):
             raise InvalidTypeError(f"out must be a C-contiguous float64 array of shape ({M}, 3)")
+        if incremental and self._pending is not None and self._tracked is not None and self._tracked() is out:
+            return self._shade_changed_cells(out)
         if self._transfer_sorted is not None:   # shadowed: the traced transfer rows, in cell order
             self.grid._fused(self._pos_sorted, self.method, self._albedo_sorted, self._cell_order, out,
                              accumulate=False, transfer=self._transfer_sorted)
@@ -185,6 +214,93 @@ class PreviewBake:
                                        rows=self._cell_order, add_to=out, accumulate=False)
         rows = self._corrected_rows()
         out[rows] += self.correction[rows]  # the stiff cells' vertices only (a few %), not a pass over all
+        self._track(out)
+        self.last_shade = ShadeReport(True, len(self._cell_keys), M, 0.0)
+        return out
+
+    # ------------------------------------------------------------ incremental shading
+
+    _pending = None   # (C,) per cell holding receivers: summed change bounds since it was last shaded
+    _tracked = None   # weak reference to the array those bounds are about
+
+    @property
+    def incremental_tolerance(self) -> float:
+        """What an incremental shade may leave out at a vertex, relative to the RMS radiance
+        (edit_tolerance, or the plan's tolerance / 4 when that is None)."""
+        tol = self.plan.tolerance / 4 if self.edit_tolerance is None else float(self.edit_tolerance)
+        if not (np.isfinite(tol) and tol >= 0):
+            raise InvalidInputError(f"edit_tolerance must be a finite number >= 0, got {self.edit_tolerance}")
+        return tol
+
+    def _track(self, out: np.ndarray) -> None:
+        """Starts following `out` (just fully shaded): no pending change anywhere."""
+        if self.incremental_tolerance == 0:
+            self._pending = self._tracked = None   # nothing is ever skipped: don't pay for the bounds
+            return
+        self._pending = np.zeros(len(self._cell_keys))
+        self._tracked = weakref.ref(out)
+        flat = out.reshape(-1)
+        self._sumsq = float(flat @ flat)
+
+    def _cell_gain(self) -> np.ndarray:
+        """(C, 3) per cell holding receivers: the largest albedo x ||t(v)||_2 of its vertices per
+        channel (once per bake: albedo and transfer are light-independent)."""
+        gain = self.__dict__.get("_gain")
+        if gain is None:
+            if self._transfer_sorted is not None:
+                tnorm = np.sqrt(np.einsum("ki,ki->k", self._transfer_sorted, self._transfer_sorted))
+            else:   # the kernel's unit-normal transfer: the same norm at every vertex
+                w = clamped_cosine_bands(self.plan.order) / np.pi
+                l = np.arange(self.plan.order)
+                tnorm = np.full(len(self._cell_order), np.sqrt(np.sum(w ** 2 * (2 * l + 1)) / (4 * np.pi)))
+            per_vertex = self._albedo_sorted * tnorm[:, None] * (1 + 1e-12)   # rounding of the shading itself
+            gain = self._gain = np.maximum.reduceat(per_vertex, self._cell_start, axis=0)
+            self._corners = self.grid.cell_corner_slots(self._cell_keys)
+            self._cell_pos = np.empty(len(self._cell_order), dtype=np.int64)   # receiver -> its cell's position
+            self._cell_pos[self._cell_order] = np.repeat(np.arange(len(self._cell_keys)),
+                                                         self._cell_end - self._cell_start)
+        return gain
+
+    def _mark_vertices(self, verts: np.ndarray) -> None:
+        """Cells of `verts` (their stiff corrections changed) are recomputed at the next shade."""
+        if self._pending is not None and len(verts):
+            self._cell_gain()
+            self._pending[self._cell_pos[verts]] = np.inf
+
+    def _shade_changed_cells(self, out: np.ndarray) -> np.ndarray:
+        tol, M = self.incremental_tolerance, len(self.receivers)
+        pending, cells_done, verts_done = self._pending, 0, 0
+        corrected = self._corrected_rows()
+        flat = out.reshape(-1)
+        for _ in range(8):   # a shade that lowers the RMS may push other cells over: once more
+            rms = np.sqrt(max(self._sumsq, 0.0) / (3 * M))
+            sel = np.flatnonzero(pending > tol * rms)
+            if sel.size == 0:
+                break
+            # the chosen cells as runs of consecutive cells: their vertices are contiguous in cell order
+            brk = np.flatnonzero(np.diff(sel) != 1) + 1
+            first, last = sel[np.r_[0, brk]], sel[np.r_[brk - 1, sel.size - 1]]
+            ranges = np.stack([self._cell_start[first], self._cell_end[last]], 1)
+            if self._transfer_sorted is not None:
+                self.grid.shade_ranges(self._pos_sorted, self._albedo_sorted, self._cell_order, out, ranges,
+                                       self.method, transfer=self._transfer_sorted)
+            else:
+                self.grid.shade_ranges(self._pos_sorted, self._albedo_sorted, self._cell_order, out, ranges,
+                                       self.method, normals=self._nrm_sorted)
+            if len(corrected):
+                chosen = np.zeros(len(self._cell_keys), bool)
+                chosen[sel] = True
+                fix = corrected[chosen[self._cell_pos[corrected]]]
+                out[fix] += self.correction[fix]
+            self._sumsq = float(flat @ flat)
+            pending[sel] = 0.0
+            cells_done += sel.size
+            verts_done += int((ranges[:, 1] - ranges[:, 0]).sum())
+        else:
+            return self.radiance(out)   # (never seen) the RMS kept falling: shade everything
+        rms = np.sqrt(max(self._sumsq, 0.0) / (3 * M))
+        self.last_shade = ShadeReport(False, cells_done, verts_done,
+                                      float(pending.max(initial=0.0) / rms) if rms > 0 else 0.0)
         return out
 
     # ------------------------------------------------------------ glossy receivers
@@ -296,7 +412,14 @@ class PreviewBake:
         the next plan (a moved light may need one: see plan_scene)."""
         removed, added = _polygon_difference(self.lights, lights)
         kept_new = lights.subset(_kept_indices(self.plan, self.plan_lights, lights, added))
-        evaluated = self.grid.update(kept_new, job=job)
+        change = None
+        if self._pending is not None:   # a shade is being followed: bound what this edit changes
+            self._cell_gain()
+            change = np.zeros((self.grid._node_blocks.shape[0], 4, 3))
+        evaluated = self.grid.update(kept_new, job=job, change=change)
+        if change is not None and evaluated:
+            bound = self.grid.change_bound_per_cell(change, self._corners, self.method)
+            self._pending += (bound * self._gain).max(axis=1)
         starts = np.concatenate([[0], np.cumsum(self.lights.counts)])
         for i in removed:
             key = _polygon_key(self.lights, i, starts)
@@ -304,6 +427,7 @@ class PreviewBake:
             if entries:  # one copy of this polygon goes away, with its correction
                 verts, corr = entries.pop()
                 self.correction[verts] -= corr
+                self._mark_vertices(verts)
                 self._rows_cache = None
                 rows, cdiff = self.stiff_glossy[key].pop()
                 if len(rows):
@@ -314,6 +438,15 @@ class PreviewBake:
                 self._add_stiff(new.subset([light]), cells, job)
         self.lights = lights
         return evaluated
+
+
+@dataclass(frozen=True)
+class ShadeReport:
+    """What one PreviewBake.radiance() call recomputed."""
+    full: bool          # every vertex (a full shade) or only the cells an edit changed enough
+    cells: int          # cells holding receivers that were recomputed
+    vertices: int       # receivers recomputed
+    skipped: float      # bound on the change still left out at any vertex, relative to the RMS radiance
 
 
 @dataclass(frozen=True)

@@ -231,6 +231,18 @@ class SHGrid:
         return _native.call_interruptibly("eval_nodes", *args, job=job if job is not None else _native.new_job(),
                                           **kwargs)
 
+    def _eval_rows_into(self, blocks: np.ndarray, rows: slice, lights: LightSet, job=None) -> None:
+        """_eval_into for the stored nodes rows.start..rows.stop only, stored into `blocks`
+        (rows.stop - rows.start, B >= 4, S)."""
+        args = (lights._handle, np.ascontiguousarray(self._positions()[rows]), self.order, blocks)
+        kwargs = dict(grads=True, accumulate=False, threads=int(self._opts.get("threads") or 0),
+                      isa=self._opts.get("isa"))
+        if blocks.shape[0] * len(lights) < _INTERRUPTIBLE_PAIRS:
+            _native.call("eval_nodes", *args, job=job, **kwargs)
+        else:
+            _native.call_interruptibly("eval_nodes", *args, job=job if job is not None else _native.new_job(),
+                                       **kwargs)
+
     def _evaluate(self, lights: LightSet, job=None, cross: bool = True) -> np.ndarray:
         """Node blocks for `lights`: kernel values and gradients, then (cross=True,
         all 8 blocks) the FD cross terms, else only blocks 0..3 (K, 4, S)."""
@@ -372,6 +384,28 @@ class SHGrid:
         return self._fused(pts, method, albedo, rows, add_to, normals=nrm, band_weights=weights,
                            accumulate=accumulate)
 
+    def shade_ranges(self, points, albedo, rows, out, ranges, method: str = "hermite", *, transfer=None,
+                     normals=None) -> np.ndarray:
+        """radiance() (transfer (M, N*N)) or diffuse_radiance() (normals (M, 3)) for the points
+        in `ranges` only ((R, 2) int64 [start, end), ascending, disjoint): point p's radiance
+        is stored to out[rows[p]] (out (M, 3), rows (M,) a permutation), every other row of
+        `out` is left as it is and no other point is read. The same bits as the whole-array
+        call gives those points: what reshades the cells a light edit changed."""
+        pts = xyz_array_unchecked(points, "points")
+        M = pts.shape[0]
+        if (transfer is None) == (normals is None):
+            raise InvalidInputError("give transfer or normals")
+        if not (isinstance(out, np.ndarray) and out.shape == (M, 3) and out.dtype == np.float64
+                and out.flags.c_contiguous and out.flags.writeable):
+            raise InvalidInputError(f"out must be a writable C-contiguous float64 array of shape ({M}, 3)")
+        alb = real_array(albedo, "albedo")
+        kind = (dict(transfer=real_array(transfer, "transfer")) if transfer is not None else
+                dict(normals=xyz_array_unchecked(normals, "normals"),
+                     band_weights=clamped_cosine_bands(self.order) / np.pi))
+        self._call_interp(pts, method, albedo=alb, radiance=out, rows=np.ascontiguousarray(rows, dtype=np.int64),
+                          ranges=np.ascontiguousarray(ranges, dtype=np.int64).reshape(-1, 2), **kind)
+        return out
+
     def _fused(self, pts, method, albedo, rows, add_to, accumulate=True, **transfer) -> np.ndarray:
         M = pts.shape[0]
         alb = real_array(albedo, "albedo")
@@ -393,22 +427,49 @@ class SHGrid:
 
     # ------------------------------------------------------------ update
 
-    def update(self, lights: LightSet, job=None) -> int:
+    def update(self, lights: LightSet, job=None, change: np.ndarray | None = None) -> int:
         """Makes the grid represent `lights`, evaluating only the polygons that
         differ from the current set (moved, recoloured, added or deleted ones:
         new minus old). Returns how many polygons were evaluated. On Cancelled
-        the grid is unchanged."""
+        the grid is unchanged.
+
+        change: a (K, 4, 3) float64 array into which each stored node's change is
+        added as norms: change[k, b, c] += || new - old ||_2 over the N*N
+        coefficients of channel c of block b (0 the value, 1..3 d/dx, d/dy, d/dz).
+        What a caller needs to bound how far any interpolation moved (see
+        change_bound_per_cell); the change is then evaluated aside, a chunk of
+        nodes at a time, and added: the same bits as the in-place update."""
         if not isinstance(lights, LightSet):
             raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
+        K, S = self._node_blocks.shape[0], self._node_blocks.shape[2]
+        if change is not None and not (isinstance(change, np.ndarray) and change.shape == (K, 4, 3)
+                                       and change.dtype == np.float64):
+            raise InvalidInputError(f"change must be a float64 array of shape ({K}, 4, 3)")
         removed, added = _polygon_difference(self.lights, lights)
         if not removed and not added:
             self.lights = lights
             return 0
         delta_lights = LightSet.concatenate(self.lights.subset(removed).scaled(-1.0), lights.subset(added))
         nodes = self._node_blocks
-        if job is None:
+        nc = self.order ** 2
+        norms = lambda d: np.sqrt(np.square(d[:, :, :3 * nc].reshape(d.shape[0], 4, 3, nc)).sum(-1))  # noqa: E731
+        if job is None and change is None:
             # in place: old + new, the same bits as adding a separate delta, in the kernel's own pass
             scale, delta_max, new_max = self._eval_into(nodes, delta_lights, accumulate=True)
+        elif job is None:
+            # aside a chunk at a time (bounded memory), for the change's norms; one rounding, as in place
+            scale = delta_max = new_max = 0.0
+            chunk = max(1, (32 << 20) // (4 * S * 8))
+            buf = np.zeros((min(chunk, K), 4, S))   # the kernel leaves the padding alone: keep it 0
+            for a in range(0, K, chunk):
+                b = min(K, a + chunk)
+                d = buf[:b - a]
+                self._eval_rows_into(d, slice(a, b), delta_lights)
+                scale = max(scale, float(np.abs(nodes[a:b, 0]).max(initial=0.0)))
+                delta_max = max(delta_max, float(np.abs(d[:, 0]).max(initial=0.0)))
+                nodes[a:b, :4] += d
+                new_max = max(new_max, float(np.abs(nodes[a:b, 0]).max(initial=0.0)))
+                change[a:b] += norms(d)
         else:
             # a cancellable edit evaluates aside first, so that a cancel leaves the grid untouched
             delta = self._evaluate(delta_lights, job, cross=False)
@@ -416,6 +477,8 @@ class SHGrid:
             delta_max = np.abs(delta[:, 0]).max(initial=0.0)
             nodes[:, :4] += delta
             new_max = np.abs(nodes[:, 0]).max(initial=0.0)
+            if change is not None:
+                change += norms(delta)
         self._cross_stale = True
         self.lights = lights
         self.updates_since_rebuild += 1
@@ -425,6 +488,33 @@ class SHGrid:
         if self.drift_bound > DRIFT_LIMIT * max(new_max, 1e-300):
             self.rebuild(job)
         return len(removed) + len(added)
+
+    def cell_corner_slots(self, cells: np.ndarray) -> np.ndarray:
+        """(C, 8) rows in the node arrays of the 8 corners of each flat cell index (all stored
+        for cells that hold receivers)."""
+        last = np.array(self.shape) - 2
+        idx = np.stack(np.unravel_index(np.asarray(cells, dtype=np.int64), tuple(last + 1)), 1)
+        return np.stack([self.node_slot[tuple((idx + o).T)] for o in _corner_offsets()], 1).astype(np.int64)
+
+    def change_bound_per_cell(self, change: np.ndarray, corner_slots: np.ndarray, method: str) -> np.ndarray:
+        """(C, 3): for each cell (its corners' rows, cell_corner_slots) and channel, a bound on
+        || interp(new) - interp(old) ||_2 over the N*N coefficients at any point of the cell,
+        from node change norms (update's `change`).
+
+        Why it holds: each coefficient's interpolation is a fixed linear combination of the
+        corner data. Trilinear weights are >= 0 and sum to 1. Tricubic Hermite from values
+        and gradients (variant A) weights the values by products of h00 = 2t^3 - 3t^2 + 1
+        and h01 = 3t^2 - 2t^3 (>= 0, summing to 1) and the gradient along an axis by its
+        spacing times h10 = t^3 - 2t^2 + t or h11 = t^3 - t^2, with |h10| + |h11| = t - t^2
+        <= 1/4. The triangle inequality over corners then gives, per channel,
+        max ||dvalue|| + sum over axes of spacing/4 * max ||dgradient||. "hermite_fd" also
+        reads finite-difference cross terms of a wider stencil: no bound here (inf)."""
+        if method == "hermite_fd":
+            return np.full((corner_slots.shape[0], 3), np.inf)
+        at = change[corner_slots].max(axis=1)          # (C, 4, 3): the largest corner norm per block
+        if method == "trilinear":
+            return at[:, 0].copy()
+        return at[:, 0] + np.einsum("a,cak->ck", 0.25 * self.spacing, at[:, 1:])
 
     def rebuild(self, job=None) -> None:
         """Re-evaluates every light exactly (clears the drift of incremental updates)."""
