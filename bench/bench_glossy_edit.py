@@ -24,7 +24,11 @@ lobe uses all N bands). Each edit moves one light; per edit (medians):
                       now: the cached table (not re-uploaded) and the texture handed over
                       as a buffer (no copy)
 
-Every path runs on the same bake state within each edit.
+Every path runs on the same bake state within each edit. Those stages are full writes
+(edit_tolerance 0, so the paths can be checked equal); "incremental" then times a second
+bake taking the same edits the way the viewport does (PreviewBake.radiance(incremental=True),
+draw_inputs(previous=...) rewriting only the texture rows of cells the edit changed by more
+than edit_tolerance), with its largest departure from the full bake.
 
     .venv/bin/python bench/bench_glossy_edit.py            # ~200 k glossy vertices, 40 lights
     .venv/bin/python bench/bench_glossy_edit.py --smoke    # CI: seconds
@@ -103,12 +107,12 @@ def time_grid_updates(grid, st: dict, name: str):
     the drift bound made the update rebuild). Returns the function that unwraps it."""
     real = grid.update
 
-    def timed(lights_, job=None):
+    def timed(lights_, job=None, change=None):
         t_all = time.perf_counter()
         scratch, drift, old = grid._node_blocks.copy(), grid.drift_bound, grid.lights
         t = time.perf_counter(); previous_grid_nodes(grid, old, lights_, scratch)
         st["grid nodes (previous)"].append(time.perf_counter() - t)
-        t = time.perf_counter(); r = real(lights_, job=job)
+        t = time.perf_counter(); r = real(lights_, job=job, change=change)
         st["grid nodes"].append(time.perf_counter() - t)
         if grid.drift_bound > drift and not np.array_equal(scratch[:, :4], grid._node_blocks[:, :4]):
             raise SystemExit(f"{name}: the in-place node update differs from the previous numpy path")
@@ -170,14 +174,19 @@ def run(order: int, rec, lights, edits: int, rng) -> dict:
     t0 = time.perf_counter()
     plan = plan_scene(lights, rec, 0.02, order=order, verify_samples=0)
     bake = PreviewBake.build(plan, lights, rec)
+    bake.edit_tolerance = 0.0   # full writes: the stages below are checked equal to each other
     build_s = time.perf_counter() - t0
+    inc = PreviewBake.build(plan, lights, rec)   # the viewport's way: incremental writes
+    inc_rad = inc.radiance()
     N = min(order, glossy.MAX_GLOSSY_ORDER)
     m = bake.glossy_material
     rad = np.empty((len(rec), 3))
     prev = glossy.draw_inputs(bake, order=N)
+    inc_prev = glossy.draw_inputs(inc, order=N)
     old_tex = prev.texture.copy()
     prev_tex, lay, tex_cache = prev.texture.copy(), glossy.coefficient_layout(N), {}
     st = {k: [] for k in STAGES}
+    st["incremental"], st["_inc_err"], st["_inc_rows"] = [], [], []
     grid = bake.grid
     undo = time_grid_updates(grid, st, f"N={order}")
     cur = lights
@@ -199,13 +208,25 @@ def run(order: int, rec, lights, edits: int, rng) -> dict:
         st["coeffs -> texture"].append(time.perf_counter() - t)
         t = time.perf_counter(); old_upload_prep(prev); st["upload prep (oldest)"].append(time.perf_counter() - t)
         t = time.perf_counter(); new_upload_prep(prev, last_table); st["upload prep"].append(time.perf_counter() - t)
+        t = time.perf_counter()
+        inc.update(cur)
+        inc.radiance(inc_rad, incremental=True)
+        last_table = inc_prev.table
+        inc_prev = glossy.draw_inputs(inc, order=N, previous=inc_prev)
+        new_upload_prep(inc_prev, last_table)
+        st["incremental"].append(time.perf_counter() - t)
+        st["_inc_rows"].append(inc.last_glossy_write.vertices / max(len(inc.glossy_index), 1))
+        st["_inc_err"].append(max(float(np.abs(inc_rad - rad).max() / np.sqrt(np.mean(rad ** 2))),
+                                  float(np.abs(inc_prev.texture - prev.texture).max() / np.abs(prev.texture).max())))
         if not np.array_equal(prev.texture, prev_tex):
             raise SystemExit(f"N={order}: the one-pass texture differs from the previous two-pass one")
         # the dense correction keeps rounding residue of removed stiff entries that the sparse one drops
         if not np.allclose(prev.texture, old_tex, rtol=1e-6, atol=1e-6 * float(np.abs(old_tex).max())):
             raise SystemExit(f"N={order}: the native texture differs from pack_texture's")
     undo()
+    inc_err, inc_rows = max(st.pop("_inc_err")), statistics.mean(st.pop("_inc_rows"))
     med = {k: 1e3 * statistics.median(v) for k, v in st.items()}
+    med["_inc_err"], med["_inc_rows"], med["_inc_tol"] = inc_err, inc_rows, inc.incremental_tolerance
     med["_build_s"] = build_s
     med["_glossy"] = len(bake.glossy_index)
     med["_stiff_rows"] = len(bake.glossy_corrected_rows())
@@ -245,6 +266,11 @@ def main(argv=None):
         before = (r["grid nodes (previous)"] + r["stiff cells"] + r["diffuse radiance"] + r["texture (previous)"]
                   + r["upload prep"])
         row("whole edit (update + radiance + texture + upload prep)", before, now)
+        print(f"| whole edit, incremental (the viewport's way) | {now:.2f} (full) | {r['incremental']:.2f} | "
+              f"{now / max(r['incremental'], 1e-6):.1f}x |")
+        print(f"incremental: {100 * r['_inc_rows']:.0f} % of the glossy rows rewritten on average; largest "
+              f"departure from the full bake {r['_inc_err']:.1e} (radiance / RMS, texture / max; bound "
+              f"{r['_inc_tol']:.1e} x RMS)")
         oldest = (r["grid nodes (previous)"] + r["stiff cells"] + r["diffuse radiance"] + r["glossy coeffs (oldest)"]
                   + r["texture packing (oldest)"] + r["upload prep (oldest)"])
         print(f"oldest path (float64 coefficients + pack_texture + bytes copies, same run): glossy coeffs "

@@ -5,8 +5,9 @@ a stained-glass window of lights) at a given receiver count; occluders are the
 receivers' own triangles (floor grid + the spheres' hulls), as the add-on gives.
 Stages, timed in one run: plan (shadows=True), trace (shadowed_transfer: BVH +
 rays through a fresh ShadowedTransferCache), grid + stiff cells (the rest of
-PreviewBake.build; the cache is hit), radiance, then a light edit (update +
-radiance, never traced) and the same light edit without shadows for comparison.
+PreviewBake.build; the cache is hit), radiance, then a sequence of light edits (drags and jumps; never traced), each shaded
+incrementally (PreviewBake.radiance(out, incremental=True)) and, on a second bake, in
+full, side by side, with and without shadows.
 
 usage: python bench/bench_shadowed_bake.py [--receivers N] [--lights L] [--trace-only] [--smoke]
 """
@@ -60,24 +61,57 @@ def main():
     t4 = time.perf_counter()
     print(f"grid + stiff {t3 - t2:.2f} s, radiance {1e3 * (t4 - t3):.0f} ms; first shadowed preview "
           f"{t4 - t0:.2f} s after the plan started", flush=True)
-    moved = sc.lights.translated(np.array([0.05, 0, 0]), [0]) if hasattr(sc.lights, "translated") else None
-    if moved is None:
-        v = sc.lights.vertices.copy()
-        v[:sc.lights.counts[0]] += [0.05, 0, 0]
-        from shgrad_addon.core import LightSet
-        moved = LightSet.from_polygons(v, sc.lights.counts, sc.lights.radiance, sc.lights.two_sided)
-    plain = PreviewBake.build(plan, sc.lights, rec)
-    out2 = np.empty_like(out)
-    plain.radiance(out2)
-    for name, b, o in (("shadowed", bake, out), ("unshadowed", plain, out2)):
-        ts = []
-        for k in range(3):
-            t = time.perf_counter()
-            b.update(moved if k % 2 == 0 else sc.lights)
-            b.radiance(o)
-            ts.append(time.perf_counter() - t)
-        print(f"light edit ({name}): median {1e3 * sorted(ts)[1]:.1f} ms", flush=True)
+    edit_sequence(sc, plan, rec, sh, cache, bake, out, edits=10 if a.smoke else 40)
 
+
+def drag_sequence(lights, rng, edits):
+    """Light edits as an artist makes them: drags (a light moved in 10 small steps, one per
+    redraw) of random lights, and every fifth edit a jump of one light across the room."""
+    starts = np.concatenate([[0], np.cumsum(lights.counts)])
+    from shgrad_addon.core import LightSet
+    k = 0
+    while k < edits:
+        i = int(rng.integers(len(lights)))
+        step = rng.normal(0, 0.02, 3)
+        for j in range(10 if k % 5 else 1):
+            v = lights.vertices.copy()
+            v[starts[i]:starts[i + 1]] += step if k % 5 else rng.normal(0, 0.8, 3)
+            lights = LightSet.from_polygons(v, lights.counts, lights.radiance, lights.two_sided)
+            yield lights
+            k += 1
+            if k == edits:
+                return
+
+
+def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
+    """The same edits applied to an incrementally shaded bake and to one shaded in full
+    every time, side by side (shadowed, then unshadowed): per-edit time and how far the
+    incremental shade is from the full one (max over vertices, relative to the RMS)."""
+    for name, shadows in (("shadowed", sh), ("unshadowed", None)):
+        inc = bake if shadows is not None else PreviewBake.build(plan, sc.lights, rec)
+        full = PreviewBake.build(plan, sc.lights, rec, shadows=shadows, shadow_cache=cache)
+        o_inc = out if shadows is not None else inc.radiance()
+        o_full = full.radiance()
+        t_inc, t_full, errs, share = [], [], [], []
+        for lights in drag_sequence(sc.lights, np.random.default_rng(11), edits):
+            t = time.perf_counter()
+            inc.update(lights)
+            inc.radiance(o_inc, incremental=True)
+            t_inc.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            full.update(lights)
+            full.radiance(o_full)
+            t_full.append(time.perf_counter() - t)
+            errs.append(float(np.abs(o_inc - o_full).max() / np.sqrt(np.mean(o_full ** 2))))
+            share.append(inc.last_shade.vertices / len(rec))
+        ti, tf = np.array(t_inc) * 1e3, np.array(t_full) * 1e3
+        print(f"light edits ({name}, {edits} edits: drags of 10 steps and jumps): incremental median "
+              f"{np.median(ti):.1f} ms (p90 {np.percentile(ti, 90):.1f}, max {ti.max():.1f}), full shade median "
+              f"{np.median(tf):.1f} ms (p90 {np.percentile(tf, 90):.1f}); ratio of medians "
+              f"{np.median(tf) / np.median(ti):.1f}x; reshaded {100 * np.mean(share):.0f} % of the vertices on "
+              f"average; max |incremental - full| / RMS {max(errs):.2e} (bound "
+              f"{inc.incremental_tolerance:.2e})", flush=True)
+        assert max(errs) <= inc.incremental_tolerance * (1 + 1e-9), "the incremental shade left its bound"
 
 if __name__ == "__main__":
     main()

@@ -134,14 +134,18 @@ shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_p
  * nonzero adds them to what the rows hold (old + new, one rounding: the
  * same bits as evaluating with shg_eval and adding). Nothing else of a row
  * is written. stats (3 doubles, or NULL): max over the block-0 entries
- * written of |old entry|, |evaluated value| and |new entry|.
+ * written of |old entry|, |evaluated value| and |new entry|. sq_norms
+ * (n_points * 4 * 3 doubles, or NULL): the sum of squares over the N*N
+ * coefficients of what is written or added, per point, block (0 value, 1..3
+ * gradient) and channel, is added to sq_norms[(p * 4 + b) * 3 + ch] (a
+ * caller's bound on how far an update moved each node).
  * node_stride >= (with_grads ? 4 : 1) * block_stride, block_stride >= 3*N*N.
  * On SHG_ERR_CANCELLED some rows hold the new values and some the old: a
  * caller that must keep its grid intact on cancel evaluates into a copy.
  */
 shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
                           double *nodes, size_t node_stride, size_t block_stride, int with_grads, int accumulate,
-                          double stats[3], int n_threads, shg_isa isa, shg_job *job);
+                          double stats[3], double *sq_norms, int n_threads, shg_isa isa, shg_job *job);
 
 /* ------------------------------------------------------ grid sampling */
 
@@ -244,12 +248,17 @@ shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points
  * (strictly ascending indices below n_points), each value written is
  * (interpolated coefficient + addend[p][i][ch]) in float64, rounded once to
  * float32. addend: n_points * N*N * 3 doubles, [point][coefficient][rgb]; only
- * the listed points' rows are read.
+ * the listed points' rows are read. ranges (or NULL: every point): n_ranges
+ * [start, end) pairs, ascending and disjoint within n_points; only those points
+ * are written (the rows a light edit changed, as shg_interp_fused_ranges).
+ * row_sumsq (n_points doubles, or NULL): row_sumsq[p] is set to the sum of
+ * squares of the float32 values written for each point written.
  */
 shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *points, size_t n_points,
                                      shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
                                      size_t n_coeffs, const int64_t *add_rows, size_t n_add_rows,
-                                     const double *addend, int n_threads, shg_isa isa, shg_job *job);
+                                     const double *addend, const int64_t *ranges, size_t n_ranges,
+                                     double *row_sumsq, int n_threads, shg_isa isa, shg_job *job);
 
 /* ------------------------------------------------------- occlusion */
 

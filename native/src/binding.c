@@ -293,17 +293,17 @@ done:
 static PyObject *py_eval_nodes(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lights", "points", "order", "nodes", "grads", "accumulate", "threads", "isa", "job",
-                             NULL};
-    PyObject *ocap, *opts, *onodes, *oisa = Py_None, *ojob = Py_None;
+                             "sq_norms", NULL};
+    PyObject *ocap, *opts, *onodes, *oisa = Py_None, *ojob = Py_None, *osq = Py_None;
     int order, grads = 1, accumulate = 0, threads = 0;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOiO|ppiOO:eval_nodes", kwlist, &ocap, &opts, &order, &onodes, &grads,
-                                     &accumulate, &threads, &oisa, &ojob))
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOiO|ppiOOO:eval_nodes", kwlist, &ocap, &opts, &order, &onodes, &grads,
+                                     &accumulate, &threads, &oisa, &ojob, &osq))
         return NULL;
     shg_lightset *ls;
     shg_isa isa;
     shg_job *job;
     if (parse_eval_common(ocap, order, oisa, ojob, &ls, &isa, &job)) return NULL;
-    held_buffer p = {0}, n = {0};
+    held_buffer p = {0}, n = {0}, q = {0};
     PyObject *result = NULL;
     const Py_ssize_t sp[2] = {-1, 3};
     if (get_array(opts, "points", 'd', 2, sp, 0, &p)) goto done;
@@ -315,11 +315,20 @@ static PyObject *py_eval_nodes(PyObject *mod, PyObject *args, PyObject *kw) {
                      n.view.shape[2], grads ? 4 : 1, 3 * nc);
         goto done;
     }
+    if (osq != Py_None) {
+        const Py_ssize_t sq[3] = {M, 4, 3};
+        if (!grads) {
+            PyErr_SetString(PyExc_ValueError, "sq_norms (K, 4, 3) covers the gradient blocks: needs grads=True");
+            goto done;
+        }
+        if (get_array(osq, "sq_norms", 'd', 3, sq, 1, &q)) goto done;
+    }
     double stats[3] = {0.0, 0.0, 0.0};
     shg_status status;
     Py_BEGIN_ALLOW_THREADS
     status = shg_eval_nodes(ls, p.view.buf, (size_t)M, order, n.view.buf, (size_t)(n.view.shape[1] * n.view.shape[2]),
-                            (size_t)n.view.shape[2], grads, accumulate, stats, threads, isa, job);
+                            (size_t)n.view.shape[2], grads, accumulate, stats, q.held ? q.view.buf : NULL, threads,
+                            isa, job);
     Py_END_ALLOW_THREADS
     if (status != SHG_OK) {
         raise_status(status);
@@ -327,7 +336,7 @@ static PyObject *py_eval_nodes(PyObject *mod, PyObject *args, PyObject *kw) {
     }
     result = Py_BuildValue("(ddd)", stats[0], stats[1], stats[2]);
 done:
-    release(&p); release(&n);
+    release(&p); release(&n); release(&q);
     return result;
 }
 
@@ -455,19 +464,20 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "out", "offset",
                              "point_stride", "chan_stride", "n_coeffs", "threads", "isa", "job", "add_rows",
-                             "addend", NULL};
+                             "addend", "ranges", "row_sumsq", NULL};
     PyObject *olo, *osp, *oslot, *onodes, *opts, *oout, *oisa = Py_None, *ojob = Py_None, *orows = Py_None,
-             *oadd = Py_None;
+             *oadd = Py_None, *orng = Py_None, *osq = Py_None;
     int method, order, threads = 0;
     Py_ssize_t offset, pstride, cstride, ncoef;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOiOnnnn|iOOOO:interp_f32", kwlist, &olo, &osp, &oslot, &onodes,
-                                     &order, &opts, &method, &oout, &offset, &pstride, &cstride, &ncoef, &threads,
-                                     &oisa, &ojob, &orows, &oadd))
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOiOnnnn|iOOOOOO:interp_f32", kwlist, &olo, &osp, &oslot,
+                                     &onodes, &order, &opts, &method, &oout, &offset, &pstride, &cstride, &ncoef,
+                                     &threads, &oisa, &ojob, &orows, &oadd, &orng, &osq))
         return NULL;
     shg_isa isa;
     shg_job *job;
     if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
-    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, o = {0}, ar = {0}, ad = {0};
+    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, o = {0}, ar = {0}, ad = {0}, rg = {0},
+                sq = {0};
     PyObject *result = NULL;
     const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3}, sout[1] = {-1};
     if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
@@ -508,6 +518,14 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
         if (get_array(orows, "add_rows", 'q', 1, srows, 0, &ar) || get_array(oadd, "addend", 'd', 3, sadd, 0, &ad))
             goto done;
     }
+    if (orng != Py_None) {
+        const Py_ssize_t srng[2] = {-1, 2};
+        if (get_array(orng, "ranges", 'q', 2, srng, 0, &rg)) goto done;
+    }
+    if (osq != Py_None) {
+        const Py_ssize_t ssq[1] = {M};
+        if (get_array(osq, "row_sumsq", 'd', 1, ssq, 1, &sq)) goto done;
+    }
     shg_grid_desc g;
     if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, order)) goto done;
     shg_status status;
@@ -515,8 +533,9 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
     Py_BEGIN_ALLOW_THREADS
     status = shg_interp_coeffs_f32_add(&g, p.view.buf, (size_t)M, (shg_interp_method)method, dst, (size_t)pstride,
                                        (size_t)cstride, (size_t)ncoef, ar.held ? ar.view.buf : NULL,
-                                       ar.held ? (size_t)ar.view.shape[0] : 0, ad.held ? ad.view.buf : NULL, threads,
-                                       isa, job);
+                                       ar.held ? (size_t)ar.view.shape[0] : 0, ad.held ? ad.view.buf : NULL,
+                                       rg.held ? rg.view.buf : NULL, rg.held ? (size_t)rg.view.shape[0] : 0,
+                                       sq.held ? sq.view.buf : NULL, threads, isa, job);
     Py_END_ALLOW_THREADS
     if (status != SHG_OK) {
         raise_status(status);
@@ -525,7 +544,7 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
     result = Py_NewRef(Py_None);
 done:
     release(&lo); release(&sp); release(&slot); release(&nodes); release(&p); release(&o); release(&ar);
-    release(&ad);
+    release(&ad); release(&rg); release(&sq);
     return result;
 }
 
@@ -753,8 +772,9 @@ static PyMethodDef methods[] = {
      "eval(lights, points (M,3) f8, order, coeffs (M,N*N,3) f8 out, grads (M,N*N,3,3) f8 out or None, "
      "threads=0, isa=None, job=None)"},
     {"eval_nodes", (PyCFunction)(void (*)(void))py_eval_nodes, METH_VARARGS | METH_KEYWORDS,
-     "eval_nodes(lights, points, order, nodes, grads=True, accumulate=False, threads=0, isa=None, job=None) -> "
-     "(max |old|, max |value|, max |new|): the lights into grid node blocks (K, B, S), stored or added."},
+     "eval_nodes(lights, points, order, nodes, grads=True, accumulate=False, threads=0, isa=None, job=None, "
+     "sq_norms=None) -> (max |old|, max |value|, max |new|): the lights into grid node blocks (K, B, S), stored or "
+     "added; sq_norms (K, 4, 3) gets each block's and channel's sum of squares added."},
     {"interp", (PyCFunction)(void (*)(void))py_interp, METH_VARARGS | METH_KEYWORDS,
      "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,stride >= 3*N*N), order, points (M,3), method, "
      "coeffs=None | transfer (M,N*N) | normals (M,3) + band_weights (N,), albedo (M,3), radiance (M,3) out, "
@@ -762,7 +782,9 @@ static PyMethodDef methods[] = {
      "shades only those points (fused, with rows)"},
     {"interp_f32", (PyCFunction)(void (*)(void))py_interp_f32, METH_VARARGS | METH_KEYWORDS,
      "interp_f32(lo, spacing, node_slot, nodes, order, points (M,3), method, out (L,) f4 flat, offset, point_stride, "
-     "chan_stride, n_coeffs, threads=0, isa=None, job=None): float32 coefficients into out's layout"},
+     "chan_stride, n_coeffs, threads=0, isa=None, job=None, add_rows=None, addend=None, ranges=None, "
+     "row_sumsq=None): float32 coefficients into out's layout (ranges (R, 2) i8 [start, end): only those points; "
+     "row_sumsq (M,) f8: each written point's sum of squares)"},
     {"default_isa", py_default_isa, METH_NOARGS, "The SIMD path used when none is asked for."},
     {"available_isas", py_available_isas, METH_NOARGS, "SIMD paths this CPU can run."},
     {"lobe_directions", py_lobe_directions, METH_NOARGS, "The nested lobe directions, flat xyz list."},

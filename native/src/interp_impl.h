@@ -132,6 +132,14 @@ SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeff
         else
             for (size_t i = 0; i < n; i++) row[i] = (float)src[i];
     }
+    if (out->f32_row_sumsq) {
+        double s = 0.0;
+        for (int ch = 0; ch < 3; ch++) {
+            const float *row = dst + (size_t)ch * out->f32_chan_stride;
+            for (size_t i = 0; i < n; i++) s += (double)row[i] * (double)row[i];
+        }
+        out->f32_row_sumsq[p] = s;
+    }
 }
 
 /* The cell and corner weights of point p: the number of node blocks the

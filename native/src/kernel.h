@@ -43,13 +43,17 @@ struct shg_lightset {
  * d/dx, d/dy, d/dz in the next three blocks (+ (1 + xyz) * block_stride),
  * stored or (accumulate) added to what is there. stats (nodes only, or
  * NULL): running maxima of |value before|, |value written or added| and
- * |value after| over the block-0 entries written. */
+ * |value after| over the block-0 entries written. sq_norms (nodes only, or
+ * NULL): per point, block b < 4 and channel, the sum of squares of the values
+ * written or added is added to sq_norms[(p * 4 + b) * 3 + ch] (each point
+ * belongs to one worker's lane group: no races). */
 typedef struct shg_eval_dest {
     double *coeffs, *grads;
     double *nodes;
     size_t node_stride, block_stride;
     int with_grad, accumulate;
-    double *stats; /* 3 doubles */
+    double *stats;    /* 3 doubles */
+    double *sq_norms; /* n_points * 4 * 3 */
 } shg_eval_dest;
 
 /* Evaluates points [first, first+width) of the (n_points,3) array `points`
@@ -82,6 +86,9 @@ typedef struct shg_radiance_out {
     const double *addend;
     const int64_t *add_rows;
     size_t n_add_rows;
+    /* float32 output only, or NULL: f32_row_sumsq[p] = the sum of squares of the values
+     * written for point p (as rounded), so a caller can keep the output's norm. */
+    double *f32_row_sumsq;
 } shg_radiance_out;
 
 typedef size_t (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,

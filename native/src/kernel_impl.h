@@ -470,7 +470,11 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
     for (size_t p = 0; p < lights->n_pieces; p++)
         eval_piece(&lights->pieces[p], X, Y, Z, N, with_grad, P0tab, dP0tab, &kc, &ec, accv, accg);
 
-    /* ZH -> SH once per point, not per light (MATH.md 2.5). */
+    /* ZH -> SH once per point, not per light (MATH.md 2.5). sq: the sums of squares
+     * of what is emitted, per block and channel (dst->sq_norms), kept in registers. */
+    vd sq[4][3];
+    for (int b = 0; b < 4; b++)
+        for (int ch = 0; ch < 3; ch++) sq[b][ch] = v_set1(0.0);
     for (int l = 0; l < N; l++) {
         const int w = 2 * l + 1;
         const double *A = shg_zh2sh_data + shg_zh2sh_offsets[l];
@@ -480,6 +484,7 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
                 vd sum = v_set1(0.0);
                 for (int d = 0; d < w; d++) sum = v_fma(v_set1(A[row * w + d]), accv[3 * (l * l + d) + ch], sum);
                 v_store(out, sum);
+                sq[0][ch] = v_fma(sum, sum, sq[0][ch]);
                 emit_lanes(dst, first, nlanes, nc, coef, ch, 0, out);
                 if (!with_grad) continue;
                 for (int xyz = 0; xyz < 3; xyz++) {
@@ -487,9 +492,16 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
                     for (int d = 0; d < w; d++)
                         gs = v_fma(v_set1(A[row * w + d]), accg[9 * (l * l + d) + 3 * ch + xyz], gs);
                     v_store(out, gs);
+                    sq[1 + xyz][ch] = v_fma(gs, gs, sq[1 + xyz][ch]);
                     emit_lanes(dst, first, nlanes, nc, coef, ch, 1 + xyz, out);
                 }
             }
         }
     }
+    if (dst->nodes && dst->sq_norms)
+        for (int b = 0; b < (with_grad ? 4 : 1); b++)
+            for (int ch = 0; ch < 3; ch++) {
+                v_store(out, sq[b][ch]);
+                for (int k = 0; k < nlanes; k++) dst->sq_norms[((first + (size_t)k) * 4 + (size_t)b) * 3 + (size_t)ch] += out[k];
+            }
 }

@@ -340,7 +340,7 @@ shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_p
 
 shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
                           double *nodes, size_t node_stride, size_t block_stride, int with_grads, int accumulate,
-                          double stats[3], int n_threads, shg_isa isa, shg_job *job) {
+                          double stats[3], double *sq_norms, int n_threads, shg_isa isa, shg_job *job) {
     if (n_points && !nodes) return fail(SHG_ERR_INVALID_ARGUMENT, "nodes must not be NULL");
     if (n_bands >= 1 && n_bands <= SHG_MAX_BANDS && block_stride < (size_t)(3 * n_bands * n_bands))
         return fail(SHG_ERR_INVALID_ARGUMENT, "block stride %zu is below 3*N*N = %d", block_stride,
@@ -355,6 +355,7 @@ shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size
     dest.block_stride = block_stride;
     dest.with_grad = with_grads != 0;
     dest.accumulate = accumulate != 0;
+    dest.sq_norms = sq_norms;
     return eval_common(lights, points, n_points, n_bands, &dest, stats, n_threads, isa, job);
 }
 
@@ -550,6 +551,7 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
         ctx.out.addend = f32->addend;
         ctx.out.add_rows = f32->add_rows;
         ctx.out.n_add_rows = f32->n_add_rows;
+        ctx.out.f32_row_sumsq = f32->f32_row_sumsq;
     }
     ctx.job = job;
     ctx.first_bad = INT64_MAX;
@@ -633,7 +635,8 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
 shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *points, size_t n_points,
                                      shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
                                      size_t n_coeffs, const int64_t *add_rows, size_t n_add_rows,
-                                     const double *addend, int n_threads, shg_isa isa, shg_job *job) {
+                                     const double *addend, const int64_t *ranges, size_t n_ranges,
+                                     double *row_sumsq, int n_threads, shg_isa isa, shg_job *job) {
     shg_status st = check_grid(grid);
     if (st != SHG_OK) return st;
     const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands;
@@ -663,15 +666,18 @@ shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *po
     f32.addend = addend;
     f32.add_rows = n_add_rows ? add_rows : NULL;
     f32.n_add_rows = n_add_rows;
+    f32.f32_row_sumsq = row_sumsq;
+    static const int64_t no_range[2] = {0, 0};
+    const point_ranges pr = ranges ? (point_ranges){n_ranges ? ranges : no_range, n_ranges} : ALL_POINTS;
     return interp_common(grid, points, n_points, method, NULL, NULL, NULL, NULL, NULL, NULL, NULL, 0,
-                         n_points ? &f32 : NULL, ALL_POINTS, n_threads, isa, job);
+                         n_points ? &f32 : NULL, pr, n_threads, isa, job);
 }
 
 shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points, size_t n_points,
                                  shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
                                  size_t n_coeffs, int n_threads, shg_isa isa, shg_job *job) {
     return shg_interp_coeffs_f32_add(grid, points, n_points, method, out, point_stride, chan_stride, n_coeffs, NULL,
-                                     0, NULL, n_threads, isa, job);
+                                     0, NULL, NULL, 0, NULL, n_threads, isa, job);
 }
 
 /* ------------------------------------------------------------- lobes */

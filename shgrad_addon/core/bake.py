@@ -180,7 +180,7 @@ class PreviewBake:
         self.grid.rebuild(job)
         kept = self.lights.subset(_kept_indices(self.plan, self.plan_lights, self.lights, []))
         self.stiff, self.correction = {}, np.zeros_like(self.correction)
-        self._pending = self._tracked = None   # everything is recomputed: the next shade is a full one
+        self._followed_shade = self._followed_glossy = None   # everything recomputed: next shades are full
         self.stiff_glossy, self.glossy_correction = {}, np.zeros_like(self.glossy_correction)
         self._rows_cache = None
         for light, cells in self._stiff_cells(kept):
@@ -204,7 +204,7 @@ class PreviewBake:
         elif not (isinstance(out, np.ndarray) and out.shape == (M, 3) and out.dtype == np.float64
                   and out.flags.c_contiguous):
             raise InvalidTypeError(f"out must be a C-contiguous float64 array of shape ({M}, 3)")
-        if incremental and self._pending is not None and self._tracked is not None and self._tracked() is out:
+        if incremental and self._followed_shade is not None and self._followed_shade.is_for(out):
             return self._shade_changed_cells(out)
         if self._transfer_sorted is not None:   # shadowed: the traced transfer rows, in cell order
             self.grid._fused(self._pos_sorted, self.method, self._albedo_sorted, self._cell_order, out,
@@ -214,14 +214,14 @@ class PreviewBake:
                                        rows=self._cell_order, add_to=out, accumulate=False)
         rows = self._corrected_rows()
         out[rows] += self.correction[rows]  # the stiff cells' vertices only (a few %), not a pass over all
-        self._track(out)
+        self._followed_shade = self._follow(out, lambda: float(out.reshape(-1) @ out.reshape(-1)))
         self.last_shade = ShadeReport(True, len(self._cell_keys), M, 0.0)
         return out
 
     # ------------------------------------------------------------ incremental shading
 
-    _pending = None   # (C,) per cell holding receivers: summed change bounds since it was last shaded
-    _tracked = None   # weak reference to the array those bounds are about
+    _followed_shade = None    # _Followed: the radiance array an incremental shade keeps up to date
+    _followed_glossy = None   # _Followed: the glossy coefficient texture likewise
 
     @property
     def incremental_tolerance(self) -> float:
@@ -232,15 +232,14 @@ class PreviewBake:
             raise InvalidInputError(f"edit_tolerance must be a finite number >= 0, got {self.edit_tolerance}")
         return tol
 
-    def _track(self, out: np.ndarray) -> None:
-        """Starts following `out` (just fully shaded): no pending change anywhere."""
+    def _follow(self, out: np.ndarray, sumsq, key=None) -> "_Followed | None":
+        """Starts following `out` (just written in full): no pending change anywhere. None when
+        nothing may ever be skipped (edit_tolerance 0): light edits then skip the bounds too."""
         if self.incremental_tolerance == 0:
-            self._pending = self._tracked = None   # nothing is ever skipped: don't pay for the bounds
-            return
-        self._pending = np.zeros(len(self._cell_keys))
-        self._tracked = weakref.ref(out)
-        flat = out.reshape(-1)
-        self._sumsq = float(flat @ flat)
+            return None
+        self._cell_gain()
+        owner, at = _Followed.where(out)
+        return _Followed(weakref.ref(owner), at, key, np.zeros(len(self._cell_keys)), sumsq())
 
     def _cell_gain(self) -> np.ndarray:
         """(C, 3) per cell holding receivers: the largest albedo x ||t(v)||_2 of its vertices per
@@ -263,44 +262,33 @@ class PreviewBake:
 
     def _mark_vertices(self, verts: np.ndarray) -> None:
         """Cells of `verts` (their stiff corrections changed) are recomputed at the next shade."""
-        if self._pending is not None and len(verts):
-            self._cell_gain()
-            self._pending[self._cell_pos[verts]] = np.inf
+        for f in (self._followed_shade, self._followed_glossy):
+            if f is not None and len(verts):
+                f.pending[self._cell_pos[verts]] = np.inf
 
     def _shade_changed_cells(self, out: np.ndarray) -> np.ndarray:
-        tol, M = self.incremental_tolerance, len(self.receivers)
-        pending, cells_done, verts_done = self._pending, 0, 0
+        followed, M = self._followed_shade, len(self.receivers)
         corrected = self._corrected_rows()
         flat = out.reshape(-1)
-        for _ in range(8):   # a shade that lowers the RMS may push other cells over: once more
-            rms = np.sqrt(max(self._sumsq, 0.0) / (3 * M))
-            sel = np.flatnonzero(pending > tol * rms)
-            if sel.size == 0:
-                break
-            # the chosen cells as runs of consecutive cells: their vertices are contiguous in cell order
-            brk = np.flatnonzero(np.diff(sel) != 1) + 1
-            first, last = sel[np.r_[0, brk]], sel[np.r_[brk - 1, sel.size - 1]]
-            ranges = np.stack([self._cell_start[first], self._cell_end[last]], 1)
-            if self._transfer_sorted is not None:
-                self.grid.shade_ranges(self._pos_sorted, self._albedo_sorted, self._cell_order, out, ranges,
-                                       self.method, transfer=self._transfer_sorted)
-            else:
-                self.grid.shade_ranges(self._pos_sorted, self._albedo_sorted, self._cell_order, out, ranges,
-                                       self.method, normals=self._nrm_sorted)
+
+        def shade(sel):
+            ranges = _runs(sel, self._cell_start, self._cell_end)
+            kind = (dict(transfer=self._transfer_sorted) if self._transfer_sorted is not None
+                    else dict(normals=self._nrm_sorted))
+            self.grid.shade_ranges(self._pos_sorted, self._albedo_sorted, self._cell_order, out, ranges,
+                                   self.method, **kind)
             if len(corrected):
                 chosen = np.zeros(len(self._cell_keys), bool)
                 chosen[sel] = True
                 fix = corrected[chosen[self._cell_pos[corrected]]]
                 out[fix] += self.correction[fix]
-            self._sumsq = float(flat @ flat)
-            pending[sel] = 0.0
-            cells_done += sel.size
-            verts_done += int((ranges[:, 1] - ranges[:, 0]).sum())
-        else:
+            followed.sumsq = float(flat @ flat)
+            return int((ranges[:, 1] - ranges[:, 0]).sum())
+
+        report = followed.bring_up_to_date(self.incremental_tolerance, 3 * M, shade)
+        if report is None:
             return self.radiance(out)   # (never seen) the RMS kept falling: shade everything
-        rms = np.sqrt(max(self._sumsq, 0.0) / (3 * M))
-        self.last_shade = ShadeReport(False, cells_done, verts_done,
-                                      float(pending.max(initial=0.0) / rms) if rms > 0 else 0.0)
+        self.last_shade = report
         return out
 
     # ------------------------------------------------------------ glossy receivers
@@ -348,22 +336,69 @@ class PreviewBake:
         return cached[1]
 
     def glossy_coefficients_f32(self, out: np.ndarray, *, offset: int, point_stride: int, chan_stride: int,
-                                n_coeffs: int) -> np.ndarray:
+                                n_coeffs: int, incremental: bool = False) -> np.ndarray:
         """glossy_coefficients() rounded to float32 and written straight into the flat float32
         array `out` (the GPU texture's layout, see core/glossy.py): glossy row g's coefficient
         i < n_coeffs of channel c at out[offset + g * point_stride + c * chan_stride + i];
         nothing else is written. One native pass (in cell order, no float64 intermediate): the
         grid's interpolation, with the few stiff-corrected rows' float64 corrections added in
         float64 before the one rounding, so every value is the float64 coefficient rounded
-        once. Returns out."""
+        once. Returns out.
+
+        incremental: when `out` is the array this bake's previous call wrote (same layout),
+        untouched since, only the rows of cells whose coefficients may have changed by more
+        than edit_tolerance x the RMS coefficient norm (per row and channel, over the glossy
+        rows) are rewritten; every row is then within that of a full write (a bound on the
+        coefficient vector, so on any lobe's reflection of it by Cauchy-Schwarz).
+        last_glossy_write says which was done."""
         G = len(self.glossy_index)
         if G == 0:
             return out
-        rows = self.glossy_corrected_rows()
-        self.grid.interpolate_f32(self._glossy_pos, out, offset=offset, point_stride=point_stride,
-                                  chan_stride=chan_stride, n_coeffs=n_coeffs, method=self.method,
-                                  **(dict(add_rows=rows, addend=self.glossy_correction) if len(rows) else {}))
+        layout = (int(offset), int(point_stride), int(chan_stride), int(n_coeffs))
+
+        # each glossy row's sum of squares as written (the native pass gives it): the texture's
+        # RMS coefficient norm, the scale edit_tolerance is relative to, without re-reading it
+        row_sq = self.__dict__.get("_glossy_row_sq")
+        if row_sq is None:
+            row_sq = self._glossy_row_sq = np.zeros(G)
+
+        def write(ranges=None):
+            rows = self.glossy_corrected_rows()
+            self.grid.interpolate_f32(self._glossy_pos, out, offset=offset, point_stride=point_stride,
+                                      chan_stride=chan_stride, n_coeffs=n_coeffs, method=self.method, ranges=ranges,
+                                      row_sumsq=row_sq,
+                                      **(dict(add_rows=rows, addend=self.glossy_correction) if len(rows) else {}))
+
+        followed = self._followed_glossy
+        if incremental and followed is not None and followed.is_for(out, layout):
+            starts, ends = self._glossy_cells()
+
+            def rewrite(sel):
+                ranges = _runs(sel, starts, ends)
+                ranges = ranges[ranges[:, 1] > ranges[:, 0]]
+                write(ranges)
+                followed.sumsq = float(row_sq.sum())
+                return int((ranges[:, 1] - ranges[:, 0]).sum())
+
+            report = followed.bring_up_to_date(self.incremental_tolerance, 3 * G, rewrite)
+            if report is not None:
+                self.last_glossy_write = report
+                return out
+        write()
+        self._followed_glossy = self._follow(out, lambda: float(row_sq.sum()), layout)
+        self.last_glossy_write = ShadeReport(True, len(self._cell_keys), G, 0.0)
         return out
+
+    last_glossy_write = None   # ShadeReport of the latest glossy_coefficients_f32 call (rows, not vertices)
+
+    def _glossy_cells(self):
+        """Per cell holding receivers, its glossy rows [start, end) (glossy rows are in cell order)."""
+        cached = self.__dict__.get("_glossy_cell_rows")
+        if cached is None:
+            cell = self._cell_pos[self.glossy_index]
+            at = np.arange(len(self._cell_keys))
+            cached = self._glossy_cell_rows = (np.searchsorted(cell, at, "left"), np.searchsorted(cell, at, "right"))
+        return cached
 
     def glossy_visibility_rows(self, order: int) -> np.ndarray | None:
         """(G, order*order) shadowed minus unshadowed diffuse transfer at the glossy receivers
@@ -413,13 +448,18 @@ class PreviewBake:
         removed, added = _polygon_difference(self.lights, lights)
         kept_new = lights.subset(_kept_indices(self.plan, self.plan_lights, lights, added))
         change = None
-        if self._pending is not None:   # a shade is being followed: bound what this edit changes
-            self._cell_gain()
-            change = np.zeros((self.grid._node_blocks.shape[0], 4, 3))
+        if self._followed_shade is not None or self._followed_glossy is not None:   # bound what this edit changes
+            change = self.__dict__.get("_change")
+            if change is None:   # kept: fresh pages cost more than the edit's own bookkeeping here
+                change = self._change = np.zeros((self.grid._node_blocks.shape[0], 4, 3))
+            change.fill(0.0)
         evaluated = self.grid.update(kept_new, job=job, change=change)
         if change is not None and evaluated:
-            bound = self.grid.change_bound_per_cell(change, self._corners, self.method)
-            self._pending += (bound * self._gain).max(axis=1)
+            bound = self.grid.change_bound_per_cell(change, self._corners, self.method)   # (C, 3) coefficients
+            if self._followed_shade is not None:
+                self._followed_shade.pending += (bound * self._gain).max(axis=1)   # radiance
+            if self._followed_glossy is not None:
+                self._followed_glossy.pending += bound.max(axis=1)
         starts = np.concatenate([[0], np.cumsum(self.lights.counts)])
         for i in removed:
             key = _polygon_key(self.lights, i, starts)
@@ -438,6 +478,60 @@ class PreviewBake:
                 self._add_stiff(new.subset([light]), cells, job)
         self.lights = lights
         return evaluated
+
+
+@dataclass(eq=False)
+class _Followed:
+    """An output an incremental shade keeps up to date: the array (weakly: a caller that
+    drops it stops the bookkeeping), its layout key, per cell holding receivers the summed
+    bounds on how far the exact values moved since the cell was last written, and the
+    output's sum of squares (its RMS is the scale edit_tolerance is relative to)."""
+    ref: weakref.ref     # the array that owns the memory (a reshaped view is a new object each time)
+    at: tuple            # (address, shape, strides) of the view written
+    key: object
+    pending: np.ndarray
+    sumsq: float         # sum of squares of the output as it stands
+
+    @staticmethod
+    def where(out: np.ndarray):
+        owner = out
+        while isinstance(owner.base, np.ndarray):
+            owner = owner.base
+        return owner, (out.__array_interface__["data"][0], out.shape, out.strides)
+
+    def is_for(self, out, key=None) -> bool:
+        owner, at = self.where(out)
+        return self.ref() is owner and self.at == at and self.key == key
+
+    def bring_up_to_date(self, tol: float, count: int, write) -> "ShadeReport | None":
+        """Rewrites (write(cells) -> entries written, keeping sumsq current) every cell whose
+        pending bound exceeds tol x RMS, until none does (rewriting may lower the RMS). None
+        if that does not settle (the caller then writes everything)."""
+        cells = entries = 0
+        # the RMS is the output's own, which may be off by the threshold itself:
+        # t = tol / (1 + tol) of it keeps every entry within tol x the exact values' RMS
+        t = tol / (1 + tol)
+        for _ in range(8):
+            sel = np.flatnonzero(self.pending > t * self._rms(count))
+            if sel.size == 0:
+                rms = self._rms(count)
+                return ShadeReport(False, cells, entries,
+                                   float(self.pending.max(initial=0.0) / rms) if rms > 0 else 0.0)
+            entries += write(sel)
+            self.pending[sel] = 0.0
+            cells += sel.size
+        return None
+
+    def _rms(self, count: int) -> float:
+        return float(np.sqrt(max(self.sumsq, 0.0) / count))
+
+
+def _runs(cells: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """(R, 2) [start, end) ranges covering the entries of ascending `cells` (cell c holds
+    start[c]..end[c], consecutive cells adjacent), one per run of consecutive cells."""
+    brk = np.flatnonzero(np.diff(cells) != 1) + 1
+    first, last = cells[np.r_[0, brk]], cells[np.r_[brk - 1, cells.size - 1]]
+    return np.stack([start[first], end[last]], 1).astype(np.int64)
 
 
 @dataclass(frozen=True)

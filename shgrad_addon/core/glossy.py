@@ -459,5 +459,6 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
         index[gi] = np.arange(len(gi), dtype=np.int32)
         _write_header(tex, len(gi), texels_per_vertex(N), m["roughness"], m["f0"], m["f90"], m["f0d"],
                       bake.glossy_visibility_rows(N), N)
-    bake.glossy_coefficients_f32(tex.reshape(-1), **coefficient_layout(N))
+    # the same bake's texture again (a light edit): only the rows of the cells it changed enough
+    bake.glossy_coefficients_f32(tex.reshape(-1), **coefficient_layout(N), incremental=same_bake)
     return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, source=bake.glossy_token)

@@ -215,33 +215,23 @@ class SHGrid:
             pos = self._cache["positions"] = np.ascontiguousarray(self.node_positions())
         return pos
 
-    def _eval_into(self, blocks: np.ndarray, lights: LightSet, job=None, accumulate: bool = False):
+    def _eval_into(self, blocks: np.ndarray, lights: LightSet, job=None, accumulate: bool = False,
+                   sq_norms: np.ndarray | None = None):
         """Kernel values and gradients of `lights` at the stored nodes, written natively
         into blocks 0..3 of `blocks` (K, B >= 4, S) (stored, or added with accumulate);
-        returns (max |old|, max |value|, max |new|) over the block-0 entries."""
+        returns (max |old|, max |value|, max |new|) over the block-0 entries. sq_norms
+        (K, 4, 3): each node's, block's and channel's sum of squares of the values is added."""
         if len(lights) == 0:
             if not accumulate:
                 blocks[:, :4] = 0.0
             return (0.0, 0.0, 0.0)
         args = (lights._handle, self._positions(), self.order, blocks)
         kwargs = dict(grads=True, accumulate=accumulate, threads=int(self._opts.get("threads") or 0),
-                      isa=self._opts.get("isa"))
+                      isa=self._opts.get("isa"), **({} if sq_norms is None else dict(sq_norms=sq_norms)))
         if blocks.shape[0] * len(lights) < _INTERRUPTIBLE_PAIRS:
             return _native.call("eval_nodes", *args, job=job, **kwargs)
         return _native.call_interruptibly("eval_nodes", *args, job=job if job is not None else _native.new_job(),
                                           **kwargs)
-
-    def _eval_rows_into(self, blocks: np.ndarray, rows: slice, lights: LightSet, job=None) -> None:
-        """_eval_into for the stored nodes rows.start..rows.stop only, stored into `blocks`
-        (rows.stop - rows.start, B >= 4, S)."""
-        args = (lights._handle, np.ascontiguousarray(self._positions()[rows]), self.order, blocks)
-        kwargs = dict(grads=True, accumulate=False, threads=int(self._opts.get("threads") or 0),
-                      isa=self._opts.get("isa"))
-        if blocks.shape[0] * len(lights) < _INTERRUPTIBLE_PAIRS:
-            _native.call("eval_nodes", *args, job=job, **kwargs)
-        else:
-            _native.call_interruptibly("eval_nodes", *args, job=job if job is not None else _native.new_job(),
-                                       **kwargs)
 
     def _evaluate(self, lights: LightSet, job=None, cross: bool = True) -> np.ndarray:
         """Node blocks for `lights`: kernel values and gradients, then (cross=True,
@@ -330,14 +320,17 @@ class SHGrid:
         return out
 
     def interpolate_f32(self, points, out: np.ndarray, *, offset: int, point_stride: int, chan_stride: int,
-                        n_coeffs: int, method: str = "hermite", add_rows=None, addend=None) -> np.ndarray:
+                        n_coeffs: int, method: str = "hermite", add_rows=None, addend=None,
+                        ranges=None, row_sumsq=None) -> np.ndarray:
         """interpolate() written as float32 straight into a flat float32 array `out` (e.g. a
         GPU texture's texels, reshaped to 1-D): point p's coefficient i < n_coeffs of channel
         c goes to out[offset + p * point_stride + c * chan_stride + i], nothing else is
         written. Each value is interpolate()'s float64 one rounded to float32; n_coeffs <= N*N
         keeps the first bands. add_rows (R,) int64 ascending point indices with addend
         (M, N*N, 3) float64: those points get (interpolated + addend[p]) in float64, rounded
-        once (only their addend rows are read). Returns out."""
+        once (only their addend rows are read). ranges (R, 2) int64 [start, end), ascending and
+        disjoint: only those points are written (and read). row_sumsq (M,) float64: each written
+        point's sum of squares of its float32 values is stored there. Returns out."""
         if method not in METHODS:
             raise InvalidInputError(f"method must be one of {sorted(METHODS)}, got {method!r}")
         if not (isinstance(out, np.ndarray) and out.dtype == np.float32 and out.ndim == 1
@@ -347,6 +340,10 @@ class SHGrid:
         if method == "hermite_fd":
             self._ensure_cross_terms()
         extra = {} if add_rows is None else dict(add_rows=add_rows, addend=addend)
+        if ranges is not None:
+            extra["ranges"] = np.ascontiguousarray(ranges, dtype=np.int64).reshape(-1, 2)
+        if row_sumsq is not None:
+            extra["row_sumsq"] = row_sumsq
         _native.call("interp_f32", self.lo, self.spacing, self.node_slot, self._node_blocks, self.order, pts,
                      METHODS[method], out, int(offset), int(point_stride), int(chan_stride), int(n_coeffs),
                      threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"), **extra)
@@ -435,10 +432,9 @@ class SHGrid:
 
         change: a (K, 4, 3) float64 array into which each stored node's change is
         added as norms: change[k, b, c] += || new - old ||_2 over the N*N
-        coefficients of channel c of block b (0 the value, 1..3 d/dx, d/dy, d/dz).
-        What a caller needs to bound how far any interpolation moved (see
-        change_bound_per_cell); the change is then evaluated aside, a chunk of
-        nodes at a time, and added: the same bits as the in-place update."""
+        coefficients of channel c of block b (0 the value, 1..3 d/dx, d/dy, d/dz),
+        summed by the kernel in the same pass: what a caller needs to bound how far
+        any interpolation moved (change_bound_per_cell)."""
         if not isinstance(lights, LightSet):
             raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
         K, S = self._node_blocks.shape[0], self._node_blocks.shape[2]
@@ -451,34 +447,25 @@ class SHGrid:
             return 0
         delta_lights = LightSet.concatenate(self.lights.subset(removed).scaled(-1.0), lights.subset(added))
         nodes = self._node_blocks
-        nc = self.order ** 2
-        norms = lambda d: np.sqrt(np.square(d[:, :, :3 * nc].reshape(d.shape[0], 4, 3, nc)).sum(-1))  # noqa: E731
-        if job is None and change is None:
+        sq = None
+        if change is not None:   # kept between edits: first writes to fresh pages cost ~30 us a page here
+            sq = self._cache.get("sq_norms")
+            if sq is None or sq.shape != (K, 4, 3):
+                sq = self._cache["sq_norms"] = np.empty((K, 4, 3))
+            sq.fill(0.0)
+        if job is None:
             # in place: old + new, the same bits as adding a separate delta, in the kernel's own pass
-            scale, delta_max, new_max = self._eval_into(nodes, delta_lights, accumulate=True)
-        elif job is None:
-            # aside a chunk at a time (bounded memory), for the change's norms; one rounding, as in place
-            scale = delta_max = new_max = 0.0
-            chunk = max(1, (32 << 20) // (4 * S * 8))
-            buf = np.zeros((min(chunk, K), 4, S))   # the kernel leaves the padding alone: keep it 0
-            for a in range(0, K, chunk):
-                b = min(K, a + chunk)
-                d = buf[:b - a]
-                self._eval_rows_into(d, slice(a, b), delta_lights)
-                scale = max(scale, float(np.abs(nodes[a:b, 0]).max(initial=0.0)))
-                delta_max = max(delta_max, float(np.abs(d[:, 0]).max(initial=0.0)))
-                nodes[a:b, :4] += d
-                new_max = max(new_max, float(np.abs(nodes[a:b, 0]).max(initial=0.0)))
-                change[a:b] += norms(d)
+            scale, delta_max, new_max = self._eval_into(nodes, delta_lights, accumulate=True, sq_norms=sq)
         else:
             # a cancellable edit evaluates aside first, so that a cancel leaves the grid untouched
-            delta = self._evaluate(delta_lights, job, cross=False)
+            delta = np.zeros((K, 4, S))
+            self._eval_into(delta, delta_lights, job, sq_norms=sq)
             scale = np.abs(nodes[:, 0]).max(initial=0.0)
             delta_max = np.abs(delta[:, 0]).max(initial=0.0)
             nodes[:, :4] += delta
             new_max = np.abs(nodes[:, 0]).max(initial=0.0)
-            if change is not None:
-                change += norms(delta)
+        if change is not None:
+            change += np.sqrt(sq)
         self._cross_stale = True
         self.lights = lights
         self.updates_since_rebuild += 1

@@ -112,8 +112,12 @@ def test_the_cell_bound_holds_against_the_interpolation_and_is_not_loose(demo):
             pts = grid.lo + (idx[:, None, :] + rng.uniform(0, 1, (len(cells), 16, 3))) * grid.spacing
             pts = pts.reshape(-1, 3)
             before = g.interpolate(pts, method)
+            nodes_before = g._node_blocks[:, :4].copy()
             change = np.zeros((g._node_blocks.shape[0], 4, 3))
             g.update(moved, change=change)
+            nc = g.order ** 2   # the kernel's norms are those of the nodes' own change
+            diff = (g._node_blocks[:, :4] - nodes_before)[:, :, :3 * nc].reshape(-1, 4, 3, nc)
+            assert np.allclose(change, np.sqrt(np.square(diff).sum(-1)), rtol=1e-9, atol=1e-12 * change.max())
             after = g.interpolate(pts, method)
             assert not g._node_blocks[:, :4, 3 * g.order ** 2:].any()   # the padding stays zero
             actual = np.sqrt(np.square(after - before).sum(axis=1)).reshape(len(cells), 16, 3).max(axis=1)
@@ -188,3 +192,59 @@ def _full(demo, lights):
     b = _bake(demo)
     b.update(lights)
     return b.radiance()
+
+
+def test_the_glossy_texture_follows_edits_within_the_edit_tolerance(demo):
+    """The glossy coefficient texture, rewritten incrementally through draw_inputs(previous=...),
+    against a second bake's texture written in full at every edit."""
+    from shgrad_addon.core import glossy
+    from shgrad_addon.core.plan import Receivers
+    r = demo.receivers
+    floor = demo.floor_resolution ** 2
+    bsdf = np.r_[np.zeros(floor, np.int8), np.ones(len(r) - floor, np.int8)]     # the spheres are metal
+    rec = Receivers.from_arrays(r.positions, r.normals, r.albedo, bsdf=bsdf, roughness=0.45, metallic=1.0)
+    plan = plan_scene(demo.lights, rec, 0.01, verify_samples=0)
+    live, ref = PreviewBake.build(plan, demo.lights, rec), PreviewBake.build(plan, demo.lights, rec)
+    N = glossy.draw_inputs(live).order
+    layout = glossy.coefficient_layout(N)
+    G = len(live.glossy_index)
+    view = lambda d: np.lib.stride_tricks.as_strided(   # noqa: E731  (G, 3, n) coefficients of a texture
+        d.texture.reshape(-1)[layout["offset"]:], (G, 3, layout["n_coeffs"]),
+        (4 * layout["point_stride"], 4 * layout["chan_stride"], 4)).astype(np.float64)
+    d = glossy.draw_inputs(live)
+    assert live.last_glossy_write.full
+    tol, partial = live.incremental_tolerance, 0
+    for lights in _edits(demo.lights, np.random.default_rng(5), 25):
+        live.update(lights)
+        ref.update(lights)
+        d = glossy.draw_inputs(live, previous=d)
+        want = view(glossy.draw_inputs(ref))
+        report = live.last_glossy_write
+        assert not report.full
+        partial += 0 < report.vertices < G
+        rms = np.sqrt(np.mean(np.square(want).sum(axis=2)))
+        err = np.sqrt(np.square(view(d) - want).sum(axis=2)).max()
+        assert err <= tol * rms * (1 + 1e-9) + 1e-6 * np.abs(want).max(), (err / rms, tol, report)
+    assert partial >= 5, partial
+
+
+def test_float32_range_writes_match_the_whole_write_and_report_their_norms(demo):
+    bake = _bake(demo)
+    G = len(bake.receivers)
+    pts = bake._pos_sorted
+    nc = bake.plan.order ** 2
+    layout = dict(offset=5, point_stride=3 * nc + 7, chan_stride=nc + 1, n_coeffs=nc)
+    size = layout["offset"] + G * layout["point_stride"]
+    whole = bake.grid.interpolate_f32(pts, np.zeros(size, np.float32), **layout, method=bake.method)
+    part, sq = np.full(size, np.nan, np.float32), np.full(G, -1.0)
+    ranges = np.array([[0, 10], [500, 1700], [G - 3, G]])
+    bake.grid.interpolate_f32(pts, part, **layout, method=bake.method, ranges=ranges, row_sumsq=sq)
+    written = np.zeros(G, bool)
+    for a, b in ranges:
+        written[a:b] = True
+    view = lambda t: np.lib.stride_tricks.as_strided(   # noqa: E731
+        t[layout["offset"]:], (G, 3, nc), (4 * layout["point_stride"], 4 * layout["chan_stride"], 4))
+    assert np.array_equal(view(part)[written], view(whole)[written])
+    assert np.all(np.isnan(view(part)[~written]))
+    want = np.square(view(whole)[written].astype(np.float64)).sum(axis=(1, 2))
+    assert np.allclose(sq[written], want, rtol=1e-12) and np.all(sq[~written] == -1.0)
