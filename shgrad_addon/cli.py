@@ -108,10 +108,16 @@ def cmd_demo(args) -> int:
     tris[0] += [0.05, 0.0, 0.0]
     from .core import LightSet
     moved = LightSet.from_triangles(tris, scene.lights.radiance, scene.lights.two_sided)
-    edited = radiance.copy()  # a viewport keeps its radiance buffer from frame to frame
+    # a viewport keeps its radiance buffer from frame to frame, and reshades only the cells an
+    # edit changed by more than the bake's edit tolerance (core/bake.py)
+    edited = bake.radiance(out=np.empty_like(radiance))
     stage("update: move one light", lambda: bake.update(moved))
-    stage("radiance after the move", lambda: bake.radiance(out=edited))
+    stage("radiance after the move", lambda: bake.radiance(out=edited, incremental=True))
+    reshaded = bake.last_shade.vertices / len(scene.receivers)
+    full = stage("  the same, every vertex", lambda: bake.radiance(out=np.empty_like(radiance)))
+    departure = float(np.abs(edited - full).max() / np.sqrt(np.mean(full ** 2)))
     update_ms = 1e3 * (times["update: move one light"] + times["radiance after the move"])
+    full_edit_ms = 1e3 * (times["update: move one light"] + times["  the same, every vertex"])
     # a whole new lighting on the same geometry: every light re-evaluated (grid + stiff cells), every vertex shaded
     stage("all lights again (same geometry)", bake.rebuild)
     stage("radiance after that", lambda: bake.radiance(out=edited))
@@ -122,7 +128,9 @@ def cmd_demo(args) -> int:
     print(f"  exact per-vertex for all vertices would take ~{exact_all_s:.1f} s (timed on the subset, scaled): "
           f"the first bake is {exact_all_s / (times['bake (grid + stiff cells)'] + times['radiance, all vertices']):.0f}x "
           f"faster, a new lighting of the same geometry {exact_all_s / relight_s:.0f}x "
-          f"({1e3 * relight_s:.0f} ms); a light edit costs {update_ms:.0f} ms")
+          f"({1e3 * relight_s:.0f} ms); a light edit costs {update_ms:.0f} ms (reshading {100 * reshaded:.0f} % "
+          f"of the vertices, every one within {departure:.1e} x RMS of a full shade, bound "
+          f"{bake.incremental_tolerance:.1e}; {full_edit_ms:.0f} ms shading them all)")
     if out:
         from .render.image_io import write_exr, write_png
 
@@ -136,7 +144,9 @@ def cmd_demo(args) -> int:
         report = dict(lights=len(scene.lights), receivers=len(scene.receivers), order=plan.order,
                       tolerance=args.tolerance, isa=default_isa(), native=native_version(),
                       seconds=times, rms_error=rms, max_error=worst, exact_all_estimate_s=exact_all_s,
-                      light_edit_ms=update_ms, relight_ms=1e3 * relight_s, grid_nodes=plan.nodes,
+                      light_edit_ms=update_ms, light_edit_full_shade_ms=full_edit_ms,
+                      light_edit_reshaded=reshaded, light_edit_departure=departure,
+                      relight_ms=1e3 * relight_s, grid_nodes=plan.nodes,
                       stiff_pairs=int(len(plan.stiff_pairs)),
                       preview=preview)
         _write_text(out / "report.json", json.dumps(report, indent=1))
