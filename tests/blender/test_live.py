@@ -55,7 +55,10 @@ def test_moving_a_light_updates_only_that_light(scene):
     assert p.updates == 1 and p.radiance_version == version + 1
     assert p.last_update_polygons <= 2          # the old polygon out, the new one in; 3 others untouched
     assert not np.array_equal(before, p.radiance)
-    _assert_equals_fresh_bake(p)
+    assert not p.bake.last_shade.full           # the handler shades incrementally ...
+    reshaded = [t for t in H.draw_panel() if t.startswith("Reshaded")]
+    assert len(reshaded) == 1 and f"{100 * p.bake.last_shade.vertices / len(p.bake.receivers):.0f} %" in reshaded[0]
+    _assert_equals_fresh_bake(p)                # ... within the edit tolerance of a full shade
 
 
 def test_changing_strength_and_colour_follows(scene):
