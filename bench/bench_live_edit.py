@@ -7,7 +7,8 @@ over the edits, the stages of one live edit:
 
   collect    depsgraph.updates -> LightSet (LightCache: detect + re-collect + splice)
   update     PreviewBake.update (grid and stiff corrections of the changed polygons)
-  radiance   PreviewBake.radiance into the preview's persistent buffer
+  radiance   PreviewBake.radiance into the preview's persistent buffer, incrementally
+             (only the cells the edit changed beyond the bake's edit tolerance)
   upload     float64 -> float32 into the overlay's persistent staging array
   handler    the whole handler (collect .. radiance, fingerprints, bookkeeping)
 

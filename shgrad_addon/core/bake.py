@@ -448,6 +448,10 @@ class PreviewBake:
         removed, added = _polygon_difference(self.lights, lights)
         kept_new = lights.subset(_kept_indices(self.plan, self.plan_lights, lights, added))
         change = None
+        if self._followed_shade is not None and self._followed_shade.ref() is None:
+            self._followed_shade = None    # the caller dropped the array: stop the bookkeeping
+        if self._followed_glossy is not None and self._followed_glossy.ref() is None:
+            self._followed_glossy = None
         if self._followed_shade is not None or self._followed_glossy is not None:   # bound what this edit changes
             change = self.__dict__.get("_change")
             if change is None:   # kept: fresh pages cost more than the edit's own bookkeeping here

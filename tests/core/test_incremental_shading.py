@@ -186,6 +186,13 @@ def test_what_falls_back_to_a_full_shade(demo):
     assert np.array_equal(out, _full(demo, moved))
     with pytest.raises(Exception, match="edit_tolerance"):
         _bake(demo, edit_tolerance=-1.0).radiance()
+    # a caller that drops its array stops the bookkeeping; the next shade is a full one
+    dropped = _bake(demo)
+    dropped.radiance()
+    dropped.update(moved)
+    assert dropped._followed_shade is None
+    again = dropped.radiance(np.empty((len(dropped.receivers), 3)), incremental=True)
+    assert dropped.last_shade.full and np.array_equal(again, _full(demo, moved))
 
 
 def _full(demo, lights):
