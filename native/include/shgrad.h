@@ -135,10 +135,11 @@ shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_p
  * same bits as evaluating with shg_eval and adding). Nothing else of a row
  * is written. stats (3 doubles, or NULL): max over the block-0 entries
  * written of |old entry|, |evaluated value| and |new entry|. sq_norms
- * (n_points * 4 * 3 doubles, or NULL): the sum of squares over the N*N
- * coefficients of what is written or added, per point, block (0 value, 1..3
- * gradient) and channel, is added to sq_norms[(p * 4 + b) * 3 + ch] (a
- * caller's bound on how far an update moved each node).
+ * (n_points * 4 * 3 * N doubles, or NULL): the sum of squares over band l's
+ * 2l+1 coefficients of what is written or added, per point, block (0 value,
+ * 1..3 gradient), channel and band, is added to
+ * sq_norms[((p * 4 + b) * 3 + ch) * N + l] (a caller's bound on how far an
+ * update moved each node).
  * node_stride >= (with_grads ? 4 : 1) * block_stride, block_stride >= 3*N*N.
  * On SHG_ERR_CANCELLED some rows hold the new values and some the old: a
  * caller that must keep its grid intact on cancel evaluates into a copy.

@@ -316,12 +316,12 @@ static PyObject *py_eval_nodes(PyObject *mod, PyObject *args, PyObject *kw) {
         goto done;
     }
     if (osq != Py_None) {
-        const Py_ssize_t sq[3] = {M, 4, 3};
+        const Py_ssize_t sq[4] = {M, 4, 3, order};
         if (!grads) {
-            PyErr_SetString(PyExc_ValueError, "sq_norms (K, 4, 3) covers the gradient blocks: needs grads=True");
+            PyErr_SetString(PyExc_ValueError, "sq_norms (K, 4, 3, N) covers the gradient blocks: needs grads=True");
             goto done;
         }
-        if (get_array(osq, "sq_norms", 'd', 3, sq, 1, &q)) goto done;
+        if (get_array(osq, "sq_norms", 'd', 4, sq, 1, &q)) goto done;
     }
     double stats[3] = {0.0, 0.0, 0.0};
     shg_status status;
@@ -774,7 +774,7 @@ static PyMethodDef methods[] = {
     {"eval_nodes", (PyCFunction)(void (*)(void))py_eval_nodes, METH_VARARGS | METH_KEYWORDS,
      "eval_nodes(lights, points, order, nodes, grads=True, accumulate=False, threads=0, isa=None, job=None, "
      "sq_norms=None) -> (max |old|, max |value|, max |new|): the lights into grid node blocks (K, B, S), stored or "
-     "added; sq_norms (K, 4, 3) gets each block's and channel's sum of squares added."},
+     "added; sq_norms (K, 4, 3, N) gets each block's, channel's and band's sum of squares added."},
     {"interp", (PyCFunction)(void (*)(void))py_interp, METH_VARARGS | METH_KEYWORDS,
      "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,stride >= 3*N*N), order, points (M,3), method, "
      "coeffs=None | transfer (M,N*N) | normals (M,3) + band_weights (N,), albedo (M,3), radiance (M,3) out, "

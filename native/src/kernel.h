@@ -44,16 +44,16 @@ struct shg_lightset {
  * stored or (accumulate) added to what is there. stats (nodes only, or
  * NULL): running maxima of |value before|, |value written or added| and
  * |value after| over the block-0 entries written. sq_norms (nodes only, or
- * NULL): per point, block b < 4 and channel, the sum of squares of the values
- * written or added is added to sq_norms[(p * 4 + b) * 3 + ch] (each point
- * belongs to one worker's lane group: no races). */
+ * NULL): per point, block b < 4, channel and band l, the sum of squares of the
+ * values written or added is added to sq_norms[((p * 4 + b) * 3 + ch) * N + l]
+ * (each point belongs to one worker's lane group: no races). */
 typedef struct shg_eval_dest {
     double *coeffs, *grads;
     double *nodes;
     size_t node_stride, block_stride;
     int with_grad, accumulate;
     double *stats;    /* 3 doubles */
-    double *sq_norms; /* n_points * 4 * 3 */
+    double *sq_norms; /* n_points * 4 * 3 * N */
 } shg_eval_dest;
 
 /* Evaluates points [first, first+width) of the (n_points,3) array `points`

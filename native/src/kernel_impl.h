@@ -471,11 +471,12 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
         eval_piece(&lights->pieces[p], X, Y, Z, N, with_grad, P0tab, dP0tab, &kc, &ec, accv, accg);
 
     /* ZH -> SH once per point, not per light (MATH.md 2.5). sq: the sums of squares
-     * of what is emitted, per block and channel (dst->sq_norms), kept in registers. */
+     * of what is emitted in band l, per block and channel (dst->sq_norms), kept in
+     * registers and stored once per band. */
     vd sq[4][3];
-    for (int b = 0; b < 4; b++)
-        for (int ch = 0; ch < 3; ch++) sq[b][ch] = v_set1(0.0);
     for (int l = 0; l < N; l++) {
+        for (int b = 0; b < 4; b++)
+            for (int ch = 0; ch < 3; ch++) sq[b][ch] = v_set1(0.0);
         const int w = 2 * l + 1;
         const double *A = shg_zh2sh_data + shg_zh2sh_offsets[l];
         for (int row = 0; row < w; row++) {
@@ -497,11 +498,13 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
                 }
             }
         }
+        if (dst->nodes && dst->sq_norms)
+            for (int b = 0; b < (with_grad ? 4 : 1); b++)
+                for (int ch = 0; ch < 3; ch++) {
+                    v_store(out, sq[b][ch]);
+                    for (int k = 0; k < nlanes; k++)
+                        dst->sq_norms[(((first + (size_t)k) * 4 + (size_t)b) * 3 + (size_t)ch) * (size_t)N + (size_t)l] +=
+                            out[k];
+                }
     }
-    if (dst->nodes && dst->sq_norms)
-        for (int b = 0; b < (with_grad ? 4 : 1); b++)
-            for (int ch = 0; ch < 3; ch++) {
-                v_store(out, sq[b][ch]);
-                for (int k = 0; k < nlanes; k++) dst->sq_norms[((first + (size_t)k) * 4 + (size_t)b) * 3 + (size_t)ch] += out[k];
-            }
 }

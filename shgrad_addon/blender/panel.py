@@ -104,7 +104,7 @@ def _draw_preview(layout, preview: state.Preview) -> None:
         box.label(text=f"Last light edit: {1000 * preview.last_update_seconds:.1f} ms, "
                        f"{preview.last_update_polygons} polygons evaluated")
         shade = getattr(bake, "last_shade", None)
-        if shade is not None and not shade.full:
+        if shade is not None:
             box.label(text=f"Reshaded {100 * shade.vertices / max(len(bake.receivers), 1):.0f} % of the vertices "
                            f"(the rest within {100 * bake.incremental_tolerance:.2g} % of RMS)")
 

@@ -21,12 +21,14 @@ ShadowInputs.
 
 Light edits, incrementally (radiance(out, incremental=True) after update):
 interpolation is linear in the node data, so the change a light edit makes at
-any point of a cell is bounded by the change of the cell's 8 corner nodes
-(SHGrid.change_bound_per_cell), and the change of a vertex's radiance by that
-times |albedo| * ||t(v)||_2 (Cauchy-Schwarz). Each cell holding receivers keeps
-the sum of these bounds since it was last shaded; a shade recomputes exactly
-the cells whose sum exceeds edit_tolerance x the RMS radiance (and every cell
-whose stiff corrections changed) and leaves the rest as they were. So every
+any point of a cell is bounded, band by band, by the change of the cell's 8
+corner nodes (SHGrid.change_bound_per_cell), and the change of a vertex's
+radiance by the sum over bands l of that times |albedo| * ||t_l(v)||_2
+(Cauchy-Schwarz per band: 2-5x tighter than over all coefficients at once).
+Each cell holding receivers keeps the sum of these bounds since it was last
+shaded; a shade recomputes exactly the cells whose sum exceeds edit_tolerance
+x the RMS radiance (and every cell whose stiff corrections changed) and leaves
+the rest as they were. So every
 vertex stays within edit_tolerance x RMS of a full shade, however many edits
 went by, and an edit of one small light among hundreds reshades the few cells
 its change is large in instead of every vertex.
@@ -137,6 +139,7 @@ class PreviewBake:
         key = _keys(light)[0]
         self.stiff.setdefault(key, []).append((verts, corr))
         self.correction[verts] += corr  # verts are distinct: cells partition the receivers
+        self._stiff_count()[verts] += 1
         self._mark_vertices(verts)
         self._rows_cache = None
         # the same exact-minus-interpolated difference, as coefficients, for glossy receivers
@@ -180,6 +183,7 @@ class PreviewBake:
         self.grid.rebuild(job)
         kept = self.lights.subset(_kept_indices(self.plan, self.plan_lights, self.lights, []))
         self.stiff, self.correction = {}, np.zeros_like(self.correction)
+        self._stiff_count().fill(0)
         self._followed_shade = self._followed_glossy = None   # everything recomputed: next shades are full
         self.stiff_glossy, self.glossy_correction = {}, np.zeros_like(self.glossy_correction)
         self._rows_cache = None
@@ -242,17 +246,20 @@ class PreviewBake:
         return _Followed(weakref.ref(owner), at, key, np.zeros(len(self._cell_keys)), sumsq())
 
     def _cell_gain(self) -> np.ndarray:
-        """(C, 3) per cell holding receivers: the largest albedo x ||t(v)||_2 of its vertices per
-        channel (once per bake: albedo and transfer are light-independent)."""
+        """(C, 3, N) per cell holding receivers: the largest albedo x ||t_l(v)||_2 of its vertices
+        per channel and band l (once per bake: albedo and transfer are light-independent)."""
         gain = self.__dict__.get("_gain")
         if gain is None:
+            N = self.plan.order
             if self._transfer_sorted is not None:
-                tnorm = np.sqrt(np.einsum("ki,ki->k", self._transfer_sorted, self._transfer_sorted))
-            else:   # the kernel's unit-normal transfer: the same norm at every vertex
-                w = clamped_cosine_bands(self.plan.order) / np.pi
-                l = np.arange(self.plan.order)
-                tnorm = np.full(len(self._cell_order), np.sqrt(np.sum(w ** 2 * (2 * l + 1)) / (4 * np.pi)))
-            per_vertex = self._albedo_sorted * tnorm[:, None] * (1 + 1e-12)   # rounding of the shading itself
+                sq = np.square(self._transfer_sorted)
+                tnorm = np.sqrt(np.add.reduceat(sq, np.arange(N) ** 2, axis=1))   # (M, N) per band
+            else:   # the kernel's unit-normal transfer: the same band norms at every vertex
+                w = clamped_cosine_bands(N) / np.pi
+                l = np.arange(N)
+                tnorm = np.broadcast_to(np.abs(w) * np.sqrt((2 * l + 1) / (4 * np.pi)), (len(self._cell_order), N))
+            # (1 + 1e-12): the rounding of the shading itself
+            per_vertex = self._albedo_sorted[:, :, None] * tnorm[:, None, :] * (1 + 1e-12)
             gain = self._gain = np.maximum.reduceat(per_vertex, self._cell_start, axis=0)
             self._corners = self.grid.cell_corner_slots(self._cell_keys)
             self._cell_pos = np.empty(len(self._cell_order), dtype=np.int64)   # receiver -> its cell's position
@@ -268,26 +275,32 @@ class PreviewBake:
 
     def _shade_changed_cells(self, out: np.ndarray) -> np.ndarray:
         followed, M = self._followed_shade, len(self.receivers)
-        corrected = self._corrected_rows()
+        count = self._stiff_count()
         flat = out.reshape(-1)
 
         def shade(sel):
             ranges = _runs(sel, self._cell_start, self._cell_end)
+            if int((ranges[:, 1] - ranges[:, 0]).sum()) > 0.6 * M:
+                raise _ShadeAll   # most of it: the whole-array pass costs no more and skips the bookkeeping
             kind = (dict(transfer=self._transfer_sorted) if self._transfer_sorted is not None
                     else dict(normals=self._nrm_sorted))
             self.grid.shade_ranges(self._pos_sorted, self._albedo_sorted, self._cell_order, out, ranges,
                                    self.method, **kind)
-            if len(corrected):
-                chosen = np.zeros(len(self._cell_keys), bool)
-                chosen[sel] = True
-                fix = corrected[chosen[self._cell_pos[corrected]]]
-                out[fix] += self.correction[fix]
+            # the stiff corrections of the vertices just shaded (work in proportion to those)
+            lengths = ranges[:, 1] - ranges[:, 0]
+            idx = np.repeat(ranges[:, 0] - np.r_[0, np.cumsum(lengths)[:-1]], lengths) + np.arange(lengths.sum())
+            rows = self._cell_order[idx]
+            fix = rows[count[rows] > 0]
+            out[fix] += self.correction[fix]
             followed.sumsq = float(flat @ flat)
-            return int((ranges[:, 1] - ranges[:, 0]).sum())
+            return int(lengths.sum())
 
-        report = followed.bring_up_to_date(self.incremental_tolerance, 3 * M, shade)
-        if report is None:
-            return self.radiance(out)   # (never seen) the RMS kept falling: shade everything
+        try:
+            report = followed.bring_up_to_date(self.incremental_tolerance, 3 * M, shade)
+        except _ShadeAll:
+            report = None
+        if report is None:   # most cells changed (or, never seen, the RMS kept falling): shade everything
+            return self.radiance(out)
         self.last_shade = report
         return out
 
@@ -433,11 +446,18 @@ class PreviewBake:
                                                    threads=threads)
 
     def _corrected_rows(self) -> np.ndarray:
-        """Receivers that carry a stiff correction (cached until the corrections change)."""
+        """Receivers that carry a stiff correction, ascending (cached until the corrections change)."""
         if getattr(self, "_rows_cache", None) is None:
-            parts = [verts for entries in self.stiff.values() for verts, _ in entries]
-            self._rows_cache = np.unique(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int64)
+            self._rows_cache = np.flatnonzero(self._stiff_count())
         return self._rows_cache
+
+    def _stiff_count(self) -> np.ndarray:
+        """(M,) int32: how many stiff entries correct each receiver (kept with `stiff`: a scan of
+        it is cheaper than a sort of every entry's vertices after each edit)."""
+        count = self.__dict__.get("_stiff_counts")
+        if count is None:
+            count = self._stiff_counts = np.zeros(len(self.receivers), np.int32)
+        return count
 
     def update(self, lights: LightSet, job=None) -> int:
         """Follows a light edit: re-evaluates only the changed polygons on the grid
@@ -455,15 +475,15 @@ class PreviewBake:
         if self._followed_shade is not None or self._followed_glossy is not None:   # bound what this edit changes
             change = self.__dict__.get("_change")
             if change is None:   # kept: fresh pages cost more than the edit's own bookkeeping here
-                change = self._change = np.zeros((self.grid._node_blocks.shape[0], 4, 3))
+                change = self._change = np.zeros((self.grid._node_blocks.shape[0], 4, 3, self.plan.order))
             change.fill(0.0)
         evaluated = self.grid.update(kept_new, job=job, change=change)
         if change is not None and evaluated:
-            bound = self.grid.change_bound_per_cell(change, self._corners, self.method)   # (C, 3) coefficients
-            if self._followed_shade is not None:
-                self._followed_shade.pending += (bound * self._gain).max(axis=1)   # radiance
-            if self._followed_glossy is not None:
-                self._followed_glossy.pending += bound.max(axis=1)
+            bound = self.grid.change_bound_per_cell(change, self._corners, self.method)   # (C, 3, N) per band
+            if self._followed_shade is not None:   # radiance: Cauchy-Schwarz band by band
+                self._followed_shade.pending += np.einsum("ckl,ckl->ck", bound, self._gain).max(axis=1)
+            if self._followed_glossy is not None:  # the coefficient vector's norm
+                self._followed_glossy.pending += np.sqrt(np.square(bound).sum(axis=2)).max(axis=1)
         starts = np.concatenate([[0], np.cumsum(self.lights.counts)])
         for i in removed:
             key = _polygon_key(self.lights, i, starts)
@@ -471,6 +491,7 @@ class PreviewBake:
             if entries:  # one copy of this polygon goes away, with its correction
                 verts, corr = entries.pop()
                 self.correction[verts] -= corr
+                self._stiff_count()[verts] -= 1
                 self._mark_vertices(verts)
                 self._rows_cache = None
                 rows, cdiff = self.stiff_glossy[key].pop()
@@ -482,6 +503,10 @@ class PreviewBake:
                 self._add_stiff(new.subset([light]), cells, job)
         self.lights = lights
         return evaluated
+
+
+class _ShadeAll(Exception):
+    """An incremental shade found that most of its output changed: a full one is cheaper."""
 
 
 @dataclass(eq=False)

@@ -430,17 +430,18 @@ class SHGrid:
         new minus old). Returns how many polygons were evaluated. On Cancelled
         the grid is unchanged.
 
-        change: a (K, 4, 3) float64 array into which each stored node's change is
-        added as norms: change[k, b, c] += || new - old ||_2 over the N*N
+        change: a (K, 4, 3, N) float64 array into which each stored node's change is
+        added as norms: change[k, b, c, l] += || new - old ||_2 over band l's 2l+1
         coefficients of channel c of block b (0 the value, 1..3 d/dx, d/dy, d/dz),
         summed by the kernel in the same pass: what a caller needs to bound how far
         any interpolation moved (change_bound_per_cell)."""
         if not isinstance(lights, LightSet):
             raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
         K, S = self._node_blocks.shape[0], self._node_blocks.shape[2]
-        if change is not None and not (isinstance(change, np.ndarray) and change.shape == (K, 4, 3)
+        N = self.order
+        if change is not None and not (isinstance(change, np.ndarray) and change.shape == (K, 4, 3, N)
                                        and change.dtype == np.float64):
-            raise InvalidInputError(f"change must be a float64 array of shape ({K}, 4, 3)")
+            raise InvalidInputError(f"change must be a float64 array of shape ({K}, 4, 3, {N})")
         removed, added = _polygon_difference(self.lights, lights)
         if not removed and not added:
             self.lights = lights
@@ -450,8 +451,8 @@ class SHGrid:
         sq = None
         if change is not None:   # kept between edits: first writes to fresh pages cost ~30 us a page here
             sq = self._cache.get("sq_norms")
-            if sq is None or sq.shape != (K, 4, 3):
-                sq = self._cache["sq_norms"] = np.empty((K, 4, 3))
+            if sq is None or sq.shape != (K, 4, 3, N):
+                sq = self._cache["sq_norms"] = np.empty((K, 4, 3, N))
             sq.fill(0.0)
         if job is None:
             # in place: old + new, the same bits as adding a separate delta, in the kernel's own pass
@@ -484,9 +485,9 @@ class SHGrid:
         return np.stack([self.node_slot[tuple((idx + o).T)] for o in _corner_offsets()], 1).astype(np.int64)
 
     def change_bound_per_cell(self, change: np.ndarray, corner_slots: np.ndarray, method: str) -> np.ndarray:
-        """(C, 3): for each cell (its corners' rows, cell_corner_slots) and channel, a bound on
-        || interp(new) - interp(old) ||_2 over the N*N coefficients at any point of the cell,
-        from node change norms (update's `change`).
+        """(C, 3, N): for each cell (its corners' rows, cell_corner_slots), channel and band, a
+        bound on || interp(new) - interp(old) ||_2 over the band's coefficients at any point of
+        the cell, from node change norms (update's `change`, (K, 4, 3, N)).
 
         Why it holds: each coefficient's interpolation is a fixed linear combination of the
         corner data. Trilinear weights are >= 0 and sum to 1. Tricubic Hermite from values
@@ -495,13 +496,14 @@ class SHGrid:
         spacing times h10 = t^3 - 2t^2 + t or h11 = t^3 - t^2, with |h10| + |h11| = t - t^2
         <= 1/4. The triangle inequality over corners then gives, per channel,
         max ||dvalue|| + sum over axes of spacing/4 * max ||dgradient||. "hermite_fd" also
-        reads finite-difference cross terms of a wider stencil: no bound here (inf)."""
+        reads finite-difference cross terms of a wider stencil: no bound here (inf). The same
+        holds band by band (each band's coefficients interpolate with the same weights)."""
         if method == "hermite_fd":
-            return np.full((corner_slots.shape[0], 3), np.inf)
-        at = change[corner_slots].max(axis=1)          # (C, 4, 3): the largest corner norm per block
+            return np.full((corner_slots.shape[0], 3, self.order), np.inf)
+        at = change[corner_slots].max(axis=1)          # (C, 4, 3, N): the largest corner norm per block
         if method == "trilinear":
             return at[:, 0].copy()
-        return at[:, 0] + np.einsum("a,cak->ck", 0.25 * self.spacing, at[:, 1:])
+        return at[:, 0] + np.einsum("a,cakl->ckl", 0.25 * self.spacing, at[:, 1:])
 
     def rebuild(self, job=None) -> None:
         """Re-evaluates every light exactly (clears the drift of incremental updates)."""

@@ -55,7 +55,8 @@ def test_moving_a_light_updates_only_that_light(scene):
     assert p.updates == 1 and p.radiance_version == version + 1
     assert p.last_update_polygons <= 2          # the old polygon out, the new one in; 3 others untouched
     assert not np.array_equal(before, p.radiance)
-    assert not p.bake.last_shade.full           # the handler shades incrementally ...
+    # the handler shades incrementally (here every cell changed beyond the bound: all of them) ...
+    assert p.bake.last_shade.vertices == len(p.bake.receivers)
     reshaded = [t for t in H.draw_panel() if t.startswith("Reshaded")]
     assert len(reshaded) == 1 and f"{100 * p.bake.last_shade.vertices / len(p.bake.receivers):.0f} %" in reshaded[0]
     _assert_equals_fresh_bake(p)                # ... within the edit tolerance of a full shade
@@ -185,6 +186,10 @@ def test_light_edit_latency_on_a_moderate_scene(capsys):
         _edit(lambda: setattr(light.location, "x", 0.1 * i))
         times.append(time.perf_counter() - t0)
     assert p.updates >= 4
+    emitter = bpy.data.objects["Glow20"]           # an emissive quad, one light of 40
+    _edit(lambda: setattr(emitter.location, "z", emitter.location.z + 0.01))   # a small nudge of it:
+    shade = p.bake.last_shade                       # only the cells it changed enough (here: maybe none)
+    assert not shade.full and shade.vertices < len(p.collected.receivers) and 0 < shade.skipped < 2.5e-3
     _assert_equals_fresh_bake(p)
     with capsys.disabled():
         print(f"\n[shgrad] light edit: {len(p.collected.receivers)} vertices, {len(p.bake.lights)} lights: "

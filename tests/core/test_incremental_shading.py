@@ -77,8 +77,8 @@ def test_every_vertex_stays_within_the_edit_tolerance_of_a_full_shade(demo, shad
         reference.update(lights)
         bake.radiance(live, incremental=True)
         full = reference.radiance()
-        report = bake.last_shade
-        assert not report.full
+        report = bake.last_shade   # (full when most cells changed: then it is the whole-array pass)
+        assert report.full == (report.vertices == len(live) and report.skipped == 0)
         err = np.abs(live - full).max() / _rms(full)
         assert err <= tol * (1 + 1e-9), (err, tol, report)
         assert 0 <= report.skipped <= tol * (1 + 1e-9)
@@ -113,21 +113,26 @@ def test_the_cell_bound_holds_against_the_interpolation_and_is_not_loose(demo):
             pts = pts.reshape(-1, 3)
             before = g.interpolate(pts, method)
             nodes_before = g._node_blocks[:, :4].copy()
-            change = np.zeros((g._node_blocks.shape[0], 4, 3))
+            N = g.order
+            change = np.zeros((g._node_blocks.shape[0], 4, 3, N))
             g.update(moved, change=change)
-            nc = g.order ** 2   # the kernel's norms are those of the nodes' own change
+            nc = N * N   # the kernel's norms are those of the nodes' own change, band by band
+            band = np.repeat(np.arange(N), 2 * np.arange(N) + 1)
             diff = (g._node_blocks[:, :4] - nodes_before)[:, :, :3 * nc].reshape(-1, 4, 3, nc)
-            assert np.allclose(change, np.sqrt(np.square(diff).sum(-1)), rtol=1e-9, atol=1e-12 * change.max())
+            want = np.sqrt(np.stack([np.square(diff[..., band == l]).sum(-1) for l in range(N)], -1))
+            assert np.allclose(change, want, rtol=1e-9, atol=1e-12 * change.max())
             after = g.interpolate(pts, method)
             assert not g._node_blocks[:, :4, 3 * g.order ** 2:].any()   # the padding stays zero
-            actual = np.sqrt(np.square(after - before).sum(axis=1)).reshape(len(cells), 16, 3).max(axis=1)
+            moved_by = (after - before).reshape(len(cells), 16, nc, 3)
+            actual = np.sqrt(np.stack([np.square(moved_by[:, :, band == l]).sum(2) for l in range(N)], -1))
+            actual = actual.max(axis=1)                                   # (C, 3, N)
             bound = g.change_bound_per_cell(change, corners, method)
             assert np.all(actual <= bound * (1 + 1e-9) + 1e-300), method
             big = bound > 1e-3 * bound.max()
             ratios.append(float((actual[big] / bound[big]).max()))
     assert min(ratios) > 0.3, ratios   # somewhere the bound is within ~3x of the truth
-    assert np.all(np.isinf(grid.change_bound_per_cell(np.zeros((len(grid.node_index), 4, 3)), corners,
-                                                      "hermite_fd")))
+    assert np.all(np.isinf(grid.change_bound_per_cell(np.zeros((len(grid.node_index), 4, 3, grid.order)),
+                                                      corners, "hermite_fd")))
 
 
 @pytest.mark.parametrize("shadows", [False, True], ids=["normals", "transfer"])
