@@ -500,7 +500,9 @@ class SHGrid:
         holds band by band (each band's coefficients interpolate with the same weights)."""
         if method == "hermite_fd":
             return np.full((corner_slots.shape[0], 3, self.order), np.inf)
-        at = change[corner_slots].max(axis=1)          # (C, 4, 3, N): the largest corner norm per block
+        at = change[corner_slots[:, 0]]                # (C, 4, 3, N): the largest corner norm per block
+        for k in range(1, corner_slots.shape[1]):      # (corner by corner: no (C, 8, 4, 3, N) temporary)
+            np.maximum(at, change[corner_slots[:, k]], out=at)
         if method == "trilinear":
             return at[:, 0].copy()
         return at[:, 0] + np.einsum("a,cakl->ckl", 0.25 * self.spacing, at[:, 1:])
