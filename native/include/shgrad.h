@@ -220,8 +220,11 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
  * (ascending, disjoint pairs within n_points), each stored to radiance row
  * radiance_rows[p] (required, < n_points) of radiance (n_points * 3). Nothing
  * of the other points is read and no other radiance row is written: what
- * reshades the cells a light edit changed, in place, with the same bits as a
- * whole-array call gives those points. n_ranges = 0 does nothing.
+ * reshades the cells a light edit changed, in place. A range that begins and
+ * ends where the points' grid cell changes (a run of whole cells, points in
+ * cell order) gets the bits a whole-array call gives those points; other
+ * ranges agree with it to rounding (points may take another lane path).
+ * n_ranges = 0 does nothing.
  */
 shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
                                    shg_interp_method method, const double *transfer, const double *normals,

@@ -538,6 +538,11 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
     sc.key = shared_t + nc;
     size_t bad = SIZE_MAX, p = first;
     const size_t end = first + count;
+    /* lane groups at multiples of VW, whatever `first` is (chunks of a range call start
+     * anywhere): a point then takes the path it takes in a whole-array call, and a run of
+     * whole cells gets that call's bits */
+    for (; p < end && p % VW; p++)
+        if (!fused_point(g, inv_spacing, points, p, method, &src, albedo, out, shared_t, tt, &sc) && p < bad) bad = p;
     for (; p + VW <= end; p += VW) {
         /* Where the VW points fall, as grid_locate does it, lane-wise. */
         const double *x = points + 3 * p;

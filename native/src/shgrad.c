@@ -513,10 +513,15 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     ctx.n_chunks = (n_points + SHG_INTERP_CHUNK - 1) / SHG_INTERP_CHUNK;
     size_t *chunk_first = NULL;
     uint32_t *chunk_count = NULL;
-    if (pr.bounds) { /* chunks that never straddle a range's end */
+    if (pr.bounds) {
+        /* chunks that never straddle a range's end, cut where a whole-array call cuts (at
+         * multiples of SHG_INTERP_CHUNK): the points of a run of whole cells then meet the
+         * same chunk and lane boundaries, so get the same bits, as in that call */
         size_t n_chunks = 0;
-        for (size_t r = 0; r < pr.n; r++)
-            n_chunks += ((size_t)(pr.bounds[2 * r + 1] - pr.bounds[2 * r]) + SHG_INTERP_CHUNK - 1) / SHG_INTERP_CHUNK;
+        for (size_t r = 0; r < pr.n; r++) {
+            const size_t a = (size_t)pr.bounds[2 * r], b = (size_t)pr.bounds[2 * r + 1];
+            if (b > a) n_chunks += (b - 1) / SHG_INTERP_CHUNK - a / SHG_INTERP_CHUNK + 1;
+        }
         chunk_first = malloc(n_chunks * sizeof *chunk_first);
         chunk_count = malloc(n_chunks * sizeof *chunk_count);
         if (!chunk_first || !chunk_count) {
@@ -526,9 +531,11 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
         }
         size_t c = 0;
         for (size_t r = 0; r < pr.n; r++)
-            for (size_t a = (size_t)pr.bounds[2 * r], b = (size_t)pr.bounds[2 * r + 1]; a < b; a += SHG_INTERP_CHUNK) {
+            for (size_t a = (size_t)pr.bounds[2 * r], b = (size_t)pr.bounds[2 * r + 1]; a < b;) {
+                const size_t cut = (a / SHG_INTERP_CHUNK + 1) * SHG_INTERP_CHUNK, stop = cut < b ? cut : b;
                 chunk_first[c] = a;
-                chunk_count[c++] = (uint32_t)(b - a < SHG_INTERP_CHUNK ? b - a : SHG_INTERP_CHUNK);
+                chunk_count[c++] = (uint32_t)(stop - a);
+                a = stop;
             }
         ctx.n_chunks = n_chunks;
         ctx.chunk_first = chunk_first;

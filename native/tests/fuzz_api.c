@@ -245,6 +245,48 @@ int main(int argc, char **argv) {
             st = shg_interp(&g, pts, (size_t)M, method, fused ? NULL : coeffs, transfer, albedo, rad,
                             below(2) ? rows : NULL, below(2), 1 + below(3), (shg_isa)(below(4) - 1), NULL);
         }
+        if (st == SHG_OK && fused && !diffuse && below(2)) {
+            /* the range form: random (sometimes hostile) ranges; rows must be a permutation here.
+             * Points it shades must get the whole call's bits; others must stay untouched. */
+            int64_t ranges[8];
+            const size_t nr = (size_t)below(5);
+            int64_t at = 0;
+            for (size_t r = 0; r < nr; r++) {
+                const int64_t a = at + below(M + 1 - (int)at > 0 ? M + 1 - (int)at : 1);
+                const int64_t b = a + below(M + 1 - (int)a > 0 ? M + 1 - (int)a : 1);
+                ranges[2 * r] = sane || below(6) ? a : below(3 * M) - M;
+                ranges[2 * r + 1] = sane || below(6) ? b : below(3 * M) - M;
+                at = b;
+            }
+            int64_t *perm = malloc((size_t)M * sizeof(int64_t));
+            for (int k = 0; k < M; k++) perm[k] = M - 1 - k;
+            double *whole = calloc((size_t)M * 3, sizeof(double)), *part = malloc((size_t)M * 3 * sizeof(double));
+            for (int k = 0; k < 3 * M; k++) part[k] = -7.0;
+            const shg_status sw = shg_interp(&g, pts, (size_t)M, method, NULL, transfer, albedo, whole, perm, 0, 1, SHG_ISA_AUTO,
+                                             NULL);
+            const shg_status sr = shg_interp_fused_ranges(&g, pts, (size_t)M, method, transfer, NULL, NULL, albedo, part, perm,
+                                                          ranges, nr, 1 + below(3), (shg_isa)(below(4) - 1), NULL);
+            if (sr == SHG_OK && sw == SHG_OK) {
+                for (int p = 0; p < M; p++) {
+                    int inside = 0;
+                    for (size_t r = 0; r < nr; r++) inside |= p >= ranges[2 * r] && p < ranges[2 * r + 1];
+                    for (int ch = 0; ch < 3; ch++) {
+                        /* (arbitrary ranges: equal to rounding; runs of whole cells are checked
+                         * bit for bit in tests/core/test_incremental_shading.py) */
+                        const double got = part[3 * perm[p] + ch], want = whole[3 * perm[p] + ch];
+                        if (inside ? !(fabs(got - want) <= 1e-12 * (fabs(want) + 1e-300)) : got != -7.0) {
+                            fprintf(stderr, "range shading differs at interpolation iteration %d: p %d of %d, inside %d, got %.17g want %.17g, method %d, ranges %zu\n", it, p, M, inside, got, whole[3 * perm[p] + ch], (int)method, nr);
+                            for (size_t r = 0; r < nr; r++) fprintf(stderr, "  [%lld, %lld)\n", (long long)ranges[2*r], (long long)ranges[2*r+1]);
+                            return 1;
+                        }
+                    }
+                }
+            } else if (sr != SHG_OK && sr != SHG_ERR_INVALID_ARGUMENT && sr != SHG_ERR_UNSUPPORTED_ISA) {
+                fprintf(stderr, "unexpected range shading status %d: %s\n", sr, shg_last_error_message());
+                return 1;
+            }
+            free(perm); free(whole); free(part);
+        }
         if (st == SHG_OK && !fused && below(2)) {
             /* the float32 layout form: random (sometimes overlapping) strides into a buffer
              * sized exactly for them (ASan names any write past it); each value must be the

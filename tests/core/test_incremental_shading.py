@@ -141,8 +141,10 @@ def test_range_shading_gives_the_whole_calls_bits_and_writes_nothing_else(demo, 
     full = bake.radiance().copy()
     out = np.full_like(full, np.nan)
     C = len(bake._cell_keys)
-    chosen = np.r_[0:3, C // 2:C // 2 + 5, C - 2:C]
+    # runs of whole cells, as an incremental shade makes them: many, over chunk and lane boundaries
+    chosen = np.flatnonzero(np.random.default_rng(4).random(C) < 0.4)
     ranges = np.stack([bake._cell_start[chosen], bake._cell_end[chosen]], 1)
+    assert any(a // 512 != (b - 1) // 512 for a, b in ranges) and any(a % 8 for a, _ in ranges)
     kind = (dict(transfer=bake._transfer_sorted) if shadows else dict(normals=bake._nrm_sorted))
     bake.grid.shade_ranges(bake._pos_sorted, bake._albedo_sorted, bake._cell_order, out, ranges, bake.method,
                            **kind)
