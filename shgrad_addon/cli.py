@@ -110,11 +110,11 @@ def cmd_demo(args) -> int:
     moved = LightSet.from_triangles(tris, scene.lights.radiance, scene.lights.two_sided)
     # a viewport keeps its radiance buffer from frame to frame, and reshades only the cells an
     # edit changed by more than the bake's edit tolerance (core/bake.py)
-    edited = bake.radiance(out=np.empty_like(radiance))
+    edited, full = bake.radiance(out=radiance.copy()), radiance.copy()   # (buffers with their pages in place)
     stage("update: move one light", lambda: bake.update(moved))
     stage("radiance after the move", lambda: bake.radiance(out=edited, incremental=True))
     reshaded = bake.last_shade.vertices / len(scene.receivers)
-    full = stage("  the same, every vertex", lambda: bake.radiance(out=np.empty_like(radiance)))
+    stage("  the same, every vertex", lambda: bake.radiance(out=full))
     departure = float(np.abs(edited - full).max() / np.sqrt(np.mean(full ** 2)))
     update_ms = 1e3 * (times["update: move one light"] + times["radiance after the move"])
     full_edit_ms = 1e3 * (times["update: move one light"] + times["  the same, every vertex"])

@@ -241,37 +241,41 @@ class PreviewBake:
         nothing may ever be skipped (edit_tolerance 0): light edits then skip the bounds too."""
         if self.incremental_tolerance == 0:
             return None
-        self._cell_gain()
         owner, at = _Followed.where(out)
         return _Followed(weakref.ref(owner), at, key, np.zeros(len(self._cell_keys)), sumsq())
 
     def _cell_gain(self) -> np.ndarray:
-        """(C, 3, N) per cell holding receivers: the largest albedo x ||t_l(v)||_2 of its vertices
-        per channel and band l (once per bake: albedo and transfer are light-independent)."""
+        """(C, 3, N) per cell holding receivers: a bound on albedo x ||t_l(v)||_2 over its vertices
+        per channel and band l, as (largest albedo) x (largest band norm): no (M, 3, N) array.
+        Made at the first edit that needs it (albedo and transfer are light-independent)."""
         gain = self.__dict__.get("_gain")
         if gain is None:
             N = self.plan.order
-            if self._transfer_sorted is not None:
-                sq = np.square(self._transfer_sorted)
-                tnorm = np.sqrt(np.add.reduceat(sq, np.arange(N) ** 2, axis=1))   # (M, N) per band
+            if self._transfer_sorted is not None:   # band by band: no (M, N*N) temporary
+                T = self._transfer_sorted
+                tnorm = np.stack([np.sqrt(np.einsum("ij,ij->i", T[:, l * l:(l + 1) * (l + 1)],
+                                                    T[:, l * l:(l + 1) * (l + 1)])) for l in range(N)], 1)
+                tmax = np.maximum.reduceat(tnorm, self._cell_start, axis=0)           # (C, N)
             else:   # the kernel's unit-normal transfer: the same band norms at every vertex
                 w = clamped_cosine_bands(N) / np.pi
                 l = np.arange(N)
-                tnorm = np.broadcast_to(np.abs(w) * np.sqrt((2 * l + 1) / (4 * np.pi)), (len(self._cell_order), N))
+                tmax = np.broadcast_to(np.abs(w) * np.sqrt((2 * l + 1) / (4 * np.pi)), (len(self._cell_keys), N))
+            amax = np.maximum.reduceat(self._albedo_sorted, self._cell_start, axis=0)   # (C, 3)
             # (1 + 1e-12): the rounding of the shading itself
-            per_vertex = self._albedo_sorted[:, :, None] * tnorm[:, None, :] * (1 + 1e-12)
-            gain = self._gain = np.maximum.reduceat(per_vertex, self._cell_start, axis=0)
+            gain = self._gain = amax[:, :, None] * tmax[:, None, :] * (1 + 1e-12)
             self._corners = self.grid.cell_corner_slots(self._cell_keys)
-            self._cell_pos = np.empty(len(self._cell_order), dtype=np.int64)   # receiver -> its cell's position
-            self._cell_pos[self._cell_order] = np.repeat(np.arange(len(self._cell_keys)),
-                                                         self._cell_end - self._cell_start)
         return gain
+
+    def _cell_positions(self, receivers: np.ndarray) -> np.ndarray:
+        """Positions in _cell_keys of the cells of `receivers` (work in proportion to them: an
+        (M,) map would cost its fresh pages at the first edit)."""
+        return np.searchsorted(self._cell_keys, self.cell_of[receivers])
 
     def _mark_vertices(self, verts: np.ndarray) -> None:
         """Cells of `verts` (their stiff corrections changed) are recomputed at the next shade."""
         for f in (self._followed_shade, self._followed_glossy):
             if f is not None and len(verts):
-                f.pending[self._cell_pos[verts]] = np.inf
+                f.pending[self._cell_positions(verts)] = np.inf
 
     def _shade_changed_cells(self, out: np.ndarray) -> np.ndarray:
         followed, M = self._followed_shade, len(self.receivers)
@@ -408,7 +412,7 @@ class PreviewBake:
         """Per cell holding receivers, its glossy rows [start, end) (glossy rows are in cell order)."""
         cached = self.__dict__.get("_glossy_cell_rows")
         if cached is None:
-            cell = self._cell_pos[self.glossy_index]
+            cell = self._cell_positions(self.glossy_index)
             at = np.arange(len(self._cell_keys))
             cached = self._glossy_cell_rows = (np.searchsorted(cell, at, "left"), np.searchsorted(cell, at, "right"))
         return cached
@@ -473,6 +477,7 @@ class PreviewBake:
         if self._followed_glossy is not None and self._followed_glossy.ref() is None:
             self._followed_glossy = None
         if self._followed_shade is not None or self._followed_glossy is not None:   # bound what this edit changes
+            self._cell_gain()
             change = self.__dict__.get("_change")
             if change is None:   # kept: fresh pages cost more than the edit's own bookkeeping here
                 change = self._change = np.zeros((self.grid._node_blocks.shape[0], 4, 3, self.plan.order))
