@@ -251,11 +251,13 @@ class PreviewBake:
         gain = self.__dict__.get("_gain")
         if gain is None:
             N = self.plan.order
-            if self._transfer_sorted is not None:   # band by band: no (M, N*N) temporary
-                T = self._transfer_sorted
-                tnorm = np.stack([np.sqrt(np.einsum("ij,ij->i", T[:, l * l:(l + 1) * (l + 1)],
-                                                    T[:, l * l:(l + 1) * (l + 1)])) for l in range(N)], 1)
-                tmax = np.maximum.reduceat(tnorm, self._cell_start, axis=0)           # (C, N)
+            if self._transfer_sorted is not None:   # band by band through one (M,) buffer
+                T, buf = self._transfer_sorted, np.empty(len(self._cell_order))
+                tmax = np.empty((len(self._cell_keys), N))
+                for l in range(N):
+                    band = T[:, l * l:(l + 1) * (l + 1)]
+                    np.sqrt(np.einsum("ij,ij->i", band, band, out=buf), out=buf)
+                    tmax[:, l] = np.maximum.reduceat(buf, self._cell_start)
             else:   # the kernel's unit-normal transfer: the same band norms at every vertex
                 w = clamped_cosine_bands(N) / np.pi
                 l = np.arange(N)
@@ -439,6 +441,7 @@ class PreviewBake:
             return
         self._shadow_transfer = vectors
         self._transfer_sorted = np.ascontiguousarray(vectors[self._cell_order])
+        self._cell_gain()   # the rows' band norms for incremental shading: here, not at the first edit
         # lights that geometry behind them would shadow (visibility is traced to infinity)
         self.shadow_blocked = occluders_behind_lights(cache.scene, self.lights, self.receivers.positions,
                                                       self.receivers.normals, shadows.objects,
