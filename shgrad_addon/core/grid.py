@@ -490,22 +490,26 @@ class SHGrid:
         the cell, from node change norms (update's `change`, (K, 4, 3, N)).
 
         Why it holds: each coefficient's interpolation is a fixed linear combination of the
-        corner data. Trilinear weights are >= 0 and sum to 1. Tricubic Hermite from values
-        and gradients (variant A) weights the values by products of h00 = 2t^3 - 3t^2 + 1
-        and h01 = 3t^2 - 2t^3 (>= 0, summing to 1) and the gradient along an axis by its
-        spacing times h10 = t^3 - 2t^2 + t or h11 = t^3 - t^2, with |h10| + |h11| = t - t^2
-        <= 1/4. The triangle inequality over corners then gives, per channel,
-        max ||dvalue|| + sum over axes of spacing/4 * max ||dgradient||. "hermite_fd" also
-        reads finite-difference cross terms of a wider stencil: no bound here (inf). The same
-        holds band by band (each band's coefficients interpolate with the same weights)."""
+        corner data, with weights w_c >= 0 summing to 1 on the values (trilinear; for tricubic
+        Hermite from values and gradients, variant A, products of h00 = (1-t)^2 (1+2t) and
+        h01 = t^2 (3-2t)) and, for Hermite, spacing x h10 = t (1-t)^2 or h11 = -t^2 (1-t)
+        times the other axes' value weights on a gradient. Since h10 / h00 = t / (1+2t) and
+        |h11| / h01 = (1-t) / (3-2t) are both <= 1/3, a corner's gradient weight along an axis
+        is at most spacing/3 times its value weight w_c, so the triangle inequality gives
+        max over corners of ( ||dvalue|| + sum over axes of spacing/3 * ||dgradient|| ):
+        one per-node quantity, gathered once per corner. Band by band likewise (each band's
+        coefficients interpolate with the same weights). "hermite_fd" also reads
+        finite-difference cross terms of a wider stencil: no bound here (inf)."""
         if method == "hermite_fd":
             return np.full((corner_slots.shape[0], 3, self.order), np.inf)
-        at = change[corner_slots[:, 0]]                # (C, 4, 3, N): the largest corner norm per block
-        for k in range(1, corner_slots.shape[1]):      # (corner by corner: no (C, 8, 4, 3, N) temporary)
-            np.maximum(at, change[corner_slots[:, k]], out=at)
         if method == "trilinear":
-            return at[:, 0].copy()
-        return at[:, 0] + np.einsum("a,cakl->ckl", 0.25 * self.spacing, at[:, 1:])
+            node = change[:, 0]
+        else:
+            node = change[:, 0] + np.einsum("a,kacl->kcl", self.spacing / 3.0, change[:, 1:])   # (K, 3, N)
+        at = node[corner_slots[:, 0]]                  # (C, 3, N): the largest over the cell's corners,
+        for k in range(1, corner_slots.shape[1]):      # corner by corner (no (C, 8, 3, N) temporary)
+            np.maximum(at, node[corner_slots[:, k]], out=at)
+        return at
 
     def rebuild(self, job=None) -> None:
         """Re-evaluates every light exactly (clears the drift of incremental updates)."""
