@@ -435,6 +435,13 @@ typedef struct point_ranges {
 
 static const point_ranges ALL_POINTS = {NULL, 0};
 
+/* A caller's ranges (n pairs; NULL with n = 0: none at all, never "all points"). */
+static point_ranges ranges_of(const int64_t *ranges, size_t n) {
+    static const int64_t no_range[2] = {0, 0};
+    const point_ranges pr = {n ? ranges : no_range, n};
+    return pr;
+}
+
 #define FOR_EACH_POINT(pr, n_points, p)                                                                 \
     for (size_t r_ = 0, n_r_ = (pr).bounds ? (pr).n : 1; r_ < n_r_; r_++)                               \
         for (size_t p = (pr).bounds ? (size_t)(pr).bounds[2 * r_] : 0,                                  \
@@ -613,11 +620,9 @@ shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *poin
     if (!radiance_rows && n_points) return fail(SHG_ERR_INVALID_ARGUMENT, "radiance_rows is NULL");
     if (!transfer && !(normals && band_weights))
         return fail(SHG_ERR_INVALID_ARGUMENT, "give transfer, or normals and band_weights");
-    static const int64_t no_range[2] = {0, 0}; /* n_ranges == 0: no point at all (NULL would mean all) */
-    const point_ranges pr = {n_ranges ? ranges : no_range, n_ranges};
     return interp_common(grid, points, n_points, method, NULL, transfer, transfer ? NULL : normals,
-                         transfer ? NULL : band_weights, albedo, radiance, radiance_rows, 0, NULL, pr, n_threads,
-                         isa, job);
+                         transfer ? NULL : band_weights, albedo, radiance, radiance_rows, 0, NULL,
+                         ranges_of(ranges, n_ranges), n_threads, isa, job);
 }
 
 shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
@@ -674,8 +679,7 @@ shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *po
     f32.add_rows = n_add_rows ? add_rows : NULL;
     f32.n_add_rows = n_add_rows;
     f32.f32_row_sumsq = row_sumsq;
-    static const int64_t no_range[2] = {0, 0};
-    const point_ranges pr = ranges ? (point_ranges){n_ranges ? ranges : no_range, n_ranges} : ALL_POINTS;
+    const point_ranges pr = ranges ? ranges_of(ranges, n_ranges) : ALL_POINTS;
     return interp_common(grid, points, n_points, method, NULL, NULL, NULL, NULL, NULL, NULL, NULL, 0,
                          n_points ? &f32 : NULL, pr, n_threads, isa, job);
 }

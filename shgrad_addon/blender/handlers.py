@@ -90,7 +90,6 @@ def _apply_lights(scene, preview: state.Preview, lights, light_key, light_object
     preview.radiance = preview.bake.radiance(out=out, incremental=True)
     last_timing["update"] = t1 - t0
     last_timing["radiance"] = time.perf_counter() - t1
-    last_timing["reshaded"] = preview.bake.last_shade.vertices
     preview.light_key = light_key
     preview.light_fingerprint = state.light_fingerprint(lights)
     preview.stale = ""

@@ -247,7 +247,8 @@ class PreviewBake:
     def _cell_gain(self) -> np.ndarray:
         """(C, 3, N) per cell holding receivers: a bound on albedo x ||t_l(v)||_2 over its vertices
         per channel and band l, as (largest albedo) x (largest band norm): no (M, 3, N) array.
-        Made at the first edit that needs it (albedo and transfer are light-independent)."""
+        Made at the first edit that needs it (albedo and transfer are light-independent),
+        with the cells' corner rows (_corners) the change bounds gather from."""
         gain = self.__dict__.get("_gain")
         if gain is None:
             N = self.plan.order

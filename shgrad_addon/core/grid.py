@@ -220,7 +220,8 @@ class SHGrid:
         """Kernel values and gradients of `lights` at the stored nodes, written natively
         into blocks 0..3 of `blocks` (K, B >= 4, S) (stored, or added with accumulate);
         returns (max |old|, max |value|, max |new|) over the block-0 entries. sq_norms
-        (K, 4, 3): each node's, block's and channel's sum of squares of the values is added."""
+        (K, 4, 3, N): each node's, block's, channel's and band's sum of squares of the values
+        is added."""
         if len(lights) == 0:
             if not accumulate:
                 blocks[:, :4] = 0.0
@@ -233,12 +234,13 @@ class SHGrid:
         return _native.call_interruptibly("eval_nodes", *args, job=job if job is not None else _native.new_job(),
                                           **kwargs)
 
-    def _evaluate(self, lights: LightSet, job=None, cross: bool = True) -> np.ndarray:
+    def _evaluate(self, lights: LightSet, job=None, cross: bool = True, sq_norms=None) -> np.ndarray:
         """Node blocks for `lights`: kernel values and gradients, then (cross=True,
-        all 8 blocks) the FD cross terms, else only blocks 0..3 (K, 4, S)."""
+        all 8 blocks) the FD cross terms, else only blocks 0..3 (K, 4, S). sq_norms: as
+        _eval_into."""
         K, S = self._node_blocks.shape[0], self._node_blocks.shape[2]
         out = np.zeros((K, BLOCKS if cross else 4, S))
-        self._eval_into(out, lights, job)
+        self._eval_into(out, lights, job, sq_norms=sq_norms)
         if cross:
             self._cross_derivatives(out)
         return out
@@ -386,22 +388,19 @@ class SHGrid:
         """radiance() (transfer (M, N*N)) or diffuse_radiance() (normals (M, 3)) for the points
         in `ranges` only ((R, 2) int64 [start, end), ascending, disjoint): point p's radiance
         is stored to out[rows[p]] (out (M, 3), rows (M,) a permutation), every other row of
-        `out` is left as it is and no other point is read. The same bits as the whole-array
-        call gives those points: what reshades the cells a light edit changed."""
+        `out` is left as it is and no other point is read: what reshades the cells a light
+        edit changed. A range that is a run of whole cells (points in cell order) gets the
+        bits the whole-array call gives those points; other ranges agree to rounding."""
         pts = xyz_array_unchecked(points, "points")
-        M = pts.shape[0]
         if (transfer is None) == (normals is None):
             raise InvalidInputError("give transfer or normals")
-        if not (isinstance(out, np.ndarray) and out.shape == (M, 3) and out.dtype == np.float64
-                and out.flags.c_contiguous and out.flags.writeable):
-            raise InvalidInputError(f"out must be a writable C-contiguous float64 array of shape ({M}, 3)")
-        alb = real_array(albedo, "albedo")
+        if rows is None:
+            raise InvalidInputError("rows are required with ranges")
         kind = (dict(transfer=real_array(transfer, "transfer")) if transfer is not None else
                 dict(normals=xyz_array_unchecked(normals, "normals"),
                      band_weights=clamped_cosine_bands(self.order) / np.pi))
-        self._call_interp(pts, method, albedo=alb, radiance=out, rows=np.ascontiguousarray(rows, dtype=np.int64),
-                          ranges=np.ascontiguousarray(ranges, dtype=np.int64).reshape(-1, 2), **kind)
-        return out
+        return self._fused(pts, method, albedo, rows, out, accumulate=False,
+                           ranges=np.ascontiguousarray(ranges, dtype=np.int64).reshape(-1, 2), **kind)
 
     def _fused(self, pts, method, albedo, rows, add_to, accumulate=True, **transfer) -> np.ndarray:
         M = pts.shape[0]
@@ -437,8 +436,7 @@ class SHGrid:
         any interpolation moved (change_bound_per_cell)."""
         if not isinstance(lights, LightSet):
             raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
-        K, S = self._node_blocks.shape[0], self._node_blocks.shape[2]
-        N = self.order
+        K, N = self._node_blocks.shape[0], self.order
         if change is not None and not (isinstance(change, np.ndarray) and change.shape == (K, 4, 3, N)
                                        and change.dtype == np.float64):
             raise InvalidInputError(f"change must be a float64 array of shape ({K}, 4, 3, {N})")
@@ -459,8 +457,7 @@ class SHGrid:
             scale, delta_max, new_max = self._eval_into(nodes, delta_lights, accumulate=True, sq_norms=sq)
         else:
             # a cancellable edit evaluates aside first, so that a cancel leaves the grid untouched
-            delta = np.zeros((K, 4, S))
-            self._eval_into(delta, delta_lights, job, sq_norms=sq)
+            delta = self._evaluate(delta_lights, job, cross=False, sq_norms=sq)
             scale = np.abs(nodes[:, 0]).max(initial=0.0)
             delta_max = np.abs(delta[:, 0]).max(initial=0.0)
             nodes[:, :4] += delta
