@@ -148,6 +148,24 @@ shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size
                           double *nodes, size_t node_stride, size_t block_stride, int with_grads, int accumulate,
                           double stats[3], double *sq_norms, int n_threads, shg_isa isa, shg_job *job);
 
+/*
+ * shg_eval_nodes for lights whose radiance lies along colour factors: every
+ * polygon's radiance is zero in channels n_fac..2 (1 <= n_fac <= 3; else
+ * SHG_ERR_INVALID_ARGUMENT naming the polygon), its channel j standing for the
+ * colour (mix[0 * n_fac + j], mix[1 * n_fac + j], mix[2 * n_fac + j]). Channel j of
+ * what is evaluated is stored to fac_nodes (point p's row at p * fac_node_stride >=
+ * 4 * block_stride, blocks as in nodes; channels j < n_fac of blocks 0..3 only), and nodes, stats and sq_norms get the RGB change,
+ * channel c = sum_j mix[c * n_fac + j] x channel j. A light edit evaluates its changed
+ * polygons so (a moved light: one factor, its colour), keeping the change aside at a
+ * third of the size for shading it (shg_interp_fused_add_ranges) and spending a
+ * third of the per-node work of three channels.
+ */
+shg_status shg_eval_nodes_factored(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
+                                   double *nodes, size_t node_stride, size_t block_stride, int with_grads,
+                                   int accumulate, double stats[3], double *sq_norms, double *fac_nodes,
+                                   size_t fac_node_stride, const double *mix, int n_fac, int n_threads, shg_isa isa,
+                                   shg_job *job);
+
 /* ------------------------------------------------------ grid sampling */
 
 typedef enum shg_interp_method {
@@ -231,6 +249,23 @@ shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *poin
                                    const double *band_weights, const double *albedo, double *radiance,
                                    const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
                                    int n_threads, shg_isa isa, shg_job *job);
+
+/*
+ * shg_interp_fused_ranges for a grid whose channels are colour factors, added to
+ * the radiance instead of stored: for each point p of the ranges,
+ *   radiance[radiance_rows[p]][c] += albedo[p][c] * sum_j mix[c * n_mix + j] * R_j(p)
+ * where R_j(p) = sum_i transfer_i(p) L_i,j(p) is the fused form on the grid's
+ * channel j < n_mix (1..3; the other channels are not read). What shades a light
+ * edit's change: the change of one light's polygons (or of several of one colour) is
+ * that colour times one channel of geometry, so the work is a third of a full shade.
+ * mix: 3 * n_mix finite doubles. Otherwise as shg_interp_fused_ranges.
+ */
+shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                       shg_interp_method method, const double *transfer, const double *normals,
+                                       const double *band_weights, const double *albedo, const double *mix,
+                                       int n_mix, double *radiance, const int64_t *radiance_rows,
+                                       const int64_t *ranges, size_t n_ranges, int n_threads, shg_isa isa,
+                                       shg_job *job);
 
 /*
  * shg_interp's coefficients written as float32 straight into a caller's

@@ -293,17 +293,18 @@ done:
 static PyObject *py_eval_nodes(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lights", "points", "order", "nodes", "grads", "accumulate", "threads", "isa", "job",
-                             "sq_norms", NULL};
-    PyObject *ocap, *opts, *onodes, *oisa = Py_None, *ojob = Py_None, *osq = Py_None;
+                             "sq_norms", "factor_nodes", "mix", NULL};
+    PyObject *ocap, *opts, *onodes, *oisa = Py_None, *ojob = Py_None, *osq = Py_None, *ofac = Py_None,
+             *omix = Py_None;
     int order, grads = 1, accumulate = 0, threads = 0;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOiO|ppiOOO:eval_nodes", kwlist, &ocap, &opts, &order, &onodes, &grads,
-                                     &accumulate, &threads, &oisa, &ojob, &osq))
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOiO|ppiOOOOO:eval_nodes", kwlist, &ocap, &opts, &order, &onodes,
+                                     &grads, &accumulate, &threads, &oisa, &ojob, &osq, &ofac, &omix))
         return NULL;
     shg_lightset *ls;
     shg_isa isa;
     shg_job *job;
     if (parse_eval_common(ocap, order, oisa, ojob, &ls, &isa, &job)) return NULL;
-    held_buffer p = {0}, n = {0}, q = {0};
+    held_buffer p = {0}, n = {0}, q = {0}, f = {0}, mx = {0};
     PyObject *result = NULL;
     const Py_ssize_t sp[2] = {-1, 3};
     if (get_array(opts, "points", 'd', 2, sp, 0, &p)) goto done;
@@ -323,12 +324,38 @@ static PyObject *py_eval_nodes(PyObject *mod, PyObject *args, PyObject *kw) {
         }
         if (get_array(osq, "sq_norms", 'd', 4, sq, 1, &q)) goto done;
     }
+    if ((ofac == Py_None) != (omix == Py_None)) {
+        PyErr_SetString(PyExc_ValueError, "give both factor_nodes and mix, or neither");
+        goto done;
+    }
+    if (ofac != Py_None) {
+        /* factor_nodes (K, >= 4, S) with the nodes' S; mix (3, n_fac) */
+        const Py_ssize_t sf[3] = {M, -1, n.view.shape[2]}, smix[2] = {3, -1};
+        if (!grads) {
+            PyErr_SetString(PyExc_ValueError, "factor_nodes holds the gradient blocks: needs grads=True");
+            goto done;
+        }
+        if (get_array(ofac, "factor_nodes", 'd', 3, sf, 1, &f) || get_array(omix, "mix", 'd', 2, smix, 0, &mx))
+            goto done;
+        if (f.view.shape[1] < 4 || mx.view.shape[1] < 1 || mx.view.shape[1] > 3) {
+            PyErr_Format(PyExc_ValueError, "need factor_nodes (K, >= 4, S) and mix (3, 1..3), got %zd blocks and %zd factors",
+                         f.view.shape[1], mx.view.shape[1]);
+            goto done;
+        }
+    }
     double stats[3] = {0.0, 0.0, 0.0};
     shg_status status;
     Py_BEGIN_ALLOW_THREADS
-    status = shg_eval_nodes(ls, p.view.buf, (size_t)M, order, n.view.buf, (size_t)(n.view.shape[1] * n.view.shape[2]),
-                            (size_t)n.view.shape[2], grads, accumulate, stats, q.held ? q.view.buf : NULL, threads,
-                            isa, job);
+    if (f.held)
+        status = shg_eval_nodes_factored(ls, p.view.buf, (size_t)M, order, n.view.buf,
+                                         (size_t)(n.view.shape[1] * n.view.shape[2]), (size_t)n.view.shape[2], grads,
+                                         accumulate, stats, q.held ? q.view.buf : NULL, f.view.buf,
+                                         (size_t)(f.view.shape[1] * f.view.shape[2]), mx.view.buf,
+                                         (int)mx.view.shape[1], threads, isa, job);
+    else
+        status = shg_eval_nodes(ls, p.view.buf, (size_t)M, order, n.view.buf,
+                                (size_t)(n.view.shape[1] * n.view.shape[2]), (size_t)n.view.shape[2], grads,
+                                accumulate, stats, q.held ? q.view.buf : NULL, threads, isa, job);
     Py_END_ALLOW_THREADS
     if (status != SHG_OK) {
         raise_status(status);
@@ -336,7 +363,7 @@ static PyObject *py_eval_nodes(PyObject *mod, PyObject *args, PyObject *kw) {
     }
     result = Py_BuildValue("(ddd)", stats[0], stats[1], stats[2]);
 done:
-    release(&p); release(&n); release(&q);
+    release(&p); release(&n); release(&q); release(&f); release(&mx);
     return result;
 }
 
@@ -369,20 +396,20 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "coeffs",
                              "transfer", "albedo", "radiance", "rows", "accumulate", "threads", "isa", "job",
-                             "normals", "band_weights", "ranges", NULL};
+                             "normals", "band_weights", "ranges", "mix", NULL};
     PyObject *olo, *osp, *oslot, *onodes, *opts, *ocoef = Py_None, *otr = Py_None, *oalb = Py_None,
              *orad = Py_None, *orows = Py_None, *oisa = Py_None, *ojob = Py_None, *onrm = Py_None,
-             *obw = Py_None, *orng = Py_None;
+             *obw = Py_None, *orng = Py_None, *omix = Py_None;
     int method, order, accumulate = 0, threads = 0;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOOOOO:interp", kwlist, &olo, &osp, &oslot, &onodes,
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOOOOOO:interp", kwlist, &olo, &osp, &oslot, &onodes,
                                      &order, &opts, &method, &ocoef, &otr, &oalb, &orad, &orows, &accumulate,
-                                     &threads, &oisa, &ojob, &onrm, &obw, &orng))
+                                     &threads, &oisa, &ojob, &onrm, &obw, &orng, &omix))
         return NULL;
     shg_isa isa;
     shg_job *job;
     if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
     held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0}, rw = {0},
-                n = {0}, bw = {0}, rg = {0};
+                n = {0}, bw = {0}, rg = {0}, mx = {0};
     PyObject *result = NULL;
     const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3};
     if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
@@ -430,9 +457,28 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
         }
         if (get_array(orng, "ranges", 'q', 2, srng, 0, &rg)) goto done;
     }
+    if (omix != Py_None) {
+        /* (3, n_mix): the grid's first n_mix channels are colour factors, added to radiance */
+        const Py_ssize_t smix[2] = {3, -1};
+        if (orng == Py_None) {
+            PyErr_SetString(PyExc_ValueError, "mix: only with ranges");
+            goto done;
+        }
+        if (get_array(omix, "mix", 'd', 2, smix, 0, &mx)) goto done;
+        if (mx.view.shape[1] < 1 || mx.view.shape[1] > 3) {
+            PyErr_Format(PyExc_ValueError, "mix must have shape (3, 1..3), got (3, %zd)", mx.view.shape[1]);
+            goto done;
+        }
+    }
     shg_status status;
     Py_BEGIN_ALLOW_THREADS
-    if (rg.held)
+    if (mx.held)
+        status = shg_interp_fused_add_ranges(&g, p.view.buf, (size_t)M, (shg_interp_method)method,
+                                             t.held ? t.view.buf : NULL, n.held ? n.view.buf : NULL,
+                                             bw.held ? bw.view.buf : NULL, a.view.buf, mx.view.buf,
+                                             (int)mx.view.shape[1], r.view.buf, rw.view.buf, rg.view.buf,
+                                             (size_t)rg.view.shape[0], threads, isa, job);
+    else if (rg.held)
         status = shg_interp_fused_ranges(&g, p.view.buf, (size_t)M, (shg_interp_method)method,
                                          t.held ? t.view.buf : NULL, n.held ? n.view.buf : NULL,
                                          bw.held ? bw.view.buf : NULL, a.view.buf, r.view.buf, rw.view.buf,
@@ -454,6 +500,7 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
 done:
     release(&lo); release(&sp); release(&slot); release(&nodes); release(&p);
     release(&c); release(&t); release(&a); release(&r); release(&rw); release(&n); release(&bw); release(&rg);
+    release(&mx);
     return result;
 }
 

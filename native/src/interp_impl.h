@@ -427,11 +427,11 @@ SHG_INLINE const double *transfer_key(const transfer_src *src, size_t p) {
 
 /* The s sums of one cell for one transfer vector t (scalar: a shared set,
  * or one point's). Eight corner chains run side by side. */
-static void cell_sums(const double *const corner[8], int nb, size_t bs, const double *t, const transfer_src *src,
-                      double s[8][8][3]) {
+SHG_INLINE void cell_sums(const double *const corner[8], int nb, size_t bs, const double *t, const transfer_src *src,
+                          double s[8][8][3], const int n_ch) {
     const size_t nc = src->nc;
     for (int b = 0; b < nb; b++)
-        for (int ch = 0; ch < 3; ch++) {
+        for (int ch = 0; ch < n_ch; ch++) {
             double acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
             const size_t off = (size_t)b * bs + (size_t)ch * nc;
             for (int k = 0; k < src->n_active; k++) {
@@ -447,10 +447,21 @@ SHG_INLINE void cell_corners(const shg_grid_desc *g, const grid_cell *cell, cons
     for (int c = 0; c < 8; c++) corner[c] = g->nodes + (size_t)cell->slot[c] * stride;
 }
 
+/* Point q's radiance from its n_ch channel sums r: the channels themselves (out->n_mix
+ * = 0), or mixed into RGB, sum_j mix[c][j] r[j] (a grid of n_mix colour-factored channels). */
 SHG_INLINE void store_radiance(const shg_radiance_out *out, size_t q, const double *albedo, double r0, double r1,
                                double r2) {
     double *row = out->radiance + 3 * (out->rows ? (size_t)out->rows[q] : q);
     const double r[3] = {r0, r1, r2};
+    if (out->n_mix) {
+        const double *mix = out->mix;
+        for (int c = 0; c < 3; c++) {
+            double v = mix[c * out->n_mix] * r[0];
+            for (int j = 1; j < out->n_mix; j++) v = s_fma(mix[c * out->n_mix + j], r[j], v);
+            row[c] = albedo[3 * q + c] * v + (out->accumulate ? row[c] : 0.0);
+        }
+        return;
+    }
     for (int c = 0; c < 3; c++) row[c] = albedo[3 * q + c] * r[c] + (out->accumulate ? row[c] : 0.0);
 }
 
@@ -468,9 +479,9 @@ typedef struct s_cache {
  * Its s sums come from `sc` when they are there (same cell and transfer key:
  * the same numbers, cell_sums being a function of those alone), else they are
  * computed and left in `sc` for the next point. */
-static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], const double *points, size_t p,
-                       shg_interp_method method, const transfer_src *src, const double *albedo,
-                       const shg_radiance_out *out, double *t, double *tt, s_cache *sc) {
+SHG_INLINE int fused_point(const shg_grid_desc *g, const double inv_spacing[3], const double *points, size_t p,
+                           shg_interp_method method, const transfer_src *src, const double *albedo,
+                           const shg_radiance_out *out, double *t, double *tt, s_cache *sc, const int n_ch) {
     grid_cell cell;
     if (grid_locate(g, inv_spacing, points + 3 * p, &cell) != 0) {
         store_radiance(out, p, albedo, 0.0, 0.0, 0.0);
@@ -484,7 +495,7 @@ static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], cons
         const double *corner[8];
         cell_corners(g, &cell, corner);
         memcpy(sc->key, key, src->key_len * sizeof(double));
-        cell_sums(corner, nb, g->block_stride, point_transfer(src, p, t, tt), src, sc->s);
+        cell_sums(corner, nb, g->block_stride, point_transfer(src, p, t, tt), src, sc->s, n_ch);
         sc->slot = cell.slot[0];
     }
     double (*s)[8][3] = sc->s;
@@ -494,9 +505,9 @@ static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], cons
         for (int c = 0; c < 8; c++) {
             double lanes[VW];
             v_storeu(lanes, w[c][b]);
-            for (int ch = 0; ch < 3; ch++) part[ch] = s_fma(lanes[0], s[b][c][ch], part[ch]);
+            for (int ch = 0; ch < n_ch; ch++) part[ch] = s_fma(lanes[0], s[b][c][ch], part[ch]);
         }
-        for (int ch = 0; ch < 3; ch++) r[ch] = r[ch] + part[ch];
+        for (int ch = 0; ch < n_ch; ch++) r[ch] = r[ch] + part[ch];
     }
     store_radiance(out, p, albedo, r[0], r[1], r[2]);
     return 1;
@@ -504,11 +515,11 @@ static int fused_point(const shg_grid_desc *g, const double inv_spacing[3], cons
 
 /* VW points of one cell, each with its own transfer vector (tt: [i][lane]):
  * the s sums per lane, eight corner chains at a time. */
-static void lanes_own_transfer(const double *const corner[8], int nb, size_t bs, const double *tt,
-                               const transfer_src *src, const vd w[8][8], vd rad[3]) {
+SHG_INLINE void lanes_own_transfer(const double *const corner[8], int nb, size_t bs, const double *tt,
+                                   const transfer_src *src, const vd w[8][8], vd rad[3], const int n_ch) {
     const size_t nc = src->nc;
     for (int b = 0; b < nb; b++)
-        for (int ch = 0; ch < 3; ch++) {
+        for (int ch = 0; ch < n_ch; ch++) {
             vd acc[8];
             for (int c = 0; c < 8; c++) acc[c] = v_set1(0.0);
             const size_t off = (size_t)b * bs + (size_t)ch * nc;
@@ -523,9 +534,10 @@ static void lanes_own_transfer(const double *const corner[8], int nb, size_t bs,
         }
 }
 
-static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t first, size_t count,
-                           shg_interp_method method, const double *transfer, const double *albedo,
-                           const shg_radiance_out *out, double *scratch) {
+/* n_ch: the grid channels read (3, or out->n_mix), a constant in each instance below */
+SHG_INLINE size_t interp_fused_n(const shg_grid_desc *g, const double *points, size_t first, size_t count,
+                                 shg_interp_method method, const double *transfer, const double *albedo,
+                                 const shg_radiance_out *out, double *scratch, const int n_ch) {
     transfer_src src;
     transfer_src_init(&src, g, transfer, out);
     const size_t nc = src.nc, bs = g->block_stride, key_bytes = src.key_len * sizeof(double);
@@ -542,7 +554,7 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
      * anywhere): a point then takes the path it takes in a whole-array call, and a run of
      * whole cells gets that call's bits */
     for (; p < end && p % VW; p++)
-        if (!fused_point(g, inv_spacing, points, p, method, &src, albedo, out, shared_t, tt, &sc) && p < bad) bad = p;
+        if (!fused_point(g, inv_spacing, points, p, method, &src, albedo, out, shared_t, tt, &sc, n_ch) && p < bad) bad = p;
     for (; p + VW <= end; p += VW) {
         /* Where the VW points fall, as grid_locate does it, lane-wise. */
         const double *x = points + 3 * p;
@@ -566,7 +578,7 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
         if (same_cell) same_cell = grid_slots(g, idx, &cell) == 0;
         if (!same_cell) {
             for (size_t q = p; q < p + VW; q++)
-                if (!fused_point(g, inv_spacing, points, q, method, &src, albedo, out, shared_t, tt, &sc) && q < bad)
+                if (!fused_point(g, inv_spacing, points, q, method, &src, albedo, out, shared_t, tt, &sc, n_ch) && q < bad)
                     bad = q;
             continue;
         }
@@ -582,26 +594,36 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
         if (shared) {
             if (sc.slot != cell.slot[0] || !same_key(sc.key, key0, src.key_len)) {
                 memcpy(sc.key, key0, key_bytes);
-                cell_sums(corner, nb, bs, point_transfer(&src, p, shared_t, tt), &src, sc.s);
+                cell_sums(corner, nb, bs, point_transfer(&src, p, shared_t, tt), &src, sc.s, n_ch);
                 sc.slot = cell.slot[0];
             }
             for (int b = 0; b < nb; b++) {
                 vd part[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
                 for (int c = 0; c < 8; c++)
-                    for (int ch = 0; ch < 3; ch++) part[ch] = v_fma(w[c][b], v_set1(sc.s[b][c][ch]), part[ch]);
-                for (int ch = 0; ch < 3; ch++) rad[ch] = v_add(rad[ch], part[ch]);
+                    for (int ch = 0; ch < n_ch; ch++) part[ch] = v_fma(w[c][b], v_set1(sc.s[b][c][ch]), part[ch]);
+                for (int ch = 0; ch < n_ch; ch++) rad[ch] = v_add(rad[ch], part[ch]);
             }
         } else {
             lanes_transfer(&src, p, tt);
-            lanes_own_transfer(corner, nb, bs, tt, &src, (const vd(*)[8])w, rad);
+            lanes_own_transfer(corner, nb, bs, tt, &src, (const vd(*)[8])w, rad, n_ch);
         }
         for (int c = 0; c < 3; c++) v_storeu(radbuf + (size_t)c * VW, rad[c]);
         for (int l = 0; l < VW; l++)
             store_radiance(out, p + (size_t)l, albedo, radbuf[l], radbuf[VW + l], radbuf[2 * VW + l]);
     }
     for (; p < end; p++)
-        if (!fused_point(g, inv_spacing, points, p, method, &src, albedo, out, shared_t, tt, &sc) && p < bad) bad = p;
+        if (!fused_point(g, inv_spacing, points, p, method, &src, albedo, out, shared_t, tt, &sc, n_ch) && p < bad) bad = p;
     return bad;
+}
+
+static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t first, size_t count,
+                           shg_interp_method method, const double *transfer, const double *albedo,
+                           const shg_radiance_out *out, double *scratch) {
+    switch (out->n_mix) {
+    case 1: return interp_fused_n(g, points, first, count, method, transfer, albedo, out, scratch, 1);
+    case 2: return interp_fused_n(g, points, first, count, method, transfer, albedo, out, scratch, 2);
+    default: return interp_fused_n(g, points, first, count, method, transfer, albedo, out, scratch, 3);
+    }
 }
 
 /* Points [first, first+count): coefficients, or fused radiance. `scratch` is

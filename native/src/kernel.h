@@ -54,6 +54,14 @@ typedef struct shg_eval_dest {
     int with_grad, accumulate;
     double *stats;    /* 3 doubles */
     double *sq_norms; /* n_points * 4 * 3 * N */
+    /* nodes only, or n_fac = 0: the lights' channels j < n_fac are colour factors
+     * (each light's radiance lies along one channel); they are stored as they are to
+     * fac_nodes (rows fac_node_stride apart, blocks as in nodes), and nodes, stats and sq_norms get RGB:
+     * channel c = sum_j mix[c * n_fac + j] x factor j. */
+    double *fac_nodes;
+    size_t fac_node_stride;
+    const double *mix;
+    int n_fac;
 } shg_eval_dest;
 
 /* Evaluates points [first, first+width) of the (n_points,3) array `points`
@@ -89,6 +97,11 @@ typedef struct shg_radiance_out {
     /* float32 output only, or NULL: f32_row_sumsq[p] = the sum of squares of the values
      * written for point p (as rounded), so a caller can keep the output's norm. */
     double *f32_row_sumsq;
+    /* fused radiance only: 0, the grid's 3 channels are R, G, B; else the grid's first
+     * n_mix (1..3) channels are colour factors and radiance channel c takes
+     * sum_j mix[c * n_mix + j] x channel j (shg_interp_fused_add_ranges). */
+    const double *mix;
+    int n_mix;
 } shg_radiance_out;
 
 typedef size_t (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,

@@ -435,6 +435,13 @@ SHG_INLINE void emit_lanes(const shg_eval_dest *dst, size_t first, int nlanes, i
         for (int k = 0; k < nlanes; k++) dst->grads[(((first + k) * nc + coef) * 3 + ch) * 3 + (b - 1)] = out[k];
 }
 
+/* A colour factor's lane values to fac_nodes (stored, never added: it is this call's change). */
+SHG_INLINE void emit_factor(const shg_eval_dest *dst, size_t first, int nlanes, int nc, int coef, int j, int b,
+                            const double *out) {
+    double *base = dst->fac_nodes + first * dst->fac_node_stride + (size_t)b * dst->block_stride + (size_t)(j * nc + coef);
+    for (int k = 0; k < nlanes; k++) base[(size_t)k * dst->fac_node_stride] = out[k];
+}
+
 static void eval_block(const struct shg_lightset *lights, const double *points, size_t n_points,
                        size_t first, int N, const shg_eval_dest *dst, double *acc) {
     const int with_grad = dst->with_grad;
@@ -474,6 +481,7 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
      * of what is emitted in band l, per block and channel (dst->sq_norms), kept in
      * registers and stored once per band. */
     vd sq[4][3];
+    const int nf = dst->n_fac ? dst->n_fac : 3; /* the lights' channels in acc */
     for (int l = 0; l < N; l++) {
         for (int b = 0; b < 4; b++)
             for (int ch = 0; ch < 3; ch++) sq[b][ch] = v_set1(0.0);
@@ -481,20 +489,32 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
         const double *A = shg_zh2sh_data + shg_zh2sh_offsets[l];
         for (int row = 0; row < w; row++) {
             const int coef = l * l + row;
-            for (int ch = 0; ch < 3; ch++) {
-                vd sum = v_set1(0.0);
-                for (int d = 0; d < w; d++) sum = v_fma(v_set1(A[row * w + d]), accv[3 * (l * l + d) + ch], sum);
-                v_store(out, sum);
-                sq[0][ch] = v_fma(sum, sum, sq[0][ch]);
-                emit_lanes(dst, first, nlanes, nc, coef, ch, 0, out);
-                if (!with_grad) continue;
-                for (int xyz = 0; xyz < 3; xyz++) {
-                    vd gs = v_set1(0.0);
-                    for (int d = 0; d < w; d++)
-                        gs = v_fma(v_set1(A[row * w + d]), accg[9 * (l * l + d) + 3 * ch + xyz], gs);
-                    v_store(out, gs);
-                    sq[1 + xyz][ch] = v_fma(gs, gs, sq[1 + xyz][ch]);
-                    emit_lanes(dst, first, nlanes, nc, coef, ch, 1 + xyz, out);
+            for (int b = 0; b < (with_grad ? 4 : 1); b++) {
+                /* block b's coefficient in the lights' channels (factors: only n_fac of them) */
+                vd sum[3];
+                for (int j = 0; j < nf; j++) {
+                    vd acc_j = v_set1(0.0);
+                    if (b == 0)
+                        for (int d = 0; d < w; d++) acc_j = v_fma(v_set1(A[row * w + d]), accv[3 * (l * l + d) + j], acc_j);
+                    else
+                        for (int d = 0; d < w; d++)
+                            acc_j = v_fma(v_set1(A[row * w + d]), accg[9 * (l * l + d) + 3 * j + (b - 1)], acc_j);
+                    sum[j] = acc_j;
+                }
+                if (dst->n_fac)
+                    for (int j = 0; j < nf; j++) {
+                        v_store(out, sum[j]);
+                        emit_factor(dst, first, nlanes, nc, coef, j, b, out);
+                    }
+                for (int ch = 0; ch < 3; ch++) {
+                    vd v = sum[ch < nf ? ch : 0];
+                    if (dst->n_fac) {
+                        v = v_mul(v_set1(dst->mix[ch * nf]), sum[0]);
+                        for (int j = 1; j < nf; j++) v = v_fma(v_set1(dst->mix[ch * nf + j]), sum[j], v);
+                    }
+                    v_store(out, v);
+                    sq[b][ch] = v_fma(v, v, sq[b][ch]);
+                    emit_lanes(dst, first, nlanes, nc, coef, ch, b, out);
                 }
             }
         }

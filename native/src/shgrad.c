@@ -359,6 +359,50 @@ shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size
     return eval_common(lights, points, n_points, n_bands, &dest, stats, n_threads, isa, job);
 }
 
+shg_status shg_eval_nodes_factored(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
+                                   double *nodes, size_t node_stride, size_t block_stride, int with_grads,
+                                   int accumulate, double stats[3], double *sq_norms, double *fac_nodes,
+                                   size_t fac_node_stride, const double *mix, int n_fac, int n_threads, shg_isa isa,
+                                   shg_job *job) {
+    if (n_fac < 1 || n_fac > 3) return fail(SHG_ERR_INVALID_ARGUMENT, "n_fac = %d: the colour factors must be 1..3", n_fac);
+    if (n_points && (!fac_nodes || !mix)) return fail(SHG_ERR_INVALID_ARGUMENT, "fac_nodes and mix must not be NULL");
+    if (n_points && fac_nodes == nodes) return fail(SHG_ERR_INVALID_ARGUMENT, "fac_nodes must not be nodes");
+    if (fac_node_stride < 4 * block_stride || block_stride > SIZE_MAX / 4)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "fac_node_stride %zu is below 4 blocks of %zu", fac_node_stride,
+                    block_stride);
+    if (mix)
+        for (int k = 0; k < 3 * n_fac; k++)
+            if (!isfinite(mix[k]))
+                return fail(SHG_ERR_INVALID_ARGUMENT, "mix[%d][%d] = %g is not finite", k / n_fac, k % n_fac, mix[k]);
+    if (lights)
+        for (size_t p = 0; p < lights->n_pieces; p++)
+            for (int c = n_fac; c < 3; c++)
+                if (lights->pieces[p].rgb[c] != 0.0)
+                    return fail(SHG_ERR_INVALID_ARGUMENT,
+                                "polygon %d has radiance in channel %d, beyond the %d colour factor(s)",
+                                lights->pieces[p].polygon, c, n_fac);
+    if (n_points && !nodes) return fail(SHG_ERR_INVALID_ARGUMENT, "nodes must not be NULL");
+    if (n_bands >= 1 && n_bands <= SHG_MAX_BANDS && block_stride < (size_t)(3 * n_bands * n_bands))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "block stride %zu is below 3*N*N = %d", block_stride,
+                    3 * n_bands * n_bands);
+    if (block_stride > SIZE_MAX / 4 || node_stride < (with_grads ? 4 : 1) * block_stride)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "node stride %zu is below the %d block(s) of %zu written", node_stride,
+                    with_grads ? 4 : 1, block_stride);
+    shg_eval_dest dest;
+    memset(&dest, 0, sizeof dest);
+    dest.nodes = nodes;
+    dest.node_stride = node_stride;
+    dest.block_stride = block_stride;
+    dest.with_grad = with_grads != 0;
+    dest.accumulate = accumulate != 0;
+    dest.sq_norms = sq_norms;
+    dest.fac_nodes = fac_nodes;
+    dest.fac_node_stride = fac_node_stride;
+    dest.mix = mix;
+    dest.n_fac = n_fac;
+    return eval_common(lights, points, n_points, n_bands, &dest, stats, n_threads, isa, job);
+}
+
 /* ------------------------------------------------------ interpolation */
 
 #define SHG_INTERP_CHUNK 512 /* points per task: a few microseconds of work each */
@@ -469,8 +513,8 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
                                 shg_interp_method method, double *coeffs, const double *transfer,
                                 const double *normals, const double *band_weights, const double *albedo,
                                 double *radiance, const int64_t *radiance_rows, int accumulate,
-                                const shg_radiance_out *f32, point_ranges pr, int n_threads, shg_isa isa,
-                                shg_job *job) {
+                                const shg_radiance_out *f32, point_ranges pr, const double *mix, int n_mix,
+                                int n_threads, shg_isa isa, shg_job *job) {
     shg_status st = check_grid(grid);
     if (st != SHG_OK) return st;
     size_t n_work;
@@ -557,6 +601,8 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     ctx.out.accumulate = accumulate;
     ctx.out.normals = normals;
     ctx.out.band_weights = band_weights;
+    ctx.out.mix = mix;
+    ctx.out.n_mix = n_mix;
     if (f32) {
         ctx.out.coeffs_f32 = f32->coeffs_f32;
         ctx.out.f32_point_stride = f32->f32_point_stride;
@@ -622,7 +668,27 @@ shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *poin
         return fail(SHG_ERR_INVALID_ARGUMENT, "give transfer, or normals and band_weights");
     return interp_common(grid, points, n_points, method, NULL, transfer, transfer ? NULL : normals,
                          transfer ? NULL : band_weights, albedo, radiance, radiance_rows, 0, NULL,
-                         ranges_of(ranges, n_ranges), n_threads, isa, job);
+                         ranges_of(ranges, n_ranges), NULL, 0, n_threads, isa, job);
+}
+
+shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                       shg_interp_method method, const double *transfer, const double *normals,
+                                       const double *band_weights, const double *albedo, const double *mix,
+                                       int n_mix, double *radiance, const int64_t *radiance_rows,
+                                       const int64_t *ranges, size_t n_ranges, int n_threads, shg_isa isa,
+                                       shg_job *job) {
+    if (!ranges && n_ranges) return fail(SHG_ERR_INVALID_ARGUMENT, "ranges is NULL");
+    if (!radiance_rows && n_points) return fail(SHG_ERR_INVALID_ARGUMENT, "radiance_rows is NULL");
+    if (!transfer && !(normals && band_weights))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "give transfer, or normals and band_weights");
+    if (n_mix < 1 || n_mix > 3) return fail(SHG_ERR_INVALID_ARGUMENT, "n_mix = %d: the grid channels mixed must be 1..3", n_mix);
+    if (!mix) return fail(SHG_ERR_INVALID_ARGUMENT, "mix is NULL");
+    for (int k = 0; k < 3 * n_mix; k++)
+        if (!isfinite(mix[k]))
+            return fail(SHG_ERR_INVALID_ARGUMENT, "mix[%d][%d] = %g is not finite", k / n_mix, k % n_mix, mix[k]);
+    return interp_common(grid, points, n_points, method, NULL, transfer, transfer ? NULL : normals,
+                         transfer ? NULL : band_weights, albedo, radiance, radiance_rows, 1, NULL,
+                         ranges_of(ranges, n_ranges), mix, n_mix, n_threads, isa, job);
 }
 
 shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
@@ -631,7 +697,7 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     if (!coeffs && !transfer && n_points)
         return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer, albedo and radiance");
     return interp_common(grid, points, n_points, method, coeffs, transfer, NULL, NULL, albedo, radiance,
-                         radiance_rows, accumulate, NULL, ALL_POINTS, n_threads, isa, job);
+                         radiance_rows, accumulate, NULL, ALL_POINTS, NULL, 0, n_threads, isa, job);
 }
 
 shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, size_t n_points,
@@ -641,7 +707,7 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
     if (n_points && (!normals || !band_weights))
         return fail(SHG_ERR_INVALID_ARGUMENT, "give normals and band_weights");
     return interp_common(grid, points, n_points, method, NULL, NULL, normals, band_weights, albedo, radiance,
-                         radiance_rows, accumulate, NULL, ALL_POINTS, n_threads, isa, job);
+                         radiance_rows, accumulate, NULL, ALL_POINTS, NULL, 0, n_threads, isa, job);
 }
 
 shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *points, size_t n_points,
@@ -681,7 +747,7 @@ shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *po
     f32.f32_row_sumsq = row_sumsq;
     const point_ranges pr = ranges ? ranges_of(ranges, n_ranges) : ALL_POINTS;
     return interp_common(grid, points, n_points, method, NULL, NULL, NULL, NULL, NULL, NULL, NULL, 0,
-                         n_points ? &f32 : NULL, pr, n_threads, isa, job);
+                         n_points ? &f32 : NULL, pr, NULL, 0, n_threads, isa, job);
 }
 
 shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points, size_t n_points,

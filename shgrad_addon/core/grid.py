@@ -216,31 +216,35 @@ class SHGrid:
         return pos
 
     def _eval_into(self, blocks: np.ndarray, lights: LightSet, job=None, accumulate: bool = False,
-                   sq_norms: np.ndarray | None = None):
+                   sq_norms: np.ndarray | None = None, factors: "NodeChange | None" = None):
         """Kernel values and gradients of `lights` at the stored nodes, written natively
         into blocks 0..3 of `blocks` (K, B >= 4, S) (stored, or added with accumulate);
         returns (max |old|, max |value|, max |new|) over the block-0 entries. sq_norms
         (K, 4, 3, N): each node's, block's, channel's and band's sum of squares of the values
-        is added."""
+        is added. factors: `lights` carry colour factors (radiance along channels < r of
+        factors.mix (3, r)): `blocks` gets their RGB, factors.nodes the factors themselves."""
         if len(lights) == 0:
             if not accumulate:
                 blocks[:, :4] = 0.0
+            if factors is not None:
+                factors.nodes[:, :4] = 0.0
             return (0.0, 0.0, 0.0)
         args = (lights._handle, self._positions(), self.order, blocks)
         kwargs = dict(grads=True, accumulate=accumulate, threads=int(self._opts.get("threads") or 0),
-                      isa=self._opts.get("isa"), **({} if sq_norms is None else dict(sq_norms=sq_norms)))
+                      isa=self._opts.get("isa"), **({} if sq_norms is None else dict(sq_norms=sq_norms)),
+                      **({} if factors is None else dict(factor_nodes=factors.nodes, mix=factors.mix)))
         if blocks.shape[0] * len(lights) < _INTERRUPTIBLE_PAIRS:
             return _native.call("eval_nodes", *args, job=job, **kwargs)
         return _native.call_interruptibly("eval_nodes", *args, job=job if job is not None else _native.new_job(),
                                           **kwargs)
 
-    def _evaluate(self, lights: LightSet, job=None, cross: bool = True, sq_norms=None) -> np.ndarray:
+    def _evaluate(self, lights: LightSet, job=None, cross: bool = True, sq_norms=None, factors=None) -> np.ndarray:
         """Node blocks for `lights`: kernel values and gradients, then (cross=True,
-        all 8 blocks) the FD cross terms, else only blocks 0..3 (K, 4, S). sq_norms: as
-        _eval_into."""
+        all 8 blocks) the FD cross terms, else only blocks 0..3 (K, 4, S). sq_norms,
+        factors: as _eval_into."""
         K, S = self._node_blocks.shape[0], self._node_blocks.shape[2]
         out = np.zeros((K, BLOCKS if cross else 4, S))
-        self._eval_into(out, lights, job, sq_norms=sq_norms)
+        self._eval_into(out, lights, job, sq_norms=sq_norms, factors=factors)
         if cross:
             self._cross_derivatives(out)
         return out
@@ -423,7 +427,31 @@ class SHGrid:
 
     # ------------------------------------------------------------ update
 
-    def update(self, lights: LightSet, job=None, change: np.ndarray | None = None) -> int:
+    def shade_change(self, points, albedo, rows, out, ranges, method: str = "hermite", *, transfer=None,
+                     normals=None, change: "NodeChange") -> np.ndarray:
+        """Adds what the last update changed to the radiance of the points in `ranges`:
+        shade_ranges() of the change's nodes (update(keep_change=True): last_change), its
+        colour factors mixed into RGB and added to out[rows[p]]. A moved light's change is
+        one factor, a third of a full shade's work. Not for "hermite_fd" (its cross terms
+        are not in the change)."""
+        if method not in ("trilinear", "hermite"):
+            raise InvalidInputError(f"shade_change interpolates with 'trilinear' or 'hermite', got {method!r}")
+        pts = xyz_array_unchecked(points, "points")
+        if (transfer is None) == (normals is None):
+            raise InvalidInputError("give transfer or normals")
+        kind = (dict(transfer=real_array(transfer, "transfer")) if transfer is not None else
+                dict(normals=xyz_array_unchecked(normals, "normals"),
+                     band_weights=clamped_cosine_bands(self.order) / np.pi))
+        alb = real_array(albedo, "albedo")
+        _native.call("interp", self.lo, self.spacing, self.node_slot, change.nodes, self.order, pts,
+                     METHODS[method], albedo=alb, radiance=out, rows=np.ascontiguousarray(rows, dtype=np.int64),
+                     ranges=np.ascontiguousarray(ranges, dtype=np.int64).reshape(-1, 2), mix=change.mix,
+                     threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"), **kind)
+        return out
+
+    last_change = None   # NodeChange of the latest update(keep_change=True), None when it has none
+
+    def update(self, lights: LightSet, job=None, change: np.ndarray | None = None, keep_change: bool = False) -> int:
         """Makes the grid represent `lights`, evaluating only the polygons that
         differ from the current set (moved, recoloured, added or deleted ones:
         new minus old). Returns how many polygons were evaluated. On Cancelled
@@ -433,7 +461,12 @@ class SHGrid:
         added as norms: change[k, b, c, l] += || new - old ||_2 over band l's 2l+1
         coefficients of channel c of block b (0 the value, 1..3 d/dx, d/dy, d/dz),
         summed by the kernel in the same pass: what a caller needs to bound how far
-        any interpolation moved (change_bound_per_cell)."""
+        any interpolation moved (change_bound_per_cell).
+
+        keep_change: the changed polygons are evaluated as colour factors (colour_factors)
+        and the change of blocks 0..3 is kept in last_change (a buffer the next update
+        overwrites), for shading the change alone (shade_change). last_change is None after
+        an update without it, one that changed nothing, or one that ended in a rebuild."""
         if not isinstance(lights, LightSet):
             raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
         K, N = self._node_blocks.shape[0], self.order
@@ -444,7 +477,17 @@ class SHGrid:
         if not removed and not added:
             self.lights = lights
             return 0
+        self.last_change = None
         delta_lights = LightSet.concatenate(self.lights.subset(removed).scaled(-1.0), lights.subset(added))
+        factors = None
+        if keep_change:
+            radiance, mix = colour_factors(delta_lights.radiance)
+            delta_lights = LightSet.from_polygons(delta_lights.vertices, delta_lights.counts, radiance,
+                                                  delta_lights.two_sided)
+            buf = self._cache.get("factor_nodes")
+            if buf is None:   # kept: a fresh (K, 4, S) costs its page faults at every edit
+                buf = self._cache["factor_nodes"] = np.zeros((K, 4, self._node_blocks.shape[2]))
+            factors = NodeChange(buf, mix)
         nodes = self._node_blocks
         sq = None
         if change is not None:   # kept between edits: first writes to fresh pages cost ~30 us a page here
@@ -454,10 +497,11 @@ class SHGrid:
             sq.fill(0.0)
         if job is None:
             # in place: old + new, the same bits as adding a separate delta, in the kernel's own pass
-            scale, delta_max, new_max = self._eval_into(nodes, delta_lights, accumulate=True, sq_norms=sq)
+            scale, delta_max, new_max = self._eval_into(nodes, delta_lights, accumulate=True, sq_norms=sq,
+                                                        factors=factors)
         else:
             # a cancellable edit evaluates aside first, so that a cancel leaves the grid untouched
-            delta = self._evaluate(delta_lights, job, cross=False, sq_norms=sq)
+            delta = self._evaluate(delta_lights, job, cross=False, sq_norms=sq, factors=factors)
             scale = np.abs(nodes[:, 0]).max(initial=0.0)
             delta_max = np.abs(delta[:, 0]).max(initial=0.0)
             nodes[:, :4] += delta
@@ -471,7 +515,9 @@ class SHGrid:
         # old field and the change; the sum bounds the drift from a rebuild.
         self.drift_bound += 4 * _EPS * (max(scale, 1e-300) + delta_max)
         if self.drift_bound > DRIFT_LIMIT * max(new_max, 1e-300):
-            self.rebuild(job)
+            self.rebuild(job)   # (the nodes moved by more than the kept change: none is kept)
+        else:
+            self.last_change = factors
         return len(removed) + len(added)
 
     def cell_corner_slots(self, cells: np.ndarray) -> np.ndarray:
@@ -520,6 +566,36 @@ class SHGrid:
     @property
     def memory_bytes(self) -> int:
         return int(self._node_blocks.nbytes + self.node_slot.nbytes + self.node_index.nbytes)
+
+
+@dataclass(frozen=True)
+class NodeChange:
+    """What one grid update changed, as colour factors: nodes (K, 4, S) hold, in the node
+    layout, r channels of change (values and gradients); RGB channel c of the change is
+    sum_j mix[c, j] x channel j. mix (3, r), 1 <= r <= 3."""
+    nodes: np.ndarray
+    mix: np.ndarray
+
+
+def colour_factors(radiance: np.ndarray):
+    """(radiance', mix): the polygons' radiance (P, 3) as colour factors. Polygons whose
+    colours agree up to sign (exactly: a moved light's old copy, negated, and its new one)
+    share a factor, so radiance'[p] = +-(unit vector of its factor), mix[:, j] = that
+    factor's colour, and mix @ radiance'[p] = radiance[p] bit for bit. More than 3 colours:
+    the channels themselves (radiance' = radiance, mix = identity)."""
+    rad = np.asarray(radiance, dtype=np.float64).reshape(-1, 3)
+    nz = rad != 0
+    lead = np.where(nz.any(axis=1), nz.argmax(axis=1), 0)
+    sign = np.where(rad[np.arange(len(rad)), lead] < 0, -1.0, 1.0)
+    canon = rad * sign[:, None]
+    live = nz.any(axis=1)
+    colours, which = np.unique(canon[live], axis=0, return_inverse=True)
+    if len(colours) > 3:
+        return rad.copy(), np.eye(3)
+    out = np.zeros_like(rad)
+    out[np.flatnonzero(live), np.asarray(which).reshape(-1)] = sign[live]
+    mix = np.ascontiguousarray(colours.T) if len(colours) else np.zeros((3, 1))
+    return out, mix
 
 
 def _polygon_key(lights: LightSet, i: int, starts: np.ndarray) -> bytes:
