@@ -103,7 +103,7 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
             full.radiance(o_full)
             t_full.append(time.perf_counter() - t)
             errs.append(float(np.abs(o_inc - o_full).max() / np.sqrt(np.mean(o_full ** 2))))
-            share.append(inc.last_shade.vertices / len(rec))
+            share.append(inc.last_shade.touched / len(rec))
         ti, tf = np.array(t_inc) * 1e3, np.array(t_full) * 1e3
         print(f"light edits ({name}, {edits} edits: drags of 10 steps and jumps): incremental median "
               f"{np.median(ti):.1f} ms (p90 {np.percentile(ti, 90):.1f}, max {ti.max():.1f}), full shade median "

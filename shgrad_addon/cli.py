@@ -113,7 +113,7 @@ def cmd_demo(args) -> int:
     edited, full = bake.radiance(out=radiance.copy()), radiance.copy()   # (buffers with their pages in place)
     stage("update: move one light", lambda: bake.update(moved))
     stage("radiance after the move", lambda: bake.radiance(out=edited, incremental=True))
-    reshaded = bake.last_shade.vertices / len(scene.receivers)
+    reshaded = bake.last_shade.touched / len(scene.receivers)
     stage("  the same, every vertex", lambda: bake.radiance(out=full))
     departure = float(np.abs(edited - full).max() / np.sqrt(np.mean(full ** 2)))
     update_ms = 1e3 * (times["update: move one light"] + times["radiance after the move"])

@@ -242,10 +242,18 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
  * ends where the points' grid cell changes (a run of whole cells, points in
  * cell order) gets the bits a whole-array call gives those points; other
  * ranges agree with it to rounding (points may take another lane path).
- * n_ranges = 0 does nothing.
+ * n_ranges = 0 does nothing. transfer_lanes: 0, transfer is [point][coefficient]
+ * (n_points * N*N); SHG_TRANSFER_LANES, it is interleaved in blocks of that many
+ * points, point p's coefficient i at transfer[(p / L * N*N + i) * L + p % L]
+ * (ceil(n_points / L) * N*N * L doubles): the SIMD lanes then read it as it lies,
+ * with no transpose (a third of a light edit's shading otherwise), and points never
+ * share a transfer vector (bits may differ from the row form's where rows repeat).
  */
+#define SHG_TRANSFER_LANES 8
+
 shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                   shg_interp_method method, const double *transfer, const double *normals,
+                                   shg_interp_method method, const double *transfer, int transfer_lanes,
+                                   const double *normals,
                                    const double *band_weights, const double *albedo, double *radiance,
                                    const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
                                    int n_threads, shg_isa isa, shg_job *job);
@@ -261,7 +269,8 @@ shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *poin
  * mix: 3 * n_mix finite doubles. Otherwise as shg_interp_fused_ranges.
  */
 shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                       shg_interp_method method, const double *transfer, const double *normals,
+                                       shg_interp_method method, const double *transfer, int transfer_lanes,
+                                       const double *normals,
                                        const double *band_weights, const double *albedo, const double *mix,
                                        int n_mix, double *radiance, const int64_t *radiance_rows,
                                        const int64_t *ranges, size_t n_ranges, int n_threads, shg_isa isa,

@@ -396,15 +396,19 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "coeffs",
                              "transfer", "albedo", "radiance", "rows", "accumulate", "threads", "isa", "job",
-                             "normals", "band_weights", "ranges", "mix", NULL};
+                             "normals", "band_weights", "ranges", "mix", "transfer_lanes", NULL};
     PyObject *olo, *osp, *oslot, *onodes, *opts, *ocoef = Py_None, *otr = Py_None, *oalb = Py_None,
              *orad = Py_None, *orows = Py_None, *oisa = Py_None, *ojob = Py_None, *onrm = Py_None,
              *obw = Py_None, *orng = Py_None, *omix = Py_None;
-    int method, order, accumulate = 0, threads = 0;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOOOOOO:interp", kwlist, &olo, &osp, &oslot, &onodes,
+    int method, order, accumulate = 0, threads = 0, lanes = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOOOOOOi:interp", kwlist, &olo, &osp, &oslot, &onodes,
                                      &order, &opts, &method, &ocoef, &otr, &oalb, &orad, &orows, &accumulate,
-                                     &threads, &oisa, &ojob, &onrm, &obw, &orng, &omix))
+                                     &threads, &oisa, &ojob, &onrm, &obw, &orng, &omix, &lanes))
         return NULL;
+    if (lanes != 0 && (lanes != SHG_TRANSFER_LANES || orng == Py_None || otr == Py_None)) {
+        PyErr_Format(PyExc_ValueError, "transfer_lanes: 0, or %d with transfer and ranges", SHG_TRANSFER_LANES);
+        return NULL;
+    }
     shg_isa isa;
     shg_job *job;
     if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
@@ -441,7 +445,10 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
             goto done;
         }
         const Py_ssize_t srow[1] = {M};
-        if ((otr != Py_None && get_array(otr, "transfer", 'd', 2, st, 0, &t)) ||
+        /* interleaved transfer: (ceil(M / L), N*N, L) */
+        const Py_ssize_t stl[3] = {lanes ? (M + lanes - 1) / lanes : 0, nc, lanes};
+        if ((otr != Py_None && (lanes ? get_array(otr, "transfer", 'd', 3, stl, 0, &t)
+                                      : get_array(otr, "transfer", 'd', 2, st, 0, &t))) ||
             (onrm != Py_None && (get_array(onrm, "normals", 'd', 2, sa, 0, &n) ||
                                  get_array(obw, "band_weights", 'd', 1, sbw, 0, &bw))) ||
             get_array(oalb, "albedo", 'd', 2, sa, 0, &a) ||
@@ -474,13 +481,13 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     Py_BEGIN_ALLOW_THREADS
     if (mx.held)
         status = shg_interp_fused_add_ranges(&g, p.view.buf, (size_t)M, (shg_interp_method)method,
-                                             t.held ? t.view.buf : NULL, n.held ? n.view.buf : NULL,
+                                             t.held ? t.view.buf : NULL, lanes, n.held ? n.view.buf : NULL,
                                              bw.held ? bw.view.buf : NULL, a.view.buf, mx.view.buf,
                                              (int)mx.view.shape[1], r.view.buf, rw.view.buf, rg.view.buf,
                                              (size_t)rg.view.shape[0], threads, isa, job);
     else if (rg.held)
         status = shg_interp_fused_ranges(&g, p.view.buf, (size_t)M, (shg_interp_method)method,
-                                         t.held ? t.view.buf : NULL, n.held ? n.view.buf : NULL,
+                                         t.held ? t.view.buf : NULL, lanes, n.held ? n.view.buf : NULL,
                                          bw.held ? bw.view.buf : NULL, a.view.buf, r.view.buf, rw.view.buf,
                                          rg.view.buf, (size_t)rg.view.shape[0], threads, isa, job);
     else if (n.held)

@@ -314,6 +314,8 @@ static size_t interp_coefficients(const shg_grid_desc *g, const double *points, 
  * the clamped cosine's odd bands above 1, drops its band). */
 typedef struct transfer_src {
     const double *rows;    /* [point][coefficient], or NULL */
+    int lanes;             /* 0: rows as above; SHG_TRANSFER_LANES: interleaved, point p's
+                            * coefficient i at rows[(p / L * nc + i) * L + p % L] (L = lanes) */
     const double *normals; /* [point][xyz] when rows is NULL */
     size_t nc, key_len;    /* coefficients; doubles that identify a point's transfer */
     int n_bands, n_active;
@@ -327,6 +329,7 @@ static void transfer_src_init(transfer_src *src, const shg_grid_desc *g, const d
                               const shg_radiance_out *out) {
     const int N = g->n_bands;
     src->rows = rows;
+    src->lanes = rows ? out->transfer_lanes : 0;
     src->normals = out->normals;
     src->n_bands = N;
     src->nc = (size_t)N * (size_t)N;
@@ -381,14 +384,27 @@ static void diffuse_transfer_lanes(const transfer_src *src, const vd n[3], doubl
     }
 }
 
-/* The transfer of points p .. p+VW-1 into tt [coefficient][lane]. */
-static void lanes_transfer(const transfer_src *src, size_t p, double *tt) {
+/* Where the interleaved rows keep point p's coefficient 0 (the rest every L doubles). */
+SHG_INLINE const double *interleaved_at(const transfer_src *src, size_t p) {
+    const size_t L = (size_t)src->lanes;
+    return src->rows + (p / L * src->nc) * L + p % L;
+}
+
+/* The transfer of points p .. p+VW-1 (p a multiple of VW) as [coefficient][lane], lane l
+ * of coefficient i at the result + i * *stride + l: the interleaved rows themselves (VW
+ * divides SHG_TRANSFER_LANES, so a lane group never straddles their blocks), or made in tt. */
+static const double *lanes_transfer(const transfer_src *src, size_t p, double *tt, size_t *stride) {
+    if (src->lanes) {
+        *stride = (size_t)src->lanes;
+        return interleaved_at(src, p);
+    }
+    *stride = VW;
     if (src->rows) {
         for (int l = 0; l < VW; l++) {
             const double *row = src->rows + (p + (size_t)l) * src->nc;
             for (size_t i = 0; i < src->nc; i++) tt[i * VW + l] = row[i];
         }
-        return;
+        return tt;
     }
     vd n[3];
     for (int a = 0; a < 3; a++) {
@@ -397,11 +413,17 @@ static void lanes_transfer(const transfer_src *src, size_t p, double *tt) {
         n[a] = v_loadu(lanes);
     }
     diffuse_transfer_lanes(src, n, tt);
+    return tt;
 }
 
 /* Point p's transfer vector: the caller's row, or made in t (through tt, as
  * the lanes are, so that both give the same bits). */
 static const double *point_transfer(const transfer_src *src, size_t p, double *t, double *tt) {
+    if (src->lanes) {
+        const double *at = interleaved_at(src, p);
+        for (size_t i = 0; i < src->nc; i++) t[i] = at[i * (size_t)src->lanes];
+        return t;
+    }
     if (src->rows) return src->rows + p * src->nc;
     const double *x = src->normals + 3 * p;
     const vd n[3] = {v_set1(x[0]), v_set1(x[1]), v_set1(x[2])};
@@ -421,7 +443,10 @@ SHG_INLINE int same_key(const double *a, const double *b, size_t n) {
     return 1;
 }
 
+/* The doubles that identify point p's transfer, or NULL (interleaved rows: no key, never
+ * shared; sharing is for flat unshadowed receivers, whose rows are made from normals). */
 SHG_INLINE const double *transfer_key(const transfer_src *src, size_t p) {
+    if (src->lanes) return NULL;
     return src->rows ? src->rows + p * src->nc : src->normals + 3 * p;
 }
 
@@ -491,12 +516,12 @@ SHG_INLINE int fused_point(const shg_grid_desc *g, const double inv_spacing[3], 
     vd w[8][8];
     const int nb = corner_weights(tv, g->spacing, method, w);
     const double *key = transfer_key(src, p);
-    if (sc->slot != cell.slot[0] || !same_key(sc->key, key, src->key_len)) {
+    if (!key || sc->slot != cell.slot[0] || !same_key(sc->key, key, src->key_len)) {
         const double *corner[8];
         cell_corners(g, &cell, corner);
-        memcpy(sc->key, key, src->key_len * sizeof(double));
+        if (key) memcpy(sc->key, key, src->key_len * sizeof(double));
         cell_sums(corner, nb, g->block_stride, point_transfer(src, p, t, tt), src, sc->s, n_ch);
-        sc->slot = cell.slot[0];
+        sc->slot = key ? cell.slot[0] : -1;
     }
     double (*s)[8][3] = sc->s;
     double r[3] = {0.0, 0.0, 0.0};
@@ -516,7 +541,8 @@ SHG_INLINE int fused_point(const shg_grid_desc *g, const double inv_spacing[3], 
 /* VW points of one cell, each with its own transfer vector (tt: [i][lane]):
  * the s sums per lane, eight corner chains at a time. */
 SHG_INLINE void lanes_own_transfer(const double *const corner[8], int nb, size_t bs, const double *tt,
-                                   const transfer_src *src, const vd w[8][8], vd rad[3], const int n_ch) {
+                                   size_t tstride, const transfer_src *src, const vd w[8][8], vd rad[3],
+                                   const int n_ch) {
     const size_t nc = src->nc;
     for (int b = 0; b < nb; b++)
         for (int ch = 0; ch < n_ch; ch++) {
@@ -525,7 +551,7 @@ SHG_INLINE void lanes_own_transfer(const double *const corner[8], int nb, size_t
             const size_t off = (size_t)b * bs + (size_t)ch * nc;
             for (int k = 0; k < src->n_active; k++) {
                 const size_t i = (size_t)src->active[k];
-                const vd ti = v_loadu(tt + i * VW);
+                const vd ti = v_loadu(tt + i * tstride);
                 for (int c = 0; c < 8; c++) acc[c] = v_fma(ti, v_set1(corner[c][off + i]), acc[c]);
             }
             vd part = v_set1(0.0);
@@ -556,6 +582,16 @@ SHG_INLINE size_t interp_fused_n(const shg_grid_desc *g, const double *points, s
     for (; p < end && p % VW; p++)
         if (!fused_point(g, inv_spacing, points, p, method, &src, albedo, out, shared_t, tt, &sc, n_ch) && p < bad) bad = p;
     for (; p + VW <= end; p += VW) {
+        /* the radiance rows two groups ahead: with rows they are scattered, and an added
+         * change (accumulate) waits on each one's load */
+        if (out->rows && p + 3 * VW <= end)
+            for (int l = 0; l < VW; l++) SHG_PREFETCH_W(out->radiance + 3 * (size_t)out->rows[p + 2 * VW + (size_t)l]);
+        /* interleaved transfer rows stream from memory, a block of nc x 8 doubles per 8
+         * points: the lines of the block after the next are asked for now */
+        if (src.lanes && p % (size_t)src.lanes == 0 && p + 3 * (size_t)src.lanes <= end) {
+            const char *ahead = (const char *)interleaved_at(&src, p + 2 * (size_t)src.lanes);
+            for (size_t b = 0; b < nc * (size_t)src.lanes * sizeof(double); b += 64) SHG_PREFETCH_R(ahead + b);
+        }
         /* Where the VW points fall, as grid_locate does it, lane-wise. */
         const double *x = points + 3 * p;
         vd t[3];
@@ -588,7 +624,7 @@ SHG_INLINE size_t interp_fused_n(const shg_grid_desc *g, const double *points, s
         cell_corners(g, &cell, corner);
         /* one transfer vector for all lanes? (bitwise: flat receivers) */
         const double *key0 = transfer_key(&src, p);
-        int shared = 1;
+        int shared = key0 != NULL;
         for (int l = 1; l < VW && shared; l++) shared = same_key(key0, transfer_key(&src, p + (size_t)l), src.key_len);
         vd rad[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
         if (shared) {
@@ -604,8 +640,9 @@ SHG_INLINE size_t interp_fused_n(const shg_grid_desc *g, const double *points, s
                 for (int ch = 0; ch < n_ch; ch++) rad[ch] = v_add(rad[ch], part[ch]);
             }
         } else {
-            lanes_transfer(&src, p, tt);
-            lanes_own_transfer(corner, nb, bs, tt, &src, (const vd(*)[8])w, rad, n_ch);
+            size_t tstride;
+            const double *lt = lanes_transfer(&src, p, tt, &tstride);
+            lanes_own_transfer(corner, nb, bs, lt, tstride, &src, (const vd(*)[8])w, rad, n_ch);
         }
         for (int c = 0; c < 3; c++) v_storeu(radbuf + (size_t)c * VW, rad[c]);
         for (int l = 0; l < VW; l++)

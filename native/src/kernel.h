@@ -102,6 +102,9 @@ typedef struct shg_radiance_out {
      * sum_j mix[c * n_mix + j] x channel j (shg_interp_fused_add_ranges). */
     const double *mix;
     int n_mix;
+    /* fused radiance with transfer rows: 0, [point][coefficient]; SHG_TRANSFER_LANES,
+     * interleaved (shg_interp_fused_ranges) */
+    int transfer_lanes;
 } shg_radiance_out;
 
 typedef size_t (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,

@@ -21,6 +21,15 @@
 #  define SHG_INLINE static inline __attribute__((always_inline))
 #endif
 
+/* Hints that the line at p is about to be written or read (no-ops where unknown). */
+#if defined(__GNUC__)
+#  define SHG_PREFETCH_W(p) __builtin_prefetch((const void *)(p), 1)
+#  define SHG_PREFETCH_R(p) __builtin_prefetch((const void *)(p), 0)
+#else
+#  define SHG_PREFETCH_W(p) ((void)(p))
+#  define SHG_PREFETCH_R(p) ((void)(p))
+#endif
+
 /* Unroll the next loop completely: register-resident accumulator arrays stay
  * in registers only when their loops are fully unrolled, and gcc stops
  * unrolling by itself at 16 trips. */

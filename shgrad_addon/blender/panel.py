@@ -105,7 +105,7 @@ def _draw_preview(layout, preview: state.Preview) -> None:
                        f"{preview.last_update_polygons} polygons evaluated")
         shade = getattr(bake, "last_shade", None)
         if shade is not None:
-            box.label(text=f"Reshaded {100 * shade.vertices / max(len(bake.receivers), 1):.0f} % of the vertices "
+            box.label(text=f"Reshaded {100 * shade.touched / max(len(bake.receivers), 1):.0f} % of the vertices "
                            f"(the rest within {100 * bake.incremental_tolerance:.2g} % of RMS)")
 
 

@@ -43,7 +43,7 @@ import numpy as np
 
 from . import glossy as _glossy
 from .errors import InvalidInputError, InvalidTypeError
-from .grid import SHGrid, _polygon_difference, _polygon_key, cell_of_points, flat_cell_index
+from .grid import SHGrid, _polygon_difference, _polygon_key, cell_of_points, flat_cell_index, interleaved_transfer
 from .lights import LightSet
 from .plan import BakePlan, Receivers, _polygon_arrays, _stiff_pairs
 from .sh import sh_eval
@@ -72,7 +72,8 @@ class PreviewBake:
 
     # shadowed bakes only (None: unshadowed, the kernel makes t(v) from the normal)
     _shadow_transfer = None     # (M, N*N) shadowed transfer rows, receivers' order (the cache's array)
-    _transfer_sorted = None     # (M, N*N) the same rows in cell order, for the fused shading
+    _transfer_sorted = None     # the same rows in cell order, interleaved for the fused shading's lanes
+                                # (grid.interleaved_transfer: (ceil(M/8), N*N, 8))
     shadow_blocked = ()         # shadow.BlockedBehind: lights that occluders behind them shadow
     shadow_band_error = None    # shadow.shadow_band_limit's estimate at the plan's order
 
@@ -211,8 +212,8 @@ class PreviewBake:
         if incremental and self._followed_shade is not None and self._followed_shade.is_for(out):
             return self._shade_changed_cells(out)
         if self._transfer_sorted is not None:   # shadowed: the traced transfer rows, in cell order
-            self.grid._fused(self._pos_sorted, self.method, self._albedo_sorted, self._cell_order, out,
-                             accumulate=False, transfer=self._transfer_sorted)
+            self.grid.shade_ranges(self._pos_sorted, self._albedo_sorted, self._cell_order, out,
+                                   np.array([[0, M]]), self.method, transfer=self._transfer_sorted)
         else:
             self.grid.diffuse_radiance(self._pos_sorted, self._nrm_sorted, self._albedo_sorted, self.method,
                                        rows=self._cell_order, add_to=out, accumulate=False)
@@ -252,13 +253,14 @@ class PreviewBake:
         gain = self.__dict__.get("_gain")
         if gain is None:
             N = self.plan.order
-            if self._transfer_sorted is not None:   # band by band through one (M,) buffer
-                T, buf = self._transfer_sorted, np.empty(len(self._cell_order))
+            if self._transfer_sorted is not None:   # band by band through one buffer (interleaved rows)
+                T, M = self._transfer_sorted, len(self._cell_order)
+                buf = np.empty((T.shape[0], T.shape[2]))
                 tmax = np.empty((len(self._cell_keys), N))
                 for l in range(N):
                     band = T[:, l * l:(l + 1) * (l + 1)]
-                    np.sqrt(np.einsum("ij,ij->i", band, band, out=buf), out=buf)
-                    tmax[:, l] = np.maximum.reduceat(buf, self._cell_start)
+                    np.sqrt(np.einsum("gil,gil->gl", band, band, out=buf), out=buf)
+                    tmax[:, l] = np.maximum.reduceat(buf.reshape(-1)[:M], self._cell_start)
             else:   # the kernel's unit-normal transfer: the same band norms at every vertex
                 w = clamped_cosine_bands(N) / np.pi
                 l = np.arange(N)
@@ -280,36 +282,109 @@ class PreviewBake:
             if f is not None and len(verts):
                 f.pending[self._cell_positions(verts)] = np.inf
 
+    # What adding an edit's change costs per vertex, relative to recomputing it, by the
+    # number of colour factors (bench/bench_shadowed_bake.py measures both)
+    _CHANGE_COST = {1: 0.45, 2: 0.75}
+
     def _shade_changed_cells(self, out: np.ndarray) -> np.ndarray:
         followed, M = self._followed_shade, len(self.receivers)
         count = self._stiff_count()
         flat = out.reshape(-1)
+        kind = (dict(transfer=self._transfer_sorted) if self._transfer_sorted is not None
+                else dict(normals=self._nrm_sorted))
+        # the one edit since the last shade, when its change was kept with fewer than 3 factors
+        edit = followed.edit if followed.edits == 1 else None
+        followed.edit, followed.edits = None, 0
+        factors = 0 if edit is None else edit[0].mix.shape[1]
+        if factors not in self._CHANGE_COST:
+            edit = None
+        added = np.zeros(len(self._cell_keys), bool)   # cells that got the change added in this call
+        spent = [0.0]   # vertices recomputed, or their change added (at its relative cost)
 
-        def shade(sel):
-            ranges = _runs(sel, self._cell_start, self._cell_end)
-            if int((ranges[:, 1] - ranges[:, 0]).sum()) > 0.6 * M:
-                raise _ShadeAll   # most of it: the whole-array pass costs no more and skips the bookkeeping
-            kind = (dict(transfer=self._transfer_sorted) if self._transfer_sorted is not None
-                    else dict(normals=self._nrm_sorted))
+        def cells_ranges(cells):
+            return _runs(cells, self._cell_start, self._cell_end) if cells.size else np.zeros((0, 2), np.int64)
+
+        def redo(ranges, n):
             self.grid.shade_ranges(self._pos_sorted, self._albedo_sorted, self._cell_order, out, ranges,
                                    self.method, **kind)
             # the stiff corrections of the vertices just shaded (work in proportion to those)
             lengths = ranges[:, 1] - ranges[:, 0]
-            idx = np.repeat(ranges[:, 0] - np.r_[0, np.cumsum(lengths)[:-1]], lengths) + np.arange(lengths.sum())
+            idx = np.repeat(ranges[:, 0] - np.r_[0, np.cumsum(lengths)[:-1]], lengths) + np.arange(n)
             rows = self._cell_order[idx]
             fix = rows[count[rows] > 0]
             out[fix] += self.correction[fix]
-            followed.sumsq = float(flat @ flat)
-            return int(lengths.sum())
 
+        def shade(sel):
+            # a cell gets this edit's change added when what it would still leave out (the
+            # changes skipped before it) is at most half the threshold: every cell recomputed
+            # then settles at least half a threshold of skipped changes, and a cell never hovers
+            # at the threshold, taking every later edit. Recomputed: the rest (and cells whose
+            # stiff corrections changed, inf, or that got the change added already)
+            def split(room):
+                by_change = ((before <= room * threshold[0]) & ~added[sel] if edit is not None
+                             else np.zeros(sel.size, bool))
+                r_redo, r_add = cells_ranges(sel[~by_change]), cells_ranges(sel[by_change])
+                n_redo, n_add = int((r_redo[:, 1] - r_redo[:, 0]).sum()), int((r_add[:, 1] - r_add[:, 0]).sum())
+                return by_change, r_redo, r_add, n_redo, n_add, n_redo + n_add * self._CHANGE_COST.get(factors, 1.0)
+
+            before = followed.pending[sel] - edit[1][sel] if edit is not None else None
+            by_change, r_redo, r_add, n_redo, n_add, cost = split(0.5)
+            if cost > 0.6 * M and edit is not None:
+                # so much to recompute that the change goes in wherever the bound allows it
+                by_change, r_redo, r_add, n_redo, n_add, cost = split(1.0)
+            if cost > 0.6 * M:
+                raise _ShadeAll   # most of it: the whole-array pass costs no more and skips the bookkeeping
+            add = sel[by_change]
+            left = np.zeros(sel.size)
+            if n_add:
+                self.grid.shade_change(self._pos_sorted, self._albedo_sorted, self._cell_order, out, r_add,
+                                       self.method, change=edit[0], **kind)
+                added[add] = True
+                # what is left out there is what was before this edit (its own change is in)
+                left[by_change] = np.maximum(before[by_change], 0.0)
+            if n_redo:
+                redo(r_redo, n_redo)
+            spent[0] += cost
+            followed.sumsq = float(flat @ flat)
+            return (n_redo, n_add), left
+
+        threshold = [0.0]   # the threshold of the pass under way (bring_up_to_date's `on_pass`)
         try:
-            report = followed.bring_up_to_date(self.incremental_tolerance, 3 * M, shade)
+            report = followed.bring_up_to_date(self.incremental_tolerance, 3 * M, shade,
+                                               on_pass=lambda t: threshold.__setitem__(0, t))
         except _ShadeAll:
             report = None
         if report is None:   # most cells changed (or, never seen, the RMS kept falling): shade everything
             return self.radiance(out)
-        self.last_shade = report
+        self.last_shade = self._upkeep(out, report, threshold[0], self._UPKEEP_SHARE * M - spent[0], redo)
         return out
+
+    # An edit that cost less than this share of a full shade spends the rest recomputing the
+    # cells with the most skipped change: they then have room for later edits' changes to be
+    # added or skipped, so a light jumped across the room is mostly added, not recomputed.
+    _UPKEEP_SHARE = 0.08
+
+    def _upkeep(self, out, report: "ShadeReport", threshold: float, budget: float, redo) -> "ShadeReport":
+        followed = self._followed_shade
+        if budget <= 0 or threshold <= 0:
+            return report
+        cand = np.flatnonzero(followed.pending > 0.25 * threshold)
+        if cand.size == 0:
+            return report
+        most = cand[np.argsort(-followed.pending[cand], kind="stable")]
+        sizes = (self._cell_end - self._cell_start)[most]
+        take = np.sort(most[:int(np.searchsorted(np.cumsum(sizes), budget, side="right"))])
+        if take.size == 0:
+            return report
+        ranges = _runs(take, self._cell_start, self._cell_end)
+        n = int((ranges[:, 1] - ranges[:, 0]).sum())
+        redo(ranges, n)
+        followed.pending[take] = 0.0
+        flat = out.reshape(-1)
+        followed.sumsq = float(flat @ flat)
+        rms = followed._rms(3 * len(self.receivers))
+        return ShadeReport(False, report.cells + int(take.size), report.vertices + n,
+                           float(followed.pending.max(initial=0.0) / rms) if rms > 0 else 0.0, report.added)
 
     # ------------------------------------------------------------ glossy receivers
 
@@ -441,7 +516,7 @@ class PreviewBake:
         if vectors is None:   # no occluder triangle: the unshadowed transfer is the exact answer
             return
         self._shadow_transfer = vectors
-        self._transfer_sorted = np.ascontiguousarray(vectors[self._cell_order])
+        self._transfer_sorted = interleaved_transfer(vectors[self._cell_order])
         self._cell_gain()   # the rows' band norms for incremental shading: here, not at the first edit
         # lights that geometry behind them would shadow (visibility is traced to infinity)
         self.shadow_blocked = occluders_behind_lights(cache.scene, self.lights, self.receivers.positions,
@@ -486,11 +561,19 @@ class PreviewBake:
             if change is None:   # kept: fresh pages cost more than the edit's own bookkeeping here
                 change = self._change = np.zeros((self.grid._node_blocks.shape[0], 4, 3, self.plan.order))
             change.fill(0.0)
-        evaluated = self.grid.update(kept_new, job=job, change=change)
+        # the change itself is kept (as colour factors) when radiance is followed: cells it moves
+        # too far then get it added (shade_change), a third of recomputing them for one light
+        keep = self._followed_shade is not None and self.method in ("trilinear", "hermite")
+        evaluated = self.grid.update(kept_new, job=job, change=change, keep_change=keep)
         if change is not None and evaluated:
             bound = self.grid.change_bound_per_cell(change, self._corners, self.method)   # (C, 3, N) per band
-            if self._followed_shade is not None:   # radiance: Cauchy-Schwarz band by band
-                self._followed_shade.pending += np.einsum("ckl,ckl->ck", bound, self._gain).max(axis=1)
+            followed = self._followed_shade
+            if followed is not None:   # radiance: Cauchy-Schwarz band by band
+                edit_bound = np.einsum("ckl,ckl->ck", bound, self._gain).max(axis=1)
+                followed.pending += edit_bound
+                followed.edits += 1
+                followed.edit = ((self.grid.last_change, edit_bound)
+                                 if followed.edits == 1 and self.grid.last_change is not None else None)
             if self._followed_glossy is not None:  # the coefficient vector's norm
                 self._followed_glossy.pending += np.sqrt(np.square(bound).sum(axis=2)).max(axis=1)
         starts = np.concatenate([[0], np.cumsum(self.lights.counts)])
@@ -529,6 +612,11 @@ class _Followed:
     key: object
     pending: np.ndarray
     sumsq: float         # sum of squares of the output as it stands
+    # The light edits since the output was last brought up to date, and the one edit's own
+    # node change (grid.NodeChange) with its per-cell bound when there was exactly one:
+    # a cell it moved too far can then get that change added, not be recomputed.
+    edits: int = 0
+    edit: "tuple | None" = None
 
     @staticmethod
     def where(out: np.ndarray):
@@ -541,22 +629,28 @@ class _Followed:
         owner, at = self.where(out)
         return self.ref() is owner and self.at == at and self.key == key
 
-    def bring_up_to_date(self, tol: float, count: int, write) -> "ShadeReport | None":
-        """Rewrites (write(cells) -> entries written, keeping sumsq current) every cell whose
-        pending bound exceeds tol x RMS, until none does (rewriting may lower the RMS). None
-        if that does not settle (the caller then writes everything)."""
-        cells = entries = 0
+    def bring_up_to_date(self, tol: float, count: int, write, on_pass=None) -> "ShadeReport | None":
+        """Rewrites (write(cells) -> entries written, keeping sumsq current, or ((entries
+        rewritten, entries that had a change added), the cells' bounds still pending)) every cell whose pending bound exceeds tol x RMS, until
+        none does (rewriting may lower the RMS). None if that does not settle (the caller
+        then writes everything)."""
+        cells, entries = 0, np.zeros(2, np.int64)   # entries rewritten, entries that had a change added
         # the RMS is the output's own, which may be off by the threshold itself:
         # t = tol / (1 + tol) of it keeps every entry within tol x the exact values' RMS
         t = tol / (1 + tol)
         for _ in range(8):
-            sel = np.flatnonzero(self.pending > t * self._rms(count))
+            threshold = t * self._rms(count)
+            if on_pass is not None:
+                on_pass(threshold)   # (a writer may want to know how far below it a cell stays)
+            sel = np.flatnonzero(self.pending > threshold)
             if sel.size == 0:
                 rms = self._rms(count)
-                return ShadeReport(False, cells, entries,
-                                   float(self.pending.max(initial=0.0) / rms) if rms > 0 else 0.0)
-            entries += write(sel)
-            self.pending[sel] = 0.0
+                return ShadeReport(False, cells, int(entries[0]),
+                                   float(self.pending.max(initial=0.0) / rms) if rms > 0 else 0.0, int(entries[1]))
+            written = write(sel)
+            counted, left = written if isinstance(written, tuple) else (written, 0.0)
+            entries += np.asarray(counted) * (1, 1) if np.ndim(counted) else (counted, 0)
+            self.pending[sel] = left   # 0 where rewritten exactly; what is still left out where a change was added
             cells += sel.size
         return None
 
@@ -576,9 +670,15 @@ def _runs(cells: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
 class ShadeReport:
     """What one PreviewBake.radiance() call recomputed."""
     full: bool          # every vertex (a full shade) or only the cells an edit changed enough
-    cells: int          # cells holding receivers that were recomputed
-    vertices: int       # receivers recomputed
+    cells: int          # cells holding receivers that were recomputed or had the edit's change added
+    vertices: int       # receivers recomputed (a cell met in two passes counts twice)
     skipped: float      # bound on the change still left out at any vertex, relative to the RMS radiance
+    added: int = 0      # receivers that had the edit's change added (grid.shade_change), not recomputed
+
+    @property
+    def touched(self) -> int:
+        """Receivers written, recomputed or by their change."""
+        return self.vertices + self.added
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,33 @@ from .sh import _INTERRUPTIBLE_PAIRS, MAX_ORDER
 from .transfer import clamped_cosine_bands
 
 METHODS = {"trilinear": 0, "hermite": 1, "hermite_fd": 2}
+TRANSFER_LANES = 8   # SHG_TRANSFER_LANES: points per block of interleaved transfer rows
+
+
+def interleaved_transfer(rows: np.ndarray) -> np.ndarray:
+    """Transfer rows (M, N*N) interleaved as the shading's SIMD lanes read them: (ceil(M/8),
+    N*N, 8), point p's coefficient i at [p // 8, i, p % 8] (the padding lanes zero). The
+    range shadings (shade_ranges, shade_change) take either form; this one reads as it lies."""
+    rows = real_array(rows, "transfer")
+    M, nc = rows.shape
+    out = np.zeros((-(-M // TRANSFER_LANES), nc, TRANSFER_LANES))
+    full = M // TRANSFER_LANES
+    out[:full] = rows[:full * TRANSFER_LANES].reshape(full, TRANSFER_LANES, nc).transpose(0, 2, 1)
+    if M > full * TRANSFER_LANES:
+        out[full, :, :M - full * TRANSFER_LANES] = rows[full * TRANSFER_LANES:].T
+    return out
+
+
+def _transfer_kind(order: int, transfer, normals) -> dict:
+    """The interp keywords of a range shading's transfer: rows (M, N*N), interleaved rows
+    (interleaved_transfer), or unit normals (the unshadowed diffuse transfer made natively)."""
+    if (transfer is None) == (normals is None):
+        raise InvalidInputError("give transfer or normals")
+    if normals is not None:
+        return dict(normals=xyz_array_unchecked(normals, "normals"),
+                    band_weights=clamped_cosine_bands(order) / np.pi)
+    tr = real_array(transfer, "transfer")
+    return dict(transfer=tr, transfer_lanes=TRANSFER_LANES) if tr.ndim == 3 else dict(transfer=tr)
 BLOCKS = 8  # value, dx, dy, dz, dxdy, dxdz, dydz, dxdydz
 
 
@@ -389,20 +416,17 @@ class SHGrid:
 
     def shade_ranges(self, points, albedo, rows, out, ranges, method: str = "hermite", *, transfer=None,
                      normals=None) -> np.ndarray:
-        """radiance() (transfer (M, N*N)) or diffuse_radiance() (normals (M, 3)) for the points
+        """radiance() (transfer (M, N*N) or interleaved_transfer's form) or diffuse_radiance()
+        (normals (M, 3)) for the points
         in `ranges` only ((R, 2) int64 [start, end), ascending, disjoint): point p's radiance
         is stored to out[rows[p]] (out (M, 3), rows (M,) a permutation), every other row of
         `out` is left as it is and no other point is read: what reshades the cells a light
         edit changed. A range that is a run of whole cells (points in cell order) gets the
         bits the whole-array call gives those points; other ranges agree to rounding."""
         pts = xyz_array_unchecked(points, "points")
-        if (transfer is None) == (normals is None):
-            raise InvalidInputError("give transfer or normals")
+        kind = _transfer_kind(self.order, transfer, normals)
         if rows is None:
             raise InvalidInputError("rows are required with ranges")
-        kind = (dict(transfer=real_array(transfer, "transfer")) if transfer is not None else
-                dict(normals=xyz_array_unchecked(normals, "normals"),
-                     band_weights=clamped_cosine_bands(self.order) / np.pi))
         return self._fused(pts, method, albedo, rows, out, accumulate=False,
                            ranges=np.ascontiguousarray(ranges, dtype=np.int64).reshape(-1, 2), **kind)
 
@@ -437,11 +461,7 @@ class SHGrid:
         if method not in ("trilinear", "hermite"):
             raise InvalidInputError(f"shade_change interpolates with 'trilinear' or 'hermite', got {method!r}")
         pts = xyz_array_unchecked(points, "points")
-        if (transfer is None) == (normals is None):
-            raise InvalidInputError("give transfer or normals")
-        kind = (dict(transfer=real_array(transfer, "transfer")) if transfer is not None else
-                dict(normals=xyz_array_unchecked(normals, "normals"),
-                     band_weights=clamped_cosine_bands(self.order) / np.pi))
+        kind = _transfer_kind(self.order, transfer, normals)
         alb = real_array(albedo, "albedo")
         _native.call("interp", self.lo, self.spacing, self.node_slot, change.nodes, self.order, pts,
                      METHODS[method], albedo=alb, radiance=out, rows=np.ascontiguousarray(rows, dtype=np.int64),

@@ -56,9 +56,9 @@ def test_moving_a_light_updates_only_that_light(scene):
     assert p.last_update_polygons <= 2          # the old polygon out, the new one in; 3 others untouched
     assert not np.array_equal(before, p.radiance)
     # the handler shades incrementally (here every cell changed beyond the bound: all of them) ...
-    assert p.bake.last_shade.vertices == len(p.bake.receivers)
+    assert p.bake.last_shade.touched == len(p.bake.receivers)
     reshaded = [t for t in H.draw_panel() if t.startswith("Reshaded")]
-    assert len(reshaded) == 1 and f"{100 * p.bake.last_shade.vertices / len(p.bake.receivers):.0f} %" in reshaded[0]
+    assert len(reshaded) == 1 and f"{100 * p.bake.last_shade.touched / len(p.bake.receivers):.0f} %" in reshaded[0]
     _assert_equals_fresh_bake(p)                # ... within the edit tolerance of a full shade
 
 

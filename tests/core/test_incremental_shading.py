@@ -70,7 +70,7 @@ def test_every_vertex_stays_within_the_edit_tolerance_of_a_full_shade(demo, shad
     assert tol == pytest.approx(bake.plan.tolerance / 4)
     live = bake.radiance()
     reference = _bake(demo, shadows)   # the same plan and grid, shaded in full at every step
-    skipped_some = partial = 0
+    skipped_some = partial = added = 0
     worst = 0.0
     for lights in _edits(demo.lights, np.random.default_rng(7), 40):
         bake.update(lights)
@@ -78,16 +78,21 @@ def test_every_vertex_stays_within_the_edit_tolerance_of_a_full_shade(demo, shad
         bake.radiance(live, incremental=True)
         full = reference.radiance()
         report = bake.last_shade   # (full when most cells changed: then it is the whole-array pass)
-        assert report.full == (report.vertices == len(live) and report.skipped == 0)
+        if report.full:
+            assert report.vertices == len(live) and report.skipped == 0 and report.added == 0
+        else:
+            assert 0 <= report.added and report.vertices >= 0 and report.cells <= 2 * len(bake._cell_keys)
         err = np.abs(live - full).max() / _rms(full)
         assert err <= tol * (1 + 1e-9), (err, tol, report)
         assert 0 <= report.skipped <= tol * (1 + 1e-9)
         assert err <= report.skipped * (1 + 1e-6) + 1e-12, (err, report)   # the report bounds what it left
         worst = max(worst, err)
-        skipped_some += report.vertices < len(live)
-        partial += 0 < report.vertices < len(live)
+        skipped_some += report.touched < len(live)
+        partial += 0 < report.touched < len(live)
+        added += report.added > 0
     # the bound is not vacuous: edits skip work, and what they leave is of the bound's size
     assert skipped_some >= 10 and partial >= 5, (skipped_some, partial)
+    assert added >= 3, added   # and some cells took an edit's change added, not recomputed
     assert worst > 0.05 * tol, worst
 
 
