@@ -180,6 +180,48 @@ int main(int argc, char **argv) {
         } else {
             refused++;
         }
+        if (N >= 1 && N <= SHG_MAX_BANDS && below(2)) {
+            /* the factored node form: lights along one factor (or lying about it), hostile mix;
+             * RGB nodes must be mix x the factor stored aside, both finite */
+            const size_t bs = 3 * nc + (size_t)below(3), ns = 4 * bs + (size_t)below(2) * bs;
+            double *nodes = calloc((size_t)M * ns, sizeof(double)), *fac = calloc((size_t)M * 4 * bs, sizeof(double));
+            double mix[9], rad1[12];
+            for (int k = 0; k < 9; k++) mix[k] = below(8) ? uniform() * 2 - 1 : hostile();
+            for (int i = 0; i < P; i++) {
+                rad1[3 * i] = below(8) ? uniform() : hostile();
+                rad1[3 * i + 1] = below(10) ? 0.0 : uniform(); /* sometimes beyond the one factor */
+                rad1[3 * i + 2] = 0.0;
+            }
+            shg_lightset *l1 = NULL;
+            if (shg_lightset_create(verts, (size_t)V, counts, (size_t)P, rad1, sided, &l1) == SHG_OK) {
+                const int nf = below(10) ? 1 : below(5) - 1;
+                const shg_status sf = shg_eval_nodes_factored(l1, pts, (size_t)M, N, nodes, ns, bs, 1, below(2), NULL,
+                                                              NULL, fac, 4 * bs, mix, nf, 1 + below(3),
+                                                              (shg_isa)(below(4) - 1), NULL);
+                if (sf == SHG_OK) {
+                    for (int k = 0; k < M; k++)
+                        for (int b = 0; b < 4; b++)
+                            for (size_t i = 0; i < nc; i++) {
+                                const double f = fac[(size_t)k * 4 * bs + (size_t)b * bs + i];
+                                for (int ch = 0; ch < 3; ch++) {
+                                    const double v = nodes[(size_t)k * ns + (size_t)b * bs + (size_t)ch * nc + i];
+                                    /* (several factors: only finiteness is checked) */
+                                    if (!isfinite(v) || !isfinite(f) ||
+                                        (nf == 1 && fabs(v - mix[ch] * f) > 1e-12 * (fabs(v) + 1e-300) + 1e-300)) {
+                                        fprintf(stderr, "factored nodes differ at iteration %d: %.17g vs %.17g x %.17g\n", it,
+                                                v, mix[ch * nf], f);
+                                        return 1;
+                                    }
+                                }
+                            }
+                } else if (sf != SHG_ERR_INVALID_ARGUMENT && sf != SHG_ERR_UNSUPPORTED_ISA) {
+                    fprintf(stderr, "unexpected factored status %d: %s\n", sf, shg_last_error_message());
+                    return 1;
+                }
+                shg_lightset_destroy(l1);
+            }
+            free(nodes); free(fac);
+        }
         shg_lightset_destroy(ls);
         free(verts); free(pts); free(coeffs); free(grads);
     }
@@ -284,6 +326,38 @@ int main(int argc, char **argv) {
             } else if (sr != SHG_OK && sr != SHG_ERR_INVALID_ARGUMENT && sr != SHG_ERR_UNSUPPORTED_ISA) {
                 fprintf(stderr, "unexpected range shading status %d: %s\n", sr, shg_last_error_message());
                 return 1;
+            }
+            if (sr == SHG_OK && sw == SHG_OK && below(2)) {
+                /* the added form on interleaved rows with mix = identity: whole + (-7) inside the
+                 * ranges, -7 elsewhere; and a hostile mix or n_mix is refused by name */
+                const size_t L = SHG_TRANSFER_LANES, blocks = ((size_t)M + L - 1) / L;
+                double *inter = calloc(blocks * nq * L, sizeof(double));
+                for (int k = 0; k < M; k++)
+                    for (size_t i = 0; i < nq; i++) inter[((size_t)k / L * nq + i) * L + (size_t)k % L] = transfer[(size_t)k * nq + i];
+                double eye[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+                const int nm = below(8) ? 3 : below(6) - 1;
+                if (below(10) == 0) eye[below(9)] = hostile();
+                for (int k = 0; k < 3 * M; k++) part[k] = -7.0;
+                const shg_status sa = shg_interp_fused_add_ranges(&g, pts, (size_t)M, method, inter, (int)L, NULL, NULL,
+                                                                  albedo, eye, nm, part, perm, ranges, nr, 1 + below(3),
+                                                                  (shg_isa)(below(4) - 1), NULL);
+                if (sa == SHG_OK && nm == 3) {
+                    for (int p = 0; p < M; p++) {
+                        int inside = 0;
+                        for (size_t r = 0; r < nr; r++) inside |= p >= ranges[2 * r] && p < ranges[2 * r + 1];
+                        for (int ch = 0; ch < 3; ch++) {
+                            const double got = part[3 * perm[p] + ch], want = inside ? whole[3 * perm[p] + ch] - 7.0 : -7.0;
+                            if (!(fabs(got - want) <= 1e-12 * (fabs(want) + 1.0))) {
+                                fprintf(stderr, "added range shading differs at iteration %d: got %.17g want %.17g\n", it, got, want);
+                                return 1;
+                            }
+                        }
+                    }
+                } else if (sa != SHG_OK && sa != SHG_ERR_INVALID_ARGUMENT && sa != SHG_ERR_UNSUPPORTED_ISA) {
+                    fprintf(stderr, "unexpected added range status %d: %s\n", sa, shg_last_error_message());
+                    return 1;
+                }
+                free(inter);
             }
             free(perm); free(whole); free(part);
         }

@@ -600,8 +600,8 @@ class NodeChange:
 def colour_factors(radiance: np.ndarray):
     """(radiance', mix): the polygons' radiance (P, 3) as colour factors. Polygons whose
     colours agree up to sign (exactly: a moved light's old copy, negated, and its new one)
-    share a factor, so radiance'[p] = +-(unit vector of its factor), mix[:, j] = that
-    factor's colour, and mix @ radiance'[p] = radiance[p] bit for bit. More than 3 colours:
+    share a factor, so radiance'[p] = +-(unit vector of its factor j < r), mix[:, j] = that
+    factor's colour, and mix @ radiance'[p, :r] = radiance[p] bit for bit. More than 3 colours:
     the channels themselves (radiance' = radiance, mix = identity)."""
     rad = np.asarray(radiance, dtype=np.float64).reshape(-1, 3)
     nz = rad != 0

@@ -1,0 +1,134 @@
+"""A light edit's change, kept and shaded on its own (SHGrid.update(keep_change=True),
+shade_change, colour_factors) and the interleaved transfer rows: against what they
+stand for, computed independently: a full shade of the grid before and after the
+edit (their difference), the unfactored update, and the row-major transfer."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shgrad_addon.core import LightSet, SHGrid
+from shgrad_addon.core.grid import colour_factors, interleaved_transfer
+
+
+def _quads(rng, n):
+    """n downward-facing quads above the box [0, 2]^2 x [0, 1], random colours."""
+    corners = np.array([[0, 0, 0], [0, 0.3, 0], [0.3, 0.3, 0], [0.3, 0, 0]])
+    v = np.concatenate([np.array([rng.uniform(0, 1.7), rng.uniform(0, 1.7), rng.uniform(1.3, 2.0)]) + corners
+                        for _ in range(n)])
+    return LightSet.from_polygons(v, np.full(n, 4), rng.uniform(0.2, 2.0, (n, 3)))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rng = np.random.default_rng(5)
+    lights = _quads(rng, 12)
+    pts = rng.uniform([0, 0, 0], [2, 2, 1], (3001, 3))
+    T = rng.normal(0, 0.3, (len(pts), 25))
+    n = rng.normal(size=(len(pts), 3))
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    return lights, pts, T, n, rng.uniform(0.1, 0.9, (len(pts), 3))
+
+
+def _grid(lights, pts):
+    return SHGrid.build(lights, [-0.1, -0.1, -0.1], [2.1, 2.1, 1.1], (7, 7, 5), 5, receivers=pts)
+
+
+def _edited(lights, rng, kind):
+    v, rad = lights.vertices.copy(), lights.radiance.copy()
+    if kind == "move":
+        v[8:12] += rng.normal(0, 0.3, 3)
+    elif kind == "move two":      # two lights of different colours: two factors
+        v[8:12] += rng.normal(0, 0.3, 3)
+        v[20:24] += rng.normal(0, 0.3, 3)
+    elif kind == "recolour":      # old colour out, new in: two factors
+        rad[3] *= [0.5, 1.0, 2.0]
+    elif kind == "many":          # four colours change: the channels themselves
+        for i in range(4):
+            v[4 * i:4 * i + 4] += 0.05
+    return LightSet.from_polygons(v, lights.counts, rad, lights.two_sided)
+
+
+@pytest.mark.parametrize("kind, factors", [("move", 1), ("move two", 2), ("recolour", 2), ("many", 3)])
+@pytest.mark.parametrize("method", ["trilinear", "hermite"])
+def test_the_added_change_is_the_difference_of_full_shades(scene, kind, factors, method):
+    lights, pts, T, n, alb = scene
+    edited = _edited(lights, np.random.default_rng(1), kind)
+    before, after, kept = _grid(lights, pts), _grid(edited, pts), _grid(lights, pts)
+    assert kept.update(edited, keep_change=True) > 0
+    change = kept.last_change
+    assert change.mix.shape == (3, factors)
+    # the grid itself: the same as without factors, to rounding
+    plain = _grid(lights, pts)
+    plain.update(edited)
+    scale = np.abs(plain.nodes).max()
+    assert np.abs(kept.nodes - plain.nodes).max() <= 1e-14 * scale
+    rows = np.random.default_rng(2).permutation(len(pts))
+    for kw, full_before, full_after in (
+            (dict(transfer=T), before.radiance(pts, T, alb, method), after.radiance(pts, T, alb, method)),
+            (dict(transfer=interleaved_transfer(T)), before.radiance(pts, T, alb, method),
+             after.radiance(pts, T, alb, method)),
+            (dict(normals=n), before.diffuse_radiance(pts, n, alb, method), after.diffuse_radiance(pts, n, alb, method))):
+        out = np.full((len(pts), 3), np.nan)
+        out[rows] = full_before
+        ranges = np.array([[0, 700], [1203, 1990], [2500, 3001]])
+        kept.shade_change(pts, alb, rows, out, ranges, method, change=change, **kw)
+        inside = np.zeros(len(pts), bool)
+        for a, b in ranges:
+            inside[a:b] = True
+        size = np.abs(full_after - full_before).max()
+        assert size > 1e-3 * np.abs(full_after).max()            # the edit changed something
+        assert np.abs(out[rows[inside]] - full_after[inside]).max() <= 1e-12 * np.abs(full_after).max()
+        assert np.array_equal(out[rows[~inside]], full_before[~inside])   # nothing else written
+
+
+def test_colour_factors_rebuild_every_radiance_bit_for_bit():
+    rng = np.random.default_rng(3)
+    c = rng.uniform(0, 3, (3, 3))
+    rad = np.array([c[0], -c[0], c[1], 0 * c[0], -c[1], c[2], c[0]])
+    fac, mix = colour_factors(rad)
+    assert mix.shape == (3, 3)
+    assert np.array_equal(fac[:, :3] @ mix.T, rad)
+    assert set(np.unique(np.abs(fac))) <= {0.0, 1.0} and np.all((fac != 0).sum(axis=1) <= 1)
+    fac, mix = colour_factors(rad[:2])                       # a moved light: one factor
+    assert mix.shape == (3, 1) and np.array_equal(fac[:, :1] @ mix.T, rad[:2]) and not fac[:, 1:].any()
+    four = np.concatenate([rad, [rng.uniform(0, 3, 3)]])     # four colours: the channels themselves
+    fac, mix = colour_factors(four)
+    assert np.array_equal(mix, np.eye(3)) and np.array_equal(fac, four)
+    fac, mix = colour_factors(np.zeros((2, 3)))
+    assert not fac.any() and mix.shape == (3, 1)
+
+
+def test_interleaved_rows_shade_as_the_row_major_ones(scene):
+    lights, pts, T, _, alb = scene
+    grid = _grid(lights, pts)
+    TL = interleaved_transfer(T)
+    assert TL.shape == (376, 25, 8) and np.array_equal(TL[5, :, 3], T[43]) and not TL[-1, :, 1:].any()
+    rows = np.arange(len(pts))
+    a, b = np.zeros((len(pts), 3)), np.zeros((len(pts), 3))
+    grid.shade_ranges(pts, alb, rows, a, np.array([[0, len(pts)]]), transfer=T)
+    grid.shade_ranges(pts, alb, rows, b, np.array([[0, len(pts)]]), transfer=TL)
+    assert np.array_equal(a, b)   # (no two rows repeat: the same path, the same bits)
+
+
+def test_the_factored_evaluation_refuses_what_it_cannot_hold(scene):
+    from shgrad_addon.core import _native
+    lights, pts, _, _, _ = scene
+    grid = _grid(lights, pts)
+    K, S = grid._node_blocks.shape[0], grid._node_blocks.shape[2]
+    nodes, fac = np.zeros((K, 8, S)), np.zeros((K, 4, S))
+    two = LightSet.from_polygons(lights.vertices[:8], np.full(2, 4), np.array([[1.0, 0, 0], [0, 2.0, 0]]))
+    with pytest.raises(ValueError, match="polygon 1 has radiance in channel 1"):
+        _native.call("eval_nodes", two._handle, grid._positions(), 5, nodes, factor_nodes=fac, mix=np.ones((3, 1)))
+    with pytest.raises(ValueError, match="not finite"):
+        _native.call("eval_nodes", two._handle, grid._positions(), 5, nodes, factor_nodes=fac,
+                     mix=np.array([[1.0, np.nan]] * 3))
+    with pytest.raises(ValueError, match="both factor_nodes and mix"):
+        _native.call("eval_nodes", two._handle, grid._positions(), 5, nodes, factor_nodes=fac)
+    assert not nodes.any() and not fac.any()
+    change = grid.last_change
+    assert change is None
+    with pytest.raises(ValueError, match="mix"):
+        _native.call("interp", grid.lo, grid.spacing, grid.node_slot, fac, 5, pts, 1, albedo=np.ones((len(pts), 3)),
+                     radiance=np.zeros((len(pts), 3)), rows=np.arange(len(pts)), normals=pts * 0 + [0, 0, 1.0],
+                     band_weights=np.ones(5), mix=np.ones((3, 1)))   # mix without ranges
