@@ -107,14 +107,17 @@ def time_grid_updates(grid, st: dict, name: str):
     the drift bound made the update rebuild). Returns the function that unwraps it."""
     real = grid.update
 
-    def timed(lights_, job=None, change=None):
+    def timed(lights_, job=None, change=None, keep_change=False):
         t_all = time.perf_counter()
         scratch, drift, old = grid._node_blocks.copy(), grid.drift_bound, grid.lights
         t = time.perf_counter(); previous_grid_nodes(grid, old, lights_, scratch)
         st["grid nodes (previous)"].append(time.perf_counter() - t)
-        t = time.perf_counter(); r = real(lights_, job=job, change=change)
+        t = time.perf_counter(); r = real(lights_, job=job, change=change, keep_change=keep_change)
         st["grid nodes"].append(time.perf_counter() - t)
-        if grid.drift_bound > drift and not np.array_equal(scratch[:, :4], grid._node_blocks[:, :4]):
+        # the same bits, or (colour factors: the change made as colour x geometry) to rounding
+        a, b = scratch[:, :4], grid._node_blocks[:, :4]
+        same = (np.abs(a - b).max() <= 1e-13 * np.abs(a).max()) if keep_change else np.array_equal(a, b)
+        if grid.drift_bound > drift and not same:
             raise SystemExit(f"{name}: the in-place node update differs from the previous numpy path")
         st.setdefault("_wrapper", []).append(time.perf_counter() - t_all)
         return r

@@ -308,6 +308,20 @@ shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *po
                                      const double *addend, const int64_t *ranges, size_t n_ranges,
                                      double *row_sumsq, int n_threads, shg_isa isa, shg_job *job);
 
+/*
+ * shg_interp_coeffs_f32_add's write for a grid whose channels are colour
+ * factors (as shg_interp_fused_add_ranges), added to what `out` holds: for each
+ * point p of the ranges (NULL: every point), each value becomes
+ *   (float)((double)out[...] + sum_j mix[ch * n_mix + j] * L_i,j(p))
+ * the texture rows a light edit's change reaches, at a third of the work of
+ * rewriting them for one factor. row_sumsq as shg_interp_coeffs_f32_add.
+ */
+shg_status shg_interp_coeffs_f32_add_change(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                            shg_interp_method method, float *out, size_t point_stride,
+                                            size_t chan_stride, size_t n_coeffs, const double *mix, int n_mix,
+                                            const int64_t *ranges, size_t n_ranges, double *row_sumsq,
+                                            int n_threads, shg_isa isa, shg_job *job);
+
 /* ------------------------------------------------------- occlusion */
 
 /*

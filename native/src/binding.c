@@ -518,20 +518,20 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "out", "offset",
                              "point_stride", "chan_stride", "n_coeffs", "threads", "isa", "job", "add_rows",
-                             "addend", "ranges", "row_sumsq", NULL};
+                             "addend", "ranges", "row_sumsq", "mix", NULL};
     PyObject *olo, *osp, *oslot, *onodes, *opts, *oout, *oisa = Py_None, *ojob = Py_None, *orows = Py_None,
-             *oadd = Py_None, *orng = Py_None, *osq = Py_None;
+             *oadd = Py_None, *orng = Py_None, *osq = Py_None, *omix = Py_None;
     int method, order, threads = 0;
     Py_ssize_t offset, pstride, cstride, ncoef;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOiOnnnn|iOOOOOO:interp_f32", kwlist, &olo, &osp, &oslot,
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOiOnnnn|iOOOOOOO:interp_f32", kwlist, &olo, &osp, &oslot,
                                      &onodes, &order, &opts, &method, &oout, &offset, &pstride, &cstride, &ncoef,
-                                     &threads, &oisa, &ojob, &orows, &oadd, &orng, &osq))
+                                     &threads, &oisa, &ojob, &orows, &oadd, &orng, &osq, &omix))
         return NULL;
     shg_isa isa;
     shg_job *job;
     if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
     held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, o = {0}, ar = {0}, ad = {0}, rg = {0},
-                sq = {0};
+                sq = {0}, mx = {0};
     PyObject *result = NULL;
     const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3}, sout[1] = {-1};
     if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
@@ -580,11 +580,31 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
         const Py_ssize_t ssq[1] = {M};
         if (get_array(osq, "row_sumsq", 'd', 1, ssq, 1, &sq)) goto done;
     }
+    if (omix != Py_None) {
+        /* (3, n_mix): nodes hold a change as colour factors, added to what out holds */
+        const Py_ssize_t smix[2] = {3, -1};
+        if (orows != Py_None) {
+            PyErr_SetString(PyExc_ValueError, "mix: not with add_rows");
+            goto done;
+        }
+        if (get_array(omix, "mix", 'd', 2, smix, 0, &mx)) goto done;
+        if (mx.view.shape[1] < 1 || mx.view.shape[1] > 3) {
+            PyErr_Format(PyExc_ValueError, "mix must have shape (3, 1..3), got (3, %zd)", mx.view.shape[1]);
+            goto done;
+        }
+    }
     shg_grid_desc g;
     if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, order)) goto done;
     shg_status status;
     float *dst = (float *)o.view.buf + (M > 0 ? offset : 0);
     Py_BEGIN_ALLOW_THREADS
+    if (mx.held)
+        status = shg_interp_coeffs_f32_add_change(&g, p.view.buf, (size_t)M, (shg_interp_method)method, dst,
+                                                  (size_t)pstride, (size_t)cstride, (size_t)ncoef, mx.view.buf,
+                                                  (int)mx.view.shape[1], rg.held ? rg.view.buf : NULL,
+                                                  rg.held ? (size_t)rg.view.shape[0] : 0,
+                                                  sq.held ? sq.view.buf : NULL, threads, isa, job);
+    else
     status = shg_interp_coeffs_f32_add(&g, p.view.buf, (size_t)M, (shg_interp_method)method, dst, (size_t)pstride,
                                        (size_t)cstride, (size_t)ncoef, ar.held ? ar.view.buf : NULL,
                                        ar.held ? (size_t)ar.view.shape[0] : 0, ad.held ? ad.view.buf : NULL,
@@ -598,7 +618,7 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
     result = Py_NewRef(Py_None);
 done:
     release(&lo); release(&sp); release(&slot); release(&nodes); release(&p); release(&o); release(&ar);
-    release(&ad); release(&rg); release(&sq);
+    release(&ad); release(&rg); release(&sq); release(&mx);
     return result;
 }
 

@@ -54,7 +54,7 @@ SHG_INLINE int corner_weights(const vd t[3], const double spacing[3], shg_interp
 /* acc[q] += sum_b w[b] * block_b[q] for one corner, in blocks of four
  * (value + gradient, then the cross terms), VW lanes of q at a time. */
 SHG_INLINE void add_corner(double *SHG_RESTRICT acc, const double *SHG_RESTRICT node, const vd *w, int nb,
-                              size_t nq) {
+                              size_t bs, size_t nq) { /* blocks bs apart; their first nq values */
     double ws[8]; /* lane 0: the tails below are scalar */
     for (int b = 0; b < nb; b++) {
         double lanes[VW];
@@ -69,7 +69,7 @@ SHG_INLINE void add_corner(double *SHG_RESTRICT acc, const double *SHG_RESTRICT 
         return;
     }
     for (int b = 0; b < nb; b += 4) {
-        const double *b0 = node + (size_t)b * nq, *b1 = b0 + nq, *b2 = b0 + 2 * nq, *b3 = b0 + 3 * nq;
+        const double *b0 = node + (size_t)b * bs, *b1 = b0 + bs, *b2 = b0 + 2 * bs, *b3 = b0 + 3 * bs;
         const vd w0 = w[b], w1 = w[b + 1], w2 = w[b + 2], w3 = w[b + 3];
         size_t q = 0;
         for (; q + VW <= nq; q += VW) {
@@ -123,6 +123,17 @@ SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeff
     }
     float *dst = out->coeffs_f32 + p * out->f32_point_stride;
     const size_t n = out->f32_coeffs;
+    if (out->n_mix) { /* a change as colour factors, mixed into RGB and added to what is there */
+        for (int ch = 0; ch < 3; ch++) {
+            float *row = dst + (size_t)ch * out->f32_chan_stride;
+            const double *mix = out->mix + ch * out->n_mix;
+            for (size_t i = 0; i < n; i++) {
+                double v = mix[0] * acc[i];
+                for (int j = 1; j < out->n_mix; j++) v = s_fma(mix[j], acc[(size_t)j * nc + i], v);
+                row[i] = (float)((double)row[i] + v);
+            }
+        }
+    } else {
     const double *add = addend_of(ac, out, p, nc);
     for (int ch = 0; ch < 3; ch++) {
         float *row = dst + (size_t)ch * out->f32_chan_stride;
@@ -131,6 +142,7 @@ SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeff
             for (size_t i = 0; i < n; i++) row[i] = (float)(src[i] + add[3 * i + (size_t)ch]);
         else
             for (size_t i = 0; i < n; i++) row[i] = (float)src[i];
+    }
     }
     if (out->f32_row_sumsq) {
         double s = 0.0;
@@ -154,12 +166,21 @@ SHG_INLINE int locate_and_weigh(const shg_grid_desc *g, const double inv_spacing
     return corner_weights(t, g->spacing, method, w);
 }
 
+/* The values of each block a coefficient output reads: all of it, or (a change as
+ * n_mix colour factors) its first n_mix channels, in whole vectors. */
+SHG_INLINE size_t block_span(const shg_grid_desc *g, const shg_radiance_out *out) {
+    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
+    if (!out || !out->n_mix) return bs;
+    const size_t need = ((size_t)out->n_mix * nc + VW - 1) / VW * VW;
+    return need < bs ? need : bs;
+}
+
 /* Any block stride: accumulators in memory (scratch). */
 static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                  shg_interp_method method, double *coeffs, const shg_radiance_out *out,
                                  double *scratch, add_cursor *ac) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
-    const size_t stride = (size_t)g->blocks * bs;
+    const size_t stride = (size_t)g->blocks * bs, span = block_span(g, out);
     double inv_spacing[3];
     grid_inv_spacing(g, inv_spacing);
     size_t bad = SIZE_MAX;
@@ -169,7 +190,8 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
         for (size_t q = 0; q < bs; q++) scratch[q] = 0.0;
         const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w, &bad);
         if (nb)
-            for (int c = 0; c < 8; c++) add_corner(scratch, g->nodes + (size_t)cell.slot[c] * stride, w[c], nb, bs);
+            for (int c = 0; c < 8; c++)
+                add_corner(scratch, g->nodes + (size_t)cell.slot[c] * stride, w[c], nb, bs, span);
         emit_point(p, nc, scratch, coeffs, out, ac);
     }
     return bad;
@@ -204,8 +226,8 @@ SHG_INLINE void group_chunk(const double *const corner[8], const vd w[][8][8], i
 
 /* P points (1..SHG_GROUP) of one cell: all their vectors, NC at a time. */
 SHG_INLINE void group_points(const double *const corner[8], const vd w[][8][8], int nb, size_t bs, const int P,
-                         double *scratch) {
-    const size_t nv = bs / VW;
+                         double *scratch, size_t span) {
+    const size_t nv = span / VW;
     size_t v0 = 0;
     for (; v0 + SHG_GROUP_NC <= nv; v0 += SHG_GROUP_NC) group_chunk(corner, w, nb, bs, v0, P, SHG_GROUP_NC, scratch);
     switch (nv - v0) {
@@ -225,7 +247,7 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
                                  shg_interp_method method, double *coeffs, const shg_radiance_out *out,
                                  double *scratch, add_cursor *ac) {
     const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride;
-    const size_t stride = (size_t)g->blocks * bs;
+    const size_t stride = (size_t)g->blocks * bs, span = block_span(g, out);
     double inv_spacing[3];
     grid_inv_spacing(g, inv_spacing);
     size_t bad = SIZE_MAX;
@@ -256,7 +278,7 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
         for (int c = 0; c < 8; c++) corner[c] = g->nodes + (size_t)cell.slot[c] * stride;
         switch (n) {
 #define SHG_GROUP_CASE(k) \
-    case k: group_points(corner, (const vd(*)[8][8])w, nb, bs, k, scratch); break;
+    case k: group_points(corner, (const vd(*)[8][8])w, nb, bs, k, scratch, span); break;
             SHG_GROUP_CASE(1) SHG_GROUP_CASE(2) SHG_GROUP_CASE(3) SHG_GROUP_CASE(4)
 #undef SHG_GROUP_CASE
         default: break;

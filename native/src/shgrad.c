@@ -721,11 +721,12 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
                          radiance_rows, accumulate, NULL, ALL_POINTS, NULL, 0, 0, n_threads, isa, job);
 }
 
-shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                     shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
-                                     size_t n_coeffs, const int64_t *add_rows, size_t n_add_rows,
-                                     const double *addend, const int64_t *ranges, size_t n_ranges,
-                                     double *row_sumsq, int n_threads, shg_isa isa, shg_job *job) {
+static shg_status coeffs_f32_common(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                    shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
+                                    size_t n_coeffs, const int64_t *add_rows, size_t n_add_rows,
+                                    const double *addend, const int64_t *ranges, size_t n_ranges,
+                                    double *row_sumsq, const double *mix, int n_mix, int n_threads, shg_isa isa,
+                                    shg_job *job) {
     shg_status st = check_grid(grid);
     if (st != SHG_OK) return st;
     const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands;
@@ -758,7 +759,32 @@ shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *po
     f32.f32_row_sumsq = row_sumsq;
     const point_ranges pr = ranges ? ranges_of(ranges, n_ranges) : ALL_POINTS;
     return interp_common(grid, points, n_points, method, NULL, NULL, NULL, NULL, NULL, NULL, NULL, 0,
-                         n_points ? &f32 : NULL, pr, NULL, 0, 0, n_threads, isa, job);
+                         n_points ? &f32 : NULL, pr, mix, n_mix, 0, n_threads, isa, job);
+}
+
+shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                     shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
+                                     size_t n_coeffs, const int64_t *add_rows, size_t n_add_rows,
+                                     const double *addend, const int64_t *ranges, size_t n_ranges,
+                                     double *row_sumsq, int n_threads, shg_isa isa, shg_job *job) {
+    return coeffs_f32_common(grid, points, n_points, method, out, point_stride, chan_stride, n_coeffs, add_rows,
+                             n_add_rows, addend, ranges, n_ranges, row_sumsq, NULL, 0, n_threads, isa, job);
+}
+
+shg_status shg_interp_coeffs_f32_add_change(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                            shg_interp_method method, float *out, size_t point_stride,
+                                            size_t chan_stride, size_t n_coeffs, const double *mix, int n_mix,
+                                            const int64_t *ranges, size_t n_ranges, double *row_sumsq,
+                                            int n_threads, shg_isa isa, shg_job *job) {
+    if (n_mix < 1 || n_mix > 3) return fail(SHG_ERR_INVALID_ARGUMENT, "n_mix = %d: the grid channels mixed must be 1..3", n_mix);
+    if (!mix) return fail(SHG_ERR_INVALID_ARGUMENT, "mix is NULL");
+    for (int k = 0; k < 3 * n_mix; k++)
+        if (!isfinite(mix[k]))
+            return fail(SHG_ERR_INVALID_ARGUMENT, "mix[%d][%d] = %g is not finite", k / n_mix, k % n_mix, mix[k]);
+    if (!ranges && n_ranges) return fail(SHG_ERR_INVALID_ARGUMENT, "ranges is NULL");
+    return coeffs_f32_common(grid, points, n_points, method, out, point_stride, chan_stride, n_coeffs, NULL, 0, NULL,
+                             ranges ? ranges : NULL, ranges ? n_ranges : 0, row_sumsq, mix, n_mix, n_threads, isa,
+                             job);
 }
 
 shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points, size_t n_points,

@@ -336,12 +336,13 @@ int main(int argc, char **argv) {
                     for (size_t i = 0; i < nq; i++) inter[((size_t)k / L * nq + i) * L + (size_t)k % L] = transfer[(size_t)k * nq + i];
                 double eye[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
                 const int nm = below(8) ? 3 : below(6) - 1;
-                if (below(10) == 0) eye[below(9)] = hostile();
+                const int spoilt = below(10) == 0;
+                if (spoilt) eye[below(9)] = hostile();
                 for (int k = 0; k < 3 * M; k++) part[k] = -7.0;
                 const shg_status sa = shg_interp_fused_add_ranges(&g, pts, (size_t)M, method, inter, (int)L, NULL, NULL,
                                                                   albedo, eye, nm, part, perm, ranges, nr, 1 + below(3),
                                                                   (shg_isa)(below(4) - 1), NULL);
-                if (sa == SHG_OK && nm == 3) {
+                if (sa == SHG_OK && nm == 3 && !spoilt) {
                     for (int p = 0; p < M; p++) {
                         int inside = 0;
                         for (size_t r = 0; r < nr; r++) inside |= p >= ranges[2 * r] && p < ranges[2 * r + 1];

@@ -302,7 +302,7 @@ class PreviewBake:
         spent = [0.0]   # vertices recomputed, or their change added (at its relative cost)
 
         def cells_ranges(cells):
-            return _runs(cells, self._cell_start, self._cell_end) if cells.size else np.zeros((0, 2), np.int64)
+            return _runs(cells, self._cell_start, self._cell_end)
 
         def redo(ranges, n):
             self.grid.shade_ranges(self._pos_sorted, self._albedo_sorted, self._cell_order, out, ranges,
@@ -329,8 +329,9 @@ class PreviewBake:
 
             before = followed.pending[sel] - edit[1][sel] if edit is not None else None
             by_change, r_redo, r_add, n_redo, n_add, cost = split(0.5)
-            if cost > 0.6 * M and edit is not None:
-                # so much to recompute that the change goes in wherever the bound allows it
+            if cost > self._BIG_EDIT * M and edit is not None:
+                # a big edit (a light jumped): the change goes in wherever the bound allows it,
+                # and the upkeep of later edits makes the room again
                 by_change, r_redo, r_add, n_redo, n_add, cost = split(1.0)
             if cost > 0.6 * M:
                 raise _ShadeAll   # most of it: the whole-array pass costs no more and skips the bookkeeping
@@ -362,7 +363,8 @@ class PreviewBake:
     # An edit that cost less than this share of a full shade spends the rest recomputing the
     # cells with the most skipped change: they then have room for later edits' changes to be
     # added or skipped, so a light jumped across the room is mostly added, not recomputed.
-    _UPKEEP_SHARE = 0.08
+    _UPKEEP_SHARE = 0.05
+    _BIG_EDIT = 0.2   # (share of a full shade's cost)
 
     def _upkeep(self, out, report: "ShadeReport", threshold: float, budget: float, redo) -> "ShadeReport":
         followed = self._followed_shade
@@ -457,25 +459,50 @@ class PreviewBake:
         if row_sq is None:
             row_sq = self._glossy_row_sq = np.zeros(G)
 
-        def write(ranges=None):
+        def write(ranges=None, change=None):
             rows = self.glossy_corrected_rows()
+            extra = (dict(change=change) if change is not None else
+                     dict(add_rows=rows, addend=self.glossy_correction) if len(rows) else {})
             self.grid.interpolate_f32(self._glossy_pos, out, offset=offset, point_stride=point_stride,
                                       chan_stride=chan_stride, n_coeffs=n_coeffs, method=self.method, ranges=ranges,
-                                      row_sumsq=row_sq,
-                                      **(dict(add_rows=rows, addend=self.glossy_correction) if len(rows) else {}))
+                                      row_sumsq=row_sq, **extra)
 
         followed = self._followed_glossy
         if incremental and followed is not None and followed.is_for(out, layout):
             starts, ends = self._glossy_cells()
+            edit = followed.edit if followed.edits == 1 else None
+            followed.edit, followed.edits = None, 0
+            if edit is not None and edit[0].mix.shape[1] not in self._CHANGE_COST:
+                edit = None
+            added = np.zeros(len(self._cell_keys), bool)
+            threshold = [0.0]
 
             def rewrite(sel):
-                ranges = _runs(sel, starts, ends)
-                ranges = ranges[ranges[:, 1] > ranges[:, 0]]
-                write(ranges)
+                # as the radiance's cells (_shade_changed_cells): a cell with room below the
+                # threshold gets the edit's change added to its float32 rows; each add rounds
+                # once more, so 2^-23 of the cell's largest row norm joins what it leaves out
+                before = followed.pending[sel] - edit[1][sel] if edit is not None else None
+                by_change = ((before <= 0.5 * threshold[0]) & ~added[sel] if edit is not None
+                             else np.zeros(sel.size, bool))
+                redo, add = _runs(sel[~by_change], starts, ends), _runs(sel[by_change], starts, ends)
+                redo, add = redo[redo[:, 1] > redo[:, 0]], add[add[:, 1] > add[:, 0]]
+                left = np.zeros(sel.size)
+                if len(add):
+                    write(add, change=edit[0])
+                    added[sel[by_change]] = True
+                    # each cell's largest row norm (glossy rows lie in cell order, covering every row)
+                    big = np.zeros(len(self._cell_keys))
+                    has = np.flatnonzero(ends > starts)
+                    big[has] = np.sqrt(np.maximum.reduceat(row_sq, starts[has]))
+                    left[by_change] = np.maximum(before[by_change], 0.0) + 2.0 ** -23 * big[sel[by_change]]
+                if len(redo):
+                    write(redo)
                 followed.sumsq = float(row_sq.sum())
-                return int((ranges[:, 1] - ranges[:, 0]).sum())
+                count = lambda r: int((r[:, 1] - r[:, 0]).sum())   # noqa: E731
+                return (count(redo), count(add)), left
 
-            report = followed.bring_up_to_date(self.incremental_tolerance, 3 * G, rewrite)
+            report = followed.bring_up_to_date(self.incremental_tolerance, 3 * G, rewrite,
+                                               on_pass=lambda t: threshold.__setitem__(0, t))
             if report is not None:
                 self.last_glossy_write = report
                 return out
@@ -563,7 +590,8 @@ class PreviewBake:
             change.fill(0.0)
         # the change itself is kept (as colour factors) when radiance is followed: cells it moves
         # too far then get it added (shade_change), a third of recomputing them for one light
-        keep = self._followed_shade is not None and self.method in ("trilinear", "hermite")
+        keep = ((self._followed_shade is not None or self._followed_glossy is not None)
+                and self.method in ("trilinear", "hermite"))
         evaluated = self.grid.update(kept_new, job=job, change=change, keep_change=keep)
         if change is not None and evaluated:
             bound = self.grid.change_bound_per_cell(change, self._corners, self.method)   # (C, 3, N) per band
@@ -575,7 +603,12 @@ class PreviewBake:
                 followed.edit = ((self.grid.last_change, edit_bound)
                                  if followed.edits == 1 and self.grid.last_change is not None else None)
             if self._followed_glossy is not None:  # the coefficient vector's norm
-                self._followed_glossy.pending += np.sqrt(np.square(bound).sum(axis=2)).max(axis=1)
+                fg = self._followed_glossy
+                glossy_bound = np.sqrt(np.square(bound).sum(axis=2)).max(axis=1)
+                fg.pending += glossy_bound
+                fg.edits += 1
+                fg.edit = ((self.grid.last_change, glossy_bound)
+                           if fg.edits == 1 and self.grid.last_change is not None else None)
         starts = np.concatenate([[0], np.cumsum(self.lights.counts)])
         for i in removed:
             key = _polygon_key(self.lights, i, starts)
@@ -661,6 +694,8 @@ class _Followed:
 def _runs(cells: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
     """(R, 2) [start, end) ranges covering the entries of ascending `cells` (cell c holds
     start[c]..end[c], consecutive cells adjacent), one per run of consecutive cells."""
+    if cells.size == 0:
+        return np.zeros((0, 2), np.int64)
     brk = np.flatnonzero(np.diff(cells) != 1) + 1
     first, last = cells[np.r_[0, brk]], cells[np.r_[brk - 1, cells.size - 1]]
     return np.stack([start[first], end[last]], 1).astype(np.int64)

@@ -354,7 +354,7 @@ class SHGrid:
 
     def interpolate_f32(self, points, out: np.ndarray, *, offset: int, point_stride: int, chan_stride: int,
                         n_coeffs: int, method: str = "hermite", add_rows=None, addend=None,
-                        ranges=None, row_sumsq=None) -> np.ndarray:
+                        ranges=None, row_sumsq=None, change: "NodeChange | None" = None) -> np.ndarray:
         """interpolate() written as float32 straight into a flat float32 array `out` (e.g. a
         GPU texture's texels, reshaped to 1-D): point p's coefficient i < n_coeffs of channel
         c goes to out[offset + p * point_stride + c * chan_stride + i], nothing else is
@@ -363,7 +363,9 @@ class SHGrid:
         (M, N*N, 3) float64: those points get (interpolated + addend[p]) in float64, rounded
         once (only their addend rows are read). ranges (R, 2) int64 [start, end), ascending and
         disjoint: only those points are written (and read). row_sumsq (M,) float64: each written
-        point's sum of squares of its float32 values is stored there. Returns out."""
+        point's sum of squares of its float32 values is stored there. change (a NodeChange,
+        update(keep_change=True)): the change is interpolated instead, mixed into RGB and added
+        to the float32 values there ((float)(old + change), no add_rows). Returns out."""
         if method not in METHODS:
             raise InvalidInputError(f"method must be one of {sorted(METHODS)}, got {method!r}")
         if not (isinstance(out, np.ndarray) and out.dtype == np.float32 and out.ndim == 1
@@ -377,7 +379,12 @@ class SHGrid:
             extra["ranges"] = np.ascontiguousarray(ranges, dtype=np.int64).reshape(-1, 2)
         if row_sumsq is not None:
             extra["row_sumsq"] = row_sumsq
-        _native.call("interp_f32", self.lo, self.spacing, self.node_slot, self._node_blocks, self.order, pts,
+        nodes = self._node_blocks
+        if change is not None:
+            if method not in ("trilinear", "hermite"):
+                raise InvalidInputError(f"a change interpolates with 'trilinear' or 'hermite', got {method!r}")
+            nodes, extra["mix"] = change.nodes, change.mix
+        _native.call("interp_f32", self.lo, self.spacing, self.node_slot, nodes, self.order, pts,
                      METHODS[method], out, int(offset), int(point_stride), int(chan_stride), int(n_coeffs),
                      threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"), **extra)
         return out

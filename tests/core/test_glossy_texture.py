@@ -54,10 +54,21 @@ def test_light_edits_rewrite_only_the_coefficients_of_the_reused_texture(bake):
         bake.update(edit)
         d2 = glossy.draw_inputs(bake, order=N, previous=d)
         assert d2.texture is d.texture and d2.table is d.table and d2.normals is d.normals
-        assert np.array_equal(d2.texture, _packed(bake, N))
+        _within_the_edit_bound(bake, d2.texture, _packed(bake, N))
         d = d2
     bake.update(lights)
-    assert np.array_equal(glossy.draw_inputs(bake, order=N, previous=d).texture, _packed(bake, N))
+    _within_the_edit_bound(bake, glossy.draw_inputs(bake, order=N, previous=d).texture, _packed(bake, N))
+
+
+def _within_the_edit_bound(bake, texture, packed):
+    """Every texel within edit_tolerance x the texture's RMS coefficient norm of a full write
+    (rewritten cells equal it bit for bit; cells that had the edit's change added differ by
+    its float32 rounding, bounded in what the incremental write leaves out)."""
+    followed = bake._followed_glossy
+    G = len(bake.glossy_index)
+    bound = bake.incremental_tolerance * followed._rms(3 * G)
+    assert np.abs(texture.astype(np.float64) - packed).max() <= bound * (1 + 1e-6)
+    assert bake.last_glossy_write.skipped <= bake.incremental_tolerance * (1 + 1e-9)
 
 
 def test_sparse_correction_matches_the_dense_one(bake):

@@ -132,3 +132,30 @@ def test_the_factored_evaluation_refuses_what_it_cannot_hold(scene):
         _native.call("interp", grid.lo, grid.spacing, grid.node_slot, fac, 5, pts, 1, albedo=np.ones((len(pts), 3)),
                      radiance=np.zeros((len(pts), 3)), rows=np.arange(len(pts)), normals=pts * 0 + [0, 0, 1.0],
                      band_weights=np.ones(5), mix=np.ones((3, 1)))   # mix without ranges
+
+
+@pytest.mark.parametrize("kind", ["move", "recolour"])
+def test_the_change_added_to_float32_coefficients_is_the_new_coefficients(scene, kind):
+    """interpolate_f32(change=...): old float32 texture + the change = the new coefficients,
+    to the float32 rounding of each add; rows outside the ranges untouched."""
+    lights, pts, _, _, _ = scene
+    edited = _edited(lights, np.random.default_rng(4), kind)
+    kept = _grid(lights, pts)
+    nc, G = 25, len(pts)
+    lay = dict(offset=3, point_stride=3 * nc + 2, chan_stride=nc, n_coeffs=nc)
+    tex = np.full(3 + G * lay["point_stride"], -9.0, np.float32)
+    kept.interpolate_f32(pts, tex, **lay)
+    before = tex.copy()
+    kept.update(edited, keep_change=True)
+    ranges = np.array([[10, 900], [1500, 3001]])
+    sumsq = np.zeros(G)
+    kept.interpolate_f32(pts, tex, **lay, ranges=ranges, row_sumsq=sumsq, change=kept.last_change)
+    want = kept.interpolate(pts)                                    # (G, nc, 3), float64
+    view = tex[3:].reshape(G, -1)[:, :3 * nc].reshape(G, 3, nc)
+    inside = np.zeros(G, bool)
+    for a, b in ranges:
+        inside[a:b] = True
+    exact = np.transpose(want, (0, 2, 1))[inside]
+    assert np.abs(view[inside] - exact).max() <= 4 * 2.0 ** -24 * np.abs(exact).max()
+    assert np.array_equal(tex[3:].reshape(G, -1)[~inside], before[3:].reshape(G, -1)[~inside])
+    assert np.allclose(sumsq[inside], np.square(view[inside].astype(np.float64)).sum(axis=(1, 2)), rtol=1e-12)

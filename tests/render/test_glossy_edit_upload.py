@@ -74,4 +74,6 @@ def test_an_edit_uploads_the_rewritten_texture_and_draws_what_a_fresh_renderer_d
         assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
         out = pickle.loads(dst.read_bytes())
     assert np.abs(out[1] - out[0]).max() > 1e-3        # the edit shows
-    np.testing.assert_array_equal(out[1], out[2])      # and equals a fresh upload of the edited bake
+    # and equals a fresh upload of the edited bake: to the float32 rounding of the change added
+    # to the reused texture's rows (a stale or partial upload is off by the edit itself, > 1e-3)
+    np.testing.assert_allclose(out[1], out[2], rtol=0, atol=1e-5 * np.abs(out[2]).max())
