@@ -64,9 +64,10 @@ def main():
     edit_sequence(sc, plan, rec, sh, cache, bake, out, edits=10 if a.smoke else 40)
 
 
-def drag_sequence(lights, rng, edits):
+def drag_sequence(lights, rng, edits, kinds=None):
     """Light edits as an artist makes them: drags (a light moved in 10 small steps, one per
-    redraw) of random lights, and every fifth edit a jump of one light across the room."""
+    redraw) of random lights, and every fifth edit a jump of one light across the room.
+    kinds: a list that gets "jump" or "drag" for each edit yielded."""
     starts = np.concatenate([[0], np.cumsum(lights.counts)])
     from shgrad_addon.core import LightSet
     k = 0
@@ -77,6 +78,8 @@ def drag_sequence(lights, rng, edits):
             v = lights.vertices.copy()
             v[starts[i]:starts[i + 1]] += step if k % 5 else rng.normal(0, 0.8, 3)
             lights = LightSet.from_polygons(v, lights.counts, lights.radiance, lights.two_sided)
+            if kinds is not None:
+                kinds.append("drag" if k % 5 else "jump")
             yield lights
             k += 1
             if k == edits:
@@ -92,8 +95,8 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
         full = PreviewBake.build(plan, sc.lights, rec, shadows=shadows, shadow_cache=cache)
         o_inc = out if shadows is not None else inc.radiance()
         o_full = full.radiance()
-        t_inc, t_full, errs, share = [], [], [], []
-        for lights in drag_sequence(sc.lights, np.random.default_rng(11), edits):
+        t_inc, t_full, errs, share, kinds = [], [], [], [], []
+        for lights in drag_sequence(sc.lights, np.random.default_rng(11), edits, kinds):
             t = time.perf_counter()
             inc.update(lights)
             inc.radiance(o_inc, incremental=True)
@@ -111,6 +114,10 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
               f"{np.median(tf) / np.median(ti):.1f}x; reshaded {100 * np.mean(share):.0f} % of the vertices on "
               f"average; max |incremental - full| / RMS {max(errs):.2e} (bound "
               f"{inc.incremental_tolerance:.2e})", flush=True)
+        jump = np.array(kinds) == "jump"
+        print(f"  by kind: {int(jump.sum())} jumps median {np.median(ti[jump]):.1f} ms (max {ti[jump].max():.1f}; "
+              f"full {np.median(tf[jump]):.1f}), {int((~jump).sum())} drag steps median {np.median(ti[~jump]):.1f} ms "
+              f"(p90 {np.percentile(ti[~jump], 90):.1f}, max {ti[~jump].max():.1f})", flush=True)
         assert max(errs) <= inc.incremental_tolerance * (1 + 1e-9), "the incremental shade left its bound"
 
 if __name__ == "__main__":
