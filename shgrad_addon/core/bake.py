@@ -242,6 +242,8 @@ class PreviewBake:
         nothing may ever be skipped (edit_tolerance 0): light edits then skip the bounds too."""
         if self.incremental_tolerance == 0:
             return None
+        if self.method in ("trilinear", "hermite"):
+            self.grid.reserve_change()   # (where light edits keep their change: ready before the first)
         owner, at = _Followed.where(out)
         return _Followed(weakref.ref(owner), at, key, np.zeros(len(self._cell_keys)), sumsq())
 
@@ -370,7 +372,8 @@ class PreviewBake:
         followed = self._followed_shade
         if budget <= 0 or threshold <= 0:
             return report
-        cand = np.flatnonzero(followed.pending > 0.25 * threshold)
+        # (above half the threshold: what would keep a cell from taking a later edit's change)
+        cand = np.flatnonzero(followed.pending > 0.5 * threshold)
         if cand.size == 0:
             return report
         most = cand[np.argsort(-followed.pending[cand], kind="stable")]

@@ -478,6 +478,15 @@ class SHGrid:
 
     last_change = None   # NodeChange of the latest update(keep_change=True), None when it has none
 
+    def reserve_change(self) -> np.ndarray:
+        """The (K, 4, S) buffer update(keep_change=True) keeps a change in, made (and its pages
+        touched) once: fresh pages cost ~30 us each here, which a first edit should not pay."""
+        buf = self._cache.get("factor_nodes")
+        if buf is None:
+            buf = self._cache["factor_nodes"] = np.empty((self._node_blocks.shape[0], 4, self._node_blocks.shape[2]))
+            buf.fill(0.0)
+        return buf
+
     def update(self, lights: LightSet, job=None, change: np.ndarray | None = None, keep_change: bool = False) -> int:
         """Makes the grid represent `lights`, evaluating only the polygons that
         differ from the current set (moved, recoloured, added or deleted ones:
@@ -511,10 +520,7 @@ class SHGrid:
             radiance, mix = colour_factors(delta_lights.radiance)
             delta_lights = LightSet.from_polygons(delta_lights.vertices, delta_lights.counts, radiance,
                                                   delta_lights.two_sided)
-            buf = self._cache.get("factor_nodes")
-            if buf is None:   # kept: a fresh (K, 4, S) costs its page faults at every edit
-                buf = self._cache["factor_nodes"] = np.zeros((K, 4, self._node_blocks.shape[2]))
-            factors = NodeChange(buf, mix)
+            factors = NodeChange(self.reserve_change(), mix)
         nodes = self._node_blocks
         sq = None
         if change is not None:   # kept between edits: first writes to fresh pages cost ~30 us a page here
