@@ -248,12 +248,16 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
  * (ceil(n_points / L) * N*N * L doubles): the SIMD lanes then read it as it lies,
  * with no transpose (a third of a light edit's shading otherwise), and points never
  * share a transfer vector (bits may differ from the row form's where rows repeat).
+ * transfer_bands: 0, the transfer has the grid's N bands; 1..N, Nt bands: rows of
+ * Nt*Nt coefficients (made from normals: bands >= Nt weigh nothing), contracted with
+ * each channel's first Nt*Nt coefficients (diffuse shading at its own order on a grid
+ * that glossy receivers need at more bands).
  */
 #define SHG_TRANSFER_LANES 8
 
 shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
                                    shg_interp_method method, const double *transfer, int transfer_lanes,
-                                   const double *normals,
+                                   int transfer_bands, const double *normals,
                                    const double *band_weights, const double *albedo, double *radiance,
                                    const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
                                    int n_threads, shg_isa isa, shg_job *job);
@@ -270,7 +274,7 @@ shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *poin
  */
 shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
                                        shg_interp_method method, const double *transfer, int transfer_lanes,
-                                       const double *normals,
+                                       int transfer_bands, const double *normals,
                                        const double *band_weights, const double *albedo, const double *mix,
                                        int n_mix, double *radiance, const int64_t *radiance_rows,
                                        const int64_t *ranges, size_t n_ranges, int n_threads, shg_isa isa,

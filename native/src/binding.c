@@ -47,6 +47,19 @@ static const char *kind_name(char kind) {
 
 /* Gets a C-contiguous buffer of `ndim` dimensions; shape[k] < 0 means any
  * extent, otherwise it must match. Raises TypeError/ValueError naming `name`. */
+/* Axis 1 of an array-like (transfer rows: their coefficients), or -1 when it has none (the
+ * checks of get_array then name the problem). */
+static Py_ssize_t transfer_width(PyObject *obj) {
+    Py_buffer view;
+    if (PyObject_GetBuffer(obj, &view, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
+        PyErr_Clear();
+        return -1;
+    }
+    const Py_ssize_t w = view.ndim >= 2 ? view.shape[1] : -1;
+    PyBuffer_Release(&view);
+    return w;
+}
+
 static int get_array(PyObject *obj, const char *name, char kind, int ndim, const Py_ssize_t *shape,
                      int writable, held_buffer *out) {
     out->held = 0;
@@ -400,7 +413,7 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     PyObject *olo, *osp, *oslot, *onodes, *opts, *ocoef = Py_None, *otr = Py_None, *oalb = Py_None,
              *orad = Py_None, *orows = Py_None, *oisa = Py_None, *ojob = Py_None, *onrm = Py_None,
              *obw = Py_None, *orng = Py_None, *omix = Py_None;
-    int method, order, accumulate = 0, threads = 0, lanes = 0;
+    int method, order, accumulate = 0, threads = 0, lanes = 0, tbands = 0;
     if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOOOOOOi:interp", kwlist, &olo, &osp, &oslot, &onodes,
                                      &order, &opts, &method, &ocoef, &otr, &oalb, &orad, &orows, &accumulate,
                                      &threads, &oisa, &ojob, &onrm, &obw, &orng, &omix, &lanes))
@@ -445,10 +458,22 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
             goto done;
         }
         const Py_ssize_t srow[1] = {M};
-        /* interleaved transfer: (ceil(M / L), N*N, L) */
-        const Py_ssize_t stl[3] = {lanes ? (M + lanes - 1) / lanes : 0, nc, lanes};
+        /* interleaved transfer: (ceil(M / L), Nt*Nt, L); with ranges the transfer may have fewer
+         * bands Nt than the grid (its width says) */
+        Py_ssize_t ntr = (orng != Py_None && otr != Py_None) ? transfer_width(otr) : nc;
+        if (ntr != nc) {   /* Nt*Nt coefficients, Nt < N */
+            Py_ssize_t k = 1;
+            while ((k + 1) * (k + 1) <= ntr) k++;
+            if (ntr < 1 || k * k != ntr || ntr > nc) {
+                PyErr_Format(PyExc_ValueError, "transfer rows hold %zd coefficients: need Nt*Nt <= N*N = %zd", ntr, nc);
+                goto done;
+            }
+            tbands = (int)k;
+        }
+        const Py_ssize_t st2[2] = {M, ntr > 0 ? ntr : nc};
+        const Py_ssize_t stl[3] = {lanes ? (M + lanes - 1) / lanes : 0, ntr > 0 ? ntr : nc, lanes};
         if ((otr != Py_None && (lanes ? get_array(otr, "transfer", 'd', 3, stl, 0, &t)
-                                      : get_array(otr, "transfer", 'd', 2, st, 0, &t))) ||
+                                      : get_array(otr, "transfer", 'd', 2, st2, 0, &t))) ||
             (onrm != Py_None && (get_array(onrm, "normals", 'd', 2, sa, 0, &n) ||
                                  get_array(obw, "band_weights", 'd', 1, sbw, 0, &bw))) ||
             get_array(oalb, "albedo", 'd', 2, sa, 0, &a) ||
@@ -481,13 +506,13 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     Py_BEGIN_ALLOW_THREADS
     if (mx.held)
         status = shg_interp_fused_add_ranges(&g, p.view.buf, (size_t)M, (shg_interp_method)method,
-                                             t.held ? t.view.buf : NULL, lanes, n.held ? n.view.buf : NULL,
+                                             t.held ? t.view.buf : NULL, lanes, tbands, n.held ? n.view.buf : NULL,
                                              bw.held ? bw.view.buf : NULL, a.view.buf, mx.view.buf,
                                              (int)mx.view.shape[1], r.view.buf, rw.view.buf, rg.view.buf,
                                              (size_t)rg.view.shape[0], threads, isa, job);
     else if (rg.held)
         status = shg_interp_fused_ranges(&g, p.view.buf, (size_t)M, (shg_interp_method)method,
-                                         t.held ? t.view.buf : NULL, lanes, n.held ? n.view.buf : NULL,
+                                         t.held ? t.view.buf : NULL, lanes, tbands, n.held ? n.view.buf : NULL,
                                          bw.held ? bw.view.buf : NULL, a.view.buf, r.view.buf, rw.view.buf,
                                          rg.view.buf, (size_t)rg.view.shape[0], threads, isa, job);
     else if (n.held)

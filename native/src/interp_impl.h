@@ -339,7 +339,8 @@ typedef struct transfer_src {
     int lanes;             /* 0: rows as above; SHG_TRANSFER_LANES: interleaved, point p's
                             * coefficient i at rows[(p / L * nc + i) * L + p % L] (L = lanes) */
     const double *normals; /* [point][xyz] when rows is NULL */
-    size_t nc, key_len;    /* coefficients; doubles that identify a point's transfer */
+    size_t nc, key_len;    /* transfer coefficients (Nt*Nt); doubles that identify a point's transfer */
+    size_t gnc;            /* the grid's coefficients per channel (N*N >= nc): channel offsets */
     int n_bands, n_active;
     int active[SHG_MAX_BANDS * SHG_MAX_BANDS];
     double kw[SHG_MAX_BANDS * SHG_MAX_BANDS];     /* K_lm (x sqrt 2 for m != 0) x band weight */
@@ -349,7 +350,9 @@ typedef struct transfer_src {
 
 static void transfer_src_init(transfer_src *src, const shg_grid_desc *g, const double *rows,
                               const shg_radiance_out *out) {
-    const int N = g->n_bands;
+    /* transfer vectors may stop below the grid's bands (diffuse shading where glossy needs more) */
+    const int N = out->transfer_bands > 0 && out->transfer_bands < g->n_bands ? out->transfer_bands : g->n_bands;
+    src->gnc = (size_t)g->n_bands * (size_t)g->n_bands;
     src->rows = rows;
     src->lanes = rows ? out->transfer_lanes : 0;
     src->normals = out->normals;
@@ -476,11 +479,10 @@ SHG_INLINE const double *transfer_key(const transfer_src *src, size_t p) {
  * or one point's). Eight corner chains run side by side. */
 SHG_INLINE void cell_sums(const double *const corner[8], int nb, size_t bs, const double *t, const transfer_src *src,
                           double s[8][8][3], const int n_ch) {
-    const size_t nc = src->nc;
     for (int b = 0; b < nb; b++)
         for (int ch = 0; ch < n_ch; ch++) {
             double acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-            const size_t off = (size_t)b * bs + (size_t)ch * nc;
+            const size_t off = (size_t)b * bs + (size_t)ch * src->gnc;
             for (int k = 0; k < src->n_active; k++) {
                 const size_t i = (size_t)src->active[k];
                 for (int c = 0; c < 8; c++) acc[c] = s_fma(t[i], corner[c][off + i], acc[c]);
@@ -565,12 +567,11 @@ SHG_INLINE int fused_point(const shg_grid_desc *g, const double inv_spacing[3], 
 SHG_INLINE void lanes_own_transfer(const double *const corner[8], int nb, size_t bs, const double *tt,
                                    size_t tstride, const transfer_src *src, const vd w[8][8], vd rad[3],
                                    const int n_ch) {
-    const size_t nc = src->nc;
     for (int b = 0; b < nb; b++)
         for (int ch = 0; ch < n_ch; ch++) {
             vd acc[8];
             for (int c = 0; c < 8; c++) acc[c] = v_set1(0.0);
-            const size_t off = (size_t)b * bs + (size_t)ch * nc;
+            const size_t off = (size_t)b * bs + (size_t)ch * src->gnc;
             for (int k = 0; k < src->n_active; k++) {
                 const size_t i = (size_t)src->active[k];
                 const vd ti = v_loadu(tt + i * tstride);

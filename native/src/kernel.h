@@ -105,6 +105,9 @@ typedef struct shg_radiance_out {
     /* fused radiance with transfer rows: 0, [point][coefficient]; SHG_TRANSFER_LANES,
      * interleaved (shg_interp_fused_ranges) */
     int transfer_lanes;
+    /* fused radiance: the transfer's bands Nt (1..N; 0: N): rows of Nt*Nt coefficients,
+     * contracted with the grid's first Nt*Nt coefficients of each channel */
+    int transfer_bands;
 } shg_radiance_out;
 
 typedef size_t (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,

@@ -514,7 +514,7 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
                                 const double *normals, const double *band_weights, const double *albedo,
                                 double *radiance, const int64_t *radiance_rows, int accumulate,
                                 const shg_radiance_out *f32, point_ranges pr, const double *mix, int n_mix,
-                                int transfer_lanes, int n_threads, shg_isa isa, shg_job *job) {
+                                int transfer_lanes, int transfer_bands, int n_threads, shg_isa isa, shg_job *job) {
     shg_status st = check_grid(grid);
     if (st != SHG_OK) return st;
     size_t n_work;
@@ -604,6 +604,7 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     ctx.out.mix = mix;
     ctx.out.n_mix = n_mix;
     ctx.out.transfer_lanes = transfer_lanes;
+    ctx.out.transfer_bands = transfer_bands;
     if (f32) {
         ctx.out.coeffs_f32 = f32->coeffs_f32;
         ctx.out.f32_point_stride = f32->f32_point_stride;
@@ -660,7 +661,7 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
 
 shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
                                    shg_interp_method method, const double *transfer, int transfer_lanes,
-                                   const double *normals,
+                                   int transfer_bands, const double *normals,
                                    const double *band_weights, const double *albedo, double *radiance,
                                    const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
                                    int n_threads, shg_isa isa, shg_job *job) {
@@ -671,15 +672,18 @@ shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *poin
     if (transfer_lanes != 0 && transfer_lanes != SHG_TRANSFER_LANES)
         return fail(SHG_ERR_INVALID_ARGUMENT, "transfer_lanes = %d: must be 0 (rows) or %d (interleaved)",
                     transfer_lanes, SHG_TRANSFER_LANES);
+    if (grid && (transfer_bands < 0 || transfer_bands > grid->n_bands))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "transfer_bands = %d: must be 0 (the grid's) or 1..%d", transfer_bands,
+                    grid->n_bands);
     return interp_common(grid, points, n_points, method, NULL, transfer, transfer ? NULL : normals,
                          transfer ? NULL : band_weights, albedo, radiance, radiance_rows, 0, NULL,
-                         ranges_of(ranges, n_ranges), NULL, 0, transfer ? transfer_lanes : 0, n_threads, isa,
-                         job);
+                         ranges_of(ranges, n_ranges), NULL, 0, transfer ? transfer_lanes : 0, transfer_bands,
+                         n_threads, isa, job);
 }
 
 shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
                                        shg_interp_method method, const double *transfer, int transfer_lanes,
-                                       const double *normals,
+                                       int transfer_bands, const double *normals,
                                        const double *band_weights, const double *albedo, const double *mix,
                                        int n_mix, double *radiance, const int64_t *radiance_rows,
                                        const int64_t *ranges, size_t n_ranges, int n_threads, shg_isa isa,
@@ -691,6 +695,9 @@ shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *
     if (transfer_lanes != 0 && transfer_lanes != SHG_TRANSFER_LANES)
         return fail(SHG_ERR_INVALID_ARGUMENT, "transfer_lanes = %d: must be 0 (rows) or %d (interleaved)",
                     transfer_lanes, SHG_TRANSFER_LANES);
+    if (grid && (transfer_bands < 0 || transfer_bands > grid->n_bands))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "transfer_bands = %d: must be 0 (the grid's) or 1..%d", transfer_bands,
+                    grid->n_bands);
     if (n_mix < 1 || n_mix > 3) return fail(SHG_ERR_INVALID_ARGUMENT, "n_mix = %d: the grid channels mixed must be 1..3", n_mix);
     if (!mix) return fail(SHG_ERR_INVALID_ARGUMENT, "mix is NULL");
     for (int k = 0; k < 3 * n_mix; k++)
@@ -698,8 +705,8 @@ shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *
             return fail(SHG_ERR_INVALID_ARGUMENT, "mix[%d][%d] = %g is not finite", k / n_mix, k % n_mix, mix[k]);
     return interp_common(grid, points, n_points, method, NULL, transfer, transfer ? NULL : normals,
                          transfer ? NULL : band_weights, albedo, radiance, radiance_rows, 1, NULL,
-                         ranges_of(ranges, n_ranges), mix, n_mix, transfer ? transfer_lanes : 0, n_threads, isa,
-                         job);
+                         ranges_of(ranges, n_ranges), mix, n_mix, transfer ? transfer_lanes : 0, transfer_bands,
+                         n_threads, isa, job);
 }
 
 shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
@@ -708,7 +715,7 @@ shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_
     if (!coeffs && !transfer && n_points)
         return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer, albedo and radiance");
     return interp_common(grid, points, n_points, method, coeffs, transfer, NULL, NULL, albedo, radiance,
-                         radiance_rows, accumulate, NULL, ALL_POINTS, NULL, 0, 0, n_threads, isa, job);
+                         radiance_rows, accumulate, NULL, ALL_POINTS, NULL, 0, 0, 0, n_threads, isa, job);
 }
 
 shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, size_t n_points,
@@ -718,7 +725,7 @@ shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, s
     if (n_points && (!normals || !band_weights))
         return fail(SHG_ERR_INVALID_ARGUMENT, "give normals and band_weights");
     return interp_common(grid, points, n_points, method, NULL, NULL, normals, band_weights, albedo, radiance,
-                         radiance_rows, accumulate, NULL, ALL_POINTS, NULL, 0, 0, n_threads, isa, job);
+                         radiance_rows, accumulate, NULL, ALL_POINTS, NULL, 0, 0, 0, n_threads, isa, job);
 }
 
 static shg_status coeffs_f32_common(const shg_grid_desc *grid, const double *points, size_t n_points,
@@ -759,7 +766,7 @@ static shg_status coeffs_f32_common(const shg_grid_desc *grid, const double *poi
     f32.f32_row_sumsq = row_sumsq;
     const point_ranges pr = ranges ? ranges_of(ranges, n_ranges) : ALL_POINTS;
     return interp_common(grid, points, n_points, method, NULL, NULL, NULL, NULL, NULL, NULL, NULL, 0,
-                         n_points ? &f32 : NULL, pr, mix, n_mix, 0, n_threads, isa, job);
+                         n_points ? &f32 : NULL, pr, mix, n_mix, 0, 0, n_threads, isa, job);
 }
 
 shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *points, size_t n_points,

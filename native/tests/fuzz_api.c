@@ -306,7 +306,7 @@ int main(int argc, char **argv) {
             for (int k = 0; k < 3 * M; k++) part[k] = -7.0;
             const shg_status sw = shg_interp(&g, pts, (size_t)M, method, NULL, transfer, albedo, whole, perm, 0, 1, SHG_ISA_AUTO,
                                              NULL);
-            const shg_status sr = shg_interp_fused_ranges(&g, pts, (size_t)M, method, transfer, 0, NULL, NULL, albedo, part, perm,
+            const shg_status sr = shg_interp_fused_ranges(&g, pts, (size_t)M, method, transfer, 0, 0, NULL, NULL, albedo, part, perm,
                                                           ranges, nr, 1 + below(3), (shg_isa)(below(4) - 1), NULL);
             if (sr == SHG_OK && sw == SHG_OK) {
                 for (int p = 0; p < M; p++) {
@@ -339,7 +339,7 @@ int main(int argc, char **argv) {
                 const int spoilt = below(10) == 0;
                 if (spoilt) eye[below(9)] = hostile();
                 for (int k = 0; k < 3 * M; k++) part[k] = -7.0;
-                const shg_status sa = shg_interp_fused_add_ranges(&g, pts, (size_t)M, method, inter, (int)L, NULL, NULL,
+                const shg_status sa = shg_interp_fused_add_ranges(&g, pts, (size_t)M, method, inter, (int)L, 0, NULL, NULL,
                                                                   albedo, eye, nm, part, perm, ranges, nr, 1 + below(3),
                                                                   (shg_isa)(below(4) - 1), NULL);
                 if (sa == SHG_OK && nm == 3 && !spoilt) {

@@ -43,13 +43,14 @@ import numpy as np
 
 from . import glossy as _glossy
 from .errors import InvalidInputError, InvalidTypeError
-from .grid import SHGrid, _polygon_difference, _polygon_key, cell_of_points, flat_cell_index, interleaved_transfer
+from .grid import (SHGrid, _polygon_difference, _polygon_key, cell_of_points, diffuse_band_weights, flat_cell_index,
+                   interleaved_transfer)
 from .lights import LightSet
 from .plan import BakePlan, Receivers, _polygon_arrays, _stiff_pairs
 from .sh import sh_eval
 from .shadow import (ObjectRanges, ShadowedTransferCache, occluders_behind_lights, rays_for_tolerance,
                      shadow_band_limit)
-from .transfer import clamped_cosine_bands, diffuse_transfer_vectors
+from .transfer import diffuse_transfer_vectors
 
 
 @dataclass(eq=False)
@@ -134,9 +135,10 @@ class PreviewBake:
         own = self.grid.part_for(light, cells, job=job, method=self.method)
         exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
         diff = exact - own.interpolate(pos, self.method)
+        nd = self.plan.diffuse_bands ** 2   # (the diffuse shading's bands: the grid may carry more for glossy)
         transfer = (self._unshadowed_rows(cells, verts) if self._shadow_transfer is None
-                    else self._shadow_transfer[verts])
-        corr = np.einsum("ki,kic->kc", transfer, diff) * self._diffuse_albedo[verts]
+                    else self._shadow_transfer[verts, :nd])
+        corr = np.einsum("ki,kic->kc", transfer, diff[:, :nd]) * self._diffuse_albedo[verts]
         key = _keys(light)[0]
         self.stiff.setdefault(key, []).append((verts, corr))
         self.correction[verts] += corr  # verts are distinct: cells partition the receivers
@@ -161,7 +163,7 @@ class PreviewBake:
         key = cells.tobytes()
         rows = cache.get(key)
         if rows is None:
-            rows = diffuse_transfer_vectors(self.receivers.normals[verts], self.plan.order)
+            rows = diffuse_transfer_vectors(self.receivers.normals[verts], self.plan.diffuse_bands)
             used = sum(r.nbytes for r in cache.values())
             if used + rows.nbytes <= self._STIFF_ROWS_BYTES:
                 cache[key] = rows
@@ -216,7 +218,8 @@ class PreviewBake:
                                    np.array([[0, M]]), self.method, transfer=self._transfer_sorted)
         else:
             self.grid.diffuse_radiance(self._pos_sorted, self._nrm_sorted, self._albedo_sorted, self.method,
-                                       rows=self._cell_order, add_to=out, accumulate=False)
+                                       rows=self._cell_order, add_to=out, accumulate=False,
+                                       bands=self.plan.diffuse_bands)
         rows = self._corrected_rows()
         out[rows] += self.correction[rows]  # the stiff cells' vertices only (a few %), not a pass over all
         self._followed_shade = self._follow(out, lambda: float(out.reshape(-1) @ out.reshape(-1)))
@@ -258,13 +261,13 @@ class PreviewBake:
             if self._transfer_sorted is not None:   # band by band through one buffer (interleaved rows)
                 T, M = self._transfer_sorted, len(self._cell_order)
                 buf = np.empty((T.shape[0], T.shape[2]))
-                tmax = np.empty((len(self._cell_keys), N))
-                for l in range(N):
+                tmax = np.zeros((len(self._cell_keys), N))   # (bands past the rows' own weigh nothing)
+                for l in range(self.plan.diffuse_bands):
                     band = T[:, l * l:(l + 1) * (l + 1)]
                     np.sqrt(np.einsum("gil,gil->gl", band, band, out=buf), out=buf)
                     tmax[:, l] = np.maximum.reduceat(buf.reshape(-1)[:M], self._cell_start)
             else:   # the kernel's unit-normal transfer: the same band norms at every vertex
-                w = clamped_cosine_bands(N) / np.pi
+                w = diffuse_band_weights(N, self.plan.diffuse_bands)
                 l = np.arange(N)
                 tmax = np.broadcast_to(np.abs(w) * np.sqrt((2 * l + 1) / (4 * np.pi)), (len(self._cell_keys), N))
             amax = np.maximum.reduceat(self._albedo_sorted, self._cell_start, axis=0)   # (C, 3)
@@ -293,7 +296,7 @@ class PreviewBake:
         count = self._stiff_count()
         flat = out.reshape(-1)
         kind = (dict(transfer=self._transfer_sorted) if self._transfer_sorted is not None
-                else dict(normals=self._nrm_sorted))
+                else dict(normals=self._nrm_sorted, bands=self.plan.diffuse_bands))
         # the one edit since the last shade, when its change was kept with fewer than 3 factors
         edit = followed.edit if followed.edits == 1 else None
         followed.edit, followed.edits = None, 0
@@ -546,7 +549,7 @@ class PreviewBake:
         if vectors is None:   # no occluder triangle: the unshadowed transfer is the exact answer
             return
         self._shadow_transfer = vectors
-        self._transfer_sorted = interleaved_transfer(vectors[self._cell_order])
+        self._transfer_sorted = interleaved_transfer(vectors[self._cell_order, :self.plan.diffuse_bands ** 2])
         self._cell_gain()   # the rows' band norms for incremental shading: here, not at the first edit
         # lights that geometry behind them would shadow (visibility is traced to infinity)
         self.shadow_blocked = occluders_behind_lights(cache.scene, self.lights, self.receivers.positions,

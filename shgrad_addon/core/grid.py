@@ -52,14 +52,23 @@ def interleaved_transfer(rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def _transfer_kind(order: int, transfer, normals) -> dict:
-    """The interp keywords of a range shading's transfer: rows (M, N*N), interleaved rows
-    (interleaved_transfer), or unit normals (the unshadowed diffuse transfer made natively)."""
+def diffuse_band_weights(order: int, bands: int | None = None) -> np.ndarray:
+    """The clamped cosine's band factors / pi for a grid of `order` bands, zero from `bands`
+    on (diffuse shading at its own order on a grid glossy receivers need at more)."""
+    w = clamped_cosine_bands(order) / np.pi
+    if bands is not None:
+        w[int(bands):] = 0.0
+    return w
+
+
+def _transfer_kind(order: int, transfer, normals, bands: int | None = None) -> dict:
+    """The interp keywords of a range shading's transfer: rows (M, Nt*Nt), Nt <= N, interleaved
+    rows (interleaved_transfer), or unit normals (the unshadowed diffuse transfer made
+    natively, of `bands` bands)."""
     if (transfer is None) == (normals is None):
         raise InvalidInputError("give transfer or normals")
     if normals is not None:
-        return dict(normals=xyz_array_unchecked(normals, "normals"),
-                    band_weights=clamped_cosine_bands(order) / np.pi)
+        return dict(normals=xyz_array_unchecked(normals, "normals"), band_weights=diffuse_band_weights(order, bands))
     tr = real_array(transfer, "transfer")
     return dict(transfer=tr, transfer_lanes=TRANSFER_LANES) if tr.ndim == 3 else dict(transfer=tr)
 BLOCKS = 8  # value, dx, dy, dz, dxdy, dxdz, dydz, dxdydz
@@ -407,31 +416,32 @@ class SHGrid:
         return self._fused(pts, method, albedo, rows, add_to, transfer=tr)
 
     def diffuse_radiance(self, points, normals, albedo, method: str = "hermite", *, rows=None,
-                         add_to=None, accumulate: bool = True) -> np.ndarray:
+                         add_to=None, accumulate: bool = True, bands: int | None = None) -> np.ndarray:
         """radiance() for unshadowed diffuse receivers, with each vertex's
         transfer vector made in the kernel from its unit normal (the same
         vectors as diffuse_transfer_vectors, to rounding): no (M, N*N)
         transfer array, and the clamped cosine's zero bands cost nothing.
-        accumulate=False overwrites add_to instead of adding to it."""
+        accumulate=False overwrites add_to instead of adding to it. bands: the transfer's bands
+        (default: the grid's)."""
         pts = xyz_array_unchecked(points, "points")
         nrm = xyz_array_unchecked(normals, "normals")
         if nrm.shape != pts.shape:
             raise InvalidInputError(f"normals must have shape {pts.shape}, got {nrm.shape}")
-        weights = clamped_cosine_bands(self.order) / np.pi
+        weights = diffuse_band_weights(self.order, bands)
         return self._fused(pts, method, albedo, rows, add_to, normals=nrm, band_weights=weights,
                            accumulate=accumulate)
 
     def shade_ranges(self, points, albedo, rows, out, ranges, method: str = "hermite", *, transfer=None,
-                     normals=None) -> np.ndarray:
-        """radiance() (transfer (M, N*N) or interleaved_transfer's form) or diffuse_radiance()
-        (normals (M, 3)) for the points
+                     normals=None, bands: int | None = None) -> np.ndarray:
+        """radiance() (transfer (M, Nt*Nt), Nt <= N, or interleaved_transfer's form) or
+        diffuse_radiance() (normals (M, 3), `bands` bands) for the points
         in `ranges` only ((R, 2) int64 [start, end), ascending, disjoint): point p's radiance
         is stored to out[rows[p]] (out (M, 3), rows (M,) a permutation), every other row of
         `out` is left as it is and no other point is read: what reshades the cells a light
         edit changed. A range that is a run of whole cells (points in cell order) gets the
         bits the whole-array call gives those points; other ranges agree to rounding."""
         pts = xyz_array_unchecked(points, "points")
-        kind = _transfer_kind(self.order, transfer, normals)
+        kind = _transfer_kind(self.order, transfer, normals, bands)
         if rows is None:
             raise InvalidInputError("rows are required with ranges")
         return self._fused(pts, method, albedo, rows, out, accumulate=False,
@@ -459,7 +469,7 @@ class SHGrid:
     # ------------------------------------------------------------ update
 
     def shade_change(self, points, albedo, rows, out, ranges, method: str = "hermite", *, transfer=None,
-                     normals=None, change: "NodeChange") -> np.ndarray:
+                     normals=None, change: "NodeChange", bands: int | None = None) -> np.ndarray:
         """Adds what the last update changed to the radiance of the points in `ranges`:
         shade_ranges() of the change's nodes (update(keep_change=True): last_change), its
         colour factors mixed into RGB and added to out[rows[p]]. A moved light's change is
@@ -468,7 +478,7 @@ class SHGrid:
         if method not in ("trilinear", "hermite"):
             raise InvalidInputError(f"shade_change interpolates with 'trilinear' or 'hermite', got {method!r}")
         pts = xyz_array_unchecked(points, "points")
-        kind = _transfer_kind(self.order, transfer, normals)
+        kind = _transfer_kind(self.order, transfer, normals, bands)
         alb = real_array(albedo, "albedo")
         _native.call("interp", self.lo, self.spacing, self.node_slot, change.nodes, self.order, pts,
                      METHODS[method], albedo=alb, radiance=out, rows=np.ascontiguousarray(rows, dtype=np.int64),

@@ -135,6 +135,12 @@ class BakePlan:
     glossy_energy_beyond: float = 0.0    # the sharpest lobe's energy fraction beyond glossy_order
     shadow_rays: int = 0                 # occlusion rays per receiver (0: unshadowed transfer)
     shadow_seconds: float = 0.0          # estimated trace time (BVH + rays) at SHADOW_RAYS_PER_SECOND
+    diffuse_order: int = 0               # bands diffuse shading uses when below `order` (glossy raised it); 0: order
+
+    @property
+    def diffuse_bands(self) -> int:
+        """Bands the diffuse (and shadowed diffuse) transfer is shaded with."""
+        return self.diffuse_order if 0 < self.diffuse_order < self.order else self.order
 
     def __str__(self) -> str:
         lines = [
@@ -344,6 +350,7 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
                   f"({errs[N]:.1e}) is within half the tolerance" if ok else
                   f"diffuse receivers; even N = {N} leaves {errs[N]:.1e} > tolerance/2 (the lights are too sharp "
                   f"for SH: see stiff handling)")
+    diffuse_N = 0   # (0: the grid's order; set when glossy raises the grid's)
     # ---- glossy lobes: the sharpest material sets the bands it needs (lobe energy beyond N
     # within the tolerance), capped by the shader's limit and by the memory the per-vertex
     # coefficients of the glossy receivers may take (half the budget)
@@ -363,9 +370,13 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
                               f"1 band; make some materials diffuse")
         need = _glossy.order_for(sharp, tolerance, max_order=MAX_ORDER)
         if order is None and min(need, afford) > N:
+            # the grid carries the lobe's bands; diffuse shading keeps its own order (and its
+            # truncation estimate): the extra bands would cost every diffuse vertex 2-3x for
+            # less than the error the diffuse order was chosen to meet
+            diffuse_N = N
             N = min(need, afford)
-            trunc = errs[min(errs, key=lambda k: abs(k - N))]
-            reason += f"; raised to {N} for the sharpest glossy lobe (roughness {sharp:g})"
+            reason += (f"; raised to {N} for the sharpest glossy lobe (roughness {sharp:g}), diffuse shading "
+                       f"stays at {diffuse_N}")
         g_order = min(N, _glossy.MAX_GLOSSY_ORDER, afford)
         g_beyond = _glossy.energy_beyond(sharp, g_order)
         notes.append(f"glossy: {len(g_idx)} receivers, roughness {sharp:g} .. {dull:g}; lobes shaded with "
@@ -463,6 +474,7 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
                     n_nodes * len(kept), int(memory), float(trunc), notes,
                     int(len(g_idx)), int(g_order), float(g_beyond))
     plan.shadow_rays, plan.shadow_seconds = int(shadow_rays), float(shadow_seconds)
+    plan.diffuse_order = int(diffuse_N)
     if memory > max_memory:
         raise PlanRefused(f"the bake needs {memory / 2**20:.0f} MiB, over the budget of {max_memory / 2**20:.0f} MiB "
                           f"(order {N}, {n_nodes} nodes, {len(receivers)} receivers): raise the tolerance, lower "

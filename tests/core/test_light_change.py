@@ -159,3 +159,57 @@ def test_the_change_added_to_float32_coefficients_is_the_new_coefficients(scene,
     assert np.abs(view[inside] - exact).max() <= 4 * 2.0 ** -24 * np.abs(exact).max()
     assert np.array_equal(tex[3:].reshape(G, -1)[~inside], before[3:].reshape(G, -1)[~inside])
     assert np.allclose(sumsq[inside], np.square(view[inside].astype(np.float64)).sum(axis=(1, 2)), rtol=1e-12)
+
+
+def test_transfer_rows_of_fewer_bands_contract_the_grids_first_coefficients(scene):
+    """Rows of Nt*Nt < N*N coefficients shade as the same rows padded with zeros (bit for bit:
+    the zero terms add nothing); widths that are no Nt*Nt are refused by name."""
+    lights, pts, T, n, alb = scene
+    grid = _grid(lights, pts)
+    rows, whole = np.arange(len(pts)), np.array([[0, len(pts)]])
+    short = np.ascontiguousarray(T[:, :9])
+    padded = np.zeros_like(T)
+    padded[:, :9] = short
+    for a, b in ((short, padded), (interleaved_transfer(short), interleaved_transfer(padded))):
+        x, y = np.zeros((len(pts), 3)), np.zeros((len(pts), 3))
+        grid.shade_ranges(pts, alb, rows, x, whole, transfer=a)
+        grid.shade_ranges(pts, alb, rows, y, whole, transfer=b)
+        assert np.array_equal(x, y) and np.abs(x).max() > 0
+    x, y = np.zeros((len(pts), 3)), np.zeros((len(pts), 3))
+    grid.shade_ranges(pts, alb, rows, x, whole, normals=n, bands=3)
+    from shgrad_addon.core.transfer import diffuse_transfer_vectors
+    want = grid.radiance(pts, np.pad(diffuse_transfer_vectors(n, 3), ((0, 0), (0, 16))), alb)
+    assert np.allclose(x, want, rtol=1e-12, atol=1e-14 * np.abs(want).max())
+    with pytest.raises(ValueError, match="need Nt\\*Nt"):
+        grid.shade_ranges(pts, alb, rows, y, whole, transfer=np.ascontiguousarray(T[:, :10]))
+
+
+def test_a_glossy_raised_order_leaves_diffuse_shading_at_its_own():
+    """Glossy receivers raise the grid's order; the diffuse (and shadowed) shading stays at the
+    diffuse order: the bake's radiance equals the grid contracted with diffuse-order transfer
+    (zero-padded to the grid's bands) plus the stiff corrections, unshadowed and shadowed."""
+    from shgrad_addon.core import plan_scene
+    from shgrad_addon.core.bake import PreviewBake, ShadowInputs
+    from shgrad_addon.core.demo_scene import receiver_triangles, stained_glass
+    from shgrad_addon.core.plan import Receivers
+    from shgrad_addon.core.transfer import diffuse_transfer_vectors
+    demo = stained_glass(lights=60, receivers=20_000, seed=2)
+    base = demo.receivers
+    glossy = np.zeros(len(base), bool)
+    glossy[-len(base) // 4:] = True   # a quarter of the vertices (on the spheres) glossy metal
+    rec = Receivers.from_arrays(base.positions, base.normals, base.albedo, bsdf=np.where(glossy, 1, 0),
+                                roughness=0.3, metallic=np.where(glossy, 0.9, 0.0))
+    tris = receiver_triangles(demo)
+    for shadows in (False, True):
+        plan = plan_scene(demo.lights, rec, 0.01, shadows=shadows, occluder_triangles=len(tris) if shadows else 0,
+                          verify_samples=0)
+        nd, N = plan.diffuse_bands, plan.order
+        assert plan.glossy_receivers and nd < N, (nd, N, plan.order_reason)
+        assert f"diffuse shading stays at {nd}" in plan.order_reason
+        extra = dict(shadows=ShadowInputs.from_receiver_mesh(rec, tris)) if shadows else {}
+        bake = PreviewBake.build(plan, demo.lights, rec, **extra)
+        got = bake.radiance()
+        t = (bake._shadow_transfer[:, :nd * nd] if shadows else diffuse_transfer_vectors(rec.normals, nd))
+        want = bake.grid.radiance(rec.positions, np.pad(t, ((0, 0), (0, N * N - nd * nd))), bake._diffuse_albedo,
+                                  bake.method) + bake.correction
+        assert np.abs(got - want).max() <= 1e-10 * np.abs(want).max()
