@@ -9,7 +9,7 @@ PreviewBake.build; the cache is hit), radiance, then a sequence of light edits (
 incrementally (PreviewBake.radiance(out, incremental=True)) and, on a second bake, in
 full, side by side, with and without shadows.
 
-usage: python bench/bench_shadowed_bake.py [--receivers N] [--lights L] [--trace-only] [--smoke]
+usage: python bench/bench_shadowed_bake.py [--receivers N] [--lights L] [--glossy ROUGHNESS] [--trace-only] [--smoke]
 """
 from __future__ import annotations
 
@@ -22,7 +22,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from shgrad_addon.core import plan_scene  # noqa: E402
+import dataclasses  # noqa: E402
+
+from shgrad_addon.core import glossy, plan_scene  # noqa: E402
+from shgrad_addon.core.plan import Receivers  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs, shadowed_transfer  # noqa: E402
 from shgrad_addon.core.demo_scene import receiver_triangles, stained_glass  # noqa: E402
 
@@ -33,19 +36,28 @@ def main():
     ap.add_argument("--lights", type=int, default=713)
     ap.add_argument("--tolerance", type=float, default=0.01)
     ap.add_argument("--trace-only", action="store_true")
+    ap.add_argument("--glossy", type=float, default=None, metavar="ROUGHNESS",
+                    help="the spheres glossy metal (Principled, metallic 0.9) of this roughness: the edits then "
+                         "also write the glossy coefficient texture (glossy.draw_inputs)")
     ap.add_argument("--smoke", action="store_true", help="tiny sizes (CI)")
     a = ap.parse_args()
     if a.smoke:
         a.receivers, a.lights = 3000, 40
     sc = stained_glass(lights=a.lights, receivers=a.receivers)
     rec, tris = sc.receivers, receiver_triangles(sc)
+    if a.glossy is not None:   # every vertex off the floor (the spheres) glossy
+        on = rec.positions[:, 2] > 1e-6
+        rec = Receivers.from_arrays(rec.positions, rec.normals, rec.albedo, bsdf=np.where(on, 1, 0),
+                                    roughness=a.glossy, metallic=np.where(on, 0.9, 0.0))
+        sc = dataclasses.replace(sc, receivers=rec)
     sh = ShadowInputs.from_receiver_mesh(rec, tris)
     print(f"{len(rec)} receivers, {len(tris)} occluder triangles, {len(sc.lights)} lights", flush=True)
     t0 = time.perf_counter()
     plan = plan_scene(sc.lights, rec, a.tolerance, shadows=True, occluder_triangles=len(tris),
                       verify_samples=0 if a.trace_only else 256)
     t1 = time.perf_counter()
-    print(f"plan {t1 - t0:.2f} s: order {plan.order}, {plan.shadow_rays} rays, estimated trace "
+    print(f"plan {t1 - t0:.2f} s: order {plan.order} (diffuse {plan.diffuse_bands}, glossy {plan.glossy_order}, "
+          f"{plan.glossy_receivers} glossy receivers), {plan.shadow_rays} rays, estimated trace "
           f"{plan.shadow_seconds:.1f} s", flush=True)
     _, cache = shadowed_transfer(plan, rec, sh)
     t2 = time.perf_counter()
@@ -93,21 +105,29 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
     for name, shadows in (("shadowed", sh), ("unshadowed", None)):
         inc = bake if shadows is not None else PreviewBake.build(plan, sc.lights, rec)
         full = PreviewBake.build(plan, sc.lights, rec, shadows=shadows, shadow_cache=cache)
+        full.edit_tolerance = 0.0   # (its glossy texture, too, is rewritten whole at every edit)
         o_inc = out if shadows is not None else inc.radiance()
         o_full = full.radiance()
+        g_inc, g_full = glossy.draw_inputs(inc), glossy.draw_inputs(full)   # (None: no glossy receiver)
         t_inc, t_full, errs, share, kinds = [], [], [], [], []
         for lights in drag_sequence(sc.lights, np.random.default_rng(11), edits, kinds):
             t = time.perf_counter()
             inc.update(lights)
             inc.radiance(o_inc, incremental=True)
+            if g_inc is not None:
+                g_inc = glossy.draw_inputs(inc, previous=g_inc)
             t_inc.append(time.perf_counter() - t)
             t = time.perf_counter()
             full.update(lights)
             full.radiance(o_full)
+            if g_full is not None:
+                g_full = glossy.draw_inputs(full, previous=g_full)
             t_full.append(time.perf_counter() - t)
             errs.append(float(np.abs(o_inc - o_full).max() / np.sqrt(np.mean(o_full ** 2))))
             share.append(inc.last_shade.touched / len(rec))
         ti, tf = np.array(t_inc) * 1e3, np.array(t_full) * 1e3
+        if g_inc is not None:
+            name += f", glossy texture of {len(inc.glossy_index)} rows at {g_inc.order} bands"
         print(f"light edits ({name}, {edits} edits: drags of 10 steps and jumps): incremental median "
               f"{np.median(ti):.1f} ms (p90 {np.percentile(ti, 90):.1f}, max {ti.max():.1f}), full shade median "
               f"{np.median(tf):.1f} ms (p90 {np.percentile(tf, 90):.1f}); ratio of medians "
