@@ -124,15 +124,29 @@ SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeff
     float *dst = out->coeffs_f32 + p * out->f32_point_stride;
     const size_t n = out->f32_coeffs;
     if (out->n_mix) { /* a change as colour factors, mixed into RGB and added to what is there */
+        double s = 0.0;
         for (int ch = 0; ch < 3; ch++) {
             float *row = dst + (size_t)ch * out->f32_chan_stride;
             const double *mix = out->mix + ch * out->n_mix;
+            if (out->n_mix == 1) { /* (a moved light: one plain loop the compiler vectorises) */
+                const double m = mix[0];
+                for (size_t i = 0; i < n; i++) {
+                    const float v = (float)((double)row[i] + m * acc[i]);
+                    row[i] = v;
+                    s += (double)v * (double)v;
+                }
+                continue;
+            }
             for (size_t i = 0; i < n; i++) {
                 double v = mix[0] * acc[i];
                 for (int j = 1; j < out->n_mix; j++) v = s_fma(mix[j], acc[(size_t)j * nc + i], v);
-                row[i] = (float)((double)row[i] + v);
+                const float f = (float)((double)row[i] + v);
+                row[i] = f;
+                s += (double)f * (double)f;
             }
         }
+        if (out->f32_row_sumsq) out->f32_row_sumsq[p] = s;
+        return;
     } else {
     const double *add = addend_of(ac, out, p, nc);
     for (int ch = 0; ch < 3; ch++) {
