@@ -245,10 +245,22 @@ class PreviewBake:
         nothing may ever be skipped (edit_tolerance 0): light edits then skip the bounds too."""
         if self.incremental_tolerance == 0:
             return None
+        # what light edits work in, made (and its pages touched) now rather than at the first edit
         if self.method in ("trilinear", "hermite"):
-            self.grid.reserve_change()   # (where light edits keep their change: ready before the first)
+            self.grid.reserve_change()
+        self._change_scratch()
+        self._cell_gain()
         owner, at = _Followed.where(out)
         return _Followed(weakref.ref(owner), at, key, np.zeros(len(self._cell_keys)), sumsq())
+
+    def _change_scratch(self) -> np.ndarray:
+        """update's (K, 4, 3, N) node change norms (kept: fresh pages cost more than the edit's
+        own bookkeeping here)."""
+        change = self.__dict__.get("_change")
+        if change is None:
+            change = self._change = np.empty((self.grid._node_blocks.shape[0], 4, 3, self.plan.order))
+            change.fill(0.0)
+        return change
 
     def _cell_gain(self) -> np.ndarray:
         """(C, 3, N) per cell holding receivers: a bound on albedo x ||t_l(v)||_2 over its vertices
@@ -590,9 +602,7 @@ class PreviewBake:
             self._followed_glossy = None
         if self._followed_shade is not None or self._followed_glossy is not None:   # bound what this edit changes
             self._cell_gain()
-            change = self.__dict__.get("_change")
-            if change is None:   # kept: fresh pages cost more than the edit's own bookkeeping here
-                change = self._change = np.zeros((self.grid._node_blocks.shape[0], 4, 3, self.plan.order))
+            change = self._change_scratch()
             change.fill(0.0)
         # the change itself is kept (as colour factors) when radiance is followed: cells it moves
         # too far then get it added (shade_change), a third of recomputing them for one light

@@ -495,7 +495,17 @@ class SHGrid:
         if buf is None:
             buf = self._cache["factor_nodes"] = np.empty((self._node_blocks.shape[0], 4, self._node_blocks.shape[2]))
             buf.fill(0.0)
+            self._sq_norms()   # (and the per-node norms' scratch, likewise)
         return buf
+
+    def _sq_norms(self) -> np.ndarray:
+        """update's (K, 4, 3, N) scratch for the kernel's per-node change norms (kept)."""
+        K, N = self._node_blocks.shape[0], self.order
+        sq = self._cache.get("sq_norms")
+        if sq is None or sq.shape != (K, 4, 3, N):
+            sq = self._cache["sq_norms"] = np.empty((K, 4, 3, N))
+            sq.fill(0.0)
+        return sq
 
     def update(self, lights: LightSet, job=None, change: np.ndarray | None = None, keep_change: bool = False) -> int:
         """Makes the grid represent `lights`, evaluating only the polygons that
@@ -534,9 +544,7 @@ class SHGrid:
         nodes = self._node_blocks
         sq = None
         if change is not None:   # kept between edits: first writes to fresh pages cost ~30 us a page here
-            sq = self._cache.get("sq_norms")
-            if sq is None or sq.shape != (K, 4, 3, N):
-                sq = self._cache["sq_norms"] = np.empty((K, 4, 3, N))
+            sq = self._sq_norms()
             sq.fill(0.0)
         if job is None:
             # in place: old + new, the same bits as adding a separate delta, in the kernel's own pass
