@@ -124,47 +124,43 @@ SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeff
     float *dst = out->coeffs_f32 + p * out->f32_point_stride;
     const size_t n = out->f32_coeffs;
     if (out->n_mix) { /* a change as colour factors, mixed into RGB and added to what is there */
-        double s = 0.0;
         for (int ch = 0; ch < 3; ch++) {
             float *row = dst + (size_t)ch * out->f32_chan_stride;
             const double *mix = out->mix + ch * out->n_mix;
-            if (out->n_mix == 1) { /* (a moved light: one plain loop the compiler vectorises) */
+            if (out->n_mix == 1) { /* (a moved light: a plain loop the compiler vectorises) */
                 const double m = mix[0];
-                for (size_t i = 0; i < n; i++) {
-                    const float v = (float)((double)row[i] + m * acc[i]);
-                    row[i] = v;
-                    s += (double)v * (double)v;
-                }
+                for (size_t i = 0; i < n; i++) row[i] = (float)((double)row[i] + m * acc[i]);
                 continue;
             }
             for (size_t i = 0; i < n; i++) {
                 double v = mix[0] * acc[i];
                 for (int j = 1; j < out->n_mix; j++) v = s_fma(mix[j], acc[(size_t)j * nc + i], v);
-                const float f = (float)((double)row[i] + v);
-                row[i] = f;
-                s += (double)f * (double)f;
+                row[i] = (float)((double)row[i] + v);
             }
         }
-        if (out->f32_row_sumsq) out->f32_row_sumsq[p] = s;
-        return;
     } else {
-    const double *add = addend_of(ac, out, p, nc);
-    for (int ch = 0; ch < 3; ch++) {
-        float *row = dst + (size_t)ch * out->f32_chan_stride;
-        const double *src = acc + (size_t)ch * nc;
-        if (add)
-            for (size_t i = 0; i < n; i++) row[i] = (float)(src[i] + add[3 * i + (size_t)ch]);
-        else
-            for (size_t i = 0; i < n; i++) row[i] = (float)src[i];
-    }
+        const double *add = addend_of(ac, out, p, nc);
+        for (int ch = 0; ch < 3; ch++) {
+            float *row = dst + (size_t)ch * out->f32_chan_stride;
+            const double *src = acc + (size_t)ch * nc;
+            if (add)
+                for (size_t i = 0; i < n; i++) row[i] = (float)(src[i] + add[3 * i + (size_t)ch]);
+            else
+                for (size_t i = 0; i < n; i++) row[i] = (float)src[i];
+        }
     }
     if (out->f32_row_sumsq) {
-        double s = 0.0;
+        /* eight partial sums (a sequential one would keep the loop scalar; any order is a
+         * sum of squares) */
+        double part[8] = {0, 0, 0, 0, 0, 0, 0, 0};
         for (int ch = 0; ch < 3; ch++) {
             const float *row = dst + (size_t)ch * out->f32_chan_stride;
-            for (size_t i = 0; i < n; i++) s += (double)row[i] * (double)row[i];
+            size_t i = 0;
+            for (; i + 8 <= n; i += 8)
+                for (int k = 0; k < 8; k++) part[k] += (double)row[i + (size_t)k] * (double)row[i + (size_t)k];
+            for (; i < n; i++) part[0] += (double)row[i] * (double)row[i];
         }
-        out->f32_row_sumsq[p] = s;
+        out->f32_row_sumsq[p] = ((part[0] + part[1]) + (part[2] + part[3])) + ((part[4] + part[5]) + (part[6] + part[7]));
     }
 }
 
