@@ -300,8 +300,10 @@ class PreviewBake:
                 f.pending[self._cell_positions(verts)] = np.inf
 
     # What adding an edit's change costs per vertex, relative to recomputing it, by the
-    # number of colour factors (bench/bench_shadowed_bake.py measures both)
-    _CHANGE_COST = {1: 0.45, 2: 0.75}
+    # number of colour factors: measured on the shadowed demo (shade_change against
+    # shade_ranges over every vertex, same process) 0.39 for one factor at 1.3 M vertices,
+    # 0.78 for two at 400 k; three cost as much as a recompute (0.99), which then wins
+    _CHANGE_COST = {1: 0.45, 2: 0.8}
 
     def _shade_changed_cells(self, out: np.ndarray) -> np.ndarray:
         followed, M = self._followed_shade, len(self.receivers)
