@@ -502,10 +502,16 @@ class PreviewBake:
                 # threshold gets the edit's change added to its float32 rows; each add rounds
                 # once more, so 2^-23 of the cell's largest row norm joins what it leaves out
                 before = followed.pending[sel] - edit[1][sel] if edit is not None else None
-                by_change = ((before <= 0.5 * threshold[0]) & ~added[sel] if edit is not None
-                             else np.zeros(sel.size, bool))
-                redo, add = _runs(sel[~by_change], starts, ends), _runs(sel[by_change], starts, ends)
-                redo, add = redo[redo[:, 1] > redo[:, 0]], add[add[:, 1] > add[:, 0]]
+
+                def split(room):
+                    by_change = ((before <= room * threshold[0]) & ~added[sel] if edit is not None
+                                 else np.zeros(sel.size, bool))
+                    redo, add = _runs(sel[~by_change], starts, ends), _runs(sel[by_change], starts, ends)
+                    return by_change, redo[redo[:, 1] > redo[:, 0]], add[add[:, 1] > add[:, 0]]
+
+                # (no big-edit rule here, unlike the radiance's: without an upkeep pass the
+                # texture's cells then hover at the threshold, and drags cost 2x; measured)
+                by_change, redo, add = split(0.5)
                 left = np.zeros(sel.size)
                 if len(add):
                     write(add, change=edit[0])

@@ -240,7 +240,7 @@ def test_the_glossy_texture_follows_edits_within_the_edit_tolerance(demo):
         want = view(glossy.draw_inputs(ref))
         report = live.last_glossy_write
         assert not report.full
-        partial += 0 < report.vertices < G
+        partial += 0 < report.touched < G   # (rows rewritten, or with the change added)
         rms = np.sqrt(np.mean(np.square(want).sum(axis=2)))
         err = np.sqrt(np.square(view(d) - want).sum(axis=2)).max()
         assert err <= tol * rms * (1 + 1e-9) + 1e-6 * np.abs(want).max(), (err / rms, tol, report)
