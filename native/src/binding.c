@@ -101,6 +101,20 @@ static int get_array(PyObject *obj, const char *name, char kind, int ndim, const
     return 0;
 }
 
+static int get_array(PyObject *obj, const char *name, char kind, int ndim, const Py_ssize_t *shape,
+                     int writable, held_buffer *out);
+
+/* A colour-factor mix (3, n_mix), 1 <= n_mix <= 3 (0, or -1 with a ValueError set). */
+static int get_mix(PyObject *obj, held_buffer *out) {
+    const Py_ssize_t smix[2] = {3, -1};
+    if (get_array(obj, "mix", 'd', 2, smix, 0, out)) return -1;
+    if (out->view.shape[1] < 1 || out->view.shape[1] > 3) {
+        PyErr_Format(PyExc_ValueError, "mix must have shape (3, 1..3), got (3, %zd)", out->view.shape[1]);
+        return -1;
+    }
+    return 0;
+}
+
 static PyObject *raise_status(shg_status st) {
     PyObject *type = PyExc_RuntimeError;
     if (st == SHG_ERR_INVALID_ARGUMENT || st == SHG_ERR_INVALID_POLYGON || st == SHG_ERR_UNSUPPORTED_ISA)
@@ -343,16 +357,14 @@ static PyObject *py_eval_nodes(PyObject *mod, PyObject *args, PyObject *kw) {
     }
     if (ofac != Py_None) {
         /* factor_nodes (K, >= 4, S) with the nodes' S; mix (3, n_fac) */
-        const Py_ssize_t sf[3] = {M, -1, n.view.shape[2]}, smix[2] = {3, -1};
+        const Py_ssize_t sf[3] = {M, -1, n.view.shape[2]};
         if (!grads) {
             PyErr_SetString(PyExc_ValueError, "factor_nodes holds the gradient blocks: needs grads=True");
             goto done;
         }
-        if (get_array(ofac, "factor_nodes", 'd', 3, sf, 1, &f) || get_array(omix, "mix", 'd', 2, smix, 0, &mx))
-            goto done;
-        if (f.view.shape[1] < 4 || mx.view.shape[1] < 1 || mx.view.shape[1] > 3) {
-            PyErr_Format(PyExc_ValueError, "need factor_nodes (K, >= 4, S) and mix (3, 1..3), got %zd blocks and %zd factors",
-                         f.view.shape[1], mx.view.shape[1]);
+        if (get_array(ofac, "factor_nodes", 'd', 3, sf, 1, &f) || get_mix(omix, &mx)) goto done;
+        if (f.view.shape[1] < 4) {
+            PyErr_Format(PyExc_ValueError, "need factor_nodes (K, >= 4, S), got %zd blocks", f.view.shape[1]);
             goto done;
         }
     }
@@ -491,16 +503,11 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     }
     if (omix != Py_None) {
         /* (3, n_mix): the grid's first n_mix channels are colour factors, added to radiance */
-        const Py_ssize_t smix[2] = {3, -1};
         if (orng == Py_None) {
             PyErr_SetString(PyExc_ValueError, "mix: only with ranges");
             goto done;
         }
-        if (get_array(omix, "mix", 'd', 2, smix, 0, &mx)) goto done;
-        if (mx.view.shape[1] < 1 || mx.view.shape[1] > 3) {
-            PyErr_Format(PyExc_ValueError, "mix must have shape (3, 1..3), got (3, %zd)", mx.view.shape[1]);
-            goto done;
-        }
+        if (get_mix(omix, &mx)) goto done;
     }
     shg_status status;
     Py_BEGIN_ALLOW_THREADS
@@ -607,16 +614,11 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
     }
     if (omix != Py_None) {
         /* (3, n_mix): nodes hold a change as colour factors, added to what out holds */
-        const Py_ssize_t smix[2] = {3, -1};
         if (orows != Py_None) {
             PyErr_SetString(PyExc_ValueError, "mix: not with add_rows");
             goto done;
         }
-        if (get_array(omix, "mix", 'd', 2, smix, 0, &mx)) goto done;
-        if (mx.view.shape[1] < 1 || mx.view.shape[1] > 3) {
-            PyErr_Format(PyExc_ValueError, "mix must have shape (3, 1..3), got (3, %zd)", mx.view.shape[1]);
-            goto done;
-        }
+        if (get_mix(omix, &mx)) goto done;
     }
     shg_grid_desc g;
     if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, order)) goto done;

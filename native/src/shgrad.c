@@ -338,9 +338,9 @@ shg_status shg_eval(const shg_lightset *lights, const double *points, size_t n_p
     return eval_common(lights, points, n_points, n_bands, &dest, NULL, n_threads, isa, job);
 }
 
-shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
-                          double *nodes, size_t node_stride, size_t block_stride, int with_grads, int accumulate,
-                          double stats[3], double *sq_norms, int n_threads, shg_isa isa, shg_job *job) {
+/* A grid's node rows as the kernel's destination (shg_eval_nodes' checks), into *dest. */
+static shg_status nodes_dest(size_t n_points, int n_bands, double *nodes, size_t node_stride, size_t block_stride,
+                             int with_grads, int accumulate, double *sq_norms, shg_eval_dest *dest) {
     if (n_points && !nodes) return fail(SHG_ERR_INVALID_ARGUMENT, "nodes must not be NULL");
     if (n_bands >= 1 && n_bands <= SHG_MAX_BANDS && block_stride < (size_t)(3 * n_bands * n_bands))
         return fail(SHG_ERR_INVALID_ARGUMENT, "block stride %zu is below 3*N*N = %d", block_stride,
@@ -348,14 +348,33 @@ shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size
     if (block_stride > SIZE_MAX / 4 || node_stride < (with_grads ? 4 : 1) * block_stride)
         return fail(SHG_ERR_INVALID_ARGUMENT, "node stride %zu is below the %d block(s) of %zu written", node_stride,
                     with_grads ? 4 : 1, block_stride);
+    memset(dest, 0, sizeof *dest);
+    dest->nodes = nodes;
+    dest->node_stride = node_stride;
+    dest->block_stride = block_stride;
+    dest->with_grad = with_grads != 0;
+    dest->accumulate = accumulate != 0;
+    dest->sq_norms = sq_norms;
+    return SHG_OK;
+}
+
+/* A colour-factor mix: 1..3 factors, 3 * n_mix finite doubles. */
+static shg_status check_mix(const double *mix, int n_mix) {
+    if (n_mix < 1 || n_mix > 3) return fail(SHG_ERR_INVALID_ARGUMENT, "n_mix = %d: the colour factors must be 1..3", n_mix);
+    if (!mix) return fail(SHG_ERR_INVALID_ARGUMENT, "mix is NULL");
+    for (int k = 0; k < 3 * n_mix; k++)
+        if (!isfinite(mix[k]))
+            return fail(SHG_ERR_INVALID_ARGUMENT, "mix[%d][%d] = %g is not finite", k / n_mix, k % n_mix, mix[k]);
+    return SHG_OK;
+}
+
+shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
+                          double *nodes, size_t node_stride, size_t block_stride, int with_grads, int accumulate,
+                          double stats[3], double *sq_norms, int n_threads, shg_isa isa, shg_job *job) {
     shg_eval_dest dest;
-    memset(&dest, 0, sizeof dest);
-    dest.nodes = nodes;
-    dest.node_stride = node_stride;
-    dest.block_stride = block_stride;
-    dest.with_grad = with_grads != 0;
-    dest.accumulate = accumulate != 0;
-    dest.sq_norms = sq_norms;
+    const shg_status st = nodes_dest(n_points, n_bands, nodes, node_stride, block_stride, with_grads, accumulate,
+                                     sq_norms, &dest);
+    if (st != SHG_OK) return st;
     return eval_common(lights, points, n_points, n_bands, &dest, stats, n_threads, isa, job);
 }
 
@@ -364,16 +383,13 @@ shg_status shg_eval_nodes_factored(const shg_lightset *lights, const double *poi
                                    int accumulate, double stats[3], double *sq_norms, double *fac_nodes,
                                    size_t fac_node_stride, const double *mix, int n_fac, int n_threads, shg_isa isa,
                                    shg_job *job) {
-    if (n_fac < 1 || n_fac > 3) return fail(SHG_ERR_INVALID_ARGUMENT, "n_fac = %d: the colour factors must be 1..3", n_fac);
-    if (n_points && (!fac_nodes || !mix)) return fail(SHG_ERR_INVALID_ARGUMENT, "fac_nodes and mix must not be NULL");
+    shg_status st = check_mix(mix, n_fac);
+    if (st != SHG_OK) return st;
+    if (n_points && !fac_nodes) return fail(SHG_ERR_INVALID_ARGUMENT, "fac_nodes must not be NULL");
     if (n_points && fac_nodes == nodes) return fail(SHG_ERR_INVALID_ARGUMENT, "fac_nodes must not be nodes");
     if (fac_node_stride < 4 * block_stride || block_stride > SIZE_MAX / 4)
         return fail(SHG_ERR_INVALID_ARGUMENT, "fac_node_stride %zu is below 4 blocks of %zu", fac_node_stride,
                     block_stride);
-    if (mix)
-        for (int k = 0; k < 3 * n_fac; k++)
-            if (!isfinite(mix[k]))
-                return fail(SHG_ERR_INVALID_ARGUMENT, "mix[%d][%d] = %g is not finite", k / n_fac, k % n_fac, mix[k]);
     if (lights)
         for (size_t p = 0; p < lights->n_pieces; p++)
             for (int c = n_fac; c < 3; c++)
@@ -381,21 +397,9 @@ shg_status shg_eval_nodes_factored(const shg_lightset *lights, const double *poi
                     return fail(SHG_ERR_INVALID_ARGUMENT,
                                 "polygon %d has radiance in channel %d, beyond the %d colour factor(s)",
                                 lights->pieces[p].polygon, c, n_fac);
-    if (n_points && !nodes) return fail(SHG_ERR_INVALID_ARGUMENT, "nodes must not be NULL");
-    if (n_bands >= 1 && n_bands <= SHG_MAX_BANDS && block_stride < (size_t)(3 * n_bands * n_bands))
-        return fail(SHG_ERR_INVALID_ARGUMENT, "block stride %zu is below 3*N*N = %d", block_stride,
-                    3 * n_bands * n_bands);
-    if (block_stride > SIZE_MAX / 4 || node_stride < (with_grads ? 4 : 1) * block_stride)
-        return fail(SHG_ERR_INVALID_ARGUMENT, "node stride %zu is below the %d block(s) of %zu written", node_stride,
-                    with_grads ? 4 : 1, block_stride);
     shg_eval_dest dest;
-    memset(&dest, 0, sizeof dest);
-    dest.nodes = nodes;
-    dest.node_stride = node_stride;
-    dest.block_stride = block_stride;
-    dest.with_grad = with_grads != 0;
-    dest.accumulate = accumulate != 0;
-    dest.sq_norms = sq_norms;
+    st = nodes_dest(n_points, n_bands, nodes, node_stride, block_stride, with_grads, accumulate, sq_norms, &dest);
+    if (st != SHG_OK) return st;
     dest.fac_nodes = fac_nodes;
     dest.fac_node_stride = fac_node_stride;
     dest.mix = mix;
@@ -659,12 +663,13 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     return SHG_OK;
 }
 
-shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                   shg_interp_method method, const double *transfer, int transfer_lanes,
-                                   int transfer_bands, const double *normals,
-                                   const double *band_weights, const double *albedo, double *radiance,
-                                   const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
-                                   int n_threads, shg_isa isa, shg_job *job) {
+/* The fused range shadings: stored (mix NULL), or a change of n_mix colour factors added. */
+static shg_status fused_ranges_common(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                      shg_interp_method method, const double *transfer, int transfer_lanes,
+                                      int transfer_bands, const double *normals, const double *band_weights,
+                                      const double *albedo, const double *mix, int n_mix, double *radiance,
+                                      const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
+                                      int n_threads, shg_isa isa, shg_job *job) {
     if (!ranges && n_ranges) return fail(SHG_ERR_INVALID_ARGUMENT, "ranges is NULL");
     if (!radiance_rows && n_points) return fail(SHG_ERR_INVALID_ARGUMENT, "radiance_rows is NULL");
     if (!transfer && !(normals && band_weights))
@@ -675,10 +680,25 @@ shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *poin
     if (grid && (transfer_bands < 0 || transfer_bands > grid->n_bands))
         return fail(SHG_ERR_INVALID_ARGUMENT, "transfer_bands = %d: must be 0 (the grid's) or 1..%d", transfer_bands,
                     grid->n_bands);
+    if (mix) {
+        const shg_status st = check_mix(mix, n_mix);
+        if (st != SHG_OK) return st;
+    }
     return interp_common(grid, points, n_points, method, NULL, transfer, transfer ? NULL : normals,
-                         transfer ? NULL : band_weights, albedo, radiance, radiance_rows, 0, NULL,
-                         ranges_of(ranges, n_ranges), NULL, 0, transfer ? transfer_lanes : 0, transfer_bands,
-                         n_threads, isa, job);
+                         transfer ? NULL : band_weights, albedo, radiance, radiance_rows, mix != NULL, NULL,
+                         ranges_of(ranges, n_ranges), mix, mix ? n_mix : 0, transfer ? transfer_lanes : 0,
+                         transfer_bands, n_threads, isa, job);
+}
+
+shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
+                                   shg_interp_method method, const double *transfer, int transfer_lanes,
+                                   int transfer_bands, const double *normals,
+                                   const double *band_weights, const double *albedo, double *radiance,
+                                   const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
+                                   int n_threads, shg_isa isa, shg_job *job) {
+    return fused_ranges_common(grid, points, n_points, method, transfer, transfer_lanes, transfer_bands, normals,
+                               band_weights, albedo, NULL, 0, radiance, radiance_rows, ranges, n_ranges, n_threads,
+                               isa, job);
 }
 
 shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
@@ -688,25 +708,10 @@ shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *
                                        int n_mix, double *radiance, const int64_t *radiance_rows,
                                        const int64_t *ranges, size_t n_ranges, int n_threads, shg_isa isa,
                                        shg_job *job) {
-    if (!ranges && n_ranges) return fail(SHG_ERR_INVALID_ARGUMENT, "ranges is NULL");
-    if (!radiance_rows && n_points) return fail(SHG_ERR_INVALID_ARGUMENT, "radiance_rows is NULL");
-    if (!transfer && !(normals && band_weights))
-        return fail(SHG_ERR_INVALID_ARGUMENT, "give transfer, or normals and band_weights");
-    if (transfer_lanes != 0 && transfer_lanes != SHG_TRANSFER_LANES)
-        return fail(SHG_ERR_INVALID_ARGUMENT, "transfer_lanes = %d: must be 0 (rows) or %d (interleaved)",
-                    transfer_lanes, SHG_TRANSFER_LANES);
-    if (grid && (transfer_bands < 0 || transfer_bands > grid->n_bands))
-        return fail(SHG_ERR_INVALID_ARGUMENT, "transfer_bands = %d: must be 0 (the grid's) or 1..%d", transfer_bands,
-                    grid->n_bands);
-    if (n_mix < 1 || n_mix > 3) return fail(SHG_ERR_INVALID_ARGUMENT, "n_mix = %d: the grid channels mixed must be 1..3", n_mix);
-    if (!mix) return fail(SHG_ERR_INVALID_ARGUMENT, "mix is NULL");
-    for (int k = 0; k < 3 * n_mix; k++)
-        if (!isfinite(mix[k]))
-            return fail(SHG_ERR_INVALID_ARGUMENT, "mix[%d][%d] = %g is not finite", k / n_mix, k % n_mix, mix[k]);
-    return interp_common(grid, points, n_points, method, NULL, transfer, transfer ? NULL : normals,
-                         transfer ? NULL : band_weights, albedo, radiance, radiance_rows, 1, NULL,
-                         ranges_of(ranges, n_ranges), mix, n_mix, transfer ? transfer_lanes : 0, transfer_bands,
-                         n_threads, isa, job);
+    if (!mix) return fail(SHG_ERR_INVALID_ARGUMENT, "mix is NULL");   /* (not "stored": the common path checks the rest) */
+    return fused_ranges_common(grid, points, n_points, method, transfer, transfer_lanes, transfer_bands, normals,
+                               band_weights, albedo, mix, n_mix, radiance, radiance_rows, ranges, n_ranges, n_threads,
+                               isa, job);
 }
 
 shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
@@ -783,11 +788,8 @@ shg_status shg_interp_coeffs_f32_add_change(const shg_grid_desc *grid, const dou
                                             size_t chan_stride, size_t n_coeffs, const double *mix, int n_mix,
                                             const int64_t *ranges, size_t n_ranges, double *row_sumsq,
                                             int n_threads, shg_isa isa, shg_job *job) {
-    if (n_mix < 1 || n_mix > 3) return fail(SHG_ERR_INVALID_ARGUMENT, "n_mix = %d: the grid channels mixed must be 1..3", n_mix);
-    if (!mix) return fail(SHG_ERR_INVALID_ARGUMENT, "mix is NULL");
-    for (int k = 0; k < 3 * n_mix; k++)
-        if (!isfinite(mix[k]))
-            return fail(SHG_ERR_INVALID_ARGUMENT, "mix[%d][%d] = %g is not finite", k / n_mix, k % n_mix, mix[k]);
+    const shg_status st = check_mix(mix, n_mix);
+    if (st != SHG_OK) return st;
     if (!ranges && n_ranges) return fail(SHG_ERR_INVALID_ARGUMENT, "ranges is NULL");
     return coeffs_f32_common(grid, points, n_points, method, out, point_stride, chan_stride, n_coeffs, NULL, 0, NULL,
                              ranges ? ranges : NULL, ranges ? n_ranges : 0, row_sumsq, mix, n_mix, n_threads, isa,

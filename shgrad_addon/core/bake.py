@@ -320,9 +320,6 @@ class PreviewBake:
         added = np.zeros(len(self._cell_keys), bool)   # cells that got the change added in this call
         spent = [0.0]   # vertices recomputed, or their change added (at its relative cost)
 
-        def cells_ranges(cells):
-            return _runs(cells, self._cell_start, self._cell_end)
-
         def redo(ranges, n):
             self.grid.shade_ranges(self._pos_sorted, self._albedo_sorted, self._cell_order, out, ranges,
                                    self.method, **kind)
@@ -342,7 +339,8 @@ class PreviewBake:
             def split(room):
                 by_change = ((before <= room * threshold[0]) & ~added[sel] if edit is not None
                              else np.zeros(sel.size, bool))
-                r_redo, r_add = cells_ranges(sel[~by_change]), cells_ranges(sel[by_change])
+                r_redo = _runs(sel[~by_change], self._cell_start, self._cell_end)
+                r_add = _runs(sel[by_change], self._cell_start, self._cell_end)
                 n_redo, n_add = int((r_redo[:, 1] - r_redo[:, 0]).sum()), int((r_add[:, 1] - r_add[:, 0]).sum())
                 return by_change, r_redo, r_add, n_redo, n_add, n_redo + n_add * self._CHANGE_COST.get(factors, 1.0)
 
