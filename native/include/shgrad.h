@@ -197,7 +197,28 @@ typedef struct shg_grid_desc {
     size_t block_stride;      /* >= 3*N*N */
     int n_bands;
     int blocks;               /* 1 (values only), 4 or 8 */
+    /* Optional (NULL: none): a float32 copy of the value and gradient blocks,
+     * n_nodes * min(blocks, 4) * block_stride_f32 floats in the same layout,
+     * block_stride_f32 a multiple of SHG_F32_BLOCK_ALIGN holding every value
+     * the call reads. Only the float32 coefficient outputs (shg_interp_coeffs_f32*)
+     * read it, for trilinear and hermite (hermite_fd keeps float64): they then
+     * accumulate in float32, twice the lanes per instruction. Each channel's
+     * written coefficient vector (the first n_coeffs) is then within
+     * SHG_F32_ACCUMULATION_GAMMA * max over the cell's corners of
+     * (|value| + sum over axes of spacing/3 * |d/d axis|) (trilinear: |value|;
+     * 2-norms over those coefficients) of the float64 one; change outputs
+     * (n_mix = 1 only: more factors keep float64) likewise, in addition to their
+     * one rounding of the sum. The float64 path's bits stay as documented. */
+    const float *nodes_f32;
+    size_t block_stride_f32;
 } shg_grid_desc;
+
+/* float32 node copies: block strides in multiples of this many floats (one
+ * AVX-512 vector), and the bound of their accumulation error relative to the
+ * corner magnitude above: 40 roundings of 2^-24 (32 multiply-adds of the eight
+ * corners' four blocks, the copy, the weight, the mix), gamma_40 = 40u/(1-40u). */
+#define SHG_F32_BLOCK_ALIGN 16
+#define SHG_F32_ACCUMULATION_GAMMA 2.3841915e-06
 
 /*
  * Interpolates the grid at n_points points. Exactly one output form:

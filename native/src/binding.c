@@ -550,20 +550,20 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "out", "offset",
                              "point_stride", "chan_stride", "n_coeffs", "threads", "isa", "job", "add_rows",
-                             "addend", "ranges", "row_sumsq", "mix", NULL};
+                             "addend", "ranges", "row_sumsq", "mix", "nodes_f32", NULL};
     PyObject *olo, *osp, *oslot, *onodes, *opts, *oout, *oisa = Py_None, *ojob = Py_None, *orows = Py_None,
-             *oadd = Py_None, *orng = Py_None, *osq = Py_None, *omix = Py_None;
+             *oadd = Py_None, *orng = Py_None, *osq = Py_None, *omix = Py_None, *of32 = Py_None;
     int method, order, threads = 0;
     Py_ssize_t offset, pstride, cstride, ncoef;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOiOnnnn|iOOOOOOO:interp_f32", kwlist, &olo, &osp, &oslot,
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOiOnnnn|iOOOOOOOO:interp_f32", kwlist, &olo, &osp, &oslot,
                                      &onodes, &order, &opts, &method, &oout, &offset, &pstride, &cstride, &ncoef,
-                                     &threads, &oisa, &ojob, &orows, &oadd, &orng, &osq, &omix))
+                                     &threads, &oisa, &ojob, &orows, &oadd, &orng, &osq, &omix, &of32))
         return NULL;
     shg_isa isa;
     shg_job *job;
     if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
     held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, o = {0}, ar = {0}, ad = {0}, rg = {0},
-                sq = {0}, mx = {0};
+                sq = {0}, mx = {0}, n32 = {0};
     PyObject *result = NULL;
     const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3}, sout[1] = {-1};
     if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
@@ -622,6 +622,13 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
     }
     shg_grid_desc g;
     if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, order)) goto done;
+    if (of32 != Py_None) {
+        /* the float32 copy of blocks 0..3 (shg_grid_desc.nodes_f32): float32 accumulation */
+        const Py_ssize_t s32[3] = {nodes.view.shape[0], g.blocks < 4 ? g.blocks : 4, -1};
+        if (get_array(of32, "nodes_f32", 'f', 3, s32, 0, &n32)) goto done;
+        g.nodes_f32 = n32.view.buf;
+        g.block_stride_f32 = (size_t)n32.view.shape[2];
+    }
     shg_status status;
     float *dst = (float *)o.view.buf + (M > 0 ? offset : 0);
     Py_BEGIN_ALLOW_THREADS
@@ -645,7 +652,7 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
     result = Py_NewRef(Py_None);
 done:
     release(&lo); release(&sp); release(&slot); release(&nodes); release(&p); release(&o); release(&ar);
-    release(&ad); release(&rg); release(&sq); release(&mx);
+    release(&ad); release(&rg); release(&sq); release(&mx); release(&n32);
     return result;
 }
 
@@ -884,8 +891,9 @@ static PyMethodDef methods[] = {
     {"interp_f32", (PyCFunction)(void (*)(void))py_interp_f32, METH_VARARGS | METH_KEYWORDS,
      "interp_f32(lo, spacing, node_slot, nodes, order, points (M,3), method, out (L,) f4 flat, offset, point_stride, "
      "chan_stride, n_coeffs, threads=0, isa=None, job=None, add_rows=None, addend=None, ranges=None, "
-     "row_sumsq=None): float32 coefficients into out's layout (ranges (R, 2) i8 [start, end): only those points; "
-     "row_sumsq (M,) f8: each written point's sum of squares)"},
+     "row_sumsq=None, mix=None, nodes_f32=None): float32 coefficients into out's layout (ranges (R, 2) i8 "
+     "[start, end): only those points; row_sumsq (M,) f8: each written point's sum of squares; nodes_f32 "
+     "(K, min(B, 4), S32) f4, S32 a multiple of 16: accumulate in float32 from that copy of the nodes)"},
     {"default_isa", py_default_isa, METH_NOARGS, "The SIMD path used when none is asked for."},
     {"available_isas", py_available_isas, METH_NOARGS, "SIMD paths this CPU can run."},
     {"lobe_directions", py_lobe_directions, METH_NOARGS, "The nested lobe directions, flat xyz list."},

@@ -112,6 +112,23 @@ SHG_INLINE const double *addend_of(add_cursor *ac, const shg_radiance_out *out, 
     return ac->k < ac->n && (size_t)ac->rows[ac->k] == p ? out->addend + p * 3 * nc : NULL;
 }
 
+/* out->f32_row_sumsq[p] (when asked for): the sum of squares of point p's float32 values
+ * as written at dst. Eight partial sums (a sequential one would keep the loop scalar;
+ * any order is a sum of squares). */
+SHG_INLINE void store_row_sumsq(size_t p, const float *dst, const shg_radiance_out *out) {
+    if (!out->f32_row_sumsq) return;
+    const size_t n = out->f32_coeffs;
+    double part[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    for (int ch = 0; ch < 3; ch++) {
+        const float *row = dst + (size_t)ch * out->f32_chan_stride;
+        size_t i = 0;
+        for (; i + 8 <= n; i += 8)
+            for (int k = 0; k < 8; k++) part[k] += (double)row[i + (size_t)k] * (double)row[i + (size_t)k];
+        for (; i < n; i++) part[0] += (double)row[i] * (double)row[i];
+    }
+    out->f32_row_sumsq[p] = ((part[0] + part[1]) + (part[2] + part[3])) + ((part[4] + part[5]) + (part[6] + part[7]));
+}
+
 /* One point's accumulators ([rgb][coefficient]) to whichever coefficient
  * output was asked for: the public float64 layout, or the caller's float32 one
  * (plus the point's addend, in float64, when it has one: then rounded once). */
@@ -149,19 +166,7 @@ SHG_INLINE void emit_point(size_t p, size_t nc, const double *acc, double *coeff
                 for (size_t i = 0; i < n; i++) row[i] = (float)src[i];
         }
     }
-    if (out->f32_row_sumsq) {
-        /* eight partial sums (a sequential one would keep the loop scalar; any order is a
-         * sum of squares) */
-        double part[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-        for (int ch = 0; ch < 3; ch++) {
-            const float *row = dst + (size_t)ch * out->f32_chan_stride;
-            size_t i = 0;
-            for (; i + 8 <= n; i += 8)
-                for (int k = 0; k < 8; k++) part[k] += (double)row[i + (size_t)k] * (double)row[i + (size_t)k];
-            for (; i < n; i++) part[0] += (double)row[i] * (double)row[i];
-        }
-        out->f32_row_sumsq[p] = ((part[0] + part[1]) + (part[2] + part[3])) + ((part[4] + part[5]) + (part[6] + part[7]));
-    }
+    store_row_sumsq(p, dst, out);
 }
 
 /* The cell and corner weights of point p: the number of node blocks the
@@ -253,6 +258,27 @@ SHG_INLINE void group_points(const double *const corner[8], const vd w[][8][8], 
     }
 }
 
+/* The group of points starting at p: its cell, the corner weights of each point
+ * (w[q]), and its size (1..SHG_GROUP points of the same cell in a row; a point
+ * elsewhere, or outside, ends it), or 0 when p itself is outside the stored cells. */
+SHG_INLINE int next_group(const shg_grid_desc *g, const double inv_spacing[3], const double *points, size_t p,
+                          size_t end, shg_interp_method method, grid_cell *cell, vd w[SHG_GROUP][8][8],
+                          int *nb, size_t *bad) {
+    *nb = locate_and_weigh(g, inv_spacing, points, p, method, cell, w[0], bad);
+    if (!*nb) return 0;
+    int n = 1;
+    while (n < SHG_GROUP && p + (size_t)n < end) {
+        grid_cell other;
+        if (grid_locate(g, inv_spacing, points + 3 * (p + (size_t)n), &other) != 0 ||
+            memcmp(other.slot, cell->slot, sizeof cell->slot) != 0) /* (same corner rows: same data) */
+            break;
+        const vd t[3] = {v_set1(other.t[0]), v_set1(other.t[1]), v_set1(other.t[2])};
+        corner_weights(t, g->spacing, method, w[n]);
+        n++;
+    }
+    return n;
+}
+
 static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                                  shg_interp_method method, double *coeffs, const shg_radiance_out *out,
                                  double *scratch, add_cursor *ac) {
@@ -265,24 +291,13 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
     for (size_t p = first; p < end;) {
         grid_cell cell;
         vd w[SHG_GROUP][8][8];
-        const int nb = locate_and_weigh(g, inv_spacing, points, p, method, &cell, w[0], &bad);
-        if (!nb) {
+        int nb;
+        const int n = next_group(g, inv_spacing, points, p, end, method, &cell, w, &nb, &bad);
+        if (!n) {
             for (size_t q = 0; q < bs; q++) scratch[q] = 0.0;
             emit_point(p, nc, scratch, coeffs, out, ac);
             p++;
             continue;
-        }
-        /* the following points of the same cell (a point elsewhere, or outside, ends the group
-         * and starts the next one) */
-        int n = 1;
-        while (n < SHG_GROUP && p + (size_t)n < end) {
-            grid_cell other;
-            if (grid_locate(g, inv_spacing, points + 3 * (p + (size_t)n), &other) != 0 ||
-                memcmp(other.slot, cell.slot, sizeof cell.slot) != 0) /* (same corner rows: same data) */
-                break;
-            const vd t[3] = {v_set1(other.t[0]), v_set1(other.t[1]), v_set1(other.t[2])};
-            corner_weights(t, g->spacing, method, w[n]);
-            n++;
         }
         const double *corner[8];
         for (int c = 0; c < 8; c++) corner[c] = g->nodes + (size_t)cell.slot[c] * stride;
@@ -294,6 +309,119 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
         default: break;
         }
         for (int q = 0; q < n; q++) emit_point(p + (size_t)q, nc, scratch + (size_t)q * bs, coeffs, out, ac);
+        p += (size_t)n;
+    }
+    return bad;
+}
+
+/*
+ * The float32 coefficient outputs accumulated in float32 from the grid's float32
+ * copy (shg_grid_desc.nodes_f32; trilinear and hermite, a change of one colour
+ * factor): group_points' loops over VSW floats, the weights rounded to float, the
+ * multiply-adds in the same order per point (corner-major, block within), so a
+ * point's bits still do not depend on its neighbours. Twice the lanes of the
+ * float64 loop per instruction; the error it adds is bounded in shgrad.h.
+ */
+#define SHG_GROUP_NC_F32 (VSW >= 16 ? 6 : 2)
+
+SHG_INLINE void group_chunk_f32(const float *const corner[8], const vs w[][8][4], int nb, size_t bs, size_t v0,
+                                const int P, const int NC, float *scratch) {
+    vs acc[SHG_GROUP][SHG_GROUP_NC_F32];
+    for (int q = 0; q < P; q++)
+        for (int v = 0; v < NC; v++) acc[q][v] = vs_set1(0.0f);
+    for (int c = 0; c < 8; c++)
+        for (int b = 0; b < nb; b++) {
+            const float *blk = corner[c] + (size_t)b * bs + v0 * VSW;
+            for (int v = 0; v < NC; v++) {
+                const vs x = vs_loadu(blk + (size_t)v * VSW);
+                for (int q = 0; q < P; q++) acc[q][v] = vs_fma(w[q][c][b], x, acc[q][v]);
+            }
+        }
+    for (int q = 0; q < P; q++)
+        for (int v = 0; v < NC; v++) vs_storeu(scratch + (size_t)q * bs + (v0 + (size_t)v) * VSW, acc[q][v]);
+}
+
+SHG_INLINE void group_points_f32(const float *const corner[8], const vs w[][8][4], int nb, size_t bs, const int P,
+                                 float *scratch, size_t span) {
+    const size_t nv = span / VSW;
+    size_t v0 = 0;
+    for (; v0 + SHG_GROUP_NC_F32 <= nv; v0 += SHG_GROUP_NC_F32)
+        group_chunk_f32(corner, w, nb, bs, v0, P, SHG_GROUP_NC_F32, scratch);
+    switch (nv - v0) {
+    case 0: break;
+    case 1: group_chunk_f32(corner, w, nb, bs, v0, P, 1, scratch); break;
+#if VSW >= 16
+    case 2: group_chunk_f32(corner, w, nb, bs, v0, P, 2, scratch); break;
+    case 3: group_chunk_f32(corner, w, nb, bs, v0, P, 3, scratch); break;
+    case 4: group_chunk_f32(corner, w, nb, bs, v0, P, 4, scratch); break;
+    case 5: group_chunk_f32(corner, w, nb, bs, v0, P, 5, scratch); break;
+#endif
+    default: break;
+    }
+}
+
+/* emit_point's float32 output from float32 accumulators: written as they are (a
+ * listed point's float64 addend added first, then one rounding), or, for a change
+ * of one colour factor, mixed and added to what is there. */
+SHG_INLINE void emit_point_f32(size_t p, size_t nc, const float *acc, const shg_radiance_out *out, add_cursor *ac) {
+    float *dst = out->coeffs_f32 + p * out->f32_point_stride;
+    const size_t n = out->f32_coeffs;
+    const double *add = out->n_mix ? NULL : addend_of(ac, out, p, nc);
+    for (int ch = 0; ch < 3; ch++) {
+        float *row = dst + (size_t)ch * out->f32_chan_stride;
+        if (out->n_mix) {
+            const float m = (float)out->mix[ch];
+            for (size_t i = 0; i < n; i++) row[i] = row[i] + m * acc[i];
+            continue;
+        }
+        const float *src = acc + (size_t)ch * nc;
+        if (add)
+            for (size_t i = 0; i < n; i++) row[i] = (float)((double)src[i] + add[3 * i + (size_t)ch]);
+        else
+            memcpy(row, src, n * sizeof *row);
+    }
+    store_row_sumsq(p, dst, out);
+}
+
+static size_t interp_loop_groups_f32(const shg_grid_desc *g, const double *points, size_t first, size_t count,
+                                     shg_interp_method method, const shg_radiance_out *out, float *scratch,
+                                     add_cursor *ac) {
+    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands, bs = g->block_stride_f32;
+    const size_t stride = (size_t)(g->blocks < 4 ? g->blocks : 4) * bs;
+    const size_t need = (out->n_mix ? (size_t)out->n_mix : 3) * nc, span = (need + VSW - 1) / VSW * VSW;
+    double inv_spacing[3];
+    grid_inv_spacing(g, inv_spacing);
+    size_t bad = SIZE_MAX;
+    const size_t end = first + count;
+    for (size_t p = first; p < end;) {
+        grid_cell cell;
+        vd w[SHG_GROUP][8][8];
+        int nb;
+        const int n = next_group(g, inv_spacing, points, p, end, method, &cell, w, &nb, &bad);
+        if (!n) {
+            for (size_t q = 0; q < bs; q++) scratch[q] = 0.0f;
+            emit_point_f32(p, nc, scratch, out, ac);
+            p++;
+            continue;
+        }
+        vs wf[SHG_GROUP][8][4];
+        for (int q = 0; q < n; q++)
+            for (int c = 0; c < 8; c++)
+                for (int b = 0; b < nb; b++) {
+                    double lanes[VW];
+                    v_storeu(lanes, w[q][c][b]);
+                    wf[q][c][b] = vs_set1((float)lanes[0]);
+                }
+        const float *corner[8];
+        for (int c = 0; c < 8; c++) corner[c] = g->nodes_f32 + (size_t)cell.slot[c] * stride;
+        switch (n) {
+#define SHG_GROUP_CASE(k) \
+    case k: group_points_f32(corner, (const vs(*)[8][4])wf, nb, bs, k, scratch, span); break;
+            SHG_GROUP_CASE(1) SHG_GROUP_CASE(2) SHG_GROUP_CASE(3) SHG_GROUP_CASE(4)
+#undef SHG_GROUP_CASE
+        default: break;
+        }
+        for (int q = 0; q < n; q++) emit_point_f32(p + (size_t)q, nc, scratch + (size_t)q * bs, out, ac);
         p += (size_t)n;
     }
     return bad;
@@ -318,6 +446,8 @@ static size_t interp_coefficients(const shg_grid_desc *g, const double *points, 
         cursor.k = lo;
         ac = &cursor;
     }
+    if (!coeffs && g->nodes_f32 && method != SHG_INTERP_HERMITE_FD && out->n_mix <= 1)
+        return interp_loop_groups_f32(g, points, first, count, method, out, (float *)scratch, ac);
     if (VW > 1 && g->block_stride % VW == 0) /* (the scalar build runs faster on the memory loop) */
         return interp_loop_groups(g, points, first, count, method, coeffs, out, scratch, ac);
     return interp_loop_memory(g, points, first, count, method, coeffs, out, scratch, ac);

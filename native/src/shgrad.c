@@ -472,6 +472,9 @@ static shg_status check_grid(const shg_grid_desc *g) {
     if (g->block_stride < (size_t)3 * (size_t)g->n_bands * (size_t)g->n_bands)
         return fail(SHG_ERR_INVALID_ARGUMENT, "grid block stride %zu is below 3*N*N = %d", g->block_stride,
                     3 * g->n_bands * g->n_bands);
+    if (g->nodes_f32 && (g->block_stride_f32 == 0 || g->block_stride_f32 % SHG_F32_BLOCK_ALIGN != 0))
+        return fail(SHG_ERR_INVALID_ARGUMENT, "grid float32 block stride %zu is not a positive multiple of %d",
+                    g->block_stride_f32, SHG_F32_BLOCK_ALIGN);
     return SHG_OK;
 }
 
@@ -628,7 +631,9 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     {
         const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands, lanes = (size_t)kernel->width;
         const size_t need = fused ? nc * lanes + nc + (nc > 3 ? nc : 3) + 3 * lanes
-                                  : 4 * grid->block_stride; /* SHG_GROUP_MAX points */
+                                  : 4 * (grid->block_stride > grid->block_stride_f32 ? grid->block_stride
+                                                                                     : grid->block_stride_f32);
+        /* (SHG_GROUP_MAX points of doubles, or of floats from the float32 copy) */
         ctx.scratch_stride = (need + 7) & ~(size_t)7;
     }
     ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
@@ -759,6 +764,12 @@ static shg_status coeffs_f32_common(const shg_grid_desc *grid, const double *poi
             return fail(SHG_ERR_INVALID_ARGUMENT,
                         "add_rows[%zu] = %lld: rows must be ascending point indices below %zu", k,
                         (long long)add_rows[k], n_points);
+    if (grid->nodes_f32) {
+        const size_t need = (size_t)(mix ? n_mix : 3) * nc;
+        if (grid->block_stride_f32 < need)
+            return fail(SHG_ERR_INVALID_ARGUMENT, "grid float32 block stride %zu is below the %zu values read",
+                        grid->block_stride_f32, need);
+    }
     shg_radiance_out f32;
     memset(&f32, 0, sizeof f32);
     f32.coeffs_f32 = out;

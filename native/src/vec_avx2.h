@@ -39,4 +39,11 @@ static inline double v_hsum(vd a) {
 }
 /* One double, fused like v_fma (scalar tails of vector loops must round the same way). */
 static inline double s_fma(double a, double b, double c) { return fma(a, b, c); }
+/* Eight floats per vector (the float32 accumulation of shg_grid_desc.nodes_f32). */
+typedef __m256 vs;
+#define VSW 8
+static inline vs vs_set1(float x) { return _mm256_set1_ps(x); }
+static inline vs vs_loadu(const float *p) { return _mm256_loadu_ps(p); }
+static inline void vs_storeu(float *p, vs a) { _mm256_storeu_ps(p, a); }
+static inline vs vs_fma(vs a, vs b, vs c) { return _mm256_fmadd_ps(a, b, c); }
 #endif

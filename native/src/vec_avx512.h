@@ -35,4 +35,11 @@ static inline void v_storeu(double *p, vd a) { _mm512_storeu_pd(p, a); }
 static inline double v_hsum(vd a) { return _mm512_reduce_add_pd(a); }
 /* One double, fused like v_fma (scalar tails of vector loops must round the same way). */
 static inline double s_fma(double a, double b, double c) { return fma(a, b, c); }
+/* Sixteen floats per vector (the float32 accumulation of shg_grid_desc.nodes_f32). */
+typedef __m512 vs;
+#define VSW 16
+static inline vs vs_set1(float x) { return _mm512_set1_ps(x); }
+static inline vs vs_loadu(const float *p) { return _mm512_loadu_ps(p); }
+static inline void vs_storeu(float *p, vs a) { _mm512_storeu_ps(p, a); }
+static inline vs vs_fma(vs a, vs b, vs c) { return _mm512_fmadd_ps(a, b, c); }
 #endif

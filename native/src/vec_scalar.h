@@ -36,4 +36,11 @@ static inline vd v_loadu(const double *p) { return *p; }
 static inline void v_storeu(double *p, vd a) { *p = a; }
 static inline double v_hsum(vd a) { return a; }
 static inline double s_fma(double a, double b, double c) { return a * b + c; } /* unfused, as v_fma */
+/* One float (the float32 accumulation of shg_grid_desc.nodes_f32), unfused as v_fma. */
+typedef float vs;
+#define VSW 1
+static inline vs vs_set1(float x) { return x; }
+static inline vs vs_loadu(const float *p) { return *p; }
+static inline void vs_storeu(float *p, vs a) { *p = a; }
+static inline vs vs_fma(vs a, vs b, vs c) { return a * b + c; }
 #endif

@@ -43,8 +43,8 @@ import numpy as np
 
 from . import glossy as _glossy
 from .errors import InvalidInputError, InvalidTypeError
-from .grid import (SHGrid, _polygon_difference, _polygon_key, cell_of_points, diffuse_band_weights, flat_cell_index,
-                   interleaved_transfer)
+from .grid import (F32_ACCUMULATION_GAMMA, SHGrid, _polygon_difference, _polygon_key, cell_of_points,
+                   diffuse_band_weights, flat_cell_index, interleaved_transfer)
 from .lights import LightSet
 from .plan import BakePlan, Receivers, _polygon_arrays, _stiff_pairs
 from .sh import sh_eval
@@ -456,15 +456,19 @@ class PreviewBake:
         array `out` (the GPU texture's layout, see core/glossy.py): glossy row g's coefficient
         i < n_coeffs of channel c at out[offset + g * point_stride + c * chan_stride + i];
         nothing else is written. One native pass (in cell order, no float64 intermediate): the
-        grid's interpolation, with the few stiff-corrected rows' float64 corrections added in
-        float64 before the one rounding, so every value is the float64 coefficient rounded
-        once. Returns out.
+        grid's interpolation, accumulated in float32 (twice the SIMD lanes; each row then within
+        F32_ACCUMULATION_GAMMA x its cell's corner magnitude of the float64 coefficients, a bound
+        the bookkeeping below carries; cells where it would matter, next to lights, and
+        edit_tolerance 0 keep float64: each value then the float64 coefficient rounded once),
+        with the few stiff-corrected rows' float64 corrections added before the rounding.
+        Returns out.
 
         incremental: when `out` is the array this bake's previous call wrote (same layout),
         untouched since, only the rows of cells whose coefficients may have changed by more
         than edit_tolerance x the RMS coefficient norm (per row and channel, over the glossy
         rows) are rewritten; every row is then within that of a full write (a bound on the
-        coefficient vector, so on any lobe's reflection of it by Cauchy-Schwarz).
+        coefficient vector, so on any lobe's reflection of it by Cauchy-Schwarz). The same holds
+        of a full write against the float64 coefficients.
         last_glossy_write says which was done."""
         G = len(self.glossy_index)
         if G == 0:
@@ -477,39 +481,68 @@ class PreviewBake:
         if row_sq is None:
             row_sq = self._glossy_row_sq = np.zeros(G)
 
-        def write(ranges=None, change=None):
+        # float32 accumulation (twice the SIMD lanes) unless nothing may be left out; what it
+        # may leave out of a rewritten row joins the cell's pending bound like any change
+        acc = "float32" if self.incremental_tolerance > 0 and self.method != "hermite_fd" else "float64"
+        starts, ends = self._glossy_cells()
+        magnitude = []   # float32_magnitude_per_cell, once per call (the nodes hold still meanwhile)
+
+        def f32_error(cells):
+            if acc == "float64":
+                return np.zeros(cells.size)
+            if not magnitude:
+                m = F32_ACCUMULATION_GAMMA * self.grid.float32_magnitude_per_cell(self._corners, self.method,
+                                                                                   n_coeffs)
+                magnitude.append(np.where(ends > starts, m, 0.0))
+            return magnitude[0][cells]
+
+        def ranges_of(cells):
+            r = _runs(cells, starts, ends)
+            return r[r[:, 1] > r[:, 0]]
+
+        def write(ranges=None, change=None, accumulation=acc):
             rows = self.glossy_corrected_rows()
             extra = (dict(change=change) if change is not None else
                      dict(add_rows=rows, addend=self.glossy_correction) if len(rows) else {})
             self.grid.interpolate_f32(self._glossy_pos, out, offset=offset, point_stride=point_stride,
                                       chan_stride=chan_stride, n_coeffs=n_coeffs, method=self.method, ranges=ranges,
-                                      row_sumsq=row_sq, **extra)
+                                      row_sumsq=row_sq, accumulation=accumulation, **extra)
+
+        def rewrite_cells(cells, threshold):
+            """Rewrites the cells' rows: in float32 where what that leaves out stays below a
+            quarter of the threshold (room for edits), in float64 elsewhere (cells whose
+            corners dwarf the RMS: near a light). Returns the bounds left pending."""
+            err = f32_error(cells)
+            exact = err > 0.25 * threshold
+            for part, accumulation in ((cells[~exact], acc), (cells[exact], "float64")):
+                r = ranges_of(part)
+                if len(r):
+                    write(r, accumulation=accumulation)
+            return np.where(exact, 0.0, err)
 
         followed = self._followed_glossy
         if incremental and followed is not None and followed.is_for(out, layout):
-            starts, ends = self._glossy_cells()
             edit = followed.edit if followed.edits == 1 else None
             followed.edit, followed.edits = None, 0
             if edit is not None and edit[0].mix.shape[1] not in self._CHANGE_COST:
                 edit = None
             added = np.zeros(len(self._cell_keys), bool)
             threshold = [0.0]
+            # a change of one colour factor is added in float32 too (shgrad.h): its own bound
+            # (the edit's per-cell one) times gamma joins what the add leaves out
+            add_gamma = F32_ACCUMULATION_GAMMA if acc == "float32" and edit is not None \
+                and edit[0].mix.shape[1] == 1 else 0.0
 
             def rewrite(sel):
                 # as the radiance's cells (_shade_changed_cells): a cell with room below the
                 # threshold gets the edit's change added to its float32 rows; each add rounds
                 # once more, so 2^-23 of the cell's largest row norm joins what it leaves out
                 before = followed.pending[sel] - edit[1][sel] if edit is not None else None
-
-                def split(room):
-                    by_change = ((before <= room * threshold[0]) & ~added[sel] if edit is not None
-                                 else np.zeros(sel.size, bool))
-                    redo, add = _runs(sel[~by_change], starts, ends), _runs(sel[by_change], starts, ends)
-                    return by_change, redo[redo[:, 1] > redo[:, 0]], add[add[:, 1] > add[:, 0]]
-
                 # (no big-edit rule here, unlike the radiance's: without an upkeep pass the
                 # texture's cells then hover at the threshold, and drags cost 2x; measured)
-                by_change, redo, add = split(0.5)
+                by_change = ((before <= 0.5 * threshold[0]) & ~added[sel] if edit is not None
+                             else np.zeros(sel.size, bool))
+                redo, add = ranges_of(sel[~by_change]), ranges_of(sel[by_change])
                 left = np.zeros(sel.size)
                 if len(add):
                     write(add, change=edit[0])
@@ -518,9 +551,11 @@ class PreviewBake:
                     big = np.zeros(len(self._cell_keys))
                     has = np.flatnonzero(ends > starts)
                     big[has] = np.sqrt(np.maximum.reduceat(row_sq, starts[has]))
-                    left[by_change] = np.maximum(before[by_change], 0.0) + 2.0 ** -23 * big[sel[by_change]]
+                    cells = sel[by_change]
+                    left[by_change] = (np.maximum(before[by_change], 0.0) + 2.0 ** -23 * big[cells]
+                                       + add_gamma * edit[1][cells])
                 if len(redo):
-                    write(redo)
+                    left[~by_change] = rewrite_cells(sel[~by_change], threshold[0])
                 followed.sumsq = float(row_sq.sum())
                 count = lambda r: int((r[:, 1] - r[:, 0]).sum())   # noqa: E731
                 return (count(redo), count(add)), left
@@ -531,7 +566,21 @@ class PreviewBake:
                 self.last_glossy_write = report
                 return out
         write()
-        self._followed_glossy = self._follow(out, lambda: float(row_sq.sum()), layout)
+        followed = self._followed_glossy = self._follow(out, lambda: float(row_sq.sum()), layout)
+        if followed is not None and acc == "float32":
+            # what the float32 pass left out, per cell, as pending; cells where that would eat
+            # into the threshold are rewritten in float64 now
+            tol = self.incremental_tolerance
+            threshold = tol / (1 + tol) * followed._rms(3 * G)
+            cells = np.arange(len(self._cell_keys))
+            err = f32_error(cells)
+            exact = cells[err > 0.25 * threshold]
+            r = ranges_of(exact)
+            if len(r):
+                write(r, accumulation="float64")
+                err[exact] = 0.0
+                followed.sumsq = float(row_sq.sum())
+            followed.pending[:] = err
         self.last_glossy_write = ShadeReport(True, len(self._cell_keys), G, 0.0)
         return out
 

@@ -36,6 +36,11 @@ from .transfer import clamped_cosine_bands
 
 METHODS = {"trilinear": 0, "hermite": 1, "hermite_fd": 2}
 TRANSFER_LANES = 8   # SHG_TRANSFER_LANES: points per block of interleaved transfer rows
+# float32 accumulation (interpolate_f32(accumulation="float32"), shgrad.h): the node copy's block
+# stride unit, and the error bound per written coefficient vector relative to its cell's corner
+# magnitude (40 roundings of 2^-24: gamma_40 = 40u / (1 - 40u), rounded up)
+_F32_BLOCK_ALIGN = 16
+F32_ACCUMULATION_GAMMA = 2.3841915e-06
 
 
 def interleaved_transfer(rows: np.ndarray) -> np.ndarray:
@@ -363,7 +368,8 @@ class SHGrid:
 
     def interpolate_f32(self, points, out: np.ndarray, *, offset: int, point_stride: int, chan_stride: int,
                         n_coeffs: int, method: str = "hermite", add_rows=None, addend=None,
-                        ranges=None, row_sumsq=None, change: "NodeChange | None" = None) -> np.ndarray:
+                        ranges=None, row_sumsq=None, change: "NodeChange | None" = None,
+                        accumulation: str = "float64") -> np.ndarray:
         """interpolate() written as float32 straight into a flat float32 array `out` (e.g. a
         GPU texture's texels, reshaped to 1-D): point p's coefficient i < n_coeffs of channel
         c goes to out[offset + p * point_stride + c * chan_stride + i], nothing else is
@@ -374,7 +380,13 @@ class SHGrid:
         disjoint: only those points are written (and read). row_sumsq (M,) float64: each written
         point's sum of squares of its float32 values is stored there. change (a NodeChange,
         update(keep_change=True)): the change is interpolated instead, mixed into RGB and added
-        to the float32 values there ((float)(old + change), no add_rows). Returns out."""
+        to the float32 values there ((float)(old + change), no add_rows).
+
+        accumulation="float32" (trilinear and hermite; a change of one colour factor): the sums
+        run in float32 over a float32 copy of the node blocks read, twice the SIMD lanes, so
+        each value is no longer the float64 one rounded once: each channel's written
+        coefficient vector is within F32_ACCUMULATION_GAMMA x float32_magnitude_per_cell() of
+        its cell (shgrad.h, shg_grid_desc.nodes_f32). Other cases keep float64. Returns out."""
         if method not in METHODS:
             raise InvalidInputError(f"method must be one of {sorted(METHODS)}, got {method!r}")
         if not (isinstance(out, np.ndarray) and out.dtype == np.float32 and out.ndim == 1
@@ -393,10 +405,51 @@ class SHGrid:
             if method not in ("trilinear", "hermite"):
                 raise InvalidInputError(f"a change interpolates with 'trilinear' or 'hermite', got {method!r}")
             nodes, extra["mix"] = change.nodes, change.mix
+        if accumulation not in ("float64", "float32"):
+            raise InvalidInputError(f"accumulation must be 'float64' or 'float32', got {accumulation!r}")
+        if accumulation == "float32" and method != "hermite_fd" and (change is None or change.mix.shape[1] == 1):
+            extra["nodes_f32"] = self._float32_copy(nodes, (change.mix.shape[1] if change is not None else 3)
+                                                    * self.order ** 2)
         _native.call("interp_f32", self.lo, self.spacing, self.node_slot, nodes, self.order, pts,
                      METHODS[method], out, int(offset), int(point_stride), int(chan_stride), int(n_coeffs),
                      threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"), **extra)
         return out
+
+    def _float32_copy(self, nodes: np.ndarray, values: int) -> np.ndarray:
+        """The first `values` of blocks 0..3 of `nodes` (K, B, S) as the float32 copy the native
+        float32 accumulation reads: (K, min(B, 4), S32), S32 the first multiple of
+        SHG_F32_BLOCK_ALIGN (16) >= values. Into a kept buffer (zero padding, pages touched
+        once), copied afresh at each call: the nodes change at every light edit."""
+        K, B = nodes.shape[0], min(nodes.shape[1], 4)
+        shape = (K, B, -(-values // _F32_BLOCK_ALIGN) * _F32_BLOCK_ALIGN)
+        buf = self._cache.get(("nodes_f32", shape))
+        if buf is None:
+            buf = self._cache[("nodes_f32", shape)] = np.zeros(shape, np.float32)
+        np.copyto(buf[:, :, :values], nodes[:, :B, :values], casting="same_kind")
+        return buf
+
+    def float32_magnitude_per_cell(self, corner_slots: np.ndarray, method: str, n_coeffs: int | None = None,
+                                   nodes: np.ndarray | None = None) -> np.ndarray:
+        """(C,): per cell (its corners' rows, cell_corner_slots), the largest over its corners
+        and channels of ||value|| + sum over axes of spacing/3 x ||d/d axis|| (trilinear:
+        ||value||), 2-norms over the first n_coeffs coefficients (default N*N) of `nodes`
+        (default the grid's): what F32_ACCUMULATION_GAMMA multiplies into the bound on a
+        float32-accumulated row (interpolate_f32(accumulation="float32")). Why: a coefficient
+        summed in float32 is within gamma x sum_k |w_k| |x_k| of its float64 value, and by
+        change_bound_per_cell's weight argument sum_k |w_k| ||x_k|| is at most this."""
+        nc = self.order ** 2
+        n = nc if n_coeffs is None else int(n_coeffs)
+        data = self._node_blocks if nodes is None else nodes
+        K = data.shape[0]
+        blocks = 1 if method == "trilinear" else 4
+        rows = data[:, :blocks, :3 * nc].reshape(K, blocks, 3, nc)[..., :n]
+        norms = np.sqrt(np.einsum("kbci,kbci->kbc", rows, rows))          # (K, blocks, 3)
+        node = norms[:, 0] if blocks == 1 else norms[:, 0] + np.einsum("a,kac->kc", self.spacing / 3.0, norms[:, 1:])
+        node = node.max(axis=1)
+        at = node[corner_slots[:, 0]]
+        for k in range(1, corner_slots.shape[1]):
+            np.maximum(at, node[corner_slots[:, k]], out=at)
+        return at
 
     def radiance(self, points, transfer, albedo, method: str = "hermite", *, rows=None, add_to=None) -> np.ndarray:
         """Fused PRT shading: RGB radiance (M, 3) = albedo * sum_i transfer_i L_i(x),

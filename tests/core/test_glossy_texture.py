@@ -39,10 +39,78 @@ def bake(request):
 
 
 def test_native_texture_is_the_packed_float64_coefficients(bake):
+    """edit_tolerance 0 (nothing may be left out): float64 accumulation, every texel the
+    packed float64 coefficient bit for bit; by default float32 accumulation, within its bound
+    (and not bit for bit: the float32 pass was taken)."""
     assert len(bake.glossy_corrected_rows()) > 0
+    bake.edit_tolerance = 0.0
+    try:
+        for N in range(1, bake.plan.order + 1):
+            d = glossy.draw_inputs(bake, order=N)
+            assert np.array_equal(d.texture, _packed(bake, N)), N
+    finally:
+        bake.edit_tolerance = None
+    differs = False
     for N in range(1, bake.plan.order + 1):
-        d = glossy.draw_inputs(bake, order=N)
-        assert np.array_equal(d.texture, _packed(bake, N)), N
+        d, packed = glossy.draw_inputs(bake, order=N).texture, _packed(bake, N)
+        lay = glossy.coefficient_layout(N)
+        G, off, ps, cs = len(bake.glossy_index), lay["offset"], lay["point_stride"], lay["chan_stride"]
+        coef = np.zeros(d.size, bool)
+        idx = off + np.arange(G)[:, None, None] * ps + np.arange(3)[None, :, None] * cs + np.arange(N * N)
+        coef[idx.ravel()] = True
+        assert np.array_equal(d.reshape(-1)[~coef], packed.reshape(-1)[~coef])   # headers, padding
+        err = np.linalg.norm(d.reshape(-1)[idx].astype(np.float64) - packed.reshape(-1)[idx], axis=2)   # (G, 3)
+        assert np.all(err <= _float32_bound(bake, bake._glossy_pos, N * N)[:, None]), N
+        differs |= bool(err.max() > 0)
+    assert differs
+
+
+def _float32_bound(bake, pts, n):
+    """Per point: F32_ACCUMULATION_GAMMA x the largest over its cell's corners and channels of
+    ||value|| + sum over axes spacing/3 ||d/d axis|| (first n coefficients), computed here from
+    the grid's public blocks, plus one float32 rounding of the float64 value (a row written in
+    float64 instead differs from the exact value by that)."""
+    from shgrad_addon.core.grid import F32_ACCUMULATION_GAMMA, cell_of_points, flat_cell_index
+
+    grid = bake.grid
+    val = np.linalg.norm(grid.values[:, :n], axis=1)                       # (K, 3)
+    grad = np.linalg.norm(grid.gradients[:, :n], axis=1)                   # (K, 3, 3)
+    node = (val + grad @ (grid.spacing / 3.0)).max(axis=1)
+    cells = flat_cell_index(cell_of_points(pts, grid.lo, grid.spacing, grid.shape), grid.shape)
+    corners = grid.cell_corner_slots(cells)
+    exact = np.linalg.norm(grid.interpolate(pts, bake.method)[:, :n], axis=1).max(axis=1)
+    return F32_ACCUMULATION_GAMMA * node[corners].max(axis=1) + 2.0 ** -24 * exact * 1.01 + 1e-30
+
+
+@pytest.mark.parametrize("isa", available_isas())
+@pytest.mark.parametrize("method", ["trilinear", "hermite", "hermite_fd"])
+def test_float32_accumulation_is_within_its_bound(bake, isa, method):
+    """interpolate_f32(accumulation="float32"): every ISA path within the stated bound of the
+    float64 coefficients, and not bit for bit (trilinear and hermite); hermite_fd keeps the
+    float64 pass (its cross terms are not copied): the same bits as the default."""
+    grid, pts = bake.grid, bake._glossy_pos
+    nc = bake.plan.order ** 2
+    grid._opts["isa"] = isa
+    try:
+        lay = dict(offset=0, point_stride=3 * nc, chan_stride=nc, n_coeffs=nc)
+        f64 = grid.interpolate_f32(pts, np.zeros(len(pts) * 3 * nc, np.float32), **lay, method=method)
+        f32 = grid.interpolate_f32(pts, np.zeros(len(pts) * 3 * nc, np.float32), **lay, method=method,
+                                   accumulation="float32")
+        if method == "hermite_fd":
+            assert np.array_equal(f32, f64)
+            return
+        ref = np.transpose(grid.interpolate(pts, method), (0, 2, 1))          # (G, 3, nc) float64
+        err = np.linalg.norm(f32.reshape(-1, 3, nc) - ref, axis=2)
+        saved, bake.method = bake.method, method
+        try:
+            assert np.all(err <= _float32_bound(bake, pts, nc)[:, None])
+        finally:
+            bake.method = saved
+        assert not np.array_equal(f32, f64)
+    finally:
+        grid._opts["isa"] = None
+    with pytest.raises(InvalidInputError, match="accumulation"):
+        grid.interpolate_f32(pts, f32, **lay, accumulation="half")
 
 
 def test_light_edits_rewrite_only_the_coefficients_of_the_reused_texture(bake):
@@ -116,6 +184,14 @@ def test_interpolate_f32_refuses_bad_layouts(bake):
 
 
 def test_f32_coefficients_into_a_tight_buffer_with_the_last_row_corrected(bake):
+    bake.edit_tolerance = 0.0   # (float64 accumulation: the packed coefficients bit for bit)
+    try:
+        _tight_buffer(bake)
+    finally:
+        bake.edit_tolerance = None
+
+
+def _tight_buffer(bake):
     nc = bake.plan.order ** 2
     G = len(bake.glossy_index)
     rows = bake.glossy_corrected_rows()
