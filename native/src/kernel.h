@@ -123,7 +123,9 @@ typedef struct shg_kernel {
 
 /* Doubles of scratch a block needs: N*N*(3 + 9) accumulators per lane. */
 static inline size_t shg_acc_doubles(int n_bands, int width) {
-    return (size_t)n_bands * (size_t)n_bands * 12u * (size_t)width;
+    /* the lights' ZH sums (12 N*N vectors), then (node outputs) each lane's emitted
+     * blocks, staged per node so that they reach the node rows in whole vectors */
+    return (size_t)n_bands * (size_t)n_bands * 24u * (size_t)width;
 }
 
 extern const shg_kernel shg_kernel_scalar;

@@ -442,6 +442,71 @@ SHG_INLINE void emit_factor(const shg_eval_dest *dst, size_t first, int nlanes, 
     for (int k = 0; k < nlanes; k++) base[(size_t)k * dst->fac_node_stride] = out[k];
 }
 
+/* One row of band l's ZH -> SH matrix (a, its w entries) applied to the band's lights'
+ * sums (v: [d][channel] values, g: [d][channel][axis] gradients), for nf channels and
+ * (with_grad) the three gradient blocks: sums[b][j], each summed over d ascending from
+ * zero with one fused multiply-add per term. nf and with_grad are constants at every
+ * call, so the channel and block loops unroll around the d loop. */
+SHG_INLINE void zh_row(const double *a, int w, const vd *v, const vd *g, const int nf, const int with_grad,
+                       vd sums[4][3]) {
+    for (int b = 0; b < 4; b++)
+        for (int j = 0; j < 3; j++) sums[b][j] = v_set1(0.0);
+    for (int d = 0; d < w; d++) {
+        const vd ad = v_set1(a[d]);
+        for (int j = 0; j < nf; j++) sums[0][j] = v_fma(ad, v[3 * d + j], sums[0][j]);
+        if (with_grad)
+            for (int j = 0; j < nf; j++)
+                for (int x = 0; x < 3; x++) sums[1 + x][j] = v_fma(ad, g[9 * d + 3 * j + x], sums[1 + x][j]);
+    }
+}
+
+/* A lane group's staged blocks (stage: per lane, 4 blocks of 3*N*N values in the node
+ * block layout) to the node rows, VW values at a time: stored, or added (old + new,
+ * the same rounding as one at a time), with block 0's stats (max |old|, |added|, |new|;
+ * a NaN never raises them, as emit_lanes). */
+static void flush_stage(const shg_eval_dest *dst, size_t first, int nlanes, int nc, int blocks,
+                        const double *stage) {
+    const size_t n = 3 * (size_t)nc;
+    double *st = dst->stats;
+    for (int k = 0; k < nlanes; k++)
+        for (int b = 0; b < blocks; b++) {
+            double *q = dst->nodes + (first + (size_t)k) * dst->node_stride + (size_t)b * dst->block_stride;
+            const double *x = stage + ((size_t)k * 4 + (size_t)b) * n;
+            const int stats = b == 0 && st;
+            vd mo = v_set1(0.0), md = v_set1(0.0), mn = v_set1(0.0);
+            size_t i = 0;
+            for (; i + VW <= n; i += VW) {
+                const vd old = v_loadu(q + i), add = v_loadu(x + i), v = dst->accumulate ? v_add(old, add) : add;
+                v_storeu(q + i, v);
+                if (stats) { /* (the running max second: a NaN lane leaves it) */
+                    mo = v_max(v_abs(old), mo);
+                    md = v_max(v_abs(add), md);
+                    mn = v_max(v_abs(v), mn);
+                }
+            }
+            double lo[VW], ld[VW], ln[VW];
+            v_storeu(lo, mo);
+            v_storeu(ld, md);
+            v_storeu(ln, mn);
+            for (; i < n; i++) {
+                const double old = q[i], v = dst->accumulate ? old + x[i] : x[i];
+                q[i] = v;
+                if (stats) {
+                    const double ao = old < 0 ? -old : old, ad = x[i] < 0 ? -x[i] : x[i], an = v < 0 ? -v : v;
+                    if (ao > lo[0]) lo[0] = ao;
+                    if (ad > ld[0]) ld[0] = ad;
+                    if (an > ln[0]) ln[0] = an;
+                }
+            }
+            if (stats)
+                for (int j = 0; j < VW; j++) {
+                    if (lo[j] > st[0]) st[0] = lo[j];
+                    if (ld[j] > st[1]) st[1] = ld[j];
+                    if (ln[j] > st[2]) st[2] = ln[j];
+                }
+        }
+}
+
 static void eval_block(const struct shg_lightset *lights, const double *points, size_t n_points,
                        size_t first, int N, const shg_eval_dest *dst, double *acc) {
     const int with_grad = dst->with_grad;
@@ -482,6 +547,8 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
      * registers and stored once per band. */
     vd sq[4][3];
     const int nf = dst->n_fac ? dst->n_fac : 3; /* the lights' channels in acc */
+    /* node outputs: staged per lane (flush_stage), the scattered writes go to scratch */
+    double *stage = dst->nodes ? acc + (size_t)nc * 12u * (size_t)VW : NULL;
     for (int l = 0; l < N; l++) {
         for (int b = 0; b < 4; b++)
             for (int ch = 0; ch < 3; ch++) sq[b][ch] = v_set1(0.0);
@@ -489,18 +556,18 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
         const double *A = shg_zh2sh_data + shg_zh2sh_offsets[l];
         for (int row = 0; row < w; row++) {
             const int coef = l * l + row;
+            /* every block's coefficient in the lights' channels (factors: only n_fac of them) */
+            vd sums[4][3];
+            switch ((nf == 1 ? 0 : nf == 2 ? 1 : 2) + (with_grad ? 3 : 0)) {
+            case 0: zh_row(A + row * w, w, accv + 3 * l * l, accg + 9 * l * l, 1, 0, sums); break;
+            case 1: zh_row(A + row * w, w, accv + 3 * l * l, accg + 9 * l * l, 2, 0, sums); break;
+            case 2: zh_row(A + row * w, w, accv + 3 * l * l, accg + 9 * l * l, 3, 0, sums); break;
+            case 3: zh_row(A + row * w, w, accv + 3 * l * l, accg + 9 * l * l, 1, 1, sums); break;
+            case 4: zh_row(A + row * w, w, accv + 3 * l * l, accg + 9 * l * l, 2, 1, sums); break;
+            default: zh_row(A + row * w, w, accv + 3 * l * l, accg + 9 * l * l, 3, 1, sums); break;
+            }
             for (int b = 0; b < (with_grad ? 4 : 1); b++) {
-                /* block b's coefficient in the lights' channels (factors: only n_fac of them) */
-                vd sum[3];
-                for (int j = 0; j < nf; j++) {
-                    vd acc_j = v_set1(0.0);
-                    if (b == 0)
-                        for (int d = 0; d < w; d++) acc_j = v_fma(v_set1(A[row * w + d]), accv[3 * (l * l + d) + j], acc_j);
-                    else
-                        for (int d = 0; d < w; d++)
-                            acc_j = v_fma(v_set1(A[row * w + d]), accg[9 * (l * l + d) + 3 * j + (b - 1)], acc_j);
-                    sum[j] = acc_j;
-                }
+                const vd *sum = sums[b];
                 if (dst->n_fac)
                     for (int j = 0; j < nf; j++) {
                         v_store(out, sum[j]);
@@ -514,7 +581,11 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
                     }
                     v_store(out, v);
                     sq[b][ch] = v_fma(v, v, sq[b][ch]);
-                    emit_lanes(dst, first, nlanes, nc, coef, ch, b, out);
+                    if (stage) {
+                        double *at = stage + ((size_t)b * 3 + (size_t)ch) * (size_t)nc + (size_t)coef;
+                        for (int k = 0; k < VW; k++) at[(size_t)k * 12u * (size_t)nc] = out[k];
+                    } else
+                        emit_lanes(dst, first, nlanes, nc, coef, ch, b, out);
                 }
             }
         }
@@ -527,4 +598,5 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
                             out[k];
                 }
     }
+    if (stage) flush_stage(dst, first, nlanes, nc, with_grad ? 4 : 1, stage);
 }
