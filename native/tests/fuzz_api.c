@@ -227,7 +227,7 @@ int main(int argc, char **argv) {
     }
     /* Grid interpolation: random shapes, sparse slot maps (some -1, some out
      * of range), hostile points and strides, every method and output form. */
-    int interp_ok = 0, interp_refused = 0;
+    int interp_ok = 0, interp_refused = 0, f32_accumulated = 0;
     for (int it = 0; it < iterations; it++) {
         shg_grid_desc g;
         memset(&g, 0, sizeof g);
@@ -384,6 +384,43 @@ int main(int argc, char **argv) {
                 fprintf(stderr, "unexpected float32 interpolation status %d: %s\n", s2, shg_last_error_message());
                 return 1;
             }
+            /* again accumulated in float32 from a float32 copy of blocks 0..3 (shg_grid_desc.nodes_f32),
+             * its stride sometimes no multiple of 16 or short of the values read (refused by name):
+             * within the stated bound of the float64 coefficient (nodes in [0, 1): every corner
+             * magnitude below 3 * (1 + spacing) per value) */
+            const int nb32 = g.blocks < 4 ? g.blocks : 4;
+            const size_t bs32 = (g.block_stride + 15) / 16 * 16 + (below(8) == 0 ? (size_t)below(3) * 8 : 0) -
+                                (below(10) == 0 ? 16 : 0);
+            float *n32 = malloc((g.n_nodes ? g.n_nodes : 1) * (size_t)nb32 * (bs32 + 1) * sizeof(float));
+            for (size_t k = 0; k < g.n_nodes; k++)
+                for (int b = 0; b < nb32; b++)
+                    for (size_t q = 0; q < bs32 + 1; q++)
+                        n32[(k * (size_t)nb32 + (size_t)b) * bs32 + q] =
+                            q < g.block_stride ? (float)nodes[(k * (size_t)g.blocks + (size_t)b) * g.block_stride + q] : 0.0f;
+            shg_grid_desc g32 = g;
+            g32.nodes_f32 = n32;
+            g32.block_stride_f32 = bs32;
+            const shg_status s3 = shg_interp_coeffs_f32(&g32, pts, (size_t)M, method, f32, ps, cs, n, 1 + below(3),
+                                                        (shg_isa)(below(4) - 1), NULL);
+            if (s3 == SHG_OK) {
+                double most = 0.0;
+                for (int a = 0; a < 3; a++) most = fmax(most, g.spacing[a]);
+                const double bound = SHG_F32_ACCUMULATION_GAMMA * 3.0 * (1.0 + most) * sqrt((double)n);
+                for (int p = 0; p < M; p++)
+                    for (int ch = 0; ch < 3; ch++)
+                        for (size_t i = 0; i < n; i++) {
+                            const double want = coeffs[((size_t)p * nq + i) * 3 + (size_t)ch];
+                            if (!(fabs((double)f32[(size_t)p * ps + (size_t)ch * cs + i] - want) <= bound)) {
+                                fprintf(stderr, "float32-accumulated coefficients off at interpolation iteration %d\n", it);
+                                return 1;
+                            }
+                        }
+                f32_accumulated++;
+            } else if (s3 != SHG_ERR_INVALID_ARGUMENT && s3 != SHG_ERR_UNSUPPORTED_ISA) {
+                fprintf(stderr, "unexpected float32-accumulation status %d: %s\n", s3, shg_last_error_message());
+                return 1;
+            }
+            free(n32);
             free(f32);
         }
         if (st == SHG_OK) {
@@ -404,7 +441,11 @@ int main(int argc, char **argv) {
     int occ_ok = 0, occ_refused = 0;
     if (fuzz_occlusion(iterations, &occ_ok, &occ_refused)) return 1;
     printf("fuzz: occlusion ok (%d calls, %d clean refusals)\n", occ_ok, occ_refused);
-    printf("fuzz: ok (%d evaluations, %d clean refusals; %d interpolations, %d clean refusals)\n", ok, refused,
-           interp_ok, interp_refused);
+    printf("fuzz: ok (%d evaluations, %d clean refusals; %d interpolations, %d clean refusals, %d of them also "
+           "accumulated in float32)\n", ok, refused, interp_ok, interp_refused, f32_accumulated);
+    if (iterations >= 200 && f32_accumulated == 0) {
+        fprintf(stderr, "the float32 accumulation was never exercised\n");
+        return 1;
+    }
     return 0;
 }
