@@ -486,6 +486,13 @@ class PreviewBake:
         acc = "float32" if self.incremental_tolerance > 0 and self.method != "hermite_fd" else "float64"
         starts, ends = self._glossy_cells()
         magnitude = []   # float32_magnitude_per_cell, once per call (the nodes hold still meanwhile)
+        # the float32 pass first copies the nodes and bounds its error per cell (both ~K x N^2,
+        # 4 ms at 2685 nodes, N = 6): worth it from about 14 rows per node (measured), so
+        # smaller writes stay float64
+        f32_rows = _F32_ROWS_PER_NODE * self.grid._node_blocks.shape[0]
+
+        def rows_in(cells):
+            return int((ends[cells] - starts[cells]).sum())
 
         def f32_error(cells):
             if acc == "float64":
@@ -512,9 +519,9 @@ class PreviewBake:
             """Rewrites the cells' rows: in float32 where what that leaves out stays below a
             quarter of the threshold (room for edits), in float64 elsewhere (cells whose
             corners dwarf the RMS: near a light). Returns the bounds left pending."""
-            err = f32_error(cells)
+            err = f32_error(cells) if rows_in(cells) >= f32_rows else np.zeros(cells.size)
             exact = err > 0.25 * threshold
-            for part, accumulation in ((cells[~exact], acc), (cells[exact], "float64")):
+            for part, accumulation in ((cells[~exact], acc if err.any() else "float64"), (cells[exact], "float64")):
                 r = ranges_of(part)
                 if len(r):
                     write(r, accumulation=accumulation)
@@ -530,8 +537,7 @@ class PreviewBake:
             threshold = [0.0]
             # a change of one colour factor is added in float32 too (shgrad.h): its own bound
             # (the edit's per-cell one) times gamma joins what the add leaves out
-            add_gamma = F32_ACCUMULATION_GAMMA if acc == "float32" and edit is not None \
-                and edit[0].mix.shape[1] == 1 else 0.0
+            f32_add = acc == "float32" and edit is not None and edit[0].mix.shape[1] == 1
 
             def rewrite(sel):
                 # as the radiance's cells (_shade_changed_cells): a cell with room below the
@@ -545,13 +551,14 @@ class PreviewBake:
                 redo, add = ranges_of(sel[~by_change]), ranges_of(sel[by_change])
                 left = np.zeros(sel.size)
                 if len(add):
-                    write(add, change=edit[0])
-                    added[sel[by_change]] = True
+                    cells = sel[by_change]
+                    add_gamma = F32_ACCUMULATION_GAMMA if f32_add and rows_in(cells) >= f32_rows else 0.0
+                    write(add, change=edit[0], accumulation=acc if add_gamma else "float64")
+                    added[cells] = True
                     # each cell's largest row norm (glossy rows lie in cell order, covering every row)
                     big = np.zeros(len(self._cell_keys))
                     has = np.flatnonzero(ends > starts)
                     big[has] = np.sqrt(np.maximum.reduceat(row_sq, starts[has]))
-                    cells = sel[by_change]
                     left[by_change] = (np.maximum(before[by_change], 0.0) + 2.0 ** -23 * big[cells]
                                        + add_gamma * edit[1][cells])
                 if len(redo):
@@ -703,6 +710,9 @@ class PreviewBake:
 
 class _ShadeAll(Exception):
     """An incremental shade found that most of its output changed: a full one is cheaper."""
+
+
+_F32_ROWS_PER_NODE = 16   # glossy rows per grid node from which a write accumulates in float32
 
 
 @dataclass(eq=False)

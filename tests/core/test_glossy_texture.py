@@ -113,7 +113,13 @@ def test_float32_accumulation_is_within_its_bound(bake, isa, method):
         grid.interpolate_f32(pts, f32, **lay, accumulation="half")
 
 
-def test_light_edits_rewrite_only_the_coefficients_of_the_reused_texture(bake):
+@pytest.mark.parametrize("f32_rows_per_node", [16, 0])
+def test_light_edits_rewrite_only_the_coefficients_of_the_reused_texture(bake, f32_rows_per_node, monkeypatch):
+    """Within the edit bound after each edit; f32_rows_per_node 0: every incremental write (the
+    changes added, the cells rewritten) accumulated in float32, its bound carried too."""
+    from shgrad_addon.core import bake as bake_module
+
+    monkeypatch.setattr(bake_module, "_F32_ROWS_PER_NODE", f32_rows_per_node)
     N = bake.plan.order
     d = glossy.draw_inputs(bake, order=N)
     lights = bake.lights
