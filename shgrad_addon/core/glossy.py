@@ -434,8 +434,9 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
     """GlossyDraw for a PreviewBake (None when it has no glossy receiver): the bake's
     interpolated + stiff-corrected coefficients, truncated to `order` bands (default the
     plan's glossy order, else min(plan order, MAX_GLOSSY_ORDER)), written as float32 into
-    the texture by the native interpolation (PreviewBake.glossy_coefficients_f32): the same
-    texture as pack_texture(bake.glossy_coefficients()[:, :N*N], ...). `previous`: reuse
+    the texture by the native interpolation (PreviewBake.glossy_coefficients_f32): the texture
+    pack_texture(bake.glossy_coefficients()[:, :N*N], ...) gives, each coefficient row within
+    the float32 accumulation's bound of it (bit for bit with edit_tolerance 0). `previous`: reuse
     its per-vertex arrays and texture buffer (of the same bake, its headers too: a light
     edit then rewrites only the coefficients)."""
     gi = bake.glossy_index

@@ -587,13 +587,15 @@ class SHGrid:
             self.lights = lights
             return 0
         self.last_change = None
-        delta_lights = LightSet.concatenate(self.lights.subset(removed).scaled(-1.0), lights.subset(added))
+        # new minus old, as one light set (the removed ones' radiance negated)
+        (v_old, c_old, r_old, t_old), (v_new, c_new, r_new, t_new) = self.lights.arrays(removed), lights.arrays(added)
+        vertices, counts = np.concatenate([v_old, v_new]), np.concatenate([c_old, c_new])
+        radiance, two_sided = np.concatenate([-r_old, r_new]), np.concatenate([t_old, t_new])
         factors = None
         if keep_change:
-            radiance, mix = colour_factors(delta_lights.radiance)
-            delta_lights = LightSet.from_polygons(delta_lights.vertices, delta_lights.counts, radiance,
-                                                  delta_lights.two_sided)
+            radiance, mix = colour_factors(radiance)
             factors = NodeChange(self.reserve_change(), mix)
+        delta_lights = LightSet.from_polygons(vertices, counts, radiance, two_sided)
         nodes = self._node_blocks
         sq = None
         if change is not None:   # kept between edits: first writes to fresh pages cost ~30 us a page here

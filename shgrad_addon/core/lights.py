@@ -83,14 +83,22 @@ class LightSet:
         return cls.from_polygons(np.zeros((0, 3)), np.zeros(0, np.int32), np.zeros((0, 3)))
 
     def subset(self, indices) -> "LightSet":
-        """The polygons at `indices`, in that order."""
+        """The polygons at `indices`, in that order (this set itself when that is all of them:
+        a LightSet never changes)."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if idx.size == len(self) and np.array_equal(idx, np.arange(len(self))):
+            return self
+        return LightSet.from_polygons(*self.arrays(idx))
+
+    def arrays(self, indices) -> tuple:
+        """(vertices, counts, radiance, two_sided) of the polygons at `indices`, in that order:
+        what from_polygons takes, gathered without a loop per polygon."""
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         starts = np.concatenate([[0], np.cumsum(self.counts)])
         counts = self.counts[idx].astype(np.int64)
-        # vertex rows of the chosen polygons, in order, without a loop per polygon
         first_out = np.concatenate([[0], np.cumsum(counts)[:-1]]) if len(idx) else np.zeros(0, np.int64)
         rows = np.repeat(starts[idx] - first_out, counts) + np.arange(int(counts.sum()))
-        return LightSet.from_polygons(self.vertices[rows], self.counts[idx], self.radiance[idx], self.two_sided[idx])
+        return self.vertices[rows], self.counts[idx], self.radiance[idx], self.two_sided[idx]
 
     def scaled(self, factor: float) -> "LightSet":
         """The same polygons with radiance times `factor` (-1 gives the set to subtract)."""
