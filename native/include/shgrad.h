@@ -219,6 +219,10 @@ typedef struct shg_grid_desc {
  * corners' four blocks, the copy, the weight, the mix), gamma_40 = 40u/(1-40u). */
 #define SHG_F32_BLOCK_ALIGN 16
 #define SHG_F32_ACCUMULATION_GAMMA 2.3841915e-06
+/* ... and of the float32 change added to fused radiance (shg_interp_fused_add_ranges):
+ * the weight, transfer and node roundings and the 25 + 32 multiply-adds of N <= 16
+ * bands' active coefficients stay below gamma_(256 + 32 + 8), rounded up. */
+#define SHG_F32_CHANGE_GAMMA 1.7644e-05
 
 /*
  * Interpolates the grid at n_points points. Exactly one output form:
@@ -292,6 +296,14 @@ shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *poin
  * edit's change: the change of one light's polygons (or of several of one colour) is
  * that colour times one channel of geometry, so the work is a third of a full shade.
  * mix: 3 * n_mix finite doubles. Otherwise as shg_interp_fused_ranges.
+ * With grid->nodes_f32 (the change's float32 copy; n_mix = 1, interleaved transfer
+ * rows, trilinear or hermite) the sums run in float32 lanes (twice as many per
+ * instruction): each point's added radiance in channel c is then within
+ * SHG_F32_CHANGE_GAMMA * |albedo[p][c] mix[c]| * sum_l |t_l(p)| * B_l of the float64
+ * one, |t_l| the 2-norm of its transfer's band l and B_l the largest over the cell's
+ * corners of |value_l| + sum over axes of spacing/3 * |d/d axis_l| of the change
+ * (the bound an edit's bookkeeping already has). The float32 copy's block stride must
+ * hold N*N values.
  */
 shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
                                        shg_interp_method method, const double *transfer, int transfer_lanes,

@@ -417,19 +417,34 @@ static int grid_desc_of(shg_grid_desc *g, const held_buffer *lo, const held_buff
     return 0;
 }
 
+/* A float32 copy of blocks 0..3 (shg_grid_desc.nodes_f32), (K, min(B, 4), S32) f4, into g
+ * (None: none). */
+static int attach_nodes_f32(shg_grid_desc *g, PyObject *of32, held_buffer *n32) {
+    if (of32 == Py_None) return 0;
+    const Py_ssize_t s32[3] = {(Py_ssize_t)g->n_nodes, g->blocks < 4 ? g->blocks : 4, -1};
+    if (get_array(of32, "nodes_f32", 'f', 3, s32, 0, n32)) return -1;
+    g->nodes_f32 = n32->view.buf;
+    g->block_stride_f32 = (size_t)n32->view.shape[2];
+    return 0;
+}
+
 static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "coeffs",
                              "transfer", "albedo", "radiance", "rows", "accumulate", "threads", "isa", "job",
-                             "normals", "band_weights", "ranges", "mix", "transfer_lanes", NULL};
+                             "normals", "band_weights", "ranges", "mix", "transfer_lanes", "nodes_f32", NULL};
     PyObject *olo, *osp, *oslot, *onodes, *opts, *ocoef = Py_None, *otr = Py_None, *oalb = Py_None,
              *orad = Py_None, *orows = Py_None, *oisa = Py_None, *ojob = Py_None, *onrm = Py_None,
-             *obw = Py_None, *orng = Py_None, *omix = Py_None;
+             *obw = Py_None, *orng = Py_None, *omix = Py_None, *of32 = Py_None;
     int method, order, accumulate = 0, threads = 0, lanes = 0, tbands = 0;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOOOOOOi:interp", kwlist, &olo, &osp, &oslot, &onodes,
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOOOOOOiO:interp", kwlist, &olo, &osp, &oslot, &onodes,
                                      &order, &opts, &method, &ocoef, &otr, &oalb, &orad, &orows, &accumulate,
-                                     &threads, &oisa, &ojob, &onrm, &obw, &orng, &omix, &lanes))
+                                     &threads, &oisa, &ojob, &onrm, &obw, &orng, &omix, &lanes, &of32))
         return NULL;
+    if (of32 != Py_None && omix == Py_None) {
+        PyErr_SetString(PyExc_ValueError, "nodes_f32: only with mix (a change added in float32)");
+        return NULL;
+    }
     if (lanes != 0 && (lanes != SHG_TRANSFER_LANES || orng == Py_None || otr == Py_None)) {
         PyErr_Format(PyExc_ValueError, "transfer_lanes: 0, or %d with transfer and ranges", SHG_TRANSFER_LANES);
         return NULL;
@@ -438,7 +453,7 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
     shg_job *job;
     if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
     held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0}, rw = {0},
-                n = {0}, bw = {0}, rg = {0}, mx = {0};
+                n = {0}, bw = {0}, rg = {0}, mx = {0}, n32 = {0};
     PyObject *result = NULL;
     const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3};
     if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
@@ -457,7 +472,7 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
         goto done;
     }
     shg_grid_desc g;
-    if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, N)) goto done;
+    if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, N) || attach_nodes_f32(&g, of32, &n32)) goto done;
     if (ocoef != Py_None) {
         const Py_ssize_t sc[3] = {M, nc, 3};
         if (get_array(ocoef, "coeffs", 'd', 3, sc, 1, &c)) goto done;
@@ -539,7 +554,7 @@ static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
 done:
     release(&lo); release(&sp); release(&slot); release(&nodes); release(&p);
     release(&c); release(&t); release(&a); release(&r); release(&rw); release(&n); release(&bw); release(&rg);
-    release(&mx);
+    release(&mx); release(&n32);
     return result;
 }
 
@@ -621,14 +636,7 @@ static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
         if (get_mix(omix, &mx)) goto done;
     }
     shg_grid_desc g;
-    if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, order)) goto done;
-    if (of32 != Py_None) {
-        /* the float32 copy of blocks 0..3 (shg_grid_desc.nodes_f32): float32 accumulation */
-        const Py_ssize_t s32[3] = {nodes.view.shape[0], g.blocks < 4 ? g.blocks : 4, -1};
-        if (get_array(of32, "nodes_f32", 'f', 3, s32, 0, &n32)) goto done;
-        g.nodes_f32 = n32.view.buf;
-        g.block_stride_f32 = (size_t)n32.view.shape[2];
-    }
+    if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, order) || attach_nodes_f32(&g, of32, &n32)) goto done;
     shg_status status;
     float *dst = (float *)o.view.buf + (M > 0 ? offset : 0);
     Py_BEGIN_ALLOW_THREADS

@@ -45,8 +45,11 @@ static inline void grid_inv_spacing(const shg_grid_desc *g, double inv[3]) {
  * agree on every cell. 0 when the point is in the box and all 8 corners are stored; 1 outside
  * the box; 2 in a cell with a missing corner. */
 static inline int grid_locate(const shg_grid_desc *g, const double inv_spacing[3], const double *x,
-                              grid_cell *cell) {
-    int64_t idx[3];
+                              grid_cell *cell);
+
+/* grid_locate's first half: the cell index and local coordinates of x (1 outside the box). */
+static inline int grid_index(const shg_grid_desc *g, const double inv_spacing[3], const double *x, int64_t idx[3],
+                             double t[3]) {
     for (int a = 0; a < 3; a++) {
         const double f = (x[a] - g->lo[a]) * inv_spacing[a]; /* NaN/Inf end up outside */
         const double last = (double)(g->shape[a] - 2);
@@ -54,8 +57,15 @@ static inline int grid_locate(const shg_grid_desc *g, const double inv_spacing[3
         double fl = floor(f);
         fl = fl < 0 ? 0 : fl > last ? last : fl;
         idx[a] = (int64_t)fl;
-        cell->t[a] = f - fl;
+        t[a] = f - fl;
     }
+    return 0;
+}
+
+static inline int grid_locate(const shg_grid_desc *g, const double inv_spacing[3], const double *x,
+                              grid_cell *cell) {
+    int64_t idx[3];
+    if (grid_index(g, inv_spacing, x, idx, cell->t)) return 1;
     return grid_slots(g, idx, cell);
 }
 

@@ -816,9 +816,130 @@ SHG_INLINE size_t interp_fused_n(const shg_grid_desc *g, const double *points, s
     return bad;
 }
 
+/*
+ * A change of one colour factor added to fused radiance with interleaved transfer
+ * rows, accumulated in float32 (shg_grid_desc.nodes_f32: the change's float32 copy):
+ * VSW points of one cell at a time, their corner weights (made in float64) and
+ * transfer rounded to float, the contraction and the corner sums in float32 lanes (twice interp_fused_n's
+ * per instruction), then the mix and the albedo in float64, added to the float64
+ * radiance. Groups that straddle cells or the grid's edge, and the ragged ends, take
+ * interp_fused_n's float64 path, so a point's bits depend on its group (each within
+ * the bound, SHG_F32_CHANGE_GAMMA in shgrad.h).
+ */
+_Static_assert(VSW % VW == 0, "a float32 lane group is whole float64 vectors of corner weights");
+
+static size_t interp_fused_change_f32(const shg_grid_desc *g, const double *points, size_t first, size_t count,
+                                      shg_interp_method method, const double *transfer, const double *albedo,
+                                      const shg_radiance_out *out, double *scratch) {
+    transfer_src src;
+    transfer_src_init(&src, g, transfer, out);
+    const size_t nc = src.nc, bs = g->block_stride_f32, L = (size_t)src.lanes;
+    const size_t stride = (size_t)(g->blocks < 4 ? g->blocks : 4) * bs;
+    double inv_spacing[3];
+    grid_inv_spacing(g, inv_spacing);
+    float *tf = (float *)scratch, *cf = tf + nc * 16; /* [coefficient][lane]; [block][coefficient][corner] */
+    int32_t cached_slot = -1;                          /* the cell whose corner rows cf holds */
+    double *rest = scratch + SHG_FUSED_F32_SCRATCH(nc);
+    size_t bad = SIZE_MAX;
+    const size_t end = first + count;
+#define SHG_F64_PATH(a, n)                                                                                   \
+    do {                                                                                                    \
+        const size_t b_ = interp_fused_n(g, points, (a), (n), method, transfer, albedo, out, rest, 1);         \
+        if (b_ < bad) bad = b_;                                                                             \
+    } while (0)
+    size_t p = first;
+    const size_t head = (VSW - first % VSW) % VSW < count ? (VSW - first % VSW) % VSW : count;
+    if (head) SHG_F64_PATH(p, head);
+    p += head;
+    for (; p + VSW <= end; p += VSW) {
+        if (out->rows && p + 3 * VSW <= end)
+            for (int l = 0; l < VSW; l++) SHG_PREFETCH_W(out->radiance + 3 * (size_t)out->rows[p + 2 * VSW + (size_t)l]);
+        if (p % L == 0 && p + 3 * L <= end) {
+            const char *ahead = (const char *)interleaved_at(&src, p + 2 * L);
+            for (size_t b = 0; b < nc * L * sizeof(double); b += 64) SHG_PREFETCH_R(ahead + b);
+        }
+        /* the lanes' cell (the same for all, with its 8 corners stored) and local coordinates */
+        grid_cell cell;
+        double tl[3][VSW];
+        int64_t idx0[3];
+        int same = 1;
+        for (int l = 0; l < VSW && same; l++) {
+            int64_t idx[3];
+            double t[3];
+            same = grid_index(g, inv_spacing, points + 3 * (p + (size_t)l), idx, t) == 0 &&
+                   (!l || (idx[0] == idx0[0] && idx[1] == idx0[1] && idx[2] == idx0[2]));
+            if (!l) memcpy(idx0, idx, sizeof idx0);
+            for (int a = 0; a < 3; a++) tl[a][l] = t[a];
+        }
+        if (same) same = grid_slots(g, idx0, &cell) == 0;
+        if (!same) {
+            SHG_F64_PATH(p, VSW);
+            continue;
+        }
+        /* the corner weights in float64 (corner_weights, VW lanes at a time), each rounded once */
+        float wl[8][4][VSW];
+        int nb = 1;
+        for (int l0 = 0; l0 < VSW; l0 += VW) {
+            const vd t[3] = {v_loadu(tl[0] + l0), v_loadu(tl[1] + l0), v_loadu(tl[2] + l0)};
+            vd w64[8][8];
+            nb = corner_weights(t, g->spacing, method, w64);
+            for (int c = 0; c < 8; c++)
+                for (int b = 0; b < nb; b++) {
+                    double lanes[VW];
+                    v_storeu(lanes, w64[c][b]);
+                    for (int l = 0; l < VW; l++) wl[c][b][l0 + l] = (float)lanes[l];
+                }
+        }
+        /* the lanes' transfer, [coefficient][lane]: runs of up to L consecutive doubles of
+         * one interleaved block (p is a multiple of VSW) */
+        const size_t run = (size_t)VSW < L ? (size_t)VSW : L;
+        for (size_t l0 = 0; l0 < (size_t)VSW; l0 += run) {
+            const double *at = interleaved_at(&src, p + l0);
+            for (size_t i = 0; i < nc; i++)
+                for (size_t l = 0; l < run; l++) tf[i * VSW + l0 + l] = (float)at[i * L + l];
+        }
+        /* the cell's corner rows, [block][coefficient][corner] (one pointer for the loop below,
+         * kept while consecutive groups stay in the cell) */
+        if (cached_slot != cell.slot[0]) {
+            for (int c = 0; c < 8; c++) {
+                const float *corner = g->nodes_f32 + (size_t)cell.slot[c] * stride;
+                for (int b = 0; b < nb; b++)
+                    for (size_t i = 0; i < nc; i++) cf[((size_t)b * nc + i) * 8 + (size_t)c] = corner[(size_t)b * bs + i];
+            }
+            cached_slot = cell.slot[0];
+        }
+        vs rad = vs_set1(0.0f);
+        for (int b = 0; b < nb; b++) {
+            vs acc[8];
+            for (int c = 0; c < 8; c++) acc[c] = vs_set1(0.0f);
+            const float *d = cf + (size_t)b * nc * 8;
+            for (size_t i = 0; i < nc; i++) {
+                const vs ti = vs_loadu(tf + i * VSW);
+                for (int c = 0; c < 8; c++) acc[c] = vs_fma(ti, vs_set1(d[i * 8 + (size_t)c]), acc[c]);
+            }
+            vs part = vs_set1(0.0f);
+            for (int c = 0; c < 8; c++) part = vs_fma(vs_loadu(wl[c][b]), acc[c], part);
+            rad = vs_add(rad, part);
+        }
+        float r[VSW];
+        vs_storeu(r, rad);
+        for (int l = 0; l < VSW; l++) {
+            const size_t q = p + (size_t)l;
+            double *row = out->radiance + 3 * (out->rows ? (size_t)out->rows[q] : q);
+            for (int c = 0; c < 3; c++) row[c] = albedo[3 * q + c] * (out->mix[c] * (double)r[l]) + row[c];
+        }
+    }
+    if (p < end) SHG_F64_PATH(p, end - p);
+#undef SHG_F64_PATH
+    return bad;
+}
+
 static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                            shg_interp_method method, const double *transfer, const double *albedo,
                            const shg_radiance_out *out, double *scratch) {
+    if (out->n_mix == 1 && out->accumulate && g->nodes_f32 && transfer && out->transfer_lanes &&
+        method != SHG_INTERP_HERMITE_FD)
+        return interp_fused_change_f32(g, points, first, count, method, transfer, albedo, out, scratch);
     switch (out->n_mix) {
     case 1: return interp_fused_n(g, points, first, count, method, transfer, albedo, out, scratch, 1);
     case 2: return interp_fused_n(g, points, first, count, method, transfer, albedo, out, scratch, 2);

@@ -128,6 +128,11 @@ static inline size_t shg_acc_doubles(int n_bands, int width) {
     return (size_t)n_bands * (size_t)n_bands * 24u * (size_t)width;
 }
 
+/* Doubles of fused-interpolation scratch the float32 change (interp_impl.h) keeps ahead
+ * of interp_fused_n's: nc transfer coefficients of up to 16 float lanes, and the cell's
+ * 4 blocks x nc coefficients x 8 corners as floats. */
+#define SHG_FUSED_F32_SCRATCH(nc) (((size_t)(nc) * 24u + 15u) & ~(size_t)7)
+
 extern const shg_kernel shg_kernel_scalar;
 #if defined(SHG_HAVE_X86_KERNELS)
 extern const shg_kernel shg_kernel_avx2;

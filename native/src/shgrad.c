@@ -630,7 +630,8 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
      * and its key (row or normal), and `width` radiances */
     {
         const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands, lanes = (size_t)kernel->width;
-        const size_t need = fused ? nc * lanes + nc + (nc > 3 ? nc : 3) + 3 * lanes
+        const size_t need = fused ? nc * lanes + nc + (nc > 3 ? nc : 3) + 3 * lanes +
+                                        (grid->nodes_f32 ? SHG_FUSED_F32_SCRATCH(nc) : 0)
                                   : 4 * (grid->block_stride > grid->block_stride_f32 ? grid->block_stride
                                                                                      : grid->block_stride_f32);
         /* (SHG_GROUP_MAX points of doubles, or of floats from the float32 copy) */
@@ -689,6 +690,9 @@ static shg_status fused_ranges_common(const shg_grid_desc *grid, const double *p
         const shg_status st = check_mix(mix, n_mix);
         if (st != SHG_OK) return st;
     }
+    if (grid && grid->nodes_f32 && grid->block_stride_f32 < (size_t)grid->n_bands * (size_t)grid->n_bands)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "grid float32 block stride %zu is below N*N = %d",
+                    grid->block_stride_f32, grid->n_bands * grid->n_bands);
     return interp_common(grid, points, n_points, method, NULL, transfer, transfer ? NULL : normals,
                          transfer ? NULL : band_weights, albedo, radiance, radiance_rows, mix != NULL, NULL,
                          ranges_of(ranges, n_ranges), mix, mix ? n_mix : 0, transfer ? transfer_lanes : 0,

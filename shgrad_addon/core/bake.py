@@ -43,7 +43,7 @@ import numpy as np
 
 from . import glossy as _glossy
 from .errors import InvalidInputError, InvalidTypeError
-from .grid import (F32_ACCUMULATION_GAMMA, SHGrid, _polygon_difference, _polygon_key, cell_of_points,
+from .grid import (F32_ACCUMULATION_GAMMA, F32_CHANGE_GAMMA, SHGrid, _polygon_difference, _polygon_key, cell_of_points,
                    diffuse_band_weights, flat_cell_index, interleaved_transfer)
 from .lights import LightSet
 from .plan import BakePlan, Receivers, _polygon_arrays, _stiff_pairs
@@ -355,11 +355,15 @@ class PreviewBake:
             add = sel[by_change]
             left = np.zeros(sel.size)
             if n_add:
+                # many adds of one factor on stored (shadowed) transfer rows: float32 lanes, whose
+                # error (shgrad.h) is F32_CHANGE_GAMMA of the edit's own bound in the cell
+                f32 = (factors == 1 and "transfer" in kind and n_add >= _F32_ROWS_PER_NODE * len(edit[0].nodes))
                 self.grid.shade_change(self._pos_sorted, self._albedo_sorted, self._cell_order, out, r_add,
-                                       self.method, change=edit[0], **kind)
+                                       self.method, change=edit[0], accumulation="float32" if f32 else "float64",
+                                       **kind)
                 added[add] = True
                 # what is left out there is what was before this edit (its own change is in)
-                left[by_change] = np.maximum(before[by_change], 0.0)
+                left[by_change] = np.maximum(before[by_change], 0.0) + (F32_CHANGE_GAMMA * edit[1][add] if f32 else 0.0)
             if n_redo:
                 redo(r_redo, n_redo)
             spent[0] += cost
@@ -712,7 +716,7 @@ class _ShadeAll(Exception):
     """An incremental shade found that most of its output changed: a full one is cheaper."""
 
 
-_F32_ROWS_PER_NODE = 16   # glossy rows per grid node from which a write accumulates in float32
+_F32_ROWS_PER_NODE = 16   # rows (glossy rows, vertices) per grid node from which a write accumulates in float32
 
 
 @dataclass(eq=False)

@@ -41,6 +41,7 @@ TRANSFER_LANES = 8   # SHG_TRANSFER_LANES: points per block of interleaved trans
 # magnitude (40 roundings of 2^-24: gamma_40 = 40u / (1 - 40u), rounded up)
 _F32_BLOCK_ALIGN = 16
 F32_ACCUMULATION_GAMMA = 2.3841915e-06
+F32_CHANGE_GAMMA = 1.7644e-05   # SHG_F32_CHANGE_GAMMA: a float32 change added to fused radiance
 
 
 def interleaved_transfer(rows: np.ndarray) -> np.ndarray:
@@ -522,16 +523,26 @@ class SHGrid:
     # ------------------------------------------------------------ update
 
     def shade_change(self, points, albedo, rows, out, ranges, method: str = "hermite", *, transfer=None,
-                     normals=None, change: "NodeChange", bands: int | None = None) -> np.ndarray:
+                     normals=None, change: "NodeChange", bands: int | None = None,
+                     accumulation: str = "float64") -> np.ndarray:
         """Adds what the last update changed to the radiance of the points in `ranges`:
         shade_ranges() of the change's nodes (update(keep_change=True): last_change), its
         colour factors mixed into RGB and added to out[rows[p]]. A moved light's change is
         one factor, a third of a full shade's work. Not for "hermite_fd" (its cross terms
-        are not in the change)."""
+        are not in the change).
+
+        accumulation="float32" (one colour factor, interleaved transfer rows): the sums run in
+        float32 lanes over a float32 copy of the change, twice as many per instruction; each
+        added value is then within F32_CHANGE_GAMMA x |albedo mix| x sum_l ||t_l|| B_l of the
+        float64 one (B_l: change_bound_per_cell's band bound of the change; shgrad.h)."""
         if method not in ("trilinear", "hermite"):
             raise InvalidInputError(f"shade_change interpolates with 'trilinear' or 'hermite', got {method!r}")
+        if accumulation not in ("float64", "float32"):
+            raise InvalidInputError(f"accumulation must be 'float64' or 'float32', got {accumulation!r}")
         pts = xyz_array_unchecked(points, "points")
         kind = _transfer_kind(self.order, transfer, normals, bands)
+        if accumulation == "float32" and change.mix.shape[1] == 1 and kind.get("transfer_lanes"):
+            kind["nodes_f32"] = self._float32_copy(change.nodes, self.order ** 2)
         alb = real_array(albedo, "albedo")
         _native.call("interp", self.lo, self.spacing, self.node_slot, change.nodes, self.order, pts,
                      METHODS[method], albedo=alb, radiance=out, rows=np.ascontiguousarray(rows, dtype=np.int64),

@@ -213,3 +213,54 @@ def test_a_glossy_raised_order_leaves_diffuse_shading_at_its_own():
         want = bake.grid.radiance(rec.positions, np.pad(t, ((0, 0), (0, N * N - nd * nd))), bake._diffuse_albedo,
                                   bake.method) + bake.correction
         assert np.abs(got - want).max() <= 1e-10 * np.abs(want).max()
+
+
+@pytest.mark.parametrize("method", ["trilinear", "hermite"])
+def test_a_change_added_in_float32_is_within_its_stated_bound(scene, method):
+    """shade_change(accumulation="float32") (one factor, interleaved rows): every added value
+    within F32_CHANGE_GAMMA x |albedo mix| x sum_l ||t_l|| B_l of the float64 add, B_l the
+    change's per-band corner bound computed here from its node blocks; not bit for bit (the
+    float32 lanes ran: points in cell order share cells eight at a time); rows outside the
+    ranges untouched. Every ISA path."""
+    from shgrad_addon.core import available_isas
+    from shgrad_addon.core.grid import F32_CHANGE_GAMMA, cell_of_points, flat_cell_index
+
+    lights, pts, T, _, alb = scene
+    edited = _edited(lights, np.random.default_rng(1), "move")
+    kept = _grid(lights, pts)
+    kept.update(edited, keep_change=True)
+    change = kept.last_change
+    assert change.mix.shape == (3, 1)
+    cells = flat_cell_index(cell_of_points(pts, kept.lo, kept.spacing, kept.shape), kept.shape)
+    order = np.argsort(cells, kind="stable")                  # cell order, as a bake gives them
+    p, t, a = pts[order], T[order], alb[order]
+    rows = np.random.default_rng(2).permutation(len(pts))
+    ranges = np.array([[3, 700], [1203, 1990], [2500, 3001]])
+    # the bound, from the change's factor channel: per node and band, |value_l| + sum h/3 |grad_l|
+    nc, N = 25, 5
+    band = np.repeat(np.arange(N), 2 * np.arange(N) + 1)
+    blocks = change.nodes[:, :, :nc]                                            # (K, 4, nc)
+    norms = np.sqrt(np.stack([np.square(blocks[:, :, band == l]).sum(axis=2) for l in range(N)], 2))   # (K, 4, N)
+    node = norms[:, 0] if method == "trilinear" else norms[:, 0] + np.einsum("a,kal->kl", kept.spacing / 3, norms[:, 1:])
+    B = node[kept.cell_corner_slots(cells[order])].max(axis=1)                  # (M, N)
+    tl = np.sqrt(np.stack([np.square(t[:, band == l]).sum(axis=1) for l in range(N)], 1))   # (M, N)
+    bound = F32_CHANGE_GAMMA * np.abs(a * change.mix[:, 0]) * (tl * B).sum(axis=1)[:, None]
+    inside = np.zeros(len(pts), bool)
+    for lo, hi in ranges:
+        inside[lo:hi] = True
+    for isa in available_isas():
+        kept._opts["isa"] = isa
+        try:
+            base = np.random.default_rng(3).normal(size=(len(pts), 3))
+            f64, f32 = base.copy(), base.copy()
+            kw = dict(transfer=interleaved_transfer(t), change=change)
+            kept.shade_change(p, a, rows, f64, ranges, method, **kw)
+            kept.shade_change(p, a, rows, f32, ranges, method, accumulation="float32", **kw)
+        finally:
+            kept._opts["isa"] = None
+        err = np.abs(f32[rows] - f64[rows])
+        assert np.all(err <= bound + 4 * 2.0 ** -53 * np.abs(f64[rows])), isa
+        assert err[inside].max() > 0, isa                    # the float32 lanes ran
+        assert np.array_equal(f32[rows[~inside]], base[rows[~inside]]), isa
+    with pytest.raises(Exception, match="accumulation"):
+        kept.shade_change(p, a, rows, f32, ranges, method, accumulation="half", **kw)
