@@ -227,7 +227,7 @@ int main(int argc, char **argv) {
     }
     /* Grid interpolation: random shapes, sparse slot maps (some -1, some out
      * of range), hostile points and strides, every method and output form. */
-    int interp_ok = 0, interp_refused = 0, f32_accumulated = 0;
+    int interp_ok = 0, interp_refused = 0, f32_accumulated = 0, f32_changes = 0;
     for (int it = 0; it < iterations; it++) {
         shg_grid_desc g;
         memset(&g, 0, sizeof g);
@@ -358,6 +358,59 @@ int main(int argc, char **argv) {
                     fprintf(stderr, "unexpected added range status %d: %s\n", sa, shg_last_error_message());
                     return 1;
                 }
+                if (method != SHG_INTERP_HERMITE_FD) {
+                    /* one colour factor (channel 0, a random colour) added in float64, then in
+                     * float32 lanes from a float32 copy of channel 0 (its stride sometimes no
+                     * multiple of 16, or short: refused): within the stated bound, with nodes in
+                     * [0, 1) (band l's corner bound below sqrt(2l+1) (1 + spacing)) */
+                    const int nb32 = g.blocks < 4 ? g.blocks : 4;
+                    const size_t bs32 = (nq + 15) / 16 * 16 + (below(8) == 0 ? 8 : 0) - (below(10) == 0 ? 16 : 0);
+                    float *n32 = calloc((g.n_nodes ? g.n_nodes : 1) * (size_t)nb32 * (bs32 + 1), sizeof(float));
+                    for (size_t k = 0; k < g.n_nodes; k++)
+                        for (int b = 0; b < nb32; b++)
+                            for (size_t q = 0; q < nq && q < bs32; q++)
+                                n32[(k * (size_t)nb32 + (size_t)b) * bs32 + q] =
+                                    (float)nodes[(k * (size_t)g.blocks + (size_t)b) * g.block_stride + q];
+                    shg_grid_desc g32 = g;
+                    g32.nodes_f32 = n32;
+                    g32.block_stride_f32 = bs32;
+                    const double colour[3] = {uniform() * 2 - 1, uniform() * 2, -uniform()};
+                    double *f64 = malloc((size_t)M * 3 * sizeof(double)), *f32 = malloc((size_t)M * 3 * sizeof(double));
+                    for (int k = 0; k < 3 * M; k++) f64[k] = f32[k] = -7.0;
+                    const shg_status s64 = shg_interp_fused_add_ranges(&g, pts, (size_t)M, method, inter, (int)L, 0, NULL,
+                                                                       NULL, albedo, colour, 1, f64, perm, ranges, nr,
+                                                                       1 + below(3), (shg_isa)(below(4) - 1), NULL);
+                    const shg_status s32 = shg_interp_fused_add_ranges(&g32, pts, (size_t)M, method, inter, (int)L, 0,
+                                                                       NULL, NULL, albedo, colour, 1, f32, perm, ranges,
+                                                                       nr, 1 + below(3), (shg_isa)(below(4) - 1), NULL);
+                    if (s64 == SHG_OK && s32 == SHG_OK) {
+                        double most = 0.0;
+                        for (int a = 0; a < 3; a++) most = fmax(most, g.spacing[a]);
+                        for (int p = 0; p < M; p++) {
+                            double scale = 0.0;
+                            for (int l = 0; l < g.n_bands; l++) {
+                                double tl = 0.0;
+                                for (int i = l * l; i < (l + 1) * (l + 1); i++)
+                                    tl += transfer[(size_t)p * nq + (size_t)i] * transfer[(size_t)p * nq + (size_t)i];
+                                scale += sqrt(tl) * sqrt(2.0 * l + 1.0) * (1.0 + most);
+                            }
+                            for (int ch = 0; ch < 3; ch++) {
+                                const double got = f32[3 * perm[p] + ch], want = f64[3 * perm[p] + ch];
+                                const double bound = SHG_F32_CHANGE_GAMMA * fabs(albedo[3 * p + ch] * colour[ch]) * scale;
+                                if (!(fabs(got - want) <= bound + 1e-15 * fabs(want))) {
+                                    fprintf(stderr, "float32 change off at iteration %d: got %.17g want %.17g\n", it, got, want);
+                                    return 1;
+                                }
+                            }
+                        }
+                        f32_changes++;
+                    } else if ((s64 != SHG_OK && s64 != SHG_ERR_INVALID_ARGUMENT && s64 != SHG_ERR_UNSUPPORTED_ISA) ||
+                               (s32 != SHG_OK && s32 != SHG_ERR_INVALID_ARGUMENT && s32 != SHG_ERR_UNSUPPORTED_ISA)) {
+                        fprintf(stderr, "unexpected float32 change status %d / %d: %s\n", s64, s32, shg_last_error_message());
+                        return 1;
+                    }
+                    free(n32); free(f64); free(f32);
+                }
                 free(inter);
             }
             free(perm); free(whole); free(part);
@@ -442,8 +495,9 @@ int main(int argc, char **argv) {
     if (fuzz_occlusion(iterations, &occ_ok, &occ_refused)) return 1;
     printf("fuzz: occlusion ok (%d calls, %d clean refusals)\n", occ_ok, occ_refused);
     printf("fuzz: ok (%d evaluations, %d clean refusals; %d interpolations, %d clean refusals, %d of them also "
-           "accumulated in float32)\n", ok, refused, interp_ok, interp_refused, f32_accumulated);
-    if (iterations >= 200 && f32_accumulated == 0) {
+           "accumulated in float32, %d changes added in float32)\n", ok, refused, interp_ok, interp_refused,
+           f32_accumulated, f32_changes);
+    if (iterations >= 200 && (f32_accumulated == 0 || f32_changes == 0)) {
         fprintf(stderr, "the float32 accumulation was never exercised\n");
         return 1;
     }
