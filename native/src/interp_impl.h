@@ -222,41 +222,18 @@ static size_t interp_loop_memory(const shg_grid_desc *g, const double *points, s
 #define SHG_GROUP 4
 #define SHG_GROUP_NC (VW >= 8 ? 6 : 2) /* 24 accumulators of AVX-512's 32 registers, 8 of AVX2's 16 */
 
-SHG_INLINE void group_chunk(const double *const corner[8], const vd w[][8][8], int nb, size_t bs, size_t v0,
-                            const int P, const int NC, double *scratch) {
-    vd acc[SHG_GROUP][SHG_GROUP_NC];
-    for (int q = 0; q < P; q++)
-        for (int v = 0; v < NC; v++) acc[q][v] = v_set1(0.0);
-    for (int c = 0; c < 8; c++)
-        for (int b = 0; b < nb; b++) {
-            const double *blk = corner[c] + (size_t)b * bs + v0 * VW;
-            for (int v = 0; v < NC; v++) {
-                const vd x = v_loadu(blk + (size_t)v * VW);
-                for (int q = 0; q < P; q++) acc[q][v] = v_fma(w[q][c][b], x, acc[q][v]);
-            }
-        }
-    for (int q = 0; q < P; q++)
-        for (int v = 0; v < NC; v++) v_storeu(scratch + (size_t)q * bs + (v0 + (size_t)v) * VW, acc[q][v]);
-}
-
-/* P points (1..SHG_GROUP) of one cell: all their vectors, NC at a time. */
-SHG_INLINE void group_points(const double *const corner[8], const vd w[][8][8], int nb, size_t bs, const int P,
-                         double *scratch, size_t span) {
-    const size_t nv = span / VW;
-    size_t v0 = 0;
-    for (; v0 + SHG_GROUP_NC <= nv; v0 += SHG_GROUP_NC) group_chunk(corner, w, nb, bs, v0, P, SHG_GROUP_NC, scratch);
-    switch (nv - v0) {
-    case 0: break;
-    case 1: group_chunk(corner, w, nb, bs, v0, P, 1, scratch); break;
-#if VW >= 8
-    case 2: group_chunk(corner, w, nb, bs, v0, P, 2, scratch); break;
-    case 3: group_chunk(corner, w, nb, bs, v0, P, 3, scratch); break;
-    case 4: group_chunk(corner, w, nb, bs, v0, P, 4, scratch); break;
-    case 5: group_chunk(corner, w, nb, bs, v0, P, 5, scratch); break;
-#endif
-    default: break;
-    }
-}
+/* group_chunk and group_points (float64, VW lanes; and below, _f32) */
+#define GROUP_SUFFIX
+#define GROUP_ELEM double
+#define GROUP_VEC vd
+#define GROUP_LANES VW
+#define GROUP_NC SHG_GROUP_NC
+#define GROUP_WB 8
+#define GROUP_SET1 v_set1
+#define GROUP_LOADU v_loadu
+#define GROUP_STOREU v_storeu
+#define GROUP_FMA v_fma
+#include "interp_group_impl.h"
 
 /* The group of points starting at p: its cell, the corner weights of each point
  * (w[q]), and its size (1..SHG_GROUP points of the same cell in a row; a point
@@ -324,41 +301,17 @@ static size_t interp_loop_groups(const shg_grid_desc *g, const double *points, s
  */
 #define SHG_GROUP_NC_F32 (VSW >= 16 ? 6 : 2)
 
-SHG_INLINE void group_chunk_f32(const float *const corner[8], const vs w[][8][4], int nb, size_t bs, size_t v0,
-                                const int P, const int NC, float *scratch) {
-    vs acc[SHG_GROUP][SHG_GROUP_NC_F32];
-    for (int q = 0; q < P; q++)
-        for (int v = 0; v < NC; v++) acc[q][v] = vs_set1(0.0f);
-    for (int c = 0; c < 8; c++)
-        for (int b = 0; b < nb; b++) {
-            const float *blk = corner[c] + (size_t)b * bs + v0 * VSW;
-            for (int v = 0; v < NC; v++) {
-                const vs x = vs_loadu(blk + (size_t)v * VSW);
-                for (int q = 0; q < P; q++) acc[q][v] = vs_fma(w[q][c][b], x, acc[q][v]);
-            }
-        }
-    for (int q = 0; q < P; q++)
-        for (int v = 0; v < NC; v++) vs_storeu(scratch + (size_t)q * bs + (v0 + (size_t)v) * VSW, acc[q][v]);
-}
-
-SHG_INLINE void group_points_f32(const float *const corner[8], const vs w[][8][4], int nb, size_t bs, const int P,
-                                 float *scratch, size_t span) {
-    const size_t nv = span / VSW;
-    size_t v0 = 0;
-    for (; v0 + SHG_GROUP_NC_F32 <= nv; v0 += SHG_GROUP_NC_F32)
-        group_chunk_f32(corner, w, nb, bs, v0, P, SHG_GROUP_NC_F32, scratch);
-    switch (nv - v0) {
-    case 0: break;
-    case 1: group_chunk_f32(corner, w, nb, bs, v0, P, 1, scratch); break;
-#if VSW >= 16
-    case 2: group_chunk_f32(corner, w, nb, bs, v0, P, 2, scratch); break;
-    case 3: group_chunk_f32(corner, w, nb, bs, v0, P, 3, scratch); break;
-    case 4: group_chunk_f32(corner, w, nb, bs, v0, P, 4, scratch); break;
-    case 5: group_chunk_f32(corner, w, nb, bs, v0, P, 5, scratch); break;
-#endif
-    default: break;
-    }
-}
+#define GROUP_SUFFIX _f32
+#define GROUP_ELEM float
+#define GROUP_VEC vs
+#define GROUP_LANES VSW
+#define GROUP_NC SHG_GROUP_NC_F32
+#define GROUP_WB 4
+#define GROUP_SET1 vs_set1
+#define GROUP_LOADU vs_loadu
+#define GROUP_STOREU vs_storeu
+#define GROUP_FMA vs_fma
+#include "interp_group_impl.h"
 
 /* emit_point's float32 output from float32 accumulators: written as they are (a
  * listed point's float64 addend added first, then one rounding), or, for a change
