@@ -201,9 +201,12 @@ class Preview:
         v = lights.vertices.copy()
         v[: int(lights.counts[0])] += [0.01, 0.0, 0.0]
         moved = LightSet.from_polygons(v, lights.counts, lights.radiance, lights.two_sided)
+        self.bake.radiance(out=self._out, incremental=True)   # (untimed: a fresh bake's first shade is full)
         st = {}
         _, st["update"] = timed(lambda: self.bake.update(moved))
-        rad, st["shade"] = timed(lambda: self.bake.radiance(out=self._out))
+        # what the viewport does: only the cells the edit changed beyond the edit tolerance
+        # are reshaded or get the change added (every vertex within it of a full shade)
+        rad, st["shade"] = timed(lambda: self.bake.radiance(out=self._out, incremental=True))
 
         def render():
             self.renderer.set_radiance(rad)
@@ -212,6 +215,7 @@ class Preview:
         _, st["render"] = timed(render)
         st["total"] = sum(st.values())
         self.bake.update(lights)   # back (a later lighting pass rebuilds exactly)
+        self.bake.radiance(out=self._out, incremental=True)   # (so that each timed edit is one edit)
         self.edits.append(st)
         return st
 
