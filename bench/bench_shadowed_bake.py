@@ -7,7 +7,8 @@ Stages, timed in one run: plan (shadows=True), trace (shadowed_transfer: BVH +
 rays through a fresh ShadowedTransferCache), grid + stiff cells (the rest of
 PreviewBake.build; the cache is hit), radiance, then a sequence of light edits (drags and jumps; never traced), each shaded
 incrementally (PreviewBake.radiance(out, incremental=True)) and, on a second bake, in
-full, side by side, with and without shadows.
+full, side by side, with and without shadows; the incremental edits' stages (update,
+radiance, glossy texture) are printed as medians per kind.
 
 usage: python bench/bench_shadowed_bake.py [--receivers N] [--lights L] [--glossy ROUGHNESS] [--trace-only] [--smoke]
 """
@@ -109,14 +110,17 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
         o_inc = out if shadows is not None else inc.radiance()
         o_full = full.radiance()
         g_inc, g_full = glossy.draw_inputs(inc), glossy.draw_inputs(full)   # (None: no glossy receiver)
-        t_inc, t_full, errs, share, kinds = [], [], [], [], []
+        t_inc, t_full, errs, share, kinds, stages = [], [], [], [], [], []
         for lights in drag_sequence(sc.lights, np.random.default_rng(11), edits, kinds):
             t = time.perf_counter()
             inc.update(lights)
+            t1 = time.perf_counter()
             inc.radiance(o_inc, incremental=True)
+            t2 = time.perf_counter()
             if g_inc is not None:
                 g_inc = glossy.draw_inputs(inc, previous=g_inc)
             t_inc.append(time.perf_counter() - t)
+            stages.append((t1 - t, t2 - t1, t + t_inc[-1] - t2))
             t = time.perf_counter()
             full.update(lights)
             full.radiance(o_full)
@@ -138,6 +142,11 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
         print(f"  by kind: {int(jump.sum())} jumps median {np.median(ti[jump]):.1f} ms (max {ti[jump].max():.1f}; "
               f"full {np.median(tf[jump]):.1f}), {int((~jump).sum())} drag steps median {np.median(ti[~jump]):.1f} ms "
               f"(p90 {np.percentile(ti[~jump], 90):.1f}, max {ti[~jump].max():.1f})", flush=True)
+        st = np.array(stages) * 1e3
+        for kind, sel in (("jumps", jump), ("drag steps", ~jump)):
+            u, r, g = np.median(st[sel], axis=0)
+            print(f"  {kind}, median per stage: update {u:.1f} ms, radiance {r:.1f} ms"
+                  + (f", glossy texture {g:.1f} ms" if g_inc is not None else ""), flush=True)
         assert max(errs) <= inc.incremental_tolerance * (1 + 1e-9), "the incremental shade left its bound"
 
 if __name__ == "__main__":
