@@ -62,8 +62,15 @@ def _rms(a):
     return float(np.sqrt(np.mean(np.square(a))))
 
 
-@pytest.mark.parametrize("shadows", [False, True], ids=["unshadowed", "shadowed"])
-def test_every_vertex_stays_within_the_edit_tolerance_of_a_full_shade(demo, shadows):
+@pytest.mark.parametrize("shadows, f32_rows_per_node", [(False, 16), (True, 16), (True, 0)],
+                         ids=["unshadowed", "shadowed", "shadowed-float32-adds"])
+def test_every_vertex_stays_within_the_edit_tolerance_of_a_full_shade(demo, shadows, f32_rows_per_node,
+                                                                      monkeypatch):
+    """f32_rows_per_node 0: every add of one light's change to shadowed rows runs in float32
+    lanes (its error carried in the bound), not only the large ones."""
+    from shgrad_addon.core import bake as bake_module
+
+    monkeypatch.setattr(bake_module, "_F32_ROWS_PER_NODE", f32_rows_per_node)
     bake = _bake(demo, shadows)
     assert bake.shadowed == shadows
     tol = bake.incremental_tolerance
