@@ -47,6 +47,4 @@ static inline vs vs_loadu(const float *p) { return _mm256_loadu_ps(p); }
 static inline void vs_storeu(float *p, vs a) { _mm256_storeu_ps(p, a); }
 static inline vs vs_fma(vs a, vs b, vs c) { return _mm256_fmadd_ps(a, b, c); }
 static inline vs vs_add(vs a, vs b) { return _mm256_add_ps(a, b); }
-static inline vs vs_sub(vs a, vs b) { return _mm256_sub_ps(a, b); }
-static inline vs vs_mul(vs a, vs b) { return _mm256_mul_ps(a, b); }
 #endif

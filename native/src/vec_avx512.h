@@ -43,6 +43,4 @@ static inline vs vs_loadu(const float *p) { return _mm512_loadu_ps(p); }
 static inline void vs_storeu(float *p, vs a) { _mm512_storeu_ps(p, a); }
 static inline vs vs_fma(vs a, vs b, vs c) { return _mm512_fmadd_ps(a, b, c); }
 static inline vs vs_add(vs a, vs b) { return _mm512_add_ps(a, b); }
-static inline vs vs_sub(vs a, vs b) { return _mm512_sub_ps(a, b); }
-static inline vs vs_mul(vs a, vs b) { return _mm512_mul_ps(a, b); }
 #endif

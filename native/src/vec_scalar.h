@@ -44,6 +44,4 @@ static inline vs vs_loadu(const float *p) { return *p; }
 static inline void vs_storeu(float *p, vs a) { *p = a; }
 static inline vs vs_fma(vs a, vs b, vs c) { return a * b + c; }
 static inline vs vs_add(vs a, vs b) { return a + b; }
-static inline vs vs_sub(vs a, vs b) { return a - b; }
-static inline vs vs_mul(vs a, vs b) { return a * b; }
 #endif

@@ -519,13 +519,18 @@ class PreviewBake:
                                       chan_stride=chan_stride, n_coeffs=n_coeffs, method=self.method, ranges=ranges,
                                       row_sumsq=row_sq, accumulation=accumulation, **extra)
 
-        def rewrite_cells(cells, threshold):
+        def rewrite_cells(cells, threshold, float32_written=False):
             """Rewrites the cells' rows: in float32 where what that leaves out stays below a
             quarter of the threshold (room for edits), in float64 elsewhere (cells whose
-            corners dwarf the RMS: near a light). Returns the bounds left pending."""
-            err = f32_error(cells) if rows_in(cells) >= f32_rows else np.zeros(cells.size)
+            corners dwarf the RMS: near a light). float32_written: they were all just written
+            in float32 (a full write), only the float64 ones remain. Returns the bounds left
+            pending."""
+            err = f32_error(cells) if float32_written or rows_in(cells) >= f32_rows else np.zeros(cells.size)
             exact = err > 0.25 * threshold
-            for part, accumulation in ((cells[~exact], acc if err.any() else "float64"), (cells[exact], "float64")):
+            parts = [(cells[exact], "float64")]
+            if not float32_written:
+                parts.append((cells[~exact], acc if err.any() else "float64"))
+            for part, accumulation in parts:
                 r = ranges_of(part)
                 if len(r):
                     write(r, accumulation=accumulation)
@@ -583,15 +588,8 @@ class PreviewBake:
             # into the threshold are rewritten in float64 now
             tol = self.incremental_tolerance
             threshold = tol / (1 + tol) * followed._rms(3 * G)
-            cells = np.arange(len(self._cell_keys))
-            err = f32_error(cells)
-            exact = cells[err > 0.25 * threshold]
-            r = ranges_of(exact)
-            if len(r):
-                write(r, accumulation="float64")
-                err[exact] = 0.0
-                followed.sumsq = float(row_sq.sum())
-            followed.pending[:] = err
+            followed.pending[:] = rewrite_cells(np.arange(len(self._cell_keys)), threshold, float32_written=True)
+            followed.sumsq = float(row_sq.sum())
         self.last_glossy_write = ShadeReport(True, len(self._cell_keys), G, 0.0)
         return out
 

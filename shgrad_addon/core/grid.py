@@ -67,6 +67,20 @@ def diffuse_band_weights(order: int, bands: int | None = None) -> np.ndarray:
     return w
 
 
+def _check_accumulation(accumulation: str) -> None:
+    if accumulation not in ("float64", "float32"):
+        raise InvalidInputError(f"accumulation must be 'float64' or 'float32', got {accumulation!r}")
+
+
+def _largest_over_corners(node: np.ndarray, corner_slots: np.ndarray) -> np.ndarray:
+    """(C, ...): per cell, the largest of a per-node quantity node (K, ...) over the cell's
+    corners (corner_slots (C, 8)), corner by corner (no (C, 8, ...) temporary)."""
+    at = node[corner_slots[:, 0]]
+    for k in range(1, corner_slots.shape[1]):
+        np.maximum(at, node[corner_slots[:, k]], out=at)
+    return at
+
+
 def _transfer_kind(order: int, transfer, normals, bands: int | None = None) -> dict:
     """The interp keywords of a range shading's transfer: rows (M, Nt*Nt), Nt <= N, interleaved
     rows (interleaved_transfer), or unit normals (the unshadowed diffuse transfer made
@@ -406,8 +420,7 @@ class SHGrid:
             if method not in ("trilinear", "hermite"):
                 raise InvalidInputError(f"a change interpolates with 'trilinear' or 'hermite', got {method!r}")
             nodes, extra["mix"] = change.nodes, change.mix
-        if accumulation not in ("float64", "float32"):
-            raise InvalidInputError(f"accumulation must be 'float64' or 'float32', got {accumulation!r}")
+        _check_accumulation(accumulation)
         if accumulation == "float32" and method != "hermite_fd" and (change is None or change.mix.shape[1] == 1):
             extra["nodes_f32"] = self._float32_copy(nodes, (change.mix.shape[1] if change is not None else 3)
                                                     * self.order ** 2)
@@ -429,28 +442,23 @@ class SHGrid:
         np.copyto(buf[:, :, :values], nodes[:, :B, :values], casting="same_kind")
         return buf
 
-    def float32_magnitude_per_cell(self, corner_slots: np.ndarray, method: str, n_coeffs: int | None = None,
-                                   nodes: np.ndarray | None = None) -> np.ndarray:
+    def float32_magnitude_per_cell(self, corner_slots: np.ndarray, method: str,
+                                   n_coeffs: int | None = None) -> np.ndarray:
         """(C,): per cell (its corners' rows, cell_corner_slots), the largest over its corners
         and channels of ||value|| + sum over axes of spacing/3 x ||d/d axis|| (trilinear:
-        ||value||), 2-norms over the first n_coeffs coefficients (default N*N) of `nodes`
-        (default the grid's): what F32_ACCUMULATION_GAMMA multiplies into the bound on a
-        float32-accumulated row (interpolate_f32(accumulation="float32")). Why: a coefficient
-        summed in float32 is within gamma x sum_k |w_k| |x_k| of its float64 value, and by
-        change_bound_per_cell's weight argument sum_k |w_k| ||x_k|| is at most this."""
+        ||value||), 2-norms over the first n_coeffs coefficients (default N*N) of the grid's
+        nodes: what F32_ACCUMULATION_GAMMA multiplies into the bound on a float32-accumulated
+        row (interpolate_f32(accumulation="float32")). Why: a coefficient summed in float32 is
+        within gamma x sum_k |w_k| |x_k| of its float64 value, and by change_bound_per_cell's
+        weight argument sum_k |w_k| ||x_k|| is at most this."""
         nc = self.order ** 2
         n = nc if n_coeffs is None else int(n_coeffs)
-        data = self._node_blocks if nodes is None else nodes
-        K = data.shape[0]
+        K = self._node_blocks.shape[0]
         blocks = 1 if method == "trilinear" else 4
-        rows = data[:, :blocks, :3 * nc].reshape(K, blocks, 3, nc)[..., :n]
+        rows = self._node_blocks[:, :blocks, :3 * nc].reshape(K, blocks, 3, nc)[..., :n]
         norms = np.sqrt(np.einsum("kbci,kbci->kbc", rows, rows))          # (K, blocks, 3)
         node = norms[:, 0] if blocks == 1 else norms[:, 0] + np.einsum("a,kac->kc", self.spacing / 3.0, norms[:, 1:])
-        node = node.max(axis=1)
-        at = node[corner_slots[:, 0]]
-        for k in range(1, corner_slots.shape[1]):
-            np.maximum(at, node[corner_slots[:, k]], out=at)
-        return at
+        return _largest_over_corners(node.max(axis=1), corner_slots)
 
     def radiance(self, points, transfer, albedo, method: str = "hermite", *, rows=None, add_to=None) -> np.ndarray:
         """Fused PRT shading: RGB radiance (M, 3) = albedo * sum_i transfer_i L_i(x),
@@ -537,8 +545,7 @@ class SHGrid:
         float64 one (B_l: change_bound_per_cell's band bound of the change; shgrad.h)."""
         if method not in ("trilinear", "hermite"):
             raise InvalidInputError(f"shade_change interpolates with 'trilinear' or 'hermite', got {method!r}")
-        if accumulation not in ("float64", "float32"):
-            raise InvalidInputError(f"accumulation must be 'float64' or 'float32', got {accumulation!r}")
+        _check_accumulation(accumulation)
         pts = xyz_array_unchecked(points, "points")
         kind = _transfer_kind(self.order, transfer, normals, bands)
         if accumulation == "float32" and change.mix.shape[1] == 1 and kind.get("transfer_lanes"):
@@ -666,10 +673,7 @@ class SHGrid:
             node = change[:, 0]
         else:
             node = change[:, 0] + np.einsum("a,kacl->kcl", self.spacing / 3.0, change[:, 1:])   # (K, 3, N)
-        at = node[corner_slots[:, 0]]                  # (C, 3, N): the largest over the cell's corners,
-        for k in range(1, corner_slots.shape[1]):      # corner by corner (no (C, 8, 3, N) temporary)
-            np.maximum(at, node[corner_slots[:, k]], out=at)
-        return at
+        return _largest_over_corners(node, corner_slots)   # (C, 3, N)
 
     def rebuild(self, job=None) -> None:
         """Re-evaluates every light exactly (clears the drift of incremental updates)."""
