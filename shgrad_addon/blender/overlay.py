@@ -9,9 +9,16 @@ changed the radiance. Each frame is then one batch draw.
 The shader is the shared one in shgrad_addon/render/shaders (render/glsl.py
 gives the sources); this module only declares its interface to Blender.
 Scenes with glossy receivers draw with the shader's glossy variant: normals and
-per-vertex glossy indices (per bake) plus the coefficient texture and the lobe
-table (per light edit) come from core.glossy.draw_inputs, computed here on the
-first draw after the radiance changed (core maths; this module only calls it).
+per-vertex glossy indices (per bake), the coefficient texture and the lobe
+table. On a hardware GPU the coefficient texture is written by the GPU itself:
+core.glossy.draw_nodes gives the grid's nodes (a few MB per light edit) and a
+compute pass (shaders/glossy_interp.glsl) interpolates them into the texture,
+which otherwise (core.glossy.draw_inputs) the CPU fills and uploads whole at
+every edit (227 MiB at 391 k glossy vertices). On a software renderer (Mesa's
+llvmpipe: the GPU is the CPU) the pass costs 2.2 s per edit there against
+55 ms + the upload for the CPU's texture (measured, bench/bench_glossy_gpu.py),
+so there the CPU's texture is drawn. Both are computed here on the first draw
+after the radiance changed (core maths; this module only calls it).
 """
 from __future__ import annotations
 
@@ -19,6 +26,7 @@ import bpy
 import gpu
 import numpy as np
 
+from ..core.glossy import GlossyNodes
 from ..render import glsl
 from . import state
 
@@ -30,8 +38,13 @@ _GPU_TYPES = {"vec3": 'VEC3', "vec4": 'VEC4', "mat4": 'MAT4', "float": 'FLOAT', 
 # anything actually in front of it.
 DEPTH_BIAS = 2e-5
 
+# Where the glossy coefficients are interpolated: "auto" (the GPU unless it is a software
+# renderer, see the module's note), "gpu" or "cpu".
+GLOSSY_INTERPOLATION = "auto"
+
 _shader = None
 _glossy_shader = None
+_interp_shader = None
 _handle = None
 _cache: dict[str, "_GPUPreview"] = {}
 
@@ -62,6 +75,31 @@ def shader(glossy: bool = False):
         else:
             _shader = gpu.shader.create_from_info(info)
     return _glossy_shader if glossy else _shader
+
+
+def interp_shader():
+    """The compute pass that interpolates the glossy coefficients on the GPU, compiled on first use."""
+    global _interp_shader
+    if _interp_shader is None:
+        info = gpu.types.GPUShaderCreateInfo()
+        for name, typ in glsl.GLOSSY_INTERP_UNIFORMS:
+            info.push_constant(_GPU_TYPES[typ], name)
+        for slot, (name, _typ) in enumerate(glsl.GLOSSY_INTERP_SAMPLERS):
+            info.sampler(slot, 'FLOAT_2D', name)
+        info.image(0, 'RGBA32F', 'FLOAT_2D', glsl.GLOSSY_INTERP_IMAGE[0], qualifiers={'WRITE'})
+        info.local_group_size(glsl.GLOSSY_INTERP_GROUP, 1, 1)
+        info.compute_source(glsl.glossy_interp_body())
+        _interp_shader = gpu.shader.create_from_info(info)
+    return _interp_shader
+
+
+def interpolates_on_gpu() -> bool:
+    """Whether glossy coefficients are interpolated by the GPU here (GLOSSY_INTERPOLATION)."""
+    if GLOSSY_INTERPOLATION not in ("auto", "gpu", "cpu"):
+        raise ValueError(f"GLOSSY_INTERPOLATION must be 'auto', 'gpu' or 'cpu', got {GLOSSY_INTERPOLATION!r}")
+    if GLOSSY_INTERPOLATION != "auto":
+        return GLOSSY_INTERPOLATION == "gpu"
+    return gpu.platform.device_type_get() != 'SOFTWARE'
 
 
 def _vertex_buffer(name: str, data: np.ndarray):
@@ -116,6 +154,8 @@ class _GPUPreview:
         self.glossy_buffers = None   # (normals, indices) vertex buffers, per geometry
         self.glossy_textures = None  # (coefficients, table) textures, per radiance version
         self._glossy_table = None    # (table array, its texture): kept while the array stays
+        self._per_bake = {}          # GlossyNodes' per-bake textures: name -> (array, texture)
+        self.interpolations = 0      # GPU interpolation passes run, for tests
 
     def update(self, positions: np.ndarray, triangles: np.ndarray, radiance: np.ndarray,
                geometry_version: int, radiance_version: int, glossy=None) -> None:
@@ -148,8 +188,41 @@ class _GPUPreview:
                 table = (self._glossy_table[1] if self._glossy_table is not None
                          and self._glossy_table[0] is glossy.table else _float_texture(glossy.table, 'R32F', 1))
                 self._glossy_table = (glossy.table, table)
-                self.glossy_textures = (_float_texture(glossy.texture, 'RGBA32F', 4), table)
+                if isinstance(glossy, GlossyNodes):
+                    coeffs = self._interpolate(glossy)
+                else:
+                    coeffs, self._per_bake = _float_texture(glossy.texture, 'RGBA32F', 4), {}
+                self.glossy_textures = (coeffs, table)
                 self.glossy_order = int(glossy.order)
+
+    def _kept_texture(self, name: str, data: np.ndarray):
+        """A per-bake texture of `data`, uploaded again only when data is another array."""
+        kept = self._per_bake.get(name)
+        if kept is None or kept[0] is not data:
+            kept = self._per_bake[name] = (data, _float_texture(data, 'RGBA32F', 4))
+        return kept[1]
+
+    def _interpolate(self, nodes):
+        """Uploads a GlossyNodes' per-edit arrays and runs the interpolation pass into the bake's
+        coefficient texture (uploaded once per bake, headers and visibility rows in it)."""
+        coeffs = self._kept_texture("texture", nodes.texture)
+        sh = interp_shader()
+        sh.bind()
+        # the per-edit textures are held until the pass has run: dropping a GPUTexture frees it
+        held = []
+        for (name, _typ), key in zip(glsl.GLOSSY_INTERP_SAMPLERS, ("points", "cells", "nodes", "corrections")):
+            data = getattr(nodes, key)
+            held.append(self._kept_texture(key, data) if key == "points" else _float_texture(data, 'RGBA32F', 4))
+            sh.uniform_sampler(name, held[-1])
+        sh.uniform_float("grid_spacing", tuple(nodes.spacing))
+        sh.uniform_int("glossy_rows", int(nodes.rows))
+        sh.uniform_int("glossy_order", int(nodes.order))
+        sh.uniform_int("glossy_blocks", int(nodes.blocks))
+        sh.image(glsl.GLOSSY_INTERP_IMAGE[0], coeffs)
+        gpu.compute.dispatch(sh, *glsl.glossy_interp_groups(nodes.rows, nodes.order))
+        self.interpolations += 1
+        del held
+        return coeffs
 
 
 def draw_preview(key: str, positions, triangles, radiance, view_projection, *, exposure: float = 0.0,
@@ -225,7 +298,9 @@ def _glossy_for(key: str, preview):
             and entry.geometry_version == preview.geometry_version:
         return entry.glossy
     previous = entry.glossy if entry is not None and entry.geometry_version == preview.geometry_version else None
-    return glossy.draw_inputs(bake, previous=previous)
+    make = glossy.draw_nodes if interpolates_on_gpu() else glossy.draw_inputs
+    kind = glossy.GlossyNodes if make is glossy.draw_nodes else glossy.GlossyDraw
+    return make(bake, previous=previous if isinstance(previous, kind) else None)
 
 
 def _view_origin(view) -> tuple:
@@ -265,12 +340,12 @@ def release(key: str | None = None) -> None:
 
 def disable() -> None:
     """Removes the draw handler and frees every GPU object, shader included."""
-    global _handle, _shader, _glossy_shader
+    global _handle, _shader, _glossy_shader, _interp_shader
     if _handle is not None:
         bpy.types.SpaceView3D.draw_handler_remove(_handle, 'WINDOW')
         _handle = None
     release()
-    _shader = _glossy_shader = None
+    _shader = _glossy_shader = _interp_shader = None
 
 
 def is_enabled() -> bool:

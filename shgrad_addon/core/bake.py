@@ -595,6 +595,39 @@ class PreviewBake:
 
     last_glossy_write = None   # ShadeReport of the latest glossy_coefficients_f32 call (rows, not vertices)
 
+    def glossy_interp_points(self) -> np.ndarray:
+        """(G, 4) float64 per glossy row (glossy_index order): its local coordinates t in its
+        cell, by the native interpolator's arithmetic ((x - lo) * (1/spacing) minus the clamped
+        floor), and the cell's position in the bake's cell list: what an interpolation of the
+        glossy coefficients elsewhere (the GPU's, core/glossy.py draw_nodes) reads per row.
+        Light-independent."""
+        g = self.grid
+        f = (self._glossy_pos - g.lo) * (1.0 / np.asarray(g.spacing, dtype=np.float64))
+        cells = cell_of_points(self._glossy_pos, g.lo, g.spacing, g.shape)
+        return np.c_[f - cells, self._cell_positions(self.glossy_index)]
+
+    def glossy_interp_cells(self) -> tuple:
+        """The light-dependent rest of that interpolation, for the cells of the bake's cell list:
+        (corners (C, 8) node slots of each cell's corners, first_fix (C,) the first row in
+        `corrections` of a cell whose glossy rows carry stiff corrections, else -1, first_row
+        (C,) the cell's first glossy row, corrections (R, N*N, 3) float64: the corrected cells'
+        glossy rows of glossy_correction, all rows of such a cell, consecutive). The
+        interpolated coefficients of row g in cell c, plus corrections[first_fix[c] + g -
+        first_row[c]] where first_fix[c] >= 0, are glossy_coefficients() (the stiff
+        corrections change with the lights, so this is made again after each edit)."""
+        self._cell_gain()   # (makes _corners)
+        starts, ends = self._glossy_cells()
+        fixed = np.zeros(len(self._cell_keys), bool)
+        rows = self.glossy_corrected_rows()
+        if len(rows):
+            fixed[self._cell_positions(self.glossy_index[rows])] = True
+        fixed &= ends > starts
+        counts = np.where(fixed, ends - starts, 0)
+        first_fix = np.where(fixed, np.cumsum(counts) - counts, -1)
+        take = _runs(np.flatnonzero(fixed), starts, ends)
+        sel = (np.concatenate([np.arange(a, b) for a, b in take]) if len(take) else np.zeros(0, np.int64))
+        return self._corners, first_fix, starts, self.glossy_correction[sel]
+
     def _glossy_cells(self):
         """Per cell holding receivers, its glossy rows [start, end) (glossy rows are in cell order)."""
         cached = self.__dict__.get("_glossy_cell_rows")

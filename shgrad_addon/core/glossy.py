@@ -429,6 +429,25 @@ class GlossyDraw:
         return int(self.normals.nbytes + self.gloss_index.nbytes + self.texture.nbytes + self.table.nbytes)
 
 
+def _draw_order(bake, order: int | None) -> int:
+    """The bands a drawing of the bake's glossy receivers uses: `order`, default the plan's glossy
+    order, else min(plan order, MAX_GLOSSY_ORDER), never above either."""
+    N = order or getattr(bake.plan, "glossy_order", 0) or min(bake.plan.order, MAX_GLOSSY_ORDER)
+    return int(min(N, bake.plan.order, MAX_GLOSSY_ORDER))
+
+
+def _per_vertex(bake, N: int, texture: np.ndarray):
+    """The per-bake parts of a glossy drawing: normals and glossy indices per drawn vertex, and
+    the texture's headers and visibility rows written into `texture`."""
+    gi, m = bake.glossy_index, bake.glossy_material
+    normals = np.ascontiguousarray(bake.receivers.normals, dtype=np.float32)
+    index = np.full(len(bake.receivers), -1, dtype=np.int32)
+    index[gi] = np.arange(len(gi), dtype=np.int32)
+    _write_header(texture, len(gi), texels_per_vertex(N), m["roughness"], m["f0"], m["f90"], m["f0d"],
+                  bake.glossy_visibility_rows(N), N)
+    return normals, index
+
+
 def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WINDOW,
                 previous: GlossyDraw | None = None) -> GlossyDraw | None:
     """GlossyDraw for a PreviewBake (None when it has no glossy receiver): the bake's
@@ -442,9 +461,7 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
     gi = bake.glossy_index
     if len(gi) == 0:
         return None
-    N = order or getattr(bake.plan, "glossy_order", 0) or min(bake.plan.order, MAX_GLOSSY_ORDER)
-    N = int(min(N, bake.plan.order, MAX_GLOSSY_ORDER))
-    m = bake.glossy_material
+    N = _draw_order(bake, order)
     shape = texture_shape(len(gi), N)
     if (previous is not None and previous.order == N and len(previous.gloss_index) == len(bake.receivers)
             and previous.texture.shape == shape and previous.texture.dtype == np.float32
@@ -455,11 +472,115 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
     if same_bake:
         normals, index = previous.normals, previous.gloss_index
     else:
-        normals = np.ascontiguousarray(bake.receivers.normals, dtype=np.float32)
-        index = np.full(len(bake.receivers), -1, dtype=np.int32)
-        index[gi] = np.arange(len(gi), dtype=np.int32)
-        _write_header(tex, len(gi), texels_per_vertex(N), m["roughness"], m["f0"], m["f90"], m["f0d"],
-                      bake.glossy_visibility_rows(N), N)
+        normals, index = _per_vertex(bake, N, tex)
     # the same bake's texture again (a light edit): only the rows of the cells it changed enough
     bake.glossy_coefficients_f32(tex.reshape(-1), **coefficient_layout(N), incremental=same_bake)
     return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, source=bake.glossy_token)
+
+
+# ------------------------------------------------- the coefficients interpolated on the GPU instead
+
+# The GPU pass sums in float32: each written coefficient vector is within this factor times its
+# cell's corner magnitude (SHGrid.float32_magnitude_per_cell, plus the correction's norm where a
+# stiff correction is added) of the float64 coefficients. Why: 64 products of a weight (itself
+# made from t in a few float32 operations, relative error <= 8u) and a node value, summed in
+# float32, then one addition and the correction's rounding: gamma_80 (u = 2^-24) with room for
+# drivers that contract multiply-adds differently (each contraction only removes a rounding).
+GPU_INTERP_GAMMA = 80 * 2.0 ** -24 / (1 - 80 * 2.0 ** -24)
+
+
+@dataclass
+class GlossyNodes:
+    """What the glossy shader variant needs when the GPU interpolates the glossy coefficients
+    itself (render/shaders/glossy_interp.glsl, a compute pass per light edit, then the same
+    draw as a GlossyDraw's): a light edit uploads `nodes`, `cells` and `corrections`, a few
+    MB, where a GlossyDraw uploads its whole per-vertex texture (227 MiB at 391 k glossy
+    vertices, N = 6), and the CPU does no per-vertex work for it.
+
+    Per bake (the same objects while `source` stays): normals, gloss_index (as GlossyDraw);
+    texture: the glossy draw's (H, TEXTURE_WIDTH, 4) float32 texture with headers and
+    visibility rows, its coefficient texels zero (the pass writes them on the GPU); points:
+    per glossy row (t.xyz, cell), (H, TEXTURE_WIDTH, 4) float32. Per edit: cells (3 texels
+    per cell: corner slots 0-3, 4-7, (first correction row or -1, first glossy row, 0, 0)),
+    nodes (node s, block b, coefficient texel k at texel (s * blocks + b) * 3 quads + k),
+    corrections (3 quads texels per corrected row). rows: G; blocks: node blocks the bake's
+    method reads; spacing: the grid's cell size. All texel arrays TEXTURE_WIDTH wide."""
+    normals: np.ndarray
+    gloss_index: np.ndarray
+    texture: np.ndarray
+    points: np.ndarray
+    cells: np.ndarray
+    nodes: np.ndarray
+    corrections: np.ndarray
+    table: np.ndarray
+    order: int
+    rows: int
+    blocks: int
+    spacing: tuple
+    source: object = None
+
+    @property
+    def edit_nbytes(self) -> int:
+        """What a light edit uploads."""
+        return int(self.cells.nbytes + self.nodes.nbytes + self.corrections.nbytes)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.normals.nbytes + self.gloss_index.nbytes + self.texture.nbytes + self.points.nbytes
+                   + self.table.nbytes + self.edit_nbytes)
+
+
+def _texels(count: int, what: str) -> np.ndarray:
+    """A zeroed (H, TEXTURE_WIDTH, 4) float32 array holding at least `count` texels (one row at
+    least); InvalidInputError naming `what` past MAX_TEXTURE_ROWS rows."""
+    rows = max(1, -(-int(count) // TEXTURE_WIDTH))
+    if rows > MAX_TEXTURE_ROWS:
+        from .errors import InvalidInputError
+
+        raise InvalidInputError(f"the glossy {what} need {rows} texture rows (at most {MAX_TEXTURE_ROWS}): "
+                                f"lower the order or the grid's resolution")
+    return np.zeros((rows, TEXTURE_WIDTH, 4), np.float32)
+
+
+def _quad_rows(out: np.ndarray, rows: int, quads: int) -> np.ndarray:
+    """out's first rows x 3 quads texels as (rows, 3, 4 quads) floats: [row][channel][coefficient]."""
+    return out.reshape(-1)[:rows * 12 * quads].reshape(rows, 3, 4 * quads)
+
+
+def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WINDOW,
+               previous: GlossyNodes | None = None) -> GlossyNodes | None:
+    """GlossyNodes for a PreviewBake (None when it has no glossy receiver), `order` as in
+    draw_inputs. What the GPU pass writes from them is glossy_coefficients()[:, :N*N] (the
+    grid's interpolation plus the stiff corrections), each coefficient vector within
+    GPU_INTERP_GAMMA x its cell's magnitude of it. `previous` (of the same bake and order):
+    its per-bake arrays are reused, so a light edit makes only the per-edit ones."""
+    from .grid import METHOD_BLOCKS
+
+    gi = bake.glossy_index
+    if len(gi) == 0:
+        return None
+    N = _draw_order(bake, order)
+    G, nn, quads = len(gi), N * N, (N * N + 3) // 4
+    if previous is not None and previous.source is bake.glossy_token and previous.order == N:
+        normals, index, texture, points = previous.normals, previous.gloss_index, previous.texture, previous.points
+    else:
+        texture = np.zeros(texture_shape(G, N), np.float32)
+        normals, index = _per_vertex(bake, N, texture)
+        points = _texels(G, "rows' points")
+        points.reshape(-1, 4)[:G] = bake.glossy_interp_points()
+    corners, first_fix, first_row, fixes = bake.glossy_interp_cells()
+    C = len(corners)
+    cells = _texels(3 * C, "cells")
+    per_cell = cells.reshape(-1)[:12 * C].reshape(C, 12)
+    per_cell[:, :8] = corners
+    per_cell[:, 8], per_cell[:, 9] = first_fix, first_row
+    corrections = _texels(3 * quads * len(fixes), "corrections")
+    if len(fixes):
+        _quad_rows(corrections, len(fixes), quads)[..., :nn] = np.transpose(fixes[:, :nn], (0, 2, 1))
+    blocks = METHOD_BLOCKS[bake.method]
+    src = bake.grid.channel_blocks(blocks)                     # (K, blocks, 3, N*N) float64
+    K = src.shape[0]
+    nodes = _texels(K * blocks * 3 * quads, "grid nodes")
+    _quad_rows(nodes, K * blocks, quads).reshape(K, blocks, 3, 4 * quads)[..., :nn] = src[..., :nn]
+    return GlossyNodes(normals, index, texture, points, cells, nodes, corrections, table_texture(N, window_kind),
+                       N, G, blocks, tuple(float(x) for x in bake.grid.spacing), source=bake.glossy_token)

@@ -35,6 +35,7 @@ from .sh import _INTERRUPTIBLE_PAIRS, MAX_ORDER
 from .transfer import clamped_cosine_bands
 
 METHODS = {"trilinear": 0, "hermite": 1, "hermite_fd": 2}
+METHOD_BLOCKS = {"trilinear": 1, "hermite": 4, "hermite_fd": 8}   # node blocks each method reads
 TRANSFER_LANES = 8   # SHG_TRANSFER_LANES: points per block of interleaved transfer rows
 # float32 accumulation (interpolate_f32(accumulation="float32"), shgrad.h): the node copy's block
 # stride unit, and the error bound per written coefficient vector relative to its cell's corner
@@ -249,6 +250,13 @@ class SHGrid:
         nc = self.order ** 2
         data = self._node_blocks if b < 4 else self.nodes
         return data[:, b, :3 * nc].reshape(-1, 3, nc).transpose(0, 2, 1)
+
+    def channel_blocks(self, blocks: int) -> np.ndarray:
+        """The first `blocks` node blocks as (K, blocks, 3, N*N) [node, block, rgb, coefficient]
+        (a view; cross terms computed now if stale and asked for)."""
+        nc = self.order ** 2
+        data = self._node_blocks if blocks <= 4 else self.nodes
+        return data[:, :blocks, :3 * nc].reshape(-1, blocks, 3, nc)
 
     @property
     def values(self) -> np.ndarray:

@@ -47,6 +47,23 @@ GLOSSY_SAMPLERS = (("glossy_coeffs", "sampler2D"),   # RGBA32F per-vertex header
                    ("glossy_table", "sampler2D"))    # R32F ZH table of the GGX lobe
 GLOSSY_LIBRARY_FILES = ("sh_basis.glsl", "glossy_shade.glsl")
 
+# The glossy coefficients interpolated on the GPU (shaders/glossy_interp.glsl, a compute
+# pass run once per light edit before the glossy draw): its interface. The image it
+# writes is the texture the glossy draw samples as glossy_coeffs.
+GLOSSY_INTERP_UNIFORMS = (
+    ("grid_spacing", "vec3"),      # cell size per axis (the derivative weights' scale)
+    ("glossy_rows", "int"),        # glossy rows G
+    ("glossy_order", "int"),       # SH bands N of the written coefficients
+    ("glossy_blocks", "int"),      # node blocks the method reads: 1 trilinear, 4 hermite, 8 hermite_fd
+)
+GLOSSY_INTERP_SAMPLERS = (("glossy_points", "sampler2D"),       # per glossy row (t.xyz, cell)
+                          ("glossy_cells", "sampler2D"),        # per cell corner slots, correction rows
+                          ("glossy_nodes", "sampler2D"),        # node blocks, texel-quads
+                          ("glossy_corrections", "sampler2D"))  # stiff cells' corrections
+GLOSSY_INTERP_IMAGE = ("glossy_coeffs_out", "rgba32f")
+GLOSSY_INTERP_GROUP = 64           # invocations per work group (x)
+GLOSSY_INTERP_GROUPS_X = 1024      # work groups along x; y counts the rest (x alone is capped at 65535)
+
 
 @lru_cache(maxsize=None)
 def source(name: str) -> str:
@@ -92,6 +109,34 @@ def glossy_vertex_body() -> str:
     to the caller (Blender: GPUShaderCreateInfo; plain GL: standalone_sources(glossy=True))."""
     return (glossy_constants() + "\n".join(source(n) for n in GLOSSY_LIBRARY_FILES) + "\n"
             + source("preview_vert_glossy.glsl"))
+
+
+def glossy_interp_body() -> str:
+    """The glossy interpolation pass: sizes, then main(); declarations left to the caller."""
+    from ..core import glossy
+
+    return (f"#define SHGRAD_COEFF_TEXTURE_WIDTH {glossy.TEXTURE_WIDTH}\n"
+            f"#define SHGRAD_HEADER_TEXELS {glossy.HEADER_TEXELS}\n" + source("glossy_interp.glsl"))
+
+
+def glossy_interp_groups(rows: int, order: int) -> tuple[int, int, int]:
+    """Work groups (x, y, 1) that cover one invocation per coefficient texel of `rows` glossy
+    rows at `order` bands (surplus invocations return at once)."""
+    texels = int(rows) * 3 * ((int(order) ** 2 + 3) // 4)
+    groups = max(1, -(-texels // GLOSSY_INTERP_GROUP))
+    x = min(groups, GLOSSY_INTERP_GROUPS_X)
+    return x, -(-groups // x), 1
+
+
+def standalone_interp_source(version: int = 430) -> str:
+    """The complete compute source of the glossy interpolation pass for a plain OpenGL context
+    (4.3 or later: compute shaders and image stores)."""
+    name, fmt = GLOSSY_INTERP_IMAGE
+    return (f"#version {version}\n"
+            f"layout(local_size_x = {GLOSSY_INTERP_GROUP}, local_size_y = 1, local_size_z = 1) in;\n"
+            + "".join(f"uniform {t} {n};\n" for n, t in GLOSSY_INTERP_UNIFORMS + GLOSSY_INTERP_SAMPLERS)
+            + f"layout({fmt}, binding = 0) writeonly uniform image2D {name};\n"
+            + glossy_interp_body())
 
 
 def standalone_sources(version: int = 330, *, glossy: bool = False) -> tuple[str, str]:

@@ -223,12 +223,15 @@ class PreviewRenderer:
         self._have_radiance = True
 
     def set_glossy(self, glossy) -> None:
-        """Glossy receivers (a core.glossy.GlossyDraw, or None for diffuse only): drawn with the
-        glossy variant of the shared shader, the lobe evaluated per vertex toward the camera.
-        Normals and indices are uploaded once per mesh; a later call with the same sizes only
-        rewrites the coefficient texture, and the normals, indices and table only when they
-        are other arrays than last time (a light edit: glossy.draw_inputs(previous=...) keeps
-        them, so only the texture goes up, straight from its buffer)."""
+        """Glossy receivers (a core.glossy.GlossyDraw or GlossyNodes, or None for diffuse only):
+        drawn with the glossy variant of the shared shader, the lobe evaluated per vertex toward
+        the camera. Normals and indices are uploaded once per mesh, and again only when they are
+        other arrays than last time (a light edit keeps them). A GlossyDraw's texture is
+        uploaded whole; with GlossyNodes the texture goes up once per bake and each call
+        uploads the nodes and runs the interpolation pass (glossy_interp.glsl) into it, which
+        needs OpenGL 4.3."""
+        from ..core.glossy import GlossyNodes
+
         if glossy is None:
             self._release_glossy()
             return
@@ -239,8 +242,10 @@ class PreviewRenderer:
             return
         if not self._have_radiance:
             raise InvalidInputError("set_radiance() before set_glossy()")
-        tex = np.ascontiguousarray(glossy.texture, dtype=np.float32)
-        table = np.ascontiguousarray(glossy.table, dtype=np.float32)
+        on_gpu = isinstance(glossy, GlossyNodes)
+        if on_gpu and self.ctx.version_code < 430:
+            raise HeadlessGLError(f"interpolating glossy coefficients on the GPU needs OpenGL 4.3, this "
+                                  f"context has {self.ctx.version_code}: use glossy.draw_inputs instead")
         g = self._glossy
         with gl():
             if g is None:
@@ -251,33 +256,74 @@ class PreviewRenderer:
                 vao = self.ctx.vertex_array(
                     prog, [(self._pos, "3f", "pos"), (self._rad, "3f", "radiance"), (nrm, "3f", "normal"),
                            (idx, "1i", "gloss_index")], index_buffer=self._ibo, index_element_size=4)
-                g = self._glossy = dict(program=prog, normals=nrm, index=idx, vao=vao, tex=None, table=None)
+                g = self._glossy = dict(program=prog, normals=nrm, index=idx, vao=vao)
             else:
                 if g.get("normals_src") is not glossy.normals:
                     g["normals"].write(np.ascontiguousarray(glossy.normals, dtype=np.float32))
                 if g.get("index_src") is not glossy.gloss_index:
                     g["index"].write(np.ascontiguousarray(glossy.gloss_index, dtype=np.int32))
             g["normals_src"], g["index_src"] = glossy.normals, glossy.gloss_index
-            for key, data, comps in (("tex", tex, 4), ("table", table, 1)):
-                size = (data.shape[1], data.shape[0])
-                if g[key] is None or g[key].size != size:
-                    if g[key] is not None:
-                        g[key].release()
-                    g[key] = self.ctx.texture(size, comps, data=data, dtype="f4")
-                    import moderngl
-
-                    g[key].filter = (moderngl.NEAREST, moderngl.NEAREST)   # texelFetch only
-                elif key == "tex" or g.get("table_src") is not glossy.table:
-                    g[key].write(data)
-            g["table_src"] = glossy.table
+            # a GlossyDraw's texture changes at every call; GlossyNodes' only with the bake
+            self._texture("tex", glossy.texture, 4, always=not on_gpu)
+            self._texture("table", glossy.table, 1)
             g["order"] = int(glossy.order)
+            if on_gpu:
+                self._interpolate_on_gpu(glossy)
+
+    def _texture(self, key: str, data: np.ndarray, comps: int, always: bool = True):
+        """The glossy texture `key` holding `data` (float32, (H, W, comps)): made when missing or
+        of another size, else rewritten when `always` or when data is another array than last time."""
+        g = self._glossy
+        tex = g.get(key)
+        size = (data.shape[1], data.shape[0])
+        if tex is None or tex.size != size:
+            if tex is not None:
+                tex.release()
+            import moderngl
+
+            tex = g[key] = self.ctx.texture(size, comps, data=np.ascontiguousarray(data, dtype=np.float32), dtype="f4")
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)   # texelFetch only
+        elif always or g.get(key + "_src") is not data:
+            tex.write(np.ascontiguousarray(data, dtype=np.float32))
+        g[key + "_src"] = data
+        return tex
+
+    def _interpolate_on_gpu(self, nodes) -> None:
+        """Uploads the per-edit arrays of a GlossyNodes and runs the interpolation pass into the
+        coefficient texture."""
+        g = self._glossy
+        cs = g.get("interp")
+        if cs is None:
+            cs = g["interp"] = self.ctx.compute_shader(glsl.standalone_interp_source(430))
+        for unit, ((name, _typ), key) in enumerate(zip(glsl.GLOSSY_INTERP_SAMPLERS,
+                                                       ("points", "cells", "nodes", "corrections"))):
+            self._texture("interp_" + key, getattr(nodes, key), 4, always=key != "points").use(location=unit)
+            cs[name].value = unit
+        cs["grid_spacing"].value = tuple(nodes.spacing)
+        cs["glossy_rows"].value = int(nodes.rows)
+        cs["glossy_order"].value = int(nodes.order)
+        cs["glossy_blocks"].value = int(nodes.blocks)
+        g["tex"].bind_to_image(0, read=False, write=True)
+        cs.run(*glsl.glossy_interp_groups(nodes.rows, nodes.order))
+        self.ctx.memory_barrier()
+
+    def glossy_texture(self) -> np.ndarray | None:
+        """The coefficient texture as the GPU holds it, (H, W, 4) float32 (None without glossy):
+        what the draw reads, for tests of the interpolation pass."""
+        g = self._glossy
+        if g is None or g.get("tex") is None:
+            return None
+        with gl():
+            w, h = g["tex"].size
+            return np.frombuffer(g["tex"].read(), np.float32).reshape(h, w, 4).copy()
 
     def _release_glossy(self) -> None:
         g, self._glossy = self._glossy, None
         if g is None:
             return
         with gl():
-            for key in ("vao", "normals", "index", "tex", "table", "program"):
+            for key in ("vao", "normals", "index", "tex", "table", "program", "interp", "interp_points",
+                        "interp_cells", "interp_nodes", "interp_corrections"):
                 if g.get(key) is not None:
                     g[key].release()
 
