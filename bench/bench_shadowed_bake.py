@@ -8,7 +8,11 @@ rays through a fresh ShadowedTransferCache), grid + stiff cells (the rest of
 PreviewBake.build; the cache is hit), radiance, then a sequence of light edits (drags and jumps; never traced), each shaded
 incrementally (PreviewBake.radiance(out, incremental=True)) and, on a second bake, in
 full, side by side, with and without shadows; the incremental edits' stages (update,
-radiance, glossy texture) are printed as medians per kind.
+radiance, glossy texture) are printed as medians per kind. With glossy receivers, each
+incremental edit also makes the inputs of the GPU's own interpolation of the glossy
+coefficients (glossy.draw_nodes: what the overlay does on a hardware GPU instead of the
+glossy texture), timed on its own: an edit on that path costs update + radiance + it on
+the CPU, plus the GPU's pass (bench/bench_glossy_gpu.py times the GPU side).
 
 usage: python bench/bench_shadowed_bake.py [--receivers N] [--lights L] [--glossy ROUGHNESS] [--trace-only] [--smoke]
 """
@@ -110,7 +114,8 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
         o_inc = out if shadows is not None else inc.radiance()
         o_full = full.radiance()
         g_inc, g_full = glossy.draw_inputs(inc), glossy.draw_inputs(full)   # (None: no glossy receiver)
-        t_inc, t_full, errs, share, kinds, stages = [], [], [], [], [], []
+        n_inc = glossy.draw_nodes(inc)
+        t_inc, t_full, errs, share, kinds, stages, t_nodes = [], [], [], [], [], [], []
         for lights in drag_sequence(sc.lights, np.random.default_rng(11), edits, kinds):
             t = time.perf_counter()
             inc.update(lights)
@@ -121,6 +126,10 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
                 g_inc = glossy.draw_inputs(inc, previous=g_inc)
             t_inc.append(time.perf_counter() - t)
             stages.append((t1 - t, t2 - t1, t + t_inc[-1] - t2))
+            if n_inc is not None:   # the GPU path's per-edit CPU work, instead of the texture
+                t3 = time.perf_counter()
+                n_inc = glossy.draw_nodes(inc, previous=n_inc)
+                t_nodes.append(time.perf_counter() - t3)
             t = time.perf_counter()
             full.update(lights)
             full.radiance(o_full)
@@ -147,6 +156,14 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
             u, r, g = np.median(st[sel], axis=0)
             print(f"  {kind}, median per stage: update {u:.1f} ms, radiance {r:.1f} ms"
                   + (f", glossy texture {g:.1f} ms" if g_inc is not None else ""), flush=True)
+            if n_inc is not None:
+                tn = np.array(t_nodes)[sel] * 1e3
+                cpu = st[sel, 0] + st[sel, 1] + tn
+                print(f"    glossy on the GPU instead: its inputs {np.median(tn):.1f} ms (the texture's "
+                      f"{g / np.median(tn):.1f}x), so an edit costs the CPU {np.median(cpu):.1f} ms median "
+                      f"(max {cpu.max():.1f}) and uploads {n_inc.edit_nbytes / 2**20:.1f} MiB, not "
+                      f"{n_inc.texture.nbytes / 2**20:.1f} MiB (1/{n_inc.texture.nbytes / n_inc.edit_nbytes:.1f})",
+                      flush=True)
         assert max(errs) <= inc.incremental_tolerance * (1 + 1e-9), "the incremental shade left its bound"
 
 if __name__ == "__main__":

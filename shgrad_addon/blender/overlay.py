@@ -165,6 +165,7 @@ class _GPUPreview:
             self.geometry_version = geometry_version
             self.radiance_version = -1
             self.glossy_buffers = None
+            self._per_bake = {}
         if radiance_version != self.radiance_version:
             # a new batch over the kept position and index buffers: only the radiance is uploaded
             self.batch = gpu.types.GPUBatch(type='TRIS', buf=self.positions, elem=self.indices)
