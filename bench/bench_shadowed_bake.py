@@ -115,7 +115,7 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
         o_full = full.radiance()
         g_inc, g_full = glossy.draw_inputs(inc), glossy.draw_inputs(full)   # (None: no glossy receiver)
         n_inc = glossy.draw_nodes(inc)
-        t_inc, t_full, errs, share, kinds, stages, t_nodes = [], [], [], [], [], [], []
+        t_inc, t_full, errs, share, kinds, stages, t_nodes, sent = [], [], [], [], [], [], [], []
         for lights in drag_sequence(sc.lights, np.random.default_rng(11), edits, kinds):
             t = time.perf_counter()
             inc.update(lights)
@@ -128,8 +128,10 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
             stages.append((t1 - t, t2 - t1, t + t_inc[-1] - t2))
             if n_inc is not None:   # the GPU path's per-edit CPU work, instead of the texture
                 t3 = time.perf_counter()
-                n_inc = glossy.draw_nodes(inc, previous=n_inc)
+                n_new = glossy.draw_nodes(inc, previous=n_inc)
                 t_nodes.append(time.perf_counter() - t3)
+                sent.append(n_new.edit_nbytes(n_inc))
+                n_inc = n_new
             t = time.perf_counter()
             full.update(lights)
             full.radiance(o_full)
@@ -159,10 +161,12 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
             if n_inc is not None:
                 tn = np.array(t_nodes)[sel] * 1e3
                 cpu = st[sel, 0] + st[sel, 1] + tn
+                up = np.array(sent)[sel]
                 print(f"    glossy on the GPU instead: its inputs {np.median(tn):.1f} ms (the texture's "
                       f"{g / np.median(tn):.1f}x), so an edit costs the CPU {np.median(cpu):.1f} ms median "
-                      f"(max {cpu.max():.1f}) and uploads {n_inc.edit_nbytes / 2**20:.1f} MiB, not "
-                      f"{n_inc.texture.nbytes / 2**20:.1f} MiB (1/{n_inc.texture.nbytes / n_inc.edit_nbytes:.1f})",
+                      f"(max {cpu.max():.1f}) and uploads {np.median(up) / 2**20:.1f} MiB median (max "
+                      f"{up.max() / 2**20:.1f}), not {n_inc.texture.nbytes / 2**20:.1f} MiB "
+                      f"(1/{n_inc.texture.nbytes / np.median(up):.1f})",
                       flush=True)
         assert max(errs) <= inc.incremental_tolerance * (1 + 1e-9), "the incremental shade left its bound"
 

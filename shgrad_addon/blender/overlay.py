@@ -213,7 +213,8 @@ class _GPUPreview:
         held = []
         for (name, _typ), key in zip(glsl.GLOSSY_INTERP_SAMPLERS, ("points", "cells", "nodes", "corrections")):
             data = getattr(nodes, key)
-            held.append(self._kept_texture(key, data) if key == "points" else _float_texture(data, 'RGBA32F', 4))
+            # (points per bake; cells and corrections kept while no stiff correction changes)
+            held.append(_float_texture(data, 'RGBA32F', 4) if key == "nodes" else self._kept_texture(key, data))
             sh.uniform_sampler(name, held[-1])
         sh.uniform_float("grid_spacing", tuple(nodes.spacing))
         sh.uniform_int("glossy_rows", int(nodes.rows))

@@ -152,6 +152,7 @@ class PreviewBake:
         self.stiff_glossy.setdefault(key, []).append((g[sel], diff[sel]))
         if sel.any():
             self.glossy_correction[g[sel]] += diff[sel]
+            self.glossy_correction_version += 1
 
     _STIFF_ROWS_BYTES = 64 << 20     # what the unshadowed rows of stiff cells may keep cached
 
@@ -189,6 +190,7 @@ class PreviewBake:
         self._stiff_count().fill(0)
         self._followed_shade = self._followed_glossy = None   # everything recomputed: next shades are full
         self.stiff_glossy, self.glossy_correction = {}, np.zeros_like(self.glossy_correction)
+        self.glossy_correction_version += 1
         self._rows_cache = None
         for light, cells in self._stiff_cells(kept):
             self._add_stiff(kept.subset([light]), cells, job)
@@ -431,6 +433,7 @@ class PreviewBake:
             f0=f0[gi], f90=f90[gi], f0d=f0d[gi])
         self.stiff_glossy = {}
         self.glossy_correction = np.zeros((len(gi), self.plan.order ** 2, 3))
+        self.glossy_correction_version = 0   # counts the changes of glossy_correction (what draws of it key on)
         self.glossy_token = object()   # names this bake's glossy rows and materials (glossy.GlossyDraw.source)
 
     def glossy_coefficients(self) -> np.ndarray:
@@ -608,13 +611,17 @@ class PreviewBake:
 
     def glossy_interp_cells(self) -> tuple:
         """The light-dependent rest of that interpolation, for the cells of the bake's cell list:
-        (corners (C, 8) node slots of each cell's corners, first_fix (C,) the first row in
-        `corrections` of a cell whose glossy rows carry stiff corrections, else -1, first_row
-        (C,) the cell's first glossy row, corrections (R, N*N, 3) float64: the corrected cells'
-        glossy rows of glossy_correction, all rows of such a cell, consecutive). The
-        interpolated coefficients of row g in cell c, plus corrections[first_fix[c] + g -
-        first_row[c]] where first_fix[c] >= 0, are glossy_coefficients() (the stiff
-        corrections change with the lights, so this is made again after each edit)."""
+        (corners (C, 8) node slots of each cell's corners, first_fix (C,) the first row in the
+        corrections of a cell whose glossy rows carry stiff corrections, else -1, first_row (C,)
+        the cell's first glossy row, runs (R, 2) [start, end) glossy rows whose corrections are
+        laid end to end: all rows of such cells, in order). The interpolated coefficients of row
+        g in cell c, plus glossy_correction[g] where first_fix[c] >= 0, are
+        glossy_coefficients(); the corrections' row first_fix[c] + g - first_row[c] holds it.
+        The stiff corrections move with the lights: this changes with
+        glossy_correction_version (and is kept until then)."""
+        cached = self.__dict__.get("_interp_cells")
+        if cached is not None and cached[0] == self.glossy_correction_version:
+            return cached[1]
         self._cell_gain()   # (makes _corners)
         starts, ends = self._glossy_cells()
         fixed = np.zeros(len(self._cell_keys), bool)
@@ -624,9 +631,9 @@ class PreviewBake:
         fixed &= ends > starts
         counts = np.where(fixed, ends - starts, 0)
         first_fix = np.where(fixed, np.cumsum(counts) - counts, -1)
-        take = _runs(np.flatnonzero(fixed), starts, ends)
-        sel = (np.concatenate([np.arange(a, b) for a, b in take]) if len(take) else np.zeros(0, np.int64))
-        return self._corners, first_fix, starts, self.glossy_correction[sel]
+        result = (self._corners, first_fix, starts, _runs(np.flatnonzero(fixed), starts, ends))
+        self._interp_cells = (self.glossy_correction_version, result)
+        return result
 
     def _glossy_cells(self):
         """Per cell holding receivers, its glossy rows [start, end) (glossy rows are in cell order)."""
@@ -735,6 +742,7 @@ class PreviewBake:
                 rows, cdiff = self.stiff_glossy[key].pop()
                 if len(rows):
                     self.glossy_correction[rows] -= cdiff
+                    self.glossy_correction_version += 1
         if added:
             new = lights.subset(added)
             for light, cells in self._stiff_cells(new):

@@ -501,9 +501,10 @@ class GlossyNodes:
     texture: the glossy draw's (H, TEXTURE_WIDTH, 4) float32 texture with headers and
     visibility rows, its coefficient texels zero (the pass writes them on the GPU); points:
     per glossy row (t.xyz, cell), (H, TEXTURE_WIDTH, 4) float32. Per edit: cells (3 texels
-    per cell: corner slots 0-3, 4-7, (first correction row or -1, first glossy row, 0, 0)),
-    nodes (node s, block b, coefficient texel k at texel (s * blocks + b) * 3 quads + k),
-    corrections (3 quads texels per corrected row). rows: G; blocks: node blocks the bake's
+    per cell: corner slots 0-3, 4-7, (first correction row or -1, first glossy row, 0, 0)) and
+    corrections (3 quads texels per corrected row), both the previous draw's same arrays while
+    no stiff correction changes (most edits: the drawing paths then upload only the nodes);
+    nodes (node s, block b, coefficient texel k at texel (s * blocks + b) * 3 quads + k). rows: G; blocks: node blocks the bake's
     method reads; spacing: the grid's cell size. All texel arrays TEXTURE_WIDTH wide."""
     normals: np.ndarray
     gloss_index: np.ndarray
@@ -518,16 +519,18 @@ class GlossyNodes:
     blocks: int
     spacing: tuple
     source: object = None
+    corrections_version: int = -1   # the bake's glossy_correction_version that cells and corrections are of
 
-    @property
-    def edit_nbytes(self) -> int:
-        """What a light edit uploads."""
-        return int(self.cells.nbytes + self.nodes.nbytes + self.corrections.nbytes)
+    def edit_nbytes(self, previous: "GlossyNodes | None" = None) -> int:
+        """What a light edit uploads: the nodes, and cells and corrections unless they are the
+        same arrays as `previous`'s (no stiff correction changed)."""
+        same = previous is not None and previous.corrections is self.corrections
+        return int(self.nodes.nbytes + (0 if same else self.cells.nbytes + self.corrections.nbytes))
 
     @property
     def nbytes(self) -> int:
         return int(self.normals.nbytes + self.gloss_index.nbytes + self.texture.nbytes + self.points.nbytes
-                   + self.table.nbytes + self.edit_nbytes)
+                   + self.table.nbytes + self.edit_nbytes())
 
 
 def _texels(count: int, what: str) -> np.ndarray:
@@ -561,26 +564,35 @@ def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WIN
         return None
     N = _draw_order(bake, order)
     G, nn, quads = len(gi), N * N, (N * N + 3) // 4
-    if previous is not None and previous.source is bake.glossy_token and previous.order == N:
+    same = previous is not None and previous.source is bake.glossy_token and previous.order == N
+    if same:
         normals, index, texture, points = previous.normals, previous.gloss_index, previous.texture, previous.points
     else:
         texture = np.zeros(texture_shape(G, N), np.float32)
         normals, index = _per_vertex(bake, N, texture)
         points = _texels(G, "rows' points")
         points.reshape(-1, 4)[:G] = bake.glossy_interp_points()
-    corners, first_fix, first_row, fixes = bake.glossy_interp_cells()
-    C = len(corners)
-    cells = _texels(3 * C, "cells")
-    per_cell = cells.reshape(-1)[:12 * C].reshape(C, 12)
-    per_cell[:, :8] = corners
-    per_cell[:, 8], per_cell[:, 9] = first_fix, first_row
-    corrections = _texels(3 * quads * len(fixes), "corrections")
-    if len(fixes):
-        _quad_rows(corrections, len(fixes), quads)[..., :nn] = np.transpose(fixes[:, :nn], (0, 2, 1))
+    version = bake.glossy_correction_version
+    if same and previous.corrections_version == version:
+        cells, corrections = previous.cells, previous.corrections   # no stiff correction changed
+    else:
+        corners, first_fix, first_row, runs = bake.glossy_interp_cells()
+        C = len(corners)
+        cells = _texels(3 * C, "cells")
+        per_cell = cells.reshape(-1)[:12 * C].reshape(C, 12)
+        per_cell[:, :8] = corners
+        per_cell[:, 8], per_cell[:, 9] = first_fix, first_row
+        R = int((runs[:, 1] - runs[:, 0]).sum())
+        corrections = _texels(3 * quads * R, "corrections")
+        fixes, at = _quad_rows(corrections, R, quads), 0
+        for a, b in runs.tolist():   # slices, not a gather: a few runs of consecutive cells
+            fixes[at:at + b - a, :, :nn] = np.transpose(bake.glossy_correction[a:b, :nn], (0, 2, 1))
+            at += b - a
     blocks = METHOD_BLOCKS[bake.method]
     src = bake.grid.channel_blocks(blocks)                     # (K, blocks, 3, N*N) float64
     K = src.shape[0]
     nodes = _texels(K * blocks * 3 * quads, "grid nodes")
     _quad_rows(nodes, K * blocks, quads).reshape(K, blocks, 3, 4 * quads)[..., :nn] = src[..., :nn]
     return GlossyNodes(normals, index, texture, points, cells, nodes, corrections, table_texture(N, window_kind),
-                       N, G, blocks, tuple(float(x) for x in bake.grid.spacing), source=bake.glossy_token)
+                       N, G, blocks, tuple(float(x) for x in bake.grid.spacing), source=bake.glossy_token,
+                       corrections_version=version)

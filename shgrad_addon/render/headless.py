@@ -297,7 +297,8 @@ class PreviewRenderer:
             cs = g["interp"] = self.ctx.compute_shader(glsl.standalone_interp_source(430))
         for unit, ((name, _typ), key) in enumerate(zip(glsl.GLOSSY_INTERP_SAMPLERS,
                                                        ("points", "cells", "nodes", "corrections"))):
-            self._texture("interp_" + key, getattr(nodes, key), 4, always=key != "points").use(location=unit)
+            # (points per bake; cells and corrections rewritten only as other arrays: a stiff correction changed)
+            self._texture("interp_" + key, getattr(nodes, key), 4, always=key == "nodes").use(location=unit)
             cs[name].value = unit
         cs["grid_spacing"].value = tuple(nodes.spacing)
         cs["glossy_rows"].value = int(nodes.rows)
