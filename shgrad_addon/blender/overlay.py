@@ -45,6 +45,7 @@ GLOSSY_INTERPOLATION = "auto"
 _shader = None
 _glossy_shader = None
 _interp_shader = None
+_interp_unavailable = None   # why the GPU's interpolation pass cannot run here ("" when it can; None: not tried)
 _handle = None
 _cache: dict[str, "_GPUPreview"] = {}
 
@@ -99,7 +100,18 @@ def interpolates_on_gpu() -> bool:
         raise ValueError(f"GLOSSY_INTERPOLATION must be 'auto', 'gpu' or 'cpu', got {GLOSSY_INTERPOLATION!r}")
     if GLOSSY_INTERPOLATION != "auto":
         return GLOSSY_INTERPOLATION == "gpu"
-    return gpu.platform.device_type_get() != 'SOFTWARE'
+    if gpu.platform.device_type_get() == 'SOFTWARE':
+        return False
+    global _interp_unavailable
+    if _interp_unavailable is None:
+        try:
+            interp_shader()
+            _interp_unavailable = ""
+        except Exception as exc:   # a backend or driver without the compute pass: the CPU's texture
+            _interp_unavailable = str(exc) or type(exc).__name__
+            print(f"shgrad: glossy coefficients interpolated on the CPU: the GPU's pass is unavailable "
+                  f"({_interp_unavailable})")
+    return not _interp_unavailable
 
 
 def _vertex_buffer(name: str, data: np.ndarray):

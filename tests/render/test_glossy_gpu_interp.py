@@ -167,3 +167,33 @@ def test_the_gpu_pass_is_checked_against_its_inputs():
             glossy.draw_nodes(bake)
     finally:
         glossy.MAX_TEXTURE_ROWS = old
+
+
+def test_cells_and_corrections_are_kept_only_while_no_stiff_correction_changes():
+    """An edit that changes no stiff correction (the far light moved) keeps the previous draw's
+    cells and corrections (the drawing paths then upload only the nodes); one that does (the
+    low light moved) makes new ones. Either way they equal a fresh draw's, bit for bit."""
+    _, _, bake = _bake("hermite")
+    first = glossy.draw_nodes(bake)
+
+    def moved(low, high):
+        V_low, V_high = V * 0.6 + [0.3 + low, -0.2, 0.45], V + [-1.0 + high, 1.2, 2.0]
+        return LightSet.from_polygons(np.r_[V_low, V_high], [4, 4], [[4.0, 3.0, 2.0], [1.0, 1.5, 2.5]])
+
+    version = bake.glossy_correction_version
+    bake.update(moved(0.0, 0.3))
+    assert bake.glossy_correction_version == version        # the far light is stiff nowhere
+    kept = glossy.draw_nodes(bake, previous=first)
+    fresh = glossy.draw_nodes(bake)
+    assert kept.cells is first.cells and kept.corrections is first.corrections
+    assert kept.edit_nbytes(first) == kept.nodes.nbytes
+    assert not np.array_equal(kept.nodes, first.nodes)
+    for name in ("cells", "corrections", "nodes", "points", "texture"):
+        assert np.array_equal(getattr(kept, name), getattr(fresh, name)), name
+    bake.update(moved(0.35, 0.3))
+    assert bake.glossy_correction_version != version
+    again = glossy.draw_nodes(bake, previous=kept)
+    fresh = glossy.draw_nodes(bake)
+    assert again.corrections is not kept.corrections and again.edit_nbytes(kept) > again.nodes.nbytes
+    for name in ("cells", "corrections", "nodes"):
+        assert np.array_equal(getattr(again, name), getattr(fresh, name)), name
