@@ -140,14 +140,21 @@ def test_the_c_api_survives_fuzzing_under_address_and_undefined_behaviour_saniti
 
 def test_ctrl_c_in_the_calling_thread_cancels_a_long_evaluation():
     import _thread
+    import signal
 
     lights, pts = busy_scene()
     pts = np.repeat(pts, 20, axis=0)  # ~10 s of work at N = 9 if it were not cancelled
     job = new_job()
-    threading.Timer(0.2, _thread.interrupt_main).start()
-    t0 = time.perf_counter()
-    with pytest.raises(KeyboardInterrupt):
-        sh_eval(pts, lights, 9, job=job)
+    # Python's own Ctrl-C handler for the test: a process started in the background by a
+    # non-interactive shell inherits SIGINT ignored, and interrupt_main then does nothing
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        threading.Timer(0.2, _thread.interrupt_main).start()
+        t0 = time.perf_counter()
+        with pytest.raises(KeyboardInterrupt):
+            sh_eval(pts, lights, 9, job=job)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert job.cancelled and 0 < job.progress < len(pts)
     assert time.perf_counter() - t0 < 3.0
     # the pool is free again and computes correctly afterwards
