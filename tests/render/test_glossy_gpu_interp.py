@@ -115,11 +115,12 @@ def _check_rows(tex, bake, N):
     return want
 
 
-@pytest.mark.parametrize("method", ["hermite", "trilinear", "hermite_fd"])
-def test_the_gpu_pass_writes_the_float64_coefficients_within_its_bound_before_and_after_an_edit(method):
+@pytest.mark.parametrize("method, N", [("hermite", 6), ("trilinear", 6), ("hermite_fd", 6), ("hermite", 3)])
+def test_the_gpu_pass_writes_the_float64_coefficients_within_its_bound_before_and_after_an_edit(method, N):
+    """N = 3 draws fewer bands than the grid holds (6): the pass must read each node's first ones."""
     pos, tris, bake = _bake(method)
     assert len(bake.glossy_corrected_rows()) > 0           # stiff cells' corrections are exercised
-    N = 6
+    assert bake.plan.order == 6
     first = glossy.draw_nodes(bake, order=N)
     frames = [(bake.radiance(), first)]
     wants = [bake.glossy_coefficients()[:, :N * N]]
