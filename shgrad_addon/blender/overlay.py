@@ -114,6 +114,21 @@ def interpolates_on_gpu() -> bool:
     return not _interp_unavailable
 
 
+def glossy_interpolation_label() -> str:
+    """Where glossy coefficients are interpolated, in words for the panel (compiles nothing)."""
+    if GLOSSY_INTERPOLATION in ("gpu", "cpu"):
+        return f"on the {GLOSSY_INTERPOLATION.upper()} (GLOSSY_INTERPOLATION)"
+    try:
+        software = gpu.platform.device_type_get() == 'SOFTWARE'
+    except Exception:   # no GPU context yet (background mode before any drawing)
+        return "on the CPU until the viewport draws"
+    if software:
+        return "on the CPU (software renderer)"
+    if _interp_unavailable:
+        return "on the CPU (the GPU's pass is unavailable)"
+    return "on the GPU"
+
+
 def _vertex_buffer(name: str, data: np.ndarray):
     fmt = gpu.types.GPUVertFormat()
     fmt.attr_add(id=name, comp_type='F32', len=3, fetch_mode='FLOAT')

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import bpy
 
-from . import baking, state
+from ..core import glossy
+from . import baking, overlay, state
 
 _ICON = {'INFO': 'INFO', 'WARNING': 'ERROR', 'ERROR': 'CANCEL', 'CANCELLED': 'X'}
 
@@ -88,6 +89,10 @@ def _draw_preview(layout, preview: state.Preview) -> None:
     box.label(text=f"Bake: {preview.plan_seconds + preview.bake_seconds:.2f} s "
                    f"(plan {preview.plan_seconds:.2f} s)")
     box.label(text=f"Estimated error: {plan.truncation_error:.1e} truncation, tolerance {plan.tolerance:g}")
+    glossy_rows = len(getattr(bake, "glossy_index", ()))
+    if glossy_rows:
+        box.label(text=f"Glossy: {glossy_rows} vertices at {glossy.draw_order(bake, None)} bands, "
+                       f"interpolated {overlay.glossy_interpolation_label()}")
     if getattr(bake, "shadowed", False):
         box.label(text=f"Shadows: {plan.shadow_rays} rays/vertex; {bake.shadow_cache.message}")
         band = bake.shadow_band_error

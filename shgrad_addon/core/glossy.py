@@ -429,7 +429,7 @@ class GlossyDraw:
         return int(self.normals.nbytes + self.gloss_index.nbytes + self.texture.nbytes + self.table.nbytes)
 
 
-def _draw_order(bake, order: int | None) -> int:
+def draw_order(bake, order: int | None) -> int:
     """The bands a drawing of the bake's glossy receivers uses: `order`, default the plan's glossy
     order, else min(plan order, MAX_GLOSSY_ORDER), never above either."""
     N = order or getattr(bake.plan, "glossy_order", 0) or min(bake.plan.order, MAX_GLOSSY_ORDER)
@@ -461,7 +461,7 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
     gi = bake.glossy_index
     if len(gi) == 0:
         return None
-    N = _draw_order(bake, order)
+    N = draw_order(bake, order)
     shape = texture_shape(len(gi), N)
     if (previous is not None and previous.order == N and len(previous.gloss_index) == len(bake.receivers)
             and previous.texture.shape == shape and previous.texture.dtype == np.float32
@@ -562,7 +562,7 @@ def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WIN
     gi = bake.glossy_index
     if len(gi) == 0:
         return None
-    N = _draw_order(bake, order)
+    N = draw_order(bake, order)
     G, nn, quads = len(gi), N * N, (N * N + 3) // 4
     same = previous is not None and previous.source is bake.glossy_token and previous.order == N
     if same:

@@ -215,3 +215,23 @@ def test_panel_shows_settings_buttons_and_what_the_plan_decided(scene):
     assert "Point" in text                        # the point light is listed as not previewed, with the reason
     for word in ("Grid:", "Memory:", "Bake:", "Estimated error:", "SH order"):
         assert word in text
+
+
+def test_panel_says_how_many_glossy_vertices_there_are_and_where_their_coefficients_are_interpolated(scene):
+    from shgrad_addon.blender import overlay
+    from shgrad_addon.core import glossy
+
+    floor = bpy.data.objects["Floor"]
+    mat = bpy.data.materials.new("Metal")   # (node-based by default in Blender 5)
+    bsdf = mat.node_tree.nodes["Principled BSDF"]
+    bsdf.inputs["Metallic"].default_value = 0.8
+    bsdf.inputs["Roughness"].default_value = 0.4
+    floor.data.materials.append(mat)
+    bpy.context.view_layer.update()
+    assert bpy.ops.shgrad.bake() == {'FINISHED'}
+    bake = _state().get(scene.name).bake
+    lines = [t for t in H.draw_panel() if t.startswith("Glossy:")]
+    assert lines == [f"Glossy: {len(bake.glossy_index)} vertices at {glossy.draw_order(bake, None)} bands, "
+                     f"interpolated {overlay.glossy_interpolation_label()}"]
+    assert overlay.glossy_interpolation_label().startswith(("on the CPU", "on the GPU"))
+    assert len(bake.glossy_index) == len(floor.data.vertices)        # the whole floor is glossy metal
