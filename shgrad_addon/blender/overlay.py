@@ -248,6 +248,8 @@ class _GPUPreview:
         sh.uniform_int("glossy_order", int(nodes.order))
         sh.uniform_int("glossy_blocks", int(nodes.blocks))
         sh.image(glsl.GLOSSY_INTERP_IMAGE[0], coeffs)
+        # (dispatch is followed by Blender's own texture-fetch and image-access barrier, so the
+        # draw that samples the texture next sees what the pass wrote)
         gpu.compute.dispatch(sh, *glsl.glossy_interp_groups(nodes.rows, nodes.order))
         self.interpolations += 1
         del held
