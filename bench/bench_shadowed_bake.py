@@ -165,8 +165,8 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
                 print(f"    glossy on the GPU instead: its inputs {np.median(tn):.1f} ms (the texture's "
                       f"{g / np.median(tn):.1f}x), so an edit costs the CPU {np.median(cpu):.1f} ms median "
                       f"(max {cpu.max():.1f}) and uploads {np.median(up) / 2**20:.1f} MiB median (max "
-                      f"{up.max() / 2**20:.1f}), not {n_inc.texture.nbytes / 2**20:.1f} MiB "
-                      f"(1/{n_inc.texture.nbytes / np.median(up):.1f})",
+                      f"{up.max() / 2**20:.1f}), not {n_inc.texture_nbytes / 2**20:.1f} MiB "
+                      f"(1/{n_inc.texture_nbytes / np.median(up):.1f})",
                       flush=True)
         assert max(errs) <= inc.incremental_tolerance * (1 + 1e-9), "the incremental shade left its bound"
 

@@ -231,16 +231,23 @@ class _GPUPreview:
         return kept[1]
 
     def _interpolate(self, nodes):
-        """Uploads a GlossyNodes' per-edit arrays and runs the interpolation pass into the bake's
-        coefficient texture (uploaded once per bake, headers and visibility rows in it)."""
-        coeffs = self._kept_texture("texture", nodes.texture)
+        """Uploads a GlossyNodes' per-edit arrays and runs the interpolation pass into the
+        coefficient texture (made on the GPU, kept while its shape stays: the pass writes all of
+        every record, the per-bake headers and visibility rows included)."""
+        kept = self._per_bake.get("texture")
+        if kept is None or kept[0] != tuple(nodes.texture_shape):
+            h, w = nodes.texture_shape[:2]
+            kept = self._per_bake["texture"] = (tuple(nodes.texture_shape),
+                                                gpu.types.GPUTexture((w, h), format='RGBA32F'))
+        coeffs = kept[1]
         sh = interp_shader()
         sh.bind()
         # the per-edit textures are held until the pass has run: dropping a GPUTexture frees it
         held = []
-        for (name, _typ), key in zip(glsl.GLOSSY_INTERP_SAMPLERS, ("points", "cells", "nodes", "corrections")):
+        for (name, _typ), key in zip(glsl.GLOSSY_INTERP_SAMPLERS,
+                                     ("points", "cells", "nodes", "corrections", "statics")):
             data = getattr(nodes, key)
-            # (points per bake; cells and corrections kept while no stiff correction changes)
+            # (points and statics per bake; cells and corrections kept while no stiff correction changes)
             held.append(_float_texture(data, 'RGBA32F', 4) if key == "nodes" else self._kept_texture(key, data))
             sh.uniform_sampler(name, held[-1])
         sh.uniform_float("grid_spacing", tuple(nodes.spacing))

@@ -343,8 +343,8 @@ def coefficient_layout(order: int) -> dict:
 
 
 def _write_header(out, G, per, roughness, f0, f90, f0d, visibility=None, order: int = 0):
-    """The per-bake parts of each record: header texels and the visibility rows (zero when
-    None: unshadowed)."""
+    """The per-bake parts of each record of `per` texels: header texels first, the visibility
+    rows (zero when None: unshadowed) last."""
     block = out.reshape(-1, 4)[:G * per].reshape(G, per, 4)
     block[:, 0, :3] = f0
     block[:, 0, 3] = roughness
@@ -355,7 +355,7 @@ def _write_header(out, G, per, roughness, f0, f90, f0d, visibility=None, order: 
         vis = np.zeros((G, 4 * quads), np.float32)
         if visibility is not None:
             vis[:, :order * order] = np.asarray(visibility)[:, :order * order]
-        block[:, HEADER_TEXELS + 3 * quads:, :] = vis.reshape(G, quads, 4)
+        block[:, per - quads:, :] = vis.reshape(G, quads, 4)
     return out
 
 
@@ -425,6 +425,11 @@ class GlossyDraw:
     source: object = None
 
     @property
+    def texture_shape(self) -> tuple:
+        """The drawn texture's shape (as GlossyNodes.texture_shape)."""
+        return self.texture.shape
+
+    @property
     def nbytes(self) -> int:
         return int(self.normals.nbytes + self.gloss_index.nbytes + self.texture.nbytes + self.table.nbytes)
 
@@ -436,14 +441,15 @@ def draw_order(bake, order: int | None) -> int:
     return int(min(N, bake.plan.order, MAX_GLOSSY_ORDER))
 
 
-def _per_vertex(bake, N: int, texture: np.ndarray):
+def _per_vertex(bake, N: int, texture: np.ndarray, per: int | None = None):
     """The per-bake parts of a glossy drawing: normals and glossy indices per drawn vertex, and
-    the texture's headers and visibility rows written into `texture`."""
+    the headers and visibility rows written into `texture`, records of `per` texels (default
+    texels_per_vertex(N): the drawn texture's)."""
     gi, m = bake.glossy_index, bake.glossy_material
     normals = np.ascontiguousarray(bake.receivers.normals, dtype=np.float32)
     index = np.full(len(bake.receivers), -1, dtype=np.int32)
     index[gi] = np.arange(len(gi), dtype=np.int32)
-    _write_header(texture, len(gi), texels_per_vertex(N), m["roughness"], m["f0"], m["f90"], m["f0d"],
+    _write_header(texture, len(gi), per or texels_per_vertex(N), m["roughness"], m["f0"], m["f90"], m["f0d"],
                   bake.glossy_visibility_rows(N), N)
     return normals, index
 
@@ -498,9 +504,9 @@ class GlossyNodes:
     vertices, N = 6), and the CPU does no per-vertex work for it.
 
     Per bake (the same objects while `source` stays): normals, gloss_index (as GlossyDraw);
-    texture: the glossy draw's (H, TEXTURE_WIDTH, 4) float32 texture with headers and
-    visibility rows, its coefficient texels zero (the pass writes them on the GPU); points:
-    per glossy row (t.xyz, cell), (H, TEXTURE_WIDTH, 4) float32. Per edit: cells (3 texels
+    statics: per glossy row its header texels then its visibility rows (HEADER_TEXELS + quads
+    texels), which the pass copies into the drawn texture (texture_shape, made on the GPU:
+    the host never holds it); points: per glossy row (t.xyz, cell). Per edit: cells (3 texels
     per cell: corner slots 0-3, 4-7, (first correction row or -1, first glossy row, 0, 0)) and
     corrections (3 quads texels per corrected row), both the previous draw's same arrays while
     no stiff correction changes (most edits: the drawing paths then upload only the nodes);
@@ -508,7 +514,8 @@ class GlossyNodes:
     method reads; spacing: the grid's cell size. All texel arrays TEXTURE_WIDTH wide."""
     normals: np.ndarray
     gloss_index: np.ndarray
-    texture: np.ndarray
+    statics: np.ndarray
+    texture_shape: tuple
     points: np.ndarray
     cells: np.ndarray
     nodes: np.ndarray
@@ -528,8 +535,14 @@ class GlossyNodes:
         return int(self.nodes.nbytes + (0 if same else self.cells.nbytes + self.corrections.nbytes))
 
     @property
+    def texture_nbytes(self) -> int:
+        """The drawn texture's size on the GPU (what a GlossyDraw uploads at every edit)."""
+        return int(np.prod(self.texture_shape)) * 4
+
+    @property
     def nbytes(self) -> int:
-        return int(self.normals.nbytes + self.gloss_index.nbytes + self.texture.nbytes + self.points.nbytes
+        """What the host holds."""
+        return int(self.normals.nbytes + self.gloss_index.nbytes + self.statics.nbytes + self.points.nbytes
                    + self.table.nbytes + self.edit_nbytes())
 
 
@@ -565,11 +578,12 @@ def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WIN
     N = draw_order(bake, order)
     G, nn, quads = len(gi), N * N, (N * N + 3) // 4
     same = previous is not None and previous.source is bake.glossy_token and previous.order == N
+    shape = texture_shape(G, N)
     if same:
-        normals, index, texture, points = previous.normals, previous.gloss_index, previous.texture, previous.points
+        normals, index, statics, points = previous.normals, previous.gloss_index, previous.statics, previous.points
     else:
-        texture = np.zeros(texture_shape(G, N), np.float32)
-        normals, index = _per_vertex(bake, N, texture)
+        statics = _texels(G * (HEADER_TEXELS + quads), "rows' headers")
+        normals, index = _per_vertex(bake, N, statics, HEADER_TEXELS + quads)
         points = _texels(G, "rows' points")
         points.reshape(-1, 4)[:G] = bake.glossy_interp_points()
     version = bake.glossy_correction_version
@@ -593,6 +607,6 @@ def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WIN
     K = src.shape[0]
     nodes = _texels(K * blocks * 3 * quads, "grid nodes")
     _quad_rows(nodes, K * blocks, quads).reshape(K, blocks, 3, 4 * quads)[..., :nn] = src[..., :nn]
-    return GlossyNodes(normals, index, texture, points, cells, nodes, corrections, table_texture(N, window_kind),
-                       N, G, blocks, tuple(float(x) for x in bake.grid.spacing), source=bake.glossy_token,
+    return GlossyNodes(normals, index, statics, shape, points, cells, nodes, corrections,
+                       table_texture(N, window_kind), N, G, blocks, tuple(float(x) for x in bake.grid.spacing), source=bake.glossy_token,
                        corrections_version=version)

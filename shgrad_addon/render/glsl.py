@@ -59,7 +59,8 @@ GLOSSY_INTERP_UNIFORMS = (
 GLOSSY_INTERP_SAMPLERS = (("glossy_points", "sampler2D"),       # per glossy row (t.xyz, cell)
                           ("glossy_cells", "sampler2D"),        # per cell corner slots, correction rows
                           ("glossy_nodes", "sampler2D"),        # node blocks, texel-quads
-                          ("glossy_corrections", "sampler2D"))  # stiff cells' corrections
+                          ("glossy_corrections", "sampler2D"),  # stiff cells' corrections
+                          ("glossy_statics", "sampler2D"))      # per row: headers, visibility rows
 GLOSSY_INTERP_IMAGE = ("glossy_coeffs_out", "rgba32f")
 GLOSSY_INTERP_GROUP = 64           # invocations per work group (x)
 GLOSSY_INTERP_GROUPS_X = 1024      # work groups along x; y counts the rest (x alone is capped at 65535)
@@ -120,9 +121,11 @@ def glossy_interp_body() -> str:
 
 
 def glossy_interp_groups(rows: int, order: int) -> tuple[int, int, int]:
-    """Work groups (x, y, 1) that cover one invocation per coefficient texel of `rows` glossy
+    """Work groups (x, y, 1) that cover one invocation per texel of the records of `rows` glossy
     rows at `order` bands (surplus invocations return at once)."""
-    texels = int(rows) * 3 * ((int(order) ** 2 + 3) // 4)
+    from ..core import glossy
+
+    texels = int(rows) * glossy.texels_per_vertex(int(order))
     groups = max(1, -(-texels // GLOSSY_INTERP_GROUP))
     x = min(groups, GLOSSY_INTERP_GROUPS_X)
     return x, -(-groups // x), 1

@@ -227,9 +227,9 @@ class PreviewRenderer:
         drawn with the glossy variant of the shared shader, the lobe evaluated per vertex toward
         the camera. Normals and indices are uploaded once per mesh, and again only when they are
         other arrays than last time (a light edit keeps them). A GlossyDraw's texture is
-        uploaded whole; with GlossyNodes the texture goes up once per bake and each call
-        uploads the nodes and runs the interpolation pass (glossy_interp.glsl) into it, which
-        needs OpenGL 4.3."""
+        uploaded whole; with GlossyNodes the texture is made on the GPU and each call uploads
+        the nodes and runs the interpolation pass (glossy_interp.glsl) into it (the headers and
+        visibility rows go up once per bake), which needs OpenGL 4.3."""
         from ..core.glossy import GlossyNodes
 
         if glossy is None:
@@ -263,8 +263,10 @@ class PreviewRenderer:
                 if g.get("index_src") is not glossy.gloss_index:
                     g["index"].write(np.ascontiguousarray(glossy.gloss_index, dtype=np.int32))
             g["normals_src"], g["index_src"] = glossy.normals, glossy.gloss_index
-            # a GlossyDraw's texture changes at every call; GlossyNodes' only with the bake
-            self._texture("tex", glossy.texture, 4, always=not on_gpu)
+            if on_gpu:   # made here, filled by the pass
+                self._texture_of_shape("tex", glossy.texture_shape)
+            else:        # a GlossyDraw's texture changes at every call
+                self._texture("tex", glossy.texture, 4)
             self._texture("table", glossy.table, 1)
             g["order"] = int(glossy.order)
             if on_gpu:
@@ -288,6 +290,21 @@ class PreviewRenderer:
         g[key + "_src"] = data
         return tex
 
+    def _texture_of_shape(self, key: str, shape: tuple):
+        """The glossy texture `key` of shape (H, W, 4) float32, uninitialised: made when missing or
+        of another size, else kept."""
+        g = self._glossy
+        tex, size = g.get(key), (shape[1], shape[0])
+        if tex is None or tex.size != size:
+            if tex is not None:
+                tex.release()
+            import moderngl
+
+            tex = g[key] = self.ctx.texture(size, 4, dtype="f4")
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        g[key + "_src"] = None
+        return tex
+
     def _interpolate_on_gpu(self, nodes) -> None:
         """Uploads the per-edit arrays of a GlossyNodes and runs the interpolation pass into the
         coefficient texture."""
@@ -296,8 +313,9 @@ class PreviewRenderer:
         if cs is None:
             cs = g["interp"] = self.ctx.compute_shader(glsl.standalone_interp_source(430))
         for unit, ((name, _typ), key) in enumerate(zip(glsl.GLOSSY_INTERP_SAMPLERS,
-                                                       ("points", "cells", "nodes", "corrections"))):
-            # (points per bake; cells and corrections rewritten only as other arrays: a stiff correction changed)
+                                                       ("points", "cells", "nodes", "corrections", "statics"))):
+            # (points and statics per bake; cells and corrections rewritten only as other arrays:
+            # a stiff correction changed)
             self._texture("interp_" + key, getattr(nodes, key), 4, always=key == "nodes").use(location=unit)
             cs[name].value = unit
         cs["grid_spacing"].value = tuple(nodes.spacing)
@@ -324,7 +342,7 @@ class PreviewRenderer:
             return
         with gl():
             for key in ("vao", "normals", "index", "tex", "table", "program", "interp", "interp_points",
-                        "interp_cells", "interp_nodes", "interp_corrections"):
+                        "interp_cells", "interp_nodes", "interp_corrections", "interp_statics"):
                 if g.get(key) is not None:
                     g[key].release()
 

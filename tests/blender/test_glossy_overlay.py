@@ -100,7 +100,7 @@ def draw(key, mode, version):
         e = overlay.draw_preview(key, pos, tris, rad, vp, exposure=-1.0, srgb_target=False, glossy=gd,
                                  radiance_version=version, view_origin=(0.0, 0.0, 3.5, 1.0))
         img = read_float(fb, 40, 40)
-    tex = np.array(e.glossy_textures[0].read().to_list(), np.float32).reshape(gd.texture.shape)
+    tex = np.array(e.glossy_textures[0].read().to_list(), np.float32).reshape(gd.texture_shape)
     return e, gd, tex, img
 
 e, gd, tex0, img0 = draw("gpu", "gpu", 0)

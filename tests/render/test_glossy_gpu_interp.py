@@ -128,7 +128,7 @@ def test_the_gpu_pass_writes_the_float64_coefficients_within_its_bound_before_an
     bake.update(_lights(0.35))
     second = glossy.draw_nodes(bake, order=N, previous=first)
     # the per-bake arrays are the same objects (the renderer uploads them once)
-    assert second.texture is first.texture and second.points is first.points and second.normals is first.normals
+    assert second.statics is first.statics and second.points is first.points and second.normals is first.normals
     frames.append((bake.radiance(), second))
     cpu.append(glossy.draw_inputs(bake, order=N))
     cam = Camera(matrix_world=np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 3.5], [0, 0, 0, 1]], float),
@@ -189,7 +189,7 @@ def test_cells_and_corrections_are_kept_only_while_no_stiff_correction_changes()
     assert kept.cells is first.cells and kept.corrections is first.corrections
     assert kept.edit_nbytes(first) == kept.nodes.nbytes
     assert not np.array_equal(kept.nodes, first.nodes)
-    for name in ("cells", "corrections", "nodes", "points", "texture"):
+    for name in ("cells", "corrections", "nodes", "points", "statics"):
         assert np.array_equal(getattr(kept, name), getattr(fresh, name)), name
     bake.update(moved(0.35, 0.3))
     assert bake.glossy_correction_version != version

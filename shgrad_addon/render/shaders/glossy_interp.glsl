@@ -1,10 +1,12 @@
 /* The glossy receivers' lighting coefficients, interpolated on the GPU from the grid's
- * nodes (core.glossy.draw_nodes makes the inputs; core.glossy.interpolate_like_gpu is
- * this pass's float64 numpy twin). One invocation writes one coefficient texel of one
- * glossy row: four coefficients of one channel, as pack_texture lays them out, into
- * glossy_coeffs_out (the texture the glossy draw reads; headers and visibility rows,
- * written once per bake, are left alone). So a light edit uploads the nodes (a few MB)
- * instead of the per-vertex texture (hundreds of MB), and the CPU does no per-vertex work.
+ * nodes (core.glossy.draw_nodes makes the inputs; PreviewBake.glossy_coefficients is the
+ * float64 reference the tests hold it to), with the rest of the texture the glossy draw
+ * reads. One invocation writes one texel of one glossy row's record in
+ * glossy_coeffs_out, the texture the glossy draw reads, laid out as pack_texture lays it:
+ * a header texel or a visibility quad, copied from glossy_statics, or a coefficient texel,
+ * four coefficients of one channel, interpolated. So a light edit uploads the nodes (a few
+ * MB) instead of the per-vertex texture (hundreds of MB), the CPU does no per-vertex work,
+ * and the host never holds that texture.
  *
  * The interpolation is the native one (MATH.md 4.3), in float32:
  *   value(x) = sum over the 8 corners c, blocks b < glossy_blocks of w_cb(t) node_c,b,
@@ -20,7 +22,9 @@
  *   glossy_nodes: node s, block b, texel k at s * glossy_blocks * R + b * R + k, R = 3 quads
  *     (per edit);
  *   glossy_corrections: the stiff cells' exact-minus-interpolated coefficients, R texels per
- *     row, rows of a corrected cell consecutive from its first correction row (per edit).
+ *     row, rows of a corrected cell consecutive from its first correction row (per edit);
+ *   glossy_statics: per glossy row its SHGRAD_HEADER_TEXELS header texels, then its quads
+ *     visibility quads (per bake).
  * glossy_rows: G; glossy_order: N; grid_spacing: the cell size (derivative weights). */
 
 vec4 shgrad_interp_texel(sampler2D s, int t)
@@ -31,14 +35,22 @@ vec4 shgrad_interp_texel(sampler2D s, int t)
 void main()
 {
   int quads = (glossy_order * glossy_order + 3) / 4;
-  int per_row = 3 * quads;
+  int per_row = 3 * quads;                                /* coefficient texels of a record */
+  int record = SHGRAD_HEADER_TEXELS + 4 * quads;          /* texels of a record */
   int id = int(gl_GlobalInvocationID.x)
            + int(gl_GlobalInvocationID.y) * int(gl_NumWorkGroups.x * gl_WorkGroupSize.x);
-  if (id >= glossy_rows * per_row) {
+  if (id >= glossy_rows * record) {
     return;
   }
-  int g = id / per_row;
-  int k = id - g * per_row;
+  int g = id / record;
+  int r = id - g * record;
+  ivec2 dst = ivec2(id % SHGRAD_COEFF_TEXTURE_WIDTH, id / SHGRAD_COEFF_TEXTURE_WIDTH);
+  int k = r - SHGRAD_HEADER_TEXELS;
+  if (k < 0 || k >= per_row) {   /* a header texel or a visibility quad: per bake, copied */
+    int s = g * (SHGRAD_HEADER_TEXELS + quads) + (k < 0 ? r : r - per_row);
+    imageStore(glossy_coeffs_out, dst, shgrad_interp_texel(glossy_statics, s));
+    return;
+  }
   vec4 point = shgrad_interp_texel(glossy_points, g);
   int cell = int(point.w);
   vec4 slots_lo = shgrad_interp_texel(glossy_cells, 3 * cell);
@@ -82,7 +94,5 @@ void main()
   if (first_fix >= 0) {
     acc += shgrad_interp_texel(glossy_corrections, (first_fix + g - int(fix.y)) * per_row + k);
   }
-  int texel = g * (SHGRAD_HEADER_TEXELS + 4 * quads) + SHGRAD_HEADER_TEXELS + k;
-  imageStore(glossy_coeffs_out,
-             ivec2(texel % SHGRAD_COEFF_TEXTURE_WIDTH, texel / SHGRAD_COEFF_TEXTURE_WIDTH), acc);
+  imageStore(glossy_coeffs_out, dst, acc);
 }
