@@ -15,7 +15,7 @@ core.glossy.draw_nodes gives the grid's nodes (a few MB per light edit) and a
 compute pass (shaders/glossy_interp.glsl) interpolates them into the texture,
 which otherwise (core.glossy.draw_inputs) the CPU fills and uploads whole at
 every edit (227 MiB at 391 k glossy vertices). On a software renderer (Mesa's
-llvmpipe: the GPU is the CPU) the pass costs 2.2 s per edit at that size against
+llvmpipe: the GPU is the CPU) the pass costs 2.9 s per edit at that size against
 ~65 ms for the CPU's texture and its upload (bench/bench_glossy_gpu.py), so
 there the CPU's texture is drawn. Both are computed here on the first draw
 after the radiance changed (core maths; this module only calls it).
