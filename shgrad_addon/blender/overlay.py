@@ -181,7 +181,8 @@ class _GPUPreview:
         self.glossy_buffers = None   # (normals, indices) vertex buffers, per geometry
         self.glossy_textures = None  # (coefficients, table) textures, per radiance version
         self._glossy_table = None    # (table array, its texture): kept while the array stays
-        self._per_bake = {}          # GlossyNodes' per-bake textures: name -> (array, texture)
+        self._per_bake = {}          # GlossyNodes' per-bake textures: name -> (what it is of, texture):
+                                     # its array (kept by identity), or for "texture" its shape
         self.interpolations = 0      # GPU interpolation passes run, for tests
 
     def update(self, positions: np.ndarray, triangles: np.ndarray, radiance: np.ndarray,
@@ -244,16 +245,13 @@ class _GPUPreview:
         sh.bind()
         # the per-edit textures are held until the pass has run: dropping a GPUTexture frees it
         held = []
-        for (name, _typ), key in zip(glsl.GLOSSY_INTERP_SAMPLERS,
-                                     ("points", "cells", "nodes", "corrections", "statics")):
+        for (name, _typ), key in zip(glsl.GLOSSY_INTERP_SAMPLERS, glsl.GLOSSY_INTERP_INPUTS):
             data = getattr(nodes, key)
             # (points and statics per bake; cells and corrections kept while no stiff correction changes)
             held.append(_float_texture(data, 'RGBA32F', 4) if key == "nodes" else self._kept_texture(key, data))
             sh.uniform_sampler(name, held[-1])
-        sh.uniform_float("grid_spacing", tuple(nodes.spacing))
-        sh.uniform_int("glossy_rows", int(nodes.rows))
-        sh.uniform_int("glossy_order", int(nodes.order))
-        sh.uniform_int("glossy_blocks", int(nodes.blocks))
+        for name, value in glsl.glossy_interp_uniform_values(nodes).items():
+            (sh.uniform_float if isinstance(value, tuple) else sh.uniform_int)(name, value)
         sh.image(glsl.GLOSSY_INTERP_IMAGE[0], coeffs)
         # (dispatch is followed by Blender's own texture-fetch and image-access barrier, so the
         # draw that samples the texture next sees what the pass wrote)

@@ -510,8 +510,9 @@ class GlossyNodes:
     per cell: corner slots 0-3, 4-7, (first correction row or -1, first glossy row, 0, 0)) and
     corrections (3 quads texels per corrected row), both the previous draw's same arrays while
     no stiff correction changes (most edits: the drawing paths then upload only the nodes);
-    nodes (node s, block b, coefficient texel k at texel (s * blocks + b) * 3 quads + k). rows: G; blocks: node blocks the bake's
-    method reads; spacing: the grid's cell size. All texel arrays TEXTURE_WIDTH wide."""
+    nodes (node s, block b, coefficient texel k at texel (s * blocks + b) * 3 quads + k).
+    rows: G; blocks: node blocks the bake's method reads; spacing: the grid's cell size. All
+    texel arrays TEXTURE_WIDTH wide."""
     normals: np.ndarray
     gloss_index: np.ndarray
     statics: np.ndarray
@@ -568,7 +569,7 @@ def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WIN
     """GlossyNodes for a PreviewBake (None when it has no glossy receiver), `order` as in
     draw_inputs. What the GPU pass writes from them is glossy_coefficients()[:, :N*N] (the
     grid's interpolation plus the stiff corrections), each coefficient vector within
-    GPU_INTERP_GAMMA x its cell's magnitude of it. `previous` (of the same bake and order):
+    GPU_INTERP_GAMMA x (its cell's magnitude + its correction's norm) of it. `previous` (of the same bake and order):
     its per-bake arrays are reused, so a light edit makes only the per-edit ones."""
     from .grid import METHOD_BLOCKS
 
@@ -608,5 +609,5 @@ def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WIN
     nodes = _texels(K * blocks * 3 * quads, "grid nodes")
     _quad_rows(nodes, K * blocks, quads).reshape(K, blocks, 3, 4 * quads)[..., :nn] = src[..., :nn]
     return GlossyNodes(normals, index, statics, shape, points, cells, nodes, corrections,
-                       table_texture(N, window_kind), N, G, blocks, tuple(float(x) for x in bake.grid.spacing), source=bake.glossy_token,
-                       corrections_version=version)
+                       table_texture(N, window_kind), N, G, blocks, tuple(float(x) for x in bake.grid.spacing),
+                       source=bake.glossy_token, corrections_version=version)

@@ -61,6 +61,8 @@ GLOSSY_INTERP_SAMPLERS = (("glossy_points", "sampler2D"),       # per glossy row
                           ("glossy_nodes", "sampler2D"),        # node blocks, texel-quads
                           ("glossy_corrections", "sampler2D"),  # stiff cells' corrections
                           ("glossy_statics", "sampler2D"))      # per row: headers, visibility rows
+GLOSSY_INTERP_INPUTS = ("points", "cells", "nodes", "corrections", "statics")   # the GlossyNodes array
+                                                                              # each sampler reads, in order
 GLOSSY_INTERP_IMAGE = ("glossy_coeffs_out", "rgba32f")
 GLOSSY_INTERP_GROUP = 64           # invocations per work group (x)
 GLOSSY_INTERP_GROUPS_X = 1024      # work groups along x; y counts the rest (x alone is capped at 65535)
@@ -129,6 +131,12 @@ def glossy_interp_groups(rows: int, order: int) -> tuple[int, int, int]:
     groups = max(1, -(-texels // GLOSSY_INTERP_GROUP))
     x = min(groups, GLOSSY_INTERP_GROUPS_X)
     return x, -(-groups // x), 1
+
+
+def glossy_interp_uniform_values(nodes) -> dict:
+    """The pass's uniform values (GLOSSY_INTERP_UNIFORMS) for a core.glossy.GlossyNodes."""
+    return dict(grid_spacing=tuple(float(x) for x in nodes.spacing), glossy_rows=int(nodes.rows),
+                glossy_order=int(nodes.order), glossy_blocks=int(nodes.blocks))
 
 
 def standalone_interp_source(version: int = 430) -> str:

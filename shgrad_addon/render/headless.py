@@ -264,45 +264,33 @@ class PreviewRenderer:
                     g["index"].write(np.ascontiguousarray(glossy.gloss_index, dtype=np.int32))
             g["normals_src"], g["index_src"] = glossy.normals, glossy.gloss_index
             if on_gpu:   # made here, filled by the pass
-                self._texture_of_shape("tex", glossy.texture_shape)
+                self._texture("tex", None, 4, shape=glossy.texture_shape)
             else:        # a GlossyDraw's texture changes at every call
                 self._texture("tex", glossy.texture, 4)
-            self._texture("table", glossy.table, 1)
+            self._texture("table", glossy.table, 1, always=False)
             g["order"] = int(glossy.order)
             if on_gpu:
                 self._interpolate_on_gpu(glossy)
 
-    def _texture(self, key: str, data: np.ndarray, comps: int, always: bool = True):
+    def _texture(self, key: str, data: np.ndarray | None, comps: int, always: bool = True, shape=None):
         """The glossy texture `key` holding `data` (float32, (H, W, comps)): made when missing or
-        of another size, else rewritten when `always` or when data is another array than last time."""
+        of another size, else rewritten when `always` or when data is another array than last
+        time. data None: uninitialised, of `shape` (a pass fills it), made only when missing or
+        of another size."""
         g = self._glossy
         tex = g.get(key)
-        size = (data.shape[1], data.shape[0])
-        if tex is None or tex.size != size:
+        h, w = (data.shape if data is not None else shape)[:2]
+        if tex is None or tex.size != (w, h):
             if tex is not None:
                 tex.release()
             import moderngl
 
-            tex = g[key] = self.ctx.texture(size, comps, data=np.ascontiguousarray(data, dtype=np.float32), dtype="f4")
+            tex = g[key] = self.ctx.texture(
+                (w, h), comps, data=None if data is None else np.ascontiguousarray(data, dtype=np.float32), dtype="f4")
             tex.filter = (moderngl.NEAREST, moderngl.NEAREST)   # texelFetch only
-        elif always or g.get(key + "_src") is not data:
+        elif data is not None and (always or g.get(key + "_src") is not data):
             tex.write(np.ascontiguousarray(data, dtype=np.float32))
         g[key + "_src"] = data
-        return tex
-
-    def _texture_of_shape(self, key: str, shape: tuple):
-        """The glossy texture `key` of shape (H, W, 4) float32, uninitialised: made when missing or
-        of another size, else kept."""
-        g = self._glossy
-        tex, size = g.get(key), (shape[1], shape[0])
-        if tex is None or tex.size != size:
-            if tex is not None:
-                tex.release()
-            import moderngl
-
-            tex = g[key] = self.ctx.texture(size, 4, dtype="f4")
-            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        g[key + "_src"] = None
         return tex
 
     def _interpolate_on_gpu(self, nodes) -> None:
@@ -312,16 +300,13 @@ class PreviewRenderer:
         cs = g.get("interp")
         if cs is None:
             cs = g["interp"] = self.ctx.compute_shader(glsl.standalone_interp_source(430))
-        for unit, ((name, _typ), key) in enumerate(zip(glsl.GLOSSY_INTERP_SAMPLERS,
-                                                       ("points", "cells", "nodes", "corrections", "statics"))):
+        for unit, ((name, _typ), key) in enumerate(zip(glsl.GLOSSY_INTERP_SAMPLERS, glsl.GLOSSY_INTERP_INPUTS)):
             # (points and statics per bake; cells and corrections rewritten only as other arrays:
             # a stiff correction changed)
             self._texture("interp_" + key, getattr(nodes, key), 4, always=key == "nodes").use(location=unit)
             cs[name].value = unit
-        cs["grid_spacing"].value = tuple(nodes.spacing)
-        cs["glossy_rows"].value = int(nodes.rows)
-        cs["glossy_order"].value = int(nodes.order)
-        cs["glossy_blocks"].value = int(nodes.blocks)
+        for name, value in glsl.glossy_interp_uniform_values(nodes).items():
+            cs[name].value = value
         g["tex"].bind_to_image(0, read=False, write=True)
         cs.run(*glsl.glossy_interp_groups(nodes.rows, nodes.order))
         self.ctx.memory_barrier()
@@ -341,10 +326,10 @@ class PreviewRenderer:
         if g is None:
             return
         with gl():
-            for key in ("vao", "normals", "index", "tex", "table", "program", "interp", "interp_points",
-                        "interp_cells", "interp_nodes", "interp_corrections", "interp_statics"):
-                if g.get(key) is not None:
-                    g[key].release()
+            # every GL object it holds (the "_src" entries are the host arrays they came from)
+            for key, obj in g.items():
+                if not key.endswith("_src") and hasattr(obj, "release"):
+                    obj.release()
 
     def _framebuffer(self, w, h):
         if self._fbo_size != (w, h):
