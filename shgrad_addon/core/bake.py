@@ -46,7 +46,8 @@ from .errors import InvalidInputError, InvalidTypeError
 from .grid import (F32_ACCUMULATION_GAMMA, F32_CHANGE_GAMMA, SHGrid, _polygon_difference, _polygon_key, cell_of_points,
                    diffuse_band_weights, flat_cell_index, interleaved_transfer)
 from .lights import LightSet
-from .plan import BakePlan, Receivers, _polygon_arrays, _stiff_pairs
+from .lights import polygon_geometry
+from .plan import BakePlan, Receivers, _stiff_pairs
 from .sh import sh_eval
 from .shadow import (ObjectRanges, ShadowedTransferCache, occluders_behind_lights, rays_for_tolerance,
                      shadow_band_limit)
@@ -172,7 +173,7 @@ class PreviewBake:
 
     def _stiff_cells(self, lights: LightSet):
         """(light index, flat cells) for each light of `lights` that is stiff somewhere (plan's criteria)."""
-        _, centroid, radius, normal, area = _polygon_arrays(lights)
+        _, centroid, radius, normal, area = polygon_geometry(lights)
         last = np.array(self.plan.shape) - 2
         occ = np.stack(np.unravel_index(self.plan.occupied, tuple(last + 1)), 1)
         pairs = _stiff_pairs(lights, np.arange(len(lights)), (centroid, radius, normal, area), self.plan.lo,

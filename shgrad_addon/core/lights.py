@@ -134,3 +134,26 @@ def fan_triangles(counts) -> np.ndarray:
     i = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per) + 1   # 1 .. count-2 per polygon
     s = starts[owner]
     return np.stack([s, s + i, s + i + 1], axis=1).astype(np.uint32).reshape(-1, 3)
+
+
+def polygon_geometry(lights: "LightSet"):
+    """Per polygon: vertex starts, centroid, bounding radius about it, unit
+    Newell normal and area (fan from the first vertex), without a loop per polygon."""
+    counts = lights.counts.astype(np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    P = len(counts)
+    if P == 0:
+        return starts, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0)
+    V = lights.vertices
+    owner = np.repeat(np.arange(P), counts)
+    centroid = np.add.reduceat(V, starts[:-1], axis=0) / counts[:, None]
+    radius = np.maximum.reduceat(np.linalg.norm(V - centroid[owner], axis=1), starts[:-1])
+    # fan triangles (v0, v_k, v_k+1) for k = 1 .. count-2 of every polygon
+    rel = V - V[starts[:-1]][owner]
+    k = np.arange(len(V)) - starts[:-1][owner]
+    fan = np.flatnonzero((k >= 1) & (k <= counts[owner] - 2))
+    nv = np.zeros((P, 3))
+    np.add.at(nv, owner[fan], 0.5 * np.cross(rel[fan], rel[fan + 1]))
+    area = np.linalg.norm(nv, axis=1)
+    normal = nv / np.maximum(area, 1e-300)[:, None]
+    return starts, centroid, radius, normal, area

@@ -32,7 +32,7 @@ from . import glossy as _glossy
 from ._arrays import real_array, xyz_array
 from .errors import InvalidInputError, ShgradError
 from .grid import cell_of_points, flat_cell_index
-from .lights import LightSet
+from .lights import LightSet, polygon_geometry
 from .metrics import relative_errors
 from .sh import MAX_ORDER, sh_eval
 from .shadow import rays_for_tolerance
@@ -199,29 +199,6 @@ def _grid_for_spacing(receivers, lo, hi, h, max_nodes_per_axis) -> dict:
                 n_nodes=int(corner.sum()))
 
 
-def _polygon_arrays(lights: LightSet):
-    """Per polygon: vertex starts, centroid, bounding radius about it, unit
-    Newell normal and area (fan from the first vertex), without a loop per polygon."""
-    counts = lights.counts.astype(np.int64)
-    starts = np.concatenate([[0], np.cumsum(counts)])
-    P = len(counts)
-    if P == 0:
-        return starts, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0)
-    V = lights.vertices
-    owner = np.repeat(np.arange(P), counts)
-    centroid = np.add.reduceat(V, starts[:-1], axis=0) / counts[:, None]
-    radius = np.maximum.reduceat(np.linalg.norm(V - centroid[owner], axis=1), starts[:-1])
-    # fan triangles (v0, v_k, v_k+1) for k = 1 .. count-2 of every polygon
-    rel = V - V[starts[:-1]][owner]
-    k = np.arange(len(V)) - starts[:-1][owner]
-    fan = np.flatnonzero((k >= 1) & (k <= counts[owner] - 2))
-    nv = np.zeros((P, 3))
-    np.add.at(nv, owner[fan], 0.5 * np.cross(rel[fan], rel[fan + 1]))
-    area = np.linalg.norm(nv, axis=1)
-    normal = nv / np.maximum(area, 1e-300)[:, None]
-    return starts, centroid, radius, normal, area
-
-
 def _lambert_irradiance(x, n, V):
     """Exact irradiance at x (normal n) from a unit-radiance polygon V, clipped to x's horizon."""
     # Sutherland-Hodgman against the plane n.(p - x) >= 0
@@ -280,7 +257,7 @@ def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng
     """RMS relative error of SH-truncated diffuse shading per candidate order, on sample receivers."""
     idx = rng.choice(len(receivers), size=min(samples, len(receivers)), replace=False)
     x, n = receivers.positions[idx], receivers.normals[idx]
-    normal = _polygon_arrays(lights)[3]
+    normal = polygon_geometry(lights)[3]
     exact = np.array([_exact_irradiance(lights, normal, x[k], n[k]) for k in range(len(idx))])
     coeffs = sh_eval(x, lights, DIFFUSE_ORDERS[-1], gradients=False)
     errs = {}
@@ -313,7 +290,7 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     # ---- lights that cannot matter
     dropped = {"hidden": [], "zero radiance": [], "facing away from every receiver": []}
     hid = np.zeros(P, bool) if hidden is None else np.asarray(hidden, bool).reshape(P)
-    starts, centroid, radius, normal, area = _polygon_arrays(lights) if P else (None,) * 5
+    starts, centroid, radius, normal, area = polygon_geometry(lights) if P else (None,) * 5
     keep = []
     lo_r, hi_r = receivers.positions.min(0), receivers.positions.max(0)
     box_corners = np.array([[a, b, c] for a in (lo_r[0], hi_r[0]) for b in (lo_r[1], hi_r[1])

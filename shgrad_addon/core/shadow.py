@@ -27,6 +27,7 @@ import numpy as np
 from . import _native
 from ._arrays import real_array, xyz_array
 from .errors import InvalidInputError, InvalidTypeError
+from .lights import polygon_geometry
 
 MAX_RAYS = 1 << 20
 
@@ -358,13 +359,12 @@ def occluders_behind_lights(scene: OcclusionScene, lights, positions, normals, o
     worst first. objects/triangles/vertices (ShadowInputs' fields) name the likely
     occluders by bounding box. Deterministic for a given seed.
     """
-    from .plan import _polygon_arrays   # local: plan imports this module
 
     p, n = _receivers(positions, normals)
     P = len(lights)
     if P == 0 or p.shape[0] == 0:
         return []
-    starts, centroid, _, normal, _ = _polygon_arrays(lights)
+    starts, centroid, _, normal, _ = polygon_geometry(lights)
     rng = np.random.default_rng(seed)
     sub = np.unique(np.linspace(0, p.shape[0] - 1, min(p.shape[0], 4096)).astype(np.int64))
     ps, ns = p[sub], n[sub]

@@ -175,10 +175,10 @@ def test_the_plan_verifies_its_grid_on_sample_receivers_unless_told_not_to():
 
 
 def test_polygon_geometry_of_the_plan_matches_a_per_polygon_computation():
-    """plan._polygon_arrays is vectorised over polygons of mixed sizes: each
+    """lights.polygon_geometry is vectorised over polygons of mixed sizes: each
     centroid, bounding radius, Newell normal and area equals the direct
     computation on that polygon alone."""
-    from shgrad_addon.core.plan import _polygon_arrays
+    from shgrad_addon.core.lights import polygon_geometry
 
     rng = np.random.default_rng(8)
     polys = []
@@ -189,7 +189,7 @@ def test_polygon_geometry_of_the_plan_matches_a_per_polygon_computation():
         q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
         polys.append(flat @ q.T + rng.normal(size=3) * 5)
     lights = LightSet.from_polygons(np.concatenate(polys), [len(p) for p in polys], rng.uniform(0, 1, (60, 3)))
-    _, centroid, radius, normal, area = _polygon_arrays(lights)
+    _, centroid, radius, normal, area = polygon_geometry(lights)
     for i, v in enumerate(polys):
         c = v.mean(0)
         w = v - v[0]

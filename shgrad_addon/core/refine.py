@@ -1,0 +1,448 @@
+"""Receiver refinement: sample points where the lighting needs them, not only
+at the artist's vertices.
+
+The preview shades per vertex and the rasteriser interpolates linearly across
+each triangle (Gouraud). On a 4-vertex floor under a light that misses the
+pool of light entirely. refine_receivers subdivides the receiver triangles
+into a preview mesh (the original mesh is never touched) until linear
+interpolation between sample points meets the tolerance:
+
+  1. sampling density: an edge longer than SAMPLING_RATIO x its distance to
+     the nearest light that can light it is split, without looking at the
+     lighting. A light at distance d makes features no smaller than ~d (its
+     pool, its falloff), so afterwards no feature can hide inside a triangle
+     between the points the next step tests;
+  2. measured error: for every edge longer than smooth_ratio(tolerance) x
+     that distance, the unshadowed diffuse radiance is evaluated at the edge's
+     midpoint (with the normal and albedo a new vertex there would get) and
+     compared with the mean of its two ends, which is what linear
+     interpolation shows there. The edge is split when they differ by more
+     than the tolerance of the local radiance (plus a small share of the
+     scene's RMS, so that near-black regions are not chased). Shorter edges
+     are within the tolerance by the smoothness bound alone (err ~ 3/8 (l/d)^2
+     for a light at distance d), so dense meshes cost one distance test per
+     edge and no evaluation.
+
+Splits are decided per geometric edge (vertices welded by position), so two
+triangles that share an edge split it together even across hard edges and
+material borders: the preview mesh has no T-junctions. A triangle with any
+split edge also splits its longest edge (Rivara's rule), which keeps the
+triangles' shapes from degrading, and is cut by one of three templates (1, 2
+or 3 split edges) that keep its winding. A new vertex lies on its parent
+edge, with the mean of the two ends' normals (renormalised: what Cycles
+shades on smooth faces) and their mean albedo; its discrete material fields
+(bsdf) are those of the first end, which are the same as the second's since
+collect splits vertices at material borders.
+
+The radiance evaluated here is exact per point SH at REFERENCE_ORDER (the
+kernel's sh_eval, every light), not the grid: the refinement runs before the
+plan, which then places the grid on the refined receivers. It is the
+lighting at bake time: a light moved later keeps the preview mesh of the
+bake (its error is then no longer bounded by this step; re-bake to refine).
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InvalidInputError
+from .lights import LightSet, polygon_geometry
+from .plan import Receivers
+from .sh import sh_eval
+from .transfer import diffuse_transfer_vectors
+
+SAMPLING_RATIO = 1.0          # step 1: edges longer than this x their light distance are split unseen
+REFERENCE_ORDER = 7           # bands of the radiance the midpoint test evaluates (diffuse: l = 0, 1, 2, 4, 6)
+RMS_FLOOR = 0.05              # share of the scene's RMS radiance added to every local scale
+MIN_EDGE_FRACTION = 1e-4      # no edge is split below this fraction of the receivers' bounding diagonal
+MAX_PASSES = 24
+PLANE_EPSILON = 1e-6          # within this x a light's radius of its plane a point counts as in it (the
+                              # kernel's own planarity limit)
+DEFAULT_MAX_ADDED = 2_000_000
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+_FIELDS = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour")  # averaged
+
+
+def smooth_ratio(tolerance: float) -> float:
+    """Edges shorter than this x their distance to the nearest light are within `tolerance`
+    without a test: a light at distance d curves the radiance by at most ~3 B / d^2 (a small
+    light straight above: B ~ (1 + r^2/d^2)^-2), so linear interpolation over an edge of length
+    l errs by ~ 3/8 (l/d)^2 of B."""
+    return float(np.sqrt(8.0 * tolerance / 3.0))
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """The preview mesh and what making it cost.
+
+    receivers / triangles / objects: the refined receivers; each object's original vertices
+    come first in its range, in their original order, then the vertices refinement added.
+    error_rms / error_max: the midpoint test's error over the final mesh's tested edges,
+    relative to the local scale the test uses (the a-posteriori estimate of what linear
+    interpolation between the sample points still misses; 0 when no edge needed a test)."""
+    receivers: Receivers
+    triangles: np.ndarray
+    objects: list
+    original_vertices: int
+    original_triangles: int
+    passes: int = 0
+    evaluated_points: int = 0
+    error_rms: float = 0.0
+    error_max: float = 0.0
+    limited: str = ""
+    seconds: float = 0.0
+    added_per_object: list = field(default_factory=list)
+
+    @property
+    def added(self) -> int:
+        return len(self.receivers) - self.original_vertices
+
+    @property
+    def added_bytes(self) -> int:
+        """Memory of the added vertices (float64 position, normal, albedo) and triangles (uint32)."""
+        return self.added * 9 * 8 + (len(self.triangles) - self.original_triangles) * 12
+
+    def describe(self) -> str:
+        if self.added == 0:
+            return (f"receivers: no sample points needed beyond the {self.original_vertices} vertices "
+                    f"(midpoint error RMS {self.error_rms:.1e}, max {self.error_max:.1e})")
+        where = ", ".join(f"{name} +{n}" for name, n in self.added_per_object if n)
+        text = (f"receivers refined: {self.added} sample points added to {self.original_vertices} vertices "
+                f"({where}), {len(self.triangles)} triangles, {self.added_bytes / 2**20:.1f} MiB, "
+                f"{self.seconds:.2f} s; linear interpolation between them errs by RMS {self.error_rms:.1e}, "
+                f"max {self.error_max:.1e} of the local radiance at edge midpoints")
+        return text + (f"; stopped early: {self.limited}" if self.limited else "")
+
+
+def refine_receivers(lights: LightSet, receivers: Receivers, triangles, tolerance: float = 0.01, *,
+                     objects=None, max_added: int = DEFAULT_MAX_ADDED) -> Refinement:
+    """Subdivides receiver triangles until linear interpolation of the unshadowed diffuse radiance
+    between sample points meets `tolerance` (see the module docstring).
+
+    triangles: (T, 3) indices into receivers, counter-clockwise around the normals; objects: the
+    receivers' (name, first vertex, count) ranges (default: one unnamed range); max_added: the
+    most vertices refinement may add (it stops at the first pass that would exceed it and says so).
+    """
+    t0 = time.perf_counter()
+    if not 0 < tolerance < 1:
+        raise InvalidInputError(f"tolerance must be in (0, 1), got {tolerance}")
+    M = len(receivers)
+    tri = np.asarray(triangles)
+    if tri.ndim != 2 or tri.shape[1] != 3 or (tri.size and not np.issubdtype(tri.dtype, np.integer)):
+        raise InvalidInputError(f"triangles must be an integer array of shape (T, 3), got {tri.dtype} {tri.shape}")
+    tri = tri.astype(np.int64)
+    if tri.size and (tri.min() < 0 or tri.max() >= M):
+        raise InvalidInputError(f"triangles index vertices 0..{M - 1}, found {int(tri.min())}..{int(tri.max())}")
+    objects = [("", 0, M)] if objects is None else [tuple(o) for o in objects]
+    mesh = _Mesh(receivers, tri)
+    lit = _Lights(lights)
+    diag = float(np.linalg.norm(receivers.positions.max(0) - receivers.positions.min(0))) if M else 0.0
+    min_edge = MIN_EDGE_FRACTION * diag
+    smooth = smooth_ratio(tolerance)
+    passes, evaluated, limited = 0, 0, ""
+    if len(lit) and len(tri) and diag > 0:
+        while passes < MAX_PASSES:
+            edges = mesh.edges()
+            length, mid_d = mesh.edge_lengths(edges), None
+            long_enough = length > min_edge
+            if not long_enough.any():
+                break
+            mid_d = np.full(len(length), np.inf)
+            cand = np.flatnonzero(long_enough)
+            mid_d[cand] = lit.distance(mesh.midpoints(edges[cand]), limit=length[cand] / smooth)
+            split = long_enough & (length > SAMPLING_RATIO * mid_d)
+            test = np.flatnonzero(long_enough & ~split & (length > smooth * mid_d))
+            at_mid = np.full(len(edges), np.nan)
+            if test.size:
+                err, scale, at_mid[test] = mesh.midpoint_error(edges[test], lit, tolerance)
+                evaluated += len(test)
+                split[test[err > tolerance * scale]] = True
+            if not split.any():
+                break
+            split = mesh.close_splits(edges, split, length)
+            n_new = int(split.sum())   # a vertex per topological edge: each side keeps its normal
+            if mesh.added + n_new > max_added:
+                limited = (f"the next pass would add {n_new} points beyond the budget of {max_added}; "
+                           f"the error estimate below holds for the mesh as it stands")
+                break
+            mesh.split(edges, split, at_mid)
+            passes += 1
+        else:
+            limited = f"{MAX_PASSES} passes"
+    err_rms, err_max = 0.0, 0.0
+    if len(lit) and len(mesh.tri) and diag > 0:
+        err_rms, err_max, n_eval = mesh.final_error(lit, tolerance, smooth, min_edge)
+        evaluated += n_eval
+    rec, tris, objs, added = mesh.ordered(objects)
+    return Refinement(rec, tris, objs, M, len(tri), passes, evaluated, err_rms, err_max, limited,
+                      time.perf_counter() - t0, added)
+
+
+def refined_scene(collected, tolerance: float, **kw):
+    """A collected scene (any dataclass with lights, receivers, receiver_triangles and
+    receiver_objects fields) with its receivers replaced by the refined ones, and the
+    Refinement itself (stored in a `refinement` field when the dataclass has one)."""
+    r = refine_receivers(collected.lights, collected.receivers, collected.receiver_triangles, tolerance,
+                         objects=collected.receiver_objects, **kw)
+    changes = dict(receivers=r.receivers, receiver_triangles=r.triangles, receiver_objects=r.objects)
+    if any(f.name == "refinement" for f in dataclasses.fields(collected)):
+        changes["refinement"] = r
+    return dataclasses.replace(collected, **changes), r
+
+
+# --------------------------------------------------------------------------- the lights, as the test needs them
+
+class _Lights:
+    """The lights that can light something, and a lower bound on the distance to them."""
+
+    def __init__(self, lights: LightSet):
+        keep = np.flatnonzero(np.any(lights.radiance != 0, axis=1))
+        self.lights = lights.subset(keep)
+        _, self.centre, self.radius, self.normal, _ = polygon_geometry(self.lights)
+        self.one_sided = ~self.lights.two_sided
+
+    def __len__(self) -> int:
+        return len(self.lights)
+
+    def distance(self, points: np.ndarray, limit: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
+        """Per point, a lower bound on the distance to the nearest light polygon (the larger of
+        the gaps to its bounding sphere and to its plane) among the lights that can reach it
+        (a one-sided light does not light what lies behind its plane), or a value >= `limit`
+        when every light is at least that far: callers only ask whether it is below their limit."""
+        out = np.full(len(points), np.inf)
+        if len(points) == 0:
+            return out
+        # far lights first decided for whole clusters of points: the points' bounding boxes per
+        # cell of a coarse grid, each box's distance a lower bound for every point in it
+        lo, hi = points.min(0), points.max(0)
+        G = int(np.clip(round(len(points) ** (1 / 3) / 2), 1, 32))
+        cell = np.minimum(((points - lo) / np.maximum(hi - lo, 1e-300) * G).astype(np.int64), G - 1)
+        key = (cell[:, 0] * G + cell[:, 1]) * G + cell[:, 2]
+        order = np.argsort(key, kind="stable")
+        uniq, first = np.unique(key[order], return_index=True)
+        bounds = np.append(first, len(order))
+        for k in range(len(uniq)):
+            idx = order[bounds[k]:bounds[k + 1]]
+            p = points[idx]
+            plo, phi = p.min(0), p.max(0)
+            gap = np.linalg.norm(np.maximum(np.maximum(plo - self.centre, self.centre - phi), 0), axis=1) - self.radius
+            near = np.flatnonzero(gap < limit[idx].max())
+            if near.size == 0:
+                continue
+            for s in range(0, near.size, max(1, chunk // len(idx))):
+                j = near[s:s + max(1, chunk // len(idx))]
+                delta = p[:, None, :] - self.centre[None, j]                      # (n, J, 3)
+                height = (delta * self.normal[None, j]).sum(2)
+                # the polygon lies in its plane inside its bounding sphere: both distances bound it
+                d = np.maximum(np.linalg.norm(delta, axis=2) - self.radius[None, j], np.abs(height))
+                # a point in a light's plane sees it edge-on (no light), one behind a one-sided
+                # light sees its back: no feature of that light there (an emitter's own vertices,
+                # the ceiling around a ceiling panel)
+                off = np.where(self.one_sided[j][None], height, np.abs(height))
+                d[off <= PLANE_EPSILON * self.radius[None, j]] = np.inf
+                out[idx] = np.minimum(out[idx], d.min(1))
+        return out
+
+
+# --------------------------------------------------------------------------- the mesh being refined
+
+class _Mesh:
+    """Receiver arrays that grow as edges are split; radiance kept per vertex once evaluated."""
+
+    def __init__(self, receivers: Receivers, tri: np.ndarray):
+        self.rec = receivers
+        self.n0 = len(receivers)
+        self.pos = [receivers.positions]
+        self.nrm = [receivers.normals]
+        self.extra = {f: [getattr(receivers, f)] for f in _FIELDS if getattr(receivers, f) is not None}
+        self.bsdf = [receivers.bsdf] if receivers.bsdf is not None else None
+        self.parent = [np.arange(self.n0)]          # the original vertex each vertex descends from (first end)
+        self.tri = tri
+        # position ids: vertices at the same place share one, so geometric edges can be found
+        _, self.pid = np.unique(receivers.positions, axis=0, return_inverse=True)
+        self.pid = self.pid.reshape(-1).astype(np.int64)
+        self.n_pid = int(self.pid.max()) + 1 if len(self.pid) else 0
+        self.value = np.full(self.n0, np.nan)      # luminance radiance, filled as the test needs it
+        self._flat()
+
+    @property
+    def added(self) -> int:
+        return len(self.P) - self.n0
+
+    def _flat(self):
+        self.P = np.concatenate(self.pos) if len(self.pos) > 1 else self.pos[0]
+        self.N = np.concatenate(self.nrm) if len(self.nrm) > 1 else self.nrm[0]
+        self.pos, self.nrm = [self.P], [self.N]
+        for f, parts in self.extra.items():
+            self.extra[f] = [np.concatenate(parts)] if len(parts) > 1 else parts
+        if self.bsdf is not None and len(self.bsdf) > 1:
+            self.bsdf = [np.concatenate(self.bsdf)]
+        if len(self.parent) > 1:
+            self.parent = [np.concatenate(self.parent)]
+
+    def albedo(self, idx):
+        return self.extra["albedo"][0][idx]
+
+    def edges(self) -> np.ndarray:
+        """Unique topological edges (E, 2) [lower vertex id, higher], with self.tri_edge (T, 3)
+        the edge of each triangle side (side k joins corners k and k+1)."""
+        t = self.tri
+        a = np.stack([t[:, 0], t[:, 1], t[:, 2]], 1).reshape(-1)
+        b = np.stack([t[:, 1], t[:, 2], t[:, 0]], 1).reshape(-1)
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        key = lo * len(self.P) + hi
+        uniq, inv = np.unique(key, return_inverse=True)
+        self.tri_edge = inv.reshape(-1, 3)
+        return np.stack([uniq // len(self.P), uniq % len(self.P)], 1)
+
+    def edge_lengths(self, edges):
+        return np.linalg.norm(self.P[edges[:, 1]] - self.P[edges[:, 0]], axis=1)
+
+    def midpoints(self, edges):
+        return 0.5 * (self.P[edges[:, 0]] + self.P[edges[:, 1]])
+
+    def _geometric(self, edges):
+        pa, pb = self.pid[edges[:, 0]], self.pid[edges[:, 1]]
+        _, gid = np.unique(np.minimum(pa, pb) * self.n_pid + np.maximum(pa, pb), return_inverse=True)
+        return gid.reshape(-1)
+
+    def _radiance(self, points, normals, albedo, lights: _Lights) -> np.ndarray:
+        coeffs = sh_eval(points, lights.lights, REFERENCE_ORDER, gradients=False)
+        t = diffuse_transfer_vectors(normals, REFERENCE_ORDER)
+        rgb = np.einsum("ki,kic->kc", t, coeffs) * albedo
+        v = rgb @ LUMA
+        return np.where(np.isfinite(v), v, np.nan)
+
+    def vertex_values(self, idx, lights: _Lights) -> np.ndarray:
+        need = idx[np.isnan(self.value[idx])]
+        if need.size:
+            need = np.unique(need)
+            self.value[need] = self._radiance(self.P[need], self.N[need], self.albedo(need), lights)
+            self.value[need] = np.nan_to_num(self.value[need], nan=0.0)
+        return self.value[idx]
+
+    def midpoint_error(self, edges, lights: _Lights, tolerance):
+        """(|B(mid) - mean of the ends|, the local scale, B(mid)) per edge, B the luminance radiance."""
+        a, b = edges[:, 0], edges[:, 1]
+        va = self.vertex_values(a, lights)
+        vb = self.vertex_values(b, lights)
+        n = self.N[a] + self.N[b]
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        vm = np.nan_to_num(self._radiance(self.midpoints(edges), n, 0.5 * (self.albedo(a) + self.albedo(b)), lights),
+                           nan=0.0)
+        known = self.value[~np.isnan(self.value)]
+        rms = float(np.sqrt(np.mean(known ** 2))) if known.size else 0.0
+        scale = np.maximum(np.maximum(np.abs(va), np.abs(vb)), np.abs(vm)) + RMS_FLOOR * rms
+        return np.abs(vm - 0.5 * (va + vb)), np.maximum(scale, 1e-300), vm
+
+    def close_splits(self, edges, split, length):
+        """Splits made consistent: every geometric edge split on both sides, and every triangle
+        with a split edge splitting its longest one too."""
+        gid = self._geometric(edges)
+        te = self.tri_edge
+        longest = te[np.arange(len(te)), np.argmax(length[te], axis=1)]
+        while True:
+            g = np.zeros(int(gid.max()) + 1, bool)
+            g[gid[split]] = True
+            split = g[gid]
+            touched = split[te].any(axis=1)
+            grow = ~split[longest[touched]]
+            if not grow.any():
+                return split
+            split[longest[touched][grow]] = True
+
+    def split(self, edges, split, at_mid):
+        """One pass of splits: a vertex per split edge, each triangle cut by its template."""
+        sel = np.flatnonzero(split)
+        a, b = edges[sel, 0], edges[sel, 1]
+        first = len(self.P)
+        new_id = np.full(len(edges), -1, np.int64)
+        new_id[sel] = first + np.arange(len(sel))
+        # positions: the same expression for both sides of a geometric edge (a + b in id order is
+        # commutative in floating point, so welded ends give one welded midpoint)
+        mid = 0.5 * (self.P[a] + self.P[b])
+        n = self.N[a] + self.N[b]
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        n = np.where(length > 1e-12, n / np.maximum(length, 1e-300), self.N[a])
+        self.pos.append(mid)
+        self.nrm.append(n)
+        for f in self.extra:
+            self.extra[f].append(0.5 * (self.extra[f][0][a] + self.extra[f][0][b]))
+        if self.bsdf is not None:
+            self.bsdf.append(self.bsdf[0][a])
+        self.parent.append(self.parent[0][a])
+        groups, ginv = np.unique(self._geometric(edges)[sel], return_inverse=True)
+        self.pid = np.concatenate([self.pid, self.n_pid + ginv.reshape(-1)])
+        self.n_pid += len(groups)
+        self.value = np.concatenate([self.value, at_mid[sel]])   # NaN where the test did not evaluate it
+        self._flat()
+        self.tri = _cut(self.tri, new_id[self.tri_edge])
+
+    def final_error(self, lights: _Lights, tolerance, smooth, min_edge):
+        edges = self.edges()
+        length = self.edge_lengths(edges)
+        cand = np.flatnonzero(length > min_edge)
+        if cand.size == 0:
+            return 0.0, 0.0, 0
+        d = lights.distance(self.midpoints(edges[cand]), limit=length[cand] / smooth)
+        test = cand[length[cand] > smooth * d]
+        if test.size == 0:
+            return 0.0, 0.0, 0
+        err, scale, _ = self.midpoint_error(edges[test], lights, tolerance)
+        rel = err / scale
+        return float(np.sqrt(np.mean(rel ** 2))), float(rel.max()), int(len(test))
+
+    def ordered(self, objects):
+        """Receivers, triangles and object ranges with each object's added vertices after its own."""
+        owner0 = np.zeros(self.n0, np.int64)
+        for k, (_, start, count) in enumerate(objects):
+            owner0[start:start + count] = k
+        owner = owner0[self.parent[0]]
+        order = np.argsort(owner, kind="stable")      # originals keep their order, then the added
+        inverse = np.empty_like(order)
+        inverse[order] = np.arange(len(order))
+        counts = np.bincount(owner, minlength=len(objects))
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        objs = [(name, int(s), int(c)) for (name, _, _), s, c in zip(objects, starts, counts)]
+        added = [(name, int(c - c0)) for (name, _, c0), c in zip(objects, counts)]
+        kw = {f: self.extra[f][0][order] for f in self.extra}
+        rec = Receivers(self.P[order], self.N[order], kw.pop("albedo"))
+        if self.bsdf is not None:
+            rec.bsdf = self.bsdf[0][order]
+            for f, v in kw.items():
+                setattr(rec, f, v)
+        tris = inverse[self.tri].astype(np.uint32).reshape(-1, 3)
+        return rec, tris, objs, added
+
+
+def _cut(tri: np.ndarray, mid: np.ndarray) -> np.ndarray:
+    """Triangles (T, 3) cut at the new vertices `mid` (T, 3) of their sides (-1: side not split;
+    side k joins corners k and k + 1), each by the template of its split count, winding kept."""
+    split = mid >= 0
+    count = split.sum(1)
+    out = [tri[count == 0]]
+    # rotate each triangle so that its pattern is canonical: one split on side 0; two on sides 0, 1
+    for c, canonical in ((1, (True, False, False)), (2, (True, True, False)), (3, (True, True, True))):
+        sel = np.flatnonzero(count == c)
+        if sel.size == 0:
+            continue
+        t, m, s = tri[sel], mid[sel], split[sel]
+        rot = np.zeros(len(sel), np.int64)
+        for r in (1, 2):   # side k of the rotated triangle is side k + r of the original
+            rot = np.where(np.all(np.roll(s, -r, axis=1) == canonical, axis=1), r, rot)
+        ix = (np.arange(3)[None, :] + rot[:, None]) % 3
+        v = np.take_along_axis(t, ix, axis=1)
+        m = np.take_along_axis(m, ix, axis=1)
+        v0, v1, v2, m0, m1, m2 = v[:, 0], v[:, 1], v[:, 2], m[:, 0], m[:, 1], m[:, 2]
+        if c == 1:
+            out += [np.stack([v0, m0, v2], 1), np.stack([m0, v1, v2], 1)]
+        elif c == 2:
+            out.append(np.stack([m0, v1, m1], 1))
+            out += [np.stack([v0, m0, m1], 1), np.stack([v0, m1, v2], 1)]
+        else:
+            out += [np.stack([v0, m0, m2], 1), np.stack([m0, v1, m1], 1), np.stack([m2, m1, v2], 1),
+                    np.stack([m0, m1, m2], 1)]
+    return np.concatenate(out).astype(np.int64)
