@@ -79,6 +79,7 @@ whole sphere of incident directions (no horizon clipping).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import math
@@ -492,6 +493,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
     from .blender.collect import collect_scene
     from .core import native_version, plan_scene
     from .core.bake import PreviewBake, ShadowInputs
+    from .core.refine import refined_scene
     from .core.shadow import describe_band_limit, describe_blocked_behind
 
     camera_from_scene, render_preview = _renderer()
@@ -531,6 +533,8 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
             raise BatchError(EXIT_SCENE, f"no receiver in scene '{scene.name}' at frame {f}: no visible "
                                          f"non-emissive mesh to light")
         if bake is None or col.receiver_key != receiver_key:
+            col, refinement = both("refine receivers", lambda: refined_scene(col, args.tolerance),
+                                   lambda r: f"{r[1].added} sample points added")
             occluders = (ShadowInputs.from_receiver_mesh(col.receivers, col.receiver_triangles, col.receiver_objects,
                                                          casts_shadow=col.receiver_casts_shadow)
                          if shadows_on else None)
@@ -539,6 +543,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
                                                    occluder_triangles=len(occluders.triangles) if shadows_on else 0),
                         lambda p: f"order {p.order}, {p.nodes} nodes, {len(p.kept)} lights kept"
                                   + (f", {p.shadow_rays} shadow rays/vertex" if p.shadow_rays else ""))
+            plan.notes.insert(0, refinement.describe())
             shadow_warning = ""
             if shadows_on:
                 bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers, shadows=occluders,
@@ -558,7 +563,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
                     print(f"bake: warning: {shadow_warning}", file=sys.stderr)
             else:
                 bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers))
-            receiver_key = col.receiver_key
+            receiver_key, preview_mesh = col.receiver_key, col
             evaluated, replanned = int(len(plan.kept)), True
             plan_index += 1
             report["plans"].append(dict(first_frame=f, **plan_summary(plan)))
@@ -568,6 +573,11 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
                     report["plans"][-1]["warnings"] = [shadow_warning]
             _say(args, f"  planned: {len(plan.kept)} light polygons evaluated on {plan.nodes} nodes")
         else:
+            # the same receivers: the bake's preview mesh (refined for the lights it was planned with)
+            col = dataclasses.replace(col, receivers=preview_mesh.receivers,
+                                      receiver_triangles=preview_mesh.receiver_triangles,
+                                      receiver_objects=preview_mesh.receiver_objects,
+                                      refinement=preview_mesh.refinement)
             evaluated = both("update", lambda: bake.update(col.lights),
                              lambda n: f"{n} polygon(s) evaluated (only the changed lights)")
             replanned = False
@@ -599,6 +609,10 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
             lights_dropped_by_plan={k: int(len(v)) for k, v in plan.dropped.items() if len(v)},
             left_out=[dict(object=n, reason=why) for n, why in col.left_out], notes=list(col.notes),
             receivers=int(len(col.receivers)), triangles=int(len(col.receiver_triangles)),
+            refinement=dict(collected_vertices=int(col.refinement.original_vertices), added=int(col.refinement.added),
+                            error_rms=float(col.refinement.error_rms), error_max=float(col.refinement.error_max),
+                            seconds=float(col.refinement.seconds), limited=col.refinement.limited,
+                            added_per_object=[list(a) for a in col.refinement.added_per_object]),
             radiance=dict(min=float(radiance.min()), mean=float(radiance.mean()), max=float(radiance.max())),
             image=dict(width=int(preview.shape[1]), height=int(preview.shape[0]), covered_pixels=int(lit.sum())),
             error_estimate=dict(tolerance=float(plan.tolerance), sh_truncation_rms=float(plan.truncation_error),

@@ -66,9 +66,10 @@ def collect_for_bake(context_or_scene, depsgraph=None):
 
 
 def start_job(scene, collected, settings, *, threaded: bool) -> state.BakeJob:
-    previous = state.get(scene.name) if settings.shadows else None
+    previous = state.get(scene.name)
     job = state.BakeJob(collected, settings,
-                        getattr(previous.bake, "shadow_cache", None) if previous is not None else None)
+                        getattr(previous.bake, "shadow_cache", None) if previous is not None and settings.shadows
+                        else None, previous_scene=previous.collected if previous is not None else None)
     running[scene.name] = job
     if threaded:
         job.start()

@@ -139,6 +139,9 @@ class CollectedScene:
     # per receiver object (parallel to receiver_objects): does it cast shadows
     # (Object > Visibility > Ray Visibility > Shadow, which Cycles honours too)
     receiver_casts_shadow: list = field(default_factory=list)
+    # the preview mesh's sample points (core/refine.py): None until the bake refines the receivers,
+    # which then replace the collected ones here (receiver_key stays the collected mesh's)
+    refinement: object = None
 
     def summary(self) -> str:
         return (f"{len(self.lights)} light polygons from {len(self.light_objects)} objects, "

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..core.glossy import GlossyNodes
 from ..render import glsl
+from ..render.faces import culled_first
 from . import state
 
 # Blender's names for the GLSL types the shader interface uses.
@@ -173,6 +174,8 @@ class _GPUPreview:
         self.radiance_version = -1
         self.positions = None
         self.indices = None
+        self.culled = 0              # the first `culled` triangles are drawn with back-face culling
+        self.triangle_count = 0
         self.batch = None
         self.uploads = 0   # radiance uploads, for tests and the panel
         self.radiance32 = None   # host-side float32 copy, reused by every upload of this preview
@@ -189,7 +192,9 @@ class _GPUPreview:
                geometry_version: int, radiance_version: int, glossy=None) -> None:
         if geometry_version != self.geometry_version:
             self.positions = _vertex_buffer("pos", positions)
-            self.indices = gpu.types.GPUIndexBuf(type='TRIS', seq=np.ascontiguousarray(triangles, dtype=np.uint32))
+            ordered, self.culled = culled_first(positions, triangles)
+            self.indices = gpu.types.GPUIndexBuf(type='TRIS', seq=ordered)
+            self.triangle_count = len(ordered)
             self.geometry_version = geometry_version
             self.radiance_version = -1
             self.glossy_buffers = None
@@ -261,6 +266,19 @@ class _GPUPreview:
         return coeffs
 
 
+def _draw_sided(entry, sh) -> None:
+    """Faces shaded on both sides with back-face culling (the camera's side shows), the rest
+    without (render/faces.py). Blender without GPUBatch.draw_range draws all without culling."""
+    if not entry.culled or not hasattr(entry.batch, "draw_range"):
+        entry.batch.draw(sh)
+        return
+    gpu.state.face_culling_set('BACK')
+    entry.batch.draw_range(sh, elem_start=0, elem_count=3 * entry.culled)
+    gpu.state.face_culling_set('NONE')
+    if entry.triangle_count > entry.culled:
+        entry.batch.draw_range(sh, elem_start=3 * entry.culled, elem_count=3 * (entry.triangle_count - entry.culled))
+
+
 def draw_preview(key: str, positions, triangles, radiance, view_projection, *, exposure: float = 0.0,
                  srgb_target: bool = True, geometry_version: int = 0, radiance_version: int = 0,
                  glossy=None, view_origin=(0.0, 0.0, 1.0, 0.0)) -> _GPUPreview:
@@ -280,6 +298,7 @@ def draw_preview(key: str, positions, triangles, radiance, view_projection, *, e
     sh = shader(glossy_on)
     gpu.state.depth_test_set('LESS_EQUAL')
     gpu.state.depth_mask_set(True)   # so receivers of the preview also hide each other
+    gpu.state.front_facing_set(False)    # counter-clockwise faces are the front
     gpu.state.blend_set('NONE')
     try:
         sh.bind()
@@ -293,10 +312,11 @@ def draw_preview(key: str, positions, triangles, radiance, view_projection, *, e
             sh.uniform_int("glossy_order", entry.glossy_order)
             for (name, _typ), tex in zip(glsl.GLOSSY_SAMPLERS, entry.glossy_textures):
                 sh.uniform_sampler(name, tex)
-        entry.batch.draw(sh)
+        _draw_sided(entry, sh)
     finally:
         gpu.state.depth_mask_set(False)
         gpu.state.depth_test_set('NONE')
+        gpu.state.face_culling_set('NONE')
     return entry
 
 

@@ -82,6 +82,10 @@ def _draw_preview(layout, preview: state.Preview) -> None:
 
     box = layout.box()
     box.label(text=f"Receivers: {len(c.receivers)} vertices in {len(c.receiver_objects)} objects")
+    r = c.refinement
+    if r is not None and r.added:
+        box.label(text=f"  {r.added} sample points added where the lighting needs them "
+                       f"({_mib(r.added_bytes)}; interpolation error {r.error_rms:.1e} RMS)")
     box.label(text=f"SH order {plan.order} ({plan.order ** 2} coefficients)")
     box.label(text=f"Grid: {plan.nodes} nodes, {plan.occupied_cells} cells "
                    f"({plan.shape[0]}x{plan.shape[1]}x{plan.shape[2]})")

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..core import Cancelled, PlanRefused, ShgradError, new_job, plan_scene
 from ..core.bake import PreviewBake, ShadowInputs, shadowed_transfer
+from ..core.refine import refined_scene
 
 
 def light_fingerprint(lights) -> bytes:
@@ -140,7 +141,10 @@ class BakeJob:
     """Plan + (shadow trace) + bake of already-collected arrays, on any thread.
 
     Touches no bpy: the scene was collected on the main thread before, and the
-    result is installed on the main thread after (``finish_bake``). The native
+    result is installed on the main thread after (``finish_bake``). The receivers
+    are refined into the preview mesh first (core/refine.py; from the installed
+    preview's mesh while the receivers are the same), and ``collected`` is then
+    that refined scene. The native
     Job reports progress and stops the native loops on cancel; the plan itself
     runs in Python/numpy without a cancel hook, so a cancel during planning
     takes effect when the plan returns (the bake then never starts).
@@ -152,8 +156,9 @@ class BakeJob:
     tenth, the trace and the bake share the rest by the plan's estimates.
     """
 
-    def __init__(self, collected, settings: BakeSettings, shadow_cache=None):
+    def __init__(self, collected, settings: BakeSettings, shadow_cache=None, previous_scene=None):
         self.collected = collected
+        self.previous_scene = previous_scene   # the installed preview's scene: its preview mesh is refined on
         self.settings = settings
         self.shadow_cache = shadow_cache
         self.trace_seconds = 0.0
@@ -221,6 +226,10 @@ class BakeJob:
         self._check_cancel("before planning")
         self.phase = "planning"
         t0 = time.perf_counter()
+        # the preview mesh: sample points where the lighting needs them (what finish_bake installs
+        # and the overlay draws)
+        c, refinement = refined_scene(c, s.tolerance, previous=self.previous_scene)
+        self.collected = c
         shadows = None
         if s.shadows:
             shadows = ShadowInputs.from_receiver_mesh(c.receivers, c.receiver_triangles, c.receiver_objects,
@@ -228,6 +237,7 @@ class BakeJob:
         plan = plan_scene(c.lights, c.receivers, s.tolerance, order=s.order,
                           max_nodes_per_axis=s.max_nodes_per_axis, shadows=s.shadows,
                           occluder_triangles=None if shadows is None else len(shadows.triangles))
+        plan.notes.insert(0, refinement.describe())
         t1 = time.perf_counter()
         self._check_cancel("after planning")
         if shadows is not None:

@@ -234,8 +234,11 @@ def _exact_irradiance(lights: LightSet, normal: np.ndarray, x: np.ndarray, n: np
     for E in np.unique(lights.counts).tolist():
         ids = np.flatnonzero(lights.counts == E)
         V = np.stack([lights.vertices[starts[i]:starts[i] + E] for i in ids])          # (G, E, 3)
-        facing = ((x - V[:, 0]) * normal[ids]).sum(1) > 0
-        facing |= lights.two_sided[ids]
+        # a point in a light's plane (an emitter's own vertex, the ceiling around a flush panel)
+        # sees it edge-on: no light, and Lambert's edge directions would be 0/0 there
+        height = ((x - V[:, 0]) * normal[ids]).sum(1)
+        in_plane = np.abs(height) <= 1e-9 * np.abs(V - x).max(axis=(1, 2))
+        facing = ((height > 0) | lights.two_sided[ids]) & ~in_plane
         d = (V - x) @ n                                                                # (G, E)
         above = facing & np.all(d >= 0, axis=1)
         straddle = facing & ~above & np.any(d > 0, axis=1)

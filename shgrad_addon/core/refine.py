@@ -52,6 +52,7 @@ from .errors import InvalidInputError
 from .lights import LightSet, polygon_geometry
 from .plan import Receivers
 from .sh import sh_eval
+from .sides import lit_sides
 from .transfer import diffuse_transfer_vectors
 
 SAMPLING_RATIO = 1.0          # step 1: edges longer than this x their light distance are split unseen
@@ -74,7 +75,7 @@ def smooth_ratio(tolerance: float) -> float:
     return float(np.sqrt(8.0 * tolerance / 3.0))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Refinement:
     """The preview mesh and what making it cost.
 
@@ -95,6 +96,8 @@ class Refinement:
     limited: str = ""
     seconds: float = 0.0
     added_per_object: list = field(default_factory=list)
+    sides: str = ""                   # what core/sides.py did (refined_scene), '' when nothing
+    sides_key: np.ndarray | None = None
 
     @property
     def added(self) -> int:
@@ -106,15 +109,16 @@ class Refinement:
         return self.added * 9 * 8 + (len(self.triangles) - self.original_triangles) * 12
 
     def describe(self) -> str:
+        sides = f"; {self.sides}" if self.sides else ""
         if self.added == 0:
             return (f"receivers: no sample points needed beyond the {self.original_vertices} vertices "
-                    f"(midpoint error RMS {self.error_rms:.1e}, max {self.error_max:.1e})")
+                    f"(midpoint error RMS {self.error_rms:.1e}, max {self.error_max:.1e}){sides}")
         where = ", ".join(f"{name} +{n}" for name, n in self.added_per_object if n)
         text = (f"receivers refined: {self.added} sample points added to {self.original_vertices} vertices "
                 f"({where}), {len(self.triangles)} triangles, {self.added_bytes / 2**20:.1f} MiB, "
                 f"{self.seconds:.2f} s; linear interpolation between them errs by RMS {self.error_rms:.1e}, "
                 f"max {self.error_max:.1e} of the local radiance at edge midpoints")
-        return text + (f"; stopped early: {self.limited}" if self.limited else "")
+        return text + (f"; stopped early: {self.limited}" if self.limited else "") + sides
 
 
 def refine_receivers(lights: LightSet, receivers: Receivers, triangles, tolerance: float = 0.01, *,
@@ -137,14 +141,22 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
     if tri.size and (tri.min() < 0 or tri.max() >= M):
         raise InvalidInputError(f"triangles index vertices 0..{M - 1}, found {int(tri.min())}..{int(tri.max())}")
     objects = [("", 0, M)] if objects is None else [tuple(o) for o in objects]
-    mesh = _Mesh(receivers, tri)
     lit = _Lights(lights)
     diag = float(np.linalg.norm(receivers.positions.max(0) - receivers.positions.min(0))) if M else 0.0
     min_edge = MIN_EDGE_FRACTION * diag
     smooth = smooth_ratio(tolerance)
+    # only objects with a triangle that may need it (and those they may share edges with) are refined
+    work = _objects_to_refine(receivers.positions, tri, objects, lit, smooth, min_edge) if len(lit) and diag > 0 \
+        else np.zeros(len(tri), bool)
+    if not work.any():   # nothing to refine: the receivers as they are
+        return Refinement(receivers, tri.astype(np.uint32), objects, M, len(tri), seconds=time.perf_counter() - t0,
+                          added_per_object=[(o[0], 0) for o in objects])
+    mesh = _Mesh(receivers, tri[work])
     passes, evaluated, limited = 0, 0, ""
-    if len(lit) and len(tri) and diag > 0:
+    if True:
         while passes < MAX_PASSES:
+            if not _may_need(mesh.P, mesh.tri, lit, smooth, min_edge).any():
+                break
             edges = mesh.edges()
             length, mid_d = mesh.edge_lengths(edges), None
             long_enough = length > min_edge
@@ -173,20 +185,38 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
         else:
             limited = f"{MAX_PASSES} passes"
     err_rms, err_max = 0.0, 0.0
-    if len(lit) and len(mesh.tri) and diag > 0:
+    if len(mesh.tri) and _may_need(mesh.P, mesh.tri, lit, smooth, min_edge).any():
         err_rms, err_max, n_eval = mesh.final_error(lit, tolerance, smooth, min_edge)
         evaluated += n_eval
-    rec, tris, objs, added = mesh.ordered(objects)
+    rec, tris, objs, added = mesh.ordered(objects, tri[~work])
     return Refinement(rec, tris, objs, M, len(tri), passes, evaluated, err_rms, err_max, limited,
                       time.perf_counter() - t0, added)
 
 
-def refined_scene(collected, tolerance: float, **kw):
-    """A collected scene (any dataclass with lights, receivers, receiver_triangles and
-    receiver_objects fields) with its receivers replaced by the refined ones, and the
-    Refinement itself (stored in a `refinement` field when the dataclass has one)."""
-    r = refine_receivers(collected.lights, collected.receivers, collected.receiver_triangles, tolerance,
-                         objects=collected.receiver_objects, **kw)
+def refined_scene(collected, tolerance: float, *, previous=None, **kw):
+    """A collected scene (any dataclass with lights, receivers, receiver_triangles,
+    receiver_objects and receiver_key fields) with its receivers replaced by the refined ones,
+    and the Refinement itself (stored in a `refinement` field when the dataclass has one).
+
+    Receivers are first put on the side the lights reach (core/sides.py), then refined.
+    previous: the scene an earlier bake refined. While the receivers are the same (equal
+    receiver_key, and the same sides lit) refinement starts from its preview mesh, so it only adds points where the
+    current lights need them: a light moved and back, or a re-bake with nothing moved, gives
+    the same sample points (and a shadow trace that is still valid for them)."""
+    sides = lit_sides(collected.lights, collected.receivers, collected.receiver_triangles,
+                      collected.receiver_objects)
+    start = (sides.receivers, sides.triangles, sides.objects)
+    before = getattr(previous, "refinement", None)
+    if (before is not None and previous.receiver_key == collected.receiver_key
+            and before.sides_key is not None and np.array_equal(before.sides_key, sides.key)):
+        start = (previous.receivers, previous.receiver_triangles, previous.receiver_objects)
+    r = refine_receivers(collected.lights, *start[:2], tolerance, objects=start[2], **kw)
+    # counted from the collected mesh (back copies included), not from the mesh it started from
+    r = dataclasses.replace(r, original_vertices=len(collected.receivers),
+                            original_triangles=len(collected.receiver_triangles),
+                            added_per_object=[(name, count - c0) for (name, _, count), (_, _, c0)
+                                              in zip(r.objects, collected.receiver_objects)],
+                            sides=sides.describe(), sides_key=sides.key)
     changes = dict(receivers=r.receivers, receiver_triangles=r.triangles, receiver_objects=r.objects)
     if any(f.name == "refinement" for f in dataclasses.fields(collected)):
         changes["refinement"] = r
@@ -207,44 +237,104 @@ class _Lights:
     def __len__(self) -> int:
         return len(self.lights)
 
-    def distance(self, points: np.ndarray, limit: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
+    def distance(self, points: np.ndarray, limit: np.ndarray, chunk: int = 1 << 21) -> np.ndarray:
         """Per point, a lower bound on the distance to the nearest light polygon (the larger of
         the gaps to its bounding sphere and to its plane) among the lights that can reach it
         (a one-sided light does not light what lies behind its plane), or a value >= `limit`
-        when every light is at least that far: callers only ask whether it is below their limit."""
+        when every light is at least that far: callers only ask whether it is below their limit.
+
+        Points are binned on a coarse grid; a light is compared with a bin's points only when
+        it is within the bin's largest limit of the bin's bounding box, so a dense mesh far from
+        the lights (every limit small) costs one bins x lights pass."""
         out = np.full(len(points), np.inf)
         if len(points) == 0:
             return out
-        # far lights first decided for whole clusters of points: the points' bounding boxes per
-        # cell of a coarse grid, each box's distance a lower bound for every point in it
         lo, hi = points.min(0), points.max(0)
         G = int(np.clip(round(len(points) ** (1 / 3) / 2), 1, 32))
         cell = np.minimum(((points - lo) / np.maximum(hi - lo, 1e-300) * G).astype(np.int64), G - 1)
-        key = (cell[:, 0] * G + cell[:, 1]) * G + cell[:, 2]
-        order = np.argsort(key, kind="stable")
-        uniq, first = np.unique(key[order], return_index=True)
-        bounds = np.append(first, len(order))
-        for k in range(len(uniq)):
-            idx = order[bounds[k]:bounds[k + 1]]
-            p = points[idx]
-            plo, phi = p.min(0), p.max(0)
-            gap = np.linalg.norm(np.maximum(np.maximum(plo - self.centre, self.centre - phi), 0), axis=1) - self.radius
-            near = np.flatnonzero(gap < limit[idx].max())
-            if near.size == 0:
+        order = np.argsort((cell[:, 0] * G + cell[:, 1]) * G + cell[:, 2], kind="stable")
+        key = ((cell[:, 0] * G + cell[:, 1]) * G + cell[:, 2])[order]
+        first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        counts = np.diff(np.r_[first, len(order)])
+        p = points[order]
+        box_lo, box_hi = np.minimum.reduceat(p, first), np.maximum.reduceat(p, first)
+        box_limit = np.maximum.reduceat(limit[order], first)
+        d_sorted = np.full(len(p), np.inf)
+        step = max(1, chunk // max(len(self), 1))
+        for a in range(0, len(first), step):
+            b = min(a + step, len(first))
+            outside = np.maximum(np.maximum(box_lo[a:b, None] - self.centre[None], self.centre[None] - box_hi[a:b, None]), 0)
+            gap = np.linalg.norm(outside, axis=2) - self.radius[None]
+            ci, lj = np.nonzero(gap < box_limit[a:b, None])
+            if ci.size == 0:
                 continue
-            for s in range(0, near.size, max(1, chunk // len(idx))):
-                j = near[s:s + max(1, chunk // len(idx))]
-                delta = p[:, None, :] - self.centre[None, j]                      # (n, J, 3)
-                height = (delta * self.normal[None, j]).sum(2)
-                # the polygon lies in its plane inside its bounding sphere: both distances bound it
-                d = np.maximum(np.linalg.norm(delta, axis=2) - self.radius[None, j], np.abs(height))
-                # a point in a light's plane sees it edge-on (no light), one behind a one-sided
-                # light sees its back: no feature of that light there (an emitter's own vertices,
-                # the ceiling around a ceiling panel)
-                off = np.where(self.one_sided[j][None], height, np.abs(height))
-                d[off <= PLANE_EPSILON * self.radius[None, j]] = np.inf
-                out[idx] = np.minimum(out[idx], d.min(1))
+            n = counts[a + ci]
+            within = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+            pi = np.repeat(first[a + ci], n) + within
+            j = np.repeat(lj, n)
+            for s in range(0, len(pi), chunk):
+                self._pair_distance(p, pi[s:s + chunk], j[s:s + chunk], d_sorted)
+        out[order] = d_sorted
         return out
+
+    def _pair_distance(self, p, pi, j, out):
+        delta = p[pi] - self.centre[j]
+        height = np.einsum("ij,ij->i", delta, self.normal[j])
+        # the polygon lies in its plane inside its bounding sphere: both distances bound it
+        d = np.maximum(np.linalg.norm(delta, axis=1) - self.radius[j], np.abs(height))
+        # a point in a light's plane sees it edge-on (no light), one behind a one-sided light
+        # sees its back: no feature of that light there (an emitter's own vertices, the
+        # ceiling around a ceiling panel)
+        off = np.where(self.one_sided[j], height, np.abs(height))
+        d[off <= PLANE_EPSILON * self.radius[j]] = np.inf
+        np.minimum.at(out, pi, d)
+
+
+def _may_need(P, tri, lights: _Lights, smooth: float, min_edge: float) -> np.ndarray:
+    """Per triangle: could one of its edges need a test? False when its longest edge l is within
+    smooth x the distance bound at its centroid less l (no edge midpoint is farther than l from
+    the centroid, and the bound is 1-Lipschitz): one distance query per triangle."""
+    corners = P[tri]
+    longest = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
+    need = longest > min_edge
+    idx = np.flatnonzero(need)
+    d = lights.distance(corners[idx].mean(axis=1), limit=longest[idx] * (1 + 1 / smooth))
+    need[idx] = longest[idx] > smooth * (d - longest[idx])
+    return need
+
+
+def _objects_to_refine(P, tri, objects, lights: _Lights, smooth: float, min_edge: float) -> np.ndarray:
+    """Per triangle: does it belong to an object refinement may touch? Those with a triangle that
+    may need it, and every object whose bounding box meets one of theirs (objects that touch can
+    share an edge, which both must split alike)."""
+    if len(tri) == 0:
+        return np.zeros(0, bool)
+    starts = np.array([o[1] for o in objects], np.int64)
+    owner = np.searchsorted(starts, tri[:, 0], side="right") - 1
+    K = len(objects)
+    lo = np.full((K, 3), np.inf)
+    hi = np.full((K, 3), -np.inf)
+    np.minimum.at(lo, owner, P[tri].min(axis=1))
+    np.maximum.at(hi, owner, P[tri].max(axis=1))
+    corners = P[tri]
+    longest = np.zeros(K)
+    np.maximum.at(longest, owner, np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1))
+    # whole objects first: every light's bounding sphere at least `gap` from the object's box
+    outside = np.maximum(np.maximum(lo[:, None] - lights.centre[None], lights.centre[None] - hi[:, None]), 0)
+    gap = (np.linalg.norm(outside, axis=2) - lights.radius[None]).min(axis=1, initial=np.inf)
+    maybe = (longest > min_edge) & (longest > smooth * (gap - longest))
+    active = np.zeros(K, bool)
+    sel = np.flatnonzero(maybe[owner])
+    active[np.unique(owner[sel[_may_need(P, tri[sel], lights, smooth, min_edge)]])] = True
+    if not active.any():
+        return np.zeros(len(tri), bool)
+    pad = 1e-9 * max(float(np.abs(hi[np.isfinite(hi)]).max(initial=1.0)), 1.0)
+    meets = np.all((lo[:, None] <= hi[None] + pad) & (lo[None] <= hi[:, None] + pad), axis=2)
+    while True:
+        grown = active | meets[active].any(axis=0)
+        if np.array_equal(grown, active):
+            return active[owner]
+        active = grown
 
 
 # --------------------------------------------------------------------------- the mesh being refined
@@ -262,9 +352,13 @@ class _Mesh:
         self.parent = [np.arange(self.n0)]          # the original vertex each vertex descends from (first end)
         self.tri = tri
         # position ids: vertices at the same place share one, so geometric edges can be found
-        _, self.pid = np.unique(receivers.positions, axis=0, return_inverse=True)
-        self.pid = self.pid.reshape(-1).astype(np.int64)
-        self.n_pid = int(self.pid.max()) + 1 if len(self.pid) else 0
+        # (among the vertices of the triangles being refined; the rest get ids of their own)
+        used = np.unique(tri)
+        self.pid = np.arange(self.n0, dtype=np.int64) + self.n0
+        if used.size:
+            _, inv = np.unique(receivers.positions[used], axis=0, return_inverse=True)
+            self.pid[used] = inv.reshape(-1)
+        self.n_pid = 2 * self.n0
         self.value = np.full(self.n0, np.nan)      # luminance radiance, filled as the test needs it
         self._flat()
 
@@ -395,8 +489,9 @@ class _Mesh:
         rel = err / scale
         return float(np.sqrt(np.mean(rel ** 2))), float(rel.max()), int(len(test))
 
-    def ordered(self, objects):
-        """Receivers, triangles and object ranges with each object's added vertices after its own."""
+    def ordered(self, objects, untouched):
+        """Receivers, triangles (the refined ones and the `untouched`) and object ranges, with each
+        object's added vertices after its own."""
         owner0 = np.zeros(self.n0, np.int64)
         for k, (_, start, count) in enumerate(objects):
             owner0[start:start + count] = k
@@ -414,8 +509,9 @@ class _Mesh:
             rec.bsdf = self.bsdf[0][order]
             for f, v in kw.items():
                 setattr(rec, f, v)
-        tris = inverse[self.tri].astype(np.uint32).reshape(-1, 3)
-        return rec, tris, objs, added
+        tris = inverse[np.concatenate([self.tri, untouched])]
+        tris = tris[np.argsort(owner[order][tris[:, 0]], kind="stable")]   # listed object by object, as collected
+        return rec, tris.astype(np.uint32).reshape(-1, 3), objs, added
 
 
 def _cut(tri: np.ndarray, mid: np.ndarray) -> np.ndarray:

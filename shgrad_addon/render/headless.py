@@ -42,6 +42,7 @@ import numpy as np
 from ..core.errors import InvalidInputError, ShgradError
 from . import glsl
 from .camera import Camera
+from .faces import culled_first
 
 # Tiles of at most this many rendered (super-sampled) pixels a side: bounds
 # the attachment's memory (4096^2 RGBA32F = 256 MB) whatever the image size
@@ -180,6 +181,19 @@ def _tile_matrix(x0, x1, y0, y1, w, h) -> np.ndarray:
     return t
 
 
+def _draw_sided(ctx, vao, culled: int, count: int) -> None:
+    """Faces shaded on both sides with back-face culling (the camera's side shows), the rest
+    without (render/faces.py)."""
+    import moderngl
+
+    if culled:
+        ctx.enable(moderngl.CULL_FACE)
+        vao.render(moderngl.TRIANGLES, vertices=3 * culled, first=0)
+        ctx.disable(moderngl.CULL_FACE)
+    if count > culled:
+        vao.render(moderngl.TRIANGLES, vertices=3 * (count - culled), first=3 * culled)
+
+
 # -- the renderer -----------------------------------------------------------------
 class PreviewRenderer:
     """A receiver mesh on the headless GPU: positions and triangles uploaded once, radiance
@@ -202,7 +216,8 @@ class PreviewRenderer:
             vs, fs = glsl.standalone_sources(330)
             self.program = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
             self._pos = self.ctx.buffer(rel) if len(rel) else None
-            self._ibo = self.ctx.buffer(tri) if len(tri) else None
+            ordered, self._culled = culled_first(pos, tri)
+            self._ibo = self.ctx.buffer(ordered) if len(tri) else None
         if radiance is not None:
             self.set_radiance(radiance)
 
@@ -395,7 +410,8 @@ class PreviewRenderer:
             p["srgb_target"].value = 0
             p["output_linear"].value = 1
             self.ctx.enable(moderngl.DEPTH_TEST)
-            self.ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)   # receivers are seen from both sides
+            self.ctx.disable(moderngl.BLEND)
+            self.ctx.front_face, self.ctx.cull_face = "ccw", "back"
             self.ctx.depth_func = "<"
             for y0 in range(0, h, th):
                 y1 = min(h, y0 + th)
@@ -408,7 +424,7 @@ class PreviewRenderer:
                     fbo.use()
                     fbo.viewport = (0, 0, vw, vh)
                     fbo.clear(*bg, depth=1.0, viewport=(0, 0, vw, vh))
-                    vao.render(moderngl.TRIANGLES)
+                    _draw_sided(self.ctx, vao, self._culled, self.triangle_count)
                     sub = np.empty((vh, vw, 4), np.float32)
                     fbo.read_into(sub, viewport=(0, 0, vw, vh), components=4, dtype="f4")
                     if n > 1:   # the box filter: mean of the N x N sub-pixel samples

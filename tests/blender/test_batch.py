@@ -185,6 +185,7 @@ def test_frames_incremental_cache_and_fresh_bake(scenes, tmp_path):
     from shgrad_addon.blender.collect import collect_scene
     from shgrad_addon.core import plan_scene
     from shgrad_addon.core.bake import PreviewBake
+    from shgrad_addon.core.refine import refined_scene
 
     out = tmp_path / "out"
     p = bake(scenes["moving"], "--out", out, "--frames", "1-3", "--tolerance", "0.01")
@@ -218,7 +219,7 @@ def test_frames_incremental_cache_and_fresh_bake(scenes, tmp_path):
     scene = bpy.context.scene
     try:
         scene.frame_set(1)
-        c1 = collect_scene(bpy.context.evaluated_depsgraph_get())
+        c1, _ = refined_scene(collect_scene(bpy.context.evaluated_depsgraph_get()), 0.01)   # as the command does
         plan = plan_scene(c1.lights, c1.receivers, 0.01)
         assert list(plan.shape) == report["plans"][0]["grid_shape"] and plan.nodes == report["plans"][0]["nodes"]
         fresh = PreviewBake.build(plan, c1.lights, c1.receivers)
@@ -233,9 +234,10 @@ def test_frames_incremental_cache_and_fresh_bake(scenes, tmp_path):
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
     np.testing.assert_allclose(caches[2].node_blocks[:, 0], fresh.grid.values, rtol=0,
                                atol=1e-9 * np.abs(fresh.grid.values).max())
-    np.testing.assert_array_equal(caches[2].receiver_positions, c3.receivers.positions)
+    # the preview mesh of the plan's frame (refined for its lights) is kept while the receivers stay
+    np.testing.assert_array_equal(caches[2].receiver_positions, c1.receivers.positions)
     # the cached grid interpolates like the bake's own (the receivers' radiance adds only stiff corrections)
-    pts = c3.receivers.positions[::7]
+    pts = c1.receivers.positions[::7]
     np.testing.assert_allclose(caches[2].grid().interpolate(pts), fresh.grid.interpolate(pts), rtol=0,
                                atol=1e-9 * np.abs(fresh.grid.values).max())
 

@@ -83,12 +83,21 @@ def test_shadows_darken_the_floor_under_the_plate_and_say_what_they_cost(scene):
     assert "behind it" not in panel
 
 
-def test_a_rebake_after_a_light_move_traces_nothing(scene):
-    _bake(scene, True)
+def test_a_rebake_after_a_light_move_traces_only_the_sample_points_it_added(scene):
+    first, _ = _bake(scene, True)
     bpy.data.objects["Area"].location.x += 0.3
     bpy.context.view_layer.update()
     moved, (level, text) = _bake(scene, True)
-    assert moved.bake.shadow_cache.retraced == 0, moved.bake.shadow_cache.message
+    # the preview mesh grew where the moved light needs points; only what changed re-traced
+    grown = {r[0]: r[2] for r in moved.collected.receiver_objects}
+    before = {r[0]: r[2] for r in first.collected.receiver_objects}
+    assert all(grown[k] >= before[k] for k in before)
+    assert moved.bake.shadow_cache.retraced <= sum(grown[k] for k in grown if grown[k] != before[k])
+    # back where it was: the mesh already has the points that light needs, so nothing re-traces
+    bpy.data.objects["Area"].location.x -= 0.3
+    bpy.context.view_layer.update()
+    back, (level, text) = _bake(scene, True)
+    assert back.bake.shadow_cache.retraced == 0, back.bake.shadow_cache.message
     assert "cached" in text
 
 
@@ -113,4 +122,6 @@ def test_a_ceiling_behind_an_area_light_is_warned_about(scene):
     bpy.data.objects["Ceiling"].visible_shadow = False
     bpy.context.view_layer.update()
     _, (level, text) = _bake(scene, True)
-    assert level == 'INFO', text
+    # the area light is free; what may remain is the floor behind the two-sided glow quads,
+    # seen from the ceiling's sample points above them (a true finding: issue 17)
+    assert "'Area'" not in text and "'Ceiling'" not in text, text

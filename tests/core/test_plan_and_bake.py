@@ -212,3 +212,24 @@ def test_an_edit_that_only_reorders_polygons_still_equals_a_fresh_bake():
     shuffled = LightSet.from_triangles(tris[perm], lights.radiance[perm], two_sided=True)
     bake.update(shuffled)
     np.testing.assert_allclose(bake.radiance(), before, rtol=0, atol=1e-12 * np.abs(before).max())
+
+
+def test_receivers_on_an_emitter_plan_without_warnings_and_shade_finite():
+    """An emissive strip that is also a receiver (a Principled material with emission) puts
+    its own vertices on the light: the plan's Lambert estimate must not divide 0/0 there
+    (that gave NaN, N = 15 and an estimated error of 0.98), and the bake stays finite."""
+    import warnings
+
+    strip = np.array([[0, 0, 1], [1, 0, 1], [1, 0.1, 1], [0, 0.1, 1.0]])
+    lights = LightSet.from_polygons(strip, [4], [[5, 5, 5]], two_sided=True)
+    g = np.linspace(-2, 2, 20)
+    xx, yy = np.meshgrid(g, g)
+    pos = np.concatenate([np.c_[xx.ravel(), yy.ravel(), np.zeros(400)], strip])
+    nrm = np.concatenate([np.tile([0, 0, 1.0], (400, 1)), np.tile([0, 0, -1.0], (4, 1))])
+    rec = Receivers.from_arrays(pos, nrm, 0.8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plan = plan_scene(lights, rec, 0.01)
+        radiance = PreviewBake.build(plan, lights, rec).radiance()
+    assert plan.order <= 9 and plan.truncation_error < 0.01, (plan.order, plan.truncation_error)
+    assert np.all(np.isfinite(radiance)) and np.abs(radiance[-4:]).max() < 1e-12 * radiance.max()

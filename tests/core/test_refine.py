@@ -133,13 +133,13 @@ def _interpolate_planar(P, T, vals, probe):
     return out
 
 
-def box_room(light_below_ceiling=1e-3):
+def box_room(light_below_ceiling=1e-3, cuts=1):
     """A 2 m box, one quad per face with its own vertices (hard edges), normals inward,
     a 0.4 m light just below the ceiling facing down."""
     faces = [([0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]), ([0, 0, 2], [1, 0, 0], [0, 1, 0], [0, 0, -1]),
              ([-1, 0, 1], [0, 1, 0], [0, 0, 1], [1, 0, 0]), ([1, 0, 1], [0, 1, 0], [0, 0, 1], [-1, 0, 0]),
              ([0, -1, 1], [1, 0, 0], [0, 0, 1], [0, 1, 0]), ([0, 1, 1], [1, 0, 0], [0, 0, 1], [0, -1, 0])]
-    rec, tri, objs = plane_mesh([quad(*f) for f in faces], [f[3] for f in faces])
+    rec, tri, objs = plane_mesh([quad(*f) for f in faces], [f[3] for f in faces], cuts)
     L = quad([0, 0, 2 - light_below_ceiling], [0.2, 0, 0], [0, 0.2, 0], [0, 0, -1])
     return LightSet.from_polygons(L, [4], [[10, 10, 10]]), rec, tri, objs
 

@@ -168,6 +168,12 @@ def rendered():
         ("tri_ss4", CAM_ORTHO, tri_pos, tri, np.tile([2.0, 1.0, 0.5], (3, 1)), dict(samples=4), 4096),
         ("empty", CAM_ORTHO, tri_pos, tri[:0], np.ones((3, 3)), dict(background=BG), 4096),
     ]
+    sq_pos, sq_tri, sq_rad = _two_sided_square()
+    for side, eye in (("above", (0, 0, 3)), ("below", (0, 0, -3))):
+        cam = Camera.look_at(eye, (0, 0, 0), up=(0, 1, 0), type="ORTHO", ortho_scale=2.0, resolution_x=16,
+                             resolution_y=16)
+        jobs.append((f"two_sided_{side}", cam, sq_pos, sq_tri, sq_rad, {}, 4096))
+        jobs.append((f"one_sided_{side}", cam, sq_pos[:4], sq_tri[:2], sq_rad[:4], {}, 4096))
     return dict(scene=(pos, back_first, front_first, rad), out=_render_all(jobs))
 
 
@@ -188,6 +194,27 @@ def test_pixel_centres_carry_the_interpolated_radiance_of_the_nearest_surface(re
     hidden = sure & ~amb2 & (cov_back == 1) & (np.abs(ref - back_only)[..., :3].max(-1) > 0.05)
     assert hidden.sum() > 50
     assert np.all(np.abs(img[hidden] - back_only[hidden]).max(-1) > 0.04)
+
+
+def _two_sided_square():
+    """A square facing +z (red) and its back over copies facing -z (blue), as core/sides.py makes
+    a face lit on both sides: counter-clockwise around each copy's normal."""
+    pos = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0.0]])
+    front = np.array([[0, 1, 2], [0, 2, 3]])
+    tri = np.concatenate([front, front[:, ::-1] + 4])
+    rad = np.concatenate([np.tile([1.0, 0, 0], (4, 1)), np.tile([0, 0, 1.0], (4, 1))])
+    return np.concatenate([pos, pos]), tri, rad
+
+
+@pytest.mark.parametrize("side, colour", [("above", (1, 0, 0)), ("below", (0, 0, 1))])
+def test_a_face_shaded_on_both_sides_shows_the_side_the_camera_is_on(rendered, side, colour):
+    img = rendered["out"][f"two_sided_{side}"]
+    assert np.all(img[..., 3] == 1)
+    np.testing.assert_allclose(img[..., :3], np.broadcast_to(colour, img[..., :3].shape), atol=1e-6)
+    # a face with one side is drawn from both, with that side's radiance (no culling)
+    one = rendered["out"][f"one_sided_{side}"]
+    assert np.all(one[..., 3] == 1)
+    np.testing.assert_allclose(one[..., :3], np.broadcast_to((1, 0, 0), one[..., :3].shape), atol=1e-6)
 
 
 def test_drawing_order_does_not_matter(rendered):

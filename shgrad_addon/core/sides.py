@@ -1,0 +1,190 @@
+"""Receiver sides: shade each surface from the side the lights reach, whatever way its
+normals point.
+
+Cycles shades a surface from whichever side a ray arrives on: a wall whose normals
+point out of the room (a mirrored object, an imported model, a plane placed by
+hand) is lit inside as if they pointed in. The preview's transfer is made from
+the vertex normal, so lit_sides decides, per receiver triangle, which of its two
+sides any light can reach:
+
+  - a light reaches the side(s) of a vertex's tangent plane its corners lie on, and
+    a one-sided light only vertices in the half-space its front faces;
+  - a closed object (every edge shared by two of its triangles) with no light
+    inside it is only ever seen and lit from outside: its front only (a sphere
+    under a lamp must not get its inside lit).
+
+A triangle lit on its back only is flipped: its vertices' normals negated in place
+and its winding reversed, which costs nothing. A triangle lit on both sides keeps
+its front and gets a back copy: the back's vertices are copies with negated normals
+(added after the object's own), its winding reversed. Every triangle stays
+counter-clockwise around its vertices' normals, so the renderers pick the side by
+facing (back-face culling; render/faces.py gives one-sided triangles the reversed
+twin that keeps them visible from behind).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .lights import LightSet, polygon_geometry
+from .plan import Receivers
+
+_PER_VERTEX = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour", "bsdf")
+
+
+@dataclass(frozen=True)
+class Sides:
+    """The receivers with each triangle on the side(s) the lights reach.
+
+    flipped: receiver vertices whose normals were negated in place (lit from behind only);
+    doubled: how many back copies were added (lit on both sides), after each object's own
+    vertices; key: a digest-ready array of the decision (per original triangle: 1 front,
+    2 back, 3 both) so a later bake can tell whether the same sides still hold."""
+    receivers: Receivers
+    triangles: np.ndarray
+    objects: list
+    flipped: int
+    doubled: int
+    key: np.ndarray
+
+    def describe(self) -> str:
+        if not self.flipped and not self.doubled:
+            return ""
+        return (f"two-sided receivers: {self.flipped} vertices shaded from their back (the lights are behind "
+                f"their normals), {self.doubled} copied to shade both sides")
+
+
+def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *, chunk: int = 1 << 22) -> Sides:
+    """Which side of each receiver triangle the lights reach, as a mesh of the lit sides (see the
+    module docstring). triangles (T, 3) index receivers, CCW around the normals, listed object by
+    object; objects: (name, first vertex, count) ranges (default: one)."""
+    M = len(receivers)
+    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    objects = [("", 0, M)] if objects is None else [tuple(o) for o in objects]
+    front_v, back_v = np.zeros(M, bool), np.zeros(M, bool)
+    for _, start, count in objects:
+        rows = slice(start, start + count)
+        front_v[rows], back_v[rows] = _vertex_sides(lights, receivers.positions[rows], receivers.normals[rows], chunk)
+    front_t = front_v[tri].any(axis=1)
+    back_t = back_v[tri].any(axis=1)
+    owner = np.zeros(M, np.int64)
+    for k, (_, start, count) in enumerate(objects):
+        owner[start:start + count] = k
+    tri_owner = owner[tri[:, 0]] if len(tri) else np.zeros(0, np.int64)
+    for k in np.unique(tri_owner[back_t]).tolist():
+        mine = np.flatnonzero(tri_owner == k)
+        if _closed(receivers.positions, tri[mine]) and not _contains_a_light(lights, receivers.positions, tri[mine]):
+            back_t[mine] = False
+    front_t |= ~back_t                      # unlit triangles keep their front
+    key = front_t.astype(np.int8) + 2 * back_t.astype(np.int8)
+    need_front = np.zeros(M, bool)
+    need_back = np.zeros(M, bool)
+    need_front[tri[front_t].reshape(-1)] = True
+    need_back[tri[back_t].reshape(-1)] = True
+    flip = need_back & ~need_front
+    copy = np.flatnonzero(need_back & need_front)
+    if not flip.any() and copy.size == 0:
+        return Sides(receivers, tri.astype(np.uint32), objects, 0, 0, key)
+    # new order: each object's own vertices, then its back copies
+    src = np.concatenate([np.arange(M), copy])
+    src_owner = owner[src]
+    order = np.argsort(src_owner, kind="stable")
+    new_of = np.empty(len(src), np.int64)
+    new_of[order] = np.arange(len(src))
+    front_id = new_of[:M]
+    back_id = np.full(M, -1, np.int64)      # the vertex a back triangle uses: itself flipped, or its copy
+    back_id[flip] = front_id[flip]
+    back_id[copy] = new_of[M + np.arange(copy.size)]
+    negate = np.zeros(len(src), bool)
+    negate[np.flatnonzero(flip)] = True
+    negate[M:] = True
+    normals = receivers.normals[src] * np.where(negate, -1.0, 1.0)[:, None]
+    out = Receivers(receivers.positions[src][order], normals[order], receivers.albedo[src][order])
+    for f in _PER_VERTEX[1:]:
+        value = getattr(receivers, f)
+        if value is not None:
+            setattr(out, f, value[src][order])
+    parts, part_owner = [], []
+    if front_t.any():
+        parts.append(front_id[tri[front_t]])
+        part_owner.append(tri_owner[front_t])
+    if back_t.any():
+        parts.append(back_id[tri[back_t]][:, ::-1])
+        part_owner.append(tri_owner[back_t])
+    tris = np.concatenate(parts)
+    tris = tris[np.argsort(np.concatenate(part_owner), kind="stable")]
+    counts = np.bincount(src_owner, minlength=len(objects))
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    objs = [(name, int(s), int(c)) for (name, _, _), s, c in zip(objects, starts, counts)]
+    return Sides(out, tris.astype(np.uint32), objs, int(flip.sum()), int(copy.size), key)
+
+
+def _vertex_sides(lights: LightSet, p: np.ndarray, n: np.ndarray, chunk: int):
+    """Per vertex: can a light reach the front (the normal's half-space), the back?
+
+    Exact for planar polygons: a light reaches a side of a vertex's tangent plane when one of
+    its corners lies strictly on that side, and a one-sided light lights only the half-space
+    its front faces (a vertex in its plane sees it edge-on: no light). Heights are dot
+    products, so each chunk is two matrix products."""
+    M = len(p)
+    front, back = np.zeros(M, bool), np.zeros(M, bool)
+    keep = np.flatnonzero(np.any(lights.radiance != 0, axis=1))
+    if len(keep) == 0 or M == 0:
+        return front, back
+    lit = lights.subset(keep)
+    starts, c, _, ln, _ = polygon_geometry(lit)
+    V = lit.vertices
+    one_sided = ~lit.two_sided
+    offset = np.einsum("ij,ij->i", c, ln)
+    height = np.einsum("ij,ij->i", p, n)
+    extent = float(np.abs(p).max()) + 1e-300
+    if np.all(n == n[0]) and np.ptp(height) <= 1e-12 * extent:
+        # a flat object: one tangent plane, so which side each light reaches is decided once;
+        # only whether a vertex is on a one-sided light's front varies (one matrix product)
+        corner = V @ n[0] - height[0]
+        above = np.maximum.reduceat(corner, starts[:-1]) > 0
+        below = np.minimum.reduceat(corner, starts[:-1]) < 0
+        emits = (~one_sided[None, :] | (p @ ln.T - offset[None, :] > 0)).astype(np.float32)
+        return emits @ above.astype(np.float32) > 0, emits @ below.astype(np.float32) > 0
+    step = max(1, chunk // max(len(V), 1))
+    for s in range(0, M, step):
+        ps, ns = p[s:s + step], n[s:s + step]
+        corner = ns @ V.T - np.einsum("ij,ij->i", ps, ns)[:, None]          # (m, V): corners over the tangent plane
+        above = np.maximum.reduceat(corner, starts[:-1], axis=1) > 0
+        below = np.minimum.reduceat(corner, starts[:-1], axis=1) < 0
+        emits = ~one_sided[None, :] | (ps @ ln.T - offset[None, :] > 0)     # vertex on the light's front side
+        front[s:s + step] = np.any(emits & above, axis=1)
+        back[s:s + step] = np.any(emits & below, axis=1)
+    return front, back
+
+
+def _closed(positions: np.ndarray, tri: np.ndarray) -> bool:
+    """Every geometric edge (vertices welded by position) used by exactly two triangles."""
+    if len(tri) == 0:
+        return False
+    _, pid = np.unique(positions[np.unique(tri)], axis=0, return_inverse=True)
+    remap = np.full(int(tri.max()) + 1, -1, np.int64)
+    remap[np.unique(tri)] = pid.reshape(-1)
+    t = remap[tri]
+    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    _, uses = np.unique(e, axis=0, return_counts=True)
+    return bool(np.all(uses == 2))
+
+
+def _contains_a_light(lights: LightSet, positions: np.ndarray, tri: np.ndarray) -> bool:
+    """Does any light's centroid lie inside this closed mesh (winding number over 1/2)?"""
+    if len(lights) == 0:
+        return False
+    _, c, _, _, _ = polygon_geometry(lights)
+    lo, hi = positions[tri].min(axis=(0, 1)), positions[tri].max(axis=(0, 1))
+    inside_box = np.flatnonzero(np.all((c >= lo) & (c <= hi), axis=1))
+    for j in inside_box.tolist():
+        a, b, d = (positions[tri[:, k]] - c[j] for k in range(3))
+        la, lb, ld = (np.linalg.norm(v, axis=1) for v in (a, b, d))
+        num = np.einsum("ij,ij->i", a, np.cross(b, d))
+        den = la * lb * ld + np.einsum("ij,ij->i", a, b) * ld + np.einsum("ij,ij->i", b, d) * la \
+            + np.einsum("ij,ij->i", d, a) * lb
+        if abs(float(np.sum(2 * np.arctan2(num, den)))) > 2 * np.pi:   # |winding| > 1/2
+            return True
+    return False
