@@ -166,12 +166,14 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
             cand = np.flatnonzero(long_enough)
             mid_d[cand] = lit.distance(mesh.midpoints(edges[cand]), limit=length[cand] / smooth)
             split = long_enough & (length > SAMPLING_RATIO * mid_d)
-            test = np.flatnonzero(long_enough & ~split & (length > smooth * mid_d))
+            test = mesh.untested(edges, np.flatnonzero(long_enough & ~split & (length > smooth * mid_d)))
             at_mid = np.full(len(edges), np.nan)
             if test.size:
                 err, scale, at_mid[test] = mesh.midpoint_error(edges[test], lit, tolerance)
                 evaluated += len(test)
-                split[test[err > tolerance * scale]] = True
+                bad = err > tolerance * scale
+                split[test[bad]] = True
+                mesh.remember(edges[test[~bad]], err[~bad] / scale[~bad])
             if not split.any():
                 break
             split = mesh.close_splits(edges, split, length)
@@ -360,6 +362,10 @@ class _Mesh:
             self.pid[used] = inv.reshape(-1)
         self.n_pid = 2 * self.n0
         self.value = np.full(self.n0, np.nan)      # luminance radiance, filled as the test needs it
+        # edges that passed the midpoint test (vertex ids never change: vertices are only
+        # appended), with their relative error: not tested again, and the final estimate's
+        self.passed_key = np.zeros(0, np.int64)
+        self.passed_error = np.zeros(0)
         self._flat()
 
     @property
@@ -417,6 +423,20 @@ class _Mesh:
             self.value[need] = self._radiance(self.P[need], self.N[need], self.albedo(need), lights)
             self.value[need] = np.nan_to_num(self.value[need], nan=0.0)
         return self.value[idx]
+
+    @staticmethod
+    def _key(edges):
+        return edges[:, 0].astype(np.int64) * (1 << 32) + edges[:, 1]
+
+    def untested(self, edges, idx):
+        """The edges at idx that have not passed the midpoint test before."""
+        return idx[~np.isin(self._key(edges[idx]), self.passed_key)]
+
+    def remember(self, edges, rel_error):
+        key = np.concatenate([self.passed_key, self._key(edges)])
+        err = np.concatenate([self.passed_error, rel_error])
+        key, first = np.unique(key, return_index=True)
+        self.passed_key, self.passed_error = key, err[first]
 
     def midpoint_error(self, edges, lights: _Lights, tolerance):
         """(|B(mid) - mean of the ends|, the local scale, B(mid)) per edge, B the luminance radiance."""
@@ -485,9 +505,15 @@ class _Mesh:
         test = cand[length[cand] > smooth * d]
         if test.size == 0:
             return 0.0, 0.0, 0
-        err, scale, _ = self.midpoint_error(edges[test], lights, tolerance)
-        rel = err / scale
-        return float(np.sqrt(np.mean(rel ** 2))), float(rel.max()), int(len(test))
+        key = self._key(edges[test])
+        known = np.isin(key, self.passed_key)
+        rel = np.empty(len(test))
+        rel[known] = self.passed_error[np.searchsorted(self.passed_key, key[known])]
+        fresh = test[~known]
+        if fresh.size:
+            err, scale, _ = self.midpoint_error(edges[fresh], lights, tolerance)
+            rel[~known] = err / scale
+        return float(np.sqrt(np.mean(rel ** 2))), float(rel.max()), int(fresh.size)
 
     def ordered(self, objects, untouched):
         """Receivers, triangles (the refined ones and the `untouched`) and object ranges, with each
