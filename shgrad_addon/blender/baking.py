@@ -8,6 +8,8 @@ and ``finish_bake`` run on the main thread and touch bpy; ``BakeJob.run``
 """
 from __future__ import annotations
 
+import time
+
 import bpy
 
 from ..core import InvalidInputError, ShgradError
@@ -65,11 +67,12 @@ def collect_for_bake(context_or_scene, depsgraph=None):
     return collected, settings_of(scene)
 
 
-def start_job(scene, collected, settings, *, threaded: bool) -> state.BakeJob:
+def start_job(scene, collected, settings, *, threaded: bool, only_if_refined: bool = False) -> state.BakeJob:
     previous = state.get(scene.name)
     job = state.BakeJob(collected, settings,
                         getattr(previous.bake, "shadow_cache", None) if previous is not None and settings.shadows
-                        else None, previous_scene=previous.collected if previous is not None else None)
+                        else None, previous_scene=previous.collected if previous is not None else None,
+                        only_if_refined=only_if_refined)
     running[scene.name] = job
     if threaded:
         job.start()
@@ -95,6 +98,8 @@ def finish_bake(scene, job: state.BakeJob) -> tuple[str, str]:
         if job.error_detail:
             print("shgrad: bake failed\n" + job.error_detail)  # the traceback goes to the console only
         return 'ERROR', msg + ("; the previous preview is kept" if state.get(scene.name) else "")
+    if job.unchanged:
+        return 'INFO', "shgrad: the preview's sample points still meet the tolerance for the lights as they are"
     r, c = job.result, job.collected
     preview = state.Preview(r.bake, c, r.radiance, c.light_key, c.receiver_key, job.settings,
                             bake_seconds=r.bake_seconds, plan_seconds=r.plan_seconds,
@@ -163,8 +168,65 @@ def rebake_in_background(scene, depsgraph) -> None:
     bpy.app.timers.register(lambda: _poll_background_job(name, job), first_interval=0.2)
 
 
+# ------------------------------------------------------ refinement after light edits
+
+REFINE_DELAY = 0.75          # seconds without a light edit before the preview mesh is re-checked
+_refine_due: dict[str, float] = {}
+
+
+def refining(scene_name: str) -> bool:
+    """Is a re-check of the preview mesh pending or running (the panel says "refining")?"""
+    job = running.get(scene_name)
+    return scene_name in _refine_due or (job is not None and job.only_if_refined)
+
+
+def schedule_refinement(scene) -> None:
+    """After a light edit: the preview mesh was refined for the lights at bake time. Once edits
+    pause for REFINE_DELAY, a background job refines it for the lights as they are and, only if
+    that adds sample points, re-bakes on it (the previous preview stays meanwhile, its bound
+    the bake-time one). Scenes whose bake added no points (dense meshes) are never re-checked;
+    headless (no timers) the next bake refines."""
+    preview = state.get(scene.name)
+    r = getattr(getattr(preview, "collected", None), "refinement", None)
+    if r is None or r.added == 0 or bpy.app.background:
+        return
+    first = scene.name not in _refine_due
+    _refine_due[scene.name] = time.monotonic() + REFINE_DELAY
+    if first:
+        name = scene.name
+        bpy.app.timers.register(lambda: refine_when_idle(name), first_interval=REFINE_DELAY)
+
+
+def refine_when_idle(scene_name: str, *, threaded: bool = True):
+    """The timer: waits until edits paused, then starts the re-check (returns the seconds to wait
+    again, or None when done; threaded=False runs it inline, for tests)."""
+    due = _refine_due.get(scene_name)
+    if due is None:
+        return None
+    wait = due - time.monotonic()
+    if wait > 0:
+        return wait
+    del _refine_due[scene_name]
+    scene = bpy.data.scenes.get(scene_name)
+    if scene is None or state.get(scene_name) is None or scene_name in running:
+        return None
+    try:
+        collected, settings = collect_for_bake(scene)
+    except (ShgradError, ValueError) as exc:
+        state.set_message(scene_name, 'ERROR', state.describe_error(exc))
+        return None
+    job = start_job(scene, collected, settings, threaded=threaded, only_if_refined=True)
+    if threaded:
+        bpy.app.timers.register(lambda: _poll_background_job(scene_name, job), first_interval=0.2)
+    else:
+        level, msg = finish_bake(scene, job)
+        state.set_message(scene_name, level, msg)
+    return None
+
+
 def cancel_all(wait: bool = True) -> None:
     """Stops every bake in flight (file load, unregister): no thread outlives its job."""
+    _refine_due.clear()   # pending re-checks belong to data that is going away
     for name, job in list(running.items()):
         job.cancel()
         if wait:

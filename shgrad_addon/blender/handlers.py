@@ -100,6 +100,7 @@ def _apply_lights(scene, preview: state.Preview, lights, light_key, light_object
     preview.updates += 1
     preview.last_update_polygons = int(evaluated)
     preview.last_update_seconds = time.perf_counter() - t0
+    baking.schedule_refinement(scene)
 
 
 def _mark_stale(scene, preview: state.Preview, why: str) -> None:

@@ -42,7 +42,10 @@ class SHGRAD_PT_preview(bpy.types.Panel):
         col.prop(props, "auto_rebake")
 
         row = layout.row(align=True)
-        if scene.name in baking.running:
+        if baking.refining(scene.name):
+            row.label(text="Refining sample points for the moved lights (until then the interpolation "
+                           "bound is the bake's, for the lights where they were)", icon='TIME')
+        elif scene.name in baking.running:
             job = baking.running[scene.name]
             row.label(text=f"Baking: {job.phase} {100 * job.progress():.0f}% (Esc cancels)", icon='TIME')
         else:

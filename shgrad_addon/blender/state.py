@@ -156,9 +156,13 @@ class BakeJob:
     tenth, the trace and the bake share the rest by the plan's estimates.
     """
 
-    def __init__(self, collected, settings: BakeSettings, shadow_cache=None, previous_scene=None):
+    def __init__(self, collected, settings: BakeSettings, shadow_cache=None, previous_scene=None,
+                 only_if_refined: bool = False):
         self.collected = collected
         self.previous_scene = previous_scene   # the installed preview's scene: its preview mesh is refined on
+        # a re-check after light edits: stop after refinement when it adds no point to the preview mesh
+        self.only_if_refined = only_if_refined
+        self.unchanged = False
         self.settings = settings
         self.shadow_cache = shadow_cache
         self.trace_seconds = 0.0
@@ -229,6 +233,10 @@ class BakeJob:
         # the preview mesh: sample points where the lighting needs them (what finish_bake installs
         # and the overlay draws)
         c, refinement = refined_scene(c, s.tolerance, previous=self.previous_scene)
+        if self.only_if_refined and self.previous_scene is not None \
+                and len(c.receivers) == len(self.previous_scene.receivers):
+            self.unchanged = True
+            return None
         self.collected = c
         shadows = None
         if s.shadows:

@@ -68,6 +68,11 @@ class Receivers:
     specular_level (M,) Principled "Specular IOR Level"; ior (M,); specular_colour
     (M, 3) Glossy BSDF colour / Principled base colour. For Principled, `albedo` is the
     base colour (the diffuse part (1 - metallic) x albedo is derived in core/glossy.py)."""
+    # the per-vertex material fields (what a vertex made between two others interpolates),
+    # and the one that is a kind, not a quantity
+    CONTINUOUS_FIELDS = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour")
+    DISCRETE_FIELDS = ("bsdf",)
+
     positions: np.ndarray
     normals: np.ndarray
     albedo: np.ndarray

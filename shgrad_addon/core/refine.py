@@ -60,11 +60,11 @@ REFERENCE_ORDER = 7           # bands of the radiance the midpoint test evaluate
 RMS_FLOOR = 0.05              # share of the scene's RMS radiance added to every local scale
 MIN_EDGE_FRACTION = 1e-4      # no edge is split below this fraction of the receivers' bounding diagonal
 MAX_PASSES = 24
+RECHECK_SLACK = 1.5           # a mesh refined before is split again only where it errs by 1.5 x tolerance
 PLANE_EPSILON = 1e-6          # within this x a light's radius of its plane a point counts as in it (the
                               # kernel's own planarity limit)
 DEFAULT_MAX_ADDED = 2_000_000
 LUMA = np.array([0.2126, 0.7152, 0.0722])
-_FIELDS = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour")  # averaged
 
 
 def smooth_ratio(tolerance: float) -> float:
@@ -122,13 +122,16 @@ class Refinement:
 
 
 def refine_receivers(lights: LightSet, receivers: Receivers, triangles, tolerance: float = 0.01, *,
-                     objects=None, max_added: int = DEFAULT_MAX_ADDED) -> Refinement:
+                     objects=None, max_added: int = DEFAULT_MAX_ADDED, slack: float = 1.0) -> Refinement:
     """Subdivides receiver triangles until linear interpolation of the unshadowed diffuse radiance
     between sample points meets `tolerance` (see the module docstring).
 
     triangles: (T, 3) indices into receivers, counter-clockwise around the normals; objects: the
     receivers' (name, first vertex, count) ranges (default: one unnamed range); max_added: the
-    most vertices refinement may add (it stops at the first pass that would exceed it and says so).
+    most vertices refinement may add (it stops at the first pass that would exceed it and says so);
+    slack: an edge is split by the test when it errs by more than slack x tolerance (refined_scene
+    uses RECHECK_SLACK on a mesh refined before, so that a re-check does not chase the small shifts
+    of the scale that the added points themselves cause).
     """
     t0 = time.perf_counter()
     if not 0 < tolerance < 1:
@@ -171,7 +174,7 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
             if test.size:
                 err, scale, at_mid[test] = mesh.midpoint_error(edges[test], lit, tolerance)
                 evaluated += len(test)
-                bad = err > tolerance * scale
+                bad = err > slack * tolerance * scale
                 split[test[bad]] = True
                 mesh.remember(edges[test[~bad]], err[~bad] / scale[~bad])
             if not split.any():
@@ -207,12 +210,12 @@ def refined_scene(collected, tolerance: float, *, previous=None, **kw):
     the same sample points (and a shadow trace that is still valid for them)."""
     sides = lit_sides(collected.lights, collected.receivers, collected.receiver_triangles,
                       collected.receiver_objects)
-    start = (sides.receivers, sides.triangles, sides.objects)
+    start, slack = (sides.receivers, sides.triangles, sides.objects), 1.0
     before = getattr(previous, "refinement", None)
     if (before is not None and previous.receiver_key == collected.receiver_key
             and before.sides_key is not None and np.array_equal(before.sides_key, sides.key)):
-        start = (previous.receivers, previous.receiver_triangles, previous.receiver_objects)
-    r = refine_receivers(collected.lights, *start[:2], tolerance, objects=start[2], **kw)
+        start, slack = (previous.receivers, previous.receiver_triangles, previous.receiver_objects), RECHECK_SLACK
+    r = refine_receivers(collected.lights, *start[:2], tolerance, objects=start[2], slack=slack, **kw)
     # counted from the collected mesh (back copies included), not from the mesh it started from
     r = dataclasses.replace(r, original_vertices=len(collected.receivers),
                             original_triangles=len(collected.receiver_triangles),
@@ -349,7 +352,8 @@ class _Mesh:
         self.n0 = len(receivers)
         self.pos = [receivers.positions]
         self.nrm = [receivers.normals]
-        self.extra = {f: [getattr(receivers, f)] for f in _FIELDS if getattr(receivers, f) is not None}
+        self.extra = {f: [getattr(receivers, f)] for f in Receivers.CONTINUOUS_FIELDS
+                      if getattr(receivers, f) is not None}
         self.bsdf = [receivers.bsdf] if receivers.bsdf is not None else None
         self.parent = [np.arange(self.n0)]          # the original vertex each vertex descends from (first end)
         self.tri = tri

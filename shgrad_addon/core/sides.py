@@ -30,8 +30,6 @@ import numpy as np
 from .lights import LightSet, polygon_geometry
 from .plan import Receivers
 
-_PER_VERTEX = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour", "bsdf")
-
 
 @dataclass(frozen=True)
 class Sides:
@@ -101,7 +99,7 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
     negate[M:] = True
     normals = receivers.normals[src] * np.where(negate, -1.0, 1.0)[:, None]
     out = Receivers(receivers.positions[src][order], normals[order], receivers.albedo[src][order])
-    for f in _PER_VERTEX[1:]:
+    for f in Receivers.CONTINUOUS_FIELDS[1:] + Receivers.DISCRETE_FIELDS:
         value = getattr(receivers, f)
         if value is not None:
             setattr(out, f, value[src][order])

@@ -1,0 +1,99 @@
+"""The preview mesh in the operator path, on a scene built the ordinary way: a 4-vertex
+plane floor under an area light is refined before planning, the panel says what was added,
+and after a light moves far the re-check refines where the light went (and only then)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import _ui_helpers as H  # noqa: E402
+from oracle.lambert import polygon_irradiance  # noqa: E402
+
+
+@pytest.fixture
+def scene():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    H.register_addon()
+    sc = bpy.context.scene
+    bpy.ops.mesh.primitive_plane_add(size=8.0)                       # 4 vertices, normal +Z
+    light = bpy.data.lights.new("Area", type='AREA')
+    light.size, light.energy = 0.5, 200.0
+    ob = bpy.data.objects.new("Area", light)
+    ob.location = (1.0, 0.5, 1.0)
+    sc.collection.objects.link(ob)
+    bpy.context.view_layer.update()
+    return sc
+
+
+def _state():
+    from shgrad_addon.blender import state
+    return state
+
+
+def _floor_error(preview, light_ob, rng, n=6000):
+    """Relative RMS of the preview's interpolated floor radiance against Lambert's formula at
+    points drawn uniformly over the floor (the area light as Cycles emits it)."""
+    c = preview.collected
+    name, first, count = next(r for r in c.receiver_objects if r[0] == "Plane")
+    T = c.receiver_triangles.astype(np.int64)
+    T = T[(T[:, 0] >= first) & (T[:, 0] < first + count)]
+    P = c.receivers.positions
+    a = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
+    ti = rng.choice(len(T), n, p=a / a.sum())
+    w = rng.dirichlet([1, 1, 1], n)
+    pts = (P[T[ti]] * w[:, :, None]).sum(1)
+    got = (preview.radiance[T[ti], 0] * w).sum(1)
+    L = c.lights
+    poly = L.polygon(0)
+    want = 0.8 / np.pi * L.radiance[0, 0] * polygon_irradiance(pts, np.tile([0, 0, 1.0], (n, 1)), poly)
+    return float(np.sqrt(np.mean((got - want) ** 2)) / np.sqrt(np.mean(want ** 2)))
+
+
+def test_a_four_vertex_floor_is_refined_and_the_panel_says_so(scene):
+    assert bpy.ops.shgrad.bake() == {'FINISHED'}
+    preview = _state().get(scene.name)
+    r = preview.collected.refinement
+    assert r.original_vertices == 4 and r.added > 100
+    assert len(preview.radiance) == len(preview.collected.receivers) == 4 + r.added
+    err = _floor_error(preview, bpy.data.objects["Area"], np.random.default_rng(0))
+    # the order's SH truncation and the grid are in the preview too: the tolerance, with room for them
+    assert err < 2 * preview.plan.tolerance, err
+    assert any("sample points added" in line for line in H.draw_panel())
+    assert any("receivers refined" in n for n in preview.plan.notes)
+
+
+def test_after_a_light_moves_far_the_recheck_refines_where_it_went(scene):
+    from shgrad_addon.blender import baking
+
+    bpy.ops.shgrad.bake()
+    first = _state().get(scene.name)
+    bpy.data.objects["Area"].location = (-2.5, -2.0, 0.8)
+    bpy.context.view_layer.update()                    # the live handler follows the edit
+    moved = _state().get(scene.name)
+    assert moved is first and moved.updates >= 1
+    stale = _floor_error(moved, bpy.data.objects["Area"], np.random.default_rng(1))
+    # the re-check once edits pause (its timer, run here by hand: no event loop in background mode)
+    baking._refine_due[scene.name] = 0.0
+    assert baking.refining(scene.name)
+    baking.refine_when_idle(scene.name, threaded=False)
+    refined = _state().get(scene.name)
+    assert not baking.refining(scene.name)
+    assert refined is not first and len(refined.collected.receivers) > len(first.collected.receivers)
+    # the first bake's points are kept, object by object (refinement only adds)
+    c0, c1 = first.collected, refined.collected
+    for (name, f0, n0), (_, f1, n1) in zip(c0.receiver_objects, c1.receiver_objects):
+        np.testing.assert_array_equal(c1.receivers.positions[f1:f1 + n0], c0.receivers.positions[f0:f0 + n0])
+    err = _floor_error(refined, bpy.data.objects["Area"], np.random.default_rng(1))
+    assert err < 2 * refined.plan.tolerance < stale, (err, stale)
+    # nothing moved since: the next re-check changes nothing and says so
+    baking._refine_due[scene.name] = 0.0
+    baking.refine_when_idle(scene.name, threaded=False)
+    assert _state().get(scene.name) is refined
+    assert "still meet the tolerance" in _state().message(scene.name)[1]
