@@ -288,7 +288,8 @@ class _Materials:
             s.specular_level = (self._value(node, "Specular IOR Level", notes, where)
                                 if "Specular IOR Level" in node.inputs else 0.5)
             s.ior = self._value(node, "IOR", notes, where) if "IOR" in node.inputs else 1.5
-        if getattr(node, "distribution", "GGX") not in ("GGX", "SHARP"):
+        has_lobe = bsdf == 2 or s.metallic > 0 or s.specular_level > 0
+        if has_lobe and getattr(node, "distribution", "GGX") not in ("GGX", "SHARP"):
             notes.append(f"{where}: {node.distribution} reflection is previewed as single-scatter GGX "
                          f"(multiscatter adds up to ~10-30 % at high roughness)")
         if "Anisotropy" in node.inputs and (node.inputs["Anisotropy"].is_linked
@@ -300,8 +301,10 @@ class _Materials:
         if material is None:
             s = _nothing()
             s.albedo = np.full(3, DEFAULT_ALBEDO)
-            s.notes.append("no material: Cycles' default surface (Principled, base colour 0.8) "
-                           "previewed as diffuse 0.8")
+            # Cycles' default surface: Principled, base colour 0.8, roughness 0.5, IOR 1.5,
+            # Specular IOR Level 0.5 (its dielectric layer is previewed like any Principled's)
+            s.bsdf, s.specular_colour = 1, s.albedo.copy()
+            s.notes.append("no material: Cycles' default surface (Principled, base colour 0.8)")
             return s
         where = f"material '{material.name}'"
         tree = material.node_tree

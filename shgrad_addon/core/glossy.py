@@ -41,8 +41,9 @@ Materials (Receivers' optional fields, filled by the collector):
     (1-m) F90_d; the diffuse part is (1-m) base, dimmed by 1 - E_d(mu) with E_d
     = F0_d A_0 + F90_d B_0 the dielectric layer's albedo (Cycles' energy-
     conserving layering).
-  A Principled surface with metallic = 0 is previewed diffuse (its dielectric
-  highlight is left out so that default materials keep the diffuse order).
+  A Principled surface with metallic = 0 keeps its dielectric layer (the default
+  material's ~4 % highlight and its diffuse dimming, as Cycles); only Specular IOR
+  Level 0 makes it purely diffuse.
   Not modelled: specular tint, coat, sheen, anisotropy, multiscatter GGX's
   extra energy (Cycles' default distribution; tests use 'GGX').
 
@@ -228,10 +229,10 @@ def material_weights(receivers):
     f0[gl] = colour[gl]
     f90[gl] = colour[gl]
     albedo[gl] = 0.0
-    # A Principled surface with no metal stays diffuse: its ~4 % dielectric highlight alone
-    # would raise every default material's scene to a glossy order and cost (left out, as
-    # before); with some metal the dielectric part is shaded too.
-    pr = (kind == BSDF_PRINCIPLED) & (metallic > 0)
+    # Every Principled surface has its dielectric layer, as Cycles renders it (the default
+    # material included: a ~4 % highlight, and the diffuse dimmed by the layer's albedo);
+    # Specular IOR Level 0 and no metal leave it diffuse (F0 = F90 = 0).
+    pr = kind == BSDF_PRINCIPLED
     d = np.minimum(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * level, 1.0)
     d90 = np.minimum(1.0, 50.0 * d)
     m = metallic[:, None]

@@ -205,9 +205,15 @@ def test_principled_and_glossy_weights():
     np.testing.assert_allclose(f90[1], 1.0)
     np.testing.assert_allclose(f0d[1], 0.04)
     np.testing.assert_allclose(albedo[1], 0.75 * 0.8)
-    plain = _floor(n=1, bsdf=1, metallic=0.0)                    # no metal: previewed diffuse
-    assert len(glossy.glossy_indices(plain)) == 0
-    np.testing.assert_allclose(glossy.material_weights(plain)[3], 0.8)
+    # no metal: the dielectric layer alone (Cycles' default material), diffuse undimmed here
+    # (the shader dims it by the layer's albedo); Specular IOR Level 0 leaves it diffuse
+    plain = _floor(n=1, bsdf=1, metallic=0.0)
+    assert len(glossy.glossy_indices(plain)) == len(plain)
+    p_f0, p_f90, p_f0d, p_albedo = glossy.material_weights(plain)
+    np.testing.assert_allclose(p_f0, 0.04)
+    np.testing.assert_allclose(p_f90, 1.0)
+    np.testing.assert_allclose(p_albedo, 0.8)
+    assert len(glossy.glossy_indices(_floor(n=1, bsdf=1, metallic=0.0, specular_level=0.0))) == 0
     np.testing.assert_allclose(f0[2], [0.9, 0.5, 0.1])          # Glossy BSDF: colour, no Fresnel
     np.testing.assert_allclose(f90[2], [0.9, 0.5, 0.1])
     np.testing.assert_allclose(albedo[2], 0.0)

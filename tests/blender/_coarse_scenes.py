@@ -1,0 +1,374 @@
+"""Coarse scenes, built the way artists build them (issue 16).
+
+Every builder starts from an empty file (_cycles_scenes.reset()), builds its
+scene with ordinary operators and materials -- bpy.ops.mesh.primitive_plane_add /
+primitive_cube_add / primitive_uv_sphere_add, Principled BSDF materials, Area
+lights from bpy.data.lights.new(type='AREA'), emissive meshes through an
+Emission shader or Principled emission -- sets a scene camera that the
+receivers fill most of, a small output resolution, and returns a small dict:
+
+  name        the scene's name (a key of SCENES)
+  camera      the camera object's name
+  resolution  (width, height) in pixels
+  description one line: what the scene is
+
+The scene is then ready to render or to save as a .blend (nothing else is
+left selected or in edit mode). The receivers are what the artist made: a
+floor of 4 vertices, single-quad walls, Blender's primitives; the preview is
+asked to match Cycles on them all the same.
+
+Scenes (SCENES maps name -> builder):
+
+  floor_lights             an 8 m plane floor (4 vertices) under two emissive quads
+                           (Emission shader) and a rectangle and a disk Area light,
+                           all facing down 1-2 m up; diffuse Principled (Specular IOR
+                           Level 0, base colour 0.8)
+  floor_lights_subdivided  the same, the floor subdivided 100 x 100 (10201 vertices):
+                           the dense reference of floor_lights
+  cornell_box_in           the Cornell box from Cornell's published data (mm -> m):
+                           one quad per wall, the two blocks as cubes, the light a
+                           one-sided emissive quad 1 mm under the ceiling; wall normals
+                           point into the box; camera at the open front
+  cornell_box_out          the same with every wall's normals pointing out of the box
+                           (as imported or mirrored models have them)
+  default_like             Blender's default-like scene: a 10 m plane, the default cube
+                           on it, one 800 W Area light; default Principled materials
+                           (Specular IOR Level 0.5, roughness 0.5): the dielectric
+                           specular shows (reported, not asserted)
+  room                     an interior of single quads (floor, four walls, ceiling, normals
+                           inward), a UV sphere and a cube on the floor, a rectangle Area
+                           light under the ceiling, a disk Area light near a wall, two
+                           emissive strips (Principled emission: lights *and* receivers)
+                           on two walls; diffuse Principled
+
+Cornell box coordinates: Cornell's data is in mm with y up, the light at
+y = 548.8 and the open front at z = 0. Here Blender x = (278 - x_c) / 1000,
+y = z_c / 1000, z = y_c / 1000 (a rotation: the red wall stays on the
+camera's left). The walls are made axis-aligned (556 x 559.2 x 548.8 mm):
+the published floor and left wall are a few mm off square and the left wall
+is not planar, which would test non-planar quads, not coarse meshes. The
+light, the blocks and the camera are Cornell's (the blocks as rotated cubes
+of their measured footprints and heights).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _cycles_scenes as S  # noqa: E402
+from bpy_helpers import material_tree  # noqa: E402
+
+reset = S.reset
+area_light = S.area_light
+
+
+# --------------------------------------------------------------------------- building blocks
+
+def principled(name, color=(0.8, 0.8, 0.8), specular=0.0, roughness=0.5, emission=None, strength=0.0):
+    """A Principled BSDF material as the material panel makes it (its defaults: roughness 0.5,
+    IOR 1.5), with Specular IOR Level `specular` (0 = diffuse only; 0.5 is Blender's default)
+    and, optionally, Emission Color `emission` x Emission Strength `strength`."""
+    m = bpy.data.materials.new(name)
+    if m.node_tree is None:          # Blender 4.2: a new material has no nodes until use_nodes
+        m.use_nodes = True
+    nt = m.node_tree
+    p = next((n for n in nt.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled"), None)
+    if p is None:                    # a material without the default tree: build it
+        m, nt, out = material_tree(name)
+        p = nt.nodes.new("ShaderNodeBsdfPrincipled")
+        nt.links.new(p.outputs[0], out.inputs["Surface"])
+    p.inputs["Base Color"].default_value = (*color, 1)
+    p.inputs["Specular IOR Level"].default_value = specular
+    p.inputs["Roughness"].default_value = roughness
+    if emission is not None:
+        p.inputs["Emission Color"].default_value = (*emission, 1)
+        p.inputs["Emission Strength"].default_value = strength
+    return m
+
+
+def emission(color=(1, 1, 1), strength=1.0, front_only=False, name="Emit"):
+    """An Emission shader material (two-sided in Cycles), or front side only (Mix by Backfacing,
+    with the FRONT emission-sampling hint)."""
+    m = S.emission(color, strength, front_only=front_only, name=name)
+    if front_only:
+        m.cycles.emission_sampling = "FRONT"
+    return m
+
+
+def _active(name, material):
+    ob = bpy.context.active_object
+    ob.name = ob.data.name = name
+    if material is not None:
+        ob.data.materials.append(material)
+    return ob
+
+
+def plane(name, material, size=2.0, location=(0, 0, 0), rotation=(0, 0, 0), scale=(1, 1, 1)):
+    """bpy.ops.mesh.primitive_plane_add: one quad (4 vertices), normal = the object's local +Z."""
+    bpy.ops.mesh.primitive_plane_add(size=size, location=location, rotation=rotation)
+    ob = _active(name, material)
+    ob.scale = scale
+    return ob
+
+
+def cube(name, material, size=2.0, location=(0, 0, 0), rotation=(0, 0, 0), scale=(1, 1, 1)):
+    """bpy.ops.mesh.primitive_cube_add: 6 quads, 8 vertices, flat shaded."""
+    bpy.ops.mesh.primitive_cube_add(size=size, location=location, rotation=rotation)
+    ob = _active(name, material)
+    ob.scale = scale
+    return ob
+
+
+def uv_sphere(name, material, radius=1.0, location=(0, 0, 0), smooth=True):
+    """bpy.ops.mesh.primitive_uv_sphere_add with its defaults (32 segments, 16 rings)."""
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=radius, location=location)
+    ob = _active(name, material)
+    if smooth:
+        bpy.ops.object.shade_smooth()
+    return ob
+
+
+def subdivide(ob, cuts):
+    """Edit mode > Subdivide with `cuts` cuts on every edge (a quad becomes (cuts+1)^2 quads)."""
+    bpy.ops.object.select_all(action="DESELECT")
+    ob.select_set(True)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.mesh.subdivide(number_cuts=cuts)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    return ob
+
+
+def flip_normals(ob):
+    """Edit mode > Mesh > Normals > Flip on the whole mesh (the faces' winding reversed)."""
+    ob.data.flip_normals()
+    ob.data.update()
+    return ob
+
+
+def camera(location, target, resolution, lens=35.0, up=(0, 0, 1), sensor=36.0, clip=(0.05, 100.0)):
+    """A perspective scene camera at `location` looking at `target`, `resolution` = (w, h) px."""
+    ob = S.camera(location, target, 8, lens=lens, clip=clip, up=up)
+    ob.data.sensor_width = sensor
+    r = bpy.context.scene.render
+    r.resolution_x, r.resolution_y = resolution
+    r.resolution_percentage = 100
+    return ob
+
+
+def _finish(name, cam, description):
+    bpy.ops.object.select_all(action="DESELECT")
+    sc = bpy.context.scene
+    return dict(name=name, camera=cam.name, resolution=(sc.render.resolution_x, sc.render.resolution_y),
+                description=description)
+
+
+# --------------------------------------------------------------------------- the scenes
+
+FLOOR_RES = (96, 72)
+
+
+def floor_lights(subdivisions=0, resolution=FLOOR_RES, name="floor_lights"):
+    """An 8 m plane floor under four downward lights 1-2 m up (see the module docstring)."""
+    reset()
+    fl = plane("Floor", principled("Floor", (0.8, 0.8, 0.8), specular=0.0), size=8.0)
+    if subdivisions:
+        subdivide(fl, subdivisions - 1)
+    down = (math.pi, 0.0, 0.0)      # a plane turned over: its normal -Z
+    plane("Panel A", emission((1.0, 0.9, 0.75), 6.0, name="Panel A"), size=1.0, location=(-1.8, 1.2, 1.2),
+          rotation=down, scale=(0.7, 0.45, 1))
+    plane("Panel B", emission((0.7, 0.85, 1.0), 4.0, name="Panel B"), size=0.5, location=(2.0, 1.8, 1.8),
+          rotation=(math.pi, 0.0, 0.4))
+    area_light("Rect", "RECTANGLE", 1.2, 250.0, (1.6, -1.4, 1.5), size_y=0.4, rotation=(0, 0, 0.3))   # faces -Z
+    area_light("Disk", "DISK", 0.8, 120.0, (-1.7, -1.6, 1.0), color=(1.0, 0.8, 0.6))
+    cam = camera((0.0, -4.2, 7.6), (0.0, 0.3, 0.0), resolution, lens=44.0)
+    mesh_text = f"{subdivisions} x {subdivisions} quads" if subdivisions else "4 vertices"
+    return _finish(name, cam, f"8 m plane floor ({mesh_text}), 2 emissive quads + rectangle and disk Area lights")
+
+
+def floor_lights_subdivided(resolution=FLOOR_RES):
+    return floor_lights(subdivisions=100, resolution=resolution, name="floor_lights_subdivided")
+
+
+# Cornell's published data (mm, y up): https://www.graphics.cornell.edu/online/box/data.html
+CORNELL_BOX = (556.0, 548.8, 559.2)        # x (width), y (height), z (depth) of the room
+CORNELL_LIGHT = ((343.0, 227.0), (213.0, 332.0), 548.8)    # x/z corners, height
+CORNELL_SHORT = [(130.0, 65.0), (82.0, 225.0), (240.0, 272.0), (290.0, 114.0)], 165.0
+CORNELL_TALL = [(423.0, 247.0), (265.0, 296.0), (314.0, 456.0), (472.0, 406.0)], 330.0
+CORNELL_CAMERA = dict(eye=(278.0, 273.0, -800.0), lens=35.0, sensor=25.0)
+CORNELL_WHITE, CORNELL_RED, CORNELL_GREEN = (0.725, 0.71, 0.68), (0.63, 0.065, 0.05), (0.14, 0.45, 0.091)
+CORNELL_RES = (64, 64)
+
+
+def _cornell(x, z, y=0.0):
+    """Cornell (x, y, z) in mm -> Blender world metres (z up, the front opening at y = 0)."""
+    return ((278.0 - x) / 1000.0, z / 1000.0, y / 1000.0)
+
+
+def _block(name, material, footprint, height):
+    """A cube scaled and turned to a Cornell block's measured footprint (4 x/z corners) and height."""
+    p = np.array([_cornell(x, z)[:2] for x, z in footprint])
+    c = p.mean(axis=0)
+    e1, e2 = p[1] - p[0], p[3] - p[0]
+    angle = math.atan2(e2[1], e2[0])
+    cube(name, material, size=1.0, location=(c[0], c[1], height / 2000.0), rotation=(0, 0, angle),
+         scale=(np.linalg.norm(e2), np.linalg.norm(e1), height / 1000.0))
+
+
+def cornell_box(normals_in=True, resolution=CORNELL_RES):
+    reset()
+    W, H, D = (v / 1000.0 for v in CORNELL_BOX)
+    white = principled("White", CORNELL_WHITE)
+    red = principled("Red", CORNELL_RED)
+    green = principled("Green", CORNELL_GREEN)
+    # primitive planes (normal local +Z) turned so that their normals point into the box
+    h = math.pi / 2
+    walls = [
+        plane("Floor", white, 1.0, (0, D / 2, 0), (0, 0, 0), (W, D, 1)),                 # +Z
+        plane("Ceiling", white, 1.0, (0, D / 2, H), (math.pi, 0, 0), (W, D, 1)),         # -Z
+        plane("Back", white, 1.0, (0, D, H / 2), (h, 0, 0), (W, H, 1)),                  # -Y
+        plane("Left", red, 1.0, (-W / 2, D / 2, H / 2), (0, h, 0), (H, D, 1)),           # +X (red, camera's left)
+        plane("Right", green, 1.0, (W / 2, D / 2, H / 2), (0, -h, 0), (H, D, 1)),        # -X
+    ]
+    if not normals_in:
+        for w in walls:
+            flip_normals(w)
+    _block("Short block", white, *CORNELL_SHORT)
+    _block("Tall block", white, *CORNELL_TALL)
+    (x0, z0), (x1, z1), y = CORNELL_LIGHT
+    a, b = _cornell(x0, z0), _cornell(x1, z1)
+    # one-sided emitter 1 mm under the ceiling, front side down (a plane turned over)
+    plane("Light", emission((1.0, 0.85, 0.6), 40.0, front_only=True, name="Light"), 1.0,
+          ((a[0] + b[0]) / 2, (a[1] + b[1]) / 2, y / 1000.0 - 0.001), (math.pi, 0, 0),
+          (abs(b[0] - a[0]), abs(b[1] - a[1]), 1))
+    ex, ey, ez = CORNELL_CAMERA["eye"]
+    eye = _cornell(ex, ez, ey)
+    cam = camera(eye, (eye[0], eye[1] + 1.0, eye[2]), resolution, lens=CORNELL_CAMERA["lens"],
+                 sensor=CORNELL_CAMERA["sensor"])
+    name = "cornell_box_in" if normals_in else "cornell_box_out"
+    return _finish(name, cam, "Cornell box, one quad per wall, wall normals "
+                              + ("into the box" if normals_in else "out of the box (flipped)"))
+
+
+def cornell_box_in(resolution=CORNELL_RES):
+    return cornell_box(True, resolution)
+
+
+def cornell_box_out(resolution=CORNELL_RES):
+    return cornell_box(False, resolution)
+
+
+def default_like(resolution=FLOOR_RES):
+    """Blender's start-up scene, near enough: a 10 m plane, the 2 m default cube on it, one Area light
+    and the default camera; default Principled materials (specular 0.5, roughness 0.5)."""
+    reset()
+    plane("Plane", principled("Material", specular=0.5), size=10.0)
+    cube("Cube", principled("Material.001", specular=0.5), size=2.0, location=(0, 0, 1.0))
+    area_light("Area", "SQUARE", 1.5, 800.0, (2.2, -1.6, 4.2), rotation=(math.radians(20), math.radians(25), 0))
+    cam = camera((7.3589, -6.9258, 4.9583), (0.0, 0.0, 0.6), resolution, lens=50.0)   # the default camera's place
+    return _finish("default_like", cam, "10 m plane + default cube + one 800 W Area light, default Principled")
+
+
+ROOM = (5.0, 4.0, 2.8)          # x, y, z extents (m); the floor's centre at the origin
+ROOM_RES = (96, 72)
+
+
+def room(resolution=ROOM_RES):
+    reset()
+    X, Y, Z = ROOM
+    wall = principled("Wall", (0.75, 0.72, 0.68))
+    h = math.pi / 2
+    plane("Floor", principled("Floor", (0.55, 0.45, 0.35)), 1.0, (0, 0, 0), (0, 0, 0), (X, Y, 1))     # +Z
+    plane("Ceiling", wall, 1.0, (0, 0, Z), (math.pi, 0, 0), (X, Y, 1))                              # -Z
+    plane("Wall N", wall, 1.0, (0, Y / 2, Z / 2), (h, 0, 0), (X, Z, 1))                               # -Y
+    plane("Wall S", wall, 1.0, (0, -Y / 2, Z / 2), (-h, 0, 0), (X, Z, 1))                             # +Y
+    plane("Wall W", principled("Wall W", (0.35, 0.5, 0.7)), 1.0, (-X / 2, 0, Z / 2), (0, h, 0), (Z, Y, 1))   # +X
+    plane("Wall E", wall, 1.0, (X / 2, 0, Z / 2), (0, -h, 0), (Z, Y, 1))                              # -X
+    uv_sphere("Sphere", principled("Sphere", (0.8, 0.3, 0.2)), radius=0.45, location=(-0.7, 0.6, 0.45))
+    cube("Box", principled("Box", (0.3, 0.6, 0.35)), size=0.7, location=(1.0, 0.9, 0.35), rotation=(0, 0, 0.5))
+    # lights: a ceiling panel (faces -Z), a disk near the west wall turned toward the room,
+    # two emissive strips 2 cm off the north and east walls facing into the room
+    area_light("Ceiling panel", "RECTANGLE", 1.4, 400.0, (0.2, 0.1, Z - 0.02), size_y=0.6)
+    area_light("Wall disk", "DISK", 0.5, 90.0, (-X / 2 + 0.4, -0.8, 1.7), rotation=(0, -1.1, 0),
+               color=(1.0, 0.75, 0.5))
+    strip = principled("Strip", (0.8, 0.8, 0.8), emission=(1.0, 0.95, 0.85), strength=8.0)
+    plane("Strip N", strip, 1.0, (-0.6, Y / 2 - 0.02, 2.1), (h, 0, 0), (1.6, 0.08, 1))
+    plane("Strip E", strip, 1.0, (X / 2 - 0.02, 0.4, 1.2), (0, -h, 0), (0.08, 1.4, 1))
+    cam = camera((-0.4, -Y / 2 + 0.3, 1.5), (0.5, 0.8, 0.8), resolution, lens=16.0)
+    return _finish("room", cam, "single-quad room, sphere + cube, ceiling + disk Area lights, 2 emissive strips")
+
+
+SCENES = {
+    "floor_lights": floor_lights,
+    "floor_lights_subdivided": floor_lights_subdivided,
+    "cornell_box_in": cornell_box_in,
+    "cornell_box_out": cornell_box_out,
+    "default_like": default_like,
+    "room": room,
+}
+
+
+def build(name, resolution=None, path=None) -> dict:
+    """Builds scene `name` (optionally at another resolution) and, with `path`, saves it as a .blend
+    (a copy: the session keeps the scene). Returns the builder's dict, with "blend" when saved."""
+    builder = SCENES[name]
+    info = builder() if resolution is None else builder(resolution=tuple(resolution))
+    if path is not None:
+        bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+        info["blend"] = str(path)
+    return info
+
+
+# --------------------------------------------------------------------------- the batch command
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+PREVIEW_SAMPLES = 4     # the preview's N x N samples per pixel, box-filtered like Cycles' BOX filter
+
+
+def bake(blend, out, spp=None, *, preview_samples=PREVIEW_SAMPLES, root=ROOT, python=None, timeout=600, extra=()):
+    """Runs ``python -m shgrad_addon bake BLEND --out OUT [--cycles SPP] --preview-samples N --quiet``
+    as scripts run it (a subprocess of this Python, the package imported from `root`). Returns a dict:
+    rc, stdout, stderr, wall (seconds, the whole subprocess), report (report.json, or None when none
+    was written), frame (report["frames"][0] or None), command.
+
+    preview_samples: at the default 1 the preview takes one sample at each pixel's centre while
+    Cycles averages the pixel (BOX filter), which at these resolutions alone costs a few % of rel.
+    RMSE along high-contrast edges (measured: the Cornell box subdivided 64 x 64 per wall gives
+    0.100 at 1 sample, 0.026 at 4 x 4); 4 x 4 makes the comparison one of shading."""
+    root = Path(root)
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [python or sys.executable, "-m", "shgrad_addon", "bake", str(blend), "--out", str(out), "--quiet",
+           "--preview-samples", str(int(preview_samples))]
+    if spp:
+        cmd += ["--cycles", str(int(spp))]
+    cmd += list(map(str, extra))
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=timeout)
+    wall = time.perf_counter() - t0
+    report_path = Path(out) / "report.json"
+    report = json.loads(report_path.read_text()) if p.returncode == 0 and report_path.exists() else None
+    frame = report["frames"][0] if report and report.get("frames") else None
+    return dict(rc=p.returncode, stdout=p.stdout, stderr=p.stderr, wall=wall, report=report, frame=frame,
+                command=" ".join(cmd))
+
+
+# the batch report's per-frame stages that are not the bake itself (everything else -- collect,
+# refine receivers, plan, bake, radiance, update, whatever stage comes next -- is)
+NOT_BAKE_STAGES = {"frame_set", "write cache", "preview render", "write preview", "cycles render", "compare", "total"}
+
+
+def bake_seconds(frame: dict) -> float:
+    """Seconds of frame `frame` (report.json's frames[i]) spent baking: collect to radiance."""
+    return float(sum(v for k, v in frame["seconds"].items() if k not in NOT_BAKE_STAGES))

@@ -1,0 +1,141 @@
+"""The preview against Cycles on coarse meshes, as artists build them (issue 16).
+
+Scenes from tests/blender/_coarse_scenes.py, built with ordinary operators (a plane floor of 4
+vertices, single-quad walls, Blender's primitives, Principled BSDF materials, Area lights and
+emissive meshes), saved as .blend files and baked by the batch command as scripts run it:
+
+    python -m shgrad_addon bake SCENE.blend --out DIR --cycles SPP --preview-samples 4 --quiet
+
+(4 x 4 preview samples per pixel, box-filtered like Cycles: at 1 sample the pixel-centre sampling
+alone costs a few % along edges at these resolutions). From its report.json (frames[0]["cycles"],
+over the compared pixels: receivers in both images, not next to a directly seen light):
+
+  test_coarse_scene_matches_cycles[floor_lights | cornell_box_in | cornell_box_out | default_like | room]
+      rel. RMSE <= 0.05 and |mean ratio - 1| <= 0.03, and the preview covers what Cycles covers
+      (>= 99 % of Cycles' fully covered pixels), so that nothing is compared away;
+  test_coarse_floor_matches_subdivided_floor
+      the 4-vertex floor's preview against the 100 x 100 subdivided floor's (same lights, same
+      camera, no Cycles): rel. RMSE <= 0.02 over the pixels both cover.
+
+A preview that shades the artist's vertices only (Gouraud over quads metres wide) fails these;
+that is the point: they are the target of issue 16, not a record of today's numbers.
+
+Measured when written (Cycles 5.0, 2 cores):
+  - Cycles noise of one render at SCENE_SPP (rel. RMSE between seeds 0 and 1 / sqrt 2):
+    floor_lights ~0.6 %, cornell_box_in ~0.5 %, room ~0.7 % (64 spp: 1.1 %, 0.8 %, 1.7 %);
+  - the same scenes with every single-quad wall subdivided 64 x 64 and every cube face 16 x 16
+    (the receivers dense enough for per-vertex shading): cornell_box_in 0.026 (mean ratio 1.005),
+    room 0.008 (1.000); floor_lights_subdivided against Cycles 0.004-0.007; so the bounds leave
+    room for Cycles noise and the SH error, and a preview that samples a coarse mesh where shading
+    needs it can meet them;
+  - the coarse scenes before receiver refinement (04f9d44, vertex shading only): rel. RMSE
+    floor_lights 0.974, cornell_box_in 0.767, room 0.729 (mean ratios 0.04, 0.34, 0.31); with
+    the first refinement wired into the batch command (working tree after c29379c): 0.008,
+    0.027, 0.010 (bench/report_coarse.py prints the table); cornell_box_out 0.956 until receivers
+    were shaded on the side the lights reach, then 0.025 like the inward box; default_like 0.064
+    (mean ratio 1.058: no dielectric layer) until every Principled surface kept it, then 0.014;
+  - the module: 15-35 s (four bakes, three with Cycles ~6 s together; the rest is mostly the
+    room's refinement, 0.6-20 s in the working trees it was run on).
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+pytest.importorskip("moderngl")
+oiio = pytest.importorskip("OpenImageIO")
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _coarse_scenes as C  # noqa: E402
+from shgrad_addon.render.compare import compare_images, comparison_mask  # noqa: E402
+
+# Cycles noise 0.4-0.7 %, see above; cornell_box_out is the box with every wall's normals out of it
+# (two-sided receivers), default_like keeps Principled's default specular (its dielectric layer)
+SCENE_SPP = {"floor_lights": 128, "cornell_box_in": 128, "cornell_box_out": 128, "default_like": 128, "room": 256}
+MAX_REL_RMSE = 0.05
+MAX_MEAN_RATIO_OFF = 0.03
+MIN_COVERAGE = 0.99          # of Cycles' fully covered pixels, the preview covers at least this fraction
+MAX_FLOOR_REL_RMSE = 0.02    # the 4-vertex floor's preview against the subdivided floor's
+
+
+def _read_rgba(path) -> np.ndarray:
+    buf = oiio.ImageBuf(str(path))
+    assert not buf.has_error, f"cannot read {path}: {buf.geterror()}"
+    return np.asarray(buf.get_pixels(oiio.FLOAT), np.float64)
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory):
+    """name -> the bake of that scene (built, saved, baked once per module; with Cycles when the
+    scene has an entry in SCENE_SPP)."""
+    work = tmp_path_factory.mktemp("coarse")
+    done = {}
+
+    def get(name):
+        if name not in done:
+            info = C.build(name, path=work / f"{name}.blend")
+            out = work / name
+            r = C.bake(info["blend"], out, SCENE_SPP.get(name), timeout=300)
+            r.update(info=info, out=out)
+            if r["rc"] != 0 or r["frame"] is None:
+                tail = "\n".join(r["stderr"].strip().splitlines()[-6:])
+                pytest.fail(f"{name}: the batch command failed (exit {r['rc']}): {r['command']}\n{tail}")
+            done[name] = r
+        return done[name]
+
+    yield get
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def _figures(name, r) -> str:
+    f = r["frame"]
+    c = f["cycles"]
+    s = f["seconds"]
+    bake_s = C.bake_seconds(f)
+    return (f"{name}: rel. RMSE {c['rel_rmse']:.4f} (bound {MAX_REL_RMSE}), mean ratio {c['mean_ratio']:.4f} "
+            f"(bound 1 +- {MAX_MEAN_RATIO_OFF}), PSNR {c['psnr']:.1f} dB over {c['pixels']} / {c['pixels_total']} px; "
+            f"{f['receivers']} receivers, {f['triangles']} triangles, {f['lights_found']} light polygons, "
+            f"bake {bake_s:.3f} s, Cycles {c['samples']} spp {s.get('cycles render', float('nan')):.2f} s")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(SCENE_SPP))
+def test_coarse_scene_matches_cycles(baked, name):
+    r = baked(name)
+    c = r["frame"]["cycles"]
+    prev = _read_rgba(r["out"] / r["frame"]["files"]["preview_exr"])
+    cyc = _read_rgba(r["out"] / r["frame"]["files"]["cycles_exr"])
+    full = cyc[..., 3] >= 0.999
+    coverage = float((prev[..., 3][full] >= 0.999).mean()) if full.any() else float("nan")
+    figures = _figures(name, r) + f"; the preview covers {coverage:.4f} of Cycles' covered pixels"
+    print(figures)
+    failed = []
+    if not coverage >= MIN_COVERAGE:
+        failed.append(f"coverage {coverage:.4f} < {MIN_COVERAGE}")
+    if not c["rel_rmse"] <= MAX_REL_RMSE:
+        failed.append(f"rel. RMSE {c['rel_rmse']:.4f} > {MAX_REL_RMSE}")
+    if not abs(c["mean_ratio"] - 1.0) <= MAX_MEAN_RATIO_OFF:
+        failed.append(f"mean ratio {c['mean_ratio']:.4f} off 1 by more than {MAX_MEAN_RATIO_OFF}")
+    assert not failed, "; ".join(failed) + "\n" + figures + f"\n(images: {r['out']})"
+
+
+@pytest.mark.slow
+def test_coarse_floor_matches_subdivided_floor(baked):
+    coarse, dense = baked("floor_lights"), baked("floor_lights_subdivided")
+    assert coarse["info"]["camera"] == dense["info"]["camera"]
+    p = _read_rgba(coarse["out"] / coarse["frame"]["files"]["preview_exr"])
+    q = _read_rgba(dense["out"] / dense["frame"]["files"]["preview_exr"])
+    assert p.shape == q.shape
+    mask = comparison_mask(p[..., 3], q[..., 3])
+    s = compare_images(p, q, mask)
+    figures = (f"floor_lights ({coarse['frame']['receivers']} receivers) against floor_lights_subdivided "
+               f"({dense['frame']['receivers']} receivers), previews only: rel. RMSE {s['rel_rmse']:.4f} "
+               f"(bound {MAX_FLOOR_REL_RMSE}), mean ratio {s['mean_ratio']:.4f} over {s['pixels']} / "
+               f"{s['pixels_total']} px")
+    print(figures)
+    assert s["pixels"] >= 0.9 * mask.size, figures + ": the previews cover too little of the image to compare"
+    assert s["rel_rmse"] <= MAX_FLOOR_REL_RMSE, figures + f"\n(images: {coarse['out']}, {dense['out']})"
