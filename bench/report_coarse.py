@@ -97,22 +97,27 @@ def run_scene(name, work: Path, out: Path, spp: int, resolution, shgrad_root: Pa
                cycles_seconds=s.get("cycles render", math.nan), frame_seconds=s["total"],
                rel_rmse=c.get("rel_rmse", math.nan), mean_ratio=c.get("mean_ratio", math.nan),
                psnr=c.get("psnr", math.nan), pixels=c.get("pixels", 0), pixels_total=c.get("pixels_total", 0),
-               seconds=s)
+               seconds=s, collected=int(f.get("refinement", {}).get("collected_vertices", f["receivers"])),
+               # the preview's own error estimates, beside the measured error
+               est_interpolation=float(f.get("refinement", {}).get("error_rms", math.nan)),
+               est_truncation=float(res["report"]["plans"][0]["truncation_error"]))
     return row
 
 
 def table(rows) -> list[str]:
-    md = ["| scene | receivers (vertices) | bake s | of which refine s | preview s | Cycles spp | Cycles s "
-          "| rel. RMSE vs Cycles | mean ratio | pixels compared | wall s |",
-          "|---|---|---|---|---|---|---|---|---|---|---|"]
+    md = ["| scene | vertices collected / shaded | SH order | bake s | of which refine s | preview s | Cycles spp "
+          "| Cycles s | rel. RMSE vs Cycles | mean ratio | estimated: interpolation, SH truncation (RMS) "
+          "| pixels compared | wall s |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if not r["ok"]:
-            md.append(f"| {r['scene']} | - | - | - | - | {r['spp']} | - | FAILED (exit {r['rc']}): {r['error']} "
-                      f"| - | - | {r['wall_seconds']:.1f} |")
+            md.append(f"| {r['scene']} | - | - | - | - | - | {r['spp']} | - | FAILED (exit {r['rc']}): {r['error']} "
+                      f"| - | - | - | {r['wall_seconds']:.1f} |")
             continue
-        md.append(f"| {r['scene']} | {r['receivers']} | {r['bake_seconds']:.3f} | {r['refine_seconds']:.3f} "
-                  f"| {r['preview_seconds']:.3f} "
+        md.append(f"| {r['scene']} | {r['collected']} / {r['receivers']} | {r['order']} | {r['bake_seconds']:.3f} "
+                  f"| {r['refine_seconds']:.3f} | {r['preview_seconds']:.3f} "
                   f"| {r['spp']} | {r['cycles_seconds']:.2f} | {r['rel_rmse']:.4f} | {r['mean_ratio']:.4f} "
+                  f"| {r['est_interpolation']:.1e}, {r['est_truncation']:.1e} "
                   f"| {r['pixels']} / {r['pixels_total']} | {r['wall_seconds']:.1f} |")
     return md
 

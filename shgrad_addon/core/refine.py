@@ -295,15 +295,25 @@ class _Lights:
         np.minimum.at(out, pi, d)
 
 
+def _longest_edges(P, tri, block: int = 1 << 20):
+    """(longest edge, centroid) per triangle, a block of triangles at a time (a 10 M-triangle
+    mesh never holds all its corner coordinates at once)."""
+    longest, centroid = np.empty(len(tri)), np.empty((len(tri), 3))
+    for s in range(0, len(tri), block):
+        corners = P[tri[s:s + block]]
+        longest[s:s + block] = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
+        centroid[s:s + block] = corners.mean(axis=1)
+    return longest, centroid
+
+
 def _may_need(P, tri, lights: _Lights, smooth: float, min_edge: float) -> np.ndarray:
     """Per triangle: could one of its edges need a test? False when its longest edge l is within
     smooth x the distance bound at its centroid less l (no edge midpoint is farther than l from
     the centroid, and the bound is 1-Lipschitz): one distance query per triangle."""
-    corners = P[tri]
-    longest = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
+    longest, centroid = _longest_edges(P, tri)
     need = longest > min_edge
     idx = np.flatnonzero(need)
-    d = lights.distance(corners[idx].mean(axis=1), limit=longest[idx] * (1 + 1 / smooth))
+    d = lights.distance(centroid[idx], limit=longest[idx] * (1 + 1 / smooth))
     need[idx] = longest[idx] > smooth * (d - longest[idx])
     return need
 
@@ -317,13 +327,13 @@ def _objects_to_refine(P, tri, objects, lights: _Lights, smooth: float, min_edge
     starts = np.array([o[1] for o in objects], np.int64)
     owner = np.searchsorted(starts, tri[:, 0], side="right") - 1
     K = len(objects)
-    lo = np.full((K, 3), np.inf)
-    hi = np.full((K, 3), -np.inf)
-    np.minimum.at(lo, owner, P[tri].min(axis=1))
-    np.maximum.at(hi, owner, P[tri].max(axis=1))
-    corners = P[tri]
+    # per object (its vertex range): bounding box and longest triangle edge
+    lo, hi = np.full((K, 3), np.inf), np.full((K, 3), -np.inf)
+    for k, (_, start, count) in enumerate(objects):
+        if count:
+            lo[k], hi[k] = P[start:start + count].min(axis=0), P[start:start + count].max(axis=0)
     longest = np.zeros(K)
-    np.maximum.at(longest, owner, np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1))
+    np.maximum.at(longest, owner, _longest_edges(P, tri)[0])
     # whole objects first: every light's bounding sphere at least `gap` from the object's box
     outside = np.maximum(np.maximum(lo[:, None] - lights.centre[None], lights.centre[None] - hi[:, None]), 0)
     gap = (np.linalg.norm(outside, axis=2) - lights.radius[None]).min(axis=1, initial=np.inf)

@@ -174,6 +174,11 @@ def test_viewport_draw_callback_shows_the_baked_preview():
     every other pixel centre is a floor vertex: those pixels carry that vertex's radiance."""
     out = _run(GPU_PRELUDE + """
 scene = H.build_scene(floor_cuts=20, floor_size=4.0)      # vertices every 0.2 from -2 to 2
+# a diffuse floor (no material would be Principled, whose dielectric highlight is view-dependent)
+mat = bpy.data.materials.new("Matte")
+mat.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
+bpy.data.objects["Floor"].data.materials.append(mat)
+bpy.context.view_layer.update()
 scene.shgrad.exposure = -1.0
 gpu_ready()
 assert bpy.ops.shgrad.bake() == {'FINISHED'}
@@ -200,9 +205,13 @@ print(json.dumps({"img": img.tolist(), "pos": p.collected.receivers.positions.to
     # vertices on the floor's outline lie exactly on triangle edges that the
     # rasterizer's fill rule may leave out: compare the interior ones
     inner = np.all(np.abs(pos[:, :2]) < 1.99, axis=1)
+    # and only vertices at pixel centres (refinement adds some between them)
+    fi, fj = ((pos[:, :2] + 2.05) / 0.1 - 0.5).T
+    inner &= (np.abs(fi - np.round(fi)) < 1e-6) & (np.abs(fj - np.round(fj)) < 1e-6)
     pos, rad = pos[inner], rad[inner]
     i = np.round((pos[:, 0] + 2.05) / 0.1 - 0.5).astype(int)
     j = np.round((pos[:, 1] + 2.05) / 0.1 - 0.5).astype(int)
+    assert len(pos) > 300
     # the callback targets Blender's sRGB-encoded overlay buffer: it writes clamped, exposed linear values
     expected = np.clip(rad * 2.0 ** -1.0, 0, 1)
     np.testing.assert_allclose(img[j, i, :3], expected, atol=2e-3 * max(1.0, expected.max()))
