@@ -40,31 +40,39 @@ Blender's (world space, radiance as Cycles renders it); floats are float64.
   format            str   "shgrad-lighting-cache"
   version           int   1 (a reader must refuse other versions; a new field
                           that old readers can ignore does not change it)
-  meta_json         str   JSON: frame, scene, source file, sh_convention,
+  meta_json         str   a JSON object: frame, scene, source file, sh_convention,
                           coefficient_layout, block_names, method, plan
                           (printable text + figures), light/receiver keys,
                           shgrad version, creation time
-  sh_order          int   N, the number of SH bands; N*N coefficients
+  sh_order          int   N, the number of SH bands (1..16); N*N coefficients
   grid_lo           (3,)  world position of node (0, 0, 0)
-  grid_spacing      (3,)  node spacing per axis; node (i,j,k) is at lo + (i,j,k)*spacing
-  grid_shape        (3,)  nodes per axis (int64)
+  grid_spacing      (3,)  node spacing per axis (> 0); node (i,j,k) is at lo + (i,j,k)*spacing
+  grid_shape        (3,)  nodes per axis (int64, each >= 2)
   node_slot         (nx, ny, nz) int32: row of node (i,j,k) in node_blocks, -1 if not stored
                           (only corners of cells holding receivers are stored)
-  node_index        (K, 3) int64: grid indices of the stored nodes (inverse of node_slot)
+  node_index        (K, 3) int64: grid indices of the stored nodes (inverse of node_slot:
+                          node_slot[node_index[k]] == k, and node_slot is -1 everywhere else)
   node_blocks       (K, 4, N*N, 3): per node the SH coefficients of incident radiance
                           [block, coefficient, rgb] for block 0 = value, 1..3 =
                           d/dx, d/dy, d/dz (analytic gradients). The tricubic
                           Hermite interpolation of DESIGN.md reads these; the FD
                           cross terms of "hermite_fd" are derived from them.
-  lights_vertices   (V, 3), lights_counts (P,), lights_radiance (P, 3), lights_two_sided (P,) bool:
+  lights_vertices   (V, 3), lights_counts (P,) int64, lights_radiance (P, 3), lights_two_sided (P,) bool:
                           the polygons the grid holds (the plan's kept lights;
-                          one-sided polygons emit on their counter-clockwise side)
+                          one-sided polygons emit on their counter-clockwise side);
+                          every count >= 3, the counts summing to V
   receiver_positions (M, 3), receiver_normals (M, 3), receiver_albedo (M, 3),
-  receiver_triangles (T, 3) uint32: the receivers as collected
+  receiver_triangles (T, 3) uint32: the preview mesh's triangles (every index < M): the
+                          collected receivers on their lit sides and refined (core/refine.py)
   receiver_radiance (M, 3): the preview's outgoing radiance per receiver vertex
                           (diffuse; unshadowed, or shadowed with --shadows: meta_json
                           "shadows"), stiff-cell corrections included: the grid
                           alone, interpolated, lacks those corrections
+
+A valid cache holds exactly these arrays (``CACHE_ARRAYS`` is this list as
+``load_cache`` checks it), each of the dtype kind given (float, integer, bool or
+str; a reader accepts any width or byte order) and shape, a letter standing for
+the same size in every array; every float is finite.
 
 --shadows: shadowed diffuse transfer (core/shadow.py) from occlusion rays against
 the receivers' own triangles (emissive faces do not occlude), traced once per
@@ -98,6 +106,33 @@ CACHE_VERSION = 1
 SH_CONVENTION = ("real orthonormal SH, no Condon-Shortley phase, index i = l*l + l + m, "
                  "incident radiance over the whole sphere (no horizon clipping)")
 BLOCK_NAMES = ("value", "d/dx", "d/dy", "d/dz")
+
+# The cache format above as load_cache checks it: name -> (dtype kinds, shape, rule). A letter in a
+# shape takes its size from the first array that has it and every later one must agree ("N*N" is
+# sh_order squared, nx, ny, nz are grid_shape's values); a rule (text, test) must hold for every
+# value, and every float must be finite.
+CACHE_ARRAYS = {
+    "format": ("U", (), None),
+    "version": ("iu", (), None),
+    "meta_json": ("U", (), None),
+    "sh_order": ("iu", (), ("in 1..16", lambda a, d: (a >= 1) & (a <= 16))),   # 16: core.sh.MAX_ORDER
+    "grid_lo": ("f", (3,), None),
+    "grid_spacing": ("f", (3,), ("> 0", lambda a, d: a > 0)),
+    "grid_shape": ("iu", (3,), (">= 2", lambda a, d: a >= 2)),
+    "node_index": ("iu", ("K", 3), (">= 0 and < grid_shape {grid_shape} on its axis",
+                                    lambda a, d: (a >= 0) & (a < d["grid_shape"]))),
+    "node_slot": ("iu", ("nx", "ny", "nz"), (">= -1 and < K={K}", lambda a, d: (a >= -1) & (a < d["K"]))),
+    "node_blocks": ("f", ("K", len(BLOCK_NAMES), "N*N", 3), None),
+    "lights_vertices": ("f", ("V", 3), None),
+    "lights_counts": ("iu", ("P",), (">= 3", lambda a, d: a >= 3)),
+    "lights_radiance": ("f", ("P", 3), None),
+    "lights_two_sided": ("b", ("P",), None),
+    "receiver_positions": ("f", ("M", 3), None),
+    "receiver_normals": ("f", ("M", 3), None),
+    "receiver_albedo": ("f", ("M", 3), None),
+    "receiver_triangles": ("iu", ("T", 3), (">= 0 and < M={M}", lambda a, d: (a >= 0) & (a < d["M"]))),
+    "receiver_radiance": ("f", ("M", 3), None),
+}
 
 EXIT_OK, EXIT_USAGE, EXIT_INPUT, EXIT_SCENE, EXIT_OUTPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 6, 130
 
@@ -333,27 +368,108 @@ def write_cache(path, bake, radiance, *, triangles=None, meta: dict | None = Non
         raise BatchError(EXIT_OUTPUT, f"cannot write {path}: {exc.strerror or exc}") from exc
 
 
+def _cache_array_problem(name, a, dims) -> str | None:
+    """What is wrong with array `name` of a cache by its CACHE_ARRAYS entry (None: nothing);
+    binds in `dims` the letters its shape brings."""
+    kinds, shape, rule = CACHE_ARRAYS[name]
+    want = ", ".join(f"{s}={dims[s]}" if s in dims else str(s) for s in shape) + ("," if len(shape) == 1 else "")
+    if a.dtype.kind not in kinds:
+        return f"expected dtype {dict(f='float', iu='integer', b='bool', U='str')[kinds]}, found {a.dtype}"
+    if a.ndim != len(shape) or any(n != (dims.setdefault(s, n) if isinstance(s, str) else s)
+                                   for s, n in zip(shape, a.shape)):
+        return f"expected shape ({want}), found {a.shape}"
+    finite = [("finite", lambda a, d: np.isfinite(a))] if a.dtype.kind == "f" else []
+    for text, test in finite + ([rule] if rule else []):
+        bad = np.flatnonzero(~np.broadcast_to(test(a, dims), a.shape))
+        if bad.size:
+            at = f" at {[int(i) for i in np.unravel_index(bad[0], a.shape)]}" if a.ndim else ""
+            return f"expected every value {text.format(**dims)}, found {a.reshape(-1)[bad[0]].item()!r}{at}"
+    return None
+
+
 def load_cache(path) -> LightingCache:
-    """Reads a lighting cache; raises CacheFormatError for anything that is not
-    a version-1 shgrad cache (never unpickles)."""
+    """Reads a lighting cache; raises CacheFormatError, with one line that says what is wrong, for
+    anything that is not a valid version-1 shgrad cache (CACHE_ARRAYS; never unpickles)."""
     from .core.lights import LightSet
+
+    def bad(what):   # one line, whatever the exception texts quoted in `what` hold
+        return CacheFormatError(f"{path}: {' '.join(what.split())}")
 
     try:
         z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise CacheFormatError(f"{path}: not a shgrad lighting cache ({exc})") from exc
+    except Exception as exc:   # missing, a directory, empty, truncated, not a zip: OSError, EOFError, BadZipFile...
+        raise bad(f"not a readable .npz archive ({exc.strerror if getattr(exc, 'strerror', None) else exc})") from exc
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise bad("not a shgrad lighting cache (a single .npy array, not an .npz archive)")
+
+    def read(name):
+        try:
+            with z.zip.open(name + ".npy") as f:
+                a = np.lib.format.read_array(f, allow_pickle=False)
+                rest = f.read(1)   # reading to the end checks the member's CRC
+        except Exception as exc:   # corrupt member: BadZipFile, ValueError, EOFError, NotImplementedError...
+            raise bad(f"array '{name}' cannot be read ({exc})") from exc
+        if rest:
+            raise bad(f"array '{name}': the archive member holds more bytes than its array")
+        return a
+
     with z:
-        if "format" not in z.files or str(z["format"]) != CACHE_FORMAT:
-            raise CacheFormatError(f"{path}: not a shgrad lighting cache")
-        version = int(z["version"])
+        if "format" not in z.files:
+            raise bad("not a shgrad lighting cache (no array 'format')")
+        fmt = read("format")
+        why = _cache_array_problem("format", fmt, {})
+        if why or str(fmt) != CACHE_FORMAT:
+            raise bad(f"not a shgrad lighting cache (array 'format': "
+                      f"{why or f'expected {CACHE_FORMAT!r}, found {str(fmt)[:80]!r}'})")
+        if "version" not in z.files:
+            raise bad("missing array 'version'")
+        version = read("version")
+        why = _cache_array_problem("version", version, {})
+        if why:
+            raise bad(f"array 'version': {why}")
+        version = int(version)
         if version != CACHE_VERSION:
-            raise CacheFormatError(f"{path}: lighting cache version {version}; this reader knows version "
-                                   f"{CACHE_VERSION}")
-        d = {k: z[k] for k in z.files}
-    lights = LightSet.from_polygons(d["lights_vertices"], d["lights_counts"], d["lights_radiance"],
-                                    d["lights_two_sided"]) if len(d["lights_counts"]) else LightSet.empty()
+            raise bad(f"lighting cache version {version}; this reader knows version {CACHE_VERSION}")
+        missing = [n for n in CACHE_ARRAYS if n not in z.files]
+        extra = sorted(set(z.files) - set(CACHE_ARRAYS))
+        if missing or extra:
+            raise bad("; ".join(f"{what} array{'s' * (len(names) > 1)} {', '.join(map(repr, names))}"
+                                for what, names in (("missing", missing), ("unexpected", extra)) if names))
+        d, dims = {}, {}
+        for name in CACHE_ARRAYS:
+            a = d[name] = read(name)
+            why = _cache_array_problem(name, a, dims)
+            if why:
+                raise bad(f"array '{name}': {why}")
+            if name == "sh_order":
+                dims["N*N"] = int(a) ** 2
+            elif name == "grid_shape":
+                dims.update(zip(("nx", "ny", "nz"), a.tolist()), grid_shape=tuple(a.tolist()))
+    if int(d["lights_counts"].sum()) != dims["V"]:
+        raise bad(f"array 'lights_counts': expected counts summing to V={dims['V']} (the rows of lights_vertices), "
+                  f"found {int(d['lights_counts'].sum())}")
+    rows, stored = d["node_slot"][tuple(d["node_index"].T)], int((d["node_slot"] >= 0).sum())
+    wrong = np.flatnonzero(rows != np.arange(dims["K"]))
+    if wrong.size:
+        k = int(wrong[0])
+        raise bad(f"arrays 'node_slot' and 'node_index': expected node_slot[node_index[k]] == k, found "
+                  f"node_slot[{d['node_index'][k].tolist()}] = {int(rows[k])} for k = {k}")
+    if stored != dims["K"]:
+        raise bad(f"arrays 'node_slot' and 'node_index': expected K={dims['K']} nodes with a row in node_slot "
+                  f"(-1 at every other node), found {stored}")
+    try:
+        meta = json.loads(str(d["meta_json"]))
+    except (ValueError, RecursionError) as exc:
+        raise bad(f"array 'meta_json': expected JSON text, found invalid JSON ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise bad(f"array 'meta_json': expected a JSON object, found a JSON {type(meta).__name__}")
+    try:
+        lights = LightSet.from_polygons(d["lights_vertices"], d["lights_counts"], d["lights_radiance"],
+                                        d["lights_two_sided"]) if len(d["lights_counts"]) else LightSet.empty()
+    except (ValueError, TypeError) as exc:   # core's InvalidInputError / InvalidTypeError: a degenerate polygon
+        raise bad(f"arrays 'lights_*': expected valid light polygons, found: {exc}") from exc
     return LightingCache(
-        version=version, meta=json.loads(str(d["meta_json"])), order=int(d["sh_order"]), lo=d["grid_lo"],
+        version=version, meta=meta, order=int(d["sh_order"]), lo=d["grid_lo"],
         spacing=d["grid_spacing"], shape=tuple(int(s) for s in d["grid_shape"]), node_slot=d["node_slot"],
         node_index=d["node_index"], node_blocks=d["node_blocks"], lights=lights,
         receiver_positions=d["receiver_positions"], receiver_normals=d["receiver_normals"],
