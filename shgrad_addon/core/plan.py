@@ -82,6 +82,19 @@ class Receivers:
     specular_level: np.ndarray | None = None
     ior: np.ndarray | None = None
     specular_colour: np.ndarray | None = None
+    # (M,) the surface area each receiver stands for (core/refine.py sets it: a third of its
+    # triangles'); the plan then samples receivers by area, as an image sees them, not by count
+    # (a refined mesh crowds its points near lights). None: every receiver counts the same.
+    area: np.ndarray | None = None
+
+    def sample(self, rng, size: int) -> np.ndarray:
+        """`size` distinct receiver indices (at most all), drawn by area when known."""
+        size = min(int(size), len(self))
+        p = None
+        if self.area is not None and np.all(np.isfinite(self.area)) and self.area.sum() > 0:
+            p = np.maximum(self.area, 0) / self.area.sum()
+            size = min(size, int(np.count_nonzero(p)))
+        return rng.choice(len(self), size=size, replace=False, p=p)
 
     @classmethod
     def from_arrays(cls, positions, normals, albedo=0.8, *, bsdf=None, roughness=0.5, metallic=0.0,
@@ -263,7 +276,7 @@ def _exact_irradiance(lights: LightSet, normal: np.ndarray, x: np.ndarray, n: np
 
 def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng) -> dict:
     """RMS relative error of SH-truncated diffuse shading per candidate order, on sample receivers."""
-    idx = rng.choice(len(receivers), size=min(samples, len(receivers)), replace=False)
+    idx = receivers.sample(rng, samples)
     x, n = receivers.positions[idx], receivers.normals[idx]
     normal = polygon_geometry(lights)[3]
     exact = np.array([_exact_irradiance(lights, normal, x[k], n[k]) for k in range(len(idx))])
@@ -415,7 +428,7 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     candidates.sort(key=lambda c: c[0])
     chosen, verified = candidates[0], None
     if len(kept) and verify_samples:
-        sample = rng.choice(len(receivers), size=min(verify_samples, len(receivers)), replace=False)
+        sample = receivers.sample(rng, verify_samples)
         tried = []
         for c in candidates:
             rms, worst = _trial_error(active, receivers, sample, lo, hi, c[1], c[2], c[3], kept, N, tolerance, c[6])

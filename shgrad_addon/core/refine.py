@@ -151,8 +151,9 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
     # only objects with a triangle that may need it (and those they may share edges with) are refined
     work = _objects_to_refine(receivers.positions, tri, objects, lit, smooth, min_edge) if len(lit) and diag > 0 \
         else np.zeros(len(tri), bool)
-    if not work.any():   # nothing to refine: the receivers as they are
-        return Refinement(receivers, tri.astype(np.uint32), objects, M, len(tri), seconds=time.perf_counter() - t0,
+    if not work.any():   # nothing to refine: the receivers as they are (with their areas)
+        rec = dataclasses.replace(receivers, area=vertex_areas(receivers.positions, tri))
+        return Refinement(rec, tri.astype(np.uint32), objects, M, len(tri), seconds=time.perf_counter() - t0,
                           added_per_object=[(o[0], 0) for o in objects])
     mesh = _Mesh(receivers, tri[work])
     passes, evaluated, limited = 0, 0, ""
@@ -551,7 +552,20 @@ class _Mesh:
                 setattr(rec, f, v)
         tris = inverse[np.concatenate([self.tri, untouched])]
         tris = tris[np.argsort(owner[order][tris[:, 0]], kind="stable")]   # listed object by object, as collected
+        rec.area = vertex_areas(rec.positions, tris)
         return rec, tris.astype(np.uint32).reshape(-1, 3), objs, added
+
+
+def vertex_areas(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(M,) a third of the area of every triangle at each vertex: the surface it stands for."""
+    tri = np.asarray(triangles, dtype=np.int64)
+    area = np.zeros(len(positions))
+    if len(tri):
+        P = positions
+        a = 0.5 * np.linalg.norm(np.cross(P[tri[:, 1]] - P[tri[:, 0]], P[tri[:, 2]] - P[tri[:, 0]]), axis=1)
+        for k in range(3):
+            area += np.bincount(tri[:, k], weights=a / 3, minlength=len(P))
+    return area
 
 
 def _cut(tri: np.ndarray, mid: np.ndarray) -> np.ndarray:
