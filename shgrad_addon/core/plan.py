@@ -274,8 +274,9 @@ def _exact_irradiance(lights: LightSet, normal: np.ndarray, x: np.ndarray, n: np
     return total / np.pi
 
 
-def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng) -> dict:
-    """RMS relative error of SH-truncated diffuse shading per candidate order, on sample receivers."""
+def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng, *, why_above: int = 9):
+    """({order: RMS relative error of SH-truncated diffuse shading}, on sample receivers, and a
+    function saying light by light what is left at `why_above` bands: _truncation_by_light)."""
     idx = receivers.sample(rng, samples)
     x, n = receivers.positions[idx], receivers.normals[idx]
     normal = polygon_geometry(lights)[3]
@@ -285,7 +286,27 @@ def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng
     for N in DIFFUSE_ORDERS:
         approx = np.einsum("ki,kic->kc", diffuse_transfer_vectors(n, N), coeffs[:, :N * N])
         errs[N] = relative_errors(approx, exact)[0]
-    return errs
+    return errs, (lambda: _truncation_by_light(lights, normal, x, n, exact, why_above))
+
+
+def _truncation_by_light(lights: LightSet, normal, x, n, exact, N: int, most: int = 64):
+    """[(light, share of the truncation error at N bands, fraction of the samples whose horizon
+    it straddles)], largest share first: which lights need the bands beyond N, and the usual
+    reason (a light a receiver sees across its horizon: the clamped cosine's kink). Only for
+    scenes of at most `most` lights (the exact term is a Python loop per light and sample)."""
+    if len(lights) > most or len(x) == 0:
+        return []
+    t = diffuse_transfer_vectors(n, N)
+    norm = float(np.sqrt(np.sum(exact ** 2))) or 1.0
+    out = []
+    for j in range(len(lights)):
+        one = lights.subset([j])
+        e = np.array([_exact_irradiance(one, normal[j:j + 1], x[k], n[k]) for k in range(len(x))])
+        a = np.einsum("ki,kic->kc", t, sh_eval(x, one, N, gradients=False))
+        height = np.einsum("kvc,kc->kv", one.vertices[None, :, :] - x[:, None, :], n)
+        straddle = float(np.mean((height.max(1) > 0) & (height.min(1) < 0)))
+        out.append((j, float(np.sqrt(np.sum((a - e) ** 2))) / norm, straddle))
+    return sorted(out, key=lambda r: -r[1])
 
 
 def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, *, order: int | None = None,
@@ -333,13 +354,13 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
         if not 1 <= int(order) <= MAX_ORDER:
             raise InvalidInputError(f"order must be 1..{MAX_ORDER}, got {order}")
         N = int(order)
-        errs = _truncation_errors(active, receivers, truncation_samples, rng) if len(active) else {}
+        errs = _truncation_errors(active, receivers, truncation_samples, rng)[0] if len(active) else {}
         trunc = errs.get(N, errs[min(errs, key=lambda k: abs(k - N))] if errs else 0.0)
         reason = "fixed by the caller"
     elif len(active) == 0:
         N, trunc, reason = 1, 0.0, "no light reaches the receivers"
     else:
-        errs = _truncation_errors(active, receivers, truncation_samples, rng)
+        errs, why = _truncation_errors(active, receivers, truncation_samples, rng)
         # half the tolerance for truncation, half for interpolation
         ok = [n for n in DIFFUSE_ORDERS if errs[n] <= 0.5 * tolerance]
         N = ok[0] if ok else DIFFUSE_ORDERS[-1]
@@ -348,6 +369,14 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
                   f"({errs[N]:.1e}) is within half the tolerance" if ok else
                   f"diffuse receivers; even N = {N} leaves {errs[N]:.1e} > tolerance/2 (the lights are too sharp "
                   f"for SH: see stiff handling)")
+        if N > 9:
+            worst = [w for w in why() if w[1] > 0.1 * errs[9]][:3]
+            if worst:
+                notes.append(f"order {N} > 9: at 9 bands the truncation error is {errs[9]:.1e}, mostly from "
+                             + ", ".join(f"light {int(kept[j])} ({e:.1e}; across the horizon of "
+                                         f"{100 * s:.0f} % of the sampled receivers)" for j, e, s in worst)
+                             + ": a light seen across a receiver's horizon puts a kink in the clamped cosine "
+                               "that low bands blur")
     diffuse_N = 0   # (0: the grid's order; set when glossy raises the grid's)
     # ---- glossy lobes: the sharpest material sets the bands it needs (lobe energy beyond N
     # within the tolerance), capped by the shader's limit and by the memory the per-vertex

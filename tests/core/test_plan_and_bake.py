@@ -233,3 +233,20 @@ def test_receivers_on_an_emitter_plan_without_warnings_and_shade_finite():
         radiance = PreviewBake.build(plan, lights, rec).radiance()
     assert plan.order <= 9 and plan.truncation_error < 0.01, (plan.order, plan.truncation_error)
     assert np.all(np.isfinite(radiance)) and np.abs(radiance[-4:]).max() < 1e-12 * radiance.max()
+
+
+def test_an_order_above_nine_is_explained_light_by_light():
+    """A light standing through the floor (seen across the floor's horizon) needs many bands;
+    the plan says which light, and why, instead of only the number."""
+    g = np.linspace(-1.5, 1.5, 31)
+    xx, yy = np.meshgrid(g, g)
+    rec = Receivers.from_arrays(np.c_[xx.ravel(), yy.ravel(), np.zeros(xx.size)],
+                                np.tile([0, 0, 1.0], (xx.size, 1)), 0.8)
+    far = tri([0.8, 0.8, 2.5], size=0.3)
+    through = np.array([[0.1, -0.4, -0.3], [0.1, 0.4, -0.3], [0.1, 0.4, 0.6], [0.1, -0.4, 0.6]])
+    lights = LightSet.from_polygons(np.concatenate([far, through]), [3, 4], [[1, 1, 1], [4, 4, 4]],
+                                    two_sided=[False, True])
+    plan = plan_scene(lights, rec, 0.01, verify_samples=0)
+    assert plan.order > 9, plan.order
+    note = next(n for n in plan.notes if n.startswith(f"order {plan.order} > 9"))
+    assert "light 1 (" in note and "light 0 (" not in note and "horizon" in note
