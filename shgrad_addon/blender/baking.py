@@ -82,13 +82,26 @@ def start_job(scene, collected, settings, *, threaded: bool, only_if_refined: bo
 
 
 def finish_bake(scene, job: state.BakeJob) -> tuple[str, str]:
-    """Main thread, after the job ended. Installs a successful result; on failure
-    or cancel leaves the previous preview untouched. Returns (level, message)
-    with level one of 'INFO', 'WARNING', 'ERROR', 'CANCELLED'."""
+    """Main thread, after the job ended: every bake ends here (the operator's modal
+    and execute, the re-bake timer, inline bakes). Installs a successful result; on
+    failure or cancel leaves the previous preview as it was. Then, whatever the
+    level, brings the preview (new or kept) in line with the scene: the live
+    handler skips every edit while a bake of the scene runs (handlers.sync), so
+    lights moved meanwhile are applied now. After a failure or cancel a receiver
+    change only marks the kept preview stale: a re-bake would repeat the failure,
+    or undo the user's Esc. Returns (level, message) with level one of 'INFO',
+    'WARNING', 'ERROR', 'CANCELLED'."""
     if running.get(scene.name) is not job:
         # cancel_all() let go of it (a file was loaded, the add-on disabled):
         # its result belongs to data that is gone
         return 'CANCELLED', "Bake abandoned: the file or add-on changed while it ran"
+    level, message = _install_result(scene, job)
+    from . import handlers   # (handlers imports this module)
+    handlers.resync(scene, rebake=level in ('INFO', 'WARNING'))
+    return level, message
+
+
+def _install_result(scene, job: state.BakeJob) -> tuple[str, str]:
     del running[scene.name]
     if job.error is not None:
         from ..core import Cancelled

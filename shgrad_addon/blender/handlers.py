@@ -109,13 +109,14 @@ def _mark_stale(scene, preview: state.Preview, why: str) -> None:
     overlay.tag_redraw()
 
 
-def sync(scene, depsgraph, *, force: bool = False) -> str:
+def sync(scene, depsgraph, *, force: bool = False, rebake: bool = True) -> str:
     """Brings the scene's preview in line with the depsgraph. Returns what it did
-    ('nothing', 'lights', 'rebake', 'stale', 'error'), for tests and timing."""
+    ('nothing', 'lights', 'rebake', 'stale', 'error'), for tests and timing.
+    rebake=False: a receiver change marks the preview stale even with auto re-bake on."""
     preview = state.get(scene.name)
     if preview is None or scene.name in baking.running:
         drop_caches(scene.name)   # this update is not followed: the cache would go stale
-        return "nothing"   # a bake in flight is re-synced when it is installed
+        return "nothing"   # a bake in flight is re-synced when it ends (baking.finish_bake)
     props = scene.shgrad
     if not force and not props.live_update:
         drop_caches(scene.name)
@@ -144,7 +145,7 @@ def sync(scene, depsgraph, *, force: bool = False) -> str:
                 return "lights"
         c = baking.collect_scene(depsgraph)
         _rebuild_cache(scene.name, depsgraph)
-        return _sync_collected(scene, preview, c, depsgraph, t0)
+        return _sync_collected(scene, preview, c, depsgraph, t0, rebake)
     except (ShgradError, ValueError) as exc:
         _mark_stale(scene, preview, f"Light edit not applied: {state.describe_error(exc)}")
         return "error"
@@ -154,9 +155,9 @@ def sync(scene, depsgraph, *, force: bool = False) -> str:
         return "error"
 
 
-def _sync_collected(scene, preview, c, depsgraph, t0) -> str:
+def _sync_collected(scene, preview, c, depsgraph, t0, rebake: bool) -> str:
     if c.receiver_key != preview.receiver_key:
-        if scene.shgrad.auto_rebake:
+        if rebake and scene.shgrad.auto_rebake:
             _mark_stale(scene, preview, "Receivers changed: re-baking")
             baking.rebake_in_background(scene, depsgraph)
             return "rebake"
@@ -174,9 +175,9 @@ def _sync_collected(scene, preview, c, depsgraph, t0) -> str:
     return "nothing"
 
 
-def resync(scene) -> str:
+def resync(scene, *, rebake: bool = True) -> str:
     """Full check against the current evaluated depsgraph (after a bake, undo, redo)."""
-    return sync(scene, bpy.context.evaluated_depsgraph_get(), force=True)
+    return sync(scene, bpy.context.evaluated_depsgraph_get(), force=True, rebake=rebake)
 
 
 # ---------------------------------------------------------------- handlers

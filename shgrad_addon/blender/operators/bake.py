@@ -4,8 +4,9 @@ The bake is a modal operator when there is a window: invoke collects the scene
 (main thread), starts the plan + bake on a worker thread, and a window timer
 drives the progress bar until the worker ends; Esc cancels the native job.
 Without a window (background mode, scripts calling EXEC_DEFAULT) execute runs
-the same job inline. Either way errors become one self.report, and a failed
-or cancelled bake leaves the previous preview as it was.
+the same job inline. Either way errors become one self.report, a failed or
+cancelled bake leaves the previous preview in place, and baking.finish_bake
+applies the edits made while the job ran (to the new preview or the kept one).
 """
 from __future__ import annotations
 
@@ -28,9 +29,6 @@ class SHGRAD_OT_bake(bpy.types.Operator):
     def execute(self, context):
         scene = context.scene
         level, message = baking.bake_now(scene, context.evaluated_depsgraph_get())
-        if level == 'INFO':
-            from .. import handlers
-            handlers.resync(scene)  # lights edited meanwhile (a script may have changed them)
         return report_result(self, scene, level, message)
 
     def invoke(self, context, event):
@@ -80,9 +78,6 @@ class SHGRAD_OT_bake(bpy.types.Operator):
             baking.running.pop(self._scene_name, None)
             return {'CANCELLED'}
         level, message = baking.finish_bake(scene, job)
-        if level == 'INFO':
-            from .. import handlers
-            handlers.resync(scene)  # lights the user moved while the worker baked
         overlay.tag_redraw()
         return report_result(self, scene, level, message)
 
