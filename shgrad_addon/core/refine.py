@@ -151,9 +151,8 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
     # only objects with a triangle that may need it (and those they may share edges with) are refined
     work = _objects_to_refine(receivers.positions, tri, objects, lit, smooth, min_edge) if len(lit) and diag > 0 \
         else np.zeros(len(tri), bool)
-    if not work.any():   # nothing to refine: the receivers as they are (with their areas)
-        rec = dataclasses.replace(receivers, area=vertex_areas(receivers.positions, tri))
-        return Refinement(rec, tri.astype(np.uint32), objects, M, len(tri), seconds=time.perf_counter() - t0,
+    if not work.any():   # nothing to refine: the receivers as they are (sampled by count, as before)
+        return Refinement(receivers, tri.astype(np.uint32), objects, M, len(tri), seconds=time.perf_counter() - t0,
                           added_per_object=[(o[0], 0) for o in objects])
     mesh = _Mesh(receivers, tri[work])
     passes, evaluated, limited = 0, 0, ""
@@ -299,19 +298,27 @@ class _Lights:
 def _longest_edges(P, tri, block: int = 1 << 20):
     """(longest edge, centroid) per triangle, a block of triangles at a time (a 10 M-triangle
     mesh never holds all its corner coordinates at once)."""
+    # float32 (half the memory traffic of the gathers): both are only compared with distances
+    # and thresholds, so the longest edge is rounded up by a margin far above float32's error
+    # and the centroid's error (1e-7 of the coordinates) is absorbed by that margin
     longest, centroid = np.empty(len(tri)), np.empty((len(tri), 3))
+    P32 = np.asarray(P, dtype=np.float32)
     for s in range(0, len(tri), block):
-        corners = P[tri[s:s + block]]
-        longest[s:s + block] = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
-        centroid[s:s + block] = corners.mean(axis=1)
+        a, b, c = (P32[tri[s:s + block, k]] for k in range(3))
+        ab, bc, ca = b - a, c - b, a - c
+        sq = np.maximum(np.maximum(np.einsum("ij,ij->i", ab, ab), np.einsum("ij,ij->i", bc, bc)),
+                        np.einsum("ij,ij->i", ca, ca))
+        longest[s:s + block] = np.sqrt(sq) * (1 + 1e-5) + 1e-6 * float(np.abs(a).max(initial=0.0))
+        centroid[s:s + block] = (a + b + c) * np.float32(1 / 3)
     return longest, centroid
 
 
-def _may_need(P, tri, lights: _Lights, smooth: float, min_edge: float) -> np.ndarray:
+def _may_need(P, tri, lights: _Lights, smooth: float, min_edge: float, edges=None) -> np.ndarray:
     """Per triangle: could one of its edges need a test? False when its longest edge l is within
     smooth x the distance bound at its centroid less l (no edge midpoint is farther than l from
-    the centroid, and the bound is 1-Lipschitz): one distance query per triangle."""
-    longest, centroid = _longest_edges(P, tri)
+    the centroid, and the bound is 1-Lipschitz): one distance query per triangle. edges: the
+    triangles' _longest_edges when already known."""
+    longest, centroid = _longest_edges(P, tri) if edges is None else edges
     need = longest > min_edge
     idx = np.flatnonzero(need)
     d = lights.distance(centroid[idx], limit=longest[idx] * (1 + 1 / smooth))
@@ -334,14 +341,20 @@ def _objects_to_refine(P, tri, objects, lights: _Lights, smooth: float, min_edge
         if count:
             lo[k], hi[k] = P[start:start + count].min(axis=0), P[start:start + count].max(axis=0)
     longest = np.zeros(K)
-    np.maximum.at(longest, owner, _longest_edges(P, tri)[0])
+    per_triangle = _longest_edges(P, tri)
+    if np.all(owner[1:] >= owner[:-1]):   # listed object by object (as collected): one reduction
+        first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        longest[owner[first]] = np.maximum.reduceat(per_triangle[0], first)
+    else:
+        np.maximum.at(longest, owner, per_triangle[0])
     # whole objects first: every light's bounding sphere at least `gap` from the object's box
     outside = np.maximum(np.maximum(lo[:, None] - lights.centre[None], lights.centre[None] - hi[:, None]), 0)
     gap = (np.linalg.norm(outside, axis=2) - lights.radius[None]).min(axis=1, initial=np.inf)
     maybe = (longest > min_edge) & (longest > smooth * (gap - longest))
     active = np.zeros(K, bool)
     sel = np.flatnonzero(maybe[owner])
-    active[np.unique(owner[sel[_may_need(P, tri[sel], lights, smooth, min_edge)]])] = True
+    need = _may_need(P, tri[sel], lights, smooth, min_edge, edges=(per_triangle[0][sel], per_triangle[1][sel]))
+    active[np.unique(owner[sel[need]])] = True
     if not active.any():
         return np.zeros(len(tri), bool)
     pad = 1e-9 * max(float(np.abs(hi[np.isfinite(hi)]).max(initial=1.0)), 1.0)

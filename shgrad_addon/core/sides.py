@@ -64,6 +64,8 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
     for _, start, count in objects:
         rows = slice(start, start + count)
         front_v[rows], back_v[rows] = _vertex_sides(lights, receivers.positions[rows], receivers.normals[rows], chunk)
+    if not back_v.any():   # no light behind any receiver (the usual scene): nothing to change
+        return Sides(receivers, tri.astype(np.uint32), objects, 0, 0, np.ones(len(tri), np.int8))
     front_t = front_v[tri].any(axis=1)
     back_t = back_v[tri].any(axis=1)
     owner = np.zeros(M, np.int64)
@@ -143,8 +145,19 @@ def _vertex_sides(lights: LightSet, p: np.ndarray, n: np.ndarray, chunk: int):
         corner = V @ n[0] - height[0]
         above = np.maximum.reduceat(corner, starts[:-1]) > 0
         below = np.minimum.reduceat(corner, starts[:-1]) < 0
-        emits = (~one_sided[None, :] | (p @ ln.T - offset[None, :] > 0)).astype(np.float32)
-        return emits @ above.astype(np.float32) > 0, emits @ below.astype(np.float32) > 0
+        # a light whose plane misses the object's box lights all of it or none of it
+        box = np.array(np.meshgrid(*zip(p.min(0), p.max(0)), indexing="ij")).reshape(3, -1).T
+        side = box @ ln.T - offset[None, :]
+        whole = ~one_sided | np.all(side > 0, axis=0)
+        none = one_sided & np.all(side <= 0, axis=0)
+        front = np.full(M, bool(np.any(whole & above)))
+        back = np.full(M, bool(np.any(whole & below)))
+        cut = np.flatnonzero(~whole & ~none & (above | below))
+        if cut.size:
+            emits = p @ ln[cut].T - offset[None, cut] > 0
+            front |= np.any(emits & above[cut], axis=1)
+            back |= np.any(emits & below[cut], axis=1)
+        return front, back
     step = max(1, chunk // max(len(V), 1))
     for s in range(0, M, step):
         ps, ns = p[s:s + step], n[s:s + step]
