@@ -10,6 +10,7 @@ error Gouraud shading of the preview mesh makes, whatever the SH order."""
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -219,18 +220,19 @@ def test_bad_triangles_are_refused_by_name(bad, what):
         refine_receivers(lights, rec, bad, 0.01)
 
 
+@dataclass
+class Scene:
+    """What refined_scene needs of a collected scene (blender/collect.py's CollectedScene)."""
+    lights: object
+    receivers: object
+    receiver_triangles: object
+    receiver_objects: list
+    receiver_key: bytes = b"k"
+    refinement: object = None
+    other: list = field(default_factory=list)
+
+
 def test_refined_scene_replaces_the_receivers_of_a_collected_scene():
-    from dataclasses import dataclass, field
-
-    @dataclass
-    class Scene:
-        lights: object
-        receivers: object
-        receiver_triangles: object
-        receiver_objects: list
-        refinement: object = None
-        other: list = field(default_factory=list)
-
     lights, rec, tri, objs, _ = floor_scene()
     s, r = refined_scene(Scene(lights, rec, tri, objs, other=[1]), 0.01)
     assert s.receivers is r.receivers and s.refinement is r and s.other == [1] and s.receiver_objects == r.objects

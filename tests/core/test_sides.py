@@ -17,7 +17,7 @@ from shgrad_addon.render.faces import culled_first
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from oracle.lambert import polygon_irradiance  # noqa: E402
-from test_refine import box_room, plane_mesh, quad  # noqa: E402
+from test_refine import Scene, box_room, plane_mesh, quad  # noqa: E402
 
 
 def ccw_around_normals(rec, tri):
@@ -114,17 +114,6 @@ def test_only_faces_with_both_sides_are_drawn_culled():
 def test_refined_scene_puts_sides_before_refinement():
     """The refinement sees the flipped normals: the outward box is refined where the light
     reaches its walls from inside, like the inward one."""
-    from dataclasses import dataclass
-
-    @dataclass
-    class Scene:
-        lights: object
-        receivers: object
-        receiver_triangles: object
-        receiver_objects: list
-        receiver_key: bytes = b"k"
-        refinement: object = None
-
     lights, rec, tri, objs = box_room()
     outward = Receivers.from_arrays(rec.positions, -rec.normals, 0.8)
     s_in, r_in = refined_scene(Scene(lights, rec, tri, objs), 0.01)
