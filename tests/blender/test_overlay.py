@@ -242,3 +242,44 @@ with ctx:
 print(json.dumps(px[1, 1].tolist()))
 """)
     np.testing.assert_allclose(out[:3], _standard(np.array([0.18, 0.0031308, 2.0]), 0.0), atol=1e-5)
+
+
+def test_a_face_shaded_on_both_sides_shows_the_side_the_view_is_on():
+    """Through Blender's gpu module (draw_range with back-face culling for faces with a back
+    copy, render/faces.py): a square whose front (red, counter-clockwise in x, y) has a
+    reversed back copy over its own vertices (blue) shows red from one side and blue from the
+    other; a square without a back copy shows its one radiance from both."""
+    out = _run(GPU_PRELUDE + """
+W = 16
+gpu_ready()
+pos, tris = plane(2, -1.0, 1.0, 0.0)
+n = len(pos)
+pos2 = np.concatenate([pos, pos])
+tris2 = np.concatenate([tris, tris[:, ::-1] + n]).astype(np.uint32)
+rad2 = np.concatenate([np.tile([1.0, 0.0, 0.0], (n, 1)), np.tile([0.0, 0.0, 1.0], (n, 1))])
+res = {}
+off = gpu.types.GPUOffScreen(W, W, format='RGBA32F')
+with off.bind():
+    fb = gpu.state.active_framebuffer_get()
+    # identity: counter-clockwise in x, y is counter-clockwise on screen (the front);
+    # mirrored in x, the same triangles turn clockwise: the back is seen
+    for name, vp in (("front", Matrix.Identity(4)), ("back", Matrix.Scale(-1.0, 4, (1, 0, 0)))):
+        fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+        overlay.draw_preview("two", pos2, tris2, rad2, vp, exposure=0.0, srgb_target=False)
+        res["two_" + name] = read_float(fb, W, W).tolist()
+        fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+        overlay.draw_preview("one", pos, tris, rad2[:n], vp, exposure=0.0, srgb_target=False)
+        res["one_" + name] = read_float(fb, W, W).tolist()
+    res["culling_after"] = gpu.state.face_culling_get() if hasattr(gpu.state, "face_culling_get") else "NONE"
+off.free()
+res["culled"] = overlay._cache["two"].culled
+print(json.dumps(res))
+""")
+    assert out["culled"] == 16
+    for name, colour in (("front", (1, 0, 0)), ("back", (0, 0, 1))):
+        img = np.array(out["two_" + name])
+        assert np.all(img[..., 3] == 1.0), name
+        np.testing.assert_allclose(img[..., :3], np.broadcast_to(colour, img[..., :3].shape), atol=1e-6)
+        one = np.array(out["one_" + name])
+        np.testing.assert_allclose(one[..., :3], np.broadcast_to((1, 0, 0), one[..., :3].shape), atol=1e-6)
+    assert out["culling_after"] == "NONE"
