@@ -155,47 +155,55 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
         return Refinement(receivers, tri.astype(np.uint32), objects, M, len(tri), seconds=time.perf_counter() - t0,
                           added_per_object=[(o[0], 0) for o in objects])
     mesh = _Mesh(receivers, tri[work])
-    passes, evaluated, limited = 0, 0, ""
-    if True:
-        while passes < MAX_PASSES:
-            if not _may_need(mesh.P, mesh.tri, lit, smooth, min_edge).any():
-                break
-            edges = mesh.edges()
-            length, mid_d = mesh.edge_lengths(edges), None
-            long_enough = length > min_edge
-            if not long_enough.any():
-                break
-            mid_d = np.full(len(length), np.inf)
-            cand = np.flatnonzero(long_enough)
-            mid_d[cand] = lit.distance(mesh.midpoints(edges[cand]), limit=length[cand] / smooth)
-            split = long_enough & (length > SAMPLING_RATIO * mid_d)
-            test = mesh.untested(edges, np.flatnonzero(long_enough & ~split & (length > smooth * mid_d)))
-            at_mid = np.full(len(edges), np.nan)
-            if test.size:
-                err, scale, at_mid[test] = mesh.midpoint_error(edges[test], lit, tolerance)
-                evaluated += len(test)
-                bad = err > slack * tolerance * scale
-                split[test[bad]] = True
-                mesh.remember(edges[test[~bad]], err[~bad] / scale[~bad])
-            if not split.any():
-                break
-            split = mesh.close_splits(edges, split, length)
-            n_new = int(split.sum())   # a vertex per topological edge: each side keeps its normal
-            if mesh.added + n_new > max_added:
-                limited = (f"the next pass would add {n_new} points beyond the budget of {max_added}; "
-                           f"the error estimate below holds for the mesh as it stands")
-                break
-            mesh.split(edges, split, at_mid)
-            passes += 1
-        else:
-            limited = f"{MAX_PASSES} passes"
+    passes, evaluated, limited = _refine(mesh, lit, tolerance * slack, smooth, min_edge, max_added)
     err_rms, err_max = 0.0, 0.0
     if len(mesh.tri) and _may_need(mesh.P, mesh.tri, lit, smooth, min_edge).any():
-        err_rms, err_max, n_eval = mesh.final_error(lit, tolerance, smooth, min_edge)
+        err_rms, err_max, n_eval = mesh.final_error(lit, smooth, min_edge)
         evaluated += n_eval
     rec, tris, objs, added = mesh.ordered(objects, tri[~work])
     return Refinement(rec, tris, objs, M, len(tri), passes, evaluated, err_rms, err_max, limited,
                       time.perf_counter() - t0, added)
+
+
+def _refine(mesh, lit: "_Lights", threshold: float, smooth: float, min_edge: float,
+            max_added: int) -> tuple[int, int, str]:
+    """The passes of refine_receivers on `mesh` (in place): (passes, points evaluated, why it
+    stopped early or ''). An edge tested at its midpoint is split when it errs by more than
+    `threshold` of its local scale."""
+    passes, evaluated, limited = 0, 0, ""
+    while passes < MAX_PASSES:
+        if not _may_need(mesh.P, mesh.tri, lit, smooth, min_edge).any():
+            break
+        edges = mesh.edges()
+        length = mesh.edge_lengths(edges)
+        long_enough = length > min_edge
+        if not long_enough.any():
+            break
+        mid_d = np.full(len(length), np.inf)
+        cand = np.flatnonzero(long_enough)
+        mid_d[cand] = lit.distance(mesh.midpoints(edges[cand]), limit=length[cand] / smooth)
+        split = long_enough & (length > SAMPLING_RATIO * mid_d)
+        test = mesh.untested(edges, np.flatnonzero(long_enough & ~split & (length > smooth * mid_d)))
+        at_mid = np.full(len(edges), np.nan)
+        if test.size:
+            err, scale, at_mid[test] = mesh.midpoint_error(edges[test], lit)
+            evaluated += len(test)
+            bad = err > threshold * scale
+            split[test[bad]] = True
+            mesh.remember(edges[test[~bad]], err[~bad] / scale[~bad])
+        if not split.any():
+            break
+        split = mesh.close_splits(edges, split, length)
+        n_new = int(split.sum())   # a vertex per topological edge: each side keeps its normal
+        if mesh.added + n_new > max_added:
+            limited = (f"the next pass would add {n_new} points beyond the budget of {max_added}; "
+                       f"the error estimate below holds for the mesh as it stands")
+            break
+        mesh.split(edges, split, at_mid)
+        passes += 1
+    else:
+        limited = f"{MAX_PASSES} passes"
+    return passes, evaluated, limited
 
 
 def refined_scene(collected, tolerance: float, *, previous=None, **kw):
@@ -372,7 +380,6 @@ class _Mesh:
     """Receiver arrays that grow as edges are split; radiance kept per vertex once evaluated."""
 
     def __init__(self, receivers: Receivers, tri: np.ndarray):
-        self.rec = receivers
         self.n0 = len(receivers)
         self.pos = [receivers.positions]
         self.nrm = [receivers.normals]
@@ -466,7 +473,7 @@ class _Mesh:
         key, first = np.unique(key, return_index=True)
         self.passed_key, self.passed_error = key, err[first]
 
-    def midpoint_error(self, edges, lights: _Lights, tolerance):
+    def midpoint_error(self, edges, lights: _Lights):
         """(|B(mid) - mean of the ends|, the local scale, B(mid)) per edge, B the luminance radiance."""
         a, b = edges[:, 0], edges[:, 1]
         va = self.vertex_values(a, lights)
@@ -523,7 +530,7 @@ class _Mesh:
         self._flat()
         self.tri = _cut(self.tri, new_id[self.tri_edge])
 
-    def final_error(self, lights: _Lights, tolerance, smooth, min_edge):
+    def final_error(self, lights: _Lights, smooth, min_edge):
         edges = self.edges()
         length = self.edge_lengths(edges)
         cand = np.flatnonzero(length > min_edge)
@@ -539,7 +546,7 @@ class _Mesh:
         rel[known] = self.passed_error[np.searchsorted(self.passed_key, key[known])]
         fresh = test[~known]
         if fresh.size:
-            err, scale, _ = self.midpoint_error(edges[fresh], lights, tolerance)
+            err, scale, _ = self.midpoint_error(edges[fresh], lights)
             rel[~known] = err / scale
         return float(np.sqrt(np.mean(rel ** 2))), float(rel.max()), int(fresh.size)
 
