@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 
 import bpy
+import numpy as np
 
 from ..core import InvalidInputError, ShgradError
 from ..core.shadow import describe_band_limit, describe_blocked_behind
@@ -118,7 +119,8 @@ def _install_result(scene, job: state.BakeJob) -> tuple[str, str]:
                             bake_seconds=r.bake_seconds, plan_seconds=r.plan_seconds,
                             light_fingerprint=state.light_fingerprint(c.lights),
                             light_objects=list(c.light_objects),
-                            light_left_out=list(c.left_out), light_notes=list(c.notes))
+                            light_left_out=list(c.left_out), light_notes=list(c.notes),
+                            light_seen=np.asarray(c.light_seen, dtype=bool))
     state.install(scene.name, preview)
     overlay.sync()
     plan = r.bake.plan

@@ -139,6 +139,8 @@ class CollectedScene:
     # per receiver object (parallel to receiver_objects): does it cast shadows
     # (Object > Visibility > Ray Visibility > Shadow, which Cycles honours too)
     receiver_casts_shadow: list = field(default_factory=list)
+    # per light polygon: drawn by the preview as an emitter (render/faces.py emitter_mesh)
+    light_seen: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     # the preview mesh's sample points (core/refine.py): None until the bake refines the receivers,
     # which then replace the collected ones here (receiver_key stays the collected mesh's)
     refinement: object = None
@@ -583,10 +585,11 @@ class _Collector:
         self.notes: list = []
         self._note_set = set()
         # lights
-        self.l_verts, self.l_counts, self.l_rad, self.l_two, self.l_owner, self.l_where = [], [], [], [], [], []
+        self.l_verts, self.l_counts, self.l_rad, self.l_two, self.l_owner, self.l_where, self.l_seen = \
+            [], [], [], [], [], [], []
         self.light_objects: list = []
         # receivers
-        self.r_pos, self.r_nrm, self.r_alb, self.r_tri = [], [], [], []
+        self.r_pos, self.r_nrm, self.r_alb, self.r_tri, self.r_emit = [], [], [], [], []
         self.r_spec = []   # per receiver object: (bsdf, roughness, metallic, level, ior, colour) per vertex
         self.receiver_objects: list = []
         self.receiver_casts: list = []
@@ -663,8 +666,10 @@ class _Collector:
             self.geometry(name, base, obj, M)
 
     # -- lights
-    def add_polys(self, name, polys, rad, two, where):
-        """polys: list of (E, 3) arrays; rad (P, 3); two (P,) bool; where: per-polygon labels."""
+    def add_polys(self, name, polys, rad, two, where, seen):
+        """polys: list of (E, 3) arrays; rad (P, 3); two (P,) bool; where: per-polygon labels;
+        seen (P,) bool: drawn by the preview as an emitter (the camera sees it, and no receiver
+        of the preview draws its surface)."""
         if not polys:
             return
         owner = len(self.light_objects)
@@ -675,6 +680,7 @@ class _Collector:
         self.l_two.append(np.asarray(two, dtype=bool).reshape(-1))
         self.l_owner.append(np.full(len(polys), owner, dtype=np.int64))
         self.l_where.extend(where)
+        self.l_seen.append(np.broadcast_to(np.asarray(seen, dtype=bool), (len(polys),)).copy())
 
     def area_light(self, name, obj, M):
         light = obj.data
@@ -705,7 +711,9 @@ class _Collector:
             return
         if getattr(light, "use_nodes", False) and light.node_tree is not None:
             self.note(f"'{name}': light shader nodes are not evaluated; previewed with its colour and power")
-        self.add_polys(name, [P], L[None, :], [False], ["area light"])
+        # Cycles draws an area light for camera rays only with Object > Visibility > Camera
+        # (off by default for lights), and only its front: it is one-sided
+        self.add_polys(name, [P], L[None, :], [False], ["area light"], bool(getattr(obj, "visible_camera", False)))
 
     # -- meshes
     def geometry(self, name, base, obj, M):
@@ -755,12 +763,12 @@ class _Collector:
             return
         flip = np.linalg.det(M[:3, :3]) < 0
         if any(emits):
-            self.mesh_lights(name, mesh, M, surfaces, flip)
+            self.mesh_lights(name, mesh, M, surfaces, flip, camera=bool(getattr(obj, "visible_camera", True)))
         if want_rec:
             self.receiver(name, mesh, M, surfaces, reflects, flip,
                           casts_shadow=bool(getattr(obj, "visible_shadow", True)))
 
-    def mesh_lights(self, name, mesh, M, surfaces, flip):
+    def mesh_lights(self, name, mesh, M, surfaces, flip, camera=True):
         emit_mask = np.array([s.emits for s in surfaces])[mesh.mat_index]
         faces = np.flatnonzero(emit_mask)
         if faces.size == 0:
@@ -803,18 +811,23 @@ class _Collector:
         # Blender's CCW (face normal) is the front; a mirroring transform reverses the
         # world winding, so reverse the vertices to keep CCW on the front side.
         fwd = [p[::-1].copy() if flip else p for p in polys]
-        out_p, out_L, out_two, out_w = [], [], [], []
+        # a face whose material also reflects is a receiver, which draws it (with its emission)
+        seen = camera & ~np.array([s.albedo is not None for s in surfaces])[mesh.mat_index[face_of]]
+        out_p, out_L, out_two, out_w, out_seen = [], [], [], [], []
         same = np.all(front == back, axis=1)
         for i, p in enumerate(fwd):
             w = f"face {int(face_of[i])}"
             if same[i]:
                 out_p.append(p); out_L.append(front[i]); out_two.append(True); out_w.append(w)
+                out_seen.append(seen[i])
                 continue
             if np.any(front[i] != 0):
                 out_p.append(p); out_L.append(front[i]); out_two.append(False); out_w.append(w)
+                out_seen.append(seen[i])
             if np.any(back[i] != 0):
                 out_p.append(p[::-1].copy()); out_L.append(back[i]); out_two.append(False); out_w.append(w)
-        self.add_polys(name, out_p, np.array(out_L).reshape(-1, 3), out_two, out_w)
+                out_seen.append(seen[i])
+        self.add_polys(name, out_p, np.array(out_L).reshape(-1, 3), out_two, out_w, out_seen)
 
     def receiver(self, name, mesh, M, surfaces, reflects, flip, casts_shadow=True):
         rec_face = np.array(reflects)[mesh.mat_index]
@@ -909,6 +922,8 @@ class _Collector:
                             np.array([s.ior for s in surfaces])[vm],
                             np.array([s.specular_colour if s.specular_colour is not None else _BLACK
                                       for s in surfaces])[vm]))
+        # what the surface emits itself (Principled emission): the preview draws it on top
+        self.r_emit.append(np.array([s.front for s in surfaces])[vm])
         self.r_tri.append((tris + self.r_total).astype(np.uint32))
         self.receiver_objects.append((name, self.r_total, n_out))
         self.receiver_casts.append(casts_shadow)
@@ -917,13 +932,14 @@ class _Collector:
     # -- results
     def lightset(self):
         if not self.l_verts:
-            return LightSet.empty(), np.zeros(0, np.int64)
+            return LightSet.empty(), np.zeros(0, np.int64), np.zeros(0, bool)
         verts = np.concatenate(self.l_verts)
         counts = np.array(self.l_counts, dtype=np.int64)
         rad = np.concatenate(self.l_rad)
         two = np.concatenate(self.l_two)
         owner = np.concatenate(self.l_owner)
-        return light_set_of_objects(verts, counts, rad, two, owner, self.light_objects, self.l_where), owner
+        return (light_set_of_objects(verts, counts, rad, two, owner, self.light_objects, self.l_where), owner,
+                np.concatenate(self.l_seen))
 
     def receivers(self):
         if not self.r_pos:
@@ -933,6 +949,8 @@ class _Collector:
         if any(np.any(b != 0) for b, *_ in self.r_spec):   # glossy fields only where a lobe exists
             cols = [np.concatenate(c) for c in zip(*self.r_spec)]
             spec = dict(zip(("bsdf", "roughness", "metallic", "specular_level", "ior", "specular_colour"), cols))
+        if any(np.any(e != 0) for e in self.r_emit):
+            spec["emission"] = np.concatenate(self.r_emit)
         return (Receivers.from_arrays(np.concatenate(self.r_pos), np.concatenate(self.r_nrm),
                                       np.concatenate(self.r_alb), **spec),
                 np.concatenate(self.r_tri))
@@ -952,26 +970,27 @@ def _light_key(ls: LightSet) -> bytes:
 
 
 def collect_lights(depsgraph, *, polygon_tolerance: float = 1e-3):
-    """Lights only (for live updates): (lights, light_owner, light_objects, left_out, notes).
+    """Lights only (for live updates): (lights, light_owner, light_objects, left_out, notes, light_seen).
 
     Meshes whose materials cannot emit are not converted at all."""
     c = _Collector(depsgraph, polygon_tolerance, want_receivers=False)
     c.run()
-    ls, owner = c.lightset()
-    return ls, owner, c.light_objects, c.left_out, c.notes
+    ls, owner, seen = c.lightset()
+    return ls, owner, c.light_objects, c.left_out, c.notes, seen
 
 
 def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3) -> CollectedScene:
     """The evaluated scene as lights and receivers (see the module docstring for every convention)."""
     c = _Collector(depsgraph, polygon_tolerance, want_receivers=True)
     c.run()
-    ls, owner = c.lightset()
+    ls, owner, seen = c.lightset()
     rec, tris = c.receivers()
     return CollectedScene(
         lights=ls, light_owner=owner, light_objects=c.light_objects, receivers=rec,
         receiver_triangles=tris, receiver_objects=c.receiver_objects, left_out=c.left_out, notes=c.notes,
-        receiver_casts_shadow=list(c.receiver_casts),
+        receiver_casts_shadow=list(c.receiver_casts), light_seen=seen,
         receiver_key=_digest(rec.positions, rec.normals, rec.albedo, tris, np.array(c.receiver_casts, bool),
+                             *([] if rec.emission is None else [rec.emission]),
                              *([rec.bsdf, rec.roughness, rec.metallic, rec.specular_level, rec.ior,
                                 rec.specular_colour] if rec.bsdf is not None else [])),
         light_key=_light_key(ls))

@@ -75,7 +75,7 @@ def _rebuild_cache(scene_name: str, depsgraph) -> None:
         drop_caches(scene_name)   # rebuilt (or the error reported) at the next edit
 
 
-def _apply_lights(scene, preview: state.Preview, lights, light_key, light_objects, left_out, notes) -> None:
+def _apply_lights(scene, preview: state.Preview, lights, light_key, light_objects, left_out, notes, seen) -> None:
     t0 = time.perf_counter()
     evaluated = preview.bake.update(lights)
     t1 = time.perf_counter()
@@ -96,6 +96,7 @@ def _apply_lights(scene, preview: state.Preview, lights, light_key, light_object
     preview.light_objects = list(light_objects)
     preview.light_left_out = list(left_out)
     preview.light_notes = list(notes)
+    preview.light_seen = np.asarray(seen, dtype=bool)
     preview.radiance_version += 1
     preview.updates += 1
     preview.last_update_polygons = int(evaluated)
@@ -129,7 +130,7 @@ def sync(scene, depsgraph, *, force: bool = False, rebake: bool = True) -> str:
             if what == "none":
                 return "nothing"
             if what != "scene":
-                lights, _, objects, left_out, notes = cache.result()
+                lights, _, objects, left_out, notes, seen = cache.result()
                 last_timing.clear()
                 last_timing["collect"] = time.perf_counter() - t0
                 last_timing["cache"] = what
@@ -139,7 +140,7 @@ def sync(scene, depsgraph, *, force: bool = False, rebake: bool = True) -> str:
                         overlay.tag_redraw()
                     return "nothing"
                 baking.check_lights(lights, left_out)   # e.g. the last light was deleted: say so, keep the preview
-                _apply_lights(scene, preview, lights, preview.light_key, objects, left_out, notes)
+                _apply_lights(scene, preview, lights, preview.light_key, objects, left_out, notes, seen)
                 preview.last_update_seconds = time.perf_counter() - t0
                 overlay.tag_redraw()
                 return "lights"
@@ -165,7 +166,7 @@ def _sync_collected(scene, preview, c, depsgraph, t0, rebake: bool) -> str:
         return "stale"
     if state.light_fingerprint(c.lights) != preview.light_fingerprint:
         baking.check_lights(c.lights, c.left_out)
-        _apply_lights(scene, preview, c.lights, c.light_key, c.light_objects, c.left_out, c.notes)
+        _apply_lights(scene, preview, c.lights, c.light_key, c.light_objects, c.left_out, c.notes, c.light_seen)
         preview.last_update_seconds = time.perf_counter() - t0
         overlay.tag_redraw()
         return "lights"

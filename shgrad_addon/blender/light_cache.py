@@ -73,6 +73,7 @@ class _Entry:
     counts: np.ndarray = field(default_factory=lambda: _EMPTY_I)
     rad: np.ndarray = field(default_factory=lambda: _EMPTY_V)
     two: np.ndarray = field(default_factory=lambda: _EMPTY_B)
+    seen: np.ndarray = field(default_factory=lambda: _EMPTY_B)   # per polygon: drawn as an emitter
     where: list = field(default_factory=list)       # per-polygon labels for error messages
     light_names: list = field(default_factory=list)  # names collect gave polygons to (0 or 1 here)
     left_out: list = field(default_factory=list)
@@ -109,7 +110,7 @@ class LightCache:
         self.full_rebuilds = 0               # for tests and the bench
         self.patched_objects = 0             # entries re-collected by the latest update
         self.last = "full"                   # what the latest update did: 'none', 'patch', 'full', 'scene'
-        self._flat = None                    # (verts, counts, rad, two, offsets) of self.order
+        self._flat = None                    # (verts, counts, rad, two, seen, offsets) of self.order
         self._meta = None                    # (light_objects, owner, where, left_out, notes) of self.order
         self._result = None
 
@@ -121,7 +122,7 @@ class LightCache:
     def _collect_entry(self, c, orig, obj, M, name, base=None) -> _Entry:
         """Runs collect_object for one object into a fresh entry (the collector's
         material and mesh caches are shared; its output lists are swapped per object)."""
-        c.l_verts, c.l_counts, c.l_rad, c.l_two, c.l_owner, c.l_where = [], [], [], [], [], []
+        c.l_verts, c.l_counts, c.l_rad, c.l_two, c.l_owner, c.l_where, c.l_seen = [], [], [], [], [], [], []
         c.light_objects, c.left_out, c.notes, c._note_set = [], [], [], set()
         c.collect_object(name, base or name, obj, M)
         kind = "other"
@@ -141,6 +142,7 @@ class LightCache:
             e.counts = np.array(c.l_counts, dtype=np.int64)
             e.rad = np.concatenate(c.l_rad)
             e.two = np.concatenate(c.l_two)
+            e.seen = np.concatenate(c.l_seen)
         e.textured = any("textured" in n for n in c.notes)
         return e
 
@@ -402,12 +404,13 @@ class LightCache:
         ents = [self.entries[p] for p in self.order]
         with_lights = [e for e in ents if e.polygons]
         if not with_lights:
-            self._flat = (_EMPTY_V, _EMPTY_I, _EMPTY_V, _EMPTY_B, {})
+            self._flat = (_EMPTY_V, _EMPTY_I, _EMPTY_V, _EMPTY_B, _EMPTY_B, {})
             return
         verts = np.concatenate([e.verts for e in with_lights])
         counts = np.concatenate([e.counts for e in with_lights])
         rad = np.concatenate([e.rad for e in with_lights])
         two = np.concatenate([e.two for e in with_lights])
+        seen = np.concatenate([e.seen for e in with_lights])
         # offsets of each entry's polygons and vertices in the flat arrays, for splicing
         offsets, pi, vi = {}, 0, 0
         for p in self.order:
@@ -416,13 +419,13 @@ class LightCache:
                 offsets[p] = (pi, vi)
                 pi += e.polygons
                 vi += e.verts.shape[0]
-        self._flat = (verts, counts, rad, two, offsets)
+        self._flat = (verts, counts, rad, two, seen, offsets)
 
     def _splice(self, fresh) -> None:
         """Same-size entries changed: copy the flat arrays (LightSet freezes the ones
         it was given) and overwrite their slices. Memory copies only: no per-polygon work."""
-        verts, counts, rad, two, offsets = self._flat
-        verts, rad, two = verts.copy(), rad.copy(), two.copy()
+        verts, counts, rad, two, seen, offsets = self._flat
+        verts, rad, two, seen = verts.copy(), rad.copy(), two.copy(), seen.copy()
         for p, e in fresh.items():
             if not e.polygons:
                 continue
@@ -430,7 +433,8 @@ class LightCache:
             verts[vi:vi + e.verts.shape[0]] = e.verts
             rad[pi:pi + e.polygons] = e.rad
             two[pi:pi + e.polygons] = e.two
-        self._flat = (verts, counts, rad, two, offsets)
+            seen[pi:pi + e.polygons] = e.seen
+        self._flat = (verts, counts, rad, two, seen, offsets)
 
     def _build_meta(self):
         # Names, owners, labels, left_out and notes change only with membership or
@@ -453,12 +457,12 @@ class LightCache:
         return light_objects, owner, where, left_out, notes
 
     def result(self):
-        """(lights, light_owner, light_objects, left_out, notes), as collect_lights returns them."""
+        """(lights, light_owner, light_objects, left_out, notes, light_seen), as collect_lights returns them."""
         if self._result is not None:
             return self._result
         if self._flat is None:
             self._build_flat()
-        verts, counts, rad, two, _ = self._flat
+        verts, counts, rad, two, seen, _ = self._flat
         if self._meta is None:
             self._meta = self._build_meta()
         light_objects, owner, where, left_out, notes = self._meta
@@ -468,7 +472,7 @@ class LightCache:
             ls = LightSet.empty()
         else:
             ls = _collect.light_set_of_objects(verts, counts, rad, two, owner, light_objects, where)
-        self._result = (ls, owner, light_objects, left_out, notes)
+        self._result = (ls, owner, light_objects, left_out, notes, seen.copy())
         return self._result
 
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..core.glossy import GlossyNodes
 from ..render import glsl
-from ..render.faces import culled_first
+from ..render.faces import culled_first, drawn_radiance, emitter_mesh
 from . import state
 
 # Blender's names for the GLSL types the shader interface uses.
@@ -189,10 +189,12 @@ class _GPUPreview:
         self.interpolations = 0      # GPU interpolation passes run, for tests
 
     def update(self, positions: np.ndarray, triangles: np.ndarray, radiance: np.ndarray,
-               geometry_version: int, radiance_version: int, glossy=None) -> None:
+               geometry_version: int, radiance_version: int, glossy=None, cull_all: bool = False) -> None:
         if geometry_version != self.geometry_version:
             self.positions = _vertex_buffer("pos", positions)
             ordered, self.culled = culled_first(positions, triangles)
+            if cull_all:
+                self.culled = len(ordered)
             self.indices = gpu.types.GPUIndexBuf(type='TRIS', seq=ordered)
             self.triangle_count = len(ordered)
             self.geometry_version = geometry_version
@@ -281,7 +283,7 @@ def _draw_sided(entry, sh) -> None:
 
 def draw_preview(key: str, positions, triangles, radiance, view_projection, *, exposure: float = 0.0,
                  srgb_target: bool = True, geometry_version: int = 0, radiance_version: int = 0,
-                 glossy=None, view_origin=(0.0, 0.0, 1.0, 0.0)) -> _GPUPreview:
+                 glossy=None, view_origin=(0.0, 0.0, 1.0, 0.0), cull_all: bool = False) -> _GPUPreview:
     """Draws receivers into the bound framebuffer with depth testing; restores the GPU state it changed.
 
     view_projection: world -> clip (4x4, mathutils.Matrix or nested sequence).
@@ -289,11 +291,12 @@ def draw_preview(key: str, positions, triangles, radiance, view_projection, *, e
     hardware applies the transfer function); False for a linear target.
     glossy: a core.glossy.GlossyDraw for this radiance version (None: diffuse only), shaded
     toward view_origin = (camera position, 1) or (direction toward an ortho camera, 0), world.
+    cull_all: every triangle back-face culled (the emitters of render/faces.py emitter_mesh).
     """
     entry = _cache.get(key)
     if entry is None:
         entry = _cache[key] = _GPUPreview()
-    entry.update(positions, triangles, radiance, geometry_version, radiance_version, glossy)
+    entry.update(positions, triangles, radiance, geometry_version, radiance_version, glossy, cull_all)
     glossy_on = entry.glossy_textures is not None
     sh = shader(glossy_on)
     gpu.state.depth_test_set('LESS_EQUAL')
@@ -332,13 +335,34 @@ def _draw_callback() -> None:
         c = preview.collected
         view = gpu.matrix.get_model_view_matrix()
         vp = gpu.matrix.get_projection_matrix() @ view
-        draw_preview(scene.name, c.receivers.positions, c.receiver_triangles, preview.radiance, vp,
+        draw_preview(scene.name, c.receivers.positions, c.receiver_triangles, _drawn(scene.name, preview), vp,
                      exposure=scene.shgrad.exposure, srgb_target=True,
                      geometry_version=preview.geometry_version, radiance_version=preview.radiance_version,
                      glossy=_glossy_for(scene.name, preview), view_origin=_view_origin(view))
+        # the emitters the camera sees, with their emission (they move with live light edits)
+        e_pos, e_tri, e_rad = emitter_mesh(preview.bake.lights, preview.light_seen)
+        if len(e_tri):
+            draw_preview(f"{scene.name}/emitters", e_pos, e_tri, e_rad, vp, exposure=scene.shgrad.exposure,
+                         srgb_target=True, geometry_version=preview.radiance_version,
+                         radiance_version=preview.radiance_version, cull_all=True)
     except Exception as exc:  # never let a draw error spam every frame: switch the overlay off
         print(f"shgrad: overlay disabled after a drawing error: {exc}")
         disable()
+
+
+_drawn_cache: dict = {}   # scene -> (radiance array, its version, radiance + emission)
+
+
+def _drawn(key: str, preview):
+    """The receivers' radiance plus what they emit (render/faces.py drawn_radiance), made once
+    per radiance version: the overlay draws every frame but uploads only on a new version."""
+    if getattr(preview.collected.receivers, "emission", None) is None:
+        return preview.radiance
+    kept = _drawn_cache.get(key)
+    if kept is None or kept[0] is not preview.radiance or kept[1] != preview.radiance_version:
+        kept = _drawn_cache[key] = (preview.radiance, preview.radiance_version,
+                                    drawn_radiance(preview.collected.receivers, preview.radiance))
+    return kept[2]
 
 
 def _glossy_for(key: str, preview):
@@ -390,8 +414,11 @@ def release(key: str | None = None) -> None:
     """Frees GPU objects of one scene (or all). Dropping the Python objects frees them in Blender."""
     if key is None:
         _cache.clear()
+        _drawn_cache.clear()
     else:
         _cache.pop(key, None)
+        _cache.pop(f"{key}/emitters", None)
+        _drawn_cache.pop(key, None)
 
 
 def disable() -> None:

@@ -68,6 +68,7 @@ class Preview:
     light_objects: list = field(default_factory=list)     # names of the objects that gave lights
     light_left_out: list = field(default_factory=list)    # (object, reason) for lights collect skipped
     light_notes: list = field(default_factory=list)
+    light_seen: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))   # per light: drawn as an emitter
     last_update_seconds: float = 0.0  # the latest live light edit, handler time
     last_update_polygons: int = 0     # polygons that edit evaluated
     updates: int = 0

@@ -46,7 +46,7 @@ from .errors import InvalidInputError, InvalidTypeError
 from .grid import (F32_ACCUMULATION_GAMMA, F32_CHANGE_GAMMA, SHGrid, _polygon_difference, _polygon_key, cell_of_points,
                    diffuse_band_weights, flat_cell_index, interleaved_transfer)
 from .lights import LightSet
-from .lights import polygon_geometry
+from .lights import in_plane, polygon_geometry
 from .plan import BakePlan, Receivers, _stiff_pairs
 from .sh import sh_eval
 from .shadow import (ObjectRanges, ShadowedTransferCache, occluders_behind_lights, rays_for_tolerance,
@@ -135,6 +135,10 @@ class PreviewBake:
         pos = self.receivers.positions[verts]
         own = self.grid.part_for(light, cells, job=job, method=self.method)
         exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
+        # a receiver in the light's own plane (a surface that emits and reflects: its own
+        # vertices) sees it edge-on and gets nothing from it; the kernel, evaluating at a point
+        # on the polygon, would give it the half-space of light just above it
+        exact[in_plane(light, pos)] = 0.0
         diff = exact - own.interpolate(pos, self.method)
         nd = self.plan.diffuse_bands ** 2   # (the diffuse shading's bands: the grid may carry more for glossy)
         transfer = (self._unshadowed_rows(cells, verts) if self._shadow_transfer is None

@@ -157,3 +157,14 @@ def polygon_geometry(lights: "LightSet"):
     area = np.linalg.norm(nv, axis=1)
     normal = nv / np.maximum(area, 1e-300)[:, None]
     return starts, centroid, radius, normal, area
+
+
+PLANE_EPSILON = 1e-6   # within this x a light's bounding radius of its plane, a point is in it
+
+
+def in_plane(light: "LightSet", points) -> np.ndarray:
+    """(M,) bool: the points that lie in the plane of the single polygon `light` (to within
+    PLANE_EPSILON of its size, the kernel's own planarity limit): they see it edge-on."""
+    _, centre, radius, normal, _ = polygon_geometry(light)
+    height = (np.asarray(points, dtype=np.float64) - centre[0]) @ normal[0]
+    return np.abs(height) <= PLANE_EPSILON * radius[0]

@@ -70,7 +70,7 @@ class Receivers:
     base colour (the diffuse part (1 - metallic) x albedo is derived in core/glossy.py)."""
     # the per-vertex material fields (what a vertex made between two others interpolates),
     # and the one that is a kind, not a quantity
-    CONTINUOUS_FIELDS = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour")
+    CONTINUOUS_FIELDS = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour", "emission")
     DISCRETE_FIELDS = ("bsdf",)
 
     positions: np.ndarray
@@ -86,6 +86,9 @@ class Receivers:
     # triangles'); the plan then samples receivers by area, as an image sees them, not by count
     # (a refined mesh crowds its points near lights). None: every receiver counts the same.
     area: np.ndarray | None = None
+    # (M, 3) radiance the surface emits itself (a Principled material with emission): drawn on
+    # top of the shaded radiance (render/faces.py drawn_radiance); None: it emits nothing
+    emission: np.ndarray | None = None
 
     def sample(self, rng, size: int) -> np.ndarray:
         """`size` distinct receiver indices (at most all), drawn by area when known."""
@@ -98,7 +101,7 @@ class Receivers:
 
     @classmethod
     def from_arrays(cls, positions, normals, albedo=0.8, *, bsdf=None, roughness=0.5, metallic=0.0,
-                    specular_level=0.5, ior=1.5, specular_colour=None) -> "Receivers":
+                    specular_level=0.5, ior=1.5, specular_colour=None, emission=None) -> "Receivers":
         pos = xyz_array(positions, "positions")
         nrm = xyz_array(normals, "normals")
         if nrm.shape != pos.shape:
@@ -119,6 +122,8 @@ class Receivers:
                 setattr(rec, name, arr)
             rec.specular_colour = np.ascontiguousarray(np.broadcast_to(
                 real_array(alb if specular_colour is None else specular_colour, "specular_colour"), pos.shape))
+        if emission is not None:
+            rec.emission = np.ascontiguousarray(np.broadcast_to(real_array(emission, "emission"), pos.shape))
         return rec
 
     def __len__(self) -> int:

@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InvalidInputError
-from .lights import LightSet, polygon_geometry
+from .lights import PLANE_EPSILON, LightSet, polygon_geometry
 from .plan import Receivers
 from .sh import sh_eval
 from .sides import lit_sides
@@ -61,8 +61,6 @@ RMS_FLOOR = 0.05              # share of the scene's RMS radiance added to every
 MIN_EDGE_FRACTION = 1e-4      # no edge is split below this fraction of the receivers' bounding diagonal
 MAX_PASSES = 24
 RECHECK_SLACK = 1.5           # a mesh refined before is split again only where it errs by 1.5 x tolerance
-PLANE_EPSILON = 1e-6          # within this x a light's radius of its plane a point counts as in it (the
-                              # kernel's own planarity limit)
 DEFAULT_MAX_ADDED = 2_000_000
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 
@@ -568,8 +566,8 @@ class _Mesh:
         rec = Receivers(self.P[order], self.N[order], kw.pop("albedo"))
         if self.bsdf is not None:
             rec.bsdf = self.bsdf[0][order]
-            for f, v in kw.items():
-                setattr(rec, f, v)
+        for f, v in kw.items():
+            setattr(rec, f, v)
         tris = inverse[np.concatenate([self.tri, untouched])]
         tris = tris[np.argsort(owner[order][tris[:, 0]], kind="stable")]   # listed object by object, as collected
         rec.area = vertex_areas(rec.positions, tris)

@@ -44,3 +44,30 @@ def culled_first(positions, triangles) -> tuple[np.ndarray, int]:
     sided[cand[np.isin(face, both)]] = True
     k = int(sided.sum())
     return np.concatenate([tri[sided], tri[~sided]]).astype(np.uint32), k
+
+
+def drawn_radiance(receivers, radiance: np.ndarray) -> np.ndarray:
+    """What the receivers show: their shaded radiance plus what they emit themselves (a
+    Principled material with emission: Receivers.emission), or the radiance as it is."""
+    emission = getattr(receivers, "emission", None)
+    return radiance if emission is None else radiance + emission
+
+
+def emitter_mesh(lights, seen) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(positions (V, 3), triangles (T, 3) uint32, radiance (V, 3)) of the light polygons the
+    camera sees (`seen`, per polygon: collect's light_seen) that no receiver draws, each with
+    the radiance it emits. The renderers draw this mesh with back-face culling throughout: a
+    one-sided polygon (an area light, a one-sided emissive face) shows from its front only and
+    is invisible from behind, as in Cycles; a two-sided one comes with its reversed twin."""
+    seen = np.asarray(seen, dtype=bool).reshape(-1)
+    if len(lights) == 0 or seen.size != len(lights) or not seen.any():
+        return np.zeros((0, 3)), np.zeros((0, 3), np.uint32), np.zeros((0, 3))
+    from ..core.lights import fan_triangles
+
+    idx = np.flatnonzero(seen)
+    verts, counts, radiance, two = lights.arrays(idx)
+    counts = np.asarray(counts, dtype=np.int64)
+    tri = fan_triangles(counts).astype(np.int64)
+    both = np.asarray(two, dtype=bool)[np.repeat(np.arange(len(idx)), np.maximum(counts - 2, 0))]
+    tris = np.concatenate([tri, tri[both][:, ::-1]])
+    return np.asarray(verts, dtype=np.float64), tris.astype(np.uint32), np.repeat(radiance, counts, axis=0)

@@ -212,6 +212,7 @@ class PreviewRenderer:
         self._rad = self._vao = None
         self._have_radiance = False
         self._glossy = None          # dict of the glossy variant's GL objects (set_glossy)
+        self._emitters = None        # (vao, buffers, triangles) of set_emitters, drawn culled
         with gl():
             vs, fs = glsl.standalone_sources(330)
             self.program = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
@@ -236,6 +237,29 @@ class PreviewRenderer:
             else:
                 self._rad.write(rad)
         self._have_radiance = True
+
+    def set_emitters(self, positions, triangles, radiance) -> None:
+        """The emitters the camera sees (render/faces.py emitter_mesh): drawn after the receivers
+        with the diffuse program, their radiance as given, every triangle back-face culled."""
+        pos, tri = _check(positions, triangles)
+        rad = np.ascontiguousarray(_check_radiance(radiance, len(pos)), dtype=np.float32)
+        self._release_emitters()
+        if len(tri) == 0:
+            return
+        rel = np.ascontiguousarray(pos - self.origin, dtype=np.float32)   # the receivers' frame
+        with gl():
+            bufs = [self.ctx.buffer(rel), self.ctx.buffer(rad), self.ctx.buffer(tri)]
+            vao = self.ctx.vertex_array(self.program, [(bufs[0], "3f", "pos"), (bufs[1], "3f", "radiance")],
+                                        index_buffer=bufs[2], index_element_size=4)
+        self._emitters = (vao, bufs, len(tri))
+
+    def _release_emitters(self) -> None:
+        if getattr(self, "_emitters", None) is not None:
+            with gl():
+                vao, bufs, _ = self._emitters
+                for obj in (vao, *bufs):
+                    obj.release()
+        self._emitters = None
 
     def set_glossy(self, glossy) -> None:
         """Glossy receivers (a core.glossy.GlossyDraw or GlossyNodes, or None for diffuse only):
@@ -425,6 +449,14 @@ class PreviewRenderer:
                     fbo.viewport = (0, 0, vw, vh)
                     fbo.clear(*bg, depth=1.0, viewport=(0, 0, vw, vh))
                     _draw_sided(self.ctx, vao, self._culled, self.triangle_count)
+                    if self._emitters is not None:
+                        if g is not None:
+                            self.program["view_projection"].write(
+                                np.ascontiguousarray(m.T, dtype=np.float32).tobytes())
+                            for name, value in (("exposure", float(exposure)), ("depth_bias", 0.0),
+                                                ("srgb_target", 0), ("output_linear", 1)):
+                                self.program[name].value = value
+                        _draw_sided(self.ctx, self._emitters[0], self._emitters[2], self._emitters[2])
                     sub = np.empty((vh, vw, 4), np.float32)
                     fbo.read_into(sub, viewport=(0, 0, vw, vh), components=4, dtype="f4")
                     if n > 1:   # the box filter: mean of the N x N sub-pixel samples
@@ -435,6 +467,7 @@ class PreviewRenderer:
     def release(self) -> None:
         """Frees this mesh's GPU objects (the context itself stays for the next renderer)."""
         self._release_glossy()
+        self._release_emitters()
         with gl():
             if self._fbo is not None:
                 self._release_fbo()
@@ -451,7 +484,7 @@ class PreviewRenderer:
 
 
 def render_preview(camera: Camera, positions, triangles, radiance, *, exposure: float = 0.0,
-                   background=(0.0, 0.0, 0.0, 0.0), samples: int = 1, glossy=None) -> np.ndarray:
+                   background=(0.0, 0.0, 0.0, 0.0), samples: int = 1, glossy=None, emitters=None) -> np.ndarray:
     """Renders receivers (positions (M, 3) world, triangles (T, 3) vertex indices, radiance (M, 3)
     linear RGB per vertex) from ``camera``.
 
@@ -459,8 +492,12 @@ def render_preview(camera: Camera, positions, triangles, radiance, *, exposure: 
     linearly (perspective-correct) across each triangle, nearest surface wins (depth test),
     alpha = coverage; (H, W) = camera.pixel_size()[::-1]. samples = N averages N x N
     sub-pixel samples (box filter); 1 samples pixel centres. glossy: a core.glossy.GlossyDraw
-    for receivers with a GGX lobe (evaluated per vertex toward the camera), else diffuse only."""
+    for receivers with a GGX lobe (evaluated per vertex toward the camera), else diffuse only.
+    emitters: (positions, triangles, radiance) of the lights the camera sees (render/faces.py
+    emitter_mesh), drawn with their radiance and back-face culling."""
     with PreviewRenderer(positions, triangles, radiance) as r:
         if glossy is not None:
             r.set_glossy(glossy)
+        if emitters is not None:
+            r.set_emitters(*emitters)
         return r.render(camera, exposure=exposure, background=background, samples=samples)

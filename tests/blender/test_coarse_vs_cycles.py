@@ -139,3 +139,21 @@ def test_coarse_floor_matches_subdivided_floor(baked):
     print(figures)
     assert s["pixels"] >= 0.9 * mask.size, figures + ": the previews cover too little of the image to compare"
     assert s["rel_rmse"] <= MAX_FLOOR_REL_RMSE, figures + f"\n(images: {coarse['out']}, {dense['out']})"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["floor_lights", "cornell_box_in", "room"])
+def test_the_whole_picture_matches_cycles_emitters_included(baked, name):
+    """No pixel masked for lights: the emitters the camera sees (emissive panels and strips,
+    area lights set visible to camera, seen from behind in floor_lights: invisible as in
+    Cycles) are drawn with their emission, and emissive receivers (the room's Principled
+    strips) with their emission on top of what they reflect, not lit by themselves."""
+    r = baked(name)
+    p = _read_rgba(r["out"] / r["frame"]["files"]["preview_exr"])
+    q = _read_rgba(r["out"] / r["frame"]["files"]["cycles_exr"])
+    s = compare_images(p, q, comparison_mask(p[..., 3], q[..., 3]))
+    figures = (f"{name}, whole picture: rel. RMSE {s['rel_rmse']:.4f} (bound {MAX_REL_RMSE}), mean ratio "
+               f"{s['mean_ratio']:.4f} over {s['pixels']} / {s['pixels_total']} px")
+    print(figures)
+    assert s["pixels"] >= 0.85 * s["pixels_total"], figures
+    assert s["rel_rmse"] <= MAX_REL_RMSE and abs(s["mean_ratio"] - 1) <= MAX_MEAN_RATIO_OFF, figures

@@ -133,7 +133,7 @@ def test_empty_scene_gives_empty_sets_and_no_error(collect_fresh):
     assert len(cs.lights) == 0 and len(cs.receivers) == 0
     assert cs.receiver_triangles.shape == (0, 3) and cs.light_owner.shape == (0,)
     assert cs.left_out == [] and cs.light_objects == [] and cs.receiver_objects == []
-    lights, owner, objs, left, notes = collect_lights(bpy.context.evaluated_depsgraph_get())
+    lights, owner, objs, left, notes, _ = collect_lights(bpy.context.evaluated_depsgraph_get())
     assert len(lights) == 0 and objs == []
 
 
@@ -390,7 +390,7 @@ def test_hidden_disabled_excluded_and_zero_strength_objects_are_counted(collect_
     assert r["Dark"] == ZERO_STRENGTH
     assert cs.light_objects == ["Visible"] and len(cs.left_out) == 6
     # the lights-only path lists what could light: not the hidden diffuse quads
-    _, _, objs, left, _ = collect_lights(bpy.context.evaluated_depsgraph_get())
+    _, _, objs, left, _, _ = collect_lights(bpy.context.evaluated_depsgraph_get())
     assert objs == ["Visible"]
     assert sorted(n for n, _ in left) == ["Dark", "Disabled", "Hidden", "HiddenLight"]
 
@@ -498,7 +498,7 @@ def test_collect_lights_matches_collect_scene(collect_fresh):
     area_light("A")
     other_light("P", "POINT")
     cs = _collect()
-    lights, owner, objs, left, _ = collect_lights(bpy.context.evaluated_depsgraph_get())
+    lights, owner, objs, left, _, _ = collect_lights(bpy.context.evaluated_depsgraph_get())
     np.testing.assert_array_equal(lights.vertices, cs.lights.vertices)
     np.testing.assert_array_equal(lights.radiance, cs.lights.radiance)
     np.testing.assert_array_equal(owner, cs.light_owner)

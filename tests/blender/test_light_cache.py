@@ -30,13 +30,14 @@ def _polygon_keys(ls):
 
 
 def _assert_same_as_full(result, full):
-    ls, owner, objects, left_out, notes = result
-    fls, fowner, fobjects, fleft, fnotes = full
+    ls, owner, objects, left_out, notes, seen = result
+    fls, fowner, fobjects, fleft, fnotes, fseen = full
     assert len(ls) == len(fls)
     assert _polygon_keys(ls) == _polygon_keys(fls)
     # the same object owns the same polygons
-    mine = sorted(zip(_polygon_keys_per(ls), [objects[i] for i in owner]))
-    theirs = sorted(zip(_polygon_keys_per(fls), [fobjects[i] for i in fowner]))
+    # the same object owns the same polygons, drawn as emitters or not alike
+    mine = sorted(zip(_polygon_keys_per(ls), [objects[i] for i in owner], seen.tolist()))
+    theirs = sorted(zip(_polygon_keys_per(fls), [fobjects[i] for i in fowner], fseen.tolist()))
     assert mine == theirs
     assert sorted(objects) == sorted(fobjects)
     assert sorted(left_out) == sorted(fleft)

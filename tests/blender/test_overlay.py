@@ -178,6 +178,11 @@ scene = H.build_scene(floor_cuts=20, floor_size=4.0)      # vertices every 0.2 f
 mat = bpy.data.materials.new("Matte")
 mat.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
 bpy.data.objects["Floor"].data.materials.append(mat)
+# the emissive quads above the floor would be drawn over it (the camera sees them): hide them from
+# camera rays, as the floor's pixels are what this compares (test_emitters_are_drawn... draws them)
+for ob in bpy.data.objects:
+    if ob.name.startswith("Glow"):
+        ob.visible_camera = False
 bpy.context.view_layer.update()
 scene.shgrad.exposure = -1.0
 gpu_ready()
@@ -283,3 +288,54 @@ print(json.dumps(res))
         one = np.array(out["one_" + name])
         np.testing.assert_allclose(one[..., :3], np.broadcast_to((1, 0, 0), one[..., :3].shape), atol=1e-6)
     assert out["culling_after"] == "NONE"
+
+
+def test_emitters_the_camera_sees_are_drawn_with_their_emission_and_follow_a_light_edit():
+    """An emissive quad (Emission shader, visible to camera) is drawn by the overlay with the
+    radiance it emits; one hidden from camera rays is not; moving the light moves its drawing."""
+    out = _run(GPU_PRELUDE + """
+scene = H.build_scene(floor_cuts=4, floor_size=4.0, quads=2, area_light=False)
+bpy.data.objects["Glow1"].visible_camera = False
+bpy.context.view_layer.update()
+gpu_ready()
+assert bpy.ops.shgrad.bake() == {'FINISHED'}
+from shgrad_addon.blender import state
+p = state.get(scene.name)
+W = 64
+s = 1 / 2.0
+def draw():
+    off = gpu.types.GPUOffScreen(W, W, format='RGBA32F')
+    with off.bind():
+        fb = gpu.state.active_framebuffer_get()
+        fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+        with gpu.matrix.push_pop(), gpu.matrix.push_pop_projection():
+            gpu.matrix.load_matrix(Matrix.Identity(4))
+            gpu.matrix.load_projection_matrix(Matrix(((s, 0, 0, 0), (0, s, 0, 0), (0, 0, -0.1, 0), (0, 0, 0, 1))))
+            overlay._draw_callback()
+        img = read_float(fb, W, W)
+    off.free()
+    return img
+g0 = bpy.data.objects["Glow0"]
+res = {"before": draw().tolist(), "seen": p.light_seen.tolist(),
+       "centre0": list(g0.matrix_world.translation), "lights": p.bake.lights.radiance.tolist()}
+g0.location.x += 1.0
+bpy.context.view_layer.update()
+res["after"] = draw().tolist()
+res["centre1"] = list(g0.matrix_world.translation)
+res["updates"] = state.get(scene.name).updates
+print(json.dumps(res))
+""")
+    assert out["seen"] == [True, False] and out["updates"] >= 1
+    L = np.array(out["lights"][0])                        # Glow0's emitted radiance (the bake's light)
+    expected = np.clip(L, 0, 1)                           # exposure 0, clamped linear (sRGB target)
+    W, half = 64, 2.0                                      # NDC x = world x / 2
+    for key, c in (("before", out["centre0"]), ("after", out["centre1"])):
+        img = np.array(out[key])
+        i = int((c[0] / half + 1) / 2 * W)
+        j = int((c[1] / half + 1) / 2 * W)
+        np.testing.assert_allclose(img[j, i, :3], expected, atol=2e-3)
+    # where Glow0 was and is no more: the floor shows again
+    img0, img1 = np.array(out["before"]), np.array(out["after"])
+    c = out["centre0"]
+    i, j = int((c[0] / half + 1) / 2 * W), int((c[1] / half + 1) / 2 * W)
+    assert np.abs(img1[j, i, :3] - expected).max() > 0.05

@@ -224,15 +224,21 @@ def test_receivers_on_an_emitter_plan_without_warnings_and_shade_finite():
     lights = LightSet.from_polygons(strip, [4], [[5, 5, 5]], two_sided=True)
     g = np.linspace(-2, 2, 20)
     xx, yy = np.meshgrid(g, g)
-    pos = np.concatenate([np.c_[xx.ravel(), yy.ravel(), np.zeros(400)], strip])
-    nrm = np.concatenate([np.tile([0, 0, 1.0], (400, 1)), np.tile([0, 0, -1.0], (4, 1))])
+    # the strip's own sample points: its corners and points inside it (as refinement adds them)
+    u, v = np.meshgrid(np.linspace(0, 1, 6), np.linspace(0, 0.1, 3))
+    # (in its plane to rounding: a rotated mesh's float32 vertices leave them ~1e-8 off it)
+    on = np.c_[u.ravel(), v.ravel(), 1 + 1e-9 * (-1.0) ** np.arange(u.size)]
+    pos = np.concatenate([np.c_[xx.ravel(), yy.ravel(), np.zeros(400)], on])
+    nrm = np.concatenate([np.tile([0, 0, 1.0], (400, 1)), np.tile([0, 0, -1.0], (len(on), 1))])
     rec = Receivers.from_arrays(pos, nrm, 0.8)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         plan = plan_scene(lights, rec, 0.01)
         radiance = PreviewBake.build(plan, lights, rec).radiance()
     assert plan.order <= 9 and plan.truncation_error < 0.01, (plan.order, plan.truncation_error)
-    assert np.all(np.isfinite(radiance)) and np.abs(radiance[-4:]).max() < 1e-12 * radiance.max()
+    # a surface does not light itself: its points see their own light edge-on (the kernel alone,
+    # evaluating on the polygon, gives them the half-space above it: 0.8 x 5 here)
+    assert np.all(np.isfinite(radiance)) and np.abs(radiance[400:]).max() < 1e-9 * radiance.max()
 
 
 def test_an_order_above_nine_is_explained_light_by_light():
