@@ -60,6 +60,7 @@ REFERENCE_ORDER = 7           # bands of the radiance the midpoint test evaluate
 RMS_FLOOR = 0.05              # share of the scene's RMS radiance added to every local scale
 MIN_EDGE_FRACTION = 1e-4      # no edge is split below this fraction of the receivers' bounding diagonal
 MAX_PASSES = 24
+HALO_OBJECT_TRIANGLES = 50_000  # larger objects are refined only near where they need it (_region)
 RECHECK_SLACK = 1.5           # a mesh refined before is split again only where it errs by 1.5 x tolerance
 DEFAULT_MAX_ADDED = 2_000_000
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -147,12 +148,19 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
     min_edge = MIN_EDGE_FRACTION * diag
     smooth = smooth_ratio(tolerance)
     # only objects with a triangle that may need it (and those they may share edges with) are refined
-    work = _objects_to_refine(receivers.positions, tri, objects, lit, smooth, min_edge) if len(lit) and diag > 0 \
-        else np.zeros(len(tri), bool)
+    work, need = (_objects_to_refine(receivers.positions, tri, objects, lit, smooth, min_edge)
+                  if len(lit) and diag > 0 else (np.zeros(len(tri), bool), None))
     if not work.any():   # nothing to refine: the receivers as they are (sampled by count, as before)
         return Refinement(receivers, tri.astype(np.uint32), objects, M, len(tri), seconds=time.perf_counter() - t0,
                           added_per_object=[(o[0], 0) for o in objects])
-    mesh = _Mesh(receivers, tri[work])
+    # within those objects, the triangles that may need it, and around them a halo of the
+    # triangles touching them, kept as they are: their edges are never split, so the rest of a
+    # dense mesh next to a small light stays out of every pass
+    region, halo = _region(receivers.positions, tri, np.flatnonzero(work), objects, need)
+    mesh = _Mesh(receivers, np.concatenate([tri[region], tri[halo]]),
+                 fixed=np.r_[np.zeros(len(region), bool), np.ones(len(halo), bool)])
+    work = np.zeros(len(tri), bool)
+    work[region] = work[halo] = True
     passes, evaluated, limited = _refine(mesh, lit, tolerance * slack, smooth, min_edge, max_added)
     err_rms, err_max = 0.0, 0.0
     if len(mesh.tri) and _may_need(mesh.P, mesh.tri, lit, smooth, min_edge).any():
@@ -332,12 +340,39 @@ def _may_need(P, tri, lights: _Lights, smooth: float, min_edge: float, edges=Non
     return need
 
 
-def _objects_to_refine(P, tri, objects, lights: _Lights, smooth: float, min_edge: float) -> np.ndarray:
-    """Per triangle: does it belong to an object refinement may touch? Those with a triangle that
-    may need it, and every object whose bounding box meets one of theirs (objects that touch can
-    share an edge, which both must split alike)."""
+def _region(P, tri, candidates, objects, may_need):
+    """(region, halo) triangle indices among `candidates` (may_need: _may_need per triangle): in
+    objects of more than
+    HALO_OBJECT_TRIANGLES triangles, those that may need a test, with a halo of those sharing a
+    vertex position with one of them (welded by a hash of the exact coordinates); smaller
+    objects whole, since a halo's frozen edges would stop splits a neighbour needs (the wall
+    edge beside a ceiling light's plane) and their passes cost little anyway."""
+    starts = np.array([o[1] for o in objects], np.int64)
+    owner = np.searchsorted(starts, tri[candidates, 0], side="right") - 1
+    large = np.bincount(owner, minlength=len(objects)) > HALO_OBJECT_TRIANGLES
+    need = ~large[owner]
+    if need.all():
+        return candidates, candidates[:0]
+    need |= may_need[candidates]
+    region, rest = candidates[need], candidates[~need]
+    if rest.size == 0 or region.size == 0:
+        return region, rest[:0]
+    bits = np.ascontiguousarray(P, dtype=np.float64).view(np.uint64).reshape(-1, 3)
+    with np.errstate(over="ignore"):
+        h = (bits * _HASH).sum(axis=1, dtype=np.uint64)
+    touch = np.isin(h[tri[rest]], np.unique(h[tri[region]])).any(axis=1)
+    return region, rest[touch]
+
+
+_HASH = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9], dtype=np.uint64)
+
+
+def _objects_to_refine(P, tri, objects, lights: _Lights, smooth: float, min_edge: float):
+    """(work, need) per triangle: does it belong to an object refinement may touch (those with a
+    triangle that may need it, and every object whose bounding box meets one of theirs: objects
+    that touch can share an edge, which both must split alike), and may it need it itself."""
     if len(tri) == 0:
-        return np.zeros(0, bool)
+        return np.zeros(0, bool), np.zeros(0, bool)
     starts = np.array([o[1] for o in objects], np.int64)
     owner = np.searchsorted(starts, tri[:, 0], side="right") - 1
     K = len(objects)
@@ -359,16 +394,17 @@ def _objects_to_refine(P, tri, objects, lights: _Lights, smooth: float, min_edge
     maybe = (longest > min_edge) & (longest > smooth * (gap - longest))
     active = np.zeros(K, bool)
     sel = np.flatnonzero(maybe[owner])
-    need = _may_need(P, tri[sel], lights, smooth, min_edge, edges=(per_triangle[0][sel], per_triangle[1][sel]))
-    active[np.unique(owner[sel[need]])] = True
+    need = np.zeros(len(tri), bool)
+    need[sel] = _may_need(P, tri[sel], lights, smooth, min_edge, edges=(per_triangle[0][sel], per_triangle[1][sel]))
+    active[np.unique(owner[need])] = True
     if not active.any():
-        return np.zeros(len(tri), bool)
+        return np.zeros(len(tri), bool), need
     pad = 1e-9 * max(float(np.abs(hi[np.isfinite(hi)]).max(initial=1.0)), 1.0)
     meets = np.all((lo[:, None] <= hi[None] + pad) & (lo[None] <= hi[:, None] + pad), axis=2)
     while True:
         grown = active | meets[active].any(axis=0)
         if np.array_equal(grown, active):
-            return active[owner]
+            return active[owner], need
         active = grown
 
 
@@ -377,7 +413,7 @@ def _objects_to_refine(P, tri, objects, lights: _Lights, smooth: float, min_edge
 class _Mesh:
     """Receiver arrays that grow as edges are split; radiance kept per vertex once evaluated."""
 
-    def __init__(self, receivers: Receivers, tri: np.ndarray):
+    def __init__(self, receivers: Receivers, tri: np.ndarray, fixed: np.ndarray):
         self.n0 = len(receivers)
         self.pos = [receivers.positions]
         self.nrm = [receivers.normals]
@@ -386,6 +422,7 @@ class _Mesh:
         self.bsdf = [receivers.bsdf] if receivers.bsdf is not None else None
         self.parent = [np.arange(self.n0)]          # the original vertex each vertex descends from (first end)
         self.tri = tri
+        self.fixed = fixed            # per triangle: a halo triangle, whose edges are never split
         # position ids: vertices at the same place share one, so geometric edges can be found
         # (among the vertices of the triangles being refined; the rest get ids of their own)
         used = np.unique(tri)
@@ -487,16 +524,20 @@ class _Mesh:
 
     def close_splits(self, edges, split, length):
         """Splits made consistent: every geometric edge split on both sides, and every triangle
-        with a split edge splitting its longest one too."""
+        with a split edge splitting its longest one too; no edge of a halo triangle split."""
         gid = self._geometric(edges)
         te = self.tri_edge
+        frozen_g = np.zeros(int(gid.max()) + 1, bool)
+        frozen_g[gid[te[self.fixed].reshape(-1)]] = True
+        frozen = frozen_g[gid]
         longest = te[np.arange(len(te)), np.argmax(length[te], axis=1)]
+        split = split & ~frozen
         while True:
             g = np.zeros(int(gid.max()) + 1, bool)
             g[gid[split]] = True
-            split = g[gid]
+            split = g[gid] & ~frozen
             touched = split[te].any(axis=1)
-            grow = ~split[longest[touched]]
+            grow = ~split[longest[touched]] & ~frozen[longest[touched]]
             if not grow.any():
                 return split
             split[longest[touched][grow]] = True
@@ -526,7 +567,9 @@ class _Mesh:
         self.n_pid += len(groups)
         self.value = np.concatenate([self.value, at_mid[sel]])   # NaN where the test did not evaluate it
         self._flat()
+        kept = (new_id[self.tri_edge] < 0).all(axis=1)
         self.tri = _cut(self.tri, new_id[self.tri_edge])
+        self.fixed = np.r_[self.fixed[kept], np.zeros(len(self.tri) - int(kept.sum()), bool)]   # _cut's order
 
     def final_error(self, lights: _Lights, smooth, min_edge):
         edges = self.edges()
@@ -578,11 +621,16 @@ def vertex_areas(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """(M,) a third of the area of every triangle at each vertex: the surface it stands for."""
     tri = np.asarray(triangles, dtype=np.int64)
     area = np.zeros(len(positions))
-    if len(tri):
-        P = positions
-        a = 0.5 * np.linalg.norm(np.cross(P[tri[:, 1]] - P[tri[:, 0]], P[tri[:, 2]] - P[tri[:, 0]]), axis=1)
+    if len(tri):   # float32 is ample: the plan only samples by these weights
+        P = np.asarray(positions, dtype=np.float32)
+        a, b, c = (P[tri[:, k]] for k in range(3))
+        u, v = b - a, c - a
+        cx = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+        cy = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+        cz = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+        third = np.sqrt(cx * cx + cy * cy + cz * cz).astype(np.float64) / 6
         for k in range(3):
-            area += np.bincount(tri[:, k], weights=a / 3, minlength=len(P))
+            area += np.bincount(tri[:, k], weights=third, minlength=len(P))
     return area
 
 
