@@ -169,6 +169,7 @@ class _Surface:
     specular_level: float = 0.5              # Principled "Specular IOR Level"
     ior: float = 1.5
     specular_colour: np.ndarray | None = None   # Glossy BSDF colour / Principled base colour
+    specular_tint: np.ndarray | None = None     # Principled "Specular Tint" (tints the dielectric F0)
 
     @property
     def emits(self) -> bool:
@@ -290,6 +291,9 @@ class _Materials:
             s.specular_level = (self._value(node, "Specular IOR Level", notes, where)
                                 if "Specular IOR Level" in node.inputs else 0.5)
             s.ior = self._value(node, "IOR", notes, where) if "IOR" in node.inputs else 1.5
+            tint = node.inputs.get("Specular Tint")
+            if tint is not None and tint.type == 'RGBA':   # a colour since Blender 4.0
+                s.specular_tint = self._color(node, "Specular Tint", notes, where)[0]
         has_lobe = bsdf == 2 or s.metallic > 0 or s.specular_level > 0
         if has_lobe and getattr(node, "distribution", "GGX") not in ("GGX", "SHARP"):
             notes.append(f"{where}: {node.distribution} reflection is previewed as single-scatter GGX "
@@ -435,6 +439,7 @@ def _combine(a: _Surface, b: _Surface, wa: float, wb: float, notes) -> _Surface:
         s.bsdf, s.roughness, s.metallic, s.specular_level, s.ior = g.bsdf, g.roughness, g.metallic, \
             g.specular_level, g.ior
         s.specular_colour = w * g.specular_colour
+        s.specular_tint = g.specular_tint
         if len(glossy) > 1 or (g.bsdf == 1 and w != 1.0):
             s.notes.append("mixed glossy shaders are previewed with the first lobe only (Principled inside a "
                            "mix: its dielectric specular is not weighted)")
@@ -921,6 +926,8 @@ class _Collector:
                             np.array([s.specular_level for s in surfaces])[vm],
                             np.array([s.ior for s in surfaces])[vm],
                             np.array([s.specular_colour if s.specular_colour is not None else _BLACK
+                                      for s in surfaces])[vm],
+                            np.array([s.specular_tint if s.specular_tint is not None else np.ones(3)
                                       for s in surfaces])[vm]))
         # what the surface emits itself (Principled emission): the preview draws it on top
         self.r_emit.append(np.array([s.front for s in surfaces])[vm])
@@ -948,7 +955,8 @@ class _Collector:
         spec = {}
         if any(np.any(b != 0) for b, *_ in self.r_spec):   # glossy fields only where a lobe exists
             cols = [np.concatenate(c) for c in zip(*self.r_spec)]
-            spec = dict(zip(("bsdf", "roughness", "metallic", "specular_level", "ior", "specular_colour"), cols))
+            spec = dict(zip(("bsdf", "roughness", "metallic", "specular_level", "ior", "specular_colour",
+                             "specular_tint"), cols))
         if any(np.any(e != 0) for e in self.r_emit):
             spec["emission"] = np.concatenate(self.r_emit)
         return (Receivers.from_arrays(np.concatenate(self.r_pos), np.concatenate(self.r_nrm),
@@ -992,5 +1000,5 @@ def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3) -> CollectedSce
         receiver_key=_digest(rec.positions, rec.normals, rec.albedo, tris, np.array(c.receiver_casts, bool),
                              *([] if rec.emission is None else [rec.emission]),
                              *([rec.bsdf, rec.roughness, rec.metallic, rec.specular_level, rec.ior,
-                                rec.specular_colour] if rec.bsdf is not None else [])),
+                                rec.specular_colour, rec.specular_tint] if rec.bsdf is not None else [])),
         light_key=_light_key(ls))

@@ -35,7 +35,7 @@ Materials (Receivers' optional fields, filled by the collector):
   - Principled (bsdf = 1): metallic m mixes a metal (F0 = base colour,
     F90 = 1: Cycles' F82-tint model with the default white tint is Schlick)
     with a dielectric of F0_d = ((ior-1)/(ior+1))^2 * 2 * specular_level
-    (Cycles' Specular IOR Level scales F0), F90_d = min(1, 50 F0_d) (so a
+    (Cycles' Specular IOR Level scales F0; Specular Tint multiplies it), F90_d = min(1, 50 F0_d) (so a
     zero specular level reflects nothing, not even at grazing; real Fresnel
     is approximated by Schlick). Weights: F0 = m base + (1-m) F0_d, F90 = m +
     (1-m) F90_d; the diffuse part is (1-m) base, dimmed by 1 - E_d(mu) with E_d
@@ -44,7 +44,7 @@ Materials (Receivers' optional fields, filled by the collector):
   A Principled surface with metallic = 0 keeps its dielectric layer (the default
   material's ~4 % highlight and its diffuse dimming, as Cycles); only Specular IOR
   Level 0 makes it purely diffuse.
-  Not modelled: specular tint, coat, sheen, anisotropy, multiscatter GGX's
+  Not modelled: coat, sheen, anisotropy, multiscatter GGX's
   extra energy (Cycles' default distribution; tests use 'GGX').
 
 Shadows (approximate). Shadowed glossy PRT proper needs an N^2 x N^2 transfer matrix
@@ -235,10 +235,13 @@ def material_weights(receivers):
     pr = kind == BSDF_PRINCIPLED
     d = np.minimum(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * level, 1.0)
     d90 = np.minimum(1.0, 50.0 * d)
+    # Specular Tint colours the dielectric's reflection at normal incidence (its grazing
+    # reflection stays white); the diffuse is dimmed by the tinted layer's luminance
+    tint = np.clip(_field(receivers, "specular_tint", (M, 3), 1.0), 0.0, 1.0)
     m = metallic[:, None]
-    f0[pr] = (m * colour + (1 - m) * d[:, None])[pr]
+    f0[pr] = (m * colour + (1 - m) * d[:, None] * tint)[pr]
     f90[pr] = (m + (1 - m) * d90[:, None])[pr]
-    f0d[pr] = d[pr]
+    f0d[pr] = (d * (tint @ np.array([0.2126, 0.7152, 0.0722])))[pr]
     albedo[pr] = ((1 - m) * albedo)[pr]
     return f0, f90, f0d, albedo
 

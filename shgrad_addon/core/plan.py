@@ -70,7 +70,8 @@ class Receivers:
     base colour (the diffuse part (1 - metallic) x albedo is derived in core/glossy.py)."""
     # the per-vertex material fields (what a vertex made between two others interpolates),
     # and the one that is a kind, not a quantity
-    CONTINUOUS_FIELDS = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour", "emission")
+    CONTINUOUS_FIELDS = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour",
+                         "specular_tint", "emission")
     DISCRETE_FIELDS = ("bsdf",)
 
     positions: np.ndarray
@@ -82,6 +83,7 @@ class Receivers:
     specular_level: np.ndarray | None = None
     ior: np.ndarray | None = None
     specular_colour: np.ndarray | None = None
+    specular_tint: np.ndarray | None = None   # (M, 3) Principled "Specular Tint" (None: white)
     # (M,) the surface area each receiver stands for (core/refine.py sets it: a third of its
     # triangles'); the plan then samples receivers by area, as an image sees them, not by count
     # (a refined mesh crowds its points near lights). None: every receiver counts the same.
@@ -101,7 +103,8 @@ class Receivers:
 
     @classmethod
     def from_arrays(cls, positions, normals, albedo=0.8, *, bsdf=None, roughness=0.5, metallic=0.0,
-                    specular_level=0.5, ior=1.5, specular_colour=None, emission=None) -> "Receivers":
+                    specular_level=0.5, ior=1.5, specular_colour=None, specular_tint=None,
+                    emission=None) -> "Receivers":
         pos = xyz_array(positions, "positions")
         nrm = xyz_array(normals, "normals")
         if nrm.shape != pos.shape:
@@ -122,6 +125,9 @@ class Receivers:
                 setattr(rec, name, arr)
             rec.specular_colour = np.ascontiguousarray(np.broadcast_to(
                 real_array(alb if specular_colour is None else specular_colour, "specular_colour"), pos.shape))
+            if specular_tint is not None:
+                rec.specular_tint = np.ascontiguousarray(np.broadcast_to(real_array(specular_tint, "specular_tint"),
+                                                                         pos.shape))
         if emission is not None:
             rec.emission = np.ascontiguousarray(np.broadcast_to(real_array(emission, "emission"), pos.shape))
         return rec

@@ -159,6 +159,27 @@ def test_principled_emission_is_a_light_and_a_receiver(collect_fresh):
     assert cs.lights.two_sided.all()
     assert [r[0] for r in cs.receiver_objects] == ["Glow"]
     np.testing.assert_allclose(cs.receivers.albedo, np.tile([0.2, 0.4, 0.6], (4, 1)), rtol=1e-6)
+    # the receiver draws the face with its emission on top; the light polygon itself is not drawn
+    np.testing.assert_allclose(cs.receivers.emission, np.tile([4, 2, 0.8], (4, 1)), rtol=1e-6)
+    assert not cs.light_seen.any()
+
+
+def test_which_lights_the_camera_sees_and_principled_specular_tint(collect_fresh):
+    quad("Panel", materials=[emission((1, 1, 1), 2.0)])                         # visible to camera
+    hidden = quad("Hidden", center=(3, 0, 0), materials=[emission((1, 1, 1), 2.0, name="E2")])
+    hidden.visible_camera = False
+    area = area_light("Shown", location=(0, 3, 1))
+    area.visible_camera = True
+    area_light("Default", location=(0, -3, 1))                                 # lights: off by default
+    mat, p = principled(base=(0.5, 0.5, 0.5), name="Tinted")
+    p.inputs["Specular Tint"].default_value = (1.0, 0.5, 0.25, 1.0)
+    quad("Floor", center=(0, 0, -1), materials=[mat])
+    bpy.context.view_layer.update()
+    cs = _collect()
+    seen = {cs.light_objects[o]: bool(s) for o, s in zip(cs.light_owner, cs.light_seen)}
+    assert seen == {"Panel": True, "Hidden": False, "Shown": True, "Default": False}
+    assert collect_lights(bpy.context.evaluated_depsgraph_get())[5].tolist() == cs.light_seen.tolist()
+    np.testing.assert_allclose(cs.receivers.specular_tint, np.tile([1.0, 0.5, 0.25], (4, 1)), rtol=1e-6)
 
 
 def test_backfacing_mix_pattern_makes_one_sided_lights_on_the_right_side(collect_fresh):

@@ -214,6 +214,12 @@ def test_principled_and_glossy_weights():
     np.testing.assert_allclose(p_f90, 1.0)
     np.testing.assert_allclose(p_albedo, 0.8)
     assert len(glossy.glossy_indices(_floor(n=1, bsdf=1, metallic=0.0, specular_level=0.0))) == 0
+    # Specular Tint colours the dielectric F0 (not its grazing F90); the diffuse dims by its luminance
+    tinted = _floor(n=1, bsdf=1, metallic=0.0, specular_tint=[1.0, 0.5, 0.0])
+    t_f0, t_f90, t_f0d, _ = glossy.material_weights(tinted)
+    np.testing.assert_allclose(t_f0, np.tile([0.04, 0.02, 0.0], (4, 1)))
+    np.testing.assert_allclose(t_f90, 1.0)
+    np.testing.assert_allclose(t_f0d, 0.04 * (0.2126 + 0.5 * 0.7152))
     np.testing.assert_allclose(f0[2], [0.9, 0.5, 0.1])          # Glossy BSDF: colour, no Fresnel
     np.testing.assert_allclose(f90[2], [0.9, 0.5, 0.1])
     np.testing.assert_allclose(albedo[2], 0.0)
