@@ -96,6 +96,7 @@ def run_scene(name, work: Path, out: Path, spp: int, resolution, shgrad_root: Pa
                preview_seconds=s.get("preview render", math.nan),
                cycles_seconds=s.get("cycles render", math.nan), frame_seconds=s["total"],
                rel_rmse=c.get("rel_rmse", math.nan), mean_ratio=c.get("mean_ratio", math.nan),
+               whole_rel_rmse=c.get("whole_picture", {}).get("rel_rmse", math.nan),
                psnr=c.get("psnr", math.nan), pixels=c.get("pixels", 0), pixels_total=c.get("pixels_total", 0),
                seconds=s, collected=int(f.get("refinement", {}).get("collected_vertices", f["receivers"])),
                # the preview's own error estimates, beside the measured error
@@ -106,18 +107,18 @@ def run_scene(name, work: Path, out: Path, spp: int, resolution, shgrad_root: Pa
 
 def table(rows) -> list[str]:
     md = ["| scene | vertices collected / shaded | SH order | bake s | of which refine s | preview s | Cycles spp "
-          "| Cycles s | rel. RMSE vs Cycles | mean ratio | estimated: interpolation, SH truncation (RMS) "
-          "| pixels compared | wall s |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| Cycles s | rel. RMSE vs Cycles | mean ratio | whole picture (lights too) "
+          "| estimated: interpolation, SH truncation (RMS) | pixels compared | wall s |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if not r["ok"]:
             md.append(f"| {r['scene']} | - | - | - | - | - | {r['spp']} | - | FAILED (exit {r['rc']}): {r['error']} "
-                      f"| - | - | - | {r['wall_seconds']:.1f} |")
+                      f"| - | - | - | - | {r['wall_seconds']:.1f} |")
             continue
         md.append(f"| {r['scene']} | {r['collected']} / {r['receivers']} | {r['order']} | {r['bake_seconds']:.3f} "
                   f"| {r['refine_seconds']:.3f} | {r['preview_seconds']:.3f} "
                   f"| {r['spp']} | {r['cycles_seconds']:.2f} | {r['rel_rmse']:.4f} | {r['mean_ratio']:.4f} "
-                  f"| {r['est_interpolation']:.1e}, {r['est_truncation']:.1e} "
+                  f"| {r['whole_rel_rmse']:.4f} | {r['est_interpolation']:.1e}, {r['est_truncation']:.1e} "
                   f"| {r['pixels']} / {r['pixels_total']} | {r['wall_seconds']:.1f} |")
     return md
 

@@ -787,8 +787,12 @@ def _compare_with_cycles(args, scene, col, camera, render_preview, preview, out,
     _write_image("write_exr", out / files["cycles_exr"], ref)
     _write_image("write_exr", out / files["diff_exr"], d)
     _write_image("write_png", out / files["diff_png"], srgb_to_linear(false_colour(d @ LUMA, vmax, mask)))
+    # and over the whole picture, lights included: the preview draws the emitters the camera sees
+    whole = compare_images(preview, ref, comparison_mask(preview[..., 3], ref[..., 3]))
     stats.update(samples=int(args.cycles), light_pixels_excluded=int((light_cov > 0).sum()),
-                 diff_png_white_at=float(vmax), files=files)
+                 diff_png_white_at=float(vmax), files=files,
+                 whole_picture=dict(rel_rmse=whole["rel_rmse"], mean_ratio=whole["mean_ratio"],
+                                    pixels=whole["pixels"]))
     return stats
 
 
