@@ -30,6 +30,10 @@ import numpy as np
 from .lights import LightSet, polygon_geometry
 from .plan import Receivers
 
+# objects of more triangles are checked for being closed (one sort of their edges) before the
+# per-vertex test (vertices x light corners), which a closed object lit from outside does not need
+CLOSED_FIRST_TRIANGLES = 20_000
+
 
 @dataclass(frozen=True)
 class Sides:
@@ -60,8 +64,14 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
     M = len(receivers)
     tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
     objects = [("", 0, M)] if objects is None else [tuple(o) for o in objects]
-    front_v, back_v = np.zeros(M, bool), np.zeros(M, bool)
-    for _, start, count in objects:
+    front_v, back_v = np.ones(M, bool), np.zeros(M, bool)
+    starts = np.array([o[1] for o in objects], np.int64)
+    tri_owner_all = np.searchsorted(starts, tri[:, 0], side="right") - 1 if len(tri) else np.zeros(0, np.int64)
+    for k, (_, start, count) in enumerate(objects):
+        mine = tri[tri_owner_all == k]
+        if len(mine) > CLOSED_FIRST_TRIANGLES and _closed(receivers.positions, mine) \
+                and not _contains_a_light(lights, receivers.positions, mine):
+            continue   # seen and lit from outside only: its front (the test below would say so too)
         rows = slice(start, start + count)
         front_v[rows], back_v[rows] = _vertex_sides(lights, receivers.positions[rows], receivers.normals[rows], chunk)
     if not back_v.any():   # no light behind any receiver (the usual scene): nothing to change
@@ -133,7 +143,7 @@ def _vertex_sides(lights: LightSet, p: np.ndarray, n: np.ndarray, chunk: int):
     if len(keep) == 0 or M == 0:
         return front, back
     lit = lights.subset(keep)
-    starts, c, _, ln, _ = polygon_geometry(lit)
+    starts, c, r, ln, _ = polygon_geometry(lit)
     V = lit.vertices
     one_sided = ~lit.two_sided
     offset = np.einsum("ij,ij->i", c, ln)
@@ -158,13 +168,27 @@ def _vertex_sides(lights: LightSet, p: np.ndarray, n: np.ndarray, chunk: int):
             front |= np.any(emits & above[cut], axis=1)
             back |= np.any(emits & below[cut], axis=1)
         return front, back
-    step = max(1, chunk // max(len(V), 1))
+    # Each light's bounding sphere decides most (vertex, light) pairs by one matrix product:
+    # a sphere wholly above (below) the tangent plane puts every corner there. Only pairs whose
+    # sphere the plane cuts look at the corners.
+    counts = np.diff(starts)
+    step = max(1, chunk // max(len(lit), 1))
     for s in range(0, M, step):
         ps, ns = p[s:s + step], n[s:s + step]
-        corner = ns @ V.T - np.einsum("ij,ij->i", ps, ns)[:, None]          # (m, V): corners over the tangent plane
-        above = np.maximum.reduceat(corner, starts[:-1], axis=1) > 0
-        below = np.minimum.reduceat(corner, starts[:-1], axis=1) < 0
-        emits = ~one_sided[None, :] | (ps @ ln.T - offset[None, :] > 0)     # vertex on the light's front side
+        h = np.einsum("ij,ij->i", ps, ns)
+        centre = ns @ c.T - h[:, None]                                        # (m, P) centre over the plane
+        emits = ~one_sided[None, :] | (ps @ ln.T - offset[None, :] > 0)      # vertex on the light's front side
+        above = centre > r[None, :]
+        below = centre < -r[None, :]
+        vi, lj = np.nonzero(emits & ~above & ~below)
+        if vi.size:
+            k = np.repeat(np.arange(vi.size), counts[lj])
+            corner_row = np.repeat(starts[lj], counts[lj]) + (np.arange(k.size) - np.repeat(np.cumsum(counts[lj])
+                                                                                          - counts[lj], counts[lj]))
+            height = np.einsum("ij,ij->i", V[corner_row], ns[vi[k]]) - h[vi[k]]
+            first = np.cumsum(counts[lj]) - counts[lj]
+            above[vi, lj] = np.maximum.reduceat(height, first) > 0
+            below[vi, lj] = np.minimum.reduceat(height, first) < 0
         front[s:s + step] = np.any(emits & above, axis=1)
         back[s:s + step] = np.any(emits & below, axis=1)
     return front, back
@@ -174,12 +198,15 @@ def _closed(positions: np.ndarray, tri: np.ndarray) -> bool:
     """Every geometric edge (vertices welded by position) used by exactly two triangles."""
     if len(tri) == 0:
         return False
-    _, pid = np.unique(positions[np.unique(tri)], axis=0, return_inverse=True)
+    used = np.unique(tri)
+    _, pid = np.unique(positions[used], axis=0, return_inverse=True)
     remap = np.full(int(tri.max()) + 1, -1, np.int64)
-    remap[np.unique(tri)] = pid.reshape(-1)
+    remap[used] = pid.reshape(-1)
     t = remap[tri]
-    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
-    _, uses = np.unique(e, axis=0, return_counts=True)
+    a = np.concatenate([t[:, 0], t[:, 1], t[:, 2]])
+    b = np.concatenate([t[:, 1], t[:, 2], t[:, 0]])
+    n = np.int64(len(used))
+    _, uses = np.unique(np.minimum(a, b) * n + np.maximum(a, b), return_counts=True)
     return bool(np.all(uses == 2))
 
 
