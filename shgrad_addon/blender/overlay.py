@@ -340,7 +340,7 @@ def _draw_callback() -> None:
                      geometry_version=preview.geometry_version, radiance_version=preview.radiance_version,
                      glossy=_glossy_for(scene.name, preview), view_origin=_view_origin(view))
         # the emitters the camera sees, with their emission (they move with live light edits)
-        e_pos, e_tri, e_rad = emitter_mesh(preview.bake.lights, preview.light_seen)
+        e_pos, e_tri, e_rad = _emitters(scene.name, preview)
         if len(e_tri):
             draw_preview(f"{scene.name}/emitters", e_pos, e_tri, e_rad, vp, exposure=scene.shgrad.exposure,
                          srgb_target=True, geometry_version=preview.radiance_version,
@@ -363,6 +363,19 @@ def _drawn(key: str, preview):
         kept = _drawn_cache[key] = (preview.radiance, preview.radiance_version,
                                     drawn_radiance(preview.collected.receivers, preview.radiance))
     return kept[2]
+
+
+def _emitters(key: str, preview):
+    """The emitter mesh (render/faces.py emitter_mesh) of the preview's lights, made once per
+    radiance version (every light edit bumps it), not at every redraw."""
+    kept = _emitter_cache.get(key)
+    if kept is None or kept[0] != preview.radiance_version or kept[1] is not preview.bake.lights:
+        kept = _emitter_cache[key] = (preview.radiance_version, preview.bake.lights,
+                                      emitter_mesh(preview.bake.lights, preview.light_seen))
+    return kept[2]
+
+
+_emitter_cache: dict = {}   # scene -> (radiance version, its LightSet, emitter mesh)
 
 
 def _glossy_for(key: str, preview):
@@ -415,10 +428,12 @@ def release(key: str | None = None) -> None:
     if key is None:
         _cache.clear()
         _drawn_cache.clear()
+        _emitter_cache.clear()
     else:
         _cache.pop(key, None)
         _cache.pop(f"{key}/emitters", None)
         _drawn_cache.pop(key, None)
+        _emitter_cache.pop(key, None)
 
 
 def disable() -> None:
