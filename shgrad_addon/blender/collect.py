@@ -170,6 +170,7 @@ class _Surface:
     ior: float = 1.5
     specular_colour: np.ndarray | None = None   # Glossy BSDF colour / Principled base colour
     specular_tint: np.ndarray | None = None     # Principled "Specular Tint" (tints the dielectric F0)
+    culled: bool = False                     # the material's Backface Culling (viewport: front only)
 
     @property
     def emits(self) -> bool:
@@ -249,6 +250,7 @@ class _Materials:
         key = material.as_pointer() if material is not None else 0
         if key not in self._cache:
             self._cache[key] = self._analyse(material)
+            self._cache[key].culled = bool(getattr(material, "use_backface_culling", False))
         s = self._cache[key]
         return s
 
@@ -595,6 +597,7 @@ class _Collector:
         self.light_objects: list = []
         # receivers
         self.r_pos, self.r_nrm, self.r_alb, self.r_tri, self.r_emit = [], [], [], [], []
+        self.r_culled, self.r_emit_back = [], []
         self.r_spec = []   # per receiver object: (bsdf, roughness, metallic, level, ior, colour) per vertex
         self.receiver_objects: list = []
         self.receiver_casts: list = []
@@ -931,6 +934,8 @@ class _Collector:
                                       for s in surfaces])[vm]))
         # what the surface emits itself (Principled emission): the preview draws it on top
         self.r_emit.append(np.array([s.front for s in surfaces])[vm])
+        self.r_emit_back.append(np.array([s.back for s in surfaces])[vm])
+        self.r_culled.append(np.array([s.culled for s in surfaces], bool)[vm])
         self.r_tri.append((tris + self.r_total).astype(np.uint32))
         self.receiver_objects.append((name, self.r_total, n_out))
         self.receiver_casts.append(casts_shadow)
@@ -959,6 +964,10 @@ class _Collector:
                              "specular_tint"), cols))
         if any(np.any(e != 0) for e in self.r_emit):
             spec["emission"] = np.concatenate(self.r_emit)
+        if any(np.any(e != b) for e, b in zip(self.r_emit, self.r_emit_back)):
+            spec["emission_back"] = np.concatenate(self.r_emit_back)
+        if any(c.any() for c in self.r_culled):
+            spec["culled"] = np.concatenate(self.r_culled)
         return (Receivers.from_arrays(np.concatenate(self.r_pos), np.concatenate(self.r_nrm),
                                       np.concatenate(self.r_alb), **spec),
                 np.concatenate(self.r_tri))
@@ -999,6 +1008,8 @@ def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3) -> CollectedSce
         receiver_casts_shadow=list(c.receiver_casts), light_seen=seen,
         receiver_key=_digest(rec.positions, rec.normals, rec.albedo, tris, np.array(c.receiver_casts, bool),
                              *([] if rec.emission is None else [rec.emission]),
+                             *([] if rec.culled is None else [rec.culled]),
+                             *([] if rec.emission_back is None else [rec.emission_back]),
                              *([rec.bsdf, rec.roughness, rec.metallic, rec.specular_level, rec.ior,
                                 rec.specular_colour, rec.specular_tint] if rec.bsdf is not None else [])),
         light_key=_light_key(ls))

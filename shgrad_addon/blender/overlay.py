@@ -189,12 +189,10 @@ class _GPUPreview:
         self.interpolations = 0      # GPU interpolation passes run, for tests
 
     def update(self, positions: np.ndarray, triangles: np.ndarray, radiance: np.ndarray,
-               geometry_version: int, radiance_version: int, glossy=None, cull_all: bool = False) -> None:
+               geometry_version: int, radiance_version: int, glossy=None, culled=None) -> None:
         if geometry_version != self.geometry_version:
             self.positions = _vertex_buffer("pos", positions)
-            ordered, self.culled = culled_first(positions, triangles)
-            if cull_all:
-                self.culled = len(ordered)
+            ordered, self.culled = culled_first(positions, triangles, culled)
             self.indices = gpu.types.GPUIndexBuf(type='TRIS', seq=ordered)
             self.triangle_count = len(ordered)
             self.geometry_version = geometry_version
@@ -283,7 +281,7 @@ def _draw_sided(entry, sh) -> None:
 
 def draw_preview(key: str, positions, triangles, radiance, view_projection, *, exposure: float = 0.0,
                  srgb_target: bool = True, geometry_version: int = 0, radiance_version: int = 0,
-                 glossy=None, view_origin=(0.0, 0.0, 1.0, 0.0), cull_all: bool = False) -> _GPUPreview:
+                 glossy=None, view_origin=(0.0, 0.0, 1.0, 0.0), culled=None) -> _GPUPreview:
     """Draws receivers into the bound framebuffer with depth testing; restores the GPU state it changed.
 
     view_projection: world -> clip (4x4, mathutils.Matrix or nested sequence).
@@ -291,12 +289,13 @@ def draw_preview(key: str, positions, triangles, radiance, view_projection, *, e
     hardware applies the transfer function); False for a linear target.
     glossy: a core.glossy.GlossyDraw for this radiance version (None: diffuse only), shaded
     toward view_origin = (camera position, 1) or (direction toward an ortho camera, 0), world.
-    cull_all: every triangle back-face culled (the emitters of render/faces.py emitter_mesh).
+    culled: per vertex, whose faces are back-face culled besides the two-sided ones (render/faces.py
+    culled_first: Receivers.culled), or True for every triangle (the emitters of emitter_mesh).
     """
     entry = _cache.get(key)
     if entry is None:
         entry = _cache[key] = _GPUPreview()
-    entry.update(positions, triangles, radiance, geometry_version, radiance_version, glossy, cull_all)
+    entry.update(positions, triangles, radiance, geometry_version, radiance_version, glossy, culled)
     glossy_on = entry.glossy_textures is not None
     sh = shader(glossy_on)
     gpu.state.depth_test_set('LESS_EQUAL')
@@ -338,13 +337,14 @@ def _draw_callback() -> None:
         draw_preview(scene.name, c.receivers.positions, c.receiver_triangles, _drawn(scene.name, preview), vp,
                      exposure=scene.shgrad.exposure, srgb_target=True,
                      geometry_version=preview.geometry_version, radiance_version=preview.radiance_version,
-                     glossy=_glossy_for(scene.name, preview), view_origin=_view_origin(view))
+                     glossy=_glossy_for(scene.name, preview), view_origin=_view_origin(view),
+                     culled=c.receivers.culled)
         # the emitters the camera sees, with their emission (they move with live light edits)
         e_pos, e_tri, e_rad = _emitters(scene.name, preview)
         if len(e_tri):
             draw_preview(f"{scene.name}/emitters", e_pos, e_tri, e_rad, vp, exposure=scene.shgrad.exposure,
                          srgb_target=True, geometry_version=preview.radiance_version,
-                         radiance_version=preview.radiance_version, cull_all=True)
+                         radiance_version=preview.radiance_version, culled=True)
     except Exception as exc:  # never let a draw error spam every frame: switch the overlay off
         print(f"shgrad: overlay disabled after a drawing error: {exc}")
         disable()

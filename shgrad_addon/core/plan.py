@@ -30,7 +30,7 @@ import numpy as np
 
 from . import glossy as _glossy
 from ._arrays import real_array, xyz_array
-from .errors import InvalidInputError, ShgradError
+from .errors import InvalidInputError, InvalidTypeError, ShgradError
 from .grid import cell_of_points, flat_cell_index
 from .lights import LightSet, polygon_geometry
 from .metrics import relative_errors
@@ -71,8 +71,8 @@ class Receivers:
     # the per-vertex material fields (what a vertex made between two others interpolates),
     # and the one that is a kind, not a quantity
     CONTINUOUS_FIELDS = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour",
-                         "specular_tint", "emission")
-    DISCRETE_FIELDS = ("bsdf",)
+                         "specular_tint", "emission", "emission_back")
+    DISCRETE_FIELDS = ("bsdf", "culled")
 
     positions: np.ndarray
     normals: np.ndarray
@@ -91,6 +91,13 @@ class Receivers:
     # (M, 3) radiance the surface emits itself (a Principled material with emission): drawn on
     # top of the shaded radiance (render/faces.py drawn_radiance); None: it emits nothing
     emission: np.ndarray | None = None
+    # (M, 3) what the back side emits where it differs from the front (a Backfacing mix): the
+    # side core/sides.py shades from behind (flipped or copied) shows it; None: as the front
+    emission_back: np.ndarray | None = None
+    # (M,) bool: the vertex's material has Backface Culling on (a viewport setting: EEVEE and
+    # Workbench hide its faces from behind; Cycles ignores it). Such faces keep their front
+    # side only (core/sides.py) and the renderers cull them (render/faces.py). None: none.
+    culled: np.ndarray | None = None
 
     def sample(self, rng, size: int) -> np.ndarray:
         """`size` distinct receiver indices (at most all), drawn by area when known."""
@@ -104,7 +111,7 @@ class Receivers:
     @classmethod
     def from_arrays(cls, positions, normals, albedo=0.8, *, bsdf=None, roughness=0.5, metallic=0.0,
                     specular_level=0.5, ior=1.5, specular_colour=None, specular_tint=None,
-                    emission=None) -> "Receivers":
+                    emission=None, emission_back=None, culled=None) -> "Receivers":
         pos = xyz_array(positions, "positions")
         nrm = xyz_array(normals, "normals")
         if nrm.shape != pos.shape:
@@ -130,6 +137,14 @@ class Receivers:
                                                                          pos.shape))
         if emission is not None:
             rec.emission = np.ascontiguousarray(np.broadcast_to(real_array(emission, "emission"), pos.shape))
+        if emission_back is not None:
+            rec.emission_back = np.ascontiguousarray(np.broadcast_to(real_array(emission_back, "emission_back"),
+                                                                     pos.shape))
+        if culled is not None:
+            flags = np.asarray(culled)
+            if flags.dtype != bool:
+                raise InvalidTypeError(f"culled must be booleans, got {flags.dtype}")
+            rec.culled = np.ascontiguousarray(np.broadcast_to(flags, (len(pos),)))
         return rec
 
     def __len__(self) -> int:

@@ -31,7 +31,7 @@ triangles' shapes from degrading, and is cut by one of three templates (1, 2
 or 3 split edges) that keep its winding. A new vertex lies on its parent
 edge, with the mean of the two ends' normals (renormalised: what Cycles
 shades on smooth faces) and their mean albedo; its discrete material fields
-(bsdf) are those of the first end, which are the same as the second's since
+(bsdf, culled) are those of the first end, which are the same as the second's since
 collect splits vertices at material borders.
 
 The radiance evaluated here is exact per point SH at REFERENCE_ORDER (the
@@ -419,7 +419,8 @@ class _Mesh:
         self.nrm = [receivers.normals]
         self.extra = {f: [getattr(receivers, f)] for f in Receivers.CONTINUOUS_FIELDS
                       if getattr(receivers, f) is not None}
-        self.bsdf = [receivers.bsdf] if receivers.bsdf is not None else None
+        self.kinds = {f: [getattr(receivers, f)] for f in Receivers.DISCRETE_FIELDS
+                      if getattr(receivers, f) is not None}
         self.parent = [np.arange(self.n0)]          # the original vertex each vertex descends from (first end)
         self.tri = tri
         self.fixed = fixed            # per triangle: a halo triangle, whose edges are never split
@@ -448,8 +449,8 @@ class _Mesh:
         self.pos, self.nrm = [self.P], [self.N]
         for f, parts in self.extra.items():
             self.extra[f] = [np.concatenate(parts)] if len(parts) > 1 else parts
-        if self.bsdf is not None and len(self.bsdf) > 1:
-            self.bsdf = [np.concatenate(self.bsdf)]
+        for f, parts in self.kinds.items():
+            self.kinds[f] = [np.concatenate(parts)] if len(parts) > 1 else parts
         if len(self.parent) > 1:
             self.parent = [np.concatenate(self.parent)]
 
@@ -559,8 +560,8 @@ class _Mesh:
         self.nrm.append(n)
         for f in self.extra:
             self.extra[f].append(0.5 * (self.extra[f][0][a] + self.extra[f][0][b]))
-        if self.bsdf is not None:
-            self.bsdf.append(self.bsdf[0][a])
+        for f in self.kinds:
+            self.kinds[f].append(self.kinds[f][0][a])
         self.parent.append(self.parent[0][a])
         groups, ginv = np.unique(self._geometric(edges)[sel], return_inverse=True)
         self.pid = np.concatenate([self.pid, self.n_pid + ginv.reshape(-1)])
@@ -607,8 +608,8 @@ class _Mesh:
         added = [(name, int(c - c0)) for (name, _, c0), c in zip(objects, counts)]
         kw = {f: self.extra[f][0][order] for f in self.extra}
         rec = Receivers(self.P[order], self.N[order], kw.pop("albedo"))
-        if self.bsdf is not None:
-            rec.bsdf = self.bsdf[0][order]
+        for f in self.kinds:
+            setattr(rec, f, self.kinds[f][0][order])
         for f, v in kw.items():
             setattr(rec, f, v)
         tris = inverse[np.concatenate([self.tri, untouched])]

@@ -11,7 +11,9 @@ sides any light can reach:
     a one-sided light only vertices in the half-space its front faces;
   - a closed object (every edge shared by two of its triangles) with no light
     inside it is only ever seen and lit from outside: its front only (a sphere
-    under a lamp must not get its inside lit).
+    under a lamp must not get its inside lit);
+  - a material with Backface Culling shows its front only (the viewport hides
+    the back), so its faces keep their front whatever reaches their back.
 
 A triangle lit on its back only is flipped: its vertices' normals negated in place
 and its winding reversed, which costs nothing. A triangle lit on both sides keeps
@@ -74,6 +76,8 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
             continue   # seen and lit from outside only: its front (the test below would say so too)
         rows = slice(start, start + count)
         front_v[rows], back_v[rows] = _vertex_sides(lights, receivers.positions[rows], receivers.normals[rows], chunk)
+    if receivers.culled is not None:
+        back_v &= ~receivers.culled     # Backface Culling: the front side only, however it is lit
     if not back_v.any():   # no light behind any receiver (the usual scene): nothing to change
         return Sides(receivers, tri.astype(np.uint32), objects, 0, 0, np.ones(len(tri), np.int8))
     front_t = front_v[tri].any(axis=1)
@@ -115,6 +119,12 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
         value = getattr(receivers, f)
         if value is not None:
             setattr(out, f, value[src][order])
+    if receivers.emission_back is not None:
+        # the sides shaded from behind show what the back emits (a one-sided emissive receiver)
+        emission = receivers.emission if receivers.emission is not None else np.zeros_like(receivers.emission_back)
+        shown = np.where(negate[:, None], receivers.emission_back[src], emission[src])
+        out.emission = shown[order]
+        out.emission_back = None
     parts, part_owner = [], []
     if front_t.any():
         parts.append(front_id[tri[front_t]])

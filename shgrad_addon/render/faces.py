@@ -3,8 +3,9 @@
 A face lit on both sides (core/sides.py) is two triangles over vertices at the same
 places: the front, and the reversed back over copies with negated normals and their
 own radiance. Those are drawn with back-face culling, so the camera's side shows and
-the two never fight in depth. Every other triangle is drawn without culling, as it
-always was: from behind it shows its one side's radiance.
+the two never fight in depth; so are the faces of a material with Backface Culling
+on, which the viewport hides from behind. Every other triangle is drawn without
+culling, as it always was: from behind it shows its one side's radiance.
 """
 from __future__ import annotations
 
@@ -13,26 +14,41 @@ import numpy as np
 _MIX = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9], dtype=np.uint64)
 
 
-def culled_first(positions, triangles) -> tuple[np.ndarray, int]:
-    """(triangles reordered as uint32, k): the first k triangles belong to faces drawn on both
-    sides (another triangle covers the same vertex positions with the opposite winding) and
-    are drawn with back-face culling; the rest without. Vertices are welded by a 64-bit hash of
-    their exact coordinates: meshes without two vertices at one place (most dense meshes)
-    cost one sort of the hashes."""
+def culled_first(positions, triangles, culled=None) -> tuple[np.ndarray, int]:
+    """(triangles reordered as uint32, k): the first k triangles are drawn with back-face
+    culling, the rest without. Culled are the faces drawn on both sides (another triangle covers
+    the same vertex positions with the opposite winding) and those of `culled` vertices (per
+    vertex, bool: a material with Backface Culling, Receivers.culled; True: every triangle).
+    Vertices are welded by a 64-bit hash of their exact coordinates: meshes without two vertices
+    at one place (most dense meshes) cost one sort of the hashes."""
     tri = np.ascontiguousarray(triangles, dtype=np.int64).reshape(-1, 3)
-    if len(tri) == 0:
+    if culled is True:
+        return tri.astype(np.uint32), len(tri)
+    sided = _two_sided(positions, tri)
+    if culled is not None and len(tri):
+        sided |= np.asarray(culled, dtype=bool)[tri].any(axis=1)
+    k = int(sided.sum())
+    if k == 0:
         return tri.astype(np.uint32), 0
+    return np.concatenate([tri[sided], tri[~sided]]).astype(np.uint32), k
+
+
+def _two_sided(positions, tri: np.ndarray) -> np.ndarray:
+    """Per triangle: is it one of a pair over the same positions with opposite windings?"""
+    sided = np.zeros(len(tri), bool)
+    if len(tri) == 0:
+        return sided
     bits = np.ascontiguousarray(positions, dtype=np.float64).view(np.uint64).reshape(-1, 3)
     with np.errstate(over="ignore"):
         h = (bits * _MIX).sum(axis=1, dtype=np.uint64) ^ (bits[:, 0] >> np.uint64(29))
     uniq, weld, uses = np.unique(h, return_inverse=True, return_counts=True)
     weld = weld.reshape(-1)
     if len(uniq) == len(h):
-        return tri.astype(np.uint32), 0
+        return sided
     shared = uses[weld] > 1
     cand = np.flatnonzero(shared[tri].all(axis=1))
     if cand.size == 0:
-        return tri.astype(np.uint32), 0
+        return sided
     t = weld[tri[cand]]
     first = np.argmin(t, axis=1)
     rot = np.take_along_axis(t, (first[:, None] + np.arange(3)[None, :]) % 3, axis=1)
@@ -40,10 +56,8 @@ def culled_first(positions, triangles) -> tuple[np.ndarray, int]:
     n = np.int64(len(uniq))
     face = (rot[:, 0] * n + np.minimum(rot[:, 1], rot[:, 2])) * n + np.maximum(rot[:, 1], rot[:, 2])
     both = np.intersect1d(face[forward], face[~forward])
-    sided = np.zeros(len(tri), bool)
     sided[cand[np.isin(face, both)]] = True
-    k = int(sided.sum())
-    return np.concatenate([tri[sided], tri[~sided]]).astype(np.uint32), k
+    return sided
 
 
 def drawn_radiance(receivers, radiance: np.ndarray) -> np.ndarray:

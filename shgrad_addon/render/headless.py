@@ -197,9 +197,11 @@ def _draw_sided(ctx, vao, culled: int, count: int) -> None:
 # -- the renderer -----------------------------------------------------------------
 class PreviewRenderer:
     """A receiver mesh on the headless GPU: positions and triangles uploaded once, radiance
-    replaceable (a light edit or a new frame uploads only the radiance), drawn from any camera."""
+    replaceable (a light edit or a new frame uploads only the radiance), drawn from any camera.
+    culled: per vertex, whose faces are drawn back-face culled besides the two-sided ones
+    (Receivers.culled: Backface Culling materials; render/faces.py culled_first)."""
 
-    def __init__(self, positions, triangles, radiance=None):
+    def __init__(self, positions, triangles, radiance=None, culled=None):
         pos, tri = _check(positions, triangles)
         self.vertex_count = len(pos)
         self.triangle_count = len(tri)
@@ -217,7 +219,7 @@ class PreviewRenderer:
             vs, fs = glsl.standalone_sources(330)
             self.program = self.ctx.program(vertex_shader=vs, fragment_shader=fs)
             self._pos = self.ctx.buffer(rel) if len(rel) else None
-            ordered, self._culled = culled_first(pos, tri)
+            ordered, self._culled = culled_first(pos, tri, culled)
             self._ibo = self.ctx.buffer(ordered) if len(tri) else None
         if radiance is not None:
             self.set_radiance(radiance)
@@ -484,7 +486,8 @@ class PreviewRenderer:
 
 
 def render_preview(camera: Camera, positions, triangles, radiance, *, exposure: float = 0.0,
-                   background=(0.0, 0.0, 0.0, 0.0), samples: int = 1, glossy=None, emitters=None) -> np.ndarray:
+                   background=(0.0, 0.0, 0.0, 0.0), samples: int = 1, glossy=None, emitters=None,
+                   culled=None) -> np.ndarray:
     """Renders receivers (positions (M, 3) world, triangles (T, 3) vertex indices, radiance (M, 3)
     linear RGB per vertex) from ``camera``.
 
@@ -494,8 +497,8 @@ def render_preview(camera: Camera, positions, triangles, radiance, *, exposure: 
     sub-pixel samples (box filter); 1 samples pixel centres. glossy: a core.glossy.GlossyDraw
     for receivers with a GGX lobe (evaluated per vertex toward the camera), else diffuse only.
     emitters: (positions, triangles, radiance) of the lights the camera sees (render/faces.py
-    emitter_mesh), drawn with their radiance and back-face culling."""
-    with PreviewRenderer(positions, triangles, radiance) as r:
+    emitter_mesh), drawn with their radiance and back-face culling. culled: see PreviewRenderer."""
+    with PreviewRenderer(positions, triangles, radiance, culled) as r:
         if glossy is not None:
             r.set_glossy(glossy)
         if emitters is not None:

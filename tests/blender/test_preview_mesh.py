@@ -97,3 +97,50 @@ def test_after_a_light_moves_far_the_recheck_refines_where_it_went(scene):
     baking.refine_when_idle(scene.name, threaded=False)
     assert _state().get(scene.name) is refined
     assert "still meet the tolerance" in _state().message(scene.name)[1]
+
+
+def test_a_material_with_backface_culling_keeps_its_front_and_is_culled_from_behind():
+    """Two planes lit from below only (the light under them faces up). The plain one is flipped
+    to its lit back, as Cycles shades it; the one whose material has Backface Culling keeps its
+    front (unlit) and the headless preview, seen from below, does not draw it."""
+    from shgrad_addon.render.camera import Camera
+    from shgrad_addon.render.headless import render_preview
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    H.register_addon()
+    sc = bpy.context.scene
+    for name, x, culling in (("Plain", -1.5, False), ("Culled", 1.5, True)):
+        bpy.ops.mesh.primitive_plane_add(size=2.5, location=(x, 0.0, 0.0))
+        ob = bpy.context.active_object
+        ob.name = name
+        mat = bpy.data.materials.new(name)
+        mat.use_nodes = True
+        mat.use_backface_culling = culling
+        ob.data.materials.append(mat)
+        light = bpy.data.lights.new(f"{name}Light", type='AREA')
+        light.size, light.energy = 0.4, 100.0
+        lo = bpy.data.objects.new(f"{name}Light", light)
+        lo.location, lo.rotation_euler = (x, 0.0, -0.6), (np.pi, 0.0, 0.0)     # facing up
+        sc.collection.objects.link(lo)
+    bpy.context.view_layer.update()
+    assert bpy.ops.shgrad.bake() == {'FINISHED'}
+    c = _state().get(sc.name).collected
+    rad = _state().get(sc.name).radiance
+    ranges = {name: (first, count) for name, first, count in c.receiver_objects}
+    P, N = c.receivers.positions, c.receivers.normals
+    for name in ("Plain", "Culled"):
+        first, count = ranges[name]
+        rows = slice(first, first + count)
+        assert c.receivers.culled[rows].all() == (name == "Culled")
+        assert np.all(N[rows, 2] < -0.99) == (name == "Plain")     # flipped to face the light
+        lit = rad[rows, 0].max()
+        assert (lit > 0.05) == (name == "Plain"), (name, lit)
+    # seen from below: the plain plane shows its lit side, the culled one is not drawn at all
+    cam = Camera.look_at(eye=(0.0, 0.0, -4.0), target=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0),
+                         type="ORTHO", ortho_scale=8.0, resolution_x=96, resolution_y=64)
+    img = render_preview(cam, P, c.receiver_triangles, rad, culled=c.receivers.culled)
+    image_x = cam.matrix_world[:3, 0]                       # world direction of the image's +x
+    col = lambda x: int((0.5 + x * image_x[0] / 8.0) * 96)  # noqa: E731
+    plain, culled = img[32, col(-1.5)], img[32, col(1.5)]
+    assert plain[3] == 1.0 and plain[0] > 0
+    assert culled[3] == 0.0, culled

@@ -123,3 +123,62 @@ def test_refined_scene_puts_sides_before_refinement():
     # a second bake of the same receivers starts from this preview mesh and adds nothing
     again, r2 = refined_scene(Scene(lights, outward, tri[:, ::-1], objs), 0.01, previous=s_out)
     assert r2.added == r_out.added and np.array_equal(again.receivers.positions, s_out.receivers.positions)
+
+
+def test_a_backface_culled_material_keeps_its_front_and_is_drawn_culled():
+    """Backface Culling (a viewport setting) hides a face from behind: the plane lit from both
+    sides keeps its front only, is not flipped when lit from behind only, and every one of its
+    triangles goes to the culled range; the plane beside it, without the setting, is doubled."""
+    down = quad([0, 0, 1], [0.2, 0, 0], [0, 0.2, 0], [0, 0, -1])
+    up = quad([0.5, 0, -1], [0.2, 0, 0], [0, 0.2, 0], [0, 0, 1])
+    lights = LightSet.from_polygons(np.concatenate([down, up]), [4, 4], [[1, 1, 1], [2, 2, 2]])
+    rec, tri, objs = plane_mesh([quad([0, 0, 0], [2, 0, 0], [0, 2, 0], [0, 0, 1]),
+                                 quad([3, 0, 0], [2, 0, 0], [0, 2, 0], [0, 0, 1])], [[0, 0, 1.0], [0, 0, 1.0]])
+    culled = np.zeros(len(rec), bool)
+    culled[objs[0][1]:objs[0][1] + objs[0][2]] = True
+    rec = Receivers.from_arrays(rec.positions, rec.normals, 0.8, culled=culled)
+    s = lit_sides(lights, rec, tri, objs)
+    assert s.doubled == 4 and s.flipped == 0            # the second plane's back copies only
+    assert s.objects[0][2] == objs[0][2]                # the culled plane: its own vertices only
+    np.testing.assert_array_equal(s.receivers.culled, np.r_[np.ones(4, bool), np.zeros(8, bool)])
+    ordered, k = culled_first(s.receivers.positions, s.triangles, s.receivers.culled)
+    assert k == len(s.triangles) == 6                   # 2 culled + the doubled plane's 4
+    # lit from behind only, a culled plane stays as it is (dark from the front, hidden behind)
+    below = LightSet.from_polygons(up, [4], [[2, 2, 2]])
+    s = lit_sides(below, rec, tri, objs)
+    first = slice(objs[0][1], objs[0][1] + objs[0][2])
+    np.testing.assert_array_equal(s.receivers.normals[first], rec.normals[first])
+    assert culled_first(s.receivers.positions, s.triangles, True)[1] == len(s.triangles)
+    # wrong dtype: one clear error
+    try:
+        Receivers.from_arrays(rec.positions, rec.normals, 0.8, culled=np.zeros(len(rec)))
+    except Exception as exc:
+        assert "culled" in str(exc)
+    else:
+        raise AssertionError("a float culled array was accepted")
+
+
+def test_refinement_keeps_the_culled_flag_on_new_vertices():
+    lights = LightSet.from_polygons(quad([0, 0, 0.3], [0.1, 0, 0], [0, 0.1, 0], [0, 0, -1]), [4], [[5, 5, 5]])
+    rec, tri, objs = plane_mesh([quad([0, 0, 0], [2, 0, 0], [0, 2, 0], [0, 0, 1])], [[0, 0, 1.0]])
+    rec = Receivers.from_arrays(rec.positions, rec.normals, 0.8, culled=np.ones(len(rec), bool))
+    from shgrad_addon.core.refine import refine_receivers
+    r = refine_receivers(lights, rec, tri, 0.01, objects=objs)
+    assert r.added > 0 and r.receivers.culled is not None and r.receivers.culled.all()
+
+
+def test_the_side_shaded_from_behind_shows_what_the_back_emits():
+    """A receiver emitting from its front only (a Backfacing mix): its back copy, lit from below,
+    draws the back's emission (none) and the front keeps its own; flipped vertices likewise."""
+    down = quad([0, 0, 1], [0.2, 0, 0], [0, 0.2, 0], [0, 0, -1])
+    up = quad([0.5, 0, -1], [0.2, 0, 0], [0, 0.2, 0], [0, 0, 1])
+    both = LightSet.from_polygons(np.concatenate([down, up]), [4, 4], [[1, 1, 1], [2, 2, 2]])
+    rec, tri, objs = plane_mesh([quad([0, 0, 0], [2, 0, 0], [0, 2, 0], [0, 0, 1])], [[0, 0, 1.0]])
+    rec = Receivers.from_arrays(rec.positions, rec.normals, 0.8, emission=[3.0, 2.0, 1.0], emission_back=0.0)
+    s = lit_sides(both, rec, tri, objs)
+    assert s.doubled == 4
+    front = s.receivers.normals[:, 2] > 0
+    np.testing.assert_array_equal(s.receivers.emission[front], np.tile([3.0, 2.0, 1.0], (4, 1)))
+    np.testing.assert_array_equal(s.receivers.emission[~front], 0.0)
+    s = lit_sides(LightSet.from_polygons(up, [4], [[2, 2, 2]]), rec, tri, objs)
+    assert s.flipped == 4 and np.all(s.receivers.emission == 0.0)
