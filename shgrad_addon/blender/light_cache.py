@@ -90,7 +90,9 @@ def _signature(obj) -> tuple:
     mats = tuple(_ptr(s.material) if s.material is not None else 0 for s in obj.material_slots) \
         if obj.type in _collect.GEOMETRY_TYPES else ()
     return (obj.name, obj.type, data.as_pointer() if data is not None else 0, mats,
-            bool(obj.visible_diffuse), obj.instance_type, len(getattr(obj, "particle_systems", ())))
+            bool(obj.visible_diffuse), obj.instance_type, len(getattr(obj, "particle_systems", ())),
+            # what the preview draws of an emitter follows its camera-ray visibility (collect's light_seen)
+            bool(getattr(obj, "visible_camera", True)))
 
 
 class _NeedFull(Exception):

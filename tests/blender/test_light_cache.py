@@ -119,7 +119,7 @@ def _random_edit(rng, mats, counter):
     objs = _lights()
     kinds = ["move", "rotate", "scale", "area_power", "area_colour", "area_shape", "strength", "colour",
              "add_area", "add_quad", "delete", "hide", "hide_viewport", "rename", "swap_material",
-             "mesh_vertex", "visible_diffuse", "frame", "parent"]
+             "mesh_vertex", "visible_diffuse", "visible_camera", "frame", "parent"]
     kind = kinds[rng.integers(len(kinds))]
     if not objs and kind not in ("add_area", "add_quad", "frame"):
         kind = "add_area"
@@ -177,6 +177,8 @@ def _random_edit(rng, mats, counter):
         me.update()
     elif kind == "visible_diffuse":
         ob.visible_diffuse = not ob.visible_diffuse
+    elif kind == "visible_camera":      # whether the preview draws the emitter
+        ob.visible_camera = not ob.visible_camera
     elif kind == "frame":
         bpy.context.scene.frame_current += 1
     elif kind == "parent" and len(objs) > 1:
