@@ -31,7 +31,7 @@ Exit codes (one line on stderr for every non-zero one):
   130 interrupted (Ctrl-C): finished frames are complete, nothing else looks complete
   (1 with a Python traceback would be a bug in shgrad: please report it)
 
-Lighting cache format ``shgrad-lighting-cache`` version 1
+Lighting cache format ``shgrad-lighting-cache`` version 2
 ---------------------------------------------------------
 A NumPy ``.npz`` archive (no pickled objects: read it with
 ``numpy.load(path, allow_pickle=False)`` or with ``load_cache``). Units are
@@ -68,6 +68,9 @@ Blender's (world space, radiance as Cycles renders it); floats are float64.
                           (diffuse; unshadowed, or shadowed with --shadows: meta_json
                           "shadows"), stiff-cell corrections included: the grid
                           alone, interpolated, lacks those corrections
+  receiver_emission (M, 3): what each receiver vertex emits itself (a Principled
+                          material with emission), drawn on top of its radiance
+                          (version 2; a version-1 cache loads with zeros here)
 
 A valid cache holds exactly these arrays (``CACHE_ARRAYS`` is this list as
 ``load_cache`` checks it), each of the dtype kind given (float, integer, bool or
@@ -102,7 +105,9 @@ from pathlib import Path
 import numpy as np
 
 CACHE_FORMAT = "shgrad-lighting-cache"
-CACHE_VERSION = 1
+CACHE_VERSION = 2
+# versions this reader loads, with the arrays a version lacks (loaded as zeros of their shape)
+CACHE_VERSIONS_READ = {1: ("receiver_emission",), 2: ()}
 SH_CONVENTION = ("real orthonormal SH, no Condon-Shortley phase, index i = l*l + l + m, "
                  "incident radiance over the whole sphere (no horizon clipping)")
 BLOCK_NAMES = ("value", "d/dx", "d/dy", "d/dz")
@@ -132,6 +137,7 @@ CACHE_ARRAYS = {
     "receiver_albedo": ("f", ("M", 3), None),
     "receiver_triangles": ("iu", ("T", 3), (">= 0 and < M={M}", lambda a, d: (a >= 0) & (a < d["M"]))),
     "receiver_radiance": ("f", ("M", 3), None),
+    "receiver_emission": ("f", ("M", 3), None),
 }
 
 EXIT_OK, EXIT_USAGE, EXIT_INPUT, EXIT_SCENE, EXIT_OUTPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 6, 130
@@ -313,6 +319,7 @@ class LightingCache:
     receiver_albedo: np.ndarray
     receiver_triangles: np.ndarray
     receiver_radiance: np.ndarray
+    receiver_emission: np.ndarray    # (M, 3); zeros for a version-1 cache
 
     @property
     def frame(self):
@@ -356,7 +363,8 @@ def write_cache(path, bake, radiance, *, triangles=None, meta: dict | None = Non
         lights_vertices=lights.vertices, lights_counts=np.asarray(lights.counts, np.int64),
         lights_radiance=lights.radiance, lights_two_sided=np.asarray(lights.two_sided, bool),
         receiver_positions=rec.positions, receiver_normals=rec.normals, receiver_albedo=rec.albedo,
-        receiver_triangles=tris, receiver_radiance=np.asarray(radiance, np.float64))
+        receiver_triangles=tris, receiver_radiance=np.asarray(radiance, np.float64),
+        receiver_emission=np.zeros_like(rec.positions) if rec.emission is None else rec.emission)
 
     def save(tmp):
         with open(tmp, "wb") as f:   # a file object: np.savez would otherwise append ".npz" to the name
@@ -428,15 +436,17 @@ def load_cache(path) -> LightingCache:
         if why:
             raise bad(f"array 'version': {why}")
         version = int(version)
-        if version != CACHE_VERSION:
-            raise bad(f"lighting cache version {version}; this reader knows version {CACHE_VERSION}")
-        missing = [n for n in CACHE_ARRAYS if n not in z.files]
-        extra = sorted(set(z.files) - set(CACHE_ARRAYS))
+        if version not in CACHE_VERSIONS_READ:
+            raise bad(f"lighting cache version {version}; this reader knows versions "
+                      f"{', '.join(map(str, CACHE_VERSIONS_READ))}")
+        expected = [n for n in CACHE_ARRAYS if n not in CACHE_VERSIONS_READ[version]]
+        missing = [n for n in expected if n not in z.files]
+        extra = sorted(set(z.files) - set(expected))
         if missing or extra:
             raise bad("; ".join(f"{what} array{'s' * (len(names) > 1)} {', '.join(map(repr, names))}"
                                 for what, names in (("missing", missing), ("unexpected", extra)) if names))
         d, dims = {}, {}
-        for name in CACHE_ARRAYS:
+        for name in expected:
             a = d[name] = read(name)
             why = _cache_array_problem(name, a, dims)
             if why:
@@ -474,7 +484,8 @@ def load_cache(path) -> LightingCache:
         node_index=d["node_index"], node_blocks=d["node_blocks"], lights=lights,
         receiver_positions=d["receiver_positions"], receiver_normals=d["receiver_normals"],
         receiver_albedo=d["receiver_albedo"], receiver_triangles=d["receiver_triangles"],
-        receiver_radiance=d["receiver_radiance"])
+        receiver_radiance=d["receiver_radiance"],
+        receiver_emission=d.get("receiver_emission", np.zeros_like(d["receiver_positions"])))
 
 
 def plan_summary(plan) -> dict:

@@ -290,9 +290,9 @@ def test_cache_round_trip_and_version_check(tmp_path):
     # a newer version, another archive, a non-archive: refused with a reason
     with np.load(path) as z:
         d = dict(z)
-    newer = tmp_path / "v2.npz"
-    np.savez(newer, **dict(d, version=np.array(2)))
-    with pytest.raises(CacheFormatError, match="version 2"):
+    newer = tmp_path / "newer.npz"
+    np.savez(newer, **dict(d, version=np.array(99)))
+    with pytest.raises(CacheFormatError, match="version 99"):
         load_cache(newer)
     other = tmp_path / "other.npz"
     np.savez(other, x=np.arange(3))

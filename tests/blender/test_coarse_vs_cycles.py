@@ -157,3 +157,11 @@ def test_the_whole_picture_matches_cycles_emitters_included(baked, name):
     print(figures)
     assert s["pixels"] >= 0.85 * s["pixels_total"], figures
     assert s["rel_rmse"] <= MAX_REL_RMSE and abs(s["mean_ratio"] - 1) <= MAX_MEAN_RATIO_OFF, figures
+    # the lighting cache carries what receivers emit: the strips' emission, nothing elsewhere
+    from shgrad_addon.batch import load_cache
+
+    c = load_cache(r["out"] / r["frame"]["files"]["cache"])
+    emitting = np.any(c.receiver_emission > 0, axis=1)
+    assert emitting.any() == (name == "room"), name
+    if emitting.any():
+        np.testing.assert_allclose(c.receiver_emission[emitting].max(axis=0), [8.0, 7.6, 6.8], rtol=1e-6)

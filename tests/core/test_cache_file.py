@@ -17,7 +17,8 @@ import zipfile
 import numpy as np
 import pytest
 
-from shgrad_addon.batch import CACHE_ARRAYS, CACHE_FORMAT, CACHE_VERSION, CacheFormatError, load_cache, write_cache
+from shgrad_addon.batch import (CACHE_ARRAYS, CACHE_FORMAT, CACHE_VERSION, CACHE_VERSIONS_READ, CacheFormatError,
+                                load_cache, write_cache)
 from shgrad_addon.core import MAX_ORDER, LightSet, Receivers, plan_scene
 from shgrad_addon.core.bake import PreviewBake
 
@@ -31,7 +32,9 @@ def cache(tmp_path_factory):
     floor = np.array([(x, y, 0.0) for y in g for x in g])
     wall = np.array([(-1.0, y, z) for z in np.linspace(0.25, 1, 4) for y in g])   # so some nodes are not stored
     normals = np.concatenate([np.tile([0, 0, 1.0], (len(floor), 1)), np.tile([1.0, 0, 0], (len(wall), 1))])
-    rec = Receivers.from_arrays(np.concatenate([floor, wall]), normals, 0.7)
+    emission = np.zeros((len(floor) + len(wall), 3))
+    emission[:5] = (0.5, 0.25, 0.0)     # a few receivers emit themselves
+    rec = Receivers.from_arrays(np.concatenate([floor, wall]), normals, 0.7, emission=emission)
     quad = np.array([[-.2, -.2, .6], [.2, -.2, .6], [.2, .2, .6], [-.2, .2, .6]])[::-1]   # facing down
     lights = LightSet.from_polygons(np.concatenate([quad, quad + [.5, 0, .2]]), [4, 4], [[2, 2, 2], [1, .5, .2]],
                                     [False, True])
@@ -68,7 +71,7 @@ def refused(path, *words):
 def assert_same(c, ref):
     assert (c.version, c.meta, c.order, c.shape) == (ref.version, ref.meta, ref.order, ref.shape)
     for f in ("lo", "spacing", "node_slot", "node_index", "node_blocks", "receiver_positions", "receiver_normals",
-              "receiver_albedo", "receiver_triangles", "receiver_radiance"):
+              "receiver_albedo", "receiver_triangles", "receiver_radiance", "receiver_emission"):
         a, b = getattr(c, f), getattr(ref, f)
         assert a.dtype == b.dtype and np.array_equal(a, b), f
     for f in ("vertices", "counts", "radiance", "two_sided"):
@@ -84,6 +87,8 @@ def test_a_valid_cache_loads_as_written_and_round_trips(cache, tmp_path):
     assert c.shape == tuple(bake.grid.shape) and c.meta["plan"]["nodes"] == bake.plan.nodes
     np.testing.assert_array_equal(c.receiver_radiance, rad)
     np.testing.assert_array_equal(c.receiver_triangles, tris)
+    np.testing.assert_array_equal(c.receiver_emission, bake.receivers.emission)
+    assert c.receiver_emission[:5].sum() > 0
     np.testing.assert_array_equal(c.node_slot, bake.grid.node_slot)
     np.testing.assert_array_equal(c.node_index, bake.grid.node_index)
     np.testing.assert_array_equal(c.node_blocks[:, 0], bake.grid.values)
@@ -98,7 +103,7 @@ def test_a_valid_cache_loads_as_written_and_round_trips(cache, tmp_path):
                 lights_radiance=c.lights.radiance, lights_two_sided=c.lights.two_sided,
                 receiver_positions=c.receiver_positions, receiver_normals=c.receiver_normals,
                 receiver_albedo=c.receiver_albedo, receiver_triangles=c.receiver_triangles,
-                receiver_radiance=c.receiver_radiance)
+                receiver_radiance=c.receiver_radiance, receiver_emission=c.receiver_emission)
     for k, v in arrays.items():
         assert np.array_equal(back[k], v) and back[k].dtype == v.dtype or k == "meta_json", k
     assert json.loads(str(back["meta_json"])) == json.loads(str(arrays["meta_json"]))
@@ -290,13 +295,26 @@ def test_degenerate_light_polygon(cache, tmp_path):
 
 def test_version(cache, tmp_path):
     d = cache[4]
-    refused(variant(tmp_path, d, version=np.array(2)), "version 2", f"knows version {CACHE_VERSION}")
+    newer = CACHE_VERSION + 1
+    refused(variant(tmp_path, d, version=np.array(newer)), f"version {newer}", f"knows versions 1, {CACHE_VERSION}")
     refused(variant(tmp_path, d, version=np.array(0)), "version 0")
     refused(variant(tmp_path, d, version=np.array(1.0)), "array 'version'", "dtype integer")
     refused(variant(tmp_path, d, version=np.array([1])), "array 'version'", "shape")
     refused(variant(tmp_path, d, version=np.array("1")), "array 'version'", "dtype integer")
     # a newer version is refused by its number even when its arrays differ
-    refused(variant(tmp_path, d, version=np.array(2), node_blocks=None, new=np.zeros(2)), "version 2")
+    refused(variant(tmp_path, d, version=np.array(newer), node_blocks=None, new=np.zeros(2)), f"version {newer}")
+
+
+def test_a_version_1_cache_loads_with_no_emission_and_only_with_its_own_arrays(cache, tmp_path):
+    d = cache[4]
+    assert CACHE_VERSIONS_READ[1] == ("receiver_emission",)
+    old = load_cache(variant(tmp_path, d, version=np.array(1), receiver_emission=None))
+    assert old.version == 1 and old.receiver_emission.shape == old.receiver_positions.shape
+    assert not old.receiver_emission.any()
+    np.testing.assert_array_equal(old.receiver_radiance, load_cache(cache[0]).receiver_radiance)
+    # a version-1 cache with the version-2 array is not version 1; a version-2 one must have it
+    refused(variant(tmp_path, d, version=np.array(1)), "unexpected array", "'receiver_emission'")
+    refused(variant(tmp_path, d, receiver_emission=None), "missing array", "'receiver_emission'")
 
 
 def test_format(cache, tmp_path):
