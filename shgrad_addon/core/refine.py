@@ -317,12 +317,13 @@ def _longest_edges(P, tri, block: int = 1 << 20):
     # and the centroid's error (1e-7 of the coordinates) is absorbed by that margin
     longest, centroid = np.empty(len(tri)), np.empty((len(tri), 3))
     P32 = np.asarray(P, dtype=np.float32)
+    margin = 1e-6 * float(np.abs(P32).max(initial=0.0))   # the coordinates' float32 rounding, with room
     for s in range(0, len(tri), block):
         a, b, c = (P32[tri[s:s + block, k]] for k in range(3))
         ab, bc, ca = b - a, c - b, a - c
         sq = np.maximum(np.maximum(np.einsum("ij,ij->i", ab, ab), np.einsum("ij,ij->i", bc, bc)),
                         np.einsum("ij,ij->i", ca, ca))
-        longest[s:s + block] = np.sqrt(sq) * (1 + 1e-5) + 1e-6 * float(np.abs(a).max(initial=0.0))
+        longest[s:s + block] = np.sqrt(sq) * (1 + 1e-5) + margin
         centroid[s:s + block] = (a + b + c) * np.float32(1 / 3)
     return longest, centroid
 
@@ -360,7 +361,10 @@ def _region(P, tri, candidates, objects, may_need):
     bits = np.ascontiguousarray(P, dtype=np.float64).view(np.uint64).reshape(-1, 3)
     with np.errstate(over="ignore"):
         h = (bits * _HASH).sum(axis=1, dtype=np.uint64)
-    touch = np.isin(h[tri[rest]], np.unique(h[tri[region]])).any(axis=1)
+    # per vertex (not per corner: a third of the lookups), against the region's few positions
+    near = np.unique(h[tri[region]])
+    slot = np.minimum(np.searchsorted(near, h), len(near) - 1)
+    touch = (near[slot] == h)[tri[rest]].any(axis=1)
     return region, rest[touch]
 
 

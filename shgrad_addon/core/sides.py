@@ -71,10 +71,11 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
     tri_owner_all = np.searchsorted(starts, tri[:, 0], side="right") - 1 if len(tri) else np.zeros(0, np.int64)
     for k, (_, start, count) in enumerate(objects):
         mine = tri[tri_owner_all == k]
-        if len(mine) > CLOSED_FIRST_TRIANGLES and _closed(receivers.positions, mine) \
+        rows = slice(start, start + count)
+        flat = count > 0 and bool(np.all(receivers.normals[rows] == receivers.normals[start]))   # never closed
+        if len(mine) > CLOSED_FIRST_TRIANGLES and not flat and _closed(receivers.positions, mine) \
                 and not _contains_a_light(lights, receivers.positions, mine):
             continue   # seen and lit from outside only: its front (the test below would say so too)
-        rows = slice(start, start + count)
         front_v[rows], back_v[rows] = _vertex_sides(lights, receivers.positions[rows], receivers.normals[rows], chunk)
     if receivers.culled is not None:
         back_v &= ~receivers.culled     # Backface Culling: the front side only, however it is lit
@@ -204,9 +205,30 @@ def _vertex_sides(lights: LightSet, p: np.ndarray, n: np.ndarray, chunk: int):
     return front, back
 
 
+_MIX = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9], dtype=np.uint64)
+
+
+def _maybe_closed(positions: np.ndarray, tri: np.ndarray) -> bool:
+    """False when some geometric edge is surely used an odd number of times (an open mesh: its
+    border edges are used once), in O(T) without a sort: the XOR over every edge use of a
+    symmetric hash of its ends' position hashes is 0 when each edge is used twice. True can be
+    a collision (about 2^-64) or an even count above two; _closed decides those."""
+    bits = np.ascontiguousarray(positions, dtype=np.float64).view(np.uint64).reshape(-1, 3)
+    with np.errstate(over="ignore"):
+        h = (bits * _MIX).sum(axis=1, dtype=np.uint64)
+        h ^= h >> np.uint64(31)
+        h *= np.uint64(0xBF58476D1CE4E5B9)
+        a = h[tri]
+        b = np.roll(a, -1, axis=1)
+        edge = (a * b) ^ (a + b)          # the same for (a, b) and (b, a)
+        edge ^= edge >> np.uint64(29)
+        edge *= np.uint64(0x94D049BB133111EB)
+    return int(np.bitwise_xor.reduce(edge, axis=None)) == 0
+
+
 def _closed(positions: np.ndarray, tri: np.ndarray) -> bool:
     """Every geometric edge (vertices welded by position) used by exactly two triangles."""
-    if len(tri) == 0:
+    if len(tri) == 0 or not _maybe_closed(positions, tri):
         return False
     used = np.unique(tri)
     _, pid = np.unique(positions[used], axis=0, return_inverse=True)

@@ -182,3 +182,20 @@ def test_the_side_shaded_from_behind_shows_what_the_back_emits():
     np.testing.assert_array_equal(s.receivers.emission[~front], 0.0)
     s = lit_sides(LightSet.from_polygons(up, [4], [[2, 2, 2]]), rec, tri, objs)
     assert s.flipped == 4 and np.all(s.receivers.emission == 0.0)
+
+
+def test_a_dense_closed_sphere_stays_one_sided_and_the_same_sphere_opened_is_lit_inside():
+    """Over CLOSED_FIRST_TRIANGLES the closedness test runs first (a hash over edge uses rejects
+    open meshes without a sort): the closed sphere lit from outside keeps its front; with its
+    top cap cut away (a bowl), the light above reaches the inside through the opening."""
+    from shgrad_addon.core.sides import CLOSED_FIRST_TRIANGLES
+
+    rec, tri = sphere(n=110)
+    assert len(tri) > CLOSED_FIRST_TRIANGLES
+    above = LightSet.from_polygons(quad([0, 0, 2], [0.3, 0, 0], [0, 0.3, 0], [0, 0, -1]), [4], [[5, 5, 5]])
+    s = lit_sides(above, rec, tri)
+    assert s.flipped == 0 and s.doubled == 0
+    P = rec.positions
+    bowl = tri[P[tri].max(axis=1)[:, 2] < 0.6 + 0.3]      # the cap above z = 0.9 removed
+    s = lit_sides(above, rec, bowl)
+    assert s.doubled > 0 and ccw_around_normals(s.receivers, s.triangles)
