@@ -32,8 +32,13 @@ residual. Errors against the true BRDF integral: see the tests
 
 Materials (Receivers' optional fields, filled by the collector):
   - Glossy BSDF (bsdf = 2): F0 = F90 = colour, no diffuse part. No Fresnel, as Cycles.
-  - Principled (bsdf = 1): metallic m mixes a metal (F0 = base colour,
-    F90 = 1: Cycles' F82-tint model with the default white tint is Schlick)
+  - Principled (bsdf = 1): metallic m mixes a metal (F0 = base colour; Cycles'
+    F82-tint Fresnel F = Schlick(F0, 1) - b mu (1-mu)^6, b pinning F at mu = 1/7
+    to Specular Tint x Schlick there. With the default white tint b = 0: Schlick,
+    F90 = 1. Otherwise F90 = max(0, 1 - b/6), the Schlick curve of the same
+    cosine-weighted hemispherical albedo: int mu (1-mu)^5 = 1/42 and
+    int mu^2 (1-mu)^6 = 1/252. Exact in albedo unless clamped (a tint near 0 on a
+    bright metal); the angular shape of the dip near 82 degrees is not kept)
     with a dielectric of F0_d = ((ior-1)/(ior+1))^2 * 2 * specular_level
     (Cycles' Specular IOR Level scales F0; Specular Tint multiplies it), F90_d = min(1, 50 F0_d) (so a
     zero specular level reflects nothing, not even at grazing; real Fresnel
@@ -240,10 +245,25 @@ def material_weights(receivers):
     tint = np.clip(_field(receivers, "specular_tint", (M, 3), 1.0), 0.0, 1.0)
     m = metallic[:, None]
     f0[pr] = (m * colour + (1 - m) * d[:, None] * tint)[pr]
-    f90[pr] = (m + (1 - m) * d90[:, None])[pr]
+    f90[pr] = (m * metal_f90(colour, tint) + (1 - m) * d90[:, None])[pr]
     f0d[pr] = (d * (tint @ np.array([0.2126, 0.7152, 0.0722])))[pr]
     albedo[pr] = ((1 - m) * albedo)[pr]
     return f0, f90, f0d, albedo
+
+
+F82_COSINE = 1.0 / 7.0     # the angle (about 82 degrees) where Cycles' metal Fresnel takes Specular Tint
+
+
+def metal_f90(f0, tint) -> np.ndarray:
+    """The Schlick F90 (..., 3) standing for Cycles' F82-tint metal Fresnel with base colour f0 and
+    Specular Tint `tint` (module docstring): 1 - b/6, clamped at 0, b = Schlick(f0, 1/7) (1 - tint)
+    / (mu (1 - mu)^6) at mu = 1/7."""
+    f0 = np.clip(np.asarray(f0, np.float64), 0.0, 1.0)
+    tint = np.clip(np.asarray(tint, np.float64), 0.0, 1.0)
+    mu = F82_COSINE
+    schlick = f0 + (1.0 - f0) * (1.0 - mu) ** 5
+    b = schlick * (1.0 - tint) / (mu * (1.0 - mu) ** 6)
+    return np.maximum(1.0 - b / 6.0, 0.0)
 
 
 def glossy_indices(receivers) -> np.ndarray:

@@ -227,6 +227,30 @@ def test_principled_and_glossy_weights():
     assert list(glossy.glossy_indices(rec)) == [0, 1, 2]
 
 
+def _f82_tint_fresnel(mu, f0, tint):
+    """Cycles' metal Fresnel as written (Hoffman's F82-tint): Schlick less a term pinning the
+    reflectance at cos = 1/7 to tint x Schlick there."""
+    schlick = lambda m: f0 + (1 - f0) * (1 - m) ** 5   # noqa: E731
+    mb = 1 / 7
+    return schlick(mu) - mu * (1 - mu) ** 6 / (mb * (1 - mb) ** 6) * schlick(mb) * (1 - tint)
+
+
+@pytest.mark.parametrize("f0, tint", [((0.9, 0.5, 0.1), (1.0, 1.0, 1.0)), ((1.0, 0.78, 0.34), (1.0, 0.9, 0.7)),
+                                      ((0.56, 0.57, 0.58), (0.8, 0.85, 0.9))])
+def test_a_metals_specular_tint_keeps_cycles_hemispherical_albedo(f0, tint):
+    """A metal's Specular Tint (Cycles' F82-tint Fresnel) becomes the Schlick F90 whose
+    cosine-weighted hemispherical average equals the F82 model's, by quadrature."""
+    f0, tint = np.array(f0), np.array(tint)
+    rec = _floor(n=1, bsdf=1, metallic=1.0, specular_colour=f0, specular_tint=tint)
+    _, f90, _, _ = glossy.material_weights(rec)
+    mu, w = np.polynomial.legendre.leggauss(40)
+    mu, w = 0.5 * (mu + 1), 0.5 * w
+    want = (2 * w[:, None] * mu[:, None] * _f82_tint_fresnel(mu[:, None], f0, tint)).sum(0)
+    got = (2 * w[:, None] * mu[:, None] * (f0 + (f90[0] - f0) * (1 - mu[:, None]) ** 5)).sum(0)
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    assert np.all(f90[0] <= 1.0) and (np.all(f90[0] == 1.0) == np.all(tint == 1.0))
+
+
 # ----------------------------------------------------------------------- the bake's coefficients
 
 def test_glossy_coefficients_carry_the_stiff_corrections_and_follow_edits():
