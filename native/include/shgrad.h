@@ -2,8 +2,8 @@
  * shgrad.h - public C API of the shgrad native kernel.
  *
  * Analytic spherical-harmonic (SH) lighting coefficients of uniform planar
- * polygonal lights, and their analytic spatial gradients, evaluated at many
- * points (MATH.md sections 2 and 3).
+ * polygonal lights and of sphere lights, and their analytic spatial
+ * gradients, evaluated at many points (MATH.md sections 2 and 3).
  *
  * Naming: every symbol is shg_<object>_<verb> (or shg_<verb> for free
  * functions); enums have explicit values; every array is passed as a pointer
@@ -43,7 +43,8 @@ typedef enum shg_status {
     SHG_ERR_OUT_OF_MEMORY = 3,
     SHG_ERR_CANCELLED = 4,        /* shg_job_cancel() was called during the work */
     SHG_ERR_UNSUPPORTED_ISA = 5,  /* a forced SIMD path this CPU cannot run */
-    SHG_ERR_INTERNAL = 6
+    SHG_ERR_INTERNAL = 6,
+    SHG_ERR_INVALID_SPHERE = 7    /* a sphere light's centre, radius or radiance is not usable */
 } shg_status;
 
 typedef enum shg_isa {
@@ -89,6 +90,38 @@ shg_status shg_lightset_create(const double *vertices, size_t n_vertices,
 void shg_lightset_destroy(shg_lightset *lights);
 size_t shg_lightset_polygon_count(const shg_lightset *lights);
 
+/*
+ * Appends S sphere lights (Blender point lights) to a light set; every entry
+ * point that takes the set then evaluates its spheres as well as its polygons.
+ * Call it right after shg_lightset_create, before the set is shared with other
+ * threads or evaluated: it is the one call that changes a set, and it is not
+ * safe against concurrent use of the same set.
+ *   centres  : S * 3 doubles, finite, magnitude <= 1e12;
+ *   radii    : S doubles, finite, 0 <= r <= 1e12;
+ *   radiance : S * 3 doubles, RGB radiance (finite, |.| <= 1e30);
+ *   soft     : S bytes (nonzero = soft), or NULL for all hard.
+ * A receiver x sees centre c at d = |c - x| in direction w = (c - x)/d:
+ *   hard (soft = 0, a uniform sphere: Cycles' point light with Soft Falloff
+ *     off): radiance L on the cap sin(alpha) = r/d about w; a receiver inside
+ *     or on the sphere (d <= r) gets L from every direction (band 0 only:
+ *     4 pi L Y_00, gradient 0);
+ *   soft (Cycles' default "Soft Falloff"): the disk of radius r facing the
+ *     receiver, its directions carrying radiance L / cos(theta) (theta from
+ *     w): the profile L / t on the cap tan(beta) = r/d; no inside case.
+ * Radius 0 contributes nothing (a delta light is the caller's business: give
+ * it a tiny radius), nor does a sphere at a receiver closer than 1e-150 to its
+ * centre (except the inside of a hard sphere). The gradient of a hard sphere
+ * grows like 1/sqrt(d - r) just outside it (the cap's rim), and is finite.
+ * On failure nothing is appended; SHG_ERR_INVALID_SPHERE names the sphere's
+ * index in this call's arrays (SHG_ERR_INVALID_ARGUMENT: NULL arrays or a
+ * NULL set). S = 0 does nothing. Factored evaluation (shg_eval_nodes_factored)
+ * applies its radiance rule to spheres too.
+ */
+shg_status shg_lightset_add_spheres(shg_lightset *lights, const double *centres, const double *radii,
+                                    const double *radiance, const uint8_t *soft, size_t n_spheres);
+/* Spheres in the set (all of them, radius 0 included). */
+size_t shg_lightset_sphere_count(const shg_lightset *lights);
+
 /* ------------------------------------------------------------------ jobs */
 
 /*
@@ -111,7 +144,8 @@ int64_t shg_job_progress(const shg_job *job);
 
 /*
  * For n_points points (n_points * 3 doubles, xyz) writes the SH lighting
- * coefficients summed over all lights, each weighted by its RGB radiance:
+ * coefficients summed over all lights (polygons, then spheres), each weighted
+ * by its RGB radiance:
  *   coeffs : n_points * N*N * 3 doubles, layout [point][coefficient][rgb];
  *   grads  : n_points * N*N * 3 * 3 doubles, layout [point][coefficient][rgb][xyz]
  *            (d/dx, d/dy, d/dz of each coefficient), or NULL to skip them
@@ -150,8 +184,8 @@ shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size
 
 /*
  * shg_eval_nodes for lights whose radiance lies along colour factors: every
- * polygon's radiance is zero in channels n_fac..2 (1 <= n_fac <= 3; else
- * SHG_ERR_INVALID_ARGUMENT naming the polygon), its channel j standing for the
+ * polygon's and sphere's radiance is zero in channels n_fac..2 (1 <= n_fac <= 3; else
+ * SHG_ERR_INVALID_ARGUMENT naming the polygon or sphere), its channel j standing for the
  * colour (mix[0 * n_fac + j], mix[1 * n_fac + j], mix[2 * n_fac + j]). Channel j of
  * what is evaluated is stored to fac_nodes (point p's row at p * fac_node_stride >=
  * 4 * block_stride, blocks as in nodes; channels j < n_fac of blocks 0..3 only), and nodes, stats and sq_norms get the RGB change,

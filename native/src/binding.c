@@ -117,7 +117,8 @@ static int get_mix(PyObject *obj, held_buffer *out) {
 
 static PyObject *raise_status(shg_status st) {
     PyObject *type = PyExc_RuntimeError;
-    if (st == SHG_ERR_INVALID_ARGUMENT || st == SHG_ERR_INVALID_POLYGON || st == SHG_ERR_UNSUPPORTED_ISA)
+    if (st == SHG_ERR_INVALID_ARGUMENT || st == SHG_ERR_INVALID_POLYGON || st == SHG_ERR_INVALID_SPHERE ||
+        st == SHG_ERR_UNSUPPORTED_ISA)
         type = PyExc_ValueError;
     else if (st == SHG_ERR_OUT_OF_MEMORY)
         type = PyExc_MemoryError;
@@ -228,6 +229,51 @@ done:
     release(&v); release(&c); release(&r); release(&t);
     return result;
 }
+
+/* lightset_add_spheres(lights, centres (S,3) f8, radii (S,) f8, radiance (S,3) f8, soft (S,) u1 or None):
+ * appends sphere lights to a set just made by lightset_create (before it is used). */
+static PyObject *py_lightset_add_spheres(PyObject *mod, PyObject *args) {
+    (void)mod;
+    PyObject *ocap, *oc, *orr, *orad, *osoft;
+    if (!PyArg_ParseTuple(args, "OOOOO:lightset_add_spheres", &ocap, &oc, &orr, &orad, &osoft)) return NULL;
+    shg_lightset *ls = PyCapsule_GetPointer(ocap, LIGHTSET_CAPSULE);
+    if (!ls) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "lights must be a light set made by lightset_create");
+        return NULL;
+    }
+    held_buffer c = {0}, r = {0}, e = {0}, t = {0};
+    PyObject *result = NULL;
+    const Py_ssize_t sc[2] = {-1, 3};
+    if (get_array(oc, "centres", 'd', 2, sc, 0, &c)) goto done;
+    const Py_ssize_t S = c.view.shape[0];
+    const Py_ssize_t sr[1] = {S}, se[2] = {S, 3};
+    if (get_array(orr, "radii", 'd', 1, sr, 0, &r) || get_array(orad, "radiance", 'd', 2, se, 0, &e)) goto done;
+    if (osoft != Py_None && get_array(osoft, "soft", 'B', 1, sr, 0, &t)) goto done;
+    const shg_status status =
+        shg_lightset_add_spheres(ls, c.view.buf, r.view.buf, e.view.buf, t.held ? t.view.buf : NULL, (size_t)S);
+    if (status != SHG_OK) {
+        raise_status(status);
+        goto done;
+    }
+    result = Py_NewRef(Py_None);
+done:
+    release(&c); release(&r); release(&e); release(&t);
+    return result;
+}
+
+static PyObject *py_lightset_counts(PyObject *mod, PyObject *ocap, int spheres) {
+    (void)mod;
+    const shg_lightset *ls = PyCapsule_GetPointer(ocap, LIGHTSET_CAPSULE);
+    if (!ls) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "lights must be a light set made by lightset_create");
+        return NULL;
+    }
+    return PyLong_FromSize_t(spheres ? shg_lightset_sphere_count(ls) : shg_lightset_polygon_count(ls));
+}
+static PyObject *py_lightset_sphere_count(PyObject *mod, PyObject *ocap) { return py_lightset_counts(mod, ocap, 1); }
+static PyObject *py_lightset_polygon_count(PyObject *mod, PyObject *ocap) { return py_lightset_counts(mod, ocap, 0); }
 
 /* --------------------------------------------------------------- eval */
 
@@ -884,6 +930,11 @@ static PyObject *py_zh2sh_matrix(PyObject *mod, PyObject *arg) {
 static PyMethodDef methods[] = {
     {"lightset_create", py_lightset_create, METH_VARARGS,
      "lightset_create(vertices (V,3) f8, counts (P,) i4, radiance (P,3) f8, two_sided (P,) u1 or None) -> capsule"},
+    {"lightset_add_spheres", py_lightset_add_spheres, METH_VARARGS,
+     "lightset_add_spheres(lights, centres (S,3) f8, radii (S,) f8, radiance (S,3) f8, soft (S,) u1 or None): "
+     "appends sphere lights (soft: Cycles' Soft Falloff) to a set just made, before it is used"},
+    {"lightset_sphere_count", py_lightset_sphere_count, METH_O, "lightset_sphere_count(lights) -> spheres in the set"},
+    {"lightset_polygon_count", py_lightset_polygon_count, METH_O, "lightset_polygon_count(lights) -> polygons in the set"},
     {"eval", (PyCFunction)(void (*)(void))py_eval, METH_VARARGS | METH_KEYWORDS,
      "eval(lights, points (M,3) f8, order, coeffs (M,N*N,3) f8 out, grads (M,N*N,3,3) f8 out or None, "
      "threads=0, isa=None, job=None)"},

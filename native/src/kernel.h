@@ -30,11 +30,35 @@ typedef struct shg_piece {
     double rgb[3];
 } shg_piece;
 
+/* A sphere light (shg_lightset_add_spheres): uniform radiance rgb on the cap it
+ * subtends (soft = 0), or the disk of its radius facing the receiver with
+ * radiance rgb / cos(theta) (soft = 1, Cycles' "Soft Falloff"); sphere_impl.h. */
+typedef struct shg_sphere {
+    double centre[3];
+    double radius;        /* >= 0; 0 contributes nothing */
+    double rgb[3];
+    int32_t soft;
+    int32_t index;        /* position in the set's spheres (for messages) */
+} shg_sphere;
+
+/* Per-band constants of the sphere kernel, filled once per light set
+ * (shg_lightset_add_spheres) so that no block recomputes them. */
+typedef struct shg_sphere_consts {
+    /* I_l(1 - eps) = sum_k series[l][k] eps^(k+1) (k <= l): the cap integral's exact polynomial */
+    double series[SHG_MAX_BANDS][SHG_MAX_BANDS];
+    double inv_2lp1[SHG_MAX_BANDS + 1]; /* 1 / (2l + 1) */
+    double j_a[SHG_MAX_BANDS + 1];      /* (2l + 1) / (l + 1) */
+    double j_b[SHG_MAX_BANDS + 1];      /* l / (l + 1) */
+} shg_sphere_consts;
+
 struct shg_lightset {
     size_t n_polygons;
     size_t n_pieces;
     shg_piece *pieces;
     double *verts;        /* storage for all pieces' vertices */
+    size_t n_spheres;
+    shg_sphere *spheres;  /* NULL when none */
+    shg_sphere_consts sphere_consts;
 };
 
 /* Where a block's results go: the public layout (coeffs, and grads when not

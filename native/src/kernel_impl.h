@@ -21,6 +21,8 @@
  *     -dz' P(z(g)) - b dP with dz' = z'(g) - z'(0) and dP_n = P_n(z(g)) - P_n(a)
  *     carried by their own (exact, Bonnet-like) recurrence. The same dP give
  *     the gradient's Q_l(z(g)) - Q_l(a) without cancellation.
+ * Sphere lights (zonal about the direction to their centre, so one Legendre
+ * column per lobe) are in sphere_impl.h, accumulated into the same sums.
  */
 #include "kernel.h"
 #include "platform.h"
@@ -408,6 +410,8 @@ static void eval_piece(const shg_piece *pc, vd X, vd Y, vd Z, int N, int with_gr
     }
 }
 
+#include "sphere_impl.h"
+
 /* One lane group's coefficient `coef` of channel ch (values in out[lane]) to
  * the destination: block `b` (0 value, 1..3 gradient) of the node layout, or
  * the public coefficient / gradient arrays (b = 1 + xyz). */
@@ -541,6 +545,9 @@ static void eval_block(const struct shg_lightset *lights, const double *points, 
 
     for (size_t p = 0; p < lights->n_pieces; p++)
         eval_piece(&lights->pieces[p], X, Y, Z, N, with_grad, P0tab, dP0tab, &kc, &ec, accv, accg);
+    for (size_t k = 0; k < lights->n_spheres; k++)
+        if (lights->spheres[k].radius > 0.0)
+            eval_sphere(&lights->spheres[k], &lights->sphere_consts, X, Y, Z, N, with_grad, &kc, accv, accg);
 
     /* ZH -> SH once per point, not per light (MATH.md 2.5). sq: the sums of squares
      * of what is emitted in band l, per block and channel (dst->sq_norms), kept in

@@ -229,10 +229,71 @@ void shg_lightset_destroy(shg_lightset *ls) {
     if (!ls) return;
     free(ls->pieces);
     free(ls->verts);
+    free(ls->spheres);
     free(ls);
 }
 
 size_t shg_lightset_polygon_count(const shg_lightset *ls) { return ls ? ls->n_polygons : 0; }
+size_t shg_lightset_sphere_count(const shg_lightset *ls) { return ls ? ls->n_spheres : 0; }
+
+/* The sphere kernel's per-band constants (sphere_impl.h): the cap integral's polynomial
+ * I_l(1 - eps) = sum_k (-1)^k C(l,k) C(l+k,k) eps^(k+1) / (2^k (k+1)) (from
+ * P_l(1 - e) = 2F1(-l, l+1; 1; e/2); the integer products are exact in double). */
+static void fill_sphere_consts(shg_sphere_consts *sc) {
+    memset(sc, 0, sizeof *sc);
+    for (int l = 0; l < SHG_MAX_BANDS; l++) {
+        double cl = 1.0, clk = 1.0; /* C(l, k), C(l + k, k) */
+        for (int k = 0; k <= l; k++) {
+            if (k > 0) {
+                cl = cl * (l - k + 1) / k;
+                clk = clk * (l + k) / k;
+            }
+            sc->series[l][k] = (k % 2 ? -1.0 : 1.0) * (cl * clk) / (ldexp(1.0, k) * (k + 1));
+        }
+    }
+    for (int l = 0; l <= SHG_MAX_BANDS; l++) {
+        sc->inv_2lp1[l] = 1.0 / (2.0 * l + 1.0);
+        sc->j_a[l] = (2.0 * l + 1.0) / (l + 1.0);
+        sc->j_b[l] = l / (l + 1.0);
+    }
+}
+
+shg_status shg_lightset_add_spheres(shg_lightset *ls, const double *centres, const double *radii,
+                                    const double *radiance, const uint8_t *soft, size_t n_spheres) {
+    if (!ls) return fail(SHG_ERR_INVALID_ARGUMENT, "lights is NULL");
+    if (n_spheres == 0) return SHG_OK;
+    if (!centres || !radii || !radiance)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "centres, radii and radiance must not be NULL");
+    if (n_spheres > (SIZE_MAX / sizeof(shg_sphere)) - ls->n_spheres || ls->n_spheres + n_spheres > INT32_MAX)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "too many spheres (%zu + %zu)", ls->n_spheres, n_spheres);
+    for (size_t i = 0; i < n_spheres; i++) {
+        for (int k = 0; k < 3; k++)
+            if (!finite_within(centres[3 * i + k], SHG_MAX_COORD))
+                return fail(SHG_ERR_INVALID_SPHERE, "sphere %zu: centre coordinate %d = %g is not finite or exceeds %g",
+                            i, k, centres[3 * i + k], SHG_MAX_COORD);
+        if (!finite_within(radii[i], SHG_MAX_COORD) || radii[i] < 0.0)
+            return fail(SHG_ERR_INVALID_SPHERE, "sphere %zu: radius %g is not a finite number in [0, %g]", i, radii[i],
+                        SHG_MAX_COORD);
+        for (int k = 0; k < 3; k++)
+            if (!finite_within(radiance[3 * i + k], SHG_MAX_RADIANCE))
+                return fail(SHG_ERR_INVALID_SPHERE, "sphere %zu: radiance[%d] = %g is not finite or exceeds %g", i, k,
+                            radiance[3 * i + k], SHG_MAX_RADIANCE);
+    }
+    shg_sphere *sp = realloc(ls->spheres, (ls->n_spheres + n_spheres) * sizeof *sp);
+    if (!sp) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory adding %zu spheres", n_spheres);
+    ls->spheres = sp;
+    for (size_t i = 0; i < n_spheres; i++) {
+        shg_sphere *q = sp + ls->n_spheres + i;
+        memcpy(q->centre, centres + 3 * i, 3 * sizeof(double));
+        q->radius = radii[i] == 0.0 ? 0.0 : radii[i]; /* (-0.0 -> 0) */
+        memcpy(q->rgb, radiance + 3 * i, 3 * sizeof(double));
+        q->soft = soft ? (soft[i] != 0) : 0;
+        q->index = (int32_t)(ls->n_spheres + i);
+    }
+    ls->n_spheres += n_spheres;
+    fill_sphere_consts(&ls->sphere_consts);
+    return SHG_OK;
+}
 
 /* --------------------------------------------------------------- jobs */
 
@@ -397,6 +458,13 @@ shg_status shg_eval_nodes_factored(const shg_lightset *lights, const double *poi
                     return fail(SHG_ERR_INVALID_ARGUMENT,
                                 "polygon %d has radiance in channel %d, beyond the %d colour factor(s)",
                                 lights->pieces[p].polygon, c, n_fac);
+    if (lights)
+        for (size_t k = 0; k < lights->n_spheres; k++)
+            for (int c = n_fac; c < 3; c++)
+                if (lights->spheres[k].rgb[c] != 0.0)
+                    return fail(SHG_ERR_INVALID_ARGUMENT,
+                                "sphere %d has radiance in channel %d, beyond the %d colour factor(s)",
+                                lights->spheres[k].index, c, n_fac);
     shg_eval_dest dest;
     st = nodes_dest(n_points, n_bands, nodes, node_stride, block_stride, with_grads, accumulate, sq_norms, &dest);
     if (st != SHG_OK) return st;

@@ -30,6 +30,20 @@ static double hostile(void) {
     return below(4) == 0 ? specials[below((int)(sizeof specials / sizeof specials[0]))] : uniform() * 4 - 2;
 }
 
+/* Sphere lights draw from their own stream, so that the other cases stay the ones they were. */
+static unsigned long long sphere_state = 0x9E3779B97F4A7C15ull;
+static unsigned long long sphere_u64(void) {
+    sphere_state ^= sphere_state << 13;
+    sphere_state ^= sphere_state >> 7;
+    sphere_state ^= sphere_state << 17;
+    return sphere_state;
+}
+static double s_uniform(void) { return (double)(sphere_u64() >> 11) * (1.0 / 9007199254740992.0); }
+static int s_below(int n) { return (int)(sphere_u64() % (unsigned long long)n); }
+static double s_hostile(void) {
+    return s_below(4) == 0 ? specials[s_below((int)(sizeof specials / sizeof specials[0]))] : s_uniform() * 4 - 2;
+}
+
 /* Occlusion scenes (bvh.c, trace.c): random, degenerate and hostile
  * triangles, bad indices; rays and receivers with hostile values; every
  * entry point must end in SHG_OK with 0/1 hits and finite transfer, or in a
@@ -117,7 +131,7 @@ static int fuzz_occlusion(int iterations, int *ok_out, int *refused_out) {
 
 int main(int argc, char **argv) {
     const int iterations = argc > 1 ? atoi(argv[1]) : 1000;
-    int ok = 0, refused = 0;
+    int ok = 0, refused = 0, sphere_evals = 0, sphere_refusals = 0;
     for (int it = 0; it < iterations; it++) {
         const int P = below(4);
         int32_t counts[4];
@@ -159,6 +173,30 @@ int main(int argc, char **argv) {
             free(verts);
             continue;
         }
+        /* Sphere lights on top, hard and soft, some hostile (refused by index, nothing appended). */
+        if (s_below(2)) {
+            const int S = s_below(6);
+            double cen[18], rr[6], srad[18];
+            uint8_t soft[6];
+            for (int i = 0; i < S; i++) {
+                for (int k = 0; k < 3; k++) {
+                    cen[3 * i + k] = s_below(12) ? s_uniform() * 4 - 2 : s_hostile();
+                    srad[3 * i + k] = s_below(12) ? s_uniform() : s_hostile();
+                }
+                rr[i] = s_below(10) ? (s_below(4) ? s_uniform() : s_uniform() * 1e-7) : s_below(2) ? 0.0 : s_hostile();
+                soft[i] = (uint8_t)s_below(3); /* any nonzero byte is soft */
+            }
+            const int nulls = s_below(20) == 0;
+            const shg_status ss = shg_lightset_add_spheres(ls, nulls ? NULL : cen, rr, srad, s_below(4) ? soft : NULL, (size_t)S);
+            sphere_refusals += ss != SHG_OK;
+            if (ss == SHG_OK ? shg_lightset_sphere_count(ls) != (size_t)S
+                             : (shg_lightset_sphere_count(ls) != 0 || !shg_last_error_message()[0] ||
+                                (ss != SHG_ERR_INVALID_SPHERE && ss != SHG_ERR_INVALID_ARGUMENT))) {
+                fprintf(stderr, "add_spheres: status %d, %zu spheres, message '%s'\n", ss, shg_lightset_sphere_count(ls),
+                        shg_last_error_message());
+                return 1;
+            }
+        }
         const int M = 1 + below(20), N = below(18); /* N out of range sometimes */
         double *pts = malloc((size_t)M * 3 * sizeof(double));
         for (int k = 0; k < 3 * M; k++) pts[k] = below(10) ? uniform() * 4 - 2 : hostile();
@@ -170,10 +208,12 @@ int main(int argc, char **argv) {
         if (st == SHG_OK) {
             for (size_t k = 0; k < (size_t)M * nc * 3; k++)
                 if (!isfinite(coeffs[k])) {
-                    fprintf(stderr, "non-finite coefficient at iteration %d\n", it);
+                    fprintf(stderr, "non-finite coefficient at iteration %d (%zu spheres)\n", it,
+                            shg_lightset_sphere_count(ls));
                     return 1;
                 }
             ok++;
+            sphere_evals += shg_lightset_sphere_count(ls) > 0;
         } else if (st != SHG_ERR_INVALID_ARGUMENT && st != SHG_ERR_UNSUPPORTED_ISA) {
             fprintf(stderr, "unexpected status %d: %s\n", st, shg_last_error_message());
             return 1;
@@ -194,6 +234,16 @@ int main(int argc, char **argv) {
             }
             shg_lightset *l1 = NULL;
             if (shg_lightset_create(verts, (size_t)V, counts, (size_t)P, rad1, sided, &l1) == SHG_OK) {
+                if (s_below(2)) { /* spheres along the factor too (sometimes beyond it: refused) */
+                    const double c1[6] = {s_uniform(), s_uniform(), s_uniform() + 1, -s_uniform(), s_uniform(), -1};
+                    const double r1[2] = {0.1 + s_uniform(), s_uniform() * 1e-6};
+                    const double e1[6] = {s_uniform(), 0, 0, s_uniform(), s_below(10) ? 0.0 : s_uniform(), 0};
+                    const uint8_t s1[2] = {(uint8_t)s_below(2), (uint8_t)s_below(2)};
+                    if (shg_lightset_add_spheres(l1, c1, r1, e1, s1, 2) != SHG_OK) {
+                        fprintf(stderr, "add_spheres refused valid spheres: %s\n", shg_last_error_message());
+                        return 1;
+                    }
+                }
                 const int nf = below(10) ? 1 : below(5) - 1;
                 const shg_status sf = shg_eval_nodes_factored(l1, pts, (size_t)M, N, nodes, ns, bs, 1, below(2), NULL,
                                                               NULL, fac, 4 * bs, mix, nf, 1 + below(3),
@@ -490,6 +540,11 @@ int main(int argc, char **argv) {
             interp_refused++;
         }
         free(slot); free(nodes); free(pts); free(coeffs); free(transfer); free(albedo); free(rad); free(rows);
+    }
+    printf("fuzz: spheres ok (%d evaluations with spheres, %d sphere sets refused)\n", sphere_evals, sphere_refusals);
+    if (iterations >= 200 && sphere_evals == 0) {
+        fprintf(stderr, "sphere lights were never evaluated\n");
+        return 1;
     }
     int occ_ok = 0, occ_refused = 0;
     if (fuzz_occlusion(iterations, &occ_ok, &occ_refused)) return 1;
