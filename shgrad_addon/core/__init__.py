@@ -10,7 +10,7 @@ import numpy as np
 from . import _native
 from .errors import Cancelled, InvalidInputError, InvalidTypeError, NativeModuleMissing, ShgradError
 from .grid import SHGrid
-from .lights import LightSet
+from .lights import LightSet, Spheres
 from .plan import BakePlan, PlanRefused, Receivers, plan_scene
 from .sh import MAX_ORDER, sh_eval
 
@@ -46,7 +46,7 @@ def zh2sh_matrix(band: int) -> np.ndarray:
 
 
 __all__ = [
-    "LightSet", "SHGrid", "sh_eval", "plan_scene", "BakePlan", "Receivers", "PlanRefused", "MAX_ORDER", "available_isas", "default_isa", "native_version", "new_job",
+    "LightSet", "Spheres", "SHGrid", "sh_eval", "plan_scene", "BakePlan", "Receivers", "PlanRefused", "MAX_ORDER", "available_isas", "default_isa", "native_version", "new_job",
     "lobe_directions", "zh2sh_matrix",
     "ShgradError", "InvalidInputError", "InvalidTypeError", "Cancelled", "NativeModuleMissing",
 ]

@@ -44,9 +44,8 @@ import numpy as np
 from . import glossy as _glossy
 from .errors import InvalidInputError, InvalidTypeError
 from .grid import (F32_ACCUMULATION_GAMMA, F32_CHANGE_GAMMA, SHGrid, _polygon_difference, _polygon_key, cell_of_points,
-                   diffuse_band_weights, flat_cell_index, interleaved_transfer)
-from .lights import LightSet
-from .lights import in_plane, polygon_geometry
+                   diffuse_band_weights, flat_cell_index, interleaved_transfer, sphere_difference)
+from .lights import LightSet, in_plane, light_geometry
 from .plan import BakePlan, Receivers, _stiff_pairs
 from .sh import sh_eval
 from .shadow import (ObjectRanges, ShadowedTransferCache, occluders_behind_lights, rays_for_tolerance,
@@ -91,7 +90,7 @@ class PreviewBake:
         leaves the cache as it was."""
         if not isinstance(lights, LightSet):
             raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
-        kept = lights.subset(plan.kept)
+        kept = lights.kept(plan.kept)
         grid = SHGrid.build(kept, plan.lo, plan.hi, plan.shape, plan.order, receivers=receivers.positions, job=job)
         cell_of = flat_cell_index(cell_of_points(receivers.positions, plan.lo, plan.spacing, plan.shape), plan.shape)
         # Receivers are shaded in cell order (consecutive vertices then share
@@ -118,8 +117,8 @@ class PreviewBake:
             bake._set_shadows(shadows, shadow_cache, job, threads)
         for cell, light in plan.stiff_pairs.tolist():
             by_light.setdefault(light, []).append(cell)
-        for light, cells_ in by_light.items():
-            bake._add_stiff(lights.subset([light]), np.array(cells_, dtype=np.int64), job)
+        for light, cells_ in by_light.items():   # (a light index past the polygons is a sphere: LightSet.one)
+            bake._add_stiff(lights.one(light), np.array(cells_, dtype=np.int64), job)
         return bake
 
     def _vertices_in(self, cells: np.ndarray) -> np.ndarray:
@@ -144,7 +143,7 @@ class PreviewBake:
         transfer = (self._unshadowed_rows(cells, verts) if self._shadow_transfer is None
                     else self._shadow_transfer[verts, :nd])
         corr = np.einsum("ki,kic->kc", transfer, diff[:, :nd]) * self._diffuse_albedo[verts]
-        key = _keys(light)[0]
+        key = light.key(0)
         self.stiff.setdefault(key, []).append((verts, corr))
         self.correction[verts] += corr  # verts are distinct: cells partition the receivers
         self._stiff_count()[verts] += 1
@@ -176,11 +175,11 @@ class PreviewBake:
         return rows
 
     def _stiff_cells(self, lights: LightSet):
-        """(light index, flat cells) for each light of `lights` that is stiff somewhere (plan's criteria)."""
-        _, centroid, radius, normal, area = polygon_geometry(lights)
+        """(light index, flat cells) for each light of `lights` (polygons and spheres, the shared
+        index space: LightSet.one) that is stiff somewhere (plan's criteria)."""
         last = np.array(self.plan.shape) - 2
         occ = np.stack(np.unravel_index(self.plan.occupied, tuple(last + 1)), 1)
-        pairs = _stiff_pairs(lights, np.arange(len(lights)), (centroid, radius, normal, area), self.plan.lo,
+        pairs = _stiff_pairs(np.arange(lights.light_count), light_geometry(lights), self.plan.lo,
                              self.plan.spacing, occ, self.plan.occupied, self.plan.cell_field,
                              self.plan.stiff_tolerance)
         for j in np.unique(pairs[:, 1]).tolist():
@@ -190,7 +189,7 @@ class PreviewBake:
         """Everything from scratch for the current lights (same grid geometry and
         field reference): exact grid, stiff pairs and their corrections."""
         self.grid.rebuild(job)
-        kept = self.lights.subset(_kept_indices(self.plan, self.plan_lights, self.lights, []))
+        kept = self.lights.kept(_kept_indices(self.plan, self.plan_lights, self.lights, []))
         self.stiff, self.correction = {}, np.zeros_like(self.correction)
         self._stiff_count().fill(0)
         self._followed_shade = self._followed_glossy = None   # everything recomputed: next shades are full
@@ -198,7 +197,7 @@ class PreviewBake:
         self.glossy_correction_version += 1
         self._rows_cache = None
         for light, cells in self._stiff_cells(kept):
-            self._add_stiff(kept.subset([light]), cells, job)
+            self._add_stiff(kept.one(light), cells, job)
 
     def radiance(self, out: np.ndarray | None = None, *, incremental: bool = False) -> np.ndarray:
         """RGB radiance (M, 3) at every receiver, in the receivers' order.
@@ -703,7 +702,8 @@ class PreviewBake:
         number of polygons evaluated. Lights the plan dropped stay dropped until
         the next plan (a moved light may need one: see plan_scene)."""
         removed, added = _polygon_difference(self.lights, lights)
-        kept_new = lights.subset(_kept_indices(self.plan, self.plan_lights, lights, added))
+        s_removed, s_added = sphere_difference(self.lights.spheres, lights.spheres)
+        kept_new = lights.kept(_kept_indices(self.plan, self.plan_lights, lights, added))
         change = None
         if self._followed_shade is not None and self._followed_shade.ref() is None:
             self._followed_shade = None    # the caller dropped the array: stop the bookkeeping
@@ -734,9 +734,8 @@ class PreviewBake:
                 fg.edits += 1
                 fg.edit = ((self.grid.last_change, glossy_bound)
                            if fg.edits == 1 and self.grid.last_change is not None else None)
-        starts = np.concatenate([[0], np.cumsum(self.lights.counts)])
-        for i in removed:
-            key = _polygon_key(self.lights, i, starts)
+        gone = [self.lights.key(i) for i in removed] + [self.lights.spheres.key(j) for j in s_removed]
+        for key in gone:
             entries = self.stiff.get(key)
             if entries:  # one copy of this polygon goes away, with its correction
                 verts, corr = entries.pop()
@@ -748,10 +747,10 @@ class PreviewBake:
                 if len(rows):
                     self.glossy_correction[rows] -= cdiff
                     self.glossy_correction_version += 1
-        if added:
-            new = lights.subset(added)
+        if added or s_added:
+            new = lights.subset(added).with_spheres(lights.spheres.take(s_added))
             for light, cells in self._stiff_cells(new):
-                self._add_stiff(new.subset([light]), cells, job)
+                self._add_stiff(new.one(light), cells, job)
         self.lights = lights
         return evaluated
 

@@ -30,7 +30,7 @@ import numpy as np
 from . import _native
 from ._arrays import real_array, xyz_array, xyz_array_unchecked
 from .errors import InvalidInputError, InvalidTypeError
-from .lights import LightSet
+from .lights import LightSet, Spheres
 from .sh import _INTERRUPTIBLE_PAIRS, MAX_ORDER
 from .transfer import clamped_cosine_bands
 
@@ -287,7 +287,7 @@ class SHGrid:
         (K, 4, 3, N): each node's, block's, channel's and band's sum of squares of the values
         is added. factors: `lights` carry colour factors (radiance along channels < r of
         factors.mix (3, r)): `blocks` gets their RGB, factors.nodes the factors themselves."""
-        if len(lights) == 0:
+        if lights.light_count == 0:
             if not accumulate:
                 blocks[:, :4] = 0.0
             if factors is not None:
@@ -297,7 +297,7 @@ class SHGrid:
         kwargs = dict(grads=True, accumulate=accumulate, threads=int(self._opts.get("threads") or 0),
                       isa=self._opts.get("isa"), **({} if sq_norms is None else dict(sq_norms=sq_norms)),
                       **({} if factors is None else dict(factor_nodes=factors.nodes, mix=factors.mix)))
-        if blocks.shape[0] * len(lights) < _INTERRUPTIBLE_PAIRS:
+        if blocks.shape[0] * lights.light_count < _INTERRUPTIBLE_PAIRS:
             return _native.call("eval_nodes", *args, job=job, **kwargs)
         return _native.call_interruptibly("eval_nodes", *args, job=job if job is not None else _native.new_job(),
                                           **kwargs)
@@ -587,9 +587,9 @@ class SHGrid:
         return sq
 
     def update(self, lights: LightSet, job=None, change: np.ndarray | None = None, keep_change: bool = False) -> int:
-        """Makes the grid represent `lights`, evaluating only the polygons that
+        """Makes the grid represent `lights`, evaluating only the polygons and spheres that
         differ from the current set (moved, recoloured, added or deleted ones:
-        new minus old). Returns how many polygons were evaluated. On Cancelled
+        new minus old). Returns how many lights were evaluated. On Cancelled
         the grid is unchanged.
 
         change: a (K, 4, 3, N) float64 array into which each stored node's change is
@@ -609,7 +609,8 @@ class SHGrid:
                                        and change.dtype == np.float64):
             raise InvalidInputError(f"change must be a float64 array of shape ({K}, 4, 3, {N})")
         removed, added = _polygon_difference(self.lights, lights)
-        if not removed and not added:
+        s_removed, s_added = sphere_difference(self.lights.spheres, lights.spheres)
+        if not removed and not added and not s_removed and not s_added:
             self.lights = lights
             return 0
         self.last_change = None
@@ -617,11 +618,17 @@ class SHGrid:
         (v_old, c_old, r_old, t_old), (v_new, c_new, r_new, t_new) = self.lights.arrays(removed), lights.arrays(added)
         vertices, counts = np.concatenate([v_old, v_new]), np.concatenate([c_old, c_new])
         radiance, two_sided = np.concatenate([-r_old, r_new]), np.concatenate([t_old, t_new])
+        old_s, new_s = self.lights.spheres.take(s_removed), lights.spheres.take(s_added)
+        s_radiance = np.concatenate([-old_s.radiance, new_s.radiance])
         factors = None
         if keep_change:
-            radiance, mix = colour_factors(radiance)
+            both, mix = colour_factors(np.concatenate([radiance, s_radiance]))
+            radiance, s_radiance = both[:len(radiance)], both[len(radiance):]
             factors = NodeChange(self.reserve_change(), mix)
-        delta_lights = LightSet.from_polygons(vertices, counts, radiance, two_sided)
+        delta_spheres = (Spheres.of(np.concatenate([old_s.centres, new_s.centres]),
+                                    np.concatenate([old_s.radii, new_s.radii]), s_radiance,
+                                    np.concatenate([old_s.soft, new_s.soft])) if len(s_radiance) else None)
+        delta_lights = LightSet.from_polygons(vertices, counts, radiance, two_sided, delta_spheres)
         nodes = self._node_blocks
         sq = None
         if change is not None:   # kept between edits: first writes to fresh pages cost ~30 us a page here
@@ -650,7 +657,7 @@ class SHGrid:
             self.rebuild(job)   # (the nodes moved by more than the kept change: none is kept)
         else:
             self.last_change = factors
-        return len(removed) + len(added)
+        return len(removed) + len(added) + len(s_removed) + len(s_added)
 
     def cell_corner_slots(self, cells: np.ndarray) -> np.ndarray:
         """(C, 8) rows in the node arrays of the 8 corners of each flat cell index (all stored
@@ -772,3 +779,25 @@ def _polygon_difference(old: LightSet, new: LightSet):
             added.append(j)
     removed = sorted(i for bucket in pool.values() for i in bucket)
     return removed, added
+
+
+def sphere_difference(old: Spheres, new: Spheres):
+    """Indices of spheres of `old` missing from `new` and of `new` missing from `old` (multisets
+    of exact spheres); same count: those that changed in place (as _polygon_difference)."""
+    if len(old) == len(new):
+        bits = lambda a: np.ascontiguousarray(a, dtype=np.float64).view(np.int64)  # noqa: E731
+        changed = (np.any(bits(old.centres) != bits(new.centres), axis=1) | (bits(old.radii) != bits(new.radii))
+                   | np.any(bits(old.radiance) != bits(new.radiance), axis=1) | (old.soft != new.soft))
+        idx = np.flatnonzero(changed).tolist()
+        return idx, idx
+    pool = collections.defaultdict(list)
+    for i in range(len(old)):
+        pool[old.key(i)].append(i)
+    added = []
+    for j in range(len(new)):
+        bucket = pool.get(new.key(j))
+        if bucket:
+            bucket.pop()
+        else:
+            added.append(j)
+    return sorted(i for b in pool.values() for i in b), added

@@ -1,8 +1,15 @@
-"""LightSet: uniform planar polygonal lights as plain arrays.
+"""LightSet: uniform planar polygonal lights, and sphere lights, as plain arrays.
 
 A LightSet is immutable. It keeps the arrays it was built from (so later
 stages, e.g. incremental grid updates, can diff two sets) and the native
-handle in which every polygon has been validated and prepared once.
+handle in which every light has been validated and prepared once.
+
+Two kinds of light share a set: P polygons (the set's len, its indices, every
+per-polygon array) and S spheres (Blender's point lights: `spheres`, a Spheres
+of plain arrays). Every evaluation through the native handle (sh_eval, the
+grid) sums both. Code that works on polygon geometry sees the polygons only;
+where a light index must name either kind (a plan's stiff pairs), index P + j
+is sphere j (`LightSet.one`).
 """
 from __future__ import annotations
 
@@ -13,6 +20,76 @@ import numpy as np
 from . import _native
 from ._arrays import real_array, xyz_array
 from .errors import InvalidInputError
+
+
+@dataclass(frozen=True, eq=False)
+class Spheres:
+    """S uniformly emitting spheres: centres (S, 3), radii (S,) > 0, radiance (S, 3) as Cycles
+    renders it, soft (S,) bool. soft: Cycles' Soft Falloff (on by default for point and spot
+    lights): the light is a disk of the radius facing each receiver whose directions carry
+    radiance L / cos (theta from the centre's direction); off: a true sphere (a receiver
+    inside it sees L everywhere)."""
+    centres: np.ndarray
+    radii: np.ndarray
+    radiance: np.ndarray
+    soft: np.ndarray
+
+    @classmethod
+    def of(cls, centres, radii, radiance, soft=True) -> "Spheres":
+        c = xyz_array(np.reshape(centres, (-1, 3)) if np.size(centres) == 0 else centres, "sphere centres")
+        S = c.shape[0]
+        r = real_array(radii, "sphere radii") if np.size(radii) else np.zeros(0)
+        if r.shape != (S,):
+            raise InvalidInputError(f"sphere radii must have shape ({S},), got {r.shape}")
+        bad = np.flatnonzero(~(np.isfinite(r) & (r > 0)))
+        if bad.size:
+            i = int(bad[0])
+            raise InvalidInputError(f"sphere {i}: radius {r[i]!r} is not a positive finite number")
+        L = real_array(radiance, "sphere radiance") if np.size(radiance) else np.zeros((0, 3))
+        if L.shape != (S, 3):
+            raise InvalidInputError(f"sphere radiance must have shape ({S}, 3), got {L.shape}")
+        bad = np.flatnonzero(~np.isfinite(L).all(axis=1))
+        if bad.size:
+            raise InvalidInputError(f"sphere {int(bad[0])}: radiance {L[int(bad[0])].tolist()} is not finite")
+        soft = np.asarray(soft)
+        if soft.dtype.kind not in "biu":
+            raise InvalidInputError(f"sphere soft must be a bool or (S,) bools, got dtype {soft.dtype}")
+        soft = np.ascontiguousarray(np.broadcast_to(soft.astype(bool), (S,)))
+        out = cls(np.ascontiguousarray(c), np.ascontiguousarray(r, np.float64), np.ascontiguousarray(L), soft)
+        for a in (out.centres, out.radii, out.radiance, out.soft):
+            a.setflags(write=False)
+        return out
+
+    @classmethod
+    def none(cls) -> "Spheres":
+        return cls.of(np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)))
+
+    def __len__(self) -> int:
+        return int(self.radii.shape[0])
+
+    def take(self, indices) -> "Spheres":
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        return Spheres.of(self.centres[idx], self.radii[idx], self.radiance[idx], self.soft[idx])
+
+    def key(self, j: int) -> bytes:
+        """What sphere j is, bit for bit (an update diffs two sets by these)."""
+        return (b"sphere" + self.centres[j].tobytes() + self.radii[j:j + 1].tobytes() + self.radiance[j].tobytes()
+                + bytes([bool(self.soft[j])]))
+
+    @staticmethod
+    def concatenate(*parts: "Spheres") -> "Spheres":
+        return Spheres.of(np.concatenate([p.centres for p in parts]), np.concatenate([p.radii for p in parts]),
+                          np.concatenate([p.radiance for p in parts]), np.concatenate([p.soft for p in parts]))
+
+
+_NO_SPHERES = None
+
+
+def _no_spheres() -> Spheres:
+    global _NO_SPHERES
+    if _NO_SPHERES is None:
+        _NO_SPHERES = Spheres.none()
+    return _NO_SPHERES
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,9 +111,10 @@ class LightSet:
     radiance: np.ndarray
     two_sided: np.ndarray
     _handle: object = field(repr=False, compare=False)
+    spheres: Spheres = field(default_factory=_no_spheres)
 
     @classmethod
-    def from_polygons(cls, vertices, counts, radiance, two_sided=False) -> "LightSet":
+    def from_polygons(cls, vertices, counts, radiance, two_sided=False, spheres: Spheres | None = None) -> "LightSet":
         """Validates and prepares polygons; raises InvalidInputError (a ValueError) naming the polygon."""
         verts = xyz_array(np.reshape(vertices, (-1, 3)) if np.size(vertices) == 0 else vertices, "vertices")
         cnt = real_array(counts, "counts", dtype=np.int64)
@@ -68,7 +146,54 @@ class LightSet:
         handle = _native.call("lightset_create", verts, cnt32, rad, two.view(np.uint8))
         for a in (verts, cnt32, rad, two):
             a.setflags(write=False)
-        return cls(verts, cnt32, rad, two, handle)
+        if spheres is None or len(spheres) == 0:
+            return cls(verts, cnt32, rad, two, handle)
+        if not isinstance(spheres, Spheres):
+            raise InvalidInputError(f"spheres must be a Spheres, got {type(spheres).__name__}")
+        _native.call("lightset_add_spheres", handle, spheres.centres, spheres.radii, spheres.radiance,
+                     spheres.soft.view(np.uint8))
+        return cls(verts, cnt32, rad, two, handle, spheres)
+
+    @classmethod
+    def from_spheres(cls, centres, radii, radiance, soft=True) -> "LightSet":
+        """Sphere lights only (Spheres.of validates them)."""
+        return cls.from_polygons(np.zeros((0, 3)), np.zeros(0, np.int32), np.zeros((0, 3)),
+                                 spheres=Spheres.of(centres, radii, radiance, soft))
+
+    def with_spheres(self, spheres: Spheres) -> "LightSet":
+        """These polygons with `spheres` (instead of this set's own)."""
+        if spheres is self.spheres:
+            return self
+        return LightSet.from_polygons(self.vertices, self.counts, self.radiance, self.two_sided, spheres)
+
+    @property
+    def light_count(self) -> int:
+        """Polygons and spheres."""
+        return len(self) + len(self.spheres)
+
+    def kept(self, indices) -> "LightSet":
+        """The polygons at `indices` with every sphere: what a plan's `kept` leaves to evaluate."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if idx.size == len(self) and np.array_equal(idx, np.arange(len(self))):
+            return self
+        return LightSet.from_polygons(*self.arrays(idx), self.spheres)
+
+    def one(self, index: int) -> "LightSet":
+        """The single light at `index` in the shared index space: polygon index (< len), or
+        sphere index - len."""
+        i = int(index)
+        if i < len(self):
+            return self.subset([i])
+        return LightSet.empty().with_spheres(self.spheres.take([i - len(self)]))
+
+    def key(self, index: int) -> bytes:
+        """What light `index` (shared index space) is, bit for bit."""
+        i = int(index)
+        if i >= len(self):
+            return self.spheres.key(i - len(self))
+        start = int(self.counts[:i].sum())
+        return (self.vertices[start:start + int(self.counts[i])].tobytes() + self.radiance[i].tobytes()
+                + bytes([bool(self.two_sided[i])]))
 
     @classmethod
     def from_triangles(cls, triangles, radiance, two_sided=False) -> "LightSet":
@@ -83,10 +208,10 @@ class LightSet:
         return cls.from_polygons(np.zeros((0, 3)), np.zeros(0, np.int32), np.zeros((0, 3)))
 
     def subset(self, indices) -> "LightSet":
-        """The polygons at `indices`, in that order (this set itself when that is all of them:
-        a LightSet never changes)."""
+        """The polygons at `indices`, in that order, without spheres (kept: with them). This set
+        itself when that is all of it: a LightSet never changes."""
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
-        if idx.size == len(self) and np.array_equal(idx, np.arange(len(self))):
+        if idx.size == len(self) and np.array_equal(idx, np.arange(len(self))) and len(self.spheres) == 0:
             return self
         return LightSet.from_polygons(*self.arrays(idx))
 
@@ -101,19 +226,23 @@ class LightSet:
         return self.vertices[rows], self.counts[idx], self.radiance[idx], self.two_sided[idx]
 
     def scaled(self, factor: float) -> "LightSet":
-        """The same polygons with radiance times `factor` (-1 gives the set to subtract)."""
-        return LightSet.from_polygons(self.vertices, self.counts, self.radiance * factor, self.two_sided)
+        """The same lights with radiance times `factor` (-1 gives the set to subtract)."""
+        sp = self.spheres
+        spheres = Spheres.of(sp.centres, sp.radii, sp.radiance * factor, sp.soft) if len(sp) else None
+        return LightSet.from_polygons(self.vertices, self.counts, self.radiance * factor, self.two_sided, spheres)
 
     @staticmethod
     def concatenate(*sets: "LightSet") -> "LightSet":
+        spheres = [s.spheres for s in sets if len(s.spheres)]
         return LightSet.from_polygons(np.concatenate([s.vertices for s in sets]),
                                       np.concatenate([s.counts for s in sets]),
                                       np.concatenate([s.radiance for s in sets]),
-                                      np.concatenate([s.two_sided for s in sets]))
+                                      np.concatenate([s.two_sided for s in sets]),
+                                      Spheres.concatenate(*spheres) if spheres else None)
 
     def __repr__(self) -> str:
         return (f"LightSet({len(self)} polygons, {self.vertices.shape[0]} vertices, "
-                f"{int(self.two_sided.sum())} two-sided)")
+                f"{int(self.two_sided.sum())} two-sided, {len(self.spheres)} spheres)")
 
     def __len__(self) -> int:
         return int(self.counts.shape[0])
@@ -164,7 +293,45 @@ PLANE_EPSILON = 1e-6   # within this x a light's bounding radius of its plane, a
 
 def in_plane(light: "LightSet", points) -> np.ndarray:
     """(M,) bool: the points that lie in the plane of the single polygon `light` (to within
-    PLANE_EPSILON of its size, the kernel's own planarity limit): they see it edge-on."""
+    PLANE_EPSILON of its size, the kernel's own planarity limit): they see it edge-on. A sphere
+    (a set without polygons) has no plane: none."""
+    if len(light) == 0:
+        return np.zeros(len(np.asarray(points).reshape(-1, 3)), bool)
     _, centre, radius, normal, _ = polygon_geometry(light)
     height = (np.asarray(points, dtype=np.float64) - centre[0]) @ normal[0]
     return np.abs(height) <= PLANE_EPSILON * radius[0]
+
+
+@dataclass(frozen=True)
+class LightGeometry:
+    """Per light of a set in the shared index space (polygons, then spheres): what the plan's
+    stiffness model needs. centre (L, 3), bounding radius (L,), unit normal (L, 3; zero for a
+    sphere), area (L,: a sphere's is pi r^2, the disk it shows), radiance (L, 3), two_sided
+    (L,), sphere (L,) bool."""
+    centre: np.ndarray
+    radius: np.ndarray
+    normal: np.ndarray
+    area: np.ndarray
+    radiance: np.ndarray
+    two_sided: np.ndarray
+    sphere: np.ndarray
+
+    def take(self, indices) -> "LightGeometry":
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        return LightGeometry(*(getattr(self, f)[idx] for f in ("centre", "radius", "normal", "area", "radiance",
+                                                               "two_sided", "sphere")))
+
+    def __len__(self) -> int:
+        return int(self.radius.shape[0])
+
+
+def light_geometry(lights: "LightSet") -> LightGeometry:
+    """LightGeometry of every polygon and sphere of `lights` (shared index space)."""
+    _, centroid, radius, normal, area = polygon_geometry(lights)
+    sp = lights.spheres
+    S = len(sp)
+    return LightGeometry(np.concatenate([centroid, sp.centres]), np.concatenate([radius, sp.radii]),
+                         np.concatenate([normal, np.zeros((S, 3))]), np.concatenate([area, np.pi * sp.radii ** 2]),
+                         np.concatenate([lights.radiance, sp.radiance]),
+                         np.concatenate([lights.two_sided, np.ones(S, bool)]),
+                         np.concatenate([np.zeros(len(lights), bool), np.ones(S, bool)]))

@@ -32,7 +32,7 @@ from . import glossy as _glossy
 from ._arrays import real_array, xyz_array
 from .errors import InvalidInputError, InvalidTypeError, ShgradError
 from .grid import cell_of_points, flat_cell_index
-from .lights import LightSet, polygon_geometry
+from .lights import LightSet, light_geometry, polygon_geometry
 from .metrics import relative_errors
 from .sh import MAX_ORDER, sh_eval
 from .shadow import rays_for_tolerance
@@ -180,6 +180,7 @@ class BakePlan:
     shadow_rays: int = 0                 # occlusion rays per receiver (0: unshadowed transfer)
     shadow_seconds: float = 0.0          # estimated trace time (BVH + rays) at SHADOW_RAYS_PER_SECOND
     diffuse_order: int = 0               # bands diffuse shading uses when below `order` (glossy raised it); 0: order
+    spheres: int = 0                     # sphere lights (point lights) the bake evaluates, besides `kept`
 
     @property
     def diffuse_bands(self) -> int:
@@ -193,7 +194,8 @@ class BakePlan:
             f"  grid box {np.round(self.lo, 4).tolist()} .. {np.round(self.hi, 4).tolist()}, "
             f"{self.shape[0]} x {self.shape[1]} x {self.shape[2]} nodes, spacing {np.round(self.spacing, 4).tolist()}",
             f"  occupied cells {self.occupied_cells}, stored nodes {self.nodes}",
-            f"  lights: {len(self.kept)} evaluated, "
+            f"  lights: {len(self.kept)} polygons" + (f" and {self.spheres} spheres" if self.spheres else "")
+            + " evaluated, "
             + (", ".join(f"{len(v)} dropped ({k})" for k, v in self.dropped.items() if len(v)) or "none dropped"),
             f"  stiff (cell, light) pairs {len(self.stiff_pairs)} in "
             f"{len(np.unique(self.stiff_pairs[:, 0])) if len(self.stiff_pairs) else 0} cells: "
@@ -206,16 +208,17 @@ class BakePlan:
         return "\n".join(lines)
 
 
-def _trial_error(active, receivers, sample, lo, hi, cand, cell_field, pairs, kept, order, tolerance,
+def _trial_error(active, receivers, sample, lo, hi, cand, cell_field, pairs, light_ids, order, tolerance,
                  stiff_tolerance):
     """RMS and max relative radiance error of a candidate grid (with its stiff
-    cells) on sample receivers, against exact evaluation at the same order."""
+    cells) on sample receivers, against exact evaluation at the same order. light_ids: the
+    shared index (in the plan's lights) of each light of `active`, in its order."""
     from .bake import PreviewBake  # the bake itself, on a few receivers
 
     sub = Receivers(receivers.positions[sample], receivers.normals[sample], receivers.albedo[sample])
     flat = np.unique(flat_cell_index(cell_of_points(sub.positions, lo, cand["spacing"], cand["shape"]), cand["shape"]))
     pos = np.searchsorted(cand["occ_flat"], flat)
-    remap = {int(k): i for i, k in enumerate(kept)}
+    remap = {int(k): i for i, k in enumerate(light_ids)}
     mine = pairs[np.isin(pairs[:, 0], flat)]
     trial = BakePlan(order, "trial", tolerance, lo, hi, cand["shape"], cand["spacing"], len(flat), 0,
                      np.arange(len(active)), {}, np.stack([mine[:, 0], [remap[int(j)] for j in mine[:, 1]]], 1)
@@ -300,13 +303,53 @@ def _exact_irradiance(lights: LightSet, normal: np.ndarray, x: np.ndarray, n: np
     return total / np.pi
 
 
+def _sphere_irradiance(spheres, x: np.ndarray, n: np.ndarray, nodes: int = 24) -> np.ndarray:
+    """(K, 3) irradiance / pi at points x (normals n) from sphere lights, horizon clipped: a
+    product Gauss-Legendre rule over each light's cap (uniform radiance on a true sphere's
+    cap, L / cos on a soft one's tan-cap; a receiver inside a true sphere: L). Accurate to
+    ~1e-3 relative where the horizon cuts a cap (the clamped cosine's kink), far better
+    elsewhere: enough for a truncation estimate."""
+    out = np.zeros((len(x), 3))
+    if len(spheres) == 0 or len(x) == 0:
+        return out
+    t, wt = np.polynomial.legendre.leggauss(nodes)
+    phi = (np.arange(2 * nodes) + 0.5) * (np.pi / nodes)
+    for j in range(len(spheres)):
+        c, r, L, soft = spheres.centres[j], spheres.radii[j], spheres.radiance[j], bool(spheres.soft[j])
+        d_vec = c - x
+        d = np.linalg.norm(d_vec, axis=1)
+        inside = (d <= r) & (not soft)
+        s = r / np.maximum(d, 1e-300)
+        mu = 1 / np.sqrt(1 + s * s) if soft else np.sqrt(np.clip((1 - s) * (1 + s), 0, 1))
+        w = d_vec / np.maximum(d, 1e-300)[:, None]
+        # an orthonormal frame about w
+        helper = np.where(np.abs(w[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+        u = np.cross(w, helper)
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        v = np.cross(w, u)
+        cos_t = 0.5 * (1 - mu)[:, None] * t[None] + 0.5 * (1 + mu)[:, None]            # (K, nodes) in [mu, 1]
+        weight = 0.5 * (1 - mu)[:, None] * wt[None] * (np.pi / nodes)                   # dcos x dphi
+        if soft:
+            weight = weight / cos_t
+        sin_t = np.sqrt(np.clip(1 - cos_t ** 2, 0, 1))
+        nw, nu, nv = (np.einsum("kc,kc->k", n, a) for a in (w, u, v))
+        cosine = (nw[:, None, None] * cos_t[:, :, None]
+                  + sin_t[:, :, None] * (nu[:, None, None] * np.cos(phi)[None, None] + nv[:, None, None]
+                                         * np.sin(phi)[None, None]))
+        e = (np.maximum(cosine, 0).sum(axis=2) * weight).sum(axis=1)
+        e = np.where(inside, np.pi, np.where(d > 0, e, 0.0))
+        out += e[:, None] * L[None]
+    return out / np.pi
+
+
 def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng, *, why_above: int = 9):
     """({order: RMS relative error of SH-truncated diffuse shading}, on sample receivers, and a
     function saying light by light what is left at `why_above` bands: _truncation_by_light)."""
     idx = receivers.sample(rng, samples)
     x, n = receivers.positions[idx], receivers.normals[idx]
     normal = polygon_geometry(lights)[3]
-    exact = np.array([_exact_irradiance(lights, normal, x[k], n[k]) for k in range(len(idx))])
+    exact = np.array([_exact_irradiance(lights, normal, x[k], n[k]) for k in range(len(idx))]).reshape(-1, 3)
+    exact = exact + _sphere_irradiance(lights.spheres, x, n)
     coeffs = sh_eval(x, lights, DIFFUSE_ORDERS[-1], gradients=False)
     errs = {}
     for N in DIFFUSE_ORDERS:
@@ -373,17 +416,17 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
         else:
             keep.append(i)
     kept = np.array(keep, dtype=np.int64)
-    active = lights.subset(kept)
+    active = lights.kept(kept)     # every sphere is kept: none is dropped here
     # ---- order
     rng = np.random.default_rng(seed)
     if order is not None:
         if not 1 <= int(order) <= MAX_ORDER:
             raise InvalidInputError(f"order must be 1..{MAX_ORDER}, got {order}")
         N = int(order)
-        errs = _truncation_errors(active, receivers, truncation_samples, rng)[0] if len(active) else {}
+        errs = _truncation_errors(active, receivers, truncation_samples, rng)[0] if active.light_count else {}
         trunc = errs.get(N, errs[min(errs, key=lambda k: abs(k - N))] if errs else 0.0)
         reason = "fixed by the caller"
-    elif len(active) == 0:
+    elif active.light_count == 0:
         N, trunc, reason = 1, 0.0, "no light reaches the receivers"
     else:
         errs, why = _truncation_errors(active, receivers, truncation_samples, rng)
@@ -409,7 +452,7 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     # coefficients of the glossy receivers may take (half the budget)
     g_idx = _glossy.glossy_indices(receivers)
     g_order, g_beyond = 0, 0.0
-    if len(g_idx) and len(active):
+    if len(g_idx) and active.light_count:
         rough = np.asarray(receivers.roughness, np.float64)[g_idx]
         sharp, dull = float(rough.min()), float(rough.max())
         per_vertex = lambda n: len(g_idx) * n * n * 3 * (8 + 8 + 4)   # coefficients, corrections, texture
@@ -446,8 +489,12 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     pad = 1e-6 * extent
     lo, hi = lo_r - pad, hi_r + pad
     diag = float(np.linalg.norm(hi - lo))
-    if len(active):
-        c, r = centroid[kept], radius[kept]
+    # the lights the bake evaluates in the shared index space: the kept polygons, then every
+    # sphere (stiff pairs name sphere j as P + j)
+    geometry = light_geometry(active)
+    light_ids = np.concatenate([kept, P + np.arange(len(lights.spheres))]).astype(np.int64)
+    if len(light_ids):
+        c, r = geometry.centre, geometry.radius
         nearest = np.clip(c, lo, hi)
         dist = np.maximum(np.linalg.norm(c - nearest, axis=1) - r, 0.0)
         far = dist[dist > 0]
@@ -463,7 +510,6 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     # ~0.1-0.3 us, a stiff vertex-light pair ~5 us. The error model behind
     # these choices is conservative, so the cheapest candidate that a trial
     # bake on sample receivers shows to meet the tolerance wins.
-    geometry = (centroid[kept], radius[kept], normal[kept], area[kept]) if len(kept) else None
     candidates = []
     for h_try in sorted({float(np.clip(h_far * 2.0 ** j, h_min, diag)) for j in range(2, -6, -1)}, reverse=True):
         cand = _grid_for_spacing(receivers, lo, hi, h_try, max_nodes_per_axis)
@@ -471,22 +517,23 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
         # slack: how much more error than the model predicts a stiff pair may
         # keep; only the trial bake can say which slack the tolerance allows
         slacks = STIFF_SLACKS if verify_samples else (1.0,)
-        if len(kept):
-            field_, all_pairs = _stiff_analysis(active, kept, geometry, lo, cand["spacing"], cand["occ"],
+        if len(light_ids):
+            field_, all_pairs = _stiff_analysis(light_ids, geometry, lo, cand["spacing"], cand["occ"],
                                                 cand["occ_flat"], [tolerance * sl for sl in slacks])
         else:
             field_, all_pairs = np.zeros(len(cand["occ_flat"])), [np.zeros((0, 2), np.int64) for _ in slacks]
         for slack, pairs in zip(slacks, all_pairs):
             stiff_vl = int(sum(rec_per_cell[c] for c in pairs[:, 0].tolist())) if len(pairs) else 0
-            cost = cand["n_nodes"] * len(kept) + STIFF_PAIR_COST * stiff_vl
+            cost = cand["n_nodes"] * len(light_ids) + STIFF_PAIR_COST * stiff_vl
             candidates.append((cost, cand, field_, pairs, stiff_vl, rec_per_cell, tolerance * slack))
     candidates.sort(key=lambda c: c[0])
     chosen, verified = candidates[0], None
-    if len(kept) and verify_samples:
+    if len(light_ids) and verify_samples:
         sample = receivers.sample(rng, verify_samples)
         tried = []
         for c in candidates:
-            rms, worst = _trial_error(active, receivers, sample, lo, hi, c[1], c[2], c[3], kept, N, tolerance, c[6])
+            rms, worst = _trial_error(active, receivers, sample, lo, hi, c[1], c[2], c[3], light_ids, N, tolerance,
+                                      c[6])
             tried.append((rms, worst, c))
             if rms <= 0.5 * tolerance and worst <= tolerance:
                 chosen, verified = c, (rms, worst)
@@ -524,10 +571,11 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     plan = BakePlan(N, reason, tolerance, lo, hi, shape, spacing, len(occ_flat), n_nodes, kept,
                     {k: np.array(v, dtype=np.int64) for k, v in dropped.items()}, stiff, occ_flat, cell_field,
                     stiff_tol, stiff_rec, stiff_vl,
-                    n_nodes * len(kept), int(memory), float(trunc), notes,
+                    n_nodes * len(light_ids), int(memory), float(trunc), notes,
                     int(len(g_idx)), int(g_order), float(g_beyond))
     plan.shadow_rays, plan.shadow_seconds = int(shadow_rays), float(shadow_seconds)
     plan.diffuse_order = int(diffuse_N)
+    plan.spheres = int(len(lights.spheres))
     if memory > max_memory:
         raise PlanRefused(f"the bake needs {memory / 2**20:.0f} MiB, over the budget of {max_memory / 2**20:.0f} MiB "
                           f"(order {N}, {n_nodes} nodes, {len(receivers)} receivers): raise the tolerance, lower "
@@ -535,28 +583,33 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
     return plan
 
 
-def _cell_terms(lights, geometry, lo, spacing, occ):
-    """Per (cell, light): luminance-weighted solid-angle share, gap to the light, height over its plane."""
-    c, r, n, A = geometry
+def _cell_terms(geometry, lo, spacing, occ):
+    """Per (cell, light): luminance-weighted solid-angle share, gap to the light, height over its
+    plane (a sphere has no plane: its height is its distance, so it never counts as cutting a
+    cell), for a LightGeometry."""
+    c, r, n, A = geometry.centre, geometry.radius, geometry.normal, geometry.area
     half_diag = 0.5 * float(np.linalg.norm(spacing))
     h = float(spacing.max())
-    lum = np.abs(lights.radiance @ np.array([0.2126, 0.7152, 0.0722]))
+    lum = np.abs(geometry.radiance @ np.array([0.2126, 0.7152, 0.0722]))
     centre = lo + (occ + 0.5) * spacing                                   # (C, 3)
     delta = centre[:, None, :] - c[None, :, :]                            # (C, P, 3)
     d = np.linalg.norm(delta, axis=2)
     gap = np.maximum(d - r[None] - half_diag, 1e-12 * h)
-    height = np.abs(np.einsum("cpk,pk->cp", delta, n))
-    share = lum[None] * np.minimum(2 * np.pi, A[None] * (height + half_diag) / np.maximum(d, h) ** 3)
+    height = np.where(geometry.sphere[None], d, np.abs(np.einsum("cpk,pk->cp", delta, n)))
+    # a polygon's projected solid angle ~ A cos / d^2 (cos ~ height / d); a sphere shows its disk
+    # to every direction, A / d^2
+    facing = np.where(geometry.sphere[None], np.maximum(d, h), height + half_diag)
+    share = lum[None] * np.minimum(2 * np.pi, A[None] * facing / np.maximum(d, h) ** 3)
     return share, gap, height, lum, A, h, half_diag
 
 
-def _stiff_pairs(lights, light_ids, geometry, lo, spacing, occ, occ_flat, cell_field, tolerance):
+def _stiff_pairs(light_ids, geometry, lo, spacing, occ, occ_flat, cell_field, tolerance):
     """(cell, light) pairs whose interpolation error would exceed `tolerance` of the cell's field
     (see _stiff_analysis), judged against a given per-cell field estimate."""
-    return _stiff_analysis(lights, light_ids, geometry, lo, spacing, occ, occ_flat, (tolerance,), cell_field)[1][0]
+    return _stiff_analysis(light_ids, geometry, lo, spacing, occ, occ_flat, (tolerance,), cell_field)[1][0]
 
 
-def _stiff_analysis(lights, light_ids, geometry, lo, spacing, occ, occ_flat, tolerances, cell_field=None,
+def _stiff_analysis(light_ids, geometry, lo, spacing, occ, occ_flat, tolerances, cell_field=None,
                     chunk: int = 1024):
     """One pass over (cell, light) terms giving the per-cell field estimate
     (unless given) and, for each tolerance, the stiff (cell, light) pairs.
@@ -574,17 +627,20 @@ def _stiff_analysis(lights, light_ids, geometry, lo, spacing, occ, occ_flat, tol
     pairs_out = [[] for _ in tolerances]
     if len(light_ids) == 0 or n_cells == 0:
         return field_out + 1e-300 * (cell_field is None), [np.zeros((0, 2), np.int64) for _ in tolerances]
-    sides = np.where(lights.two_sided, 2.0, 1.0)
+    sides = np.where(geometry.two_sided, 2.0, 1.0)
     ids = np.asarray(light_ids)
     for start in range(0, n_cells, chunk):
-        share, gap, height, lum, A, h, half_diag = _cell_terms(lights, geometry, lo, spacing, occ[start:start + chunk])
+        share, gap, height, lum, A, h, half_diag = _cell_terms(geometry, lo, spacing, occ[start:start + chunk])
         if cell_field is None:
             field_out[start:start + chunk] = share.sum(1) + 1e-300
         if not tolerances:
             continue
         near_error = HERMITE_ERROR_CONSTANT * np.minimum(h / gap, 10.0) ** 4 * share
-        kink_error = np.where(height < half_diag,
-                              lum[None] * sides[None] * A[None] * h / (8 * np.maximum(gap, half_diag) ** 3), 0.0)
+        cut = (height < half_diag) & ~geometry.sphere[None]
+        kink_error = np.where(cut, lum[None] * sides[None] * A[None] * h / (8 * np.maximum(gap, half_diag) ** 3), 0.0)
+        # (a cell that meets a polygon's bounding sphere has h / gap capped at 10: near_error is then
+        # 4000 x the polygon's share, so any light whose own vertices -- a surface that emits and
+        # reflects -- would be lit by it beyond the tolerance is exact there, and gets none of it)
         worst = np.maximum(near_error, kink_error)
         for k, tol in enumerate(tolerances):
             ci, pi = np.nonzero(worst > 0.5 * tol * field_out[start:start + chunk, None])

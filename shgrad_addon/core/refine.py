@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InvalidInputError
-from .lights import PLANE_EPSILON, LightSet, polygon_geometry
+from .lights import PLANE_EPSILON, LightSet, light_geometry
 from .plan import Receivers
 from .sh import sh_eval
 from .sides import lit_sides
@@ -249,12 +249,14 @@ class _Lights:
 
     def __init__(self, lights: LightSet):
         keep = np.flatnonzero(np.any(lights.radiance != 0, axis=1))
-        self.lights = lights.subset(keep)
-        _, self.centre, self.radius, self.normal, _ = polygon_geometry(self.lights)
-        self.one_sided = ~self.lights.two_sided
+        sp = lights.spheres
+        self.lights = lights.subset(keep).with_spheres(sp.take(np.flatnonzero(np.any(sp.radiance != 0, axis=1))))
+        g = light_geometry(self.lights)      # polygons, then spheres
+        self.centre, self.radius, self.normal, self.sphere = g.centre, g.radius, g.normal, g.sphere
+        self.one_sided = ~g.two_sided
 
     def __len__(self) -> int:
-        return len(self.lights)
+        return self.lights.light_count
 
     def distance(self, points: np.ndarray, limit: np.ndarray, chunk: int = 1 << 21) -> np.ndarray:
         """Per point, a lower bound on the distance to the nearest light polygon (the larger of
@@ -299,13 +301,17 @@ class _Lights:
     def _pair_distance(self, p, pi, j, out):
         delta = p[pi] - self.centre[j]
         height = np.einsum("ij,ij->i", delta, self.normal[j])
-        # the polygon lies in its plane inside its bounding sphere: both distances bound it
+        # the polygon lies in its plane inside its bounding sphere: both distances bound it (a
+        # sphere light has no plane: its normal is zero, its height 0)
         d = np.maximum(np.linalg.norm(delta, axis=1) - self.radius[j], np.abs(height))
         # a point in a light's plane sees it edge-on (no light), one behind a one-sided light
         # sees its back: no feature of that light there (an emitter's own vertices, the
         # ceiling around a ceiling panel)
         off = np.where(self.one_sided[j], height, np.abs(height))
-        d[off <= PLANE_EPSILON * self.radius[j]] = np.inf
+        d[(off <= PLANE_EPSILON * self.radius[j]) & ~self.sphere[j]] = np.inf
+        # a sphere's field is smooth up to its surface: the gap to it, at least a fraction of its
+        # radius inside (a true sphere is constant there; a soft one's disk shrinks to the centre)
+        d[self.sphere[j]] = np.maximum(d[self.sphere[j]], 0.1 * self.radius[j][self.sphere[j]])
         np.minimum.at(out, pi, d)
 
 

@@ -46,7 +46,7 @@ def sh_eval(points, lights: LightSet, order: int, gradients: bool = True, *, thr
     grads = np.empty((pts.shape[0], n * n, 3, 3)) if gradients else None
     args = (lights._handle, pts, n, coeffs, grads)
     kwargs = dict(threads=int(threads or 0), isa=isa)
-    if pts.shape[0] * len(lights) < _INTERRUPTIBLE_PAIRS:
+    if pts.shape[0] * lights.light_count < _INTERRUPTIBLE_PAIRS:
         _native.call("eval", *args, job=job, **kwargs)
     else:
         # on a helper thread: Ctrl-C cancels the native work (see _native.call_interruptibly)

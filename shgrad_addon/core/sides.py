@@ -77,6 +77,10 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
                 and not _contains_a_light(lights, receivers.positions, mine):
             continue   # seen and lit from outside only: its front (the test below would say so too)
         front_v[rows], back_v[rows] = _vertex_sides(lights, receivers.positions[rows], receivers.normals[rows], chunk)
+        if len(lights.spheres):
+            s_front, s_back = _sphere_sides(lights.spheres, receivers.positions[rows], receivers.normals[rows], chunk)
+            front_v[rows] |= s_front
+            back_v[rows] |= s_back
     if receivers.culled is not None:
         back_v &= ~receivers.culled     # Backface Culling: the front side only, however it is lit
     if not back_v.any():   # no light behind any receiver (the usual scene): nothing to change
@@ -226,6 +230,22 @@ def _maybe_closed(positions: np.ndarray, tri: np.ndarray) -> bool:
     return int(np.bitwise_xor.reduce(edge, axis=None)) == 0
 
 
+def _sphere_sides(spheres, p: np.ndarray, n: np.ndarray, chunk: int):
+    """Per vertex: does a sphere light reach the front of its tangent plane, the back? A sphere
+    reaches the side(s) its body lies on (centre height within its radius: both)."""
+    lit = np.flatnonzero(np.any(spheres.radiance != 0, axis=1))
+    front, back = np.zeros(len(p), bool), np.zeros(len(p), bool)
+    if lit.size == 0:
+        return front, back
+    c, r = spheres.centres[lit], spheres.radii[lit]
+    step = max(1, chunk // len(lit))
+    for s in range(0, len(p), step):
+        h = n[s:s + step] @ c.T - np.einsum("ij,ij->i", p[s:s + step], n[s:s + step])[:, None]
+        front[s:s + step] = np.any(h > -r[None], axis=1)
+        back[s:s + step] = np.any(h < r[None], axis=1)
+    return front, back
+
+
 def _closed(positions: np.ndarray, tri: np.ndarray) -> bool:
     """Every geometric edge (vertices welded by position) used by exactly two triangles."""
     if len(tri) == 0 or not _maybe_closed(positions, tri):
@@ -243,10 +263,11 @@ def _closed(positions: np.ndarray, tri: np.ndarray) -> bool:
 
 
 def _contains_a_light(lights: LightSet, positions: np.ndarray, tri: np.ndarray) -> bool:
-    """Does any light's centroid lie inside this closed mesh (winding number over 1/2)?"""
-    if len(lights) == 0:
+    """Does any light's centroid (a sphere's centre) lie inside this closed mesh (winding number
+    over 1/2)?"""
+    if lights.light_count == 0:
         return False
-    _, c, _, _, _ = polygon_geometry(lights)
+    c = np.concatenate([polygon_geometry(lights)[1], lights.spheres.centres])
     lo, hi = positions[tri].min(axis=(0, 1)), positions[tri].max(axis=(0, 1))
     inside_box = np.flatnonzero(np.all((c >= lo) & (c <= hi), axis=1))
     for j in inside_box.tolist():

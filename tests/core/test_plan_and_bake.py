@@ -241,6 +241,34 @@ def test_receivers_on_an_emitter_plan_without_warnings_and_shade_finite():
     assert np.all(np.isfinite(radiance)) and np.abs(radiance[400:]).max() < 1e-9 * radiance.max()
 
 
+def test_a_dim_emitter_that_reflects_does_not_light_itself_beside_a_bright_light():
+    """A small, dim emissive strip whose own vertices are receivers, beside a bright panel: the
+    near criterion (h / gap capped at 10 where a cell meets the light) makes its cells exact
+    even at 1e-4 of the panel's radiance, so its vertices get only the panel's light, as
+    Cycles gives them, not 0.8 x their own radiance (interpolated, the half-space in front of
+    the strip would reach them)."""
+    z = 0.473    # off the grid's node planes (a node in the strip's plane would see it edge-on)
+    strip = np.array([[0, 0, z], [0.06, 0, z], [0.06, 0.02, z], [0, 0.02, z]])[::-1]   # faces down
+    panel = np.array([[-1, -1, 2.0], [1, -1, 2.0], [1, 1, 2.0], [-1, 1, 2.0]])[::-1]
+    lights = LightSet.from_polygons(np.concatenate([strip, panel]), [4, 4], [[2e-3, 2e-3, 2e-3], [20, 20, 20]])
+    g = np.linspace(-2, 2, 30)
+    xx, yy = np.meshgrid(g, g)
+    u, v = np.meshgrid(np.linspace(0, 0.06, 7), np.linspace(0, 0.02, 3))
+    on = np.c_[u.ravel(), v.ravel(), np.full(u.size, z)]
+    # (one receiver up at z = 1 so that the grid's box reaches past the strip)
+    pos = np.concatenate([np.c_[xx.ravel(), yy.ravel(), np.zeros(900)], on, [[1.9, 1.9, 1.0]]])
+    nrm = np.concatenate([np.tile([0, 0, 1.0], (900, 1)), np.tile([0, 0, -1.0], (len(on) + 1, 1))])
+    rec = Receivers.from_arrays(pos, nrm, 0.8)
+    plan = plan_scene(lights, rec, 0.01)
+    rad = PreviewBake.build(plan, lights, rec).radiance()
+    # what they get is the panel's light alone at the plan's order (behind their normals: only
+    # the SH truncation's ringing, ~-0.02); their own light would add up to 0.8 x 2e-3 (the 6 x 2 cm
+    # strip is too small for the kink criterion)
+    panel_only = np.einsum("ki,kic->kc", diffuse_transfer_vectors(nrm[900:900 + len(on)], plan.order),
+                           sh_eval(on, lights.subset([1]), plan.order, gradients=False)) * 0.8
+    np.testing.assert_allclose(rad[900:900 + len(on)], panel_only, rtol=0, atol=1e-4 * np.abs(rad).max())
+
+
 def test_an_order_above_nine_is_explained_light_by_light():
     """A light standing through the floor (seen across the floor's horizon) needs many bands;
     the plan says which light, and why, instead of only the number."""
