@@ -110,11 +110,43 @@ def main(argv=None):
     if b9:
         print(f"N=9 with gradients, best ({b9['isa']}, {b9['threads']} threads): {b9['us_per_pair']:.3f} µs/pair "
               f"(target <= {TARGET_US_N9} µs/pair)")
+    sphere_rows = spheres_vs_polygons(args, isas, threads_list[-1])
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(dict(version=native_version(), lights=args.lights, points=args.points,
-                                             pairs=pairs, rows=rows), indent=1))
+                                             pairs=pairs, rows=rows, spheres=sphere_rows), indent=1))
     return 0
+
+
+def spheres_vs_polygons(args, isas, threads):
+    """Sphere lights (point lights: soft and true spheres) against the triangle lights of the same
+    scene shape, at N = 9 with gradients, per path, in the same run: pairs per second and the ratio."""
+    rng = np.random.default_rng(2)
+    polys, points = scene(args.lights, args.points)
+    centres = rng.uniform([-3, -3, 2.5], [3, 3, 4.0], (args.lights, 3))
+    kinds = {"triangles": polys,
+             "soft spheres": LightSet.from_spheres(centres, rng.uniform(0.05, 0.3, args.lights),
+                                                   rng.uniform(0, 1, (args.lights, 3)), True),
+             "true spheres": LightSet.from_spheres(centres, rng.uniform(0.05, 0.3, args.lights),
+                                                   rng.uniform(0, 1, (args.lights, 3)), False)}
+    order = 9
+    pts = points[: max(64, int(args.points * 16.0 / order ** 2))]
+    n_pairs = args.lights * len(pts)
+    samples = {(k, isa): [] for k in kinds for isa in isas}
+    for _ in range(args.repeats):
+        for (k, isa) in samples:
+            samples[(k, isa)].append(time_once(pts, kinds[k], order, True, isa, threads))
+    print()
+    print(f"| N = 9, coeffs+grads, {threads} threads | path | M pairs / s | x triangles (same path, same run) |")
+    print("|---|---|---|---|")
+    rows = []
+    for isa in isas:
+        base = statistics.median(samples[("triangles", isa)])
+        for k in kinds:
+            t = statistics.median(samples[(k, isa)])
+            rows.append(dict(kind=k, isa=isa, threads=threads, mpairs_per_s=n_pairs / t / 1e6, ratio=base / t))
+            print(f"| {k} | {isa} | {n_pairs / t / 1e6:.2f} | {base / t:.2f} |")
+    return rows
 
 
 if __name__ == "__main__":

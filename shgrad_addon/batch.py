@@ -24,7 +24,7 @@ Exit codes (one line on stderr for every non-zero one):
   0  success
   2  bad command line (argparse's usage errors, bad --frames, out-of-range options)
   3  the input file: missing, not a file, not a .blend, or Blender cannot read it
-  4  the scene: no camera, no polygonal light, no receiver, or the scene cannot be
+  4  the scene: no camera, no previewable light, no receiver, or the scene cannot be
      baked (a bad polygon, a plan over its memory budget)
   5  the output directory cannot be created or written
   6  anything else failed (renderer, Cycles); the message says what
@@ -61,6 +61,9 @@ Blender's (world space, radiance as Cycles renders it); floats are float64.
                           the polygons the grid holds (the plan's kept lights;
                           one-sided polygons emit on their counter-clockwise side);
                           every count >= 3, the counts summing to V
+  spheres_centres (S, 3), spheres_radii (S,) > 0, spheres_radiance (S, 3), spheres_soft (S,) bool:
+                          the point lights the grid holds, as uniform spheres (soft:
+                          Cycles' Soft Falloff, core/lights.py Spheres); version 2
   receiver_positions (M, 3), receiver_normals (M, 3), receiver_albedo (M, 3),
   receiver_triangles (T, 3) uint32: the preview mesh's triangles (every index < M): the
                           collected receivers on their lit sides and refined (core/refine.py)
@@ -107,7 +110,8 @@ import numpy as np
 CACHE_FORMAT = "shgrad-lighting-cache"
 CACHE_VERSION = 2
 # versions this reader loads, with the arrays a version lacks (loaded as zeros of their shape)
-CACHE_VERSIONS_READ = {1: ("receiver_emission",), 2: ()}
+CACHE_VERSIONS_READ = {1: ("receiver_emission", "spheres_centres", "spheres_radii", "spheres_radiance",
+                           "spheres_soft"), 2: ()}
 SH_CONVENTION = ("real orthonormal SH, no Condon-Shortley phase, index i = l*l + l + m, "
                  "incident radiance over the whole sphere (no horizon clipping)")
 BLOCK_NAMES = ("value", "d/dx", "d/dy", "d/dz")
@@ -132,6 +136,10 @@ CACHE_ARRAYS = {
     "lights_counts": ("iu", ("P",), (">= 3", lambda a, d: a >= 3)),
     "lights_radiance": ("f", ("P", 3), None),
     "lights_two_sided": ("b", ("P",), None),
+    "spheres_centres": ("f", ("S", 3), None),
+    "spheres_radii": ("f", ("S",), ("> 0", lambda a, d: a > 0)),
+    "spheres_radiance": ("f", ("S", 3), None),
+    "spheres_soft": ("b", ("S",), None),
     "receiver_positions": ("f", ("M", 3), None),
     "receiver_normals": ("f", ("M", 3), None),
     "receiver_albedo": ("f", ("M", 3), None),
@@ -362,6 +370,8 @@ def write_cache(path, bake, radiance, *, triangles=None, meta: dict | None = Non
         node_blocks=np.ascontiguousarray(blocks.reshape(K, len(BLOCK_NAMES), nc, 3)),
         lights_vertices=lights.vertices, lights_counts=np.asarray(lights.counts, np.int64),
         lights_radiance=lights.radiance, lights_two_sided=np.asarray(lights.two_sided, bool),
+        spheres_centres=lights.spheres.centres, spheres_radii=lights.spheres.radii,
+        spheres_radiance=lights.spheres.radiance, spheres_soft=np.asarray(lights.spheres.soft, bool),
         receiver_positions=rec.positions, receiver_normals=rec.normals, receiver_albedo=rec.albedo,
         receiver_triangles=tris, receiver_radiance=np.asarray(radiance, np.float64),
         receiver_emission=np.zeros_like(rec.positions) if rec.emission is None else rec.emission)
@@ -398,7 +408,7 @@ def _cache_array_problem(name, a, dims) -> str | None:
 def load_cache(path) -> LightingCache:
     """Reads a lighting cache; raises CacheFormatError, with one line that says what is wrong, for
     anything that is not a valid version-1 shgrad cache (CACHE_ARRAYS; never unpickles)."""
-    from .core.lights import LightSet
+    from .core.lights import LightSet, Spheres
 
     def bad(what):   # one line, whatever the exception texts quoted in `what` hold
         return CacheFormatError(f"{path}: {' '.join(what.split())}")
@@ -476,6 +486,9 @@ def load_cache(path) -> LightingCache:
     try:
         lights = LightSet.from_polygons(d["lights_vertices"], d["lights_counts"], d["lights_radiance"],
                                         d["lights_two_sided"]) if len(d["lights_counts"]) else LightSet.empty()
+        if len(d.get("spheres_radii", ())):
+            lights = lights.with_spheres(Spheres.of(d["spheres_centres"], d["spheres_radii"], d["spheres_radiance"],
+                                                    d["spheres_soft"]))
     except (ValueError, TypeError) as exc:   # core's InvalidInputError / InvalidTypeError: a degenerate polygon
         raise bad(f"arrays 'lights_*': expected valid light polygons, found: {exc}") from exc
     return LightingCache(
@@ -654,9 +667,10 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
         depsgraph = bpy.context.evaluated_depsgraph_get()
         col = both("collect", lambda: collect_scene(depsgraph, polygon_tolerance=args.polygon_tolerance),
                    lambda c: c.summary())
-        if len(col.lights) == 0:
+        if col.lights.light_count == 0:
             skipped = "; ".join(f"{n}: {why}" for n, why in list(col.left_out)[:4])
-            raise BatchError(EXIT_SCENE, f"no polygonal light (emissive mesh or Area light) in scene '{scene.name}' "
+            raise BatchError(EXIT_SCENE, f"no previewable light (emissive mesh, Area or Point light) in scene "
+                                         f"'{scene.name}' "
                                          f"at frame {f}" + (f"; left out: {skipped}" if skipped else ""))
         if len(col.receivers) == 0:
             raise BatchError(EXIT_SCENE, f"no receiver in scene '{scene.name}' at frame {f}: no visible "
@@ -737,8 +751,9 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
         lit = preview[..., 3] > 0.5
         fs.update(
             replanned=replanned, plan=plan_index, polygons_evaluated=int(evaluated),
-            lights_found=int(len(col.lights)), light_objects=list(col.light_objects),
-            lights_previewed=int(len(bake.grid.lights)),
+            lights_found=int(col.lights.light_count), light_objects=list(col.light_objects),
+            lights_previewed=int(bake.grid.lights.light_count),
+            lights_by_type=dict(polygons=int(len(col.lights)), point_spheres=int(len(col.lights.spheres))),
             lights_dropped_by_plan={k: int(len(v)) for k, v in plan.dropped.items() if len(v)},
             left_out=[dict(object=n, reason=why) for n, why in col.left_out], notes=list(col.notes),
             receivers=int(len(col.receivers)), triangles=int(len(col.receiver_triangles)),
@@ -833,7 +848,8 @@ def _markdown(r: dict) -> str:
     if r["frames"]:
         f0 = r["frames"][-1]
         md += ["## Lights", "",
-               f"{f0['lights_found']} light polygons found from {len(f0['light_objects'])} objects; "
+               f"{f0['lights_found']} lights found ({f0['lights_by_type']['polygons']} polygons from "
+               f"{len(f0['light_objects'])} objects, {f0['lights_by_type']['point_spheres']} point lights); "
                f"{f0['lights_previewed']} previewed"
                + "".join(f", {n} dropped by the plan ({why})" for why, n in f0["lights_dropped_by_plan"].items()) + ".",
                ""]

@@ -45,9 +45,9 @@ def collect_lights(depsgraph):
 
 
 def check_lights(lights, left_out) -> None:
-    if len(lights) == 0:
+    if lights.light_count == 0:
         skipped = "; ".join(f"{name}: {why}" for name, why in list(left_out)[:5])
-        raise InvalidInputError("no polygonal lights found (emissive meshes or Area lights)"
+        raise InvalidInputError("no previewable lights found (emissive meshes, Area or Point lights)"
                                 + (f"; left out: {skipped}" if skipped else ""))
 
 

@@ -103,14 +103,17 @@ import numpy as np
 
 from ..core.errors import InvalidInputError
 from ..core.light_shapes import (area_light_polygon, area_light_radiance, disk_side_count,  # noqa: F401
-                                 polygon_shape, transform)
-from ..core.lights import LightSet
+                                 point_light_radiance, polygon_shape, transform)
+from ..core.lights import LightSet, Spheres
 from ..core.plan import Receivers
 
 __all__ = ["CollectedScene", "collect_scene", "collect_lights", "disk_side_count", "DEFAULT_ALBEDO"]
 
 DEFAULT_ALBEDO = 0.8          # Cycles' default surface: Principled BSDF, base colour 0.8
 NOT_POLYGONAL = "not polygonal: not previewed"
+# A point light of radius 0 (a delta light in Cycles) becomes a sphere this small, relative to
+# its distance from the scene's origin or 1 unit: the kernel is exact for caps far smaller
+POINT_RADIUS_FLOOR = 1e-6
 ZERO_STRENGTH = "zero strength"
 # A face is kept whole when no vertex leaves its Newell plane by more than this
 # fraction of its size (the kernel refuses beyond 1e-6; float32 meshes rotated in
@@ -595,6 +598,7 @@ class _Collector:
         self.l_verts, self.l_counts, self.l_rad, self.l_two, self.l_owner, self.l_where, self.l_seen = \
             [], [], [], [], [], [], []
         self.light_objects: list = []
+        self.s_centre, self.s_radius, self.s_rad, self.s_soft = [], [], [], []   # sphere lights
         # receivers
         self.r_pos, self.r_nrm, self.r_alb, self.r_tri, self.r_emit = [], [], [], [], []
         self.r_culled, self.r_emit_back = [], []
@@ -668,7 +672,9 @@ class _Collector:
     def collect_object(self, name, base, obj, M):
         """One evaluated object (light or geometry) at world matrix M; others give nothing.
         The incremental light cache (light_cache.py) calls this per changed object."""
-        if obj.type == "LIGHT":
+        if obj.type == "LIGHT" and obj.data.type == "POINT":
+            self.point_light(name, obj, M)
+        elif obj.type == "LIGHT":
             self.area_light(name, obj, M)
         elif obj.type in GEOMETRY_TYPES:
             self.geometry(name, base, obj, M)
@@ -689,6 +695,42 @@ class _Collector:
         self.l_owner.append(np.full(len(polys), owner, dtype=np.int64))
         self.l_where.extend(where)
         self.l_seen.append(np.broadcast_to(np.asarray(seen, dtype=bool), (len(polys),)).copy())
+
+    def point_light(self, name, obj, M):
+        """A point light: a sphere light of its radius (Soft Falloff as Cycles' option says), with
+        the radiance Cycles gives it (core/light_shapes.py point_light_radiance)."""
+        light = obj.data
+        if not obj.visible_diffuse:
+            self.left_out.append((name, "not visible to diffuse rays (Object > Visibility)"))
+            return
+        centre = np.asarray(M[:3, 3], dtype=np.float64)
+        radius = float(getattr(light, "shadow_soft_size", 0.0))
+        if not np.all(np.isfinite(centre)) or not np.isfinite(radius) or radius < 0:
+            self.left_out.append((name, "position or radius is not finite"))
+            return
+        floor = POINT_RADIUS_FLOOR * max(1.0, float(np.abs(centre).max()))
+        if radius < floor:
+            self.note(f"'{name}': radius {radius:g} previewed as {floor:g} (a point light is the limit of a "
+                      f"small sphere of the same power)")
+            radius = floor
+        temp = light.temperature_color if getattr(light, "use_temperature", False) else None
+        L = point_light_radiance(light.color, light.energy, getattr(light, "exposure", 0.0), radius,
+                                 temperature_color=temp)
+        if not np.any(L != 0):
+            self.left_out.append((name, ZERO_STRENGTH))
+            return
+        if getattr(light, "use_nodes", False) and light.node_tree is not None:
+            self.note(f"'{name}': light shader nodes are not evaluated; previewed with its colour and power")
+        self.s_centre.append(centre)
+        self.s_radius.append(radius)
+        self.s_rad.append(L)
+        self.s_soft.append(bool(getattr(light, "use_soft_falloff", True)))
+
+    def spheres(self) -> Spheres | None:
+        if not self.s_centre:
+            return None
+        return Spheres.of(np.array(self.s_centre), np.array(self.s_radius), np.array(self.s_rad),
+                          np.array(self.s_soft, bool))
 
     def area_light(self, name, obj, M):
         light = obj.data
@@ -943,15 +985,16 @@ class _Collector:
 
     # -- results
     def lightset(self):
+        spheres = self.spheres()
         if not self.l_verts:
-            return LightSet.empty(), np.zeros(0, np.int64), np.zeros(0, bool)
+            return LightSet.empty().with_spheres(spheres or Spheres.none()), np.zeros(0, np.int64), np.zeros(0, bool)
         verts = np.concatenate(self.l_verts)
         counts = np.array(self.l_counts, dtype=np.int64)
         rad = np.concatenate(self.l_rad)
         two = np.concatenate(self.l_two)
         owner = np.concatenate(self.l_owner)
-        return (light_set_of_objects(verts, counts, rad, two, owner, self.light_objects, self.l_where), owner,
-                np.concatenate(self.l_seen))
+        ls = light_set_of_objects(verts, counts, rad, two, owner, self.light_objects, self.l_where)
+        return (ls if spheres is None else ls.with_spheres(spheres)), owner, np.concatenate(self.l_seen)
 
     def receivers(self):
         if not self.r_pos:
@@ -983,7 +1026,8 @@ def _digest(*arrays) -> bytes:
 
 
 def _light_key(ls: LightSet) -> bytes:
-    return _digest(ls.vertices, ls.counts, ls.radiance, ls.two_sided)
+    sp = ls.spheres
+    return _digest(ls.vertices, ls.counts, ls.radiance, ls.two_sided, sp.centres, sp.radii, sp.radiance, sp.soft)
 
 
 def collect_lights(depsgraph, *, polygon_tolerance: float = 1e-3):

@@ -24,7 +24,7 @@ in a temporary directory and is read back with OpenImageIO, rows top-down.
 
 Not matched (say so when comparing): the preview evaluates the viewport
 depsgraph while Cycles renders with render-time settings (modifier levels,
-``hide_render``, Simplify); lights the preview leaves out (point, spot, sun,
+``hide_render``, Simplify); lights the preview leaves out (spot, sun,
 narrow spread) still light the Cycles image.
 
 This module only converts and calls: the comparison maths is in

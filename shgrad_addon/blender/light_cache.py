@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.lights import LightSet
+from ..core.lights import LightSet, Spheres
 from . import collect as _collect
 
 __all__ = ["LightCache", "collect_lights_incremental"]
@@ -79,6 +79,7 @@ class _Entry:
     left_out: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     textured: bool = False         # a light of it averages an image: an Image update re-collects it
+    spheres: object = None         # core.lights.Spheres of a point light (None: none)
 
     @property
     def polygons(self) -> int:
@@ -125,6 +126,7 @@ class LightCache:
         """Runs collect_object for one object into a fresh entry (the collector's
         material and mesh caches are shared; its output lists are swapped per object)."""
         c.l_verts, c.l_counts, c.l_rad, c.l_two, c.l_owner, c.l_where, c.l_seen = [], [], [], [], [], [], []
+        c.s_centre, c.s_radius, c.s_rad, c.s_soft = [], [], [], []
         c.light_objects, c.left_out, c.notes, c._note_set = [], [], [], set()
         c.collect_object(name, base or name, obj, M)
         kind = "other"
@@ -146,6 +148,7 @@ class LightCache:
             e.two = np.concatenate(c.l_two)
             e.seen = np.concatenate(c.l_seen)
         e.textured = any("textured" in n for n in c.notes)
+        e.spheres = c.spheres()
         return e
 
     def rebuild(self, depsgraph) -> None:
@@ -474,6 +477,9 @@ class LightCache:
             ls = LightSet.empty()
         else:
             ls = _collect.light_set_of_objects(verts, counts, rad, two, owner, light_objects, where)
+        spheres = [self.entries[p].spheres for p in self.order if self.entries[p].spheres is not None]
+        if spheres:
+            ls = ls.with_spheres(Spheres.concatenate(*spheres))
         self._result = (ls, owner, light_objects, left_out, notes, seen.copy())
         return self._result
 

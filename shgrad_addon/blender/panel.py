@@ -68,12 +68,16 @@ def _draw_preview(layout, preview: state.Preview) -> None:
     if preview.stale:
         layout.label(text=preview.stale, icon='ERROR')
     box = layout.box()
-    found = len(bake.lights)
+    found = bake.lights.light_count
     # the grid holds the lights being previewed, live edits included (plan.kept is as planned)
-    previewed = len(bake.grid.lights)
+    previewed = bake.grid.lights.light_count
     dropped = {k: len(v) for k, v in plan.dropped.items() if len(v)}
     box.label(text=f"Lights: {found} found, {previewed} previewed, "
                    f"{len(preview.light_left_out)} objects left out")
+    spheres = len(bake.lights.spheres)
+    if spheres:
+        box.label(text=f"  {len(bake.lights)} polygons (emissive faces, area lights), {spheres} point lights "
+                       f"(spheres)")
     for reason, n in dropped.items():
         box.label(text=f"  {n} dropped: {reason}")
     for name, why in preview.light_left_out[:8]:

@@ -89,3 +89,14 @@ def area_light_radiance(color, energy: float, exposure: float, normalize: bool, 
     if normalize:
         return power / (math.pi * area) * c if area > 0 else None
     return power / math.pi * c
+
+
+def point_light_radiance(color, energy: float, exposure: float, radius: float, temperature_color=None):
+    """RGB radiance of a point light of `radius` > 0 as Cycles emits it: power P (W) spread as
+    P / (4 pi) per steradian over the disk of area pi r^2 the light shows every receiver, so
+    L = P / (4 pi^2 r^2) x colour (pinned against a Cycles render: tests/blender)."""
+    c = np.array(color[:3], dtype=np.float64)
+    if temperature_color is not None:
+        c = c * np.array(temperature_color[:3], dtype=np.float64)
+    power = float(energy) * 2.0 ** float(exposure)
+    return power / (4.0 * math.pi ** 2 * float(radius) ** 2) * c

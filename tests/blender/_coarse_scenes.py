@@ -35,6 +35,9 @@ Scenes (SCENES maps name -> builder):
                            on it, one 800 W Area light; default Principled materials
                            (Specular IOR Level 0.5, roughness 0.5): the dielectric
                            specular shows (reported, not asserted)
+  point_lights             the 8 m plane floor and a cube under three point lights (Soft
+                           Falloff radius 0.1 m, a true sphere of 0.3 m, radius 0)
+  factory_default          Blender's factory startup scene (cube, point light, camera)
   room                     an interior of single quads (floor, four walls, ceiling, normals
                            inward), a UV sphere and a cube on the floor, a rectangle Area
                            light under the ceiling, a disk Area light near a wall, two
@@ -308,7 +311,41 @@ def room(resolution=ROOM_RES):
     return _finish("room", cam, "single-quad room, sphere + cube, ceiling + disk Area lights, 2 emissive strips")
 
 
+def point_lights(resolution=FLOOR_RES):
+    """An 8 m plane floor (4 vertices) and a cube under three point lights as
+    bpy.ops.object.light_add makes them: one of Blender's default radius 0.1 m with Soft
+    Falloff (the default), one of radius 0.3 m without it (a true sphere), one of radius 0
+    (a delta light); default Principled materials."""
+    reset()
+    plane("Floor", principled("Floor", (0.8, 0.8, 0.8), specular=0.0), size=8.0)
+    cube("Cube", principled("Cube", (0.6, 0.7, 0.8), specular=0.0), size=1.0, location=(1.2, 0.8, 0.5),
+         rotation=(0, 0, 0.5))
+    for name, location, power, radius, soft, colour in (
+            ("Soft", (-1.5, 1.0, 1.4), 300.0, 0.1, True, (1.0, 0.9, 0.8)),
+            ("Sphere", (1.6, -1.2, 0.9), 150.0, 0.3, False, (0.7, 0.85, 1.0)),
+            ("Tiny", (-0.5, -1.5, 2.2), 400.0, 0.0, True, (1.0, 1.0, 1.0))):
+        bpy.ops.object.light_add(type='POINT', location=location)
+        ob = bpy.context.active_object
+        ob.name = ob.data.name = name
+        ob.data.energy, ob.data.shadow_soft_size, ob.data.color = power, radius, colour
+        ob.data.use_soft_falloff = soft
+    cam = camera((0.0, -4.2, 7.6), (0.0, 0.3, 0.0), resolution, lens=44.0)
+    return _finish("point_lights", cam, "4-vertex floor + cube, 3 point lights (soft r 0.1, sphere r 0.3, r 0)")
+
+
+def factory_default(resolution=(80, 60)):
+    """Blender's factory startup scene as it opens: the default cube (default Principled
+    material), its 1000 W point light and its camera; nothing added but a smaller render size."""
+    bpy.ops.wm.read_factory_settings(use_empty=False)
+    sc = bpy.context.scene
+    sc.render.resolution_x, sc.render.resolution_y = resolution
+    sc.render.resolution_percentage = 100
+    return _finish("factory_default", sc.camera, "Blender's factory default scene (cube, point light, camera)")
+
+
 SCENES = {
+    "point_lights": point_lights,
+    "factory_default": factory_default,
     "floor_lights": floor_lights,
     "floor_lights_subdivided": floor_lights_subdivided,
     "cornell_box_in": cornell_box_in,

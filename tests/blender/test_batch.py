@@ -161,7 +161,7 @@ def test_bad_inputs_exit_codes_and_one_line(scenes, tmp_path):
         ((scenes["static"], "--out", out, "--order", "0"), EXIT_USAGE, "--order"),
         # root ignores permission bits, so "unwritable" is a path under a regular file
         ((scenes["static"], "--out", blocker / "out"), EXIT_OUTPUT, "cannot write to the output directory"),
-        ((scenes["no_lights"], "--out", out), EXIT_SCENE, "no polygonal light"),
+        ((scenes["no_lights"], "--out", out), EXIT_SCENE, "no previewable light"),
         ((scenes["no_camera"], "--out", out), EXIT_SCENE, "has no camera"),
     ]
     for args, code, words in cases:

@@ -55,7 +55,7 @@ from shgrad_addon.render.compare import compare_images, comparison_mask  # noqa:
 
 # Cycles noise 0.4-0.7 %, see above; cornell_box_out is the box with every wall's normals out of it
 # (two-sided receivers), default_like keeps Principled's default specular (its dielectric layer)
-SCENE_SPP = {"floor_lights": 128, "cornell_box_in": 128, "cornell_box_out": 128, "default_like": 128, "room": 256}
+SCENE_SPP = {"point_lights": 128, "factory_default": 128, "floor_lights": 128, "cornell_box_in": 128, "cornell_box_out": 128, "default_like": 128, "room": 256}
 MAX_REL_RMSE = 0.05
 MAX_MEAN_RATIO_OFF = 0.03
 MIN_COVERAGE = 0.99          # of Cycles' fully covered pixels, the preview covers at least this fraction
@@ -98,7 +98,7 @@ def _figures(name, r) -> str:
     bake_s = C.bake_seconds(f)
     return (f"{name}: rel. RMSE {c['rel_rmse']:.4f} (bound {MAX_REL_RMSE}), mean ratio {c['mean_ratio']:.4f} "
             f"(bound 1 +- {MAX_MEAN_RATIO_OFF}), PSNR {c['psnr']:.1f} dB over {c['pixels']} / {c['pixels_total']} px; "
-            f"{f['receivers']} receivers, {f['triangles']} triangles, {f['lights_found']} light polygons, "
+            f"{f['receivers']} receivers, {f['triangles']} triangles, {f['lights_found']} lights, "
             f"bake {bake_s:.3f} s, Cycles {c['samples']} spp {s.get('cycles render', float('nan')):.2f} s")
 
 
@@ -139,6 +139,26 @@ def test_coarse_floor_matches_subdivided_floor(baked):
     print(figures)
     assert s["pixels"] >= 0.9 * mask.size, figures + ": the previews cover too little of the image to compare"
     assert s["rel_rmse"] <= MAX_FLOOR_REL_RMSE, figures + f"\n(images: {coarse['out']}, {dense['out']})"
+
+
+MAX_SHADOWED_REL_RMSE = 0.08     # issue 18's bounds for shadowed previews
+MAX_SHADOWED_MEAN_OFF = 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["point_lights", "factory_default"])
+def test_point_lights_match_cycles_with_shadows(tmp_path, name):
+    """Point lights shadowed: the cube's shadows on the 4-vertex floor from a soft, a true-sphere
+    and a radius-0 point light, and the factory scene's cube (its faces shadow nothing of each
+    other), traced through the same visibility as polygon lights."""
+    info = C.build(name, path=tmp_path / f"{name}.blend")
+    r = C.bake(info["blend"], tmp_path / "out", SCENE_SPP[name], timeout=300, extra=("--shadows",))
+    assert r["rc"] == 0 and r["frame"] is not None, r["stderr"][-2000:]
+    c = r["frame"]["cycles"]
+    figures = _figures(name + " shadowed", r)
+    print(figures)
+    assert r["frame"]["shadows"], figures
+    assert c["rel_rmse"] <= MAX_SHADOWED_REL_RMSE and abs(c["mean_ratio"] - 1) <= MAX_SHADOWED_MEAN_OFF, figures
 
 
 @pytest.mark.slow

@@ -128,6 +128,30 @@ def reasons(cs):
 
 # --------------------------------------------------------------------------- conversions
 
+def test_a_point_light_becomes_a_sphere_of_its_radius_power_and_falloff(collect_fresh):
+    """Radius, Soft Falloff, colour x power / (4 pi^2 r^2) (core/light_shapes.py; the radiance
+    is pinned against Cycles in test_coarse_vs_cycles), the object's position; radius 0 becomes
+    a tiny sphere with a note; hidden from diffuse rays or zero power: left out."""
+    a = other_light("A", "POINT")
+    a.location = (1.0, 2.0, 3.0)
+    a.data.energy, a.data.shadow_soft_size, a.data.color = 100.0, 0.25, (1.0, 0.5, 0.25)
+    b = other_light("B", "POINT")
+    b.data.shadow_soft_size = 0.0
+    b.data.use_soft_falloff = False
+    other_light("Off", "POINT").data.energy = 0.0
+    other_light("Ghost", "POINT").visible_diffuse = False
+    cs = _collect()
+    sp = cs.lights.spheres
+    assert len(sp) == 2 and len(cs.lights) == 0
+    np.testing.assert_allclose(sp.centres[0], (1.0, 2.0, 3.0))
+    assert sp.radii[0] == 0.25 and sp.soft.tolist() == [True, False]
+    np.testing.assert_allclose(sp.radiance[0], 100.0 / (4 * math.pi ** 2 * 0.25 ** 2) * np.array([1.0, 0.5, 0.25]))
+    assert 0 < sp.radii[1] <= 1e-6
+    assert any("radius 0 previewed" in n for n in cs.notes)
+    r = reasons(cs)
+    assert r["Off"] == ZERO_STRENGTH and "diffuse" in r["Ghost"]
+
+
 def test_empty_scene_gives_empty_sets_and_no_error(collect_fresh):
     cs = _collect()
     assert len(cs.lights) == 0 and len(cs.receivers) == 0
@@ -373,7 +397,7 @@ def test_mirrored_area_light_emits_along_transformed_minus_z(collect_fresh):
 
 
 def test_non_polygonal_narrow_portal_zero_and_invisible_lights_are_left_out(collect_fresh):
-    for kind in ("POINT", "SPOT", "SUN"):
+    for kind in ("SPOT", "SUN"):
         other_light(kind.title(), kind)
     area_light("Narrow", spread=math.radians(60))
     area_light("Off", energy=0.0)
@@ -383,7 +407,7 @@ def test_non_polygonal_narrow_portal_zero_and_invisible_lights_are_left_out(coll
     area_light("Ok")
     cs = _collect()
     r = reasons(cs)
-    assert r["Point"] == r["Spot"] == r["Sun"] == NOT_POLYGONAL
+    assert r["Spot"] == r["Sun"] == NOT_POLYGONAL
     assert "spread" in r["Narrow"] and r["Off"] == r["Black"] == ZERO_STRENGTH
     assert "portal" in r["Portal"] and "diffuse" in r["Ghost"]
     assert cs.light_objects == ["Ok"]
@@ -518,12 +542,16 @@ def test_collect_lights_matches_collect_scene(collect_fresh):
     quad("Panel", materials=[emission((1, 0.5, 0.5), 2.0)], location=(0, 0, 2))
     area_light("A")
     other_light("P", "POINT")
+    other_light("S", "SUN")
     cs = _collect()
     lights, owner, objs, left, _, _ = collect_lights(bpy.context.evaluated_depsgraph_get())
     np.testing.assert_array_equal(lights.vertices, cs.lights.vertices)
     np.testing.assert_array_equal(lights.radiance, cs.lights.radiance)
+    np.testing.assert_array_equal(lights.spheres.centres, cs.lights.spheres.centres)
+    np.testing.assert_array_equal(lights.spheres.radiance, cs.lights.spheres.radiance)
+    assert len(cs.lights.spheres) == 1
     np.testing.assert_array_equal(owner, cs.light_owner)
-    assert objs == cs.light_objects and left == [("P", NOT_POLYGONAL)]
+    assert objs == cs.light_objects and left == [("S", NOT_POLYGONAL)]
 
 
 def test_a_polygon_the_lightset_refuses_names_the_object_and_face(collect_fresh, monkeypatch):

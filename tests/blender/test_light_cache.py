@@ -40,6 +40,9 @@ def _assert_same_as_full(result, full):
     theirs = sorted(zip(_polygon_keys_per(fls), [fobjects[i] for i in fowner], fseen.tolist()))
     assert mine == theirs
     assert sorted(objects) == sorted(fobjects)
+    # the point lights (spheres), as a multiset of exact spheres
+    sph = lambda sp: sorted(sp.key(j) for j in range(len(sp)))   # noqa: E731
+    assert sph(ls.spheres) == sph(fls.spheres)
     assert sorted(left_out) == sorted(fleft)
     assert sorted(notes) == sorted(fnotes)
 
@@ -98,6 +101,12 @@ def _scene(rng):
         _area(f"Area{i}", shape, (i - 1.5, 0.5, 1.5))
     for i in range(4):
         H.add_quad(f"Glow{i}", (i - 1.5, -0.5, 1.0), 0.3, mats[i % 3], rotation=(math.pi, 0, 0))
+    for i, soft in enumerate((True, False)):     # point lights: sphere lights, patched like the others
+        ld = bpy.data.lights.new(f"Point{i}", 'POINT')
+        ld.energy, ld.shadow_soft_size, ld.use_soft_falloff = 60.0, 0.1 + 0.1 * i, soft
+        ob = bpy.data.objects.new(f"Point{i}", ld)
+        ob.location = (1.0 - 2.0 * i, 1.2, 1.3)
+        bpy.context.scene.collection.objects.link(ob)
     # a multi-face emitter sharing a material with a quad
     me = bpy.data.meshes.new("Strip")
     me.from_pydata([(0, 0, 0), (0.2, 0, 0), (0.4, 0, 0), (0, 0.2, 0), (0.2, 0.2, 0), (0.4, 0.2, 0)], [],
@@ -119,12 +128,13 @@ def _random_edit(rng, mats, counter):
     objs = _lights()
     kinds = ["move", "rotate", "scale", "area_power", "area_colour", "area_shape", "strength", "colour",
              "add_area", "add_quad", "delete", "hide", "hide_viewport", "rename", "swap_material",
-             "mesh_vertex", "visible_diffuse", "visible_camera", "frame", "parent"]
+             "mesh_vertex", "visible_diffuse", "visible_camera", "frame", "parent", "point_radius"]
     kind = kinds[rng.integers(len(kinds))]
     if not objs and kind not in ("add_area", "add_quad", "frame"):
         kind = "add_area"
     ob = objs[rng.integers(len(objs))] if objs else None
-    areas = [o for o in objs if o.type == "LIGHT"]
+    areas = [o for o in objs if o.type == "LIGHT" and o.data.type == "AREA"]
+    points = [o for o in objs if o.type == "LIGHT" and o.data.type == "POINT"]
     meshes = [o for o in objs if o.type == "MESH"]
     if kind == "move":
         ob.location = tuple(np.array(ob.location) + rng.normal(0, 0.2, 3))
@@ -177,6 +187,11 @@ def _random_edit(rng, mats, counter):
         me.update()
     elif kind == "visible_diffuse":
         ob.visible_diffuse = not ob.visible_diffuse
+    elif kind == "point_radius" and points:
+        ld = points[rng.integers(len(points))].data
+        ld.shadow_soft_size = float(rng.choice([0.0, 0.05, 0.3]))
+        ld.use_soft_falloff = bool(rng.integers(2))
+        ld.energy = float(rng.uniform(0, 100))
     elif kind == "visible_camera":      # whether the preview draws the emitter
         ob.visible_camera = not ob.visible_camera
     elif kind == "frame":

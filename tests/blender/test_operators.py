@@ -131,14 +131,14 @@ def test_a_scene_without_lights_reports_an_error_and_keeps_the_preview(scene):
     snapshot = before.radiance.copy()
     for name in ("Glow0", "Glow1", "Glow2", "Area"):
         bpy.data.objects.remove(bpy.data.objects[name])
-    bpy.ops.object.light_add(type='POINT', location=(0, 0, 2))
+    bpy.ops.object.light_add(type='SUN', location=(0, 0, 2))   # not previewed (yet)
     bpy.context.view_layer.update()
-    with pytest.raises(RuntimeError, match="no polygonal lights"):
+    with pytest.raises(RuntimeError, match="no previewable lights"):
         bpy.ops.shgrad.bake()
     kept = _state().get(scene.name)
     assert kept is before and np.array_equal(kept.radiance, snapshot)
     level, text = _state().message(scene.name)
-    assert level == 'ERROR' and "no polygonal lights" in text
+    assert level == 'ERROR' and "no previewable lights" in text
 
 
 def test_a_light_with_nan_coordinates_is_named_and_the_preview_kept(scene):
@@ -206,13 +206,15 @@ def test_panel_shows_settings_buttons_and_what_the_plan_decided(scene):
     before = H.draw_panel()
     assert "op shgrad.bake" in before and "No preview baked" in before
     bpy.ops.object.light_add(type='POINT', location=(0, 0, 3))
+    bpy.ops.object.light_add(type='SUN', location=(0, 0, 3))
     bpy.context.view_layer.update()
     bpy.ops.shgrad.bake()
     text = "\n".join(H.draw_panel())
     for prop in ("order_mode", "order", "tolerance", "grid_detail", "show_preview", "exposure"):
         assert f"prop {prop}" in text
-    assert "Lights: 4 found, 4 previewed, 1 objects left out" in text
-    assert "Point" in text                        # the point light is listed as not previewed, with the reason
+    assert "Lights: 5 found, 5 previewed, 1 objects left out" in text
+    assert "4 polygons (emissive faces, area lights), 1 point lights (spheres)" in text
+    assert "Sun" in text                          # the sun is listed as not previewed, with the reason
     for word in ("Grid:", "Memory:", "Bake:", "Estimated error:", "SH order"):
         assert word in text
 

@@ -19,7 +19,7 @@ import pytest
 
 from shgrad_addon.batch import (CACHE_ARRAYS, CACHE_FORMAT, CACHE_VERSION, CACHE_VERSIONS_READ, CacheFormatError,
                                 load_cache, write_cache)
-from shgrad_addon.core import MAX_ORDER, LightSet, Receivers, plan_scene
+from shgrad_addon.core import MAX_ORDER, LightSet, Receivers, Spheres, plan_scene
 from shgrad_addon.core.bake import PreviewBake
 
 FLOATS = [n for n, (kinds, _, _) in CACHE_ARRAYS.items() if kinds == "f"]
@@ -37,7 +37,7 @@ def cache(tmp_path_factory):
     rec = Receivers.from_arrays(np.concatenate([floor, wall]), normals, 0.7, emission=emission)
     quad = np.array([[-.2, -.2, .6], [.2, -.2, .6], [.2, .2, .6], [-.2, .2, .6]])[::-1]   # facing down
     lights = LightSet.from_polygons(np.concatenate([quad, quad + [.5, 0, .2]]), [4, 4], [[2, 2, 2], [1, .5, .2]],
-                                    [False, True])
+                                    [False, True], Spheres.of([[-.4, .3, .5]], [0.05], [[30.0, 20.0, 10.0]], True))
     bake = PreviewBake.build(plan_scene(lights, rec, 0.02), lights, rec)
     rad = bake.radiance()
     tris = np.array([[0, 1, 10], [0, 10, 9], [1, 2, 11]], np.uint32)
@@ -93,6 +93,8 @@ def test_a_valid_cache_loads_as_written_and_round_trips(cache, tmp_path):
     np.testing.assert_array_equal(c.node_index, bake.grid.node_index)
     np.testing.assert_array_equal(c.node_blocks[:, 0], bake.grid.values)
     np.testing.assert_array_equal(c.lights.vertices, bake.grid.lights.vertices)
+    np.testing.assert_array_equal(c.lights.spheres.centres, bake.grid.lights.spheres.centres)
+    np.testing.assert_array_equal(c.lights.spheres.soft, bake.grid.lights.spheres.soft)
     pts = 0.9 * bake.receivers.positions[::3] + [0.01, 0.02, 0.0]
     np.testing.assert_array_equal(c.grid().interpolate(pts), bake.grid.interpolate(pts))
     # the loaded fields written back are the same archive, and load the same
@@ -101,6 +103,8 @@ def test_a_valid_cache_loads_as_written_and_round_trips(cache, tmp_path):
                 node_slot=c.node_slot, node_index=c.node_index, node_blocks=c.node_blocks,
                 lights_vertices=c.lights.vertices, lights_counts=np.asarray(c.lights.counts, np.int64),
                 lights_radiance=c.lights.radiance, lights_two_sided=c.lights.two_sided,
+                spheres_centres=c.lights.spheres.centres, spheres_radii=c.lights.spheres.radii,
+                spheres_radiance=c.lights.spheres.radiance, spheres_soft=c.lights.spheres.soft,
                 receiver_positions=c.receiver_positions, receiver_normals=c.receiver_normals,
                 receiver_albedo=c.receiver_albedo, receiver_triangles=c.receiver_triangles,
                 receiver_radiance=c.receiver_radiance, receiver_emission=c.receiver_emission)
@@ -307,13 +311,15 @@ def test_version(cache, tmp_path):
 
 def test_a_version_1_cache_loads_with_no_emission_and_only_with_its_own_arrays(cache, tmp_path):
     d = cache[4]
-    assert CACHE_VERSIONS_READ[1] == ("receiver_emission",)
-    old = load_cache(variant(tmp_path, d, version=np.array(1), receiver_emission=None))
+    assert CACHE_VERSIONS_READ[1][0] == "receiver_emission" and len(old_names := CACHE_VERSIONS_READ[1]) == 5
+    old = load_cache(variant(tmp_path, d, version=np.array(1), receiver_emission=None, spheres_centres=None,
+                             spheres_radii=None, spheres_radiance=None, spheres_soft=None))
     assert old.version == 1 and old.receiver_emission.shape == old.receiver_positions.shape
     assert not old.receiver_emission.any()
     np.testing.assert_array_equal(old.receiver_radiance, load_cache(cache[0]).receiver_radiance)
     # a version-1 cache with the version-2 array is not version 1; a version-2 one must have it
-    refused(variant(tmp_path, d, version=np.array(1)), "unexpected array", "'receiver_emission'")
+    refused(variant(tmp_path, d, version=np.array(1)), "unexpected array", *[repr(n) for n in old_names])
+    assert len(old.lights.spheres) == 0
     refused(variant(tmp_path, d, receiver_emission=None), "missing array", "'receiver_emission'")
 
 
