@@ -635,7 +635,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
     from .core.bake import PreviewBake, ShadowInputs
     from .core.glossy import draw_inputs as glossy_draw_inputs
     from .core.refine import refined_scene
-    from .render.faces import drawn_radiance, emitter_mesh
+    from .render.faces import culled_vertices, drawn_radiance, emitter_mesh
     from .core.shadow import describe_band_limit, describe_blocked_behind
 
     camera_from_scene, render_preview = _renderer()
@@ -742,7 +742,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
         preview = both("preview render", lambda: np.asarray(render_preview(
             camera, col.receivers.positions, col.receiver_triangles, drawn_radiance(col.receivers, radiance),
             exposure=0.0, samples=args.preview_samples, glossy=glossy_draw_inputs(bake),
-            emitters=emitter_mesh(col.lights, col.light_seen), culled=col.receivers.culled), np.float32),
+            emitters=emitter_mesh(col.lights, col.light_seen), culled=culled_vertices(col.receivers)), np.float32),
             lambda im: f"{im.shape[1]} x {im.shape[0]}")
         files = dict(cache=cache_path.name, preview_exr=f"preview_f{f:04d}.exr", preview_png=f"preview_f{f:04d}.png")
         both("write preview", lambda: (_write_image("write_exr", out / files["preview_exr"], preview),

@@ -103,7 +103,8 @@ import numpy as np
 
 from ..core.errors import InvalidInputError
 from ..core.light_shapes import (area_light_polygon, area_light_radiance, disk_side_count,  # noqa: F401
-                                 point_light_radiance, polygon_shape, transform)
+                                 point_light_radiance, polygon_shape, sun_light_sphere, transform,
+                                 world_sphere)
 from ..core.lights import LightSet, Spheres
 from ..core.plan import Receivers
 
@@ -147,6 +148,9 @@ class CollectedScene:
     # the preview mesh's sample points (core/refine.py): None until the bake refines the receivers,
     # which then replace the collected ones here (receiver_key stays the collected mesh's)
     refinement: object = None
+    # the world as a light: True when a constant-colour world is previewed (then a Cycles
+    # reference keeps the world), False when there is none or it is left out (see left_out)
+    world_previewed: bool = False
 
     def summary(self) -> str:
         return (f"{len(self.lights)} light polygons from {len(self.light_objects)} objects, "
@@ -561,6 +565,47 @@ def _area_light_radiance(light, area):
 
 
 
+def world_radiance(scene, left_out: list | None = None):
+    """RGB radiance of the scene's world when it is the same in every direction (a Background
+    of constant colour and strength; no node tree: its colour), or None: no world, black, or
+    left out, the reason appended to `left_out` (sky and environment textures, mixes, not
+    visible to diffuse rays)."""
+    left_out = [] if left_out is None else left_out
+    world = getattr(scene, "world", None)
+    if world is None:
+        return None
+    name = f"World '{world.name}'"
+    vis = getattr(world, "cycles_visibility", None)
+    if vis is not None and not getattr(vis, "diffuse", True):
+        left_out.append((name, "not visible to diffuse rays (World > Ray Visibility)"))
+        return None
+    tree = world.node_tree    # (use_nodes is deprecated in Blender 5: a world with a tree uses it)
+    if tree is None:
+        L = np.array(world.color[:3], dtype=np.float64)
+    else:
+        out = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputWorld"
+                    and getattr(n, "is_active_output", True)), None)
+        link = out.inputs["Surface"].links[0] if out is not None and out.inputs["Surface"].is_linked else None
+        node = link.from_node if link is not None else None
+        if node is None:
+            return None
+        if node.bl_idname != "ShaderNodeBackground":
+            left_out.append((name, f"its surface is '{node.name}' ({node.bl_idname}): only a Background "
+                                        f"of constant colour is previewed"))
+            return None
+        colour, strength = node.inputs["Color"], node.inputs["Strength"]
+        driven = [i.name for i in (colour, strength) if i.is_linked]
+        if driven:
+            src = (colour if colour.is_linked else strength).links[0].from_node
+            left_out.append((name, f"its Background {' and '.join(driven)} comes from '{src.name}' "
+                                        f"({src.bl_idname}): only a constant colour is previewed"))
+            return None
+        L = np.array(colour.default_value[:3], dtype=np.float64) * float(strength.default_value)
+    if not np.all(np.isfinite(L)) or not np.any(L != 0):
+        return None
+    return L
+
+
 def light_set_of_objects(verts, counts, radiance, two_sided, owner, object_names, where) -> LightSet:
     """LightSet.from_polygons, with a refused polygon named by its object and
     face (`where[i]`) rather than by its index in the whole scene."""
@@ -655,6 +700,7 @@ class _Collector:
 
     def run(self):
         self.scan_hidden()
+        self.world(self.dg.scene)
         counters: dict = {}
         for inst in self.dg.object_instances:
             obj = inst.object
@@ -674,6 +720,8 @@ class _Collector:
         The incremental light cache (light_cache.py) calls this per changed object."""
         if obj.type == "LIGHT" and obj.data.type == "POINT":
             self.point_light(name, obj, M)
+        elif obj.type == "LIGHT" and obj.data.type == "SUN":
+            self.sun_light(name, obj, M)
         elif obj.type == "LIGHT":
             self.area_light(name, obj, M)
         elif obj.type in GEOMETRY_TYPES:
@@ -725,6 +773,47 @@ class _Collector:
         self.s_radius.append(radius)
         self.s_rad.append(L)
         self.s_soft.append(bool(getattr(light, "use_soft_falloff", True)))
+
+    def sun_light(self, name, obj, M):
+        """A sun: a disk of angular diameter `angle` at infinity, irradiance Strength at normal
+        incidence (light_shapes.sun_light_sphere): previewed as a true sphere SUN_DISTANCE away,
+        whose field is the same everywhere in the scene to ~1e-6."""
+        light = obj.data
+        if not obj.visible_diffuse:
+            self.left_out.append((name, "not visible to diffuse rays (Object > Visibility)"))
+            return
+        axis = np.asarray(M[:3, 2], dtype=np.float64)        # the sun shines along its local -Z
+        if not np.all(np.isfinite(axis)) or not np.linalg.norm(axis) > 0:
+            self.left_out.append((name, "its direction is not finite"))
+            return
+        temp = light.temperature_color if getattr(light, "use_temperature", False) else None
+        centre, radius, L = sun_light_sphere(axis, float(getattr(light, "angle", 0.0)), light.color, light.energy,
+                                             getattr(light, "exposure", 0.0), temperature_color=temp)
+        if not np.any(L != 0):
+            self.left_out.append((name, ZERO_STRENGTH))
+            return
+        if getattr(light, "use_nodes", False) and light.node_tree is not None:
+            self.note(f"'{name}': light shader nodes are not evaluated; previewed with its colour and strength")
+        self.s_centre.append(centre)
+        self.s_radius.append(radius)
+        self.s_rad.append(L)
+        self.s_soft.append(False)
+
+    world_previewed = False
+
+    def world(self, scene):
+        """The scene's world, when its radiance is the same in every direction (a Background of
+        constant colour and strength): a true sphere of WORLD_RADIUS round the origin that every
+        receiver is inside of (radiance L from every direction; light_shapes.world_sphere).
+        Other worlds (sky, environment textures, mixes) are left out, named."""
+        w = world_radiance(scene, self.left_out)
+        if w is not None:
+            self.world_previewed = True
+            centre, radius, L = world_sphere(w)
+            self.s_centre.append(centre)
+            self.s_radius.append(radius)
+            self.s_rad.append(L)
+            self.s_soft.append(False)
 
     def spheres(self) -> Spheres | None:
         if not self.s_centre:
@@ -1049,7 +1138,7 @@ def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3) -> CollectedSce
     return CollectedScene(
         lights=ls, light_owner=owner, light_objects=c.light_objects, receivers=rec,
         receiver_triangles=tris, receiver_objects=c.receiver_objects, left_out=c.left_out, notes=c.notes,
-        receiver_casts_shadow=list(c.receiver_casts), light_seen=seen,
+        receiver_casts_shadow=list(c.receiver_casts), light_seen=seen, world_previewed=c.world_previewed,
         receiver_key=_digest(rec.positions, rec.normals, rec.albedo, tris, np.array(c.receiver_casts, bool),
                              *([] if rec.emission is None else [rec.emission]),
                              *([] if rec.culled is None else [rec.culled]),

@@ -11,9 +11,10 @@ image to be comparable, every other path must be switched off (STACK.md,
   - all bounces 0, caustics off, no clamping: direct light only;
   - ``visible_shadow = False`` on every geometry object when the preview is
     unshadowed, so no surface blocks a light;
-  - no world: the preview has no world light, so the world is detached for
-    the render (a world colour/strength of 0 would do the same) and the film
-    is transparent, which also gives a coverage alpha;
+  - the world only as the preview has it: a constant-colour world lights the
+    preview (collect.world_radiance) and stays; any other world is detached for
+    the render (the preview has no light from it); the film is transparent,
+    which also gives a coverage alpha;
   - Standard view transform, no look, exposure 0, gamma 1, no curves, film
     exposure 1, no compositor, no sequencer, no motion blur, no depth of
     field, no border crop. The EXR holds scene-linear values.
@@ -40,6 +41,7 @@ import bpy
 import numpy as np
 
 from ..core.errors import ShgradError
+from .collect import world_radiance
 
 __all__ = ["render_reference", "ReferenceRenderError", "REFERENCE_NOTES"]
 
@@ -48,7 +50,8 @@ GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
 REFERENCE_NOTES = (
     "Cycles reference: direct light only (all bounces 0, caustics off), BOX filter width 1, "
     "Standard view transform, fixed seed, no adaptive sampling or denoising",
-    "the world is detached for the reference render (the preview has no world light)",
+    "the world is kept only when the preview lights with it (a constant Background colour); "
+    "otherwise it is detached for the reference render",
 )
 
 
@@ -131,7 +134,8 @@ def render_reference(scene, samples: int, *, resolution_percentage: int | None =
         o.set(v, "exposure", 0.0)
         o.set(v, "gamma", 1.0)
         o.set(v, "use_curve_mapping", False)
-        o.set(scene, "world", None)
+        if world_radiance(scene) is None:   # the preview has no light from this world
+            o.set(scene, "world", None)
         cam = scene.camera.data
         if getattr(cam, "dof", None) is not None:
             o.set(cam.dof, "use_dof", False)

@@ -111,6 +111,7 @@ class LightCache:
         self.hidden: list = []               # scan_hidden's left_out entries
         self.instancing: set = set()         # pointers of objects/data/materials that instanced lights depend on
         self.full_rebuilds = 0               # for tests and the bench
+        self.world = (None, [], 0)          # the world sphere, why it is left out, the world pointer
         self.patched_objects = 0             # entries re-collected by the latest update
         self.last = "full"                   # what the latest update did: 'none', 'patch', 'full', 'scene'
         self._flat = None                    # (verts, counts, rad, two, seen, offsets) of self.order
@@ -157,6 +158,7 @@ class LightCache:
         c = self._collector(depsgraph)
         c.scan_hidden()
         hidden = list(c.left_out)
+        self._collect_world(c, depsgraph)
         entries, order, instancing = {}, [], set()
         counters: dict = {}
         for inst in depsgraph.object_instances:
@@ -190,6 +192,14 @@ class LightCache:
         self.valid = True
         self.full_rebuilds += 1
         self.last = "full"
+
+    def _collect_world(self, c, depsgraph) -> None:
+        """The world's sphere (collect's world: a constant Background) and why it is left out."""
+        c.s_centre, c.s_radius, c.s_rad, c.s_soft = [], [], [], []
+        c.left_out = []
+        c.world(depsgraph.scene)
+        world = getattr(depsgraph.scene, "world", None)
+        self.world = (c.spheres(), list(c.left_out), world.as_pointer() if world is not None else 0)
 
     @staticmethod
     def _instance_deps(inst, obj) -> set:
@@ -256,7 +266,12 @@ class LightCache:
                     dirty.add(p)
                 else:
                     shading[p] = e
+            elif isinstance(idb, bpy.types.World):
+                raise _NeedFull   # the world's sphere (rare edits: a full walk is simplest)
             elif isinstance(idb, (bpy.types.Scene, bpy.types.Collection)):
+                world = getattr(depsgraph.scene, "world", None)
+                if (world.as_pointer() if world is not None else 0) != self.world[2]:
+                    raise _NeedFull   # another world assigned
                 structural = True
                 scan_hidden = True
                 if isinstance(idb, bpy.types.Collection) and any(
@@ -477,9 +492,12 @@ class LightCache:
             ls = LightSet.empty()
         else:
             ls = _collect.light_set_of_objects(verts, counts, rad, two, owner, light_objects, where)
-        spheres = [self.entries[p].spheres for p in self.order if self.entries[p].spheres is not None]
+        world_spheres, world_left, _ = self.world
+        spheres = ([world_spheres] if world_spheres is not None else []) + \
+            [self.entries[p].spheres for p in self.order if self.entries[p].spheres is not None]
         if spheres:
             ls = ls.with_spheres(Spheres.concatenate(*spheres))
+        left_out = left_out + world_left
         self._result = (ls, owner, light_objects, left_out, notes, seen.copy())
         return self._result
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..core.glossy import GlossyNodes
 from ..render import glsl
-from ..render.faces import culled_first, drawn_radiance, emitter_mesh
+from ..render.faces import culled_first, culled_vertices, drawn_radiance, emitter_mesh
 from . import state
 
 # Blender's names for the GLSL types the shader interface uses.
@@ -338,7 +338,7 @@ def _draw_callback() -> None:
                      exposure=scene.shgrad.exposure, srgb_target=True,
                      geometry_version=preview.geometry_version, radiance_version=preview.radiance_version,
                      glossy=_glossy_for(scene.name, preview), view_origin=_view_origin(view),
-                     culled=c.receivers.culled)
+                     culled=culled_vertices(c.receivers))
         # the emitters the camera sees, with their emission (they move with live light edits)
         e_pos, e_tri, e_rad = _emitters(scene.name, preview)
         if len(e_tri):

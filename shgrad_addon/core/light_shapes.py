@@ -100,3 +100,34 @@ def point_light_radiance(color, energy: float, exposure: float, radius: float, t
         c = c * np.array(temperature_color[:3], dtype=np.float64)
     power = float(energy) * 2.0 ** float(exposure)
     return power / (4.0 * math.pi ** 2 * float(radius) ** 2) * c
+
+
+SUN_DISTANCE = 1e7      # a sun is previewed as a true sphere this far away (scene units)
+SUN_MIN_HALF_ANGLE = 1e-6
+
+
+def sun_light_sphere(axis, angle: float, color, strength: float, exposure: float, temperature_color=None):
+    """(centre (3,), radius, RGB radiance) of the true sphere that stands for a sun light: a disk
+    of angular diameter `angle` in the direction `axis` (the sun's local +Z, opposite to the way
+    its light travels), SUN_DISTANCE from the origin, radiance Strength / (pi sin^2(angle / 2))
+    so that its irradiance at normal incidence is Strength (W/m^2) x colour. Across a scene of
+    size s around the origin its direction varies by s / SUN_DISTANCE and its irradiance by
+    twice that: 2e-6 for a 10 m scene. Angle 0 (a delta light) is the limit of 1e-6 rad."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    half = max(0.5 * float(angle), SUN_MIN_HALF_ANGLE)
+    c = np.array(color[:3], dtype=np.float64)
+    if temperature_color is not None:
+        c = c * np.array(temperature_color[:3], dtype=np.float64)
+    E = float(strength) * 2.0 ** float(exposure)
+    return a * SUN_DISTANCE, SUN_DISTANCE * math.sin(half), E / (math.pi * math.sin(half) ** 2) * c
+
+
+WORLD_RADIUS = 1e11     # a constant world is previewed as a true sphere this large round the origin
+
+
+def world_sphere(radiance):
+    """(centre, radius, radiance) of the true sphere that stands for a world of constant
+    radiance: every receiver (within WORLD_RADIUS of the origin) is inside it and sees the
+    radiance from every direction, as a constant Background lights it."""
+    return np.zeros(3), WORLD_RADIUS, np.asarray(radiance, dtype=np.float64).reshape(3)

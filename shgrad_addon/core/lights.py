@@ -307,7 +307,7 @@ class LightGeometry:
     """Per light of a set in the shared index space (polygons, then spheres): what the plan's
     stiffness model needs. centre (L, 3), bounding radius (L,), unit normal (L, 3; zero for a
     sphere), area (L,: a sphere's is pi r^2, the disk it shows), radiance (L, 3), two_sided
-    (L,), sphere (L,) bool."""
+    (L,), sphere (L,) bool, soft (L,) bool (a soft sphere; False for polygons)."""
     centre: np.ndarray
     radius: np.ndarray
     normal: np.ndarray
@@ -315,11 +315,12 @@ class LightGeometry:
     radiance: np.ndarray
     two_sided: np.ndarray
     sphere: np.ndarray
+    soft: np.ndarray
 
     def take(self, indices) -> "LightGeometry":
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         return LightGeometry(*(getattr(self, f)[idx] for f in ("centre", "radius", "normal", "area", "radiance",
-                                                               "two_sided", "sphere")))
+                                                               "two_sided", "sphere", "soft")))
 
     def __len__(self) -> int:
         return int(self.radius.shape[0])
@@ -334,4 +335,5 @@ def light_geometry(lights: "LightSet") -> LightGeometry:
                          np.concatenate([normal, np.zeros((S, 3))]), np.concatenate([area, np.pi * sp.radii ** 2]),
                          np.concatenate([lights.radiance, sp.radiance]),
                          np.concatenate([lights.two_sided, np.ones(S, bool)]),
-                         np.concatenate([np.zeros(len(lights), bool), np.ones(S, bool)]))
+                         np.concatenate([np.zeros(len(lights), bool), np.ones(S, bool)]),
+                         np.concatenate([np.zeros(len(lights), bool), sp.soft]))

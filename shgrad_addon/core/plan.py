@@ -72,7 +72,7 @@ class Receivers:
     # and the one that is a kind, not a quantity
     CONTINUOUS_FIELDS = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour",
                          "specular_tint", "emission", "emission_back")
-    DISCRETE_FIELDS = ("bsdf", "culled")
+    DISCRETE_FIELDS = ("bsdf", "culled", "doubled")
 
     positions: np.ndarray
     normals: np.ndarray
@@ -98,6 +98,9 @@ class Receivers:
     # Workbench hide its faces from behind; Cycles ignores it). Such faces keep their front
     # side only (core/sides.py) and the renderers cull them (render/faces.py). None: none.
     culled: np.ndarray | None = None
+    # (M,) bool: the vertex belongs to a face shaded on both sides (core/sides.py: the front and
+    # its back copy); the renderers draw such faces culled, so the camera's side shows. None: none.
+    doubled: np.ndarray | None = None
 
     def sample(self, rng, size: int) -> np.ndarray:
         """`size` distinct receiver indices (at most all), drawn by area when known."""
@@ -194,7 +197,7 @@ class BakePlan:
             f"  grid box {np.round(self.lo, 4).tolist()} .. {np.round(self.hi, 4).tolist()}, "
             f"{self.shape[0]} x {self.shape[1]} x {self.shape[2]} nodes, spacing {np.round(self.spacing, 4).tolist()}",
             f"  occupied cells {self.occupied_cells}, stored nodes {self.nodes}",
-            f"  lights: {len(self.kept)} polygons" + (f" and {self.spheres} spheres" if self.spheres else "")
+            f"  lights: {len(self.kept)}" + (f" polygons and {self.spheres} spheres" if self.spheres else "")
             + " evaluated, "
             + (", ".join(f"{len(v)} dropped ({k})" for k, v in self.dropped.items() if len(v)) or "none dropped"),
             f"  stiff (cell, light) pairs {len(self.stiff_pairs)} in "
@@ -600,6 +603,10 @@ def _cell_terms(geometry, lo, spacing, occ):
     # to every direction, A / d^2
     facing = np.where(geometry.sphere[None], np.maximum(d, h), height + half_diag)
     share = lum[None] * np.minimum(2 * np.pi, A[None] * facing / np.maximum(d, h) ** 3)
+    # a cell wholly inside a true sphere (a world) sees the same radiance everywhere: nothing to
+    # interpolate there, so no gap to it
+    inside = (geometry.sphere & ~geometry.soft)[None] & (d + half_diag <= r[None])
+    gap = np.where(inside, np.inf, gap)
     return share, gap, height, lum, A, h, half_diag
 
 

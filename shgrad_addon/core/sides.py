@@ -124,6 +124,12 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
         value = getattr(receivers, f)
         if value is not None:
             setattr(out, f, value[src][order])
+    # both sides of a doubled face are marked: refinement may split the two differently (each
+    # side its own lighting), so the renderers cannot pair them by position; they cull by this
+    doubled = np.zeros(len(src), bool)
+    doubled[copy] = True
+    doubled[M:] = True
+    out.doubled = doubled[order] if receivers.doubled is None else (doubled | receivers.doubled[src])[order]
     if receivers.emission_back is not None:
         # the sides shaded from behind show what the back emits (a one-sided emissive receiver)
         emission = receivers.emission if receivers.emission is not None else np.zeros_like(receivers.emission_back)
@@ -264,11 +270,12 @@ def _closed(positions: np.ndarray, tri: np.ndarray) -> bool:
 
 def _contains_a_light(lights: LightSet, positions: np.ndarray, tri: np.ndarray) -> bool:
     """Does any light's centroid (a sphere's centre) lie inside this closed mesh (winding number
-    over 1/2)?"""
+    over 1/2)? A sphere larger than the mesh (a world, a sun far away) is not inside it."""
     if lights.light_count == 0:
         return False
-    c = np.concatenate([polygon_geometry(lights)[1], lights.spheres.centres])
     lo, hi = positions[tri].min(axis=(0, 1)), positions[tri].max(axis=(0, 1))
+    small = lights.spheres.radii < np.linalg.norm(hi - lo)
+    c = np.concatenate([polygon_geometry(lights)[1], lights.spheres.centres[small]])
     inside_box = np.flatnonzero(np.all((c >= lo) & (c <= hi), axis=1))
     for j in inside_box.tolist():
         a, b, d = (positions[tri[:, k]] - c[j] for k in range(3))

@@ -14,11 +14,20 @@ import numpy as np
 _MIX = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9], dtype=np.uint64)
 
 
+def culled_vertices(receivers):
+    """Per vertex (bool), or None: whose faces the renderers cull -- a material's Backface
+    Culling (Receivers.culled) and both sides of a face shaded on both (Receivers.doubled)."""
+    masks = [m for m in (getattr(receivers, "culled", None), getattr(receivers, "doubled", None)) if m is not None]
+    if not masks:
+        return None
+    return masks[0] if len(masks) == 1 else masks[0] | masks[1]
+
+
 def culled_first(positions, triangles, culled=None) -> tuple[np.ndarray, int]:
     """(triangles reordered as uint32, k): the first k triangles are drawn with back-face
     culling, the rest without. Culled are the faces drawn on both sides (another triangle covers
-    the same vertex positions with the opposite winding) and those of `culled` vertices (per
-    vertex, bool: a material with Backface Culling, Receivers.culled; True: every triangle).
+    the same vertex positions with the opposite winding) and those all of whose vertices are
+    `culled` (per vertex, bool: culled_vertices; True: every triangle).
     Vertices are welded by a 64-bit hash of their exact coordinates: meshes without two vertices
     at one place (most dense meshes) cost one sort of the hashes."""
     tri = np.ascontiguousarray(triangles, dtype=np.int64).reshape(-1, 3)
@@ -26,7 +35,7 @@ def culled_first(positions, triangles, culled=None) -> tuple[np.ndarray, int]:
         return tri.astype(np.uint32), len(tri)
     sided = _two_sided(positions, tri)
     if culled is not None and len(tri):
-        sided |= np.asarray(culled, dtype=bool)[tri].any(axis=1)
+        sided |= np.asarray(culled, dtype=bool)[tri].all(axis=1)
     k = int(sided.sum())
     if k == 0:
         return tri.astype(np.uint32), 0

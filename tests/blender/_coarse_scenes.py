@@ -37,7 +37,9 @@ Scenes (SCENES maps name -> builder):
                            specular shows (reported, not asserted)
   point_lights             the 8 m plane floor and a cube under three point lights (Soft
                            Falloff radius 0.1 m, a true sphere of 0.3 m, radius 0)
-  factory_default          Blender's factory startup scene (cube, point light, camera)
+  factory_default          Blender's factory startup scene (cube, point light, camera, grey world)
+  sun_floor                the plane floor and the cube under a sun (default angle)
+  world_floor              the plane floor and the cube under a constant world and an Area light
   room                     an interior of single quads (floor, four walls, ceiling, normals
                            inward), a UV sphere and a cube on the floor, a rectangle Area
                            light under the ceiling, a disk Area light near a wall, two
@@ -333,6 +335,40 @@ def point_lights(resolution=FLOOR_RES):
     return _finish("point_lights", cam, "4-vertex floor + cube, 3 point lights (soft r 0.1, sphere r 0.3, r 0)")
 
 
+def sun_floor(resolution=FLOOR_RES):
+    """The 8 m plane floor and the cube under a sun as bpy.ops.object.light_add makes it (its
+    default angle), Strength 3, 50 degrees up from the horizon."""
+    reset()
+    plane("Floor", principled("Floor", (0.8, 0.8, 0.8), specular=0.0), size=8.0)
+    cube("Cube", principled("Cube", (0.6, 0.7, 0.8), specular=0.0), size=1.0, location=(1.2, 0.8, 0.5),
+         rotation=(0, 0, 0.5))
+    bpy.ops.object.light_add(type='SUN', location=(0, 0, 5), rotation=(math.radians(40), 0, math.radians(30)))
+    ob = bpy.context.active_object
+    ob.name = ob.data.name = "Sun"
+    ob.data.energy, ob.data.color = 3.0, (1.0, 0.95, 0.9)
+    cam = camera((0.0, -4.2, 7.6), (0.0, 0.3, 0.0), resolution, lens=44.0)
+    return _finish("sun_floor", cam, "4-vertex floor + cube under a sun (default angle, strength 3)")
+
+
+def world_floor(resolution=FLOOR_RES):
+    """The 8 m plane floor and the cube under a constant-colour world (Background (0.3, 0.4,
+    0.5), strength 1) and the rectangle Area light of floor_lights."""
+    reset()
+    plane("Floor", principled("Floor", (0.8, 0.8, 0.8), specular=0.0), size=8.0)
+    cube("Cube", principled("Cube", (0.6, 0.7, 0.8), specular=0.0), size=1.0, location=(1.2, 0.8, 0.5),
+         rotation=(0, 0, 0.5))
+    area_light("Rect", "RECTANGLE", 1.2, 250.0, (1.6, -1.4, 1.5), size_y=0.4, rotation=(0, 0, 0.3))
+    world = bpy.data.worlds.new("Sky blue")
+    if world.node_tree is None:          # Blender 4.x makes a world's tree on demand
+        world.use_nodes = True
+    bg = world.node_tree.nodes["Background"]
+    bg.inputs["Color"].default_value = (0.3, 0.4, 0.5, 1.0)
+    bg.inputs["Strength"].default_value = 1.0
+    bpy.context.scene.world = world
+    cam = camera((0.0, -4.2, 7.6), (0.0, 0.3, 0.0), resolution, lens=44.0)
+    return _finish("world_floor", cam, "4-vertex floor + cube, a constant-colour world and an Area light")
+
+
 def factory_default(resolution=(80, 60)):
     """Blender's factory startup scene as it opens: the default cube (default Principled
     material), its 1000 W point light and its camera; nothing added but a smaller render size."""
@@ -346,6 +382,8 @@ def factory_default(resolution=(80, 60)):
 SCENES = {
     "point_lights": point_lights,
     "factory_default": factory_default,
+    "sun_floor": sun_floor,
+    "world_floor": world_floor,
     "floor_lights": floor_lights,
     "floor_lights_subdivided": floor_lights_subdivided,
     "cornell_box_in": cornell_box_in,

@@ -128,6 +128,48 @@ def reasons(cs):
 
 # --------------------------------------------------------------------------- conversions
 
+def test_a_sun_becomes_a_far_true_sphere_of_its_angle_and_irradiance(collect_fresh):
+    """Strength (W/m^2 at normal incidence) / (pi sin^2(angle / 2)) x colour, from the direction
+    its local +Z points to, SUN_DISTANCE away; irradiance at the origin by the cap's formula."""
+    from shgrad_addon.core.light_shapes import SUN_DISTANCE
+
+    sun = other_light("Sun", "SUN")
+    sun.rotation_euler = (math.radians(30), 0.0, 0.0)
+    sun.data.energy, sun.data.angle, sun.data.color = 2.5, math.radians(1.0), (1.0, 0.9, 0.8)
+    cs = _collect()
+    sp = cs.lights.spheres
+    assert len(sp) == 1 and not sp.soft[0]
+    axis = np.array(sun.matrix_world)[:3, 2]
+    np.testing.assert_allclose(sp.centres[0], axis * SUN_DISTANCE, rtol=1e-6)   # (matrix_world is float32)
+    sin_half = sp.radii[0] / np.linalg.norm(sp.centres[0])
+    np.testing.assert_allclose(sin_half, math.sin(0.5 * sun.data.angle), rtol=1e-12)   # (angle as stored)
+    np.testing.assert_allclose(sp.radiance[0] * math.pi * sin_half ** 2, 2.5 * np.array(sun.data.color, np.float64), rtol=1e-12)
+
+
+def test_a_constant_world_is_a_sphere_round_everything_and_others_are_left_out(collect_fresh):
+    world = bpy.data.worlds.new("W")
+    if world.node_tree is None:          # Blender 4.x makes a world's tree on demand
+        world.use_nodes = True
+    bg = world.node_tree.nodes["Background"]
+    bg.inputs["Color"].default_value = (0.2, 0.3, 0.4, 1.0)
+    bg.inputs["Strength"].default_value = 2.0
+    bpy.context.scene.world = world
+    cs = _collect()
+    sp = cs.lights.spheres
+    assert cs.world_previewed and len(sp) == 1 and not sp.soft[0] and sp.radii[0] >= 1e10
+    np.testing.assert_allclose(sp.radiance[0], [0.4, 0.6, 0.8], rtol=1e-6)
+    # a sky texture drives the colour: left out, named, and the Cycles reference detaches it
+    sky = world.node_tree.nodes.new("ShaderNodeTexSky")
+    world.node_tree.links.new(sky.outputs["Color"], bg.inputs["Color"])
+    cs = _collect()
+    assert not cs.world_previewed and len(cs.lights.spheres) == 0
+    assert "Sky" in reasons(cs)["World 'W'"]
+    world.node_tree.links.remove(bg.inputs["Color"].links[0])
+    world.cycles_visibility.diffuse = False
+    cs = _collect()
+    assert not cs.world_previewed and "diffuse" in reasons(cs)["World 'W'"]
+
+
 def test_a_point_light_becomes_a_sphere_of_its_radius_power_and_falloff(collect_fresh):
     """Radius, Soft Falloff, colour x power / (4 pi^2 r^2) (core/light_shapes.py; the radiance
     is pinned against Cycles in test_coarse_vs_cycles), the object's position; radius 0 becomes
@@ -397,8 +439,7 @@ def test_mirrored_area_light_emits_along_transformed_minus_z(collect_fresh):
 
 
 def test_non_polygonal_narrow_portal_zero_and_invisible_lights_are_left_out(collect_fresh):
-    for kind in ("SPOT", "SUN"):
-        other_light(kind.title(), kind)
+    other_light("Spot", "SPOT")
     area_light("Narrow", spread=math.radians(60))
     area_light("Off", energy=0.0)
     area_light("Black", color=(0, 0, 0))
@@ -407,7 +448,7 @@ def test_non_polygonal_narrow_portal_zero_and_invisible_lights_are_left_out(coll
     area_light("Ok")
     cs = _collect()
     r = reasons(cs)
-    assert r["Spot"] == r["Sun"] == NOT_POLYGONAL
+    assert r["Spot"] == NOT_POLYGONAL
     assert "spread" in r["Narrow"] and r["Off"] == r["Black"] == ZERO_STRENGTH
     assert "portal" in r["Portal"] and "diffuse" in r["Ghost"]
     assert cs.light_objects == ["Ok"]
@@ -542,7 +583,7 @@ def test_collect_lights_matches_collect_scene(collect_fresh):
     quad("Panel", materials=[emission((1, 0.5, 0.5), 2.0)], location=(0, 0, 2))
     area_light("A")
     other_light("P", "POINT")
-    other_light("S", "SUN")
+    other_light("S", "SPOT")
     cs = _collect()
     lights, owner, objs, left, _, _ = collect_lights(bpy.context.evaluated_depsgraph_get())
     np.testing.assert_array_equal(lights.vertices, cs.lights.vertices)

@@ -128,7 +128,8 @@ def _random_edit(rng, mats, counter):
     objs = _lights()
     kinds = ["move", "rotate", "scale", "area_power", "area_colour", "area_shape", "strength", "colour",
              "add_area", "add_quad", "delete", "hide", "hide_viewport", "rename", "swap_material",
-             "mesh_vertex", "visible_diffuse", "visible_camera", "frame", "parent", "point_radius"]
+             "mesh_vertex", "visible_diffuse", "visible_camera", "frame", "parent", "point_radius", "world",
+             "sun"]
     kind = kinds[rng.integers(len(kinds))]
     if not objs and kind not in ("add_area", "add_quad", "frame"):
         kind = "add_area"
@@ -187,6 +188,23 @@ def _random_edit(rng, mats, counter):
         me.update()
     elif kind == "visible_diffuse":
         ob.visible_diffuse = not ob.visible_diffuse
+    elif kind == "world":               # a constant world is a sphere round everything
+        sc = bpy.context.scene
+        if sc.world is None or rng.random() < 0.3:
+            w = bpy.data.worlds.new(f"World{counter}")
+            if w.node_tree is None:      # Blender 4.x makes a world's tree on demand
+                w.use_nodes = True
+            sc.world = w if sc.world is None else None
+        if sc.world is not None:
+            sc.world.node_tree.nodes["Background"].inputs["Strength"].default_value = float(rng.uniform(0, 2))
+    elif kind == "sun":
+        suns = [o for o in objs if o.type == "LIGHT" and o.data.type == "SUN"]
+        if suns:
+            suns[0].rotation_euler = tuple(rng.uniform(-0.8, 0.8, 3))
+            suns[0].data.energy = float(rng.uniform(0, 4))
+        else:
+            ob = bpy.data.objects.new(f"Sun{counter}", bpy.data.lights.new(f"Sun{counter}", 'SUN'))
+            bpy.context.scene.collection.objects.link(ob)
     elif kind == "point_radius" and points:
         ld = points[rng.integers(len(points))].data
         ld.shadow_soft_size = float(rng.choice([0.0, 0.05, 0.3]))

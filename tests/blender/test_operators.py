@@ -131,7 +131,9 @@ def test_a_scene_without_lights_reports_an_error_and_keeps_the_preview(scene):
     snapshot = before.radiance.copy()
     for name in ("Glow0", "Glow1", "Glow2", "Area"):
         bpy.data.objects.remove(bpy.data.objects[name])
-    bpy.ops.object.light_add(type='SUN', location=(0, 0, 2))   # not previewed (yet)
+    narrow = bpy.data.lights.new("Narrow", 'AREA')
+    narrow.spread = 1.0                                        # a narrow spread: not previewed
+    scene.collection.objects.link(bpy.data.objects.new("Narrow", narrow))
     bpy.context.view_layer.update()
     with pytest.raises(RuntimeError, match="no previewable lights"):
         bpy.ops.shgrad.bake()
@@ -206,7 +208,9 @@ def test_panel_shows_settings_buttons_and_what_the_plan_decided(scene):
     before = H.draw_panel()
     assert "op shgrad.bake" in before and "No preview baked" in before
     bpy.ops.object.light_add(type='POINT', location=(0, 0, 3))
-    bpy.ops.object.light_add(type='SUN', location=(0, 0, 3))
+    narrow = bpy.data.lights.new("Narrow", 'AREA')
+    narrow.spread = 1.0                                       # a narrow spread: not previewed
+    scene.collection.objects.link(bpy.data.objects.new("Narrow", narrow))
     bpy.context.view_layer.update()
     bpy.ops.shgrad.bake()
     text = "\n".join(H.draw_panel())
@@ -214,7 +218,7 @@ def test_panel_shows_settings_buttons_and_what_the_plan_decided(scene):
         assert f"prop {prop}" in text
     assert "Lights: 5 found, 5 previewed, 1 objects left out" in text
     assert "4 polygons (emissive faces, area lights), 1 point lights (spheres)" in text
-    assert "Sun" in text                          # the sun is listed as not previewed, with the reason
+    assert "Narrow" in text                       # listed as not previewed, with the reason
     for word in ("Grid:", "Memory:", "Bake:", "Estimated error:", "SH order"):
         assert word in text
 
