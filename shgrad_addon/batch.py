@@ -64,6 +64,8 @@ Blender's (world space, radiance as Cycles renders it); floats are float64.
   spheres_centres (S, 3), spheres_radii (S,) > 0, spheres_radiance (S, 3), spheres_soft (S,) bool:
                           the point lights the grid holds, as uniform spheres (soft:
                           Cycles' Soft Falloff, core/lights.py Spheres); version 2
+  environment (Q, 3):     SH coefficients (this convention) of a world that is not constant,
+                          the same incident radiance at every point; Q = 0: none; version 2
   receiver_positions (M, 3), receiver_normals (M, 3), receiver_albedo (M, 3),
   receiver_triangles (T, 3) uint32: the preview mesh's triangles (every index < M): the
                           collected receivers on their lit sides and refined (core/refine.py)
@@ -111,7 +113,7 @@ CACHE_FORMAT = "shgrad-lighting-cache"
 CACHE_VERSION = 2
 # versions this reader loads, with the arrays a version lacks (loaded as zeros of their shape)
 CACHE_VERSIONS_READ = {1: ("receiver_emission", "spheres_centres", "spheres_radii", "spheres_radiance",
-                           "spheres_soft"), 2: ()}
+                           "spheres_soft", "environment"), 2: ()}
 SH_CONVENTION = ("real orthonormal SH, no Condon-Shortley phase, index i = l*l + l + m, "
                  "incident radiance over the whole sphere (no horizon clipping)")
 BLOCK_NAMES = ("value", "d/dx", "d/dy", "d/dz")
@@ -140,6 +142,8 @@ CACHE_ARRAYS = {
     "spheres_radii": ("f", ("S",), ("> 0", lambda a, d: a > 0)),
     "spheres_radiance": ("f", ("S", 3), None),
     "spheres_soft": ("b", ("S",), None),
+    "environment": ("f", ("Q", 3), ("Q = 0 or a square <= 256", lambda a, d: np.full(a.shape, a.shape[0] in
+                                                                                  {k * k for k in range(17)}))),
     "receiver_positions": ("f", ("M", 3), None),
     "receiver_normals": ("f", ("M", 3), None),
     "receiver_albedo": ("f", ("M", 3), None),
@@ -372,6 +376,7 @@ def write_cache(path, bake, radiance, *, triangles=None, meta: dict | None = Non
         lights_radiance=lights.radiance, lights_two_sided=np.asarray(lights.two_sided, bool),
         spheres_centres=lights.spheres.centres, spheres_radii=lights.spheres.radii,
         spheres_radiance=lights.spheres.radiance, spheres_soft=np.asarray(lights.spheres.soft, bool),
+        environment=np.zeros((0, 3)) if lights.environment is None else lights.environment,
         receiver_positions=rec.positions, receiver_normals=rec.normals, receiver_albedo=rec.albedo,
         receiver_triangles=tris, receiver_radiance=np.asarray(radiance, np.float64),
         receiver_emission=np.zeros_like(rec.positions) if rec.emission is None else rec.emission)
@@ -489,6 +494,8 @@ def load_cache(path) -> LightingCache:
         if len(d.get("spheres_radii", ())):
             lights = lights.with_spheres(Spheres.of(d["spheres_centres"], d["spheres_radii"], d["spheres_radiance"],
                                                     d["spheres_soft"]))
+        if len(d.get("environment", ())):
+            lights = lights.with_environment(d["environment"])
     except (ValueError, TypeError) as exc:   # core's InvalidInputError / InvalidTypeError: a degenerate polygon
         raise bad(f"arrays 'lights_*': expected valid light polygons, found: {exc}") from exc
     return LightingCache(

@@ -101,6 +101,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from ..core.environment import project_equirect
 from ..core.errors import InvalidInputError
 from ..core.light_shapes import (area_light_polygon, area_light_radiance, disk_side_count,  # noqa: F401
                                  point_light_radiance, polygon_shape, sun_light_sphere, transform,
@@ -115,6 +116,7 @@ NOT_POLYGONAL = "not polygonal: not previewed"
 # A point light of radius 0 (a delta light in Cycles) becomes a sphere this small, relative to
 # its distance from the scene's origin or 1 unit: the kernel is exact for caps far smaller
 POINT_RADIUS_FLOOR = 1e-6
+ENVIRONMENT_BANDS = 16     # a world map's SH bands (the most any plan uses)
 ZERO_STRENGTH = "zero strength"
 # A face is kept whole when no vertex leaves its Newell plane by more than this
 # fraction of its size (the kernel refuses beyond 1e-6; float32 meshes rotated in
@@ -565,19 +567,19 @@ def _area_light_radiance(light, area):
 
 
 
-def world_radiance(scene, left_out: list | None = None):
-    """RGB radiance of the scene's world when it is the same in every direction (a Background
-    of constant colour and strength; no node tree: its colour), or None: no world, black, or
-    left out, the reason appended to `left_out` (sky and environment textures, mixes, not
-    visible to diffuse rays)."""
+def world_light(scene, left_out: list | None = None):
+    """How the scene's world lights the preview: ("constant", RGB radiance) when its radiance is
+    the same in every direction (a Background of constant colour and strength; no node tree:
+    its colour), ("map", world) for any other surface (sky and environment textures, mixes:
+    rendered and projected to SH, blender/world_probe.py), or None: no world, none visible to
+    diffuse rays (the reason appended to `left_out`), no surface, or black."""
     left_out = [] if left_out is None else left_out
     world = getattr(scene, "world", None)
     if world is None:
         return None
-    name = f"World '{world.name}'"
     vis = getattr(world, "cycles_visibility", None)
     if vis is not None and not getattr(vis, "diffuse", True):
-        left_out.append((name, "not visible to diffuse rays (World > Ray Visibility)"))
+        left_out.append((f"World '{world.name}'", "not visible to diffuse rays (World > Ray Visibility)"))
         return None
     tree = world.node_tree    # (use_nodes is deprecated in Blender 5: a world with a tree uses it)
     if tree is None:
@@ -589,21 +591,13 @@ def world_radiance(scene, left_out: list | None = None):
         node = link.from_node if link is not None else None
         if node is None:
             return None
-        if node.bl_idname != "ShaderNodeBackground":
-            left_out.append((name, f"its surface is '{node.name}' ({node.bl_idname}): only a Background "
-                                        f"of constant colour is previewed"))
-            return None
-        colour, strength = node.inputs["Color"], node.inputs["Strength"]
-        driven = [i.name for i in (colour, strength) if i.is_linked]
-        if driven:
-            src = (colour if colour.is_linked else strength).links[0].from_node
-            left_out.append((name, f"its Background {' and '.join(driven)} comes from '{src.name}' "
-                                        f"({src.bl_idname}): only a constant colour is previewed"))
-            return None
-        L = np.array(colour.default_value[:3], dtype=np.float64) * float(strength.default_value)
+        if node.bl_idname != "ShaderNodeBackground" or any(node.inputs[k].is_linked for k in ("Color", "Strength")):
+            return ("map", world)
+        L = np.array(node.inputs["Color"].default_value[:3], dtype=np.float64) * \
+            float(node.inputs["Strength"].default_value)
     if not np.all(np.isfinite(L)) or not np.any(L != 0):
         return None
-    return L
+    return ("constant", L)
 
 
 def light_set_of_objects(verts, counts, radiance, two_sided, owner, object_names, where) -> LightSet:
@@ -800,14 +794,33 @@ class _Collector:
         self.s_soft.append(False)
 
     world_previewed = False
+    environment = None          # (E*E, 3) SH of a world that is not constant (world_light "map")
+    render_worlds = True        # may render a world map (False: live updates use the cached map only)
 
     def world(self, scene):
-        """The scene's world, when its radiance is the same in every direction (a Background of
-        constant colour and strength): a true sphere of WORLD_RADIUS round the origin that every
-        receiver is inside of (radiance L from every direction; light_shapes.world_sphere).
-        Other worlds (sky, environment textures, mixes) are left out, named."""
-        w = world_radiance(scene, self.left_out)
-        if w is not None:
+        """The scene's world as a light (world_light): a constant one as a true sphere of
+        WORLD_RADIUS round the origin that every receiver is inside of (radiance L from every
+        direction; light_shapes.world_sphere); any other as an environment, its map rendered by
+        Cycles and projected to SH (blender/world_probe.py, core/environment.py)."""
+        kind = world_light(scene, self.left_out)
+        if kind is not None and kind[0] == "map":
+            from . import world_probe
+            world = kind[1]
+            if not self.render_worlds and not world_probe.cached(world):
+                self.left_out.append((f"World '{world.name}'", "changed since the bake: bake again to preview it"))
+                return
+            try:
+                image = world_probe.render_world_map(world)
+            except Exception as exc:   # a render failure loses the world light, not the bake
+                self.left_out.append((f"World '{world.name}'", f"its map could not be rendered ({exc})"))
+                return
+            self.environment = project_equirect(image, ENVIRONMENT_BANDS)
+            self.world_previewed = True
+            self.note(f"World '{world.name}': previewed from a {image.shape[1]} x {image.shape[0]} Cycles map, "
+                      f"{ENVIRONMENT_BANDS} bands")
+            return
+        if kind is not None:
+            w = kind[1]
             self.world_previewed = True
             centre, radius, L = world_sphere(w)
             self.s_centre.append(centre)
@@ -1074,6 +1087,10 @@ class _Collector:
 
     # -- results
     def lightset(self):
+        ls, owner, seen = self._lightset()
+        return ls.with_environment(self.environment), owner, seen
+
+    def _lightset(self):
         spheres = self.spheres()
         if not self.l_verts:
             return LightSet.empty().with_spheres(spheres or Spheres.none()), np.zeros(0, np.int64), np.zeros(0, bool)
@@ -1116,7 +1133,9 @@ def _digest(*arrays) -> bytes:
 
 def _light_key(ls: LightSet) -> bytes:
     sp = ls.spheres
-    return _digest(ls.vertices, ls.counts, ls.radiance, ls.two_sided, sp.centres, sp.radii, sp.radiance, sp.soft)
+    env = [] if ls.environment is None else [ls.environment]
+    return _digest(ls.vertices, ls.counts, ls.radiance, ls.two_sided, sp.centres, sp.radii, sp.radiance, sp.soft,
+                   *env)
 
 
 def collect_lights(depsgraph, *, polygon_tolerance: float = 1e-3):
@@ -1124,6 +1143,7 @@ def collect_lights(depsgraph, *, polygon_tolerance: float = 1e-3):
 
     Meshes whose materials cannot emit are not converted at all."""
     c = _Collector(depsgraph, polygon_tolerance, want_receivers=False)
+    c.render_worlds = False     # (live updates: the bake rendered the world's map; a changed one waits)
     c.run()
     ls, owner, seen = c.lightset()
     return ls, owner, c.light_objects, c.left_out, c.notes, seen

@@ -11,10 +11,9 @@ image to be comparable, every other path must be switched off (STACK.md,
   - all bounces 0, caustics off, no clamping: direct light only;
   - ``visible_shadow = False`` on every geometry object when the preview is
     unshadowed, so no surface blocks a light;
-  - the world only as the preview has it: a constant-colour world lights the
-    preview (collect.world_radiance) and stays; any other world is detached for
-    the render (the preview has no light from it); the film is transparent,
-    which also gives a coverage alpha;
+  - the world only when the preview lights with it (collect.world_light: a
+    world visible to diffuse rays with a surface); otherwise it is detached;
+    the film is transparent, which also gives a coverage alpha;
   - Standard view transform, no look, exposure 0, gamma 1, no curves, film
     exposure 1, no compositor, no sequencer, no motion blur, no depth of
     field, no border crop. The EXR holds scene-linear values.
@@ -41,7 +40,7 @@ import bpy
 import numpy as np
 
 from ..core.errors import ShgradError
-from .collect import world_radiance
+from .collect import world_light
 
 __all__ = ["render_reference", "ReferenceRenderError", "REFERENCE_NOTES"]
 
@@ -50,8 +49,7 @@ GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
 REFERENCE_NOTES = (
     "Cycles reference: direct light only (all bounces 0, caustics off), BOX filter width 1, "
     "Standard view transform, fixed seed, no adaptive sampling or denoising",
-    "the world is kept only when the preview lights with it (a constant Background colour); "
-    "otherwise it is detached for the reference render",
+    "the world is kept when the preview lights with it, else detached for the reference render",
 )
 
 
@@ -134,7 +132,7 @@ def render_reference(scene, samples: int, *, resolution_percentage: int | None =
         o.set(v, "exposure", 0.0)
         o.set(v, "gamma", 1.0)
         o.set(v, "use_curve_mapping", False)
-        if world_radiance(scene) is None:   # the preview has no light from this world
+        if world_light(scene) is None:   # the preview has no light from this world
             o.set(scene, "world", None)
         cam = scene.camera.data
         if getattr(cam, "dof", None) is not None:

@@ -111,7 +111,7 @@ class LightCache:
         self.hidden: list = []               # scan_hidden's left_out entries
         self.instancing: set = set()         # pointers of objects/data/materials that instanced lights depend on
         self.full_rebuilds = 0               # for tests and the bench
-        self.world = (None, [], 0)          # the world sphere, why it is left out, the world pointer
+        self.world = (None, [], 0, None)     # the world's sphere, why left out, its pointer, its environment
         self.patched_objects = 0             # entries re-collected by the latest update
         self.last = "full"                   # what the latest update did: 'none', 'patch', 'full', 'scene'
         self._flat = None                    # (verts, counts, rad, two, seen, offsets) of self.order
@@ -196,10 +196,12 @@ class LightCache:
     def _collect_world(self, c, depsgraph) -> None:
         """The world's sphere (collect's world: a constant Background) and why it is left out."""
         c.s_centre, c.s_radius, c.s_rad, c.s_soft = [], [], [], []
-        c.left_out = []
+        c.left_out, c.environment = [], None
+        c.render_worlds = False     # (a depsgraph handler must not render: the bake's map is cached)
         c.world(depsgraph.scene)
         world = getattr(depsgraph.scene, "world", None)
-        self.world = (c.spheres(), list(c.left_out), world.as_pointer() if world is not None else 0)
+        self.world = (c.spheres(), list(c.left_out), world.as_pointer() if world is not None else 0,
+                      c.environment)
 
     @staticmethod
     def _instance_deps(inst, obj) -> set:
@@ -492,12 +494,13 @@ class LightCache:
             ls = LightSet.empty()
         else:
             ls = _collect.light_set_of_objects(verts, counts, rad, two, owner, light_objects, where)
-        world_spheres, world_left, _ = self.world
+        world_spheres, world_left, _, world_env = self.world
         spheres = ([world_spheres] if world_spheres is not None else []) + \
             [self.entries[p].spheres for p in self.order if self.entries[p].spheres is not None]
         if spheres:
             ls = ls.with_spheres(Spheres.concatenate(*spheres))
         left_out = left_out + world_left
+        ls = ls.with_environment(world_env)
         self._result = (ls, owner, light_objects, left_out, notes, seen.copy())
         return self._result
 

@@ -293,14 +293,33 @@ class SHGrid:
             if factors is not None:
                 factors.nodes[:, :4] = 0.0
             return (0.0, 0.0, 0.0)
+        if len(lights) == 0 and len(lights.spheres) == 0:   # an environment alone
+            if not accumulate:
+                blocks[:, :4] = 0.0
+            self._add_environment(blocks, lights.environment)
+            return (0.0, 0.0, 0.0)
         args = (lights._handle, self._positions(), self.order, blocks)
         kwargs = dict(grads=True, accumulate=accumulate, threads=int(self._opts.get("threads") or 0),
                       isa=self._opts.get("isa"), **({} if sq_norms is None else dict(sq_norms=sq_norms)),
                       **({} if factors is None else dict(factor_nodes=factors.nodes, mix=factors.mix)))
         if blocks.shape[0] * lights.light_count < _INTERRUPTIBLE_PAIRS:
-            return _native.call("eval_nodes", *args, job=job, **kwargs)
-        return _native.call_interruptibly("eval_nodes", *args, job=job if job is not None else _native.new_job(),
-                                          **kwargs)
+            out = _native.call("eval_nodes", *args, job=job, **kwargs)
+        else:
+            out = _native.call_interruptibly("eval_nodes", *args, job=job if job is not None else _native.new_job(),
+                                             **kwargs)
+        self._add_environment(blocks, lights.environment)
+        return out
+
+    def _add_environment(self, blocks: np.ndarray, environment) -> None:
+        """An environment's coefficients (the same at every point, no gradient) into block 0 of
+        every node (channel-major, as the kernel writes it); the Hermite interpolant of a
+        constant is that constant, so every interpolation carries it exactly."""
+        if environment is None:
+            return
+        nc = self.order ** 2
+        env = np.zeros((nc, 3))
+        env[:min(nc, len(environment))] = environment[:nc]
+        blocks[:, 0, :3 * nc] += env.T.reshape(-1)[None, :]
 
     def _evaluate(self, lights: LightSet, job=None, cross: bool = True, sq_norms=None, factors=None) -> np.ndarray:
         """Node blocks for `lights`: kernel values and gradients, then (cross=True,
@@ -610,9 +629,23 @@ class SHGrid:
             raise InvalidInputError(f"change must be a float64 array of shape ({K}, 4, 3, {N})")
         removed, added = _polygon_difference(self.lights, lights)
         s_removed, s_added = sphere_difference(self.lights.spheres, lights.spheres)
-        if not removed and not added and not s_removed and not s_added:
+        env_delta = _environment_difference(self.lights.environment, lights.environment, self.order)
+        if not removed and not added and not s_removed and not s_added and env_delta is None:
             self.lights = lights
             return 0
+        if env_delta is not None:
+            # the same change at every node: added to the values; every cell moved by it, so the
+            # change bound says so and no colour-factor change is kept (the next shade is full)
+            self._node_blocks[:, 0, :3 * N * N] += env_delta.T.reshape(-1)[None, :]
+            if change is not None:
+                bands = np.sqrt(np.stack([np.square(env_delta[l * l:(l + 1) ** 2]).sum(0) for l in range(N)], 1))
+                change[:, 0] += bands[None]
+            self._cross_stale = True
+            keep_change = False
+            if not removed and not added and not s_removed and not s_added:
+                self.lights = lights
+                self.last_change = None
+                return 1
         self.last_change = None
         # new minus old, as one light set (the removed ones' radiance negated)
         (v_old, c_old, r_old, t_old), (v_new, c_new, r_new, t_new) = self.lights.arrays(removed), lights.arrays(added)
@@ -657,7 +690,7 @@ class SHGrid:
             self.rebuild(job)   # (the nodes moved by more than the kept change: none is kept)
         else:
             self.last_change = factors
-        return len(removed) + len(added) + len(s_removed) + len(s_added)
+        return len(removed) + len(added) + len(s_removed) + len(s_added) + (env_delta is not None)
 
     def cell_corner_slots(self, cells: np.ndarray) -> np.ndarray:
         """(C, 8) rows in the node arrays of the 8 corners of each flat cell index (all stored
@@ -801,3 +834,18 @@ def sphere_difference(old: Spheres, new: Spheres):
         else:
             added.append(j)
     return sorted(i for b in pool.values() for i in b), added
+
+
+def _environment_difference(old, new, order: int):
+    """(N*N, 3) new minus old environment at `order` bands, or None when they are the same."""
+    if old is None and new is None:
+        return None
+    nc = order * order
+    a, b = np.zeros((nc, 3)), np.zeros((nc, 3))
+    if old is not None:
+        a[:min(nc, len(old))] = old[:nc]
+    if new is not None:
+        b[:min(nc, len(new))] = new[:nc]
+    if old is not None and new is not None and np.array_equal(a, b):
+        return None
+    return b - a

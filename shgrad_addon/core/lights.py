@@ -92,6 +92,24 @@ def _no_spheres() -> Spheres:
     return _NO_SPHERES
 
 
+MAX_ENVIRONMENT_BANDS = 16
+
+
+def _environment_array(environment) -> np.ndarray | None:
+    """An environment's SH coefficients, validated: (E*E, 3), 1 <= E <= 16, finite; or None."""
+    if environment is None:
+        return None
+    env = np.array(environment, dtype=np.float64)
+    E = int(round(np.sqrt(env.shape[0]))) if env.ndim == 2 else 0
+    if env.ndim != 2 or env.shape[1] != 3 or E * E != env.shape[0] or not 1 <= E <= MAX_ENVIRONMENT_BANDS:
+        raise InvalidInputError(f"environment must be (E*E, 3) SH coefficients, 1 <= E <= {MAX_ENVIRONMENT_BANDS}, "
+                                f"got shape {env.shape}")
+    if not np.all(np.isfinite(env)):
+        raise InvalidInputError("environment coefficients must be finite")
+    env.setflags(write=False)
+    return env
+
+
 @dataclass(frozen=True, eq=False)
 class LightSet:
     """P planar polygons with RGB radiance.
@@ -112,9 +130,13 @@ class LightSet:
     two_sided: np.ndarray
     _handle: object = field(repr=False, compare=False)
     spheres: Spheres = field(default_factory=_no_spheres)
+    # (E*E, 3) SH coefficients (this package's convention) of incident radiance that is the same at
+    # every point: a world of any node tree, projected (core/environment.py). None: no such light.
+    environment: np.ndarray | None = None
 
     @classmethod
-    def from_polygons(cls, vertices, counts, radiance, two_sided=False, spheres: Spheres | None = None) -> "LightSet":
+    def from_polygons(cls, vertices, counts, radiance, two_sided=False, spheres: Spheres | None = None,
+                      environment=None) -> "LightSet":
         """Validates and prepares polygons; raises InvalidInputError (a ValueError) naming the polygon."""
         verts = xyz_array(np.reshape(vertices, (-1, 3)) if np.size(vertices) == 0 else vertices, "vertices")
         cnt = real_array(counts, "counts", dtype=np.int64)
@@ -146,13 +168,14 @@ class LightSet:
         handle = _native.call("lightset_create", verts, cnt32, rad, two.view(np.uint8))
         for a in (verts, cnt32, rad, two):
             a.setflags(write=False)
+        env = _environment_array(environment)
         if spheres is None or len(spheres) == 0:
-            return cls(verts, cnt32, rad, two, handle)
+            return cls(verts, cnt32, rad, two, handle, _no_spheres(), env)
         if not isinstance(spheres, Spheres):
             raise InvalidInputError(f"spheres must be a Spheres, got {type(spheres).__name__}")
         _native.call("lightset_add_spheres", handle, spheres.centres, spheres.radii, spheres.radiance,
                      spheres.soft.view(np.uint8))
-        return cls(verts, cnt32, rad, two, handle, spheres)
+        return cls(verts, cnt32, rad, two, handle, spheres, env)
 
     @classmethod
     def from_spheres(cls, centres, radii, radiance, soft=True) -> "LightSet":
@@ -164,19 +187,27 @@ class LightSet:
         """These polygons with `spheres` (instead of this set's own)."""
         if spheres is self.spheres:
             return self
-        return LightSet.from_polygons(self.vertices, self.counts, self.radiance, self.two_sided, spheres)
+        return LightSet.from_polygons(self.vertices, self.counts, self.radiance, self.two_sided, spheres,
+                                      self.environment)
+
+    def with_environment(self, environment) -> "LightSet":
+        """These polygons and spheres with `environment` ((E*E, 3) SH coefficients, or None)."""
+        if environment is None and self.environment is None:
+            return self
+        return LightSet(self.vertices, self.counts, self.radiance, self.two_sided, self._handle, self.spheres,
+                        _environment_array(environment))
 
     @property
     def light_count(self) -> int:
-        """Polygons and spheres."""
-        return len(self) + len(self.spheres)
+        """Polygons, spheres and the environment (one light)."""
+        return len(self) + len(self.spheres) + (self.environment is not None)
 
     def kept(self, indices) -> "LightSet":
         """The polygons at `indices` with every sphere: what a plan's `kept` leaves to evaluate."""
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         if idx.size == len(self) and np.array_equal(idx, np.arange(len(self))):
             return self
-        return LightSet.from_polygons(*self.arrays(idx), self.spheres)
+        return LightSet.from_polygons(*self.arrays(idx), self.spheres, self.environment)
 
     def one(self, index: int) -> "LightSet":
         """The single light at `index` in the shared index space: polygon index (< len), or
@@ -211,7 +242,8 @@ class LightSet:
         """The polygons at `indices`, in that order, without spheres (kept: with them). This set
         itself when that is all of it: a LightSet never changes."""
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
-        if idx.size == len(self) and np.array_equal(idx, np.arange(len(self))) and len(self.spheres) == 0:
+        if (idx.size == len(self) and np.array_equal(idx, np.arange(len(self))) and len(self.spheres) == 0
+                and self.environment is None):
             return self
         return LightSet.from_polygons(*self.arrays(idx))
 
@@ -229,20 +261,30 @@ class LightSet:
         """The same lights with radiance times `factor` (-1 gives the set to subtract)."""
         sp = self.spheres
         spheres = Spheres.of(sp.centres, sp.radii, sp.radiance * factor, sp.soft) if len(sp) else None
-        return LightSet.from_polygons(self.vertices, self.counts, self.radiance * factor, self.two_sided, spheres)
+        env = None if self.environment is None else self.environment * factor
+        return LightSet.from_polygons(self.vertices, self.counts, self.radiance * factor, self.two_sided, spheres,
+                                      env)
 
     @staticmethod
     def concatenate(*sets: "LightSet") -> "LightSet":
         spheres = [s.spheres for s in sets if len(s.spheres)]
+        envs = [s.environment for s in sets if s.environment is not None]
+        env = None
+        if envs:   # radiance adds: the sum, at the largest order
+            env = np.zeros((max(len(e) for e in envs), 3))
+            for e in envs:
+                env[:len(e)] += e
         return LightSet.from_polygons(np.concatenate([s.vertices for s in sets]),
                                       np.concatenate([s.counts for s in sets]),
                                       np.concatenate([s.radiance for s in sets]),
                                       np.concatenate([s.two_sided for s in sets]),
-                                      Spheres.concatenate(*spheres) if spheres else None)
+                                      Spheres.concatenate(*spheres) if spheres else None, env)
 
     def __repr__(self) -> str:
         return (f"LightSet({len(self)} polygons, {self.vertices.shape[0]} vertices, "
-                f"{int(self.two_sided.sum())} two-sided, {len(self.spheres)} spheres)")
+                f"{int(self.two_sided.sum())} two-sided, {len(self.spheres)} spheres"
+                + (f", an environment of {int(round(np.sqrt(len(self.environment))))} bands)"
+                   if self.environment is not None else ")"))
 
     def __len__(self) -> int:
         return int(self.counts.shape[0])

@@ -353,6 +353,9 @@ def _truncation_errors(lights: LightSet, receivers: Receivers, samples: int, rng
     normal = polygon_geometry(lights)[3]
     exact = np.array([_exact_irradiance(lights, normal, x[k], n[k]) for k in range(len(idx))]).reshape(-1, 3)
     exact = exact + _sphere_irradiance(lights.spheres, x, n)
+    if lights.environment is not None:   # an environment's own bands are its exact radiance
+        E = int(round(np.sqrt(len(lights.environment))))
+        exact = exact + np.einsum("ki,ic->kc", diffuse_transfer_vectors(n, E), lights.environment)
     coeffs = sh_eval(x, lights, DIFFUSE_ORDERS[-1], gradients=False)
     errs = {}
     for N in DIFFUSE_ORDERS:

@@ -51,6 +51,10 @@ def sh_eval(points, lights: LightSet, order: int, gradients: bool = True, *, thr
     else:
         # on a helper thread: Ctrl-C cancels the native work (see _native.call_interruptibly)
         _native.call_interruptibly("eval", *args, job=job if job is not None else _native.new_job(), **kwargs)
+    env = lights.environment
+    if env is not None:   # the same incident radiance everywhere, no gradient
+        k = min(n * n, len(env))
+        coeffs[:, :k] += env[None, :k]
     return (coeffs, grads) if gradients else coeffs
 
 

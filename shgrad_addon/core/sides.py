@@ -81,6 +81,9 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
             s_front, s_back = _sphere_sides(lights.spheres, receivers.positions[rows], receivers.normals[rows], chunk)
             front_v[rows] |= s_front
             back_v[rows] |= s_back
+    if lights.environment is not None:   # light from every direction (a world): both sides, except
+        front_v[:] = True                  # inside closed objects (the closed test below keeps them one-sided)
+        back_v[:] = True
     if receivers.culled is not None:
         back_v &= ~receivers.culled     # Backface Culling: the front side only, however it is lit
     if not back_v.any():   # no light behind any receiver (the usual scene): nothing to change

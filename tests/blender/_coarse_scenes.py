@@ -40,6 +40,7 @@ Scenes (SCENES maps name -> builder):
   factory_default          Blender's factory startup scene (cube, point light, camera, grey world)
   sun_floor                the plane floor and the cube under a sun (default angle)
   world_floor              the plane floor and the cube under a constant world and an Area light
+  hdri_floor               the plane floor and the cube under an environment-textured world
   room                     an interior of single quads (floor, four walls, ceiling, normals
                            inward), a UV sphere and a cube on the floor, a rectangle Area
                            light under the ceiling, a disk Area light near a wall, two
@@ -369,6 +370,39 @@ def world_floor(resolution=FLOOR_RES):
     return _finish("world_floor", cam, "4-vertex floor + cube, a constant-colour world and an Area light")
 
 
+def hdri_floor(resolution=FLOOR_RES):
+    """The plane floor and the cube under an Environment Texture world whose image is made here
+    (64 x 32, float, packed): a blue sky brightening toward the zenith and a warm glow low in one
+    direction, a dark ground."""
+    reset()
+    plane("Floor", principled("Floor", (0.8, 0.8, 0.8), specular=0.0), size=8.0)
+    cube("Cube", principled("Cube", (0.6, 0.7, 0.8), specular=0.0), size=1.0, location=(1.2, 0.8, 0.5),
+         rotation=(0, 0, 0.5))
+    W, H = 64, 32
+    img = bpy.data.images.new("sky.exr", W, H, float_buffer=True)
+    v = (np.arange(H) + 0.5) / H                       # Blender image rows run bottom-up
+    u = (np.arange(W) + 0.5) / W
+    elev = np.pi * (v - 0.5)[:, None] * np.ones(W)[None]
+    az = 2 * np.pi * u[None, :] * np.ones(H)[:, None]
+    sky = np.clip(np.sin(elev), 0, 1)
+    glow = np.exp(-((az - 1.0) ** 2) / 0.3 - ((elev - 0.3) ** 2) / 0.1)
+    rgb = np.stack([0.3 + 0.4 * sky + 3.0 * glow, 0.4 + 0.5 * sky + 1.8 * glow, 0.6 + 0.8 * sky + 0.6 * glow], -1)
+    rgb[elev < 0] = (0.08, 0.07, 0.06)
+    px = np.concatenate([rgb, np.ones((H, W, 1))], -1).astype(np.float32)
+    img.pixels.foreach_set(px.reshape(-1))
+    img.pack()
+    world = bpy.data.worlds.new("HDRI")
+    if world.node_tree is None:          # Blender 4.x makes a world's tree on demand
+        world.use_nodes = True
+    nt = world.node_tree
+    tex = nt.nodes.new("ShaderNodeTexEnvironment")
+    tex.image = img
+    nt.links.new(tex.outputs["Color"], nt.nodes["Background"].inputs["Color"])
+    bpy.context.scene.world = world
+    cam = camera((0.0, -4.2, 7.6), (0.0, 0.3, 0.0), resolution, lens=44.0)
+    return _finish("hdri_floor", cam, "4-vertex floor + cube under an environment-textured world (made in the test)")
+
+
 def factory_default(resolution=(80, 60)):
     """Blender's factory startup scene as it opens: the default cube (default Principled
     material), its 1000 W point light and its camera; nothing added but a smaller render size."""
@@ -384,6 +418,7 @@ SCENES = {
     "factory_default": factory_default,
     "sun_floor": sun_floor,
     "world_floor": world_floor,
+    "hdri_floor": hdri_floor,
     "floor_lights": floor_lights,
     "floor_lights_subdivided": floor_lights_subdivided,
     "cornell_box_in": cornell_box_in,

@@ -158,13 +158,17 @@ def test_a_constant_world_is_a_sphere_round_everything_and_others_are_left_out(c
     sp = cs.lights.spheres
     assert cs.world_previewed and len(sp) == 1 and not sp.soft[0] and sp.radii[0] >= 1e10
     np.testing.assert_allclose(sp.radiance[0], [0.4, 0.6, 0.8], rtol=1e-6)
-    # a sky texture drives the colour: left out, named, and the Cycles reference detaches it
-    sky = world.node_tree.nodes.new("ShaderNodeTexSky")
-    world.node_tree.links.new(sky.outputs["Color"], bg.inputs["Color"])
+    # a texture drives the colour: an environment of 16 bands, rendered (core/environment.py);
+    # a gradient of +Z up: band 1's z coefficient (index 2) is positive, its x, y ones ~0
+    coord = world.node_tree.nodes.new("ShaderNodeTexCoord")
+    sep = world.node_tree.nodes.new("ShaderNodeSeparateXYZ")
+    world.node_tree.links.new(coord.outputs["Generated"], sep.inputs[0])
+    world.node_tree.links.new(sep.outputs["Z"], bg.inputs["Strength"])
     cs = _collect()
-    assert not cs.world_previewed and len(cs.lights.spheres) == 0
-    assert "Sky" in reasons(cs)["World 'W'"]
-    world.node_tree.links.remove(bg.inputs["Color"].links[0])
+    env = cs.lights.environment
+    assert cs.world_previewed and len(cs.lights.spheres) == 0 and env is not None and env.shape == (256, 3)
+    assert env[2, 0] > 0 and abs(env[1, 0]) < 0.05 * env[2, 0] and abs(env[3, 0]) < 0.05 * env[2, 0]
+    world.node_tree.links.remove(bg.inputs["Strength"].links[0])
     world.cycles_visibility.diffuse = False
     cs = _collect()
     assert not cs.world_previewed and "diffuse" in reasons(cs)["World 'W'"]

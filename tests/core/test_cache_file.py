@@ -37,7 +37,8 @@ def cache(tmp_path_factory):
     rec = Receivers.from_arrays(np.concatenate([floor, wall]), normals, 0.7, emission=emission)
     quad = np.array([[-.2, -.2, .6], [.2, -.2, .6], [.2, .2, .6], [-.2, .2, .6]])[::-1]   # facing down
     lights = LightSet.from_polygons(np.concatenate([quad, quad + [.5, 0, .2]]), [4, 4], [[2, 2, 2], [1, .5, .2]],
-                                    [False, True], Spheres.of([[-.4, .3, .5]], [0.05], [[30.0, 20.0, 10.0]], True))
+                                    [False, True], Spheres.of([[-.4, .3, .5]], [0.05], [[30.0, 20.0, 10.0]], True),
+                                    environment=np.r_[[[0.3, 0.4, 0.5]], np.zeros((3, 3)) + 0.05])
     bake = PreviewBake.build(plan_scene(lights, rec, 0.02), lights, rec)
     rad = bake.radiance()
     tris = np.array([[0, 1, 10], [0, 10, 9], [1, 2, 11]], np.uint32)
@@ -95,6 +96,7 @@ def test_a_valid_cache_loads_as_written_and_round_trips(cache, tmp_path):
     np.testing.assert_array_equal(c.lights.vertices, bake.grid.lights.vertices)
     np.testing.assert_array_equal(c.lights.spheres.centres, bake.grid.lights.spheres.centres)
     np.testing.assert_array_equal(c.lights.spheres.soft, bake.grid.lights.spheres.soft)
+    np.testing.assert_array_equal(c.lights.environment, bake.grid.lights.environment)
     pts = 0.9 * bake.receivers.positions[::3] + [0.01, 0.02, 0.0]
     np.testing.assert_array_equal(c.grid().interpolate(pts), bake.grid.interpolate(pts))
     # the loaded fields written back are the same archive, and load the same
@@ -105,6 +107,7 @@ def test_a_valid_cache_loads_as_written_and_round_trips(cache, tmp_path):
                 lights_radiance=c.lights.radiance, lights_two_sided=c.lights.two_sided,
                 spheres_centres=c.lights.spheres.centres, spheres_radii=c.lights.spheres.radii,
                 spheres_radiance=c.lights.spheres.radiance, spheres_soft=c.lights.spheres.soft,
+                environment=c.lights.environment,
                 receiver_positions=c.receiver_positions, receiver_normals=c.receiver_normals,
                 receiver_albedo=c.receiver_albedo, receiver_triangles=c.receiver_triangles,
                 receiver_radiance=c.receiver_radiance, receiver_emission=c.receiver_emission)
@@ -311,9 +314,9 @@ def test_version(cache, tmp_path):
 
 def test_a_version_1_cache_loads_with_no_emission_and_only_with_its_own_arrays(cache, tmp_path):
     d = cache[4]
-    assert CACHE_VERSIONS_READ[1][0] == "receiver_emission" and len(old_names := CACHE_VERSIONS_READ[1]) == 5
+    assert CACHE_VERSIONS_READ[1][0] == "receiver_emission" and len(old_names := CACHE_VERSIONS_READ[1]) == 6
     old = load_cache(variant(tmp_path, d, version=np.array(1), receiver_emission=None, spheres_centres=None,
-                             spheres_radii=None, spheres_radiance=None, spheres_soft=None))
+                             spheres_radii=None, spheres_radiance=None, spheres_soft=None, environment=None))
     assert old.version == 1 and old.receiver_emission.shape == old.receiver_positions.shape
     assert not old.receiver_emission.any()
     np.testing.assert_array_equal(old.receiver_radiance, load_cache(cache[0]).receiver_radiance)
