@@ -112,13 +112,33 @@ size_t shg_lightset_polygon_count(const shg_lightset *lights);
  * it a tiny radius), nor does a sphere at a receiver closer than 1e-150 to its
  * centre (except the inside of a hard sphere). The gradient of a hard sphere
  * grows like 1/sqrt(d - r) just outside it (the cap's rim), and is finite.
+ *   cones    : NULL (no sphere has a cone), or S * 11 doubles per sphere:
+ *              M (3x3, row-major), cos_half, smooth: spot lights.
+ * A spot light is its sphere times Cycles' spot attenuation (kernel/light/spot.h),
+ * taken at the direction from the centre (Cycles: per sampled point of the
+ * disk; the difference is O(r/d)):
+ *     a(x) = smoothstep((z - cos_half) * smooth),  z = -q_z / |q|,  q = M (x - c),
+ *     smoothstep(u) = 0 (u <= 0), u^2 (3 - 2u) (0 < u < 1), 1 (u >= 1),
+ * M the inverse of the light's world matrix's linear part (it shines along its
+ * local -Z), cos_half = cos(spot_size / 2), smooth = 1 / ((1 - cos_half) *
+ * spot_blend); smooth = +inf (blend 0; also any smooth >= 1e100) is a hard
+ * edge: a = 1 where z > cos_half, else 0, with gradient 0 (the discontinuity is
+ * the caller's). Coefficients a S, gradients a grad S + S grad a, grad a =
+ * smoothstep'(u) smooth grad z, grad z = -M^T (e_z/|q| - q q_z/|q|^3). Inside a
+ * hard sphere (d <= r) there is no attenuation (a = 1, as Cycles). A receiver
+ * with |q|^2 <= 1e-300 (M scaled so that its largest entry is in [1, 2); at
+ * the centre or in a singular M's null space) gets a = 0. A sphere with
+ * cos_half <= -1 (-inf included) has no cone: a = 1 exactly, its M and smooth
+ * not read. Otherwise M's entries must be finite and not all zero,
+ * cos_half <= 1, smooth > 0 (+inf allowed); NaN is refused.
  * On failure nothing is appended; SHG_ERR_INVALID_SPHERE names the sphere's
  * index in this call's arrays (SHG_ERR_INVALID_ARGUMENT: NULL arrays or a
  * NULL set). S = 0 does nothing. Factored evaluation (shg_eval_nodes_factored)
  * applies its radiance rule to spheres too.
  */
 shg_status shg_lightset_add_spheres(shg_lightset *lights, const double *centres, const double *radii,
-                                    const double *radiance, const uint8_t *soft, size_t n_spheres);
+                                    const double *radiance, const uint8_t *soft, size_t n_spheres,
+                                    const double *cones);
 /* Spheres in the set (all of them, radius 0 included). */
 size_t shg_lightset_sphere_count(const shg_lightset *lights);
 

@@ -230,19 +230,23 @@ done:
     return result;
 }
 
-/* lightset_add_spheres(lights, centres (S,3) f8, radii (S,) f8, radiance (S,3) f8, soft (S,) u1 or None):
- * appends sphere lights to a set just made by lightset_create (before it is used). */
-static PyObject *py_lightset_add_spheres(PyObject *mod, PyObject *args) {
+/* lightset_add_spheres(lights, centres (S,3) f8, radii (S,) f8, radiance (S,3) f8, soft (S,) u1 or None,
+ * cones=None or (S,11) f8): appends sphere (and spot) lights to a set just made by lightset_create
+ * (before it is used). */
+static PyObject *py_lightset_add_spheres(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
-    PyObject *ocap, *oc, *orr, *orad, *osoft;
-    if (!PyArg_ParseTuple(args, "OOOOO:lightset_add_spheres", &ocap, &oc, &orr, &orad, &osoft)) return NULL;
+    static char *kwlist[] = {"lights", "centres", "radii", "radiance", "soft", "cones", NULL};
+    PyObject *ocap, *oc, *orr, *orad, *osoft, *ocones = Py_None;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOO|O:lightset_add_spheres", kwlist, &ocap, &oc, &orr, &orad,
+                                     &osoft, &ocones))
+        return NULL;
     shg_lightset *ls = PyCapsule_GetPointer(ocap, LIGHTSET_CAPSULE);
     if (!ls) {
         PyErr_Clear();
         PyErr_SetString(PyExc_TypeError, "lights must be a light set made by lightset_create");
         return NULL;
     }
-    held_buffer c = {0}, r = {0}, e = {0}, t = {0};
+    held_buffer c = {0}, r = {0}, e = {0}, t = {0}, k = {0};
     PyObject *result = NULL;
     const Py_ssize_t sc[2] = {-1, 3};
     if (get_array(oc, "centres", 'd', 2, sc, 0, &c)) goto done;
@@ -250,15 +254,18 @@ static PyObject *py_lightset_add_spheres(PyObject *mod, PyObject *args) {
     const Py_ssize_t sr[1] = {S}, se[2] = {S, 3};
     if (get_array(orr, "radii", 'd', 1, sr, 0, &r) || get_array(orad, "radiance", 'd', 2, se, 0, &e)) goto done;
     if (osoft != Py_None && get_array(osoft, "soft", 'B', 1, sr, 0, &t)) goto done;
-    const shg_status status =
-        shg_lightset_add_spheres(ls, c.view.buf, r.view.buf, e.view.buf, t.held ? t.view.buf : NULL, (size_t)S);
+    const Py_ssize_t sk[2] = {S, 11};
+    if (ocones != Py_None && get_array(ocones, "cones", 'd', 2, sk, 0, &k)) goto done;
+    const shg_status status = shg_lightset_add_spheres(ls, c.view.buf, r.view.buf, e.view.buf,
+                                                       t.held ? t.view.buf : NULL, (size_t)S,
+                                                       k.held ? k.view.buf : NULL);
     if (status != SHG_OK) {
         raise_status(status);
         goto done;
     }
     result = Py_NewRef(Py_None);
 done:
-    release(&c); release(&r); release(&e); release(&t);
+    release(&c); release(&r); release(&e); release(&t); release(&k);
     return result;
 }
 
@@ -930,9 +937,11 @@ static PyObject *py_zh2sh_matrix(PyObject *mod, PyObject *arg) {
 static PyMethodDef methods[] = {
     {"lightset_create", py_lightset_create, METH_VARARGS,
      "lightset_create(vertices (V,3) f8, counts (P,) i4, radiance (P,3) f8, two_sided (P,) u1 or None) -> capsule"},
-    {"lightset_add_spheres", py_lightset_add_spheres, METH_VARARGS,
-     "lightset_add_spheres(lights, centres (S,3) f8, radii (S,) f8, radiance (S,3) f8, soft (S,) u1 or None): "
-     "appends sphere lights (soft: Cycles' Soft Falloff) to a set just made, before it is used"},
+    {"lightset_add_spheres", (PyCFunction)(void (*)(void))py_lightset_add_spheres, METH_VARARGS | METH_KEYWORDS,
+     "lightset_add_spheres(lights, centres (S,3) f8, radii (S,) f8, radiance (S,3) f8, soft (S,) u1 or None, "
+     "cones=None or (S,11) f8 [M row-major (9), cos_half, smooth]): appends sphere lights (soft: Cycles' Soft "
+     "Falloff; cones: spot lights, Cycles' spot attenuation; cos_half <= -1: no cone) to a set just made, "
+     "before it is used"},
     {"lightset_sphere_count", py_lightset_sphere_count, METH_O, "lightset_sphere_count(lights) -> spheres in the set"},
     {"lightset_polygon_count", py_lightset_polygon_count, METH_O, "lightset_polygon_count(lights) -> polygons in the set"},
     {"eval", (PyCFunction)(void (*)(void))py_eval, METH_VARARGS | METH_KEYWORDS,

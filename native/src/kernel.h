@@ -30,15 +30,31 @@ typedef struct shg_piece {
     double rgb[3];
 } shg_piece;
 
+/* Spot cones of sphere lights (shg_sphere.cone). */
+#define SHG_CONE_NONE 0   /* no attenuation */
+#define SHG_CONE_SMOOTH 1 /* smoothstep((z - cos_half) smooth) */
+#define SHG_CONE_HARD 2   /* z > cos_half ? 1 : 0 (smooth = +inf, or >= SHG_SPOT_SMOOTH_HARD) */
+/* A finite smooth at or above this is a hard edge: the smooth band would be
+ * narrower than z's rounding, and grad a could overflow. */
+#define SHG_SPOT_SMOOTH_HARD 1e100
+
 /* A sphere light (shg_lightset_add_spheres): uniform radiance rgb on the cap it
  * subtends (soft = 0), or the disk of its radius facing the receiver with
- * radiance rgb / cos(theta) (soft = 1, Cycles' "Soft Falloff"); sphere_impl.h. */
+ * radiance rgb / cos(theta) (soft = 1, Cycles' "Soft Falloff"); sphere_impl.h.
+ * A spot (cone != SHG_CONE_NONE) is that times Cycles' spot attenuation at the
+ * direction q = M (x - c) (m: M scaled by a power of two, max |m_ij| in [1, 2),
+ * which leaves z = -q_z/|q| and its gradient unchanged). */
 typedef struct shg_sphere {
     double centre[3];
     double radius;        /* >= 0; 0 contributes nothing */
     double rgb[3];
     int32_t soft;
     int32_t index;        /* position in the set's spheres (for messages) */
+    int32_t cone;         /* SHG_CONE_* */
+    int32_t pad_;
+    double m[9];          /* row-major, cone only */
+    double cos_half;      /* in [-1, 1], cone only */
+    double smooth;        /* > 0, finite (SHG_CONE_SMOOTH only) */
 } shg_sphere;
 
 /* Per-band constants of the sphere kernel, filled once per light set

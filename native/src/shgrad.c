@@ -259,7 +259,8 @@ static void fill_sphere_consts(shg_sphere_consts *sc) {
 }
 
 shg_status shg_lightset_add_spheres(shg_lightset *ls, const double *centres, const double *radii,
-                                    const double *radiance, const uint8_t *soft, size_t n_spheres) {
+                                    const double *radiance, const uint8_t *soft, size_t n_spheres,
+                                    const double *cones) {
     if (!ls) return fail(SHG_ERR_INVALID_ARGUMENT, "lights is NULL");
     if (n_spheres == 0) return SHG_OK;
     if (!centres || !radii || !radiance)
@@ -278,6 +279,22 @@ shg_status shg_lightset_add_spheres(shg_lightset *ls, const double *centres, con
             if (!finite_within(radiance[3 * i + k], SHG_MAX_RADIANCE))
                 return fail(SHG_ERR_INVALID_SPHERE, "sphere %zu: radiance[%d] = %g is not finite or exceeds %g", i, k,
                             radiance[3 * i + k], SHG_MAX_RADIANCE);
+        if (!cones) continue;
+        const double *cn = cones + 11 * i;
+        if (isnan(cn[9]) || cn[9] > 1.0)
+            return fail(SHG_ERR_INVALID_SPHERE, "sphere %zu: cone cos_half = %g is not in [-1, 1] (<= -1: no cone)",
+                        i, cn[9]);
+        if (cn[9] <= -1.0) continue; /* no cone: M and smooth are not read */
+        double mmax = 0.0;
+        for (int k = 0; k < 9; k++) {
+            if (!isfinite(cn[k]))
+                return fail(SHG_ERR_INVALID_SPHERE, "sphere %zu: cone matrix entry %d (row %d, column %d) = %g is not finite",
+                            i, k, k / 3, k % 3, cn[k]);
+            mmax = fmax(mmax, fabs(cn[k]));
+        }
+        if (mmax == 0.0) return fail(SHG_ERR_INVALID_SPHERE, "sphere %zu: cone matrix is zero", i);
+        if (!(cn[10] > 0.0))
+            return fail(SHG_ERR_INVALID_SPHERE, "sphere %zu: cone smooth = %g is not > 0 (+inf: a hard edge)", i, cn[10]);
     }
     shg_sphere *sp = realloc(ls->spheres, (ls->n_spheres + n_spheres) * sizeof *sp);
     if (!sp) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory adding %zu spheres", n_spheres);
@@ -289,6 +306,24 @@ shg_status shg_lightset_add_spheres(shg_lightset *ls, const double *centres, con
         memcpy(q->rgb, radiance + 3 * i, 3 * sizeof(double));
         q->soft = soft ? (soft[i] != 0) : 0;
         q->index = (int32_t)(ls->n_spheres + i);
+        q->cone = SHG_CONE_NONE;
+        q->pad_ = 0;
+        memset(q->m, 0, sizeof q->m);
+        q->cos_half = -1.0;
+        q->smooth = 0.0;
+        const double *cn = cones ? cones + 11 * i : NULL;
+        if (cn && cn[9] > -1.0) {
+            /* M scaled by a power of two (exact; z and grad z are invariant under M -> t M, t > 0),
+             * so that q = M (x - c) neither overflows nor underflows for any finite M */
+            double mmax = 0.0;
+            for (int k = 0; k < 9; k++) mmax = fmax(mmax, fabs(cn[k]));
+            int e;
+            (void)frexp(mmax, &e); /* mmax = f 2^e, f in [0.5, 1) */
+            for (int k = 0; k < 9; k++) q->m[k] = ldexp(cn[k], 1 - e);
+            q->cos_half = cn[9];
+            q->cone = cn[10] >= SHG_SPOT_SMOOTH_HARD ? SHG_CONE_HARD : SHG_CONE_SMOOTH;
+            q->smooth = q->cone == SHG_CONE_SMOOTH ? cn[10] : 0.0;
+        }
     }
     ls->n_spheres += n_spheres;
     fill_sphere_consts(&ls->sphere_consts);

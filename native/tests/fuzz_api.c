@@ -44,6 +44,29 @@ static double s_hostile(void) {
     return s_below(4) == 0 ? specials[s_below((int)(sizeof specials / sizeof specials[0]))] : s_uniform() * 4 - 2;
 }
 
+/* Spot cones draw from theirs (so that the sphere cases stay the ones they were too). */
+static unsigned long long cone_state = 0xD1B54A32D192ED03ull;
+static unsigned long long cone_u64(void) {
+    cone_state ^= cone_state << 13;
+    cone_state ^= cone_state >> 7;
+    cone_state ^= cone_state << 17;
+    return cone_state;
+}
+static double c_uniform(void) { return (double)(cone_u64() >> 11) * (1.0 / 9007199254740992.0); }
+static int c_below(int n) { return (int)(cone_u64() % (unsigned long long)n); }
+static double c_hostile(void) {
+    return c_below(4) == 0 ? specials[c_below((int)(sizeof specials / sizeof specials[0]))] : c_uniform() * 4 - 2;
+}
+/* One sphere's cone row (M row-major, cos_half, smooth): valid, none, degenerate or hostile. */
+static void fuzz_cone(double *cn) {
+    const int kind = c_below(8);
+    for (int k = 0; k < 9; k++) cn[k] = kind == 6 ? c_hostile() : kind == 5 ? (k % 4 == 0) * 1e-300 : c_uniform() * 2 - 1;
+    if (kind == 4) cn[0] = cn[1] = cn[2] = 0.0; /* singular */
+    cn[9] = kind == 0 ? -1.0 - c_uniform() : kind == 7 ? c_hostile() : c_uniform() * 2 - 1;
+    const double smooths[] = {INFINITY, 1e100, 1e300, 1.0, 50.0, 1e-3};
+    cn[10] = kind == 7 ? c_hostile() : smooths[c_below(6)];
+}
+
 /* Occlusion scenes (bvh.c, trace.c): random, degenerate and hostile
  * triangles, bad indices; rays and receivers with hostile values; every
  * entry point must end in SHG_OK with 0/1 hits and finite transfer, or in a
@@ -187,7 +210,11 @@ int main(int argc, char **argv) {
                 soft[i] = (uint8_t)s_below(3); /* any nonzero byte is soft */
             }
             const int nulls = s_below(20) == 0;
-            const shg_status ss = shg_lightset_add_spheres(ls, nulls ? NULL : cen, rr, srad, s_below(4) ? soft : NULL, (size_t)S);
+            double cones[66];
+            const int with_cones = c_below(2);
+            for (int i = 0; i < S; i++) fuzz_cone(cones + 11 * i);
+            const shg_status ss = shg_lightset_add_spheres(ls, nulls ? NULL : cen, rr, srad, s_below(4) ? soft : NULL,
+                                                           (size_t)S, with_cones ? cones : NULL);
             sphere_refusals += ss != SHG_OK;
             if (ss == SHG_OK ? shg_lightset_sphere_count(ls) != (size_t)S
                              : (shg_lightset_sphere_count(ls) != 0 || !shg_last_error_message()[0] ||
@@ -203,6 +230,9 @@ int main(int argc, char **argv) {
         const size_t nc = (size_t)(N > 0 ? N * N : 1);
         double *coeffs = malloc((size_t)M * nc * 3 * sizeof(double));
         double *grads = malloc((size_t)M * nc * 9 * sizeof(double));
+        /* (grads zeroed first: finite whether or not this call writes them; the draws below
+         * stay in the order they always had, so the cases after them stay the same) */
+        memset(grads, 0, (size_t)M * nc * 9 * sizeof(double));
         st = shg_eval(ls, pts, (size_t)M, N, coeffs, below(2) ? grads : NULL, 1 + below(3),
                       (shg_isa)(below(4) - 1), NULL);
         if (st == SHG_OK) {
@@ -212,6 +242,14 @@ int main(int argc, char **argv) {
                             shg_lightset_sphere_count(ls));
                     return 1;
                 }
+            /* spheres (spots included) alone: finite gradients as well */
+            if (P == 0)
+                for (size_t k = 0; k < (size_t)M * nc * 9; k++)
+                    if (!isfinite(grads[k])) {
+                        fprintf(stderr, "non-finite sphere gradient at iteration %d (%zu spheres)\n", it,
+                                shg_lightset_sphere_count(ls));
+                        return 1;
+                    }
             ok++;
             sphere_evals += shg_lightset_sphere_count(ls) > 0;
         } else if (st != SHG_ERR_INVALID_ARGUMENT && st != SHG_ERR_UNSUPPORTED_ISA) {
@@ -239,7 +277,13 @@ int main(int argc, char **argv) {
                     const double r1[2] = {0.1 + s_uniform(), s_uniform() * 1e-6};
                     const double e1[6] = {s_uniform(), 0, 0, s_uniform(), s_below(10) ? 0.0 : s_uniform(), 0};
                     const uint8_t s1[2] = {(uint8_t)s_below(2), (uint8_t)s_below(2)};
-                    if (shg_lightset_add_spheres(l1, c1, r1, e1, s1, 2) != SHG_OK) {
+                    double k1[22];
+                    for (int i = 0; i < 22; i++) k1[i] = 0.0;
+                    k1[0] = k1[4] = k1[8] = 1.0; /* a valid spot along -z, and no cone */
+                    k1[9] = c_uniform() * 2 - 1;
+                    k1[10] = c_below(2) ? INFINITY : 1.0 + c_uniform() * 10;
+                    k1[20] = -1.0;
+                    if (shg_lightset_add_spheres(l1, c1, r1, e1, s1, 2, c_below(2) ? k1 : NULL) != SHG_OK) {
                         fprintf(stderr, "add_spheres refused valid spheres: %s\n", shg_last_error_message());
                         return 1;
                     }

@@ -72,6 +72,30 @@ radiance is (I/d^2) delta(omega - w), so
     dL_lm/dx = I/d^3 * [ 2 Y_lm(w) w - (I - w w^T) grad Y_lm(w) ].
 
 At d = 0 (the receiver is at the point light) the point light contributes 0.
+
+Spot lights (cones=, one row of 11 numbers per sphere: M row-major (9),
+cos_half, smooth) are a sphere times Cycles' spot attenuation
+(intern/cycles/kernel/light/spot.h), evaluated at the direction from the
+centre to the receiver:
+
+    a(x) = smoothstep((z - cos_half) * smooth),  smoothstep(u) = u^2 (3 - 2u) on [0, 1]
+           (0 below, 1 above),   z = -q_z / |q|,   q = M (x - c),
+
+M the inverse of the light object's world matrix's linear part (the light
+shines along its local -Z; a non-uniform scale gives an elliptical cone),
+cos_half = cos(spot_size / 2), smooth = 1 / ((1 - cos_half) spot_blend), +inf
+for blend 0: a hard edge, a = 1 where z > cos_half, else 0 (smooth >= 1e100 is
+taken as +inf too: the band of the smooth edge is then below z's rounding).
+Cycles evaluates a at each sampled point of the light's disk; using the centre
+is an error of order r/d. The coefficients and gradients become
+
+    a S,   grad(a S) = a grad S + S grad a,   grad a = smoothstep'(u) smooth grad z,
+    grad z = -M^T (e_z / |q| - q q_z / |q|^3),
+
+with grad a = 0 for a hard edge (the caller treats the discontinuity). Inside a
+hard sphere (d <= r) Cycles applies no attenuation: a = 1 there. A receiver with
+q = 0 (at the centre, or in a singular M's null space) gets a = 0. A row whose
+cos_half <= -1 has no cone (a = 1 exactly; its M and smooth are not read).
 """
 from __future__ import annotations
 
@@ -89,6 +113,10 @@ MAX_ORDER = 16
 # (terms bounded by (l(l+1) eps/2)^k/k!^2: no cancellation worth speaking of);
 # above it Bonnet's recurrence loses at most ~1e-14 relative to eps.
 _SERIES_EPS = 1e-2
+
+# A cone's smooth at or above this is a hard edge (smooth = +inf): the smooth band is then
+# narrower than z's rounding, and grad a would overflow.
+SPOT_SMOOTH_HARD = 1e100
 
 # Temporaries per chunk are a few times this many float64 values per light.
 _CHUNK_VALUES = 1 << 18
@@ -280,6 +308,90 @@ def _check_soft(soft, k: int) -> np.ndarray:
     return arr.astype(bool)
 
 
+def _check_cones(cones, k: int):
+    """cones: None, or (k, 11) rows M (row-major 9), cos_half, smooth. Returns None or a
+    float64 (k, 11) copy in which rows without a cone (cos_half <= -1) have cos_half = -inf."""
+    if cones is None:
+        return None
+    arr = real_array(cones, "cones").copy()
+    if arr.shape != (k, 11):
+        raise InvalidInputError(f"cones must have shape ({k}, 11), one row (M row-major, cos_half, smooth) "
+                                f"per centre, got {arr.shape}")
+    for i in range(k):
+        ch, sm = arr[i, 9], arr[i, 10]
+        if np.isnan(ch) or ch > 1.0:
+            raise InvalidInputError(f"cones[{i}]: cos_half = {ch} is not in [-1, 1] (<= -1: no cone)")
+        if ch <= -1.0:
+            arr[i, 9] = -np.inf
+            continue
+        m = arr[i, :9]
+        if not np.isfinite(m).all():
+            raise InvalidInputError(f"cones[{i}]: matrix {m.tolist()} is not finite")
+        if not np.any(m != 0):
+            raise InvalidInputError(f"cones[{i}]: matrix is zero")
+        if not sm > 0.0:
+            raise InvalidInputError(f"cones[{i}]: smooth = {sm} is not > 0 (+inf: a hard edge)")
+    return arr
+
+
+def _spot_one(x, c, cone, want_grad):
+    """Spot attenuation a (n,) of one cone row at points x (n, 3), and grad a (n, 3) or None."""
+    n = x.shape[0]
+    if not cone[9] > -1.0:
+        return np.ones(n), (np.zeros((n, 3)) if want_grad else None)
+    M = cone[:9].reshape(3, 3)
+    cos_half, smooth = float(cone[9]), float(cone[10])
+    q = (x - c[None, :]) @ M.T
+    nq = np.sqrt(np.einsum("ij,ij->i", q, q))
+    pos = nq > 0
+    nq_s = np.where(pos, nq, 1.0)
+    z = np.where(pos, -q[:, 2] / nq_s, -np.inf)
+    hard = smooth >= SPOT_SMOOTH_HARD
+    if hard:
+        a = np.where(z > cos_half, 1.0, 0.0)
+    else:
+        u = np.clip((z - cos_half) * smooth, 0.0, 1.0)
+        a = u * u * (3.0 - 2.0 * u)
+    if not want_grad:
+        return a, None
+    if hard:
+        return a, np.zeros((n, 3))
+    # grad z = -M^T (e_z/|q| - q q_z/|q|^3), from the unit q/|q| (no |q|^3 to underflow)
+    qh = q / nq_s[:, None]
+    t = -qh * (qh[:, 2] / nq_s)[:, None]
+    t[:, 2] += 1.0 / nq_s
+    gz = -(t @ M)
+    da = np.where(pos, 6.0 * u * (1.0 - u) * smooth, 0.0)
+    return a, gz * da[:, None]
+
+
+def spot_attenuation(points, centres, cones) -> np.ndarray:
+    """Cycles' spot attenuation a (M, K) of cones (K, 11) (M row-major, cos_half, smooth) about
+    centres (K, 3) at points (M, 3), taken at the direction from the centre (module docstring).
+    Rows with cos_half <= -1 have no cone: a = 1."""
+    pts = xyz_array(points, "points")
+    cen = xyz_array(centres, "centres")
+    cn = _check_cones(cones, cen.shape[0])
+    if cn is None:
+        return np.ones((pts.shape[0], cen.shape[0]))
+    return np.stack([_spot_one(pts, cen[j], cn[j], False)[0] for j in range(cen.shape[0])], axis=1) \
+        if cen.shape[0] else np.ones((pts.shape[0], 0))
+
+
+def spot_attenuation_grad(points, centres, cones) -> tuple[np.ndarray, np.ndarray]:
+    """(a (M, K), grad a (M, K, 3)) of spot_attenuation; grad a = 0 for a hard edge."""
+    pts = xyz_array(points, "points")
+    cen = xyz_array(centres, "centres")
+    K = cen.shape[0]
+    cn = _check_cones(cones, K)
+    a = np.ones((pts.shape[0], K))
+    g = np.zeros((pts.shape[0], K, 3))
+    if cn is not None:
+        for j in range(K):
+            a[:, j], g[:, j] = _spot_one(pts, cen[j], cn[j], True)
+    return a, g
+
+
 def _check_sphere_args(points, centres, radii, radiance, order, soft=False):
     n = _check_order(order)
     pts = xyz_array(points, "points")
@@ -316,10 +428,30 @@ def _frame(x: np.ndarray, c: np.ndarray):
     return d, d_safe, pos, w
 
 
-def _sphere_one(x, c, r, order, want_grad, soft=False):
-    """Per unit radiance: coefficient part (N*N, n) and gradient part (3, N*N, n) or None."""
+def _sphere_one(x, c, r, order, want_grad, soft=False, cone=None):
+    """Per unit radiance: coefficient part (N*N, n) and gradient part (3, N*N, n) or None;
+    times the spot attenuation of `cone` (an (11,) row, or None)."""
     if soft:
-        return _soft_sphere_one(x, c, r, order, want_grad)
+        coef, G, inside = (*_soft_sphere_one(x, c, r, order, want_grad), None)
+    else:
+        coef, G, inside = _hard_sphere_one(x, c, r, order, want_grad)
+    if cone is None or not cone[9] > -1.0:
+        return coef, G
+    a, ga = _spot_one(x, c, cone, want_grad)
+    if inside is not None:            # inside a hard sphere Cycles does not attenuate
+        a[inside] = 1.0
+        if want_grad:
+            ga[inside] = 0.0
+    if want_grad:
+        G *= a
+        for j in range(3):
+            G[j] += coef * ga[:, j]
+    coef *= a
+    return coef, G
+
+
+def _hard_sphere_one(x, c, r, order, want_grad):
+    """_sphere_one for a hard sphere, without a cone; also the mask of receivers inside."""
     d, d_safe, pos, w = _frame(x, c)
     inside = ~pos | (r >= d)
     s = np.where(inside, 0.0, r / d_safe)
@@ -333,7 +465,7 @@ def _sphere_one(x, c, r, order, want_grad, soft=False):
     gb = g.T[band]                       # (N*N, n)
     coef = gb * Y
     if not want_grad:
-        return coef, None
+        return coef, None, inside
     # direction term -g_l/d (I - w w^T) grad Y  (G is already tangential)
     gb /= -d_safe
     G *= gb
@@ -345,7 +477,7 @@ def _sphere_one(x, c, r, order, want_grad, soft=False):
         G[j] += hy * w[:, j]
     if inside.any():
         G[:, :, inside] = 0.0
-    return coef, G
+    return coef, G, inside
 
 
 def _soft_sphere_one(x, c, r, order, want_grad):
@@ -413,13 +545,15 @@ def _accumulate(m, order, want_grad, per_light):
     return coeffs, grads
 
 
-def _sphere(points, centres, radii, radiance, order, want_grad, soft=False):
+def _sphere(points, centres, radii, radiance, order, want_grad, soft=False, cones=None):
     pts, cen, rad, le, n, soft = _check_sphere_args(points, centres, radii, radiance, order, soft)
+    cn = _check_cones(cones, cen.shape[0])
     lights = [j for j in range(cen.shape[0]) if rad[j] > 0 and np.any(le[j] != 0)]
 
     def per_light(sl):
         for j in lights:
-            coef, grad = _sphere_one(pts[sl], cen[j], float(rad[j]), n, want_grad, bool(soft[j]))
+            coef, grad = _sphere_one(pts[sl], cen[j], float(rad[j]), n, want_grad, bool(soft[j]),
+                                     None if cn is None else cn[j])
             yield coef, grad, le[j]
 
     return _accumulate(pts.shape[0], n, want_grad, per_light)
@@ -442,21 +576,24 @@ def _point(points, centres, intensity, order, want_grad):
 
 # --------------------------------------------------------------------------- public API
 
-def sphere_sh(points, centres, radii, radiance, order: int, soft=False) -> np.ndarray:
+def sphere_sh(points, centres, radii, radiance, order: int, soft=False, cones=None) -> np.ndarray:
     """SH coefficients (M, N*N, 3) of uniformly emitting spheres at `points` (M, 3).
 
     centres (K, 3), radii (K,) >= 0, radiance (K, 3) RGB (W sr^-1 m^-2, may be
     negative), order = N bands (1..16). Summed over lights. soft: a bool, or
     (K,) bools: a soft sphere is Cycles' "Soft Falloff" point light (a disk of
     radius r facing the receiver, radiance Le / cos theta). See the module
-    docstring for the formulas and for receivers inside a sphere.
+    docstring for the formulas and for receivers inside a sphere. cones: None, or
+    (K, 11) rows (M row-major (9), cos_half, smooth): spot lights, each sphere times
+    Cycles' spot attenuation (spot_attenuation; cos_half <= -1: no cone).
     """
-    return _sphere(points, centres, radii, radiance, order, False, soft)[0]
+    return _sphere(points, centres, radii, radiance, order, False, soft, cones)[0]
 
 
-def sphere_sh_grad(points, centres, radii, radiance, order: int, soft=False) -> tuple[np.ndarray, np.ndarray]:
+def sphere_sh_grad(points, centres, radii, radiance, order: int, soft=False,
+                   cones=None) -> tuple[np.ndarray, np.ndarray]:
     """(coeffs (M, N*N, 3), grads (M, N*N, 3, 3) [point, coefficient, rgb, xyz]) of spheres, as sphere_sh."""
-    return _sphere(points, centres, radii, radiance, order, True, soft)
+    return _sphere(points, centres, radii, radiance, order, True, soft, cones)
 
 
 def point_sh(points, centres, intensity, order: int) -> np.ndarray:

@@ -513,3 +513,194 @@ def test_bad_soft_flags_are_refused(soft, error, match):
     for fn in (sphere_sh, sphere_sh_grad):
         with pytest.raises(error, match=match):
             fn(GOOD["points"], GOOD["centres"], GOOD["radii"], GOOD["radiance"], GOOD["order"], soft=soft)
+
+
+# --------------------------------------------------------------------------- spot lights (cones=)
+
+def _rotation(rng):
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q *= np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def _cone_row(W, spot_size, blend):
+    """One cones row from a light's world matrix W (3x3 linear part), spot_size, spot_blend."""
+    ch = math.cos(spot_size / 2)
+    smooth = math.inf if blend == 0 else 1.0 / ((1.0 - ch) * blend)
+    return np.concatenate([np.linalg.inv(W).ravel(), [ch, smooth]])
+
+
+def _a_independent(x, c, W, spot_size, blend):
+    """Cycles' spot attenuation from the light's local direction, solved with the world matrix."""
+    local = np.linalg.solve(W, x - c)
+    z = -local[2] / math.sqrt(local @ local)
+    ch = math.cos(spot_size / 2)
+    if blend == 0:
+        return 1.0 if z > ch else 0.0
+    t = (z - ch) / ((1.0 - ch) * blend)
+    return 0.0 if t <= 0 else 1.0 if t >= 1 else 3 * t * t - 2 * t * t * t
+
+
+def _cone_points(rng, c, W, cos_lo, cos_hi, n, dist=(1.5, 6.0)):
+    """Points whose local direction (W^-1 (x - c), normalised) has -z uniform in [cos_lo, cos_hi]."""
+    z = rng.uniform(cos_lo, cos_hi, n)
+    phi = rng.uniform(0, 2 * np.pi, n)
+    st = np.sqrt(1 - z * z)
+    local = np.column_stack([st * np.cos(phi), st * np.sin(phi), -z]) * rng.uniform(*dist, n)[:, None]
+    return c + local @ W.T
+
+
+SPOTS = [  # (scale of the world matrix, spot_size, blend)
+    ((1.0, 1.0, 1.0), math.radians(60), 0.15),
+    ((1.0, 2.5, 0.6), math.radians(75), 1.0),
+    ((0.7, 0.4, 1.8), math.radians(150), 0.15),
+    ((1.3, 1.0, 0.5), math.radians(40), 0.0),
+]
+
+
+@pytest.mark.parametrize("scale, size, blend", SPOTS)
+def test_spot_attenuation_matches_an_independent_implementation(scale, size, blend):
+    rng = np.random.default_rng(int(size * 100) + int(blend * 10))
+    c = rng.normal(size=3)
+    W = _rotation(rng) @ np.diag(scale)
+    cone = _cone_row(W, size, blend)
+    pts = np.concatenate([rng.normal(size=(40, 3)) * 4 + c, _cone_points(rng, c, W, math.cos(size / 2) - 0.2, 1, 60)])
+    a = sl.spot_attenuation(pts, c[None], cone[None])[:, 0]
+    want = np.array([_a_independent(x, c, W, size, blend) for x in pts])
+    np.testing.assert_allclose(a, want, rtol=1e-12, atol=1e-13)
+    assert (a > 0).any() and (a < 1).any() and ((a > 0) & (a < 1)).any() == (blend > 0)
+    if blend == 0:
+        assert set(np.unique(a)) <= {0.0, 1.0}
+
+
+@pytest.mark.parametrize("order", [1, 4, 9, 16])
+@pytest.mark.parametrize("soft", [False, True])
+@pytest.mark.parametrize("scale, size, blend", SPOTS[:3])
+def test_spot_gradients_match_finite_differences(scale, size, blend, soft, order):
+    rng = np.random.default_rng(order + 7 * soft + int(size * 10))
+    c = rng.normal(size=3)
+    r = 0.3
+    W = _rotation(rng) @ np.diag(scale)
+    cone = _cone_row(W, size, blend)[None]
+    ch = math.cos(size / 2)
+    band = (1 - ch) * blend                          # the z range of the smooth edge
+    # in the band (away from its ends, where smoothstep'' jumps), and well inside the cone
+    pts = np.concatenate([_cone_points(rng, c, W, ch + 0.1 * band, ch + 0.9 * band, 6),
+                          _cone_points(rng, c, W, min(ch + 1.3 * band, 0.5 * (1 + ch + band)), 1, 2)])
+    le = np.array([[1.0, 2.0, -0.5]])
+    a, ga = sl.spot_attenuation_grad(pts, c[None], cone)
+    assert ((a > 0.02) & (a < 0.98)).sum() >= 6
+    for x in pts:
+        d = np.linalg.norm(c - x)
+        _, g = sphere_sh_grad(x[None], c[None], [r], le, order, soft=soft, cones=cone)
+        fd = _fd4(lambda p: sphere_sh(p[None], c[None], [r], le, order, soft=soft, cones=cone)[0], x, 1e-4 * d)
+        err = np.abs(g[0] - fd).max() / np.abs(fd).max()
+        assert err <= 1e-6, (x, err)
+        fa = _fd4(lambda p: sl.spot_attenuation(p[None], c[None], cone)[0], x, 1e-4 * d)
+        assert np.abs(ga[np.flatnonzero((pts == x).all(1))[0]] - fa).max() <= 1e-6 * max(np.abs(fa).max(), 1 / d)
+
+
+def test_a_cone_multiplies_values_and_obeys_the_product_rule():
+    rng = np.random.default_rng(31)
+    c = rng.normal(size=(2, 3))
+    W = [_rotation(rng) @ np.diag([1.0, 1.7, 0.8]), _rotation(rng)]
+    cones = np.stack([_cone_row(W[0], 1.2, 0.3), _cone_row(W[1], 2.0, 0.5)])
+    le = np.array([[1.0, 0.5, 2.0], [-0.3, 1.0, 0.2]])
+    radii = np.array([0.4, 0.2])
+    soft = np.array([False, True])
+    pts = np.concatenate([_cone_points(rng, c[k], W[k], 0.0, 1.0, 15) for k in range(2)])
+    for k in range(2):
+        sel = slice(k, k + 1)
+        c0, g0 = sphere_sh_grad(pts, c[sel], radii[sel], le[sel], 9, soft=soft[sel])
+        c1, g1 = sphere_sh_grad(pts, c[sel], radii[sel], le[sel], 9, soft=soft[sel], cones=cones[sel])
+        a, ga = sl.spot_attenuation_grad(pts, c[sel], cones[sel])
+        np.testing.assert_allclose(c1, a[:, 0, None, None] * c0, rtol=1e-14, atol=0)
+        want = a[:, 0, None, None, None] * g0 + c0[..., None] * ga[:, 0, None, None, :]
+        np.testing.assert_allclose(g1, want, rtol=1e-13, atol=1e-15 * np.abs(want).max())
+    # two spots in one call are the sum of each
+    c2, g2 = sphere_sh_grad(pts, c, radii, le, 9, soft=soft, cones=cones)
+    parts = [sphere_sh_grad(pts, c[k:k + 1], radii[k:k + 1], le[k:k + 1], 9, soft=soft[k:k + 1],
+                            cones=cones[k:k + 1]) for k in range(2)]
+    np.testing.assert_allclose(c2, parts[0][0] + parts[1][0], rtol=1e-14, atol=1e-300)
+    np.testing.assert_allclose(g2, parts[0][1] + parts[1][1], rtol=1e-14, atol=1e-300)
+
+
+def test_no_cone_rows_give_exactly_the_coneless_result():
+    rng = np.random.default_rng(32)
+    c = rng.normal(size=(4, 3))
+    radii = rng.uniform(0.1, 0.5, 4)
+    le = rng.uniform(0, 2, (4, 3))
+    soft = np.array([0, 1, 0, 1], bool)
+    pts = rng.normal(size=(30, 3)) * 3
+    cones = np.zeros((4, 11))
+    cones[:, 9] = [-1.0, -1.5, -np.inf, -1.0]
+    cones[1, :9] = np.nan                            # (not read)
+    cones[3, :9] = np.eye(3).ravel()
+    cones[3, 10] = 3.0
+    for order in (1, 9):
+        want = sphere_sh_grad(pts, c, radii, le, order, soft=soft)
+        got = sphere_sh_grad(pts, c, radii, le, order, soft=soft, cones=cones)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    assert np.array_equal(sl.spot_attenuation(pts, c, cones), np.ones((30, 4)))
+    assert np.array_equal(sl.spot_attenuation(pts, c, None), np.ones((30, 4)))
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_a_hard_edge_gives_zero_or_the_coneless_result(soft):
+    rng = np.random.default_rng(33 + soft)
+    c = rng.normal(size=3)
+    W = _rotation(rng) @ np.diag([1.0, 0.5, 2.0])
+    ch = math.cos(0.6)
+    pts = _cone_points(rng, c, W, ch - 0.3, 1.0, 40)
+    for smooth in (math.inf, 1e100, 1e300):
+        cone = np.concatenate([np.linalg.inv(W).ravel(), [ch, smooth]])[None]
+        a, ga = sl.spot_attenuation_grad(pts, c[None], cone)
+        assert set(np.unique(a)) == {0.0, 1.0} and not ga.any()
+        c0, g0 = sphere_sh_grad(pts, c[None], [0.3], [[1.0, 2.0, 3.0]], 9, soft=soft)
+        c1, g1 = sphere_sh_grad(pts, c[None], [0.3], [[1.0, 2.0, 3.0]], 9, soft=soft, cones=cone)
+        lit = a[:, 0] == 1.0
+        assert np.array_equal(c1[lit], c0[lit]) and np.array_equal(g1[lit], g0[lit])
+        assert not c1[~lit].any() and not g1[~lit].any()
+
+
+def test_inside_a_hard_sphere_there_is_no_attenuation():
+    c = np.zeros((1, 3))
+    cone = _cone_row(np.eye(3), math.radians(30), 0.2)[None]    # along -z
+    pts = np.array([[0, 0, 0.5], [0.3, 0, 0], [0, 0, -0.9], [0, 0, 0], [0, 0, 1.5], [0, 0, -1.5]])
+    c1, g1 = sphere_sh_grad(pts, c, [1.0], [[1.0, 1.0, 1.0]], 4, cones=cone)
+    c0, g0 = sphere_sh_grad(pts, c, [1.0], [[1.0, 1.0, 1.0]], 4)
+    assert np.array_equal(c1[:4], c0[:4]) and not g1[:4].any()
+    assert not c1[4].any() and not g1[4].any()                 # outside, behind the spot
+    assert np.array_equal(c1[5], c0[5]) and np.array_equal(g1[5], g0[5])   # outside, on its axis
+    # a soft sphere has no inside: its centre gets nothing, near it the cone applies
+    c2, g2 = sphere_sh_grad(pts, c, [1.0], [[1.0, 1.0, 1.0]], 4, soft=True, cones=cone)
+    assert np.isfinite(c2).all() and np.isfinite(g2).all()
+    assert not c2[[0, 1, 3, 4]].any() and c2[2, 0, 0] > 0
+
+
+@pytest.mark.parametrize("row, match", [
+    (dict(shape=(1, 10)), r"cones must have shape \(1, 11\)"),
+    (dict(at=9, value=np.nan), r"cones\[0\]: cos_half = nan"),
+    (dict(at=9, value=1.5), r"cones\[0\]: cos_half = 1.5 is not in \[-1, 1\]"),
+    (dict(at=4, value=np.nan), r"cones\[0\]: matrix .* is not finite"),
+    (dict(at=0, value=np.inf), r"cones\[0\]: matrix .* is not finite"),
+    (dict(zero=True), r"cones\[0\]: matrix is zero"),
+    (dict(at=10, value=0.0), r"cones\[0\]: smooth = 0.0 is not > 0"),
+    (dict(at=10, value=-2.0), r"cones\[0\]: smooth = -2.0"),
+    (dict(at=10, value=np.nan), r"cones\[0\]: smooth = nan"),
+])
+def test_bad_cones_are_refused(row, match):
+    cone = _cone_row(np.eye(3), 1.0, 0.2)[None]
+    if "shape" in row:
+        cone = np.zeros(row["shape"])
+    elif row.get("zero"):
+        cone[0, :9] = 0.0
+    else:
+        cone[0, row["at"]] = row["value"]
+    for fn in (sphere_sh, sphere_sh_grad):
+        with pytest.raises(InvalidInputError, match=match):
+            fn(GOOD["points"], GOOD["centres"], GOOD["radii"], GOOD["radiance"], GOOD["order"], cones=cone)
+    with pytest.raises(InvalidInputError, match=match):
+        sl.spot_attenuation(GOOD["points"], GOOD["centres"], cone)
+    with pytest.raises(InvalidTypeError, match="cones"):
+        sphere_sh(GOOD["points"], GOOD["centres"], GOOD["radii"], GOOD["radiance"], 4, cones=[["a"] * 11])

@@ -11,7 +11,7 @@ import pytest
 import shgrad_native as native
 from shgrad_addon.core import _native, available_isas
 from shgrad_addon.core.errors import Cancelled, InvalidInputError, InvalidTypeError
-from shgrad_addon.core.sphere_light import sphere_sh, sphere_sh_grad
+from shgrad_addon.core.sphere_light import sphere_sh, sphere_sh_grad, spot_attenuation
 
 Y00 = 0.5 / np.sqrt(np.pi)
 ISAS = available_isas()
@@ -27,11 +27,12 @@ def _polys(verts=None, counts=None, radiance=None, two_sided=None):
                         None if two_sided is None else np.ascontiguousarray(two_sided, np.uint8))
 
 
-def _set(centres, radii, radiance, soft, polys=None):
+def _set(centres, radii, radiance, soft, polys=None, cones=None):
     cap = _polys(*(polys or ()))
+    kw = {} if cones is None else dict(cones=np.ascontiguousarray(cones, np.float64))
     _native.call("lightset_add_spheres", cap, np.ascontiguousarray(centres, np.float64),
                  np.ascontiguousarray(radii, np.float64), np.ascontiguousarray(radiance, np.float64),
-                 np.ascontiguousarray(soft, np.uint8))
+                 np.ascontiguousarray(soft, np.uint8), **kw)
     return cap
 
 
@@ -291,13 +292,17 @@ def _public_to_blocks(c, g, S, B=8):
     return out
 
 
+@pytest.mark.parametrize("spots", [False, True])
 @pytest.mark.parametrize("isa", ISAS)
 @pytest.mark.parametrize("order", [1, 4, 9])
-def test_eval_nodes_with_spheres_stores_accumulates_and_sums_squares_by_definition(order, isa):
+def test_eval_nodes_with_spheres_stores_accumulates_and_sums_squares_by_definition(order, isa, spots):
     rng = np.random.default_rng(40 + order)
     cen, radii, le, soft = _scene(rng, 5)
-    cap = _set(cen, radii, le, soft, polys=_quads(rng, 2))
+    cones = _cones(np.random.default_rng(140 + order), 5) if spots else None
+    cap = _set(cen, radii, le, soft, polys=_quads(rng, 2), cones=cones)
     pts = _receivers(rng, cen, radii, 29)
+    if spots:
+        pts = np.concatenate([pts, _cone_receivers(rng, cen, cones, 20)])[:29]
     nc = order * order
     S = -(-3 * nc // 8) * 8 + 8
     c, g = _eval(cap, pts, order, isa=isa)
@@ -325,18 +330,22 @@ def test_eval_nodes_with_spheres_stores_accumulates_and_sums_squares_by_definiti
     np.testing.assert_allclose(sq, want_sq, rtol=1e-13, atol=0)
 
 
+@pytest.mark.parametrize("spots", [False, True])
 @pytest.mark.parametrize("isa", ISAS)
-def test_factored_eval_nodes_with_spheres_stores_the_factor_and_its_colour(isa):
+def test_factored_eval_nodes_with_spheres_stores_the_factor_and_its_colour(isa, spots):
     rng = np.random.default_rng(77)
     K, order = 4, 5
     cen, radii, _, soft = _scene(rng, K)
+    cones = _cones(np.random.default_rng(177), K) if spots else None
     k0 = rng.uniform(0.2, 2, K)
     le1 = np.zeros((K, 3))
     le1[:, 0] = k0                                    # radiance along the one factor
     quads = _quads(rng, 2)
     quads = (quads[0], quads[1], np.column_stack([quads[2][:, 0], np.zeros(2), np.zeros(2)]), quads[3])
-    cap = _set(cen, radii, le1, soft, polys=quads)
+    cap = _set(cen, radii, le1, soft, polys=quads, cones=cones)
     pts = _receivers(rng, cen, radii, 23)
+    if spots:
+        pts = np.concatenate([pts[:13], _cone_receivers(rng, cen, cones, 10)])
     nc = order * order
     S = 3 * nc + 5
     mix = np.array([[0.7], [0.2], [1.5]])
@@ -351,7 +360,7 @@ def test_factored_eval_nodes_with_spheres_stores_the_factor_and_its_colour(isa):
     # a sphere with radiance beyond the factors is refused by name
     le_bad = le1.copy()
     le_bad[2, 1] = 0.5
-    bad = _set(cen, radii, le_bad, soft)
+    bad = _set(cen, radii, le_bad, soft, cones=cones)
     with pytest.raises(InvalidInputError, match="sphere 2 has radiance in channel 1"):
         _native.call("eval_nodes", bad, pts, order, nodes, factor_nodes=fac, mix=mix, isa=isa)
 
@@ -369,6 +378,214 @@ def test_jobs_count_and_cancel_sphere_work():
     with pytest.raises(Cancelled):
         _eval(cap, pts, 9, job=job)
     assert job.progress == 0
+
+
+# --------------------------------------------------------------------------- spot lights (cones=)
+
+def _rotation(rng):
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.diag(r))
+
+
+def _cone_row(W, spot_size, blend):
+    """A cones row from a light's world matrix W (3x3 linear part), spot_size and spot_blend (0: smooth = inf)."""
+    ch = np.cos(spot_size / 2)
+    return np.concatenate([np.linalg.inv(W).ravel(), [ch, np.inf if blend == 0 else 1 / ((1 - ch) * blend)]])
+
+
+def _cones(rng, K, blends=(0.15, 0.0, 1.0)):
+    """Rotated, non-uniformly scaled spots of assorted sizes; blend 0 (a hard edge), 0.15 and 1."""
+    rows = []
+    for k in range(K):
+        W = _rotation(rng) @ np.diag(rng.uniform(0.4, 2.5, 3))
+        rows.append(_cone_row(W, rng.uniform(np.radians(30), np.radians(170)), blends[k % len(blends)]))
+    return np.array(rows)
+
+
+def _cone_z(pts, cen, cones):
+    """z = -q_z/|q|, q = M (x - c): (M, K)."""
+    out = np.empty((pts.shape[0], cen.shape[0]))
+    for k in range(cen.shape[0]):
+        q = (pts - cen[k]) @ cones[k, :9].reshape(3, 3).T
+        out[:, k] = -q[:, 2] / np.linalg.norm(q, axis=1)
+    return out
+
+
+def _cone_receivers(rng, cen, cones, n):
+    """Receivers inside, on the smooth edge of and just outside the cones (by local direction)."""
+    pts = []
+    for i in range(n):
+        k = i % cen.shape[0]
+        ch = cones[k, 9]
+        band = (1 - ch) / cones[k, 10] if np.isfinite(cones[k, 10]) else 0.05
+        z = np.clip(ch + band * rng.uniform(-0.5, 1.5), -1, 1)
+        phi = rng.uniform(0, 2 * np.pi)
+        local = np.array([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), -z])
+        W = np.linalg.inv(cones[k, :9].reshape(3, 3))
+        pts.append(cen[k] + W @ local * rng.uniform(0.5, 4.0) / np.linalg.norm(W @ local))
+    return np.array(pts)
+
+
+def _spot_scene(rng, K=6, n=60):
+    cen, radii, le, soft = _scene(rng, K)
+    cones = _cones(rng, K)
+    pts = np.concatenate([_receivers(rng, cen, radii, n // 2), _cone_receivers(rng, cen, cones, n - n // 2)])
+    # away from where a is decided by z's last bits: a hard edge, or u within 1e-5 of 0 (a's relative accuracy)
+    z = _cone_z(pts, cen, cones)
+    keep = np.all(np.abs(z - cones[:, 9]) > 1e-5 * (1 - cones[:, 9]), axis=1)
+    return cen, radii, le, soft, cones, pts[keep]
+
+
+@pytest.mark.parametrize("isa", ISAS)
+@pytest.mark.parametrize("order", [1, 4, 9, 16])
+def test_spots_match_the_numpy_reference(order, isa):
+    rng = np.random.default_rng(300 + order)
+    cen, radii, le, soft, cones, pts = _spot_scene(rng)
+    a = spot_attenuation(pts, cen, cones)
+    assert (a == 0).any() and (a == 1).any() and ((a > 0) & (a < 1)).sum() >= 10
+    c, g = _eval(_set(cen, radii, le, soft, cones=cones), pts, order, isa=isa)
+    rc, rg = sphere_sh_grad(pts, cen, radii, le, order, soft=soft.astype(bool), cones=cones)
+    assert _band_err(c, rc, order) <= 1e-10
+    assert _band_err(g, rg, order) <= 1e-10
+    for k in range(cen.shape[0]):
+        sl = slice(k, k + 1)
+        c1, g1 = _eval(_set(cen[sl], radii[sl], le[sl], soft[sl], cones=cones[sl]), pts, order, isa=isa)
+        r1, q1 = sphere_sh_grad(pts, cen[sl], radii[sl], le[sl], order, soft=bool(soft[k]), cones=cones[sl])
+        assert _band_err(c1, r1, order) <= 1e-10, k
+        assert _band_err(g1, q1, order) <= 1e-10, k
+        assert np.isfinite(g1).all()
+
+
+def test_spots_every_isa_agrees_with_scalar_and_threads_give_the_same_bits():
+    rng = np.random.default_rng(305)
+    cen, radii, le, soft, cones, pts = _spot_scene(rng, 8, 140)
+    cap = _set(cen, radii, le, soft, cones=cones)
+    for order in (1, 4, 9, 16):
+        c0, g0 = _eval(cap, pts, order, isa="scalar")
+        for isa in ISAS:
+            c, g = _eval(cap, pts, order, isa=isa, threads=1)
+            c3, g3 = _eval(cap, pts, order, isa=isa, threads=3)
+            assert np.array_equal(c, c3) and np.array_equal(g, g3)
+            assert _band_err(c, c0, order) <= 1e-12, (isa, order)
+            assert _band_err(g, g0, order) <= 1e-12, (isa, order)
+
+
+@pytest.mark.parametrize("isa", ISAS)
+def test_no_cone_rows_and_a_hard_edge_give_exactly_the_coneless_result_or_zero(isa):
+    rng = np.random.default_rng(306)
+    cen, radii, le, soft, cones, pts = _spot_scene(rng, 4, 80)
+    plain = _eval(_set(cen, radii, le, soft), pts, 9, isa=isa)
+    none = cones.copy()
+    none[:, 9] = [-1.0, -2.0, -np.inf, -1.0]
+    none[1, :9] = np.nan                              # not read
+    none[2, 10] = np.nan
+    for cn in (none, None):
+        got = _eval(_set(cen, radii, le, soft, cones=cn), pts, 9, isa=isa)
+        assert np.array_equal(got[0], plain[0]) and np.array_equal(got[1], plain[1])
+    # hard edges (smooth = inf, or >= 1e100): each light's result is its cone-less one or exactly 0
+    for k in range(4):
+        sl = slice(k, k + 1)
+        one = _eval(_set(cen[sl], radii[sl], le[sl], soft[sl]), pts, 9, isa=isa)
+        for smooth in (np.inf, 1e100, 1e300):
+            hard = cones[sl].copy()
+            hard[0, 10] = smooth
+            c, g = _eval(_set(cen[sl], radii[sl], le[sl], soft[sl], cones=hard), pts, 9, isa=isa)
+            lit = spot_attenuation(pts, cen[sl], hard)[:, 0] == 1.0
+            assert lit.any() and not lit.all()
+            assert np.array_equal(c[lit], one[0][lit]) and np.array_equal(g[lit], one[1][lit])
+            assert not c[~lit].any() and not g[~lit].any()
+
+
+@pytest.mark.parametrize("isa", ISAS)
+def test_spots_inside_a_hard_sphere_are_not_attenuated_and_odd_receivers_are_finite(isa):
+    cen = np.zeros((2, 3))
+    cone = _cone_row(np.eye(3), np.radians(30), 0.2)                  # along -z
+    cones = np.stack([cone, cone])
+    le = np.array([[1.0, 2.0, 3.0], [0.5, 0.5, 0.5]])
+    zb = cone[9] + 0.5 * (1 - cone[9]) * 0.2                       # on the smooth edge
+    pts = np.array([[0, 0, 1.0], [0.5, -0.3, 0.2], [0, 0, 0], [1e-300, 0, 0], [1e-160, 0, 0], [0, 2.0, 0],
+                    [0, 0, 2.0 * (1 + 1e-12)], [0, 0, -2.0 * (1 + 1e-12)], [0, 0, -3.0], [0, 0, 3.0],
+                    [0, 1e-120 * np.sqrt(1 - zb * zb), -1e-120 * zb], [0, 0, -1e-120]])   # |q| tiny: no overflow
+    for order in (1, 9, 16):
+        c, g = _eval(_set(cen[:1], [2.0], le[:1], [0], cones=cones[:1]), pts, order, isa=isa)
+        assert np.isfinite(c).all() and np.isfinite(g).all()
+        full = np.zeros((order * order, 3))
+        full[0] = 4 * np.pi * Y00 * le[0]
+        for i in range(6):                            # d <= r: everything, no attenuation
+            np.testing.assert_allclose(c[i], full, rtol=1e-15, atol=0)
+            assert not g[i].any()
+        assert not c[[6, 9]].any() and not g[[6, 9]].any()             # outside, behind the spot
+        rc, rg = sphere_sh_grad(pts[7:9], cen[:1], [2.0], le[:1], order, cones=cones[:1])
+        assert _band_err(c[7:9], rc, order) <= 1e-7 and _band_err(g[7:9], rg, order) <= 1e-6
+        assert c[8, 0, 0] > 0
+        c, g = _eval(_set(cen[1:], [2.0], le[1:], [1], cones=cones[1:]), pts, order, isa=isa)
+        assert np.isfinite(c).all() and np.isfinite(g).all()
+        assert not c[:7].any() and not g[:7].any() and not c[9].any()  # soft: at the centre nothing, else the cone
+        rc, rg = sphere_sh_grad(pts[7:], cen[1:], [2.0], le[1:], order, soft=True, cones=cones[1:])
+        assert _band_err(c[7:10], rc[:3], order) <= 1e-10 and _band_err(g[7:10], rg[:3], order) <= 1e-10
+        for i in (10, 11):          # (by the point's scale: entries that are 0 by symmetry get ~1e-17 of it)
+            assert np.abs(c[i] - rc[i - 7]).max() <= 1e-12 * np.abs(rc[i - 7]).max()
+            assert np.abs(g[i] - rg[i - 7]).max() <= 1e-12 * np.abs(rg[i - 7]).max()
+        assert np.abs(g[10]).max() > 1e100                             # (grad a ~ 1/|q|)
+
+
+def test_a_singular_or_tiny_cone_matrix_is_scale_free_and_finite():
+    rng = np.random.default_rng(308)
+    cen, radii, le, soft, cones, pts = _spot_scene(rng, 3, 40)
+    ref = _eval(_set(cen, radii, le, soft, cones=cones), pts, 9)
+    for scale in (2.0 ** -900, 2.0 ** 900, 2.0 ** -1070):   # (a power of two: exactly the same q direction)
+        scaled = cones.copy()
+        scaled[:, :9] *= scale
+        assert np.all(np.abs(scaled[:, :9]).max(axis=1) > 0)
+        c, g = _eval(_set(cen, radii, le, soft, cones=scaled), pts, 9)
+        if scale >= 2.0 ** -900:
+            assert np.array_equal(c, ref[0]) and np.array_equal(g, ref[1])
+        else:                                          # denormal entries: rounded, finite
+            assert np.isfinite(c).all() and np.isfinite(g).all()
+    singular = cones.copy()
+    singular[:, 6:9] = 0.0                            # q_z = 0: z = 0 everywhere, |q| = 0 on a line
+    line = cen[0] + np.outer(np.linspace(-1, 1, 5), np.cross(*singular[0, :9].reshape(3, 3)[:2]))
+    c, g = _eval(_set(cen, radii, le, soft, cones=singular), np.concatenate([pts, line]), 9)
+    assert np.isfinite(c).all() and np.isfinite(g).all()
+
+
+def _good_cones():
+    return np.stack([_cone_row(np.eye(3), 1.0, 0.2), _cone_row(np.diag([1.0, 2.0, 0.5]), 2.0, 0.0)])
+
+
+def _bad_cone(at, value):
+    c = _good_cones()
+    c.flat[at] = value
+    return c
+
+
+@pytest.mark.parametrize("cones, error, match", [
+    (_bad_cone(11 + 9, np.nan), InvalidInputError, r"^sphere 1: cone cos_half = nan is not in \[-1, 1\]"),
+    (_bad_cone(9, 1.0 + 1e-12), InvalidInputError, r"^sphere 0: cone cos_half = 1 is not in \[-1, 1\]"),
+    (_bad_cone(11 + 4, np.inf), InvalidInputError, r"^sphere 1: cone matrix entry 4 \(row 1, column 1\) = inf"),
+    (_bad_cone(2, np.nan), InvalidInputError, r"^sphere 0: cone matrix entry 2 \(row 0, column 2\) = nan"),
+    (np.concatenate([np.r_[np.zeros(9), 0.5, 3.0][None], _good_cones()[1:]]), InvalidInputError,
+     r"^sphere 0: cone matrix is zero$"),
+    (_bad_cone(10, 0.0), InvalidInputError, r"^sphere 0: cone smooth = 0 is not > 0"),
+    (_bad_cone(11 + 10, -1.0), InvalidInputError, r"^sphere 1: cone smooth = -1 is not > 0"),
+    (_bad_cone(10, np.nan), InvalidInputError, r"^sphere 0: cone smooth = nan"),
+    (np.ones((2, 10)), InvalidInputError, "^cones has extent 10 along axis 1, expected 11$"),
+    (np.ones((3, 11)), InvalidInputError, "^cones has extent 3 along axis 0, expected 2$"),
+    (np.ones(22), InvalidInputError, "^cones must have 2 dimension"),
+    (np.ones((2, 11), np.float32), InvalidTypeError, "^cones must have dtype float64"),
+    (np.ones((2, 22))[:, ::2], InvalidInputError, "^cones must be a C-contiguous"),
+    ([[1.0] * 11] * 2, InvalidTypeError, "^cones must be a float64 array"),
+])
+def test_bad_cones_are_refused_with_one_clear_error_and_nothing_appended(cones, error, match):
+    cap = _polys()
+    g = _good()
+    with pytest.raises(error, match=match):
+        _native.call("lightset_add_spheres", cap, g["centres"], g["radii"], g["radiance"], g["soft"], cones=cones)
+    assert native.lightset_sphere_count(cap) == 0
+    assert not _eval(cap, np.zeros((1, 3)), 2, grads=False).any()
+    # the good ones, positionally too
+    _native.call("lightset_add_spheres", cap, g["centres"], g["radii"], g["radiance"], g["soft"], _good_cones())
+    assert native.lightset_sphere_count(cap) == 2
 
 
 # --------------------------------------------------------------------------- speed (printed, not asserted)
@@ -398,3 +615,40 @@ def test_print_sphere_and_quad_pairs_per_second():
                      f"ZH->SH and stores): spheres {M * L / max(ts - t0, 1e-9) / 1e6:6.2f}, quads "
                      f"{M * L / max(tq - t0, 1e-9) / 1e6:6.2f} M pairs/s (x{(tq - t0) / max(ts - t0, 1e-9):.1f})")
     print(f"\n{M} points x {L} lights, N = {order}, gradients, all threads:\n" + "\n".join(lines))
+
+
+def test_print_the_cost_of_a_cone():
+    """Pairs/s of the same spheres without a cone, with a cone on its smooth edge at every receiver (the
+    worst case: every lane pays for grad a), and with typical spots (60 deg, blend 0.15; most receivers
+    outside: blocks with no lit lane skip the sphere), N = 9 with gradients, one run."""
+    rng = np.random.default_rng(0)
+    M, L, order = 100_000, 20, 9
+    pts = rng.uniform(-4, 4, (M, 3))
+    cen, radii, le, soft = _scene(rng, L)
+    edge = np.tile(np.r_[np.eye(3).ravel(), -0.999, 1 / 1.9990001], (L, 1))   # u in (0, 1) everywhere
+    typical = _cones(rng, L, blends=(0.15,))
+    typical[:, 9] = np.cos(np.radians(30))
+    typical[:, 10] = 1 / ((1 - typical[:, 9]) * 0.15)
+    sets = [("no cone", _set(cen, radii, le, soft)), ("cone, edge everywhere", _set(cen, radii, le, soft, cones=edge)),
+            ("cone, 60 deg spots", _set(cen, radii, le, soft, cones=typical))]
+    lit = (spot_attenuation(pts, cen, typical) > 0).mean()
+    c = np.empty((M, order * order, 3))
+    g = np.empty((M, order * order, 3, 3))
+    lines = []
+    for isa in ISAS:
+        t_empty = min(_timed(lambda: _native.call("eval", _polys(), pts, order, c, g, threads=0, isa=isa))
+                      for _ in range(2))
+        parts = []
+        for name, cap in sets:
+            t = min(_timed(lambda: _native.call("eval", cap, pts, order, c, g, threads=0, isa=isa)) for _ in range(2))
+            parts.append(f"{name} {M * L / t / 1e6:6.2f} ({M * L / max(t - t_empty, 1e-9) / 1e6:6.2f} less the "
+                         f"per-point cost)")
+        lines.append(f"{isa:>6}: " + "; ".join(parts) + " M pairs/s")
+    print(f"\n{M} points x {L} spheres, N = {order}, gradients, all threads ({lit:.0%} of pairs lit by the "
+          f"60 deg spots):\n" + "\n".join(lines))
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
