@@ -63,7 +63,8 @@ Blender's (world space, radiance as Cycles renders it); floats are float64.
                           every count >= 3, the counts summing to V
   spheres_centres (S, 3), spheres_radii (S,) > 0, spheres_radiance (S, 3), spheres_soft (S,) bool:
                           the point lights the grid holds, as uniform spheres (soft:
-                          Cycles' Soft Falloff, core/lights.py Spheres); version 2
+                          Cycles' Soft Falloff, core/lights.py Spheres); spheres_cones (S, 11):
+                          spot lights' cones (Spheres.cones; cos_half <= -1: none); version 2
   environment (Q, 3):     SH coefficients (this convention) of a world that is not constant,
                           the same incident radiance at every point; Q = 0: none; version 2
   receiver_positions (M, 3), receiver_normals (M, 3), receiver_albedo (M, 3),
@@ -113,7 +114,7 @@ CACHE_FORMAT = "shgrad-lighting-cache"
 CACHE_VERSION = 2
 # versions this reader loads, with the arrays a version lacks (loaded as zeros of their shape)
 CACHE_VERSIONS_READ = {1: ("receiver_emission", "spheres_centres", "spheres_radii", "spheres_radiance",
-                           "spheres_soft", "environment"), 2: ()}
+                           "spheres_soft", "spheres_cones", "environment"), 2: ()}
 SH_CONVENTION = ("real orthonormal SH, no Condon-Shortley phase, index i = l*l + l + m, "
                  "incident radiance over the whole sphere (no horizon clipping)")
 BLOCK_NAMES = ("value", "d/dx", "d/dy", "d/dz")
@@ -142,6 +143,7 @@ CACHE_ARRAYS = {
     "spheres_radii": ("f", ("S",), ("> 0", lambda a, d: a > 0)),
     "spheres_radiance": ("f", ("S", 3), None),
     "spheres_soft": ("b", ("S",), None),
+    "spheres_cones": ("f", ("S", 11), None),
     "environment": ("f", ("Q", 3), ("Q = 0 or a square <= 256", lambda a, d: np.full(a.shape, a.shape[0] in
                                                                                   {k * k for k in range(17)}))),
     "receiver_positions": ("f", ("M", 3), None),
@@ -376,6 +378,7 @@ def write_cache(path, bake, radiance, *, triangles=None, meta: dict | None = Non
         lights_radiance=lights.radiance, lights_two_sided=np.asarray(lights.two_sided, bool),
         spheres_centres=lights.spheres.centres, spheres_radii=lights.spheres.radii,
         spheres_radiance=lights.spheres.radiance, spheres_soft=np.asarray(lights.spheres.soft, bool),
+        spheres_cones=lights.spheres.cone_rows(),
         environment=np.zeros((0, 3)) if lights.environment is None else lights.environment,
         receiver_positions=rec.positions, receiver_normals=rec.normals, receiver_albedo=rec.albedo,
         receiver_triangles=tris, receiver_radiance=np.asarray(radiance, np.float64),
@@ -493,7 +496,7 @@ def load_cache(path) -> LightingCache:
                                         d["lights_two_sided"]) if len(d["lights_counts"]) else LightSet.empty()
         if len(d.get("spheres_radii", ())):
             lights = lights.with_spheres(Spheres.of(d["spheres_centres"], d["spheres_radii"], d["spheres_radiance"],
-                                                    d["spheres_soft"]))
+                                                    d["spheres_soft"], d["spheres_cones"]))
         if len(d.get("environment", ())):
             lights = lights.with_environment(d["environment"])
     except (ValueError, TypeError) as exc:   # core's InvalidInputError / InvalidTypeError: a degenerate polygon
@@ -760,7 +763,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
             replanned=replanned, plan=plan_index, polygons_evaluated=int(evaluated),
             lights_found=int(col.lights.light_count), light_objects=list(col.light_objects),
             lights_previewed=int(bake.grid.lights.light_count),
-            lights_by_type=dict(polygons=int(len(col.lights)), point_spheres=int(len(col.lights.spheres))),
+            lights_by_type={k: int(n) for k, n in col.light_kinds.items()},
             lights_dropped_by_plan={k: int(len(v)) for k, v in plan.dropped.items() if len(v)},
             left_out=[dict(object=n, reason=why) for n, why in col.left_out], notes=list(col.notes),
             receivers=int(len(col.receivers)), triangles=int(len(col.receiver_triangles)),
@@ -855,8 +858,9 @@ def _markdown(r: dict) -> str:
     if r["frames"]:
         f0 = r["frames"][-1]
         md += ["## Lights", "",
-               f"{f0['lights_found']} lights found ({f0['lights_by_type']['polygons']} polygons from "
-               f"{len(f0['light_objects'])} objects, {f0['lights_by_type']['point_spheres']} point lights); "
+               f"{f0['lights_found']} lights found ({f0['lights_by_type'].get('polygons', 0)} polygons from "
+               f"{len(f0['light_objects'])} objects"
+               + "".join(f", {n} {k}" for k, n in f0["lights_by_type"].items() if k != "polygons" and n) + "); "
                f"{f0['lights_previewed']} previewed"
                + "".join(f", {n} dropped by the plan ({why})" for why, n in f0["lights_dropped_by_plan"].items()) + ".",
                ""]

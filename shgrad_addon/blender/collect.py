@@ -104,15 +104,15 @@ import numpy as np
 from ..core.environment import project_equirect
 from ..core.errors import InvalidInputError
 from ..core.light_shapes import (area_light_polygon, area_light_radiance, disk_side_count,  # noqa: F401
-                                 point_light_radiance, polygon_shape, sun_light_sphere, transform,
-                                 world_sphere)
-from ..core.lights import LightSet, Spheres
+                                 point_light_radiance, polygon_shape, spot_cone, sun_light_sphere,
+                                 transform, world_sphere)
+from ..core.lights import NO_CONE, LightSet, Spheres
 from ..core.plan import Receivers
 
 __all__ = ["CollectedScene", "collect_scene", "collect_lights", "disk_side_count", "DEFAULT_ALBEDO"]
 
 DEFAULT_ALBEDO = 0.8          # Cycles' default surface: Principled BSDF, base colour 0.8
-NOT_POLYGONAL = "not polygonal: not previewed"
+NOT_POLYGONAL = "a light of a kind shgrad does not know: not previewed"
 # A point light of radius 0 (a delta light in Cycles) becomes a sphere this small, relative to
 # its distance from the scene's origin or 1 unit: the kernel is exact for caps far smaller
 POINT_RADIUS_FLOOR = 1e-6
@@ -153,6 +153,8 @@ class CollectedScene:
     # the world as a light: True when a constant-colour world is previewed (then a Cycles
     # reference keeps the world), False when there is none or it is left out (see left_out)
     world_previewed: bool = False
+    # lights previewed, by kind: {"polygons": P, "point": n, "spot": n, "sun": n, "world": 0/1}
+    light_kinds: dict = field(default_factory=dict)
 
     def summary(self) -> str:
         return (f"{len(self.lights)} light polygons from {len(self.light_objects)} objects, "
@@ -638,6 +640,8 @@ class _Collector:
             [], [], [], [], [], [], []
         self.light_objects: list = []
         self.s_centre, self.s_radius, self.s_rad, self.s_soft = [], [], [], []   # sphere lights
+        self.s_cone = []
+        self.kinds: dict = {}                # previewed lights by kind (CollectedScene.light_kinds)
         # receivers
         self.r_pos, self.r_nrm, self.r_alb, self.r_tri, self.r_emit = [], [], [], [], []
         self.r_culled, self.r_emit_back = [], []
@@ -712,7 +716,7 @@ class _Collector:
     def collect_object(self, name, base, obj, M):
         """One evaluated object (light or geometry) at world matrix M; others give nothing.
         The incremental light cache (light_cache.py) calls this per changed object."""
-        if obj.type == "LIGHT" and obj.data.type == "POINT":
+        if obj.type == "LIGHT" and obj.data.type in ("POINT", "SPOT"):
             self.point_light(name, obj, M)
         elif obj.type == "LIGHT" and obj.data.type == "SUN":
             self.sun_light(name, obj, M)
@@ -740,7 +744,9 @@ class _Collector:
 
     def point_light(self, name, obj, M):
         """A point light: a sphere light of its radius (Soft Falloff as Cycles' option says), with
-        the radiance Cycles gives it (core/light_shapes.py point_light_radiance)."""
+        the radiance Cycles gives it (core/light_shapes.py point_light_radiance); a spot light:
+        the same with Cycles' cone (light_shapes.spot_cone) of its size and blend, in the frame of
+        its object's matrix (a non-uniform scale makes the cone elliptical, as in Cycles)."""
         light = obj.data
         if not obj.visible_diffuse:
             self.left_out.append((name, "not visible to diffuse rays (Object > Visibility)"))
@@ -763,10 +769,19 @@ class _Collector:
             return
         if getattr(light, "use_nodes", False) and light.node_tree is not None:
             self.note(f"'{name}': light shader nodes are not evaluated; previewed with its colour and power")
+        cone = NO_CONE
+        if light.type == "SPOT":
+            try:
+                cone = spot_cone(M[:3, :3], float(light.spot_size), float(light.spot_blend))
+            except np.linalg.LinAlgError:
+                self.left_out.append((name, "its object's matrix is singular (a zero scale)"))
+                return
         self.s_centre.append(centre)
         self.s_radius.append(radius)
         self.s_rad.append(L)
         self.s_soft.append(bool(getattr(light, "use_soft_falloff", True)))
+        self.s_cone.append(cone)
+        self.kinds[light.type.lower()] = self.kinds.get(light.type.lower(), 0) + 1
 
     def sun_light(self, name, obj, M):
         """A sun: a disk of angular diameter `angle` at infinity, irradiance Strength at normal
@@ -792,6 +807,8 @@ class _Collector:
         self.s_radius.append(radius)
         self.s_rad.append(L)
         self.s_soft.append(False)
+        self.s_cone.append(NO_CONE)
+        self.kinds["sun"] = self.kinds.get("sun", 0) + 1
 
     world_previewed = False
     environment = None          # (E*E, 3) SH of a world that is not constant (world_light "map")
@@ -827,12 +844,13 @@ class _Collector:
             self.s_radius.append(radius)
             self.s_rad.append(L)
             self.s_soft.append(False)
+            self.s_cone.append(NO_CONE)
 
     def spheres(self) -> Spheres | None:
         if not self.s_centre:
             return None
         return Spheres.of(np.array(self.s_centre), np.array(self.s_radius), np.array(self.s_rad),
-                          np.array(self.s_soft, bool))
+                          np.array(self.s_soft, bool), np.array(self.s_cone))
 
     def area_light(self, name, obj, M):
         light = obj.data
@@ -1159,6 +1177,7 @@ def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3) -> CollectedSce
         lights=ls, light_owner=owner, light_objects=c.light_objects, receivers=rec,
         receiver_triangles=tris, receiver_objects=c.receiver_objects, left_out=c.left_out, notes=c.notes,
         receiver_casts_shadow=list(c.receiver_casts), light_seen=seen, world_previewed=c.world_previewed,
+        light_kinds=dict(polygons=len(ls), **c.kinds, world=int(c.world_previewed)),
         receiver_key=_digest(rec.positions, rec.normals, rec.albedo, tris, np.array(c.receiver_casts, bool),
                              *([] if rec.emission is None else [rec.emission]),
                              *([] if rec.culled is None else [rec.culled]),

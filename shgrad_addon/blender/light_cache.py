@@ -127,7 +127,7 @@ class LightCache:
         """Runs collect_object for one object into a fresh entry (the collector's
         material and mesh caches are shared; its output lists are swapped per object)."""
         c.l_verts, c.l_counts, c.l_rad, c.l_two, c.l_owner, c.l_where, c.l_seen = [], [], [], [], [], [], []
-        c.s_centre, c.s_radius, c.s_rad, c.s_soft = [], [], [], []
+        c.s_centre, c.s_radius, c.s_rad, c.s_soft, c.s_cone = [], [], [], [], []
         c.light_objects, c.left_out, c.notes, c._note_set = [], [], [], set()
         c.collect_object(name, base or name, obj, M)
         kind = "other"
@@ -195,7 +195,7 @@ class LightCache:
 
     def _collect_world(self, c, depsgraph) -> None:
         """The world's sphere (collect's world: a constant Background) and why it is left out."""
-        c.s_centre, c.s_radius, c.s_rad, c.s_soft = [], [], [], []
+        c.s_centre, c.s_radius, c.s_rad, c.s_soft, c.s_cone = [], [], [], [], []
         c.left_out, c.environment = [], None
         c.render_worlds = False     # (a depsgraph handler must not render: the bake's map is cached)
         c.world(depsgraph.scene)

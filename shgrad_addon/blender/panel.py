@@ -74,10 +74,11 @@ def _draw_preview(layout, preview: state.Preview) -> None:
     dropped = {k: len(v) for k, v in plan.dropped.items() if len(v)}
     box.label(text=f"Lights: {found} found, {previewed} previewed, "
                    f"{len(preview.light_left_out)} objects left out")
-    spheres = len(bake.lights.spheres)
-    if spheres:
-        box.label(text=f"  {len(bake.lights)} polygons (emissive faces, area lights), {spheres} point lights "
-                       f"(spheres)")
+    kinds = {k: n for k, n in getattr(c, "light_kinds", {}).items() if n}
+    if set(kinds) - {"polygons"}:
+        names = dict(polygons="polygons (emissive faces, area lights)", point="point", spot="spot", sun="sun")
+        box.label(text="  by type: " + ", ".join("world" if k == "world" else f"{n} {names.get(k, k)}"
+                                                 for k, n in kinds.items()))
     for reason, n in dropped.items():
         box.label(text=f"  {n} dropped: {reason}")
     for name, why in preview.light_left_out[:8]:

@@ -660,7 +660,10 @@ class SHGrid:
             factors = NodeChange(self.reserve_change(), mix)
         delta_spheres = (Spheres.of(np.concatenate([old_s.centres, new_s.centres]),
                                     np.concatenate([old_s.radii, new_s.radii]), s_radiance,
-                                    np.concatenate([old_s.soft, new_s.soft])) if len(s_radiance) else None)
+                                    np.concatenate([old_s.soft, new_s.soft]),
+                                    np.concatenate([old_s.cone_rows(), new_s.cone_rows()])
+                                    if old_s.cones is not None or new_s.cones is not None else None)
+                         if len(s_radiance) else None)
         delta_lights = LightSet.from_polygons(vertices, counts, radiance, two_sided, delta_spheres)
         nodes = self._node_blocks
         sq = None
@@ -820,7 +823,8 @@ def sphere_difference(old: Spheres, new: Spheres):
     if len(old) == len(new):
         bits = lambda a: np.ascontiguousarray(a, dtype=np.float64).view(np.int64)  # noqa: E731
         changed = (np.any(bits(old.centres) != bits(new.centres), axis=1) | (bits(old.radii) != bits(new.radii))
-                   | np.any(bits(old.radiance) != bits(new.radiance), axis=1) | (old.soft != new.soft))
+                   | np.any(bits(old.radiance) != bits(new.radiance), axis=1) | (old.soft != new.soft)
+                   | np.any(bits(old.cone_rows()) != bits(new.cone_rows()), axis=1))
         idx = np.flatnonzero(changed).tolist()
         return idx, idx
     pool = collections.defaultdict(list)

@@ -131,3 +131,16 @@ def world_sphere(radiance):
     radiance: every receiver (within WORLD_RADIUS of the origin) is inside it and sees the
     radiance from every direction, as a constant Background lights it."""
     return np.zeros(3), WORLD_RADIUS, np.asarray(radiance, dtype=np.float64).reshape(3)
+
+
+def spot_cone(matrix3, spot_size: float, spot_blend: float) -> np.ndarray:
+    """A spot light's cone row for core.lights.Spheres: M = the inverse of its object's 3 x 3
+    world matrix (row-major), cos_half = cos(spot_size / 2), smooth = 1 / ((1 - cos_half) x
+    spot_blend), inf for blend 0 (a hard edge); Cycles' spot attenuation is then
+    smoothstep((z - cos_half) x smooth), z the cosine from the light's local -Z of the direction
+    to the receiver in that frame. Raises numpy.linalg.LinAlgError for a singular matrix."""
+    Minv = np.linalg.inv(np.asarray(matrix3, dtype=np.float64))
+    cos_half = math.cos(0.5 * float(spot_size))
+    blend = float(spot_blend)
+    smooth = math.inf if blend <= 0 or cos_half >= 1 else 1.0 / ((1.0 - cos_half) * blend)
+    return np.r_[Minv.reshape(-1), cos_half, smooth]

@@ -22,20 +22,32 @@ from ._arrays import real_array, xyz_array
 from .errors import InvalidInputError
 
 
+# a cone that covers every direction: identity M, cos_half -2 (so (z - cos_half) x smooth >= 1)
+NO_CONE = np.r_[np.eye(3).reshape(-1), -2.0, 1.0]
+NO_CONE.setflags(write=False)
+
+
 @dataclass(frozen=True, eq=False)
 class Spheres:
     """S uniformly emitting spheres: centres (S, 3), radii (S,) > 0, radiance (S, 3) as Cycles
     renders it, soft (S,) bool. soft: Cycles' Soft Falloff (on by default for point and spot
     lights): the light is a disk of the radius facing each receiver whose directions carry
     radiance L / cos (theta from the centre's direction); off: a true sphere (a receiver
-    inside it sees L everywhere)."""
+    inside it sees L everywhere).
+
+    cones (S, 11) or None: spot lights, Cycles' spot attenuation smoothstep((z - cos_half) x
+    smooth) toward a receiver x, z = -q_z / |q|, q = M (x - centre): per sphere M row-major (the
+    inverse of the light's world matrix, 9), cos_half = cos(spot_size / 2), smooth = 1 /
+    ((1 - cos_half) x spot_blend) (inf: a hard edge); a row with cos_half <= -1 has no cone
+    (NO_CONE). None: no sphere has one."""
     centres: np.ndarray
     radii: np.ndarray
     radiance: np.ndarray
     soft: np.ndarray
+    cones: np.ndarray | None = None
 
     @classmethod
-    def of(cls, centres, radii, radiance, soft=True) -> "Spheres":
+    def of(cls, centres, radii, radiance, soft=True, cones=None) -> "Spheres":
         c = xyz_array(np.reshape(centres, (-1, 3)) if np.size(centres) == 0 else centres, "sphere centres")
         S = c.shape[0]
         r = real_array(radii, "sphere radii") if np.size(radii) else np.zeros(0)
@@ -55,10 +67,25 @@ class Spheres:
         if soft.dtype.kind not in "biu":
             raise InvalidInputError(f"sphere soft must be a bool or (S,) bools, got dtype {soft.dtype}")
         soft = np.ascontiguousarray(np.broadcast_to(soft.astype(bool), (S,)))
-        out = cls(np.ascontiguousarray(c), np.ascontiguousarray(r, np.float64), np.ascontiguousarray(L), soft)
-        for a in (out.centres, out.radii, out.radiance, out.soft):
+        if cones is not None:
+            cones = np.array(cones, dtype=np.float64).reshape(-1, 11) if np.size(cones) else np.zeros((0, 11))
+            if cones.shape != (S, 11):
+                raise InvalidInputError(f"sphere cones must have shape ({S}, 11), got {cones.shape}")
+            bad = np.flatnonzero(~np.isfinite(cones[:, :10]).all(axis=1) | ~(cones[:, 10] > 0))
+            if bad.size:
+                raise InvalidInputError(f"sphere {int(bad[0])}: its cone {cones[int(bad[0])].tolist()} is not a finite "
+                                        f"matrix, cosine and positive smoothness")
+            if np.all(cones[:, 9] <= -1):
+                cones = None
+        out = cls(np.ascontiguousarray(c), np.ascontiguousarray(r, np.float64), np.ascontiguousarray(L), soft,
+                  None if cones is None else np.ascontiguousarray(cones))
+        for a in (out.centres, out.radii, out.radiance, out.soft) + (() if out.cones is None else (out.cones,)):
             a.setflags(write=False)
         return out
+
+    def cone_rows(self) -> np.ndarray:
+        """(S, 11): every sphere's cone, NO_CONE where it has none."""
+        return np.tile(NO_CONE, (len(self), 1)) if self.cones is None else self.cones
 
     @classmethod
     def none(cls) -> "Spheres":
@@ -69,17 +96,20 @@ class Spheres:
 
     def take(self, indices) -> "Spheres":
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
-        return Spheres.of(self.centres[idx], self.radii[idx], self.radiance[idx], self.soft[idx])
+        return Spheres.of(self.centres[idx], self.radii[idx], self.radiance[idx], self.soft[idx],
+                          None if self.cones is None else self.cones[idx])
 
     def key(self, j: int) -> bytes:
         """What sphere j is, bit for bit (an update diffs two sets by these)."""
         return (b"sphere" + self.centres[j].tobytes() + self.radii[j:j + 1].tobytes() + self.radiance[j].tobytes()
-                + bytes([bool(self.soft[j])]))
+                + bytes([bool(self.soft[j])]) + self.cone_rows()[j].tobytes())
 
     @staticmethod
     def concatenate(*parts: "Spheres") -> "Spheres":
+        cones = np.concatenate([p.cone_rows() for p in parts]) if any(p.cones is not None for p in parts) else None
         return Spheres.of(np.concatenate([p.centres for p in parts]), np.concatenate([p.radii for p in parts]),
-                          np.concatenate([p.radiance for p in parts]), np.concatenate([p.soft for p in parts]))
+                          np.concatenate([p.radiance for p in parts]), np.concatenate([p.soft for p in parts]),
+                          cones)
 
 
 _NO_SPHERES = None
@@ -174,7 +204,7 @@ class LightSet:
         if not isinstance(spheres, Spheres):
             raise InvalidInputError(f"spheres must be a Spheres, got {type(spheres).__name__}")
         _native.call("lightset_add_spheres", handle, spheres.centres, spheres.radii, spheres.radiance,
-                     spheres.soft.view(np.uint8))
+                     spheres.soft.view(np.uint8), cones=spheres.cones)
         return cls(verts, cnt32, rad, two, handle, spheres, env)
 
     @classmethod
@@ -260,7 +290,7 @@ class LightSet:
     def scaled(self, factor: float) -> "LightSet":
         """The same lights with radiance times `factor` (-1 gives the set to subtract)."""
         sp = self.spheres
-        spheres = Spheres.of(sp.centres, sp.radii, sp.radiance * factor, sp.soft) if len(sp) else None
+        spheres = Spheres.of(sp.centres, sp.radii, sp.radiance * factor, sp.soft, sp.cones) if len(sp) else None
         env = None if self.environment is None else self.environment * factor
         return LightSet.from_polygons(self.vertices, self.counts, self.radiance * factor, self.two_sided, spheres,
                                       env)
@@ -349,7 +379,8 @@ class LightGeometry:
     """Per light of a set in the shared index space (polygons, then spheres): what the plan's
     stiffness model needs. centre (L, 3), bounding radius (L,), unit normal (L, 3; zero for a
     sphere), area (L,: a sphere's is pi r^2, the disk it shows), radiance (L, 3), two_sided
-    (L,), sphere (L,) bool, soft (L,) bool (a soft sphere; False for polygons)."""
+    (L,), sphere (L,) bool, soft (L,) bool (a soft sphere; False for polygons), cone (L, 11): a
+    spot's cone (Spheres.cones), NO_CONE for every other light."""
     centre: np.ndarray
     radius: np.ndarray
     normal: np.ndarray
@@ -358,11 +389,12 @@ class LightGeometry:
     two_sided: np.ndarray
     sphere: np.ndarray
     soft: np.ndarray
+    cone: np.ndarray
 
     def take(self, indices) -> "LightGeometry":
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         return LightGeometry(*(getattr(self, f)[idx] for f in ("centre", "radius", "normal", "area", "radiance",
-                                                               "two_sided", "sphere", "soft")))
+                                                               "two_sided", "sphere", "soft", "cone")))
 
     def __len__(self) -> int:
         return int(self.radius.shape[0])
@@ -378,4 +410,5 @@ def light_geometry(lights: "LightSet") -> LightGeometry:
                          np.concatenate([lights.radiance, sp.radiance]),
                          np.concatenate([lights.two_sided, np.ones(S, bool)]),
                          np.concatenate([np.zeros(len(lights), bool), np.ones(S, bool)]),
-                         np.concatenate([np.zeros(len(lights), bool), sp.soft]))
+                         np.concatenate([np.zeros(len(lights), bool), sp.soft]),
+                         np.concatenate([np.tile(NO_CONE, (len(lights), 1)), sp.cone_rows()]))

@@ -613,6 +613,29 @@ def _cell_terms(geometry, lo, spacing, occ):
     return share, gap, height, lum, A, h, half_diag
 
 
+def _cone_edge_error(spots, share, lo, spacing, occ):
+    """(C, S) interpolation error estimate where a spot's cone edge crosses a cell: Cycles' spot
+    attenuation smoothstep((z - cos_half) x smooth) has a jump at a hard edge (error ~ the whole
+    share) and jumps of its second derivative at both ends of a blend (error ~ 0.75 (delta /
+    blend width)^2 of the share), delta the cell's angular half-width seen from the light."""
+    half_diag = 0.5 * float(np.linalg.norm(spacing))
+    centre = lo + (occ + 0.5) * spacing
+    M = spots.cone[:, :9].reshape(-1, 3, 3)
+    q = np.einsum("sij,csj->csi", M, centre[:, None, :] - spots.centre[None])           # (C, S, 3)
+    qn = np.linalg.norm(q, axis=2)
+    z = np.clip(-q[..., 2] / np.maximum(qn, 1e-300), -1, 1)
+    theta = np.arccos(z)
+    cos_half, smooth = spots.cone[:, 9], spots.cone[:, 10]
+    outer = np.arccos(np.clip(cos_half, -1, 1))
+    inner = np.arccos(np.clip(cos_half + 1 / smooth, -1, 1))
+    scale = np.linalg.norm(M, axis=(1, 2))                                              # lengths grow by <= this
+    delta = np.minimum(half_diag * scale[None] / np.maximum(qn, 1e-300), np.pi)
+    near = (np.abs(theta - outer[None]) < delta) | (np.abs(theta - inner[None]) < delta)
+    width = np.maximum(outer - inner, 1e-12)
+    weight = np.where(np.isinf(smooth)[None], 1.0, np.minimum(1.0, 0.75 * (delta / width[None]) ** 2))
+    return np.where(near, weight * share, 0.0)
+
+
 def _stiff_pairs(light_ids, geometry, lo, spacing, occ, occ_flat, cell_field, tolerance):
     """(cell, light) pairs whose interpolation error would exceed `tolerance` of the cell's field
     (see _stiff_analysis), judged against a given per-cell field estimate."""
@@ -652,6 +675,10 @@ def _stiff_analysis(light_ids, geometry, lo, spacing, occ, occ_flat, tolerances,
         # 4000 x the polygon's share, so any light whose own vertices -- a surface that emits and
         # reflects -- would be lit by it beyond the tolerance is exact there, and gets none of it)
         worst = np.maximum(near_error, kink_error)
+        spots = np.flatnonzero(geometry.cone[:, 9] > -1)
+        if spots.size:
+            worst[:, spots] = np.maximum(worst[:, spots], _cone_edge_error(geometry.take(spots), share[:, spots], lo,
+                                                                          spacing, occ[start:start + chunk]))
         for k, tol in enumerate(tolerances):
             ci, pi = np.nonzero(worst > 0.5 * tol * field_out[start:start + chunk, None])
             pairs_out[k].append(np.stack([occ_flat[start + ci], ids[pi]], 1))

@@ -254,6 +254,8 @@ class _Lights:
         g = light_geometry(self.lights)      # polygons, then spheres
         self.centre, self.radius, self.normal, self.sphere = g.centre, g.radius, g.normal, g.sphere
         self.one_sided = ~g.two_sided
+        self.cone = g.cone
+        self.spot = g.cone[:, 9] > -1        # a spot's cone edge is a kink (a jump when hard) anywhere
 
     def __len__(self) -> int:
         return self.lights.light_count
@@ -286,6 +288,7 @@ class _Lights:
             b = min(a + step, len(first))
             outside = np.maximum(np.maximum(box_lo[a:b, None] - self.centre[None], self.centre[None] - box_hi[a:b, None]), 0)
             gap = np.linalg.norm(outside, axis=2) - self.radius[None]
+            gap[:, self.spot] = -np.inf        # (its cone's edge may pass any bin: always looked at)
             ci, lj = np.nonzero(gap < box_limit[a:b, None])
             if ci.size == 0:
                 continue
@@ -312,7 +315,26 @@ class _Lights:
         # a sphere's field is smooth up to its surface: the gap to it, at least a fraction of its
         # radius inside (a true sphere is constant there; a soft one's disk shrinks to the centre)
         d[self.sphere[j]] = np.maximum(d[self.sphere[j]], 0.1 * self.radius[j][self.sphere[j]])
+        spot = self.spot[j]
+        if spot.any():
+            d[spot] = np.minimum(d[spot], self._cone_distance(p[pi[spot]], j[spot]))
         np.minimum.at(out, pi, d)
+
+    def _cone_distance(self, p, j):
+        """A lower bound on the distance from points p to where spot j's attenuation stops being
+        smooth (its cone's outer and inner surfaces: a jump, or the blend's ends), floored at a
+        fraction of the distance to the light (1 %, or a quarter of the blend's width): a hard
+        edge is refined to about a centimetre at a metre, not to the mesh's smallest edge."""
+        cone = self.cone[j]
+        M = cone[:, :9].reshape(-1, 3, 3)
+        q = np.einsum("kij,kj->ki", M, p - self.centre[j])
+        qn = np.linalg.norm(q, axis=1)
+        theta = np.arccos(np.clip(-q[:, 2] / np.maximum(qn, 1e-300), -1, 1))
+        outer = np.arccos(np.clip(cone[:, 9], -1, 1))
+        inner = np.arccos(np.clip(cone[:, 9] + 1 / cone[:, 10], -1, 1))
+        gap = np.minimum(np.abs(theta - outer), np.abs(theta - inner))
+        floor = np.maximum(0.01, 0.25 * (outer - inner))
+        return qn / np.linalg.norm(M, axis=(1, 2)) * np.maximum(np.sin(np.minimum(gap, np.pi / 2)), floor)
 
 
 def _longest_edges(P, tri, block: int = 1 << 20):

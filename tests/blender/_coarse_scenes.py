@@ -39,6 +39,7 @@ Scenes (SCENES maps name -> builder):
                            Falloff radius 0.1 m, a true sphere of 0.3 m, radius 0)
   factory_default          Blender's factory startup scene (cube, point light, camera, grey world)
   sun_floor                the plane floor and the cube under a sun (default angle)
+  spot_lights              the plane floor and the cube under two spots (default blend; hard, scaled)
   world_floor              the plane floor and the cube under a constant world and an Area light
   hdri_floor               the plane floor and the cube under an environment-textured world
   room                     an interior of single quads (floor, four walls, ceiling, normals
@@ -336,6 +337,26 @@ def point_lights(resolution=FLOOR_RES):
     return _finish("point_lights", cam, "4-vertex floor + cube, 3 point lights (soft r 0.1, sphere r 0.3, r 0)")
 
 
+def spot_lights(resolution=FLOOR_RES):
+    """The plane floor and the cube under two spot lights as bpy.ops.object.light_add makes them:
+    one 45 degrees wide with Blender's default blend (0.15) and radius, tilted; one 30 degrees
+    wide with a hard edge (blend 0), its object scaled 1.5 x 1 (an elliptical cone)."""
+    reset()
+    plane("Floor", principled("Floor", (0.8, 0.8, 0.8), specular=0.0), size=8.0)
+    cube("Cube", principled("Cube", (0.6, 0.7, 0.8), specular=0.0), size=1.0, location=(1.2, 0.8, 0.5),
+         rotation=(0, 0, 0.5))
+    for name, location, rotation, power, size, blend, scale in (
+            ("Soft spot", (-1.2, 0.6, 2.2), (0.3, -0.2, 0.0), 600.0, 45.0, 0.15, (1, 1, 1)),
+            ("Hard spot", (1.5, -1.2, 1.8), (-0.25, 0.3, 0.0), 400.0, 30.0, 0.0, (1.5, 1.0, 1.0))):
+        bpy.ops.object.light_add(type='SPOT', location=location, rotation=rotation)
+        ob = bpy.context.active_object
+        ob.name = ob.data.name = name
+        ob.data.energy, ob.data.spot_size, ob.data.spot_blend = power, math.radians(size), blend
+        ob.scale = scale
+    cam = camera((0.0, -4.2, 7.6), (0.0, 0.3, 0.0), resolution, lens=44.0)
+    return _finish("spot_lights", cam, "4-vertex floor + cube under two spots (blend 0.15; hard, scaled)")
+
+
 def sun_floor(resolution=FLOOR_RES):
     """The 8 m plane floor and the cube under a sun as bpy.ops.object.light_add makes it (its
     default angle), Strength 3, 50 degrees up from the horizon."""
@@ -417,6 +438,7 @@ SCENES = {
     "point_lights": point_lights,
     "factory_default": factory_default,
     "sun_floor": sun_floor,
+    "spot_lights": spot_lights,
     "world_floor": world_floor,
     "hdri_floor": hdri_floor,
     "floor_lights": floor_lights,

@@ -55,7 +55,7 @@ from shgrad_addon.render.compare import compare_images, comparison_mask  # noqa:
 
 # Cycles noise 0.4-0.7 %, see above; cornell_box_out is the box with every wall's normals out of it
 # (two-sided receivers), default_like keeps Principled's default specular (its dielectric layer)
-SCENE_SPP = {"point_lights": 128, "factory_default": 128, "sun_floor": 64, "world_floor": 1024, "hdri_floor": 1024, "floor_lights": 128, "cornell_box_in": 128, "cornell_box_out": 128, "default_like": 128, "room": 256}
+SCENE_SPP = {"point_lights": 128, "spot_lights": 128, "factory_default": 128, "sun_floor": 64, "world_floor": 1024, "hdri_floor": 1024, "floor_lights": 128, "cornell_box_in": 128, "cornell_box_out": 128, "default_like": 128, "room": 256}
 MAX_REL_RMSE = 0.05
 MAX_MEAN_RATIO_OFF = 0.03
 MIN_COVERAGE = 0.99          # of Cycles' fully covered pixels, the preview covers at least this fraction
@@ -146,8 +146,9 @@ MAX_SHADOWED_MEAN_OFF = 0.05
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["point_lights", "factory_default", "sun_floor", "world_floor", "hdri_floor"])
-def test_point_sun_and_world_lights_match_cycles_with_shadows(tmp_path, name):
+@pytest.mark.parametrize("name", ["point_lights", "spot_lights", "factory_default", "sun_floor", "world_floor",
+                                  "hdri_floor"])
+def test_point_spot_sun_and_world_lights_match_cycles_with_shadows(tmp_path, name):
     """Point lights shadowed: the cube's shadows on the 4-vertex floor from a soft, a true-sphere
     and a radius-0 point light, and the factory scene's cube (its faces shadow nothing of each
     other), traced through the same visibility as polygon lights."""

@@ -27,7 +27,7 @@ from bpy_helpers import material_tree  # noqa: E402
 oiio = pytest.importorskip("OpenImageIO")
 
 from oracle.lambert import newell, polygon_irradiance  # noqa: E402
-from shgrad_addon.blender.collect import (NOT_POLYGONAL, ZERO_STRENGTH, collect_lights,  # noqa: E402
+from shgrad_addon.blender.collect import (ZERO_STRENGTH, collect_lights,  # noqa: E402
                                           collect_scene, disk_side_count)
 from shgrad_addon.core.errors import InvalidInputError  # noqa: E402
 
@@ -127,6 +127,27 @@ def reasons(cs):
 
 
 # --------------------------------------------------------------------------- conversions
+
+def test_a_spot_is_a_sphere_with_cycles_cone_in_its_objects_frame(collect_fresh):
+    """Size, blend and the object's matrix (scale included) make the cone row; blend 0 is a hard
+    edge (smooth = inf); the radiance is a point light's."""
+    spot = other_light("Spot", "SPOT")
+    spot.location, spot.scale = (0.5, 0.0, 2.0), (2.0, 1.0, 1.0)
+    spot.data.energy, spot.data.shadow_soft_size = 500.0, 0.2
+    spot.data.spot_size, spot.data.spot_blend = math.radians(40.0), 0.25
+    hard = other_light("Hard", "SPOT")
+    hard.data.spot_blend = 0.0
+    cs = _collect()
+    sp = cs.lights.spheres
+    assert len(sp) == 2 and sp.cones is not None
+    M = np.array(spot.matrix_world, np.float64)[:3, :3]
+    np.testing.assert_allclose(sp.cones[0, :9].reshape(3, 3) @ M, np.eye(3), atol=1e-6)
+    cos_half = math.cos(0.5 * spot.data.spot_size)
+    np.testing.assert_allclose(sp.cones[0, 9], cos_half, rtol=1e-12)
+    np.testing.assert_allclose(sp.cones[0, 10], 1 / ((1 - cos_half) * spot.data.spot_blend), rtol=1e-12)
+    assert np.isinf(sp.cones[1, 10])
+    np.testing.assert_allclose(sp.radiance[0], 500.0 / (4 * math.pi ** 2 * 0.2 ** 2) * np.ones(3), rtol=1e-6)
+
 
 def test_a_sun_becomes_a_far_true_sphere_of_its_angle_and_irradiance(collect_fresh):
     """Strength (W/m^2 at normal incidence) / (pi sin^2(angle / 2)) x colour, from the direction
@@ -443,7 +464,6 @@ def test_mirrored_area_light_emits_along_transformed_minus_z(collect_fresh):
 
 
 def test_non_polygonal_narrow_portal_zero_and_invisible_lights_are_left_out(collect_fresh):
-    other_light("Spot", "SPOT")
     area_light("Narrow", spread=math.radians(60))
     area_light("Off", energy=0.0)
     area_light("Black", color=(0, 0, 0))
@@ -452,7 +472,6 @@ def test_non_polygonal_narrow_portal_zero_and_invisible_lights_are_left_out(coll
     area_light("Ok")
     cs = _collect()
     r = reasons(cs)
-    assert r["Spot"] == NOT_POLYGONAL
     assert "spread" in r["Narrow"] and r["Off"] == r["Black"] == ZERO_STRENGTH
     assert "portal" in r["Portal"] and "diffuse" in r["Ghost"]
     assert cs.light_objects == ["Ok"]
@@ -587,7 +606,7 @@ def test_collect_lights_matches_collect_scene(collect_fresh):
     quad("Panel", materials=[emission((1, 0.5, 0.5), 2.0)], location=(0, 0, 2))
     area_light("A")
     other_light("P", "POINT")
-    other_light("S", "SPOT")
+    area_light("S", spread=math.radians(60))
     cs = _collect()
     lights, owner, objs, left, _, _ = collect_lights(bpy.context.evaluated_depsgraph_get())
     np.testing.assert_array_equal(lights.vertices, cs.lights.vertices)
@@ -596,7 +615,7 @@ def test_collect_lights_matches_collect_scene(collect_fresh):
     np.testing.assert_array_equal(lights.spheres.radiance, cs.lights.spheres.radiance)
     assert len(cs.lights.spheres) == 1
     np.testing.assert_array_equal(owner, cs.light_owner)
-    assert objs == cs.light_objects and left == [("S", NOT_POLYGONAL)]
+    assert objs == cs.light_objects and [w[0] for w in left] == ["S"] and "spread" in left[0][1]
 
 
 def test_a_polygon_the_lightset_refuses_names_the_object_and_face(collect_fresh, monkeypatch):

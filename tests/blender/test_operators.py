@@ -217,7 +217,7 @@ def test_panel_shows_settings_buttons_and_what_the_plan_decided(scene):
     for prop in ("order_mode", "order", "tolerance", "grid_detail", "show_preview", "exposure"):
         assert f"prop {prop}" in text
     assert "Lights: 5 found, 5 previewed, 1 objects left out" in text
-    assert "4 polygons (emissive faces, area lights), 1 point lights (spheres)" in text
+    assert "by type: 4 polygons (emissive faces, area lights), 1 point" in text
     assert "Narrow" in text                       # listed as not previewed, with the reason
     for word in ("Grid:", "Memory:", "Bake:", "Estimated error:", "SH order"):
         assert word in text

@@ -107,7 +107,7 @@ def test_a_valid_cache_loads_as_written_and_round_trips(cache, tmp_path):
                 lights_radiance=c.lights.radiance, lights_two_sided=c.lights.two_sided,
                 spheres_centres=c.lights.spheres.centres, spheres_radii=c.lights.spheres.radii,
                 spheres_radiance=c.lights.spheres.radiance, spheres_soft=c.lights.spheres.soft,
-                environment=c.lights.environment,
+                spheres_cones=c.lights.spheres.cone_rows(), environment=c.lights.environment,
                 receiver_positions=c.receiver_positions, receiver_normals=c.receiver_normals,
                 receiver_albedo=c.receiver_albedo, receiver_triangles=c.receiver_triangles,
                 receiver_radiance=c.receiver_radiance, receiver_emission=c.receiver_emission)
@@ -314,9 +314,10 @@ def test_version(cache, tmp_path):
 
 def test_a_version_1_cache_loads_with_no_emission_and_only_with_its_own_arrays(cache, tmp_path):
     d = cache[4]
-    assert CACHE_VERSIONS_READ[1][0] == "receiver_emission" and len(old_names := CACHE_VERSIONS_READ[1]) == 6
+    assert CACHE_VERSIONS_READ[1][0] == "receiver_emission" and len(old_names := CACHE_VERSIONS_READ[1]) == 7
     old = load_cache(variant(tmp_path, d, version=np.array(1), receiver_emission=None, spheres_centres=None,
-                             spheres_radii=None, spheres_radiance=None, spheres_soft=None, environment=None))
+                             spheres_radii=None, spheres_radiance=None, spheres_soft=None, spheres_cones=None,
+                             environment=None))
     assert old.version == 1 and old.receiver_emission.shape == old.receiver_positions.shape
     assert not old.receiver_emission.any()
     np.testing.assert_array_equal(old.receiver_radiance, load_cache(cache[0]).receiver_radiance)

@@ -27,7 +27,8 @@ def exact_radiance(rec, spheres: Spheres, order):
     for soft in (False, True):
         k = np.flatnonzero(spheres.soft == soft)
         if k.size:
-            c = sphere_sh(rec.positions, spheres.centres[k], spheres.radii[k], spheres.radiance[k], order, soft=soft)
+            c = sphere_sh(rec.positions, spheres.centres[k], spheres.radii[k], spheres.radiance[k], order, soft=soft,
+                          cones=None if spheres.cones is None else spheres.cones[k])
             out += np.einsum("ki,kic->kc", diffuse_transfer_vectors(rec.normals, order), c)
     return out * rec.albedo
 
@@ -148,3 +149,24 @@ def test_bad_spheres_get_one_clear_error(bad, words):
     args.update(bad)
     with pytest.raises(InvalidInputError, match=words):
         Spheres.of(**args)
+
+
+@pytest.mark.parametrize("blend", [0.0, 0.15])
+def test_a_spot_light_bakes_to_the_reference_with_its_cone_edge_exact(blend):
+    """A spot 1 m above the floor tilted 20 degrees, 50 degrees wide: the floor shows its cone
+    (hard edge, or Blender's default blend); the plan makes the cells the edge crosses exact,
+    and the bake matches the reference (sphere_sh with the cone) per vertex."""
+    from shgrad_addon.core.light_shapes import spot_cone
+
+    rot = np.array([[1, 0, 0], [0, np.cos(0.35), -np.sin(0.35)], [0, np.sin(0.35), np.cos(0.35)]])
+    cone = spot_cone(rot, np.radians(50.0), blend)
+    sp = Spheres.of([[0.1, -0.2, 1.0]], [0.05], [[4000.0, 3000.0, 2000.0]], True, [cone])
+    rec = floor(n=81)
+    lights = LightSet.empty().with_spheres(sp)
+    plan = plan_scene(lights, rec, 0.01)
+    assert len(plan.stiff_pairs) > 0, str(plan)
+    got = PreviewBake.build(plan, lights, rec).radiance()
+    want = exact_radiance(rec, sp, plan.order)
+    lit = want[:, 0] > 0.05 * want[:, 0].max()
+    assert 0.05 < lit.mean() < 0.6                      # the cone's pool, not the whole floor
+    assert rel_rms(got, want) < 0.02, (rel_rms(got, want), str(plan))
