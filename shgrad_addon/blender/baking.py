@@ -73,7 +73,7 @@ def start_job(scene, collected, settings, *, threaded: bool, only_if_refined: bo
     job = state.BakeJob(collected, settings,
                         getattr(previous.bake, "shadow_cache", None) if previous is not None and settings.shadows
                         else None, previous_scene=previous.collected if previous is not None else None,
-                        only_if_refined=only_if_refined)
+                        only_if_refined=only_if_refined, defer_dense=not bpy.app.background)
     running[scene.name] = job
     if threaded:
         job.start()
@@ -99,6 +99,8 @@ def finish_bake(scene, job: state.BakeJob) -> tuple[str, str]:
     level, message = _install_result(scene, job)
     from . import handlers   # (handlers imports this module)
     handlers.resync(scene, rebake=level in ('INFO', 'WARNING'))
+    if job.deferred_mesh and level in ('INFO', 'WARNING'):
+        schedule_refinement(scene, now=True)
     return level, message
 
 
@@ -195,21 +197,24 @@ def refining(scene_name: str) -> bool:
     return scene_name in _refine_due or (job is not None and job.only_if_refined)
 
 
-def schedule_refinement(scene) -> None:
+def schedule_refinement(scene, *, now: bool = False) -> None:
     """After a light edit: the preview mesh was refined for the lights at bake time. Once edits
     pause for REFINE_DELAY, a background job refines it for the lights as they are and, only if
     that adds sample points, re-bakes on it (the previous preview stays meanwhile, its bound
-    the bake-time one). Scenes whose bake added no points (dense meshes) are never re-checked;
-    headless (no timers) the next bake refines."""
+    the bake-time one). Scenes whose bake added no points (dense meshes) are never re-checked
+    after edits; now=True (a first bake that deferred its preview mesh: BakeJob) schedules the
+    re-check at once. Headless there are no timers: the pending re-check waits for
+    refine_when_idle (tests) or the next bake."""
     preview = state.get(scene.name)
     r = getattr(getattr(preview, "collected", None), "refinement", None)
-    if r is None or r.added == 0 or bpy.app.background:
+    if not now and (r is None or r.added == 0 or bpy.app.background):
         return
+    delay = 0.0 if now else REFINE_DELAY
     first = scene.name not in _refine_due
-    _refine_due[scene.name] = time.monotonic() + REFINE_DELAY
-    if first:
+    _refine_due[scene.name] = time.monotonic() + delay
+    if first and not bpy.app.background:   # (headless: no timers; tests call refine_when_idle)
         name = scene.name
-        bpy.app.timers.register(lambda: refine_when_idle(name), first_interval=REFINE_DELAY)
+        bpy.app.timers.register(lambda: refine_when_idle(name), first_interval=max(delay, 0.01))
 
 
 def refine_when_idle(scene_name: str, *, threaded: bool = True):

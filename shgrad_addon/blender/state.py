@@ -138,6 +138,10 @@ class BakeResult:
     bake_seconds: float
 
 
+# receivers above this many vertices get their first preview before their preview mesh (BakeJob)
+DEFER_PREVIEW_MESH_VERTICES = 300_000
+
+
 class BakeJob:
     """Plan + (shadow trace) + bake of already-collected arrays, on any thread.
 
@@ -158,12 +162,17 @@ class BakeJob:
     """
 
     def __init__(self, collected, settings: BakeSettings, shadow_cache=None, previous_scene=None,
-                 only_if_refined: bool = False):
+                 only_if_refined: bool = False, defer_dense: bool = False):
         self.collected = collected
         self.previous_scene = previous_scene   # the installed preview's scene: its preview mesh is refined on
         # a re-check after light edits: stop after refinement when it adds no point to the preview mesh
         self.only_if_refined = only_if_refined
         self.unchanged = False
+        # a first bake of receivers this dense skips the preview mesh: the preview shows as fast as
+        # before it existed, and the re-check (baking.schedule_refinement) makes it in the
+        # background right after, re-baking only if it adds points or changes sides
+        self.deferred_mesh = False
+        self.defer_dense = defer_dense     # may it (interactive sessions: a timer runs the re-check)
         self.settings = settings
         self.shadow_cache = shadow_cache
         self.trace_seconds = 0.0
@@ -233,11 +242,19 @@ class BakeJob:
         t0 = time.perf_counter()
         # the preview mesh: sample points where the lighting needs them (what finish_bake installs
         # and the overlay draws)
-        c, refinement = refined_scene(c, s.tolerance, previous=self.previous_scene)
-        if self.only_if_refined and self.previous_scene is not None \
-                and len(c.receivers) == len(self.previous_scene.receivers):
-            self.unchanged = True
-            return None
+        if self.defer_dense and self.previous_scene is None and not self.only_if_refined and \
+                len(c.receivers) > DEFER_PREVIEW_MESH_VERTICES:
+            self.deferred_mesh = True
+            note = (f"preview mesh deferred: {len(c.receivers)} receiver vertices are shaded as they are first; "
+                    f"the preview mesh (sides, sample points) follows in the background")
+        else:
+            c, refinement = refined_scene(c, s.tolerance, previous=self.previous_scene)
+            note = refinement.describe()
+            if self.only_if_refined and self.previous_scene is not None \
+                    and len(c.receivers) == len(self.previous_scene.receivers) \
+                    and np.array_equal(c.receivers.normals, self.previous_scene.receivers.normals):
+                self.unchanged = True
+                return None
         self.collected = c
         shadows = None
         if s.shadows:
@@ -246,7 +263,7 @@ class BakeJob:
         plan = plan_scene(c.lights, c.receivers, s.tolerance, order=s.order,
                           max_nodes_per_axis=s.max_nodes_per_axis, shadows=s.shadows,
                           occluder_triangles=None if shadows is None else len(shadows.triangles))
-        plan.notes.insert(0, refinement.describe())
+        plan.notes.insert(0, note)
         t1 = time.perf_counter()
         self._check_cancel("after planning")
         if shadows is not None:

@@ -144,3 +144,26 @@ def test_a_material_with_backface_culling_keeps_its_front_and_is_culled_from_beh
     plain, culled = img[32, col(-1.5)], img[32, col(1.5)]
     assert plain[3] == 1.0 and plain[0] > 0
     assert culled[3] == 0.0, culled
+
+
+def test_a_dense_first_bake_shows_at_once_and_its_preview_mesh_follows(scene, monkeypatch):
+    """Above DEFER_PREVIEW_MESH_VERTICES (lowered here to reach the 4-vertex floor) an interactive
+    first bake shades the receivers as collected, with no preview-mesh cost, and schedules the
+    re-check at once; the re-check then refines and re-bakes to the tolerance."""
+    from shgrad_addon.blender import baking
+    from shgrad_addon.blender import state as st
+
+    monkeypatch.setattr(st, "DEFER_PREVIEW_MESH_VERTICES", 3)
+    collected, settings = baking.collect_for_bake(scene)
+    job = st.BakeJob(collected, settings, defer_dense=True)
+    baking.running[scene.name] = job
+    job.run()
+    level, _ = baking.finish_bake(scene, job)
+    first = _state().get(scene.name)
+    assert level == 'INFO' and job.deferred_mesh and len(first.collected.receivers) == 4
+    assert "preview mesh deferred" in first.plan.notes[0] and baking.refining(scene.name)
+    baking.refine_when_idle(scene.name, threaded=False)
+    refined = _state().get(scene.name)
+    assert refined is not first and len(refined.collected.receivers) > 100
+    err = _floor_error(refined, bpy.data.objects["Area"], np.random.default_rng(2))
+    assert err < 2 * refined.plan.tolerance, err
