@@ -58,7 +58,8 @@ from .transfer import diffuse_transfer_vectors
 SAMPLING_RATIO = 1.0          # step 1: edges longer than this x their light distance are split unseen
 REFERENCE_ORDER = 7           # bands of the radiance the midpoint test evaluates (diffuse: l = 0, 1, 2, 4, 6)
 RMS_FLOOR = 0.05              # share of the scene's RMS radiance added to every local scale
-MIN_EDGE_FRACTION = 1e-4      # no edge is split below this fraction of the receivers' bounding diagonal
+MIN_EDGE_FRACTION = 1e-4      # no edge is split below this fraction of the receivers' bounding diagonal,
+LIGHT_SCALE_EDGES = 100.0     # ... or of this many times the smallest light's bounding radius
 MAX_PASSES = 24
 HALO_OBJECT_TRIANGLES = 50_000  # larger objects are refined only near where they need it (_region)
 RECHECK_SLACK = 1.5           # a mesh refined before is split again only where it errs by 1.5 x tolerance
@@ -145,7 +146,10 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
     objects = [("", 0, M)] if objects is None else [tuple(o) for o in objects]
     lit = _Lights(lights)
     diag = float(np.linalg.norm(receivers.positions.max(0) - receivers.positions.min(0))) if M else 0.0
-    min_edge = MIN_EDGE_FRACTION * diag
+    # the floor on edge lengths scales with the receivers and, where they dwarf a light, with the
+    # light (a 1 km floor under a 10 cm panel needs edges of a few cm, not 1e-4 of a km)
+    light_scale = float(lit.radius.min()) if len(lit) else diag
+    min_edge = MIN_EDGE_FRACTION * min(diag, LIGHT_SCALE_EDGES * light_scale)
     smooth = smooth_ratio(tolerance)
     # only objects with a triangle that may need it (and those they may share edges with) are refined
     work, need = (_objects_to_refine(receivers.positions, tri, objects, lit, smooth, min_edge)

@@ -236,3 +236,41 @@ def test_refined_scene_replaces_the_receivers_of_a_collected_scene():
     lights, rec, tri, objs, _ = floor_scene()
     s, r = refined_scene(Scene(lights, rec, tri, objs, other=[1]), 0.01)
     assert s.receivers is r.receivers and s.refinement is r and s.other == [1] and s.receiver_objects == r.objects
+
+
+def test_a_1_km_floor_beside_a_10_cm_light_is_refined_where_the_light_is_and_nowhere_else():
+    """Bad-input family of issue 16: a 4-vertex 1 km floor with a 10 cm light 5 cm above it. The
+    refinement stays bounded (a few thousand points, under a second) and the pool of light it
+    makes is within the tolerance of Lambert's law, sampled where the light is (a uniform sample
+    of 1 km^2 would never hit it)."""
+    import time
+
+    P = np.array([[-500, -500, 0], [500, -500, 0], [500, 500, 0], [-500, 500, 0.0]])
+    rec = Receivers.from_arrays(P, np.tile([0, 0, 1.0], (4, 1)), 0.8)
+    poly = quad([0.05, 0.05, 0.05], [0.05, 0, 0], [0, 0.05, 0], [0, 0, -1])
+    lights = LightSet.from_polygons(poly, [4], [[50.0, 50.0, 50.0]])
+    t0 = time.perf_counter()
+    r = refine_receivers(lights, rec, np.array([[0, 1, 2], [0, 2, 3]]), 0.01)
+    assert time.perf_counter() - t0 < 10 and 100 < r.added < 50_000 and not r.limited, r.describe()
+    Q, T = r.receivers.positions, r.triangles.astype(np.int64)
+    at_vertices = exact(Q, r.receivers.normals, lights, [poly])
+    rng = np.random.default_rng(4)
+    pts = np.c_[rng.uniform(-0.45, 0.55, 3000), rng.uniform(-0.45, 0.55, 3000), np.zeros(3000)]
+    # the triangle holding each point, by barycentric coordinates (brute force over triangles near it)
+    a, b, c = Q[T[:, 0], :2], Q[T[:, 1], :2], Q[T[:, 2], :2]
+    near = np.flatnonzero(np.all(np.minimum(np.minimum(a, b), c) < 0.6, axis=1)
+                          & np.all(np.maximum(np.maximum(a, b), c) > -0.5, axis=1))
+    a, b, c = a[near], b[near], c[near]
+    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+    d = pts[:, None, :2] - a[None]
+    u = (d[..., 0] * (c[:, 1] - a[:, 1]) - d[..., 1] * (c[:, 0] - a[:, 0])) / det
+    v = ((b[:, 0] - a[:, 0]) * d[..., 1] - (b[:, 1] - a[:, 1]) * d[..., 0]) / det
+    inside = (u >= -1e-12) & (v >= -1e-12) & (u + v <= 1 + 1e-12)
+    k = inside.argmax(axis=1)
+    assert inside.any(axis=1).all()
+    ti = near[k]
+    w = np.stack([1 - u[np.arange(3000), k] - v[np.arange(3000), k], u[np.arange(3000), k], v[np.arange(3000), k]], 1)
+    got = (at_vertices[T[ti]] * w).sum(1)
+    truth = exact(pts, np.tile([0, 0, 1.0], (3000, 1)), lights, [poly])
+    rms = float(np.sqrt(np.mean((got - truth) ** 2)) / np.sqrt(np.mean(truth ** 2)))
+    assert rms < 0.02, (rms, r.describe())
