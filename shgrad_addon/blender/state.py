@@ -27,13 +27,16 @@ from ..core.refine import refined_scene
 
 
 def light_fingerprint(lights) -> bytes:
-    """Identity of a light set's content (geometry, radiance, sidedness).
+    """Identity of a light set's content (polygons, spheres, the environment).
 
     collect_lights() returns the lights without collect's light_key, so the
     cheap light-only path of the live handler compares this instead; both
     paths use it, so they agree with each other."""
     h = hashlib.blake2b(digest_size=16)
-    for a in (lights.vertices, lights.counts, lights.radiance, lights.two_sided):
+    sp = lights.spheres
+    env = () if lights.environment is None else (lights.environment,)
+    for a in (lights.vertices, lights.counts, lights.radiance, lights.two_sided, sp.centres, sp.radii,
+              sp.radiance, sp.soft, sp.cone_rows(), *env):
         arr = np.ascontiguousarray(a)
         h.update(str(arr.dtype).encode() + str(arr.shape).encode())
         h.update(arr.tobytes())

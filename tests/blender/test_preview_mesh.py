@@ -167,3 +167,54 @@ def test_a_dense_first_bake_shows_at_once_and_its_preview_mesh_follows(scene, mo
     assert refined is not first and len(refined.collected.receivers) > 100
     err = _floor_error(refined, bpy.data.objects["Area"], np.random.default_rng(2))
     assert err < 2 * refined.plan.tolerance, err
+
+
+def test_a_world_changed_live_is_rendered_outside_the_handler_and_then_previewed(scene):
+    """Handlers never render: a world edited to a texture after the bake is left out by the
+    live update (its map missing), then render_wanted_worlds (a timer in the UI; called here)
+    renders its map and re-syncs, and the preview lights with it."""
+    from shgrad_addon.blender import handlers, world_probe
+
+    world = bpy.data.worlds.new("Live")
+    if world.node_tree is None:
+        world.use_nodes = True
+    scene.world = world
+    bpy.context.view_layer.update()
+    assert bpy.ops.shgrad.bake() == {'FINISHED'}
+    before = _state().get(scene.name).radiance.copy()
+    nt = world.node_tree
+    grad = nt.nodes.new("ShaderNodeTexGradient")      # a world brighter one way: not a constant colour
+    nt.links.new(grad.outputs["Color"], nt.nodes["Background"].inputs["Color"])
+    bpy.context.view_layer.update()
+    p = _state().get(scene.name)
+    assert world.name in world_probe.wanted
+    assert any("World 'Live'" == name for name, _ in p.light_left_out)
+    handlers.render_wanted_worlds(scene.name)
+    p = _state().get(scene.name)
+    assert p.bake.lights.environment is not None and not world_probe.wanted
+    assert not any("World 'Live'" == name for name, _ in p.light_left_out)
+    assert not np.allclose(p.radiance, before)
+
+
+def test_moving_only_a_point_light_updates_the_live_preview_like_a_fresh_bake(scene):
+    """The live handler compares light fingerprints: spheres (and environments) are part of
+    them, so a point light moved on its own is followed (it was not, at first)."""
+    bpy.ops.object.light_add(type='POINT', location=(-1.0, -1.0, 0.8))
+    lamp = bpy.context.active_object if bpy.context.active_object.type == 'LIGHT' else bpy.data.objects["Point"]
+    lamp.data.energy = 300.0
+    bpy.context.view_layer.update()
+    assert bpy.ops.shgrad.bake() == {'FINISHED'}
+    first = _state().get(scene.name)
+    before, updates = first.radiance.copy(), first.updates
+    bpy.data.objects["Point"].location = (1.5, 1.0, 0.6)
+    bpy.context.view_layer.update()
+    moved = _state().get(scene.name)
+    assert moved is first and moved.updates == updates + 1
+    assert not np.allclose(moved.radiance, before)
+    from shgrad_addon.core.bake import PreviewBake
+
+    fresh = PreviewBake.build(moved.plan, moved.bake.lights, moved.bake.receivers)
+    fresh.rebuild()
+    want = fresh.radiance()
+    assert np.sqrt(np.mean((moved.radiance - want) ** 2)) <= 2 * moved.bake.incremental_tolerance * \
+        np.sqrt(np.mean(want ** 2)) + 1e-12
