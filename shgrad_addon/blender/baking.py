@@ -36,8 +36,8 @@ def settings_of(scene) -> state.BakeSettings:
                               shadows=bool(getattr(p, "shadows", False)))
 
 
-def collect_scene(depsgraph):
-    return _collect_module().collect_scene(depsgraph)
+def collect_scene(depsgraph, **kw):
+    return _collect_module().collect_scene(depsgraph, **kw)
 
 
 def collect_lights(depsgraph):

@@ -742,6 +742,17 @@ class _Collector:
         self.l_where.extend(where)
         self.l_seen.append(np.broadcast_to(np.asarray(seen, dtype=bool), (len(polys),)).copy())
 
+    def linking_note(self, name, obj) -> None:
+        """Cycles' light and shadow linking (Object > Shading > Light / Shadow Linking) are not
+        previewed: the light lights every receiver and every occluder shadows it. Said per object."""
+        link = getattr(obj, "light_linking", None)
+        if link is None:
+            return
+        for what, coll, meaning in (("light linking", link.receiver_collection, "it lights every receiver"),
+                                    ("shadow linking", link.blocker_collection, "every occluder shadows it")):
+            if coll is not None:
+                self.note(f"'{name}': {what} to collection '{coll.name}' is not previewed: {meaning}")
+
     def point_light(self, name, obj, M):
         """A point light: a sphere light of its radius (Soft Falloff as Cycles' option says), with
         the radiance Cycles gives it (core/light_shapes.py point_light_radiance); a spot light:
@@ -751,6 +762,7 @@ class _Collector:
         if not obj.visible_diffuse:
             self.left_out.append((name, "not visible to diffuse rays (Object > Visibility)"))
             return
+        self.linking_note(name, obj)
         centre = np.asarray(M[:3, 3], dtype=np.float64)
         radius = float(getattr(light, "shadow_soft_size", 0.0))
         if not np.all(np.isfinite(centre)) or not np.isfinite(radius) or radius < 0:
@@ -791,6 +803,7 @@ class _Collector:
         if not obj.visible_diffuse:
             self.left_out.append((name, "not visible to diffuse rays (Object > Visibility)"))
             return
+        self.linking_note(name, obj)
         axis = np.asarray(M[:3, 2], dtype=np.float64)        # the sun shines along its local -Z
         if not np.all(np.isfinite(axis)) or not np.linalg.norm(axis) > 0:
             self.left_out.append((name, "its direction is not finite"))
@@ -824,7 +837,8 @@ class _Collector:
             from . import world_probe
             world = kind[1]
             if not self.render_worlds and not world_probe.cached(world):
-                self.left_out.append((f"World '{world.name}'", "changed since the bake: bake again to preview it"))
+                world_probe.wanted.add(world.name)   # (handlers render it outside the handler, then re-sync)
+                self.left_out.append((f"World '{world.name}'", "changed: its map is being rendered"))
                 return
             try:
                 image = world_probe.render_world_map(world)
@@ -867,6 +881,7 @@ class _Collector:
         if not obj.visible_diffuse:
             self.left_out.append((name, "not visible to diffuse rays (Object > Visibility)"))
             return
+        self.linking_note(name, obj)
         P, area = _area_light_polygon(light, M, self.tol)
         if area <= 0 or not np.all(np.isfinite(P)):
             self.left_out.append((name, "zero size"))
@@ -933,6 +948,7 @@ class _Collector:
             return
         flip = np.linalg.det(M[:3, :3]) < 0
         if any(emits):
+            self.linking_note(name, obj)
             self.mesh_lights(name, mesh, M, surfaces, flip, camera=bool(getattr(obj, "visible_camera", True)))
         if want_rec:
             self.receiver(name, mesh, M, surfaces, reflects, flip,
@@ -1167,9 +1183,12 @@ def collect_lights(depsgraph, *, polygon_tolerance: float = 1e-3):
     return ls, owner, c.light_objects, c.left_out, c.notes, seen
 
 
-def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3) -> CollectedScene:
-    """The evaluated scene as lights and receivers (see the module docstring for every convention)."""
+def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3, render_worlds: bool = True) -> CollectedScene:
+    """The evaluated scene as lights and receivers (see the module docstring for every convention).
+    render_worlds=False (inside depsgraph or undo handlers, which must not render): a world whose
+    map is not cached is left out, and world_probe.wanted says which (handlers render it later)."""
     c = _Collector(depsgraph, polygon_tolerance, want_receivers=True)
+    c.render_worlds = render_worlds
     c.run()
     ls, owner, seen = c.lightset()
     rec, tris = c.receivers()

@@ -144,7 +144,7 @@ def sync(scene, depsgraph, *, force: bool = False, rebake: bool = True) -> str:
                 preview.last_update_seconds = time.perf_counter() - t0
                 overlay.tag_redraw()
                 return "lights"
-        c = baking.collect_scene(depsgraph)
+        c = baking.collect_scene(depsgraph, render_worlds=False)   # (never render inside a handler)
         _rebuild_cache(scene.name, depsgraph)
         return _sync_collected(scene, preview, c, depsgraph, t0, rebake)
     except (ShgradError, ValueError) as exc:
@@ -181,6 +181,42 @@ def resync(scene, *, rebake: bool = True) -> str:
     return sync(scene, bpy.context.evaluated_depsgraph_get(), force=True, rebake=rebake)
 
 
+def render_wanted_worlds(scene_name: str):
+    """Timer: renders the world maps a handler found missing (collect's render_worlds=False left
+    them out), then re-syncs the scene so the preview lights with the new world. Returns None
+    (runs once); also callable directly (tests)."""
+    from . import world_probe
+
+    global _world_timer
+    _world_timer = False
+    names, world_probe.wanted = set(world_probe.wanted), set()
+    scene = bpy.data.scenes.get(scene_name)
+    for name in names:
+        world = bpy.data.worlds.get(name)
+        if world is not None:
+            try:
+                world_probe.render_world_map(world)
+            except Exception as exc:   # the world stays left out, with this reason in the console
+                print(f"shgrad: the world '{name}' could not be rendered: {exc}")
+    if scene is not None and state.get(scene_name) is not None:
+        drop_caches(scene_name)     # the light cache's world entry is rebuilt with the new map
+        resync(scene, rebake=False)
+    return None
+
+
+_world_timer = False     # a render_wanted_worlds timer is registered
+
+
+def _after_sync(scene) -> None:
+    global _world_timer
+    from . import world_probe
+
+    if world_probe.wanted and not bpy.app.background and not _world_timer:
+        _world_timer = True
+        name = scene.name
+        bpy.app.timers.register(lambda: render_wanted_worlds(name), first_interval=0.05)
+
+
 # ---------------------------------------------------------------- handlers
 
 @persistent
@@ -190,6 +226,7 @@ def on_depsgraph_update(scene, depsgraph=None, *args) -> None:
             drop_caches()   # nothing baked: nothing follows the edits, so no cache may outlive them
         return   # nothing baked: the cheapest possible exit
     sync(scene, depsgraph)
+    _after_sync(scene)
 
 
 @persistent

@@ -24,6 +24,7 @@ MAP_SIZE = (64, 32)        # width x height: 5.6 degrees a pixel, enough for 16 
 MAP_SAMPLES = 16
 
 _cache: dict = {}          # digest -> map
+wanted: set = set()        # names of worlds a handler found without a cached map (render them later)
 
 
 def world_digest(world) -> str:

@@ -149,6 +149,16 @@ def test_a_spot_is_a_sphere_with_cycles_cone_in_its_objects_frame(collect_fresh)
     np.testing.assert_allclose(sp.radiance[0], 500.0 / (4 * math.pi ** 2 * 0.2 ** 2) * np.ones(3), rtol=1e-6)
 
 
+def test_light_and_shadow_linking_are_reported_per_light(collect_fresh):
+    lamp = other_light("Lamp", "POINT")
+    coll = bpy.data.collections.new("Only these")
+    lamp.light_linking.receiver_collection = coll
+    lamp.light_linking.blocker_collection = coll
+    notes = " | ".join(_collect().notes)
+    assert "'Lamp': light linking to collection 'Only these' is not previewed" in notes
+    assert "'Lamp': shadow linking to collection 'Only these' is not previewed" in notes
+
+
 def test_a_sun_becomes_a_far_true_sphere_of_its_angle_and_irradiance(collect_fresh):
     """Strength (W/m^2 at normal incidence) / (pi sin^2(angle / 2)) x colour, from the direction
     its local +Z points to, SUN_DISTANCE away; irradiance at the origin by the cap's formula."""
