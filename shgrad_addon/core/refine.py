@@ -144,7 +144,7 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
     if tri.size and (tri.min() < 0 or tri.max() >= M):
         raise InvalidInputError(f"triangles index vertices 0..{M - 1}, found {int(tri.min())}..{int(tri.max())}")
     objects = [("", 0, M)] if objects is None else [tuple(o) for o in objects]
-    lit = _Lights(lights)
+    lit = _Lights(lights, receivers.positions.min(0) if M else None, receivers.positions.max(0) if M else None)
     diag = float(np.linalg.norm(receivers.positions.max(0) - receivers.positions.min(0))) if M else 0.0
     # the floor on edge lengths scales with the receivers and, where they dwarf a light, with the
     # light (a 1 km floor under a 10 cm panel needs edges of a few cm, not 1e-4 of a km)
@@ -251,10 +251,15 @@ def refined_scene(collected, tolerance: float, *, previous=None, **kw):
 class _Lights:
     """The lights that can light something, and a lower bound on the distance to them."""
 
-    def __init__(self, lights: LightSet):
+    def __init__(self, lights: LightSet, lo=None, hi=None):
         keep = np.flatnonzero(np.any(lights.radiance != 0, axis=1))
         sp = lights.spheres
-        self.lights = lights.subset(keep).with_spheres(sp.take(np.flatnonzero(np.any(sp.radiance != 0, axis=1))))
+        lit = np.any(sp.radiance != 0, axis=1)
+        if lo is not None and len(sp):
+            # a true sphere round every receiver (a world) lights them all alike: nothing to refine for
+            far = np.maximum(np.abs(lo - sp.centres), np.abs(hi - sp.centres))
+            lit &= ~(~sp.soft & (np.linalg.norm(far, axis=1) < sp.radii))
+        self.lights = lights.subset(keep).with_spheres(sp.take(np.flatnonzero(lit)))
         g = light_geometry(self.lights)      # polygons, then spheres
         self.centre, self.radius, self.normal, self.sphere = g.centre, g.radius, g.normal, g.sphere
         self.one_sided = ~g.two_sided

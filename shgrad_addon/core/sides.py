@@ -13,7 +13,9 @@ sides any light can reach:
     inside it is only ever seen and lit from outside: its front only (a sphere
     under a lamp must not get its inside lit);
   - a material with Backface Culling shows its front only (the viewport hides
-    the back), so its faces keep their front whatever reaches their back.
+    the back), so its faces keep their front whatever reaches their back;
+  - a world (an environment, a true sphere round every receiver) lights both sides
+    but decides nothing: it alone does not make a face double (_local).
 
 A triangle lit on its back only is flipped: its vertices' normals negated in place
 and its winding reversed, which costs nothing. A triangle lit on both sides keeps
@@ -67,6 +69,7 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
     tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
     objects = [("", 0, M)] if objects is None else [tuple(o) for o in objects]
     front_v, back_v = np.ones(M, bool), np.zeros(M, bool)
+    local_spheres = _local(lights.spheres, receivers.positions)
     starts = np.array([o[1] for o in objects], np.int64)
     tri_owner_all = np.searchsorted(starts, tri[:, 0], side="right") - 1 if len(tri) else np.zeros(0, np.int64)
     for k, (_, start, count) in enumerate(objects):
@@ -77,13 +80,10 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
                 and not _contains_a_light(lights, receivers.positions, mine):
             continue   # seen and lit from outside only: its front (the test below would say so too)
         front_v[rows], back_v[rows] = _vertex_sides(lights, receivers.positions[rows], receivers.normals[rows], chunk)
-        if len(lights.spheres):
-            s_front, s_back = _sphere_sides(lights.spheres, receivers.positions[rows], receivers.normals[rows], chunk)
+        if len(local_spheres):
+            s_front, s_back = _sphere_sides(local_spheres, receivers.positions[rows], receivers.normals[rows], chunk)
             front_v[rows] |= s_front
             back_v[rows] |= s_back
-    if lights.environment is not None:   # light from every direction (a world): both sides, except
-        front_v[:] = True                  # inside closed objects (the closed test below keeps them one-sided)
-        back_v[:] = True
     if receivers.culled is not None:
         back_v &= ~receivers.culled     # Backface Culling: the front side only, however it is lit
     if not back_v.any():   # no light behind any receiver (the usual scene): nothing to change
@@ -237,6 +237,20 @@ def _maybe_closed(positions: np.ndarray, tri: np.ndarray) -> bool:
         edge ^= edge >> np.uint64(29)
         edge *= np.uint64(0x94D049BB133111EB)
     return int(np.bitwise_xor.reduce(edge, axis=None)) == 0
+
+
+def _local(spheres, positions: np.ndarray):
+    """The spheres that light receivers from somewhere: not a true sphere round all of them (a
+    world). A world lights every surface from both sides, but does not make a face double: a
+    face doubled for other lights gets the world on both sides, any other shows its front's
+    shading from behind (where Cycles would show the world's light on its back), which keeps
+    open dense meshes (floors, terrain) from doubling in every scene with a world."""
+    if len(spheres) == 0 or len(positions) == 0:
+        return spheres
+    lo, hi = positions.min(0), positions.max(0)
+    far = np.maximum(np.abs(lo - spheres.centres), np.abs(hi - spheres.centres))
+    world = ~spheres.soft & (np.linalg.norm(far, axis=1) < spheres.radii)
+    return spheres if not world.any() else spheres.take(np.flatnonzero(~world))
 
 
 def _sphere_sides(spheres, p: np.ndarray, n: np.ndarray, chunk: int):

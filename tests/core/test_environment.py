@@ -85,12 +85,18 @@ def test_a_world_change_follows_like_a_fresh_bake():
                                rtol=0, atol=1e-9 * np.abs(fresh).max())
 
 
-def test_an_environment_lights_open_surfaces_on_both_sides():
+def test_a_world_alone_does_not_double_a_surface():
+    """A world lights both sides but decides no side (core/sides.py _local): neither an
+    environment nor a true sphere round everything doubles an open floor."""
+    from shgrad_addon.core import Spheres
     from shgrad_addon.core.sides import lit_sides
 
     rec = floor(n=3, half=1.0)
     tri = np.array([[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [3, 4, 7], [3, 7, 6], [4, 5, 8], [4, 8, 7]])
     s = lit_sides(LightSet.empty().with_environment(env_of()), rec, tri)
-    assert s.doubled == len(rec)
+    assert s.doubled == 0 and s.flipped == 0
+    world = LightSet.empty().with_spheres(Spheres.of([[0, 0, 0]], [1e11], [[0.3] * 3], False))
+    s = lit_sides(world, rec, tri)
+    assert s.doubled == 0 and s.flipped == 0
     with pytest.raises(InvalidInputError, match="environment"):
         LightSet.empty().with_environment(np.zeros((5, 3)))

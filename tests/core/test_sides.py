@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shgrad_addon.core import LightSet, Receivers, Spheres, plan_scene
+from shgrad_addon.core import LightSet, Receivers, plan_scene
 from shgrad_addon.core.bake import PreviewBake
 from shgrad_addon.core.refine import refined_scene
 from shgrad_addon.core.sides import lit_sides
@@ -202,15 +202,15 @@ def test_a_dense_closed_sphere_stays_one_sided_and_the_same_sphere_opened_is_lit
 
 
 def test_both_sides_of_a_refined_face_are_drawn_culled_however_each_was_split():
-    """A plane lit closely from above and by a world (a true sphere round everything) from both
-    sides: refinement splits its front for the near light and leaves its back coarse, so no
-    triangle of one side has a positional twin on the other; Receivers.doubled still sends
-    every triangle of both sides to the culled range (drawn from the camera's side only)."""
+    """A plane lit closely from above and by a far, wide panel from below: refinement splits its
+    front for the near light and leaves its back coarse, so no triangle of one side has a
+    positional twin on the other; Receivers.doubled still sends every triangle of both sides to
+    the culled range (drawn from the camera's side only)."""
     from shgrad_addon.render.faces import culled_vertices
 
     near = quad([0, 0, 0.3], [0.1, 0, 0], [0, 0.1, 0], [0, 0, -1])
-    lights = LightSet.from_polygons(near, [4], [[20, 20, 20]], spheres=Spheres.of([[0, 0, 0]], [1e11], [[0.2] * 3],
-                                                                                  False))
+    below = quad([0, 0, -20], [30, 0, 0], [0, 30, 0], [0, 0, 1])
+    lights = LightSet.from_polygons(np.concatenate([near, below]), [4, 4], [[20, 20, 20], [0.2, 0.2, 0.2]])
     rec, tri, objs = plane_mesh([quad([0, 0, 0], [2, 0, 0], [0, 2, 0], [0, 0, 1])], [[0, 0, 1.0]])
     out, r = refined_scene(Scene(lights, rec, tri, objs), 0.01)
     assert r.added > 50 and "copied to shade both sides" in r.sides
