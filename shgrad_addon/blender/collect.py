@@ -742,6 +742,26 @@ class _Collector:
         self.l_where.extend(where)
         self.l_seen.append(np.broadcast_to(np.asarray(seen, dtype=bool), (len(polys),)).copy())
 
+    def light_node_factor(self, name, light) -> np.ndarray:
+        """What a light's own shader nodes multiply its emission by: an Emission node of constant
+        Color and Strength into the Light Output gives colour x strength (Cycles multiplies the
+        light's colour and power by them); anything else (textures, IES, other shaders) is not
+        evaluated, said in a note, and the light is previewed with its colour and power (x 1)."""
+        tree = light.node_tree if getattr(light, "use_nodes", False) else None
+        if tree is None:
+            return np.ones(3)
+        out = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputLight"
+                    and getattr(n, "is_active_output", True)), None)
+        sock = out.inputs.get("Surface") if out is not None else None
+        node = sock.links[0].from_node if sock is not None and sock.is_linked else None
+        if node is not None and node.bl_idname == "ShaderNodeEmission" and not node.inputs["Color"].is_linked \
+                and not node.inputs["Strength"].is_linked:
+            return np.array(node.inputs["Color"].default_value[:3], np.float64) * \
+                float(node.inputs["Strength"].default_value)
+        what = f"'{node.name}' ({node.bl_idname}) or its inputs" if node is not None else "no Emission into its output"
+        self.note(f"'{name}': light shader nodes ({what}) are not evaluated; previewed with its colour and power")
+        return np.ones(3)
+
     def linking_note(self, name, obj) -> None:
         """Cycles' light and shadow linking (Object > Shading > Light / Shadow Linking) are not
         previewed: the light lights every receiver and every occluder shadows it. Said per object."""
@@ -779,8 +799,7 @@ class _Collector:
         if not np.any(L != 0):
             self.left_out.append((name, ZERO_STRENGTH))
             return
-        if getattr(light, "use_nodes", False) and light.node_tree is not None:
-            self.note(f"'{name}': light shader nodes are not evaluated; previewed with its colour and power")
+        L = L * self.light_node_factor(name, light)
         cone = NO_CONE
         if light.type == "SPOT":
             try:
@@ -814,8 +833,7 @@ class _Collector:
         if not np.any(L != 0):
             self.left_out.append((name, ZERO_STRENGTH))
             return
-        if getattr(light, "use_nodes", False) and light.node_tree is not None:
-            self.note(f"'{name}': light shader nodes are not evaluated; previewed with its colour and strength")
+        L = L * self.light_node_factor(name, light)
         self.s_centre.append(centre)
         self.s_radius.append(radius)
         self.s_rad.append(L)
@@ -894,8 +912,7 @@ class _Collector:
         if not a2[0] > 2 * AREA_TOL * size[0] ** 2:
             self.left_out.append((name, "zero size"))
             return
-        if getattr(light, "use_nodes", False) and light.node_tree is not None:
-            self.note(f"'{name}': light shader nodes are not evaluated; previewed with its colour and power")
+        L = L * self.light_node_factor(name, light)
         # Cycles draws an area light for camera rays only with Object > Visibility > Camera
         # (off by default for lights), and only its front: it is one-sided
         self.add_polys(name, [P], L[None, :], [False], ["area light"], bool(getattr(obj, "visible_camera", False)))

@@ -40,6 +40,7 @@ Scenes (SCENES maps name -> builder):
   factory_default          Blender's factory startup scene (cube, point light, camera, grey world)
   sun_floor                the plane floor and the cube under a sun (default angle)
   spot_lights              the plane floor and the cube under two spots (default blend; hard, scaled)
+  point_lights_nodes       point_lights with two lights' Emission nodes (colour, strength 2.5) on
   world_floor              the plane floor and the cube under a constant world and an Area light
   hdri_floor               the plane floor and the cube under an environment-textured world
   room                     an interior of single quads (floor, four walls, ceiling, normals
@@ -337,6 +338,20 @@ def point_lights(resolution=FLOOR_RES):
     return _finish("point_lights", cam, "4-vertex floor + cube, 3 point lights (soft r 0.1, sphere r 0.3, r 0)")
 
 
+def point_lights_nodes(resolution=FLOOR_RES):
+    """point_lights with two of its lights' own shader nodes on: an Emission of colour (1, 0.5,
+    0.25) and strength 2.5 into the Light Output (Cycles multiplies the light by both)."""
+    info = point_lights(resolution)
+    for name in ("Soft", "Sphere"):
+        ld = bpy.data.objects[name].data
+        ld.use_nodes = True
+        em = ld.node_tree.nodes.get("Emission")
+        em.inputs["Strength"].default_value = 2.5
+        em.inputs["Color"].default_value = (1.0, 0.5, 0.25, 1.0)
+    info["name"] = "point_lights_nodes"
+    return info
+
+
 def spot_lights(resolution=FLOOR_RES):
     """The plane floor and the cube under two spot lights as bpy.ops.object.light_add makes them:
     one 45 degrees wide with Blender's default blend (0.15) and radius, tilted; one 30 degrees
@@ -439,6 +454,7 @@ SCENES = {
     "factory_default": factory_default,
     "sun_floor": sun_floor,
     "spot_lights": spot_lights,
+    "point_lights_nodes": point_lights_nodes,
     "world_floor": world_floor,
     "hdri_floor": hdri_floor,
     "floor_lights": floor_lights,

@@ -55,7 +55,7 @@ from shgrad_addon.render.compare import compare_images, comparison_mask  # noqa:
 
 # Cycles noise 0.4-0.7 %, see above; cornell_box_out is the box with every wall's normals out of it
 # (two-sided receivers), default_like keeps Principled's default specular (its dielectric layer)
-SCENE_SPP = {"point_lights": 128, "spot_lights": 128, "factory_default": 128, "sun_floor": 64, "world_floor": 1024, "hdri_floor": 1024, "floor_lights": 128, "cornell_box_in": 128, "cornell_box_out": 128, "default_like": 128, "room": 256}
+SCENE_SPP = {"point_lights": 128, "spot_lights": 128, "point_lights_nodes": 128, "factory_default": 128, "sun_floor": 64, "world_floor": 1024, "hdri_floor": 1024, "floor_lights": 128, "cornell_box_in": 128, "cornell_box_out": 128, "default_like": 128, "room": 256}
 MAX_REL_RMSE = 0.05
 MAX_MEAN_RATIO_OFF = 0.03
 MIN_COVERAGE = 0.99          # of Cycles' fully covered pixels, the preview covers at least this fraction

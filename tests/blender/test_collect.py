@@ -149,6 +149,22 @@ def test_a_spot_is_a_sphere_with_cycles_cone_in_its_objects_frame(collect_fresh)
     np.testing.assert_allclose(sp.radiance[0], 500.0 / (4 * math.pi ** 2 * 0.2 ** 2) * np.ones(3), rtol=1e-6)
 
 
+def test_a_lights_constant_emission_node_multiplies_it_and_others_are_noted(collect_fresh):
+    lamp = other_light("Lamp", "POINT")
+    lamp.data.energy, lamp.data.shadow_soft_size = 100.0, 0.1
+    plain = _collect().lights.spheres.radiance[0].copy()
+    lamp.data.use_nodes = True
+    em = lamp.data.node_tree.nodes["Emission"]
+    em.inputs["Strength"].default_value = 3.0
+    em.inputs["Color"].default_value = (1.0, 0.5, 0.2, 1.0)
+    np.testing.assert_allclose(_collect().lights.spheres.radiance[0], plain * [3.0, 1.5, 0.6], rtol=1e-6)
+    tex = lamp.data.node_tree.nodes.new("ShaderNodeTexNoise")
+    lamp.data.node_tree.links.new(tex.outputs["Fac"], em.inputs["Strength"])
+    cs = _collect()
+    np.testing.assert_allclose(cs.lights.spheres.radiance[0], plain, rtol=1e-6)   # as if it had no nodes
+    assert any("'Lamp': light shader nodes" in n and "not evaluated" in n for n in cs.notes)
+
+
 def test_light_and_shadow_linking_are_reported_per_light(collect_fresh):
     lamp = other_light("Lamp", "POINT")
     coll = bpy.data.collections.new("Only these")
