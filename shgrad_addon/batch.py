@@ -64,7 +64,9 @@ Blender's (world space, radiance as Cycles renders it); floats are float64.
   spheres_centres (S, 3), spheres_radii (S,) > 0, spheres_radiance (S, 3), spheres_soft (S,) bool:
                           the point lights the grid holds, as uniform spheres (soft:
                           Cycles' Soft Falloff, core/lights.py Spheres); spheres_cones (S, 11):
-                          spot lights' cones (Spheres.cones; cos_half <= -1: none); version 2
+                          spot lights' cones (Spheres.cones: M row-major, cos_half, then
+                          1 / smooth, 0 for a hard edge, so every float is finite;
+                          cos_half <= -1: no cone); version 2
   environment (Q, 3):     SH coefficients (this convention) of a world that is not constant,
                           the same incident radiance at every point; Q = 0: none; version 2
   receiver_positions (M, 3), receiver_normals (M, 3), receiver_albedo (M, 3),
@@ -355,6 +357,20 @@ class CacheFormatError(Exception):
     """Not a shgrad lighting cache, or one of a version this reader does not know."""
 
 
+def _cones_to_cache(cones: np.ndarray) -> np.ndarray:
+    """Spheres.cones with its last column as 1 / smooth (0: a hard edge), every value finite."""
+    out = np.array(cones, dtype=np.float64, copy=True)
+    out[:, 10] = 1.0 / out[:, 10]
+    return out
+
+
+def _cones_from_cache(stored: np.ndarray) -> np.ndarray:
+    out = np.array(stored, dtype=np.float64, copy=True)
+    with np.errstate(divide="ignore"):
+        out[:, 10] = np.where(out[:, 10] > 0, 1.0 / out[:, 10], np.inf)
+    return out
+
+
 def write_cache(path, bake, radiance, *, triangles=None, meta: dict | None = None) -> None:
     """Writes a PreviewBake's lighting cache (format above) atomically. bpy-free."""
     grid = bake.grid
@@ -378,7 +394,7 @@ def write_cache(path, bake, radiance, *, triangles=None, meta: dict | None = Non
         lights_radiance=lights.radiance, lights_two_sided=np.asarray(lights.two_sided, bool),
         spheres_centres=lights.spheres.centres, spheres_radii=lights.spheres.radii,
         spheres_radiance=lights.spheres.radiance, spheres_soft=np.asarray(lights.spheres.soft, bool),
-        spheres_cones=lights.spheres.cone_rows(),
+        spheres_cones=_cones_to_cache(lights.spheres.cone_rows()),
         environment=np.zeros((0, 3)) if lights.environment is None else lights.environment,
         receiver_positions=rec.positions, receiver_normals=rec.normals, receiver_albedo=rec.albedo,
         receiver_triangles=tris, receiver_radiance=np.asarray(radiance, np.float64),
@@ -496,7 +512,7 @@ def load_cache(path) -> LightingCache:
                                         d["lights_two_sided"]) if len(d["lights_counts"]) else LightSet.empty()
         if len(d.get("spheres_radii", ())):
             lights = lights.with_spheres(Spheres.of(d["spheres_centres"], d["spheres_radii"], d["spheres_radiance"],
-                                                    d["spheres_soft"], d["spheres_cones"]))
+                                                    d["spheres_soft"], _cones_from_cache(d["spheres_cones"])))
         if len(d.get("environment", ())):
             lights = lights.with_environment(d["environment"])
     except (ValueError, TypeError) as exc:   # core's InvalidInputError / InvalidTypeError: a degenerate polygon

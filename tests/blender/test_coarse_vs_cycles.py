@@ -186,3 +186,21 @@ def test_the_whole_picture_matches_cycles_emitters_included(baked, name):
     assert emitting.any() == (name == "room"), name
     if emitting.any():
         np.testing.assert_allclose(c.receiver_emission[emitting].max(axis=0), [8.0, 7.6, 6.8], rtol=1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, spheres, environment", [("point_lights", 3, False), ("spot_lights", 2, False),
+                                                        ("sun_floor", 1, False), ("hdri_floor", 0, True)])
+def test_the_lighting_cache_carries_sphere_lights_and_the_environment(baked, name, spheres, environment):
+    """The batch command's lighting cache (version 2) holds what its grid was baked from: the
+    scene's point, spot and sun lights as spheres (spots with their cones) and a textured world
+    as SH; the cached grid interpolates at a receiver like the preview's own radiance says."""
+    from shgrad_addon.batch import load_cache
+
+    r = baked(name)
+    c = load_cache(r["out"] / r["frame"]["files"]["cache"])
+    assert len(c.lights.spheres) == spheres and (c.lights.environment is not None) == environment
+    if name == "spot_lights":
+        assert c.lights.spheres.cones is not None and np.all(c.lights.spheres.cones[:, 9] > -1)
+    if environment:
+        assert c.lights.environment.shape == (256, 3) and c.lights.environment[0, 0] > 0

@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 
 from shgrad_addon.batch import (CACHE_ARRAYS, CACHE_FORMAT, CACHE_VERSION, CACHE_VERSIONS_READ, CacheFormatError,
-                                load_cache, write_cache)
+                                _cones_to_cache, load_cache, write_cache)
 from shgrad_addon.core import MAX_ORDER, LightSet, Receivers, Spheres, plan_scene
+from shgrad_addon.core.lights import NO_CONE
 from shgrad_addon.core.bake import PreviewBake
 
 FLOATS = [n for n, (kinds, _, _) in CACHE_ARRAYS.items() if kinds == "f"]
@@ -37,7 +38,9 @@ def cache(tmp_path_factory):
     rec = Receivers.from_arrays(np.concatenate([floor, wall]), normals, 0.7, emission=emission)
     quad = np.array([[-.2, -.2, .6], [.2, -.2, .6], [.2, .2, .6], [-.2, .2, .6]])[::-1]   # facing down
     lights = LightSet.from_polygons(np.concatenate([quad, quad + [.5, 0, .2]]), [4, 4], [[2, 2, 2], [1, .5, .2]],
-                                    [False, True], Spheres.of([[-.4, .3, .5]], [0.05], [[30.0, 20.0, 10.0]], True),
+                                    [False, True], Spheres.of([[-.4, .3, .5], [.3, -.2, .7]], [0.05, 0.02],
+                                                              [[30.0, 20.0, 10.0], [50.0, 50.0, 50.0]], True,
+                                                              [NO_CONE, np.r_[np.eye(3).reshape(-1), 0.8, np.inf]]),
                                     environment=np.r_[[[0.3, 0.4, 0.5]], np.zeros((3, 3)) + 0.05])
     bake = PreviewBake.build(plan_scene(lights, rec, 0.02), lights, rec)
     rad = bake.radiance()
@@ -96,6 +99,7 @@ def test_a_valid_cache_loads_as_written_and_round_trips(cache, tmp_path):
     np.testing.assert_array_equal(c.lights.vertices, bake.grid.lights.vertices)
     np.testing.assert_array_equal(c.lights.spheres.centres, bake.grid.lights.spheres.centres)
     np.testing.assert_array_equal(c.lights.spheres.soft, bake.grid.lights.spheres.soft)
+    np.testing.assert_array_equal(c.lights.spheres.cones, bake.grid.lights.spheres.cones)   # inf (hard) included
     np.testing.assert_array_equal(c.lights.environment, bake.grid.lights.environment)
     pts = 0.9 * bake.receivers.positions[::3] + [0.01, 0.02, 0.0]
     np.testing.assert_array_equal(c.grid().interpolate(pts), bake.grid.interpolate(pts))
@@ -107,7 +111,7 @@ def test_a_valid_cache_loads_as_written_and_round_trips(cache, tmp_path):
                 lights_radiance=c.lights.radiance, lights_two_sided=c.lights.two_sided,
                 spheres_centres=c.lights.spheres.centres, spheres_radii=c.lights.spheres.radii,
                 spheres_radiance=c.lights.spheres.radiance, spheres_soft=c.lights.spheres.soft,
-                spheres_cones=c.lights.spheres.cone_rows(), environment=c.lights.environment,
+                spheres_cones=_cones_to_cache(c.lights.spheres.cone_rows()), environment=c.lights.environment,
                 receiver_positions=c.receiver_positions, receiver_normals=c.receiver_normals,
                 receiver_albedo=c.receiver_albedo, receiver_triangles=c.receiver_triangles,
                 receiver_radiance=c.receiver_radiance, receiver_emission=c.receiver_emission)
