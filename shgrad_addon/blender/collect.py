@@ -851,6 +851,10 @@ class _Collector:
         direction; light_shapes.world_sphere); any other as an environment, its map rendered by
         Cycles and projected to SH (blender/world_probe.py, core/environment.py)."""
         kind = world_light(scene, self.left_out)
+        vis = getattr(getattr(scene, "world", None), "cycles_visibility", None)
+        if kind is not None and vis is not None and not getattr(vis, "glossy", True):
+            self.note(f"World '{scene.world.name}': hidden from glossy rays in Cycles, but the preview's glossy "
+                      f"reflections see it (one grid carries both)")
         if kind is not None and kind[0] == "map":
             from . import world_probe
             world = kind[1]

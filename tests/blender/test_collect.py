@@ -216,6 +216,8 @@ def test_a_constant_world_is_a_sphere_round_everything_and_others_are_left_out(c
     assert cs.world_previewed and len(cs.lights.spheres) == 0 and env is not None and env.shape == (256, 3)
     assert env[2, 0] > 0 and abs(env[1, 0]) < 0.05 * env[2, 0] and abs(env[3, 0]) < 0.05 * env[2, 0]
     world.node_tree.links.remove(bg.inputs["Strength"].links[0])
+    world.cycles_visibility.glossy = False          # (the preview cannot hide it from glossy only: said)
+    assert any("hidden from glossy rays" in n for n in _collect().notes)
     world.cycles_visibility.diffuse = False
     cs = _collect()
     assert not cs.world_previewed and "diffuse" in reasons(cs)["World 'W'"]
