@@ -642,6 +642,9 @@ class _Collector:
         self.s_centre, self.s_radius, self.s_rad, self.s_soft = [], [], [], []   # sphere lights
         self.s_cone = []
         self.kinds: dict = {}                # previewed lights by kind (CollectedScene.light_kinds)
+        self.world_previewed = False
+        self.environment = None              # (E*E, 3) SH of a world that is not constant (world_light "map")
+        self.render_worlds = True            # may render a world map (False in handlers: the cached map only)
         # receivers
         self.r_pos, self.r_nrm, self.r_alb, self.r_tri, self.r_emit = [], [], [], [], []
         self.r_culled, self.r_emit_back = [], []
@@ -840,10 +843,6 @@ class _Collector:
         self.s_soft.append(False)
         self.s_cone.append(NO_CONE)
         self.kinds["sun"] = self.kinds.get("sun", 0) + 1
-
-    world_previewed = False
-    environment = None          # (E*E, 3) SH of a world that is not constant (world_light "map")
-    render_worlds = True        # may render a world map (False: live updates use the cached map only)
 
     def world(self, scene):
         """The scene's world as a light (world_light): a constant one as a true sphere of
