@@ -30,7 +30,7 @@ import numpy as np
 from . import _native
 from ._arrays import real_array, xyz_array, xyz_array_unchecked
 from .errors import InvalidInputError, InvalidTypeError
-from .lights import LightSet, Spheres
+from .lights import LightSet, Spheres, polygon_key
 from .sh import _INTERRUPTIBLE_PAIRS, MAX_ORDER
 from .transfer import clamped_cosine_bands
 
@@ -771,8 +771,7 @@ def colour_factors(radiance: np.ndarray):
 
 
 def _polygon_key(lights: LightSet, i: int, starts: np.ndarray) -> bytes:
-    s, e = starts[i], starts[i + 1]
-    return (lights.vertices[s:e].tobytes() + lights.radiance[i].tobytes() + bytes([bool(lights.two_sided[i])]))
+    return polygon_key(lights, i, int(starts[i]))
 
 
 def _changed_in_place(old: LightSet, new: LightSet):

@@ -57,12 +57,9 @@ class Spheres:
         if bad.size:
             i = int(bad[0])
             raise InvalidInputError(f"sphere {i}: radius {r[i]!r} is not a positive finite number")
-        L = real_array(radiance, "sphere radiance") if np.size(radiance) else np.zeros((0, 3))
+        L = xyz_array(radiance, "sphere radiance") if np.size(radiance) else np.zeros((0, 3))   # finite RGB rows
         if L.shape != (S, 3):
             raise InvalidInputError(f"sphere radiance must have shape ({S}, 3), got {L.shape}")
-        bad = np.flatnonzero(~np.isfinite(L).all(axis=1))
-        if bad.size:
-            raise InvalidInputError(f"sphere {int(bad[0])}: radiance {L[int(bad[0])].tolist()} is not finite")
         soft = np.asarray(soft)
         if soft.dtype.kind not in "biu":
             raise InvalidInputError(f"sphere soft must be a bool or (S,) bools, got dtype {soft.dtype}")
@@ -253,8 +250,7 @@ class LightSet:
         if i >= len(self):
             return self.spheres.key(i - len(self))
         start = int(self.counts[:i].sum())
-        return (self.vertices[start:start + int(self.counts[i])].tobytes() + self.radiance[i].tobytes()
-                + bytes([bool(self.two_sided[i])]))
+        return polygon_key(self, i, start)
 
     @classmethod
     def from_triangles(cls, triangles, radiance, two_sided=False) -> "LightSet":
@@ -323,6 +319,12 @@ class LightSet:
         """Vertices (E, 3) of polygon i."""
         start = int(self.counts[:i].sum())
         return self.vertices[start:start + int(self.counts[i])]
+
+
+def polygon_key(lights: "LightSet", i: int, start: int) -> bytes:
+    """What polygon i (its vertices from row `start`) is, bit for bit: vertices, radiance, sides."""
+    return (lights.vertices[start:start + int(lights.counts[i])].tobytes() + lights.radiance[i].tobytes()
+            + bytes([bool(lights.two_sided[i])]))
 
 
 def fan_triangles(counts) -> np.ndarray:

@@ -286,11 +286,7 @@ def _check_rgb(value, name: str, k: int) -> np.ndarray:
     arr = real_array(value, name)
     if arr.shape != (k, 3):
         raise InvalidInputError(f"{name} must have shape ({k}, 3), one RGB row per light, got {arr.shape}")
-    bad = ~np.isfinite(arr).all(axis=1)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise InvalidInputError(f"{name}[{i}] = {arr[i].tolist()} is not finite")
-    return arr
+    return xyz_array(arr, name)     # (names the first non-finite row)
 
 
 def _check_soft(soft, k: int) -> np.ndarray:
