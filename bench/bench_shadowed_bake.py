@@ -5,10 +5,13 @@ a stained-glass window of lights) at a given receiver count; occluders are the
 receivers' own triangles (floor grid + the spheres' hulls), as the add-on gives.
 Stages, timed in one run: plan (shadows=True), trace (shadowed_transfer: BVH +
 rays through a fresh ShadowedTransferCache), grid + stiff cells (the rest of
-PreviewBake.build; the cache is hit), radiance, then a sequence of light edits (drags and jumps; never traced), each shaded
+PreviewBake.build; the cache is hit), radiance, then a sequence of light edits (drags and jumps), each shaded
 incrementally (PreviewBake.radiance(out, incremental=True)) and, on a second bake, in
 full, side by side, with and without shadows; the incremental edits' stages (update,
-radiance, glossy texture) are printed as medians per kind. With glossy receivers, each
+radiance, glossy texture) are printed as medians per kind. Shadowed, the incremental bake
+keeps its visibility during a drag (update(retrace=False), as the add-on does) and settles
+it when the drag stops (settle_visibility: visibility ends at the lights), timed apart; the
+full one is exact at every step (re-traced where a light moved). With glossy receivers, each
 incremental edit also makes the inputs of the GPU's own interpolation of the glossy
 coefficients (glossy.draw_nodes: what the overlay does on a hardware GPU instead of the
 glossy texture), timed on its own: an edit on that path costs update + radiance + it on
@@ -116,9 +119,14 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
         g_inc, g_full = glossy.draw_inputs(inc), glossy.draw_inputs(full)   # (None: no glossy receiver)
         n_inc = glossy.draw_nodes(inc)
         t_inc, t_full, errs, share, kinds, stages, t_nodes, sent = [], [], [], [], [], [], [], []
-        for lights in drag_sequence(sc.lights, np.random.default_rng(11), edits, kinds):
+        settles, settled = [], []   # (seconds, receivers whose rows changed) per settle; drags' last steps
+        seq = list(drag_sequence(sc.lights, np.random.default_rng(11), edits, kinds))
+        for k, lights in enumerate(seq):
+            # the add-on's drag: visibility kept during the steps, settled once the drag stops
+            # (the last step of a drag, and every jump)
+            last = k + 1 == len(seq) or kinds[k + 1] == "jump" or kinds[k] == "jump" or k % 10 == 9
             t = time.perf_counter()
-            inc.update(lights)
+            inc.update(lights, retrace=False)
             t1 = time.perf_counter()
             inc.radiance(o_inc, incremental=True)
             t2 = time.perf_counter()
@@ -132,13 +140,20 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
                 t_nodes.append(time.perf_counter() - t3)
                 sent.append(n_new.edit_nbytes(n_inc))
                 n_inc = n_new
+            if last and inc.visibility_stale:
+                ts = time.perf_counter()
+                changed = inc.settle_visibility()
+                inc.radiance(o_inc, incremental=True)
+                settles.append(time.perf_counter() - ts)
+                settled.append(changed)
             t = time.perf_counter()
-            full.update(lights)
+            full.update(lights)       # visibility exact at every step: a re-trace where a light moved
             full.radiance(o_full)
             if g_full is not None:
                 g_full = glossy.draw_inputs(full, previous=g_full)
             t_full.append(time.perf_counter() - t)
-            errs.append(float(np.abs(o_inc - o_full).max() / np.sqrt(np.mean(o_full ** 2))))
+            if not inc.visibility_stale:
+                errs.append(float(np.abs(o_inc - o_full).max() / np.sqrt(np.mean(o_full ** 2))))
             share.append(inc.last_shade.touched / len(rec))
         ti, tf = np.array(t_inc) * 1e3, np.array(t_full) * 1e3
         if g_inc is not None:
@@ -149,6 +164,12 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
               f"{np.median(tf) / np.median(ti):.1f}x; reshaded {100 * np.mean(share):.0f} % of the vertices on "
               f"average; max |incremental - full| / RMS {max(errs):.2e} (bound "
               f"{inc.incremental_tolerance:.2e})", flush=True)
+        if settles:
+            ts = np.array(settles) * 1e3
+            print(f"  shadows settled after {len(ts)} drags and jumps (visibility ends at the lights: the receivers "
+                  f"whose rays can meet a moved light's old or new surface re-traced, the changed rows reshaded): "
+                  f"median {np.median(ts):.1f} ms (p90 {np.percentile(ts, 90):.1f}, max {ts.max():.1f}); "
+                  f"rows changed median {int(np.median(settled))} of {len(rec)}", flush=True)
         jump = np.array(kinds) == "jump"
         print(f"  by kind: {int(jump.sum())} jumps median {np.median(ti[jump]):.1f} ms (max {ti[jump].max():.1f}; "
               f"full {np.median(tf[jump]):.1f}), {int((~jump).sum())} drag steps median {np.median(ti[~jump]):.1f} ms "

@@ -73,12 +73,14 @@ def _warnings(stderr: str) -> list[str]:
     return keep
 
 
-def run_scene(name, work: Path, out: Path, spp: int, resolution, shgrad_root: Path, preview_samples: int) -> dict:
+def run_scene(name, work: Path, out: Path, spp: int, resolution, shgrad_root: Path, preview_samples: int,
+              shadows: bool = False) -> dict:
     blend = work / f"{name}.blend"
     t0 = time.perf_counter()
     info = C.build(name, resolution=resolution, path=blend)
     build_s = time.perf_counter() - t0
-    res = C.bake(blend, out / name, spp, preview_samples=preview_samples, root=shgrad_root)
+    res = C.bake(blend, out / name, spp, preview_samples=preview_samples, root=shgrad_root,
+                 extra=("--shadows",) if shadows else ())
     row = dict(scene=name, description=info["description"], resolution=list(info["resolution"]), spp=int(spp),
                preview_samples=int(preview_samples),
                build_seconds=build_s, wall_seconds=res["wall"], rc=res["rc"], command=res["command"],
@@ -132,6 +134,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", default=None, help=f"comma-separated subset of {','.join(ORDER)}")
     ap.add_argument("--preview-samples", type=int, default=C.PREVIEW_SAMPLES,
                     help=f"the preview's N x N samples per pixel (default {C.PREVIEW_SAMPLES})")
+    ap.add_argument("--shadows", action="store_true", help="bake with shadows (--shadows), as Cycles renders them")
     ap.add_argument("--shgrad-root", default=str(ROOT),
                     help="the checkout whose shgrad_addon bakes (default: this one); the scenes are always "
                          "built by this checkout's tests/blender/_coarse_scenes.py")
@@ -157,7 +160,7 @@ def main(argv=None) -> int:
         for n in names:
             spp = args.spp or (SMOKE["spp"] if args.smoke else SPP[n])
             resolution = (SMOKE["resolution"].get(n, SMOKE["default_resolution"]) if args.smoke else None)
-            r = run_scene(n, Path(work), out, spp, resolution, root, args.preview_samples)
+            r = run_scene(n, Path(work), out, spp, resolution, root, args.preview_samples, args.shadows)
             rows.append(r)
             log(f"  {n:26s} " + (f"{r['receivers']:6d} receivers, bake {r['bake_seconds']:.3f} s, "
                                  f"rel. RMSE {r['rel_rmse']:.4f}, mean ratio {r['mean_ratio']:.4f} "
@@ -169,7 +172,7 @@ def main(argv=None) -> int:
           f"total {total:.1f} s; shgrad from `{root}`"
           + ("; smoke size" if args.smoke else "") + ".", "",
           f"Command per scene: `python -m shgrad_addon bake SCENE.blend --out DIR --cycles SPP "
-          f"--preview-samples {args.preview_samples} --quiet`. "
+          f"--preview-samples {args.preview_samples}{' --shadows' if args.shadows else ''} --quiet`. "
           "bake s = frame 1's stages from collect to radiance (refinement included), without the preview render, "
           "Cycles and file writes; wall s = the whole subprocess (bpy import, "
           "load, bake, preview, Cycles, images).", ""]

@@ -662,7 +662,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
     from .core.glossy import draw_inputs as glossy_draw_inputs
     from .core.refine import refined_scene
     from .render.faces import culled_vertices, drawn_radiance, emitter_mesh
-    from .core.shadow import describe_band_limit, describe_blocked_behind
+    from .core.shadow import describe_band_limit
 
     camera_from_scene, render_preview = _renderer()
     shadows_on = bool(getattr(args, "shadows", False))
@@ -713,7 +713,6 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
                         lambda p: f"order {p.order}, {p.nodes} nodes, {len(p.kept)} lights kept"
                                   + (f", {p.shadow_rays} shadow rays/vertex" if p.shadow_rays else ""))
             plan.notes.insert(0, refinement.describe())
-            shadow_warning = ""
             if shadows_on:
                 bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers, shadows=occluders,
                                                               shadow_cache=shadow_cache),
@@ -722,14 +721,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
                 fs["shadows"] = dict(rays=int(plan.shadow_rays), retraced=int(shadow_cache.retraced),
                                      message=shadow_cache.message, estimated_seconds=float(plan.shadow_seconds),
                                      band_limit=bake.shadow_band_error,
-                                     band_limit_note=describe_band_limit(bake.shadow_band_error),
-                                     blocked_behind=[dict(light=col.light_objects[col.light_owner[b.light]],
-                                                          fraction=b.fraction, occluders=list(b.objects))
-                                                     for b in bake.shadow_blocked])
-                shadow_warning = describe_blocked_behind(bake.shadow_blocked,
-                                                         lambda j: col.light_objects[col.light_owner[j]])
-                if shadow_warning:
-                    print(f"bake: warning: {shadow_warning}", file=sys.stderr)
+                                     band_limit_note=describe_band_limit(bake.shadow_band_error))
             else:
                 bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers))
             receiver_key, preview_mesh = col.receiver_key, col
@@ -738,8 +730,6 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
             report["plans"].append(dict(first_frame=f, **plan_summary(plan)))
             if shadows_on:
                 report["plans"][-1]["shadow_band_limit"] = describe_band_limit(bake.shadow_band_error)
-                if shadow_warning:
-                    report["plans"][-1]["warnings"] = [shadow_warning]
             _say(args, f"  planned: {len(plan.kept)} light polygons evaluated on {plan.nodes} nodes")
         else:
             # the same receivers: the bake's preview mesh (refined for the lights it was planned with)

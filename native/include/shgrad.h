@@ -471,11 +471,33 @@ shg_status shg_occluded(const shg_scene *scene, const double *origins, const dou
  * where centre and extent (largest side) are the scene's bounds: 256 float
  * ulps of the coordinates the tracer works with (offset_scale 1 is the
  * default; 0 starts on the surface). progress counts receivers.
+ * ends: NULL (every ray traced to infinity), or where rays end, as scenes
+ * of their own whose triangles count only when met from their front (their
+ * winding's side). ends->surfaces: the lights' surfaces, wound to face where
+ * they emit (a two-sided light: both windings); a ray's visibility ends
+ * where it first meets one: occluders count only short of that point (by a
+ * relative 2^-10, so geometry coplanar with a light never shadows it), as
+ * Cycles' shadow rays end at the light. ends->mounts / mount_backs: slabs
+ * round lights mounted on a surface just behind them (a panel under a
+ * ceiling, a strip on a wall), as the slab's near face (in the light's
+ * plane, widened) and its far face (just past the mounting surface, facing
+ * the same way). A ray that meets a near face before any light surface is
+ * occluded by what lies short of the face; past it, an occluder inside the
+ * slab is the mounting, which never shadows its light (the ray is
+ * visible); past an empty slab the ray goes on. A ray meeting nothing is
+ * traced to infinity (world light).
  * Deterministic: the same bits for any thread count.
  */
-shg_status shg_shadowed_transfer(const shg_scene *scene, const double *positions, const double *normals,
-                                 size_t n_points, int n_bands, int rays_per_point, uint64_t seed,
-                                 double offset_scale, double *transfer_out, int n_threads, shg_job *job);
+typedef struct shg_light_ends {
+    const shg_scene *surfaces;    /* the lights' own surfaces, or NULL */
+    const shg_scene *mounts;      /* the mounting slabs' near faces, or NULL */
+    const shg_scene *mount_backs; /* their far faces (with mounts, else NULL) */
+} shg_light_ends;
+
+shg_status shg_shadowed_transfer(const shg_scene *scene, const shg_light_ends *ends, const double *positions,
+                                 const double *normals, size_t n_points, int n_bands, int rays_per_point,
+                                 uint64_t seed, double offset_scale, double *transfer_out, int n_threads,
+                                 shg_job *job);
 
 /*
  * For incremental updates: mask_out[p] = 1 when one of the rays that

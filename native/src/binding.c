@@ -809,17 +809,22 @@ done:
 static PyObject *py_shadowed_transfer(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"scene", "positions", "normals", "order", "rays", "seed", "offset_scale", "transfer",
-                             "threads", "job", NULL};
-    PyObject *ocap, *op, *on, *ot, *ojob = Py_None;
+                             "threads", "job", "surfaces", "mounts", "mount_backs", NULL};
+    PyObject *ocap, *op, *on, *ot, *ojob = Py_None, *oends[3] = {Py_None, Py_None, Py_None};
     int order, rays, threads = 0;
     unsigned long long seed;
     double offset_scale;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOiiKdO|iO:shadowed_transfer", kwlist, &ocap, &op, &on, &order,
-                                     &rays, &seed, &offset_scale, &ot, &threads, &ojob))
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOiiKdO|iOOOO:shadowed_transfer", kwlist, &ocap, &op, &on, &order,
+                                     &rays, &seed, &offset_scale, &ot, &threads, &ojob, &oends[0], &oends[1],
+                                     &oends[2]))
         return NULL;
     shg_scene *scene = get_scene(ocap);
     shg_job *job;
     if (!scene || parse_job(ojob, &job)) return NULL;
+    const shg_scene *endscenes[3] = {NULL, NULL, NULL};
+    for (int k = 0; k < 3; k++)
+        if (oends[k] != Py_None && !(endscenes[k] = get_scene(oends[k]))) return NULL;
+    const shg_light_ends ends = {endscenes[0], endscenes[1], endscenes[2]};
     if (order < 1 || order > SHG_MAX_BANDS) {
         PyErr_Format(PyExc_ValueError, "order must be the number of SH bands, 1..%d (got %d)", SHG_MAX_BANDS, order);
         return NULL;
@@ -833,7 +838,7 @@ static PyObject *py_shadowed_transfer(PyObject *mod, PyObject *args, PyObject *k
     if (get_array(on, "normals", 'd', 2, sn, 0, &n) || get_array(ot, "transfer", 'd', 2, st, 1, &t)) goto done;
     shg_status status;
     Py_BEGIN_ALLOW_THREADS
-    status = shg_shadowed_transfer(scene, p.view.buf, n.view.buf, (size_t)M, order, rays, (uint64_t)seed,
+    status = shg_shadowed_transfer(scene, &ends, p.view.buf, n.view.buf, (size_t)M, order, rays, (uint64_t)seed,
                                    offset_scale, t.view.buf, threads, job);
     Py_END_ALLOW_THREADS
     if (status != SHG_OK) {

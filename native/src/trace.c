@@ -110,6 +110,89 @@ SHG_THREAD_LOCAL int64_t shg_stat_nodes, shg_stat_groups;
 
 typedef void (*occluded_fn)(const shg_scene *, const ray_f *, size_t, uint8_t *);
 
+/* Light surfaces (shg_shadowed_transfer's `lights`): the distance along r to
+ * the nearest triangle hit from its front, the side its winding faces
+ * ((v1 - v0) x (v2 - v0) . d < 0), within (tnear, tfar]; +inf when none.
+ * Closest-hit traversal, nearest child first, pruned by the best hit so far.
+ * Only the baseline build: a light scene is small, the cost is in the
+ * occluders' traversal. */
+static float nearest_front_hit(const shg_scene *s, const ray_f *r) {
+    ray_pre p;
+    ray_prepare(r, &p);
+    int32_t stack[SHG_TRACE_STACK];
+    int sp = 0;
+    stack[sp++] = 0;
+    float best = INFINITY;
+    const vf8 widen = f8_set1(1.0f + 9.5367431640625e-07f); /* as SHG_TRACE_FN: never skip a box */
+    while (sp > 0) {
+        const shg_node *n = &s->nodes[stack[--sp]];
+        const vf8 t0x = f8_mul(f8_sub(f8_load(n->box[p.near[0]]), p.ox), p.idx);
+        const vf8 t1x = f8_mul(f8_sub(f8_load(n->box[p.far[0]]), p.ox), p.idx);
+        const vf8 t0y = f8_mul(f8_sub(f8_load(n->box[p.near[1]]), p.oy), p.idy);
+        const vf8 t1y = f8_mul(f8_sub(f8_load(n->box[p.far[1]]), p.oy), p.idy);
+        const vf8 t0z = f8_mul(f8_sub(f8_load(n->box[p.near[2]]), p.oz), p.idz);
+        const vf8 t1z = f8_mul(f8_sub(f8_load(n->box[p.far[2]]), p.oz), p.idz);
+        const vf8 tmin = f8_max(f8_max(t0x, t0y), f8_max(t0z, f8_set1(p.tnear)));
+        const vf8 tmax = f8_mul(f8_min(f8_min(t1x, t1y), f8_min(t1z, f8_set1(p.tfar))), widen);
+        unsigned mask = (unsigned)f8_movemask(f8_le(tmin, tmax));
+        float tk[SHG_BVH_WIDTH];
+        f8_store(tk, tmin);
+        int32_t kid[SHG_BVH_WIDTH];
+        float kt[SHG_BVH_WIDTH];
+        int nk = 0;
+        while (mask) {
+            const int k = shg_ctz_(mask);
+            mask &= mask - 1;
+            const int32_t c = n->child[k];
+            if (c >= 0) {
+                insert_by_ascending_t(kid, kt, nk++, c, tk[k]);
+                continue;
+            }
+            const shg_tri8 *g = &s->groups[~c];
+            vf8 tt, dd;
+            unsigned lanes = group_lanes(g, &p, &tt, &dd);
+            if (!lanes) continue;
+            float T[8], D[8];
+            f8_store(T, tt);
+            f8_store(D, dd);
+            for (; lanes; lanes &= lanes - 1) {
+                const int l = shg_ctz_(lanes);
+                const float t = T[l] / D[l];
+                if (!(t < best)) continue;
+                float e1[3], e2[3];
+                for (int a = 0; a < 3; a++) {
+                    e1[a] = g->v[1][a][l] - g->v[0][a][l];
+                    e2[a] = g->v[2][a][l] - g->v[0][a][l];
+                }
+                const float facing = (e1[1] * e2[2] - e1[2] * e2[1]) * r->d[0] +
+                                     (e1[2] * e2[0] - e1[0] * e2[2]) * r->d[1] +
+                                     (e1[0] * e2[1] - e1[1] * e2[0]) * r->d[2];
+                if (facing < 0.0f) best = t;
+            }
+            if (best < p.tfar) p.tfar = best;
+        }
+        /* farthest pushed first: the nearest child is popped next */
+        for (int j = nk - 1; j >= 0; j--) stack[sp++] = kid[j];
+    }
+    return best;
+}
+
+/* Rays that meet a light surface end there: the occluders a ray can meet lie
+ * short of it by this fraction of the distance, so an occluder exactly
+ * coplanar with a light (a flush-mounted panel, an emissive face of a
+ * receiver) and float rounding between the two scenes never shadow it. */
+#define SHG_LIGHT_END 0.9990234375f /* 1 - 2^-10 */
+
+/* A ray's origin in a scene's own float frame. */
+static void origin_in(const shg_scene *s, const double x[3], double delta, const double n[3], float o[3]) {
+    for (int a = 0; a < 3; a++) o[a] = (float)(x[a] + delta * n[a] - s->centre[a]);
+}
+
+static float nearest_from(const shg_scene *s, const float o[3], const float d[3], float tnear) {
+    ray_f r = {{o[0], o[1], o[2]}, {d[0], d[1], d[2]}, tnear, INFINITY};
+    return nearest_front_hit(s, &r);
+}
+
 /* The kernel of the path shg_isa_default() picks (SHGRAD_ISA=scalar forces
  * the baseline one). */
 static occluded_fn pick_occluded(void) {
@@ -387,6 +470,7 @@ static void sh_basis(const sh_table *t, const double d[3], double *out) {
 
 typedef struct transfer_ctx {
     const shg_scene *scene;
+    shg_light_ends ends;     /* all NULL: visibility to infinity */
     occluded_fn occluded;
     const double *x, *n;
     size_t n_points, n_chunks;
@@ -413,6 +497,80 @@ static double receiver_offset(const shg_scene *s, const double x[3], double scal
     return scale * SHG_OFFSET_REL * m;
 }
 
+/* Visibility of nb rays (o, d in the occluders' frame; ol, om, ob: the same origin in the
+ * frames of the light surfaces, mounts and mount backs) that end at the lights, in rounds
+ * over the rays still undecided. A round takes each ray from t0 (0 at first) to the first
+ * light surface or mounting slab it meets from the front past t0:
+ *   - a light surface first (or in the slab's plane): occluded iff an occluder lies in
+ *     (t0, t_light) (short of it by SHG_LIGHT_END);
+ *   - a slab's near face first: occluded iff an occluder lies in (t0, t_near); else visible
+ *     iff one lies inside the slab (t_near, t_far]: the light's mounting; else the ray goes
+ *     on from t_far, and the next round meets what lies past it (another light, another
+ *     slab, or nothing: then occluded iff anything is hit, as to infinity);
+ *   - neither: occluded iff anything is hit.
+ * Every round's occluder tests run as one batch. */
+#define SHG_MAX_SLABS 8 /* slabs one ray may pass through empty; past them it is traced on to infinity */
+static void ends_batch(transfer_ctx *c, const ray_f *rays, int nb, const float ol[3], const float om[3],
+                       const float ob[3], uint8_t *hit) {
+    const shg_scene *ls = c->ends.surfaces, *ms = c->ends.mounts, *mb = c->ends.mount_backs;
+    ray_f seg[SHG_RAY_BATCH], slab[SHG_RAY_BATCH];
+    float t0[SHG_RAY_BATCH], tfar_slab[SHG_RAY_BATCH];
+    int live[SHG_RAY_BATCH], is_slab[SHG_RAY_BATCH], pick[SHG_RAY_BATCH];
+    uint8_t h[SHG_RAY_BATCH];
+    int n_live = nb;
+    for (int j = 0; j < nb; j++) {
+        live[j] = j;
+        t0[j] = 0.0f;
+    }
+    for (int round = 0; n_live > 0; round++) {
+        const int last = round == SHG_MAX_SLABS;
+        for (int k = 0; k < n_live; k++) {
+            const int j = live[k];
+            const float *d = rays[j].d;
+            const float from = t0[j];
+            const float tl = ls ? nearest_from(ls, ol, d, from) : INFINITY;
+            const float tp = ms && !last ? nearest_from(ms, om, d, from) : INFINITY;
+            seg[k] = rays[j];
+            seg[k].tnear = from;
+            is_slab[k] = 0;
+            if (tl < INFINITY && tl * SHG_LIGHT_END <= tp) { /* the light first (or in the slab's plane) */
+                seg[k].tfar = tl * SHG_LIGHT_END;
+            } else if (tp < INFINITY) {
+                const float ts = nearest_from(mb, ob, d, tp * SHG_LIGHT_END);
+                seg[k].tfar = tp * SHG_LIGHT_END;
+                /* (a light past the plane but inside the slab ends it there; no far face: a slab
+                 * seen edge-on, whose depth is nothing) */
+                tfar_slab[k] = ts < tl ? ts : (tl < INFINITY ? tl * SHG_LIGHT_END : seg[k].tfar);
+                is_slab[k] = 1;
+            }
+        }
+        c->occluded(c->scene, seg, (size_t)n_live, h);
+        int ns = 0;
+        for (int k = 0; k < n_live; k++) {
+            const int j = live[k];
+            if (h[k] || !is_slab[k]) {
+                hit[j] = h[k];
+                continue;
+            }
+            slab[ns] = rays[j];
+            slab[ns].tnear = seg[k].tfar;
+            slab[ns].tfar = tfar_slab[k];
+            t0[j] = tfar_slab[k];
+            pick[ns++] = j;
+        }
+        if (!ns) break;
+        c->occluded(c->scene, slab, (size_t)ns, h);
+        n_live = 0;
+        for (int k = 0; k < ns; k++) {
+            if (h[k]) { /* the mounting: visible */
+                hit[pick[k]] = 0;
+                continue;
+            }
+            live[n_live++] = pick[k]; /* an empty slab: on from its far face */
+        }
+    }
+}
+
 static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, double *dirs, double *y) {
     const int R = c->ps.R, nc = c->N * c->N;
     const double *x = c->x + 3 * i;
@@ -420,8 +578,14 @@ static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, double *dirs
     double n[3], t1[3], t2[3], s1;
     receiver_frame(c->n + 3 * i, c->seed, x, n, t1, t2, &s1); /* normals validated non-zero */
     const double delta = receiver_offset(c->scene, x, c->offset_scale);
-    float o[3];
-    for (int a = 0; a < 3; a++) o[a] = (float)(x[a] + delta * n[a] - c->scene->centre[a]);
+    const shg_scene *ls = c->ends.surfaces, *ms = c->ends.mounts, *mb = c->ends.mount_backs;
+    float o[3], ol[3] = {0}, om[3] = {0}, ob[3] = {0};
+    origin_in(c->scene, x, delta, n, o);
+    if (ls) origin_in(ls, x, delta, n, ol);
+    if (ms) {
+        origin_in(ms, x, delta, n, om);
+        origin_in(mb, x, delta, n, ob);
+    }
     ray_f rays[SHG_RAY_BATCH];
     for (int b = 0; b < R; b += SHG_RAY_BATCH) {
         const int nb = R - b < SHG_RAY_BATCH ? R - b : SHG_RAY_BATCH;
@@ -436,7 +600,11 @@ static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, double *dirs
             r->tnear = 0.0f;
             r->tfar = INFINITY;
         }
-        c->occluded(c->scene, rays, (size_t)nb, hit + b);
+        if (!ls && !ms) {
+            c->occluded(c->scene, rays, (size_t)nb, hit + b);
+            continue;
+        }
+        ends_batch(c, rays, nb, ol, om, ob, hit + b);
     }
     int n_hit = 0;
     for (int k = 0; k < R; k++) n_hit += hit[k];
@@ -497,10 +665,13 @@ static shg_status check_receivers(const double *positions, const double *normals
     return SHG_OK;
 }
 
-shg_status shg_shadowed_transfer(const shg_scene *scene, const double *positions, const double *normals,
-                                 size_t n_points, int n_bands, int rays_per_point, uint64_t seed, double offset_scale,
-                                 double *transfer_out, int n_threads, shg_job *job) {
+shg_status shg_shadowed_transfer(const shg_scene *scene, const shg_light_ends *ends, const double *positions,
+                                 const double *normals, size_t n_points, int n_bands, int rays_per_point,
+                                 uint64_t seed, double offset_scale, double *transfer_out, int n_threads,
+                                 shg_job *job) {
     if (!scene) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "scene is NULL");
+    if (ends && !ends->mounts != !ends->mount_backs)
+        return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "mounts and mount_backs must be given together");
     if (n_bands < 1 || n_bands > SHG_MAX_BANDS)
         return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "order %d is out of range: the number of SH bands must be 1..%d",
                          n_bands, SHG_MAX_BANDS);
@@ -517,6 +688,7 @@ shg_status shg_shadowed_transfer(const shg_scene *scene, const double *positions
     transfer_ctx c;
     memset(&c, 0, sizeof c);
     c.scene = scene;
+    if (ends) c.ends = *ends;
     c.x = positions;
     c.n = normals;
     c.n_points = n_points;

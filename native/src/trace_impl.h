@@ -91,8 +91,9 @@ static float edge_double(float ax, float ay, float bx, float by) {
     return f;
 }
 
-/* Any hit among the (up to) eight triangles of a group with t in (tnear, tfar]. */
-SHG_INLINE int group_hit(const shg_tri8 *g, const ray_pre *p) {
+/* The lanes of a group whose triangle the ray hits with t in (tnear, tfar]
+ * (bit k for lane k); the hit of lane k is at t = tt[k] / dd[k]. */
+SHG_INLINE unsigned group_lanes(const shg_tri8 *g, const ray_pre *p, vf8 *tt_out, vf8 *dd_out) {
     const vf8 sx = f8_set1(p->sx), sy = f8_set1(p->sy), sz = f8_set1(p->sz);
     const vf8 okx = f8_set1(p->o[p->kx]), oky = f8_set1(p->o[p->ky]), okz = f8_set1(p->o[p->kz]);
     const vf8 az = f8_sub(f8_load(g->v[0][p->kz]), okz);
@@ -126,7 +127,7 @@ SHG_INLINE int group_hit(const shg_tri8 *g, const ray_pre *p) {
     const vf8 neg = f8_or(f8_or(f8_lt(u, zero), f8_lt(v, zero)), f8_lt(w, zero));
     const vf8 pos = f8_or(f8_or(f8_gt(u, zero), f8_gt(v, zero)), f8_gt(w, zero));
     const int outside = f8_movemask(f8_and(neg, pos));
-    if (outside == 0xFF) return 0;
+    if (outside == 0xFF) return 0u;
     const vf8 det = f8_add(f8_add(u, v), w);
     const vf8 t = f8_add(f8_add(f8_mul(u, f8_mul(sz, az)), f8_mul(v, f8_mul(sz, bz))), f8_mul(w, f8_mul(sz, cz)));
     /* t / det in (tnear, tfar], sign of det folded into t */
@@ -134,7 +135,15 @@ SHG_INLINE int group_hit(const shg_tri8 *g, const ray_pre *p) {
     const vf8 tt = f8_xor(t, sign), dd = f8_abs(det);
     const vf8 ok = f8_and(f8_and(f8_gt(tt, f8_mul(f8_set1(p->tnear), dd)), f8_le(tt, f8_mul(f8_set1(p->tfar), dd))),
                           f8_gt(dd, zero));
-    return (f8_movemask(ok) & ~outside & 0xFF) != 0;
+    *tt_out = tt;
+    *dd_out = dd;
+    return (unsigned)f8_movemask(ok) & ~(unsigned)outside & 0xFFu;
+}
+
+/* Any hit among the (up to) eight triangles of a group with t in (tnear, tfar]. */
+SHG_INLINE int group_hit(const shg_tri8 *g, const ray_pre *p) {
+    vf8 tt, dd;
+    return group_lanes(g, p, &tt, &dd) != 0;
 }
 
 /* Counters for profiling builds (-DSHG_TRACE_STATS): nodes and groups visited. */

@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 
 from ..core import InvalidInputError, ShgradError
-from ..core.shadow import describe_band_limit, describe_blocked_behind
+from ..core.shadow import describe_band_limit
 from . import overlay, state
 
 # Bakes in flight, by scene name (one at a time per scene).
@@ -126,7 +126,7 @@ def _install_result(scene, job: state.BakeJob) -> tuple[str, str]:
     state.install(scene.name, preview)
     overlay.sync()
     plan = r.bake.plan
-    shadow, level = "", 'INFO'
+    shadow = ""
     if getattr(r.bake, "shadowed", False):
         cache = r.bake.shadow_cache
         shadow = (f"; shadows {plan.shadow_rays} rays/vertex, {job.trace_seconds:.2f} s "
@@ -134,10 +134,7 @@ def _install_result(scene, job: state.BakeJob) -> tuple[str, str]:
         band = describe_band_limit(r.bake.shadow_band_error)
         if band:
             shadow = f"{shadow}; {band}"
-        warning = describe_blocked_behind(r.bake.shadow_blocked, lambda j: c.light_objects[c.light_owner[j]])
-        if warning:
-            shadow, level = f"{shadow}. Warning: {warning}", 'WARNING'
-    return level, (f"shgrad: baked {len(plan.kept)} of {len(c.lights)} lights onto {len(c.receivers)} vertices "
+    return 'INFO', (f"shgrad: baked {len(plan.kept)} of {len(c.lights)} lights onto {len(c.receivers)} vertices "
                     f"in {r.plan_seconds + r.bake_seconds:.2f} s (order {plan.order}, {plan.nodes} nodes){shadow}")
 
 
@@ -183,6 +180,91 @@ def rebake_in_background(scene, depsgraph) -> None:
     job = start_job(scene, collected, settings, threaded=True)
     name = scene.name  # not the scene itself: undo may replace the ID while the job runs
     bpy.app.timers.register(lambda: _poll_background_job(name, job), first_interval=0.2)
+
+
+# ------------------------------------------------------ shadows after light edits
+
+SETTLE_DELAY = 0.15          # seconds without a light edit before a shadowed preview's visibility settles
+_settle_due: dict[str, float] = {}
+_settling: dict[str, tuple] = {}   # scene name -> (thread, job, bake, lights) of a settle in flight
+
+
+def settling(scene_name: str) -> bool:
+    """Is a shadowed preview's visibility behind its lights (the panel says "refining shadows")?"""
+    preview = state.get(scene_name)
+    return bool(getattr(getattr(preview, "bake", None), "visibility_stale", False))
+
+
+def schedule_settle(scene) -> None:
+    """After a light edit of a shadowed preview (drawn meanwhile with the rows traced for the
+    lights before the drag, core PreviewBake.update(retrace=False)): once edits pause for
+    SETTLE_DELAY, a worker re-traces the receivers whose rays can meet a moved light's old or
+    new surface (the cache's work, no bpy), then the main thread takes the rows that changed
+    and reshades them. An edit meanwhile cancels the worker (the cache is left as it was)."""
+    name = scene.name
+    flight = _settling.pop(name, None)
+    if flight is not None:
+        flight[1].cancel()
+    first = name not in _settle_due
+    _settle_due[name] = time.monotonic() + SETTLE_DELAY
+    if first:
+        bpy.app.timers.register(lambda: _settle_when_idle(name), first_interval=SETTLE_DELAY)
+
+
+def _settle_when_idle(scene_name: str):
+    due = _settle_due.get(scene_name)
+    if due is None:
+        return None
+    if due - time.monotonic() > 0:
+        return due - time.monotonic()
+    preview = state.get(scene_name)
+    bake = getattr(preview, "bake", None)
+    if bake is None or not bake.visibility_stale:
+        _settle_due.pop(scene_name, None)
+        return None
+    if scene_name in running:        # a bake in flight uses the same cache: after it
+        return 0.2
+    flight = _settling.get(scene_name)
+    if flight is None:
+        import threading
+
+        from ..core import Cancelled, new_job
+        job, lights = new_job(), bake.lights
+
+        def work():
+            try:
+                bake.shadow_cache.relight(lights, job=job)
+            except Cancelled:
+                pass
+
+        thread = threading.Thread(target=work, name=f"shgrad settle {scene_name}", daemon=True)
+        _settling[scene_name] = (thread, job, bake, lights)
+        thread.start()
+        return 0.05
+    thread, job, fbake, lights = flight
+    if thread.is_alive():
+        return 0.05
+    _settling.pop(scene_name, None)
+    _settle_due.pop(scene_name, None)
+    if fbake is not bake or lights is not bake.lights:   # edited while it traced: again, for the new lights
+        scene = bpy.data.scenes.get(scene_name)
+        if scene is not None:
+            schedule_settle(scene)
+        return None
+    # the cache holds these lights' rows now: taking them traces nothing
+    bake.settle_visibility()
+    preview.radiance = bake.radiance(out=state.radiance_buffer(preview), incremental=True)
+    preview.radiance_version += 1
+    overlay.tag_redraw()
+    return None
+
+
+def cancel_settles() -> None:
+    _settle_due.clear()
+    for thread, job, *_ in _settling.values():
+        job.cancel()
+        thread.join()
+    _settling.clear()
 
 
 # ------------------------------------------------------ refinement after light edits
@@ -247,6 +329,7 @@ def refine_when_idle(scene_name: str, *, threaded: bool = True):
 def cancel_all(wait: bool = True) -> None:
     """Stops every bake in flight (file load, unregister): no thread outlives its job."""
     _refine_due.clear()   # pending re-checks belong to data that is going away
+    cancel_settles()
     for name, job in list(running.items()):
         job.cancel()
         if wait:

@@ -77,17 +77,14 @@ def _rebuild_cache(scene_name: str, depsgraph) -> None:
 
 def _apply_lights(scene, preview: state.Preview, lights, light_key, light_objects, left_out, notes, seen) -> None:
     t0 = time.perf_counter()
-    evaluated = preview.bake.update(lights)
+    # With a UI, a shadowed preview keeps its visibility through a drag and settles it once
+    # the drag stops (baking.schedule_settle); headless there are no timers: settle now.
+    interactive = not bpy.app.background
+    evaluated = preview.bake.update(lights, retrace=not interactive)
     t1 = time.perf_counter()
-    # Into the preview's own buffer: a fresh 1.3 M-vertex array would cost its page faults every edit.
-    out = preview.radiance
-    M = len(preview.bake.receivers)
-    if not (isinstance(out, np.ndarray) and out.shape == (M, 3) and out.dtype == np.float64
-            and out.flags.c_contiguous and out.flags.writeable):
-        out = None
     # Only the cells the edit changed by more than the bake's edit tolerance are reshaded
     # (core/bake.py: every vertex stays within it of a full shade).
-    preview.radiance = preview.bake.radiance(out=out, incremental=True)
+    preview.radiance = preview.bake.radiance(out=state.radiance_buffer(preview), incremental=True)
     last_timing["update"] = t1 - t0
     last_timing["radiance"] = time.perf_counter() - t1
     preview.light_key = light_key
@@ -101,6 +98,8 @@ def _apply_lights(scene, preview: state.Preview, lights, light_key, light_object
     preview.updates += 1
     preview.last_update_polygons = int(evaluated)
     preview.last_update_seconds = time.perf_counter() - t0
+    if preview.bake.visibility_stale:
+        baking.schedule_settle(scene)
     baking.schedule_refinement(scene)
 
 

@@ -107,16 +107,14 @@ def _draw_preview(layout, preview: state.Preview) -> None:
                        f"interpolated {overlay.glossy_interpolation_label()}")
     if getattr(bake, "shadowed", False):
         box.label(text=f"Shadows: {plan.shadow_rays} rays/vertex; {bake.shadow_cache.message}")
+        if bake.visibility_stale:
+            box.label(text="Shadows: refining for the moved lights (drawn with their visibility "
+                           "before the drag until then)", icon='TIME')
         band = bake.shadow_band_error
         if band and band["order"] in band["by_order"]:
             N = band["order"]
             box.label(text=f"Shadow band limit at order {N}: >= {100 * band['by_order'][N]:.1f} % RMS "
                            f"(edges blur ~{180 / N:.0f} deg)")
-        for b in list(bake.shadow_blocked)[:3]:
-            name = c.light_objects[c.light_owner[b.light]] if b.light < len(c.light_owner) else f"light {b.light}"
-            behind = ", ".join(f"'{o}'" for o in b.objects) or "geometry"
-            box.label(text=f"'{name}': {100 * b.fraction:.0f} % shadowed by {behind} behind it "
-                           f"(turn off its Ray Visibility > Shadow)", icon='ERROR')
     if preview.updates:
         box.label(text=f"Last light edit: {1000 * preview.last_update_seconds:.1f} ms, "
                        f"{preview.last_update_polygons} polygons evaluated")

@@ -85,6 +85,16 @@ _previews: dict[str, Preview] = {}
 _lock = threading.Lock()   # guards _previews against the panel/overlay reading mid-swap
 
 
+def radiance_buffer(preview: Preview):
+    """The preview's own radiance array when a shade can write into it (a fresh 1.3 M-vertex
+    array would cost its page faults at every edit), else None."""
+    out, M = preview.radiance, len(preview.bake.receivers)
+    if (isinstance(out, np.ndarray) and out.shape == (M, 3) and out.dtype == np.float64
+            and out.flags.c_contiguous and out.flags.writeable):
+        return out
+    return None
+
+
 def get(scene_name: str) -> Preview | None:
     return _previews.get(scene_name)
 

@@ -48,8 +48,7 @@ from .grid import (F32_ACCUMULATION_GAMMA, F32_CHANGE_GAMMA, SHGrid, _polygon_di
 from .lights import LightSet, in_plane, light_geometry
 from .plan import BakePlan, Receivers, _stiff_pairs
 from .sh import sh_eval
-from .shadow import (ObjectRanges, ShadowedTransferCache, occluders_behind_lights, rays_for_tolerance,
-                     shadow_band_limit)
+from .shadow import ObjectRanges, ShadowedTransferCache, rays_for_tolerance, shadow_band_limit
 from .transfer import diffuse_transfer_vectors
 
 
@@ -75,7 +74,6 @@ class PreviewBake:
     _shadow_transfer = None     # (M, N*N) shadowed transfer rows, receivers' order (the cache's array)
     _transfer_sorted = None     # the same rows in cell order, interleaved for the fused shading's lanes
                                 # (grid.interleaved_transfer: (ceil(M/8), N*N, 8))
-    shadow_blocked = ()         # shadow.BlockedBehind: lights that occluders behind them shadow
     shadow_band_error = None    # shadow.shadow_band_limit's estimate at the plan's order
 
     @classmethod
@@ -189,7 +187,10 @@ class PreviewBake:
         """Everything from scratch for the current lights (same grid geometry and
         field reference): exact grid, stiff pairs and their corrections."""
         self.grid.rebuild(job)
-        kept = self.lights.kept(_kept_indices(self.plan, self.plan_lights, self.lights, []))
+        self._rederive_stiff(self.lights.kept(_kept_indices(self.plan, self.plan_lights, self.lights, [])), job)
+
+    def _rederive_stiff(self, kept: LightSet, job=None) -> None:
+        """Every stiff pair and its correction anew for the lights `kept` (the grid as it is)."""
         self.stiff, self.correction = {}, np.zeros_like(self.correction)
         self._stiff_count().fill(0)
         self._followed_shade = self._followed_glossy = None   # everything recomputed: next shades are full
@@ -664,22 +665,90 @@ class PreviewBake:
         return self._shadow_transfer is not None
 
     def _set_shadows(self, shadows, cache, job, threads) -> None:
-        vectors, cache = shadowed_transfer(self.plan, self.receivers, shadows, cache, job=job, threads=threads)
+        vectors, cache = shadowed_transfer(self.plan, self.receivers, shadows, cache, lights=self.lights, job=job,
+                                           threads=threads)
         self.shadow_cache = cache
+        self._visibility_lights = self.lights
         if vectors is None:   # no occluder triangle: the unshadowed transfer is the exact answer
             return
-        self._shadow_transfer = vectors
-        self._transfer_sorted = interleaved_transfer(vectors[self._cell_order, :self.plan.diffuse_bands ** 2])
-        self._cell_gain()   # the rows' band norms for incremental shading: here, not at the first edit
-        # lights that geometry behind them would shadow (visibility is traced to infinity)
-        self.shadow_blocked = occluders_behind_lights(cache.scene, self.lights, self.receivers.positions,
-                                                      self.receivers.normals, shadows.objects,
-                                                      triangles=shadows.triangles, vertices=shadows.vertices)
+        self._take_transfer(vectors)
         # what the SH band limit does to the shadows (the plan's estimate is unshadowed)
         self.shadow_band_error = shadow_band_limit(cache.band_pilot(self.receivers.positions, self.receivers.normals,
                                                                     threads=threads),
                                                    self.grid.lights, self.receivers.positions, self._diffuse_albedo,
                                                    threads=threads)
+
+    _visibility_lights = None   # the lights the shadowed rows end at (visibility_stale)
+
+    def _take_transfer(self, vectors: np.ndarray) -> None:
+        self._shadow_transfer = vectors
+        self._transfer_sorted = interleaved_transfer(vectors[self._cell_order, :self.plan.diffuse_bands ** 2])
+        self.__dict__.pop("_gain", None)
+        self._cell_gain()   # the rows' band norms for incremental shading: here, not at the first edit
+        # glossy drawings carry visibility rows made from the transfer: a new token redraws them
+        self.glossy_token = object()
+
+    @property
+    def visibility_stale(self) -> bool:
+        """A shadowed bake whose lights moved, were added or removed since its visibility was
+        traced (update(..., retrace=False)): the transfer still ends rays where the lights
+        were; settle_visibility() makes it exact."""
+        return self._shadow_transfer is not None and self._visibility_lights is not self.lights
+
+    def settle_visibility(self, job=None) -> int:
+        """Shadowed bakes: visibility ends at the lights, so a light moved, added or removed
+        changes the rows of the receivers with an occluder beyond its old or new surface. The
+        cache re-traces the receivers whose rays can meet those surfaces (a cache that has
+        traced these lights already, e.g. in a background thread, traces nothing); the rows
+        that changed, the stiff corrections made with them and their shading follow. Returns
+        the number of receivers whose rows changed. Raises Cancelled (nothing changed)."""
+        if self._shadow_transfer is None or not self.visibility_stale:
+            return 0
+        lights = self.lights
+        vectors = self.shadow_cache.relight(lights, job=job)
+        self._visibility_lights = lights
+        before = self._shadow_transfer
+        if vectors is before:
+            return 0
+        changed = np.flatnonzero(np.any(vectors != before, axis=1))
+        if changed.size == 0:
+            self._shadow_transfer = vectors
+            return 0
+        self._take_transfer(vectors)
+        self._mark_vertices(changed)
+        self._refresh_stiff(changed, job)
+        return int(changed.size)
+
+    def _drop_stiff_entry(self, key) -> None:
+        """Takes the latest stiff entry of light `key` away, with its corrections."""
+        verts, corr = self.stiff[key].pop()
+        self.correction[verts] -= corr
+        self._stiff_count()[verts] -= 1
+        self._mark_vertices(verts)
+        self._rows_cache = None
+        rows, cdiff = self.stiff_glossy[key].pop()
+        if len(rows):
+            self.glossy_correction[rows] -= cdiff
+            self.glossy_correction_version += 1
+
+    def _refresh_stiff(self, changed: np.ndarray, job=None) -> None:
+        """The stiff corrections of the lights with a stiff vertex among `changed` (whose
+        transfer rows changed: the corrections are made with them), derived anew."""
+        hit = np.zeros(len(self.receivers), dtype=bool)
+        hit[changed] = True
+        stale = {key for key, entries in self.stiff.items() if any(hit[v].any() for v, _ in entries)}
+        if not stale:
+            return
+        for key in stale:
+            while self.stiff.get(key):
+                self._drop_stiff_entry(key)
+        kept = self.lights.kept(_kept_indices(self.plan, self.plan_lights, self.lights, []))
+        P = len(kept)
+        which = [i for i in range(kept.light_count) if kept.key(i) in stale]
+        poly = [i for i in which if i < P]
+        sub = kept.subset(poly).with_spheres(kept.spheres.take([i - P for i in which if i >= P]))
+        for light, cells in self._stiff_cells(sub):
+            self._add_stiff(sub.one(light), cells, job)
 
     def _corrected_rows(self) -> np.ndarray:
         """Receivers that carry a stiff correction, ascending (cached until the corrections change)."""
@@ -695,12 +764,15 @@ class PreviewBake:
             count = self._stiff_counts = np.zeros(len(self.receivers), np.int32)
         return count
 
-    def update(self, lights: LightSet, job=None) -> int:
+    def update(self, lights: LightSet, job=None, *, retrace: bool = True) -> int:
         """Follows a light edit: re-evaluates only the changed polygons on the grid
         and re-derives the stiff corrections of those polygons (their stiff cells
         from the plan's criteria with the current field estimate). Returns the
         number of polygons evaluated. Lights the plan dropped stay dropped until
-        the next plan (a moved light may need one: see plan_scene)."""
+        the next plan (a moved light may need one: see plan_scene). Shadowed bakes
+        then settle their visibility (settle_visibility), unless retrace is False: a
+        drag step keeps the rows it has (visibility_stale says so) and the caller
+        settles once the drag stops."""
         removed, added = _polygon_difference(self.lights, lights)
         s_removed, s_added = sphere_difference(self.lights.spheres, lights.spheres)
         kept_new = lights.kept(_kept_indices(self.plan, self.plan_lights, lights, added))
@@ -736,22 +808,18 @@ class PreviewBake:
                            if fg.edits == 1 and self.grid.last_change is not None else None)
         gone = [self.lights.key(i) for i in removed] + [self.lights.spheres.key(j) for j in s_removed]
         for key in gone:
-            entries = self.stiff.get(key)
-            if entries:  # one copy of this polygon goes away, with its correction
-                verts, corr = entries.pop()
-                self.correction[verts] -= corr
-                self._stiff_count()[verts] -= 1
-                self._mark_vertices(verts)
-                self._rows_cache = None
-                rows, cdiff = self.stiff_glossy[key].pop()
-                if len(rows):
-                    self.glossy_correction[rows] -= cdiff
-                    self.glossy_correction_version += 1
+            if self.stiff.get(key):  # one copy of this polygon goes away, with its correction
+                self._drop_stiff_entry(key)
         if added or s_added:
             new = lights.subset(added).with_spheres(lights.spheres.take(s_added))
             for light, cells in self._stiff_cells(new):
                 self._add_stiff(new.one(light), cells, job)
+        moved = bool(removed or added or s_removed or s_added)
+        if not moved and self._visibility_lights is self.lights:
+            self._visibility_lights = lights     # (a recolour ends the same rays)
         self.lights = lights
+        if retrace:
+            self.settle_visibility(job)
         return evaluated
 
 
@@ -898,12 +966,14 @@ class ShadowInputs:
 
 
 def shadowed_transfer(plan: BakePlan, receivers: Receivers, shadows: ShadowInputs,
-                      cache: ShadowedTransferCache | None = None, *, job=None, threads: int | None = None):
+                      cache: ShadowedTransferCache | None = None, *, lights: LightSet | None = None, job=None,
+                      threads: int | None = None):
     """(vectors, cache): albedo-free shadowed transfer rows (M, N*N) of the receivers (their
     order) at the plan's order and ray count (plan.shadow_rays, else rays_for_tolerance of
     the plan's tolerance), through `cache` when its settings match, else a new cache with
-    its seed. vectors is None when there is no occluder triangle. Raises Cancelled (the
-    cache unchanged) when the job is cancelled."""
+    its seed. Each ray's visibility ends at the first surface of `lights` it meets
+    (core/light_surfaces.py; None: traced to infinity). vectors is None when there is no
+    occluder triangle. Raises Cancelled (the cache unchanged) when the job is cancelled."""
     if not isinstance(shadows, ShadowInputs):
         raise InvalidTypeError(f"shadows must be a ShadowInputs, got {type(shadows).__name__}")
     rays = int(getattr(plan, "shadow_rays", 0) or rays_for_tolerance(plan.tolerance))
@@ -913,7 +983,7 @@ def shadowed_transfer(plan: BakePlan, receivers: Receivers, shadows: ShadowInput
         cache.message, cache.retraced = "no occluder triangles: unshadowed transfer", 0
         return None, cache
     vectors = cache.compute(shadows.vertices, shadows.triangles, receivers.positions, receivers.normals,
-                            objects=shadows.objects, job=job, threads=threads)
+                            objects=shadows.objects, lights=lights, job=job, threads=threads)
     return vectors, cache
 
 

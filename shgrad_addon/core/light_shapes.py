@@ -126,6 +126,14 @@ def sun_light_sphere(axis, angle: float, color, strength: float, exposure: float
 WORLD_RADIUS = 1e11     # a constant world is previewed as a true sphere this large round the origin
 
 
+def distant(centres, radii) -> np.ndarray:
+    """Per true sphere (centres (S, 3), radii (S,)): does it stand for light from infinity (a sun,
+    sun_light_sphere; a world, world_sphere) rather than a lamp in the scene?"""
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    r = np.asarray(radii, dtype=np.float64).reshape(-1)
+    return (np.linalg.norm(c, axis=1) >= 0.5 * SUN_DISTANCE) | (r >= 0.5 * WORLD_RADIUS)
+
+
 def world_sphere(radiance):
     """(centre, radius, radiance) of the true sphere that stands for a world of constant
     radiance: every receiver (within WORLD_RADIUS of the origin) is inside it and sees the

@@ -27,7 +27,8 @@ import numpy as np
 from . import _native
 from ._arrays import real_array, xyz_array
 from .errors import InvalidInputError, InvalidTypeError
-from .lights import polygon_geometry
+from .light_surfaces import LightSurfaces
+from .lights import LightSet, polygon_geometry
 
 MAX_RAYS = 1 << 20
 
@@ -146,24 +147,52 @@ def _receivers(positions, normals):
     return p, n
 
 
+@dataclass(frozen=True)
+class LightEnds:
+    """Where rays end (native shg_light_ends): the light surfaces and the mounting slabs of a
+    light_surfaces.LightSurfaces, each as an OcclusionScene (None where it has none)."""
+    surfaces: "OcclusionScene | None"
+    mounts: "OcclusionScene | None" = None
+    mount_backs: "OcclusionScene | None" = None
+
+    @classmethod
+    def of(cls, s: LightSurfaces) -> "LightEnds | None":
+        if not len(s) and not s.slabs:
+            return None
+        surfaces = OcclusionScene.from_triangles(s.vertices, s.triangles) if len(s) else None
+        if not s.slabs:
+            return cls(surfaces)
+        return cls(surfaces, OcclusionScene.from_triangles(s.mount_vertices, s.mount_triangles),
+                   OcclusionScene.from_triangles(s.back_vertices, s.mount_triangles))
+
+    def handles(self) -> dict:
+        return {k: None if v is None else v._handle
+                for k, v in (("surfaces", self.surfaces), ("mounts", self.mounts), ("mount_backs", self.mount_backs))}
+
+
 def shadowed_transfer_vectors(scene: OcclusionScene, positions, normals, order: int, rays: int, seed: int = 0,
-                              job=None, *, threads: int | None = None, offset_scale: float = 1.0) -> np.ndarray:
+                              job=None, *, threads: int | None = None, offset_scale: float = 1.0,
+                              ends: LightEnds | None = None) -> np.ndarray:
     """Albedo-free shadowed diffuse transfer (K, order*order), float64.
 
     rays per receiver (rays_for_tolerance picks it); seed selects the random
     shifts (same seed, same bits, for any thread count); offset_scale scales
     the self-intersection offset delta = 2^-15 * max(|x - centre|_inf, extent/16)
-    along the normal (shgrad.h, shg_shadowed_transfer). job: progress in
-    receivers, cancel() raises Cancelled and nothing is returned.
+    along the normal (shgrad.h, shg_shadowed_transfer). ends: where each ray's
+    visibility ends (LightEnds of the scene's lights); None traces to infinity.
+    job: progress in receivers, cancel() raises Cancelled and nothing is returned.
     """
     if not isinstance(scene, OcclusionScene):
         raise InvalidTypeError(f"scene must be an OcclusionScene, got {type(scene).__name__}")
+    if ends is not None and not isinstance(ends, LightEnds):
+        raise InvalidTypeError(f"ends must be a LightEnds or None, got {type(ends).__name__}")
     _check_order_rays(order, rays)
     p, n = _receivers(positions, normals)
     N = int(order)
     out = np.empty((p.shape[0], N * N))
     _native.call("shadowed_transfer", scene._handle, p, n, N, int(rays), int(seed) & (2 ** 64 - 1),
-                 float(offset_scale), out, threads=_threads(threads), job=job)
+                 float(offset_scale), out, threads=_threads(threads), job=job,
+                 **(ends.handles() if ends is not None else {}))
     return out
 
 
@@ -188,20 +217,24 @@ def _digest(*arrays) -> bytes:
 
 
 class ShadowedTransferCache:
-    """Shadowed transfer vectors kept until the geometry changes.
+    """Shadowed transfer vectors kept until the geometry or the light surfaces change.
 
-    compute(vertices, triangles, positions, normals) returns the cached vectors
-    when the occluder triangles, the receivers, the order, the ray count and
-    the seed are unchanged (light edits never re-trace). With `objects`
-    (object key -> ObjectRanges) it re-traces only:
-      - the receivers of objects whose receivers or triangles changed (or are new);
-      - receivers of unchanged objects some of whose rays meet the old or the new
-        bounding box of a changed, new or removed object's triangles;
+    compute(vertices, triangles, positions, normals, lights=L) returns the cached
+    vectors when the occluder triangles, the receivers, the surfaces of the lights
+    (light_surfaces: where visibility ends; their radiance does not matter), the
+    order, the ray count and the seed are unchanged. Otherwise it re-traces only:
+      - receivers some of whose rays meet the old or the new bounding box of a
+        moved, added or removed light's surface;
+      - with `objects` (object key -> ObjectRanges): the receivers of objects
+        whose receivers or triangles changed (or are new), and receivers of
+        unchanged objects some of whose rays meet the old or the new bounding box
+        of a changed, new or removed object's triangles;
     and copies every other receiver's vector from the previous result: the same
-    rays from the same receivers through unchanged triangles. When it cannot
-    bound the change (no previous objects, settings changed) it re-traces
-    everything and says why in `message`. A cancelled or failed compute leaves
-    the previous vectors and state as they were.
+    rays from the same receivers through unchanged triangles, ending at unchanged
+    lights. When it cannot bound the change (no previous objects, settings
+    changed) it re-traces everything and says why in `message`. `changed` holds
+    the receivers whose vectors the latest compute changed (None: maybe all). A cancelled
+    or failed compute leaves the previous vectors and state as they were.
     """
 
     def __init__(self, order: int, rays: int, seed: int = 0, offset_scale: float = 1.0):
@@ -210,31 +243,47 @@ class ShadowedTransferCache:
         self.vectors = None
         self.scene = None         # the OcclusionScene the vectors were traced against (kept for checks)
         self._pilot = None        # band_pilot of the same geometry (shadow_band_limit), made on demand
+        self.ends = None          # the LightEnds the vectors end at (None: rays go to infinity)
         self.message = "empty"
         self.retraced = 0
+        self.changed = None
         self._key = None
         self._objects = None      # key -> (ObjectRanges, receiver digest, triangle digest, bbox or None)
+        self._surfaces = None     # the LightSurfaces the vectors end at
+        self._inputs = None       # (vertices, triangles, positions, normals, objects) of the vectors
 
     def _settings(self):
         return (self.order, self.rays, self.seed, self.offset_scale)
 
-    def compute(self, vertices, triangles, positions, normals, objects: dict | None = None, *, job=None,
-                threads: int | None = None) -> np.ndarray:
+    def compute(self, vertices, triangles, positions, normals, objects: dict | None = None, *,
+                lights: LightSet | None = None, job=None, threads: int | None = None) -> np.ndarray:
+        """lights: the scene's lights, whose surfaces end the rays (None: to infinity)."""
         verts = xyz_array(np.reshape(vertices, (-1, 3)) if np.size(vertices) == 0 else vertices, "vertices")
         tri = np.ascontiguousarray(np.asarray(triangles).reshape(-1, 3))
         p, n = _receivers(positions, normals)
+        if lights is not None and not isinstance(lights, LightSet):
+            raise InvalidTypeError(f"lights must be a LightSet or None, got {type(lights).__name__}")
         key = (_digest(verts, tri, p, n), self._settings())
-        if key == self._key:
-            self.message, self.retraced = "cached: geometry unchanged, nothing re-traced", 0
+        same_geometry = key == self._key
+        scene = self.scene if same_geometry else OcclusionScene.from_triangles(verts, tri)
+        surfaces = (LightSurfaces.of(lights, p.min(axis=0), p.max(axis=0), self.order, scene)
+                    if lights is not None and len(p) else LightSurfaces.none())
+        light_boxes = surfaces.changed_boxes(self._surfaces) if self._surfaces is not None else None
+        if same_geometry and light_boxes is not None and len(light_boxes) == 0:
+            self.message, self.retraced, self.changed = "cached: geometry and lights unchanged, nothing re-traced", 0, \
+                np.zeros(0, np.int64)
             return self.vectors
-        scene = OcclusionScene.from_triangles(verts, tri)
+        ends = LightEnds.of(surfaces)
         per_obj = self._describe(objects, verts, tri, p, n) if objects is not None else None
-        plan, why = self._incremental_plan(per_obj, scene, p, n, job, threads)
+        if same_geometry:
+            plan, why = self._light_plan(scene, p, n, light_boxes, job, threads)
+        else:
+            plan, why = self._incremental_plan(per_obj, scene, p, n, light_boxes, job, threads)
         N2 = self.order * self.order
         if plan is None:
             out = shadowed_transfer_vectors(scene, p, n, self.order, self.rays, self.seed, job,
-                                            threads=threads, offset_scale=self.offset_scale)
-            retraced, message = p.shape[0], f"full re-trace of {p.shape[0]} receivers: {why}"
+                                            threads=threads, offset_scale=self.offset_scale, ends=ends)
+            retraced, message, changed = p.shape[0], f"full re-trace of {p.shape[0]} receivers: {why}", None
         else:
             redo, copies = plan
             out = np.empty((p.shape[0], N2))
@@ -243,13 +292,32 @@ class ShadowedTransferCache:
             idx = np.flatnonzero(redo)
             if idx.size:
                 out[idx] = shadowed_transfer_vectors(scene, p[idx], n[idx], self.order, self.rays, self.seed, job,
-                                                     threads=threads, offset_scale=self.offset_scale)
+                                                     threads=threads, offset_scale=self.offset_scale, ends=ends)
             retraced, message = int(idx.size), f"re-traced {idx.size} of {p.shape[0]} receivers: {why}"
+            # (a re-traced receiver whose rays meet nothing beyond the moved lights keeps its bits)
+            changed = idx[np.any(out[idx] != self.vectors[idx], axis=1)] if same_geometry else None
         # only now, with every native call done, replace the state
-        self.vectors, self._key, self._objects, self.scene = out, key, per_obj, scene
-        self._pilot = None
-        self.retraced, self.message = retraced, message
+        self.vectors, self._key, self._objects, self.scene, self.ends = out, key, per_obj, scene, ends
+        self._surfaces, self._inputs = surfaces, (verts, tri, p, n, objects)
+        if changed is None or changed.size:   # (the pilot is traced through the same geometry and lights)
+            self._pilot = None
+        self.retraced, self.message, self.changed = retraced, message, changed
         return out
+
+    def relight(self, lights: LightSet, *, job=None, threads: int | None = None) -> np.ndarray:
+        """compute() for the same geometry as the latest one and new lights: re-traces only the
+        receivers whose rays can meet a moved, added or removed light surface."""
+        if self._inputs is None:
+            raise InvalidInputError("relight needs a previous compute of the geometry")
+        verts, tri, p, n, objects = self._inputs
+        return self.compute(verts, tri, p, n, objects, lights=lights, job=job, threads=threads)
+
+    def _light_plan(self, scene, p, n, light_boxes, job, threads):
+        """Same geometry, other light surfaces: (redo mask, [(all, all)]) from the changed boxes."""
+        if light_boxes is None:
+            return None, "no light surfaces traced before"
+        redo = self._rays_meet(scene, p, n, light_boxes, np.zeros(p.shape[0], dtype=bool), job, threads)
+        return (redo, [(slice(None), slice(None))]), f"{len(light_boxes)} light surface(s) moved, added or removed"
 
     def band_pilot(self, positions, normals, *, threads: int | None = None) -> "BandPilot | None":
         """band_pilot of the cached geometry at this cache's order (traced once per geometry:
@@ -257,7 +325,8 @@ class ShadowedTransferCache:
         if self.scene is None:
             return None
         if self._pilot is None:
-            self._pilot = band_pilot(self.scene, positions, normals, self.order, seed=self.seed, threads=threads)
+            self._pilot = band_pilot(self.scene, positions, normals, self.order, seed=self.seed, threads=threads,
+                                     ends=self.ends)
         return self._pilot
 
     @staticmethod
@@ -275,12 +344,14 @@ class ShadowedTransferCache:
             out[k] = (r, _digest(p[r0:r1], n[r0:r1]), _digest(tv), box)
         return out
 
-    def _incremental_plan(self, per_obj, scene, p, n, job, threads):
+    def _incremental_plan(self, per_obj, scene, p, n, light_boxes, job, threads):
         """(redo mask, [(new slice, old slice)]) or (None, why)."""
         if self.vectors is None:
             return None, "nothing cached yet"
         if self._key[1] != self._settings():
             return None, "order, rays or seed changed"
+        if light_boxes is None:
+            return None, "no light surfaces traced before"
         if per_obj is None or self._objects is None:
             return None, "no per-object layout to bound the change"
         covered = np.zeros(p.shape[0], dtype=bool)
@@ -307,157 +378,35 @@ class ShadowedTransferCache:
                 redo[sl] = True
             else:
                 copies.append((sl, slice(*old[k][0].receivers)))
-        if boxes.size:
-            # rays start delta along the normal (native offset rule); grow the boxes by
-            # twice the largest delta so the test from x itself stays conservative
-            info = scene.info()
-            c = np.asarray(info["centre"])
-            extent = float(np.max(np.subtract(info["hi"], info["lo"])))
-            far = max(float(np.abs(p - c).max(initial=0.0)), extent / 16)
-            margin = 2 * self.offset_scale * 2.0 ** -15 * far + 1e-9 * extent
-            boxes = boxes + np.r_[[-margin] * 3, [margin] * 3]
-            keep = ~redo
-            idx = np.flatnonzero(keep)
-            if idx.size:
-                mask = np.zeros(idx.size, dtype=np.uint8)
-                _native.call("transfer_rays_meet_boxes", p[idx], n[idx], self.rays, self.seed & (2 ** 64 - 1),
-                             np.ascontiguousarray(boxes), mask, threads=_threads(threads), job=job)
-                redo[idx[mask.astype(bool)]] = True
+        boxes = np.concatenate([boxes, light_boxes])
+        redo = self._rays_meet(scene, p, n, boxes, redo, job, threads)
         what = f"{len(changed)} changed/new and {len(removed)} removed object(s)"
+        if len(light_boxes):
+            what += f", {len(light_boxes)} light surface(s) moved, added or removed"
         return (redo, copies), what
 
-
-# ------------------------------------------------------- occluders behind lights
-
-@dataclass(frozen=True)
-class BlockedBehind:
-    """A light whose sight lines, continued past it, end on an occluder.
-
-    light: index into the light set checked; fraction: of the sampled receiver-to-light
-    sight lines that, prolonged beyond the light, meet an occluder triangle; objects:
-    keys of the occluder objects whose bounding boxes those prolonged lines meet first
-    (most lines first; the likely culprits)."""
-    light: int
-    fraction: float
-    objects: tuple
-
-
-def occluders_behind_lights(scene: OcclusionScene, lights, positions, normals, objects=None, *,
-                            triangles=None, vertices=None, sight_lines: int = 64, threshold: float = 0.05,
-                            seed: int = 0) -> list:
-    """The lights that the shadowed transfer blocks by geometry *behind* them.
-
-    PRT visibility is traced to infinity and independent of the lights (MATH.md 5.2, caveats:
-    that is what lets a light move without a re-trace), so an occluder beyond a
-    near-field light -- the ceiling above a ceiling panel, the wall behind a wall
-    lamp -- shadows it, where Cycles' shadow ray stops at the light. This samples,
-    per light, up to `sight_lines` receivers on its emitting side (from a fixed
-    strided subsample of the receivers) and a point on the light each, and traces
-    the line receiver -> point onward from the point: the fraction that meets an
-    occluder is how much of the light the shadowed preview loses for those
-    receivers. Returns BlockedBehind for each light at or above `threshold`,
-    worst first. objects/triangles/vertices (ShadowInputs' fields) name the likely
-    occluders by bounding box. Deterministic for a given seed.
-    """
-
-    p, n = _receivers(positions, normals)
-    P = len(lights)
-    if P == 0 or p.shape[0] == 0:
-        return []
-    starts, centroid, _, normal, _ = polygon_geometry(lights)
-    rng = np.random.default_rng(seed)
-    sub = np.unique(np.linspace(0, p.shape[0] - 1, min(p.shape[0], 4096)).astype(np.int64))
-    ps, ns = p[sub], n[sub]
-    info = scene.info()
-    extent = float(np.max(np.subtract(info["hi"], info["lo"])))
-    far = max(float(np.abs(centroid - np.asarray(info["centre"])).max(initial=0.0)), extent / 16)
-    eps = 2.0 ** -15 * far + 1e-9 * extent
-    origins, dirs, owner = [], [], []
-    two = np.asarray(lights.two_sided, dtype=bool)
-    for j in range(P):
-        vj = lights.vertices[starts[j]:starts[j + 1]]
-        to_c = centroid[j] - ps
-        cand = np.flatnonzero((np.einsum("ij,ij->i", ns, to_c) > 0) & ((to_c @ normal[j] < 0) | two[j]))
-        if cand.size == 0:
-            continue
-        i = cand[rng.integers(0, cand.size, sight_lines)]
-        # points spread over the polygon: blends of the centroid and a vertex
-        y = centroid[j] + rng.random(sight_lines)[:, None] * (vj[rng.integers(0, len(vj), sight_lines)] - centroid[j])
-        d = y - ps[i]
-        side = d @ normal[j]            # < 0: the receiver is on the front (emitting) side
-        ok = (np.einsum("ij,ij->i", ns[i], d) > 0) & ((side < 0) | two[j]) \
-            & (np.abs(side) > 1e-9 * np.linalg.norm(d, axis=1))
-        if not ok.any():
-            continue
-        du = d[ok] / np.linalg.norm(d[ok], axis=1, keepdims=True)
-        origins.append(y[ok] + eps * du)
-        dirs.append(du)
-        owner.append(np.full(int(ok.sum()), j))
-    if not origins:
-        return []
-    o, d, owner = np.concatenate(origins), np.concatenate(dirs), np.concatenate(owner)
-    hit = scene.occluded(o, d)
-    lines = np.bincount(owner, minlength=P)
-    blocked = np.bincount(owner, weights=hit.astype(np.float64), minlength=P)
-    frac = np.divide(blocked, lines, out=np.zeros(P), where=lines > 0)
-    worst = [int(j) for j in np.argsort(-frac, kind="stable") if frac[j] >= threshold and lines[j] > 0]
-    if not worst:
-        return []
-    boxes = _object_boxes(objects, triangles, vertices)   # only to name culprits: a pass over the triangles
-    out = []
-    for j in worst:
-        sel = (owner == j) & hit
-        out.append(BlockedBehind(j, float(frac[j]), _first_boxes_met(o[sel], d[sel], boxes)))
-    return out
+    def _rays_meet(self, scene, p, n, boxes, redo, job, threads):
+        """redo, with every receiver not in it yet whose rays meet one of `boxes` added."""
+        if not boxes.size:
+            return redo
+        # rays start delta along the normal (native offset rule); grow the boxes by
+        # twice the largest delta so the test from x itself stays conservative
+        info = scene.info()
+        c = np.asarray(info["centre"])
+        extent = float(np.max(np.subtract(info["hi"], info["lo"])))
+        far = max(float(np.abs(p - c).max(initial=0.0)), extent / 16)
+        margin = 2 * self.offset_scale * 2.0 ** -15 * far + 1e-9 * extent
+        boxes = boxes + np.r_[[-margin] * 3, [margin] * 3]
+        idx = np.flatnonzero(~redo)
+        if idx.size:
+            mask = np.zeros(idx.size, dtype=np.uint8)
+            _native.call("transfer_rays_meet_boxes", p[idx], n[idx], self.rays, self.seed & (2 ** 64 - 1),
+                         np.ascontiguousarray(boxes), mask, threads=_threads(threads), job=job)
+            redo[idx[mask.astype(bool)]] = True
+        return redo
 
 
-def _object_boxes(objects, triangles, vertices):
-    if not objects or triangles is None or vertices is None:
-        return []
-    tri = np.asarray(triangles)
-    out = []
-    for key, r in objects.items():
-        t0, t1 = (r.triangles if isinstance(r, ObjectRanges) else r[1])
-        if t1 > t0:
-            v = np.asarray(vertices)[tri[t0:t1].reshape(-1)]
-            out.append((key, v.min(axis=0), v.max(axis=0)))
-    return out
-
-
-def _first_boxes_met(o, d, boxes, most: int = 3) -> tuple:
-    """Keys of the boxes that the rays meet first, by how many rays meet each first."""
-    if not boxes or len(o) == 0:
-        return ()
-    inv = 1.0 / np.where(d == 0, 1e-300, d)
-    first = np.full((len(o),), np.inf)
-    who = np.full((len(o),), -1)
-    for b, (_, lo, hi) in enumerate(boxes):
-        t0, t1 = (lo - o) * inv, (hi - o) * inv
-        tn = np.minimum(t0, t1).max(axis=1)
-        tf = np.maximum(t0, t1).min(axis=1)
-        meet = (tf >= np.maximum(tn, 0)) & (np.maximum(tn, 0) < first)
-        first[meet], who[meet] = np.maximum(tn[meet], 0), b
-    counts = np.bincount(who[who >= 0], minlength=len(boxes))
-    return tuple(boxes[b][0] for b in np.argsort(-counts, kind="stable")[:most] if counts[b] > 0)
-
-
-def describe_blocked_behind(found: list, light_name=lambda j: f"light {j}") -> str:
-    """One line for the user about occluders_behind_lights' findings ('' when none)."""
-    if not found:
-        return ""
-    worst = found[0]
-    culprits = sorted({k for f in found for k in f.objects})
-    where = f" (behind them: {', '.join(repr(str(c)) for c in culprits[:3])})" if culprits else ""
-    names = ", ".join(repr(str(light_name(f.light))) for f in found[:3]) + (" ..." if len(found) > 3 else "")
-    return (f"shadows: {len(found)} light(s) have occluding geometry behind them{where}: {names}; up to "
-            f"{100 * worst.fraction:.0f} % of their sight lines end on it, and PRT visibility (traced to "
-            f"infinity, independent of the lights) lets it shadow them, unlike Cycles. Turn off "
-            f"Object > Visibility > Ray Visibility > Shadow on that geometry (Cycles renders the same: its "
-            f"shadow rays stop at the light; if the object also shadows other things, separate the part "
-            f"behind the light first) or move the light away from it")
-
-
-# ------------------------------------------------------------ band-limit estimate
+# ------------------------------------------------------------- band limit
 
 @dataclass(frozen=True)
 class BandPilot:
@@ -470,7 +419,8 @@ class BandPilot:
 
 
 def band_pilot(scene: OcclusionScene, positions, normals, order: int, *, extra_bands: int = 4,
-               samples: int = 128, rays: int = 4096, seed: int = 0, threads: int | None = None) -> BandPilot:
+               samples: int = 128, rays: int = 4096, seed: int = 0, threads: int | None = None,
+               ends: LightEnds | None = None) -> BandPilot:
     """The geometry half of shadow_band_limit (the trace), to keep while lights change."""
     from .sh import MAX_ORDER
 
@@ -478,7 +428,7 @@ def band_pilot(scene: OcclusionScene, positions, normals, order: int, *, extra_b
     N = int(order)
     ref = min(N + int(extra_bands), MAX_ORDER)
     idx = np.unique(np.linspace(0, max(p.shape[0] - 1, 0), min(p.shape[0], int(samples))).astype(np.int64))
-    T = (shadowed_transfer_vectors(scene, p[idx], n[idx], ref, int(rays), seed, threads=threads)
+    T = (shadowed_transfer_vectors(scene, p[idx], n[idx], ref, int(rays), seed, threads=threads, ends=ends)
          if idx.size else np.zeros((0, ref * ref)))
     return BandPilot(idx, T, N, ref)
 

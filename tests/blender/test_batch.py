@@ -388,7 +388,7 @@ def test_reference_render_restores_the_scene(scenes):
 def test_shadowed_frames_trace_once_and_report_the_band_limit(scenes, tmp_path):
     """--shadows over frames where only an emissive panel moves: the first frame traces every
     receiver, the others re-trace nothing (emitters are no occluders, lights never re-trace),
-    and the report carries the ray count, the band-limit estimate and the behind-light check."""
+    and the report carries the ray count and the band-limit estimate."""
     out = tmp_path / "out"
     p = bake(scenes["moving"], "--out", out, "--frames", "1-3", "--shadows", "--order", "4", "--quiet")
     assert p.returncode == 0, p.stderr
@@ -397,7 +397,6 @@ def test_shadowed_frames_trace_once_and_report_the_band_limit(scenes, tmp_path):
     assert [f["replanned"] for f in fr] == [True, False, False]
     sh = fr[0]["shadows"]
     assert sh["rays"] >= 16 and sh["retraced"] == fr[0]["receivers"]
-    assert sh["blocked_behind"] == []                 # nothing stands behind these lights
     band = sh["band_limit"]
     assert band["order"] == 4 and band["reference_order"] == 8
     assert all(0 <= float(e) for e in band["by_order"].values())

@@ -168,28 +168,6 @@ def _area_centre(lights):
     return next(p.mean(axis=0) for p in polys if p[:, 2].min() > 1.4)
 
 
-def _ceiling_scene():
-    """tests/blender/test_shadowed_bakes.py's warning scene: a ceiling plane just above the Area light."""
-    scene = H.build_scene(floor_cuts=24, quads=2)
-    scene.shgrad.order_mode = 'FIXED'
-    scene.shgrad.order = 5
-    scene.shgrad.shadows = True
-    cuts, half, z = 4, 2.0, 1.6                  # the Area light is at z = 1.5
-    n = cuts + 1
-    verts = [(-half + 2 * half * i / cuts, -half + 2 * half * j / cuts, z) for j in range(n) for i in range(n)]
-    faces = [tuple(reversed((j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i)))
-             for j in range(cuts) for i in range(cuts)]   # facing down, at the light
-    me = bpy.data.meshes.new("Ceiling")
-    me.from_pydata(verts, [], faces)
-    me.update()
-    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Ceiling", me))
-    bpy.context.view_layer.update()
-    return scene
-
-
-# ---------------------------------------------------------------- the tests
-
-
 def test_the_timer_drives_a_rising_progress_bar_that_the_panel_shows(with_a_window):
     baking, state, _ = _mods()
     scene = H.build_scene(floor_cuts=120, quads=3)
@@ -304,38 +282,21 @@ def test_a_light_moved_mid_bake_is_applied_when_the_bake_ends_with_info(with_a_w
     _assert_follows_the_scene_lights(preview)
 
 
-def test_a_light_moved_mid_bake_is_applied_when_the_bake_ends_with_a_warning(with_a_window, gate):
-    _, state, _ = _mods()
-    scene = _ceiling_scene()
-    op, ctx = _operator(), _context()
-    _start(op, ctx)
-    _edit(lambda: setattr(bpy.data.objects["Area"].location, "x", -0.2))   # still under the ceiling
-    gate.set()
-    assert _drive(op, ctx) == {'FINISHED'}
-    level, text = state.message(scene.name)
-    assert level == 'WARNING' and "'Ceiling'" in text, text
-    assert op.reports[-1][0] == {'WARNING'}
-    preview = state.get(scene.name)
-    assert preview.bake.shadowed
-    assert np.isclose(_area_centre(preview.collected.lights)[0], 0.4)
-    assert np.isclose(_area_centre(preview.bake.lights)[0], -0.2)
-    _assert_follows_the_scene_lights(preview)
-
-
 def test_the_background_rebake_timer_applies_a_light_moved_mid_bake_too(gate):
     """The re-bake the live handler starts (no operator: bpy.app.timers polls it) ends the same way."""
     baking, state, _ = _mods()
-    scene = _ceiling_scene()
+    scene = H.build_scene()
     collected, settings = baking.collect_for_bake(scene)
     job = baking.start_job(scene, collected, settings, threaded=True)
-    _edit(lambda: setattr(bpy.data.objects["Area"].location, "x", -0.2))
+    _edit(lambda: setattr(bpy.data.objects["Area"].location, "x", -0.6))
     gate.set()
     end = time.monotonic() + 120
     while baking._poll_background_job(scene.name, job) is not None:   # the timer's calls
         assert time.monotonic() < end
         time.sleep(0.01)
     level, text = state.message(scene.name)
-    assert level == 'WARNING' and "'Ceiling'" in text, text
+    assert level == 'INFO', text
     preview = state.get(scene.name)
-    assert np.isclose(_area_centre(preview.bake.lights)[0], -0.2)
+    assert np.isclose(_area_centre(preview.collected.lights)[0], 0.4)
+    assert np.isclose(_area_centre(preview.bake.lights)[0], -0.6)
     _assert_follows_the_scene_lights(preview)

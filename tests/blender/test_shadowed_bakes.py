@@ -4,8 +4,8 @@ state.BakeJob) and the bake command (--shadows), on scenes built with bpy.
 What is checked against something independent: the floor under an occluding plate is
 darker than in the unshadowed bake; with the plate's Ray Visibility > Shadow off nothing
 else occludes the flat floor, so the floor's radiance is the unshadowed bake's (the
-estimator's control variate makes it exact); a re-bake after a light move re-traces
-nothing; a ceiling just above an Area light makes the bake warn, naming both.
+estimator's control variate makes it exact); a re-bake after a light move and back gives
+the first bake's bits; a ceiling just above an Area light does not shadow it.
 """
 from __future__ import annotations
 
@@ -83,22 +83,28 @@ def test_shadows_darken_the_floor_under_the_plate_and_say_what_they_cost(scene):
     assert "behind it" not in panel
 
 
-def test_a_rebake_after_a_light_move_traces_only_the_sample_points_it_added(scene):
+def test_a_rebake_after_a_light_move_retraces_part_and_equals_a_fresh_trace(scene):
+    from shgrad_addon.core.bake import ShadowInputs
+    from shgrad_addon.core.shadow import ShadowedTransferCache
+
     first, _ = _bake(scene, True)
     bpy.data.objects["Area"].location.x += 0.3
     bpy.context.view_layer.update()
     moved, (level, text) = _bake(scene, True)
-    # the preview mesh grew where the moved light needs points; only what changed re-traced
+    # the preview mesh grew where the moved light needs points; visibility ends at the light,
+    # so the receivers whose rays can meet its old or new surface re-trace too, not all
     grown = {r[0]: r[2] for r in moved.collected.receiver_objects}
     before = {r[0]: r[2] for r in first.collected.receiver_objects}
     assert all(grown[k] >= before[k] for k in before)
-    assert moved.bake.shadow_cache.retraced <= sum(grown[k] for k in grown if grown[k] != before[k])
-    # back where it was: the mesh already has the points that light needs, so nothing re-traces
-    bpy.data.objects["Area"].location.x -= 0.3
-    bpy.context.view_layer.update()
-    back, (level, text) = _bake(scene, True)
-    assert back.bake.shadow_cache.retraced == 0, back.bake.shadow_cache.message
-    assert "cached" in text
+    cache = moved.bake.shadow_cache
+    assert 0 < cache.retraced <= len(moved.bake.receivers), cache.message
+    # what it kept and what it re-traced is what a fresh cache traces for the moved scene
+    c = moved.collected
+    sh = ShadowInputs.from_receiver_mesh(c.receivers, c.receiver_triangles, c.receiver_objects,
+                                         casts_shadow=c.receiver_casts_shadow)
+    fresh = ShadowedTransferCache(cache.order, cache.rays, cache.seed).compute(
+        sh.vertices, sh.triangles, c.receivers.positions, c.receivers.normals, sh.objects, lights=c.lights)
+    np.testing.assert_array_equal(cache.vectors, fresh)
 
 
 def test_a_plate_that_casts_no_shadow_leaves_the_floor_unshadowed(scene):
@@ -112,16 +118,17 @@ def test_a_plate_that_casts_no_shadow_leaves_the_floor_unshadowed(scene):
     np.testing.assert_allclose(shadowed.radiance[floor], ref, rtol=0, atol=1e-9 * np.abs(ref).max())
 
 
-def test_a_ceiling_behind_an_area_light_is_warned_about(scene):
+def test_a_ceiling_behind_an_area_light_does_not_shadow_it(scene):
+    """A ceiling 0.1 over the Area light, facing down: it is the light's mounting (core/
+    light_surfaces.py), so with nothing else in the way the floor gets the unshadowed light,
+    as in Cycles, whose shadow rays end at the light; no warning, no advice."""
     bpy.data.objects.remove(bpy.data.objects["Plate"])
     _plate("Ceiling", z=1.6, half=2.0, down=True)         # the Area light is at z = 1.5
-    _, (level, text) = _bake(scene, True)
-    assert level == 'WARNING', text
-    assert "'Area'" in text and "'Ceiling'" in text and "Ray Visibility > Shadow" in text
-    assert any("'Area'" in line and "'Ceiling' behind it" in line for line in H.draw_panel())
-    bpy.data.objects["Ceiling"].visible_shadow = False
-    bpy.context.view_layer.update()
-    _, (level, text) = _bake(scene, True)
-    # the area light is free; what may remain is the floor behind the two-sided glow quads,
-    # seen from the ceiling's sample points above them (a true finding: issue 17)
-    assert "'Area'" not in text and "'Ceiling'" not in text, text
+    plain, _ = _bake(scene, False)
+    shadowed, (level, text) = _bake(scene, True)
+    assert level == 'INFO', text
+    assert "Ray Visibility" not in text and not any("behind it" in line for line in H.draw_panel())
+    floor = _floor_rows(shadowed)
+    lum = lambda a: a @ [0.2126, 0.7152, 0.0722]   # noqa: E731
+    ratio = lum(shadowed.radiance[floor]).mean() / lum(plain.radiance[floor]).mean()
+    assert ratio > 0.97, ratio                      # (with visibility to infinity: ~0.05)

@@ -1,18 +1,15 @@
 """Shadows in a room: a ceiling behind a ceiling light, against Cycles.
 
-PRT visibility is traced to infinity and does not depend on the lights (that is what
-lets a light move without a re-trace), so geometry *behind* a near-field light shadows
-it in the preview, where Cycles' shadow rays stop at the light. The scene: the 2 x 2 m
-floor, a plate 0.5 m over it (a real shadow), a ceiling 1.2 m up facing down, and a
-0.5 m Area light 5 cm under the ceiling, facing down; an orthographic camera at 1 m,
+Cycles' shadow rays end at the light, so geometry behind a near-field light never shadows
+it; the preview's visibility ends at the lights too (core/light_surfaces.py). The scene:
+the 2 x 2 m floor, a plate 0.5 m over it (a real shadow), a ceiling 1.2 m up facing down,
+and a 0.5 m Area light 5 cm under the ceiling, facing down; an orthographic camera at 1 m,
 under the light, looking down (the ceiling is behind it).
 
-  1. With the ceiling casting shadows the preview loses the light (the bake warns and
-     names the light and the ceiling); Cycles does not.
-  2. With the ceiling's Ray Visibility > Shadow off -- the workaround the warning gives --
-     Cycles' image is the same (its shadow rays stop at the light before the ceiling),
-     the preview has no warning and matches Cycles like the open scenes of
-     test_shadows_vs_cycles.py, plate shadow included.
+  1. With the ceiling casting shadows the preview matches Cycles, plate shadow included
+     (with visibility traced to infinity, as before, its mean was 1.7 % of Cycles').
+  2. With the ceiling's Ray Visibility > Shadow off, Cycles' image is the same and so is
+     the preview's, to its estimator's noise.
 """
 from __future__ import annotations
 
@@ -34,7 +31,6 @@ from shgrad_addon.blender.collect import collect_scene  # noqa: E402
 from shgrad_addon.blender.cycles_reference import render_reference  # noqa: E402
 from shgrad_addon.core import plan_scene  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs  # noqa: E402
-from shgrad_addon.core.shadow import describe_blocked_behind  # noqa: E402
 from shgrad_addon.render.compare import compare_images, comparison_mask  # noqa: E402
 from shgrad_addon.render.headless import render_preview  # noqa: E402
 
@@ -75,9 +71,8 @@ def preview_and_cycles(ceiling_casts: bool):
     P = np.asarray(render_preview(cam, col.receivers.positions, col.receiver_triangles, bake.radiance(),
                                   exposure=0.0, samples=4), np.float64)
     halves = [render_reference(scene, SPP // 2, unshadowed=False, seed=s).astype(np.float64) for s in (1, 2)]
-    warning = describe_blocked_behind(bake.shadow_blocked, lambda j: col.light_objects[col.light_owner[j]])
-    return dict(P=P, halves=halves, C=0.5 * (halves[0] + halves[1]), warning=warning, blocked=bake.shadow_blocked,
-                occluders=len(occ.triangles), triangles=len(col.receiver_triangles))
+    return dict(P=P, halves=halves, C=0.5 * (halves[0] + halves[1]), occluders=len(occ.triangles),
+                triangles=len(col.receiver_triangles))
 
 
 @pytest.fixture(scope="module")
@@ -87,27 +82,30 @@ def room():
     return out
 
 
-def test_a_ceiling_behind_the_light_is_warned_about_and_darkens_only_the_preview(room):
-    r = room[True]
-    assert r["occluders"] == r["triangles"]
-    assert "'Panel'" in r["warning"] and "'Ceiling'" in r["warning"], r["warning"]
-    assert r["blocked"][0].fraction > 0.9
-    mask = comparison_mask(r["P"][..., 3], r["C"][..., 3])
+def _checked(r, mask, label):
+    sigma = compare_images(r["halves"][0], r["halves"][1], mask)["rel_rmse"] / 2
     err = compare_images(r["P"], r["C"], mask)
-    print("ceiling occludes:", err)
-    assert err["mean_ratio"] < 0.2, err     # the light is (nearly) gone from the preview
+    print(label, err, "sigma", sigma)
+    assert err["rel_rmse"] <= math.hypot(E_MODEL, 1.3 * sigma), (err, sigma)
+    assert abs(err["mean_ratio"] - 1) < 0.05, err
+    return sigma
 
 
-def test_with_the_ceilings_shadow_off_the_preview_matches_cycles(room):
+def test_a_ceiling_behind_the_light_does_not_shadow_it(room):
     on, off = room[True], room[False]
-    assert off["occluders"] < off["triangles"] and off["warning"] == "" and off["blocked"] == []
+    assert on["occluders"] == on["triangles"] and off["occluders"] < off["triangles"]
     mask = comparison_mask(off["P"][..., 3], off["C"][..., 3]) & comparison_mask(on["P"][..., 3], on["C"][..., 3])
     assert mask.sum() > 1500
-    sigma = compare_images(off["halves"][0], off["halves"][1], mask)["rel_rmse"] / 2
+    _checked(on, mask, "ceiling casts shadows:")
+
+
+def test_with_the_ceilings_shadow_off_cycles_and_the_preview_are_unchanged(room):
+    on, off = room[True], room[False]
+    mask = comparison_mask(off["P"][..., 3], off["C"][..., 3]) & comparison_mask(on["P"][..., 3], on["C"][..., 3])
+    sigma = _checked(off, mask, "ceiling casts no shadow:")
     # Cycles is unchanged by the flag: its shadow rays end at the light, before the ceiling
     same = compare_images(on["C"], off["C"], mask)
     assert same["rel_rmse"] <= 3 * math.sqrt(2) * sigma, (same, sigma)
-    err = compare_images(off["P"], off["C"], mask)
-    print("ceiling casts no shadow:", err, "sigma", sigma)
-    assert err["rel_rmse"] <= math.hypot(E_MODEL, 1.3 * sigma), (err, sigma)
-    assert abs(err["mean_ratio"] - 1) < 0.05, err
+    # and so is the preview: every ray the ceiling could stop ends at the panel's plane first
+    prev = compare_images(on["P"], off["P"], mask)
+    assert prev["rel_rmse"] <= 0.01, prev

@@ -157,14 +157,14 @@ def test_shadowed_preview_matches_cycles_with_shadows(name):
 
 
 def test_an_emitter_between_a_light_and_the_floor_casts_no_shadow_in_the_preview():
-    """The rule (emitters never occlude) measured where it costs most: a dim emissive panel
-    (strength 1.5) under a 100 W light. Cycles shows the panel's shadow of the light; the
-    preview does not (it is as bright as unshadowed: mean ratio 1.20, rel_rmse 0.485 at
-    N = 9). Letting emitters occlude instead blocks the panel's own light and measures 0.096
-    here -- better for a dim emitter, worse for a bright one (it then loses its own light);
-    the fix is two transfer sets (see the report)."""
+    """Where the one visibility of PRT costs most: a dim emissive panel (strength 1.5) under a
+    100 W light. Cycles shows the panel's shadow of the light; the preview does not (as bright
+    as unshadowed: mean ratio 1.20, rel_rmse 0.485 at N = 9). Visibility ends at the first
+    light surface a ray meets (core/light_surfaces.py), so making the panel's faces occluders
+    too changes nothing: a ray toward the panel ends on it, and that one visibility serves the
+    light behind it as well. Its shadow needs a transfer of its own (not built: issue 17)."""
     row = measure("emitter", orders=(9,), extra_occluders=True)["rows"][0]
     assert abs(row["shadowed"] - row["unshadowed"]) < 1e-9      # nothing but the floor is an occluder
     assert 1.1 < row["mean_ratio"] < 1.3, row                     # the missing shadow: measured 1.20
     assert row["shadowed"] < 0.6, row                             # measured 0.485
-    assert row["emitters_occlude"] < row["shadowed"], row         # measured 0.096
+    assert abs(row["emitters_occlude"] - row["shadowed"]) < 1e-9, row   # the panel's faces end at its surface

@@ -120,18 +120,22 @@ def test_shadowed_shading_and_stiff_corrections_use_the_traced_rows():
     assert lum(got[under]).mean() < 0.5 * lum(plain[under]).mean()
 
 
-def test_light_edits_with_shadows_match_a_fresh_bake_and_never_trace(tracer_calls):
+def test_light_edits_with_shadows_match_a_fresh_bake_and_trace_only_for_moves(tracer_calls):
+    """Visibility ends at the lights (core/light_surfaces.py): a moved light re-traces the
+    receivers its old and new surfaces can reach; a dimmed one traces nothing. Either way the
+    result is a fresh bake's, whose new cache traces every receiver."""
     bake, plan, rec, tris, objs, ls = shadowed_bake()
     sh = ShadowInputs.from_receiver_mesh(rec, tris, objs)
-    before = tracer_calls["n"]
-    assert before > 0, "the counter must see the bake's own trace"
-    for edit in (lights(shift=0.25), lights(shift=-0.2, strength=7.0), lights()):
+    assert tracer_calls["n"] > 0, "the counter must see the bake's own trace"
+    for edit, moved in ((lights(shift=0.25), True), (lights(shift=0.25, strength=7.0), False), (lights(), True)):
+        before = tracer_calls["n"]
         bake.update(edit)
         got = bake.radiance()
-        assert tracer_calls["n"] == before, "a light edit called the tracer"
-        fresh = PreviewBake.build(plan, edit, rec, shadows=sh, shadow_cache=bake.shadow_cache).radiance()
-        assert tracer_calls["n"] == before, "the cached geometry was traced again"
-        np.testing.assert_allclose(got, fresh, rtol=1e-9, atol=1e-9 * np.abs(fresh).max())
+        assert (tracer_calls["n"] > before) == moved, bake.shadow_cache.message
+        fresh = PreviewBake.build(plan, edit, rec, shadows=sh)
+        np.testing.assert_array_equal(bake._shadow_transfer, fresh._shadow_transfer)
+        np.testing.assert_allclose(got, fresh.radiance(), rtol=1e-9, atol=1e-9 * np.abs(got).max())
+    before = tracer_calls["n"]
     bake.rebuild()
     assert tracer_calls["n"] == before
 

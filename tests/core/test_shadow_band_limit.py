@@ -86,6 +86,8 @@ def test_a_light_edit_keeps_the_pilot_and_updates_the_estimate(scene):
     first = PreviewBake.build(plan, light(), rec, shadows=sh)
     pilot = first.shadow_cache.band_pilot(rec.positions, rec.normals)
     moved = PreviewBake.build(plan, light(0.6), rec, shadows=sh, shadow_cache=first.shadow_cache)
-    assert moved.shadow_cache.band_pilot(rec.positions, rec.normals) is pilot      # no re-trace
+    # nothing stands behind the light, so where its rays end changes no visibility: no re-trace
+    assert moved.shadow_cache.changed is not None and moved.shadow_cache.changed.size == 0
+    assert moved.shadow_cache.band_pilot(rec.positions, rec.normals) is pilot
     # the light now stands over the plate's far side: a different shadow, a different estimate
     assert moved.shadow_band_error["by_order"][5] != first.shadow_band_error["by_order"][5]

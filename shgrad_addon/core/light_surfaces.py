@@ -1,0 +1,247 @@
+"""Where a receiver's visibility toward the lights ends: the lights' own surfaces.
+
+Cycles' shadow rays end at the light they aim for, so geometry behind a light (the
+ceiling a panel hangs under, the wall a strip is mounted on, the shade round a bulb
+seen from outside it) never shadows it. Shadowed PRT transfer has one visibility
+function per receiver for all lights, so it ends each ray where it first meets a
+light surface from the side that light emits to (native shg_shadowed_transfer's
+`lights`): occluders count only short of it, and a ray that meets no light is traced
+to infinity (what world and sun light need).
+
+The surfaces, as triangles wound to face where they emit:
+  - each polygon light as its fan, and once more reversed when it is two-sided;
+  - each true or soft sphere (point and spot lights with a radius) as an icosphere
+    circumscribing it, facing out (a ray from inside a sphere light meets no front);
+  - no surface for radius-0 points, suns and worlds (light from infinity:
+    light_shapes.distant).
+`parts` names every light's surface by its geometry alone (a light dimmed or
+recoloured ends the same rays), with its bounding box: what an incremental re-trace
+needs to find the receivers whose rays a moved, added or removed light can reach.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .light_shapes import distant
+from .lights import LightSet, fan_triangles, polygon_geometry
+
+
+def _icosphere() -> tuple[np.ndarray, np.ndarray]:
+    """Unit icosahedron subdivided once (42 vertices, 80 triangles, outward winding),
+    scaled so that every face lies outside the unit sphere."""
+    t = (1 + 5 ** 0.5) / 2
+    v = [(-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0), (0, -1, t), (0, 1, t), (0, -1, -t), (0, 1, -t),
+         (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1)]
+    f = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2), (10, 7, 6),
+         (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10),
+         (8, 6, 7), (9, 8, 1)]
+    verts = [np.array(p, dtype=np.float64) / np.linalg.norm(p) for p in v]
+    mid: dict = {}
+
+    def middle(a, b):
+        k = (min(a, b), max(a, b))
+        if k not in mid:
+            m = verts[a] + verts[b]
+            verts.append(m / np.linalg.norm(m))
+            mid[k] = len(verts) - 1
+        return mid[k]
+
+    faces = []
+    for a, b, c in f:
+        ab, bc, ca = middle(a, b), middle(b, c), middle(c, a)
+        faces += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
+    V, F = np.array(verts), np.array(faces, dtype=np.int64)
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    inner = np.min(np.einsum("ij,ij->i", n / np.linalg.norm(n, axis=1)[:, None], V[F[:, 0]]))
+    return V / inner, F
+
+
+_ICO_V, _ICO_F = _icosphere()
+
+
+def _plane_axes(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit a, b with (a, b, n) right-handed."""
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    return a, np.cross(n, a)
+
+
+def smear_angle(order: int) -> float:
+    """The angle (rad) round a light within which its order-N SH projection keeps most of
+    what it spreads: twice the half-width of the main lobe of a point's projection (the first
+    zero of its zonal series sits near 3.83 / (N + 1/2), the first zero of J1), at most 1.2."""
+    return min(2 * 3.83 / (int(order) + 0.5), 1.2)
+
+
+MOUNT_REACH = 2.0       # an occluder within this x a light's bounding radius behind it is its mounting
+MOUNT_PROBES = 5        # probe rays per light side: its centroid and up to four points halfway to its corners
+
+
+class _Mesh:
+    """Triangles gathered light by light, with each light's key and box."""
+
+    def __init__(self):
+        self.verts, self.tris, self.base = [], [], 0
+
+    def add(self, v, t):
+        self.verts.append(v)
+        self.tris.append(t + self.base)
+        self.base += len(v)
+
+    def arrays(self):
+        if not self.verts:
+            return np.zeros((0, 3)), np.zeros((0, 3), np.int32)
+        return (np.ascontiguousarray(np.concatenate(self.verts)),
+                np.ascontiguousarray(np.concatenate(self.tris), dtype=np.int32))
+
+
+_SQUARE = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64)
+
+
+def _square(centre, normal, half):
+    """A square about `centre` in the plane of `normal`, wound to face it."""
+    a, b = _plane_axes(normal)
+    return centre + half * np.array([-a - b, a - b, a + b, -a + b])
+
+
+@dataclass(frozen=True)
+class LightSurfaces:
+    """Where rays end (native shg_light_ends), as triangle meshes (vertices (V, 3), triangles
+    (T, 3) int32) that count only when met from their front:
+
+      surfaces      each light's own surface, facing where it emits;
+      mounts        for each side of a polygon light with an occluder within MOUNT_REACH x its
+                    bounding radius behind it (the ceiling above a panel, the wall behind a
+                    strip: its mounting), the near face of a slab: the light's plane widened to
+                    every direction within smear_angle(order) of it seen from any receiver,
+                    facing that side;
+      mount_backs   the slab's far face, 1.5 x the measured gap (plus a margin) behind it,
+                    facing the same way.
+
+    A ray past a near face is visible when the first occluder it meets lies inside the slab:
+    band-limited light spreads round the light, and the light's own mounting must not take
+    it away there, while an occluder in front of the plane, or anything past an empty slab,
+    still shadows. parts: {key: (copies, box (6,))} per light, the key made of everything
+    it contributes (its surface, slab and gap), the box bounding it all: what an incremental
+    re-trace needs to find the receivers whose rays a moved, added or removed light can meet.
+    """
+    vertices: np.ndarray
+    triangles: np.ndarray
+    mount_vertices: np.ndarray
+    mount_triangles: np.ndarray
+    back_vertices: np.ndarray
+    parts: dict
+
+    @classmethod
+    def none(cls) -> "LightSurfaces":
+        z = np.zeros((0, 3))
+        return cls(z, np.zeros((0, 3), np.int32), z, np.zeros((0, 3), np.int32), z, {})
+
+    @classmethod
+    def of(cls, lights: LightSet, lo=None, hi=None, order: int | None = None, occluders=None) -> "LightSurfaces":
+        """The surfaces of `lights`; with the receivers' bounds lo, hi, the SH order and the
+        occluders (a shadow.OcclusionScene) also the mounting slabs of the polygon lights."""
+        if lights.light_count == 0:
+            return cls.none()
+        surf, mount, back = _Mesh(), _Mesh(), []
+        parts: dict = {}
+        starts = np.concatenate([[0], np.cumsum(lights.counts)]).astype(np.int64)
+        slabs = _mounting_slabs(lights, lo, hi, order, occluders) if occluders is not None and len(lights) else {}
+        for i in range(len(lights)):
+            v = lights.vertices[starts[i]:starts[i + 1]]
+            fan = fan_triangles([len(v)]).astype(np.int64)
+            two = bool(lights.two_sided[i])
+            surf.add(v, np.concatenate([fan, fan[:, ::-1]]) if two else fan)
+            key, boxes = [b"p", v.tobytes(), bytes([two])], [v]
+            for near, far, depth in slabs.get(i, ()):
+                mount.add(near, _SQUARE)
+                back.append(far)
+                key.append(near.tobytes() + np.float64(depth).tobytes())
+                boxes += [near, far]
+            _count(parts, b"".join(key), np.concatenate(boxes))
+        sp = lights.spheres
+        if len(sp):
+            near = ~distant(sp.centres, sp.radii) & (sp.radii > 0)
+            for j in np.flatnonzero(near).tolist():
+                v = sp.centres[j] + float(sp.radii[j]) * _ICO_V
+                surf.add(v, _ICO_F)
+                _count(parts, b"s" + v.tobytes(), v)
+        sv, st = surf.arrays()
+        mv, mt = mount.arrays()
+        bv = np.ascontiguousarray(np.concatenate(back)) if back else np.zeros((0, 3))
+        return cls(sv, st, mv, mt, bv, parts)
+
+    def __len__(self) -> int:
+        return len(self.triangles)
+
+    @property
+    def slabs(self) -> int:
+        return len(self.mount_triangles) // 2
+
+    def changed_boxes(self, previous: "LightSurfaces") -> np.ndarray:
+        """(B, 6) boxes of the surfaces that differ between `previous` and self (moved, added,
+        removed or with another number of copies): a receiver none of whose rays meets
+        them ends every ray where it did."""
+        out = []
+        for key in set(self.parts) | set(previous.parts):
+            a, b = previous.parts.get(key), self.parts.get(key)
+            if a is not None and b is not None and a[0] == b[0]:
+                continue
+            out.append((a or b)[1])
+        return np.array(out, dtype=np.float64).reshape(-1, 6)
+
+
+def _count(parts: dict, key: bytes, pts: np.ndarray) -> None:
+    copies, _ = parts.get(key, (0, None))
+    parts[key] = (copies + 1, np.r_[pts.min(axis=0), pts.max(axis=0)])
+
+
+def _mounting_slabs(lights: LightSet, lo, hi, order, occluders) -> dict:
+    """{polygon: [(near face (4, 3), far face (4, 3), depth)]} for the sides of the polygon
+    lights with an occluder within MOUNT_REACH x their bounding radius behind them, found by
+    probe rays from points of the light (just in front of it, so that a coplanar surface
+    counts) straight back, the gap to it by bisection of the probes' reach."""
+    _, centroid, radius, normal, _ = polygon_geometry(lights)
+    starts = np.concatenate([[0], np.cumsum(lights.counts)]).astype(np.int64)
+    corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T
+    reach = np.max(np.linalg.norm(centroid[:, None, :] - corners[None], axis=2), axis=1)
+    half = radius + reach * np.tan(smear_angle(order))
+    sides = [(i, s) for i in range(len(lights)) for s in ((1.0, -1.0) if lights.two_sided[i] else (1.0,))
+             if radius[i] > 0]
+    if not sides:
+        return {}
+    origins, dirs, owner, lift = [], [], [], []
+    for k, (i, s) in enumerate(sides):
+        v = lights.vertices[starts[i]:starts[i + 1]]
+        pts = [centroid[i]] + [centroid[i] + 0.5 * (p - centroid[i]) for p in v[:MOUNT_PROBES - 1]]
+        up = 1e-4 * radius[i]   # probes start this far in front of the light
+        for p in pts:
+            origins.append(p + s * up * normal[i])
+            dirs.append(-s * normal[i])
+            owner.append(k)
+            lift.append(up)
+    o, d, owner, lift = np.array(origins), np.array(dirs), np.array(owner), np.array(lift)
+    limit = MOUNT_REACH * radius[[i for i, _ in sides]][owner] + lift
+    # something in the light's own plane (a flush mounting; an emissive face, which is its own
+    # light) is within 2 lifts; the mounting proper is the first thing past that
+    flush = occluders.occluded(o, d, tfar=2 * lift)
+    hit = occluders.occluded(o, d, tnear=2 * lift, tfar=limit)
+    gap_lo, gap_hi = 2 * lift, limit.copy()
+    for _ in range(20):     # the distance to the first occluder past the plane, to 2^-20 of the reach
+        mid = 0.5 * (gap_lo + gap_hi)
+        h = occluders.occluded(o, d, tnear=2 * lift, tfar=mid)
+        gap_hi = np.where(h, mid, gap_hi)
+        gap_lo = np.where(h, gap_lo, mid)
+    out: dict = {}
+    for k, (i, s) in enumerate(sides):
+        mine = owner == k
+        if not (hit[mine].any() or flush[mine].any()):
+            continue
+        gap = float(np.max((gap_hi - lift)[mine & hit])) if hit[mine].any() else 0.0   # the farthest probe's
+        depth = 1.5 * gap + 1e-3 * radius[i]
+        n = s * normal[i]
+        near = _square(centroid[i], n, half[i])
+        out.setdefault(i, []).append((near, near - depth * n, depth))
+    return out
