@@ -86,10 +86,12 @@ str; a reader accepts any width or byte order) and shape, a letter standing for
 the same size in every array; every float is finite.
 
 --shadows: shadowed diffuse transfer (core/shadow.py) from occlusion rays against
-the receivers' own triangles (emissive faces do not occlude), traced once per
-receiver geometry and kept across frames: frames where only lights move never
-trace, and a frame whose receivers changed re-traces only the changed objects
-and the receivers whose rays reach them.
+the receivers' own triangles, ending at the lights (core/light_surfaces.py: the
+ceiling behind a panel never shadows it; emitters cast no shadow on other
+lights), kept across frames: a frame where lights only change colour or strength
+never traces, one where lights move re-traces the receivers whose rays can meet
+their old or new surfaces, and one whose receivers changed re-traces only the
+changed objects and the receivers whose rays reach them.
 
 SH convention (meta_json "sh_convention"): real orthonormal spherical harmonics
 without the Condon-Shortley phase, coefficient index i = l*l + l + m, over the
@@ -190,8 +192,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="also render Cycles at SPP samples (direct light; unshadowed, or shadowed with --shadows) "
                         "and compare")
     p.add_argument("--shadows", action="store_true",
-                   help="shadowed diffuse transfer from occlusion rays (the plan picks the ray count from the "
-                        "tolerance; emitters do not occlude)")
+                   help="shadowed diffuse transfer from occlusion rays, which end at the lights as Cycles' "
+                        "shadow rays do (the plan picks the ray count from the tolerance; emitters cast no "
+                        "shadow on other lights)")
     p.add_argument("--resolution-percentage", type=int, default=None, metavar="P",
                    help="scale the scene's output resolution (default: the scene's own percentage)")
     p.add_argument("--exposure", type=float, default=None,
@@ -702,7 +705,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
             raise BatchError(EXIT_SCENE, f"no receiver in scene '{scene.name}' at frame {f}: no visible "
                                          f"non-emissive mesh to light")
         if bake is None or col.receiver_key != receiver_key:
-            col, refinement = both("refine receivers", lambda: refined_scene(col, args.tolerance),
+            col, refinement = both("refine receivers", lambda: refined_scene(col, args.tolerance, shadows=shadows_on),
                                    lambda r: f"{r[1].added} sample points added")
             occluders = (ShadowInputs.from_receiver_mesh(col.receivers, col.receiver_triangles, col.receiver_objects,
                                                          casts_shadow=col.receiver_casts_shadow)

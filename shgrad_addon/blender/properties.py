@@ -49,10 +49,11 @@ class ShgradSceneSettings(bpy.types.PropertyGroup):
     shadows: BoolProperty(
         name="Shadows",
         description="Shadowed diffuse transfer: occlusion rays from every receiver vertex against the receivers' "
-                    "triangles (emitters do not occlude). Off by default: the first bake traces about 256 rays per "
-                    "vertex (measured ~12 k vertices/s on two cores: about 80 s per million vertices) and holds "
-                    "2 x N x N numbers more per vertex; "
-                    "light edits stay as fast, geometry edits re-trace only what changed",
+                    "triangles, ending at the lights as Cycles' shadow rays do (emitters cast no shadow on other "
+                    "lights). Off by default: the first bake traces about 256 rays per vertex (measured ~12 k "
+                    "vertices/s on two cores: about 80 s per million vertices) and holds 2 x N x N numbers more "
+                    "per vertex; a light drag stays as fast and its shadows are settled when it stops, geometry "
+                    "edits re-trace only what changed",
         default=False)
     auto_rebake: BoolProperty(
         name="Re-bake on Geometry Change",

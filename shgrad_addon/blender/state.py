@@ -261,7 +261,7 @@ class BakeJob:
             note = (f"preview mesh deferred: {len(c.receivers)} receiver vertices are shaded as they are first; "
                     f"the preview mesh (sides, sample points) follows in the background")
         else:
-            c, refinement = refined_scene(c, s.tolerance, previous=self.previous_scene)
+            c, refinement = refined_scene(c, s.tolerance, previous=self.previous_scene, shadows=s.shadows)
             note = refinement.describe()
             if self.only_if_refined and self.previous_scene is not None \
                     and len(c.receivers) == len(self.previous_scene.receivers) \

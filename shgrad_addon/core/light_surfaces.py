@@ -68,13 +68,6 @@ def _plane_axes(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a, np.cross(n, a)
 
 
-def smear_angle(order: int) -> float:
-    """The angle (rad) round a light within which its order-N SH projection keeps most of
-    what it spreads: twice the half-width of the main lobe of a point's projection (the first
-    zero of its zonal series sits near 3.83 / (N + 1/2), the first zero of J1), at most 1.2."""
-    return min(2 * 3.83 / (int(order) + 0.5), 1.2)
-
-
 MOUNT_REACH = 2.0       # an occluder within this x a light's bounding radius behind it is its mounting
 MOUNT_PROBES = 5        # probe rays per light side: its centroid and up to four points halfway to its corners
 
@@ -114,9 +107,10 @@ class LightSurfaces:
       surfaces      each light's own surface, facing where it emits;
       mounts        for each side of a polygon light with an occluder within MOUNT_REACH x its
                     bounding radius behind it (the ceiling above a panel, the wall behind a
-                    strip: its mounting), the near face of a slab: the light's plane widened to
-                    every direction within smear_angle(order) of it seen from any receiver,
-                    facing that side;
+                    strip: its mounting), the near face of a slab: the light's plane over the
+                    whole of the receivers' bounds (band-limited light spreads ~pi/N round the
+                    light, over every direction of that plane a receiver may look), facing
+                    that side;
       mount_backs   the slab's far face, 1.5 x the measured gap (plus a margin) behind it,
                     facing the same way.
 
@@ -140,15 +134,15 @@ class LightSurfaces:
         return cls(z, np.zeros((0, 3), np.int32), z, np.zeros((0, 3), np.int32), z, {})
 
     @classmethod
-    def of(cls, lights: LightSet, lo=None, hi=None, order: int | None = None, occluders=None) -> "LightSurfaces":
-        """The surfaces of `lights`; with the receivers' bounds lo, hi, the SH order and the
-        occluders (a shadow.OcclusionScene) also the mounting slabs of the polygon lights."""
+    def of(cls, lights: LightSet, lo=None, hi=None, occluders=None) -> "LightSurfaces":
+        """The surfaces of `lights`; with the receivers' bounds lo, hi and the occluders (a
+        shadow.OcclusionScene) also the mounting slabs of the polygon lights."""
         if lights.light_count == 0:
             return cls.none()
         surf, mount, back = _Mesh(), _Mesh(), []
         parts: dict = {}
         starts = np.concatenate([[0], np.cumsum(lights.counts)]).astype(np.int64)
-        slabs = _mounting_slabs(lights, lo, hi, order, occluders) if occluders is not None and len(lights) else {}
+        slabs = _mounting_slabs(lights, lo, hi, occluders) if occluders is not None and len(lights) else {}
         for i in range(len(lights)):
             v = lights.vertices[starts[i]:starts[i + 1]]
             fan = fan_triangles([len(v)]).astype(np.int64)
@@ -198,16 +192,15 @@ def _count(parts: dict, key: bytes, pts: np.ndarray) -> None:
     parts[key] = (copies + 1, np.r_[pts.min(axis=0), pts.max(axis=0)])
 
 
-def _mounting_slabs(lights: LightSet, lo, hi, order, occluders) -> dict:
+def _mounting_slabs(lights: LightSet, lo, hi, occluders) -> dict:
     """{polygon: [(near face (4, 3), far face (4, 3), depth)]} for the sides of the polygon
     lights with an occluder within MOUNT_REACH x their bounding radius behind them, found by
     probe rays from points of the light (just in front of it, so that a coplanar surface
     counts) straight back, the gap to it by bisection of the probes' reach."""
     _, centroid, radius, normal, _ = polygon_geometry(lights)
     starts = np.concatenate([[0], np.cumsum(lights.counts)]).astype(np.int64)
-    corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T
-    reach = np.max(np.linalg.norm(centroid[:, None, :] - corners[None], axis=2), axis=1)
-    half = radius + reach * np.tan(smear_angle(order))
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    box_centre, box_half = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
     sides = [(i, s) for i in range(len(lights)) for s in ((1.0, -1.0) if lights.two_sided[i] else (1.0,))
              if radius[i] > 0]
     if not sides:
@@ -240,8 +233,16 @@ def _mounting_slabs(lights: LightSet, lo, hi, order, occluders) -> dict:
         if not (hit[mine].any() or flush[mine].any()):
             continue
         gap = float(np.max((gap_hi - lift)[mine & hit])) if hit[mine].any() else 0.0   # the farthest probe's
-        depth = 1.5 * gap + 1e-3 * radius[i]
-        n = s * normal[i]
-        near = _square(centroid[i], n, half[i])
+        # The slab depends on the light's plane and gap only, rounded (the plane to float32, the
+        # depth up to a 64th of the light's radius): a light slid along its ceiling or wall keeps
+        # the same slab, bit for bit, and re-traces only what its own surface reaches.
+        n = (s * normal[i]).astype(np.float32).astype(np.float64)
+        n /= np.linalg.norm(n)
+        offset = float(np.float32(n @ centroid[i]))
+        q = 2.0 ** np.floor(np.log2(radius[i] / 64))
+        depth = q * np.ceil((1.5 * gap + 1e-3 * radius[i]) / q)
+        # the whole plane over the receivers: every direction the light's band-limited spread can take
+        foot = box_centre - (n @ box_centre - offset) * n
+        near = _square(foot, n, box_half + radius[i])
         out.setdefault(i, []).append((near, near - depth * n, depth))
     return out

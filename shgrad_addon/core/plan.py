@@ -573,7 +573,8 @@ def plan_scene(lights: LightSet, receivers: Receivers, tolerance: float = 0.01, 
         notes.append(f"shadows: {shadow_rays} rays per receiver (visible-fraction RMS error <= {tolerance:g}), "
                      f"{len(receivers)} receivers x {T} occluder triangles, estimated trace {shadow_seconds:.1f} s "
                      f"at {SHADOW_RAYS_PER_SECOND / 1e6:.0f} M rays/s, {shadow_bytes / 2**20:.0f} MiB; "
-                     f"emitters do not occlude, glossy lobes stay unshadowed")
+                     f"rays end at the lights, emitters cast no shadow on other lights, glossy lobes stay "
+                     f"unshadowed")
     plan = BakePlan(N, reason, tolerance, lo, hi, shape, spacing, len(occ_flat), n_nodes, kept,
                     {k: np.array(v, dtype=np.int64) for k, v in dropped.items()}, stiff, occ_flat, cell_field,
                     stiff_tol, stiff_rec, stiff_vl,

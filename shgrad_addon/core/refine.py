@@ -121,10 +121,39 @@ class Refinement:
         return text + (f"; stopped early: {self.limited}" if self.limited else "") + sides
 
 
+@dataclass(frozen=True)
+class ShadowProbe:
+    """Shadowed radiance for the midpoint test of a shadowed bake: the occluders, where rays end
+    (shadow.LightEnds) and the rays per point; `noise` is the relative RMS error of a traced
+    transfer (shadow.rays_for_tolerance's model), which the test allows for three times over."""
+    scene: object
+    ends: object
+    rays: int
+
+    @property
+    def noise(self) -> float:
+        from .shadow import STRATIFIED_C
+        return STRATIFIED_C * self.rays ** -0.75
+
+    def transfer(self, points, normals) -> np.ndarray:
+        from .shadow import shadowed_transfer_vectors
+        return shadowed_transfer_vectors(self.scene, points, normals, REFERENCE_ORDER, self.rays, ends=self.ends)
+
+
+SHADOW_SMOOTH_SHARE = 0.25    # shadowed: edges down to this x the unshadowed smoothness bound are tested
+SHADOW_MAX_GROWTH = 1.0       # the shadowed pass adds at most this x the unshadowed preview mesh's points
+SHADOW_PROBE_RAYS = 64        # rays per point of the shadowed test: its noise (3 sigma ~ 8 %) is allowed for, so only
+                              # shadow edges of more contrast split; more rays would chase finer ones at 4x the cost
+
+
 def refine_receivers(lights: LightSet, receivers: Receivers, triangles, tolerance: float = 0.01, *,
-                     objects=None, max_added: int = DEFAULT_MAX_ADDED, slack: float = 1.0) -> Refinement:
-    """Subdivides receiver triangles until linear interpolation of the unshadowed diffuse radiance
-    between sample points meets `tolerance` (see the module docstring).
+                     objects=None, max_added: int = DEFAULT_MAX_ADDED, slack: float = 1.0,
+                     shadows: ShadowProbe | None = None) -> Refinement:
+    """Subdivides receiver triangles until linear interpolation of the diffuse radiance between
+    sample points meets `tolerance` (see the module docstring). shadows: the radiance the test
+    evaluates is then the shadowed one, and edges down to SHADOW_SMOOTH_SHARE x the smoothness
+    bound are tested (a shadow's edge is sharper than its light's falloff), each split when it
+    errs by more than the tolerance plus three times the trace's noise.
 
     triangles: (T, 3) indices into receivers, counter-clockwise around the normals; objects: the
     receivers' (name, first vertex, count) ranges (default: one unnamed range); max_added: the
@@ -145,12 +174,13 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
         raise InvalidInputError(f"triangles index vertices 0..{M - 1}, found {int(tri.min())}..{int(tri.max())}")
     objects = [("", 0, M)] if objects is None else [tuple(o) for o in objects]
     lit = _Lights(lights, receivers.positions.min(0) if M else None, receivers.positions.max(0) if M else None)
+    lit.shadows = shadows
     diag = float(np.linalg.norm(receivers.positions.max(0) - receivers.positions.min(0))) if M else 0.0
     # the floor on edge lengths scales with the receivers and, where they dwarf a light, with the
     # light (a 1 km floor under a 10 cm panel needs edges of a few cm, not 1e-4 of a km)
     light_scale = float(lit.radius.min()) if len(lit) else diag
     min_edge = MIN_EDGE_FRACTION * min(diag, LIGHT_SCALE_EDGES * light_scale)
-    smooth = smooth_ratio(tolerance)
+    smooth = smooth_ratio(tolerance) * (SHADOW_SMOOTH_SHARE if shadows is not None else 1.0)
     # only objects with a triangle that may need it (and those they may share edges with) are refined
     work, need = (_objects_to_refine(receivers.positions, tri, objects, lit, smooth, min_edge)
                   if len(lit) and diag > 0 else (np.zeros(len(tri), bool), None))
@@ -198,7 +228,7 @@ def _refine(mesh, lit: "_Lights", threshold: float, smooth: float, min_edge: flo
         if test.size:
             err, scale, at_mid[test] = mesh.midpoint_error(edges[test], lit)
             evaluated += len(test)
-            bad = err > threshold * scale
+            bad = err > (threshold + 3 * lit.noise) * scale
             split[test[bad]] = True
             mesh.remember(edges[test[~bad]], err[~bad] / scale[~bad])
         if not split.any():
@@ -216,10 +246,32 @@ def _refine(mesh, lit: "_Lights", threshold: float, smooth: float, min_edge: flo
     return passes, evaluated, limited
 
 
-def refined_scene(collected, tolerance: float, *, previous=None, **kw):
+def shadow_probe(collected, tolerance: float) -> ShadowProbe | None:
+    """The ShadowProbe of a collected scene: its receivers' triangles as occluders (those whose
+    objects cast shadows, as a shadowed bake takes them), rays ending at its lights,
+    SHADOW_PROBE_RAYS per point. None when nothing occludes."""
+    from .bake import ShadowInputs
+    from .light_surfaces import LightSurfaces
+    from .shadow import LightEnds, OcclusionScene
+
+    occ = ShadowInputs.from_receiver_mesh(collected.receivers, collected.receiver_triangles,
+                                          collected.receiver_objects,
+                                          casts_shadow=getattr(collected, "receiver_casts_shadow", None))
+    if len(occ.triangles) == 0:
+        return None
+    scene = OcclusionScene.from_triangles(occ.vertices, occ.triangles)
+    p = collected.receivers.positions
+    ends = LightEnds.of(LightSurfaces.of(collected.lights, p.min(axis=0), p.max(axis=0), scene))
+    return ShadowProbe(scene, ends, SHADOW_PROBE_RAYS)
+
+
+def refined_scene(collected, tolerance: float, *, previous=None, shadows: bool = False, **kw):
     """A collected scene (any dataclass with lights, receivers, receiver_triangles,
     receiver_objects and receiver_key fields) with its receivers replaced by the refined ones,
     and the Refinement itself (stored in a `refinement` field when the dataclass has one).
+    shadows: then refine that mesh for the shadowed radiance too (shadow_probe), as a shadowed
+    bake shades it: the unshadowed test keeps its tolerance where no shadow falls, the shadowed
+    one adds points along the shadows (at most SHADOW_MAX_GROWTH x the mesh's points).
 
     Receivers are first put on the side the lights reach (core/sides.py), then refined.
     previous: the scene an earlier bake refined. While the receivers are the same (equal
@@ -234,6 +286,20 @@ def refined_scene(collected, tolerance: float, *, previous=None, **kw):
             and before.sides_key is not None and np.array_equal(before.sides_key, sides.key)):
         start, slack = (previous.receivers, previous.receiver_triangles, previous.receiver_objects), RECHECK_SLACK
     r = refine_receivers(collected.lights, *start[:2], tolerance, objects=start[2], slack=slack, **kw)
+    probe = None
+    if shadows:   # (traced through the sided receivers: the shadowed bake's occluders)
+        probe = shadow_probe(dataclasses.replace(collected, receivers=sides.receivers,
+                                                 receiver_triangles=sides.triangles,
+                                                 receiver_objects=sides.objects), tolerance)
+    if probe is not None:
+        # then where the shadows need more: the same test on the shadowed radiance, on top of the
+        # unshadowed mesh (whose points stay), adding at most SHADOW_MAX_GROWTH x its points
+        budget = min(kw.get("max_added", DEFAULT_MAX_ADDED), int(SHADOW_MAX_GROWTH * len(r.receivers)) + 1000)
+        s2 = refine_receivers(collected.lights, r.receivers, r.triangles, tolerance, objects=r.objects, slack=slack,
+                              shadows=probe, max_added=budget)
+        r = dataclasses.replace(s2, passes=r.passes + s2.passes, evaluated_points=r.evaluated_points + s2.evaluated_points,
+                                limited="; ".join(x for x in (r.limited, s2.limited) if x),
+                                seconds=r.seconds + s2.seconds)
     # counted from the collected mesh (back copies included), not from the mesh it started from
     r = dataclasses.replace(r, original_vertices=len(collected.receivers),
                             original_triangles=len(collected.receiver_triangles),
@@ -249,7 +315,14 @@ def refined_scene(collected, tolerance: float, *, previous=None, **kw):
 # --------------------------------------------------------------------------- the lights, as the test needs them
 
 class _Lights:
-    """The lights that can light something, and a lower bound on the distance to them."""
+    """The lights that can light something, and a lower bound on the distance to them (and,
+    for a shadowed bake, the ShadowProbe the radiance is traced with)."""
+
+    shadows: ShadowProbe | None = None
+
+    @property
+    def noise(self) -> float:
+        return 0.0 if self.shadows is None else self.shadows.noise
 
     def __init__(self, lights: LightSet, lo=None, hi=None):
         keep = np.flatnonzero(np.any(lights.radiance != 0, axis=1))
@@ -523,7 +596,8 @@ class _Mesh:
 
     def _radiance(self, points, normals, albedo, lights: _Lights) -> np.ndarray:
         coeffs = sh_eval(points, lights.lights, REFERENCE_ORDER, gradients=False)
-        t = diffuse_transfer_vectors(normals, REFERENCE_ORDER)
+        t = (diffuse_transfer_vectors(normals, REFERENCE_ORDER) if lights.shadows is None
+             else lights.shadows.transfer(points, normals))
         rgb = np.einsum("ki,kic->kc", t, coeffs) * albedo
         v = rgb @ LUMA
         return np.where(np.isfinite(v), v, np.nan)

@@ -43,7 +43,7 @@ MAX_RAYS = 1 << 20
 #     exponent -0.755, RMS * R^(3/4) = 0.33-0.35; C = 0.6 leaves a 1.8x margin
 #     for occluders with more edge per solid angle (at R = 256 the measured RMS
 #     is 5.3e-3 and the 95th percentile of single receivers 1.06e-2).
-_STRATIFIED_C = 0.6
+STRATIFIED_C = 0.6
 
 
 def rays_for_tolerance(tol: float) -> int:
@@ -57,7 +57,7 @@ def rays_for_tolerance(tol: float) -> int:
     tol = float(tol)
     if not (0 < tol < 1) or not math.isfinite(tol):
         raise InvalidInputError(f"tolerance must lie in (0, 1), got {tol}")
-    need = min((_STRATIFIED_C / tol) ** (4.0 / 3.0), 1.0 / (4.0 * tol * tol))
+    need = min((STRATIFIED_C / tol) ** (4.0 / 3.0), 1.0 / (4.0 * tol * tol))
     R = 16
     while R < need and R < MAX_RAYS:
         R *= 2
@@ -266,7 +266,7 @@ class ShadowedTransferCache:
         key = (_digest(verts, tri, p, n), self._settings())
         same_geometry = key == self._key
         scene = self.scene if same_geometry else OcclusionScene.from_triangles(verts, tri)
-        surfaces = (LightSurfaces.of(lights, p.min(axis=0), p.max(axis=0), self.order, scene)
+        surfaces = (LightSurfaces.of(lights, p.min(axis=0), p.max(axis=0), scene)
                     if lights is not None and len(p) else LightSurfaces.none())
         light_boxes = surfaces.changed_boxes(self._surfaces) if self._surfaces is not None else None
         if same_geometry and light_boxes is not None and len(light_boxes) == 0:

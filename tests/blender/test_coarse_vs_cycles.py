@@ -145,13 +145,24 @@ MAX_SHADOWED_REL_RMSE = 0.08     # issue 18's bounds for shadowed previews
 MAX_SHADOWED_MEAN_OFF = 0.05
 
 
+# Shadowed bounds per scene: (rel. RMSE, |mean ratio - 1|).
+# Point, spot, sun and world lights (issue 18): the cube's shadows on the 4-vertex floor from a soft,
+# a true-sphere and a radius-0 point light, and the factory scene's cube (its faces shadow nothing of
+# each other), traced through the same visibility as polygon lights: issue 18's bounds.
+# Interiors (issue 17): every light has a ceiling or a wall behind it. With visibility traced to
+# infinity the preview lost them (Cornell box rel. RMSE 0.98, mean ratio 0.035; room 1.00, mean
+# 0.0006); with visibility that ends at the lights (mounting slabs) and a preview mesh refined for
+# the shadowed radiance they measured, when written (bench/report_coarse.py --shadows): Cornell box
+# in 0.084 (mean 1.001), out 0.085 (1.001), room 0.079 (0.949). Bounds: those x 1.25, the means
+# within 3 % (the room: 7.5 %, 1.5 x its offset).
+SHADOWED = {name: (MAX_SHADOWED_REL_RMSE, MAX_SHADOWED_MEAN_OFF)
+            for name in ("point_lights", "spot_lights", "factory_default", "sun_floor", "world_floor", "hdri_floor")}
+SHADOWED.update(cornell_box_in=(0.105, 0.03), cornell_box_out=(0.106, 0.03), room=(0.099, 0.075))
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["point_lights", "spot_lights", "factory_default", "sun_floor", "world_floor",
-                                  "hdri_floor"])
-def test_point_spot_sun_and_world_lights_match_cycles_with_shadows(tmp_path, name):
-    """Point lights shadowed: the cube's shadows on the 4-vertex floor from a soft, a true-sphere
-    and a radius-0 point light, and the factory scene's cube (its faces shadow nothing of each
-    other), traced through the same visibility as polygon lights."""
+@pytest.mark.parametrize("name", list(SHADOWED))
+def test_shadowed_previews_match_cycles(tmp_path, name):
     info = C.build(name, path=tmp_path / f"{name}.blend")
     r = C.bake(info["blend"], tmp_path / "out", SCENE_SPP[name], timeout=300, extra=("--shadows",))
     assert r["rc"] == 0 and r["frame"] is not None, r["stderr"][-2000:]
@@ -159,7 +170,8 @@ def test_point_spot_sun_and_world_lights_match_cycles_with_shadows(tmp_path, nam
     figures = _figures(name + " shadowed", r)
     print(figures)
     assert r["frame"]["shadows"], figures
-    assert c["rel_rmse"] <= MAX_SHADOWED_REL_RMSE and abs(c["mean_ratio"] - 1) <= MAX_SHADOWED_MEAN_OFF, figures
+    max_rel, max_mean_off = SHADOWED[name]
+    assert c["rel_rmse"] <= max_rel and abs(c["mean_ratio"] - 1) <= max_mean_off, figures
 
 
 @pytest.mark.slow

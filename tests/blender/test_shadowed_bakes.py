@@ -71,11 +71,16 @@ def test_shadows_darken_the_floor_under_the_plate_and_say_what_they_cost(scene):
     assert shadowed.bake.shadowed and not plain.bake.shadowed
     assert level == 'INFO', text
     assert "rays/vertex" in text and "band-limited" in text and "full re-trace" in text
-    floor = _floor_rows(shadowed)
-    pos = shadowed.collected.receivers.positions[floor]
-    under = (np.abs(pos[:, 0]) < 0.3) & (np.abs(pos[:, 1]) < 0.3)
     lum = lambda a: a @ [0.2126, 0.7152, 0.0722]   # noqa: E731
-    assert lum(shadowed.radiance[floor][under]).mean() < 0.7 * lum(plain.radiance[floor][under]).mean()
+
+    def under_the_plate(preview):   # (each preview mesh its own: a shadowed one refines for the shadow too)
+        floor = _floor_rows(preview)
+        pos = preview.collected.receivers.positions[floor]
+        under = (np.abs(pos[:, 0]) < 0.3) & (np.abs(pos[:, 1]) < 0.3)
+        return lum(preview.radiance[floor][under]).mean()
+
+    assert len(shadowed.bake.receivers) > len(plain.bake.receivers)   # sample points along the shadow
+    assert under_the_plate(shadowed) < 0.7 * under_the_plate(plain)
     assert np.all(np.isfinite(shadowed.radiance))
     assert shadowed.bake.shadow_band_error["order"] == 5
     panel = "\n".join(H.draw_panel())

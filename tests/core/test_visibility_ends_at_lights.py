@@ -15,7 +15,7 @@ from oracle.meshes import icosphere, sheet
 from oracle.sh import sh_basis
 from shgrad_addon.core import InvalidInputError, InvalidTypeError, LightSet, Receivers, plan_scene
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs
-from shgrad_addon.core.light_surfaces import LightSurfaces, smear_angle
+from shgrad_addon.core.light_surfaces import LightSurfaces
 from shgrad_addon.core.lights import Spheres
 from shgrad_addon.core.shadow import LightEnds, OcclusionScene, ShadowedTransferCache, shadowed_transfer_vectors
 from shgrad_addon.core.transfer import diffuse_transfer_vectors
@@ -124,34 +124,41 @@ def test_a_bulb_in_a_closed_shade_stays_hidden_and_one_inside_an_open_one_lights
 
 def test_a_mounted_panel_keeps_its_ceiling_out_of_its_way_but_not_a_plate_in_front():
     """The ceiling 0.1 behind the panel is its mounting: the slab round the panel's plane
-    (widened over smear_angle(order)) makes every floor ray toward the ceiling visible, so the
-    floor sees the exact unshadowed transfer. A plate hung 0.3 under the ceiling, in front of
+    (over all the receivers) makes every floor ray toward the ceiling visible, so the floor
+    sees the exact unshadowed transfer. A plate hung 0.3 under the ceiling, in front of
     the plane, still shadows; and a panel 1.0 under the ceiling (more than MOUNT_REACH x its
     bounding radius) is not mounted: its rays past it meet the ceiling, as Cycles' would not
     but its band-limited light's do."""
     cv, ct = ceiling_mesh()
     scene = OcclusionScene.from_triangles(cv, ct)
     lo, hi = np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, CEILING])
-    s = LightSurfaces.of(panel(1.9), lo, hi, 9, scene)
+    s = LightSurfaces.of(panel(1.9), lo, hi, scene)
     assert s.slabs == 1
     got = shadowed_transfer_vectors(scene, FLOOR_POINTS, UP, 9, 1024, ends=LightEnds.of(s))
     np.testing.assert_allclose(got, diffuse_transfer_vectors(UP, 9), atol=1e-13)
-    # the slab: the plane widened by the farthest corner x tan(smear angle), 1.5 x the gap deep
+    # the slab: the panel's plane over the receivers' bounds (half their diagonal + the panel's
+    # bounding radius about the bounds' centre), 1.5 x the gap deep, rounded up to R / 64
     near = s.mount_vertices[:4]
-    half = math.hypot(0.3, 0.3) + np.linalg.norm([1.0, 1.0, 1.9]) * math.tan(smear_angle(9))
-    np.testing.assert_allclose(near[:, 2], 1.9)
-    np.testing.assert_allclose(np.abs(near[:, :2]), half, rtol=1e-9)    # (its axes are x and y here)
-    np.testing.assert_allclose(s.back_vertices[:, 2], 1.9 + 1.5 * 0.1 + 1e-3 * math.hypot(0.3, 0.3), rtol=1e-5)
+    R = math.hypot(0.3, 0.3)
+    half = 0.5 * np.linalg.norm(hi - lo) + R
+    np.testing.assert_allclose(near[:, 2], 1.9, rtol=1e-7)     # (the plane rounded to float32)
+    np.testing.assert_allclose(np.abs(near[:, :2]), half, rtol=1e-7)    # (its axes are x and y here)
+    depth = s.back_vertices[0, 2] - near[0, 2]
+    assert 1.5 * 0.1 + 1e-3 * R <= depth <= 1.5 * 0.1 + 1e-3 * R + R / 32
+    # slid along the ceiling, the panel keeps the same slab, bit for bit
+    moved = LightSurfaces.of(LightSet.from_polygons(panel(1.9).vertices + [0.2, -0.1, 0.0], [4], [[5.0] * 3]),
+                             lo, hi, scene)
+    assert np.array_equal(moved.mount_vertices, s.mount_vertices) and np.array_equal(moved.back_vertices,
+                                                                                    s.back_vertices)
     # a plate in front of the plane shadows the floor under it as it did
     pv, pt, _ = sheet(1.7, -0.5, 0.5, -0.5, 0.5, 2, False)
     both = OcclusionScene.from_triangles(np.r_[cv, pv], np.r_[ct, pt + len(cv)].astype(np.int32))
-    s2 = LightSurfaces.of(panel(1.9), lo, hi, 9, both)
+    s2 = LightSurfaces.of(panel(1.9), lo, hi, both)
     x = FLOOR_POINTS[:1]
     with_plate = shadowed_transfer_vectors(both, x, UP[:1], ORDER, RAYS, ends=LightEnds.of(s2))
     want = quadrature_transfer(x[0], lambda x, w: ~hits_square(x, w, 1.7, 0.5))
     np.testing.assert_allclose(with_plate[0], want, atol=TOL)
-    assert not LightSurfaces.of(panel(1.0), lo, hi, 9, scene).slabs
-    assert smear_angle(3) == 1.2 and smear_angle(16) < smear_angle(9) < 1.2
+    assert not LightSurfaces.of(panel(1.0), lo, hi, scene).slabs
 
 
 def _room():
