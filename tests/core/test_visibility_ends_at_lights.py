@@ -127,8 +127,7 @@ def test_a_mounted_panel_keeps_its_ceiling_out_of_its_way_but_not_a_plate_in_fro
     (over all the receivers) makes every floor ray toward the ceiling visible, so the floor
     sees the exact unshadowed transfer. A plate hung 0.3 under the ceiling, in front of
     the plane, still shadows; and a panel 1.0 under the ceiling (more than MOUNT_REACH x its
-    bounding radius) is not mounted: its rays past it meet the ceiling, as Cycles' would not
-    but its band-limited light's do."""
+    bounding radius away) gets no slab."""
     cv, ct = ceiling_mesh()
     scene = OcclusionScene.from_triangles(cv, ct)
     lo, hi = np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, CEILING])
@@ -159,6 +158,33 @@ def test_a_mounted_panel_keeps_its_ceiling_out_of_its_way_but_not_a_plate_in_fro
     want = quadrature_transfer(x[0], lambda x, w: ~hits_square(x, w, 1.7, 0.5))
     np.testing.assert_allclose(with_plate[0], want, atol=TOL)
     assert not LightSurfaces.of(panel(1.0), lo, hi, scene).slabs
+
+
+def test_a_recessed_panel_is_seen_through_its_hole_only_and_a_panel_on_the_floor_gives_finite_rows():
+    """Recessed: the ceiling has a 0.6 m hole and the panel sits 5 cm above it, in the hole: a
+    floor ray reaches it only through the hole (the quadrature's visibility). Touching: a panel
+    lying on the floor, facing up, over receivers in its own plane: finite rows, never NaN."""
+    v, t, _ = sheet(CEILING, -1.0, 1.0, -1.0, 1.0, 10, False)
+    c = v[t].mean(axis=1)
+    keep = ~((np.abs(c[:, 0]) < 0.3) & (np.abs(c[:, 1]) < 0.3))     # the hole: 0.6 x 0.6
+    scene = OcclusionScene.from_triangles(v, t[keep].astype(np.int32))
+    ends = ends_of(panel(CEILING + 0.05, half=0.3))
+    got = shadowed_transfer_vectors(scene, FLOOR_POINTS, UP, ORDER, RAYS, ends=ends)
+
+    def visible(x, w):
+        t_c = (CEILING - x[2]) / w[:, 2]
+        p = x[None, :2] + t_c[:, None] * w[:, :2]
+        in_hole = (np.abs(p[:, 0]) < 0.3) & (np.abs(p[:, 1]) < 0.3)
+        return (in_hole & hits_square(x, w, CEILING + 0.05, 0.3)) | ~ceiling_blocks(x, w)
+
+    for x, T in zip(FLOOR_POINTS, got):
+        np.testing.assert_allclose(T, quadrature_transfer(x, visible), atol=TOL)
+    fv, ft, fn = sheet(0.0, -1, 1, -1, 1, 6, True)
+    floor = OcclusionScene.from_triangles(fv, ft.astype(np.int32))
+    lying = ends_of(panel(0.0, half=0.5, facing_down=False))
+    rows = shadowed_transfer_vectors(floor, fv, fn, ORDER, 256, ends=lying)
+    assert np.isfinite(rows).all()
+    np.testing.assert_allclose(rows, diffuse_transfer_vectors(fn, ORDER), atol=1e-12)   # nothing occludes
 
 
 def _room():
