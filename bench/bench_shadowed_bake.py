@@ -67,7 +67,7 @@ def main():
     print(f"plan {t1 - t0:.2f} s: order {plan.order} (diffuse {plan.diffuse_bands}, glossy {plan.glossy_order}, "
           f"{plan.glossy_receivers} glossy receivers), {plan.shadow_rays} rays, estimated trace "
           f"{plan.shadow_seconds:.1f} s", flush=True)
-    _, cache = shadowed_transfer(plan, rec, sh)
+    _, cache = shadowed_transfer(plan, rec, sh, lights=sc.lights)   # (rays end at the lights, as the bake traces them)
     t2 = time.perf_counter()
     rays = len(rec) * plan.shadow_rays
     print(f"trace {t2 - t1:.2f} s: {len(rec) / (t2 - t1):.0f} vertices/s, {rays / (t2 - t1) / 1e6:.1f} M rays/s "
@@ -76,6 +76,8 @@ def main():
         return
     bake = PreviewBake.build(plan, sc.lights, rec, shadows=sh, shadow_cache=cache)
     t3 = time.perf_counter()
+    if bake.shadow_cache.retraced:
+        raise RuntimeError(f"PreviewBake.build re-traced after the trace stage: {bake.shadow_cache.message}")
     out = np.empty((len(rec), 3))
     bake.radiance(out)
     t4 = time.perf_counter()

@@ -236,7 +236,7 @@ def precompute_study(cfg):
         if shadows:
             sh, st["occluders"] = timed(lambda: ShadowInputs.from_receiver_mesh(
                 col.receivers, col.receiver_triangles, col.receiver_objects))
-            (_, cache), st["trace"] = timed(lambda: shadowed_transfer(plan, col.receivers, sh))
+            (_, cache), st["trace"] = timed(lambda: shadowed_transfer(plan, col.receivers, sh, lights=col.lights))
             if cache.retraced != len(col.receivers):
                 raise RuntimeError(f"the trace stage did not trace every receiver: {cache.message}")
         bake, st["grid"] = timed(lambda: PreviewBake.build(plan, col.lights, col.receivers, shadows=sh,
