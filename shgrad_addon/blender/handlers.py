@@ -75,12 +75,15 @@ def _rebuild_cache(scene_name: str, depsgraph) -> None:
         drop_caches(scene_name)   # rebuilt (or the error reported) at the next edit
 
 
+def drags_keep_visibility() -> bool:
+    """With a UI, a shadowed preview keeps its visibility through a drag and settles it once the
+    drag stops (baking.schedule_settle); headless there are no timers: it settles at once."""
+    return not bpy.app.background
+
+
 def _apply_lights(scene, preview: state.Preview, lights, light_key, light_objects, left_out, notes, seen) -> None:
     t0 = time.perf_counter()
-    # With a UI, a shadowed preview keeps its visibility through a drag and settles it once
-    # the drag stops (baking.schedule_settle); headless there are no timers: settle now.
-    interactive = not bpy.app.background
-    evaluated = preview.bake.update(lights, retrace=not interactive)
+    evaluated = preview.bake.update(lights, retrace=not drags_keep_visibility())
     t1 = time.perf_counter()
     # Only the cells the edit changed by more than the bake's edit tolerance are reshaded
     # (core/bake.py: every vertex stays within it of a full shade).

@@ -137,3 +137,36 @@ def test_a_ceiling_behind_an_area_light_does_not_shadow_it(scene):
     lum = lambda a: a @ [0.2126, 0.7152, 0.0722]   # noqa: E731
     ratio = lum(shadowed.radiance[floor]).mean() / lum(plain.radiance[floor]).mean()
     assert ratio > 0.97, ratio                      # (with visibility to infinity: ~0.05)
+
+
+def test_a_drag_keeps_the_shadows_and_the_settle_makes_them_exact(scene, monkeypatch):
+    """The add-on's light drag with a UI: the live handler updates with the visibility it had
+    (retrace=False) and the panel says so; once edits pause, baking's settle (its worker thread,
+    then its timer on the main thread, driven here by hand as Blender's timers would) makes the
+    rows those of a fresh shadowed bake of the moved light, and the radiance within the
+    incremental shading's bound of it."""
+    import time
+
+    from shgrad_addon.blender import baking, handlers
+    from shgrad_addon.core.bake import PreviewBake, ShadowInputs
+
+    preview, _ = _bake(scene, True)
+    monkeypatch.setattr(handlers, "drags_keep_visibility", lambda: True)   # as with a UI
+    for dx in (0.1, 0.1, 0.2):                                             # a drag in three steps
+        bpy.data.objects["Area"].location.x += dx
+        bpy.context.view_layer.update()
+    bake = preview.bake
+    assert bake.visibility_stale and any("refining for the moved lights" in line for line in H.draw_panel())
+    end = time.monotonic() + 60
+    while baking._settle_when_idle(scene.name) is not None:
+        assert time.monotonic() < end
+        time.sleep(0.02)
+    assert not bake.visibility_stale
+    c = preview.collected
+    sh = ShadowInputs.from_receiver_mesh(c.receivers, c.receiver_triangles, c.receiver_objects,
+                                         casts_shadow=c.receiver_casts_shadow)
+    fresh = PreviewBake.build(bake.plan, bake.lights, c.receivers, shadows=sh)
+    np.testing.assert_array_equal(bake.shadow_cache.vectors, fresh.shadow_cache.vectors)
+    want = fresh.radiance()
+    bound = bake.incremental_tolerance * np.sqrt(np.mean(want ** 2))
+    np.testing.assert_allclose(_state().get(scene.name).radiance, want, rtol=0, atol=1.01 * bound + 1e-12)
