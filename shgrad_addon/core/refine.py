@@ -150,10 +150,12 @@ def refine_receivers(lights: LightSet, receivers: Receivers, triangles, toleranc
                      objects=None, max_added: int = DEFAULT_MAX_ADDED, slack: float = 1.0,
                      shadows: ShadowProbe | None = None) -> Refinement:
     """Subdivides receiver triangles until linear interpolation of the diffuse radiance between
-    sample points meets `tolerance` (see the module docstring). shadows: the radiance the test
-    evaluates is then the shadowed one, and edges down to SHADOW_SMOOTH_SHARE x the smoothness
-    bound are tested (a shadow's edge is sharper than its light's falloff), each split when it
-    errs by more than the tolerance plus three times the trace's noise.
+    sample points meets `tolerance` (see the module docstring). shadows: the test interpolates
+    what shadowing takes from the radiance instead (shadowed minus unshadowed: for a mesh refined
+    for the unshadowed radiance already), relative to the shadowed radiance's scale; edges down to
+    SHADOW_SMOOTH_SHARE x the smoothness bound are tested (a shadow's edge is sharper than its
+    light's falloff), each split when it errs by more than the tolerance plus three times the
+    trace's noise.
 
     triangles: (T, 3) indices into receivers, counter-clockwise around the normals; objects: the
     receivers' (name, first vertex, count) ranges (default: one unnamed range); max_added: the
@@ -224,7 +226,7 @@ def _refine(mesh, lit: "_Lights", threshold: float, smooth: float, min_edge: flo
         mid_d[cand] = lit.distance(mesh.midpoints(edges[cand]), limit=length[cand] / smooth)
         split = long_enough & (length > SAMPLING_RATIO * mid_d)
         test = mesh.untested(edges, np.flatnonzero(long_enough & ~split & (length > smooth * mid_d)))
-        at_mid = np.full(len(edges), np.nan)
+        at_mid = np.full((len(edges), 2), np.nan)
         if test.size:
             err, scale, at_mid[test] = mesh.midpoint_error(edges[test], lit)
             evaluated += len(test)
@@ -546,7 +548,9 @@ class _Mesh:
             _, inv = np.unique(receivers.positions[used], axis=0, return_inverse=True)
             self.pid[used] = inv.reshape(-1)
         self.n_pid = 2 * self.n0
-        self.value = np.full(self.n0, np.nan)      # luminance radiance, filled as the test needs it
+        # per vertex, filled as the test needs them: the luminance the test interpolates (the
+        # radiance, or with shadows what shadowing takes from it) and that of the radiance (its scale)
+        self.value = np.full((self.n0, 2), np.nan)
         # edges that passed the midpoint test (vertex ids never change: vertices are only
         # appended), with their relative error: not tested again, and the final estimate's
         self.passed_key = np.zeros(0, np.int64)
@@ -598,12 +602,16 @@ class _Mesh:
         coeffs = sh_eval(points, lights.lights, REFERENCE_ORDER, gradients=False)
         t = (diffuse_transfer_vectors(normals, REFERENCE_ORDER) if lights.shadows is None
              else lights.shadows.transfer(points, normals))
-        rgb = np.einsum("ki,kic->kc", t, coeffs) * albedo
-        v = rgb @ LUMA
-        return np.where(np.isfinite(v), v, np.nan)
+        v = (np.einsum("ki,kic->kc", t, coeffs) * albedo) @ LUMA
+        if lights.shadows is None:
+            out = np.c_[v, v]
+        else:   # the unshadowed pass took care of the light itself: test what the shadows add
+            u = (np.einsum("ki,kic->kc", diffuse_transfer_vectors(normals, REFERENCE_ORDER), coeffs) * albedo) @ LUMA
+            out = np.c_[v - u, v]
+        return np.where(np.isfinite(out), out, np.nan)
 
     def vertex_values(self, idx, lights: _Lights) -> np.ndarray:
-        need = idx[np.isnan(self.value[idx])]
+        need = idx[np.isnan(self.value[idx, 0])]
         if need.size:
             need = np.unique(need)
             self.value[need] = self._radiance(self.P[need], self.N[need], self.albedo(need), lights)
@@ -625,7 +633,9 @@ class _Mesh:
         self.passed_key, self.passed_error = key, err[first]
 
     def midpoint_error(self, edges, lights: _Lights):
-        """(|B(mid) - mean of the ends|, the local scale, B(mid)) per edge, B the luminance radiance."""
+        """(|B(mid) - mean of the ends|, the local scale, the midpoint's values) per edge, B the
+        luminance the test interpolates (the radiance; with shadows what shadowing takes from it),
+        the scale that of the radiance."""
         a, b = edges[:, 0], edges[:, 1]
         va = self.vertex_values(a, lights)
         vb = self.vertex_values(b, lights)
@@ -633,10 +643,10 @@ class _Mesh:
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
         vm = np.nan_to_num(self._radiance(self.midpoints(edges), n, 0.5 * (self.albedo(a) + self.albedo(b)), lights),
                            nan=0.0)
-        known = self.value[~np.isnan(self.value)]
+        known = self.value[~np.isnan(self.value[:, 1]), 1]
         rms = float(np.sqrt(np.mean(known ** 2))) if known.size else 0.0
-        scale = np.maximum(np.maximum(np.abs(va), np.abs(vb)), np.abs(vm)) + RMS_FLOOR * rms
-        return np.abs(vm - 0.5 * (va + vb)), np.maximum(scale, 1e-300), vm
+        scale = np.maximum(np.maximum(np.abs(va[:, 1]), np.abs(vb[:, 1])), np.abs(vm[:, 1])) + RMS_FLOOR * rms
+        return np.abs(vm[:, 0] - 0.5 * (va[:, 0] + vb[:, 0])), np.maximum(scale, 1e-300), vm
 
     def close_splits(self, edges, split, length):
         """Splits made consistent: every geometric edge split on both sides, and every triangle
