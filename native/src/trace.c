@@ -123,18 +123,10 @@ static float nearest_front_hit(const shg_scene *s, const ray_f *r) {
     int sp = 0;
     stack[sp++] = 0;
     float best = INFINITY;
-    const vf8 widen = f8_set1(1.0f + 9.5367431640625e-07f); /* as SHG_TRACE_FN: never skip a box */
     while (sp > 0) {
         const shg_node *n = &s->nodes[stack[--sp]];
-        const vf8 t0x = f8_mul(f8_sub(f8_load(n->box[p.near[0]]), p.ox), p.idx);
-        const vf8 t1x = f8_mul(f8_sub(f8_load(n->box[p.far[0]]), p.ox), p.idx);
-        const vf8 t0y = f8_mul(f8_sub(f8_load(n->box[p.near[1]]), p.oy), p.idy);
-        const vf8 t1y = f8_mul(f8_sub(f8_load(n->box[p.far[1]]), p.oy), p.idy);
-        const vf8 t0z = f8_mul(f8_sub(f8_load(n->box[p.near[2]]), p.oz), p.idz);
-        const vf8 t1z = f8_mul(f8_sub(f8_load(n->box[p.far[2]]), p.oz), p.idz);
-        const vf8 tmin = f8_max(f8_max(t0x, t0y), f8_max(t0z, f8_set1(p.tnear)));
-        const vf8 tmax = f8_mul(f8_min(f8_min(t1x, t1y), f8_min(t1z, f8_set1(p.tfar))), widen);
-        unsigned mask = (unsigned)f8_movemask(f8_le(tmin, tmax));
+        vf8 tmin;
+        unsigned mask = node_entries(n, &p, f8_set1(p.tnear), f8_set1(p.tfar), &tmin);
         float tk[SHG_BVH_WIDTH];
         f8_store(tk, tmin);
         int32_t kid[SHG_BVH_WIDTH];

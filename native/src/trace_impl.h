@@ -146,6 +146,22 @@ SHG_INLINE int group_hit(const shg_tri8 *g, const ray_pre *p) {
     return group_lanes(g, p, &tt, &dd) != 0;
 }
 
+/* The children of node n that the ray enters within (tnear, tfar] (bit k for child k), with
+ * their entry distances. The exit distance is widened by 2^-20: float slab distances carry
+ * a few ulps of error, and a box must never be skipped that its float triangles would hit. */
+SHG_INLINE unsigned node_entries(const shg_node *n, const ray_pre *p, vf8 tnear, vf8 tfar, vf8 *tmin_out) {
+    const vf8 t0x = f8_mul(f8_sub(f8_load(n->box[p->near[0]]), p->ox), p->idx);
+    const vf8 t1x = f8_mul(f8_sub(f8_load(n->box[p->far[0]]), p->ox), p->idx);
+    const vf8 t0y = f8_mul(f8_sub(f8_load(n->box[p->near[1]]), p->oy), p->idy);
+    const vf8 t1y = f8_mul(f8_sub(f8_load(n->box[p->far[1]]), p->oy), p->idy);
+    const vf8 t0z = f8_mul(f8_sub(f8_load(n->box[p->near[2]]), p->oz), p->idz);
+    const vf8 t1z = f8_mul(f8_sub(f8_load(n->box[p->far[2]]), p->oz), p->idz);
+    const vf8 tmin = f8_max(f8_max(t0x, t0y), f8_max(t0z, tnear));
+    const vf8 tmax = f8_mul(f8_min(f8_min(t1x, t1y), f8_min(t1z, tfar)), f8_set1(1.0f + 9.5367431640625e-07f));
+    *tmin_out = tmin;
+    return (unsigned)f8_movemask(f8_le(tmin, tmax));
+}
+
 /* Counters for profiling builds (-DSHG_TRACE_STATS): nodes and groups visited. */
 #ifdef SHG_TRACE_STATS
 extern SHG_THREAD_LOCAL int64_t shg_stat_nodes, shg_stat_groups;
@@ -161,24 +177,13 @@ int SHG_TRACE_FN(const shg_scene *s, const ray_f *r) {
     int32_t stack[SHG_TRACE_STACK];
     int sp = 0;
     stack[sp++] = 0;
-    const vf8 tnear = f8_set1(p.tnear);
-    /* widened exit distance: float slab distances carry a few ulps of error,
-     * and a box must never be skipped that its float triangles would hit */
-    const vf8 tfar = f8_set1(p.tfar);
-    const vf8 widen = f8_set1(1.0f + 9.5367431640625e-07f); /* 2^-20 */
+    const vf8 tnear = f8_set1(p.tnear), tfar = f8_set1(p.tfar);
     const shg_node *nodes = s->nodes;
     while (sp > 0) {
         const shg_node *n = &nodes[stack[--sp]];
         SHG_STAT(shg_stat_nodes++);
-        const vf8 t0x = f8_mul(f8_sub(f8_load(n->box[p.near[0]]), p.ox), p.idx);
-        const vf8 t1x = f8_mul(f8_sub(f8_load(n->box[p.far[0]]), p.ox), p.idx);
-        const vf8 t0y = f8_mul(f8_sub(f8_load(n->box[p.near[1]]), p.oy), p.idy);
-        const vf8 t1y = f8_mul(f8_sub(f8_load(n->box[p.far[1]]), p.oy), p.idy);
-        const vf8 t0z = f8_mul(f8_sub(f8_load(n->box[p.near[2]]), p.oz), p.idz);
-        const vf8 t1z = f8_mul(f8_sub(f8_load(n->box[p.far[2]]), p.oz), p.idz);
-        const vf8 tmin = f8_max(f8_max(t0x, t0y), f8_max(t0z, tnear));
-        const vf8 tmax = f8_mul(f8_min(f8_min(t1x, t1y), f8_min(t1z, tfar)), widen);
-        unsigned mask = (unsigned)f8_movemask(f8_le(tmin, tmax));
+        vf8 tmin;
+        unsigned mask = node_entries(n, &p, tnear, tfar, &tmin);
         if (!mask) continue;
         /* leaves now (any hit ends the ray); inner children pushed near to
          * far, so the farthest is entered first (insert_by_ascending_t) */
@@ -243,16 +248,8 @@ SHG_INLINE int slot_visit(const shg_scene *s, trace_slot *sl) {
     if (sl->item < 0) return group_hit(&s->groups[~sl->item], p);
     const shg_node *n = &s->nodes[sl->item];
     SHG_STAT(shg_stat_nodes++);
-    const vf8 t0x = f8_mul(f8_sub(f8_load(n->box[p->near[0]]), p->ox), p->idx);
-    const vf8 t1x = f8_mul(f8_sub(f8_load(n->box[p->far[0]]), p->ox), p->idx);
-    const vf8 t0y = f8_mul(f8_sub(f8_load(n->box[p->near[1]]), p->oy), p->idy);
-    const vf8 t1y = f8_mul(f8_sub(f8_load(n->box[p->far[1]]), p->oy), p->idy);
-    const vf8 t0z = f8_mul(f8_sub(f8_load(n->box[p->near[2]]), p->oz), p->idz);
-    const vf8 t1z = f8_mul(f8_sub(f8_load(n->box[p->far[2]]), p->oz), p->idz);
-    const vf8 tmin = f8_max(f8_max(t0x, t0y), f8_max(t0z, f8_set1(p->tnear)));
-    const vf8 tmax = f8_mul(f8_min(f8_min(t1x, t1y), f8_min(t1z, f8_set1(p->tfar))),
-                            f8_set1(1.0f + 9.5367431640625e-07f)); /* widened by 2^-20, as in SHG_TRACE_FN */
-    const unsigned mask = (unsigned)f8_movemask(f8_le(tmin, tmax));
+    vf8 tmin;
+    const unsigned mask = node_entries(n, p, f8_set1(p->tnear), f8_set1(p->tfar), &tmin);
     if (!mask) return 0;
     const unsigned leaves = mask & i8_signmask(n->child);
     unsigned inner = mask & ~leaves;
