@@ -486,18 +486,28 @@ shg_status shg_occluded(const shg_scene *scene, const double *origins, const dou
  * slab is the mounting, which never shadows its light (the ray is
  * visible); past an empty slab the ray goes on. A ray meeting nothing is
  * traced to infinity (world light).
+ * ends->emitters: the surfaces of lights that are geometry too (emitting
+ * faces of meshes, which in Cycles stop every other light's shadow rays),
+ * wound likewise, ending rays met from the front as `surfaces` do; a ray
+ * meeting one from behind (where no winding faces it: a one-sided emitter's
+ * back) is occluded there. through_out (NULL: not wanted): the part of
+ * transfer_out carried by the visible rays that end on one of them,
+ *   through_out[p][i] = (1/R) sum of Y_i over those rays
+ * (n_points * N*N doubles): what the emitters hide of every light but
+ * themselves.
  * Deterministic: the same bits for any thread count.
  */
 typedef struct shg_light_ends {
     const shg_scene *surfaces;    /* the lights' own surfaces, or NULL */
     const shg_scene *mounts;      /* the mounting slabs' near faces, or NULL */
     const shg_scene *mount_backs; /* their far faces (with mounts, else NULL) */
+    const shg_scene *emitters;    /* surfaces of lights that are also occluders, or NULL */
 } shg_light_ends;
 
 shg_status shg_shadowed_transfer(const shg_scene *scene, const shg_light_ends *ends, const double *positions,
                                  const double *normals, size_t n_points, int n_bands, int rays_per_point,
-                                 uint64_t seed, double offset_scale, double *transfer_out, int n_threads,
-                                 shg_job *job);
+                                 uint64_t seed, double offset_scale, double *transfer_out, double *through_out,
+                                 int n_threads, shg_job *job);
 
 /*
  * For incremental updates: mask_out[p] = 1 when one of the rays that

@@ -809,37 +809,40 @@ done:
 static PyObject *py_shadowed_transfer(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"scene", "positions", "normals", "order", "rays", "seed", "offset_scale", "transfer",
-                             "threads", "job", "surfaces", "mounts", "mount_backs", NULL};
-    PyObject *ocap, *op, *on, *ot, *ojob = Py_None, *oends[3] = {Py_None, Py_None, Py_None};
+                             "threads", "job", "surfaces", "mounts", "mount_backs", "emitters", "through", NULL};
+    PyObject *ocap, *op, *on, *ot, *ojob = Py_None, *oends[4] = {Py_None, Py_None, Py_None, Py_None};
+    PyObject *othrough = Py_None;
     int order, rays, threads = 0;
     unsigned long long seed;
     double offset_scale;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOiiKdO|iOOOO:shadowed_transfer", kwlist, &ocap, &op, &on, &order,
-                                     &rays, &seed, &offset_scale, &ot, &threads, &ojob, &oends[0], &oends[1],
-                                     &oends[2]))
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOiiKdO|iOOOOOO:shadowed_transfer", kwlist, &ocap, &op, &on,
+                                     &order, &rays, &seed, &offset_scale, &ot, &threads, &ojob, &oends[0],
+                                     &oends[1], &oends[2], &oends[3], &othrough))
         return NULL;
     shg_scene *scene = get_scene(ocap);
     shg_job *job;
     if (!scene || parse_job(ojob, &job)) return NULL;
-    const shg_scene *endscenes[3] = {NULL, NULL, NULL};
-    for (int k = 0; k < 3; k++)
+    const shg_scene *endscenes[4] = {NULL, NULL, NULL, NULL};
+    for (int k = 0; k < 4; k++)
         if (oends[k] != Py_None && !(endscenes[k] = get_scene(oends[k]))) return NULL;
-    const shg_light_ends ends = {endscenes[0], endscenes[1], endscenes[2]};
+    const shg_light_ends ends = {endscenes[0], endscenes[1], endscenes[2], endscenes[3]};
     if (order < 1 || order > SHG_MAX_BANDS) {
         PyErr_Format(PyExc_ValueError, "order must be the number of SH bands, 1..%d (got %d)", SHG_MAX_BANDS, order);
         return NULL;
     }
-    held_buffer p = {0}, n = {0}, t = {0};
+    held_buffer p = {0}, n = {0}, t = {0}, c = {0};
     PyObject *result = NULL;
     const Py_ssize_t s3[2] = {-1, 3};
     if (get_array(op, "positions", 'd', 2, s3, 0, &p)) goto done;
     const Py_ssize_t M = p.view.shape[0];
     const Py_ssize_t sn[2] = {M, 3}, st[2] = {M, (Py_ssize_t)order * order};
-    if (get_array(on, "normals", 'd', 2, sn, 0, &n) || get_array(ot, "transfer", 'd', 2, st, 1, &t)) goto done;
+    if (get_array(on, "normals", 'd', 2, sn, 0, &n) || get_array(ot, "transfer", 'd', 2, st, 1, &t) ||
+        (othrough != Py_None && get_array(othrough, "through", 'd', 2, st, 1, &c)))
+        goto done;
     shg_status status;
     Py_BEGIN_ALLOW_THREADS
     status = shg_shadowed_transfer(scene, &ends, p.view.buf, n.view.buf, (size_t)M, order, rays, (uint64_t)seed,
-                                   offset_scale, t.view.buf, threads, job);
+                                   offset_scale, t.view.buf, c.held ? c.view.buf : NULL, threads, job);
     Py_END_ALLOW_THREADS
     if (status != SHG_OK) {
         raise_status(status);
@@ -847,7 +850,7 @@ static PyObject *py_shadowed_transfer(PyObject *mod, PyObject *args, PyObject *k
     }
     result = Py_NewRef(Py_None);
 done:
-    release(&p); release(&n); release(&t);
+    release(&p); release(&n); release(&t); release(&c);
     return result;
 }
 

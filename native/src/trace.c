@@ -113,16 +113,19 @@ typedef void (*occluded_fn)(const shg_scene *, const ray_f *, size_t, uint8_t *)
 /* Light surfaces (shg_shadowed_transfer's `lights`): the distance along r to
  * the nearest triangle hit from its front, the side its winding faces
  * ((v1 - v0) x (v2 - v0) . d < 0), within (tnear, tfar]; +inf when none.
+ * back not NULL: hits from behind count too, and *back says whether the
+ * nearest hit is one (a front hit wins a tie).
  * Closest-hit traversal, nearest child first, pruned by the best hit so far.
  * Only the baseline build: a light scene is small, the cost is in the
  * occluders' traversal. */
-static float nearest_front_hit(const shg_scene *s, const ray_f *r) {
+static float nearest_hit(const shg_scene *s, const ray_f *r, int *back) {
     ray_pre p;
     ray_prepare(r, &p);
     int32_t stack[SHG_TRACE_STACK];
     int sp = 0;
     stack[sp++] = 0;
     float best = INFINITY;
+    int best_back = 0;
     while (sp > 0) {
         const shg_node *n = &s->nodes[stack[--sp]];
         vf8 tmin;
@@ -150,7 +153,7 @@ static float nearest_front_hit(const shg_scene *s, const ray_f *r) {
             for (; lanes; lanes &= lanes - 1) {
                 const int l = shg_ctz_(lanes);
                 const float t = T[l] / D[l];
-                if (!(t < best)) continue;
+                if (!(t <= best)) continue;
                 float e1[3], e2[3];
                 for (int a = 0; a < 3; a++) {
                     e1[a] = g->v[1][a][l] - g->v[0][a][l];
@@ -159,13 +162,20 @@ static float nearest_front_hit(const shg_scene *s, const ray_f *r) {
                 const float facing = (e1[1] * e2[2] - e1[2] * e2[1]) * r->d[0] +
                                      (e1[2] * e2[0] - e1[0] * e2[2]) * r->d[1] +
                                      (e1[0] * e2[1] - e1[1] * e2[0]) * r->d[2];
-                if (facing < 0.0f) best = t;
+                if (facing < 0.0f) {
+                    best = t;
+                    best_back = 0;
+                } else if (back && t < best) {
+                    best = t;
+                    best_back = 1;
+                }
             }
             if (best < p.tfar) p.tfar = best;
         }
         /* farthest pushed first: the nearest child is popped next */
         for (int j = nk - 1; j >= 0; j--) stack[sp++] = kid[j];
     }
+    if (back) *back = best_back;
     return best;
 }
 
@@ -180,9 +190,9 @@ static void origin_in(const shg_scene *s, const double x[3], double delta, const
     for (int a = 0; a < 3; a++) o[a] = (float)(x[a] + delta * n[a] - s->centre[a]);
 }
 
-static float nearest_from(const shg_scene *s, const float o[3], const float d[3], float tnear) {
+static float nearest_from(const shg_scene *s, const float o[3], const float d[3], float tnear, int *back) {
     ray_f r = {{o[0], o[1], o[2]}, {d[0], d[1], d[2]}, tnear, INFINITY};
-    return nearest_front_hit(s, &r);
+    return nearest_hit(s, &r, back);
 }
 
 /* The kernel of the path shg_isa_default() picks (SHGRAD_ISA=scalar forces
@@ -470,9 +480,10 @@ typedef struct transfer_ctx {
     uint64_t seed;
     double offset_scale;
     double *out;
+    double *through_out;  /* NULL: not wanted */
     point_set ps;
     sh_table sh;
-    uint8_t *hit_scratch; /* R bytes per worker */
+    uint8_t *hit_scratch; /* 2 R bytes per worker (hit, through an emitter) */
     double *dir_scratch;  /* 3 R doubles per worker */
     double *y_scratch;    /* N*N doubles per worker (padded) */
     shg_job *job;
@@ -489,12 +500,15 @@ static double receiver_offset(const shg_scene *s, const double x[3], double scal
     return scale * SHG_OFFSET_REL * m;
 }
 
-/* Visibility of nb rays (o, d in the occluders' frame; ol, om, ob: the same origin in the
- * frames of the light surfaces, mounts and mount backs) that end at the lights, in rounds
- * over the rays still undecided. A round takes each ray from t0 (0 at first) to the first
- * light surface or mounting slab it meets from the front past t0:
+/* Visibility of nb rays (o, d in the occluders' frame; ol, om, ob, oe: the same origin in
+ * the frames of the light surfaces, mounts, mount backs and emitters) that end at the
+ * lights, in rounds over the rays still undecided. A round takes each ray from t0 (0 at
+ * first) to the first light surface (a lamp's or an emitter's) or mounting slab it meets
+ * from the front past t0:
  *   - a light surface first (or in the slab's plane): occluded iff an occluder lies in
- *     (t0, t_light) (short of it by SHG_LIGHT_END);
+ *     (t0, t_light) (short of it by SHG_LIGHT_END); a visible ray ending on an emitter's
+ *     front sets through[j]; one meeting the back of a one-sided emitter (geometry
+ *     that does not light this side) is occluded;
  *   - a slab's near face first: occluded iff an occluder lies in (t0, t_near); else visible
  *     iff one lies inside the slab (t_near, t_far]: the light's mounting; else the ray goes
  *     on from t_far, and the next round meets what lies past it (another light, another
@@ -503,16 +517,18 @@ static double receiver_offset(const shg_scene *s, const double x[3], double scal
  * Every round's occluder tests run as one batch. */
 #define SHG_MAX_SLABS 8 /* slabs one ray may pass through empty; past them it is traced on to infinity */
 static void ends_batch(transfer_ctx *c, const ray_f *rays, int nb, const float ol[3], const float om[3],
-                       const float ob[3], uint8_t *hit) {
+                       const float ob[3], const float oe[3], uint8_t *hit, uint8_t *through) {
     const shg_scene *ls = c->ends.surfaces, *ms = c->ends.mounts, *mb = c->ends.mount_backs;
+    const shg_scene *es = c->ends.emitters;
     ray_f seg[SHG_RAY_BATCH], slab[SHG_RAY_BATCH];
     float t0[SHG_RAY_BATCH], tfar_slab[SHG_RAY_BATCH];
     int live[SHG_RAY_BATCH], is_slab[SHG_RAY_BATCH], pick[SHG_RAY_BATCH];
-    uint8_t h[SHG_RAY_BATCH];
+    uint8_t h[SHG_RAY_BATCH], on_emitter[SHG_RAY_BATCH];
     int n_live = nb;
     for (int j = 0; j < nb; j++) {
         live[j] = j;
         t0[j] = 0.0f;
+        through[j] = 0;
     }
     for (int round = 0; n_live > 0; round++) {
         const int last = round == SHG_MAX_SLABS;
@@ -520,15 +536,22 @@ static void ends_batch(transfer_ctx *c, const ray_f *rays, int nb, const float o
             const int j = live[k];
             const float *d = rays[j].d;
             const float from = t0[j];
-            const float tl = ls ? nearest_from(ls, ol, d, from) : INFINITY;
-            const float tp = ms && !last ? nearest_from(ms, om, d, from) : INFINITY;
+            int back = 0;
+            const float tlamp = ls ? nearest_from(ls, ol, d, from, NULL) : INFINITY;
+            const float te = es ? nearest_from(es, oe, d, from, &back) : INFINITY;
+            /* (a lamp and an emitter at the same distance: the lamp, which hides nothing) */
+            const float tl = te < tlamp ? te : tlamp;
+            const float tp = ms && !last ? nearest_from(ms, om, d, from, NULL) : INFINITY;
             seg[k] = rays[j];
             seg[k].tnear = from;
             is_slab[k] = 0;
+            on_emitter[k] = 0;
             if (tl < INFINITY && tl * SHG_LIGHT_END <= tp) { /* the light first (or in the slab's plane) */
                 seg[k].tfar = tl * SHG_LIGHT_END;
+                /* 1: ends on an emitter's front; 2: on the back of a one-sided one, an occluder */
+                on_emitter[k] = te < tlamp ? (uint8_t)(1 + back) : 0;
             } else if (tp < INFINITY) {
-                const float ts = nearest_from(mb, ob, d, tp * SHG_LIGHT_END);
+                const float ts = nearest_from(mb, ob, d, tp * SHG_LIGHT_END, NULL);
                 seg[k].tfar = tp * SHG_LIGHT_END;
                 /* (a light past the plane but inside the slab ends it there; no far face: a slab
                  * seen edge-on, whose depth is nothing) */
@@ -541,7 +564,8 @@ static void ends_batch(transfer_ctx *c, const ray_f *rays, int nb, const float o
         for (int k = 0; k < n_live; k++) {
             const int j = live[k];
             if (h[k] || !is_slab[k]) {
-                hit[j] = h[k];
+                hit[j] = h[k] || on_emitter[k] == 2;
+                through[j] = !hit[j] && on_emitter[k] == 1;
                 continue;
             }
             slab[ns] = rays[j];
@@ -563,7 +587,7 @@ static void ends_batch(transfer_ctx *c, const ray_f *rays, int nb, const float o
     }
 }
 
-static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, double *dirs, double *y) {
+static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, uint8_t *through, double *dirs, double *y) {
     const int R = c->ps.R, nc = c->N * c->N;
     const double *x = c->x + 3 * i;
     double *T = c->out + (size_t)nc * i;
@@ -571,13 +595,16 @@ static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, double *dirs
     receiver_frame(c->n + 3 * i, c->seed, x, n, t1, t2, &s1); /* normals validated non-zero */
     const double delta = receiver_offset(c->scene, x, c->offset_scale);
     const shg_scene *ls = c->ends.surfaces, *ms = c->ends.mounts, *mb = c->ends.mount_backs;
-    float o[3], ol[3] = {0}, om[3] = {0}, ob[3] = {0};
+    const shg_scene *es = c->ends.emitters;
+    float o[3], ol[3] = {0}, om[3] = {0}, ob[3] = {0}, oe[3] = {0};
     origin_in(c->scene, x, delta, n, o);
     if (ls) origin_in(ls, x, delta, n, ol);
+    if (es) origin_in(es, x, delta, n, oe);
     if (ms) {
         origin_in(ms, x, delta, n, om);
         origin_in(mb, x, delta, n, ob);
     }
+    memset(through, 0, (size_t)R);
     ray_f rays[SHG_RAY_BATCH];
     for (int b = 0; b < R; b += SHG_RAY_BATCH) {
         const int nb = R - b < SHG_RAY_BATCH ? R - b : SHG_RAY_BATCH;
@@ -592,11 +619,11 @@ static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, double *dirs
             r->tnear = 0.0f;
             r->tfar = INFINITY;
         }
-        if (!ls && !ms) {
+        if (!ls && !ms && !es) {
             c->occluded(c->scene, rays, (size_t)nb, hit + b);
             continue;
         }
-        ends_batch(c, rays, nb, ol, om, ob, hit + b);
+        ends_batch(c, rays, nb, ol, om, ob, oe, hit + b, through + b);
     }
     int n_hit = 0;
     for (int k = 0; k < R; k++) n_hit += hit[k];
@@ -620,12 +647,23 @@ static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, double *dirs
         for (int l = 0; l < c->N; l++)
             for (int j = l * l; j < (l + 1) * (l + 1); j++) T[j] = c->sh.lambda_over_pi[l] * y[j] - T[j] * inv;
     }
+    if (c->through_out) {
+        double *C = c->through_out + (size_t)nc * i;
+        for (int j = 0; j < nc; j++) C[j] = 0.0;
+        for (int k = 0; k < R; k++) {
+            if (!through[k]) continue;
+            sh_basis(&c->sh, dirs + 3 * k, y);
+            for (int j = 0; j < nc; j++) C[j] += y[j];
+        }
+        for (int j = 0; j < nc; j++) C[j] *= inv;
+    }
 }
 
 static void transfer_worker(void *arg, int worker) {
     transfer_ctx *c = arg;
     const int R = c->ps.R;
-    uint8_t *hit = c->hit_scratch + (size_t)worker * (size_t)((R + 63) & ~63);
+    const size_t stride = (size_t)((R + 63) & ~63);
+    uint8_t *hit = c->hit_scratch + (size_t)worker * 2 * stride, *through = hit + stride;
     double *dirs = c->dir_scratch + (size_t)worker * 3 * (size_t)R;
     double *y = c->y_scratch + (size_t)worker * SHG_MAX_BANDS * SHG_MAX_BANDS;
     for (;;) {
@@ -634,7 +672,7 @@ static void transfer_worker(void *arg, int worker) {
         if ((size_t)k >= c->n_chunks) return;
         const size_t first = (size_t)k * SHG_TRANSFER_CHUNK;
         const size_t last = first + SHG_TRANSFER_CHUNK > c->n_points ? c->n_points : first + SHG_TRANSFER_CHUNK;
-        for (size_t i = first; i < last; i++) transfer_point(c, i, hit, dirs, y);
+        for (size_t i = first; i < last; i++) transfer_point(c, i, hit, through, dirs, y);
         if (c->job) shg_atomic_add64(&c->job->progress, (int64_t)(last - first));
     }
 }
@@ -659,8 +697,8 @@ static shg_status check_receivers(const double *positions, const double *normals
 
 shg_status shg_shadowed_transfer(const shg_scene *scene, const shg_light_ends *ends, const double *positions,
                                  const double *normals, size_t n_points, int n_bands, int rays_per_point,
-                                 uint64_t seed, double offset_scale, double *transfer_out, int n_threads,
-                                 shg_job *job) {
+                                 uint64_t seed, double offset_scale, double *transfer_out, double *through_out,
+                                 int n_threads, shg_job *job) {
     if (!scene) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "scene is NULL");
     if (ends && !ends->mounts != !ends->mount_backs)
         return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "mounts and mount_backs must be given together");
@@ -689,12 +727,13 @@ shg_status shg_shadowed_transfer(const shg_scene *scene, const shg_light_ends *e
     c.seed = seed;
     c.offset_scale = offset_scale;
     c.out = transfer_out;
+    c.through_out = through_out;
     c.job = job;
     c.occluded = pick_occluded();
     sh_table_init(&c.sh, n_bands);
     const int workers = shg_worker_count_(n_threads, c.n_chunks);
     const size_t R = (size_t)rays_per_point;
-    c.hit_scratch = malloc((size_t)workers * ((R + 63) & ~(size_t)63));
+    c.hit_scratch = malloc((size_t)workers * 2 * ((R + 63) & ~(size_t)63));
     c.dir_scratch = malloc((size_t)workers * 3 * R * sizeof(double));
     c.y_scratch = malloc((size_t)workers * SHG_MAX_BANDS * SHG_MAX_BANDS * sizeof(double));
     if (!c.hit_scratch || !c.dir_scratch || !c.y_scratch || point_set_init(&c.ps, rays_per_point)) {

@@ -122,10 +122,12 @@ static int fuzz_occlusion(int iterations, int *ok_out, int *refused_out) {
         }
         const int N = below(18), R = below(40) - 2;
         double *tr = malloc((size_t)M * (size_t)(N > 0 ? N * N : 1) * sizeof(double));
+        double *th = malloc((size_t)M * (size_t)(N > 0 ? N * N : 1) * sizeof(double));
         double off = below(6) ? uniform() * 2 : hostile();
-        shg_light_ends ends = {below(2) ? scene : NULL, NULL, NULL};
+        shg_light_ends ends = {below(2) ? scene : NULL, NULL, NULL, below(2) ? scene : NULL};
         if (below(2)) ends.mounts = ends.mount_backs = scene;   /* the scene itself as light surfaces */
-        st = shg_shadowed_transfer(scene, below(4) ? &ends : NULL, o, d, (size_t)M, N, R, next_u64(), off, tr, 1 + below(3), NULL);
+        st = shg_shadowed_transfer(scene, below(4) ? &ends : NULL, o, d, (size_t)M, N, R, next_u64(), off, tr,
+                                       below(2) ? th : NULL, 1 + below(3), NULL);
         if (st == SHG_OK) {
             for (size_t k = 0; k < (size_t)M * (size_t)(N * N); k++)
                 if (!isfinite(tr[k])) { fprintf(stderr, "non-finite transfer at occlusion iteration %d\n", it); return 1; }
@@ -147,7 +149,7 @@ static int fuzz_occlusion(int iterations, int *ok_out, int *refused_out) {
             return 1;
         } else refused++;
         shg_scene_destroy(scene);
-        free(verts); free(tris); free(o); free(d); free(tn); free(tf); free(hits); free(tr);
+        free(verts); free(tris); free(o); free(d); free(tn); free(tf); free(hits); free(tr); free(th);
     }
     *ok_out = ok;
     *refused_out = refused;

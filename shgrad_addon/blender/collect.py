@@ -602,11 +602,11 @@ def world_light(scene, left_out: list | None = None):
     return ("constant", L)
 
 
-def light_set_of_objects(verts, counts, radiance, two_sided, owner, object_names, where) -> LightSet:
+def light_set_of_objects(verts, counts, radiance, two_sided, owner, object_names, where, occludes=False) -> LightSet:
     """LightSet.from_polygons, with a refused polygon named by its object and
     face (`where[i]`) rather than by its index in the whole scene."""
     try:
-        return LightSet.from_polygons(verts, counts, radiance, two_sided)
+        return LightSet.from_polygons(verts, counts, radiance, two_sided, occludes=occludes)
     except InvalidInputError as exc:
         m = re.search(r"polygon (\d+)", str(exc))
         if not m:
@@ -638,6 +638,7 @@ class _Collector:
         # lights
         self.l_verts, self.l_counts, self.l_rad, self.l_two, self.l_owner, self.l_where, self.l_seen = \
             [], [], [], [], [], [], []
+        self.l_occludes: list = []
         self.light_objects: list = []
         self.s_centre, self.s_radius, self.s_rad, self.s_soft = [], [], [], []   # sphere lights
         self.s_cone = []
@@ -729,10 +730,11 @@ class _Collector:
             self.geometry(name, base, obj, M)
 
     # -- lights
-    def add_polys(self, name, polys, rad, two, where, seen):
+    def add_polys(self, name, polys, rad, two, where, seen, occludes):
         """polys: list of (E, 3) arrays; rad (P, 3); two (P,) bool; where: per-polygon labels;
         seen (P,) bool: drawn by the preview as an emitter (the camera sees it, and no receiver
-        of the preview draws its surface)."""
+        of the preview draws its surface); occludes: faces of a mesh (LightSet.occludes), not
+        a Light object's shape."""
         if not polys:
             return
         owner = len(self.light_objects)
@@ -744,6 +746,7 @@ class _Collector:
         self.l_owner.append(np.full(len(polys), owner, dtype=np.int64))
         self.l_where.extend(where)
         self.l_seen.append(np.broadcast_to(np.asarray(seen, dtype=bool), (len(polys),)).copy())
+        self.l_occludes.append(np.full(len(polys), bool(occludes)))
 
     def light_node_factor(self, name, light) -> np.ndarray:
         """What a light's own shader nodes multiply its emission by: an Emission node of constant
@@ -918,7 +921,8 @@ class _Collector:
         L = L * self.light_node_factor(name, light)
         # Cycles draws an area light for camera rays only with Object > Visibility > Camera
         # (off by default for lights), and only its front: it is one-sided
-        self.add_polys(name, [P], L[None, :], [False], ["area light"], bool(getattr(obj, "visible_camera", False)))
+        self.add_polys(name, [P], L[None, :], [False], ["area light"], bool(getattr(obj, "visible_camera", False)),
+                       occludes=False)
 
     # -- meshes
     def geometry(self, name, base, obj, M):
@@ -969,12 +973,14 @@ class _Collector:
         flip = np.linalg.det(M[:3, :3]) < 0
         if any(emits):
             self.linking_note(name, obj)
-            self.mesh_lights(name, mesh, M, surfaces, flip, camera=bool(getattr(obj, "visible_camera", True)))
+            # (an object with Ray Visibility > Shadow off stops no shadow ray: its faces hide nothing)
+            self.mesh_lights(name, mesh, M, surfaces, flip, camera=bool(getattr(obj, "visible_camera", True)),
+                             occludes=bool(getattr(obj, "visible_shadow", True)))
         if want_rec:
             self.receiver(name, mesh, M, surfaces, reflects, flip,
                           casts_shadow=bool(getattr(obj, "visible_shadow", True)))
 
-    def mesh_lights(self, name, mesh, M, surfaces, flip, camera=True):
+    def mesh_lights(self, name, mesh, M, surfaces, flip, camera=True, occludes=True):
         emit_mask = np.array([s.emits for s in surfaces])[mesh.mat_index]
         faces = np.flatnonzero(emit_mask)
         if faces.size == 0:
@@ -1033,7 +1039,7 @@ class _Collector:
             if np.any(back[i] != 0):
                 out_p.append(p[::-1].copy()); out_L.append(back[i]); out_two.append(False); out_w.append(w)
                 out_seen.append(seen[i])
-        self.add_polys(name, out_p, np.array(out_L).reshape(-1, 3), out_two, out_w, out_seen)
+        self.add_polys(name, out_p, np.array(out_L).reshape(-1, 3), out_two, out_w, out_seen, occludes)
 
     def receiver(self, name, mesh, M, surfaces, reflects, flip, casts_shadow=True):
         rec_face = np.array(reflects)[mesh.mat_index]
@@ -1153,7 +1159,8 @@ class _Collector:
         rad = np.concatenate(self.l_rad)
         two = np.concatenate(self.l_two)
         owner = np.concatenate(self.l_owner)
-        ls = light_set_of_objects(verts, counts, rad, two, owner, self.light_objects, self.l_where)
+        ls = light_set_of_objects(verts, counts, rad, two, owner, self.light_objects, self.l_where,
+                                  np.concatenate(self.l_occludes))
         return (ls if spheres is None else ls.with_spheres(spheres)), owner, np.concatenate(self.l_seen)
 
     def receivers(self):
@@ -1188,8 +1195,8 @@ def _digest(*arrays) -> bytes:
 def _light_key(ls: LightSet) -> bytes:
     sp = ls.spheres
     env = [] if ls.environment is None else [ls.environment]
-    return _digest(ls.vertices, ls.counts, ls.radiance, ls.two_sided, sp.centres, sp.radii, sp.radiance, sp.soft,
-                   *env)
+    return _digest(ls.vertices, ls.counts, ls.radiance, ls.two_sided, ls.occludes, sp.centres, sp.radii,
+                   sp.radiance, sp.soft, *env)
 
 
 def collect_lights(depsgraph, *, polygon_tolerance: float = 1e-3):

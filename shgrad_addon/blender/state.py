@@ -35,8 +35,8 @@ def light_fingerprint(lights) -> bytes:
     h = hashlib.blake2b(digest_size=16)
     sp = lights.spheres
     env = () if lights.environment is None else (lights.environment,)
-    for a in (lights.vertices, lights.counts, lights.radiance, lights.two_sided, sp.centres, sp.radii,
-              sp.radiance, sp.soft, sp.cone_rows(), *env):
+    for a in (lights.vertices, lights.counts, lights.radiance, lights.two_sided, lights.occludes, sp.centres,
+              sp.radii, sp.radiance, sp.soft, sp.cone_rows(), *env):
         arr = np.ascontiguousarray(a)
         h.update(str(arr.dtype).encode() + str(arr.shape).encode())
         h.update(arr.tobytes())

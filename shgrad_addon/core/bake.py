@@ -13,11 +13,12 @@ out of that cell's interpolation and added back exactly at its receivers.
 Shadows (build(..., shadows=ShadowInputs(...))): t(v) is then the shadowed
 transfer row of v (core/shadow.py, traced once per geometry through a
 ShadowedTransferCache) instead of the unshadowed vector the kernel makes from
-the normal, in the shading and in the stiff corrections alike. Visibility is
-light-independent, so light edits (update) never trace. Occluders are the
-receivers' own triangles: emitting faces never occlude (a light cannot shadow
-itself, and PRT visibility cannot tell which light a ray is going to), see
-ShadowInputs.
+the normal, in the shading and in the stiff corrections alike. Rays end at the
+first light surface they meet (core/light_surfaces.py), so a light moved, added
+or removed re-traces the receivers whose rays can meet it (settle_visibility);
+a recolour traces nothing. Occluders are the receivers' own triangles; emitting
+faces of meshes end rays and hide the lamps behind them (see ShadowInputs and
+"emitters in front of lamps").
 
 Light edits, incrementally (radiance(out, incremental=True) after update):
 interpolation is linear in the node data, so the change a light edit makes at
@@ -197,6 +198,8 @@ class PreviewBake:
         self.stiff_glossy, self.glossy_correction = {}, np.zeros_like(self.glossy_correction)
         self.glossy_correction_version += 1
         self._rows_cache = None
+        self._blocked_rows = None   # (its share of `correction` went with it)
+        self._take_through(self._through_all, kept, job)
         for light, cells in self._stiff_cells(kept):
             self._add_stiff(kept.one(light), cells, job)
 
@@ -672,6 +675,7 @@ class PreviewBake:
         if vectors is None:   # no occluder triangle: the unshadowed transfer is the exact answer
             return
         self._take_transfer(vectors)
+        self._take_through(cache.through, self.lights.kept(self.plan.kept), job)
         # what the SH band limit does to the shadows (the plan's estimate is unshadowed)
         self.shadow_band_error = shadow_band_limit(cache.band_pilot(self.receivers.positions, self.receivers.normals,
                                                                     threads=threads),
@@ -708,6 +712,8 @@ class PreviewBake:
         vectors = self.shadow_cache.relight(lights, job=job)
         self._visibility_lights = lights
         before = self._shadow_transfer
+        if self.shadow_cache.through is not self._through_all:   # (rows ending on an emitter changed too)
+            self._take_through(self.shadow_cache.through, self._kept_lights(), job)
         if vectors is before:
             return 0
         changed = np.flatnonzero(np.any(vectors != before, axis=1))
@@ -718,6 +724,83 @@ class PreviewBake:
         self._mark_vertices(changed)
         self._refresh_stiff(changed, job)
         return int(changed.size)
+
+    # ------------------------------------------------------------ emitters in front of lamps
+    #
+    # In Cycles an emitting mesh face is geometry: it stops the shadow rays of every other
+    # light, while a Light object stops none. The one visibility of shadowed PRT ends a ray
+    # on the first light surface it meets, so the rays that end on an emitter's face would
+    # see every light in their direction. The cache traces, with the vectors, the part of
+    # each carried by those rays (through rows C); the lamps' light is taken off it:
+    #     radiance = albedo * [ t . L_all  -  C . exact_lamps ]
+    # (the lamps' own stiff corrections are made with t, so near them t . interp + t .
+    # (exact - interp) - C . exact = (t - C) . exact). Lamp edits follow by linearity; the
+    # light of emitters behind other emitters is kept (C hides lamps only).
+
+    _through_all = None    # the cache's through rows this bake's hidden light was made from
+    _blocked_rows = None   # receivers with a non-zero through row (None: none)
+    _blocked_through = None   # (R, nd) their through rows, diffuse bands
+    _blocked = None        # (R, 3) the lamp light they hide, as a correction (in `correction`)
+
+    def _kept_lights(self) -> LightSet:
+        return self.lights.kept(_kept_indices(self.plan, self.plan_lights, self.lights, []))
+
+    @property
+    def hidden_by_emitters(self) -> int:
+        """Receivers some of whose light from lamps an emitter in front of them hides."""
+        return 0 if self._blocked_rows is None else int(self._blocked_rows.size)
+
+    def _take_through(self, through, kept: LightSet, job=None) -> None:
+        """The hidden lamp light anew, for the through rows `through` (None: nothing hidden)."""
+        rows = self._blocked_rows
+        if rows is not None:
+            self.correction[rows] -= self._blocked
+            self._stiff_count()[rows] -= 1
+            self._mark_vertices(rows)
+        self._blocked_rows = self._blocked_through = self._blocked = None
+        self._through_all = through
+        self._rows_cache = None
+        if through is None:
+            return
+        nd = self.plan.diffuse_bands ** 2
+        rows = np.flatnonzero(np.any(through[:, :nd] != 0, axis=1))
+        if rows.size == 0:
+            return
+        self._blocked_rows, self._blocked_through = rows, np.ascontiguousarray(through[rows, :nd])
+        self._blocked = np.zeros((rows.size, 3))
+        self._stiff_count()[rows] += 1
+        self._hide_lamps(kept.lamps(), job)
+
+    def _hide_lamps(self, lamps: LightSet, job=None) -> None:
+        """Adds what the emitters hide of `lamps` (radiance may be negative: a removed lamp)."""
+        rows = self._blocked_rows
+        if rows is None or lamps.light_count == 0:
+            return
+        nd_bands = self.plan.diffuse_bands
+        coeffs = sh_eval(self.receivers.positions[rows], lamps, nd_bands, gradients=False, job=job)
+        hidden = -np.einsum("ki,kic->kc", self._blocked_through, coeffs) * self._diffuse_albedo[rows]
+        self._blocked += hidden
+        self.correction[rows] += hidden
+        self._mark_vertices(rows)
+
+    def _follow_lamps(self, old: LightSet, new: LightSet, removed, added, s_removed, s_added, job=None) -> None:
+        """A light edit's change of the lamps (kept ones: the plan's dropped polygons light
+        nothing), as one signed set, hidden where the emitters hide lamps."""
+        if self._blocked_rows is None:
+            return
+        kept_old = set(_kept_indices(self.plan, self.plan_lights, old, []).tolist())
+        gone = [i for i in removed if i in kept_old and not old.occludes[i]]
+        come = [j for j in added if not new.occludes[j]]
+        parts = []
+        if come or s_added:
+            parts.append(new.subset(come).with_spheres(new.spheres.take(s_added)))
+        if gone or s_removed:
+            parts.append(old.subset(gone).with_spheres(old.spheres.take(s_removed)).scaled(-1.0))
+        env = _environment_change(old.environment, new.environment)
+        if env is not None:
+            parts.append(LightSet.empty().with_environment(env))
+        if parts:
+            self._hide_lamps(LightSet.concatenate(*parts), job)
 
     def _drop_stiff_entry(self, key) -> None:
         """Takes the latest stiff entry of light `key` away, with its corrections."""
@@ -814,6 +897,7 @@ class PreviewBake:
             new = lights.subset(added).with_spheres(lights.spheres.take(s_added))
             for light, cells in self._stiff_cells(new):
                 self._add_stiff(new.one(light), cells, job)
+        self._follow_lamps(self.lights, lights, removed, added, s_removed, s_added, job)
         moved = bool(removed or added or s_removed or s_added)
         if not moved and self._visibility_lights is self.lights:
             self._visibility_lights = lights     # (a recolour ends the same rays)
@@ -919,13 +1003,12 @@ class ShadowInputs:
     so that a geometry edit re-traces only the changed objects' receivers and the receivers
     whose rays reach them (core/shadow.ShadowedTransferCache).
 
-    Emitters: what a bake is given as occluders is up to the caller; the add-on and the
-    bake command give the receivers' triangles only (from_receiver_mesh), so emissive
-    faces never occlude. A light must not shadow itself, and PRT visibility is
-    light-independent (it cannot let light A's rays through A and stop B's), so the rule
-    is: no emitter shadows anything. Where an emitter stands between another light and a
-    receiver, Cycles shows a shadow the preview does not (measured in
-    tests/blender/test_shadows_vs_cycles.py)."""
+    Emitters: the add-on and the bake command give the receivers' triangles only
+    (from_receiver_mesh). An emitting face of a mesh is no occluder here but a light
+    surface that ends rays (core/light_surfaces.py) and, being geometry
+    (LightSet.occludes), hides the lamps behind it (the bake's "emitters in front of
+    lamps"); a face that also reflects is a receiver, and so an occluder as well, which
+    changes nothing where rays end on its own light surface."""
     triangles: np.ndarray
     vertices: np.ndarray
     objects: dict | None = None
@@ -985,6 +1068,19 @@ def shadowed_transfer(plan: BakePlan, receivers: Receivers, shadows: ShadowInput
     vectors = cache.compute(shadows.vertices, shadows.triangles, receivers.positions, receivers.normals,
                             objects=shadows.objects, lights=lights, job=job, threads=threads)
     return vectors, cache
+
+
+def _environment_change(old, new):
+    """new minus old environment coefficients (at the larger size), None when the same."""
+    if old is None and new is None:
+        return None
+    size = max(0 if old is None else len(old), 0 if new is None else len(new))
+    diff = np.zeros((size, 3))
+    if new is not None:
+        diff[:len(new)] += new
+    if old is not None:
+        diff[:len(old)] -= old
+    return diff if np.any(diff != 0) else None
 
 
 def _keys(lights: LightSet) -> list:

@@ -787,7 +787,7 @@ def _changed_in_place(old: LightSet, new: LightSet):
     starts = np.concatenate([[0], np.cumsum(old.counts)[:-1]])
     changed = np.logical_or.reduceat(vert_diff, starts)
     changed |= np.any(bits(old.radiance) != bits(new.radiance), axis=1)
-    changed |= old.two_sided != new.two_sided
+    changed |= (old.two_sided != new.two_sided) | (old.occludes != new.occludes)
     return np.flatnonzero(changed)
 
 

@@ -10,6 +10,11 @@ to infinity (what world and sun light need).
 
 The surfaces, as triangles wound to face where they emit:
   - each polygon light as its fan, and once more reversed when it is two-sided;
+    a polygon that occludes (a mesh's emitting face, LightSet.occludes) goes to the
+    emitters instead, wound the same way: it ends rays met from its front as the
+    other lights do, and those rays are told apart, for in Cycles it hides every
+    light behind it (shadow.py, the through-emitter rows); a ray that meets a
+    one-sided one from behind is occluded there (it is geometry);
   - each true or soft sphere (point and spot lights with a radius) as an icosphere
     circumscribing it, facing out (a ray from inside a sphere light meets no front);
   - no surface for radius-0 points, suns and worlds (light from infinity:
@@ -105,6 +110,7 @@ class LightSurfaces:
     (T, 3) int32) that count only when met from their front:
 
       surfaces      each light's own surface, facing where it emits;
+      emitters      the surfaces of the polygons that occlude, wound likewise;
       mounts        for each side of a polygon light with an occluder within MOUNT_REACH x its
                     bounding radius behind it (the ceiling above a panel, the wall behind a
                     strip: its mounting), the near face of a slab: the light's plane over the
@@ -127,11 +133,14 @@ class LightSurfaces:
     mount_triangles: np.ndarray
     back_vertices: np.ndarray
     parts: dict
+    emitter_vertices: np.ndarray
+    emitter_triangles: np.ndarray
 
     @classmethod
     def none(cls) -> "LightSurfaces":
         z = np.zeros((0, 3))
-        return cls(z, np.zeros((0, 3), np.int32), z, np.zeros((0, 3), np.int32), z, {})
+        t = np.zeros((0, 3), np.int32)
+        return cls(z, t, z, t, z, {}, z, t)
 
     @classmethod
     def of(cls, lights: LightSet, lo=None, hi=None, occluders=None) -> "LightSurfaces":
@@ -139,16 +148,16 @@ class LightSurfaces:
         shadow.OcclusionScene) also the mounting slabs of the polygon lights."""
         if lights.light_count == 0:
             return cls.none()
-        surf, mount, back = _Mesh(), _Mesh(), []
+        surf, emit, mount, back = _Mesh(), _Mesh(), _Mesh(), []
         parts: dict = {}
         starts = np.concatenate([[0], np.cumsum(lights.counts)]).astype(np.int64)
         slabs = _mounting_slabs(lights, lo, hi, occluders) if occluders is not None and len(lights) else {}
         for i in range(len(lights)):
             v = lights.vertices[starts[i]:starts[i + 1]]
             fan = fan_triangles([len(v)]).astype(np.int64)
-            two = bool(lights.two_sided[i])
-            surf.add(v, np.concatenate([fan, fan[:, ::-1]]) if two else fan)
-            key, boxes = [b"p", v.tobytes(), bytes([two])], [v]
+            two, occ = bool(lights.two_sided[i]), bool(lights.occludes[i])
+            (emit if occ else surf).add(v, np.concatenate([fan, fan[:, ::-1]]) if two else fan)
+            key, boxes = [b"e" if occ else b"p", v.tobytes(), bytes([two])], [v]
             for near, far, depth in slabs.get(i, ()):
                 mount.add(near, _SQUARE)
                 back.append(far)
@@ -163,12 +172,14 @@ class LightSurfaces:
                 surf.add(v, _ICO_F)
                 _count(parts, b"s" + v.tobytes(), v)
         sv, st = surf.arrays()
+        ev, et = emit.arrays()
         mv, mt = mount.arrays()
         bv = np.ascontiguousarray(np.concatenate(back)) if back else np.zeros((0, 3))
-        return cls(sv, st, mv, mt, bv, parts)
+        return cls(sv, st, mv, mt, bv, parts, ev, et)
 
     def __len__(self) -> int:
-        return len(self.triangles)
+        """Light surface triangles, the emitters' included."""
+        return len(self.triangles) + len(self.emitter_triangles)
 
     @property
     def slabs(self) -> int:

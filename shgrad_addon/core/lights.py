@@ -143,7 +143,10 @@ class LightSet:
 
     vertices (V, 3) float64, world space; counts (P,) int32, vertices per
     polygon, consecutive in `vertices`; radiance (P, 3) float64, as Cycles
-    renders it (W sr^-1 m^-2 per channel); two_sided (P,) bool.
+    renders it (W sr^-1 m^-2 per channel); two_sided (P,) bool; occludes (P,) bool:
+    the polygon is a face of a mesh, geometry that stops every other light's shadow
+    rays in Cycles (an emissive mesh), where the shape of a Light object stops
+    nothing (see lamps()).
 
     A one-sided polygon emits on the side from which its vertices appear
     counter-clockwise (toward its right-hand normal); two-sided ones emit on
@@ -160,10 +163,11 @@ class LightSet:
     # (E*E, 3) SH coefficients (this package's convention) of incident radiance that is the same at
     # every point: a world of any node tree, projected (core/environment.py). None: no such light.
     environment: np.ndarray | None = None
+    occludes: np.ndarray = field(default=None, repr=False)
 
     @classmethod
     def from_polygons(cls, vertices, counts, radiance, two_sided=False, spheres: Spheres | None = None,
-                      environment=None) -> "LightSet":
+                      environment=None, *, occludes=False) -> "LightSet":
         """Validates and prepares polygons; raises InvalidInputError (a ValueError) naming the polygon."""
         verts = xyz_array(np.reshape(vertices, (-1, 3)) if np.size(vertices) == 0 else vertices, "vertices")
         cnt = real_array(counts, "counts", dtype=np.int64)
@@ -191,18 +195,22 @@ class LightSet:
         if two.dtype.kind not in "biu":
             raise InvalidInputError(f"two_sided must be a bool or (P,) bools, got dtype {two.dtype}")
         two = np.ascontiguousarray(np.broadcast_to(two.astype(bool), (P,)))
+        occ = np.asarray(occludes)
+        if occ.dtype.kind not in "biu" or occ.ndim > 1 or (occ.ndim == 1 and occ.shape != (P,)):
+            raise InvalidInputError(f"occludes must be a bool or ({P},) bools, got {occ.dtype} of shape {occ.shape}")
+        occ = np.ascontiguousarray(np.broadcast_to(occ.astype(bool), (P,)))
         cnt32 = np.ascontiguousarray(cnt, dtype=np.int32)
         handle = _native.call("lightset_create", verts, cnt32, rad, two.view(np.uint8))
-        for a in (verts, cnt32, rad, two):
+        for a in (verts, cnt32, rad, two, occ):
             a.setflags(write=False)
         env = _environment_array(environment)
         if spheres is None or len(spheres) == 0:
-            return cls(verts, cnt32, rad, two, handle, _no_spheres(), env)
+            return cls(verts, cnt32, rad, two, handle, _no_spheres(), env, occ)
         if not isinstance(spheres, Spheres):
             raise InvalidInputError(f"spheres must be a Spheres, got {type(spheres).__name__}")
         _native.call("lightset_add_spheres", handle, spheres.centres, spheres.radii, spheres.radiance,
                      spheres.soft.view(np.uint8), cones=spheres.cones)
-        return cls(verts, cnt32, rad, two, handle, spheres, env)
+        return cls(verts, cnt32, rad, two, handle, spheres, env, occ)
 
     @classmethod
     def from_spheres(cls, centres, radii, radiance, soft=True) -> "LightSet":
@@ -215,14 +223,14 @@ class LightSet:
         if spheres is self.spheres:
             return self
         return LightSet.from_polygons(self.vertices, self.counts, self.radiance, self.two_sided, spheres,
-                                      self.environment)
+                                      self.environment, occludes=self.occludes)
 
     def with_environment(self, environment) -> "LightSet":
         """These polygons and spheres with `environment` ((E*E, 3) SH coefficients, or None)."""
         if environment is None and self.environment is None:
             return self
         return LightSet(self.vertices, self.counts, self.radiance, self.two_sided, self._handle, self.spheres,
-                        _environment_array(environment))
+                        _environment_array(environment), self.occludes)
 
     @property
     def light_count(self) -> int:
@@ -234,7 +242,8 @@ class LightSet:
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         if idx.size == len(self) and np.array_equal(idx, np.arange(len(self))):
             return self
-        return LightSet.from_polygons(*self.arrays(idx), self.spheres, self.environment)
+        return LightSet.from_polygons(*self.arrays(idx), self.spheres, self.environment,
+                                      occludes=self.occludes[idx])
 
     def one(self, index: int) -> "LightSet":
         """The single light at `index` in the shared index space: polygon index (< len), or
@@ -253,12 +262,13 @@ class LightSet:
         return polygon_key(self, i, start)
 
     @classmethod
-    def from_triangles(cls, triangles, radiance, two_sided=False) -> "LightSet":
+    def from_triangles(cls, triangles, radiance, two_sided=False, *, occludes=False) -> "LightSet":
         """P triangles given as a (P, 3, 3) array [triangle, corner, xyz]."""
         tris = np.asarray(triangles)
         if tris.ndim != 3 or tris.shape[1:] != (3, 3):
             raise InvalidInputError(f"triangles must have shape (P, 3, 3), got {tris.shape}")
-        return cls.from_polygons(tris.reshape(-1, 3), np.full(tris.shape[0], 3), radiance, two_sided)
+        return cls.from_polygons(tris.reshape(-1, 3), np.full(tris.shape[0], 3), radiance, two_sided,
+                                 occludes=occludes)
 
     @classmethod
     def empty(cls) -> "LightSet":
@@ -271,7 +281,17 @@ class LightSet:
         if (idx.size == len(self) and np.array_equal(idx, np.arange(len(self))) and len(self.spheres) == 0
                 and self.environment is None):
             return self
-        return LightSet.from_polygons(*self.arrays(idx))
+        return LightSet.from_polygons(*self.arrays(idx), occludes=self.occludes[idx])
+
+    def lamps(self) -> "LightSet":
+        """The lights that are not geometry: the polygons that do not occlude (Light objects'
+        shapes), every sphere and the environment. In Cycles a mesh face stops shadow rays and
+        a Light object stops none: an emitting face in front of these hides them (the
+        shadowed transfer's through-emitter rows, core/shadow.py)."""
+        if not self.occludes.any():
+            return self
+        keep = np.flatnonzero(~self.occludes)
+        return LightSet.from_polygons(*self.arrays(keep), self.spheres, self.environment)
 
     def arrays(self, indices) -> tuple:
         """(vertices, counts, radiance, two_sided) of the polygons at `indices`, in that order:
@@ -289,7 +309,7 @@ class LightSet:
         spheres = Spheres.of(sp.centres, sp.radii, sp.radiance * factor, sp.soft, sp.cones) if len(sp) else None
         env = None if self.environment is None else self.environment * factor
         return LightSet.from_polygons(self.vertices, self.counts, self.radiance * factor, self.two_sided, spheres,
-                                      env)
+                                      env, occludes=self.occludes)
 
     @staticmethod
     def concatenate(*sets: "LightSet") -> "LightSet":
@@ -304,7 +324,8 @@ class LightSet:
                                       np.concatenate([s.counts for s in sets]),
                                       np.concatenate([s.radiance for s in sets]),
                                       np.concatenate([s.two_sided for s in sets]),
-                                      Spheres.concatenate(*spheres) if spheres else None, env)
+                                      Spheres.concatenate(*spheres) if spheres else None, env,
+                                      occludes=np.concatenate([s.occludes for s in sets]))
 
     def __repr__(self) -> str:
         return (f"LightSet({len(self)} polygons, {self.vertices.shape[0]} vertices, "
@@ -322,9 +343,10 @@ class LightSet:
 
 
 def polygon_key(lights: "LightSet", i: int, start: int) -> bytes:
-    """What polygon i (its vertices from row `start`) is, bit for bit: vertices, radiance, sides."""
+    """What polygon i (its vertices from row `start`) is, bit for bit: vertices, radiance, sides,
+    whether it occludes."""
     return (lights.vertices[start:start + int(lights.counts[i])].tobytes() + lights.radiance[i].tobytes()
-            + bytes([bool(lights.two_sided[i])]))
+            + bytes([bool(lights.two_sided[i]) | bool(lights.occludes[i]) << 1]))
 
 
 def fan_triangles(counts) -> np.ndarray:

@@ -149,30 +149,34 @@ def _receivers(positions, normals):
 
 @dataclass(frozen=True)
 class LightEnds:
-    """Where rays end (native shg_light_ends): the light surfaces and the mounting slabs of a
-    light_surfaces.LightSurfaces, each as an OcclusionScene (None where it has none)."""
+    """Where rays end (native shg_light_ends): the light surfaces, the mounting slabs and the
+    emitters' surfaces of a light_surfaces.LightSurfaces, each as an OcclusionScene (None
+    where it has none)."""
     surfaces: "OcclusionScene | None"
     mounts: "OcclusionScene | None" = None
     mount_backs: "OcclusionScene | None" = None
+    emitters: "OcclusionScene | None" = None
 
     @classmethod
     def of(cls, s: LightSurfaces) -> "LightEnds | None":
         if not len(s) and not s.slabs:
             return None
-        surfaces = OcclusionScene.from_triangles(s.vertices, s.triangles) if len(s) else None
-        if not s.slabs:
-            return cls(surfaces)
-        return cls(surfaces, OcclusionScene.from_triangles(s.mount_vertices, s.mount_triangles),
-                   OcclusionScene.from_triangles(s.back_vertices, s.mount_triangles))
+
+        def scene(v, t):
+            return OcclusionScene.from_triangles(v, t) if len(t) else None
+
+        return cls(scene(s.vertices, s.triangles), scene(s.mount_vertices, s.mount_triangles),
+                   scene(s.back_vertices, s.mount_triangles), scene(s.emitter_vertices, s.emitter_triangles))
 
     def handles(self) -> dict:
         return {k: None if v is None else v._handle
-                for k, v in (("surfaces", self.surfaces), ("mounts", self.mounts), ("mount_backs", self.mount_backs))}
+                for k, v in (("surfaces", self.surfaces), ("mounts", self.mounts), ("mount_backs", self.mount_backs),
+                             ("emitters", self.emitters))}
 
 
 def shadowed_transfer_vectors(scene: OcclusionScene, positions, normals, order: int, rays: int, seed: int = 0,
                               job=None, *, threads: int | None = None, offset_scale: float = 1.0,
-                              ends: LightEnds | None = None) -> np.ndarray:
+                              ends: LightEnds | None = None, through: np.ndarray | None = None) -> np.ndarray:
     """Albedo-free shadowed diffuse transfer (K, order*order), float64.
 
     rays per receiver (rays_for_tolerance picks it); seed selects the random
@@ -180,6 +184,9 @@ def shadowed_transfer_vectors(scene: OcclusionScene, positions, normals, order: 
     the self-intersection offset delta = 2^-15 * max(|x - centre|_inf, extent/16)
     along the normal (shgrad.h, shg_shadowed_transfer). ends: where each ray's
     visibility ends (LightEnds of the scene's lights); None traces to infinity.
+    through: a (K, order*order) float64 array that receives the part of each row
+    carried by the visible rays that end on an emitter's surface (ends.emitters):
+    what those emitters hide of the other lights (zero where there are none).
     job: progress in receivers, cancel() raises Cancelled and nothing is returned.
     """
     if not isinstance(scene, OcclusionScene):
@@ -190,8 +197,11 @@ def shadowed_transfer_vectors(scene: OcclusionScene, positions, normals, order: 
     p, n = _receivers(positions, normals)
     N = int(order)
     out = np.empty((p.shape[0], N * N))
+    if through is not None and not (isinstance(through, np.ndarray) and through.shape == out.shape
+                                    and through.dtype == np.float64 and through.flags.c_contiguous):
+        raise InvalidTypeError(f"through must be a C-contiguous float64 array of shape {out.shape}")
     _native.call("shadowed_transfer", scene._handle, p, n, N, int(rays), int(seed) & (2 ** 64 - 1),
-                 float(offset_scale), out, threads=_threads(threads), job=job,
+                 float(offset_scale), out, threads=_threads(threads), job=job, through=through,
                  **(ends.handles() if ends is not None else {}))
     return out
 
@@ -235,12 +245,18 @@ class ShadowedTransferCache:
     changed) it re-traces everything and says why in `message`. `changed` holds
     the receivers whose vectors the latest compute changed (None: maybe all). A cancelled
     or failed compute leaves the previous vectors and state as they were.
+
+    through: where some lights are geometry (LightSet.occludes: emitting mesh faces) and
+    others are not (lamps(): Light objects, spheres, the world), the through-emitter rows
+    (M, N*N) kept with the vectors (shadowed_transfer_vectors' `through`): the part of each
+    vector the emitters hide from the lamps. None where no emitter can hide a lamp.
     """
 
     def __init__(self, order: int, rays: int, seed: int = 0, offset_scale: float = 1.0):
         _check_order_rays(order, rays)
         self.order, self.rays, self.seed, self.offset_scale = int(order), int(rays), int(seed), float(offset_scale)
         self.vectors = None
+        self.through = None
         self.scene = None         # the OcclusionScene the vectors were traced against (kept for checks)
         self._pilot = None        # band_pilot of the same geometry (shadow_band_limit), made on demand
         self.ends = None          # the LightEnds the vectors end at (None: rays go to infinity)
@@ -269,35 +285,58 @@ class ShadowedTransferCache:
         surfaces = (LightSurfaces.of(lights, p.min(axis=0), p.max(axis=0), scene)
                     if lights is not None and len(p) else LightSurfaces.none())
         light_boxes = surfaces.changed_boxes(self._surfaces) if self._surfaces is not None else None
-        if same_geometry and light_boxes is not None and len(light_boxes) == 0:
+        wants_through = (lights is not None and len(surfaces.emitter_triangles) > 0
+                         and lights.lamps().light_count > 0)
+        no_through = wants_through and self.through is None and self.vectors is not None
+        if same_geometry and light_boxes is not None and len(light_boxes) == 0 and not no_through:
             self.message, self.retraced, self.changed = "cached: geometry and lights unchanged, nothing re-traced", 0, \
                 np.zeros(0, np.int64)
+            if not wants_through:
+                self.through = None
             return self.vectors
         ends = LightEnds.of(surfaces)
         per_obj = self._describe(objects, verts, tri, p, n) if objects is not None else None
-        if same_geometry:
+        if no_through:   # (no through rows to copy: every receiver traces them)
+            plan, why = None, "emitters now hide other lights: their rows are traced for every receiver"
+        elif same_geometry:
             plan, why = self._light_plan(scene, p, n, light_boxes, job, threads)
         else:
             plan, why = self._incremental_plan(per_obj, scene, p, n, light_boxes, job, threads)
         N2 = self.order * self.order
         if plan is None:
+            through = np.empty((p.shape[0], N2)) if wants_through else None
             out = shadowed_transfer_vectors(scene, p, n, self.order, self.rays, self.seed, job,
-                                            threads=threads, offset_scale=self.offset_scale, ends=ends)
+                                            threads=threads, offset_scale=self.offset_scale, ends=ends,
+                                            through=through)
             retraced, message, changed = p.shape[0], f"full re-trace of {p.shape[0]} receivers: {why}", None
         else:
             redo, copies = plan
             out = np.empty((p.shape[0], N2))
+            through = np.empty((p.shape[0], N2)) if wants_through else None
             for new_sl, old_sl in copies:
                 out[new_sl] = self.vectors[old_sl]
+                if through is not None:
+                    through[new_sl] = self.through[old_sl]
             idx = np.flatnonzero(redo)
             if idx.size:
+                part = np.empty((idx.size, N2)) if through is not None else None
                 out[idx] = shadowed_transfer_vectors(scene, p[idx], n[idx], self.order, self.rays, self.seed, job,
-                                                     threads=threads, offset_scale=self.offset_scale, ends=ends)
+                                                     threads=threads, offset_scale=self.offset_scale, ends=ends,
+                                                     through=part)
+                if part is not None:
+                    through[idx] = part
             retraced, message = int(idx.size), f"re-traced {idx.size} of {p.shape[0]} receivers: {why}"
             # (a re-traced receiver whose rays meet nothing beyond the moved lights keeps its bits)
-            changed = idx[np.any(out[idx] != self.vectors[idx], axis=1)] if same_geometry else None
+            if same_geometry:
+                differs = np.any(out[idx] != self.vectors[idx], axis=1)
+                if through is not None:
+                    differs |= np.any(through[idx] != self.through[idx], axis=1)
+                changed = idx[differs]
+            else:
+                changed = None
         # only now, with every native call done, replace the state
         self.vectors, self._key, self._objects, self.scene, self.ends = out, key, per_obj, scene, ends
+        self.through = through
         self._surfaces, self._inputs = surfaces, (verts, tri, p, n, objects)
         if changed is None or changed.size:   # (the pilot is traced through the same geometry and lights)
             self._pilot = None

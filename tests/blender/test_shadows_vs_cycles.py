@@ -31,9 +31,9 @@ the pixel or its neighbours), per scene:
 
 e_model per scene and order is set from the errors measured when this was
 written (printed by the tests; Cycles 5.0) with a 1.3-1.5x margin, and the
-scene table says what each term contributes. Emitters do not occlude in the
-preview (core/bake.ShadowInputs); the emitter test measures what that costs
-where an emissive panel stands between another light and the floor.
+scene table says what each term contributes. The emitter test has an emissive
+panel between another light and the floor: the panel's faces hide that light
+as in Cycles (core/bake.py, "emitters in front of lamps").
 """
 from __future__ import annotations
 
@@ -56,7 +56,6 @@ from shgrad_addon.blender.collect import collect_scene  # noqa: E402
 from shgrad_addon.blender.cycles_reference import render_reference  # noqa: E402
 from shgrad_addon.core import plan_scene  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs  # noqa: E402
-from shgrad_addon.core.lights import fan_triangles  # noqa: E402
 from shgrad_addon.core.shadow import ShadowedTransferCache  # noqa: E402
 from shgrad_addon.render.compare import compare_images, comparison_mask  # noqa: E402
 from shgrad_addon.render.headless import render_preview  # noqa: E402
@@ -84,7 +83,7 @@ def _render_preview_of(scene, col, radiance):
                                      exposure=0.0, samples=4), np.float64)
 
 
-def measure(name, orders=(None,), extra_occluders=False) -> dict:
+def measure(name, orders=(None,)) -> dict:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     SCENES[name]()
     _camera()
@@ -110,18 +109,6 @@ def measure(name, orders=(None,), extra_occluders=False) -> dict:
                    unshadowed=compare_images(U, C, mask)["rel_rmse"],
                    mean_ratio=compare_images(P, C, mask)["mean_ratio"],
                    rays_noise=compare_images(P, P1, mask)["rel_rmse"] / math.sqrt(2))
-        if extra_occluders:
-            # the rule not taken: emitter polygons occlude too (they then block their own light)
-            # (emissive mesh polygons only: an Area light is no geometry in Cycles either)
-            lv, lc = col.lights.vertices, col.lights.counts
-            mesh_poly = np.array([col.light_objects[o] == "Panel" for o in col.light_owner])
-            fan = fan_triangles(lc).astype(np.int64)
-            fan = fan[mesh_poly[np.searchsorted(np.cumsum(lc), fan[:, 0], side="right")]]
-            V = np.r_[col.receivers.positions, lv]
-            T = np.r_[occ.triangles, fan + len(col.receivers)]
-            E = _render_preview_of(scene, col, PreviewBake.build(plan, col.lights, col.receivers,
-                                                                 shadows=ShadowInputs(T, V)).radiance())
-            row["emitters_occlude"] = compare_images(E, C, mask)["rel_rmse"]
         out["rows"].append(row)
     print(name, out["rows"])
     return out
@@ -156,15 +143,16 @@ def test_shadowed_preview_matches_cycles_with_shadows(name):
         assert row["shadowed"] < 0.5 * row["unshadowed"], (name, row)
 
 
-def test_an_emitter_between_a_light_and_the_floor_casts_no_shadow_in_the_preview():
-    """Where the one visibility of PRT costs most: a dim emissive panel (strength 1.5) under a
-    100 W light. Cycles shows the panel's shadow of the light; the preview does not (as bright
-    as unshadowed: mean ratio 1.20, rel_rmse 0.485 at N = 9). Visibility ends at the first
-    light surface a ray meets (core/light_surfaces.py), so making the panel's faces occluders
-    too changes nothing: a ray toward the panel ends on it, and that one visibility serves the
-    light behind it as well. Its shadow needs a transfer of its own (not built: issue 17)."""
-    row = measure("emitter", orders=(9,), extra_occluders=True)["rows"][0]
-    assert abs(row["shadowed"] - row["unshadowed"]) < 1e-9      # nothing but the floor is an occluder
-    assert 1.1 < row["mean_ratio"] < 1.3, row                     # the missing shadow: measured 1.20
-    assert row["shadowed"] < 0.6, row                             # measured 0.485
-    assert abs(row["emitters_occlude"] - row["shadowed"]) < 1e-9, row   # the panel's faces end at its surface
+def test_an_emitter_between_a_light_and_the_floor_shadows_it_in_the_preview():
+    """A dim emissive panel (strength 1.5) under a 100 W light: Cycles shows the panel's shadow
+    of the light. The panel's faces are geometry (LightSet.occludes): the floor's rays that end
+    on it carry the through rows, and the light behind it is taken off them (core/bake.py,
+    "emitters in front of lamps"). Measured: 0.088 (mean ratio 0.990) at N = 9, 0.064 (1.028)
+    at N = 13; with the panel hiding nothing it was 0.485 (1.20). The ray noise (two seeds)
+    is 1.5-1.9 %: the through rows' Monte Carlo error, times a light 20 x the panel's."""
+    rows = measure("emitter", orders=(9, 13))["rows"]
+    for row, bound in zip(rows, (0.10, 0.08)):
+        assert row["shadowed"] <= math.hypot(bound, 1.3 * row["sigma"]), row
+        assert abs(row["mean_ratio"] - 1) <= 0.05, row
+        assert row["shadowed"] < 0.25 * row["unshadowed"], row     # the shadow is there
+        assert row["rays_noise"] <= RAY_NOISE, row

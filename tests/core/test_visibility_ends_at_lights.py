@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from oracle.meshes import icosphere, sheet
-from oracle.sh import sh_basis
+from oracle.plane_visibility import (CEILING, FLOOR_POINTS, ORDER, RAYS, TOL, UP, ceiling_blocks, ceiling_mesh,
+                                     hits_square, panel, quadrature_transfer)
 from shgrad_addon.core import InvalidInputError, InvalidTypeError, LightSet, Receivers, plan_scene
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs
 from shgrad_addon.core.light_surfaces import LightSurfaces
@@ -20,56 +21,8 @@ from shgrad_addon.core.lights import Spheres
 from shgrad_addon.core.shadow import LightEnds, OcclusionScene, ShadowedTransferCache, shadowed_transfer_vectors
 from shgrad_addon.core.transfer import diffuse_transfer_vectors
 
-CEILING = 2.0
-ORDER = 4
-
-
-def ceiling_mesh(x1=1.0, z=CEILING):
-    v, t, _ = sheet(z, -1.0, x1, -1.0, 1.0, 8, False)
-    return v, t.astype(np.int32)
-
-
-def panel(z, half=0.3, facing_down=True, two_sided=False, x=0.0):
-    sq = np.array([[x - half, -half, z], [x - half, half, z], [x + half, half, z], [x + half, -half, z]])
-    if not facing_down:   # (as listed, counter-clockwise seen from below: it faces down)
-        sq = sq[::-1]
-    return LightSet.from_polygons(sq, [4], [[5.0, 5.0, 5.0]], two_sided=two_sided)
-
-
 def ends_of(lights, *args):
     return LightEnds.of(LightSurfaces.of(lights, *args))
-
-
-def quadrature_transfer(x, visible, order=ORDER, n=600):
-    """(1/pi) int Y_i V max(0, w.z) dw over the upper hemisphere: cosine-weighted midpoint rule
-    in (u1, u2) (w = (sqrt(u1) cos 2 pi u2, sqrt(u1) sin 2 pi u2, sqrt(1 - u1)))."""
-    u = (np.arange(n) + 0.5) / n
-    u1, u2 = np.meshgrid(u, u, indexing="ij")
-    r = np.sqrt(u1.ravel())
-    w = np.c_[r * np.cos(2 * np.pi * u2.ravel()), r * np.sin(2 * np.pi * u2.ravel()), np.sqrt(1 - u1.ravel())]
-    V = visible(x, w).astype(np.float64)
-    return (sh_basis(order, w) * V[:, None]).mean(axis=0)
-
-
-def hits_square(x, w, z, half, cx=0.0):
-    """Does the ray x + t w (upward) cross the plane z inside |x - cx|, |y| <= half?"""
-    t = (z - x[2]) / w[:, 2]
-    p = x[None, :2] + t[:, None] * w[:, :2]
-    return (np.abs(p[:, 0] - cx) <= half) & (np.abs(p[:, 1]) <= half)
-
-
-def ceiling_blocks(x, w, x1=1.0):
-    t = (CEILING - x[2]) / w[:, 2]
-    p = x[None, :2] + t[:, None] * w[:, :2]
-    return (p[:, 0] >= -1.0) & (p[:, 0] <= x1) & (np.abs(p[:, 1]) <= 1.0)
-
-
-FLOOR_POINTS = np.array([[0.0, 0.0, 0.0], [0.35, -0.2, 0.0], [-0.6, 0.5, 0.0], [0.8, 0.8, 0.0]])
-UP = np.tile([0.0, 0.0, 1.0], (len(FLOOR_POINTS), 1))
-RAYS = 8192
-# stratified estimator: RMS of the visible fraction <= 0.6 R^-3/4 (core/shadow.py); every
-# coefficient's error is at most sqrt(2l+1) times Y00's share; 4 x that bound
-TOL = 4 * 0.6 * RAYS ** -0.75 * math.sqrt(2 * ORDER - 1) * 0.5 / math.sqrt(math.pi)
 
 
 @pytest.mark.parametrize("z", [1.9, CEILING], ids=["panel-under-the-ceiling", "flush-mounted"])
@@ -204,8 +157,10 @@ def _random_lights(rng, n_poly, n_sph):
         z = rng.choice([1.9, CEILING, 1.2])
         h = rng.uniform(0.05, 0.3)
         P.append(np.array([[x - h, y - h, z], [x - h, y + h, z], [x + h, y + h, z], [x + h, y - h, z]]))
+    # a third of them emitting faces of meshes (they hide the others: the cache's through rows)
     ls = LightSet.from_polygons(np.concatenate(P) if P else np.zeros((0, 3)), [4] * n_poly,
-                                np.full((n_poly, 3), 3.0), two_sided=rng.random(n_poly) < 0.3)
+                                np.full((n_poly, 3), 3.0), two_sided=rng.random(n_poly) < 0.3,
+                                occludes=rng.random(n_poly) < 0.35)
     if n_sph:
         ls = ls.with_spheres(Spheres.of(np.c_[rng.uniform(-0.8, 0.8, (n_sph, 2)), rng.uniform(0.3, 1.8, n_sph)],
                                         rng.uniform(0.02, 0.2, n_sph), np.full((n_sph, 3), 2.0)))
@@ -220,7 +175,8 @@ def _edit(rng, ls):
         i = int(rng.integers(P))
         v = ls.vertices.copy()
         v[4 * i:4 * i + 4] += rng.normal(0, 0.2, 3) * [1, 1, 0.2]
-        return LightSet.from_polygons(v, ls.counts, ls.radiance, ls.two_sided, spheres=ls.spheres)
+        return LightSet.from_polygons(v, ls.counts, ls.radiance, ls.two_sided, spheres=ls.spheres,
+                                      occludes=ls.occludes)
     if kind == 1:                             # add a polygon
         return LightSet.concatenate(ls, _random_lights(rng, 1, 0)).with_spheres(ls.spheres)
     if kind == 2 and P > 1:                   # delete a polygon
@@ -240,9 +196,10 @@ def _edit(rng, ls):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_after_random_light_edits_the_cache_equals_a_fresh_trace(seed):
-    """40 moves, adds and deletes of polygons and spheres: each step re-traces only the
-    receivers whose rays can meet a changed surface, and the vectors equal a fresh cache's
-    full trace of the final lights bit for bit (the same rays, the same surfaces)."""
+    """40 moves, adds and deletes of polygons (lamps' and emitting faces') and spheres: each
+    step re-traces only the receivers whose rays can meet a changed surface, and the vectors
+    and through-emitter rows equal a fresh cache's full trace of the final lights bit for bit
+    (the same rays, the same surfaces)."""
     rng = np.random.default_rng(seed)
     V, T, N = _room()
     ls = _random_lights(rng, 3, 2)
@@ -253,8 +210,12 @@ def test_after_random_light_edits_the_cache_equals_a_fresh_trace(seed):
         ls = _edit(rng, ls)
         got = cache.relight(ls)
         partial += 0 < cache.retraced < len(V)
-    fresh = ShadowedTransferCache(5, 64, seed=seed).compute(V, T, V, N, lights=ls)
+    new = ShadowedTransferCache(5, 64, seed=seed)
+    fresh = new.compute(V, T, V, N, lights=ls)
     assert np.array_equal(got, fresh)
+    assert (cache.through is None) == (new.through is None)
+    if new.through is not None:
+        assert np.array_equal(cache.through, new.through) and np.any(new.through != 0)
     assert partial >= 5, "the edits should re-trace only part of the receivers"
 
 
