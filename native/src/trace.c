@@ -114,18 +114,20 @@ typedef void (*occluded_fn)(const shg_scene *, const ray_f *, size_t, uint8_t *)
  * the nearest triangle hit from its front, the side its winding faces
  * ((v1 - v0) x (v2 - v0) . d < 0), within (tnear, tfar]; +inf when none.
  * back not NULL: hits from behind count too, and *back says whether the
- * nearest hit is one (a front hit wins a tie).
+ * nearest hit is one: a hit from behind wins only when it is nearer than
+ * every front hit by more than SHG_BACK_MARGIN (a two-sided surface's two
+ * windings may round their t an ulp apart; its front must win there).
  * Closest-hit traversal, nearest child first, pruned by the best hit so far.
  * Only the baseline build: a light scene is small, the cost is in the
  * occluders' traversal. */
+#define SHG_BACK_MARGIN 1.0009765625f /* 1 + 2^-10 */
 static float nearest_hit(const shg_scene *s, const ray_f *r, int *back) {
     ray_pre p;
     ray_prepare(r, &p);
     int32_t stack[SHG_TRACE_STACK];
     int sp = 0;
     stack[sp++] = 0;
-    float best = INFINITY;
-    int best_back = 0;
+    float front = INFINITY, behind = INFINITY;
     while (sp > 0) {
         const shg_node *n = &s->nodes[stack[--sp]];
         vf8 tmin;
@@ -153,7 +155,7 @@ static float nearest_hit(const shg_scene *s, const ray_f *r, int *back) {
             for (; lanes; lanes &= lanes - 1) {
                 const int l = shg_ctz_(lanes);
                 const float t = T[l] / D[l];
-                if (!(t <= best)) continue;
+                if (!(t < front)) continue;
                 float e1[3], e2[3];
                 for (int a = 0; a < 3; a++) {
                     e1[a] = g->v[1][a][l] - g->v[0][a][l];
@@ -162,21 +164,24 @@ static float nearest_hit(const shg_scene *s, const ray_f *r, int *back) {
                 const float facing = (e1[1] * e2[2] - e1[2] * e2[1]) * r->d[0] +
                                      (e1[2] * e2[0] - e1[0] * e2[2]) * r->d[1] +
                                      (e1[0] * e2[1] - e1[1] * e2[0]) * r->d[2];
-                if (facing < 0.0f) {
-                    best = t;
-                    best_back = 0;
-                } else if (back && t < best) {
-                    best = t;
-                    best_back = 1;
-                }
+                if (facing < 0.0f)
+                    front = t;
+                else if (back && t < behind)
+                    behind = t;
             }
-            if (best < p.tfar) p.tfar = best;
+            /* (a front hit just past a hit from behind must still be found) */
+            const float limit = behind * SHG_BACK_MARGIN < front ? behind * SHG_BACK_MARGIN : front;
+            if (limit < p.tfar) p.tfar = limit;
         }
         /* farthest pushed first: the nearest child is popped next */
         for (int j = nk - 1; j >= 0; j--) stack[sp++] = kid[j];
     }
-    if (back) *back = best_back;
-    return best;
+    if (back && behind * SHG_BACK_MARGIN < front) {
+        *back = 1;
+        return behind;
+    }
+    if (back) *back = 0;
+    return front;
 }
 
 /* Rays that meet a light surface end there: the occluders a ray can meet lie

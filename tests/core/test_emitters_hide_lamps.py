@@ -163,3 +163,21 @@ def test_after_an_edit_the_hidden_light_equals_one_derived_anew(edit):
     bake.rebuild()
     want = bake.radiance()
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * np.abs(want).max())
+
+
+def test_a_two_sided_emitter_ends_the_rays_a_two_sided_lamp_ends():
+    """Its two windings meet a ray at the same distance, to an ulp: the front must win, so
+    the rows are a two-sided lamp's bit for bit (none turned occluded by the other winding),
+    seen from either side."""
+    cv, ct = ceiling_mesh(x1=-0.5)
+    scene = OcclusionScene.from_triangles(cv, ct)
+    p = panel(EMITTER_Z, half=0.3, two_sided=True)
+    lamp = LightSet.from_polygons(p.vertices, p.counts, p.radiance, two_sided=True)
+    em = LightSet.from_polygons(p.vertices, p.counts, p.radiance, two_sided=True, occludes=True)
+    for z, nz in ((0.0, 1.0), (2.0 * EMITTER_Z, -1.0)):   # from below and from above
+        pts = FLOOR_POINTS + [0.0, 0.0, z]
+        nrm = np.tile([0.0, 0.0, nz], (len(pts), 1))
+        T_lamp, _ = traced(scene, lamp, pts, nrm, rays=4096)
+        T_em, C_em = traced(scene, em, pts, nrm, rays=4096)
+        assert np.array_equal(T_lamp, T_em)
+        assert np.all(C_em[:, 0] > 0)
