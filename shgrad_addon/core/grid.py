@@ -207,7 +207,8 @@ class SHGrid:
         finite-difference cross terms at the corners use exactly this grid's
         stencils. Interpolating it with `method` in those cells gives exactly
         `lights`' share of interpolating this grid (interpolation and
-        differences are linear in the node data)."""
+        differences are linear in the node data). The part's node data lives in a
+        buffer this grid keeps and reuses: it is valid until the next part_for call."""
         last = np.array(self.shape) - 2
         occ = np.stack(np.unravel_index(np.asarray(cells, dtype=np.int64), tuple(last + 1)), 1)
         reach = np.arange(-2, 4) if method == "hermite_fd" else np.arange(0, 2)  # corners are at +0/+1
@@ -220,8 +221,17 @@ class SHGrid:
         index = np.argwhere(want)
         slot = np.full(self.shape, -1, dtype=np.int32)
         slot[tuple(index.T)] = np.arange(index.shape[0], dtype=np.int32)
-        part = SHGrid(self.lo, self.spacing, self.shape, self.order, slot, index,
-                      np.zeros((index.shape[0], BLOCKS, block_stride(self.order))), lights, _opts=dict(self._opts))
+        # A stiff light's part near it is thousands of nodes of 8 blocks (113 MB at 7 k nodes,
+        # N = 9): fresh zeros would cost their page faults at every drag step (0.5 s there,
+        # 20 x the kernel's own time), so the pages are kept and only cleared.
+        size = index.shape[0] * BLOCKS * block_stride(self.order)
+        buf = self._cache.get("part_blocks")
+        if buf is None or buf.size < size:
+            buf = self._cache["part_blocks"] = np.zeros(size)
+        blocks = buf[:size].reshape(index.shape[0], BLOCKS, block_stride(self.order))
+        blocks.fill(0.0)
+        part = SHGrid(self.lo, self.spacing, self.shape, self.order, slot, index, blocks, lights,
+                      _opts=dict(self._opts))
         part._eval_into(part._node_blocks, lights, job)
         part._cross_stale = True
         return part
