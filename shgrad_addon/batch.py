@@ -723,6 +723,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
                 shadow_cache = bake.shadow_cache
                 fs["shadows"] = dict(rays=int(plan.shadow_rays), retraced=int(shadow_cache.retraced),
                                      message=shadow_cache.message, estimated_seconds=float(plan.shadow_seconds),
+                                     hidden_by_emitters=int(bake.hidden_by_emitters),
                                      band_limit=bake.shadow_band_error,
                                      band_limit_note=describe_band_limit(bake.shadow_band_error))
             else:
