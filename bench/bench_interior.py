@@ -12,7 +12,9 @@ slab keeps its ceiling or wall out of its way). Stages, timed in one run:
     settle_visibility() + shade (what its worker and timer do once edits pause);
   - the same final lights through a fresh cache (a full re-trace), for the ratio, and the check
     that the settled rows equal it bit for bit.
-Memory added by where the rays end: the light surfaces and slabs (their scenes' triangles).
+Memory added by where the rays end: the light surfaces and slabs (their scenes' triangles), and
+every ray's outcome (2 bits a ray), which lets a settle re-trace only the rays that meet a moved
+light's old or new surface.
 
 usage: python bench/bench_interior.py [--receivers N] [--smoke]
 """
@@ -110,8 +112,8 @@ def main():
     print(f"{len(rec)} receivers, {len(tris)} occluder triangles, {len(ls)} lights; order {plan.order}, "
           f"{plan.shadow_rays} rays; plan {t1 - t0:.2f} s, bake (trace + grid) {t2 - t1:.2f} s; "
           f"rays end at {tri_ends} light-surface and slab triangles (mounted lights: "
-          f"{ends.mounts.n_triangles // 2 if ends.mounts else 0}), {tri_ends * 9 * 8 / 1024:.1f} KiB of vertices",
-          flush=True)
+          f"{ends.mounts.n_triangles // 2 if ends.mounts else 0}), {tri_ends * 9 * 8 / 1024:.1f} KiB of vertices; "
+          f"ray outcomes {cache.codes.nbytes / 2**20:.1f} MiB", flush=True)
     rng = np.random.default_rng(3)
     steps, settles, changed, kinds = [], [], [], []
     state = dict(panel_x=2.0, strip_y=1.0, disk=(3.0, 2.2, 1.6))
@@ -144,7 +146,7 @@ def main():
     drag = np.array(kinds) != "disk"
     print(f"drag steps (visibility kept): median {np.median(st[drag]):.1f} ms (p90 {np.percentile(st[drag], 90):.1f}, "
           f"max {st[drag].max():.1f}); jumps median {np.median(st[~drag]):.1f} ms", flush=True)
-    print(f"settle after each drag or jump (re-trace of the receivers whose rays can meet a moved surface, "
+    print(f"settle after each drag or jump (re-trace of the rays that can meet a moved surface, "
           f"then shade): median {np.median(se):.0f} ms (max {se.max():.0f}); rows changed median "
           f"{int(np.median(changed))} of {len(rec)}; a full re-trace of the final lights {full * 1e3:.0f} ms: "
           f"settle / full re-trace {np.median(se) / (full * 1e3):.2f}", flush=True)

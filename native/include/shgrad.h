@@ -507,7 +507,31 @@ typedef struct shg_light_ends {
 shg_status shg_shadowed_transfer(const shg_scene *scene, const shg_light_ends *ends, const double *positions,
                                  const double *normals, size_t n_points, int n_bands, int rays_per_point,
                                  uint64_t seed, double offset_scale, double *transfer_out, double *through_out,
-                                 int n_threads, shg_job *job);
+                                 uint8_t *codes_out, int n_threads, shg_job *job);
+
+/*
+ * codes_out (NULL: not wanted) above: each ray's outcome, 2 bits a ray (0
+ * occluded, 1 visible, 2 visible through an emitter; ray k in bits 2(k%4) of
+ * byte k/4), (rays_per_point + 3) / 4 bytes a receiver.
+ *
+ * shg_shadowed_transfer_update: the rows shg_shadowed_transfer gives for
+ * `ends`, from the rows and codes of an earlier call with the same scene,
+ * receivers, bands, rays, seed and offset whose ends differed only inside the
+ * n_boxes boxes (lo xyz, hi xyz): only the rays that meet a box (from x itself,
+ * as shg_transfer_rays_meet_boxes tests them; every ray of a receiver inside
+ * one) are traced again, and a receiver any of whose rays changed outcome gets
+ * its rows summed anew from its codes: the same bits as a fresh call.
+ * transfer_inout, through_inout (NULL when the earlier call had none) and
+ * codes_inout are updated in place; changed_out[p]: 0 where no ray of p met
+ * a box, 1 where some did but none changed outcome, 2 where one changed (its
+ * rows summed anew). On error or cancel they may be partly updated: pass
+ * copies.
+ */
+shg_status shg_shadowed_transfer_update(const shg_scene *scene, const shg_light_ends *ends, const double *positions,
+                                        const double *normals, size_t n_points, int n_bands, int rays_per_point,
+                                        uint64_t seed, double offset_scale, const double *boxes, size_t n_boxes,
+                                        double *transfer_inout, double *through_inout, uint8_t *codes_inout,
+                                        uint8_t *changed_out, int n_threads, shg_job *job);
 
 /*
  * For incremental updates: mask_out[p] = 1 when one of the rays that

@@ -809,15 +809,16 @@ done:
 static PyObject *py_shadowed_transfer(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
     static char *kwlist[] = {"scene", "positions", "normals", "order", "rays", "seed", "offset_scale", "transfer",
-                             "threads", "job", "surfaces", "mounts", "mount_backs", "emitters", "through", NULL};
+                             "threads", "job", "surfaces", "mounts", "mount_backs", "emitters", "through", "codes",
+                             "boxes", "changed", NULL};
     PyObject *ocap, *op, *on, *ot, *ojob = Py_None, *oends[4] = {Py_None, Py_None, Py_None, Py_None};
-    PyObject *othrough = Py_None;
+    PyObject *othrough = Py_None, *ocodes = Py_None, *oboxes = Py_None, *ochanged = Py_None;
     int order, rays, threads = 0;
     unsigned long long seed;
     double offset_scale;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOiiKdO|iOOOOOO:shadowed_transfer", kwlist, &ocap, &op, &on,
-                                     &order, &rays, &seed, &offset_scale, &ot, &threads, &ojob, &oends[0],
-                                     &oends[1], &oends[2], &oends[3], &othrough))
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOiiKdO|iOOOOOOOOO:shadowed_transfer", kwlist, &ocap, &op,
+                                     &on, &order, &rays, &seed, &offset_scale, &ot, &threads, &ojob, &oends[0],
+                                     &oends[1], &oends[2], &oends[3], &othrough, &ocodes, &oboxes, &ochanged))
         return NULL;
     shg_scene *scene = get_scene(ocap);
     shg_job *job;
@@ -830,19 +831,39 @@ static PyObject *py_shadowed_transfer(PyObject *mod, PyObject *args, PyObject *k
         PyErr_Format(PyExc_ValueError, "order must be the number of SH bands, 1..%d (got %d)", SHG_MAX_BANDS, order);
         return NULL;
     }
-    held_buffer p = {0}, n = {0}, t = {0}, c = {0};
+    if (rays < 1) { /* (the native call checks the upper bound) */
+        PyErr_Format(PyExc_ValueError, "rays must be at least 1 (got %d)", rays);
+        return NULL;
+    }
+    /* changed given: an update (shg_shadowed_transfer_update) of transfer, through and codes */
+    const int update = ochanged != Py_None;
+    if (update && (ocodes == Py_None || oboxes == Py_None)) {
+        PyErr_SetString(PyExc_ValueError, "an update (changed=) needs codes= and boxes=");
+        return NULL;
+    }
+    held_buffer p = {0}, n = {0}, t = {0}, c = {0}, k = {0}, b = {0}, ch = {0};
     PyObject *result = NULL;
-    const Py_ssize_t s3[2] = {-1, 3};
+    const Py_ssize_t s3[2] = {-1, 3}, s6[2] = {-1, 6};
     if (get_array(op, "positions", 'd', 2, s3, 0, &p)) goto done;
     const Py_ssize_t M = p.view.shape[0];
-    const Py_ssize_t sn[2] = {M, 3}, st[2] = {M, (Py_ssize_t)order * order};
+    const Py_ssize_t sn[2] = {M, 3}, st[2] = {M, (Py_ssize_t)order * order}, sk[2] = {M, ((Py_ssize_t)rays + 3) / 4};
+    const Py_ssize_t s1[1] = {M};
     if (get_array(on, "normals", 'd', 2, sn, 0, &n) || get_array(ot, "transfer", 'd', 2, st, 1, &t) ||
-        (othrough != Py_None && get_array(othrough, "through", 'd', 2, st, 1, &c)))
+        (othrough != Py_None && get_array(othrough, "through", 'd', 2, st, 1, &c)) ||
+        (ocodes != Py_None && get_array(ocodes, "codes", 'B', 2, sk, 1, &k)) ||
+        (update && (get_array(oboxes, "boxes", 'd', 2, s6, 0, &b) || get_array(ochanged, "changed", 'B', 1, s1, 1, &ch))))
         goto done;
     shg_status status;
     Py_BEGIN_ALLOW_THREADS
-    status = shg_shadowed_transfer(scene, &ends, p.view.buf, n.view.buf, (size_t)M, order, rays, (uint64_t)seed,
-                                   offset_scale, t.view.buf, c.held ? c.view.buf : NULL, threads, job);
+    if (update)
+        status = shg_shadowed_transfer_update(scene, &ends, p.view.buf, n.view.buf, (size_t)M, order, rays,
+                                              (uint64_t)seed, offset_scale, b.view.buf, (size_t)b.view.shape[0],
+                                              t.view.buf, c.held ? c.view.buf : NULL, k.view.buf, ch.view.buf,
+                                              threads, job);
+    else
+        status = shg_shadowed_transfer(scene, &ends, p.view.buf, n.view.buf, (size_t)M, order, rays, (uint64_t)seed,
+                                       offset_scale, t.view.buf, c.held ? c.view.buf : NULL,
+                                       k.held ? k.view.buf : NULL, threads, job);
     Py_END_ALLOW_THREADS
     if (status != SHG_OK) {
         raise_status(status);
@@ -850,7 +871,7 @@ static PyObject *py_shadowed_transfer(PyObject *mod, PyObject *args, PyObject *k
     }
     result = Py_NewRef(Py_None);
 done:
-    release(&p); release(&n); release(&t); release(&c);
+    release(&p); release(&n); release(&t); release(&c); release(&k); release(&b); release(&ch);
     return result;
 }
 

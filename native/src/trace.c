@@ -486,6 +486,11 @@ typedef struct transfer_ctx {
     double offset_scale;
     double *out;
     double *through_out;  /* NULL: not wanted */
+    uint8_t *codes;       /* per-ray outcomes, code_stride bytes a receiver (NULL: not wanted) */
+    size_t code_stride;
+    const double *boxes;  /* update_point: where the ends changed */
+    size_t n_boxes;
+    uint8_t *changed;     /* update_point's output; NULL: a full trace (transfer_point) */
     point_set ps;
     sh_table sh;
     uint8_t *hit_scratch; /* 2 R bytes per worker (hit, through an emitter) */
@@ -592,44 +597,56 @@ static void ends_batch(transfer_ctx *c, const ray_f *rays, int nb, const float o
     }
 }
 
-static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, uint8_t *through, double *dirs, double *y) {
-    const int R = c->ps.R, nc = c->N * c->N;
-    const double *x = c->x + 3 * i;
-    double *T = c->out + (size_t)nc * i;
+/* A receiver's frame and its ray origins in every scene's frame. */
+typedef struct receiver_rays {
     double n[3], t1[3], t2[3], s1;
-    receiver_frame(c->n + 3 * i, c->seed, x, n, t1, t2, &s1); /* normals validated non-zero */
+    float o[3], ol[3], om[3], ob[3], oe[3];
+} receiver_rays;
+
+static void receiver_setup(const transfer_ctx *c, size_t i, receiver_rays *rr) {
+    const double *x = c->x + 3 * i;
+    receiver_frame(c->n + 3 * i, c->seed, x, rr->n, rr->t1, rr->t2, &rr->s1); /* normals validated non-zero */
     const double delta = receiver_offset(c->scene, x, c->offset_scale);
-    const shg_scene *ls = c->ends.surfaces, *ms = c->ends.mounts, *mb = c->ends.mount_backs;
-    const shg_scene *es = c->ends.emitters;
-    float o[3], ol[3] = {0}, om[3] = {0}, ob[3] = {0}, oe[3] = {0};
-    origin_in(c->scene, x, delta, n, o);
-    if (ls) origin_in(ls, x, delta, n, ol);
-    if (es) origin_in(es, x, delta, n, oe);
-    if (ms) {
-        origin_in(ms, x, delta, n, om);
-        origin_in(mb, x, delta, n, ob);
+    memset(rr->ol, 0, sizeof rr->ol);
+    memset(rr->om, 0, sizeof rr->om);
+    memset(rr->ob, 0, sizeof rr->ob);
+    memset(rr->oe, 0, sizeof rr->oe);
+    origin_in(c->scene, x, delta, rr->n, rr->o);
+    if (c->ends.surfaces) origin_in(c->ends.surfaces, x, delta, rr->n, rr->ol);
+    if (c->ends.emitters) origin_in(c->ends.emitters, x, delta, rr->n, rr->oe);
+    if (c->ends.mounts) {
+        origin_in(c->ends.mounts, x, delta, rr->n, rr->om);
+        origin_in(c->ends.mount_backs, x, delta, rr->n, rr->ob);
     }
-    memset(through, 0, (size_t)R);
+}
+
+/* Visibility (hit: 1 occluded) and through-emitter flags of nb rays of directions dirs
+ * (3 doubles each) from the receiver of rr, wherever the rays end. */
+static void trace_rays(transfer_ctx *c, const receiver_rays *rr, const double *dirs, int nb, uint8_t *hit,
+                       uint8_t *through) {
     ray_f rays[SHG_RAY_BATCH];
-    for (int b = 0; b < R; b += SHG_RAY_BATCH) {
-        const int nb = R - b < SHG_RAY_BATCH ? R - b : SHG_RAY_BATCH;
-        for (int j = 0; j < nb; j++) {
-            double *d = dirs + 3 * (b + j);
-            receiver_direction(&c->ps, b + j, s1, n, t1, t2, d);
-            ray_f *r = &rays[j];
-            for (int a = 0; a < 3; a++) {
-                r->o[a] = o[a];
-                r->d[a] = (float)d[a];
-            }
-            r->tnear = 0.0f;
-            r->tfar = INFINITY;
+    for (int j = 0; j < nb; j++) {
+        ray_f *r = &rays[j];
+        for (int a = 0; a < 3; a++) {
+            r->o[a] = rr->o[a];
+            r->d[a] = (float)dirs[3 * j + a];
         }
-        if (!ls && !ms && !es) {
-            c->occluded(c->scene, rays, (size_t)nb, hit + b);
-            continue;
-        }
-        ends_batch(c, rays, nb, ol, om, ob, oe, hit + b, through + b);
+        r->tnear = 0.0f;
+        r->tfar = INFINITY;
     }
+    if (!c->ends.surfaces && !c->ends.mounts && !c->ends.emitters) {
+        c->occluded(c->scene, rays, (size_t)nb, hit);
+        memset(through, 0, (size_t)nb);
+        return;
+    }
+    ends_batch(c, rays, nb, rr->ol, rr->om, rr->ob, rr->oe, hit, through);
+}
+
+/* The rows of receiver i from its rays' outcomes. */
+static void rows_from_rays(transfer_ctx *c, size_t i, const receiver_rays *rr, const uint8_t *hit,
+                           const uint8_t *through, const double *dirs, double *y) {
+    const int R = c->ps.R, nc = c->N * c->N;
+    double *T = c->out + (size_t)nc * i;
     int n_hit = 0;
     for (int k = 0; k < R; k++) n_hit += hit[k];
     /* With cosine-weighted directions, pdf = cos/pi, so
@@ -648,7 +665,7 @@ static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, uint8_t *thr
     if (sum_visible) {
         for (int j = 0; j < nc; j++) T[j] *= inv;
     } else {
-        sh_basis(&c->sh, n, y);
+        sh_basis(&c->sh, rr->n, y);
         for (int l = 0; l < c->N; l++)
             for (int j = l * l; j < (l + 1) * (l + 1); j++) T[j] = c->sh.lambda_over_pi[l] * y[j] - T[j] * inv;
     }
@@ -664,6 +681,96 @@ static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, uint8_t *thr
     }
 }
 
+/* A ray's outcome as 2 bits: 0 occluded, 1 visible, 2 visible through an emitter. */
+static uint8_t ray_code(uint8_t hit, uint8_t through) { return hit ? 0 : (through ? 2 : 1); }
+
+static void store_codes(uint8_t *codes, const uint8_t *hit, const uint8_t *through, int R) {
+    memset(codes, 0, (size_t)(R + 3) / 4);
+    for (int k = 0; k < R; k++) codes[k >> 2] |= (uint8_t)(ray_code(hit[k], through[k]) << (2 * (k & 3)));
+}
+
+static void transfer_point(transfer_ctx *c, size_t i, uint8_t *hit, uint8_t *through, double *dirs, double *y) {
+    const int R = c->ps.R;
+    receiver_rays rr;
+    receiver_setup(c, i, &rr);
+    for (int k = 0; k < R; k++) receiver_direction(&c->ps, k, rr.s1, rr.n, rr.t1, rr.t2, dirs + 3 * k);
+    for (int b = 0; b < R; b += SHG_RAY_BATCH) {
+        const int nb = R - b < SHG_RAY_BATCH ? R - b : SHG_RAY_BATCH;
+        trace_rays(c, &rr, dirs + 3 * b, nb, hit + b, through + b);
+    }
+    rows_from_rays(c, i, &rr, hit, through, dirs, y);
+    if (c->codes) store_codes(c->codes + (size_t)c->code_stride * i, hit, through, R);
+}
+
+/* Does the ray o + t d, t >= 0, meet the box b (lo xyz, hi xyz)? Slabs, with a relative slack. */
+static int ray_meets_box(const double o[3], const double d[3], const double *b) {
+    double t0 = 0.0, t1 = INFINITY;
+    for (int a = 0; a < 3; a++) {
+        if (d[a] == 0.0) {
+            if (o[a] < b[a] || o[a] > b[3 + a]) return 0;
+            continue;
+        }
+        const double inv = 1.0 / d[a];
+        double ta = (b[a] - o[a]) * inv, tb = (b[3 + a] - o[a]) * inv;
+        if (ta > tb) { const double s = ta; ta = tb; tb = s; }
+        if (ta > t0) t0 = ta;
+        if (tb < t1) t1 = tb;
+        if (t0 > t1 * (1.0 + 1e-9)) return 0;
+    }
+    return 1;
+}
+
+/* Incremental (shg_shadowed_transfer_update): only the rays that meet a box are traced
+ * again; a receiver any of whose rays changed outcome gets its rows summed anew. */
+static void update_point(transfer_ctx *c, size_t i, uint8_t *hit, uint8_t *through, double *dirs, double *y) {
+    const int R = c->ps.R;
+    const double *x = c->x + 3 * i;
+    receiver_rays rr;
+    receiver_setup(c, i, &rr);
+    int inside = 0;
+    for (size_t b = 0; b < c->n_boxes && !inside; b++) {
+        const double *bx = c->boxes + 6 * b;
+        int in = 1;
+        for (int a = 0; a < 3; a++) in &= x[a] >= bx[a] && x[a] <= bx[3 + a];
+        inside = in;
+    }
+    /* candidates first, packed at the front of dirs (their index in pick) */
+    int pick[SHG_RAY_BATCH], n_pick = 0, changed = 0, traced = 0;
+    double cand[3 * SHG_RAY_BATCH];
+    uint8_t h[SHG_RAY_BATCH], t[SHG_RAY_BATCH];
+    uint8_t *codes = c->codes + (size_t)c->code_stride * i;
+    for (int k = 0; k < R; k++) {
+        double *d = dirs + 3 * k;
+        receiver_direction(&c->ps, k, rr.s1, rr.n, rr.t1, rr.t2, d);
+        int meets = inside;
+        for (size_t b = 0; b < c->n_boxes && !meets; b++) meets = ray_meets_box(x, d, c->boxes + 6 * b);
+        if (meets) {
+            memcpy(cand + 3 * n_pick, d, 3 * sizeof(double));
+            pick[n_pick++] = k;
+        }
+        if (n_pick == SHG_RAY_BATCH || (k == R - 1 && n_pick)) {
+            trace_rays(c, &rr, cand, n_pick, h, t);
+            traced = 1;
+            for (int j = 0; j < n_pick; j++) {
+                const int r = pick[j], sh = 2 * (r & 3);
+                const uint8_t now = ray_code(h[j], t[j]);
+                if (((codes[r >> 2] >> sh) & 3) == now) continue;
+                codes[r >> 2] = (uint8_t)((codes[r >> 2] & ~(3 << sh)) | (now << sh));
+                changed = 1;
+            }
+            n_pick = 0;
+        }
+    }
+    c->changed[i] = (uint8_t)(changed ? 2 : traced);
+    if (!changed) return;
+    for (int k = 0; k < R; k++) {
+        const int code = (codes[k >> 2] >> (2 * (k & 3))) & 3;
+        hit[k] = code == 0;
+        through[k] = code == 2;
+    }
+    rows_from_rays(c, i, &rr, hit, through, dirs, y);
+}
+
 static void transfer_worker(void *arg, int worker) {
     transfer_ctx *c = arg;
     const int R = c->ps.R;
@@ -677,7 +784,8 @@ static void transfer_worker(void *arg, int worker) {
         if ((size_t)k >= c->n_chunks) return;
         const size_t first = (size_t)k * SHG_TRANSFER_CHUNK;
         const size_t last = first + SHG_TRANSFER_CHUNK > c->n_points ? c->n_points : first + SHG_TRANSFER_CHUNK;
-        for (size_t i = first; i < last; i++) transfer_point(c, i, hit, through, dirs, y);
+            for (size_t i = first; i < last; i++)
+            (c->changed ? update_point : transfer_point)(c, i, hit, through, dirs, y);
         if (c->job) shg_atomic_add64(&c->job->progress, (int64_t)(last - first));
     }
 }
@@ -700,10 +808,10 @@ static shg_status check_receivers(const double *positions, const double *normals
     return SHG_OK;
 }
 
-shg_status shg_shadowed_transfer(const shg_scene *scene, const shg_light_ends *ends, const double *positions,
-                                 const double *normals, size_t n_points, int n_bands, int rays_per_point,
-                                 uint64_t seed, double offset_scale, double *transfer_out, double *through_out,
-                                 int n_threads, shg_job *job) {
+/* Validates and runs c (its outputs and mode set by the caller) over the receivers. */
+static shg_status run_transfer(transfer_ctx *c, const shg_scene *scene, const shg_light_ends *ends,
+                               const double *positions, const double *normals, size_t n_points, int n_bands,
+                               int rays_per_point, uint64_t seed, double offset_scale, int n_threads, shg_job *job) {
     if (!scene) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "scene is NULL");
     if (ends && !ends->mounts != !ends->mount_backs)
         return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "mounts and mount_backs must be given together");
@@ -715,40 +823,81 @@ shg_status shg_shadowed_transfer(const shg_scene *scene, const shg_light_ends *e
                          SHG_MAX_RAYS_PER_POINT);
     if (!(offset_scale >= 0) || !(offset_scale <= 1e6))
         return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "offset_scale %g is out of range 0..1e6", offset_scale);
-    if (n_points && !transfer_out) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "transfer_out is NULL");
+    if (n_points && !c->out) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "transfer_out is NULL");
     shg_status st = check_receivers(positions, normals, n_points);
     if (st != SHG_OK) return st;
     if (shg_job_begin_(job, n_points) != SHG_OK) return SHG_ERR_CANCELLED;
     if (n_points == 0) return SHG_OK;
-    transfer_ctx c;
-    memset(&c, 0, sizeof c);
-    c.scene = scene;
-    if (ends) c.ends = *ends;
-    c.x = positions;
-    c.n = normals;
-    c.n_points = n_points;
-    c.n_chunks = (n_points + SHG_TRANSFER_CHUNK - 1) / SHG_TRANSFER_CHUNK;
-    c.N = n_bands;
-    c.seed = seed;
-    c.offset_scale = offset_scale;
-    c.out = transfer_out;
-    c.through_out = through_out;
-    c.job = job;
-    c.occluded = pick_occluded();
-    sh_table_init(&c.sh, n_bands);
-    const int workers = shg_worker_count_(n_threads, c.n_chunks);
+    c->scene = scene;
+    if (ends) c->ends = *ends;
+    c->x = positions;
+    c->n = normals;
+    c->n_points = n_points;
+    c->n_chunks = (n_points + SHG_TRANSFER_CHUNK - 1) / SHG_TRANSFER_CHUNK;
+    c->N = n_bands;
+    c->seed = seed;
+    c->offset_scale = offset_scale;
+    c->code_stride = ((size_t)rays_per_point + 3) / 4;
+    c->job = job;
+    c->occluded = pick_occluded();
+    sh_table_init(&c->sh, n_bands);
+    const int workers = shg_worker_count_(n_threads, c->n_chunks);
     const size_t R = (size_t)rays_per_point;
-    c.hit_scratch = malloc((size_t)workers * 2 * ((R + 63) & ~(size_t)63));
-    c.dir_scratch = malloc((size_t)workers * 3 * R * sizeof(double));
-    c.y_scratch = malloc((size_t)workers * SHG_MAX_BANDS * SHG_MAX_BANDS * sizeof(double));
-    if (!c.hit_scratch || !c.dir_scratch || !c.y_scratch || point_set_init(&c.ps, rays_per_point)) {
-        free(c.hit_scratch); free(c.dir_scratch); free(c.y_scratch); free(c.ps.u1);
+    c->hit_scratch = malloc((size_t)workers * 2 * ((R + 63) & ~(size_t)63));
+    c->dir_scratch = malloc((size_t)workers * 3 * R * sizeof(double));
+    c->y_scratch = malloc((size_t)workers * SHG_MAX_BANDS * SHG_MAX_BANDS * sizeof(double));
+    if (!c->hit_scratch || !c->dir_scratch || !c->y_scratch || point_set_init(&c->ps, rays_per_point)) {
+        free(c->hit_scratch); free(c->dir_scratch); free(c->y_scratch); free(c->ps.u1);
         return shg_fail_(SHG_ERR_OUT_OF_MEMORY, "out of memory for %d workers of %d rays", workers, rays_per_point);
     }
-    shg_pool_run(workers, transfer_worker, &c);
-    free(c.hit_scratch); free(c.dir_scratch); free(c.y_scratch); free(c.ps.u1);
+    shg_pool_run(workers, transfer_worker, c);
+    free(c->hit_scratch); free(c->dir_scratch); free(c->y_scratch); free(c->ps.u1);
     if (job && shg_atomic_load32(&job->cancel)) return shg_fail_(SHG_ERR_CANCELLED, "cancelled");
     return SHG_OK;
+}
+
+shg_status shg_shadowed_transfer(const shg_scene *scene, const shg_light_ends *ends, const double *positions,
+                                 const double *normals, size_t n_points, int n_bands, int rays_per_point,
+                                 uint64_t seed, double offset_scale, double *transfer_out, double *through_out,
+                                 uint8_t *codes_out, int n_threads, shg_job *job) {
+    transfer_ctx c;
+    memset(&c, 0, sizeof c);
+    c.out = transfer_out;
+    c.through_out = through_out;
+    c.codes = codes_out;
+    return run_transfer(&c, scene, ends, positions, normals, n_points, n_bands, rays_per_point, seed, offset_scale,
+                        n_threads, job);
+}
+
+static shg_status check_boxes(const double *boxes, size_t n_boxes) {
+    if (n_boxes && !boxes) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "boxes is NULL");
+    for (size_t b = 0; b < n_boxes; b++)
+        for (int a = 0; a < 3; a++)
+            if (!finite_within(boxes[6 * b + a], SHG_MAX_COORD) || !finite_within(boxes[6 * b + 3 + a], SHG_MAX_COORD) ||
+                !(boxes[6 * b + a] <= boxes[6 * b + 3 + a]))
+                return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "box %zu is not finite or has lo > hi on axis %d", b, a);
+    return SHG_OK;
+}
+
+shg_status shg_shadowed_transfer_update(const shg_scene *scene, const shg_light_ends *ends, const double *positions,
+                                        const double *normals, size_t n_points, int n_bands, int rays_per_point,
+                                        uint64_t seed, double offset_scale, const double *boxes, size_t n_boxes,
+                                        double *transfer_inout, double *through_inout, uint8_t *codes_inout,
+                                        uint8_t *changed_out, int n_threads, shg_job *job) {
+    if (n_points && (!codes_inout || !changed_out))
+        return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "codes_inout and changed_out must not be NULL");
+    shg_status st = check_boxes(boxes, n_boxes);
+    if (st != SHG_OK) return st;
+    transfer_ctx c;
+    memset(&c, 0, sizeof c);
+    c.out = transfer_inout;
+    c.through_out = through_inout;
+    c.codes = codes_inout;
+    c.boxes = boxes;
+    c.n_boxes = n_boxes;
+    c.changed = changed_out;
+    return run_transfer(&c, scene, ends, positions, normals, n_points, n_bands, rays_per_point, seed, offset_scale,
+                        n_threads, job);
 }
 
 /* ------------------------------------------- which rays cross which boxes */
@@ -762,23 +911,6 @@ typedef struct boxes_ctx {
     shg_job *job;
     volatile int64_t next;
 } boxes_ctx;
-
-static int ray_meets_box(const double o[3], const double d[3], const double *b) {
-    double t0 = 0.0, t1 = INFINITY;
-    for (int a = 0; a < 3; a++) {
-        if (d[a] == 0.0) {
-            if (o[a] < b[a] || o[a] > b[3 + a]) return 0;
-            continue;
-        }
-        const double inv = 1.0 / d[a];
-        double ta = (b[a] - o[a]) * inv, tb = (b[3 + a] - o[a]) * inv;
-        if (ta > tb) { const double s = ta; ta = tb; tb = s; }
-        if (ta > t0) t0 = ta;
-        if (tb < t1) t1 = tb;
-        if (t0 > t1 * (1.0 + 1e-9)) return 0;
-    }
-    return 1;
-}
 
 static void boxes_worker(void *arg, int worker) {
     (void)worker;
@@ -818,13 +950,9 @@ shg_status shg_transfer_rays_meet_boxes(const double *positions, const double *n
         return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "rays_per_point %d is out of range 1..%d", rays_per_point,
                          SHG_MAX_RAYS_PER_POINT);
     if (n_points && !mask_out) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "mask_out is NULL");
-    if (n_boxes && !boxes) return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "boxes is NULL");
-    for (size_t b = 0; b < n_boxes; b++)
-        for (int a = 0; a < 3; a++)
-            if (!finite_within(boxes[6 * b + a], SHG_MAX_COORD) || !finite_within(boxes[6 * b + 3 + a], SHG_MAX_COORD) ||
-                !(boxes[6 * b + a] <= boxes[6 * b + 3 + a]))
-                return shg_fail_(SHG_ERR_INVALID_ARGUMENT, "box %zu is not finite or has lo > hi on axis %d", b, a);
-    shg_status st = check_receivers(positions, normals, n_points);
+    shg_status st = check_boxes(boxes, n_boxes);
+    if (st != SHG_OK) return st;
+    st = check_receivers(positions, normals, n_points);
     if (st != SHG_OK) return st;
     if (shg_job_begin_(job, n_points) != SHG_OK) return SHG_ERR_CANCELLED;
     if (n_points == 0) return SHG_OK;

@@ -127,7 +127,7 @@ static int fuzz_occlusion(int iterations, int *ok_out, int *refused_out) {
         shg_light_ends ends = {below(2) ? scene : NULL, NULL, NULL, below(2) ? scene : NULL};
         if (below(2)) ends.mounts = ends.mount_backs = scene;   /* the scene itself as light surfaces */
         st = shg_shadowed_transfer(scene, below(4) ? &ends : NULL, o, d, (size_t)M, N, R, next_u64(), off, tr,
-                                       below(2) ? th : NULL, 1 + below(3), NULL);
+                                       below(2) ? th : NULL, NULL, 1 + below(3), NULL);
         if (st == SHG_OK) {
             for (size_t k = 0; k < (size_t)M * (size_t)(N * N); k++)
                 if (!isfinite(tr[k])) { fprintf(stderr, "non-finite transfer at occlusion iteration %d\n", it); return 1; }

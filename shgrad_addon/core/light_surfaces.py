@@ -123,9 +123,9 @@ class LightSurfaces:
     A ray past a near face is visible when the first occluder it meets lies inside the slab:
     band-limited light spreads round the light, and the light's own mounting must not take
     it away there, while an occluder in front of the plane, or anything past an empty slab,
-    still shadows. parts: {key: (copies, box (6,))} per light, the key made of everything
-    it contributes (its surface, slab and gap), the box bounding it all: what an incremental
-    re-trace needs to find the receivers whose rays a moved, added or removed light can meet.
+    still shadows. parts: {key: (copies, box (6,))} per light surface and per slab, the key
+    made of its geometry (a slab's: its near face and depth), the box bounding it: what an
+    incremental re-trace needs to find the rays a moved, added or removed light can meet.
     """
     vertices: np.ndarray
     triangles: np.ndarray
@@ -157,13 +157,13 @@ class LightSurfaces:
             fan = fan_triangles([len(v)]).astype(np.int64)
             two, occ = bool(lights.two_sided[i]), bool(lights.occludes[i])
             (emit if occ else surf).add(v, np.concatenate([fan, fan[:, ::-1]]) if two else fan)
-            key, boxes = [b"e" if occ else b"p", v.tobytes(), bytes([two])], [v]
+            _count(parts, b"".join([b"e" if occ else b"p", v.tobytes(), bytes([two])]), v)
+            # (a slab is a part of its own: a light slid in its plane keeps it, and only the
+            # light's own surface, old and new, bounds what a re-trace must look at)
             for near, far, depth in slabs.get(i, ()):
                 mount.add(near, _SQUARE)
                 back.append(far)
-                key.append(near.tobytes() + np.float64(depth).tobytes())
-                boxes += [near, far]
-            _count(parts, b"".join(key), np.concatenate(boxes))
+                _count(parts, b"m" + near.tobytes() + np.float64(depth).tobytes(), np.concatenate([near, far]))
         sp = lights.spheres
         if len(sp):
             near = ~distant(sp.centres, sp.radii) & (sp.radii > 0)

@@ -176,7 +176,8 @@ class LightEnds:
 
 def shadowed_transfer_vectors(scene: OcclusionScene, positions, normals, order: int, rays: int, seed: int = 0,
                               job=None, *, threads: int | None = None, offset_scale: float = 1.0,
-                              ends: LightEnds | None = None, through: np.ndarray | None = None) -> np.ndarray:
+                              ends: LightEnds | None = None, through: np.ndarray | None = None,
+                              codes: np.ndarray | None = None) -> np.ndarray:
     """Albedo-free shadowed diffuse transfer (K, order*order), float64.
 
     rays per receiver (rays_for_tolerance picks it); seed selects the random
@@ -187,6 +188,9 @@ def shadowed_transfer_vectors(scene: OcclusionScene, positions, normals, order: 
     through: a (K, order*order) float64 array that receives the part of each row
     carried by the visible rays that end on an emitter's surface (ends.emitters):
     what those emitters hide of the other lights (zero where there are none).
+    codes: a (K, ray_code_bytes(rays)) uint8 array that receives each ray's outcome (2 bits
+    a ray: occluded, visible, visible through an emitter), what update_shadowed_transfer
+    starts from.
     job: progress in receivers, cancel() raises Cancelled and nothing is returned.
     """
     if not isinstance(scene, OcclusionScene):
@@ -197,13 +201,50 @@ def shadowed_transfer_vectors(scene: OcclusionScene, positions, normals, order: 
     p, n = _receivers(positions, normals)
     N = int(order)
     out = np.empty((p.shape[0], N * N))
-    if through is not None and not (isinstance(through, np.ndarray) and through.shape == out.shape
-                                    and through.dtype == np.float64 and through.flags.c_contiguous):
-        raise InvalidTypeError(f"through must be a C-contiguous float64 array of shape {out.shape}")
+    _check_out(through, out.shape, np.float64, "through")
+    _check_out(codes, (p.shape[0], ray_code_bytes(rays)), np.uint8, "codes")
     _native.call("shadowed_transfer", scene._handle, p, n, N, int(rays), int(seed) & (2 ** 64 - 1),
-                 float(offset_scale), out, threads=_threads(threads), job=job, through=through,
+                 float(offset_scale), out, threads=_threads(threads), job=job, through=through, codes=codes,
                  **(ends.handles() if ends is not None else {}))
     return out
+
+
+def ray_code_bytes(rays: int) -> int:
+    """Bytes of per-ray outcome codes a receiver (2 bits a ray)."""
+    return (int(rays) + 3) // 4
+
+
+def _check_out(a, shape, dtype, name) -> None:
+    if a is not None and not (isinstance(a, np.ndarray) and a.shape == tuple(shape) and a.dtype == dtype
+                              and a.flags.c_contiguous and a.flags.writeable):
+        raise InvalidTypeError(f"{name} must be a writable C-contiguous {np.dtype(dtype).name} array of shape "
+                               f"{tuple(shape)}")
+
+
+def update_shadowed_transfer(scene: OcclusionScene, positions, normals, order: int, rays: int, seed: int,
+                             boxes, vectors: np.ndarray, codes: np.ndarray, through: np.ndarray | None = None,
+                             *, ends: LightEnds | None = None, offset_scale: float = 1.0, job=None,
+                             threads: int | None = None) -> np.ndarray:
+    """Brings rows traced by shadowed_transfer_vectors (with `codes`) up to date with new ends
+    that differ from the old ones only inside `boxes` (B, 6): only the rays that meet a box are
+    traced again, and a receiver any of whose rays changed gets its rows summed anew from its
+    codes, the same bits as a fresh trace. vectors, codes and through (when traced) are updated
+    in place (on a cancel or error partly: pass copies). Returns (K,) uint8: 0 where no ray
+    met a box, 1 where some were traced again and none changed, 2 where one changed."""
+    if not isinstance(scene, OcclusionScene):
+        raise InvalidTypeError(f"scene must be an OcclusionScene, got {type(scene).__name__}")
+    _check_order_rays(order, rays)
+    p, n = _receivers(positions, normals)
+    N = int(order)
+    _check_out(vectors, (p.shape[0], N * N), np.float64, "vectors")
+    _check_out(through, (p.shape[0], N * N), np.float64, "through")
+    _check_out(codes, (p.shape[0], ray_code_bytes(rays)), np.uint8, "codes")
+    b = np.ascontiguousarray(np.asarray(boxes, dtype=np.float64).reshape(-1, 6))
+    changed = np.zeros(p.shape[0], np.uint8)
+    _native.call("shadowed_transfer", scene._handle, p, n, N, int(rays), int(seed) & (2 ** 64 - 1),
+                 float(offset_scale), vectors, threads=_threads(threads), job=job, through=through, codes=codes,
+                 boxes=b, changed=changed, **(ends.handles() if ends is not None else {}))
+    return changed
 
 
 # --------------------------------------------------------------------- cache
@@ -257,6 +298,7 @@ class ShadowedTransferCache:
         self.order, self.rays, self.seed, self.offset_scale = int(order), int(rays), int(seed), float(offset_scale)
         self.vectors = None
         self.through = None
+        self.codes = None         # (M, ray_code_bytes(rays)) uint8: every ray's outcome, for ray-level updates
         self.scene = None         # the OcclusionScene the vectors were traced against (kept for checks)
         self._pilot = None        # band_pilot of the same geometry (shadow_band_limit), made on demand
         self.ends = None          # the LightEnds the vectors end at (None: rays go to infinity)
@@ -296,33 +338,52 @@ class ShadowedTransferCache:
             return self.vectors
         ends = LightEnds.of(surfaces)
         per_obj = self._describe(objects, verts, tri, p, n) if objects is not None else None
+        N2, CB = self.order * self.order, ray_code_bytes(self.rays)
+        through = None
         if no_through:   # (no through rows to copy: every receiver traces them)
             plan, why = None, "emitters now hide other lights: their rows are traced for every receiver"
+        elif same_geometry and light_boxes is not None and self.codes is not None:
+            # the lights moved, the geometry did not: only the rays that meet a changed light
+            # surface are traced again (each receiver's ray outcomes are kept as codes)
+            out, codes = self.vectors.copy(), self.codes.copy()
+            through = self.through.copy() if wants_through else None
+            state = update_shadowed_transfer(scene, p, n, self.order, self.rays, self.seed,
+                                             self._grown(scene, p, light_boxes), out, codes, through, ends=ends,
+                                             offset_scale=self.offset_scale, job=job, threads=threads)
+            changed = np.flatnonzero(state == 2)
+            retraced = int(np.count_nonzero(state))
+            message = (f"re-traced the rays of {retraced} of {p.shape[0]} receivers that meet "
+                       f"{len(light_boxes)} moved, added or removed light surface(s); {changed.size} changed")
+            plan = False
         elif same_geometry:
             plan, why = self._light_plan(scene, p, n, light_boxes, job, threads)
         else:
             plan, why = self._incremental_plan(per_obj, scene, p, n, light_boxes, job, threads)
-        N2 = self.order * self.order
         if plan is None:
             through = np.empty((p.shape[0], N2)) if wants_through else None
+            codes = np.empty((p.shape[0], CB), np.uint8)
             out = shadowed_transfer_vectors(scene, p, n, self.order, self.rays, self.seed, job,
                                             threads=threads, offset_scale=self.offset_scale, ends=ends,
-                                            through=through)
+                                            through=through, codes=codes)
             retraced, message, changed = p.shape[0], f"full re-trace of {p.shape[0]} receivers: {why}", None
-        else:
+        elif plan is not False:
             redo, copies = plan
             out = np.empty((p.shape[0], N2))
+            codes = np.empty((p.shape[0], CB), np.uint8)
             through = np.empty((p.shape[0], N2)) if wants_through else None
             for new_sl, old_sl in copies:
                 out[new_sl] = self.vectors[old_sl]
+                codes[new_sl] = self.codes[old_sl]
                 if through is not None:
                     through[new_sl] = self.through[old_sl]
             idx = np.flatnonzero(redo)
             if idx.size:
                 part = np.empty((idx.size, N2)) if through is not None else None
+                part_codes = np.empty((idx.size, CB), np.uint8)
                 out[idx] = shadowed_transfer_vectors(scene, p[idx], n[idx], self.order, self.rays, self.seed, job,
                                                      threads=threads, offset_scale=self.offset_scale, ends=ends,
-                                                     through=part)
+                                                     through=part, codes=part_codes)
+                codes[idx] = part_codes
                 if part is not None:
                     through[idx] = part
             retraced, message = int(idx.size), f"re-traced {idx.size} of {p.shape[0]} receivers: {why}"
@@ -336,7 +397,7 @@ class ShadowedTransferCache:
                 changed = None
         # only now, with every native call done, replace the state
         self.vectors, self._key, self._objects, self.scene, self.ends = out, key, per_obj, scene, ends
-        self.through = through
+        self.through, self.codes = through, codes
         self._surfaces, self._inputs = surfaces, (verts, tri, p, n, objects)
         if changed is None or changed.size:   # (the pilot is traced through the same geometry and lights)
             self._pilot = None
@@ -424,18 +485,21 @@ class ShadowedTransferCache:
             what += f", {len(light_boxes)} light surface(s) moved, added or removed"
         return (redo, copies), what
 
-    def _rays_meet(self, scene, p, n, boxes, redo, job, threads):
-        """redo, with every receiver not in it yet whose rays meet one of `boxes` added."""
-        if not boxes.size:
-            return redo
-        # rays start delta along the normal (native offset rule); grow the boxes by
-        # twice the largest delta so the test from x itself stays conservative
+    def _grown(self, scene, p, boxes):
+        """`boxes` grown so that a ray's box test from x itself stays conservative: rays start
+        delta along the normal (native offset rule), so by twice the largest delta."""
         info = scene.info()
         c = np.asarray(info["centre"])
         extent = float(np.max(np.subtract(info["hi"], info["lo"])))
         far = max(float(np.abs(p - c).max(initial=0.0)), extent / 16)
         margin = 2 * self.offset_scale * 2.0 ** -15 * far + 1e-9 * extent
-        boxes = boxes + np.r_[[-margin] * 3, [margin] * 3]
+        return boxes + np.r_[[-margin] * 3, [margin] * 3]
+
+    def _rays_meet(self, scene, p, n, boxes, redo, job, threads):
+        """redo, with every receiver not in it yet whose rays meet one of `boxes` added."""
+        if not boxes.size:
+            return redo
+        boxes = self._grown(scene, p, boxes)
         idx = np.flatnonzero(~redo)
         if idx.size:
             mask = np.zeros(idx.size, dtype=np.uint8)

@@ -652,10 +652,10 @@ def test_a_polygon_the_lightset_refuses_names_the_object_and_face(collect_fresh,
     from shgrad_addon.blender import collect as mod
     real = mod.LightSet.from_polygons
 
-    def refuse(verts, counts, rad, two):
+    def refuse(verts, counts, rad, two, **kw):
         if len(counts) == 2:
             raise InvalidInputError("polygon 1 is not planar: vertex 2 lies 1 off its plane")
-        return real(verts, counts, rad, two)
+        return real(verts, counts, rad, two, **kw)
     monkeypatch.setattr(mod.LightSet, "from_polygons", staticmethod(refuse))
     with pytest.raises(InvalidInputError, match=r"object '(Good|Evil)' face 0: polygon 1 is not planar"):
         _collect()
