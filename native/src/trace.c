@@ -720,32 +720,84 @@ static int ray_meets_box(const double o[3], const double d[3], const double *b) 
     return 1;
 }
 
-/* Incremental (shg_shadowed_transfer_update): only the rays that meet a box are traced
+/* Flags (flag[k] = 1) the rays of a receiver that may meet box b: within the cone round the
+ * box's bounding sphere, so with sin^2(theta) = u in the band that cone spans about the
+ * normal. Only the rays of that band are made (u_k = frac((k + 1/2)/R + s1) runs through it
+ * as a run of k mod R), and each then passes the cone and the box test. Conservative: the
+ * cone and the band are widened by a margin above rounding. */
+static void flag_rays_meeting(const point_set *ps, const receiver_rays *rr, const double x[3], const double *b,
+                              uint8_t *flag) {
+    const int R = ps->R;
+    double c[3], v[3], r2 = 0.0, d2 = 0.0, vn = 0.0;
+    for (int a = 0; a < 3; a++) {
+        c[a] = 0.5 * (b[a] + b[3 + a]);
+        const double h = 0.5 * (b[3 + a] - b[a]);
+        r2 += h * h;
+        v[a] = c[a] - x[a];
+        d2 += v[a] * v[a];
+        vn += v[a] * rr->n[a];
+    }
+    const double r = sqrt(r2) * (1.0 + 1e-9) + 1e-300, d = sqrt(d2);
+    if (!(d > r * 1.000001)) { /* at or inside the sphere: every ray to the box test */
+        for (int k = 0; k < R; k++) {
+            if (flag[k]) continue;
+            double dir[3];
+            receiver_direction(ps, k, rr->s1, rr->n, rr->t1, rr->t2, dir);
+            flag[k] = (uint8_t)ray_meets_box(x, dir, b);
+        }
+        return;
+    }
+    const double alpha = asin(r / d) * (1.0 + 1e-9) + 1e-12, cos_alpha = cos(alpha);
+    const double theta = acos(fmax(-1.0, fmin(1.0, vn / d)));
+    const double lo_t = theta - alpha, hi_t = theta + alpha;
+    if (lo_t >= 0.5 * M_PI) return; /* the whole sphere below the horizon */
+    const double s_lo = lo_t <= 0.0 ? 0.0 : sin(lo_t), s_hi = hi_t >= 0.5 * M_PI ? 1.0 : sin(hi_t);
+    const double u_lo = fmax(0.0, s_lo * s_lo - 1e-12), u_hi = fmin(1.0, s_hi * s_hi + 1e-12);
+    /* the k with (k + 1/2)/R in [u_lo - s1, u_hi - s1] mod 1: from the first at or above u_lo on */
+    double start = (u_lo - rr->s1) * R - 0.5;
+    start -= floor(start / R) * R;
+    int k0 = (int)ceil(start) - 1;
+    const int count = (int)ceil((u_hi - u_lo) * R) + 3;
+    const double inv_d = 1.0 / d;
+    for (int j = 0; j < count && j < R + 2; j++) {
+        int k = k0 + j;
+        k = ((k % R) + R) % R;
+        double u = ps->u1[k] + rr->s1;
+        if (u >= 1.0) u -= 1.0;
+        if (u < u_lo || u > u_hi || flag[k]) continue;
+        double dir[3];
+        receiver_direction(ps, k, rr->s1, rr->n, rr->t1, rr->t2, dir);
+        if ((dir[0] * v[0] + dir[1] * v[1] + dir[2] * v[2]) * inv_d < cos_alpha - 1e-9) continue;
+        flag[k] = (uint8_t)ray_meets_box(x, dir, b);
+    }
+}
+
+/* Incremental (shg_shadowed_transfer_update): only the rays that may meet a box are traced
  * again; a receiver any of whose rays changed outcome gets its rows summed anew. */
 static void update_point(transfer_ctx *c, size_t i, uint8_t *hit, uint8_t *through, double *dirs, double *y) {
     const int R = c->ps.R;
     const double *x = c->x + 3 * i;
     receiver_rays rr;
     receiver_setup(c, i, &rr);
-    int inside = 0;
-    for (size_t b = 0; b < c->n_boxes && !inside; b++) {
+    uint8_t *flag = hit; /* (scratch until the rows are summed) */
+    memset(flag, 0, (size_t)R);
+    for (size_t b = 0; b < c->n_boxes; b++) {
         const double *bx = c->boxes + 6 * b;
         int in = 1;
         for (int a = 0; a < 3; a++) in &= x[a] >= bx[a] && x[a] <= bx[3 + a];
-        inside = in;
+        if (in) { /* a box round the receiver itself: every ray */
+            memset(flag, 1, (size_t)R);
+            break;
+        }
+        flag_rays_meeting(&c->ps, &rr, x, bx, flag);
     }
-    /* candidates first, packed at the front of dirs (their index in pick) */
     int pick[SHG_RAY_BATCH], n_pick = 0, changed = 0, traced = 0;
     double cand[3 * SHG_RAY_BATCH];
     uint8_t h[SHG_RAY_BATCH], t[SHG_RAY_BATCH];
     uint8_t *codes = c->codes + (size_t)c->code_stride * i;
     for (int k = 0; k < R; k++) {
-        double *d = dirs + 3 * k;
-        receiver_direction(&c->ps, k, rr.s1, rr.n, rr.t1, rr.t2, d);
-        int meets = inside;
-        for (size_t b = 0; b < c->n_boxes && !meets; b++) meets = ray_meets_box(x, d, c->boxes + 6 * b);
-        if (meets) {
-            memcpy(cand + 3 * n_pick, d, 3 * sizeof(double));
+        if (flag[k]) {
+            receiver_direction(&c->ps, k, rr.s1, rr.n, rr.t1, rr.t2, cand + 3 * n_pick);
             pick[n_pick++] = k;
         }
         if (n_pick == SHG_RAY_BATCH || (k == R - 1 && n_pick)) {
@@ -764,6 +816,7 @@ static void update_point(transfer_ctx *c, size_t i, uint8_t *hit, uint8_t *throu
     c->changed[i] = (uint8_t)(changed ? 2 : traced);
     if (!changed) return;
     for (int k = 0; k < R; k++) {
+        receiver_direction(&c->ps, k, rr.s1, rr.n, rr.t1, rr.t2, dirs + 3 * k);
         const int code = (codes[k >> 2] >> (2 * (k & 3))) & 3;
         hit[k] = code == 0;
         through[k] = code == 2;
@@ -784,7 +837,7 @@ static void transfer_worker(void *arg, int worker) {
         if ((size_t)k >= c->n_chunks) return;
         const size_t first = (size_t)k * SHG_TRANSFER_CHUNK;
         const size_t last = first + SHG_TRANSFER_CHUNK > c->n_points ? c->n_points : first + SHG_TRANSFER_CHUNK;
-            for (size_t i = first; i < last; i++)
+        for (size_t i = first; i < last; i++)
             (c->changed ? update_point : transfer_point)(c, i, hit, through, dirs, y);
         if (c->job) shg_atomic_add64(&c->job->progress, (int64_t)(last - first));
     }

@@ -292,7 +292,7 @@ class PreviewBake:
                 w = diffuse_band_weights(N, self.plan.diffuse_bands)
                 l = np.arange(N)
                 tmax = np.broadcast_to(np.abs(w) * np.sqrt((2 * l + 1) / (4 * np.pi)), (len(self._cell_keys), N))
-            amax = np.maximum.reduceat(self._albedo_sorted, self._cell_start, axis=0)   # (C, 3)
+            amax = self._amax = np.maximum.reduceat(self._albedo_sorted, self._cell_start, axis=0)   # (C, 3)
             # (1 + 1e-12): the rounding of the shading itself
             gain = self._gain = amax[:, :, None] * tmax[:, None, :] * (1 + 1e-12)
             self._corners = self.grid.cell_corner_slots(self._cell_keys)
@@ -716,14 +716,73 @@ class PreviewBake:
             self._take_through(self.shadow_cache.through, self._kept_lights(), job)
         if vectors is before:
             return 0
+        # (by comparison: the cache may have been brought up to date by a worker thread already)
         changed = np.flatnonzero(np.any(vectors != before, axis=1))
         if changed.size == 0:
             self._shadow_transfer = vectors
             return 0
-        self._take_transfer(vectors)
+        if changed.size * 4 < len(self.receivers):   # (the usual settle: a few rows)
+            self._patch_transfer(vectors, changed)
+        else:
+            self._take_transfer(vectors)
         self._mark_vertices(changed)
-        self._refresh_stiff(changed, job)
+        self._restiff_rows(changed, job)
         return int(changed.size)
+
+    def _patch_transfer(self, vectors: np.ndarray, changed: np.ndarray) -> None:
+        """_take_transfer for rows `changed` alone: their lanes in the interleaved rows, and the
+        band-norm bounds of their cells raised to cover them (a bound may stay above the rows)."""
+        self._shadow_transfer = vectors
+        nd = self.plan.diffuse_bands ** 2
+        at = self._sorted_at()[changed]
+        self._transfer_sorted[at // 8, :, at % 8] = vectors[changed, :nd]
+        gain = self.__dict__.get("_gain")
+        if gain is not None:
+            rows = vectors[changed, :nd]
+            N = self.plan.order
+            norms = np.zeros((len(changed), N))
+            for l in range(self.plan.diffuse_bands):
+                norms[:, l] = np.sqrt(np.square(rows[:, l * l:(l + 1) ** 2]).sum(axis=1))
+            cells = self._cell_positions(changed)
+            np.maximum.at(gain, cells, self._amax[cells][:, :, None] * norms[:, None, :] * (1 + 1e-12))
+        self.glossy_token = object()
+
+    def _sorted_at(self) -> np.ndarray:
+        """(M,) each receiver's place in cell order (the inverse of _cell_order)."""
+        at = self.__dict__.get("_sorted_inverse")
+        if at is None:
+            at = self._sorted_inverse = np.empty(len(self._cell_order), np.int64)
+            at[self._cell_order] = np.arange(len(self._cell_order))
+        return at
+
+    def _restiff_rows(self, changed: np.ndarray, job=None) -> None:
+        """The stiff corrections at the receivers `changed` (whose transfer rows changed), made
+        anew with their new rows: exact minus interpolated light does not depend on the rows, so
+        only those receivers' cells are evaluated again."""
+        hit = np.zeros(len(self.receivers), dtype=bool)
+        hit[changed] = True
+        kept = None
+        nd = self.plan.diffuse_bands ** 2
+        for key, entries in self.stiff.items():
+            for e, (verts, corr) in enumerate(entries):
+                sel = np.flatnonzero(hit[verts])
+                if sel.size == 0:
+                    continue
+                if kept is None:
+                    kept = self._kept_lights()
+                    index = {kept.key(i): i for i in range(kept.light_count)}
+                light = kept.one(index[key])
+                v = verts[sel]
+                pos = self.receivers.positions[v]
+                cells = np.unique(self.cell_of[v])
+                own = self.grid.part_for(light, cells, job=job, method=self.method)
+                exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
+                exact[in_plane(light, pos)] = 0.0
+                diff = exact - own.interpolate(pos, self.method)
+                new = np.einsum("ki,kic->kc", self._shadow_transfer[v, :nd], diff[:, :nd]) * self._diffuse_albedo[v]
+                self.correction[v] += new - corr[sel]
+                corr[sel] = new
+        self._mark_vertices(changed)
 
     # ------------------------------------------------------------ emitters in front of lamps
     #
@@ -813,25 +872,6 @@ class PreviewBake:
         if len(rows):
             self.glossy_correction[rows] -= cdiff
             self.glossy_correction_version += 1
-
-    def _refresh_stiff(self, changed: np.ndarray, job=None) -> None:
-        """The stiff corrections of the lights with a stiff vertex among `changed` (whose
-        transfer rows changed: the corrections are made with them), derived anew."""
-        hit = np.zeros(len(self.receivers), dtype=bool)
-        hit[changed] = True
-        stale = {key for key, entries in self.stiff.items() if any(hit[v].any() for v, _ in entries)}
-        if not stale:
-            return
-        for key in stale:
-            while self.stiff.get(key):
-                self._drop_stiff_entry(key)
-        kept = self.lights.kept(_kept_indices(self.plan, self.plan_lights, self.lights, []))
-        P = len(kept)
-        which = [i for i in range(kept.light_count) if kept.key(i) in stale]
-        poly = [i for i in which if i < P]
-        sub = kept.subset(poly).with_spheres(kept.spheres.take([i - P for i in which if i >= P]))
-        for light, cells in self._stiff_cells(sub):
-            self._add_stiff(sub.one(light), cells, job)
 
     def _corrected_rows(self) -> np.ndarray:
         """Receivers that carry a stiff correction, ascending (cached until the corrections change)."""

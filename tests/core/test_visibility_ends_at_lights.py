@@ -264,3 +264,31 @@ def test_casts_shadow_must_match_the_objects():
     rec, tris, objs = _ceiling_room()
     with pytest.raises(InvalidInputError, match="casts_shadow has 1 entries for 2 receiver objects"):
         ShadowInputs.from_receiver_mesh(rec, tris, objs, casts_shadow=[True])
+
+
+def test_an_update_traces_again_exactly_the_receivers_whose_rays_meet_a_box():
+    """update_shadowed_transfer finds the rays that may meet a box in the rays' own sample space
+    (the band of elevations the box's bounding cone spans) before the box test: the receivers
+    it traces again are exactly those shg_transfer_rays_meet_boxes finds (no ray lost to the
+    pruning), for random boxes near, around and far from random receivers; with nothing
+    changed, the rows keep their bits."""
+    from shgrad_addon.core import _native
+    from shgrad_addon.core.shadow import ray_code_bytes, update_shadowed_transfer
+
+    rng = np.random.default_rng(5)
+    V, T, N = _room()
+    scene = OcclusionScene.from_triangles(V, T)
+    p, n = np.ascontiguousarray(V[::3]), np.ascontiguousarray(N[::3])
+    rays = 128
+    codes = np.empty((len(p), ray_code_bytes(rays)), np.uint8)
+    rows = shadowed_transfer_vectors(scene, p, n, 4, rays, seed=3, codes=codes)
+    for _ in range(12):
+        c = rng.uniform([-1, -1, 0], [1, 1, 2])
+        h = rng.uniform(0.01, 0.6, 3) * (rng.random(3) < 0.8) + 1e-3
+        boxes = np.r_[c - h, c + h][None, :]
+        want = np.zeros(len(p), np.uint8)
+        _native.call("transfer_rays_meet_boxes", p, n, rays, 3, boxes, want)
+        got_rows, got_codes = rows.copy(), codes.copy()
+        state = update_shadowed_transfer(scene, p, n, 4, rays, 3, boxes, got_rows, got_codes)
+        np.testing.assert_array_equal(state >= 1, want.astype(bool))
+        assert not np.any(state == 2) and np.array_equal(got_rows, rows) and np.array_equal(got_codes, codes)
