@@ -292,3 +292,27 @@ def test_an_update_traces_again_exactly_the_receivers_whose_rays_meet_a_box():
         state = update_shadowed_transfer(scene, p, n, 4, rays, 3, boxes, got_rows, got_codes)
         np.testing.assert_array_equal(state >= 1, want.astype(bool))
         assert not np.any(state == 2) and np.array_equal(got_rows, rows) and np.array_equal(got_codes, codes)
+
+
+def test_a_settle_of_a_few_rows_shades_as_a_fresh_bake():
+    """A small free panel moved during a drag (retrace=False) changes the rows of the receivers
+    some of whose rays met it or meet it now (a few: the settle patches those rows and the
+    stiff corrections at them alone, under a low panel whose cells are stiff); the settled
+    bake then shades as a fresh bake of the moved lights with the same plan, to rounding."""
+    rec, tris, objs = _ceiling_room()
+    low = panel(0.25, half=0.35, x=-0.3)
+    lights = LightSet.concatenate(panel(1.2, half=0.05, x=0.4), low)
+    plan = plan_scene(lights, rec, 0.02, shadows=True, occluder_triangles=len(tris))
+    sh = ShadowInputs.from_receiver_mesh(rec, tris, objs)
+    bake = PreviewBake.build(plan, lights, rec, shadows=sh)
+    assert bake.stiff, "the low panel should have stiff cells"
+    bake.radiance()
+    moved = LightSet.concatenate(panel(1.2, half=0.05, x=-0.2), low)
+    bake.update(moved, retrace=False)
+    assert bake.visibility_stale
+    changed = bake.settle_visibility()
+    assert 0 < changed < len(rec) // 4, changed
+    fresh = PreviewBake.build(plan, moved, rec, shadows=sh)
+    np.testing.assert_array_equal(bake.shadow_cache.vectors, fresh.shadow_cache.vectors)
+    want = fresh.radiance()
+    np.testing.assert_allclose(bake.radiance(), want, rtol=0, atol=1e-11 * np.abs(want).max())
