@@ -74,6 +74,7 @@ class _Entry:
     rad: np.ndarray = field(default_factory=lambda: _EMPTY_V)
     two: np.ndarray = field(default_factory=lambda: _EMPTY_B)
     seen: np.ndarray = field(default_factory=lambda: _EMPTY_B)   # per polygon: drawn as an emitter
+    occ: np.ndarray = field(default_factory=lambda: _EMPTY_B)    # per polygon: a mesh face (LightSet.occludes)
     where: list = field(default_factory=list)       # per-polygon labels for error messages
     light_names: list = field(default_factory=list)  # names collect gave polygons to (0 or 1 here)
     left_out: list = field(default_factory=list)
@@ -91,7 +92,7 @@ def _signature(obj) -> tuple:
     mats = tuple(_ptr(s.material) if s.material is not None else 0 for s in obj.material_slots) \
         if obj.type in _collect.GEOMETRY_TYPES else ()
     return (obj.name, obj.type, data.as_pointer() if data is not None else 0, mats,
-            bool(obj.visible_diffuse), obj.instance_type, len(getattr(obj, "particle_systems", ())),
+            bool(obj.visible_diffuse), bool(getattr(obj, "visible_shadow", True)), obj.instance_type, len(getattr(obj, "particle_systems", ())),
             # what the preview draws of an emitter follows its camera-ray visibility (collect's light_seen)
             bool(getattr(obj, "visible_camera", True)))
 
@@ -114,7 +115,7 @@ class LightCache:
         self.world = (None, [], 0, None)     # the world's sphere, why left out, its pointer, its environment
         self.patched_objects = 0             # entries re-collected by the latest update
         self.last = "full"                   # what the latest update did: 'none', 'patch', 'full', 'scene'
-        self._flat = None                    # (verts, counts, rad, two, seen, offsets) of self.order
+        self._flat = None                    # (verts, counts, rad, two, seen, occ, offsets) of self.order
         self._meta = None                    # (light_objects, owner, where, left_out, notes) of self.order
         self._result = None
 
@@ -127,6 +128,7 @@ class LightCache:
         """Runs collect_object for one object into a fresh entry (the collector's
         material and mesh caches are shared; its output lists are swapped per object)."""
         c.l_verts, c.l_counts, c.l_rad, c.l_two, c.l_owner, c.l_where, c.l_seen = [], [], [], [], [], [], []
+        c.l_occludes = []
         c.s_centre, c.s_radius, c.s_rad, c.s_soft, c.s_cone = [], [], [], [], []
         c.light_objects, c.left_out, c.notes, c._note_set = [], [], [], set()
         c.collect_object(name, base or name, obj, M)
@@ -148,6 +150,7 @@ class LightCache:
             e.rad = np.concatenate(c.l_rad)
             e.two = np.concatenate(c.l_two)
             e.seen = np.concatenate(c.l_seen)
+            e.occ = np.concatenate(c.l_occludes)
         e.textured = any("textured" in n for n in c.notes)
         e.spheres = c.spheres()
         return e
@@ -426,13 +429,14 @@ class LightCache:
         ents = [self.entries[p] for p in self.order]
         with_lights = [e for e in ents if e.polygons]
         if not with_lights:
-            self._flat = (_EMPTY_V, _EMPTY_I, _EMPTY_V, _EMPTY_B, _EMPTY_B, {})
+            self._flat = (_EMPTY_V, _EMPTY_I, _EMPTY_V, _EMPTY_B, _EMPTY_B, _EMPTY_B, {})
             return
         verts = np.concatenate([e.verts for e in with_lights])
         counts = np.concatenate([e.counts for e in with_lights])
         rad = np.concatenate([e.rad for e in with_lights])
         two = np.concatenate([e.two for e in with_lights])
         seen = np.concatenate([e.seen for e in with_lights])
+        occ = np.concatenate([e.occ for e in with_lights])
         # offsets of each entry's polygons and vertices in the flat arrays, for splicing
         offsets, pi, vi = {}, 0, 0
         for p in self.order:
@@ -441,13 +445,13 @@ class LightCache:
                 offsets[p] = (pi, vi)
                 pi += e.polygons
                 vi += e.verts.shape[0]
-        self._flat = (verts, counts, rad, two, seen, offsets)
+        self._flat = (verts, counts, rad, two, seen, occ, offsets)
 
     def _splice(self, fresh) -> None:
         """Same-size entries changed: copy the flat arrays (LightSet freezes the ones
         it was given) and overwrite their slices. Memory copies only: no per-polygon work."""
-        verts, counts, rad, two, seen, offsets = self._flat
-        verts, rad, two, seen = verts.copy(), rad.copy(), two.copy(), seen.copy()
+        verts, counts, rad, two, seen, occ, offsets = self._flat
+        verts, rad, two, seen, occ = verts.copy(), rad.copy(), two.copy(), seen.copy(), occ.copy()
         for p, e in fresh.items():
             if not e.polygons:
                 continue
@@ -456,7 +460,8 @@ class LightCache:
             rad[pi:pi + e.polygons] = e.rad
             two[pi:pi + e.polygons] = e.two
             seen[pi:pi + e.polygons] = e.seen
-        self._flat = (verts, counts, rad, two, seen, offsets)
+            occ[pi:pi + e.polygons] = e.occ
+        self._flat = (verts, counts, rad, two, seen, occ, offsets)
 
     def _build_meta(self):
         # Names, owners, labels, left_out and notes change only with membership or
@@ -484,7 +489,7 @@ class LightCache:
             return self._result
         if self._flat is None:
             self._build_flat()
-        verts, counts, rad, two, seen, _ = self._flat
+        verts, counts, rad, two, seen, occ, _ = self._flat
         if self._meta is None:
             self._meta = self._build_meta()
         light_objects, owner, where, left_out, notes = self._meta
@@ -493,7 +498,7 @@ class LightCache:
         if len(counts) == 0:
             ls = LightSet.empty()
         else:
-            ls = _collect.light_set_of_objects(verts, counts, rad, two, owner, light_objects, where)
+            ls = _collect.light_set_of_objects(verts, counts, rad, two, owner, light_objects, where, occ)
         world_spheres, world_left, _, world_env = self.world
         spheres = ([world_spheres] if world_spheres is not None else []) + \
             [self.entries[p].spheres for p in self.order if self.entries[p].spheres is not None]

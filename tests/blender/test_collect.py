@@ -823,3 +823,16 @@ def test_cycles_emission_sampling_front_still_lights_behind(collect_fresh, tmp_p
     sc.cycles.samples = 1024     # only BSDF rays find the back side: noisier
     cs = _collect()
     _assert_matches(_render(sc, tmp_path), _floor_from_collected(cs), mean_tol=0.02, pixel_tol=0.25)
+
+
+def test_emitting_faces_occlude_as_geometry_and_area_lights_do_not(collect_fresh):
+    """Cycles: an emissive mesh face stops other lights' shadow rays, unless its object's Ray
+    Visibility > Shadow is off; a Light object stops none (LightSet.occludes)."""
+    quad("Panel", (0, 0, 1), materials=[emission(strength=3.0)])
+    hidden = quad("Unseen", (2, 0, 1), materials=[emission(strength=3.0)])
+    hidden.visible_shadow = False
+    area_light("Area", location=(0, 2, 1))
+    cs = _collect()
+    occ = {cs.light_objects[o]: bool(f) for o, f in zip(cs.light_owner, cs.lights.occludes)}
+    assert occ == {"Panel": True, "Unseen": False, "Area": False}
+    assert len(cs.lights.lamps()) == 2    # (the Area light and the face that hides nothing)

@@ -26,7 +26,7 @@ def _polygon_keys(ls):
     """One hashable key per polygon (exact bits): the set comparison is order-insensitive."""
     starts = np.concatenate([[0], np.cumsum(ls.counts)])
     return sorted((ls.vertices[starts[i]:starts[i + 1]].tobytes(), ls.radiance[i].tobytes(),
-                   bool(ls.two_sided[i])) for i in range(len(ls)))
+                   bool(ls.two_sided[i]), bool(ls.occludes[i])) for i in range(len(ls)))
 
 
 def _assert_same_as_full(result, full):
@@ -49,8 +49,8 @@ def _assert_same_as_full(result, full):
 
 def _polygon_keys_per(ls):
     starts = np.concatenate([[0], np.cumsum(ls.counts)])
-    return [(ls.vertices[starts[i]:starts[i + 1]].tobytes(), ls.radiance[i].tobytes(), bool(ls.two_sided[i]))
-            for i in range(len(ls))]
+    return [(ls.vertices[starts[i]:starts[i + 1]].tobytes(), ls.radiance[i].tobytes(), bool(ls.two_sided[i]),
+             bool(ls.occludes[i])) for i in range(len(ls))]
 
 
 class _Follower:

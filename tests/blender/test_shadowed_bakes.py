@@ -112,7 +112,18 @@ def test_a_rebake_after_a_light_move_retraces_part_and_equals_a_fresh_trace(scen
     np.testing.assert_array_equal(cache.vectors, fresh)
 
 
+def _emitters_hide_nothing():
+    """The scene's emissive quads with Ray Visibility > Shadow off: in Cycles (and the preview,
+    LightSet.occludes) they then stop no other light's shadow rays, so "nothing occludes" holds
+    (with it on they hide the Area light's band-limited spread toward them: 4 % of the floor's
+    light in the ceiling test)."""
+    for name in ("Glow0", "Glow1"):
+        bpy.data.objects[name].visible_shadow = False
+    bpy.context.view_layer.update()
+
+
 def test_a_plate_that_casts_no_shadow_leaves_the_floor_unshadowed(scene):
+    _emitters_hide_nothing()
     plain, _ = _bake(scene, False)
     bpy.data.objects["Plate"].visible_shadow = False
     bpy.context.view_layer.update()
@@ -129,6 +140,7 @@ def test_a_ceiling_behind_an_area_light_does_not_shadow_it(scene):
     as in Cycles, whose shadow rays end at the light; no warning, no advice."""
     bpy.data.objects.remove(bpy.data.objects["Plate"])
     _plate("Ceiling", z=1.6, half=2.0, down=True)         # the Area light is at z = 1.5
+    _emitters_hide_nothing()
     plain, _ = _bake(scene, False)
     shadowed, (level, text) = _bake(scene, True)
     assert level == 'INFO', text
