@@ -16,7 +16,7 @@ Memory added by where the rays end: the light surfaces and slabs (their scenes' 
 every ray's outcome (2 bits a ray), which lets a settle re-trace only the rays that meet a moved
 light's old or new surface.
 
-usage: python bench/bench_interior.py [--receivers N] [--smoke]
+usage: python bench/bench_interior.py [--receivers N] [--smoke] [--max-memory-gib G]
 """
 from __future__ import annotations
 
@@ -94,6 +94,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--receivers", type=int, default=200_000)
     ap.add_argument("--smoke", action="store_true", help="tiny sizes (CI)")
+    ap.add_argument("--max-memory-gib", type=float, default=2.0,
+                    help="the plan's memory budget (default 2: at 1.3 M receivers, N = 9 needs 3.6)")
     a = ap.parse_args()
     if a.smoke:
         a.receivers = 4000
@@ -101,7 +103,8 @@ def main():
     ls = lights()
     sh = ShadowInputs.from_receiver_mesh(rec, tris)
     t0 = time.perf_counter()
-    plan = plan_scene(ls, rec, 0.01, shadows=True, occluder_triangles=len(tris), verify_samples=0)
+    plan = plan_scene(ls, rec, 0.01, shadows=True, occluder_triangles=len(tris), verify_samples=0,
+                      max_memory=int(a.max_memory_gib * 2**30))
     t1 = time.perf_counter()
     bake = PreviewBake.build(plan, ls, rec, shadows=sh)
     out = bake.radiance()

@@ -130,14 +130,7 @@ class PreviewBake:
         verts = self._vertices_in(cells)
         if verts.size == 0:
             return
-        pos = self.receivers.positions[verts]
-        own = self.grid.part_for(light, cells, job=job, method=self.method)
-        exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
-        # a receiver in the light's own plane (a surface that emits and reflects: its own
-        # vertices) sees it edge-on and gets nothing from it; the kernel, evaluating at a point
-        # on the polygon, would give it the half-space of light just above it
-        exact[in_plane(light, pos)] = 0.0
-        diff = exact - own.interpolate(pos, self.method)
+        diff = self._exact_minus_interpolated(light, cells, verts, job)
         nd = self.plan.diffuse_bands ** 2   # (the diffuse shading's bands: the grid may carry more for glossy)
         transfer = (self._unshadowed_rows(cells, verts) if self._shadow_transfer is None
                     else self._shadow_transfer[verts, :nd])
@@ -156,6 +149,18 @@ class PreviewBake:
         if sel.any():
             self.glossy_correction[g[sel]] += diff[sel]
             self.glossy_correction_version += 1
+
+    def _exact_minus_interpolated(self, light: LightSet, cells: np.ndarray, verts: np.ndarray, job=None):
+        """(V, N*N, 3) the exact lighting coefficients of `light` at receivers `verts` minus its
+        share of the grid's interpolation there (`cells`: theirs): what a stiff correction adds."""
+        pos = self.receivers.positions[verts]
+        own = self.grid.part_for(light, cells, job=job, method=self.method)
+        exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
+        # a receiver in the light's own plane (a surface that emits and reflects: its own
+        # vertices) sees it edge-on and gets nothing from it; the kernel, evaluating at a point
+        # on the polygon, would give it the half-space of light just above it
+        exact[in_plane(light, pos)] = 0.0
+        return exact - own.interpolate(pos, self.method)
 
     _STIFF_ROWS_BYTES = 64 << 20     # what the unshadowed rows of stiff cells may keep cached
 
@@ -188,7 +193,7 @@ class PreviewBake:
         """Everything from scratch for the current lights (same grid geometry and
         field reference): exact grid, stiff pairs and their corrections."""
         self.grid.rebuild(job)
-        self._rederive_stiff(self.lights.kept(_kept_indices(self.plan, self.plan_lights, self.lights, [])), job)
+        self._rederive_stiff(self._kept_lights(), job)
 
     def _rederive_stiff(self, kept: LightSet, job=None) -> None:
         """Every stiff pair and its correction anew for the lights `kept` (the grid as it is)."""
@@ -764,21 +769,15 @@ class PreviewBake:
         kept = None
         nd = self.plan.diffuse_bands ** 2
         for key, entries in self.stiff.items():
-            for e, (verts, corr) in enumerate(entries):
+            for verts, corr in entries:
                 sel = np.flatnonzero(hit[verts])
                 if sel.size == 0:
                     continue
                 if kept is None:
                     kept = self._kept_lights()
-                    index = {kept.key(i): i for i in range(kept.light_count)}
-                light = kept.one(index[key])
+                    index = {kept.key(i): i for i in range(len(kept) + len(kept.spheres))}   # (no world)
                 v = verts[sel]
-                pos = self.receivers.positions[v]
-                cells = np.unique(self.cell_of[v])
-                own = self.grid.part_for(light, cells, job=job, method=self.method)
-                exact = sh_eval(pos, light, self.plan.order, gradients=False, job=job)
-                exact[in_plane(light, pos)] = 0.0
-                diff = exact - own.interpolate(pos, self.method)
+                diff = self._exact_minus_interpolated(kept.one(index[key]), np.unique(self.cell_of[v]), v, job)
                 new = np.einsum("ki,kic->kc", self._shadow_transfer[v, :nd], diff[:, :nd]) * self._diffuse_albedo[v]
                 self.correction[v] += new - corr[sel]
                 corr[sel] = new
