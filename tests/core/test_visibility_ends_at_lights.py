@@ -297,17 +297,20 @@ def test_an_update_traces_again_exactly_the_receivers_whose_rays_meet_a_box():
 def test_a_settle_of_a_few_rows_shades_as_a_fresh_bake():
     """A small free panel moved during a drag (retrace=False) changes the rows of the receivers
     some of whose rays met it or meet it now (a few: the settle patches those rows and the
-    stiff corrections at them alone, under a low panel whose cells are stiff); the settled
-    bake then shades as a fresh bake of the moved lights with the same plan, to rounding."""
+    stiff corrections at them alone, under a low panel whose cells are stiff, with a world
+    too); the settled bake then shades as a fresh bake of the moved lights with the same plan,
+    to rounding."""
     rec, tris, objs = _ceiling_room()
     low = panel(0.25, half=0.35, x=-0.3)
-    lights = LightSet.concatenate(panel(1.2, half=0.05, x=0.4), low)
+    world = np.zeros((4, 3))
+    world[0] = 0.3
+    lights = LightSet.concatenate(panel(1.2, half=0.05, x=0.4), low).with_environment(world)
     plan = plan_scene(lights, rec, 0.02, shadows=True, occluder_triangles=len(tris))
     sh = ShadowInputs.from_receiver_mesh(rec, tris, objs)
     bake = PreviewBake.build(plan, lights, rec, shadows=sh)
     assert bake.stiff, "the low panel should have stiff cells"
     bake.radiance()
-    moved = LightSet.concatenate(panel(1.2, half=0.05, x=-0.2), low)
+    moved = LightSet.concatenate(panel(1.2, half=0.05, x=-0.2), low).with_environment(world)
     bake.update(moved, retrace=False)
     assert bake.visibility_stale
     changed = bake.settle_visibility()
