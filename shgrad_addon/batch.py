@@ -838,8 +838,36 @@ def _compare_with_cycles(args, scene, col, camera, render_preview, preview, out,
     stats.update(samples=int(args.cycles), light_pixels_excluded=int((light_cov > 0).sum()),
                  diff_png_white_at=float(vmax), files=files,
                  whole_picture=dict(rel_rmse=whole["rel_rmse"], mean_ratio=whole["mean_ratio"],
-                                    pixels=whole["pixels"]))
+                                    pixels=whole["pixels"]),
+                 by_material=_by_material(col, camera, render_preview, preview, ref, mask))
     return stats
+
+
+def _by_material(col, camera, render_preview, preview, ref, mask) -> dict:
+    """The comparison over the pixels of each material kind (core.glossy.material_kinds): each
+    kind drawn as its own colour channel through the preview's own mesh, a pixel given to the
+    kind that covers most of it. The kinds partition the compared pixels; error_share is each
+    kind's part of the whole squared error (the shares add up to 1)."""
+    from .core.glossy import MATERIAL_KINDS, material_kinds
+    from .render.compare import compare_images
+    from .render.faces import culled_vertices
+
+    kinds = material_kinds(col.receivers)
+    onehot = np.zeros((len(kinds), 3))
+    onehot[np.arange(len(kinds)), kinds] = 1.0
+    cover = np.asarray(render_preview(camera, col.receivers.positions, col.receiver_triangles, onehot,
+                                      exposure=0.0, samples=1, culled=culled_vertices(col.receivers)), np.float64)
+    pixel_kind = np.argmax(cover[..., :3], axis=2)
+    sq = np.square(np.asarray(preview, np.float64)[..., :3] - np.asarray(ref, np.float64)[..., :3]).sum(axis=2)
+    total = float(sq[mask].sum())
+    out = {}
+    for k, name in enumerate(MATERIAL_KINDS):
+        sel = mask & (pixel_kind == k)
+        if sel.any():
+            s = compare_images(preview, ref, sel)
+            out[name] = dict(pixels=s["pixels"], rel_rmse=s["rel_rmse"], mean_ratio=s["mean_ratio"],
+                             error_share=float(sq[sel].sum()) / total if total > 0 else 0.0)
+    return out
 
 
 # --------------------------------------------------------------------------- reports
@@ -904,4 +932,10 @@ def _markdown(r: dict) -> str:
             "- compared pixels: receivers covered in both images, not within one pixel of a directly visible light",
             "- lights the preview leaves out (see above) still light the Cycles image",
             "- flip: " + str(next((f["cycles"].get("flip_note") for f in r["frames"] if f.get("cycles")), "")), ""]
+        last = next(f for f in reversed(r["frames"]) if f.get("cycles"))
+        if last["cycles"].get("by_material"):
+            md += [f"By material kind (frame {last['frame']}; a pixel goes to the kind that covers most of it):", "",
+                   "| material | pixels | rel. RMSE | mean ratio | share of the squared error |", "|---|---|---|---|---|"]
+            md += [f"| {k} | {v['pixels']} | {v['rel_rmse']:.3g} | {v['mean_ratio']:.4f} | {v['error_share']:.2f} |"
+                   for k, v in last["cycles"]["by_material"].items()] + [""]
     return "\n".join(md) + "\n"

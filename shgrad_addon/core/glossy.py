@@ -274,6 +274,28 @@ def glossy_indices(receivers) -> np.ndarray:
     return np.flatnonzero(np.any(f0 > 0, axis=1) | np.any(f90 > 0, axis=1))
 
 
+MATERIAL_KINDS = ("diffuse", "dielectric", "metal")
+
+
+def material_kinds(receivers) -> np.ndarray:
+    """(M,) int8 index into MATERIAL_KINDS of what each receiver's material is as the preview
+    shades it: metal (a Glossy BSDF, or Principled with Metallic >= 0.5), dielectric (the
+    rest that reflect a specular lobe: every Principled's layer with some Specular IOR Level),
+    diffuse (no lobe). What an error breakdown by material kind groups pixels by."""
+    M = len(receivers)
+    out = np.zeros(M, np.int8)
+    if not is_glossy(receivers):
+        return out
+    glossy = np.zeros(M, bool)
+    glossy[glossy_indices(receivers)] = True
+    kind = np.asarray(receivers.bsdf)
+    metallic = _field(receivers, "metallic", (M,), 0.0)
+    metal = glossy & ((kind == BSDF_GLOSSY) | ((kind == BSDF_PRINCIPLED) & (metallic >= 0.5)))
+    out[glossy] = 1
+    out[metal] = 2
+    return out
+
+
 def _field(receivers, name, shape, default):
     v = getattr(receivers, name, None)
     if v is None:

@@ -81,7 +81,8 @@ area_light = S.area_light
 
 # --------------------------------------------------------------------------- building blocks
 
-def principled(name, color=(0.8, 0.8, 0.8), specular=0.0, roughness=0.5, emission=None, strength=0.0):
+def principled(name, color=(0.8, 0.8, 0.8), specular=0.0, roughness=0.5, emission=None, strength=0.0,
+               metallic=0.0):
     """A Principled BSDF material as the material panel makes it (its defaults: roughness 0.5,
     IOR 1.5), with Specular IOR Level `specular` (0 = diffuse only; 0.5 is Blender's default)
     and, optionally, Emission Color `emission` x Emission Strength `strength`."""
@@ -97,6 +98,7 @@ def principled(name, color=(0.8, 0.8, 0.8), specular=0.0, roughness=0.5, emissio
     p.inputs["Base Color"].default_value = (*color, 1)
     p.inputs["Specular IOR Level"].default_value = specular
     p.inputs["Roughness"].default_value = roughness
+    p.inputs["Metallic"].default_value = metallic
     if emission is not None:
         p.inputs["Emission Color"].default_value = (*emission, 1)
         p.inputs["Emission Strength"].default_value = strength
@@ -287,6 +289,21 @@ def default_like(resolution=FLOOR_RES):
     return _finish("default_like", cam, "10 m plane + default cube + one 800 W Area light, default Principled")
 
 
+def materials(resolution=FLOOR_RES):
+    """Issue 20's mix, one of each kind: a diffuse floor (Specular IOR Level 0), a gold sphere
+    (Metallic 1, roughness 0.5), a plastic sphere (Principled as the panel makes it) and one
+    Area light; what a breakdown of the error by material kind needs."""
+    reset()
+    plane("Floor", principled("Floor", (0.6, 0.6, 0.6)), size=6.0)
+    uv_sphere("Gold", principled("Gold", (1.0, 0.77, 0.34), roughness=0.5, metallic=1.0), radius=0.6,
+              location=(-0.8, 0.0, 0.6))
+    uv_sphere("Plastic", principled("Plastic", (0.2, 0.35, 0.8), specular=0.5), radius=0.6,
+              location=(0.8, 0.2, 0.6))
+    area_light("Key", "SQUARE", 1.5, 600.0, (1.5, -1.8, 3.2), rotation=(math.radians(30), math.radians(20), 0))
+    cam = camera((0.0, -5.0, 2.4), (0.0, 0.0, 0.5), resolution, lens=40.0)
+    return _finish("materials", cam, "diffuse floor, gold and plastic spheres, one Area light")
+
+
 ROOM = (5.0, 4.0, 2.8)          # x, y, z extents (m); the floor's centre at the origin
 ROOM_RES = (96, 72)
 
@@ -463,6 +480,7 @@ SCENES = {
     "cornell_box_out": cornell_box_out,
     "default_like": default_like,
     "room": room,
+    "materials": materials,
 }
 
 

@@ -216,3 +216,21 @@ def test_the_lighting_cache_carries_sphere_lights_and_the_environment(baked, nam
         assert c.lights.spheres.cones is not None and np.all(c.lights.spheres.cones[:, 9] > -1)
     if environment:
         assert c.lights.environment.shape == (256, 3) and c.lights.environment[0, 0] > 0
+
+
+def test_the_cycles_comparison_breaks_the_error_down_by_material_kind(tmp_path):
+    """bake --cycles on a diffuse floor, a gold and a plastic sphere: report.json's by_material
+    names the kinds in the picture, they partition the compared pixels (their squared errors
+    add up to the whole one's), and the gold sphere's centre pixel is counted as metal."""
+    info = C.build("materials", path=tmp_path / "materials.blend")
+    r = C.bake(info["blend"], tmp_path / "out", 32, timeout=300)
+    assert r["rc"] == 0 and r["frame"] is not None, r["stderr"][-2000:]
+    c = r["frame"]["cycles"]
+    kinds = c["by_material"]
+    assert set(kinds) == {"diffuse", "dielectric", "metal"}, kinds
+    assert sum(k["pixels"] for k in kinds.values()) == c["pixels"]
+    assert abs(sum(k["error_share"] for k in kinds.values()) - 1) < 1e-9, kinds
+    assert kinds["metal"]["pixels"] > 100 and kinds["dielectric"]["pixels"] > 100, kinds
+    assert all(k["rel_rmse"] >= 0 and k["mean_ratio"] > 0 for k in kinds.values()), kinds
+    assert "By material kind" in (tmp_path / "out" / "report.md").read_text()
+    print("materials by kind:", kinds, "whole:", c["rel_rmse"], c["mean_ratio"])
