@@ -236,6 +236,8 @@ def update_shadowed_transfer(scene: OcclusionScene, positions, normals, order: i
     _check_order_rays(order, rays)
     p, n = _receivers(positions, normals)
     N = int(order)
+    if vectors is None or codes is None:
+        raise InvalidTypeError("vectors and codes are required: the rows and codes to bring up to date")
     _check_out(vectors, (p.shape[0], N * N), np.float64, "vectors")
     _check_out(through, (p.shape[0], N * N), np.float64, "through")
     _check_out(codes, (p.shape[0], ray_code_bytes(rays)), np.uint8, "codes")
