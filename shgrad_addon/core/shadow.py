@@ -323,7 +323,11 @@ class ShadowedTransferCache:
         p, n = _receivers(positions, normals)
         if lights is not None and not isinstance(lights, LightSet):
             raise InvalidTypeError(f"lights must be a LightSet or None, got {type(lights).__name__}")
-        key = (_digest(verts, tri, p, n), self._settings())
+        return self._compute(verts, tri, p, n, objects, (_digest(verts, tri, p, n), self._settings()), lights, job,
+                             threads)
+
+    def _compute(self, verts, tri, p, n, objects, key, lights, job, threads) -> np.ndarray:
+        """compute() on validated inputs whose digest key is `key`."""
         same_geometry = key == self._key
         scene = self.scene if same_geometry else OcclusionScene.from_triangles(verts, tri)
         surfaces = (LightSurfaces.of(lights, p.min(axis=0), p.max(axis=0), scene)
@@ -408,11 +412,16 @@ class ShadowedTransferCache:
 
     def relight(self, lights: LightSet, *, job=None, threads: int | None = None) -> np.ndarray:
         """compute() for the same geometry as the latest one and new lights: re-traces only the
-        receivers whose rays can meet a moved, added or removed light surface."""
+        rays that can meet a moved, added or removed light surface. The arrays the latest
+        compute was given are taken as they are, not digested again: they must not have been
+        written to since (call compute for new geometry)."""
         if self._inputs is None:
             raise InvalidInputError("relight needs a previous compute of the geometry")
+        if lights is not None and not isinstance(lights, LightSet):
+            raise InvalidTypeError(f"lights must be a LightSet or None, got {type(lights).__name__}")
         verts, tri, p, n, objects = self._inputs
-        return self.compute(verts, tri, p, n, objects, lights=lights, job=job, threads=threads)
+        # (the inputs the latest compute validated and digested: 0.3 s at 1.3 M receivers)
+        return self._compute(verts, tri, p, n, objects, self._key, lights, job, threads)
 
     def _light_plan(self, scene, p, n, light_boxes, job, threads):
         """Same geometry, other light surfaces: (redo mask, [(all, all)]) from the changed boxes."""
