@@ -31,59 +31,7 @@ Exit codes (one line on stderr for every non-zero one):
   130 interrupted (Ctrl-C): finished frames are complete, nothing else looks complete
   (1 with a Python traceback would be a bug in shgrad: please report it)
 
-Lighting cache format ``shgrad-lighting-cache`` version 2
----------------------------------------------------------
-A NumPy ``.npz`` archive (no pickled objects: read it with
-``numpy.load(path, allow_pickle=False)`` or with ``load_cache``). Units are
-Blender's (world space, radiance as Cycles renders it); floats are float64.
-
-  format            str   "shgrad-lighting-cache"
-  version           int   1 (a reader must refuse other versions; a new field
-                          that old readers can ignore does not change it)
-  meta_json         str   a JSON object: frame, scene, source file, sh_convention,
-                          coefficient_layout, block_names, method, plan
-                          (printable text + figures), light/receiver keys,
-                          shgrad version, creation time
-  sh_order          int   N, the number of SH bands (1..16); N*N coefficients
-  grid_lo           (3,)  world position of node (0, 0, 0)
-  grid_spacing      (3,)  node spacing per axis (> 0); node (i,j,k) is at lo + (i,j,k)*spacing
-  grid_shape        (3,)  nodes per axis (int64, each >= 2)
-  node_slot         (nx, ny, nz) int32: row of node (i,j,k) in node_blocks, -1 if not stored
-                          (only corners of cells holding receivers are stored)
-  node_index        (K, 3) int64: grid indices of the stored nodes (inverse of node_slot:
-                          node_slot[node_index[k]] == k, and node_slot is -1 everywhere else)
-  node_blocks       (K, 4, N*N, 3): per node the SH coefficients of incident radiance
-                          [block, coefficient, rgb] for block 0 = value, 1..3 =
-                          d/dx, d/dy, d/dz (analytic gradients). The tricubic
-                          Hermite interpolation of DESIGN.md reads these; the FD
-                          cross terms of "hermite_fd" are derived from them.
-  lights_vertices   (V, 3), lights_counts (P,) int64, lights_radiance (P, 3), lights_two_sided (P,) bool:
-                          the polygons the grid holds (the plan's kept lights;
-                          one-sided polygons emit on their counter-clockwise side);
-                          every count >= 3, the counts summing to V
-  spheres_centres (S, 3), spheres_radii (S,) > 0, spheres_radiance (S, 3), spheres_soft (S,) bool:
-                          the point lights the grid holds, as uniform spheres (soft:
-                          Cycles' Soft Falloff, core/lights.py Spheres); spheres_cones (S, 11):
-                          spot lights' cones (Spheres.cones: M row-major, cos_half, then
-                          1 / smooth, 0 for a hard edge, so every float is finite;
-                          cos_half <= -1: no cone); version 2
-  environment (Q, 3):     SH coefficients (this convention) of a world that is not constant,
-                          the same incident radiance at every point; Q = 0: none; version 2
-  receiver_positions (M, 3), receiver_normals (M, 3), receiver_albedo (M, 3),
-  receiver_triangles (T, 3) uint32: the preview mesh's triangles (every index < M): the
-                          collected receivers on their lit sides and refined (core/refine.py)
-  receiver_radiance (M, 3): the preview's outgoing radiance per receiver vertex
-                          (diffuse; unshadowed, or shadowed with --shadows: meta_json
-                          "shadows"), stiff-cell corrections included: the grid
-                          alone, interpolated, lacks those corrections
-  receiver_emission (M, 3): what each receiver vertex emits itself (a Principled
-                          material with emission), drawn on top of its radiance
-                          (version 2; a version-1 cache loads with zeros here)
-
-A valid cache holds exactly these arrays (``CACHE_ARRAYS`` is this list as
-``load_cache`` checks it), each of the dtype kind given (float, integer, bool or
-str; a reader accepts any width or byte order) and shape, a letter standing for
-the same size in every array; every float is finite.
+The lighting cache's format: core/cache_file.py (``write_cache``, ``load_cache``).
 
 --shadows: shadowed diffuse transfer (core/shadow.py) from occlusion rays against
 the receivers' own triangles, ending at the lights (core/light_surfaces.py: the
@@ -93,17 +41,12 @@ never traces, one where lights move re-traces the receivers whose rays can meet
 their old or new surfaces, and one whose receivers changed re-traces only the
 changed objects and the receivers whose rays reach them.
 
-SH convention (meta_json "sh_convention"): real orthonormal spherical harmonics
-without the Condon-Shortley phase, coefficient index i = l*l + l + m, over the
-whole sphere of incident directions (no horizon clipping).
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 import json
-import math
 import os
 import re
 import sys
@@ -114,49 +57,9 @@ from pathlib import Path
 
 import numpy as np
 
-CACHE_FORMAT = "shgrad-lighting-cache"
-CACHE_VERSION = 2
-# versions this reader loads, with the arrays a version lacks (loaded as zeros of their shape)
-CACHE_VERSIONS_READ = {1: ("receiver_emission", "spheres_centres", "spheres_radii", "spheres_radiance",
-                           "spheres_soft", "spheres_cones", "environment"), 2: ()}
-SH_CONVENTION = ("real orthonormal SH, no Condon-Shortley phase, index i = l*l + l + m, "
-                 "incident radiance over the whole sphere (no horizon clipping)")
-BLOCK_NAMES = ("value", "d/dx", "d/dy", "d/dz")
-
-# The cache format above as load_cache checks it: name -> (dtype kinds, shape, rule). A letter in a
-# shape takes its size from the first array that has it and every later one must agree ("N*N" is
-# sh_order squared, nx, ny, nz are grid_shape's values); a rule (text, test) must hold for every
-# value, and every float must be finite.
-CACHE_ARRAYS = {
-    "format": ("U", (), None),
-    "version": ("iu", (), None),
-    "meta_json": ("U", (), None),
-    "sh_order": ("iu", (), ("in 1..16", lambda a, d: (a >= 1) & (a <= 16))),   # 16: core.sh.MAX_ORDER
-    "grid_lo": ("f", (3,), None),
-    "grid_spacing": ("f", (3,), ("> 0", lambda a, d: a > 0)),
-    "grid_shape": ("iu", (3,), (">= 2", lambda a, d: a >= 2)),
-    "node_index": ("iu", ("K", 3), (">= 0 and < grid_shape {grid_shape} on its axis",
-                                    lambda a, d: (a >= 0) & (a < d["grid_shape"]))),
-    "node_slot": ("iu", ("nx", "ny", "nz"), (">= -1 and < K={K}", lambda a, d: (a >= -1) & (a < d["K"]))),
-    "node_blocks": ("f", ("K", len(BLOCK_NAMES), "N*N", 3), None),
-    "lights_vertices": ("f", ("V", 3), None),
-    "lights_counts": ("iu", ("P",), (">= 3", lambda a, d: a >= 3)),
-    "lights_radiance": ("f", ("P", 3), None),
-    "lights_two_sided": ("b", ("P",), None),
-    "spheres_centres": ("f", ("S", 3), None),
-    "spheres_radii": ("f", ("S",), ("> 0", lambda a, d: a > 0)),
-    "spheres_radiance": ("f", ("S", 3), None),
-    "spheres_soft": ("b", ("S",), None),
-    "spheres_cones": ("f", ("S", 11), None),
-    "environment": ("f", ("Q", 3), ("Q = 0 or a square <= 256", lambda a, d: np.full(a.shape, a.shape[0] in
-                                                                                  {k * k for k in range(17)}))),
-    "receiver_positions": ("f", ("M", 3), None),
-    "receiver_normals": ("f", ("M", 3), None),
-    "receiver_albedo": ("f", ("M", 3), None),
-    "receiver_triangles": ("iu", ("T", 3), (">= 0 and < M={M}", lambda a, d: (a >= 0) & (a < d["M"]))),
-    "receiver_radiance": ("f", ("M", 3), None),
-    "receiver_emission": ("f", ("M", 3), None),
-}
+from .core.cache_file import CACHE_FORMAT, CACHE_VERSION, atomic_write, write_cache
+from .core.plan import plan_summary
+from .core.settings import OPTIONS
 
 EXIT_OK, EXIT_USAGE, EXIT_INPUT, EXIT_SCENE, EXIT_OUTPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 6, 130
 
@@ -186,23 +89,25 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("blend", metavar="SCENE.blend", help="the .blend file to bake (never modified)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
     p.add_argument("--frames", metavar="A-B", help="frame or inclusive range, e.g. 1-24 (default: the file's current frame)")
-    p.add_argument("--order", type=int, default=None, help="SH bands N (default: the plan chooses from the tolerance)")
-    p.add_argument("--tolerance", type=float, default=0.01, help="relative RMS radiance error the plan aims at (default 0.01)")
     p.add_argument("--cycles", type=int, default=None, metavar="SPP",
                    help="also render Cycles at SPP samples (direct light; unshadowed, or shadowed with --shadows) "
                         "and compare")
-    p.add_argument("--shadows", action="store_true",
-                   help="shadowed diffuse transfer from occlusion rays, which end at the lights as Cycles' "
-                        "shadow rays do (the plan picks the ray count from the tolerance; emitters cast no "
-                        "shadow on other lights)")
+    p.add_argument("--by-light-kind", action="store_true",
+                   help="with --cycles: also compare each kind of light alone (area, mesh, point, spot, sun, "
+                        "world), one more bake and Cycles render per kind present")
     p.add_argument("--resolution-percentage", type=int, default=None, metavar="P",
                    help="scale the scene's output resolution (default: the scene's own percentage)")
-    p.add_argument("--exposure", type=float, default=None,
-                   help="exposure in stops for the PNG (default: the scene's view exposure); EXRs stay linear")
     p.add_argument("--preview-samples", type=int, default=1, metavar="N",
                    help="preview antialiasing: N x N samples per pixel, box-filtered like Cycles (default 1)")
-    p.add_argument("--polygon-tolerance", type=float, default=1e-3,
-                   help="disk/ellipse area lights: boundary error as a fraction of the radius (default 1e-3)")
+    # the bake options: the sidebar panel's, by the same names (core/settings.py); unset, each
+    # takes the value the file's panel saved, else the panel's default
+    for o in OPTIONS:
+        default = "automatic" if o.fixed_default is not None else o.default
+        text = f"{o.help} (the panel's {o.label}; default: the file's panel setting, else {default})"
+        if o.kind is bool:
+            p.add_argument(o.flag, action=argparse.BooleanOptionalAction, default=None, help=text)
+        else:
+            p.add_argument(o.flag, type=o.kind, default=None, metavar="N" if o.kind is int else "X", help=text)
     p.add_argument("--quiet", action="store_true", help="no progress lines (errors still go to stderr)")
     p.set_defaults(func=cmd_bake)
     return p
@@ -239,22 +144,53 @@ def parse_frames(text: str | None):
 
 
 def _check_arguments(args) -> None:
-    from .core import MAX_ORDER
+    from .core.errors import InvalidInputError
 
-    if args.order is not None and not 1 <= args.order <= MAX_ORDER:
-        raise BatchError(EXIT_USAGE, f"--order must be 1..{MAX_ORDER}, got {args.order}")
-    if not 0 < args.tolerance < 1:
-        raise BatchError(EXIT_USAGE, f"--tolerance must be in (0, 1), got {args.tolerance}")
     if args.cycles is not None and args.cycles < 1:
         raise BatchError(EXIT_USAGE, f"--cycles needs at least 1 sample, got {args.cycles}")
+    if args.by_light_kind and not args.cycles:
+        raise BatchError(EXIT_USAGE, "--by-light-kind compares with Cycles: it needs --cycles SPP")
     if args.resolution_percentage is not None and not 1 <= args.resolution_percentage <= 1000:
         raise BatchError(EXIT_USAGE, f"--resolution-percentage must be 1..1000, got {args.resolution_percentage}")
-    if args.exposure is not None and not math.isfinite(args.exposure):
-        raise BatchError(EXIT_USAGE, f"--exposure must be finite, got {args.exposure}")
     if not 1 <= args.preview_samples <= 16:
         raise BatchError(EXIT_USAGE, f"--preview-samples must be 1..16, got {args.preview_samples}")
-    if not 0 < args.polygon_tolerance < 1:
-        raise BatchError(EXIT_USAGE, f"--polygon-tolerance must be in (0, 1), got {args.polygon_tolerance}")
+    for o in OPTIONS:
+        if getattr(args, o.name) is None:
+            continue   # unset: the file's panel setting, checked once the file is open
+        try:
+            o.check(getattr(args, o.name))
+        except InvalidInputError as exc:
+            raise BatchError(EXIT_USAGE, str(exc)) from None
+
+
+def saved_panel_values(scene) -> dict:
+    """The bake options the file's sidebar panel saved (Scene.shgrad), by name, whether or not the
+    extension is registered in this process: unregistered, they are the scene's ID properties,
+    which hold only the values that were ever set (an enum as its index)."""
+    # Blender 5.0 keeps the properties of registered classes apart from an ID's custom properties
+    system = getattr(scene, "bl_system_properties_get", None)
+    holder = system() if system is not None else scene
+    group = holder.get("shgrad") if holder is not None else None
+    saved = {} if group is None or not hasattr(group, "to_dict") else group.to_dict()
+    values = {o.name: saved[o.name] for o in OPTIONS if o.name in saved}
+    if saved.get("order_mode", 0) in (0, "AUTO"):   # 'AUTO' is the enum's first item
+        values.pop("order", None)
+        values["order"] = None
+    return values
+
+
+def bake_settings(args, scene):
+    """The settings this run bakes with: the command line's options, else the file's panel
+    settings, else the defaults (the panel's)."""
+    from .core.errors import InvalidInputError
+    from .core.settings import BakeSettings
+
+    values = saved_panel_values(scene)
+    values.update({o.name: getattr(args, o.name) for o in OPTIONS if getattr(args, o.name) is not None})
+    try:
+        return BakeSettings.from_values(values)
+    except InvalidInputError as exc:
+        raise BatchError(EXIT_INPUT, f"the file's shgrad panel settings: {exc}") from None
 
 
 def check_blend_file(path: Path) -> None:
@@ -284,27 +220,16 @@ def prepare_output(out: Path) -> None:
 
 # --------------------------------------------------------------------------- atomic writes
 
-def _tmp_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.tmp{os.getpid()}")
-
-
-def _atomic(path: Path, write) -> None:
-    """write(tmp_path) then rename onto path; the temporary goes away on any failure."""
-    tmp = _tmp_name(path)
+def _write_cache(path, *a, **kw) -> None:
     try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise
+        write_cache(path, *a, **kw)
+    except OSError as exc:
+        raise BatchError(EXIT_OUTPUT, f"cannot write {path}: {exc.strerror or exc}") from exc
 
 
 def write_text(path: Path, text: str) -> None:
     try:
-        _atomic(Path(path), lambda t: t.write_text(text, encoding="utf-8"))
+        atomic_write(Path(path), lambda t: t.write_text(text, encoding="utf-8"))
     except OSError as exc:
         raise BatchError(EXIT_OUTPUT, f"cannot write {path}: {exc.strerror or exc}") from exc
 
@@ -319,229 +244,6 @@ def _write_image(kind, path: Path, pixels, **kw) -> None:
 
 
 # --------------------------------------------------------------------------- the lighting cache
-
-@dataclass
-class LightingCache:
-    """A loaded lighting cache (see the module docstring for every field)."""
-    version: int
-    meta: dict
-    order: int
-    lo: np.ndarray
-    spacing: np.ndarray
-    shape: tuple
-    node_slot: np.ndarray
-    node_index: np.ndarray
-    node_blocks: np.ndarray          # (K, 4, N*N, 3)
-    lights: object                   # core.LightSet
-    receiver_positions: np.ndarray
-    receiver_normals: np.ndarray
-    receiver_albedo: np.ndarray
-    receiver_triangles: np.ndarray
-    receiver_radiance: np.ndarray
-    receiver_emission: np.ndarray    # (M, 3); zeros for a version-1 cache
-
-    @property
-    def frame(self):
-        return self.meta.get("frame")
-
-    def grid(self):
-        """The cached grid as a core SHGrid (interpolate it at any point inside the box)."""
-        from .core.grid import BLOCKS, SHGrid, block_stride
-
-        K, nb, nc, _ = self.node_blocks.shape
-        blocks = np.zeros((K, BLOCKS, block_stride(self.order)))
-        # the grid's native layout: per block [rgb][coefficient], channel-major, zero-padded
-        blocks[:, :nb, :3 * nc] = self.node_blocks.transpose(0, 1, 3, 2).reshape(K, nb, 3 * nc)
-        return SHGrid(self.lo.copy(), self.spacing.copy(), tuple(self.shape), self.order, self.node_slot.copy(),
-                      self.node_index.copy(), blocks, self.lights, _cross_stale=True)
-
-
-class CacheFormatError(Exception):
-    """Not a shgrad lighting cache, or one of a version this reader does not know."""
-
-
-def _cones_to_cache(cones: np.ndarray) -> np.ndarray:
-    """Spheres.cones with its last column as 1 / smooth (0: a hard edge), every value finite."""
-    out = np.array(cones, dtype=np.float64, copy=True)
-    out[:, 10] = 1.0 / out[:, 10]
-    return out
-
-
-def _cones_from_cache(stored: np.ndarray) -> np.ndarray:
-    out = np.array(stored, dtype=np.float64, copy=True)
-    with np.errstate(divide="ignore"):
-        out[:, 10] = np.where(out[:, 10] > 0, 1.0 / out[:, 10], np.inf)
-    return out
-
-
-def write_cache(path, bake, radiance, *, triangles=None, meta: dict | None = None) -> None:
-    """Writes a PreviewBake's lighting cache (format above) atomically. bpy-free."""
-    grid = bake.grid
-    nc = grid.order ** 2
-    K = grid.node_index.shape[0]
-    blocks = np.stack([grid.block(b) for b in range(len(BLOCK_NAMES))], axis=1)   # (K, 4, N*N, 3)
-    info = dict(meta or {})
-    info.update(sh_convention=SH_CONVENTION, coefficient_layout="[node, block, coefficient, rgb]",
-                block_names=list(BLOCK_NAMES), method=bake.method, precision="float64",
-                plan=plan_summary(bake.plan), created=datetime.datetime.now(datetime.timezone.utc).isoformat())
-    lights = grid.lights
-    rec = bake.receivers
-    tris = np.zeros((0, 3), np.uint32) if triangles is None else np.ascontiguousarray(triangles, np.uint32)
-    arrays = dict(
-        format=np.array(CACHE_FORMAT), version=np.array(CACHE_VERSION, np.int64), meta_json=np.array(json.dumps(info)),
-        sh_order=np.array(grid.order, np.int64), grid_lo=np.asarray(grid.lo, np.float64),
-        grid_spacing=np.asarray(grid.spacing, np.float64), grid_shape=np.asarray(grid.shape, np.int64),
-        node_slot=np.asarray(grid.node_slot, np.int32), node_index=np.asarray(grid.node_index, np.int64),
-        node_blocks=np.ascontiguousarray(blocks.reshape(K, len(BLOCK_NAMES), nc, 3)),
-        lights_vertices=lights.vertices, lights_counts=np.asarray(lights.counts, np.int64),
-        lights_radiance=lights.radiance, lights_two_sided=np.asarray(lights.two_sided, bool),
-        spheres_centres=lights.spheres.centres, spheres_radii=lights.spheres.radii,
-        spheres_radiance=lights.spheres.radiance, spheres_soft=np.asarray(lights.spheres.soft, bool),
-        spheres_cones=_cones_to_cache(lights.spheres.cone_rows()),
-        environment=np.zeros((0, 3)) if lights.environment is None else lights.environment,
-        receiver_positions=rec.positions, receiver_normals=rec.normals, receiver_albedo=rec.albedo,
-        receiver_triangles=tris, receiver_radiance=np.asarray(radiance, np.float64),
-        receiver_emission=np.zeros_like(rec.positions) if rec.emission is None else rec.emission)
-
-    def save(tmp):
-        with open(tmp, "wb") as f:   # a file object: np.savez would otherwise append ".npz" to the name
-            np.savez(f, **arrays)
-
-    try:
-        _atomic(Path(path), save)
-    except OSError as exc:
-        raise BatchError(EXIT_OUTPUT, f"cannot write {path}: {exc.strerror or exc}") from exc
-
-
-def _cache_array_problem(name, a, dims) -> str | None:
-    """What is wrong with array `name` of a cache by its CACHE_ARRAYS entry (None: nothing);
-    binds in `dims` the letters its shape brings."""
-    kinds, shape, rule = CACHE_ARRAYS[name]
-    want = ", ".join(f"{s}={dims[s]}" if s in dims else str(s) for s in shape) + ("," if len(shape) == 1 else "")
-    if a.dtype.kind not in kinds:
-        return f"expected dtype {dict(f='float', iu='integer', b='bool', U='str')[kinds]}, found {a.dtype}"
-    if a.ndim != len(shape) or any(n != (dims.setdefault(s, n) if isinstance(s, str) else s)
-                                   for s, n in zip(shape, a.shape)):
-        return f"expected shape ({want}), found {a.shape}"
-    finite = [("finite", lambda a, d: np.isfinite(a))] if a.dtype.kind == "f" else []
-    for text, test in finite + ([rule] if rule else []):
-        bad = np.flatnonzero(~np.broadcast_to(test(a, dims), a.shape))
-        if bad.size:
-            at = f" at {[int(i) for i in np.unravel_index(bad[0], a.shape)]}" if a.ndim else ""
-            return f"expected every value {text.format(**dims)}, found {a.reshape(-1)[bad[0]].item()!r}{at}"
-    return None
-
-
-def load_cache(path) -> LightingCache:
-    """Reads a lighting cache; raises CacheFormatError, with one line that says what is wrong, for
-    anything that is not a valid version-1 shgrad cache (CACHE_ARRAYS; never unpickles)."""
-    from .core.lights import LightSet, Spheres
-
-    def bad(what):   # one line, whatever the exception texts quoted in `what` hold
-        return CacheFormatError(f"{path}: {' '.join(what.split())}")
-
-    try:
-        z = np.load(path, allow_pickle=False)
-    except Exception as exc:   # missing, a directory, empty, truncated, not a zip: OSError, EOFError, BadZipFile...
-        raise bad(f"not a readable .npz archive ({exc.strerror if getattr(exc, 'strerror', None) else exc})") from exc
-    if not isinstance(z, np.lib.npyio.NpzFile):
-        raise bad("not a shgrad lighting cache (a single .npy array, not an .npz archive)")
-
-    def read(name):
-        try:
-            with z.zip.open(name + ".npy") as f:
-                a = np.lib.format.read_array(f, allow_pickle=False)
-                rest = f.read(1)   # reading to the end checks the member's CRC
-        except Exception as exc:   # corrupt member: BadZipFile, ValueError, EOFError, NotImplementedError...
-            raise bad(f"array '{name}' cannot be read ({exc})") from exc
-        if rest:
-            raise bad(f"array '{name}': the archive member holds more bytes than its array")
-        return a
-
-    with z:
-        if "format" not in z.files:
-            raise bad("not a shgrad lighting cache (no array 'format')")
-        fmt = read("format")
-        why = _cache_array_problem("format", fmt, {})
-        if why or str(fmt) != CACHE_FORMAT:
-            raise bad(f"not a shgrad lighting cache (array 'format': "
-                      f"{why or f'expected {CACHE_FORMAT!r}, found {str(fmt)[:80]!r}'})")
-        if "version" not in z.files:
-            raise bad("missing array 'version'")
-        version = read("version")
-        why = _cache_array_problem("version", version, {})
-        if why:
-            raise bad(f"array 'version': {why}")
-        version = int(version)
-        if version not in CACHE_VERSIONS_READ:
-            raise bad(f"lighting cache version {version}; this reader knows versions "
-                      f"{', '.join(map(str, CACHE_VERSIONS_READ))}")
-        expected = [n for n in CACHE_ARRAYS if n not in CACHE_VERSIONS_READ[version]]
-        missing = [n for n in expected if n not in z.files]
-        extra = sorted(set(z.files) - set(expected))
-        if missing or extra:
-            raise bad("; ".join(f"{what} array{'s' * (len(names) > 1)} {', '.join(map(repr, names))}"
-                                for what, names in (("missing", missing), ("unexpected", extra)) if names))
-        d, dims = {}, {}
-        for name in expected:
-            a = d[name] = read(name)
-            why = _cache_array_problem(name, a, dims)
-            if why:
-                raise bad(f"array '{name}': {why}")
-            if name == "sh_order":
-                dims["N*N"] = int(a) ** 2
-            elif name == "grid_shape":
-                dims.update(zip(("nx", "ny", "nz"), a.tolist()), grid_shape=tuple(a.tolist()))
-    if int(d["lights_counts"].sum()) != dims["V"]:
-        raise bad(f"array 'lights_counts': expected counts summing to V={dims['V']} (the rows of lights_vertices), "
-                  f"found {int(d['lights_counts'].sum())}")
-    rows, stored = d["node_slot"][tuple(d["node_index"].T)], int((d["node_slot"] >= 0).sum())
-    wrong = np.flatnonzero(rows != np.arange(dims["K"]))
-    if wrong.size:
-        k = int(wrong[0])
-        raise bad(f"arrays 'node_slot' and 'node_index': expected node_slot[node_index[k]] == k, found "
-                  f"node_slot[{d['node_index'][k].tolist()}] = {int(rows[k])} for k = {k}")
-    if stored != dims["K"]:
-        raise bad(f"arrays 'node_slot' and 'node_index': expected K={dims['K']} nodes with a row in node_slot "
-                  f"(-1 at every other node), found {stored}")
-    try:
-        meta = json.loads(str(d["meta_json"]))
-    except (ValueError, RecursionError) as exc:
-        raise bad(f"array 'meta_json': expected JSON text, found invalid JSON ({exc})") from exc
-    if not isinstance(meta, dict):
-        raise bad(f"array 'meta_json': expected a JSON object, found a JSON {type(meta).__name__}")
-    try:
-        lights = LightSet.from_polygons(d["lights_vertices"], d["lights_counts"], d["lights_radiance"],
-                                        d["lights_two_sided"]) if len(d["lights_counts"]) else LightSet.empty()
-        if len(d.get("spheres_radii", ())):
-            lights = lights.with_spheres(Spheres.of(d["spheres_centres"], d["spheres_radii"], d["spheres_radiance"],
-                                                    d["spheres_soft"], _cones_from_cache(d["spheres_cones"])))
-        if len(d.get("environment", ())):
-            lights = lights.with_environment(d["environment"])
-    except (ValueError, TypeError) as exc:   # core's InvalidInputError / InvalidTypeError: a degenerate polygon
-        raise bad(f"arrays 'lights_*': expected valid light polygons, found: {exc}") from exc
-    return LightingCache(
-        version=version, meta=meta, order=int(d["sh_order"]), lo=d["grid_lo"],
-        spacing=d["grid_spacing"], shape=tuple(int(s) for s in d["grid_shape"]), node_slot=d["node_slot"],
-        node_index=d["node_index"], node_blocks=d["node_blocks"], lights=lights,
-        receiver_positions=d["receiver_positions"], receiver_normals=d["receiver_normals"],
-        receiver_albedo=d["receiver_albedo"], receiver_triangles=d["receiver_triangles"],
-        receiver_radiance=d["receiver_radiance"],
-        receiver_emission=d.get("receiver_emission", np.zeros_like(d["receiver_positions"])))
-
-
-def plan_summary(plan) -> dict:
-    """The plan's figures as JSON-ready values, with its printable text."""
-    return dict(
-        text=str(plan), order=int(plan.order), order_reason=plan.order_reason, tolerance=float(plan.tolerance),
-        grid_lo=[float(x) for x in plan.lo], grid_hi=[float(x) for x in plan.hi],
-        grid_shape=[int(s) for s in plan.shape], spacing=[float(x) for x in plan.spacing],
-        occupied_cells=int(plan.occupied_cells), nodes=int(plan.nodes), lights_kept=int(len(plan.kept)),
-        dropped={k: [int(i) for i in v] for k, v in plan.dropped.items() if len(v)},
-        stiff_pairs=int(len(plan.stiff_pairs)), stiff_receivers=int(plan.stiff_receivers),
-        light_node_pairs=int(plan.light_node_pairs), memory_bytes=int(plan.memory_bytes),
-        truncation_error=float(plan.truncation_error), notes=list(plan.notes))
-
 
 # --------------------------------------------------------------------------- the run
 
@@ -644,13 +346,13 @@ def run(args) -> int:
         raise BatchError(EXIT_SCENE, f"scene '{scene.name}' has no camera")
     if args.resolution_percentage is not None:
         scene.render.resolution_percentage = args.resolution_percentage   # the file is never saved
-    exposure = float(scene.view_settings.exposure) if args.exposure is None else float(args.exposure)
+    settings = bake_settings(args, scene)
     first, last = frames if frames is not None else (scene.frame_current, scene.frame_current)
-    _say(args, f"shgrad bake: {blend} scene '{scene.name}', frames {first}-{last}, tolerance {args.tolerance}"
-               + (f", order {args.order}" if args.order else "") + (f", Cycles {args.cycles} spp" if args.cycles else "")
-               + (", shadows" if getattr(args, "shadows", False) else ""))
+    _say(args, f"shgrad bake: {blend} scene '{scene.name}', frames {first}-{last}, tolerance {settings.tolerance}"
+               + (f", order {settings.order}" if settings.order else "")
+               + (f", Cycles {args.cycles} spp" if args.cycles else "") + (", shadows" if settings.shadows else ""))
     try:
-        report = _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_start)
+        report = _bake_frames(args, settings, bpy, scene, blend, out, first, last, stages, t_start)
     except ShgradError as exc:
         raise BatchError(EXIT_SCENE, f"the scene cannot be baked: {exc}") from exc
     _say(args, f"shgrad bake: {len(report['frames'])} frame(s) in {report['seconds_total']:.2f} s; "
@@ -658,20 +360,18 @@ def run(args) -> int:
     return EXIT_OK
 
 
-def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_start) -> dict:
+def _bake_frames(args, settings, bpy, scene, blend, out, first, last, stages, t_start) -> dict:
     from .blender.collect import collect_scene
-    from .core import native_version, plan_scene
-    from .core.bake import PreviewBake, ShadowInputs
+    from .core import native_version, pipeline
     from .core.glossy import draw_inputs as glossy_draw_inputs
-    from .core.refine import refined_scene
     from .render.faces import culled_vertices, drawn_radiance, emitter_mesh
     from .core.shadow import describe_band_limit
 
     camera_from_scene, render_preview = _renderer()
-    shadows_on = bool(getattr(args, "shadows", False))
     shadow_cache = None   # kept across re-plans: only changed receiver objects re-trace
     report = dict(tool="shgrad bake", native=native_version(), blend=str(blend.resolve()), scene=scene.name,
                   frames_requested=[first, last], arguments={k: v for k, v in vars(args).items() if k != "func"},
+                  settings=dataclasses.asdict(settings),
                   exit_codes=dict(ok=0, usage=2, input=3, scene=4, output=5, failed=6, interrupted=130),
                   complete=False, plans=[], frames=[], seconds=stages.seconds, notes=[])
     if args.cycles:
@@ -694,7 +394,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
         if scene.camera is None:
             raise BatchError(EXIT_SCENE, f"scene '{scene.name}' has no camera at frame {f}")
         depsgraph = bpy.context.evaluated_depsgraph_get()
-        col = both("collect", lambda: collect_scene(depsgraph, polygon_tolerance=args.polygon_tolerance),
+        col = both("collect", lambda: collect_scene(depsgraph, polygon_tolerance=settings.polygon_tolerance),
                    lambda c: c.summary())
         if col.lights.light_count == 0:
             skipped = "; ".join(f"{n}: {why}" for n, why in list(col.left_out)[:4])
@@ -705,34 +405,30 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
             raise BatchError(EXIT_SCENE, f"no receiver in scene '{scene.name}' at frame {f}: no visible "
                                          f"non-emissive mesh to light")
         if bake is None or col.receiver_key != receiver_key:
-            col, refinement = both("refine receivers", lambda: refined_scene(col, args.tolerance, shadows=shadows_on),
+            col, refinement = both("refine receivers", lambda: pipeline.preview_mesh(col, settings),
                                    lambda r: f"{r[1].added} sample points added")
-            occluders = (ShadowInputs.from_receiver_mesh(col.receivers, col.receiver_triangles, col.receiver_objects,
-                                                         casts_shadow=col.receiver_casts_shadow)
-                         if shadows_on else None)
-            plan = both("plan", lambda: plan_scene(col.lights, col.receivers, args.tolerance, order=args.order,
-                                                   shadows=shadows_on,
-                                                   occluder_triangles=len(occluders.triangles) if shadows_on else 0),
+            casters = pipeline.occluders(col, settings)
+            plan = both("plan", lambda: pipeline.plan(col, settings, casters),
                         lambda p: f"order {p.order}, {p.nodes} nodes, {len(p.kept)} lights kept"
                                   + (f", {p.shadow_rays} shadow rays/vertex" if p.shadow_rays else ""))
             plan.notes.insert(0, refinement.describe())
-            if shadows_on:
-                bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers, shadows=occluders,
-                                                              shadow_cache=shadow_cache),
-                            lambda b: f"shadows: {b.shadow_cache.message}")
+            if casters is not None:
+                shadow_cache = both("trace shadows", lambda: pipeline.trace(plan, col, casters, shadow_cache),
+                                    lambda c: c.message)
+                traced = int(shadow_cache.retraced), shadow_cache.message   # (the bake's lookup says "cached")
+            bake = both("bake", lambda: pipeline.build(plan, col, casters, shadow_cache))
+            if casters is not None:
                 shadow_cache = bake.shadow_cache
-                fs["shadows"] = dict(rays=int(plan.shadow_rays), retraced=int(shadow_cache.retraced),
-                                     message=shadow_cache.message, estimated_seconds=float(plan.shadow_seconds),
+                fs["shadows"] = dict(rays=int(plan.shadow_rays), retraced=traced[0],
+                                     message=traced[1], estimated_seconds=float(plan.shadow_seconds),
                                      hidden_by_emitters=int(bake.hidden_by_emitters),
                                      band_limit=bake.shadow_band_error,
                                      band_limit_note=describe_band_limit(bake.shadow_band_error))
-            else:
-                bake = both("bake", lambda: PreviewBake.build(plan, col.lights, col.receivers))
             receiver_key, preview_mesh = col.receiver_key, col
             evaluated, replanned = int(len(plan.kept)), True
             plan_index += 1
             report["plans"].append(dict(first_frame=f, **plan_summary(plan)))
-            if shadows_on:
+            if casters is not None:
                 report["plans"][-1]["shadow_band_limit"] = describe_band_limit(bake.shadow_band_error)
             _say(args, f"  planned: {len(plan.kept)} light polygons evaluated on {plan.nodes} nodes")
         else:
@@ -749,25 +445,27 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
         # ---- the cache
         meta = dict(frame=f, scene=scene.name, source=str(blend.resolve()), receiver_key=col.receiver_key.hex(),
                     light_key=col.light_key.hex(), receiver_objects=[list(r) for r in col.receiver_objects],
-                    shadows=shadows_on,
+                    shadows=settings.shadows,
                     shgrad_format=f"{CACHE_FORMAT} v{CACHE_VERSION}")
+        # ---- what the preview draws, written into the cache and drawn from the same arrays:
+        # glossy receivers (metals, Glossy BSDF, every Principled's dielectric layer) with the
+        # per-vertex lobe toward the camera, what receivers emit themselves, the emitters the
+        # camera sees
+        glossy = both("glossy", lambda: glossy_draw_inputs(bake))
+        emitters = emitter_mesh(col.lights, col.light_seen)
+        culled = culled_vertices(col.receivers)
         cache_path = out / f"cache_f{f:04d}.npz"
-        both("write cache", lambda: write_cache(cache_path, bake, radiance, triangles=col.receiver_triangles,
-                                                meta=meta))
-        # ---- the preview
+        both("write cache", lambda: _write_cache(cache_path, bake, radiance, triangles=col.receiver_triangles,
+                                                 meta=meta, glossy=glossy, emitters=emitters, culled=culled))
         camera = camera_from_scene(scene, depsgraph)
-        # as the viewport draws it: glossy receivers (metals, Glossy BSDF, every Principled's
-        # dielectric layer) with the per-vertex lobe toward this camera, what receivers emit
-        # themselves, and the emitters the camera sees
         preview = both("preview render", lambda: np.asarray(render_preview(
             camera, col.receivers.positions, col.receiver_triangles, drawn_radiance(col.receivers, radiance),
-            exposure=0.0, samples=args.preview_samples, glossy=glossy_draw_inputs(bake),
-            emitters=emitter_mesh(col.lights, col.light_seen), culled=culled_vertices(col.receivers)), np.float32),
+            exposure=0.0, samples=args.preview_samples, glossy=glossy, emitters=emitters, culled=culled), np.float32),
             lambda im: f"{im.shape[1]} x {im.shape[0]}")
         files = dict(cache=cache_path.name, preview_exr=f"preview_f{f:04d}.exr", preview_png=f"preview_f{f:04d}.png")
         both("write preview", lambda: (_write_image("write_exr", out / files["preview_exr"], preview),
                                        _write_image("write_png", out / files["preview_png"], preview[..., :3],
-                                                    exposure=exposure)))
+                                                    exposure=settings.exposure)))
         lit = preview[..., 3] > 0.5
         fs.update(
             replanned=replanned, plan=plan_index, polygons_evaluated=int(evaluated),
@@ -787,7 +485,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
                                 trial_bake=[n for n in plan.notes if n.startswith("trial bake")]))
         # ---- Cycles
         if args.cycles:
-            fs["cycles"] = _compare_with_cycles(args, scene, col, camera, render_preview, preview, out, f, both)
+            fs["cycles"] = _compare_with_cycles(args, settings, scene, col, bake, camera, render_preview, preview, out, f, both)
             files.update(fs["cycles"].pop("files"))
         fs["files"] = files
         fs["seconds"] = dict(st.seconds, total=time.perf_counter() - t_frame)
@@ -802,7 +500,7 @@ def _bake_frames(args, bpy, scene, blend, out, first, last, exposure, stages, t_
     return report
 
 
-def _compare_with_cycles(args, scene, col, camera, render_preview, preview, out, f, both) -> dict:
+def _compare_with_cycles(args, settings, scene, col, bake, camera, render_preview, preview, out, f, both) -> dict:
     from .blender.cycles_reference import render_reference
     from .core.errors import ShgradError
     from .core.lights import fan_triangles
@@ -811,7 +509,7 @@ def _compare_with_cycles(args, scene, col, camera, render_preview, preview, out,
     try:
         with _Silenced(args.quiet):
             ref = both("cycles render", lambda: render_reference(scene, args.cycles,
-                                                                 unshadowed=not getattr(args, "shadows", False)),
+                                                                 unshadowed=not settings.shadows),
                        lambda im: f"{im.shape[1]} x {im.shape[0]}, {args.cycles} spp")
     except (RuntimeError, ShgradError) as exc:
         raise BatchError(EXIT_FAILED, f"the Cycles reference render failed at frame {f}: {exc}") from exc
@@ -840,6 +538,9 @@ def _compare_with_cycles(args, scene, col, camera, render_preview, preview, out,
                  whole_picture=dict(rel_rmse=whole["rel_rmse"], mean_ratio=whole["mean_ratio"],
                                     pixels=whole["pixels"]),
                  by_material=_by_material(col, camera, render_preview, preview, ref, mask))
+    if args.by_light_kind:
+        stats["by_light_kind"] = _by_light_kind(args, settings, scene, col, bake, camera, render_preview, ref, mask,
+                                                both)
     return stats
 
 
@@ -867,6 +568,73 @@ def _by_material(col, camera, render_preview, preview, ref, mask) -> dict:
             s = compare_images(preview, ref, sel)
             out[name] = dict(pixels=s["pixels"], rel_rmse=s["rel_rmse"], mean_ratio=s["mean_ratio"],
                              error_share=float(sq[sel].sum()) / total if total > 0 else 0.0)
+    return out
+
+
+def _light_kinds(col):
+    """(kinds, per polygon, per sphere, the world's, the emissive mesh objects' names): the kind
+    (core.light_shapes.LIGHT_KINDS) of each light of a collected scene."""
+    import bpy
+
+    from .core.light_shapes import LIGHT_KINDS, sphere_kinds
+
+    base = [re.sub(r" \[instance \d+\]$", "", n) for n in col.light_objects]
+    lamp = np.array([getattr(bpy.data.objects.get(n), "type", "") == "LIGHT" for n in base], dtype=bool)
+    polygons = np.where(lamp[col.light_owner], "area", "mesh") if len(col.light_owner) else np.zeros(0, object)
+    spheres = sphere_kinds(col.lights.spheres)
+    world = col.lights.environment is not None
+    present = set(polygons) | set(spheres) | ({"world"} if world else set())
+    emitting = sorted({n for n, is_lamp in zip(base, lamp) if not is_lamp})
+    return [k for k in LIGHT_KINDS if k in present], polygons, spheres, world, emitting
+
+
+def _by_light_kind(args, settings, scene, col, bake, camera, render_preview, ref, mask, both) -> dict:
+    """The comparison for each kind of light alone, when the scene has more than one: the preview
+    baked with the other kinds' lights black (LightSet.only: their surfaces still end and stop
+    shadow rays) at the frame's order, on its preview mesh, against a Cycles render in which
+    the other kinds light no surface (render_reference(kinds=)). error_share: each kind's part of
+    the kinds' squared errors. Receivers' own emission and the emitters the camera sees are in
+    every kind's picture, as in every kind's Cycles render (and the emitters' pixels are not
+    compared)."""
+    import copy
+
+    from .blender.cycles_reference import render_reference
+    from .core import pipeline
+    from .core.glossy import draw_inputs as glossy_draw_inputs
+    from .render.compare import compare_images
+    from .render.faces import culled_vertices, drawn_radiance, emitter_mesh
+
+    kinds, polygons, spheres, world, emitting = _light_kinds(col)
+    if len(kinds) < 2:
+        return {k: dict(same_as="the whole picture") for k in kinds}
+    fixed = dataclasses.replace(settings, order=int(bake.plan.order))
+    emitters, culled = emitter_mesh(col.lights, col.light_seen), culled_vertices(col.receivers)
+    out, squares = {}, {}
+    for k in kinds:
+        t0 = time.perf_counter()
+        col_k = dataclasses.replace(col, lights=col.lights.only(polygons == k, spheres == k, world and k == "world"))
+        casters = pipeline.occluders(col_k, fixed)
+        plan_k = pipeline.plan(col_k, fixed, casters)
+        traced = pipeline.trace(plan_k, col_k, casters, copy.copy(bake.shadow_cache))   # (the frame's stays as it is)
+        bake_k = pipeline.build(plan_k, col_k, casters, traced)
+        image = np.asarray(render_preview(camera, col.receivers.positions, col.receiver_triangles,
+                                          drawn_radiance(col.receivers, bake_k.radiance()), exposure=0.0,
+                                          samples=args.preview_samples, glossy=glossy_draw_inputs(bake_k),
+                                          emitters=emitters, culled=culled), np.float32)
+        t1 = time.perf_counter()
+        with _Silenced(args.quiet):
+            ref_k = both(f"cycles render ({k})", lambda: render_reference(
+                scene, args.cycles, unshadowed=not settings.shadows, kinds={k}, emitting=emitting))
+        s = compare_images(image, ref_k, mask)
+        squares[k] = float(np.square(image[..., :3].astype(np.float64) - ref_k[..., :3])[mask].sum())
+        out[k] = dict(pixels=s["pixels"], rel_rmse=s["rel_rmse"], mean_ratio=s["mean_ratio"],
+                      mean_reference=s["mean_reference"],
+                      lights=int(np.count_nonzero(polygons == k) + np.count_nonzero(spheres == k)
+                                 + (world and k == "world")),
+                      preview_seconds=t1 - t0, cycles_seconds=time.perf_counter() - t1)
+    total = sum(squares.values())
+    for k in kinds:
+        out[k]["error_share"] = squares[k] / total if total > 0 else 0.0
     return out
 
 
@@ -938,4 +706,11 @@ def _markdown(r: dict) -> str:
                    "| material | pixels | rel. RMSE | mean ratio | share of the squared error |", "|---|---|---|---|---|"]
             md += [f"| {k} | {v['pixels']} | {v['rel_rmse']:.3g} | {v['mean_ratio']:.4f} | {v['error_share']:.2f} |"
                    for k, v in last["cycles"]["by_material"].items()] + [""]
+        kinds = {k: v for k, v in last["cycles"].get("by_light_kind", {}).items() if "rel_rmse" in v}
+        if kinds:
+            md += [f"By light kind (frame {last['frame']}; each kind alone, in the preview and in Cycles):", "",
+                   "| light kind | lights | rel. RMSE | mean ratio | share of the squared error |",
+                   "|---|---|---|---|---|"]
+            md += [f"| {k} | {v['lights']} | {v['rel_rmse']:.3g} | {v['mean_ratio']:.4f} | {v['error_share']:.2f} |"
+                   for k, v in kinds.items()] + [""]
     return "\n".join(md) + "\n"

@@ -14,6 +14,7 @@ import bpy
 import numpy as np
 
 from ..core import InvalidInputError, ShgradError
+from ..core.settings import OPTIONS, BakeSettings
 from ..core.shadow import describe_band_limit
 from . import overlay, state
 
@@ -28,12 +29,13 @@ def _collect_module():
     return collect
 
 
-def settings_of(scene) -> state.BakeSettings:
+def settings_of(scene) -> BakeSettings:
+    """The panel's values as the bake's settings (core/settings.py: the batch command's too)."""
     p = scene.shgrad
-    return state.BakeSettings(tolerance=float(p.tolerance),
-                              order=None if p.order_mode == 'AUTO' else int(p.order),
-                              max_nodes_per_axis=int(p.grid_detail),
-                              shadows=bool(getattr(p, "shadows", False)))
+    values = {o.name: getattr(p, o.name) for o in OPTIONS}
+    if p.order_mode == 'AUTO':
+        values["order"] = None
+    return BakeSettings.from_values(values)
 
 
 def collect_scene(depsgraph, **kw):
@@ -63,9 +65,10 @@ def collect_for_bake(context_or_scene, depsgraph=None):
     scene = getattr(context_or_scene, "scene", context_or_scene)
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
-    collected = collect_scene(depsgraph)
+    settings = settings_of(scene)
+    collected = collect_scene(depsgraph, polygon_tolerance=settings.polygon_tolerance)
     check_collected(collected)
-    return collected, settings_of(scene)
+    return collected, settings
 
 
 def start_job(scene, collected, settings, *, threaded: bool, only_if_refined: bool = False) -> state.BakeJob:

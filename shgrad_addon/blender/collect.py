@@ -625,6 +625,13 @@ def slot_materials(obj) -> list:
     return slots or [None]
 
 
+def emissive_objects(scene) -> set:
+    """The names of the scene's geometry objects whose materials emit (as collect reads them)."""
+    mats = _Materials(_Images())
+    return {ob.name for ob in scene.objects if ob.type in GEOMETRY_TYPES
+            and any(mats.surface(m, ob.name).emits for m in slot_materials(ob))}
+
+
 class _Collector:
     def __init__(self, depsgraph, tolerance, want_receivers):
         self.dg = depsgraph

@@ -9,8 +9,13 @@ image to be comparable, every other path must be switched off (STACK.md,
     the pixels are bit-identical from run to run and across thread counts;
   - BOX pixel filter of width 1 (a rasteriser has no reconstruction filter);
   - all bounces 0, caustics off, no clamping: direct light only;
-  - ``visible_shadow = False`` on every geometry object when the preview is
-    unshadowed, so no surface blocks a light;
+  - when the preview is unshadowed, no surface blocks a light: every geometry
+    object gets ``visible_shadow = False``, and those that do not emit are also
+    invisible to diffuse, glossy and transmission rays (the camera still sees
+    them). Without the second part Cycles' multiple importance sampling still
+    blocks light: its BSDF-sampled rays end on the floor, and a constant world
+    came out up to 5 % dark on a cube's sides (measured on the light_kinds scene:
+    the preview / Cycles ratio's median 1.016 before, 1.000 after);
   - the world only when the preview lights with it (collect.world_light: a
     world visible to diffuse rays with a surface); otherwise it is detached;
     the film is transparent, which also gives a coverage alpha;
@@ -40,11 +45,10 @@ import bpy
 import numpy as np
 
 from ..core.errors import ShgradError
-from .collect import world_light
+from .collect import GEOMETRY_TYPES, emissive_objects, world_light
 
 __all__ = ["render_reference", "ReferenceRenderError", "REFERENCE_NOTES"]
 
-GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
 
 REFERENCE_NOTES = (
     "Cycles reference: direct light only (all bounces 0, caustics off), BOX filter width 1, "
@@ -72,25 +76,41 @@ class _Overrides:
         self._saved.append((owner, attr, old))
         setattr(owner, attr, value)
 
+    def later(self, undo) -> None:
+        """Calls undo() on exit, in its turn among the restored settings."""
+        self._saved.append((None, undo, None))
+
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         for owner, attr, old in reversed(self._saved):
             try:
-                setattr(owner, attr, old)
-            except (AttributeError, TypeError, ReferenceError):
+                if owner is None:
+                    attr()
+                else:
+                    setattr(owner, attr, old)
+            except (AttributeError, TypeError, ReferenceError, RuntimeError):
                 pass  # the ID went away (cannot happen in a batch run; never mask the real error)
         self._saved.clear()
         return False
 
 
+# Light objects by the kind (core.light_shapes.LIGHT_KINDS) their light is previewed as
+LIGHT_KIND_OF_TYPE = {"AREA": "area", "POINT": "point", "SPOT": "spot", "SUN": "sun"}
+
+
 def render_reference(scene, samples: int, *, resolution_percentage: int | None = None, unshadowed: bool = True,
-                     seed: int = 0, threads: int = 0) -> np.ndarray:
+                     seed: int = 0, threads: int = 0, kinds=None, emitting=None) -> np.ndarray:
     """Renders `scene` from its camera with Cycles set up for comparison with the
     preview (see the module docstring). Returns linear RGBA float32 (H, W, 4),
     rows top-down, at the scene's output resolution (x `resolution_percentage`
     when given, else the scene's own percentage).
+
+    kinds: the light kinds (core.light_shapes.LIGHT_KINDS) this render keeps, None: all; the
+    others are left out (_keep_only: Light objects by type; `emitting`, the names of the emissive
+    mesh objects (default: collect.emissive_objects), for "mesh"; the world), while what casts
+    shadows still does: the renders of every kind add up to the whole.
 
     threads: 0 lets Cycles choose; the pixels do not depend on it."""
     if scene.camera is None:
@@ -137,10 +157,18 @@ def render_reference(scene, samples: int, *, resolution_percentage: int | None =
         cam = scene.camera.data
         if getattr(cam, "dof", None) is not None:
             o.set(cam.dof, "use_dof", False)
+        if emitting is None:
+            emitting = emissive_objects(scene)
+        emitting = set(emitting)
         if unshadowed:
             for ob in scene.objects:
                 if ob.type in GEOMETRY_TYPES:
                     o.set(ob, "visible_shadow", False)
+                    if ob.name not in emitting:
+                        for attr in ("visible_diffuse", "visible_glossy", "visible_transmission"):
+                            o.set(ob, attr, False)
+        if kinds is not None:
+            _keep_only(o, scene, set(kinds), emitting)
         im = r.image_settings
         o.set(im, "file_format", "OPEN_EXR")
         o.set(im, "color_mode", "RGBA")
@@ -152,6 +180,39 @@ def render_reference(scene, samples: int, *, resolution_percentage: int | None =
         if not path.exists():
             raise ReferenceRenderError("Cycles wrote no image (render cancelled or failed)")
         return _read_rgba(path)
+
+
+def _keep_only(o: _Overrides, scene, kinds: set, emitting: set) -> None:
+    """Leaves the light of every kind not in `kinds` out of the render (render_reference).
+
+    Cycles' light sampling picks among the lights in the scene whether or not a surface may see
+    them: a light only made invisible to diffuse rays still takes its share of the samples, and
+    those come back black (measured: a constant world alone came out 1.6-4.9 % dark in a third
+    of the pixels, 64 spp, with the other five lights invisible; exact when they were gone).
+    So a light left out is taken out of the scene: Light objects are hidden from the render,
+    the world detached; an emissive mesh stays (it is geometry: it stops shadow rays, the camera
+    sees it, it may reflect) but is light-linked to an empty collection, which Cycles' light
+    tree leaves out for every receiver."""
+    nothing = None
+    for ob in scene.objects:
+        if ob.type == "LIGHT":
+            off = LIGHT_KIND_OF_TYPE.get(ob.data.type) not in kinds
+        else:
+            off = ob.name in emitting and "mesh" not in kinds
+        if not off:
+            continue
+        if ob.type == "LIGHT":
+            o.set(ob, "hide_render", True)
+        else:
+            if nothing is None:
+                # (an empty receiver collection means "no linking": it holds one object, in no scene)
+                nothing = bpy.data.collections.new("shgrad-lights-nothing")
+                nobody = bpy.data.objects.new("shgrad-lit-by-nothing", None)
+                nothing.objects.link(nobody)
+                o.later(lambda c=nothing, d=nobody: (bpy.data.objects.remove(d), bpy.data.collections.remove(c)))
+            o.set(ob.light_linking, "receiver_collection", nothing)
+    if "world" not in kinds:
+        o.set(scene, "world", None)
 
 
 def _read_rgba(path: os.PathLike) -> np.ndarray:

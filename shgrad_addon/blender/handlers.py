@@ -32,6 +32,7 @@ import numpy as np
 from bpy.app.handlers import persistent
 
 from ..core import ShgradError
+from ..core.settings import BakeSettings
 from . import baking, overlay, state
 
 # Per scene name: the LightCache that follows its depsgraph (see the module docstring).
@@ -50,21 +51,29 @@ def drop_caches(scene_name: str | None = None) -> None:
 
 
 def _cache(scene_name: str, depsgraph=None):
-    """The scene's cache. Only the depsgraph of the scene and view layer being
-    edited reports updates, so caches of other scenes (or another view layer)
-    may have missed some: they are dropped."""
+    """The scene's cache, converting curves with the installed preview's polygon tolerance.
+    Only the depsgraph of the scene and view layer being edited reports updates, so caches of
+    other scenes (or another view layer) may have missed some: they are dropped."""
     layer = depsgraph.view_layer.name if depsgraph is not None else None
     for name in [n for n in _caches if n != scene_name]:
         del _caches[name]
     c = _caches.get(scene_name)
     if c is not None and layer is not None and getattr(c, "view_layer", layer) != layer:
         c = None
+    tolerance = _polygon_tolerance(scene_name)
+    if c is not None and c.tol != tolerance:
+        c = None
     if c is None:
         from .light_cache import LightCache
-        c = _caches[scene_name] = LightCache()
+        c = _caches[scene_name] = LightCache(tolerance)
     if layer is not None:
         c.view_layer = layer
     return c
+
+
+def _polygon_tolerance(scene_name: str) -> float:
+    preview = state.get(scene_name)
+    return (preview.settings if preview is not None else BakeSettings()).polygon_tolerance
 
 
 def _rebuild_cache(scene_name: str, depsgraph) -> None:
@@ -146,7 +155,8 @@ def sync(scene, depsgraph, *, force: bool = False, rebake: bool = True) -> str:
                 preview.last_update_seconds = time.perf_counter() - t0
                 overlay.tag_redraw()
                 return "lights"
-        c = baking.collect_scene(depsgraph, render_worlds=False)   # (never render inside a handler)
+        c = baking.collect_scene(depsgraph, render_worlds=False,   # (never render inside a handler)
+                                 polygon_tolerance=preview.settings.polygon_tolerance)
         _rebuild_cache(scene.name, depsgraph)
         return _sync_collected(scene, preview, c, depsgraph, t0, rebake)
     except (ShgradError, ValueError) as exc:

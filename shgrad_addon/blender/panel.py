@@ -35,6 +35,7 @@ class SHGRAD_PT_preview(bpy.types.Panel):
         col.prop(props, "tolerance")
         col.prop(props, "grid_detail")
         col.prop(props, "shadows")
+        col.prop(props, "polygon_tolerance")
         col = layout.column(align=True)
         col.prop(props, "show_preview")
         col.prop(props, "exposure")

@@ -8,7 +8,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
-from ..core import MAX_ORDER
+from ..core.settings import OPTION
 
 
 def _toggle_preview(self, context):
@@ -21,40 +21,41 @@ def _redraw(self, context):
     overlay.tag_redraw()
 
 
+def _option_property(option, **extra):
+    """The panel's property for a bake option of core/settings.py: its name, default, range and
+    help are the batch command's too."""
+    common = dict(name=option.label, description=option.help[:1].upper() + option.help[1:], **extra)
+    if option.kind is bool:
+        return BoolProperty(default=option.default, **common)
+    if option.kind is int:
+        default = option.fixed_default if option.fixed_default is not None else option.default
+        return IntProperty(default=default, min=int(option.lo), max=int(option.hi), **common)
+    soft = {} if option.soft_lo is None else dict(soft_min=option.soft_lo, soft_max=option.soft_hi)
+    return FloatProperty(default=option.default, min=option.lo, max=option.hi, precision=option.precision,
+                         step=0.1 if option.hi < 1 else 10, **soft, **common)
+
+
 class ShgradSceneSettings(bpy.types.PropertyGroup):
+    # the order's automatic value is its own switch here; on the command line it is "no --order"
     order_mode: EnumProperty(
         name="Order",
         description="How many spherical-harmonic bands the bake uses",
         items=[('AUTO', "Auto", "Let the plan choose the fewest bands that meet the tolerance"),
                ('FIXED', "Fixed", "Use the number of bands given below")],
         default='AUTO')
-    order: IntProperty(
-        name="Bands", description="Number of SH bands N (N x N coefficients) when the order is fixed",
-        default=3, min=1, max=MAX_ORDER)
-    tolerance: FloatProperty(
-        name="Tolerance", description="Target relative RMS error of the preview radiance",
-        default=0.01, min=1e-4, max=0.5, step=0.1, precision=4)
-    grid_detail: IntProperty(
-        name="Grid Detail", description="Most grid nodes along any axis (finer grids cost memory and bake time)",
-        default=64, min=4, max=256)
+    order: _option_property(OPTION["order"])
+    tolerance: _option_property(OPTION["tolerance"])
+    grid_detail: _option_property(OPTION["grid_detail"])
+    shadows: _option_property(OPTION["shadows"])
+    polygon_tolerance: _option_property(OPTION["polygon_tolerance"])
+    exposure: _option_property(OPTION["exposure"], update=_redraw)
+    # the viewport's own: they follow an interactive session, which a batch run is not
     show_preview: BoolProperty(
         name="Show Preview", description="Draw the baked PRT preview over the receivers in the 3D viewport",
         default=True, update=_toggle_preview)
-    exposure: FloatProperty(
-        name="Exposure", description="Exposure of the preview in stops (radiance is scaled by 2^exposure)",
-        default=0.0, min=-16.0, max=16.0, soft_min=-8.0, soft_max=8.0, update=_redraw)
     live_update: BoolProperty(
         name="Live Update", description="Follow light edits (move, colour, strength, shape, add, delete) at once",
         default=True)
-    shadows: BoolProperty(
-        name="Shadows",
-        description="Shadowed diffuse transfer: occlusion rays from every receiver vertex against the receivers' "
-                    "triangles, ending at the lights as Cycles' shadow rays do (emitters cast no shadow on other "
-                    "lights). Off by default: the first bake traces about 256 rays per vertex (measured ~12 k "
-                    "vertices/s on two cores: about 80 s per million vertices) and holds 2 x N x N numbers more "
-                    "per vertex; a light drag stays as fast and its shadows are settled when it stops, geometry "
-                    "edits re-trace only what changed",
-        default=False)
     auto_rebake: BoolProperty(
         name="Re-bake on Geometry Change",
         description="Plan and bake again when receiver geometry changes (else the preview is hidden as stale)",

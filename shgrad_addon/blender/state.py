@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core import Cancelled, PlanRefused, ShgradError, new_job, plan_scene
-from ..core.bake import PreviewBake, ShadowInputs, shadowed_transfer
-from ..core.refine import refined_scene
+from ..core import Cancelled, PlanRefused, ShgradError, new_job, pipeline
+from ..core.bake import PreviewBake
+from ..core.settings import BakeSettings
 
 
 def light_fingerprint(lights) -> bytes:
@@ -41,15 +41,6 @@ def light_fingerprint(lights) -> bytes:
         h.update(str(arr.dtype).encode() + str(arr.shape).encode())
         h.update(arr.tobytes())
     return h.digest()
-
-
-@dataclass
-class BakeSettings:
-    """The user's choices, read from Scene.shgrad on the main thread."""
-    tolerance: float = 0.01
-    order: int | None = None          # None: the plan chooses
-    max_nodes_per_axis: int = 64
-    shadows: bool = False             # shadowed diffuse transfer (Scene.shgrad.shadows)
 
 
 @dataclass(eq=False)
@@ -261,7 +252,7 @@ class BakeJob:
             note = (f"preview mesh deferred: {len(c.receivers)} receiver vertices are shaded as they are first; "
                     f"the preview mesh (sides, sample points) follows in the background")
         else:
-            c, refinement = refined_scene(c, s.tolerance, previous=self.previous_scene, shadows=s.shadows)
+            c, refinement = pipeline.preview_mesh(c, s, previous=self.previous_scene)
             note = refinement.describe()
             if self.only_if_refined and self.previous_scene is not None \
                     and len(c.receivers) == len(self.previous_scene.receivers) \
@@ -269,27 +260,21 @@ class BakeJob:
                 self.unchanged = True
                 return None
         self.collected = c
-        shadows = None
-        if s.shadows:
-            shadows = ShadowInputs.from_receiver_mesh(c.receivers, c.receiver_triangles, c.receiver_objects,
-                                                      casts_shadow=getattr(c, "receiver_casts_shadow", None))
-        plan = plan_scene(c.lights, c.receivers, s.tolerance, order=s.order,
-                          max_nodes_per_axis=s.max_nodes_per_axis, shadows=s.shadows,
-                          occluder_triangles=None if shadows is None else len(shadows.triangles))
+        casters = pipeline.occluders(c, s)
+        plan = pipeline.plan(c, s, casters)
         plan.notes.insert(0, note)
         t1 = time.perf_counter()
         self._check_cancel("after planning")
-        if shadows is not None:
+        if casters is not None:
             grid_guess = 0.3e-6 * plan.light_node_pairs + 5e-6 * plan.stiff_vertex_light_pairs
             self._trace_share = plan.shadow_seconds / max(plan.shadow_seconds + grid_guess, 1e-9)
             self.phase = "tracing shadows"
-            _, self.shadow_cache = shadowed_transfer(plan, c.receivers, shadows, self.shadow_cache, job=self.job)
+            self.shadow_cache = pipeline.trace(plan, c, casters, self.shadow_cache, job=self.job)
             self.trace_seconds = time.perf_counter() - t1
             self.trace_message = self.shadow_cache.message   # the bake's own lookup then says "cached"
             self._check_cancel("after tracing")
         self.phase = "baking"
-        bake = PreviewBake.build(plan, c.lights, c.receivers, job=self.job, shadows=shadows,
-                                 shadow_cache=self.shadow_cache if shadows is not None else None)
+        bake = pipeline.build(plan, c, casters, self.shadow_cache, job=self.job)
         radiance = bake.radiance()
         self._check_cancel("after baking")
         return BakeResult(bake, radiance, t1 - t0, time.perf_counter() - t1)

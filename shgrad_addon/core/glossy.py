@@ -462,13 +462,15 @@ class GlossyDraw:
     (cached: the same object while order and window stay); order: bands the lobe sum uses
     (<= MAX_GLOSSY_ORDER). source: the glossy_token of the bake whose per-vertex arrays
     and texture headers these are (a light edit on it rewrites only the texture's
-    coefficients; a token, not the bake, so that a GlossyDraw pickles)."""
+    coefficients; a token, not the bake, so that a GlossyDraw pickles). window: the band
+    window folded into the table."""
     normals: np.ndarray
     gloss_index: np.ndarray
     texture: np.ndarray
     table: np.ndarray
     order: int
     source: object = None
+    window: str = DEFAULT_WINDOW
 
     @property
     def texture_shape(self) -> tuple:
@@ -527,7 +529,42 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
         normals, index = _per_vertex(bake, N, tex)
     # the same bake's texture again (a light edit): only the rows of the cells it changed enough
     bake.glossy_coefficients_f32(tex.reshape(-1), **coefficient_layout(N), incremental=same_bake)
-    return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, source=bake.glossy_token)
+    return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, source=bake.glossy_token,
+                      window=window_kind)
+
+
+def unpack_draw(draw: GlossyDraw) -> dict:
+    """A GlossyDraw's per-vertex inputs as the float32 values its texture holds (pack_texture's
+    inverse): order, window, receivers (G,) (the glossy rows), coefficients (G, N*N, 3),
+    roughness (G,), f0 (G, 3), f90 (G, 3), f0d (G,), visibility (G, N*N). draw_from_arrays of
+    them packs the same texture, bit for bit."""
+    N, index = int(draw.order), np.asarray(draw.gloss_index)
+    glossy = np.flatnonzero(index >= 0)
+    G, NN, per, quads = len(glossy), N * N, texels_per_vertex(N), -(-N * N // 4)
+    receivers = np.empty(G, np.int64)
+    receivers[index[glossy]] = glossy          # record g belongs to receiver receivers[g]
+    block = np.asarray(draw.texture, np.float32).reshape(-1, 4)[:G * per].reshape(G, per, 4)
+    chan = block[:, HEADER_TEXELS:HEADER_TEXELS + 3 * quads, :].reshape(G, 3, 4 * quads)[:, :, :NN]
+    vis = block[:, per - quads:, :].reshape(G, 4 * quads)[:, :NN]
+    return dict(order=np.array(N, np.int64), window=np.array(draw.window), receivers=receivers,
+                coefficients=np.ascontiguousarray(chan.transpose(0, 2, 1)), roughness=block[:, 0, 3].copy(),
+                f0=block[:, 0, :3].copy(), f90=block[:, 1, :3].copy(), f0d=block[:, 1, 3].copy(),
+                visibility=np.ascontiguousarray(vis))
+
+
+def draw_from_arrays(normals, receivers, coefficients, roughness, f0, f90, f0d, visibility,
+                     window_kind: str = DEFAULT_WINDOW) -> GlossyDraw:
+    """A GlossyDraw from stored per-vertex inputs (unpack_draw's; a lighting cache's): normals
+    (M, 3) of every drawn vertex, receivers (G,) the vertex of each glossy record."""
+    coefficients = np.asarray(coefficients, np.float32)
+    N = int(round(math.sqrt(coefficients.shape[1])))
+    normals = np.ascontiguousarray(normals, dtype=np.float32)
+    index = np.full(len(normals), -1, dtype=np.int32)
+    index[np.asarray(receivers, np.int64)] = np.arange(len(receivers), dtype=np.int32)
+    tex = pack_texture(coefficients, np.asarray(roughness, np.float32), np.asarray(f0, np.float32),
+                       np.asarray(f90, np.float32), np.asarray(f0d, np.float32),
+                       visibility=np.asarray(visibility, np.float32))
+    return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, window=window_kind)
 
 
 # ------------------------------------------------- the coefficients interpolated on the GPU instead

@@ -126,6 +126,24 @@ def sun_light_sphere(axis, angle: float, color, strength: float, exposure: float
 WORLD_RADIUS = 1e11     # a constant world is previewed as a true sphere this large round the origin
 
 
+# The kinds of light a scene's preview is made of, as the batch report breaks its error down by
+# them: Area lights, emissive mesh faces, point, spot and sun lights, the world.
+LIGHT_KINDS = ("area", "mesh", "point", "spot", "sun", "world")
+
+
+def sphere_kinds(spheres) -> np.ndarray:
+    """The kind (LIGHT_KINDS) of each sphere of a core.lights.Spheres: a world (world_sphere), a
+    sun (sun_light_sphere), a spot (a cone), else a point light."""
+    c = np.asarray(spheres.centres, dtype=np.float64).reshape(-1, 3)
+    r = np.asarray(spheres.radii, dtype=np.float64).reshape(-1)
+    out = np.full(len(r), "point", dtype=object)
+    if len(r):
+        out[spheres.cone_rows()[:, 9] > -1] = "spot"
+        out[np.linalg.norm(c, axis=1) >= 0.5 * SUN_DISTANCE] = "sun"
+        out[r >= 0.5 * WORLD_RADIUS] = "world"
+    return out
+
+
 def distant(centres, radii) -> np.ndarray:
     """Per true sphere (centres (S, 3), radii (S,)): does it stand for light from infinity (a sun,
     sun_light_sphere; a world, world_sphere) rather than a lamp in the scene?"""

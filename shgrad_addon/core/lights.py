@@ -311,6 +311,23 @@ class LightSet:
         return LightSet.from_polygons(self.vertices, self.counts, self.radiance * factor, self.two_sided, spheres,
                                       env, occludes=self.occludes)
 
+    def only(self, polygons, spheres, environment: bool) -> "LightSet":
+        """The same lights, those not selected black: polygons (P,) and spheres (S,) bools say
+        which keep their radiance, environment whether the world does. Every surface stays where
+        it is (what ends or stops shadow rays is unchanged), so by linearity the radiance each
+        selection gives adds up to the whole set's."""
+        keep_p = np.asarray(polygons, dtype=bool).reshape(-1)
+        keep_s = np.asarray(spheres, dtype=bool).reshape(-1)
+        if keep_p.shape != (len(self.counts),) or keep_s.shape != (len(self.spheres),):
+            raise InvalidInputError(f"only() needs ({len(self.counts)},) polygon and ({len(self.spheres)},) sphere "
+                                    f"bools, got {keep_p.shape} and {keep_s.shape}")
+        sp = self.spheres
+        spheres_out = Spheres.of(sp.centres, sp.radii, sp.radiance * keep_s[:, None], sp.soft, sp.cones) \
+            if len(sp) else None
+        env = self.environment if environment else None
+        return LightSet.from_polygons(self.vertices, self.counts, self.radiance * keep_p[:, None], self.two_sided,
+                                      spheres_out, env, occludes=self.occludes)
+
     @staticmethod
     def concatenate(*sets: "LightSet") -> "LightSet":
         spheres = [s.spheres for s in sets if len(s.spheres)]

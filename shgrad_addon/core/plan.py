@@ -684,3 +684,16 @@ def _stiff_analysis(light_ids, geometry, lo, spacing, occ, occ_flat, tolerances,
             ci, pi = np.nonzero(worst > 0.5 * tol * field_out[start:start + chunk, None])
             pairs_out[k].append(np.stack([occ_flat[start + ci], ids[pi]], 1))
     return field_out, [np.concatenate(p).astype(np.int64) if p else np.zeros((0, 2), np.int64) for p in pairs_out]
+
+
+def plan_summary(plan) -> dict:
+    """The plan's figures as JSON-ready values, with its printable text."""
+    return dict(
+        text=str(plan), order=int(plan.order), order_reason=plan.order_reason, tolerance=float(plan.tolerance),
+        grid_lo=[float(x) for x in plan.lo], grid_hi=[float(x) for x in plan.hi],
+        grid_shape=[int(s) for s in plan.shape], spacing=[float(x) for x in plan.spacing],
+        occupied_cells=int(plan.occupied_cells), nodes=int(plan.nodes), lights_kept=int(len(plan.kept)),
+        dropped={k: [int(i) for i in v] for k, v in plan.dropped.items() if len(v)},
+        stiff_pairs=int(len(plan.stiff_pairs)), stiff_receivers=int(plan.stiff_receivers),
+        light_node_pairs=int(plan.light_node_pairs), memory_bytes=int(plan.memory_bytes),
+        truncation_error=float(plan.truncation_error), notes=list(plan.notes))

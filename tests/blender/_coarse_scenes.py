@@ -404,6 +404,54 @@ def sun_floor(resolution=FLOOR_RES):
     return _finish("sun_floor", cam, "4-vertex floor + cube under a sun (default angle, strength 3)")
 
 
+def light_kinds(resolution=FLOOR_RES):
+    """One light of every kind over the plane floor and the cube: a rectangle Area light, an
+    emissive quad facing down, a point light, a spot light, a sun and a constant-colour world
+    (what the light-kind breakdown of bake --cycles needs)."""
+    reset()
+    plane("Floor", principled("Floor", (0.8, 0.8, 0.8), specular=0.0), size=8.0)
+    cube("Cube", principled("Cube", (0.6, 0.7, 0.8), specular=0.0), size=1.0, location=(1.2, 0.8, 0.5),
+         rotation=(0, 0, 0.5))
+    area_light("Rect", "RECTANGLE", 1.2, 250.0, (1.6, -1.4, 1.5), size_y=0.4, rotation=(0, 0, 0.3))
+    plane("Panel", emission((1.0, 0.9, 0.75), 6.0, name="Panel"), size=1.0, location=(-1.8, 1.2, 1.2),
+          rotation=(math.pi, 0.0, 0.0), scale=(0.7, 0.45, 1))
+    for kind, name, location, rotation, power in (("POINT", "Bulb", (-1.5, -1.2, 1.4), (0, 0, 0), 200.0),
+                                                  ("SPOT", "Spot", (1.0, 1.8, 2.4), (0.4, 0.2, 0.0), 500.0),
+                                                  ("SUN", "Sun", (0, 0, 5), (math.radians(40), 0, 0.5), 1.5)):
+        bpy.ops.object.light_add(type=kind, location=location, rotation=rotation)
+        ob = bpy.context.active_object
+        ob.name = ob.data.name = name
+        ob.data.energy = power
+    world = bpy.data.worlds.new("Grey")
+    if world.node_tree is None:          # Blender 4.x makes a world's tree on demand
+        world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.15, 0.17, 0.2, 1.0)
+    bpy.context.scene.world = world
+    cam = camera((0.0, -4.2, 7.6), (0.0, 0.3, 0.0), resolution, lens=44.0)
+    return _finish("light_kinds", cam, "4-vertex floor + cube: an Area light, an emissive quad, a point, a spot, "
+                                       "a sun and a world")
+
+
+GLOSSY_RES = (48, 48)
+
+
+def glossy_floor(kind="metal", roughness=0.4, resolution=GLOSSY_RES):
+    """A 4 m plane floor (4 vertices) of Principled BSDF as the material panel makes it, either a
+    metal (Metallic 1, base colour 0.8) or a dark dielectric (base colour 0.05, Specular IOR
+    Level 0.5, IOR 1.5), at `roughness`, under a 1 x 0.5 m 60 W rectangle light, seen at a
+    glancing angle so that the light's reflection is in view."""
+    reset()
+    if kind == "metal":
+        mat = principled("Metal", (0.8, 0.8, 0.8), roughness=roughness, metallic=1.0)
+    else:
+        mat = principled("Plastic", (0.05, 0.05, 0.05), specular=0.5, roughness=roughness)
+    plane("Floor", mat, size=4.0)
+    area_light("Area", "RECTANGLE", 1.0, 60.0, (0, 0.6, 1.2), size_y=0.5, camera_visible=False)
+    cam = camera((0, -3.2, 1.6), (0, 0.6, 0), resolution, lens=40.0)
+    return _finish(f"glossy_floor_{kind}_{roughness}", cam,
+                   f"4-vertex {kind} floor at roughness {roughness} under a rectangle light")
+
+
 def world_floor(resolution=FLOOR_RES):
     """The 8 m plane floor and the cube under a constant-colour world (Background (0.3, 0.4,
     0.5), strength 1) and the rectangle Area light of floor_lights."""
@@ -481,6 +529,7 @@ SCENES = {
     "default_like": default_like,
     "room": room,
     "materials": materials,
+    "light_kinds": light_kinds,
 }
 
 
@@ -532,7 +581,7 @@ def bake(blend, out, spp=None, *, preview_samples=PREVIEW_SAMPLES, root=ROOT, py
 
 # the batch report's per-frame stages that are not the bake itself (everything else -- collect,
 # refine receivers, plan, bake, radiance, update, whatever stage comes next -- is)
-NOT_BAKE_STAGES = {"frame_set", "write cache", "preview render", "write preview", "cycles render", "compare", "total"}
+NOT_BAKE_STAGES = {"frame_set", "glossy", "write cache", "preview render", "write preview", "cycles render", "compare", "total"}
 
 
 def bake_seconds(frame: dict) -> float:

@@ -181,7 +181,7 @@ def test_argparse_usage_error_is_exit_2():
 # --------------------------------------------------------------------------- frames, cache, incremental updates
 
 def test_frames_incremental_cache_and_fresh_bake(scenes, tmp_path):
-    from shgrad_addon.batch import CACHE_FORMAT, CACHE_VERSION, load_cache
+    from shgrad_addon.core.cache_file import CACHE_FORMAT, CACHE_VERSION, load_cache
     from shgrad_addon.blender.collect import collect_scene
     from shgrad_addon.core import plan_scene
     from shgrad_addon.core.bake import PreviewBake
@@ -266,7 +266,7 @@ def _core_bake():
 
 
 def test_cache_round_trip_and_version_check(tmp_path):
-    from shgrad_addon.batch import CACHE_FORMAT, CacheFormatError, load_cache, write_cache
+    from shgrad_addon.core.cache_file import CACHE_FORMAT, CacheFormatError, load_cache, write_cache
 
     b, pos = _core_bake()
     rad = b.radiance()
@@ -306,7 +306,7 @@ def test_cache_round_trip_and_version_check(tmp_path):
 
 
 def test_interrupted_write_leaves_no_file(tmp_path):
-    from shgrad_addon.batch import _atomic
+    from shgrad_addon.core.cache_file import atomic_write
 
     target = tmp_path / "report.json"
 
@@ -315,9 +315,9 @@ def test_interrupted_write_leaves_no_file(tmp_path):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        _atomic(target, half)
+        atomic_write(target, half)
     assert list(tmp_path.iterdir()) == []
-    _atomic(target, lambda tmp: tmp.write_text("{}"))
+    atomic_write(target, lambda tmp: tmp.write_text("{}"))
     assert target.read_text() == "{}" and leftovers(tmp_path) == []
 
 

@@ -191,7 +191,7 @@ def test_the_whole_picture_matches_cycles_emitters_included(baked, name):
     assert s["pixels"] >= 0.85 * s["pixels_total"], figures
     assert s["rel_rmse"] <= MAX_REL_RMSE and abs(s["mean_ratio"] - 1) <= MAX_MEAN_RATIO_OFF, figures
     # the lighting cache carries what receivers emit: the strips' emission, nothing elsewhere
-    from shgrad_addon.batch import load_cache
+    from shgrad_addon.core.cache_file import load_cache
 
     c = load_cache(r["out"] / r["frame"]["files"]["cache"])
     emitting = np.any(c.receiver_emission > 0, axis=1)
@@ -207,7 +207,7 @@ def test_the_lighting_cache_carries_sphere_lights_and_the_environment(baked, nam
     """The batch command's lighting cache (version 2) holds what its grid was baked from: the
     scene's point, spot and sun lights as spheres (spots with their cones) and a textured world
     as SH; the cached grid interpolates at a receiver like the preview's own radiance says."""
-    from shgrad_addon.batch import load_cache
+    from shgrad_addon.core.cache_file import load_cache
 
     r = baked(name)
     c = load_cache(r["out"] / r["frame"]["files"]["cache"])
@@ -234,3 +234,58 @@ def test_the_cycles_comparison_breaks_the_error_down_by_material_kind(tmp_path):
     assert all(k["rel_rmse"] >= 0 and k["mean_ratio"] > 0 for k in kinds.values()), kinds
     assert "By material kind" in (tmp_path / "out" / "report.md").read_text()
     print("materials by kind:", kinds, "whole:", c["rel_rmse"], c["mean_ratio"])
+
+
+# --------------------------------------------------------------------------- by light kind
+
+KINDS = ["area", "mesh", "point", "spot", "sun", "world"]
+
+
+@pytest.mark.parametrize("shadows", [False, True], ids=["unshadowed", "shadowed"])
+def test_cycles_renders_of_each_light_kind_add_up_to_the_whole(shadows, tmp_path):
+    """The reference for the light-kind breakdown: render_reference(kinds={k}) for each kind of
+    the light_kinds scene adds up to the whole render, to Cycles' noise (measured at 64 spp,
+    camera-visible emitters off: mean 1.0004 both ways, rel. RMSE 0.022 / 0.023), unshadowed
+    and shadowed. A light only made invisible to diffuse rays would fail it: Cycles still spends
+    samples on it (a constant world alone came out up to 4.9 % dark)."""
+    from shgrad_addon.blender.cycles_reference import render_reference
+
+    C.build("light_kinds", resolution=(64, 48))
+    for name in ("Panel", "Rect"):          # the emitters' own pixels would be in every kind's render
+        bpy.data.objects[name].visible_camera = False
+    bpy.context.view_layer.update()
+    scene = bpy.context.scene
+    whole = render_reference(scene, 64, unshadowed=not shadows)
+    parts = [render_reference(scene, 64, unshadowed=not shadows, kinds={k}) for k in KINDS]
+    lum = lambda a: a[..., :3].astype(np.float64) @ [0.2126, 0.7152, 0.0722]   # noqa: E731
+    m = whole[..., 3] > 0.999
+    assert m.mean() > 0.8
+    assert all(lum(p)[m].mean() > 0.01 * lum(whole)[m].mean() for p in parts)   # every kind lights the floor
+    total = sum(lum(p) for p in parts)
+    ratio = total[m].mean() / lum(whole)[m].mean()
+    rel = np.sqrt(np.mean((total[m] - lum(whole)[m]) ** 2)) / lum(whole)[m].mean()
+    assert abs(ratio - 1) < 0.005 and rel < 0.05, (ratio, rel)
+    # and the scene is as it was: nothing hidden, no collection or object left behind
+    assert not any(ob.hide_render for ob in scene.objects) and scene.world is not None
+    assert "shgrad-lights-nothing" not in bpy.data.collections and "shgrad-lit-by-nothing" not in bpy.data.objects
+
+
+def test_the_cycles_comparison_breaks_the_error_down_by_light_kind(tmp_path):
+    """bake --cycles --by-light-kind on one light of each kind: report.json's by_light_kind names
+    every kind with one light, each compared alone. Measured at 32 spp, 64 x 48: rel. RMSE 0.007
+    (area) to 0.030 (the emissive quad, whose light is 2 % of the picture's), mean ratios
+    0.998-1.005; asserted with room for Cycles' noise."""
+    info = C.build("light_kinds", resolution=(64, 48), path=tmp_path / "light_kinds.blend")
+    r = C.bake(info["blend"], tmp_path / "out", 32, timeout=600, extra=["--by-light-kind"])
+    assert r["rc"] == 0 and r["frame"] is not None, r["stderr"][-2000:]
+    kinds = r["frame"]["cycles"]["by_light_kind"]
+    assert list(kinds) == KINDS, kinds
+    assert all(v["lights"] == 1 and v["pixels"] == r["frame"]["cycles"]["pixels"] for v in kinds.values()), kinds
+    assert abs(sum(v["error_share"] for v in kinds.values()) - 1) < 1e-9
+    for k, v in kinds.items():
+        assert v["rel_rmse"] < (0.06 if k == "mesh" else 0.035), (k, v)
+        assert abs(v["mean_ratio"] - 1) < 0.015, (k, v)
+    assert "By light kind" in (tmp_path / "out" / "report.md").read_text()
+    # without the flag the report has no breakdown (it costs a bake and a render per kind)
+    r = C.bake(info["blend"], tmp_path / "plain", 8, timeout=600)
+    assert r["rc"] == 0 and "by_light_kind" not in r["frame"]["cycles"]

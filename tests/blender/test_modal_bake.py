@@ -110,13 +110,13 @@ def with_a_window(monkeypatch):
 def gate(monkeypatch):
     """Holds every bake's worker at its first step (refinement) until gate.set()."""
     _, state, _ = _mods()
-    event, real = threading.Event(), state.refined_scene
+    event, real = threading.Event(), state.pipeline.preview_mesh
 
     def held(*args, **kw):
         assert event.wait(60), "the test never let the worker go"
         return real(*args, **kw)
 
-    monkeypatch.setattr(state, "refined_scene", held)
+    monkeypatch.setattr(state.pipeline, "preview_mesh", held)
     yield event
     event.set()
 

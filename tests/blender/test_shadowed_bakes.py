@@ -9,6 +9,8 @@ the first bake's bits; a ceiling just above an Area light does not shadow it.
 """
 from __future__ import annotations
 
+import re
+
 import json
 import sys
 from pathlib import Path
@@ -102,7 +104,10 @@ def test_a_rebake_after_a_light_move_retraces_part_and_equals_a_fresh_trace(scen
     before = {r[0]: r[2] for r in first.collected.receiver_objects}
     assert all(grown[k] >= before[k] for k in before)
     cache = moved.bake.shadow_cache
-    assert 0 < cache.retraced <= len(moved.bake.receivers), cache.message
+    # the trace's own report, as the panel says it (the bake's lookup after it finds it cached)
+    found = re.search(r"re-traced (?:the rays of )?(\d+) of (\d+) receivers", text)
+    assert found, text
+    assert 0 < int(found.group(1)) <= int(found.group(2)) == len(moved.bake.receivers), text
     # what it kept and what it re-traced is what a fresh cache traces for the moved scene
     c = moved.collected
     sh = ShadowInputs.from_receiver_mesh(c.receivers, c.receiver_triangles, c.receiver_objects,

@@ -17,11 +17,13 @@ import zipfile
 import numpy as np
 import pytest
 
-from shgrad_addon.batch import (CACHE_ARRAYS, CACHE_FORMAT, CACHE_VERSION, CACHE_VERSIONS_READ, CacheFormatError,
+from shgrad_addon.core.cache_file import (CACHE_ARRAYS, CACHE_FORMAT, CACHE_VERSION, CACHE_VERSIONS_READ, CacheFormatError,
                                 _cones_to_cache, load_cache, write_cache)
 from shgrad_addon.core import MAX_ORDER, LightSet, Receivers, Spheres, plan_scene
 from shgrad_addon.core.lights import NO_CONE
 from shgrad_addon.core.bake import PreviewBake
+from shgrad_addon.core.cache_file import VERSION_3_ARRAYS
+from shgrad_addon.core.glossy import draw_inputs
 
 FLOATS = [n for n, (kinds, _, _) in CACHE_ARRAYS.items() if kinds == "f"]
 
@@ -35,19 +37,28 @@ def cache(tmp_path_factory):
     normals = np.concatenate([np.tile([0, 0, 1.0], (len(floor), 1)), np.tile([1.0, 0, 0], (len(wall), 1))])
     emission = np.zeros((len(floor) + len(wall), 3))
     emission[:5] = (0.5, 0.25, 0.0)     # a few receivers emit themselves
-    rec = Receivers.from_arrays(np.concatenate([floor, wall]), normals, 0.7, emission=emission)
+    M = len(floor) + len(wall)
+    # the floor's first half metal, the rest diffuse; the wall culled from behind
+    bsdf = np.zeros(M, np.int8)
+    bsdf[:40] = 1
+    culled = np.arange(M) >= len(floor)
+    rec = Receivers.from_arrays(np.concatenate([floor, wall]), normals, 0.7, emission=emission, bsdf=bsdf,
+                                metallic=1.0, roughness=0.4, culled=culled)
     quad = np.array([[-.2, -.2, .6], [.2, -.2, .6], [.2, .2, .6], [-.2, .2, .6]])[::-1]   # facing down
     lights = LightSet.from_polygons(np.concatenate([quad, quad + [.5, 0, .2]]), [4, 4], [[2, 2, 2], [1, .5, .2]],
                                     [False, True], Spheres.of([[-.4, .3, .5], [.3, -.2, .7]], [0.05, 0.02],
                                                               [[30.0, 20.0, 10.0], [50.0, 50.0, 50.0]], True,
                                                               [NO_CONE, np.r_[np.eye(3).reshape(-1), 0.8, np.inf]]),
-                                    environment=np.r_[[[0.3, 0.4, 0.5]], np.zeros((3, 3)) + 0.05])
+                                    environment=np.r_[[[0.3, 0.4, 0.5]], np.zeros((3, 3)) + 0.05],
+                                    occludes=[True, False])
     bake = PreviewBake.build(plan_scene(lights, rec, 0.02), lights, rec)
     rad = bake.radiance()
     tris = np.array([[0, 1, 10], [0, 10, 9], [1, 2, 11]], np.uint32)
     path = tmp_path_factory.mktemp("cache") / "c.npz"
-    write_cache(path, bake, rad, triangles=tris, meta=dict(frame=7))
-    assert (bake.grid.node_slot < 0).any() and len(bake.grid.lights) == 2
+    glossy = draw_inputs(bake)
+    emitters = (quad, np.array([[0, 1, 2], [0, 2, 3]], np.uint32), np.tile([2.0, 2.0, 2.0], (4, 1)))
+    write_cache(path, bake, rad, triangles=tris, meta=dict(frame=7), glossy=glossy, emitters=emitters, culled=culled)
+    assert (bake.grid.node_slot < 0).any() and len(bake.grid.lights) == 2 and len(bake.glossy_index) == 40
     with np.load(path, allow_pickle=False) as z:
         arrays = dict(z)
     return path, bake, rad, tris, arrays
@@ -78,7 +89,7 @@ def assert_same(c, ref):
               "receiver_albedo", "receiver_triangles", "receiver_radiance", "receiver_emission"):
         a, b = getattr(c, f), getattr(ref, f)
         assert a.dtype == b.dtype and np.array_equal(a, b), f
-    for f in ("vertices", "counts", "radiance", "two_sided"):
+    for f in ("vertices", "counts", "radiance", "two_sided", "occludes"):
         assert np.array_equal(getattr(c.lights, f), getattr(ref.lights, f)), f
 
 
@@ -101,6 +112,16 @@ def test_a_valid_cache_loads_as_written_and_round_trips(cache, tmp_path):
     np.testing.assert_array_equal(c.lights.spheres.soft, bake.grid.lights.spheres.soft)
     np.testing.assert_array_equal(c.lights.spheres.cones, bake.grid.lights.spheres.cones)   # inf (hard) included
     np.testing.assert_array_equal(c.lights.environment, bake.grid.lights.environment)
+    # what the preview draws: the same glossy texture bit for bit, the emitters, the culled faces
+    live = draw_inputs(bake)
+    again = c.glossy_draw()
+    assert again.texture.dtype == np.float32 and np.array_equal(again.texture, live.texture)
+    assert np.array_equal(again.gloss_index, live.gloss_index) and np.array_equal(again.normals, live.normals)
+    assert np.array_equal(again.table, live.table) and again.order == live.order
+    drawing = c.drawing()
+    np.testing.assert_array_equal(drawing["radiance"], rad + bake.receivers.emission)
+    np.testing.assert_array_equal(drawing["emitters"][1], [[0, 1, 2], [0, 2, 3]])
+    np.testing.assert_array_equal(drawing["culled"], np.arange(len(rad)) >= 81)
     pts = 0.9 * bake.receivers.positions[::3] + [0.01, 0.02, 0.0]
     np.testing.assert_array_equal(c.grid().interpolate(pts), bake.grid.interpolate(pts))
     # the loaded fields written back are the same archive, and load the same
@@ -109,12 +130,16 @@ def test_a_valid_cache_loads_as_written_and_round_trips(cache, tmp_path):
                 node_slot=c.node_slot, node_index=c.node_index, node_blocks=c.node_blocks,
                 lights_vertices=c.lights.vertices, lights_counts=np.asarray(c.lights.counts, np.int64),
                 lights_radiance=c.lights.radiance, lights_two_sided=c.lights.two_sided,
+                lights_occludes=c.lights.occludes,
                 spheres_centres=c.lights.spheres.centres, spheres_radii=c.lights.spheres.radii,
                 spheres_radiance=c.lights.spheres.radiance, spheres_soft=c.lights.spheres.soft,
                 spheres_cones=_cones_to_cache(c.lights.spheres.cone_rows()), environment=c.lights.environment,
                 receiver_positions=c.receiver_positions, receiver_normals=c.receiver_normals,
                 receiver_albedo=c.receiver_albedo, receiver_triangles=c.receiver_triangles,
-                receiver_radiance=c.receiver_radiance, receiver_emission=c.receiver_emission)
+                receiver_radiance=c.receiver_radiance, receiver_emission=c.receiver_emission,
+                receiver_culled=c.receiver_culled, emitters_positions=c.emitters_positions,
+                emitters_triangles=c.emitters_triangles, emitters_radiance=c.emitters_radiance,
+                **{f"glossy_{k}": v for k, v in c.glossy.items()})
     for k, v in arrays.items():
         assert np.array_equal(back[k], v) and back[k].dtype == v.dtype or k == "meta_json", k
     assert json.loads(str(back["meta_json"])) == json.loads(str(arrays["meta_json"]))
@@ -307,7 +332,7 @@ def test_degenerate_light_polygon(cache, tmp_path):
 def test_version(cache, tmp_path):
     d = cache[4]
     newer = CACHE_VERSION + 1
-    refused(variant(tmp_path, d, version=np.array(newer)), f"version {newer}", f"knows versions 1, {CACHE_VERSION}")
+    refused(variant(tmp_path, d, version=np.array(newer)), f"version {newer}", "knows versions 1, 2, 3")
     refused(variant(tmp_path, d, version=np.array(0)), "version 0")
     refused(variant(tmp_path, d, version=np.array(1.0)), "array 'version'", "dtype integer")
     refused(variant(tmp_path, d, version=np.array([1])), "array 'version'", "shape")
@@ -316,17 +341,43 @@ def test_version(cache, tmp_path):
     refused(variant(tmp_path, d, version=np.array(newer), node_blocks=None, new=np.zeros(2)), f"version {newer}")
 
 
+def test_a_version_2_cache_loads_with_nothing_drawn_beyond_radiance(cache, tmp_path):
+    d = cache[4]
+    assert load_cache(cache[0]).lights.occludes.tolist() == [True, False]
+    old = load_cache(variant(tmp_path, d, version=np.array(2), **{n: None for n in VERSION_3_ARRAYS}))
+    assert old.version == 2 and old.glossy_draw() is None and len(old.emitters_triangles) == 0
+    assert not old.lights.occludes.any()
+    assert old.receiver_culled.shape == (len(old.receiver_positions),) and not old.receiver_culled.any()
+    np.testing.assert_array_equal(old.drawing()["radiance"], old.receiver_radiance + old.receiver_emission)
+    refused(variant(tmp_path, d, version=np.array(2)), "unexpected array", "'glossy_coefficients'")
+    refused(variant(tmp_path, d, glossy_f0=None), "missing array", "'glossy_f0'")
+
+
+def test_the_drawing_arrays_are_checked(cache, tmp_path):
+    d = cache[4]
+    rows = d["glossy_receivers"].copy()
+    rows[1] = rows[0]
+    refused(variant(tmp_path, d, glossy_receivers=rows), "'glossy_receivers'", "at most once")
+    rows[1] = 10 ** 6
+    refused(variant(tmp_path, d, glossy_receivers=rows), "'glossy_receivers'", "< M=")
+    refused(variant(tmp_path, d, glossy_order=np.array(9)), "'glossy_order'", "0..8")
+    refused(variant(tmp_path, d, glossy_window=np.array("gauss")), "'glossy_window'", "hanning")
+    refused(variant(tmp_path, d, glossy_coefficients=d["glossy_coefficients"][:, :-1]), "'glossy_coefficients'",
+            "shape")
+    refused(variant(tmp_path, d, emitters_triangles=d["emitters_triangles"] + 4), "'emitters_triangles'", "< E=4")
+    refused(variant(tmp_path, d, receiver_culled=d["receiver_culled"][:-1]), "'receiver_culled'", "shape")
+
+
 def test_a_version_1_cache_loads_with_no_emission_and_only_with_its_own_arrays(cache, tmp_path):
     d = cache[4]
-    assert CACHE_VERSIONS_READ[1][0] == "receiver_emission" and len(old_names := CACHE_VERSIONS_READ[1]) == 7
-    old = load_cache(variant(tmp_path, d, version=np.array(1), receiver_emission=None, spheres_centres=None,
-                             spheres_radii=None, spheres_radiance=None, spheres_soft=None, spheres_cones=None,
-                             environment=None))
+    old_names = CACHE_VERSIONS_READ[1]
+    assert old_names[0] == "receiver_emission" and len(old_names) == 7 + len(VERSION_3_ARRAYS)
+    old = load_cache(variant(tmp_path, d, version=np.array(1), **{n: None for n in old_names}))
     assert old.version == 1 and old.receiver_emission.shape == old.receiver_positions.shape
     assert not old.receiver_emission.any()
     np.testing.assert_array_equal(old.receiver_radiance, load_cache(cache[0]).receiver_radiance)
     # a version-1 cache with the version-2 array is not version 1; a version-2 one must have it
-    refused(variant(tmp_path, d, version=np.array(1)), "unexpected array", *[repr(n) for n in old_names])
+    refused(variant(tmp_path, d, version=np.array(1)), "unexpected array", *[repr(n) for n in old_names[:7]])
     assert len(old.lights.spheres) == 0
     refused(variant(tmp_path, d, receiver_emission=None), "missing array", "'receiver_emission'")
 
