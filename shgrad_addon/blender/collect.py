@@ -76,8 +76,9 @@ Receivers
     as diffuse 0.8 and say so in notes.
   - Specular lobe (Receivers' optional glossy fields; core/glossy.py makes the
     weights): Principled roughness, metallic, Specular IOR Level, IOR and base
-    colour; Glossy BSDF colour and roughness (no diffuse part). Multiscatter GGX,
-    anisotropy, specular tint and coat are not previewed (noted).
+    colour; Glossy BSDF colour and roughness (no diffuse part); whether the node's
+    distribution is Multiscatter GGX (Cycles' default). Anisotropy and coat are not
+    previewed (noted); Beckmann and Ashikhmin-Shirley are previewed as GGX (noted).
 
 Hidden (eye icon), disabled in viewports, in hidden collections, or in a
 collection excluded from the view layer: left out and listed by name (the
@@ -182,6 +183,7 @@ class _Surface:
     specular_colour: np.ndarray | None = None   # Glossy BSDF colour / Principled base colour
     specular_tint: np.ndarray | None = None     # Principled "Specular Tint" (tints the dielectric F0)
     culled: bool = False                     # the material's Backface Culling (viewport: front only)
+    multiscatter: bool = False               # the lobe's distribution is Multiscatter GGX
 
     @property
     def emits(self) -> bool:
@@ -308,9 +310,10 @@ class _Materials:
             if tint is not None and tint.type == 'RGBA':   # a colour since Blender 4.0
                 s.specular_tint = self._color(node, "Specular Tint", notes, where)[0]
         has_lobe = bsdf == 2 or s.metallic > 0 or s.specular_level > 0
-        if has_lobe and getattr(node, "distribution", "GGX") not in ("GGX", "SHARP"):
-            notes.append(f"{where}: {node.distribution} reflection is previewed as single-scatter GGX "
-                         f"(multiscatter adds up to ~10-30 % at high roughness)")
+        distribution = getattr(node, "distribution", "GGX")
+        s.multiscatter = distribution == "MULTI_GGX"
+        if has_lobe and distribution not in ("GGX", "SHARP", "MULTI_GGX"):
+            notes.append(f"{where}: {distribution} reflection is previewed as GGX")
         if "Anisotropy" in node.inputs and (node.inputs["Anisotropy"].is_linked
                                             or node.inputs["Anisotropy"].default_value != 0):
             notes.append(f"{where}: anisotropy is not previewed (isotropic GGX)")
@@ -453,6 +456,7 @@ def _combine(a: _Surface, b: _Surface, wa: float, wb: float, notes) -> _Surface:
             g.specular_level, g.ior
         s.specular_colour = w * g.specular_colour
         s.specular_tint = g.specular_tint
+        s.multiscatter = g.multiscatter
         if len(glossy) > 1 or (g.bsdf == 1 and w != 1.0):
             s.notes.append("mixed glossy shaders are previewed with the first lobe only (Principled inside a "
                            "mix: its dielectric specular is not weighted)")
@@ -1142,7 +1146,8 @@ class _Collector:
                             np.array([s.specular_colour if s.specular_colour is not None else _BLACK
                                       for s in surfaces])[vm],
                             np.array([s.specular_tint if s.specular_tint is not None else np.ones(3)
-                                      for s in surfaces])[vm]))
+                                      for s in surfaces])[vm],
+                            np.array([s.multiscatter for s in surfaces], bool)[vm]))
         # what the surface emits itself (Principled emission): the preview draws it on top
         self.r_emit.append(np.array([s.front for s in surfaces])[vm])
         self.r_emit_back.append(np.array([s.back for s in surfaces])[vm])
@@ -1178,7 +1183,7 @@ class _Collector:
         if any(np.any(b != 0) for b, *_ in self.r_spec):   # glossy fields only where a lobe exists
             cols = [np.concatenate(c) for c in zip(*self.r_spec)]
             spec = dict(zip(("bsdf", "roughness", "metallic", "specular_level", "ior", "specular_colour",
-                             "specular_tint"), cols))
+                             "specular_tint", "multiscatter"), cols))
         if any(np.any(e != 0) for e in self.r_emit):
             spec["emission"] = np.concatenate(self.r_emit)
         if any(np.any(e != b) for e, b in zip(self.r_emit, self.r_emit_back)):
@@ -1236,5 +1241,6 @@ def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3, render_worlds: 
                              *([] if rec.culled is None else [rec.culled]),
                              *([] if rec.emission_back is None else [rec.emission_back]),
                              *([rec.bsdf, rec.roughness, rec.metallic, rec.specular_level, rec.ior,
-                                rec.specular_colour, rec.specular_tint] if rec.bsdf is not None else [])),
+                                rec.specular_colour, rec.specular_tint, rec.multiscatter]
+                               if rec.bsdf is not None else [])),
         light_key=_light_key(ls))

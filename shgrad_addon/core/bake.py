@@ -440,10 +440,11 @@ class PreviewBake:
         self._glossy_row[self.glossy_index] = np.arange(len(self.glossy_index))
         self._glossy_pos = np.ascontiguousarray(rec.positions[self.glossy_index])
         gi = self.glossy_index
-        self.glossy_material = dict(
-            roughness=(np.asarray(rec.roughness, np.float64)[gi] if rec.roughness is not None
-                       else np.zeros(len(gi))),
-            f0=f0[gi], f90=f90[gi], f0d=f0d[gi])
+        roughness = np.asarray(rec.roughness, np.float64)[gi] if rec.roughness is not None else np.zeros(len(gi))
+        multi = np.asarray(rec.multiscatter, bool)[gi] if getattr(rec, "multiscatter", None) is not None \
+            else np.zeros(len(gi), bool)
+        fms = np.where(multi[:, None], _glossy.multiscatter_fresnel(roughness, f0[gi], f90[gi]), 0.0)
+        self.glossy_material = dict(roughness=roughness, f0=f0[gi], f90=f90[gi], f0d=f0d[gi], fms=fms)
         self.stiff_glossy = {}
         self.glossy_correction = np.zeros((len(gi), self.plan.order ** 2, 3))
         self.glossy_correction_version = 0   # counts the changes of glossy_correction (what draws of it key on)

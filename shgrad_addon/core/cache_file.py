@@ -72,6 +72,8 @@ preview can be drawn again from the cache alone, from any camera
                           this convention; grid interpolation plus stiff corrections)
   glossy_roughness (G,), glossy_f0 (G, 3), glossy_f90 (G, 3), glossy_f0d (G,): the lobe's
                           roughness and Fresnel terms (core/glossy.py), float32
+  glossy_fms (G, 3):      Multiscatter GGX's F_ms (core.glossy.multiscatter_fresnel), float32;
+                          zeros for single-scatter GGX
   glossy_visibility (G, NG*NG): shadowed minus unshadowed diffuse transfer (the
                           specular occlusion's input), float32; zeros when unshadowed
 
@@ -102,7 +104,7 @@ CACHE_VERSION = 3
 VERSION_3_ARRAYS = ("lights_occludes", "receiver_culled", "emitters_positions", "emitters_triangles",
                     "emitters_radiance", "glossy_order", "glossy_window", "glossy_receivers",
                     "glossy_coefficients", "glossy_roughness", "glossy_f0", "glossy_f90", "glossy_f0d",
-                    "glossy_visibility")
+                    "glossy_fms", "glossy_visibility")
 CACHE_VERSIONS_READ = {1: ("receiver_emission", "spheres_centres", "spheres_radii", "spheres_radiance",
                            "spheres_soft", "spheres_cones", "environment") + VERSION_3_ARRAYS,
                        2: VERSION_3_ARRAYS, 3: ()}
@@ -157,6 +159,7 @@ CACHE_ARRAYS = {
     "glossy_f0": ("f", ("G", 3), None),
     "glossy_f90": ("f", ("G", 3), None),
     "glossy_f0d": ("f", ("G",), None),
+    "glossy_fms": ("f", ("G", 3), None),
     "glossy_visibility": ("f", ("G", "NG*NG"), None),
 }
 
@@ -215,7 +218,7 @@ class LightingCache:
         if int(g["order"]) == 0 or len(g["receivers"]) == 0:
             return None
         return draw_from_arrays(self.receiver_normals, g["receivers"], g["coefficients"], g["roughness"], g["f0"],
-                                g["f90"], g["f0d"], g["visibility"], str(g["window"]))
+                                g["f90"], g["f0d"], g["fms"], g["visibility"], str(g["window"]))
 
     def drawing(self) -> dict:
         """What the preview renderers draw, as keyword arguments of render.headless.render_preview
@@ -316,7 +319,7 @@ def _glossy_arrays(draw) -> dict:
         return dict(order=np.array(0, np.int64), window=np.array(DEFAULT_WINDOW), receivers=np.zeros(0, np.int64),
                     coefficients=np.zeros((0, 0, 3), np.float32), roughness=np.zeros(0, np.float32),
                     f0=np.zeros((0, 3), np.float32), f90=np.zeros((0, 3), np.float32), f0d=np.zeros(0, np.float32),
-                    visibility=np.zeros((0, 0), np.float32))
+                    fms=np.zeros((0, 3), np.float32), visibility=np.zeros((0, 0), np.float32))
     return unpack_draw(draw)
 
 

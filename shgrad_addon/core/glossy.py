@@ -49,8 +49,18 @@ Materials (Receivers' optional fields, filled by the collector):
   A Principled surface with metallic = 0 keeps its dielectric layer (the default
   material's ~4 % highlight and its diffuse dimming, as Cycles); only Specular IOR
   Level 0 makes it purely diffuse.
-  Not modelled: coat, sheen, anisotropy, multiscatter GGX's
-  extra energy (Cycles' default distribution; tests use 'GGX').
+  Multiscatter GGX (Cycles' default distribution for both nodes) keeps the energy that
+  single scattering loses, as Cycles computes it (bsdf_microfacet.h, after Kulla & Conty's
+  "Revisiting Physically Based Shading at Imageworks"): the single-scatter lobe times
+      1 + F_ms (1 - E(mu)) / E(mu),   F_ms = F_ss E_avg / (1 - F_ss (1 - E_avg)),
+  E(mu) = A_0 + B_0 the F = 1 lobe's directional albedo, E_avg = 2 int E(mu) mu dmu
+  (`energy_average`), F_ss = F0 + (F90 - F0) / 21 Schlick's hemispherical average Fresnel
+  (`multiscatter_fresnel`). A white metal (F0 = F90 = 1) then reflects a uniform
+  environment exactly at every roughness and view. F_ms is per vertex (a header texel);
+  E is read at the view. A Principled mix of metal and dielectric takes one F_ms from its
+  mixed F0 and F90 (Cycles compensates the two layers apart: the same for metallic 0 or 1).
+  Not modelled: coat, sheen, anisotropy, multiscatter's few-per-mille brightening of the
+  dielectric layer's albedo in the diffuse dimming.
 
 Shadows (approximate). Shadowed glossy PRT proper needs an N^2 x N^2 transfer matrix
 per vertex (1 M vertices x 64 x 64 floats: 16 GB), so the lobe is instead dimmed by the
@@ -84,10 +94,11 @@ TABLE_PATH = Path(__file__).resolve().parent / "ggx_zh_table.npz"
 MAX_GLOSSY_ORDER = 8          # the shader's loop bound (64 coefficients)
 TEXTURE_WIDTH = 8192          # texels per row of the coefficient texture
 MAX_TEXTURE_ROWS = 16384      # GL_MAX_TEXTURE_SIZE of every GPU (and llvmpipe) shgrad targets
-HEADER_TEXELS = 2             # (F0.rgb, roughness), (F90.rgb, F0_d) per glossy vertex
+HEADER_TEXELS = 3             # (F0.rgb, roughness), (F90.rgb, F0_d), (F_ms.rgb, 0) per glossy vertex
 LUMA = (0.2126, 0.7152, 0.0722)   # Rec. 709: how the specular occlusion weighs the channels
 WINDOWS = ("none", "hanning", "lanczos")
 DEFAULT_WINDOW = "none"       # see the report: windowing did not lower the error against Cycles
+MIN_ALBEDO = 1e-4             # E below this (never in the table) is taken as this in the multiscatter gain
 
 BSDF_DIFFUSE, BSDF_PRINCIPLED, BSDF_GLOSSY = 0, 1, 2
 
@@ -97,6 +108,31 @@ def table() -> dict:
     """The committed ZH table: roughness (R,), mu (U,), A and B (R, U, 16), and its stated errors."""
     with np.load(TABLE_PATH) as z:
         return {k: np.array(z[k]) for k in z.files}
+
+
+@lru_cache(maxsize=1)
+def energy_average() -> np.ndarray:
+    """E_avg (R,) per roughness row of the table: 2 int_0^1 E(mu) mu dmu of the F = 1 lobe's
+    directional albedo E = A_0 + B_0 of the centre lobe, integrated exactly over the table's
+    piecewise-linear interpolation in mu (what `lookup_lobes` and the shader read)."""
+    t = table()
+    E = t["lobe_A"][:, :, 0, 0] + t["lobe_B"][:, :, 0, 0]
+    mu = np.asarray(t["mu"], np.float64)
+    a, b, Ea, Eb = mu[:-1], mu[1:], E[:, :-1], E[:, 1:]
+    return 2.0 * np.sum((b - a) / 6.0 * (Ea * (2 * a + b) + Eb * (a + 2 * b)), axis=1)
+
+
+def multiscatter_fresnel(roughness, f0, f90) -> np.ndarray:
+    """F_ms (K, 3) of Multiscatter GGX (module docstring) for roughness (K,) and the Schlick
+    weights F0, F90 (K, 3); E_avg read linearly in roughness, as the table's rows are."""
+    ea = energy_average()
+    fr = np.clip(np.asarray(roughness, np.float64).reshape(-1), 0.0, 1.0) * (len(ea) - 1)
+    i0 = np.minimum(np.floor(fr).astype(np.int64), len(ea) - 2)
+    t = fr - i0
+    e_avg = ((1 - t) * ea[i0] + t * ea[i0 + 1])[:, None]
+    f0 = np.asarray(f0, np.float64).reshape(-1, 3)
+    fss = f0 + (np.asarray(f90, np.float64).reshape(-1, 3) - f0) / 21.0
+    return fss * e_avg / (1.0 - fss * (1.0 - e_avg))
 
 
 def lookup(roughness, mu, order: int):
@@ -328,10 +364,11 @@ def specular_occlusion(coeffs, normals, visibility) -> np.ndarray:
 
 
 def shade(coeffs, normals, positions, view_origin, roughness, f0, f90, f0d, diffuse, *,
-          window_factors=None, visibility=None) -> np.ndarray:
+          window_factors=None, visibility=None, fms=None) -> np.ndarray:
     """RGB radiance (K, 3) the glossy shader writes: diffuse (K, 3) dimmed by the dielectric
     layer plus the clamped glossy lobe, from lighting coefficients (K, N*N, 3); visibility
-    (K, N*N): shadowed minus unshadowed diffuse transfer, for the specular occlusion."""
+    (K, N*N): shadowed minus unshadowed diffuse transfer, for the specular occlusion; fms
+    (K, 3): Multiscatter GGX's F_ms (multiscatter_fresnel; None or 0: single-scatter GGX)."""
     coeffs = np.asarray(coeffs, dtype=np.float64)
     N = int(round(math.sqrt(coeffs.shape[1])))
     n = np.asarray(normals, dtype=np.float64)
@@ -350,6 +387,9 @@ def shade(coeffs, normals, positions, view_origin, roughness, f0, f90, f0d, diff
     spec = np.einsum("ki,kic->kc", ga, coeffs) * f0 + np.einsum("ki,kic->kc", gb, coeffs) * f90
     if visibility is not None:
         spec = spec * specular_occlusion(coeffs, n, visibility)[:, None]
+    if fms is not None:   # the energy single scattering loses: E = the F = 1 albedo, band 0 of the centre lobe
+        E = np.maximum(WA[:, 0, 0] + WB[:, 0, 0], MIN_ALBEDO)
+        spec = spec * (1.0 + np.asarray(fms, np.float64) * ((1.0 - E) / E)[:, None])
     f0d = np.asarray(f0d, np.float64)
     dim = 1.0 - (f0d * WA[:, 0, 0] + np.minimum(1.0, 50.0 * f0d) * WB[:, 0, 0])   # band 0: the centre lobe
     out = np.asarray(diffuse, np.float64) * dim[:, None] + np.maximum(spec, 0.0)
@@ -388,7 +428,7 @@ def coefficient_layout(order: int) -> dict:
                 n_coeffs=order * order)
 
 
-def _write_header(out, G, per, roughness, f0, f90, f0d, visibility=None, order: int = 0):
+def _write_header(out, G, per, roughness, f0, f90, f0d, visibility=None, order: int = 0, fms=None):
     """The per-bake parts of each record of `per` texels: header texels first, the visibility
     rows (zero when None: unshadowed) last."""
     block = out.reshape(-1, 4)[:G * per].reshape(G, per, 4)
@@ -396,6 +436,8 @@ def _write_header(out, G, per, roughness, f0, f90, f0d, visibility=None, order: 
     block[:, 0, 3] = roughness
     block[:, 1, :3] = f90
     block[:, 1, 3] = f0d
+    block[:, 2, :3] = 0.0 if fms is None else fms
+    block[:, 2, 3] = 0.0
     if order:
         quads = -(-order * order // 4)
         vis = np.zeros((G, 4 * quads), np.float32)
@@ -405,9 +447,11 @@ def _write_header(out, G, per, roughness, f0, f90, f0d, visibility=None, order: 
     return out
 
 
-def pack_texture(coeffs, roughness, f0, f90, f0d, out: np.ndarray | None = None, visibility=None) -> np.ndarray:
+def pack_texture(coeffs, roughness, f0, f90, f0d, out: np.ndarray | None = None, visibility=None,
+                 fms=None) -> np.ndarray:
     """The coefficient texture (H, TEXTURE_WIDTH, 4) float32, one glossy vertex after another:
-    texel 0 = (F0.rgb, roughness), texel 1 = (F90.rgb, F0_d), then the coefficients
+    texel 0 = (F0.rgb, roughness), texel 1 = (F90.rgb, F0_d), texel 2 = (F_ms.rgb, 0) (zero:
+    single-scatter GGX), then the coefficients
     channel-major (R, G, B), each channel padded to a multiple of 4 (one vec4 holds
     coefficients 4j .. 4j+3), then the visibility rows D the same way (zero: unshadowed).
     Vertex g starts at texel g * texels_per_vertex(N)."""
@@ -419,7 +463,7 @@ def pack_texture(coeffs, roughness, f0, f90, f0d, out: np.ndarray | None = None,
     shape = texture_shape(G, N)
     if out is None or out.shape != shape or out.dtype != np.float32:
         out = np.zeros(shape, np.float32)
-    _write_header(out, G, per, roughness, f0, f90, f0d, visibility, N)
+    _write_header(out, G, per, roughness, f0, f90, f0d, visibility, N, fms)
     block = out.reshape(-1, 4)[:G * per].reshape(G, per, 4)
     chan = np.zeros((G, 3, quads * 4), np.float32)
     chan[:, :, :NN] = np.transpose(coeffs, (0, 2, 1))
@@ -498,7 +542,7 @@ def _per_vertex(bake, N: int, texture: np.ndarray, per: int | None = None):
     index = np.full(len(bake.receivers), -1, dtype=np.int32)
     index[gi] = np.arange(len(gi), dtype=np.int32)
     _write_header(texture, len(gi), per or texels_per_vertex(N), m["roughness"], m["f0"], m["f90"], m["f0d"],
-                  bake.glossy_visibility_rows(N), N)
+                  bake.glossy_visibility_rows(N), N, m["fms"])
     return normals, index
 
 
@@ -536,7 +580,7 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
 def unpack_draw(draw: GlossyDraw) -> dict:
     """A GlossyDraw's per-vertex inputs as the float32 values its texture holds (pack_texture's
     inverse): order, window, receivers (G,) (the glossy rows), coefficients (G, N*N, 3),
-    roughness (G,), f0 (G, 3), f90 (G, 3), f0d (G,), visibility (G, N*N). draw_from_arrays of
+    roughness (G,), f0 (G, 3), f90 (G, 3), f0d (G,), fms (G, 3), visibility (G, N*N). draw_from_arrays of
     them packs the same texture, bit for bit."""
     N, index = int(draw.order), np.asarray(draw.gloss_index)
     glossy = np.flatnonzero(index >= 0)
@@ -549,10 +593,10 @@ def unpack_draw(draw: GlossyDraw) -> dict:
     return dict(order=np.array(N, np.int64), window=np.array(draw.window), receivers=receivers,
                 coefficients=np.ascontiguousarray(chan.transpose(0, 2, 1)), roughness=block[:, 0, 3].copy(),
                 f0=block[:, 0, :3].copy(), f90=block[:, 1, :3].copy(), f0d=block[:, 1, 3].copy(),
-                visibility=np.ascontiguousarray(vis))
+                fms=block[:, 2, :3].copy(), visibility=np.ascontiguousarray(vis))
 
 
-def draw_from_arrays(normals, receivers, coefficients, roughness, f0, f90, f0d, visibility,
+def draw_from_arrays(normals, receivers, coefficients, roughness, f0, f90, f0d, fms, visibility,
                      window_kind: str = DEFAULT_WINDOW) -> GlossyDraw:
     """A GlossyDraw from stored per-vertex inputs (unpack_draw's; a lighting cache's): normals
     (M, 3) of every drawn vertex, receivers (G,) the vertex of each glossy record."""
@@ -563,7 +607,7 @@ def draw_from_arrays(normals, receivers, coefficients, roughness, f0, f90, f0d, 
     index[np.asarray(receivers, np.int64)] = np.arange(len(receivers), dtype=np.int32)
     tex = pack_texture(coefficients, np.asarray(roughness, np.float32), np.asarray(f0, np.float32),
                        np.asarray(f90, np.float32), np.asarray(f0d, np.float32),
-                       visibility=np.asarray(visibility, np.float32))
+                       visibility=np.asarray(visibility, np.float32), fms=np.asarray(fms, np.float32))
     return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, window=window_kind)
 
 

@@ -66,13 +66,15 @@ class Receivers:
     for how they become the preview's specular lobe): bsdf (M,) int8 0 diffuse, 1
     Principled, 2 Glossy BSDF; roughness (M,) Blender roughness; metallic (M,);
     specular_level (M,) Principled "Specular IOR Level"; ior (M,); specular_colour
-    (M, 3) Glossy BSDF colour / Principled base colour. For Principled, `albedo` is the
-    base colour (the diffuse part (1 - metallic) x albedo is derived in core/glossy.py)."""
+    (M, 3) Glossy BSDF colour / Principled base colour; multiscatter (M,) bool: the node's
+    distribution is Multiscatter GGX (Cycles' default), whose lobe keeps the energy single-
+    scatter GGX loses (None: none is). For Principled, `albedo` is the base colour (the diffuse
+    part (1 - metallic) x albedo is derived in core/glossy.py)."""
     # the per-vertex material fields (what a vertex made between two others interpolates),
     # and the one that is a kind, not a quantity
     CONTINUOUS_FIELDS = ("albedo", "roughness", "metallic", "specular_level", "ior", "specular_colour",
                          "specular_tint", "emission", "emission_back")
-    DISCRETE_FIELDS = ("bsdf", "culled", "doubled")
+    DISCRETE_FIELDS = ("bsdf", "multiscatter", "culled", "doubled")
 
     positions: np.ndarray
     normals: np.ndarray
@@ -84,6 +86,7 @@ class Receivers:
     ior: np.ndarray | None = None
     specular_colour: np.ndarray | None = None
     specular_tint: np.ndarray | None = None   # (M, 3) Principled "Specular Tint" (None: white)
+    multiscatter: np.ndarray | None = None    # (M,) bool: Multiscatter GGX (None: single-scatter)
     # (M,) the surface area each receiver stands for (core/refine.py sets it: a third of its
     # triangles'); the plan then samples receivers by area, as an image sees them, not by count
     # (a refined mesh crowds its points near lights). None: every receiver counts the same.
@@ -114,7 +117,7 @@ class Receivers:
     @classmethod
     def from_arrays(cls, positions, normals, albedo=0.8, *, bsdf=None, roughness=0.5, metallic=0.0,
                     specular_level=0.5, ior=1.5, specular_colour=None, specular_tint=None,
-                    emission=None, emission_back=None, culled=None) -> "Receivers":
+                    emission=None, emission_back=None, culled=None, multiscatter=None) -> "Receivers":
         pos = xyz_array(positions, "positions")
         nrm = xyz_array(normals, "normals")
         if nrm.shape != pos.shape:
@@ -138,6 +141,11 @@ class Receivers:
             if specular_tint is not None:
                 rec.specular_tint = np.ascontiguousarray(np.broadcast_to(real_array(specular_tint, "specular_tint"),
                                                                          pos.shape))
+            if multiscatter is not None:
+                flags = np.asarray(multiscatter)
+                if flags.dtype != bool:
+                    raise InvalidTypeError(f"multiscatter must be booleans, got {flags.dtype}")
+                rec.multiscatter = np.ascontiguousarray(np.broadcast_to(flags, (M,)))
         if emission is not None:
             rec.emission = np.ascontiguousarray(np.broadcast_to(real_array(emission, "emission"), pos.shape))
         if emission_back is not None:

@@ -101,6 +101,8 @@ def glossy_constants() -> str:
     return (f"#define SHGRAD_MAX_GLOSSY_ORDER {glossy.MAX_GLOSSY_ORDER}\n"
             f"#define SHGRAD_MAX_GLOSSY_COEFFS {glossy.MAX_GLOSSY_ORDER ** 2}\n"
             f"#define SHGRAD_COEFF_TEXTURE_WIDTH {glossy.TEXTURE_WIDTH}\n"
+            f"#define SHGRAD_HEADER_TEXELS {glossy.HEADER_TEXELS}\n"
+            f"#define SHGRAD_MIN_ALBEDO {glossy.MIN_ALBEDO!r}\n"
             f"#define SHGRAD_GGX_ROWS {t['A'].shape[0]}\n"
             f"#define SHGRAD_GGX_COLUMNS {t['A'].shape[1]}\n"
             f"#define SHGRAD_GGX_LOBES {t['lobe_A'].shape[2]}\n"

@@ -289,3 +289,33 @@ def test_the_cycles_comparison_breaks_the_error_down_by_light_kind(tmp_path):
     # without the flag the report has no breakdown (it costs a bake and a render per kind)
     r = C.bake(info["blend"], tmp_path / "plain", 8, timeout=600)
     assert r["rc"] == 0 and "by_light_kind" not in r["frame"]["cycles"]
+
+
+# --------------------------------------------------------------------------- glossy, through the batch command
+
+# A 4-vertex floor of Principled metal (base 0.8) or dark dielectric (base 0.05, Specular IOR Level
+# 0.5) as the material panel makes it (Multiscatter GGX), under a rectangle light at a glancing
+# view; bake --cycles 256, 48 x 48, 2 x 2 preview samples. Measured 2026-12-21 (rel. RMSE, mean
+# ratio): metal 0.638 (1.30) / 0.210 (1.03) / 0.024 (1.005) at roughness 0.2 / 0.4 / 0.7 (before
+# Multiscatter GGX was previewed: 0.638 / 0.221 / 0.239, mean 0.77 at 0.7); dielectric 0.665 (1.12) /
+# 0.266 (0.92) / 0.111 (0.92). The dense-floor Glossy BSDF figures of test_glossy_vs_cycles.py
+# are 0.63 / 0.20 / 0.022: at 0.2 and 0.4 the 8-band limit on the lobe is the error, at 0.7 the
+# per-vertex lobe over the refined floor's 593 points.
+GLOSSY_BATCH_LIMITS = {("metal", 0.2): 0.70, ("metal", 0.4): 0.24, ("metal", 0.7): 0.03,
+                       ("dielectric", 0.2): 0.75, ("dielectric", 0.4): 0.30, ("dielectric", 0.7): 0.13}
+
+
+@pytest.mark.parametrize("kind,roughness", sorted(GLOSSY_BATCH_LIMITS), ids=lambda v: str(v))
+def test_glossy_floors_through_the_batch_command_match_cycles_per_roughness(kind, roughness, tmp_path):
+    C.glossy_floor(kind, roughness)
+    blend = tmp_path / "floor.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    r = C.bake(blend, tmp_path / "out", 256, preview_samples=2, timeout=600)
+    assert r["rc"] == 0 and r["frame"] is not None, r["stderr"][-2000:]
+    c = r["frame"]["cycles"]
+    assert set(c["by_material"]) == {kind}, c["by_material"]
+    got = c["by_material"][kind]
+    print(f"glossy {kind} {roughness}: rel. RMSE {got['rel_rmse']:.4f}, mean ratio {got['mean_ratio']:.4f}")
+    assert got["rel_rmse"] <= GLOSSY_BATCH_LIMITS[(kind, roughness)], got
+    if roughness >= 0.7:
+        assert abs(got["mean_ratio"] - 1) < (0.03 if kind == "metal" else 0.1), got

@@ -301,6 +301,31 @@ def test_which_lights_the_camera_sees_and_principled_specular_tint(collect_fresh
     np.testing.assert_allclose(cs.receivers.specular_tint, np.tile([1.0, 0.5, 0.25], (4, 1)), rtol=1e-6)
 
 
+def test_each_lobes_distribution_says_whether_it_is_multiscatter(collect_fresh):
+    """Principled and Glossy BSDF as Blender makes them are Multiscatter GGX (Cycles' default);
+    'GGX' is single scatter; Beckmann is previewed as GGX and noted."""
+    quad("Light", center=(0, 0, 2), materials=[emission((1, 1, 1), 2.0)])
+    made, _ = principled(base=(0.5, 0.5, 0.5), name="AsMade")
+    single, p = principled(base=(0.5, 0.5, 0.5), name="Single")
+    p.distribution = 'GGX'
+    m, nt, out = material_tree("Beckmann")
+    g = nt.nodes.new("ShaderNodeBsdfGlossy")
+    g.distribution = 'BECKMANN'
+    nt.links.new(g.outputs[0], out.inputs["Surface"])
+    m2, nt2, out2 = material_tree("GlossyAsMade")
+    nt2.links.new(nt2.nodes.new("ShaderNodeBsdfGlossy").outputs[0], out2.inputs["Surface"])
+    for i, mat in enumerate((made, single, m, m2)):
+        quad(mat.name, center=(3.0 * i, 0, 0), materials=[mat])
+    bpy.context.view_layer.update()
+    cs = _collect()
+    by_object = {}
+    for name, first, count in cs.receiver_objects:
+        by_object[name] = cs.receivers.multiscatter[first:first + count]
+    assert by_object["AsMade"].all() and by_object["GlossyAsMade"].all()
+    assert not by_object["Single"].any() and not by_object["Beckmann"].any()
+    assert any("BECKMANN reflection is previewed as GGX" in n for n in cs.notes), cs.notes
+
+
 def test_backfacing_mix_pattern_makes_one_sided_lights_on_the_right_side(collect_fresh):
     quad("Front", materials=[emission((1, 1, 1), 2.0, sides="front", name="F")], up=True)
     quad("Back", center=(3, 0, 0), materials=[emission((1, 1, 1), 2.0, sides="back", name="B")], up=True)

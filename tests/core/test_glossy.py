@@ -301,15 +301,62 @@ def test_texture_layout_round_trips():
     rng = np.random.default_rng(1)
     G, N = 7, 5
     coeffs = rng.normal(size=(G, N * N, 3))
-    tex = glossy.pack_texture(coeffs, np.linspace(0, 1, G), rng.random((G, 3)), rng.random((G, 3)), rng.random(G))
+    fms = rng.random((G, 3))
+    tex = glossy.pack_texture(coeffs, np.linspace(0, 1, G), rng.random((G, 3)), rng.random((G, 3)), rng.random(G),
+                              fms=fms)
     per = glossy.texels_per_vertex(N)
     quads = -(-N * N // 4)
     flat = tex.reshape(-1, 4)
+    h = glossy.HEADER_TEXELS
+    assert h == 3
     for g in range(G):
         block = flat[g * per:(g + 1) * per]
+        np.testing.assert_allclose(block[2, :3], fms[g], rtol=1e-6)
         for c in range(3):
-            vals = block[2 + c * quads:2 + (c + 1) * quads].reshape(-1)[:N * N]
+            vals = block[h + c * quads:h + (c + 1) * quads].reshape(-1)[:N * N]
             np.testing.assert_allclose(vals, coeffs[g, :, c], rtol=1e-6)
+
+
+# ----------------------------------------------------------------------- multiscatter GGX
+
+def test_a_white_multiscatter_metal_reflects_a_uniform_world_exactly():
+    """The white furnace: F0 = F90 = 1 under a uniform environment, Multiscatter GGX reflects
+    exactly the environment at every roughness and view (single-scatter GGX loses up to
+    ~40 % at roughness 1), as Cycles' energy preservation makes it."""
+    r = np.repeat(np.linspace(0, 1, 11), 9)
+    mu = np.tile(np.linspace(0.05, 1, 9), 11)
+    K = len(r)
+    n = np.tile([0, 0, 1.0], (K, 1))
+    view = np.stack([np.sqrt(1 - mu ** 2), np.zeros(K), mu], 1)      # directions toward the camera
+    ones = np.ones((K, 3))
+    coeffs = np.zeros((K, 4, 3))
+    coeffs[:, 0] = 0.7 * np.sqrt(4 * np.pi)                            # radiance 0.7 from everywhere
+    fms = glossy.multiscatter_fresnel(r, ones, ones)
+    np.testing.assert_allclose(fms, 1.0, rtol=1e-12)                   # F_ss = 1: every bounce reflects all
+    # a camera at the origin and each point at -view from it: it sees each at its own angle
+    single = glossy.shade(coeffs, n, -view, (0, 0, 0, 1.0), r, ones, ones, np.zeros(K), np.zeros((K, 3)))
+    multi = glossy.shade(coeffs, n, -view, (0, 0, 0, 1.0), r, ones, ones, np.zeros(K), np.zeros((K, 3)), fms=fms)
+    np.testing.assert_allclose(multi, 0.7, rtol=1e-12)
+    assert single.min() < 0.7 * 0.75 and np.all(single <= 0.7 * (1 + 1e-9))
+
+
+def test_the_multiscatter_terms_match_their_definitions_by_quadrature():
+    """E_avg = 2 int E(mu) mu dmu of the F = 1 single-scatter lobe, by this file's own GGX
+    quadrature (not the table), against energy_average at table rows; and F_ms's formula for a
+    coloured metal against the same quadrature."""
+    wi, dw = hemisphere_rule(400, 800)      # (converged to 1e-4 at roughness 0.2; 160 x 320 is not)
+    t = glossy.table()
+    x, w = np.polynomial.legendre.leggauss(24)
+    mus, wmu = (x + 1) / 2, w / 2
+    for row in (4, 10, 16, 20):
+        r = float(t["roughness"][row])
+        E = np.array([np.sum(ggx_kernel(wi, np.array([np.sqrt(1 - m * m), 0.0, m]), r * r) * dw) for m in mus])
+        e_avg = 2 * np.sum(wmu * E * mus)
+        assert abs(glossy.energy_average()[row] - e_avg) < 1.5e-3, (r, glossy.energy_average()[row], e_avg)
+        f0 = np.array([[0.95, 0.64, 0.54]])        # copper-ish, Schlick to white at grazing
+        fss = f0 + (1 - f0) / 21
+        want = fss * e_avg / (1 - fss * (1 - e_avg))
+        np.testing.assert_allclose(glossy.multiscatter_fresnel([r], f0, np.ones((1, 3))), want, atol=3e-3)
 
 
 # ----------------------------------------------------------------------- the three-lobe sum

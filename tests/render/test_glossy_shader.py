@@ -58,9 +58,10 @@ def _scene(order):
     # left half: metal of varying roughness; right half: a Glossy BSDF; one column diffuse
     bsdf = np.where(pos[:, 0] < 0, 1, 2)
     bsdf[np.isclose(pos[:, 0], 1.0)] = 0
+    # the upper half Multiscatter GGX (its gain depends on the view: what the shader computes)
     rec = Receivers.from_arrays(pos, np.tile([0, 0, 1.0], (len(pos), 1)), [0.6, 0.5, 0.4], bsdf=bsdf,
                                 roughness=0.3 + 0.5 * (pos[:, 1] + 2) / 4, metallic=0.7,
-                                specular_colour=[0.9, 0.7, 0.5])
+                                specular_colour=[0.9, 0.7, 0.5], multiscatter=pos[:, 1] > 0)
     V = np.array([[-0.6, -0.4, 1.2], [-0.6, 0.6, 1.4], [0.7, 0.6, 1.4], [0.7, -0.4, 1.2]])
     lights = LightSet.from_polygons(V, [4], [[3.0, 2.5, 2.0]])
     plan = plan_scene(lights, rec, 0.05, order=order, verify_samples=0)
@@ -75,7 +76,8 @@ def _expected(bake, rec, rad, gd, view_origin):
     out = rad.copy()
     out[rows] = glossy.shade(bake.glossy_coefficients()[:, :N * N], rec.normals[rows], rec.positions[rows],
                              view_origin, m["roughness"], m["f0"], m["f90"], m["f0d"], rad[rows],
-                             window_factors=glossy.window(N))
+                             window_factors=glossy.window(N), fms=m["fms"])
+    assert np.any(m["fms"] > 0.1) and np.any(m["fms"] == 0)
     return out
 
 
@@ -140,8 +142,8 @@ def test_specular_occlusion_of_a_shadowed_bake_equals_the_numpy_formula():
     args = (bake.glossy_coefficients()[:, :N * N], rec.normals[rows], rec.positions[rows], (0, 0, 1.0, 0.0),
             m["roughness"], m["f0"], m["f90"], m["f0d"], rad[rows])
     want, lit = rad.copy(), rad.copy()
-    want[rows] = glossy.shade(*args, visibility=vis)
-    lit[rows] = glossy.shade(*args)
+    want[rows] = glossy.shade(*args, visibility=vis, fms=m["fms"])
+    lit[rows] = glossy.shade(*args, fms=m["fms"])
     inner = np.all(np.abs(pos[:, :2]) < 1.99, axis=1)
     i = np.round((pos[:, 0] + 2.05) / 0.1 - 0.5).astype(int)
     j = 40 - np.round((pos[:, 1] + 2.05) / 0.1 - 0.5).astype(int)
@@ -149,7 +151,7 @@ def test_specular_occlusion_of_a_shadowed_bake_equals_the_numpy_formula():
     np.testing.assert_allclose(got[j, i, :3][inner], np.maximum(want[inner], 0), rtol=0, atol=2e-4 * want.max())
     # the lobe (what F0 and F90 add over the dimmed diffuse part) is scaled by s, nothing else
     zero = np.zeros_like(m["f0"])
-    base = glossy.shade(*args[:5], zero, zero, *args[7:])
+    base = glossy.shade(*args[:5], zero, zero, *args[7:], fms=m["fms"])
     s = glossy.specular_occlusion(args[0], args[1], vis)
     assert s.min() < 0.5 and s.max() == 1.0 and np.all((0 <= s) & (s <= 1))
     np.testing.assert_allclose(want[rows] - base, (lit[rows] - base) * s[:, None], rtol=1e-9, atol=1e-12)

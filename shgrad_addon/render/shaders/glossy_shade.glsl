@@ -2,7 +2,8 @@
  * derives it; core.glossy.shade is this function's numpy twin).
  *
  *   L_o = diffuse * (1 - (F0_d WA_00 + min(1, 50 F0_d) WB_00))
- *       + max(0, sum_j sum_lm (F0 WA_jl + F90 WB_jl) L_lm Y_lm(a_j)),
+ *       + max(0, g sum_j sum_lm (F0 WA_jl + F90 WB_jl) L_lm Y_lm(a_j)),
+ * g = 1 + F_ms (1 - E) / E the Multiscatter GGX gain, E = WA_00 + WB_00 (1 when F_ms = 0),
  * a_j = lobe j's axis, in the plane of incidence at axis x theta_o + s_j delta from n
  * toward R = reflect(-v, n) (core.glossy.lobe_axes; s_j = SHGRAD_LOBE_SIGN(j)).
  *
@@ -11,7 +12,7 @@
  * in; 2 LOBES order = axis, + 1 = delta), read bilinearly at (roughness, n.v) with
  * texelFetch so it matches numpy exactly.
  * glossy_coeffs (RGBA32F, SHGRAD_COEFF_TEXTURE_WIDTH texels a row) holds per
- * glossy vertex: (F0.rgb, roughness), (F90.rgb, F0_d), then the lighting
+ * glossy vertex: (F0.rgb, roughness), (F90.rgb, F0_d), (F_ms.rgb, 0), then the lighting
  * coefficients channel-major in vec4 quads, then the visibility rows D = T_sh - T_un
  * the same way (core.glossy.pack_texture; zero when unshadowed). The lobe is dimmed by
  * the specular occlusion s = clamp(1 + lum(D.L) / lum(T_un.L), 0, 1), T_un,i =
@@ -46,9 +47,10 @@ vec3 shgrad_glossy_radiance(vec3 diffuse, vec3 p, vec3 normal_in, int gidx, int 
   }
   int nn = order * order;
   int quads = (nn + 3) / 4;
-  int base = gidx * (2 + 4 * quads);
+  int base = gidx * (SHGRAD_HEADER_TEXELS + 4 * quads);
   vec4 h0 = shgrad_coeff_texel(base);
   vec4 h1 = shgrad_coeff_texel(base + 1);
+  vec4 h2 = shgrad_coeff_texel(base + 2);
   float fr = clamp(h0.w, 0.0, 1.0) * float(SHGRAD_GGX_ROWS - 1);
   float fu = clamp(mu, 0.0, 1.0) * float(SHGRAD_GGX_COLUMNS - 1);
   int i0 = min(int(floor(fr)), SHGRAD_GGX_ROWS - 2);
@@ -94,10 +96,10 @@ vec3 shgrad_glossy_radiance(vec3 diffuse, vec3 p, vec3 normal_in, int gidx, int 
   }
   vec3 sa = vec3(0.0), sb = vec3(0.0), un = vec3(0.0), dv = vec3(0.0);
   for (int q = 0; q < quads; q++) {
-    vec4 cr = shgrad_coeff_texel(base + 2 + q);
-    vec4 cg = shgrad_coeff_texel(base + 2 + quads + q);
-    vec4 cb = shgrad_coeff_texel(base + 2 + 2 * quads + q);
-    vec4 cv = shgrad_coeff_texel(base + 2 + 3 * quads + q);
+    vec4 cr = shgrad_coeff_texel(base + SHGRAD_HEADER_TEXELS + q);
+    vec4 cg = shgrad_coeff_texel(base + SHGRAD_HEADER_TEXELS + quads + q);
+    vec4 cb = shgrad_coeff_texel(base + SHGRAD_HEADER_TEXELS + 2 * quads + q);
+    vec4 cv = shgrad_coeff_texel(base + SHGRAD_HEADER_TEXELS + 3 * quads + q);
     for (int k = 0; k < 4; k++) {
       int i = 4 * q + k;
       if (i < nn) {
@@ -113,6 +115,8 @@ vec3 shgrad_glossy_radiance(vec3 diffuse, vec3 p, vec3 normal_in, int gidx, int 
   float den = dot(un, luma);
   float occlusion = (den > 1e-30) ? clamp((den + dot(dv, luma)) / den, 0.0, 1.0) : 1.0;
   vec3 spec = (h0.rgb * sa + h1.rgb * sb) * occlusion;
+  float E = max(a0 + b0, SHGRAD_MIN_ALBEDO);
+  spec *= vec3(1.0) + h2.rgb * ((1.0 - E) / E);
   float f0d = h1.w;
   float dim = 1.0 - (f0d * a0 + min(1.0, 50.0 * f0d) * b0);
   return diffuse * dim + max(spec, vec3(0.0));
