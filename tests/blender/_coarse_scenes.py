@@ -304,6 +304,26 @@ def materials(resolution=FLOOR_RES):
     return _finish("materials", cam, "diffuse floor, gold and plastic spheres, one Area light")
 
 
+def metals(resolution=FLOOR_RES):
+    """Issue 20's scene as its reporter made it: a brushed-metal floor (Principled, Metallic 1,
+    roughness 0.35), a gold sphere (Metallic 1, roughness 0.5), a plastic sphere (Principled as
+    the panel makes it), a rectangle Area light and an emissive panel, all with the materials'
+    default Multiscatter GGX."""
+    reset()
+    plane("Floor", principled("Brushed metal", (0.7, 0.7, 0.72), roughness=0.35, metallic=1.0), size=6.0)
+    uv_sphere("Gold", principled("Gold", (1.0, 0.77, 0.34), roughness=0.5, metallic=1.0), radius=0.6,
+              location=(-0.8, 0.0, 0.6))
+    uv_sphere("Plastic", principled("Plastic", (0.2, 0.35, 0.8), specular=0.5), radius=0.6,
+              location=(0.8, 0.2, 0.6))
+    area_light("Key", "RECTANGLE", 1.5, 500.0, (1.5, -1.8, 3.2), size_y=0.8,
+               rotation=(math.radians(30), math.radians(20), 0))
+    plane("Panel", emission((1.0, 0.95, 0.9), 8.0, name="Panel"), size=1.0, location=(-1.5, 1.5, 2.2),
+          rotation=(math.radians(150), 0.0, 0.0), scale=(0.8, 0.5, 1))
+    cam = camera((0.0, -5.0, 2.4), (0.0, 0.0, 0.5), resolution, lens=40.0)
+    return _finish("metals", cam, "brushed-metal floor, gold and plastic spheres, an Area light and an "
+                                  "emissive panel")
+
+
 ROOM = (5.0, 4.0, 2.8)          # x, y, z extents (m); the floor's centre at the origin
 ROOM_RES = (96, 72)
 
@@ -530,6 +550,7 @@ SCENES = {
     "room": room,
     "materials": materials,
     "light_kinds": light_kinds,
+    "metals": metals,
 }
 
 

@@ -319,3 +319,23 @@ def test_glossy_floors_through_the_batch_command_match_cycles_per_roughness(kind
     assert got["rel_rmse"] <= GLOSSY_BATCH_LIMITS[(kind, roughness)], got
     if roughness >= 0.7:
         assert abs(got["mean_ratio"] - 1) < (0.03 if kind == "metal" else 0.1), got
+
+
+def test_issue_20s_scene_states_its_error_per_material_and_the_band_limit_behind_it(tmp_path):
+    """The scene issue 20 was filed on (a brushed-metal floor at roughness 0.35, a gold and a
+    plastic sphere, an Area light, an emissive panel) had come out black in the batch preview
+    (rel. RMSE 1.00, mean 0.3 %). Measured 2026-12-21 at 128 spp: the dielectric (the plastic
+    sphere) 0.021 (mean 1.007); the metals 0.434 (mean 1.27), which is the glossy band limit the
+    plan states: roughness 0.35 leaves 35 % of the lobe's energy beyond the shader's 8 bands, and
+    the blurred, ringing highlight is clamped at 0."""
+    info = C.build("metals", path=tmp_path / "metals.blend")
+    r = C.bake(info["blend"], tmp_path / "out", 128, timeout=600)
+    assert r["rc"] == 0 and r["frame"] is not None, r["stderr"][-2000:]
+    c = r["frame"]["cycles"]
+    kinds = c["by_material"]
+    assert set(kinds) == {"metal", "dielectric"}, kinds
+    assert kinds["dielectric"]["rel_rmse"] < 0.04 and abs(kinds["dielectric"]["mean_ratio"] - 1) < 0.03, kinds
+    assert kinds["metal"]["rel_rmse"] < 0.5 and 0.9 < kinds["metal"]["mean_ratio"] < 1.4, kinds
+    notes = r["report"]["plans"][0]["notes"]
+    assert any("roughness 0.35 is too sharp for 8 bands" in n for n in notes), notes
+    assert "By material kind" in (tmp_path / "out" / "report.md").read_text()

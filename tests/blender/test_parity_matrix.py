@@ -43,6 +43,7 @@ ROWS = [
     ("shadows", "cornell_box_in", dict(shadows=True, order=5), {"shadows", "emitters drawn"}),
     ("glossy", "materials", dict(), {"glossy"}),
     ("glossy shadowed", "materials", dict(shadows=True, order=6), {"glossy", "shadows"}),
+    ("metals (issue 20)", "metals", dict(), {"glossy", "area lights", "emissive meshes"}),
     ("point lights", "point_lights", dict(), {"point lights"}),
     ("spot lights", "spot_lights", dict(), {"point lights", "cones"}),
     ("sun", "sun_floor", dict(), {"sun"}),
