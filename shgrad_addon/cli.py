@@ -71,9 +71,9 @@ def _demo_preview(scene, radiance, out: Path, stage) -> dict:
 def cmd_demo(args) -> int:
     import numpy as np
 
-    from .core import default_isa, native_version, plan_scene, sh_eval
-    from .core.bake import PreviewBake
+    from .core import default_isa, native_version, pipeline, sh_eval
     from .core.demo_scene import stained_glass
+    from .core.settings import BakeSettings
     from .core.metrics import relative_errors
     from .core.transfer import diffuse_transfer, shade
 
@@ -89,11 +89,15 @@ def cmd_demo(args) -> int:
         print(f"  {name:<28s} {1e3 * times[name]:9.1f} ms", flush=True)
         return result
 
+    # the options as every entry point checks them (core/settings.py), before the scene is made
+    settings = BakeSettings(tolerance=args.tolerance, order=args.order)
     print(f"shgrad demo: native {native_version()} [{default_isa()}], tolerance {args.tolerance}")
     scene = stage("scene", lambda: stained_glass(lights=args.lights, receivers=args.receivers))
     print(f"  {len(scene.lights)} triangle lights, {len(scene.receivers)} receiver vertices")
-    plan = stage("plan", lambda: plan_scene(scene.lights, scene.receivers, args.tolerance, order=args.order))
-    bake = stage("bake (grid + stiff cells)", lambda: PreviewBake.build(plan, scene.lights, scene.receivers))
+    # the pipeline every entry point bakes through (core/pipeline.py); the demo's receivers are
+    # already a dense preview mesh of sample points, with nothing to refine and no shadows asked
+    plan = stage("plan", lambda: pipeline.plan(scene, settings, pipeline.occluders(scene, settings)))
+    bake = stage("bake (grid + stiff cells)", lambda: pipeline.build(plan, scene, None))
     radiance = stage("radiance, all vertices", bake.radiance)
     # exact per-vertex reference on a random subset (the full set would take minutes)
     rng = np.random.default_rng(0)

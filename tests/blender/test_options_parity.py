@@ -90,3 +90,11 @@ def test_a_file_whose_panel_was_never_set_bakes_with_the_panels_defaults(tmp_pat
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     from dataclasses import asdict
     assert report["settings"] == asdict(BakeSettings())
+
+
+def test_the_demo_checks_its_options_as_the_bake_does(capsys):
+    assert cli.main(["demo", "--tolerance", "0.9", "--lights", "4", "--receivers", "500"]) == 2
+    err = capsys.readouterr().err
+    assert "Tolerance (--tolerance) must be 0.0001..0.5, got 0.9" in err, err
+    assert cli.main(["demo", "--order", "17", "--lights", "4", "--receivers", "500"]) == 2
+    assert "Bands (--order) must be 1..16" in capsys.readouterr().err
