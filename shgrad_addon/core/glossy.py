@@ -39,10 +39,15 @@ Materials (Receivers' optional fields, filled by the collector):
     cosine-weighted hemispherical albedo: int mu (1-mu)^5 = 1/42 and
     int mu^2 (1-mu)^6 = 1/252. Exact in albedo unless clamped (a tint near 0 on a
     bright metal); the angular shape of the dip near 82 degrees is not kept)
-    with a dielectric of F0_d = ((ior-1)/(ior+1))^2 * 2 * specular_level
-    (Cycles' Specular IOR Level scales F0; Specular Tint multiplies it), F90_d = min(1, 50 F0_d) (so a
-    zero specular level reflects nothing, not even at grazing; real Fresnel
-    is approximated by Schlick). Weights: F0 = m base + (1-m) F0_d, F90 = m +
+    with a dielectric. Cycles gives the dielectric the exact Fresnel curve of the IOR whose
+    normal reflectance is F0 = ((ior-1)/(ior+1))^2 * 2 * specular_level (Specular IOR Level
+    scales F0 and the IOR follows). Schlick's curve through the same F0 falls short at
+    middle angles (16 % at 45 degrees, 21 % at 60 for IOR 1.5; a glancing dielectric floor
+    came out 8 % dark), so the Schlick curve kept is the one of the same cosine-weighted
+    hemispherical albedo, as for the metal: F90_d = min(1, 50 F0) (a zero specular level
+    reflects nothing, not even at grazing) and F0_d = (F_ss - F90_d / 21) * 21 / 20, F_ss
+    the exact curve's albedo (`dielectric_fresnel_average`, `dielectric_schlick`); Specular
+    Tint multiplies F0_d. Weights: F0 = m base + (1-m) F0_d, F90 = m +
     (1-m) F90_d; the diffuse part is (1-m) base, dimmed by 1 - E_d(mu) with E_d
     = F0_d A_0 + F90_d B_0 the dielectric layer's albedo (Cycles' energy-
     conserving layering).
@@ -274,8 +279,7 @@ def material_weights(receivers):
     # material included: a ~4 % highlight, and the diffuse dimmed by the layer's albedo);
     # Specular IOR Level 0 and no metal leave it diffuse (F0 = F90 = 0).
     pr = kind == BSDF_PRINCIPLED
-    d = np.minimum(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * level, 1.0)
-    d90 = np.minimum(1.0, 50.0 * d)
+    d, d90 = dielectric_schlick(ior, level)
     # Specular Tint colours the dielectric's reflection at normal incidence (its grazing
     # reflection stays white); the diffuse is dimmed by the tinted layer's luminance
     tint = np.clip(_field(receivers, "specular_tint", (M, 3), 1.0), 0.0, 1.0)
@@ -288,6 +292,34 @@ def material_weights(receivers):
 
 
 F82_COSINE = 1.0 / 7.0     # the angle (about 82 degrees) where Cycles' metal Fresnel takes Specular Tint
+
+
+def dielectric_fresnel_average(ior) -> np.ndarray:
+    """2 int_0^1 F(mu) mu dmu of the exact dielectric Fresnel reflectance (unpolarised, from
+    outside, relative IOR `ior` >= 1), by 64-point Gauss-Legendre in mu (per unique IOR)."""
+    ior = np.asarray(ior, np.float64)
+    values, inverse = np.unique(ior.reshape(-1), return_inverse=True)
+    x, w = np.polynomial.legendre.leggauss(64)
+    mu = (x + 1.0) / 2.0
+    n = values[:, None]
+    cos_t = np.sqrt(np.maximum(1.0 - (1.0 - mu * mu) / (n * n), 0.0))
+    rs = (mu - n * cos_t) / (mu + n * cos_t)
+    rp = (n * mu - cos_t) / (n * mu + cos_t)
+    average = np.sum(w * mu * 0.5 * (rs * rs + rp * rp), axis=1)   # (the weights sum to 2: dmu = dx / 2)
+    return average[inverse].reshape(ior.shape)
+
+
+def dielectric_schlick(ior, specular_level) -> tuple[np.ndarray, np.ndarray]:
+    """(F0_d, F90_d) of the Principled dielectric layer (module docstring): the Schlick curve
+    with the hemispherical albedo of the exact Fresnel curve Cycles gives it, that of the IOR
+    whose normal reflectance is F0 = F0(ior) * 2 * Specular IOR Level."""
+    ior = np.maximum(np.asarray(ior, np.float64), 1.0)
+    f0 = np.minimum(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * np.maximum(np.asarray(specular_level, np.float64),
+                                                                       0.0), 1.0)
+    f90 = np.minimum(1.0, 50.0 * f0)
+    root = np.sqrt(np.minimum(f0, 1.0 - 1e-12))
+    fss = dielectric_fresnel_average((1.0 + root) / (1.0 - root))   # the IOR of that F0
+    return np.where(f0 > 0, np.clip((fss - f90 / 21.0) * 21.0 / 20.0, 0.0, 1.0), 0.0), f90
 
 
 def metal_f90(f0, tint) -> np.ndarray:

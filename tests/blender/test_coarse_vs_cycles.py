@@ -297,12 +297,13 @@ def test_the_cycles_comparison_breaks_the_error_down_by_light_kind(tmp_path):
 # 0.5) as the material panel makes it (Multiscatter GGX), under a rectangle light at a glancing
 # view; bake --cycles 256, 48 x 48, 2 x 2 preview samples. Measured 2026-12-21 (rel. RMSE, mean
 # ratio): metal 0.638 (1.30) / 0.210 (1.03) / 0.024 (1.005) at roughness 0.2 / 0.4 / 0.7 (before
-# Multiscatter GGX was previewed: 0.638 / 0.221 / 0.239, mean 0.77 at 0.7); dielectric 0.665 (1.12) /
-# 0.266 (0.92) / 0.111 (0.92). The dense-floor Glossy BSDF figures of test_glossy_vs_cycles.py
-# are 0.63 / 0.20 / 0.022: at 0.2 and 0.4 the 8-band limit on the lobe is the error, at 0.7 the
-# per-vertex lobe over the refined floor's 593 points.
+# Multiscatter GGX was previewed: 0.638 / 0.221 / 0.239, mean 0.77 at 0.7); dielectric 0.649 (1.20) /
+# 0.220 (0.99) / 0.075 (0.98) (with Schlick through the exact F0: 0.665 / 0.266 / 0.111, means
+# 0.92 at 0.4 and 0.7). The dense-floor Glossy BSDF figures of test_glossy_vs_cycles.py are 0.63 /
+# 0.20 / 0.022: at 0.2 and 0.4 the 8-band limit on the lobe is the error, at 0.7 the per-vertex
+# lobe over the refined floor's 593 points.
 GLOSSY_BATCH_LIMITS = {("metal", 0.2): 0.70, ("metal", 0.4): 0.24, ("metal", 0.7): 0.03,
-                       ("dielectric", 0.2): 0.75, ("dielectric", 0.4): 0.30, ("dielectric", 0.7): 0.13}
+                       ("dielectric", 0.2): 0.72, ("dielectric", 0.4): 0.25, ("dielectric", 0.7): 0.09}
 
 
 @pytest.mark.parametrize("kind,roughness", sorted(GLOSSY_BATCH_LIMITS), ids=lambda v: str(v))
@@ -318,14 +319,14 @@ def test_glossy_floors_through_the_batch_command_match_cycles_per_roughness(kind
     print(f"glossy {kind} {roughness}: rel. RMSE {got['rel_rmse']:.4f}, mean ratio {got['mean_ratio']:.4f}")
     assert got["rel_rmse"] <= GLOSSY_BATCH_LIMITS[(kind, roughness)], got
     if roughness >= 0.7:
-        assert abs(got["mean_ratio"] - 1) < (0.03 if kind == "metal" else 0.1), got
+        assert abs(got["mean_ratio"] - 1) < (0.03 if kind == "metal" else 0.05), got
 
 
 def test_issue_20s_scene_states_its_error_per_material_and_the_band_limit_behind_it(tmp_path):
     """The scene issue 20 was filed on (a brushed-metal floor at roughness 0.35, a gold and a
     plastic sphere, an Area light, an emissive panel) had come out black in the batch preview
     (rel. RMSE 1.00, mean 0.3 %). Measured 2026-12-21 at 128 spp: the dielectric (the plastic
-    sphere) 0.021 (mean 1.007); the metals 0.434 (mean 1.27), which is the glossy band limit the
+    sphere) 0.019 (mean 1.011); the metals 0.434 (mean 1.27), which is the glossy band limit the
     plan states: roughness 0.35 leaves 35 % of the lobe's energy beyond the shader's 8 bands, and
     the blurred, ringing highlight is clamped at 0."""
     info = C.build("metals", path=tmp_path / "metals.blend")

@@ -197,29 +197,32 @@ def test_principled_and_glossy_weights():
     rec = _floor(n=1, bsdf=[1, 1, 2, 0], roughness=0.5, metallic=[1.0, 0.25, 0.0, 0.0],
                  specular_level=[0.5, 0.5, 0.5, 0.5], ior=1.5, specular_colour=[0.9, 0.5, 0.1])
     f0, f90, f0d, albedo = glossy.material_weights(rec)
+    # the dielectric's Schlick F0 for IOR 1.5 (0.0464, not 0.04: the curve of the exact Fresnel's
+    # albedo, test_the_dielectric_schlick_curve_keeps_cycles_exact_fresnel_albedo)
+    D = float(glossy.dielectric_schlick(1.5, 0.5)[0])
     np.testing.assert_allclose(f0[0], [0.9, 0.5, 0.1])          # metal: F0 = base colour
     np.testing.assert_allclose(f90[0], 1.0)
     np.testing.assert_allclose(albedo[0], 0.0)                  # no diffuse part
-    # a quarter metal: F0 mixes the base colour with the dielectric's 0.04 (IOR 1.5)
-    np.testing.assert_allclose(f0[1], 0.25 * np.array([0.9, 0.5, 0.1]) + 0.75 * 0.04)
+    # a quarter metal: F0 mixes the base colour with the dielectric's
+    np.testing.assert_allclose(f0[1], 0.25 * np.array([0.9, 0.5, 0.1]) + 0.75 * D)
     np.testing.assert_allclose(f90[1], 1.0)
-    np.testing.assert_allclose(f0d[1], 0.04)
+    np.testing.assert_allclose(f0d[1], D)
     np.testing.assert_allclose(albedo[1], 0.75 * 0.8)
     # no metal: the dielectric layer alone (Cycles' default material), diffuse undimmed here
     # (the shader dims it by the layer's albedo); Specular IOR Level 0 leaves it diffuse
     plain = _floor(n=1, bsdf=1, metallic=0.0)
     assert len(glossy.glossy_indices(plain)) == len(plain)
     p_f0, p_f90, p_f0d, p_albedo = glossy.material_weights(plain)
-    np.testing.assert_allclose(p_f0, 0.04)
+    np.testing.assert_allclose(p_f0, D)
     np.testing.assert_allclose(p_f90, 1.0)
     np.testing.assert_allclose(p_albedo, 0.8)
     assert len(glossy.glossy_indices(_floor(n=1, bsdf=1, metallic=0.0, specular_level=0.0))) == 0
     # Specular Tint colours the dielectric F0 (not its grazing F90); the diffuse dims by its luminance
     tinted = _floor(n=1, bsdf=1, metallic=0.0, specular_tint=[1.0, 0.5, 0.0])
     t_f0, t_f90, t_f0d, _ = glossy.material_weights(tinted)
-    np.testing.assert_allclose(t_f0, np.tile([0.04, 0.02, 0.0], (4, 1)))
+    np.testing.assert_allclose(t_f0, np.tile([D, D / 2, 0.0], (4, 1)))
     np.testing.assert_allclose(t_f90, 1.0)
-    np.testing.assert_allclose(t_f0d, 0.04 * (0.2126 + 0.5 * 0.7152))
+    np.testing.assert_allclose(t_f0d, D * (0.2126 + 0.5 * 0.7152))
     np.testing.assert_allclose(f0[2], [0.9, 0.5, 0.1])          # Glossy BSDF: colour, no Fresnel
     np.testing.assert_allclose(f90[2], [0.9, 0.5, 0.1])
     np.testing.assert_allclose(albedo[2], 0.0)
@@ -436,3 +439,30 @@ def test_the_plan_lowers_the_glossy_order_to_fit_the_coefficient_texture(monkeyp
     assert plan.glossy_order == 3
     glossy.texture_shape(169, plan.glossy_order)     # fits
     assert any("coefficient texture" in n for n in plan.notes)
+
+
+def test_the_dielectric_schlick_curve_keeps_cycles_exact_fresnel_albedo():
+    """Principled's dielectric: Cycles' exact Fresnel curve of the IOR whose normal reflectance is
+    F0(ior) x 2 x Specular IOR Level, against scipy's quadrature of the Fresnel equations written
+    here with the refraction angle; the Schlick curve kept has that cosine-weighted albedo (for
+    the default IOR 1.5 its F0 then exceeds the exact one: Schlick's shape falls short at middle
+    angles)."""
+    from scipy.integrate import quad
+
+    def fresnel(c, n):
+        t = np.arcsin(np.sqrt(1 - c * c) / n)
+        i = np.arccos(c)
+        return 0.5 * (np.sin(i - t) ** 2 / np.sin(i + t) ** 2 + np.tan(i - t) ** 2 / np.tan(i + t) ** 2) if c < 1 \
+            else ((n - 1) / (n + 1)) ** 2
+
+    for ior, level in ((1.5, 0.5), (1.33, 0.5), (2.0, 0.5), (1.5, 0.25), (1.5, 1.0), (1.45, 0.8)):
+        f0 = ((ior - 1) / (ior + 1)) ** 2 * 2 * level
+        eta = (1 + np.sqrt(f0)) / (1 - np.sqrt(f0))
+        albedo = 2 * quad(lambda c: fresnel(c, eta) * c, 0, 1, limit=200)[0]
+        d, d90 = glossy.dielectric_schlick(np.array([ior]), np.array([level]))
+        assert d90[0] == 1.0
+        assert abs(d[0] + (d90[0] - d[0]) / 21 - albedo) < 1e-9, (ior, level)
+        if (ior, level) == (1.5, 0.5):
+            assert 0.046 < d[0] < 0.047 and abs(f0 - 0.04) < 1e-15
+    d, d90 = glossy.dielectric_schlick(np.array([1.5]), np.array([0.0]))
+    assert d[0] == 0 and d90[0] == 0                                   # Specular IOR Level 0: no reflection
