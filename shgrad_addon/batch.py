@@ -59,7 +59,7 @@ import numpy as np
 
 from .core.cache_file import CACHE_FORMAT, CACHE_VERSION, atomic_write, write_cache
 from .core.plan import plan_summary
-from .core.settings import OPTIONS
+from .core.settings import OPTION as OPTIONS_BY_NAME, OPTIONS
 
 EXIT_OK, EXIT_USAGE, EXIT_INPUT, EXIT_SCENE, EXIT_OUTPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 6, 130
 
@@ -174,8 +174,9 @@ def saved_panel_values(scene) -> dict:
     saved = {} if group is None or not hasattr(group, "to_dict") else group.to_dict()
     values = {o.name: saved[o.name] for o in OPTIONS if o.name in saved}
     if saved.get("order_mode", 0) in (0, "AUTO"):   # 'AUTO' is the enum's first item
-        values.pop("order", None)
         values["order"] = None
+    else:                                            # fixed: at the panel's default unless it was changed
+        values.setdefault("order", OPTIONS_BY_NAME["order"].fixed_default)
     return values
 
 

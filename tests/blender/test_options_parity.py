@@ -80,6 +80,17 @@ def test_a_files_panel_settings_are_what_the_batch_bakes_with_unless_a_flag_says
     r = S.bake(blend, tmp_path / "c", preview_samples=1, extra=["--grid-detail", "3"])
     assert r["rc"] == 2 and "Grid Detail (--grid-detail)" in r["stderr"], r["stderr"]
 
+    # a panel switched to Fixed whose Bands were never touched bakes at the panel's default bands
+    S.floor_lights(resolution=(24, 18))
+    H.register_addon()
+    bpy.context.scene.shgrad.order_mode = 'FIXED'
+    fixed = tmp_path / "fixed.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(fixed), copy=True)
+    r = S.bake(fixed, tmp_path / "d", preview_samples=1)
+    assert r["rc"] == 0, r["stderr"]
+    assert r["report"]["settings"]["order"] == bpy.context.scene.shgrad.order == 3
+    assert r["report"]["plans"][0]["order"] == 3
+
 
 def test_a_file_whose_panel_was_never_set_bakes_with_the_panels_defaults(tmp_path):
     S.floor_lights(resolution=(24, 18))
