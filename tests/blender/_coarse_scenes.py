@@ -353,6 +353,35 @@ def room(resolution=ROOM_RES):
     return _finish("room", cam, "single-quad room, sphere + cube, ceiling + disk Area lights, 2 emissive strips")
 
 
+def bulbs_room(resolution=ROOM_RES):
+    """The single-quad room with its furniture lit by Blender point lights as a user places
+    bulbs: a wall sconce 5 cm off the east wall (radius 0.05), a ceiling bulb 10 cm under the
+    ceiling (the default radius 0.1) and a floor lamp's bulb 30 cm off the north wall, Soft
+    Falloff on (the default)."""
+    reset()
+    X, Y, Z = ROOM
+    wall = principled("Wall", (0.75, 0.72, 0.68))
+    h = math.pi / 2
+    plane("Floor", principled("Floor", (0.55, 0.45, 0.35)), 1.0, (0, 0, 0), (0, 0, 0), (X, Y, 1))
+    plane("Ceiling", wall, 1.0, (0, 0, Z), (math.pi, 0, 0), (X, Y, 1))
+    plane("Wall N", wall, 1.0, (0, Y / 2, Z / 2), (h, 0, 0), (X, Z, 1))
+    plane("Wall S", wall, 1.0, (0, -Y / 2, Z / 2), (-h, 0, 0), (X, Z, 1))
+    plane("Wall W", principled("Wall W", (0.35, 0.5, 0.7)), 1.0, (-X / 2, 0, Z / 2), (0, h, 0), (Z, Y, 1))
+    plane("Wall E", wall, 1.0, (X / 2, 0, Z / 2), (0, -h, 0), (Z, Y, 1))
+    uv_sphere("Sphere", principled("Sphere", (0.8, 0.3, 0.2)), radius=0.45, location=(-0.7, 0.6, 0.45))
+    cube("Box", principled("Box", (0.3, 0.6, 0.35)), size=0.7, location=(1.0, 0.9, 0.35), rotation=(0, 0, 0.5))
+    for name, location, power, radius in (("Sconce", (X / 2 - 0.05, -0.3, 1.8), 60.0, 0.05),
+                                          ("Ceiling bulb", (0.0, 0.2, Z - 0.1), 150.0, 0.1),
+                                          ("Floor lamp", (-1.2, Y / 2 - 0.3, 1.4), 80.0, 0.1)):
+        bpy.ops.object.light_add(type='POINT', location=location)
+        ob = bpy.context.active_object
+        ob.name = ob.data.name = name
+        ob.data.energy, ob.data.shadow_soft_size = power, radius
+    cam = camera((-0.4, -Y / 2 + 0.3, 1.5), (0.5, 0.8, 0.8), resolution, lens=16.0)
+    return _finish("bulbs_room", cam, "single-quad room, sphere + cube, three point-light bulbs near walls and "
+                                      "ceiling")
+
+
 def point_lights(resolution=FLOOR_RES):
     """An 8 m plane floor (4 vertices) and a cube under three point lights as
     bpy.ops.object.light_add makes them: one of Blender's default radius 0.1 m with Soft
@@ -551,6 +580,7 @@ SCENES = {
     "materials": materials,
     "light_kinds": light_kinds,
     "metals": metals,
+    "bulbs_room": bulbs_room,
 }
 
 
