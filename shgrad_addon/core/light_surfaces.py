@@ -16,7 +16,8 @@ The surfaces, as triangles wound to face where they emit:
     light behind it (shadow.py, the through-emitter rows); a ray that meets a
     one-sided one from behind is occluded there (it is geometry);
   - each true or soft sphere (point and spot lights with a radius) as an icosphere
-    circumscribing it, facing out (a ray from inside a sphere light meets no front);
+    circumscribing it, facing out (a ray from inside a sphere light meets no front), with
+    a mounting slab for each wall or ceiling close behind it (`_bulb_slabs`);
   - no surface for radius-0 points, suns and worlds (light from infinity:
     light_shapes.distant).
 `parts` names every light's surface by its geometry alone (a light dimmed or
@@ -167,10 +168,17 @@ class LightSurfaces:
         sp = lights.spheres
         if len(sp):
             near = ~distant(sp.centres, sp.radii) & (sp.radii > 0)
-            for j in np.flatnonzero(near).tolist():
+            bulbs = np.flatnonzero(near)
+            bulb_slabs = _bulb_slabs(sp, bulbs, lo, hi, occluders) if occluders is not None and len(bulbs) else {}
+            for j in bulbs.tolist():
                 v = sp.centres[j] + float(sp.radii[j]) * _ICO_V
                 surf.add(v, _ICO_F)
                 _count(parts, b"s" + v.tobytes(), v)
+                for near_face, far, depth in bulb_slabs.get(j, ()):
+                    mount.add(near_face, _SQUARE)
+                    back.append(far)
+                    _count(parts, b"m" + near_face.tobytes() + np.float64(depth).tobytes(),
+                           np.concatenate([near_face, far]))
         sv, st = surf.arrays()
         ev, et = emit.arrays()
         mv, mt = mount.arrays()
@@ -201,6 +209,87 @@ class LightSurfaces:
 def _count(parts: dict, key: bytes, pts: np.ndarray) -> None:
     copies, _ = parts.get(key, (0, None))
     parts[key] = (copies + 1, np.r_[pts.min(axis=0), pts.max(axis=0)])
+
+
+# A bulb's mounting: a surface within this fraction of the receivers' half-diagonal (about pi / 16,
+# the angle band-limited light spreads at the finest order, seen from that far), or MOUNT_REACH x
+# its radius if more, in one of the probe directions
+BULB_REACH = 0.2
+BULB_SLABS = 3          # at most this many per bulb (a corner: two walls and the ceiling)
+BULB_APART = 0.5        # their surfaces' normals at least 60 degrees apart (cos < this)
+
+
+def _first_hits(occluders, o, d, tnear, tfar, steps: int = 20) -> np.ndarray:
+    """Distance along each unit d to the first occluder in (tnear, tfar] (bisection to 2^-steps
+    of the reach), inf where there is none."""
+    hit = occluders.occluded(o, d, tnear=tnear, tfar=tfar)
+    lo, hi = np.array(tnear, np.float64), np.array(tfar, np.float64)
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        h = occluders.occluded(o, d, tnear=tnear, tfar=mid)
+        hi, lo = np.where(h, mid, hi), np.where(h, lo, mid)
+    return np.where(hit, hi, np.inf)
+
+
+def _bulb_slabs(spheres, bulbs, lo, hi, occluders) -> dict:
+    """{sphere: [(near face (4, 3), far face (4, 3), depth)]}: mounting slabs of the sphere lights
+    (point and spot bulbs) with a surface near them, as _mounting_slabs makes them for polygons.
+    A ray seldom meets a small bulb itself, so the wall or ceiling just behind it would take
+    away the light band-limited SH spreads round it. Each surface found by probes from the
+    bulb's centre (the icosphere's 42 directions) gets a slab: the plane through the centre
+    parallel to it (its normal from three probe hits round the nearest one), over the
+    receivers' bounds, facing the room, 1.5 x the gap deep. Not when the probes also meet
+    something within reach on the room's side: the bulb is then enclosed (a shade round it),
+    and what encloses it must go on shadowing."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    box_centre, box_half = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    dirs = _ICO_V / np.linalg.norm(_ICO_V, axis=1, keepdims=True)
+    out: dict = {}
+    for j in np.asarray(bulbs).tolist():
+        c, r = spheres.centres[j], float(spheres.radii[j])
+        reach = max(MOUNT_REACH * r, BULB_REACH * box_half)
+        o = np.broadcast_to(c, dirs.shape)
+        gaps = _first_hits(occluders, o, dirs, np.full(len(dirs), 1e-6 * r), np.full(len(dirs), reach))
+        taken: list = []
+        for k in np.argsort(gaps).tolist():
+            if not np.isfinite(gaps[k]) or len(taken) == BULB_SLABS:
+                break
+            u = dirs[k]
+            # the surface's own plane, from three hits round this probe (a probe direction is up to
+            # ~16 degrees off the surface's normal, and the slab spans the receivers' bounds)
+            a, b = _plane_axes(u)
+            fan = np.array([u, u + 0.1 * a, u + 0.1 * b])
+            fan /= np.linalg.norm(fan, axis=1, keepdims=True)
+            t = _first_hits(occluders, np.broadcast_to(c, fan.shape), fan, np.full(3, 1e-6 * r),
+                            np.full(3, 2 * reach), steps=52)   # (to rounding: the plane spans the bounds)
+            if not np.all(np.isfinite(t)):
+                continue
+            p = c + t[:, None] * fan
+            n = np.cross(p[1] - p[0], p[2] - p[0])
+            if np.linalg.norm(n) == 0:
+                continue
+            n = n / np.linalg.norm(n)
+            if n @ (c - p[0]) < 0:
+                n = -n                                   # facing the bulb, away from its surface
+            if any(n @ m > BULB_APART for m, _ in taken):
+                continue                                 # the same surface seen from another probe
+            if np.any(np.isfinite(gaps[dirs @ n > BULB_APART])):
+                continue   # a surface on the other side as well: a shade round the bulb, not a mounting
+            gap = float(n @ (c - p[0]))
+            if not 0 <= gap <= reach:
+                continue
+            taken.append((n, gap))
+        for n, gap in taken:
+            # rounded as a polygon's slab is: a bulb slid along its wall keeps it bit for bit
+            n = n.astype(np.float32).astype(np.float64)
+            n /= np.linalg.norm(n)
+            offset = float(np.float32(n @ c))
+            q = 2.0 ** np.floor(np.log2(r / 64))
+            depth = q * np.ceil((1.5 * gap + 1e-3 * r) / q)
+            foot = box_centre - (n @ box_centre - offset) * n
+            near = _square(foot, n, box_half + r)
+            out.setdefault(j, []).append((near, near - depth * n, depth))
+    return out
 
 
 def _mounting_slabs(lights: LightSet, lo, hi, occluders) -> dict:

@@ -340,3 +340,15 @@ def test_issue_20s_scene_states_its_error_per_material_and_the_band_limit_behind
     notes = r["report"]["plans"][0]["notes"]
     assert any("roughness 0.35 is too sharp for 8 bands" in n for n in notes), notes
     assert "By material kind" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_bulbs_near_walls_keep_their_light_with_shadows(tmp_path):
+    """bulbs_room: three point-light bulbs 5-30 cm off a wall or the ceiling, shadows on, 256 spp.
+    Measured 2026-12-21: 0.102 (mean 0.889); before bulbs had mounting slabs 0.133 (mean 0.56),
+    the ceiling and walls just behind them taking their band-limited light away."""
+    info = C.build("bulbs_room", path=tmp_path / "bulbs.blend")
+    r = C.bake(info["blend"], tmp_path / "out", 256, timeout=600, extra=["--shadows"])
+    assert r["rc"] == 0 and r["frame"] is not None, r["stderr"][-2000:]
+    c = r["frame"]["cycles"]
+    print("bulbs_room shadowed:", c["rel_rmse"], c["mean_ratio"])
+    assert c["rel_rmse"] < 0.12 and c["mean_ratio"] > 0.86, c

@@ -319,3 +319,32 @@ def test_a_settle_of_a_few_rows_shades_as_a_fresh_bake():
     np.testing.assert_array_equal(bake.shadow_cache.vectors, fresh.shadow_cache.vectors)
     want = fresh.radiance()
     np.testing.assert_allclose(bake.radiance(), want, rtol=0, atol=1e-11 * np.abs(want).max())
+
+
+def test_a_bulb_under_the_ceiling_keeps_its_light_and_a_closed_shade_still_hides_it():
+    """A 5 cm bulb 10 cm under the ceiling: rays from the floor seldom meet the bulb itself, and
+    the ceiling just behind it would take its band-limited light away; its mounting slab (the
+    plane through the bulb, parallel to the ceiling) keeps every floor ray toward the ceiling
+    visible, so the floor sees the unshadowed transfer. A bulb inside a closed shade with a
+    ceiling above gets no slab (something surrounds it): the shade shadows as before, bit for
+    bit."""
+    cv, ct = ceiling_mesh()
+    scene = OcclusionScene.from_triangles(cv, ct)
+    lo, hi = np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, CEILING])
+    bulb = LightSet.empty().with_spheres(Spheres.of([[0.1, -0.2, CEILING - 0.1]], [0.05], [[10.0] * 3]))
+    s = LightSurfaces.of(bulb, lo, hi, scene)
+    assert s.slabs == 1
+    # through the bulb, level to the tracer's float32 hit distances (3e-6 over the 3 m face)
+    np.testing.assert_allclose(s.mount_vertices[:4, 2], CEILING - 0.1, atol=1e-5)
+    got = shadowed_transfer_vectors(scene, FLOOR_POINTS, UP, 9, 1024, ends=LightEnds.of(s))
+    np.testing.assert_allclose(got, diffuse_transfer_vectors(UP, 9), atol=1e-13)
+    without = shadowed_transfer_vectors(scene, FLOOR_POINTS, UP, 9, 1024, ends=LightEnds.of(LightSurfaces.of(bulb)))
+    assert np.abs(without - got).max() > 0.1                  # (without the slab the ceiling occludes)
+    # in a closed shade of radius 0.3 under the ceiling
+    v, t = icosphere(2, 0.3, (0.0, 0.0, 1.0))
+    shade_bulb = LightSet.empty().with_spheres(Spheres.of([[0.0, 0.0, 1.0]], [0.1], [[10.0] * 3], soft=False))
+    both = OcclusionScene.from_triangles(np.r_[cv, v], np.r_[ct, t + len(cv)].astype(np.int32))
+    enclosed = LightSurfaces.of(shade_bulb, lo, hi, both)
+    assert enclosed.slabs == 0                   # the shade surrounds it: it is no mounting
+    shaded = shadowed_transfer_vectors(both, FLOOR_POINTS, UP, ORDER, 1024, ends=LightEnds.of(enclosed))
+    assert np.array_equal(shaded, shadowed_transfer_vectors(both, FLOOR_POINTS, UP, ORDER, 1024))
