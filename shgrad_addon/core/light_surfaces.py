@@ -244,12 +244,16 @@ def _bulb_slabs(spheres, bulbs, lo, hi, occluders) -> dict:
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     box_centre, box_half = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
     dirs = _ICO_V / np.linalg.norm(_ICO_V, axis=1, keepdims=True)
+    bulbs = np.asarray(bulbs, np.int64)
+    radii = spheres.radii[bulbs].astype(np.float64)
+    reaches = np.maximum(MOUNT_REACH * radii, BULB_REACH * box_half)
+    # every bulb's probes in one batch of rays (a scene may hold a thousand bulbs)
+    K = len(dirs)
+    all_gaps = _first_hits(occluders, np.repeat(spheres.centres[bulbs], K, axis=0), np.tile(dirs, (len(bulbs), 1)),
+                           np.repeat(1e-6 * radii, K), np.repeat(reaches, K)).reshape(len(bulbs), K)
     out: dict = {}
-    for j in np.asarray(bulbs).tolist():
-        c, r = spheres.centres[j], float(spheres.radii[j])
-        reach = max(MOUNT_REACH * r, BULB_REACH * box_half)
-        o = np.broadcast_to(c, dirs.shape)
-        gaps = _first_hits(occluders, o, dirs, np.full(len(dirs), 1e-6 * r), np.full(len(dirs), reach))
+    for b, j in enumerate(bulbs.tolist()):
+        c, r, reach, gaps = spheres.centres[j], float(radii[b]), float(reaches[b]), all_gaps[b]
         taken: list = []
         for k in np.argsort(gaps).tolist():
             if not np.isfinite(gaps[k]) or len(taken) == BULB_SLABS:
