@@ -283,16 +283,8 @@ def _bulb_slabs(spheres, bulbs, lo, hi, occluders) -> dict:
             if not 0 <= gap <= reach:
                 continue
             taken.append((n, gap))
-        for n, gap in taken:
-            # rounded as a polygon's slab is: a bulb slid along its wall keeps it bit for bit
-            n = n.astype(np.float32).astype(np.float64)
-            n /= np.linalg.norm(n)
-            offset = float(np.float32(n @ c))
-            q = 2.0 ** np.floor(np.log2(r / 64))
-            depth = q * np.ceil((1.5 * gap + 1e-3 * r) / q)
-            foot = box_centre - (n @ box_centre - offset) * n
-            near = _square(foot, n, box_half + r)
-            out.setdefault(j, []).append((near, near - depth * n, depth))
+        if taken:
+            out[j] = [_slab(n, c, gap, r, box_centre, box_half) for n, gap in taken]
     return out
 
 
@@ -337,16 +329,22 @@ def _mounting_slabs(lights: LightSet, lo, hi, occluders) -> dict:
         if not (hit[mine].any() or flush[mine].any()):
             continue
         gap = float(np.max((gap_hi - lift)[mine & hit])) if hit[mine].any() else 0.0   # the farthest probe's
-        # The slab depends on the light's plane and gap only, rounded (the plane to float32, the
-        # depth up to a 64th of the light's radius): a light slid along its ceiling or wall keeps
-        # the same slab, bit for bit, and re-traces only what its own surface reaches.
-        n = (s * normal[i]).astype(np.float32).astype(np.float64)
-        n /= np.linalg.norm(n)
-        offset = float(np.float32(n @ centroid[i]))
-        q = 2.0 ** np.floor(np.log2(radius[i] / 64))
-        depth = q * np.ceil((1.5 * gap + 1e-3 * radius[i]) / q)
-        # the whole plane over the receivers: every direction the light's band-limited spread can take
-        foot = box_centre - (n @ box_centre - offset) * n
-        near = _square(foot, n, box_half + radius[i])
-        out.setdefault(i, []).append((near, near - depth * n, depth))
+        out.setdefault(i, []).append(_slab(s * normal[i], centroid[i], gap, radius[i], box_centre, box_half))
     return out
+
+
+def _slab(normal, point, gap, radius, box_centre, box_half) -> tuple:
+    """(near face (4, 3), far face (4, 3), depth) of a mounting slab: the plane through `point`
+    facing `normal` over the whole of the receivers' bounds (every direction a light's
+    band-limited spread can take), 1.5 x `gap` deep. It depends on the plane and gap only,
+    rounded (the plane to float32, the depth up to a 64th of the light's radius): a light slid
+    along its ceiling or wall keeps the same slab, bit for bit, and re-traces only what its own
+    surface reaches."""
+    n = np.asarray(normal, np.float64).astype(np.float32).astype(np.float64)
+    n /= np.linalg.norm(n)
+    offset = float(np.float32(n @ point))
+    q = 2.0 ** np.floor(np.log2(radius / 64))
+    depth = q * np.ceil((1.5 * gap + 1e-3 * radius) / q)
+    foot = box_centre - (n @ box_centre - offset) * n
+    near = _square(foot, n, box_half + radius)
+    return near, near - depth * n, depth
