@@ -49,7 +49,7 @@ sys.path.insert(0, str(ROOT))
 from shgrad_addon.core import LightSet, plan_scene, sh_eval  # noqa: E402
 from shgrad_addon.core import glossy  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake  # noqa: E402
-from shgrad_addon.core.grid import _polygon_difference  # noqa: E402
+from shgrad_addon.core.lights import polygon_difference  # noqa: E402
 from shgrad_addon.core.plan import Receivers  # noqa: E402
 
 
@@ -87,7 +87,7 @@ def previous_grid_nodes(grid, old: LightSet, new: LightSet, nodes: np.ndarray) -
     """SHGrid.update's node work as it was before shg_eval_nodes, on `nodes` (a copy of
     the grid's): sh_eval of new minus old into fresh arrays, transposed into a (K, 4, S)
     delta, added in numpy, with the drift bound's whole-grid maxima."""
-    removed, added = _polygon_difference(old, new)
+    removed, added = polygon_difference(old, new)
     delta_lights = LightSet.concatenate(old.subset(removed).scaled(-1.0), new.subset(added))
     K, S, nc = nodes.shape[0], nodes.shape[2], grid.order ** 2
     coeffs, grads = sh_eval(grid.node_positions(), delta_lights, grid.order)

@@ -38,3 +38,12 @@ def xyz_array_unchecked(value, name: str) -> np.ndarray:
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise InvalidInputError(f"{name} must have shape (n, 3), got {arr.shape}")
     return arr
+
+
+def offsets(counts) -> np.ndarray:
+    """(n + 1,) int64 [0, c0, c0 + c1, ...]: where each of n runs of `counts` entries laid end
+    to end starts, and (last) where they end (CSR row pointers)."""
+    counts = np.asarray(counts, dtype=np.int64).reshape(-1)
+    out = np.zeros(counts.size + 1, np.int64)
+    np.cumsum(counts, out=out[1:])
+    return out

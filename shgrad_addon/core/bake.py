@@ -44,9 +44,10 @@ import numpy as np
 
 from . import glossy as _glossy
 from .errors import InvalidInputError, InvalidTypeError
-from .grid import (F32_ACCUMULATION_GAMMA, F32_CHANGE_GAMMA, SHGrid, _polygon_difference, _polygon_key, cell_of_points,
-                   diffuse_band_weights, flat_cell_index, interleaved_transfer, sphere_difference)
-from .lights import LightSet, in_plane, light_geometry
+from .grid import (F32_ACCUMULATION_GAMMA, F32_CHANGE_GAMMA, SHGrid, cell_of_points, diffuse_band_weights,
+                   flat_cell_index, interleaved_transfer)
+from .lights import (LightSet, environment_change, in_plane, light_geometry, polygon_difference, polygon_keys,
+                     sphere_difference)
 from .plan import BakePlan, Receivers, _stiff_pairs
 from .sh import sh_eval
 from .shadow import ObjectRanges, ShadowedTransferCache, rays_for_tolerance, shadow_band_limit
@@ -855,7 +856,7 @@ class PreviewBake:
             parts.append(new.subset(come).with_spheres(new.spheres.take(s_added)))
         if gone or s_removed:
             parts.append(old.subset(gone).with_spheres(old.spheres.take(s_removed)).scaled(-1.0))
-        env = _environment_change(old.environment, new.environment)
+        env = environment_change(old.environment, new.environment)
         if env is not None:
             parts.append(LightSet.empty().with_environment(env))
         if parts:
@@ -896,7 +897,7 @@ class PreviewBake:
         then settle their visibility (settle_visibility), unless retrace is False: a
         drag step keeps the rows it has (visibility_stale says so) and the caller
         settles once the drag stops."""
-        removed, added = _polygon_difference(self.lights, lights)
+        removed, added = polygon_difference(self.lights, lights)
         s_removed, s_added = sphere_difference(self.lights.spheres, lights.spheres)
         kept_new = lights.kept(_kept_indices(self.plan, self.plan_lights, lights, added))
         change = None
@@ -1110,31 +1111,13 @@ def shadowed_transfer(plan: BakePlan, receivers: Receivers, shadows: ShadowInput
     return vectors, cache
 
 
-def _environment_change(old, new):
-    """new minus old environment coefficients (at the larger size), None when the same."""
-    if old is None and new is None:
-        return None
-    size = max(0 if old is None else len(old), 0 if new is None else len(new))
-    diff = np.zeros((size, 3))
-    if new is not None:
-        diff[:len(new)] += new
-    if old is not None:
-        diff[:len(old)] -= old
-    return diff if np.any(diff != 0) else None
-
-
-def _keys(lights: LightSet) -> list:
-    starts = np.concatenate([[0], np.cumsum(lights.counts)])
-    return [_polygon_key(lights, i, starts) for i in range(len(lights))]
-
-
 def _kept_indices(plan: BakePlan, old: LightSet, new: LightSet, added) -> np.ndarray:
     """The plan's kept polygons as they are in `new`: unchanged kept ones plus every added one."""
     dropped = np.setdiff1d(np.arange(len(old)), plan.kept)
     if dropped.size == 0:  # the plan dropped nothing: every polygon of `new` is kept
         return np.arange(len(new), dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(old.counts)])
-    dropped_keys = {_polygon_key(old, i, starts) for i in dropped.tolist()}
+    old_keys = polygon_keys(old)
+    dropped_keys = {old_keys[i] for i in dropped.tolist()}
     added = set(added)
-    new_keys = _keys(new)
+    new_keys = polygon_keys(new)
     return np.array([j for j in range(len(new)) if j in added or new_keys[j] not in dropped_keys], dtype=np.int64)

@@ -22,7 +22,6 @@ alone (no (K, 4, S) temporary, no transposes, no whole-grid numpy passes).
 """
 from __future__ import annotations
 
-import collections
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,8 +29,8 @@ import numpy as np
 from . import _native
 from ._arrays import real_array, xyz_array, xyz_array_unchecked
 from .errors import InvalidInputError, InvalidTypeError
-from .lights import LightSet, Spheres, polygon_key
-from .sh import _INTERRUPTIBLE_PAIRS, MAX_ORDER
+from .lights import LightSet, Spheres, environment_difference, polygon_difference, sphere_difference
+from .sh import INTERRUPTIBLE_PAIRS, MAX_ORDER
 from .transfer import clamped_cosine_bands
 
 METHODS = {"trilinear": 0, "hermite": 1, "hermite_fd": 2}
@@ -312,7 +311,7 @@ class SHGrid:
         kwargs = dict(grads=True, accumulate=accumulate, threads=int(self._opts.get("threads") or 0),
                       isa=self._opts.get("isa"), **({} if sq_norms is None else dict(sq_norms=sq_norms)),
                       **({} if factors is None else dict(factor_nodes=factors.nodes, mix=factors.mix)))
-        if blocks.shape[0] * lights.light_count < _INTERRUPTIBLE_PAIRS:
+        if blocks.shape[0] * lights.light_count < INTERRUPTIBLE_PAIRS:
             out = _native.call("eval_nodes", *args, job=job, **kwargs)
         else:
             out = _native.call_interruptibly("eval_nodes", *args, job=job if job is not None else _native.new_job(),
@@ -637,9 +636,9 @@ class SHGrid:
         if change is not None and not (isinstance(change, np.ndarray) and change.shape == (K, 4, 3, N)
                                        and change.dtype == np.float64):
             raise InvalidInputError(f"change must be a float64 array of shape ({K}, 4, 3, {N})")
-        removed, added = _polygon_difference(self.lights, lights)
+        removed, added = polygon_difference(self.lights, lights)
         s_removed, s_added = sphere_difference(self.lights.spheres, lights.spheres)
-        env_delta = _environment_difference(self.lights.environment, lights.environment, self.order)
+        env_delta = environment_difference(self.lights.environment, lights.environment, self.order)
         if not removed and not added and not s_removed and not s_added and env_delta is None:
             self.lights = lights
             return 0
@@ -778,87 +777,3 @@ def colour_factors(radiance: np.ndarray):
     out[np.flatnonzero(live), np.asarray(which).reshape(-1)] = sign[live]
     mix = np.ascontiguousarray(colours.T) if len(colours) else np.zeros((3, 1))
     return out, mix
-
-
-def _polygon_key(lights: LightSet, i: int, starts: np.ndarray) -> bytes:
-    return polygon_key(lights, i, int(starts[i]))
-
-
-def _changed_in_place(old: LightSet, new: LightSet):
-    """When both sets list polygons of the same sizes in the same order (a
-    light moved, resized or recoloured), the indices whose polygon differs
-    bit for bit, found without a Python loop; None when the layouts differ."""
-    if len(old) != len(new) or not np.array_equal(old.counts, new.counts):
-        return None
-    if len(old) == 0:
-        return np.zeros(0, dtype=np.int64)
-    bits = lambda a: np.ascontiguousarray(a, dtype=np.float64).view(np.int64)  # noqa: E731  (-0.0 != 0.0, as bytes)
-    vert_diff = np.any(bits(old.vertices) != bits(new.vertices), axis=1)
-    starts = np.concatenate([[0], np.cumsum(old.counts)[:-1]])
-    changed = np.logical_or.reduceat(vert_diff, starts)
-    changed |= np.any(bits(old.radiance) != bits(new.radiance), axis=1)
-    changed |= (old.two_sided != new.two_sided) | (old.occludes != new.occludes)
-    return np.flatnonzero(changed)
-
-
-def _polygon_difference(old: LightSet, new: LightSet):
-    """Indices of polygons of `old` missing from `new`, and of `new` missing
-    from `old` (as multisets of exact polygons: vertices, radiance, sidedness).
-    Same layout (the usual light edit): the polygons changed in place, which
-    is the multiset difference or, if an edit only reordered equal polygons,
-    a superset of it (still exact, as old and new are both evaluated)."""
-    in_place = _changed_in_place(old, new)
-    if in_place is not None:
-        return in_place.tolist(), in_place.tolist()
-    so = np.concatenate([[0], np.cumsum(old.counts)])
-    sn = np.concatenate([[0], np.cumsum(new.counts)])
-    pool = collections.defaultdict(list)
-    for i in range(len(old)):
-        pool[_polygon_key(old, i, so)].append(i)
-    added = []
-    for j in range(len(new)):
-        bucket = pool.get(_polygon_key(new, j, sn))
-        if bucket:
-            bucket.pop()
-        else:
-            added.append(j)
-    removed = sorted(i for bucket in pool.values() for i in bucket)
-    return removed, added
-
-
-def sphere_difference(old: Spheres, new: Spheres):
-    """Indices of spheres of `old` missing from `new` and of `new` missing from `old` (multisets
-    of exact spheres); same count: those that changed in place (as _polygon_difference)."""
-    if len(old) == len(new):
-        bits = lambda a: np.ascontiguousarray(a, dtype=np.float64).view(np.int64)  # noqa: E731
-        changed = (np.any(bits(old.centres) != bits(new.centres), axis=1) | (bits(old.radii) != bits(new.radii))
-                   | np.any(bits(old.radiance) != bits(new.radiance), axis=1) | (old.soft != new.soft)
-                   | np.any(bits(old.cone_rows()) != bits(new.cone_rows()), axis=1))
-        idx = np.flatnonzero(changed).tolist()
-        return idx, idx
-    pool = collections.defaultdict(list)
-    for i in range(len(old)):
-        pool[old.key(i)].append(i)
-    added = []
-    for j in range(len(new)):
-        bucket = pool.get(new.key(j))
-        if bucket:
-            bucket.pop()
-        else:
-            added.append(j)
-    return sorted(i for b in pool.values() for i in b), added
-
-
-def _environment_difference(old, new, order: int):
-    """(N*N, 3) new minus old environment at `order` bands, or None when they are the same."""
-    if old is None and new is None:
-        return None
-    nc = order * order
-    a, b = np.zeros((nc, 3)), np.zeros((nc, 3))
-    if old is not None:
-        a[:min(nc, len(old))] = old[:nc]
-    if new is not None:
-        b[:min(nc, len(new))] = new[:nc]
-    if old is not None and new is not None and np.array_equal(a, b):
-        return None
-    return b - a

@@ -151,7 +151,7 @@ class LightSurfaces:
             return cls.none()
         surf, emit, mount, back = _Mesh(), _Mesh(), _Mesh(), []
         parts: dict = {}
-        starts = np.concatenate([[0], np.cumsum(lights.counts)]).astype(np.int64)
+        starts = lights.starts
         slabs = _mounting_slabs(lights, lo, hi, occluders) if occluders is not None and len(lights) else {}
         for i in range(len(lights)):
             v = lights.vertices[starts[i]:starts[i + 1]]
@@ -294,7 +294,7 @@ def _mounting_slabs(lights: LightSet, lo, hi, occluders) -> dict:
     probe rays from points of the light (just in front of it, so that a coplanar surface
     counts) straight back, the gap to it by bisection of the probes' reach."""
     _, centroid, radius, normal, _ = polygon_geometry(lights)
-    starts = np.concatenate([[0], np.cumsum(lights.counts)]).astype(np.int64)
+    starts = lights.starts
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     box_centre, box_half = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
     sides = [(i, s) for i in range(len(lights)) for s in ((1.0, -1.0) if lights.two_sided[i] else (1.0,))

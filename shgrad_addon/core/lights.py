@@ -13,12 +13,13 @@ is sphere j (`LightSet.one`).
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import _native
-from ._arrays import real_array, xyz_array
+from ._arrays import offsets, real_array, xyz_array
 from .errors import InvalidInputError
 
 
@@ -258,8 +259,7 @@ class LightSet:
         i = int(index)
         if i >= len(self):
             return self.spheres.key(i - len(self))
-        start = int(self.counts[:i].sum())
-        return polygon_key(self, i, start)
+        return polygon_key(self, i, int(self.starts[i]))
 
     @classmethod
     def from_triangles(cls, triangles, radiance, two_sided=False, *, occludes=False) -> "LightSet":
@@ -297,9 +297,9 @@ class LightSet:
         """(vertices, counts, radiance, two_sided) of the polygons at `indices`, in that order:
         what from_polygons takes, gathered without a loop per polygon."""
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
-        starts = np.concatenate([[0], np.cumsum(self.counts)])
+        starts = self.starts
         counts = self.counts[idx].astype(np.int64)
-        first_out = np.concatenate([[0], np.cumsum(counts)[:-1]]) if len(idx) else np.zeros(0, np.int64)
+        first_out = offsets(counts)[:-1]
         rows = np.repeat(starts[idx] - first_out, counts) + np.arange(int(counts.sum()))
         return self.vertices[rows], self.counts[idx], self.radiance[idx], self.two_sided[idx]
 
@@ -353,9 +353,16 @@ class LightSet:
     def __len__(self) -> int:
         return int(self.counts.shape[0])
 
+    @functools.cached_property
+    def starts(self) -> np.ndarray:
+        """(P + 1,) int64: polygon i's vertices are rows starts[i]:starts[i + 1] of `vertices`."""
+        starts = offsets(self.counts)
+        starts.setflags(write=False)
+        return starts
+
     def polygon(self, i: int) -> np.ndarray:
         """Vertices (E, 3) of polygon i."""
-        start = int(self.counts[:i].sum())
+        start = int(self.starts[i])
         return self.vertices[start:start + int(self.counts[i])]
 
 
@@ -370,7 +377,7 @@ def fan_triangles(counts) -> np.ndarray:
     """Triangles (T, 3) uint32 covering polygons stored one after another (a LightSet's
     vertices, counts): the fan (s, s + i, s + i + 1) of every polygon starting at vertex s."""
     counts = np.asarray(counts, dtype=np.int64).reshape(-1)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    starts = offsets(counts)[:-1]
     per = np.maximum(counts - 2, 0)
     owner = np.repeat(np.arange(len(counts)), per)
     i = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per) + 1   # 1 .. count-2 per polygon
@@ -382,7 +389,7 @@ def polygon_geometry(lights: "LightSet"):
     """Per polygon: vertex starts, centroid, bounding radius about it, unit
     Newell normal and area (fan from the first vertex), without a loop per polygon."""
     counts = lights.counts.astype(np.int64)
-    starts = np.concatenate([[0], np.cumsum(counts)])
+    starts = lights.starts
     P = len(counts)
     if P == 0:
         return starts, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0)
@@ -453,3 +460,101 @@ def light_geometry(lights: "LightSet") -> LightGeometry:
                          np.concatenate([np.zeros(len(lights), bool), np.ones(S, bool)]),
                          np.concatenate([np.zeros(len(lights), bool), sp.soft]),
                          np.concatenate([np.tile(NO_CONE, (len(lights), 1)), sp.cone_rows()]))
+
+
+# ------------------------------------------------------------ identity and set difference
+#
+# A light edit is followed by evaluating what changed: the polygons (and spheres) of the old
+# set missing from the new one, negated, and those of the new set missing from the old one.
+# Identity is bit for bit (polygon_key), so a light moved and moved back is the same light.
+
+def polygon_keys(lights: "LightSet") -> list:
+    """polygon_key of every polygon of `lights`, in order."""
+    starts = lights.starts
+    return [polygon_key(lights, i, int(starts[i])) for i in range(len(lights))]
+
+
+def _changed_in_place(old: "LightSet", new: "LightSet"):
+    """When both sets list polygons of the same sizes in the same order (a light moved,
+    resized or recoloured), the indices whose polygon differs bit for bit, found without a
+    Python loop; None when the layouts differ."""
+    if len(old) != len(new) or not np.array_equal(old.counts, new.counts):
+        return None
+    if len(old) == 0:
+        return np.zeros(0, dtype=np.int64)
+    vert_diff = np.any(_bits(old.vertices) != _bits(new.vertices), axis=1)
+    changed = np.logical_or.reduceat(vert_diff, old.starts[:-1])
+    changed |= np.any(_bits(old.radiance) != _bits(new.radiance), axis=1)
+    changed |= (old.two_sided != new.two_sided) | (old.occludes != new.occludes)
+    return np.flatnonzero(changed)
+
+
+def _bits(a) -> np.ndarray:
+    """float64 data as int64 bit patterns: -0.0 differs from 0.0, as in the bytes of a key."""
+    return np.ascontiguousarray(a, dtype=np.float64).view(np.int64)
+
+
+def _multiset_difference(old_keys, new_keys):
+    pool: dict = {}
+    for i, k in enumerate(old_keys):
+        pool.setdefault(k, []).append(i)
+    added = []
+    for j, k in enumerate(new_keys):
+        bucket = pool.get(k)
+        if bucket:
+            bucket.pop()
+        else:
+            added.append(j)
+    return sorted(i for bucket in pool.values() for i in bucket), added
+
+
+def polygon_difference(old: "LightSet", new: "LightSet"):
+    """Indices of polygons of `old` missing from `new`, and of `new` missing from `old` (as
+    multisets of exact polygons: vertices, radiance, sidedness, occlusion). Same layout (the
+    usual light edit): the polygons changed in place, which is the multiset difference or, if
+    an edit only reordered equal polygons, a superset of it (still exact, as old and new are
+    both evaluated)."""
+    in_place = _changed_in_place(old, new)
+    if in_place is not None:
+        return in_place.tolist(), in_place.tolist()
+    return _multiset_difference(polygon_keys(old), polygon_keys(new))
+
+
+def sphere_difference(old: Spheres, new: Spheres):
+    """Indices of spheres of `old` missing from `new` and of `new` missing from `old` (multisets
+    of exact spheres); same count: those that changed in place (as polygon_difference)."""
+    if len(old) == len(new):
+        changed = (np.any(_bits(old.centres) != _bits(new.centres), axis=1) | (_bits(old.radii) != _bits(new.radii))
+                   | np.any(_bits(old.radiance) != _bits(new.radiance), axis=1) | (old.soft != new.soft)
+                   | np.any(_bits(old.cone_rows()) != _bits(new.cone_rows()), axis=1))
+        idx = np.flatnonzero(changed).tolist()
+        return idx, idx
+    return _multiset_difference([old.key(i) for i in range(len(old))], [new.key(j) for j in range(len(new))])
+
+
+def environment_difference(old, new, order: int):
+    """(N*N, 3) new minus old environment at `order` bands, or None when they are the same."""
+    if old is None and new is None:
+        return None
+    nc = order * order
+    a, b = np.zeros((nc, 3)), np.zeros((nc, 3))
+    if old is not None:
+        a[:min(nc, len(old))] = old[:nc]
+    if new is not None:
+        b[:min(nc, len(new))] = new[:nc]
+    if old is not None and new is not None and np.array_equal(a, b):
+        return None
+    return b - a
+
+
+def environment_change(old, new):
+    """new minus old environment coefficients (at the larger size), None when the same."""
+    if old is None and new is None:
+        return None
+    size = max(0 if old is None else len(old), 0 if new is None else len(new))
+    diff = np.zeros((size, 3))
+    if new is not None:
+        diff[:len(new)] += new
+    if old is not None:
+        diff[:len(old)] -= old
+    return diff if np.any(diff != 0) else None

@@ -287,7 +287,7 @@ def _exact_irradiance(lights: LightSet, normal: np.ndarray, x: np.ndarray, n: np
     """RGB irradiance / pi at x (normal n) from every lit polygon, by Lambert's
     formula: vectorised over polygons wholly above x's horizon, clipped one by
     one for the few that straddle it."""
-    starts = np.concatenate([[0], np.cumsum(lights.counts)])
+    starts = lights.starts
     total = np.zeros(3)
     for E in np.unique(lights.counts).tolist():
         ids = np.flatnonzero(lights.counts == E)

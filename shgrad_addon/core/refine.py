@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._arrays import offsets
 from .errors import InvalidInputError
 from .lights import PLANE_EPSILON, LightSet, light_geometry
 from .plan import Receivers
@@ -728,7 +729,7 @@ class _Mesh:
         inverse = np.empty_like(order)
         inverse[order] = np.arange(len(order))
         counts = np.bincount(owner, minlength=len(objects))
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        starts = offsets(counts)[:-1]
         objs = [(name, int(s), int(c)) for (name, _, _), s, c in zip(objects, starts, counts)]
         added = [(name, int(c - c0)) for (name, _, c0), c in zip(objects, counts)]
         kw = {f: self.extra[f][0][order] for f in self.extra}

@@ -13,7 +13,7 @@ MAX_ORDER = 16
 # Above this many light-point pairs (~0.05-0.5 s of work) the native call runs
 # on a helper thread so that Ctrl-C in the calling thread cancels it cleanly
 # instead of waiting for the end; below it the thread would cost more than it saves.
-_INTERRUPTIBLE_PAIRS = 200_000
+INTERRUPTIBLE_PAIRS = 200_000
 
 
 def sh_eval(points, lights: LightSet, order: int, gradients: bool = True, *, threads: int | None = None,
@@ -46,7 +46,7 @@ def sh_eval(points, lights: LightSet, order: int, gradients: bool = True, *, thr
     grads = np.empty((pts.shape[0], n * n, 3, 3)) if gradients else None
     args = (lights._handle, pts, n, coeffs, grads)
     kwargs = dict(threads=int(threads or 0), isa=isa)
-    if pts.shape[0] * lights.light_count < _INTERRUPTIBLE_PAIRS:
+    if pts.shape[0] * lights.light_count < INTERRUPTIBLE_PAIRS:
         _native.call("eval", *args, job=job, **kwargs)
     else:
         # on a helper thread: Ctrl-C cancels the native work (see _native.call_interruptibly)

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._arrays import offsets
 from .lights import LightSet, polygon_geometry
 from .plan import Receivers
 
@@ -149,7 +150,7 @@ def lit_sides(lights: LightSet, receivers: Receivers, triangles, objects=None, *
     tris = np.concatenate(parts)
     tris = tris[np.argsort(np.concatenate(part_owner), kind="stable")]
     counts = np.bincount(src_owner, minlength=len(objects))
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    starts = offsets(counts)[:-1]
     objs = [(name, int(s), int(c)) for (name, _, _), s, c in zip(objects, starts, counts)]
     return Sides(out, tris.astype(np.uint32), objs, int(flip.sum()), int(copy.size), key)
 
