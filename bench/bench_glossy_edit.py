@@ -50,7 +50,7 @@ from shgrad_addon.core import LightSet, plan_scene, sh_eval  # noqa: E402
 from shgrad_addon.core import glossy  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake  # noqa: E402
 from shgrad_addon.core.lights import polygon_difference  # noqa: E402
-from shgrad_addon.core.plan import Receivers  # noqa: E402
+from shgrad_addon.core.receivers import Receivers  # noqa: E402
 
 
 def scene(cuts: int, n_lights: int, seed: int = 0):

@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from shgrad_addon.core import glossy, plan_scene  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake  # noqa: E402
 from shgrad_addon.core.demo_scene import receiver_triangles, stained_glass  # noqa: E402
-from shgrad_addon.core.plan import Receivers  # noqa: E402
+from shgrad_addon.core.receivers import Receivers  # noqa: E402
 from shgrad_addon.render import headless  # noqa: E402
 
 

@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import dataclasses  # noqa: E402
 
 from shgrad_addon.core import glossy, plan_scene  # noqa: E402
-from shgrad_addon.core.plan import Receivers  # noqa: E402
+from shgrad_addon.core.receivers import Receivers  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs, shadowed_transfer  # noqa: E402
 from shgrad_addon.core.demo_scene import receiver_triangles, stained_glass  # noqa: E402
 

@@ -11,7 +11,9 @@ from . import _native
 from .errors import Cancelled, InvalidInputError, InvalidTypeError, NativeModuleMissing, ShgradError
 from .grid import SHGrid
 from .lights import LightSet, Spheres
-from .plan import BakePlan, PlanRefused, Receivers, plan_scene
+from .plan import BakePlan, PlanRefused
+from .planner import plan_scene
+from .receivers import Receivers
 from .sh import MAX_ORDER, sh_eval
 
 

@@ -37,8 +37,8 @@ its change is large in instead of every vertex.
 from __future__ import annotations
 
 import weakref
-
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -48,10 +48,14 @@ from .grid import (F32_ACCUMULATION_GAMMA, F32_CHANGE_GAMMA, SHGrid, cell_of_poi
                    flat_cell_index, interleaved_transfer)
 from .lights import (LightSet, environment_change, in_plane, light_geometry, polygon_difference, polygon_keys,
                      sphere_difference)
-from .plan import BakePlan, Receivers, _stiff_pairs
+from .receivers import Receivers
 from .sh import sh_eval
 from .shadow import ObjectRanges, ShadowedTransferCache, rays_for_tolerance, shadow_band_limit
+from .stiffness import stiff_pairs
 from .transfer import diffuse_transfer_vectors
+
+if TYPE_CHECKING:   # (the plan is data here: nothing of plan.py runs)
+    from .plan import BakePlan
 
 
 @dataclass(eq=False)
@@ -184,7 +188,7 @@ class PreviewBake:
         index space: LightSet.one) that is stiff somewhere (plan's criteria)."""
         last = np.array(self.plan.shape) - 2
         occ = np.stack(np.unravel_index(self.plan.occupied, tuple(last + 1)), 1)
-        pairs = _stiff_pairs(np.arange(lights.light_count), light_geometry(lights), self.plan.lo,
+        pairs = stiff_pairs(np.arange(lights.light_count), light_geometry(lights), self.plan.lo,
                              self.plan.spacing, occ, self.plan.occupied, self.plan.cell_field,
                              self.plan.stiff_tolerance)
         for j in np.unique(pairs[:, 1]).tolist():

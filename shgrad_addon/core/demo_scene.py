@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .lights import LightSet
-from .plan import Receivers
+from .receivers import Receivers
 
 SPHERES = ((-0.8, -0.5, 0.35, 0.35), (0.7, 0.6, 0.3, 0.3), (0.3, -0.9, 0.25, 0.25))  # x, y, z, radius
 

@@ -19,7 +19,7 @@ receiver_casts_shadow.
 from __future__ import annotations
 
 from .bake import PreviewBake, ShadowInputs, shadowed_transfer
-from .plan import plan_scene
+from .planner import plan_scene
 from .refine import refined_scene
 from .settings import BakeSettings
 

@@ -51,7 +51,7 @@ import numpy as np
 from ._arrays import offsets
 from .errors import InvalidInputError
 from .lights import PLANE_EPSILON, LightSet, light_geometry
-from .plan import Receivers
+from .receivers import Receivers
 from .sh import sh_eval
 from .sides import lit_sides
 from .transfer import diffuse_transfer_vectors

@@ -33,7 +33,7 @@ import numpy as np
 
 from ._arrays import offsets
 from .lights import LightSet, polygon_geometry
-from .plan import Receivers
+from .receivers import Receivers
 
 # objects of more triangles are checked for being closed (one sort of their edges) before the
 # per-vertex test (vertices x light corners), which a closed object lit from outside does not need

@@ -23,7 +23,7 @@ def test_overlay_glossy_variant_equals_the_numpy_formula():
     out = _ov._run(_ov.GPU_PRELUDE + """
 from shgrad_addon.core import LightSet, glossy, plan_scene
 from shgrad_addon.core.bake import PreviewBake
-from shgrad_addon.core.plan import Receivers
+from shgrad_addon.core.receivers import Receivers
 from shgrad_addon.render.camera import Camera
 gpu_ready()
 pos, tris = plane(20, -2.0, 2.0, 0.0)

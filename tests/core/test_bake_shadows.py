@@ -197,7 +197,7 @@ def test_the_plan_states_rays_memory_and_time_for_shadows():
     plain = plan_scene(ls, rec, 0.01, verify_samples=0)
     sh = plan_scene(ls, rec, 0.01, verify_samples=0, shadows=True, occluder_triangles=len(tris))
     assert sh.shadow_rays == rays_for_tolerance(0.01) == 256
-    from shgrad_addon.core.plan import BVH_BYTES_PER_TRIANGLE
+    from shgrad_addon.core.planner import BVH_BYTES_PER_TRIANGLE
     extra = 2 * len(rec) * sh.order ** 2 * 8 + len(tris) * BVH_BYTES_PER_TRIANGLE
     assert sh.memory_bytes - plain.memory_bytes == extra
     note = [n for n in sh.notes if n.startswith("shadows:")]

@@ -12,7 +12,7 @@ from shgrad_addon.core import LightSet, plan_scene, sh_eval
 from shgrad_addon.core import glossy
 from shgrad_addon.core.basis import sh_basis
 from shgrad_addon.core.bake import PreviewBake
-from shgrad_addon.core.plan import Receivers
+from shgrad_addon.core.receivers import Receivers
 from shgrad_addon.core.transfer import diffuse_transfer_vectors
 
 

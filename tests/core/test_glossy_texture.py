@@ -9,7 +9,7 @@ import pytest
 from shgrad_addon.core import InvalidInputError, LightSet, available_isas, plan_scene
 from shgrad_addon.core import glossy
 from shgrad_addon.core.bake import PreviewBake
-from shgrad_addon.core.plan import Receivers
+from shgrad_addon.core.receivers import Receivers
 
 
 def _floor(n=16, size=4.0, **material):

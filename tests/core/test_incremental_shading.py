@@ -224,7 +224,7 @@ def test_the_glossy_texture_follows_edits_within_the_edit_tolerance(demo):
     """The glossy coefficient texture, rewritten incrementally through draw_inputs(previous=...),
     against a second bake's texture written in full at every edit."""
     from shgrad_addon.core import glossy
-    from shgrad_addon.core.plan import Receivers
+    from shgrad_addon.core.receivers import Receivers
     r = demo.receivers
     floor = demo.floor_resolution ** 2
     bsdf = np.r_[np.zeros(floor, np.int8), np.ones(len(r) - floor, np.int8)]     # the spheres are metal

@@ -10,7 +10,7 @@ import pytest
 from shgrad_addon.core import LightSet, Receivers, Spheres, plan_scene
 from shgrad_addon.core.bake import PreviewBake
 from shgrad_addon.core.errors import InvalidInputError
-from shgrad_addon.core.plan import _sphere_irradiance
+from shgrad_addon.core.truncation import sphere_irradiance
 from shgrad_addon.core.sphere_light import sphere_sh
 from shgrad_addon.core.transfer import diffuse_transfer_vectors
 
@@ -51,7 +51,7 @@ def test_a_sphere_light_bakes_to_the_reference_and_to_lamberts_law(soft):
     want = exact_radiance(rec, sp, plan.order)
     assert rel_rms(got, want) < 0.01, (rel_rms(got, want), str(plan))
     # the truncation at the plan's order stays within the tolerance of Lambert's law (quadrature)
-    lambert = _sphere_irradiance(sp, rec.positions, rec.normals) * rec.albedo
+    lambert = sphere_irradiance(sp, rec.positions, rec.normals) * rec.albedo
     assert rel_rms(got, lambert) < 0.02
     assert np.all(np.isfinite(got))
 

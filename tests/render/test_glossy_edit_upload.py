@@ -17,7 +17,7 @@ import pytest
 from shgrad_addon.core import LightSet, plan_scene
 from shgrad_addon.core import glossy
 from shgrad_addon.core.bake import PreviewBake
-from shgrad_addon.core.plan import Receivers
+from shgrad_addon.core.receivers import Receivers
 from shgrad_addon.render.camera import Camera
 
 pytest.importorskip("moderngl")
