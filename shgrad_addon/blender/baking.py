@@ -22,6 +22,22 @@ from . import overlay, state
 running: dict[str, state.BakeJob] = {}
 
 
+def _resync_missing(scene, *, rebake: bool = True) -> str:
+    raise RuntimeError("shgrad: blender/handlers.py is not loaded, so a finished bake cannot re-sync its preview")
+
+
+# How finish_bake brings a preview in line with the scene: handlers.resync, which handlers.py
+# hands over when it is imported (register() always imports it). Handed over, not imported
+# here: handlers calls into this module, and importing it back would make a cycle.
+_resync = _resync_missing
+
+
+def set_resync(resync) -> None:
+    """handlers.py gives finish_bake its full re-sync: resync(scene, *, rebake: bool) -> str."""
+    global _resync
+    _resync = resync
+
+
 def _collect_module():
     # Imported when first needed, not at add-on import: collection is its own
     # module (owned separately) and needs a depsgraph anyway.
@@ -100,8 +116,7 @@ def finish_bake(scene, job: state.BakeJob) -> tuple[str, str]:
         # its result belongs to data that is gone
         return 'CANCELLED', "Bake abandoned: the file or add-on changed while it ran"
     level, message = _install_result(scene, job)
-    from . import handlers   # (handlers imports this module)
-    handlers.resync(scene, rebake=level in ('INFO', 'WARNING'))
+    _resync(scene, rebake=level in ('INFO', 'WARNING'))
     if job.deferred_mesh and level in ('INFO', 'WARNING'):
         schedule_refinement(scene, now=True)
     return level, message

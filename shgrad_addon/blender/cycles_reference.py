@@ -16,7 +16,7 @@ image to be comparable, every other path must be switched off (STACK.md,
     blocks light: its BSDF-sampled rays end on the floor, and a constant world
     came out up to 5 % dark on a cube's sides (measured on the light_kinds scene:
     the preview / Cycles ratio's median 1.016 before, 1.000 after);
-  - the world only when the preview lights with it (collect.world_light: a
+  - the world only when the preview lights with it (light_objects.world_light: a
     world visible to diffuse rays with a surface); otherwise it is detached;
     the film is transparent, which also gives a coverage alpha;
   - Standard view transform, no look, exposure 0, gamma 1, no curves, film
@@ -45,7 +45,8 @@ import bpy
 import numpy as np
 
 from ..core.errors import ShgradError
-from .collect import GEOMETRY_TYPES, emissive_objects, world_light
+from .collect import GEOMETRY_TYPES, emissive_objects
+from .light_objects import world_light
 
 __all__ = ["render_reference", "ReferenceRenderError", "REFERENCE_NOTES"]
 

@@ -193,6 +193,9 @@ def resync(scene, *, rebake: bool = True) -> str:
     return sync(scene, bpy.context.evaluated_depsgraph_get(), force=True, rebake=rebake)
 
 
+baking.set_resync(resync)   # every finished bake (baking.finish_bake) ends with this
+
+
 def render_wanted_worlds(scene_name: str):
     """Timer: renders the world maps a handler found missing (collect's render_worlds=False left
     them out), then re-syncs the scene so the preview lights with the new world. Returns None

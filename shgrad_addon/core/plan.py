@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ShgradError
-from .receivers import Receivers  # noqa: F401  (until blender/collect.py imports it from core.receivers)
 
 
 class PlanRefused(ShgradError):

@@ -27,8 +27,8 @@ from bpy_helpers import material_tree  # noqa: E402
 oiio = pytest.importorskip("OpenImageIO")
 
 from oracle.lambert import newell, polygon_irradiance  # noqa: E402
-from shgrad_addon.blender.collect import (ZERO_STRENGTH, collect_lights,  # noqa: E402
-                                          collect_scene, disk_side_count)
+from shgrad_addon.blender.collect import collect_lights, collect_scene, disk_side_count  # noqa: E402
+from shgrad_addon.blender.light_objects import ZERO_STRENGTH  # noqa: E402
 from shgrad_addon.core.errors import InvalidInputError  # noqa: E402
 
 
