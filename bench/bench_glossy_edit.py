@@ -78,8 +78,8 @@ def moved(lights: LightSet, i: int, d) -> LightSet:
 
 def old_coefficients(bake) -> np.ndarray:
     """PreviewBake.glossy_coefficients as it was: float64 interpolation + the dense correction."""
-    out = bake.grid.interpolate(bake._glossy_pos, bake.method)
-    out += bake.glossy_correction
+    out = bake.grid.interpolate(bake.glossy.positions, bake.method)
+    out += bake.corrections.glossy_correction
     return out
 
 
@@ -131,19 +131,19 @@ def previous_texture(bake, tex: np.ndarray, lay: dict, cache: dict) -> None:
     corrections, then the stiff rows again (float64 interpolation + correction, transposed,
     scattered into the texture); its inputs cached until the corrections change, as they were."""
     flat = tex.reshape(-1)
-    bake.grid.interpolate_f32(bake._glossy_pos, flat, **lay, method=bake.method)
-    rows = bake.glossy_corrected_rows()
+    bake.grid.interpolate_f32(bake.glossy.positions, flat, **lay, method=bake.method)
+    rows = bake.corrections.glossy_rows()
     if not len(rows):
         return
     if cache.get("rows") is not rows:
-        cache.update(rows=rows, pos=np.ascontiguousarray(bake._glossy_pos[rows]), corr=bake.glossy_correction[rows],
-                     exact=np.empty_like(bake.glossy_correction[:len(rows)]))
+        cache.update(rows=rows, pos=np.ascontiguousarray(bake.glossy.positions[rows]), corr=bake.corrections.glossy_correction[rows],
+                     exact=np.empty_like(bake.corrections.glossy_correction[:len(rows)]))
     pos, corr, exact = cache["pos"], cache["corr"], cache["exact"]
     bake.grid._call_interp(pos, bake.method, coeffs=exact)
     exact += corr
     n, ps, cs, off = lay["n_coeffs"], lay["point_stride"], lay["chan_stride"], lay["offset"]
     vals = np.ascontiguousarray(np.transpose(exact[:, :n], (0, 2, 1)), dtype=np.float32)
-    G = len(bake.glossy_index)
+    G = len(bake.glossy.index)
     fit = min(G, (len(flat) - off) // ps)
     view = flat[off:off + fit * ps].reshape(fit, ps)
     inside = rows < fit
@@ -182,7 +182,7 @@ def run(order: int, rec, lights, edits: int, rng) -> dict:
     inc = PreviewBake.build(plan, lights, rec)   # the viewport's way: incremental writes
     inc_rad = inc.radiance()
     N = min(order, glossy.MAX_GLOSSY_ORDER)
-    m = bake.glossy_material
+    m = bake.glossy.material
     rad = np.empty((len(rec), 3))
     prev = glossy.draw_inputs(bake, order=N)
     inc_prev = glossy.draw_inputs(inc, order=N)
@@ -218,7 +218,7 @@ def run(order: int, rec, lights, edits: int, rng) -> dict:
         inc_prev = glossy.draw_inputs(inc, order=N, previous=inc_prev)
         new_upload_prep(inc_prev, last_table)
         st["incremental"].append(time.perf_counter() - t)
-        st["_inc_rows"].append(inc.last_glossy_write.vertices / max(len(inc.glossy_index), 1))
+        st["_inc_rows"].append(inc.glossy.last_write.vertices / max(len(inc.glossy.index), 1))
         st["_inc_err"].append(max(float(np.abs(inc_rad - rad).max() / np.sqrt(np.mean(rad ** 2))),
                                   float(np.abs(inc_prev.texture - prev.texture).max() / np.abs(prev.texture).max())))
         if not np.array_equal(prev.texture, prev_tex):
@@ -231,8 +231,8 @@ def run(order: int, rec, lights, edits: int, rng) -> dict:
     med = {k: 1e3 * statistics.median(v) for k, v in st.items()}
     med["_inc_err"], med["_inc_rows"], med["_inc_tol"] = inc_err, inc_rows, inc.incremental_tolerance
     med["_build_s"] = build_s
-    med["_glossy"] = len(bake.glossy_index)
-    med["_stiff_rows"] = len(bake.glossy_corrected_rows())
+    med["_glossy"] = len(bake.glossy.index)
+    med["_stiff_rows"] = len(bake.corrections.glossy_rows())
     med["_nodes"] = grid._node_blocks.shape[0]
     return med
 

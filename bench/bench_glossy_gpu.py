@@ -65,7 +65,7 @@ def main():
     rad = np.empty((len(rec), 3))
     bake.radiance(rad)
     cpu, gpu_in = glossy.draw_inputs(bake), glossy.draw_nodes(bake)
-    print(f"{len(rec)} receivers, {len(bake.glossy_index)} glossy at {cpu.order} bands, "
+    print(f"{len(rec)} receivers, {len(bake.glossy.index)} glossy at {cpu.order} bands, "
           f"{bake.grid.channel_blocks(1).shape[0]} grid nodes, {len(sc.lights)} lights", flush=True)
     times = {k: [] for k in ("texture", "texture upload", "nodes", "nodes upload + pass")}
     sent = []
@@ -99,7 +99,7 @@ def main():
         # the check that the GPU's pass wrote the coefficients (the last edit's): to float32
         tex = r.glossy_texture()
     N = gpu_in.order
-    G, per, q = len(bake.glossy_index), glossy.texels_per_vertex(N), (N * N + 3) // 4
+    G, per, q = len(bake.glossy.index), glossy.texels_per_vertex(N), (N * N + 3) // 4
     got = tex.reshape(-1, 4)[:G * per].reshape(G, per, 4)[:, glossy.HEADER_TEXELS:glossy.HEADER_TEXELS + 3 * q]
     want = bake.glossy_coefficients()[:, :N * N]
     got = got.reshape(G, 3, 4 * q)[:, :, :N * N].transpose(0, 2, 1)

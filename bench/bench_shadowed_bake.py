@@ -159,7 +159,7 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
             share.append(inc.last_shade.touched / len(rec))
         ti, tf = np.array(t_inc) * 1e3, np.array(t_full) * 1e3
         if g_inc is not None:
-            name += f", glossy texture of {len(inc.glossy_index)} rows at {g_inc.order} bands"
+            name += f", glossy texture of {len(inc.glossy.index)} rows at {g_inc.order} bands"
         print(f"light edits ({name}, {edits} edits: drags of 10 steps and jumps): incremental median "
               f"{np.median(ti):.1f} ms (p90 {np.percentile(ti, 90):.1f}, max {ti.max():.1f}), full shade median "
               f"{np.median(tf):.1f} ms (p90 {np.percentile(tf, 90):.1f}); ratio of medians "

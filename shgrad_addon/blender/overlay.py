@@ -385,7 +385,7 @@ def _glossy_for(key: str, preview):
 
     entry = _cache.get(key)
     bake = getattr(preview, "bake", None)
-    if bake is None or len(getattr(bake, "glossy_index", ())) == 0:
+    if bake is None or bake.glossy is None or len(bake.glossy) == 0:
         return None
     if entry is not None and entry.radiance_version == preview.radiance_version \
             and entry.geometry_version == preview.geometry_version:

@@ -102,7 +102,7 @@ def _draw_preview(layout, preview: state.Preview) -> None:
     box.label(text=f"Bake: {preview.plan_seconds + preview.bake_seconds:.2f} s "
                    f"(plan {preview.plan_seconds:.2f} s)")
     box.label(text=f"Estimated error: {plan.truncation_error:.1e} truncation, tolerance {plan.tolerance:g}")
-    glossy_rows = len(getattr(bake, "glossy_index", ()))
+    glossy_rows = len(bake.glossy) if bake is not None and bake.glossy is not None else 0
     if glossy_rows:
         box.label(text=f"Glossy: {glossy_rows} vertices at {glossy.draw_order(bake, None)} bands, "
                        f"interpolated {overlay.glossy_interpolation_label()}")

@@ -569,7 +569,7 @@ def _per_vertex(bake, N: int, texture: np.ndarray, per: int | None = None):
     """The per-bake parts of a glossy drawing: normals and glossy indices per drawn vertex, and
     the headers and visibility rows written into `texture`, records of `per` texels (default
     texels_per_vertex(N): the drawn texture's)."""
-    gi, m = bake.glossy_index, bake.glossy_material
+    gi, m = bake.glossy.index, bake.glossy.material
     normals = np.ascontiguousarray(bake.receivers.normals, dtype=np.float32)
     index = np.full(len(bake.receivers), -1, dtype=np.int32)
     index[gi] = np.arange(len(gi), dtype=np.int32)
@@ -588,7 +588,7 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
     the float32 accumulation's bound of it (bit for bit with edit_tolerance 0). `previous`: reuse
     its per-vertex arrays and texture buffer (of the same bake, its headers too: a light
     edit then rewrites only the coefficients)."""
-    gi = bake.glossy_index
+    gi = bake.glossy.index
     if len(gi) == 0:
         return None
     N = draw_order(bake, order)
@@ -596,7 +596,7 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
     if (previous is not None and previous.order == N and len(previous.gloss_index) == len(bake.receivers)
             and previous.texture.shape == shape and previous.texture.dtype == np.float32
             and previous.texture.flags.c_contiguous):
-        tex, same_bake = previous.texture, previous.source is bake.glossy_token
+        tex, same_bake = previous.texture, previous.source is bake.glossy.token
     else:
         tex, same_bake = np.zeros(shape, np.float32), False   # padding and the unused tail stay zero
     if same_bake:
@@ -605,7 +605,7 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
         normals, index = _per_vertex(bake, N, tex)
     # the same bake's texture again (a light edit): only the rows of the cells it changed enough
     bake.glossy_coefficients_f32(tex.reshape(-1), **coefficient_layout(N), incremental=same_bake)
-    return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, source=bake.glossy_token,
+    return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, source=bake.glossy.token,
                       window=window_kind)
 
 
@@ -732,12 +732,12 @@ def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WIN
     its per-bake arrays are reused, so a light edit makes only the per-edit ones."""
     from .grid import METHOD_BLOCKS
 
-    gi = bake.glossy_index
+    gi = bake.glossy.index
     if len(gi) == 0:
         return None
     N = draw_order(bake, order)
     G, nn, quads = len(gi), N * N, (N * N + 3) // 4
-    same = previous is not None and previous.source is bake.glossy_token and previous.order == N
+    same = previous is not None and previous.source is bake.glossy.token and previous.order == N
     shape = texture_shape(G, N)
     if same:
         normals, index, statics, points = previous.normals, previous.gloss_index, previous.statics, previous.points
@@ -746,7 +746,7 @@ def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WIN
         normals, index = _per_vertex(bake, N, statics, HEADER_TEXELS + quads)
         points = _texels(G, "rows' points")
         points.reshape(-1, 4)[:G] = bake.glossy_interp_points()
-    version = bake.glossy_correction_version
+    version = bake.corrections.glossy_version
     if same and previous.corrections_version == version:
         cells, corrections = previous.cells, previous.corrections   # no stiff correction changed
     else:
@@ -760,7 +760,7 @@ def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WIN
         corrections = _texels(3 * quads * R, "corrections")
         fixes, at = _quad_rows(corrections, R, quads), 0
         for a, b in runs.tolist():   # slices, not a gather: a few runs of consecutive cells
-            fixes[at:at + b - a, :, :nn] = np.transpose(bake.glossy_correction[a:b, :nn], (0, 2, 1))
+            fixes[at:at + b - a, :, :nn] = np.transpose(bake.corrections.glossy_correction[a:b, :nn], (0, 2, 1))
             at += b - a
     blocks = METHOD_BLOCKS[bake.method]
     src = bake.grid.channel_blocks(blocks)                     # (K, blocks, 3, N*N) float64
@@ -769,4 +769,4 @@ def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WIN
     _quad_rows(nodes, K * blocks, quads).reshape(K, blocks, 3, 4 * quads)[..., :nn] = src[..., :nn]
     return GlossyNodes(normals, index, statics, shape, points, cells, nodes, corrections,
                        table_texture(N, window_kind), N, G, blocks, tuple(float(x) for x in bake.grid.spacing),
-                       source=bake.glossy_token, corrections_version=version)
+                       source=bake.glossy.token, corrections_version=version)

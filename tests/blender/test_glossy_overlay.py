@@ -46,8 +46,8 @@ with off.bind():
                          view_origin=(0.0, 0.0, 3.0, 1.0))
     img = read_float(fb, 41, 41)
 off.free()
-rows = bake.glossy_index
-m = bake.glossy_material
+rows = bake.glossy.index
+m = bake.glossy.material
 want = rad.copy()
 want[rows] = glossy.shade(bake.glossy_coefficients()[:, :36], rec.normals[rows], pos[rows], (0, 0, 3.0, 1.0),
                           m["roughness"], m["f0"], m["f90"], m["f0d"], rad[rows])
@@ -84,7 +84,7 @@ import test_glossy_gpu_interp as T
 gpu_ready()
 pos, tris, bake = T._bake("hermite")
 res = {"auto_on_gpu": overlay.interpolates_on_gpu(), "device": gpu.platform.device_type_get(),
-       "stiff_rows": len(bake.glossy_corrected_rows())}
+       "stiff_rows": len(bake.corrections.glossy_rows())}
 vp = Matrix(T.Camera(matrix_world=np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 3.5], [0, 0, 0, 1]], float),
                      lens=30.0, resolution_x=40, resolution_y=40).view_projection().tolist())
 off = gpu.types.GPUOffScreen(40, 40, format='RGBA32F')
@@ -126,7 +126,7 @@ print(json.dumps(res))
     helpers._check_rows(got["tex"][0], bake, got["order"])
     bake.update(helpers._lights(0.35))
     want = helpers._check_rows(got["tex"][1], bake, got["order"])
-    assert np.abs(helpers._coefficients(got["tex"][0], got["order"], len(bake.glossy_index)) - want).max() \
+    assert np.abs(helpers._coefficients(got["tex"][0], got["order"], len(bake.glossy.index)) - want).max() \
         > 1e-2 * np.abs(want).max()                                   # the edit shows in the texture
     for img, cpu in zip(got["img"], got["cpu"]):
         assert img[..., 3].mean() > 0.5

@@ -237,9 +237,9 @@ def test_panel_says_how_many_glossy_vertices_there_are_and_where_their_coefficie
     assert bpy.ops.shgrad.bake() == {'FINISHED'}
     bake = _state().get(scene.name).bake
     lines = [t for t in H.draw_panel() if t.startswith("Glossy:")]
-    assert lines == [f"Glossy: {len(bake.glossy_index)} vertices at {glossy.draw_order(bake, None)} bands, "
+    assert lines == [f"Glossy: {len(bake.glossy.index)} vertices at {glossy.draw_order(bake, None)} bands, "
                      f"interpolated {overlay.glossy_interpolation_label()}"]
     assert overlay.glossy_interpolation_label().startswith(("on the CPU", "on the GPU"))
     # the whole floor is glossy metal: its vertices and the sample points refinement added to it
     rows = next(r for r in _state().get(scene.name).collected.receiver_objects if r[0] == "Floor")
-    assert len(bake.glossy_index) == rows[2] >= len(floor.data.vertices)
+    assert len(bake.glossy.index) == rows[2] >= len(floor.data.vertices)

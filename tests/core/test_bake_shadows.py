@@ -101,7 +101,7 @@ def test_occluders_that_hide_nothing_give_the_unshadowed_radiance():
 def test_shadowed_shading_and_stiff_corrections_use_the_traced_rows():
     bake, plan, rec, tris, objs, ls = shadowed_bake()
     assert plan.stiff_receivers > 0, "the scene must exercise the stiff corrections"
-    T = bake._shadow_transfer
+    T = bake.shadows.transfer
     # exact PRT with the same transfer rows: albedo * T . L_exact at every vertex
     exact = np.einsum("ki,kic->kc", T, sh_eval(rec.positions, ls, plan.order, gradients=False)) * rec.albedo
     got = bake.radiance()
@@ -109,7 +109,7 @@ def test_shadowed_shading_and_stiff_corrections_use_the_traced_rows():
     rms = np.sqrt(np.mean((lum(got) - lum(exact)) ** 2)) / np.sqrt(np.mean(lum(exact) ** 2))
     assert rms <= plan.tolerance, rms      # the grid's promise (tolerance / 2 on its samples) with margin
     # the stiff vertices (corrected with the shadowed rows) meet the tolerance on their own
-    verts = bake._corrected_rows()
+    verts = bake.corrections.rows()
     rms_stiff = np.sqrt(np.mean((lum(got[verts]) - lum(exact[verts])) ** 2)) / np.sqrt(np.mean(lum(exact[verts]) ** 2))
     assert rms_stiff <= plan.tolerance, rms_stiff
     unshadowed = diffuse_transfer_vectors(rec.normals[verts], plan.order)
@@ -133,7 +133,7 @@ def test_light_edits_with_shadows_match_a_fresh_bake_and_trace_only_for_moves(tr
         got = bake.radiance()
         assert (tracer_calls["n"] > before) == moved, bake.shadow_cache.message
         fresh = PreviewBake.build(plan, edit, rec, shadows=sh)
-        np.testing.assert_array_equal(bake._shadow_transfer, fresh._shadow_transfer)
+        np.testing.assert_array_equal(bake.shadows.transfer, fresh.shadows.transfer)
         np.testing.assert_allclose(got, fresh.radiance(), rtol=1e-9, atol=1e-9 * np.abs(got).max())
     before = tracer_calls["n"]
     bake.rebuild()
@@ -150,7 +150,7 @@ def test_a_geometry_edit_through_the_same_cache_retraces_only_what_it_must():
     assert b2.shadow_cache is cache
     assert 0 < cache.retraced < len(rec2), cache.message
     full = PreviewBake.build(plan2, ls, rec2, shadows=sh2)   # a fresh cache: everything traced
-    assert np.array_equal(b2._shadow_transfer, full._shadow_transfer)
+    assert np.array_equal(b2.shadows.transfer, full.shadows.transfer)
     assert np.array_equal(b2.radiance(), full.radiance())
 
 

@@ -58,7 +58,7 @@ def cache(tmp_path_factory):
     glossy = draw_inputs(bake)
     emitters = (quad, np.array([[0, 1, 2], [0, 2, 3]], np.uint32), np.tile([2.0, 2.0, 2.0], (4, 1)))
     write_cache(path, bake, rad, triangles=tris, meta=dict(frame=7), glossy=glossy, emitters=emitters, culled=culled)
-    assert (bake.grid.node_slot < 0).any() and len(bake.grid.lights) == 2 and len(bake.glossy_index) == 40
+    assert (bake.grid.node_slot < 0).any() and len(bake.grid.lights) == 2 and len(bake.glossy.index) == 40
     with np.load(path, allow_pickle=False) as z:
         arrays = dict(z)
     return path, bake, rad, tris, arrays

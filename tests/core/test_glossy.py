@@ -263,19 +263,19 @@ def test_glossy_coefficients_carry_the_stiff_corrections_and_follow_edits():
     plan = plan_scene(near, rec, 0.02, order=5)
     assert len(plan.stiff_pairs) > 0
     bake = PreviewBake.build(plan, near, rec)
-    assert len(bake.glossy_index) == len(rec)
-    exact = sh_eval(rec.positions[bake.glossy_index], near, 5, gradients=False)
+    assert len(bake.glossy.index) == len(rec)
+    exact = sh_eval(rec.positions[bake.glossy.index], near, 5, gradients=False)
     got = bake.glossy_coefficients()
-    stiff = np.isin(bake.glossy_index, bake._corrected_rows())
+    stiff = np.isin(bake.glossy.index, bake.corrections.rows())
     assert stiff.any()
     # one light, stiff at these vertices: it is evaluated exactly there
     np.testing.assert_allclose(got[stiff], exact[stiff], rtol=0, atol=1e-9 * np.abs(exact).max())
 
     def consistent(b):
         """The diffuse shading of the glossy rows' coefficients is the bake's own radiance."""
-        rows = b.glossy_index
+        rows = b.glossy.index
         t = diffuse_transfer_vectors(rec.normals[rows], 5)
-        mine = np.einsum("ki,kic->kc", t, b.glossy_coefficients()) * b._diffuse_albedo[rows]
+        mine = np.einsum("ki,kic->kc", t, b.glossy_coefficients()) * b.diffuse_albedo[rows]
         np.testing.assert_allclose(mine, b.radiance()[rows], rtol=0, atol=1e-9 * np.abs(mine).max())
     consistent(bake)
     # light edits (move, then add a second light, then remove the first): still consistent
@@ -297,7 +297,7 @@ def test_diffuse_only_bakes_are_unchanged_by_the_glossy_fields():
     # a Principled receiver with no metal is diffuse: same radiance, bit for bit
     b = PreviewBake.build(plan, _light(), _floor(bsdf=1, specular_level=0.5)).radiance()
     assert np.array_equal(a, b)
-    assert len(PreviewBake.build(plan, _light(), base).glossy_index) == 0
+    assert len(PreviewBake.build(plan, _light(), base).glossy.index) == 0
 
 
 def test_texture_layout_round_trips():

@@ -25,7 +25,7 @@ def _light(z=0.15, s=0.3, L=10.0, dx=0.0):
 
 
 def _packed(bake, N):
-    m = bake.glossy_material
+    m = bake.glossy.material
     return glossy.pack_texture(bake.glossy_coefficients()[:, :N * N], m["roughness"], m["f0"], m["f90"], m["f0d"])
 
 
@@ -42,7 +42,7 @@ def test_native_texture_is_the_packed_float64_coefficients(bake):
     """edit_tolerance 0 (nothing may be left out): float64 accumulation, every texel the
     packed float64 coefficient bit for bit; by default float32 accumulation, within its bound
     (and not bit for bit: the float32 pass was taken)."""
-    assert len(bake.glossy_corrected_rows()) > 0
+    assert len(bake.corrections.glossy_rows()) > 0
     bake.edit_tolerance = 0.0
     try:
         for N in range(1, bake.plan.order + 1):
@@ -54,13 +54,13 @@ def test_native_texture_is_the_packed_float64_coefficients(bake):
     for N in range(1, bake.plan.order + 1):
         d, packed = glossy.draw_inputs(bake, order=N).texture, _packed(bake, N)
         lay = glossy.coefficient_layout(N)
-        G, off, ps, cs = len(bake.glossy_index), lay["offset"], lay["point_stride"], lay["chan_stride"]
+        G, off, ps, cs = len(bake.glossy.index), lay["offset"], lay["point_stride"], lay["chan_stride"]
         coef = np.zeros(d.size, bool)
         idx = off + np.arange(G)[:, None, None] * ps + np.arange(3)[None, :, None] * cs + np.arange(N * N)
         coef[idx.ravel()] = True
         assert np.array_equal(d.reshape(-1)[~coef], packed.reshape(-1)[~coef])   # headers, padding
         err = np.linalg.norm(d.reshape(-1)[idx].astype(np.float64) - packed.reshape(-1)[idx], axis=2)   # (G, 3)
-        assert np.all(err <= _float32_bound(bake, bake._glossy_pos, N * N)[:, None]), N
+        assert np.all(err <= _float32_bound(bake, bake.glossy.positions, N * N)[:, None]), N
         differs |= bool(err.max() > 0)
     assert differs
 
@@ -88,7 +88,7 @@ def test_float32_accumulation_is_within_its_bound(bake, isa, method):
     """interpolate_f32(accumulation="float32"): every ISA path within the stated bound of the
     float64 coefficients, and not bit for bit (trilinear and hermite); hermite_fd keeps the
     float64 pass (its cross terms are not copied): the same bits as the default."""
-    grid, pts = bake.grid, bake._glossy_pos
+    grid, pts = bake.grid, bake.glossy.positions
     nc = bake.plan.order ** 2
     grid._opts["isa"] = isa
     try:
@@ -117,9 +117,9 @@ def test_float32_accumulation_is_within_its_bound(bake, isa, method):
 def test_light_edits_rewrite_only_the_coefficients_of_the_reused_texture(bake, f32_rows_per_node, monkeypatch):
     """Within the edit bound after each edit; f32_rows_per_node 0: every incremental write (the
     changes added, the cells rewritten) accumulated in float32, its bound carried too."""
-    from shgrad_addon.core import bake as bake_module
+    from shgrad_addon.core import incremental
 
-    monkeypatch.setattr(bake_module, "_F32_ROWS_PER_NODE", f32_rows_per_node)
+    monkeypatch.setattr(incremental, "F32_ROWS_PER_NODE", f32_rows_per_node)
     N = bake.plan.order
     d = glossy.draw_inputs(bake, order=N)
     lights = bake.lights
@@ -138,22 +138,22 @@ def _within_the_edit_bound(bake, texture, packed):
     """Every texel within edit_tolerance x the texture's RMS coefficient norm of a full write
     (rewritten cells equal it bit for bit; cells that had the edit's change added differ by
     its float32 rounding, bounded in what the incremental write leaves out)."""
-    followed = bake._followed_glossy
-    G = len(bake.glossy_index)
-    bound = bake.incremental_tolerance * followed._rms(3 * G)
+    followed = bake.glossy.followed
+    G = len(bake.glossy.index)
+    bound = bake.incremental_tolerance * followed.rms(3 * G)
     assert np.abs(texture.astype(np.float64) - packed).max() <= bound * (1 + 1e-6)
-    assert bake.last_glossy_write.skipped <= bake.incremental_tolerance * (1 + 1e-9)
+    assert bake.glossy.last_write.skipped <= bake.incremental_tolerance * (1 + 1e-9)
 
 
 def test_sparse_correction_matches_the_dense_one(bake):
-    dense = bake.grid.interpolate(bake._glossy_pos, bake.method) + bake.glossy_correction
+    dense = bake.grid.interpolate(bake.glossy.positions, bake.method) + bake.corrections.glossy_correction
     np.testing.assert_allclose(bake.glossy_coefficients(), dense, rtol=0, atol=1e-12 * np.abs(dense).max())
 
 
 @pytest.mark.parametrize("isa", available_isas())
 @pytest.mark.parametrize("method", ["trilinear", "hermite", "hermite_fd"])
 def test_interpolate_f32_is_interpolate_rounded_once(bake, isa, method):
-    grid, pts = bake.grid, bake._glossy_pos
+    grid, pts = bake.grid, bake.glossy.positions
     grid._opts["isa"] = isa
     try:
         ref = grid.interpolate(pts, method)
@@ -172,7 +172,7 @@ def test_interpolate_f32_is_interpolate_rounded_once(bake, isa, method):
 
 
 def test_interpolate_f32_refuses_bad_layouts(bake):
-    grid, pts = bake.grid, bake._glossy_pos[:3]
+    grid, pts = bake.grid, bake.glossy.positions[:3]
     nc = bake.plan.order ** 2
     ok = dict(offset=0, point_stride=3 * nc, chan_stride=nc, n_coeffs=nc)
     out = np.zeros(9 * nc, np.float32)
@@ -199,14 +199,16 @@ def test_f32_coefficients_into_a_tight_buffer_with_the_last_row_corrected(bake):
 
 def _tight_buffer(bake):
     nc = bake.plan.order ** 2
-    G = len(bake.glossy_index)
-    rows = bake.glossy_corrected_rows()
+    G = len(bake.glossy.index)
     ref = bake.glossy_coefficients().astype(np.float32)
     for last_corrected in (False, True):
-        if last_corrected:   # make the last glossy row a corrected one (its own code path)
-            bake._glossy_rows_cache = (bake._corrected_rows(), np.r_[rows, G - 1] if rows[-1] != G - 1 else rows)
-            want = bake.grid.interpolate(bake._glossy_pos, bake.method)
-            want[bake._glossy_rows_cache[1]] += bake.glossy_correction[bake._glossy_rows_cache[1]]
+        if last_corrected:   # make the last glossy row a corrected one (its own code path): a zero entry
+            last = bake.glossy.index[G - 1:]
+            bake.corrections.add(b"test: last row", last, np.zeros((1, 3)), np.zeros((1, nc, 3)))
+            assert bake.corrections.glossy_rows()[-1] == G - 1
+            rows = bake.corrections.glossy_rows()
+            want = bake.grid.interpolate(bake.glossy.positions, bake.method)
+            want[rows] += bake.corrections.glossy_correction[rows]
             want = want.astype(np.float32)
         else:
             want = ref
@@ -215,12 +217,12 @@ def _tight_buffer(bake):
         bake.glossy_coefficients_f32(out, offset=3, point_stride=ps, chan_stride=cs, n_coeffs=nc)
         idx = 3 + np.arange(G)[:, None, None] * ps + np.arange(3)[None, :, None] * cs + np.arange(nc)
         assert np.array_equal(out[idx], np.transpose(want, (0, 2, 1)))
-    bake._glossy_rows_cache = None
+    assert bake.corrections.drop_latest(b"test: last row")
 
 
 @pytest.mark.parametrize("isa", available_isas())
 def test_interpolate_f32_adds_the_listed_rows_addends_before_its_one_rounding(bake, isa):
-    grid, pts = bake.grid, bake._glossy_pos
+    grid, pts = bake.grid, bake.glossy.positions
     nc = bake.plan.order ** 2
     rng = np.random.default_rng(3)
     addend = rng.normal(size=(len(pts), nc, 3)) * 1e-3

@@ -68,9 +68,9 @@ def test_every_vertex_stays_within_the_edit_tolerance_of_a_full_shade(demo, shad
                                                                       monkeypatch):
     """f32_rows_per_node 0: every add of one light's change to shadowed rows runs in float32
     lanes (its error carried in the bound), not only the large ones."""
-    from shgrad_addon.core import bake as bake_module
+    from shgrad_addon.core import incremental
 
-    monkeypatch.setattr(bake_module, "_F32_ROWS_PER_NODE", f32_rows_per_node)
+    monkeypatch.setattr(incremental, "F32_ROWS_PER_NODE", f32_rows_per_node)
     bake = _bake(demo, shadows)
     assert bake.shadowed == shadows
     tol = bake.incremental_tolerance
@@ -88,7 +88,7 @@ def test_every_vertex_stays_within_the_edit_tolerance_of_a_full_shade(demo, shad
         if report.full:
             assert report.vertices == len(live) and report.skipped == 0 and report.added == 0
         else:
-            assert 0 <= report.added and report.vertices >= 0 and report.cells <= 2 * len(bake._cell_keys)
+            assert 0 <= report.added and report.vertices >= 0 and report.cells <= 2 * len(bake.cells.keys)
         err = np.abs(live - full).max() / _rms(full)
         assert err <= tol * (1 + 1e-9), (err, tol, report)
         assert 0 <= report.skipped <= tol * (1 + 1e-9)
@@ -109,7 +109,7 @@ def test_the_cell_bound_holds_against_the_interpolation_and_is_not_loose(demo):
     grid = bake.grid
     rng = np.random.default_rng(2)
     starts = np.r_[0, np.cumsum(demo.lights.counts)]
-    cells = bake._cell_keys
+    cells = bake.cells.keys
     corners = grid.cell_corner_slots(cells)
     last = np.array(grid.shape) - 2
     idx = np.stack(np.unravel_index(cells, tuple(last + 1)), 1)
@@ -152,17 +152,17 @@ def test_range_shading_gives_the_whole_calls_bits_and_writes_nothing_else(demo, 
     bake = _bake(demo, shadows)
     full = bake.radiance().copy()
     out = np.full_like(full, np.nan)
-    C = len(bake._cell_keys)
+    C = len(bake.cells.keys)
     # runs of whole cells, as an incremental shade makes them: many, over chunk and lane boundaries
     chosen = np.flatnonzero(np.random.default_rng(4).random(C) < 0.4)
-    ranges = np.stack([bake._cell_start[chosen], bake._cell_end[chosen]], 1)
+    ranges = np.stack([bake.cells.start[chosen], bake.cells.end[chosen]], 1)
     assert any(a // 512 != (b - 1) // 512 for a, b in ranges) and any(a % 8 for a, _ in ranges)
-    kind = (dict(transfer=bake._transfer_sorted) if shadows else dict(normals=bake._nrm_sorted))
-    bake.grid.shade_ranges(bake._pos_sorted, bake._albedo_sorted, bake._cell_order, out, ranges, bake.method,
+    kind = (dict(transfer=bake.shadows.sorted) if shadows else dict(normals=bake.cells.normals))
+    bake.grid.shade_ranges(bake.cells.positions, bake.cells.albedo, bake.cells.order, out, ranges, bake.method,
                            **kind)
-    rows = np.concatenate([bake._cell_order[a:b] for a, b in ranges])
-    corrected = np.isin(rows, bake._corrected_rows())
-    got, want = out[rows], full[rows] - bake.correction[rows]
+    rows = np.concatenate([bake.cells.order[a:b] for a, b in ranges])
+    corrected = np.isin(rows, bake.corrections.rows())
+    got, want = out[rows], full[rows] - bake.corrections.correction[rows]
     assert np.array_equal(got[~corrected], full[rows][~corrected])        # bit for bit
     assert np.allclose(got[corrected], want[corrected], rtol=1e-12, atol=1e-15)
     others = np.ones(len(full), bool)
@@ -176,11 +176,11 @@ def test_bad_ranges_are_refused_by_name(demo):
     M = len(out)
     for bad in ([[5, 3]], [[0, 10], [5, 20]], [[0, M + 1]], [[-1, 4]]):
         with pytest.raises(ValueError, match="point range"):
-            bake.grid.shade_ranges(bake._pos_sorted, bake._albedo_sorted, bake._cell_order, out, np.array(bad),
-                                   bake.method, normals=bake._nrm_sorted)
+            bake.grid.shade_ranges(bake.cells.positions, bake.cells.albedo, bake.cells.order, out, np.array(bad),
+                                   bake.method, normals=bake.cells.normals)
     assert not out.any()
-    bake.grid.shade_ranges(bake._pos_sorted, bake._albedo_sorted, bake._cell_order, out,
-                           np.zeros((0, 2), np.int64), bake.method, normals=bake._nrm_sorted)
+    bake.grid.shade_ranges(bake.cells.positions, bake.cells.albedo, bake.cells.order, out,
+                           np.zeros((0, 2), np.int64), bake.method, normals=bake.cells.normals)
     assert not out.any()
 
 
@@ -209,7 +209,7 @@ def test_what_falls_back_to_a_full_shade(demo):
     dropped = _bake(demo)
     dropped.radiance()
     dropped.update(moved)
-    assert dropped._followed_shade is None
+    assert dropped.followed is None
     again = dropped.radiance(np.empty((len(dropped.receivers), 3)), incremental=True)
     assert dropped.last_shade.full and np.array_equal(again, _full(demo, moved))
 
@@ -233,19 +233,19 @@ def test_the_glossy_texture_follows_edits_within_the_edit_tolerance(demo):
     live, ref = PreviewBake.build(plan, demo.lights, rec), PreviewBake.build(plan, demo.lights, rec)
     N = glossy.draw_inputs(live).order
     layout = glossy.coefficient_layout(N)
-    G = len(live.glossy_index)
+    G = len(live.glossy.index)
     view = lambda d: np.lib.stride_tricks.as_strided(   # noqa: E731  (G, 3, n) coefficients of a texture
         d.texture.reshape(-1)[layout["offset"]:], (G, 3, layout["n_coeffs"]),
         (4 * layout["point_stride"], 4 * layout["chan_stride"], 4)).astype(np.float64)
     d = glossy.draw_inputs(live)
-    assert live.last_glossy_write.full
+    assert live.glossy.last_write.full
     tol, partial = live.incremental_tolerance, 0
     for lights in _edits(demo.lights, np.random.default_rng(5), 25):
         live.update(lights)
         ref.update(lights)
         d = glossy.draw_inputs(live, previous=d)
         want = view(glossy.draw_inputs(ref))
-        report = live.last_glossy_write
+        report = live.glossy.last_write
         assert not report.full
         partial += 0 < report.touched < G   # (rows rewritten, or with the change added)
         rms = np.sqrt(np.mean(np.square(want).sum(axis=2)))
@@ -257,7 +257,7 @@ def test_the_glossy_texture_follows_edits_within_the_edit_tolerance(demo):
 def test_float32_range_writes_match_the_whole_write_and_report_their_norms(demo):
     bake = _bake(demo)
     G = len(bake.receivers)
-    pts = bake._pos_sorted
+    pts = bake.cells.positions
     nc = bake.plan.order ** 2
     layout = dict(offset=5, point_stride=3 * nc + 7, chan_stride=nc + 1, n_coeffs=nc)
     size = layout["offset"] + G * layout["point_stride"]

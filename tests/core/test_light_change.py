@@ -191,7 +191,7 @@ def test_a_glossy_raised_order_leaves_diffuse_shading_at_its_own():
     from shgrad_addon.core import plan_scene
     from shgrad_addon.core.bake import PreviewBake, ShadowInputs
     from shgrad_addon.core.demo_scene import receiver_triangles, stained_glass
-    from shgrad_addon.core.plan import Receivers
+    from shgrad_addon.core.receivers import Receivers
     from shgrad_addon.core.transfer import diffuse_transfer_vectors
     demo = stained_glass(lights=60, receivers=20_000, seed=2)
     base = demo.receivers
@@ -209,9 +209,9 @@ def test_a_glossy_raised_order_leaves_diffuse_shading_at_its_own():
         extra = dict(shadows=ShadowInputs.from_receiver_mesh(rec, tris)) if shadows else {}
         bake = PreviewBake.build(plan, demo.lights, rec, **extra)
         got = bake.radiance()
-        t = (bake._shadow_transfer[:, :nd * nd] if shadows else diffuse_transfer_vectors(rec.normals, nd))
-        want = bake.grid.radiance(rec.positions, np.pad(t, ((0, 0), (0, N * N - nd * nd))), bake._diffuse_albedo,
-                                  bake.method) + bake.correction
+        t = (bake.shadows.transfer[:, :nd * nd] if shadows else diffuse_transfer_vectors(rec.normals, nd))
+        want = bake.grid.radiance(rec.positions, np.pad(t, ((0, 0), (0, N * N - nd * nd))), bake.diffuse_albedo,
+                                  bake.method) + bake.corrections.correction
         assert np.abs(got - want).max() <= 1e-10 * np.abs(want).max()
 
 

@@ -308,7 +308,7 @@ def test_a_settle_of_a_few_rows_shades_as_a_fresh_bake():
     plan = plan_scene(lights, rec, 0.02, shadows=True, occluder_triangles=len(tris))
     sh = ShadowInputs.from_receiver_mesh(rec, tris, objs)
     bake = PreviewBake.build(plan, lights, rec, shadows=sh)
-    assert bake.stiff, "the low panel should have stiff cells"
+    assert bake.corrections.entries, "the low panel should have stiff cells"
     bake.radiance()
     moved = LightSet.concatenate(panel(1.2, half=0.05, x=-0.2), low).with_environment(world)
     bake.update(moved, retrace=False)

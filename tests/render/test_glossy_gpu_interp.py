@@ -100,15 +100,15 @@ def _bound(bake, N):
     h = np.asarray(grid.spacing) / 3.0
     scale = [1.0, h[0], h[1], h[2], h[0] * h[1], h[0] * h[2], h[1] * h[2], h[0] * h[1] * h[2]]
     node = sum(scale[b] * np.linalg.norm(grid.block(b)[:, :nn], axis=1) for b in range(METHOD_BLOCKS[bake.method]))
-    corners = grid.cell_corner_slots(bake.cell_of[bake.glossy_index])          # (G, 8)
+    corners = grid.cell_corner_slots(bake.cells.cell_of[bake.glossy.index])          # (G, 8)
     magnitude = node[corners].max(axis=1)                                      # (G, 3)
-    fix = np.linalg.norm(bake.glossy_correction[:, :nn], axis=1)
+    fix = np.linalg.norm(bake.corrections.glossy_correction[:, :nn], axis=1)
     return glossy.GPU_INTERP_GAMMA * (magnitude + fix)
 
 
 def _check_rows(tex, bake, N):
     want = bake.glossy_coefficients()[:, :N * N]
-    got = _coefficients(tex, N, len(bake.glossy_index))
+    got = _coefficients(tex, N, len(bake.glossy.index))
     err = np.linalg.norm(got - want, axis=1)                                   # (G, 3)
     bound = _bound(bake, N)
     assert np.all(err <= bound), f"worst row {np.max(err / bound):.3g} x its bound"
@@ -119,7 +119,7 @@ def _check_rows(tex, bake, N):
 def test_the_gpu_pass_writes_the_float64_coefficients_within_its_bound_before_and_after_an_edit(method, N):
     """N = 3 draws fewer bands than the grid holds (6): the pass must read each node's first ones."""
     pos, tris, bake = _bake(method)
-    assert len(bake.glossy_corrected_rows()) > 0           # stiff cells' corrections are exercised
+    assert len(bake.corrections.glossy_rows()) > 0           # stiff cells' corrections are exercised
     assert bake.plan.order == 6
     first = glossy.draw_nodes(bake, order=N)
     frames = [(bake.radiance(), first)]
@@ -139,12 +139,12 @@ def test_the_gpu_pass_writes_the_float64_coefficients_within_its_bound_before_an
 
     _check_rows(out[1][0], bake, N)            # after the edit: the edited bake's coefficients
     # before the edit: the first bake's, compared against what glossy_coefficients gave then
-    got0 = _coefficients(out[0][0], N, len(bake.glossy_index))
+    got0 = _coefficients(out[0][0], N, len(bake.glossy.index))
     scale = np.abs(wants[0]).max()
     assert np.abs(got0 - wants[0]).max() <= 1e-5 * scale
-    assert np.abs(_coefficients(out[1][0], N, len(bake.glossy_index)) - got0).max() > 1e-2 * scale  # edit shows
+    assert np.abs(_coefficients(out[1][0], N, len(bake.glossy.index)) - got0).max() > 1e-2 * scale  # edit shows
     for (tex, img), (ref_tex, ref_img), c in zip(out, ref, cpu):
-        G, per = len(bake.glossy_index), glossy.texels_per_vertex(N)
+        G, per = len(bake.glossy.index), glossy.texels_per_vertex(N)
         a, b = (x.reshape(-1, 4)[:G * per].reshape(G, per, 4) for x in (tex, c.texture))
         q = (N * N + 3) // 4
         # headers and visibility rows are the CPU's, bit for bit (written once per bake)
@@ -160,7 +160,7 @@ def test_the_gpu_pass_is_checked_against_its_inputs():
 
     _, _, bake = _bake("hermite", order=5)
     old = glossy.MAX_TEXTURE_ROWS
-    rows = glossy.texture_shape(len(bake.glossy_index), glossy.draw_nodes(bake).order)[0]
+    rows = glossy.texture_shape(len(bake.glossy.index), glossy.draw_nodes(bake).order)[0]
     assert glossy.draw_nodes(bake).nodes.shape[0] > rows
     try:
         glossy.MAX_TEXTURE_ROWS = rows     # room for the per-vertex texture, not for the grid's nodes
@@ -181,9 +181,9 @@ def test_cells_and_corrections_are_kept_only_while_no_stiff_correction_changes()
         V_low, V_high = V * 0.6 + [0.3 + low, -0.2, 0.45], V + [-1.0 + high, 1.2, 2.0]
         return LightSet.from_polygons(np.r_[V_low, V_high], [4, 4], [[4.0, 3.0, 2.0], [1.0, 1.5, 2.5]])
 
-    version = bake.glossy_correction_version
+    version = bake.corrections.glossy_version
     bake.update(moved(0.0, 0.3))
-    assert bake.glossy_correction_version == version        # the far light is stiff nowhere
+    assert bake.corrections.glossy_version == version        # the far light is stiff nowhere
     kept = glossy.draw_nodes(bake, previous=first)
     fresh = glossy.draw_nodes(bake)
     assert kept.cells is first.cells and kept.corrections is first.corrections
@@ -192,7 +192,7 @@ def test_cells_and_corrections_are_kept_only_while_no_stiff_correction_changes()
     for name in ("cells", "corrections", "nodes", "points", "statics"):
         assert np.array_equal(getattr(kept, name), getattr(fresh, name)), name
     bake.update(moved(0.35, 0.3))
-    assert bake.glossy_correction_version != version
+    assert bake.corrections.glossy_version != version
     again = glossy.draw_nodes(bake, previous=kept)
     fresh = glossy.draw_nodes(bake)
     assert again.corrections is not kept.corrections and again.edit_nbytes(kept) > again.nodes.nbytes

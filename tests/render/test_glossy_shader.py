@@ -70,8 +70,8 @@ def _scene(order):
 
 
 def _expected(bake, rec, rad, gd, view_origin):
-    rows = bake.glossy_index
-    m = bake.glossy_material
+    rows = bake.glossy.index
+    m = bake.glossy.material
     N = gd.order
     out = rad.copy()
     out[rows] = glossy.shade(bake.glossy_coefficients()[:, :N * N], rec.normals[rows], rec.positions[rows],
@@ -137,7 +137,7 @@ def test_specular_occlusion_of_a_shadowed_bake_equals_the_numpy_formula():
     ortho = Camera(matrix_world=np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 3.0], [0, 0, 0, 1]]),
                    type="ORTHO", ortho_scale=4.1, resolution_x=41, resolution_y=41)
     got = _render([("ortho", ortho, pos, tris, rad, gd)])["ortho"]
-    rows, m = bake.glossy_index, bake.glossy_material
+    rows, m = bake.glossy.index, bake.glossy.material
     vis = bake.glossy_visibility_rows(N)
     args = (bake.glossy_coefficients()[:, :N * N], rec.normals[rows], rec.positions[rows], (0, 0, 1.0, 0.0),
             m["roughness"], m["f0"], m["f90"], m["f0d"], rad[rows])
