@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import re
 import sys
@@ -57,23 +56,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .core.cache_file import CACHE_FORMAT, CACHE_VERSION, atomic_write, write_cache
+from .batch_cycles import compare_with_cycles
+from .batch_outputs import (EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, EXIT_OUTPUT, EXIT_SCENE, EXIT_USAGE,
+                            BatchError, Silenced, write_cache_file, write_image, write_reports)
+from .core.cache_file import CACHE_FORMAT, CACHE_VERSION
 from .core.plan import plan_summary
 from .core.settings import OPTION as OPTIONS_BY_NAME, OPTIONS
 
-EXIT_OK, EXIT_USAGE, EXIT_INPUT, EXIT_SCENE, EXIT_OUTPUT, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 6, 130
 
 # A .blend starts with "BLENDER"; compressed ones with the gzip or zstd magic.
 BLEND_MAGICS = (b"BLENDER", b"\x1f\x8b", b"\x28\xb5\x2f\xfd")
-DIFF_SCALE = 0.1   # the false-colour diff saturates at this fraction of the reference's mean luminance
-
-
-class BatchError(Exception):
-    """A failure with the exit code and the one line a script sees."""
-
-    def __init__(self, code: int, message: str):
-        super().__init__(message)
-        self.code = code
 
 
 # --------------------------------------------------------------------------- command line
@@ -219,34 +211,16 @@ def prepare_output(out: Path) -> None:
         raise BatchError(EXIT_OUTPUT, f"cannot write to the output directory {out}: {exc.strerror or exc}") from exc
 
 
-# --------------------------------------------------------------------------- atomic writes
-
-def _write_cache(path, *a, **kw) -> None:
-    try:
-        write_cache(path, *a, **kw)
-    except OSError as exc:
-        raise BatchError(EXIT_OUTPUT, f"cannot write {path}: {exc.strerror or exc}") from exc
-
-
-def write_text(path: Path, text: str) -> None:
-    try:
-        atomic_write(Path(path), lambda t: t.write_text(text, encoding="utf-8"))
-    except OSError as exc:
-        raise BatchError(EXIT_OUTPUT, f"cannot write {path}: {exc.strerror or exc}") from exc
-
-
-def _write_image(kind, path: Path, pixels, **kw) -> None:
-    from .render import image_io
-
-    try:
-        getattr(image_io, kind)(path, pixels, **kw)   # image_io writes atomically itself
-    except OSError as exc:
-        raise BatchError(EXIT_OUTPUT, f"cannot write {path}: {exc}") from exc
-
-
-# --------------------------------------------------------------------------- the lighting cache
-
 # --------------------------------------------------------------------------- the run
+
+# what the progress lines say of each of pipeline.bake_scene's steps, from its result
+_STAGE_DETAILS = {
+    "refine receivers": lambda r: f"{r[1].added} sample points added",
+    "plan": lambda p: (f"order {p.order}, {p.nodes} nodes, {len(p.kept)} lights kept"
+                       + (f", {p.shadow_rays} shadow rays/vertex" if p.shadow_rays else "")),
+    "trace shadows": lambda c: c.message,
+}
+
 
 @dataclass
 class _Stages:
@@ -268,29 +242,6 @@ class _Stages:
 def _say(args, text):
     if not args.quiet:
         print(text, flush=True)
-
-
-class _Silenced:
-    """With --quiet, Blender's own log lines (it prints from C to fd 1) go to /dev/null too."""
-
-    def __init__(self, on: bool):
-        self.on = on
-
-    def __enter__(self):
-        if self.on:
-            sys.stdout.flush()
-            self._saved = os.dup(1)
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, 1)
-            os.close(devnull)
-        return self
-
-    def __exit__(self, *exc):
-        if self.on:
-            sys.stdout.flush()
-            os.dup2(self._saved, 1)
-            os.close(self._saved)
-        return False
 
 
 def _import_bpy():
@@ -334,7 +285,7 @@ def run(args) -> int:
     stages = _Stages(args.quiet)
     bpy = stages("import bpy", _import_bpy)
     try:
-        with _Silenced(args.quiet):
+        with Silenced(args.quiet):
             stages("load", lambda: bpy.ops.wm.open_mainfile(filepath=str(blend.resolve()), load_ui=False,
                                                             use_scripts=False))
     except RuntimeError as exc:
@@ -406,20 +357,11 @@ def _bake_frames(args, settings, bpy, scene, blend, out, first, last, stages, t_
             raise BatchError(EXIT_SCENE, f"no receiver in scene '{scene.name}' at frame {f}: no visible "
                                          f"non-emissive mesh to light")
         if bake is None or col.receiver_key != receiver_key:
-            col, refinement = both("refine receivers", lambda: pipeline.preview_mesh(col, settings),
-                                   lambda r: f"{r[1].added} sample points added")
-            casters = pipeline.occluders(col, settings)
-            plan = both("plan", lambda: pipeline.plan(col, settings, casters),
-                        lambda p: f"order {p.order}, {p.nodes} nodes, {len(p.kept)} lights kept"
-                                  + (f", {p.shadow_rays} shadow rays/vertex" if p.shadow_rays else ""))
-            plan.notes.insert(0, refinement.describe())
+            done = pipeline.bake_scene(col, settings, shadow_cache=shadow_cache,
+                                       stage=lambda name, fn: both(name, fn, _STAGE_DETAILS.get(name)))
+            col, plan, bake, casters, traced = done.collected, done.plan, done.bake, done.casters, done.traced
             if casters is not None:
-                shadow_cache = both("trace shadows", lambda: pipeline.trace(plan, col, casters, shadow_cache),
-                                    lambda c: c.message)
-                traced = int(shadow_cache.retraced), shadow_cache.message   # (the bake's lookup says "cached")
-            bake = both("bake", lambda: pipeline.build(plan, col, casters, shadow_cache))
-            if casters is not None:
-                shadow_cache = bake.shadow_cache
+                shadow_cache = done.shadow_cache
                 fs["shadows"] = dict(rays=int(plan.shadow_rays), retraced=traced[0],
                                      message=traced[1], estimated_seconds=float(plan.shadow_seconds),
                                      hidden_by_emitters=int(bake.hidden_by_emitters),
@@ -456,7 +398,7 @@ def _bake_frames(args, settings, bpy, scene, blend, out, first, last, stages, t_
         emitters = emitter_mesh(col.lights, col.light_seen)
         culled = culled_vertices(col.receivers)
         cache_path = out / f"cache_f{f:04d}.npz"
-        both("write cache", lambda: _write_cache(cache_path, bake, radiance, triangles=col.receiver_triangles,
+        both("write cache", lambda: write_cache_file(cache_path, bake, radiance, triangles=col.receiver_triangles,
                                                  meta=meta, glossy=glossy, emitters=emitters, culled=culled))
         camera = camera_from_scene(scene, depsgraph)
         preview = both("preview render", lambda: np.asarray(render_preview(
@@ -464,8 +406,8 @@ def _bake_frames(args, settings, bpy, scene, blend, out, first, last, stages, t_
             exposure=0.0, samples=args.preview_samples, glossy=glossy, emitters=emitters, culled=culled), np.float32),
             lambda im: f"{im.shape[1]} x {im.shape[0]}")
         files = dict(cache=cache_path.name, preview_exr=f"preview_f{f:04d}.exr", preview_png=f"preview_f{f:04d}.png")
-        both("write preview", lambda: (_write_image("write_exr", out / files["preview_exr"], preview),
-                                       _write_image("write_png", out / files["preview_png"], preview[..., :3],
+        both("write preview", lambda: (write_image("write_exr", out / files["preview_exr"], preview),
+                                       write_image("write_png", out / files["preview_png"], preview[..., :3],
                                                     exposure=settings.exposure)))
         lit = preview[..., 3] > 0.5
         fs.update(
@@ -486,232 +428,18 @@ def _bake_frames(args, settings, bpy, scene, blend, out, first, last, stages, t_
                                 trial_bake=[n for n in plan.notes if n.startswith("trial bake")]))
         # ---- Cycles
         if args.cycles:
-            fs["cycles"] = _compare_with_cycles(args, settings, scene, col, bake, camera, render_preview, preview, out, f, both)
+            fs["cycles"] = compare_with_cycles(args, settings, scene, col, bake, camera, render_preview, preview, out, f, both)
             files.update(fs["cycles"].pop("files"))
         fs["files"] = files
         fs["seconds"] = dict(st.seconds, total=time.perf_counter() - t_frame)
         report["frames"].append(fs)
         report["seconds_total"] = time.perf_counter() - t_start
-        _write_reports(out, report)   # after every frame: an interrupted run still says what finished
+        write_reports(out, report)   # after every frame: an interrupted run still says what finished
         _say(args, f"  frame {f}: {evaluated} polygon(s) evaluated, {fs['seconds']['total']:.2f} s"
                    + (f", vs Cycles rel. RMSE {fs['cycles']['rel_rmse']:.3g}" if args.cycles else ""))
     report["complete"] = True
     report["seconds_total"] = time.perf_counter() - t_start
-    _write_reports(out, report)
+    write_reports(out, report)
     return report
 
 
-def _compare_with_cycles(args, settings, scene, col, bake, camera, render_preview, preview, out, f, both) -> dict:
-    from .blender.cycles_reference import render_reference
-    from .core.errors import ShgradError
-    from .core.lights import fan_triangles
-    from .render.compare import LUMA, comparison_mask, compare_images, diff_image, false_colour, srgb_to_linear
-
-    try:
-        with _Silenced(args.quiet):
-            ref = both("cycles render", lambda: render_reference(scene, args.cycles,
-                                                                 unshadowed=not settings.shadows),
-                       lambda im: f"{im.shape[1]} x {im.shape[0]}, {args.cycles} spp")
-    except (RuntimeError, ShgradError) as exc:
-        raise BatchError(EXIT_FAILED, f"the Cycles reference render failed at frame {f}: {exc}") from exc
-    if ref.shape != preview.shape:
-        raise BatchError(EXIT_FAILED, f"Cycles rendered {ref.shape[1]} x {ref.shape[0]} but the preview is "
-                                      f"{preview.shape[1]} x {preview.shape[0]}: the cameras disagree")
-    # pixels that see an emitter: draw every light polygon (depth ignored: a light
-    # hidden behind a receiver drops a few pixels more than needed, never fewer)
-    lights = col.lights
-    light_cov = np.asarray(render_preview(camera, lights.vertices, fan_triangles(lights.counts),
-                                          np.ones((len(lights.vertices), 3)), exposure=0.0))[..., 3]
-    mask = comparison_mask(preview[..., 3], ref[..., 3], light_cov)
-    stats = both("compare", lambda: compare_images(preview, ref, mask),
-                 lambda s: f"rel. RMSE {s['rel_rmse']:.3g}, PSNR {s['psnr']:.1f} dB, mean ratio "
-                           f"{s['mean_ratio']:.4f} over {s['pixels']} px")
-    d = diff_image(preview, ref, mask)
-    vmax = DIFF_SCALE * stats["mean_reference"] if stats["pixels"] else 1.0
-    files = dict(cycles_exr=f"cycles_f{f:04d}.exr", diff_exr=f"diff_f{f:04d}.exr", diff_png=f"diff_f{f:04d}.png")
-    _write_image("write_exr", out / files["cycles_exr"], ref)
-    _write_image("write_exr", out / files["diff_exr"], d)
-    _write_image("write_png", out / files["diff_png"], srgb_to_linear(false_colour(d @ LUMA, vmax, mask)))
-    # and over the whole picture, lights included: the preview draws the emitters the camera sees
-    whole = compare_images(preview, ref, comparison_mask(preview[..., 3], ref[..., 3]))
-    stats.update(samples=int(args.cycles), light_pixels_excluded=int((light_cov > 0).sum()),
-                 diff_png_white_at=float(vmax), files=files,
-                 whole_picture=dict(rel_rmse=whole["rel_rmse"], mean_ratio=whole["mean_ratio"],
-                                    pixels=whole["pixels"]),
-                 by_material=_by_material(col, camera, render_preview, preview, ref, mask))
-    if args.by_light_kind:
-        stats["by_light_kind"] = _by_light_kind(args, settings, scene, col, bake, camera, render_preview, ref, mask,
-                                                both)
-    return stats
-
-
-def _by_material(col, camera, render_preview, preview, ref, mask) -> dict:
-    """The comparison over the pixels of each material kind (core.glossy.material_kinds): each
-    kind drawn as its own colour channel through the preview's own mesh, a pixel given to the
-    kind that covers most of it. The kinds partition the compared pixels; error_share is each
-    kind's part of the whole squared error (the shares add up to 1)."""
-    from .core.glossy import MATERIAL_KINDS, material_kinds
-    from .render.compare import compare_images
-    from .render.faces import culled_vertices
-
-    kinds = material_kinds(col.receivers)
-    onehot = np.zeros((len(kinds), 3))
-    onehot[np.arange(len(kinds)), kinds] = 1.0
-    cover = np.asarray(render_preview(camera, col.receivers.positions, col.receiver_triangles, onehot,
-                                      exposure=0.0, samples=1, culled=culled_vertices(col.receivers)), np.float64)
-    pixel_kind = np.argmax(cover[..., :3], axis=2)
-    sq = np.square(np.asarray(preview, np.float64)[..., :3] - np.asarray(ref, np.float64)[..., :3]).sum(axis=2)
-    total = float(sq[mask].sum())
-    out = {}
-    for k, name in enumerate(MATERIAL_KINDS):
-        sel = mask & (pixel_kind == k)
-        if sel.any():
-            s = compare_images(preview, ref, sel)
-            out[name] = dict(pixels=s["pixels"], rel_rmse=s["rel_rmse"], mean_ratio=s["mean_ratio"],
-                             error_share=float(sq[sel].sum()) / total if total > 0 else 0.0)
-    return out
-
-
-def _light_kinds(col):
-    """(kinds, per polygon, per sphere, the world's, the emissive mesh objects' names): the kind
-    (core.light_shapes.LIGHT_KINDS) of each light of a collected scene."""
-    import bpy
-
-    from .core.light_shapes import LIGHT_KINDS, sphere_kinds
-
-    base = [re.sub(r" \[instance \d+\]$", "", n) for n in col.light_objects]
-    lamp = np.array([getattr(bpy.data.objects.get(n), "type", "") == "LIGHT" for n in base], dtype=bool)
-    polygons = np.where(lamp[col.light_owner], "area", "mesh") if len(col.light_owner) else np.zeros(0, object)
-    spheres = sphere_kinds(col.lights.spheres)
-    world = col.lights.environment is not None
-    present = set(polygons) | set(spheres) | ({"world"} if world else set())
-    emitting = sorted({n for n, is_lamp in zip(base, lamp) if not is_lamp})
-    return [k for k in LIGHT_KINDS if k in present], polygons, spheres, world, emitting
-
-
-def _by_light_kind(args, settings, scene, col, bake, camera, render_preview, ref, mask, both) -> dict:
-    """The comparison for each kind of light alone, when the scene has more than one: the preview
-    baked with the other kinds' lights black (LightSet.only: their surfaces still end and stop
-    shadow rays) at the frame's order, on its preview mesh, against a Cycles render in which
-    the other kinds light no surface (render_reference(kinds=)). error_share: each kind's part of
-    the kinds' squared errors. Receivers' own emission and the emitters the camera sees are in
-    every kind's picture, as in every kind's Cycles render (and the emitters' pixels are not
-    compared)."""
-    import copy
-
-    from .blender.cycles_reference import render_reference
-    from .core import pipeline
-    from .core.glossy import draw_inputs as glossy_draw_inputs
-    from .render.compare import compare_images
-    from .render.faces import culled_vertices, drawn_radiance, emitter_mesh
-
-    kinds, polygons, spheres, world, emitting = _light_kinds(col)
-    if len(kinds) < 2:
-        return {k: dict(same_as="the whole picture") for k in kinds}
-    fixed = dataclasses.replace(settings, order=int(bake.plan.order))
-    emitters, culled = emitter_mesh(col.lights, col.light_seen), culled_vertices(col.receivers)
-    out, squares = {}, {}
-    for k in kinds:
-        t0 = time.perf_counter()
-        col_k = dataclasses.replace(col, lights=col.lights.only(polygons == k, spheres == k, world and k == "world"))
-        casters = pipeline.occluders(col_k, fixed)
-        plan_k = pipeline.plan(col_k, fixed, casters)
-        traced = pipeline.trace(plan_k, col_k, casters, copy.copy(bake.shadow_cache))   # (the frame's stays as it is)
-        bake_k = pipeline.build(plan_k, col_k, casters, traced)
-        image = np.asarray(render_preview(camera, col.receivers.positions, col.receiver_triangles,
-                                          drawn_radiance(col.receivers, bake_k.radiance()), exposure=0.0,
-                                          samples=args.preview_samples, glossy=glossy_draw_inputs(bake_k),
-                                          emitters=emitters, culled=culled), np.float32)
-        t1 = time.perf_counter()
-        with _Silenced(args.quiet):
-            ref_k = both(f"cycles render ({k})", lambda: render_reference(
-                scene, args.cycles, unshadowed=not settings.shadows, kinds={k}, emitting=emitting))
-        s = compare_images(image, ref_k, mask)
-        squares[k] = float(np.square(image[..., :3].astype(np.float64) - ref_k[..., :3])[mask].sum())
-        out[k] = dict(pixels=s["pixels"], rel_rmse=s["rel_rmse"], mean_ratio=s["mean_ratio"],
-                      mean_reference=s["mean_reference"],
-                      lights=int(np.count_nonzero(polygons == k) + np.count_nonzero(spheres == k)
-                                 + (world and k == "world")),
-                      preview_seconds=t1 - t0, cycles_seconds=time.perf_counter() - t1)
-    total = sum(squares.values())
-    for k in kinds:
-        out[k]["error_share"] = squares[k] / total if total > 0 else 0.0
-    return out
-
-
-# --------------------------------------------------------------------------- reports
-
-def _write_reports(out: Path, report: dict) -> None:
-    write_text(out / "report.json", json.dumps(report, indent=1, default=_json_default, allow_nan=True) + "\n")
-    write_text(out / "report.md", _markdown(report))
-
-
-def _json_default(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, bytes):
-        return o.hex()
-    return str(o)
-
-
-def _markdown(r: dict) -> str:
-    md = [f"# shgrad bake report{'' if r['complete'] else ' (incomplete: the run stopped or is still going)'}", "",
-          f"- file: `{r['blend']}`, scene '{r['scene']}', frames {r['frames_requested'][0]}-{r['frames_requested'][1]} "
-          f"({len(r['frames'])} done), total {r.get('seconds_total', 0.0):.2f} s, native {r['native']}", ""]
-    if r["frames"]:
-        f0 = r["frames"][-1]
-        md += ["## Lights", "",
-               f"{f0['lights_found']} lights found ({f0['lights_by_type'].get('polygons', 0)} polygons from "
-               f"{len(f0['light_objects'])} objects"
-               + "".join(f", {n} {k}" for k, n in f0["lights_by_type"].items() if k != "polygons" and n) + "); "
-               f"{f0['lights_previewed']} previewed"
-               + "".join(f", {n} dropped by the plan ({why})" for why, n in f0["lights_dropped_by_plan"].items()) + ".",
-               ""]
-        if f0["left_out"]:
-            md += ["Left out (not previewed):", ""] + [f"- {e['object']}: {e['reason']}" for e in f0["left_out"]] + [""]
-        if f0["notes"]:
-            md += ["Notes from collection:", ""] + [f"- {n}" for n in f0["notes"]] + [""]
-    for p in r["plans"]:
-        md += [f"## Plan (from frame {p['first_frame']})", "", "```", p["text"], "```", "",
-               f"Error estimate: the plan aims at a relative RMS radiance error of {p['tolerance']:g}; "
-               f"estimated SH truncation error (diffuse, RMS) {p['truncation_error']:.2e}.", ""]
-        if p.get("shadow_band_limit"):
-            md += [f"Shadows: {p['shadow_band_limit']}.", ""]
-        md += [f"**Warning:** {w}" for w in p.get("warnings", [])] + ([""] if p.get("warnings") else [])
-    md += ["## Frames", "",
-           "| frame | re-planned | polygons evaluated | receivers | collect ms | plan+bake / update ms | "
-           "radiance ms | preview ms | total s | vs Cycles rel. RMSE | PSNR dB | mean ratio |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for f in r["frames"]:
-        s = f["seconds"]
-        bake_ms = 1e3 * (s.get("plan", 0) + s.get("bake", 0) + s.get("update", 0))
-        c = f.get("cycles")
-        md.append(f"| {f['frame']} | {'yes' if f['replanned'] else 'no'} | {f['polygons_evaluated']} | {f['receivers']} "
-                  f"| {1e3 * s.get('collect', 0):.1f} | {bake_ms:.1f} | {1e3 * s.get('radiance', 0):.1f} "
-                  f"| {1e3 * s.get('preview render', 0):.1f} | {s['total']:.2f} "
-                  + (f"| {c['rel_rmse']:.3g} | {c['psnr']:.1f} | {c['mean_ratio']:.4f} |" if c else "| - | - | - |"))
-    md += ["", "## Time per stage (all frames)", "", "| stage | ms |", "|---|---|"]
-    md += [f"| {k} | {1e3 * v:.1f} |" for k, v in r["seconds"].items()]
-    if any(f.get("cycles") for f in r["frames"]):
-        md += ["", "## Cycles comparison", ""] + [f"- {n}" for n in r["notes"]] + [
-            "- compared pixels: receivers covered in both images, not within one pixel of a directly visible light",
-            "- lights the preview leaves out (see above) still light the Cycles image",
-            "- flip: " + str(next((f["cycles"].get("flip_note") for f in r["frames"] if f.get("cycles")), "")), ""]
-        last = next(f for f in reversed(r["frames"]) if f.get("cycles"))
-        if last["cycles"].get("by_material"):
-            md += [f"By material kind (frame {last['frame']}; a pixel goes to the kind that covers most of it):", "",
-                   "| material | pixels | rel. RMSE | mean ratio | share of the squared error |", "|---|---|---|---|---|"]
-            md += [f"| {k} | {v['pixels']} | {v['rel_rmse']:.3g} | {v['mean_ratio']:.4f} | {v['error_share']:.2f} |"
-                   for k, v in last["cycles"]["by_material"].items()] + [""]
-        kinds = {k: v for k, v in last["cycles"].get("by_light_kind", {}).items() if "rel_rmse" in v}
-        if kinds:
-            md += [f"By light kind (frame {last['frame']}; each kind alone, in the preview and in Cycles):", "",
-                   "| light kind | lights | rel. RMSE | mean ratio | share of the squared error |",
-                   "|---|---|---|---|---|"]
-            md += [f"| {k} | {v['lights']} | {v['rel_rmse']:.3g} | {v['mean_ratio']:.4f} | {v['error_share']:.2f} |"
-                   for k, v in kinds.items()] + [""]
-    return "\n".join(md) + "\n"

@@ -96,8 +96,9 @@ def cmd_demo(args) -> int:
     print(f"  {len(scene.lights)} triangle lights, {len(scene.receivers)} receiver vertices")
     # the pipeline every entry point bakes through (core/pipeline.py); the demo's receivers are
     # already a dense preview mesh of sample points, with nothing to refine and no shadows asked
-    plan = stage("plan", lambda: pipeline.plan(scene, settings, pipeline.occluders(scene, settings)))
-    bake = stage("bake (grid + stiff cells)", lambda: pipeline.build(plan, scene, None))
+    names = {"bake": "bake (grid + stiff cells)"}
+    done = pipeline.bake_scene(scene, settings, refine=False, stage=lambda name, fn: stage(names.get(name, name), fn))
+    plan, bake = done.plan, done.bake
     radiance = stage("radiance, all vertices", bake.radiance)
     # exact per-vertex reference on a random subset (the full set would take minutes)
     rng = np.random.default_rng(0)

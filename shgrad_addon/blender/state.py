@@ -260,24 +260,35 @@ class BakeJob:
                 self.unchanged = True
                 return None
         self.collected = c
-        casters = pipeline.occluders(c, s)
-        plan = pipeline.plan(c, s, casters)
-        plan.notes.insert(0, note)
-        t1 = time.perf_counter()
-        self._check_cancel("after planning")
-        if casters is not None:
-            grid_guess = 0.3e-6 * plan.light_node_pairs + 5e-6 * plan.stiff_vertex_light_pairs
-            self._trace_share = plan.shadow_seconds / max(plan.shadow_seconds + grid_guess, 1e-9)
-            self.phase = "tracing shadows"
-            self.shadow_cache = pipeline.trace(plan, c, casters, self.shadow_cache, job=self.job)
-            self.trace_seconds = time.perf_counter() - t1
-            self.trace_message = self.shadow_cache.message   # the bake's own lookup then says "cached"
-            self._check_cancel("after tracing")
-        self.phase = "baking"
-        bake = pipeline.build(plan, c, casters, self.shadow_cache, job=self.job)
-        radiance = bake.radiance()
+        times, planned = {}, []
+
+        def stage(name, fn):   # (pipeline.bake_scene's steps: phases, cancels and times as the bar shows them)
+            if name == "trace shadows":
+                self._check_cancel("after planning")
+                plan = planned[0]
+                grid_guess = 0.3e-6 * plan.light_node_pairs + 5e-6 * plan.stiff_vertex_light_pairs
+                self._trace_share = plan.shadow_seconds / max(plan.shadow_seconds + grid_guess, 1e-9)
+                self.phase = "tracing shadows"
+            elif name == "bake":
+                self._check_cancel("after tracing" if "trace shadows" in times else "after planning")
+                self.phase = "baking"
+            t = time.perf_counter()
+            result = fn()
+            times[name] = time.perf_counter() - t
+            if name == "plan":
+                planned[:] = [result, time.perf_counter()]
+            elif name == "trace shadows":
+                # kept even if the bake is cancelled: the next bake finds these rows traced
+                self.shadow_cache, self.trace_seconds = result, times[name]
+                self.trace_message = result.message   # the bake's own lookup then says "cached"
+            return result
+
+        done = pipeline.bake_scene(c, s, refine=False, plan_note=note, shadow_cache=self.shadow_cache, job=self.job,
+                                   stage=stage)
+        radiance = done.bake.radiance()
         self._check_cancel("after baking")
-        return BakeResult(bake, radiance, t1 - t0, time.perf_counter() - t1)
+        t1 = planned[1]
+        return BakeResult(done.bake, radiance, t1 - t0, time.perf_counter() - t1)
 
 
 def describe_error(exc: BaseException) -> str:
