@@ -6,7 +6,7 @@ metallic 0.9, roughness 0.4), unshadowed. Per edit (a jump of one light, the wor
 the texture: it reaches nearly every glossy row), after PreviewBake.update and radiance:
   - baseline, the CPU's texture: glossy.draw_inputs(previous=...) (the incremental native
     write) then PreviewRenderer.set_glossy, which uploads the whole texture;
-  - the GPU's interpolation: glossy.draw_nodes(previous=...) (the nodes, cells and stiff
+  - the GPU's interpolation: glossy_nodes.draw_nodes(previous=...) (the nodes, cells and stiff
     corrections) then set_glossy, which uploads those and runs the compute pass.
 Each stage is timed (the GL ones with a glFinish), medians over the edits, with the ratio
 of the two ways and the bytes each uploads per edit. On llvmpipe the pass runs on the CPU's
@@ -27,6 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from shgrad_addon.core import glossy, plan_scene  # noqa: E402
+from shgrad_addon.core import glossy_nodes  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake  # noqa: E402
 from shgrad_addon.core.demo_scene import receiver_triangles, stained_glass  # noqa: E402
 from shgrad_addon.core.receivers import Receivers  # noqa: E402
@@ -64,7 +65,7 @@ def main():
     bake = PreviewBake.build(plan, sc.lights, rec)
     rad = np.empty((len(rec), 3))
     bake.radiance(rad)
-    cpu, gpu_in = glossy.draw_inputs(bake), glossy.draw_nodes(bake)
+    cpu, gpu_in = glossy.draw_inputs(bake), glossy_nodes.draw_nodes(bake)
     print(f"{len(rec)} receivers, {len(bake.glossy.index)} glossy at {cpu.order} bands, "
           f"{bake.grid.channel_blocks(1).shape[0]} grid nodes, {len(sc.lights)} lights", flush=True)
     times = {k: [] for k in ("texture", "texture upload", "nodes", "nodes upload + pass")}
@@ -86,7 +87,7 @@ def main():
             with headless.gl():
                 ctx.finish()
             t2 = time.perf_counter()
-            new_in = glossy.draw_nodes(bake, previous=gpu_in)
+            new_in = glossy_nodes.draw_nodes(bake, previous=gpu_in)
             t3 = time.perf_counter()
             sent.append(new_in.edit_nbytes(gpu_in))
             gpu_in = new_in

@@ -13,7 +13,7 @@ keeps its visibility during a drag (update(retrace=False), as the add-on does) a
 it when the drag stops (settle_visibility: visibility ends at the lights), timed apart; the
 full one is exact at every step (re-traced where a light moved). With glossy receivers, each
 incremental edit also makes the inputs of the GPU's own interpolation of the glossy
-coefficients (glossy.draw_nodes: what the overlay does on a hardware GPU instead of the
+coefficients (glossy_nodes.draw_nodes: what the overlay does on a hardware GPU instead of the
 glossy texture), timed on its own: an edit on that path costs update + radiance + it on
 the CPU, plus the GPU's pass (bench/bench_glossy_gpu.py times the GPU side).
 
@@ -33,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import dataclasses  # noqa: E402
 
 from shgrad_addon.core import glossy, plan_scene  # noqa: E402
+from shgrad_addon.core import glossy_nodes  # noqa: E402
 from shgrad_addon.core.receivers import Receivers  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake, ShadowInputs, shadowed_transfer  # noqa: E402
 from shgrad_addon.core.demo_scene import receiver_triangles, stained_glass  # noqa: E402
@@ -119,7 +120,7 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
         o_inc = out if shadows is not None else inc.radiance()
         o_full = full.radiance()
         g_inc, g_full = glossy.draw_inputs(inc), glossy.draw_inputs(full)   # (None: no glossy receiver)
-        n_inc = glossy.draw_nodes(inc)
+        n_inc = glossy_nodes.draw_nodes(inc)
         t_inc, t_full, errs, share, kinds, stages, t_nodes, sent = [], [], [], [], [], [], [], []
         settles, settled = [], []   # (seconds, receivers whose rows changed) per settle; drags' last steps
         seq = list(drag_sequence(sc.lights, np.random.default_rng(11), edits, kinds))
@@ -138,7 +139,7 @@ def edit_sequence(sc, plan, rec, sh, cache, bake, out, edits):
             stages.append((t1 - t, t2 - t1, t + t_inc[-1] - t2))
             if n_inc is not None:   # the GPU path's per-edit CPU work, instead of the texture
                 t3 = time.perf_counter()
-                n_new = glossy.draw_nodes(inc, previous=n_inc)
+                n_new = glossy_nodes.draw_nodes(inc, previous=n_inc)
                 t_nodes.append(time.perf_counter() - t3)
                 sent.append(n_new.edit_nbytes(n_inc))
                 n_inc = n_new

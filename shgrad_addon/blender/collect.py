@@ -193,7 +193,7 @@ def emissive_objects(scene) -> set:
             and any(mats.surface(m, ob.name).emits for m in slot_materials(ob))}
 
 
-class _Collector:
+class SceneCollector:
     def __init__(self, depsgraph, tolerance, want_receivers):
         self.dg = depsgraph
         self.tol = tolerance
@@ -559,7 +559,7 @@ def collect_lights(depsgraph, *, polygon_tolerance: float = 1e-3):
     """Lights only (for live updates): (lights, light_owner, light_objects, left_out, notes, light_seen).
 
     Meshes whose materials cannot emit are not converted at all."""
-    c = _Collector(depsgraph, polygon_tolerance, want_receivers=False)
+    c = SceneCollector(depsgraph, polygon_tolerance, want_receivers=False)
     c.render_worlds = False     # (live updates: the bake rendered the world's map; a changed one waits)
     c.run()
     ls, owner, seen = c.lightset()
@@ -570,7 +570,7 @@ def collect_scene(depsgraph, *, polygon_tolerance: float = 1e-3, render_worlds: 
     """The evaluated scene as lights and receivers (see the module docstring for every convention).
     render_worlds=False (inside depsgraph or undo handlers, which must not render): a world whose
     map is not cached is left out, and world_probe.wanted says which (handlers render it later)."""
-    c = _Collector(depsgraph, polygon_tolerance, want_receivers=True)
+    c = SceneCollector(depsgraph, polygon_tolerance, want_receivers=True)
     c.render_worlds = render_worlds
     c.run()
     ls, owner, seen = c.lightset()

@@ -7,7 +7,7 @@ each visible object of the depsgraph has an entry (its polygons' vertices,
 counts, radiance and sidedness, its left_out reasons and notes), keyed by the
 original object's pointer so that a rename is an update and not a new object.
 An edit re-collects only the entries it touches, through the same
-_Collector.collect_object the full walk uses (so a patched entry is bit for
+SceneCollector.collect_object the full walk uses (so a patched entry is bit for
 bit what a full collect gives), and the LightSet is rebuilt from the cached
 flat arrays (spliced in place when sizes are unchanged, else concatenated).
 
@@ -122,7 +122,7 @@ class LightCache:
     # ---------------------------------------------------------------- walks
 
     def _collector(self, depsgraph):
-        return _collect._Collector(depsgraph, self.tol, want_receivers=False)
+        return _collect.SceneCollector(depsgraph, self.tol, want_receivers=False)
 
     def _collect_entry(self, c, orig, obj, M, name, base=None) -> _Entry:
         """Runs collect_object for one object into a fresh entry (the collector's

@@ -11,7 +11,7 @@ gives the sources); this module only declares its interface to Blender.
 Scenes with glossy receivers draw with the shader's glossy variant: normals and
 per-vertex glossy indices (per bake), the coefficient texture and the lobe
 table. On a hardware GPU the coefficient texture is written by the GPU itself:
-core.glossy.draw_nodes gives the grid's nodes (a few MB per light edit) and a
+core.glossy_nodes.draw_nodes gives the grid's nodes (a few MB per light edit) and a
 compute pass (shaders/glossy_interp.glsl) interpolates them into the texture,
 which otherwise (core.glossy.draw_inputs) the CPU fills and uploads whole at
 every edit (227 MiB at 391 k glossy vertices). On a software renderer (Mesa's
@@ -26,7 +26,7 @@ import bpy
 import gpu
 import numpy as np
 
-from ..core.glossy import GlossyNodes
+from ..core.glossy_nodes import GlossyNodes
 from ..render import glsl
 from ..render.faces import culled_first, culled_vertices, drawn_radiance, emitter_mesh
 from . import state
@@ -382,6 +382,7 @@ def _glossy_for(key: str, preview):
     """The GlossyDraw of the preview's current radiance version (None without glossy receivers),
     made by the core only when the radiance changed since the last draw."""
     from ..core import glossy
+    from ..core import glossy_nodes
 
     entry = _cache.get(key)
     bake = getattr(preview, "bake", None)
@@ -391,8 +392,8 @@ def _glossy_for(key: str, preview):
             and entry.geometry_version == preview.geometry_version:
         return entry.glossy
     previous = entry.glossy if entry is not None and entry.geometry_version == preview.geometry_version else None
-    make = glossy.draw_nodes if interpolates_on_gpu() else glossy.draw_inputs
-    kind = glossy.GlossyNodes if make is glossy.draw_nodes else glossy.GlossyDraw
+    make = glossy_nodes.draw_nodes if interpolates_on_gpu() else glossy.draw_inputs
+    kind = glossy_nodes.GlossyNodes if make is glossy_nodes.draw_nodes else glossy.GlossyDraw
     return make(bake, previous=previous if isinstance(previous, kind) else None)
 
 

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import glossy as _glossy
+from . import glossy_materials
 from .bake_glossy import GlossyRows
 from .bake_shadows import BakeShadows, ShadowInputs, shadowed_transfer
 from .cells import CellOrder
@@ -93,7 +94,7 @@ class PreviewBake:
         bake = cls(plan, receivers, lights, grid, method, plan_lights=lights)
         # diffuse albedo: the receivers' own, except where a glossy material takes part of it
         # (Principled metallic, Glossy BSDF): see core/glossy.py
-        f0, f90, f0d, bake.diffuse_albedo = _glossy.material_weights(receivers)
+        f0, f90, f0d, bake.diffuse_albedo = glossy_materials.material_weights(receivers)
         bake.cells = CellOrder.of(receivers.positions, receivers.normals, bake.diffuse_albedo, plan.lo,
                                   plan.spacing, plan.shape)
         bake.glossy = GlossyRows(bake, f0, f90, f0d)

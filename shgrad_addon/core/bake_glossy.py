@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import glossy as _glossy
+from . import glossy_materials
 from .grid import F32_ACCUMULATION_GAMMA, cell_of_points
 from . import incremental as policy
 from .incremental import FollowedOutput, SettlePolicy, ShadeReport, Writer, runs, settle
@@ -37,7 +38,7 @@ class GlossyRows:
         rec, order = bake.receivers, bake.cells.order
         self._bake = bake
         chosen = np.zeros(len(rec), bool)
-        chosen[_glossy.glossy_indices(rec)] = True
+        chosen[glossy_materials.glossy_indices(rec)] = True
         self.index = order[chosen[order]]
         self.row = np.full(len(rec), -1, dtype=np.int64)   # receiver -> glossy row, -1: not glossy
         self.row[self.index] = np.arange(len(self.index))

@@ -105,7 +105,6 @@ WINDOWS = ("none", "hanning", "lanczos")
 DEFAULT_WINDOW = "none"       # see the report: windowing did not lower the error against Cycles
 MIN_ALBEDO = 1e-4             # E below this (never in the table) is taken as this in the multiscatter gain
 
-BSDF_DIFFUSE, BSDF_PRINCIPLED, BSDF_GLOSSY = 0, 1, 2
 
 
 @lru_cache(maxsize=1)
@@ -250,127 +249,6 @@ def order_for(roughness: float, tolerance: float, max_order: int = MAX_GLOSSY_OR
     return max_order
 
 
-# ----------------------------------------------------------------------- materials
-
-def is_glossy(receivers) -> bool:
-    return getattr(receivers, "bsdf", None) is not None and bool(np.any(receivers.bsdf != BSDF_DIFFUSE))
-
-
-def material_weights(receivers):
-    """Per receiver: (F0 (M, 3), F90 (M, 3), F0_d (M,), diffuse albedo (M, 3)) as the module
-    docstring derives them; receivers without glossy fields get zeros and their albedo."""
-    M = len(receivers)
-    f0 = np.zeros((M, 3))
-    f90 = np.zeros((M, 3))
-    f0d = np.zeros(M)
-    albedo = np.array(receivers.albedo, dtype=np.float64, copy=True)
-    if not is_glossy(receivers):
-        return f0, f90, f0d, albedo
-    kind = np.asarray(receivers.bsdf)
-    colour = _field(receivers, "specular_colour", (M, 3), 0.0)
-    metallic = np.clip(_field(receivers, "metallic", (M,), 0.0), 0.0, 1.0)
-    level = np.maximum(_field(receivers, "specular_level", (M,), 0.5), 0.0)
-    ior = np.maximum(_field(receivers, "ior", (M,), 1.5), 1.0)
-    gl = kind == BSDF_GLOSSY
-    f0[gl] = colour[gl]
-    f90[gl] = colour[gl]
-    albedo[gl] = 0.0
-    # Every Principled surface has its dielectric layer, as Cycles renders it (the default
-    # material included: a ~4 % highlight, and the diffuse dimmed by the layer's albedo);
-    # Specular IOR Level 0 and no metal leave it diffuse (F0 = F90 = 0).
-    pr = kind == BSDF_PRINCIPLED
-    d, d90 = dielectric_schlick(ior, level)
-    # Specular Tint colours the dielectric's reflection at normal incidence (its grazing
-    # reflection stays white); the diffuse is dimmed by the tinted layer's luminance
-    tint = np.clip(_field(receivers, "specular_tint", (M, 3), 1.0), 0.0, 1.0)
-    m = metallic[:, None]
-    f0[pr] = (m * colour + (1 - m) * d[:, None] * tint)[pr]
-    f90[pr] = (m * metal_f90(colour, tint) + (1 - m) * d90[:, None])[pr]
-    f0d[pr] = (d * (tint @ np.array([0.2126, 0.7152, 0.0722])))[pr]
-    albedo[pr] = ((1 - m) * albedo)[pr]
-    return f0, f90, f0d, albedo
-
-
-F82_COSINE = 1.0 / 7.0     # the angle (about 82 degrees) where Cycles' metal Fresnel takes Specular Tint
-
-
-def dielectric_fresnel_average(ior) -> np.ndarray:
-    """2 int_0^1 F(mu) mu dmu of the exact dielectric Fresnel reflectance (unpolarised, from
-    outside, relative IOR `ior` >= 1), by 64-point Gauss-Legendre in mu (per unique IOR)."""
-    ior = np.asarray(ior, np.float64)
-    values, inverse = np.unique(ior.reshape(-1), return_inverse=True)
-    x, w = np.polynomial.legendre.leggauss(64)
-    mu = (x + 1.0) / 2.0
-    n = values[:, None]
-    cos_t = np.sqrt(np.maximum(1.0 - (1.0 - mu * mu) / (n * n), 0.0))
-    rs = (mu - n * cos_t) / (mu + n * cos_t)
-    rp = (n * mu - cos_t) / (n * mu + cos_t)
-    average = np.sum(w * mu * 0.5 * (rs * rs + rp * rp), axis=1)   # (the weights sum to 2: dmu = dx / 2)
-    return average[inverse].reshape(ior.shape)
-
-
-def dielectric_schlick(ior, specular_level) -> tuple[np.ndarray, np.ndarray]:
-    """(F0_d, F90_d) of the Principled dielectric layer (module docstring): the Schlick curve
-    with the hemispherical albedo of the exact Fresnel curve Cycles gives it, that of the IOR
-    whose normal reflectance is F0 = F0(ior) * 2 * Specular IOR Level."""
-    ior = np.maximum(np.asarray(ior, np.float64), 1.0)
-    f0 = np.minimum(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * np.maximum(np.asarray(specular_level, np.float64),
-                                                                       0.0), 1.0)
-    f90 = np.minimum(1.0, 50.0 * f0)
-    root = np.sqrt(np.minimum(f0, 1.0 - 1e-12))
-    fss = dielectric_fresnel_average((1.0 + root) / (1.0 - root))   # the IOR of that F0
-    return np.where(f0 > 0, np.clip((fss - f90 / 21.0) * 21.0 / 20.0, 0.0, 1.0), 0.0), f90
-
-
-def metal_f90(f0, tint) -> np.ndarray:
-    """The Schlick F90 (..., 3) standing for Cycles' F82-tint metal Fresnel with base colour f0 and
-    Specular Tint `tint` (module docstring): 1 - b/6, clamped at 0, b = Schlick(f0, 1/7) (1 - tint)
-    / (mu (1 - mu)^6) at mu = 1/7."""
-    f0 = np.clip(np.asarray(f0, np.float64), 0.0, 1.0)
-    tint = np.clip(np.asarray(tint, np.float64), 0.0, 1.0)
-    mu = F82_COSINE
-    schlick = f0 + (1.0 - f0) * (1.0 - mu) ** 5
-    b = schlick * (1.0 - tint) / (mu * (1.0 - mu) ** 6)
-    return np.maximum(1.0 - b / 6.0, 0.0)
-
-
-def glossy_indices(receivers) -> np.ndarray:
-    """Receivers that reflect a specular lobe (some F0 or F90 above zero)."""
-    if not is_glossy(receivers):
-        return np.zeros(0, dtype=np.int64)
-    f0, f90, _, _ = material_weights(receivers)
-    return np.flatnonzero(np.any(f0 > 0, axis=1) | np.any(f90 > 0, axis=1))
-
-
-MATERIAL_KINDS = ("diffuse", "dielectric", "metal")
-
-
-def material_kinds(receivers) -> np.ndarray:
-    """(M,) int8 index into MATERIAL_KINDS of what each receiver's material is as the preview
-    shades it: metal (a Glossy BSDF, or Principled with Metallic >= 0.5), dielectric (the
-    rest that reflect a specular lobe: every Principled's layer with some Specular IOR Level),
-    diffuse (no lobe). What an error breakdown by material kind groups pixels by."""
-    M = len(receivers)
-    out = np.zeros(M, np.int8)
-    if not is_glossy(receivers):
-        return out
-    glossy = np.zeros(M, bool)
-    glossy[glossy_indices(receivers)] = True
-    kind = np.asarray(receivers.bsdf)
-    metallic = _field(receivers, "metallic", (M,), 0.0)
-    metal = glossy & ((kind == BSDF_GLOSSY) | ((kind == BSDF_PRINCIPLED) & (metallic >= 0.5)))
-    out[glossy] = 1
-    out[metal] = 2
-    return out
-
-
-def _field(receivers, name, shape, default):
-    v = getattr(receivers, name, None)
-    if v is None:
-        return np.full(shape, default, dtype=np.float64)
-    return np.broadcast_to(np.asarray(v, dtype=np.float64), shape)
-
-
 # ----------------------------------------------------------------------- shading (numpy twin)
 
 def view_directions(positions, view_origin) -> np.ndarray:
@@ -460,7 +338,7 @@ def coefficient_layout(order: int) -> dict:
                 n_coeffs=order * order)
 
 
-def _write_header(out, G, per, roughness, f0, f90, f0d, visibility=None, order: int = 0, fms=None):
+def write_header(out, G, per, roughness, f0, f90, f0d, visibility=None, order: int = 0, fms=None):
     """The per-bake parts of each record of `per` texels: header texels first, the visibility
     rows (zero when None: unshadowed) last."""
     block = out.reshape(-1, 4)[:G * per].reshape(G, per, 4)
@@ -495,7 +373,7 @@ def pack_texture(coeffs, roughness, f0, f90, f0d, out: np.ndarray | None = None,
     shape = texture_shape(G, N)
     if out is None or out.shape != shape or out.dtype != np.float32:
         out = np.zeros(shape, np.float32)
-    _write_header(out, G, per, roughness, f0, f90, f0d, visibility, N, fms)
+    write_header(out, G, per, roughness, f0, f90, f0d, visibility, N, fms)
     block = out.reshape(-1, 4)[:G * per].reshape(G, per, 4)
     chan = np.zeros((G, 3, quads * 4), np.float32)
     chan[:, :, :NN] = np.transpose(coeffs, (0, 2, 1))
@@ -565,7 +443,7 @@ def draw_order(bake, order: int | None) -> int:
     return int(min(N, bake.plan.order, MAX_GLOSSY_ORDER))
 
 
-def _per_vertex(bake, N: int, texture: np.ndarray, per: int | None = None):
+def per_vertex_draw(bake, N: int, texture: np.ndarray, per: int | None = None):
     """The per-bake parts of a glossy drawing: normals and glossy indices per drawn vertex, and
     the headers and visibility rows written into `texture`, records of `per` texels (default
     texels_per_vertex(N): the drawn texture's)."""
@@ -573,7 +451,7 @@ def _per_vertex(bake, N: int, texture: np.ndarray, per: int | None = None):
     normals = np.ascontiguousarray(bake.receivers.normals, dtype=np.float32)
     index = np.full(len(bake.receivers), -1, dtype=np.int32)
     index[gi] = np.arange(len(gi), dtype=np.int32)
-    _write_header(texture, len(gi), per or texels_per_vertex(N), m["roughness"], m["f0"], m["f90"], m["f0d"],
+    write_header(texture, len(gi), per or texels_per_vertex(N), m["roughness"], m["f0"], m["f90"], m["f0d"],
                   bake.glossy_visibility_rows(N), N, m["fms"])
     return normals, index
 
@@ -602,7 +480,7 @@ def draw_inputs(bake, *, order: int | None = None, window_kind: str = DEFAULT_WI
     if same_bake:
         normals, index = previous.normals, previous.gloss_index
     else:
-        normals, index = _per_vertex(bake, N, tex)
+        normals, index = per_vertex_draw(bake, N, tex)
     # the same bake's texture again (a light edit): only the rows of the cells it changed enough
     bake.glossy_coefficients_f32(tex.reshape(-1), **coefficient_layout(N), incremental=same_bake)
     return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, source=bake.glossy.token,
@@ -641,132 +519,3 @@ def draw_from_arrays(normals, receivers, coefficients, roughness, f0, f90, f0d, 
                        np.asarray(f90, np.float32), np.asarray(f0d, np.float32),
                        visibility=np.asarray(visibility, np.float32), fms=np.asarray(fms, np.float32))
     return GlossyDraw(normals, index, tex, table_texture(N, window_kind), N, window=window_kind)
-
-
-# ------------------------------------------------- the coefficients interpolated on the GPU instead
-
-# The GPU pass sums in float32: each written coefficient vector is within this factor times its
-# cell's corner magnitude (SHGrid.float32_magnitude_per_cell, plus the correction's norm where a
-# stiff correction is added) of the float64 coefficients. Why: 64 products of a weight (itself
-# made from t in a few float32 operations, relative error <= 8u) and a node value, summed in
-# float32, then one addition and the correction's rounding: gamma_80 (u = 2^-24) with room for
-# drivers that contract multiply-adds differently (each contraction only removes a rounding).
-GPU_INTERP_GAMMA = 80 * 2.0 ** -24 / (1 - 80 * 2.0 ** -24)
-
-
-@dataclass
-class GlossyNodes:
-    """What the glossy shader variant needs when the GPU interpolates the glossy coefficients
-    itself (render/shaders/glossy_interp.glsl, a compute pass per light edit, then the same
-    draw as a GlossyDraw's): a light edit uploads `nodes`, `cells` and `corrections`, a few
-    MB, where a GlossyDraw uploads its whole per-vertex texture (227 MiB at 391 k glossy
-    vertices, N = 6), and the CPU does no per-vertex work for it.
-
-    Per bake (the same objects while `source` stays): normals, gloss_index (as GlossyDraw);
-    statics: per glossy row its header texels then its visibility rows (HEADER_TEXELS + quads
-    texels), which the pass copies into the drawn texture (texture_shape, made on the GPU:
-    the host never holds it); points: per glossy row (t.xyz, cell). Per edit: cells (3 texels
-    per cell: corner slots 0-3, 4-7, (first correction row or -1, first glossy row, 0, 0)) and
-    corrections (3 quads texels per corrected row), both the previous draw's same arrays while
-    no stiff correction changes (most edits: the drawing paths then upload only the nodes);
-    nodes (node s, block b, coefficient texel k at texel (s * blocks + b) * 3 quads + k).
-    rows: G; blocks: node blocks the bake's method reads; spacing: the grid's cell size. All
-    texel arrays TEXTURE_WIDTH wide."""
-    normals: np.ndarray
-    gloss_index: np.ndarray
-    statics: np.ndarray
-    texture_shape: tuple
-    points: np.ndarray
-    cells: np.ndarray
-    nodes: np.ndarray
-    corrections: np.ndarray
-    table: np.ndarray
-    order: int
-    rows: int
-    blocks: int
-    spacing: tuple
-    source: object = None
-    corrections_version: int = -1   # the bake's glossy_correction_version that cells and corrections are of
-
-    def edit_nbytes(self, previous: "GlossyNodes | None" = None) -> int:
-        """What a light edit uploads: the nodes, and cells and corrections unless they are the
-        same arrays as `previous`'s (no stiff correction changed)."""
-        same = previous is not None and previous.corrections is self.corrections
-        return int(self.nodes.nbytes + (0 if same else self.cells.nbytes + self.corrections.nbytes))
-
-    @property
-    def texture_nbytes(self) -> int:
-        """The drawn texture's size on the GPU (what a GlossyDraw uploads at every edit)."""
-        return int(np.prod(self.texture_shape)) * 4
-
-    @property
-    def nbytes(self) -> int:
-        """What the host holds."""
-        return int(self.normals.nbytes + self.gloss_index.nbytes + self.statics.nbytes + self.points.nbytes
-                   + self.table.nbytes + self.edit_nbytes())
-
-
-def _texels(count: int, what: str) -> np.ndarray:
-    """A zeroed (H, TEXTURE_WIDTH, 4) float32 array holding at least `count` texels (one row at
-    least); InvalidInputError naming `what` past MAX_TEXTURE_ROWS rows."""
-    rows = max(1, -(-int(count) // TEXTURE_WIDTH))
-    if rows > MAX_TEXTURE_ROWS:
-        from .errors import InvalidInputError
-
-        raise InvalidInputError(f"the glossy {what} need {rows} texture rows (at most {MAX_TEXTURE_ROWS}): "
-                                f"lower the order or the grid's resolution")
-    return np.zeros((rows, TEXTURE_WIDTH, 4), np.float32)
-
-
-def _quad_rows(out: np.ndarray, rows: int, quads: int) -> np.ndarray:
-    """out's first rows x 3 quads texels as (rows, 3, 4 quads) floats: [row][channel][coefficient]."""
-    return out.reshape(-1)[:rows * 12 * quads].reshape(rows, 3, 4 * quads)
-
-
-def draw_nodes(bake, *, order: int | None = None, window_kind: str = DEFAULT_WINDOW,
-               previous: GlossyNodes | None = None) -> GlossyNodes | None:
-    """GlossyNodes for a PreviewBake (None when it has no glossy receiver), `order` as in
-    draw_inputs. What the GPU pass writes from them is glossy_coefficients()[:, :N*N] (the
-    grid's interpolation plus the stiff corrections), each coefficient vector within
-    GPU_INTERP_GAMMA x (its cell's magnitude + its correction's norm) of it. `previous` (of the same bake and order):
-    its per-bake arrays are reused, so a light edit makes only the per-edit ones."""
-    from .grid import METHOD_BLOCKS
-
-    gi = bake.glossy.index
-    if len(gi) == 0:
-        return None
-    N = draw_order(bake, order)
-    G, nn, quads = len(gi), N * N, (N * N + 3) // 4
-    same = previous is not None and previous.source is bake.glossy.token and previous.order == N
-    shape = texture_shape(G, N)
-    if same:
-        normals, index, statics, points = previous.normals, previous.gloss_index, previous.statics, previous.points
-    else:
-        statics = _texels(G * (HEADER_TEXELS + quads), "rows' headers")
-        normals, index = _per_vertex(bake, N, statics, HEADER_TEXELS + quads)
-        points = _texels(G, "rows' points")
-        points.reshape(-1, 4)[:G] = bake.glossy_interp_points()
-    version = bake.corrections.glossy_version
-    if same and previous.corrections_version == version:
-        cells, corrections = previous.cells, previous.corrections   # no stiff correction changed
-    else:
-        corners, first_fix, first_row, runs = bake.glossy_interp_cells()
-        C = len(corners)
-        cells = _texels(3 * C, "cells")
-        per_cell = cells.reshape(-1)[:12 * C].reshape(C, 12)
-        per_cell[:, :8] = corners
-        per_cell[:, 8], per_cell[:, 9] = first_fix, first_row
-        R = int((runs[:, 1] - runs[:, 0]).sum())
-        corrections = _texels(3 * quads * R, "corrections")
-        fixes, at = _quad_rows(corrections, R, quads), 0
-        for a, b in runs.tolist():   # slices, not a gather: a few runs of consecutive cells
-            fixes[at:at + b - a, :, :nn] = np.transpose(bake.corrections.glossy_correction[a:b, :nn], (0, 2, 1))
-            at += b - a
-    blocks = METHOD_BLOCKS[bake.method]
-    src = bake.grid.channel_blocks(blocks)                     # (K, blocks, 3, N*N) float64
-    K = src.shape[0]
-    nodes = _texels(K * blocks * 3 * quads, "grid nodes")
-    _quad_rows(nodes, K * blocks, quads).reshape(K, blocks, 3, 4 * quads)[..., :nn] = src[..., :nn]
-    return GlossyNodes(normals, index, statics, shape, points, cells, nodes, corrections,
-                       table_texture(N, window_kind), N, G, blocks, tuple(float(x) for x in bake.grid.spacing),
-                       source=bake.glossy.token, corrections_version=version)

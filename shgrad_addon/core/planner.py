@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import glossy as _glossy
+from . import glossy_materials
 from .errors import InvalidInputError
 from .grid import cell_of_points, flat_cell_index
 from .lights import LightSet, light_geometry, polygon_geometry
@@ -222,7 +223,7 @@ def _glossy_bands(active: LightSet, receivers, tolerance, order, N, max_memory, 
     within the tolerance), capped by the shader's limit and by the memory the per-vertex
     coefficients of the glossy receivers may take (half the budget). raised_to: the grid's
     order when the lobes need more than the diffuse order (0: they do not)."""
-    g_idx = _glossy.glossy_indices(receivers)
+    g_idx = glossy_materials.glossy_indices(receivers)
     out = dict(receivers=len(g_idx), order=0, beyond=0.0, raised_to=0, sharp=0.0)
     if not (len(g_idx) and active.light_count):
         return out

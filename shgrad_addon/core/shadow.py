@@ -28,7 +28,7 @@ from . import _native
 from ._arrays import real_array, xyz_array
 from .errors import InvalidInputError, InvalidTypeError
 from .light_surfaces import LightSurfaces
-from .lights import LightSet, polygon_geometry
+from .lights import LightSet
 
 MAX_RAYS = 1 << 20
 
@@ -314,6 +314,11 @@ class ShadowedTransferCache:
 
     def _settings(self):
         return (self.order, self.rays, self.seed, self.offset_scale)
+
+    @property
+    def traced_for(self):
+        """(digest of the geometry, settings) the rows were traced for; None before any trace."""
+        return self._key
 
     def compute(self, vertices, triangles, positions, normals, objects: dict | None = None, *,
                 lights: LightSet | None = None, job=None, threads: int | None = None) -> np.ndarray:

@@ -136,7 +136,7 @@ def glossy_interp_groups(rows: int, order: int) -> tuple[int, int, int]:
 
 
 def glossy_interp_uniform_values(nodes) -> dict:
-    """The pass's uniform values (GLOSSY_INTERP_UNIFORMS) for a core.glossy.GlossyNodes."""
+    """The pass's uniform values (GLOSSY_INTERP_UNIFORMS) for a core.glossy_nodes.GlossyNodes."""
     return dict(grid_spacing=tuple(float(x) for x in nodes.spacing), glossy_rows=int(nodes.rows),
                 glossy_order=int(nodes.order), glossy_blocks=int(nodes.blocks))
 

@@ -271,7 +271,7 @@ class PreviewRenderer:
         uploaded whole; with GlossyNodes the texture is made on the GPU and each call uploads
         the nodes and runs the interpolation pass (glossy_interp.glsl) into it (the headers and
         visibility rows go up once per bake), which needs OpenGL 4.3."""
-        from ..core.glossy import GlossyNodes
+        from ..core.glossy_nodes import GlossyNodes
 
         if glossy is None:
             self._release_glossy()

@@ -59,7 +59,7 @@ def measure(roughness):
     P = render_preview(cam, col.receivers.positions, col.receiver_triangles, rad, glossy=gd, samples=2)
     # the same bake's lobe without the occlusion: zero visibility rows (s = 1) in a copy of the texture
     tex = gd.texture.copy()
-    glossy._write_header(tex, len(bake.glossy.index), glossy.texels_per_vertex(gd.order),
+    glossy.write_header(tex, len(bake.glossy.index), glossy.texels_per_vertex(gd.order),
                          bake.glossy.material["roughness"], bake.glossy.material["f0"],
                          bake.glossy.material["f90"], bake.glossy.material["f0d"], None, gd.order)
     U = render_preview(cam, col.receivers.positions, col.receiver_triangles, rad,

@@ -158,7 +158,7 @@ def test_a_cancel_during_the_trace_keeps_the_previous_bake():
     bake, plan, rec, tris, objs, ls = shadowed_bake()
     before = bake.radiance().copy()
     cache = bake.shadow_cache
-    state = (cache.vectors, cache.message, cache._key)
+    state = (cache.vectors, cache.message, cache.traced_for)
     # new geometry with many receivers, so the trace is long enough to be caught in the middle
     fv, ft = grid(260, 1.0)
     rec2 = Receivers.from_arrays(np.r_[fv, rec.positions], np.r_[np.tile([0, 0, 1.0], (len(fv), 1)), rec.normals])
@@ -183,7 +183,7 @@ def test_a_cancel_during_the_trace_keeps_the_previous_bake():
         shadowed_transfer(plan2, rec2, sh2, cache, job=job)
     watcher.join()
     assert "progress" in seen, "the trace ended before it could be cancelled"
-    assert (cache.vectors, cache.message, cache._key) == state
+    assert (cache.vectors, cache.message, cache.traced_for) == state
     assert np.array_equal(bake.radiance(), before)
     # the cache still works for the old geometry: nothing re-traced
     again = PreviewBake.build(plan, ls, rec, shadows=ShadowInputs.from_receiver_mesh(rec, tris, objs),

@@ -10,6 +10,7 @@ import pytest
 
 from shgrad_addon.core import LightSet, plan_scene, sh_eval
 from shgrad_addon.core import glossy
+from shgrad_addon.core import glossy_materials  # noqa: E402
 from shgrad_addon.core.basis import sh_basis
 from shgrad_addon.core.bake import PreviewBake
 from shgrad_addon.core.receivers import Receivers
@@ -196,10 +197,10 @@ def test_plan_raises_the_order_for_glossy_and_says_when_a_lobe_is_too_sharp():
 def test_principled_and_glossy_weights():
     rec = _floor(n=1, bsdf=[1, 1, 2, 0], roughness=0.5, metallic=[1.0, 0.25, 0.0, 0.0],
                  specular_level=[0.5, 0.5, 0.5, 0.5], ior=1.5, specular_colour=[0.9, 0.5, 0.1])
-    f0, f90, f0d, albedo = glossy.material_weights(rec)
+    f0, f90, f0d, albedo = glossy_materials.material_weights(rec)
     # the dielectric's Schlick F0 for IOR 1.5 (0.0464, not 0.04: the curve of the exact Fresnel's
     # albedo, test_the_dielectric_schlick_curve_keeps_cycles_exact_fresnel_albedo)
-    D = float(glossy.dielectric_schlick(1.5, 0.5)[0])
+    D = float(glossy_materials.dielectric_schlick(1.5, 0.5)[0])
     np.testing.assert_allclose(f0[0], [0.9, 0.5, 0.1])          # metal: F0 = base colour
     np.testing.assert_allclose(f90[0], 1.0)
     np.testing.assert_allclose(albedo[0], 0.0)                  # no diffuse part
@@ -211,15 +212,15 @@ def test_principled_and_glossy_weights():
     # no metal: the dielectric layer alone (Cycles' default material), diffuse undimmed here
     # (the shader dims it by the layer's albedo); Specular IOR Level 0 leaves it diffuse
     plain = _floor(n=1, bsdf=1, metallic=0.0)
-    assert len(glossy.glossy_indices(plain)) == len(plain)
-    p_f0, p_f90, p_f0d, p_albedo = glossy.material_weights(plain)
+    assert len(glossy_materials.glossy_indices(plain)) == len(plain)
+    p_f0, p_f90, p_f0d, p_albedo = glossy_materials.material_weights(plain)
     np.testing.assert_allclose(p_f0, D)
     np.testing.assert_allclose(p_f90, 1.0)
     np.testing.assert_allclose(p_albedo, 0.8)
-    assert len(glossy.glossy_indices(_floor(n=1, bsdf=1, metallic=0.0, specular_level=0.0))) == 0
+    assert len(glossy_materials.glossy_indices(_floor(n=1, bsdf=1, metallic=0.0, specular_level=0.0))) == 0
     # Specular Tint colours the dielectric F0 (not its grazing F90); the diffuse dims by its luminance
     tinted = _floor(n=1, bsdf=1, metallic=0.0, specular_tint=[1.0, 0.5, 0.0])
-    t_f0, t_f90, t_f0d, _ = glossy.material_weights(tinted)
+    t_f0, t_f90, t_f0d, _ = glossy_materials.material_weights(tinted)
     np.testing.assert_allclose(t_f0, np.tile([D, D / 2, 0.0], (4, 1)))
     np.testing.assert_allclose(t_f90, 1.0)
     np.testing.assert_allclose(t_f0d, D * (0.2126 + 0.5 * 0.7152))
@@ -227,7 +228,7 @@ def test_principled_and_glossy_weights():
     np.testing.assert_allclose(f90[2], [0.9, 0.5, 0.1])
     np.testing.assert_allclose(albedo[2], 0.0)
     assert np.all(f0[3] == 0) and albedo[3, 0] == 0.8           # diffuse receiver
-    assert list(glossy.glossy_indices(rec)) == [0, 1, 2]
+    assert list(glossy_materials.glossy_indices(rec)) == [0, 1, 2]
 
 
 def _f82_tint_fresnel(mu, f0, tint):
@@ -245,7 +246,7 @@ def test_a_metals_specular_tint_keeps_cycles_hemispherical_albedo(f0, tint):
     cosine-weighted hemispherical average equals the F82 model's, by quadrature."""
     f0, tint = np.array(f0), np.array(tint)
     rec = _floor(n=1, bsdf=1, metallic=1.0, specular_colour=f0, specular_tint=tint)
-    _, f90, _, _ = glossy.material_weights(rec)
+    _, f90, _, _ = glossy_materials.material_weights(rec)
     mu, w = np.polynomial.legendre.leggauss(40)
     mu, w = 0.5 * (mu + 1), 0.5 * w
     want = (2 * w[:, None] * mu[:, None] * _f82_tint_fresnel(mu[:, None], f0, tint)).sum(0)
@@ -459,10 +460,10 @@ def test_the_dielectric_schlick_curve_keeps_cycles_exact_fresnel_albedo():
         f0 = ((ior - 1) / (ior + 1)) ** 2 * 2 * level
         eta = (1 + np.sqrt(f0)) / (1 - np.sqrt(f0))
         albedo = 2 * quad(lambda c: fresnel(c, eta) * c, 0, 1, limit=200)[0]
-        d, d90 = glossy.dielectric_schlick(np.array([ior]), np.array([level]))
+        d, d90 = glossy_materials.dielectric_schlick(np.array([ior]), np.array([level]))
         assert d90[0] == 1.0
         assert abs(d[0] + (d90[0] - d[0]) / 21 - albedo) < 1e-9, (ior, level)
         if (ior, level) == (1.5, 0.5):
             assert 0.046 < d[0] < 0.047 and abs(f0 - 0.04) < 1e-15
-    d, d90 = glossy.dielectric_schlick(np.array([1.5]), np.array([0.0]))
+    d, d90 = glossy_materials.dielectric_schlick(np.array([1.5]), np.array([0.0]))
     assert d[0] == 0 and d90[0] == 0                                   # Specular IOR Level 0: no reflection

@@ -257,13 +257,13 @@ def test_a_cancelled_compute_leaves_the_previous_vectors_and_state():
     v, t, p, n, objs = three_objects()
     cache = ShadowedTransferCache(order=3, rays=64)
     before = cache.compute(v, t, p, n, objs)
-    key, message = cache._key, cache.message
+    key, message = cache.traced_for, cache.message
     job = new_job()
     job.cancel()
     v2, t2, p2, n2, objs2 = three_objects(c_shift=(0.0, 1.0, 0.0))
     with pytest.raises(Cancelled):
         cache.compute(v2, t2, p2, n2, objs2, job=job)
-    assert cache.vectors is before and cache._key == key and cache.message == message
+    assert cache.vectors is before and cache.traced_for == key and cache.message == message
     # and the unchanged geometry is still served from the cache
     assert cache.compute(v, t, p, n, objs) is before
 

@@ -1,5 +1,5 @@
 """The glossy coefficients interpolated on the GPU (shaders/glossy_interp.glsl, run by the
-headless renderer from core.glossy.draw_nodes) against the native float64 interpolation with
+headless renderer from core.glossy_nodes.draw_nodes) against the native float64 interpolation with
 the stiff corrections (PreviewBake.glossy_coefficients), row by row, within the pass's stated
 float32 bound, for each interpolation method; before and after a light edit on the same
 renderer (the per-edit arrays go up, the per-bake ones stay); and the picture drawn from the
@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from shgrad_addon.core import LightSet, glossy, plan_scene
+from shgrad_addon.core import glossy_nodes  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake
 from shgrad_addon.core.receivers import Receivers
 from shgrad_addon.render.camera import Camera
@@ -103,7 +104,7 @@ def _bound(bake, N):
     corners = grid.cell_corner_slots(bake.cells.cell_of[bake.glossy.index])          # (G, 8)
     magnitude = node[corners].max(axis=1)                                      # (G, 3)
     fix = np.linalg.norm(bake.corrections.glossy_correction[:, :nn], axis=1)
-    return glossy.GPU_INTERP_GAMMA * (magnitude + fix)
+    return glossy_nodes.GPU_INTERP_GAMMA * (magnitude + fix)
 
 
 def _check_rows(tex, bake, N):
@@ -121,12 +122,12 @@ def test_the_gpu_pass_writes_the_float64_coefficients_within_its_bound_before_an
     pos, tris, bake = _bake(method)
     assert len(bake.corrections.glossy_rows()) > 0           # stiff cells' corrections are exercised
     assert bake.plan.order == 6
-    first = glossy.draw_nodes(bake, order=N)
+    first = glossy_nodes.draw_nodes(bake, order=N)
     frames = [(bake.radiance(), first)]
     wants = [bake.glossy_coefficients()[:, :N * N]]
     cpu = [glossy.draw_inputs(bake, order=N)]
     bake.update(_lights(0.35))
-    second = glossy.draw_nodes(bake, order=N, previous=first)
+    second = glossy_nodes.draw_nodes(bake, order=N, previous=first)
     # the per-bake arrays are the same objects (the renderer uploads them once)
     assert second.statics is first.statics and second.points is first.points and second.normals is first.normals
     frames.append((bake.radiance(), second))
@@ -160,12 +161,12 @@ def test_the_gpu_pass_is_checked_against_its_inputs():
 
     _, _, bake = _bake("hermite", order=5)
     old = glossy.MAX_TEXTURE_ROWS
-    rows = glossy.texture_shape(len(bake.glossy.index), glossy.draw_nodes(bake).order)[0]
-    assert glossy.draw_nodes(bake).nodes.shape[0] > rows
+    rows = glossy.texture_shape(len(bake.glossy.index), glossy_nodes.draw_nodes(bake).order)[0]
+    assert glossy_nodes.draw_nodes(bake).nodes.shape[0] > rows
     try:
         glossy.MAX_TEXTURE_ROWS = rows     # room for the per-vertex texture, not for the grid's nodes
         with pytest.raises(InvalidInputError, match="grid nodes"):
-            glossy.draw_nodes(bake)
+            glossy_nodes.draw_nodes(bake)
     finally:
         glossy.MAX_TEXTURE_ROWS = old
 
@@ -175,7 +176,7 @@ def test_cells_and_corrections_are_kept_only_while_no_stiff_correction_changes()
     cells and corrections (the drawing paths then upload only the nodes); one that does (the
     low light moved) makes new ones. Either way they equal a fresh draw's, bit for bit."""
     _, _, bake = _bake("hermite")
-    first = glossy.draw_nodes(bake)
+    first = glossy_nodes.draw_nodes(bake)
 
     def moved(low, high):
         V_low, V_high = V * 0.6 + [0.3 + low, -0.2, 0.45], V + [-1.0 + high, 1.2, 2.0]
@@ -184,8 +185,8 @@ def test_cells_and_corrections_are_kept_only_while_no_stiff_correction_changes()
     version = bake.corrections.glossy_version
     bake.update(moved(0.0, 0.3))
     assert bake.corrections.glossy_version == version        # the far light is stiff nowhere
-    kept = glossy.draw_nodes(bake, previous=first)
-    fresh = glossy.draw_nodes(bake)
+    kept = glossy_nodes.draw_nodes(bake, previous=first)
+    fresh = glossy_nodes.draw_nodes(bake)
     assert kept.cells is first.cells and kept.corrections is first.corrections
     assert kept.edit_nbytes(first) == kept.nodes.nbytes
     assert not np.array_equal(kept.nodes, first.nodes)
@@ -193,8 +194,8 @@ def test_cells_and_corrections_are_kept_only_while_no_stiff_correction_changes()
         assert np.array_equal(getattr(kept, name), getattr(fresh, name)), name
     bake.update(moved(0.35, 0.3))
     assert bake.corrections.glossy_version != version
-    again = glossy.draw_nodes(bake, previous=kept)
-    fresh = glossy.draw_nodes(bake)
+    again = glossy_nodes.draw_nodes(bake, previous=kept)
+    fresh = glossy_nodes.draw_nodes(bake)
     assert again.corrections is not kept.corrections and again.edit_nbytes(kept) > again.nodes.nbytes
     for name in ("cells", "corrections", "nodes"):
         assert np.array_equal(getattr(again, name), getattr(fresh, name)), name
