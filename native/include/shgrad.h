@@ -19,9 +19,21 @@
  *   - a one-sided light emits toward its right-hand (Newell) normal, i.e. on
  *     the side from which its vertices appear counter-clockwise.
  *
- * Precision: all inputs, outputs and internal arithmetic are IEEE double.
- * float32 loses every digit on small lights (MATH.md 7.1); double costs
- * about 2x in SIMD width on CPU, which we accept.
+ * Precision: the lights, points and grid nodes, the float64 outputs and the
+ * arithmetic that makes them are IEEE double: float32 loses every digit on
+ * small lights (MATH.md 7.1); double costs about 2x in SIMD width on CPU,
+ * which we accept. float32 appears in exactly these places:
+ *   - grid sampling's float32 outputs (SHG_OUT_COEFFS_F32,
+ *     SHG_OUT_COEFFS_F32_CHANGE) store float32, each value the float64 result
+ *     rounded once, unless the grid carries a float32 node copy
+ *     (shg_grid_desc.nodes_f32);
+ *   - with that copy, those outputs and SHG_OUT_RADIANCE_CHANGE accumulate in
+ *     float32 (trilinear and hermite, conditions per output), within
+ *     SHG_F32_ACCUMULATION_GAMMA and SHG_F32_CHANGE_GAMMA of the float64
+ *     results; the radiance they add to stays float64;
+ *   - occlusion (shg_scene, shg_occluded, shg_shadowed_transfer*): the BVH and
+ *     the ray-triangle tests are float32, relative to the scene's centre;
+ *     positions, transfer rows and everything else stay double.
  */
 #ifndef SHGRAD_H
 #define SHGRAD_H
@@ -211,7 +223,7 @@ shg_status shg_eval_nodes(const shg_lightset *lights, const double *points, size
  * 4 * block_stride, blocks as in nodes; channels j < n_fac of blocks 0..3 only), and nodes, stats and sq_norms get the RGB change,
  * channel c = sum_j mix[c * n_fac + j] x channel j. A light edit evaluates its changed
  * polygons so (a moved light: one factor, its colour), keeping the change aside at a
- * third of the size for shading it (shg_interp_fused_add_ranges) and spending a
+ * third of the size for shading it (shg_interp_sample, SHG_OUT_RADIANCE_CHANGE) and spending a
  * third of the per-node work of three channels.
  */
 shg_status shg_eval_nodes_factored(const shg_lightset *lights, const double *points, size_t n_points, int n_bands,
@@ -221,6 +233,35 @@ shg_status shg_eval_nodes_factored(const shg_lightset *lights, const double *poi
                                    shg_job *job);
 
 /* ------------------------------------------------------ grid sampling */
+
+/*
+ * A context for grid sampling (shg_interp_sample): the worker count, the SIMD
+ * path, the job of the calls made with it, and scratch memory those calls
+ * reuse (grown when a call needs more and kept until shg_context_destroy, so
+ * a call allocates nothing once the context has grown to its size). Opaque.
+ *
+ * Thread safety: a context is used by ONE calling thread at a time (the
+ * scratch and the job belong to the call in progress): give each thread that
+ * samples grids its own context. Different contexts may be used at the same
+ * time from different threads. The work of one call still runs on the
+ * context's n_threads workers.
+ */
+typedef struct shg_context shg_context;
+
+/*
+ * n_threads <= 0 means one per CPU. isa selects the SIMD path; SHG_ISA_AUTO
+ * is shg_isa_default(), read now (SHGRAD_ISA included). Fails with
+ * SHG_ERR_UNSUPPORTED_ISA when this CPU or build cannot run the path, and
+ * SHG_ERR_OUT_OF_MEMORY; *out is NULL then.
+ */
+shg_status shg_context_create(int n_threads, shg_isa isa, shg_context **out);
+void shg_context_destroy(shg_context *ctx); /* NULL: nothing */
+/* The job (progress, cancellation) of the calls made with ctx from now on, or
+ * NULL for none. The caller keeps the job alive while a call uses it. */
+void shg_context_set_job(shg_context *ctx, shg_job *job);
+shg_job *shg_context_job(const shg_context *ctx);
+int shg_context_threads(const shg_context *ctx); /* as given to shg_context_create */
+shg_isa shg_context_isa(const shg_context *ctx); /* the path chosen (never SHG_ISA_AUTO) */
 
 typedef enum shg_interp_method {
     SHG_INTERP_TRILINEAR = 0, /* values only, 8 corners */
@@ -240,6 +281,9 @@ typedef enum shg_interp_method {
  * path keep a point's accumulators in registers):
  *   block 0 the value, 1..3 d/dx, d/dy, d/dz, and with blocks == 8 also
  *   4..7 the cross-derivatives d2/dxdy, d2/dxdz, d2/dydz, d3/dxdydz.
+ * A grid whose channels are colour factors (a light edit's change,
+ * shg_eval_nodes_factored's fac_nodes) has the same layout; the change outputs
+ * below read its first n_mix channels only.
  */
 typedef struct shg_grid_desc {
     double lo[3];
@@ -254,164 +298,252 @@ typedef struct shg_grid_desc {
     /* Optional (NULL: none): a float32 copy of the value and gradient blocks,
      * n_nodes * min(blocks, 4) * block_stride_f32 floats in the same layout,
      * block_stride_f32 a multiple of SHG_F32_BLOCK_ALIGN holding every value
-     * the call reads. Only the float32 coefficient outputs (shg_interp_coeffs_f32*)
-     * read it, for trilinear and hermite (hermite_fd keeps float64): they then
-     * accumulate in float32, twice the lanes per instruction. Each channel's
-     * written coefficient vector (the first n_coeffs) is then within
-     * SHG_F32_ACCUMULATION_GAMMA * max over the cell's corners of
-     * (|value| + sum over axes of spacing/3 * |d/d axis|) (trilinear: |value|;
-     * 2-norms over those coefficients) of the float64 one; change outputs
-     * (n_mix = 1 only: more factors keep float64) likewise, in addition to their
-     * one rounding of the sum. The float64 path's bits stay as documented. */
+     * the call reads. Read only by the outputs SHG_OUT_COEFFS_F32,
+     * SHG_OUT_COEFFS_F32_CHANGE and SHG_OUT_RADIANCE_CHANGE, under the
+     * conditions their doc blocks give, which then accumulate in float32
+     * (twice the lanes per instruction) within the bounds below; every other
+     * output ignores it, and the float64 results keep their bits. */
     const float *nodes_f32;
     size_t block_stride_f32;
 } shg_grid_desc;
 
 /* float32 node copies: block strides in multiples of this many floats (one
  * AVX-512 vector), and the bound of their accumulation error relative to the
- * corner magnitude above: 40 roundings of 2^-24 (32 multiply-adds of the eight
- * corners' four blocks, the copy, the weight, the mix), gamma_40 = 40u/(1-40u). */
+ * corner magnitude (SHG_OUT_COEFFS_F32): 40 roundings of 2^-24 (32
+ * multiply-adds of the eight corners' four blocks, the copy, the weight, the
+ * mix), gamma_40 = 40u/(1-40u). */
 #define SHG_F32_BLOCK_ALIGN 16
 #define SHG_F32_ACCUMULATION_GAMMA 2.3841915e-06
-/* ... and of the float32 change added to fused radiance (shg_interp_fused_add_ranges):
+/* ... and of the float32 change added to fused radiance (SHG_OUT_RADIANCE_CHANGE):
  * the weight, transfer and node roundings and the 25 + 32 multiply-adds of N <= 16
  * bands' active coefficients stay below gamma_(256 + 32 + 8), rounded up. */
 #define SHG_F32_CHANGE_GAMMA 1.7644e-05
 
-/*
- * Interpolates the grid at n_points points. Exactly one output form:
- *   coeffs (n_points * N*N * 3, [point][coefficient][rgb]), or
- *   the fused PRT form: radiance[p][c] = albedo[p][c] * sum_i transfer[p][i] * L_i,c(p),
- *   with transfer n_points * N*N and albedo n_points * 3, radiance n_points * 3
- *   (the interpolated coefficients are never stored).
- * In the fused form, radiance_rows (or NULL) gives the radiance row of each
- * point, so points can be processed in cell order and the results land in
- * the caller's order (it should be a permutation of 0..n_points-1); with
- * accumulate nonzero the value is added to the row instead of stored.
- * Points must lie in the grid's box (to 1e-9 of a cell) and in cells whose
- * 8 corners are stored; otherwise SHG_ERR_INVALID_ARGUMENT names the first.
- * The method must be supported by `blocks` (trilinear: any; hermite: >= 4;
- * hermite_fd: 8). Every ISA path gives the same bits.
- */
-shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
-                      double *coeffs, const double *transfer, const double *albedo, double *radiance,
-                      const int64_t *radiance_rows, int accumulate, int n_threads, shg_isa isa, shg_job *job);
-
-/*
- * The fused PRT form of shg_interp for unshadowed diffuse receivers, with
- * the transfer vector made from each point's unit normal instead of read:
- *   transfer_i = band_weights[l] * Y_lm(normals[p])   (i = l*l + l + m)
- * e.g. band_weights[l] = lambda_l / pi, the clamped-cosine factors. Saves the
- * n_points * N*N transfer array; bands whose weight is 0 cost nothing. Same
- * rules and errors as shg_interp's fused form otherwise.
- */
-shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, size_t n_points,
-                              shg_interp_method method, const double *normals, const double *band_weights,
-                              const double *albedo, double *radiance, const int64_t *radiance_rows, int accumulate,
-                              int n_threads, shg_isa isa, shg_job *job);
-
-/*
- * The fused PRT forms of shg_interp (transfer given) and shg_interp_diffuse
- * (transfer NULL: made from normals and band_weights) for some of the points
- * only: those p with ranges[2r] <= p < ranges[2r+1] for some r < n_ranges
- * (ascending, disjoint pairs within n_points), each stored to radiance row
- * radiance_rows[p] (required, < n_points) of radiance (n_points * 3). Nothing
- * of the other points is read and no other radiance row is written: what
- * reshades the cells a light edit changed, in place. A range that begins and
- * ends where the points' grid cell changes (a run of whole cells, points in
- * cell order) gets the bits a whole-array call gives those points; other
- * ranges agree with it to rounding (points may take another lane path).
- * n_ranges = 0 does nothing. transfer_lanes: 0, transfer is [point][coefficient]
- * (n_points * N*N); SHG_TRANSFER_LANES, it is interleaved in blocks of that many
- * points, point p's coefficient i at transfer[(p / L * N*N + i) * L + p % L]
- * (ceil(n_points / L) * N*N * L doubles): the SIMD lanes then read it as it lies,
- * with no transpose (a third of a light edit's shading otherwise), and points never
- * share a transfer vector (bits may differ from the row form's where rows repeat).
- * transfer_bands: 0, the transfer has the grid's N bands; 1..N, Nt bands: rows of
- * Nt*Nt coefficients (made from normals: bands >= Nt weigh nothing), contracted with
- * each channel's first Nt*Nt coefficients (diffuse shading at its own order on a grid
- * that glossy receivers need at more bands).
- */
+/* Points per block of interleaved transfer rows (SHG_TRANSFER_INTERLEAVED). */
 #define SHG_TRANSFER_LANES 8
 
-shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                   shg_interp_method method, const double *transfer, int transfer_lanes,
-                                   int transfer_bands, const double *normals,
-                                   const double *band_weights, const double *albedo, double *radiance,
-                                   const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
-                                   int n_threads, shg_isa isa, shg_job *job);
-
 /*
- * shg_interp_fused_ranges for a grid whose channels are colour factors, added to
- * the radiance instead of stored: for each point p of the ranges,
- *   radiance[radiance_rows[p]][c] += albedo[p][c] * sum_j mix[c * n_mix + j] * R_j(p)
- * where R_j(p) = sum_i transfer_i(p) L_i,j(p) is the fused form on the grid's
- * channel j < n_mix (1..3; the other channels are not read). What shades a light
- * edit's change: the change of one light's polygons (or of several of one colour) is
- * that colour times one channel of geometry, so the work is a third of a full shade.
- * mix: 3 * n_mix finite doubles. Otherwise as shg_interp_fused_ranges.
- * With grid->nodes_f32 (the change's float32 copy; n_mix = 1, interleaved transfer
- * rows, trilinear or hermite) the sums run in float32 lanes (twice as many per
- * instruction): each point's added radiance in channel c is then within
- * SHG_F32_CHANGE_GAMMA * |albedo[p][c] mix[c]| * sum_l |t_l(p)| * B_l of the float64
- * one, |t_l| the 2-norm of its transfer's band l and B_l the largest over the cell's
- * corners of |value_l| + sum over axes of spacing/3 * |d/d axis_l| of the change
- * (the bound an edit's bookkeeping already has). The float32 copy's block stride must
- * hold N*N values.
+ * Outputs of shg_interp_sample. Each call interpolates the grid's
+ * coefficients L_i,c(p) (coefficient i < N*N, channel c) at every point it
+ * works on and hands them to ONE output, an shg_interp_output: its kind and
+ * the plain struct of that kind (the doc block of each says what it writes,
+ * the array layout and its rules). A new output is a new kind.
+ *
+ * Rules shared by the kinds that have them:
+ *   ranges, n_ranges: NULL (with n_ranges = 0; more is refused): every point
+ *     0..n_points-1; else n_ranges pairs [ranges[2r], ranges[2r+1]),
+ *     ascending, disjoint and within n_points (else SHG_ERR_INVALID_ARGUMENT
+ *     naming "point range r"): only those points are read and written
+ *     (n_ranges = 0: none). What redoes the cells a light edit changed, in
+ *     place.
+ *   rows (fused radiance): rows[p] (< n_points, else SHG_ERR_INVALID_ARGUMENT
+ *     naming it) is the radiance row of point p, or rows = NULL: row p. Points
+ *     can then be given in cell order (much faster) and the results land in
+ *     the caller's order (rows should be a permutation of 0..n_points-1).
  */
-shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                       shg_interp_method method, const double *transfer, int transfer_lanes,
-                                       int transfer_bands, const double *normals,
-                                       const double *band_weights, const double *albedo, const double *mix,
-                                       int n_mix, double *radiance, const int64_t *radiance_rows,
-                                       const int64_t *ranges, size_t n_ranges, int n_threads, shg_isa isa,
-                                       shg_job *job);
+typedef enum shg_interp_output_kind {
+    SHG_OUT_COEFFS = 0,            /* float64 coefficients (shg_out_coeffs) */
+    SHG_OUT_RADIANCE = 1,          /* fused PRT radiance, stored or accumulated (shg_out_radiance) */
+    SHG_OUT_RADIANCE_CHANGE = 2,   /* fused radiance of colour factors, mixed and added (shg_out_radiance_change) */
+    SHG_OUT_COEFFS_F32 = 3,        /* float32 coefficients into a caller's layout (shg_out_coeffs_f32) */
+    SHG_OUT_COEFFS_F32_CHANGE = 4  /* a float32 change mixed and added there (shg_out_coeffs_f32_change) */
+} shg_interp_output_kind;
 
 /*
- * shg_interp's coefficients written as float32 straight into a caller's
- * layout (e.g. a GPU texture): point p's coefficient i < n_coeffs of channel
- * ch (0..2) goes to out[p * point_stride + ch * chan_stride + i], nothing
- * else of `out` is written. n_coeffs <= N*N keeps the first bands (a lower
- * order); chan_stride >= n_coeffs and point_stride >= 2 * chan_stride +
+ * SHG_OUT_COEFFS: the interpolated coefficients of every point,
+ *   coeffs : n_points * N*N * 3 doubles, layout [point][coefficient][rgb].
+ */
+typedef struct shg_out_coeffs {
+    double *coeffs;
+} shg_out_coeffs;
+
+/*
+ * The transfer vector t(p) that the fused outputs contract each point's
+ * coefficients with, of Nt = bands bands (0: the grid's N; 1..N: Nt*Nt
+ * coefficients, contracted with each channel's first Nt*Nt: diffuse shading at
+ * its own order on a grid that glossy receivers need at more bands):
+ *   SHG_TRANSFER_ROWS: data is [point][coefficient], n_points * Nt*Nt doubles.
+ *   SHG_TRANSFER_INTERLEAVED: data is interleaved in blocks of
+ *     L = SHG_TRANSFER_LANES points, point p's coefficient i at
+ *     data[(p / L * Nt*Nt + i) * L + p % L] (ceil(n_points / L) * Nt*Nt * L
+ *     doubles): the SIMD lanes read it as it lies, with no transpose (a third
+ *     of a light edit's shading otherwise), and points never share a transfer
+ *     vector (bits may differ from the row form's where rows repeat).
+ *   SHG_TRANSFER_NORMALS: unshadowed diffuse receivers, the vector made from
+ *     each point's unit normal (normals: n_points * 3 doubles, |n|^2 within
+ *     1e-6 of 1, else SHG_ERR_INVALID_ARGUMENT naming it) instead of read:
+ *       t_i = band_weights[l] * Y_lm(normals[p])   (i = l*l + l + m, l < Nt)
+ *     band_weights: N finite doubles, e.g. lambda_l / pi, the clamped-cosine
+ *     factors. Saves the n_points * N*N transfer array; bands whose weight is
+ *     0 cost nothing.
+ * Points of one cell with bitwise the same row (ROWS) or normal (NORMALS) share
+ * the contraction with the cell's corners (a flat receiver); their bits do not
+ * depend on it.
+ */
+typedef enum shg_transfer_kind {
+    SHG_TRANSFER_ROWS = 0,
+    SHG_TRANSFER_INTERLEAVED = 1,
+    SHG_TRANSFER_NORMALS = 2
+} shg_transfer_kind;
+
+typedef struct shg_transfer {
+    shg_transfer_kind kind;
+    int bands;                  /* Nt: 0 (the grid's N) or 1..N */
+    const double *data;         /* ROWS, INTERLEAVED */
+    const double *normals;      /* NORMALS */
+    const double *band_weights; /* NORMALS */
+} shg_transfer;
+
+/*
+ * SHG_OUT_RADIANCE: fused PRT shading, the interpolated coefficients never
+ * stored: for each point p (of the ranges)
+ *   radiance[rows[p]][c] = albedo[p][c] * sum_i t_i(p) L_i,c(p)
+ * or, with accumulate nonzero, += (the value added to what the row holds).
+ *   albedo, radiance : n_points * 3 doubles;
+ *   rows, ranges     : as above (no other radiance row is written, nothing of
+ *                      the points outside the ranges is read).
+ * A range that begins and ends where the points' grid cell changes (a run of
+ * whole cells, points in cell order) gets the bits a call without ranges gives
+ * those points; other ranges agree with it to rounding (points may take
+ * another lane path).
+ */
+typedef struct shg_out_radiance {
+    shg_transfer transfer;
+    const double *albedo;
+    double *radiance;
+    const int64_t *rows;
+    int accumulate;
+    const int64_t *ranges;
+    size_t n_ranges;
+} shg_out_radiance;
+
+/*
+ * SHG_OUT_RADIANCE_CHANGE: SHG_OUT_RADIANCE for a grid whose channels are
+ * colour factors, added to the radiance instead of stored: for each point p
+ * (of the ranges)
+ *   radiance[rows[p]][c] += albedo[p][c] * sum_j mix[c * n_mix + j] * R_j(p)
+ * where R_j(p) = sum_i t_i(p) L_i,j(p) is the fused form on the grid's channel
+ * j < n_mix (1..3; the other channels are not read). What shades a light
+ * edit's change: the change of one light's polygons (or of several of one
+ * colour) is that colour times one channel of geometry, so the work is a third
+ * of a full shade. mix: 3 * n_mix finite doubles. transfer, albedo, radiance,
+ * rows and ranges as SHG_OUT_RADIANCE.
+ * float32: with grid->nodes_f32 (the change's float32 copy, its block stride
+ * >= N*N), n_mix = 1, SHG_TRANSFER_INTERLEAVED and trilinear or hermite, the
+ * sums run in float32 lanes (twice as many per instruction), groups of lanes
+ * in one cell at a time (the others, and the ragged ends, in float64): each
+ * point's added radiance in channel c is then within
+ *   SHG_F32_CHANGE_GAMMA * |albedo[p][c] mix[c]| * sum_l |t_l(p)| * B_l
+ * of the float64 one, |t_l| the 2-norm of its transfer's band l and B_l the
+ * largest over the cell's corners of |value_l| + sum over axes of
+ * spacing/3 * |d/d axis_l| of the change (the bound an edit's bookkeeping
+ * already has). A point's bits then depend on its lane group, whose width is
+ * the path's float32 vector: they may differ between SIMD paths.
+ */
+typedef struct shg_out_radiance_change {
+    shg_transfer transfer;
+    const double *albedo;
+    double *radiance;
+    const int64_t *rows;
+    const double *mix;
+    int n_mix;
+    const int64_t *ranges;
+    size_t n_ranges;
+} shg_out_radiance_change;
+
+/*
+ * SHG_OUT_COEFFS_F32: the coefficients written as float32 straight into a
+ * caller's layout (e.g. a GPU texture): point p's coefficient i < n_coeffs of
+ * channel ch (0..2) goes to
+ *   out[p * point_stride + ch * chan_stride + i],
+ * nothing else of `out` is written. n_coeffs <= N*N keeps the first bands (a
+ * lower order); chan_stride >= n_coeffs and point_stride >= 2 * chan_stride +
  * n_coeffs (nothing overlaps). Each value is the float64 coefficient
- * shg_interp gives, rounded once to float32. Same point rules and errors as
- * shg_interp.
+ * SHG_OUT_COEFFS gives, rounded once to float32.
+ *   add_rows, n_add_rows, addend: points carrying a float64 addend (e.g. the
+ *     exact corrections of stiff cells): for the points add_rows[0..n_add_rows)
+ *     (strictly ascending indices below n_points; n_add_rows = 0: none), each
+ *     value written is (interpolated coefficient + addend[p][i][ch]) in
+ *     float64, rounded once to float32. addend: n_points * N*N * 3 doubles,
+ *     [point][coefficient][rgb]; only the listed points' rows are read.
+ *   ranges: as above; only those points are written.
+ *   row_sumsq (n_points doubles, or NULL): row_sumsq[p] is set to the sum of
+ *     squares of the float32 values written, for each point written.
+ * float32 accumulation: with grid->nodes_f32 (block stride >= 3*N*N) and
+ * trilinear or hermite (hermite_fd keeps float64), the sums run in float32
+ * from the copy: each channel's written coefficient vector (its first
+ * n_coeffs) is then within SHG_F32_ACCUMULATION_GAMMA * max over the cell's
+ * corners of (|value| + sum over axes of spacing/3 * |d/d axis|) (trilinear:
+ * |value|; 2-norms over those coefficients) of the float64 one (addends are
+ * added in float64 before the one rounding).
  */
-shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                 shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
-                                 size_t n_coeffs, int n_threads, shg_isa isa, shg_job *job);
+typedef struct shg_out_coeffs_f32 {
+    float *out;
+    size_t point_stride, chan_stride, n_coeffs;
+    const int64_t *add_rows;
+    size_t n_add_rows;
+    const double *addend;
+    const int64_t *ranges;
+    size_t n_ranges;
+    double *row_sumsq;
+} shg_out_coeffs_f32;
 
 /*
- * shg_interp_coeffs_f32 where some points carry a float64 addend (e.g. the
- * exact corrections of stiff cells): for the points add_rows[0..n_add_rows)
- * (strictly ascending indices below n_points), each value written is
- * (interpolated coefficient + addend[p][i][ch]) in float64, rounded once to
- * float32. addend: n_points * N*N * 3 doubles, [point][coefficient][rgb]; only
- * the listed points' rows are read. ranges (or NULL: every point): n_ranges
- * [start, end) pairs, ascending and disjoint within n_points; only those points
- * are written (the rows a light edit changed, as shg_interp_fused_ranges).
- * row_sumsq (n_points doubles, or NULL): row_sumsq[p] is set to the sum of
- * squares of the float32 values written for each point written.
- */
-shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                     shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
-                                     size_t n_coeffs, const int64_t *add_rows, size_t n_add_rows,
-                                     const double *addend, const int64_t *ranges, size_t n_ranges,
-                                     double *row_sumsq, int n_threads, shg_isa isa, shg_job *job);
-
-/*
- * shg_interp_coeffs_f32_add's write for a grid whose channels are colour
- * factors (as shg_interp_fused_add_ranges), added to what `out` holds: for each
- * point p of the ranges (NULL: every point), each value becomes
+ * SHG_OUT_COEFFS_F32_CHANGE: SHG_OUT_COEFFS_F32's write for a grid whose
+ * channels are colour factors (as SHG_OUT_RADIANCE_CHANGE), added to what
+ * `out` holds: for each point p (of the ranges), each value becomes
  *   (float)((double)out[...] + sum_j mix[ch * n_mix + j] * L_i,j(p))
  * the texture rows a light edit's change reaches, at a third of the work of
- * rewriting them for one factor. row_sumsq as shg_interp_coeffs_f32_add.
+ * rewriting them for one factor. mix: 3 * n_mix finite doubles, n_mix 1..3.
+ * Layout, ranges and row_sumsq as SHG_OUT_COEFFS_F32.
+ * float32 accumulation: with grid->nodes_f32 (block stride >= n_mix*N*N),
+ * n_mix = 1 (more factors keep float64) and trilinear or hermite, the change
+ * is summed in float32 and added in float32: within the bound of
+ * SHG_OUT_COEFFS_F32's, in addition to the one rounding of the sum.
  */
-shg_status shg_interp_coeffs_f32_add_change(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                            shg_interp_method method, float *out, size_t point_stride,
-                                            size_t chan_stride, size_t n_coeffs, const double *mix, int n_mix,
-                                            const int64_t *ranges, size_t n_ranges, double *row_sumsq,
-                                            int n_threads, shg_isa isa, shg_job *job);
+typedef struct shg_out_coeffs_f32_change {
+    float *out;
+    size_t point_stride, chan_stride, n_coeffs;
+    const double *mix;
+    int n_mix;
+    const int64_t *ranges;
+    size_t n_ranges;
+    double *row_sumsq;
+} shg_out_coeffs_f32_change;
+
+/* An output: the kind, and the member of `as` named after it. */
+typedef struct shg_interp_output {
+    shg_interp_output_kind kind;
+    union {
+        shg_out_coeffs coeffs;                       /* SHG_OUT_COEFFS */
+        shg_out_radiance radiance;                   /* SHG_OUT_RADIANCE */
+        shg_out_radiance_change radiance_change;     /* SHG_OUT_RADIANCE_CHANGE */
+        shg_out_coeffs_f32 coeffs_f32;               /* SHG_OUT_COEFFS_F32 */
+        shg_out_coeffs_f32_change coeffs_f32_change; /* SHG_OUT_COEFFS_F32_CHANGE */
+    } as;
+} shg_interp_output;
+
+/*
+ * Interpolates the grid with `method` at n_points points (n_points * 3
+ * doubles, xyz; only the points an output's ranges name are read) into the
+ * output `out`, on ctx's workers and SIMD path, reusing its scratch
+ * (SHG_ERR_OUT_OF_MEMORY when it cannot grow). ctx's job (or none) counts the
+ * points worked on and may cancel the call: then SHG_ERR_CANCELLED and the
+ * output holds partial results.
+ * Points must lie in the grid's box (to 1e-9 of a cell) and in cells whose
+ * 8 corners are stored; otherwise SHG_ERR_INVALID_ARGUMENT names the first
+ * (the output's contents are then unspecified). The method must be supported
+ * by `blocks` (trilinear: any; hermite: >= 4; hermite_fd: 8). Any other bad
+ * argument (a NULL array the output needs, an unknown kind, a bad stride)
+ * is SHG_ERR_INVALID_ARGUMENT naming it, before anything is written.
+ * Determinism: the same bits for any thread count and for a context new or
+ * reused; the paths with fused multiply-adds (avx2, avx512) give the same
+ * bits as each other (except SHG_OUT_RADIANCE_CHANGE's float32 lanes, above),
+ * and the scalar path, whose multiply-adds are unfused, agrees with them to
+ * rounding.
+ */
+shg_status shg_interp_sample(shg_context *ctx, const shg_grid_desc *grid, const double *points, size_t n_points,
+                             shg_interp_method method, const shg_interp_output *out);
 
 /* ------------------------------------------------------- occlusion */
 

@@ -47,19 +47,6 @@ static const char *kind_name(char kind) {
 
 /* Gets a C-contiguous buffer of `ndim` dimensions; shape[k] < 0 means any
  * extent, otherwise it must match. Raises TypeError/ValueError naming `name`. */
-/* Axis 1 of an array-like (transfer rows: their coefficients), or -1 when it has none (the
- * checks of get_array then name the problem). */
-static Py_ssize_t transfer_width(PyObject *obj) {
-    Py_buffer view;
-    if (PyObject_GetBuffer(obj, &view, PyBUF_STRIDES | PyBUF_FORMAT) != 0) {
-        PyErr_Clear();
-        return -1;
-    }
-    const Py_ssize_t w = view.ndim >= 2 ? view.shape[1] : -1;
-    PyBuffer_Release(&view);
-    return w;
-}
-
 static int get_array(PyObject *obj, const char *name, char kind, int ndim, const Py_ssize_t *shape,
                      int writable, held_buffer *out) {
     out->held = 0;
@@ -445,6 +432,78 @@ done:
     return result;
 }
 
+/* ------------------------------------------------------------ Context */
+
+/* A shg_context (threads, SIMD path, scratch reused by every call made with it). One
+ * thread at a time: a call made while another thread's call holds it is refused. */
+typedef struct {
+    PyObject_HEAD
+    shg_context *ctx;
+    int busy; /* a call holds it (changed only with the GIL held) */
+} ContextObject;
+
+static PyObject *g_context_type; /* owned by the module */
+
+static PyObject *context_new(PyTypeObject *type, PyObject *args, PyObject *kw) {
+    static char *kwlist[] = {"threads", "isa", NULL};
+    int threads = 0;
+    PyObject *oisa = Py_None;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "|iO:Context", kwlist, &threads, &oisa)) return NULL;
+    shg_isa isa;
+    if (parse_isa(oisa, &isa)) return NULL;
+    shg_context *ctx = NULL;
+    const shg_status st = shg_context_create(threads, isa, &ctx);
+    if (st != SHG_OK) return raise_status(st);
+    allocfunc alloc = (allocfunc)PyType_GetSlot(type, Py_tp_alloc);
+    ContextObject *self = (ContextObject *)alloc(type, 0);
+    if (!self) {
+        shg_context_destroy(ctx);
+        return NULL;
+    }
+    self->ctx = ctx;
+    self->busy = 0;
+    return (PyObject *)self;
+}
+
+static void context_dealloc(PyObject *self) {
+    PyTypeObject *type = Py_TYPE(self);
+    shg_context_destroy(((ContextObject *)self)->ctx);
+    freefunc tp_free = (freefunc)PyType_GetSlot(type, Py_tp_free);
+    tp_free(self);
+    Py_DECREF(type);
+}
+
+static PyObject *context_get_threads(PyObject *self, void *c) {
+    (void)c;
+    return PyLong_FromLong(shg_context_threads(((ContextObject *)self)->ctx));
+}
+static PyObject *context_get_isa(PyObject *self, void *c) {
+    (void)c;
+    return PyUnicode_FromString(shg_isa_name(shg_context_isa(((ContextObject *)self)->ctx)));
+}
+
+static PyGetSetDef context_getset[] = {
+    {"threads", context_get_threads, NULL, "workers per call as asked (0: one per CPU)", NULL},
+    {"isa", context_get_isa, NULL, "the SIMD path the calls run on", NULL},
+    {NULL, NULL, NULL, NULL, NULL}};
+static PyType_Slot context_slots[] = {
+    {Py_tp_doc, "Context(threads=0, isa=None): workers, SIMD path and reused scratch of grid interpolation "
+                "(interp_*). Use one from one thread at a time."},
+    {Py_tp_new, context_new},
+    {Py_tp_dealloc, context_dealloc},
+    {Py_tp_getset, context_getset},
+    {0, NULL}};
+static PyType_Spec context_spec = {"shgrad_native.Context", sizeof(ContextObject), 0, Py_TPFLAGS_DEFAULT,
+                                   context_slots};
+
+static ContextObject *get_context(PyObject *obj) {
+    if (!PyObject_TypeCheck(obj, (PyTypeObject *)g_context_type)) {
+        PyErr_Format(PyExc_TypeError, "ctx must be a shgrad_native.Context, not %R", (PyObject *)Py_TYPE(obj));
+        return NULL;
+    }
+    return (ContextObject *)obj;
+}
+
 /* -------------------------------------------------------------- interp */
 
 /* The grid descriptor over checked buffers (lo, spacing, node_slot, nodes);
@@ -481,239 +540,374 @@ static int attach_nodes_f32(shg_grid_desc *g, PyObject *of32, held_buffer *n32) 
     return 0;
 }
 
-static PyObject *py_interp(PyObject *mod, PyObject *args, PyObject *kw) {
-    (void)mod;
-    static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "coeffs",
-                             "transfer", "albedo", "radiance", "rows", "accumulate", "threads", "isa", "job",
-                             "normals", "band_weights", "ranges", "mix", "transfer_lanes", "nodes_f32", NULL};
-    PyObject *olo, *osp, *oslot, *onodes, *opts, *ocoef = Py_None, *otr = Py_None, *oalb = Py_None,
-             *orad = Py_None, *orows = Py_None, *oisa = Py_None, *ojob = Py_None, *onrm = Py_None,
-             *obw = Py_None, *orng = Py_None, *omix = Py_None, *of32 = Py_None;
-    int method, order, accumulate = 0, threads = 0, lanes = 0, tbands = 0;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOi|OOOOOpiOOOOOOiO:interp", kwlist, &olo, &osp, &oslot, &onodes,
-                                     &order, &opts, &method, &ocoef, &otr, &oalb, &orad, &orows, &accumulate,
-                                     &threads, &oisa, &ojob, &onrm, &obw, &orng, &omix, &lanes, &of32))
-        return NULL;
-    if (of32 != Py_None && omix == Py_None) {
-        PyErr_SetString(PyExc_ValueError, "nodes_f32: only with mix (a change added in float32)");
-        return NULL;
-    }
-    if (lanes != 0 && (lanes != SHG_TRANSFER_LANES || orng == Py_None || otr == Py_None)) {
-        PyErr_Format(PyExc_ValueError, "transfer_lanes: 0, or %d with transfer and ranges", SHG_TRANSFER_LANES);
-        return NULL;
-    }
-    shg_isa isa;
-    shg_job *job;
-    if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
-    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, c = {0}, t = {0}, a = {0}, r = {0}, rw = {0},
-                n = {0}, bw = {0}, rg = {0}, mx = {0}, n32 = {0};
-    PyObject *result = NULL;
+/* What every interp_* takes first: the context, the grid (lo, spacing, node_slot, nodes,
+ * order; nodes_f32 where the kind reads it), the points (M, 3) and the method. */
+typedef struct {
+    ContextObject *cx;
+    held_buffer lo, sp, slot, nodes, pts, n32;
+    shg_grid_desc g;
+    shg_interp_method method;
+    Py_ssize_t M, nc;
+    int N;
+} interp_args;
+
+static void release_interp_args(interp_args *a) {
+    release(&a->lo); release(&a->sp); release(&a->slot); release(&a->nodes); release(&a->pts); release(&a->n32);
+}
+
+/* Returns 0, or -1 with the Python error set (release_interp_args either way). */
+static int get_interp_args(PyObject *octx, PyObject *olo, PyObject *osp, PyObject *oslot, PyObject *onodes, int order,
+                           PyObject *opts, int method, PyObject *of32, interp_args *a) {
+    memset(a, 0, sizeof *a);
+    if (!(a->cx = get_context(octx))) return -1;
     const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3};
-    if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
-        get_array(oslot, "node_slot", 'i', 3, sslot, 0, &slot) || get_array(onodes, "nodes", 'd', 3, snodes, 0, &nodes) ||
-        get_array(opts, "points", 'd', 2, spts, 0, &p))
-        goto done;
+    if (get_array(olo, "lo", 'd', 1, s3, 0, &a->lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &a->sp) ||
+        get_array(oslot, "node_slot", 'i', 3, sslot, 0, &a->slot) ||
+        get_array(onodes, "nodes", 'd', 3, snodes, 0, &a->nodes) || get_array(opts, "points", 'd', 2, spts, 0, &a->pts))
+        return -1;
     if (order < 1 || order > SHG_MAX_BANDS) {
         PyErr_Format(PyExc_ValueError, "order must be 1..%d (got %d)", SHG_MAX_BANDS, order);
-        goto done;
+        return -1;
     }
-    const int N = order;
-    const Py_ssize_t nc = (Py_ssize_t)N * N, M = p.view.shape[0];
-    if (nodes.view.shape[2] < 3 * nc) {
+    a->N = order;
+    a->nc = (Py_ssize_t)order * order;
+    a->M = a->pts.view.shape[0];
+    a->method = (shg_interp_method)method;
+    if (a->nodes.view.shape[2] < 3 * a->nc) {
         PyErr_Format(PyExc_ValueError, "nodes axis 2 holds %zd values per block, fewer than 3*N*N = %zd",
-                     nodes.view.shape[2], 3 * nc);
-        goto done;
+                     a->nodes.view.shape[2], 3 * a->nc);
+        return -1;
     }
-    shg_grid_desc g;
-    if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, N) || attach_nodes_f32(&g, of32, &n32)) goto done;
-    if (ocoef != Py_None) {
-        const Py_ssize_t sc[3] = {M, nc, 3};
-        if (get_array(ocoef, "coeffs", 'd', 3, sc, 1, &c)) goto done;
-    } else {
-        const Py_ssize_t st[2] = {M, nc}, sa[2] = {M, 3}, sbw[1] = {N};
-        if ((otr == Py_None) == (onrm == Py_None) || oalb == Py_None || orad == Py_None ||
-            ((onrm == Py_None) != (obw == Py_None))) {
-            PyErr_SetString(PyExc_ValueError,
-                            "give coeffs, or one of transfer | (normals, band_weights), with albedo and radiance");
-            goto done;
-        }
-        const Py_ssize_t srow[1] = {M};
-        /* interleaved transfer: (ceil(M / L), Nt*Nt, L); with ranges the transfer may have fewer
-         * bands Nt than the grid (its width says) */
-        Py_ssize_t ntr = (orng != Py_None && otr != Py_None) ? transfer_width(otr) : nc;
-        if (ntr != nc) {   /* Nt*Nt coefficients, Nt < N */
-            Py_ssize_t k = 1;
-            while ((k + 1) * (k + 1) <= ntr) k++;
-            if (ntr < 1 || k * k != ntr || ntr > nc) {
-                PyErr_Format(PyExc_ValueError, "transfer rows hold %zd coefficients: need Nt*Nt <= N*N = %zd", ntr, nc);
-                goto done;
-            }
-            tbands = (int)k;
-        }
-        const Py_ssize_t st2[2] = {M, ntr > 0 ? ntr : nc};
-        const Py_ssize_t stl[3] = {lanes ? (M + lanes - 1) / lanes : 0, ntr > 0 ? ntr : nc, lanes};
-        if ((otr != Py_None && (lanes ? get_array(otr, "transfer", 'd', 3, stl, 0, &t)
-                                      : get_array(otr, "transfer", 'd', 2, st2, 0, &t))) ||
-            (onrm != Py_None && (get_array(onrm, "normals", 'd', 2, sa, 0, &n) ||
-                                 get_array(obw, "band_weights", 'd', 1, sbw, 0, &bw))) ||
-            get_array(oalb, "albedo", 'd', 2, sa, 0, &a) ||
-            get_array(orad, "radiance", 'd', 2, sa, 1, &r) ||
-            (orows != Py_None && get_array(orows, "rows", 'q', 1, srow, 0, &rw)))
-            goto done;
+    return grid_desc_of(&a->g, &a->lo, &a->sp, &a->slot, &a->nodes, order) || attach_nodes_f32(&a->g, of32, &a->n32)
+               ? -1
+               : 0;
+}
+
+/* shg_interp_sample on the context, with `job` set into it for this call (the GIL released). */
+static PyObject *run_interp(interp_args *a, PyObject *ojob, const shg_interp_output *out) {
+    shg_job *job;
+    if (parse_job(ojob, &job)) return NULL;
+    if (a->cx->busy) {
+        PyErr_SetString(PyExc_RuntimeError,
+                        "this Context is in use by a call on another thread: give each thread its own Context");
+        return NULL;
     }
-    if (orng != Py_None) {
-        const Py_ssize_t srng[2] = {-1, 2};
-        if (ocoef != Py_None || orows == Py_None || accumulate) {
-            PyErr_SetString(PyExc_ValueError, "ranges: the fused form with rows, without accumulate");
-            goto done;
-        }
-        if (get_array(orng, "ranges", 'q', 2, srng, 0, &rg)) goto done;
-    }
-    if (omix != Py_None) {
-        /* (3, n_mix): the grid's first n_mix channels are colour factors, added to radiance */
-        if (orng == Py_None) {
-            PyErr_SetString(PyExc_ValueError, "mix: only with ranges");
-            goto done;
-        }
-        if (get_mix(omix, &mx)) goto done;
-    }
+    a->cx->busy = 1;
+    shg_context *ctx = a->cx->ctx;
+    shg_context_set_job(ctx, job);
     shg_status status;
     Py_BEGIN_ALLOW_THREADS
-    if (mx.held)
-        status = shg_interp_fused_add_ranges(&g, p.view.buf, (size_t)M, (shg_interp_method)method,
-                                             t.held ? t.view.buf : NULL, lanes, tbands, n.held ? n.view.buf : NULL,
-                                             bw.held ? bw.view.buf : NULL, a.view.buf, mx.view.buf,
-                                             (int)mx.view.shape[1], r.view.buf, rw.view.buf, rg.view.buf,
-                                             (size_t)rg.view.shape[0], threads, isa, job);
-    else if (rg.held)
-        status = shg_interp_fused_ranges(&g, p.view.buf, (size_t)M, (shg_interp_method)method,
-                                         t.held ? t.view.buf : NULL, lanes, tbands, n.held ? n.view.buf : NULL,
-                                         bw.held ? bw.view.buf : NULL, a.view.buf, r.view.buf, rw.view.buf,
-                                         rg.view.buf, (size_t)rg.view.shape[0], threads, isa, job);
-    else if (n.held)
-        status = shg_interp_diffuse(&g, p.view.buf, (size_t)M, (shg_interp_method)method, n.view.buf, bw.view.buf,
-                                    a.view.buf, r.view.buf, rw.held ? rw.view.buf : NULL, accumulate, threads, isa,
-                                    job);
-    else
-        status = shg_interp(&g, p.view.buf, (size_t)M, (shg_interp_method)method, c.held ? c.view.buf : NULL,
-                            t.held ? t.view.buf : NULL, a.held ? a.view.buf : NULL, r.held ? r.view.buf : NULL,
-                            rw.held ? rw.view.buf : NULL, accumulate, threads, isa, job);
+    status = shg_interp_sample(ctx, &a->g, a->pts.view.buf, (size_t)a->M, a->method, out);
     Py_END_ALLOW_THREADS
-    if (status != SHG_OK) {
-        raise_status(status);
-        goto done;
-    }
-    result = Py_NewRef(Py_None);
+    shg_context_set_job(ctx, NULL);
+    a->cx->busy = 0;
+    if (status != SHG_OK) return raise_status(status);
+    return Py_NewRef(Py_None);
+}
+
+/* ranges (R, 2) int64 [start, end), or None. */
+static int get_ranges(PyObject *orng, held_buffer *rg) {
+    const Py_ssize_t srng[2] = {-1, 2};
+    return orng != Py_None && get_array(orng, "ranges", 'q', 2, srng, 0, rg);
+}
+
+/* interp_coeffs(ctx, lo, spacing, node_slot, nodes, order, points, method, coeffs, job=None) */
+static PyObject *py_interp_coeffs(PyObject *mod, PyObject *args, PyObject *kw) {
+    (void)mod;
+    static char *kwlist[] = {"ctx", "lo", "spacing", "node_slot", "nodes", "order", "points", "method", "coeffs",
+                             "job", NULL};
+    PyObject *octx, *olo, *osp, *oslot, *onodes, *opts, *ocoef, *ojob = Py_None;
+    int order, method;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOOiOiO|O:interp_coeffs", kwlist, &octx, &olo, &osp, &oslot,
+                                     &onodes, &order, &opts, &method, &ocoef, &ojob))
+        return NULL;
+    interp_args a;
+    held_buffer c = {0};
+    PyObject *result = NULL;
+    if (get_interp_args(octx, olo, osp, oslot, onodes, order, opts, method, Py_None, &a)) goto done;
+    const Py_ssize_t sc[3] = {a.M, a.nc, 3};
+    if (get_array(ocoef, "coeffs", 'd', 3, sc, 1, &c)) goto done;
+    shg_interp_output out;
+    memset(&out, 0, sizeof out);
+    out.kind = SHG_OUT_COEFFS;
+    out.as.coeffs.coeffs = c.view.buf;
+    result = run_interp(&a, ojob, &out);
 done:
-    release(&lo); release(&sp); release(&slot); release(&nodes); release(&p);
-    release(&c); release(&t); release(&a); release(&r); release(&rw); release(&n); release(&bw); release(&rg);
-    release(&mx); release(&n32);
+    release_interp_args(&a);
+    release(&c);
     return result;
 }
 
-/* interp_f32: the grid's coefficients as float32 into a flat caller's array
- * (a GPU texture's texels): point p's coefficient i of channel ch at
- * out[offset + p * point_stride + ch * chan_stride + i], i < n_coeffs. */
-static PyObject *py_interp_f32(PyObject *mod, PyObject *args, PyObject *kw) {
+/* The fused outputs' transfer: transfer (M, Nt*Nt) rows or (ceil(M/8), Nt*Nt, 8) interleaved
+ * (its shape says which, and Nt), or normals (M, 3) with band_weights (N,). */
+typedef struct {
+    held_buffer t, n, bw;
+} transfer_args;
+
+static void release_transfer_args(transfer_args *t) { release(&t->t); release(&t->n); release(&t->bw); }
+
+static int get_transfer(const interp_args *a, PyObject *otr, PyObject *onrm, PyObject *obw, transfer_args *ta,
+                        shg_transfer *tr) {
+    memset(ta, 0, sizeof *ta);
+    memset(tr, 0, sizeof *tr);
+    if ((otr == Py_None) == (onrm == Py_None) || (onrm == Py_None) != (obw == Py_None)) {
+        PyErr_SetString(PyExc_ValueError, "give transfer, or normals and band_weights");
+        return -1;
+    }
+    if (onrm != Py_None) {
+        const Py_ssize_t sn[2] = {a->M, 3}, sbw[1] = {a->N};
+        if (get_array(onrm, "normals", 'd', 2, sn, 0, &ta->n) || get_array(obw, "band_weights", 'd', 1, sbw, 0, &ta->bw))
+            return -1;
+        tr->kind = SHG_TRANSFER_NORMALS;
+        tr->normals = ta->n.view.buf;
+        tr->band_weights = ta->bw.view.buf;
+        return 0;
+    }
+    /* the coefficients per point (axis 1 of either form): Nt*Nt, Nt <= N (not an array: the
+     * checks of get_array name the problem) */
+    Py_ssize_t ntr = a->nc, ndim = 2;
+    Py_buffer view;
+    if (PyObject_GetBuffer(otr, &view, PyBUF_STRIDES | PyBUF_FORMAT) == 0) {
+        ndim = view.ndim == 3 ? 3 : 2;
+        if (view.ndim >= 2) ntr = view.shape[1];
+        PyBuffer_Release(&view);
+    } else {
+        PyErr_Clear();
+    }
+    Py_ssize_t k = 1;
+    while ((k + 1) * (k + 1) <= ntr) k++;
+    if (ntr < 1 || k * k != ntr || ntr > a->nc) {
+        PyErr_Format(PyExc_ValueError, "transfer rows hold %zd coefficients: need Nt*Nt <= N*N = %zd", ntr, a->nc);
+        return -1;
+    }
+    const Py_ssize_t L = SHG_TRANSFER_LANES;
+    const Py_ssize_t srows[2] = {a->M, ntr}, slanes[3] = {(a->M + L - 1) / L, ntr, L};
+    if (ndim == 3 ? get_array(otr, "transfer", 'd', 3, slanes, 0, &ta->t) : get_array(otr, "transfer", 'd', 2, srows, 0, &ta->t))
+        return -1;
+    tr->kind = ndim == 3 ? SHG_TRANSFER_INTERLEAVED : SHG_TRANSFER_ROWS;
+    tr->bands = ntr == a->nc ? 0 : (int)k;
+    tr->data = ta->t.view.buf;
+    return 0;
+}
+
+/* albedo (M, 3), radiance (M, 3) writable, rows (M,) int64 or None */
+static int get_radiance(const interp_args *a, PyObject *oalb, PyObject *orad, PyObject *orows, held_buffer *alb,
+                        held_buffer *rad, held_buffer *rows) {
+    const Py_ssize_t sa[2] = {a->M, 3}, srow[1] = {a->M};
+    return get_array(oalb, "albedo", 'd', 2, sa, 0, alb) || get_array(orad, "radiance", 'd', 2, sa, 1, rad) ||
+           (orows != Py_None && get_array(orows, "rows", 'q', 1, srow, 0, rows));
+}
+
+/* interp_fused(ctx, lo, spacing, node_slot, nodes, order, points, method, albedo, radiance, transfer=None,
+ * normals=None, band_weights=None, rows=None, accumulate=False, ranges=None, job=None) */
+static PyObject *py_interp_fused(PyObject *mod, PyObject *args, PyObject *kw) {
     (void)mod;
-    static char *kwlist[] = {"lo", "spacing", "node_slot", "nodes", "order", "points", "method", "out", "offset",
-                             "point_stride", "chan_stride", "n_coeffs", "threads", "isa", "job", "add_rows",
-                             "addend", "ranges", "row_sumsq", "mix", "nodes_f32", NULL};
-    PyObject *olo, *osp, *oslot, *onodes, *opts, *oout, *oisa = Py_None, *ojob = Py_None, *orows = Py_None,
-             *oadd = Py_None, *orng = Py_None, *osq = Py_None, *omix = Py_None, *of32 = Py_None;
-    int method, order, threads = 0;
-    Py_ssize_t offset, pstride, cstride, ncoef;
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOiOiOnnnn|iOOOOOOOO:interp_f32", kwlist, &olo, &osp, &oslot,
-                                     &onodes, &order, &opts, &method, &oout, &offset, &pstride, &cstride, &ncoef,
-                                     &threads, &oisa, &ojob, &orows, &oadd, &orng, &osq, &omix, &of32))
+    static char *kwlist[] = {"ctx", "lo", "spacing", "node_slot", "nodes", "order", "points", "method", "albedo",
+                             "radiance", "transfer", "normals", "band_weights", "rows", "accumulate", "ranges",
+                             "job", NULL};
+    PyObject *octx, *olo, *osp, *oslot, *onodes, *opts, *oalb, *orad, *otr = Py_None, *onrm = Py_None,
+             *obw = Py_None, *orows = Py_None, *orng = Py_None, *ojob = Py_None;
+    int order, method, accumulate = 0;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOOiOiOO|OOOOpOO:interp_fused", kwlist, &octx, &olo, &osp, &oslot,
+                                     &onodes, &order, &opts, &method, &oalb, &orad, &otr, &onrm, &obw, &orows,
+                                     &accumulate, &orng, &ojob))
         return NULL;
-    shg_isa isa;
-    shg_job *job;
-    if (parse_isa(oisa, &isa) || parse_job(ojob, &job)) return NULL;
-    held_buffer lo = {0}, sp = {0}, slot = {0}, nodes = {0}, p = {0}, o = {0}, ar = {0}, ad = {0}, rg = {0},
-                sq = {0}, mx = {0}, n32 = {0};
+    interp_args a;
+    transfer_args ta = {0};
+    held_buffer alb = {0}, rad = {0}, rows = {0}, rg = {0};
     PyObject *result = NULL;
-    const Py_ssize_t s3[1] = {3}, sslot[3] = {-1, -1, -1}, snodes[3] = {-1, -1, -1}, spts[2] = {-1, 3}, sout[1] = {-1};
-    if (get_array(olo, "lo", 'd', 1, s3, 0, &lo) || get_array(osp, "spacing", 'd', 1, s3, 0, &sp) ||
-        get_array(oslot, "node_slot", 'i', 3, sslot, 0, &slot) || get_array(onodes, "nodes", 'd', 3, snodes, 0, &nodes) ||
-        get_array(opts, "points", 'd', 2, spts, 0, &p) || get_array(oout, "out", 'f', 1, sout, 1, &o))
+    shg_interp_output out;
+    memset(&out, 0, sizeof out);
+    out.kind = SHG_OUT_RADIANCE;
+    shg_out_radiance *r = &out.as.radiance;
+    if (get_interp_args(octx, olo, osp, oslot, onodes, order, opts, method, Py_None, &a) ||
+        get_transfer(&a, otr, onrm, obw, &ta, &r->transfer) || get_radiance(&a, oalb, orad, orows, &alb, &rad, &rows) ||
+        get_ranges(orng, &rg))
         goto done;
-    if (order < 1 || order > SHG_MAX_BANDS) {
-        PyErr_Format(PyExc_ValueError, "order must be 1..%d (got %d)", SHG_MAX_BANDS, order);
-        goto done;
+    r->albedo = alb.view.buf;
+    r->radiance = rad.view.buf;
+    r->rows = rows.held ? rows.view.buf : NULL;
+    r->accumulate = accumulate;
+    r->ranges = rg.held ? rg.view.buf : NULL;
+    r->n_ranges = rg.held ? (size_t)rg.view.shape[0] : 0;
+    result = run_interp(&a, ojob, &out);
+done:
+    release_interp_args(&a);
+    release_transfer_args(&ta);
+    release(&alb); release(&rad); release(&rows); release(&rg);
+    return result;
+}
+
+/* interp_fused_change(ctx, lo, spacing, node_slot, nodes, order, points, method, albedo, radiance, rows, ranges,
+ * mix, transfer=None, normals=None, band_weights=None, nodes_f32=None, job=None) */
+static PyObject *py_interp_fused_change(PyObject *mod, PyObject *args, PyObject *kw) {
+    (void)mod;
+    static char *kwlist[] = {"ctx", "lo", "spacing", "node_slot", "nodes", "order", "points", "method", "albedo",
+                             "radiance", "rows", "ranges", "mix", "transfer", "normals", "band_weights",
+                             "nodes_f32", "job", NULL};
+    PyObject *octx, *olo, *osp, *oslot, *onodes, *opts, *oalb, *orad, *orows, *orng, *omix, *otr = Py_None,
+             *onrm = Py_None, *obw = Py_None, *of32 = Py_None, *ojob = Py_None;
+    int order, method;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOOiOiOOOOO|OOOOO:interp_fused_change", kwlist, &octx, &olo, &osp,
+                                     &oslot, &onodes, &order, &opts, &method, &oalb, &orad, &orows, &orng, &omix,
+                                     &otr, &onrm, &obw, &of32, &ojob))
+        return NULL;
+    if (orng == Py_None) {
+        PyErr_SetString(PyExc_ValueError, "ranges is None: a change (mix) is added to the points of ranges only");
+        return NULL;
     }
-    const Py_ssize_t nc = (Py_ssize_t)order * order, M = p.view.shape[0], len = o.view.shape[0];
-    if (nodes.view.shape[2] < 3 * nc) {
-        PyErr_Format(PyExc_ValueError, "nodes axis 2 holds %zd values per block, fewer than 3*N*N = %zd",
-                     nodes.view.shape[2], 3 * nc);
+    interp_args a;
+    transfer_args ta = {0};
+    held_buffer alb = {0}, rad = {0}, rows = {0}, rg = {0}, mx = {0};
+    PyObject *result = NULL;
+    shg_interp_output out;
+    memset(&out, 0, sizeof out);
+    out.kind = SHG_OUT_RADIANCE_CHANGE;
+    shg_out_radiance_change *r = &out.as.radiance_change;
+    if (get_interp_args(octx, olo, osp, oslot, onodes, order, opts, method, of32, &a) ||
+        get_transfer(&a, otr, onrm, obw, &ta, &r->transfer) || get_radiance(&a, oalb, orad, Py_None, &alb, &rad, &rows))
         goto done;
+    {
+        const Py_ssize_t sr[1] = {a.M};
+        if (get_array(orows, "rows", 'q', 1, sr, 0, &rows) || get_ranges(orng, &rg) || get_mix(omix, &mx)) goto done;
     }
+    r->albedo = alb.view.buf;
+    r->radiance = rad.view.buf;
+    r->rows = rows.view.buf;
+    r->ranges = rg.view.buf;
+    r->n_ranges = (size_t)rg.view.shape[0];
+    r->mix = mx.view.buf;
+    r->n_mix = (int)mx.view.shape[1];
+    result = run_interp(&a, ojob, &out);
+done:
+    release_interp_args(&a);
+    release_transfer_args(&ta);
+    release(&alb); release(&rad); release(&rows); release(&rg); release(&mx);
+    return result;
+}
+
+/* The float32 outputs' layout into a flat caller's array (a GPU texture's texels): point p's
+ * coefficient i of channel ch at out[offset + p * point_stride + ch * chan_stride + i],
+ * i < n_coeffs. Sets *dst to out + offset (out itself when there are no points). */
+static int get_f32_layout(const interp_args *a, PyObject *oout, Py_ssize_t offset, Py_ssize_t pstride,
+                          Py_ssize_t cstride, Py_ssize_t ncoef, held_buffer *o, float **dst) {
+    const Py_ssize_t sout[1] = {-1}, M = a->M, nc = a->nc;
+    if (get_array(oout, "out", 'f', 1, sout, 1, o)) return -1;
+    const Py_ssize_t len = o->view.shape[0];
     if (offset < 0 || pstride < 0 || cstride < 0 || ncoef < 1 || ncoef > nc) {
         PyErr_Format(PyExc_ValueError, "need offset, point_stride, chan_stride >= 0 and 1 <= n_coeffs <= %zd", nc);
-        goto done;
+        return -1;
     }
     if (cstride < ncoef || pstride < 2 * cstride + ncoef) {
         PyErr_SetString(PyExc_ValueError, "need chan_stride >= n_coeffs and point_stride >= 2*chan_stride + n_coeffs");
-        goto done;
+        return -1;
     }
     /* the last point's last value must lie inside out (no overflow: each term is below len) */
     if (M > 0 && (offset > len || (M - 1 > 0 && pstride > (len - offset) / (M - 1)) ||
                   (M - 1) * pstride + 2 * cstride + ncoef > len - offset)) {
         PyErr_Format(PyExc_ValueError, "out holds %zd floats, too few for %zd points at offset %zd, point_stride %zd",
                      len, M, offset, pstride);
-        goto done;
+        return -1;
     }
+    *dst = (float *)o->view.buf + (M > 0 ? offset : 0);
+    return 0;
+}
+
+/* row_sumsq (M,) float64 writable, or None */
+static int get_row_sumsq(const interp_args *a, PyObject *osq, held_buffer *sq) {
+    const Py_ssize_t ssq[1] = {a->M};
+    return osq != Py_None && get_array(osq, "row_sumsq", 'd', 1, ssq, 1, sq);
+}
+
+/* interp_coeffs_f32(ctx, lo, spacing, node_slot, nodes, order, points, method, out, offset, point_stride,
+ * chan_stride, n_coeffs, add_rows=None, addend=None, ranges=None, row_sumsq=None, nodes_f32=None, job=None) */
+static PyObject *py_interp_coeffs_f32(PyObject *mod, PyObject *args, PyObject *kw) {
+    (void)mod;
+    static char *kwlist[] = {"ctx", "lo", "spacing", "node_slot", "nodes", "order", "points", "method", "out",
+                             "offset", "point_stride", "chan_stride", "n_coeffs", "add_rows", "addend", "ranges",
+                             "row_sumsq", "nodes_f32", "job", NULL};
+    PyObject *octx, *olo, *osp, *oslot, *onodes, *opts, *oout, *orows = Py_None, *oadd = Py_None, *orng = Py_None,
+             *osq = Py_None, *of32 = Py_None, *ojob = Py_None;
+    int order, method;
+    Py_ssize_t offset, pstride, cstride, ncoef;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOOiOiOnnnn|OOOOOO:interp_coeffs_f32", kwlist, &octx, &olo, &osp,
+                                     &oslot, &onodes, &order, &opts, &method, &oout, &offset, &pstride, &cstride,
+                                     &ncoef, &orows, &oadd, &orng, &osq, &of32, &ojob))
+        return NULL;
+    interp_args a;
+    held_buffer o = {0}, ar = {0}, ad = {0}, rg = {0}, sq = {0};
+    PyObject *result = NULL;
+    shg_interp_output out;
+    memset(&out, 0, sizeof out);
+    out.kind = SHG_OUT_COEFFS_F32;
+    shg_out_coeffs_f32 *f = &out.as.coeffs_f32;
+    if (get_interp_args(octx, olo, osp, oslot, onodes, order, opts, method, of32, &a) ||
+        get_f32_layout(&a, oout, offset, pstride, cstride, ncoef, &o, &f->out))
+        goto done;
     if ((orows == Py_None) != (oadd == Py_None)) {
         PyErr_SetString(PyExc_ValueError, "give both add_rows and addend, or neither");
         goto done;
     }
     if (orows != Py_None) {
-        const Py_ssize_t srows[1] = {-1}, sadd[3] = {M, nc, 3};
+        const Py_ssize_t srows[1] = {-1}, sadd[3] = {a.M, a.nc, 3};
         if (get_array(orows, "add_rows", 'q', 1, srows, 0, &ar) || get_array(oadd, "addend", 'd', 3, sadd, 0, &ad))
             goto done;
     }
-    if (orng != Py_None) {
-        const Py_ssize_t srng[2] = {-1, 2};
-        if (get_array(orng, "ranges", 'q', 2, srng, 0, &rg)) goto done;
-    }
-    if (osq != Py_None) {
-        const Py_ssize_t ssq[1] = {M};
-        if (get_array(osq, "row_sumsq", 'd', 1, ssq, 1, &sq)) goto done;
-    }
-    if (omix != Py_None) {
-        /* (3, n_mix): nodes hold a change as colour factors, added to what out holds */
-        if (orows != Py_None) {
-            PyErr_SetString(PyExc_ValueError, "mix: not with add_rows");
-            goto done;
-        }
-        if (get_mix(omix, &mx)) goto done;
-    }
-    shg_grid_desc g;
-    if (grid_desc_of(&g, &lo, &sp, &slot, &nodes, order) || attach_nodes_f32(&g, of32, &n32)) goto done;
-    shg_status status;
-    float *dst = (float *)o.view.buf + (M > 0 ? offset : 0);
-    Py_BEGIN_ALLOW_THREADS
-    if (mx.held)
-        status = shg_interp_coeffs_f32_add_change(&g, p.view.buf, (size_t)M, (shg_interp_method)method, dst,
-                                                  (size_t)pstride, (size_t)cstride, (size_t)ncoef, mx.view.buf,
-                                                  (int)mx.view.shape[1], rg.held ? rg.view.buf : NULL,
-                                                  rg.held ? (size_t)rg.view.shape[0] : 0,
-                                                  sq.held ? sq.view.buf : NULL, threads, isa, job);
-    else
-    status = shg_interp_coeffs_f32_add(&g, p.view.buf, (size_t)M, (shg_interp_method)method, dst, (size_t)pstride,
-                                       (size_t)cstride, (size_t)ncoef, ar.held ? ar.view.buf : NULL,
-                                       ar.held ? (size_t)ar.view.shape[0] : 0, ad.held ? ad.view.buf : NULL,
-                                       rg.held ? rg.view.buf : NULL, rg.held ? (size_t)rg.view.shape[0] : 0,
-                                       sq.held ? sq.view.buf : NULL, threads, isa, job);
-    Py_END_ALLOW_THREADS
-    if (status != SHG_OK) {
-        raise_status(status);
-        goto done;
-    }
-    result = Py_NewRef(Py_None);
+    if (get_ranges(orng, &rg) || get_row_sumsq(&a, osq, &sq)) goto done;
+    f->point_stride = (size_t)pstride;
+    f->chan_stride = (size_t)cstride;
+    f->n_coeffs = (size_t)ncoef;
+    f->add_rows = ar.held ? ar.view.buf : NULL;
+    f->n_add_rows = ar.held ? (size_t)ar.view.shape[0] : 0;
+    f->addend = ad.held ? ad.view.buf : NULL;
+    f->ranges = rg.held ? rg.view.buf : NULL;
+    f->n_ranges = rg.held ? (size_t)rg.view.shape[0] : 0;
+    f->row_sumsq = sq.held ? sq.view.buf : NULL;
+    result = run_interp(&a, ojob, &out);
 done:
-    release(&lo); release(&sp); release(&slot); release(&nodes); release(&p); release(&o); release(&ar);
-    release(&ad); release(&rg); release(&sq); release(&mx); release(&n32);
+    release_interp_args(&a);
+    release(&o); release(&ar); release(&ad); release(&rg); release(&sq);
+    return result;
+}
+
+/* interp_coeffs_f32_change(ctx, lo, spacing, node_slot, nodes, order, points, method, out, offset, point_stride,
+ * chan_stride, n_coeffs, mix, ranges=None, row_sumsq=None, nodes_f32=None, job=None) */
+static PyObject *py_interp_coeffs_f32_change(PyObject *mod, PyObject *args, PyObject *kw) {
+    (void)mod;
+    static char *kwlist[] = {"ctx", "lo", "spacing", "node_slot", "nodes", "order", "points", "method", "out",
+                             "offset", "point_stride", "chan_stride", "n_coeffs", "mix", "ranges", "row_sumsq",
+                             "nodes_f32", "job", NULL};
+    PyObject *octx, *olo, *osp, *oslot, *onodes, *opts, *oout, *omix, *orng = Py_None, *osq = Py_None,
+             *of32 = Py_None, *ojob = Py_None;
+    int order, method;
+    Py_ssize_t offset, pstride, cstride, ncoef;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OOOOOiOiOnnnnO|OOOO:interp_coeffs_f32_change", kwlist, &octx, &olo,
+                                     &osp, &oslot, &onodes, &order, &opts, &method, &oout, &offset, &pstride,
+                                     &cstride, &ncoef, &omix, &orng, &osq, &of32, &ojob))
+        return NULL;
+    interp_args a;
+    held_buffer o = {0}, rg = {0}, sq = {0}, mx = {0};
+    PyObject *result = NULL;
+    shg_interp_output out;
+    memset(&out, 0, sizeof out);
+    out.kind = SHG_OUT_COEFFS_F32_CHANGE;
+    shg_out_coeffs_f32_change *f = &out.as.coeffs_f32_change;
+    if (get_interp_args(octx, olo, osp, oslot, onodes, order, opts, method, of32, &a) ||
+        get_f32_layout(&a, oout, offset, pstride, cstride, ncoef, &o, &f->out) || get_ranges(orng, &rg) ||
+        get_row_sumsq(&a, osq, &sq) || get_mix(omix, &mx))
+        goto done;
+    f->point_stride = (size_t)pstride;
+    f->chan_stride = (size_t)cstride;
+    f->n_coeffs = (size_t)ncoef;
+    f->mix = mx.view.buf;
+    f->n_mix = (int)mx.view.shape[1];
+    f->ranges = rg.held ? rg.view.buf : NULL;
+    f->n_ranges = rg.held ? (size_t)rg.view.shape[0] : 0;
+    f->row_sumsq = sq.held ? sq.view.buf : NULL;
+    result = run_interp(&a, ojob, &out);
+done:
+    release_interp_args(&a);
+    release(&o); release(&rg); release(&sq); release(&mx);
     return result;
 }
 
@@ -980,17 +1174,27 @@ static PyMethodDef methods[] = {
      "eval_nodes(lights, points, order, nodes, grads=True, accumulate=False, threads=0, isa=None, job=None, "
      "sq_norms=None) -> (max |old|, max |value|, max |new|): the lights into grid node blocks (K, B, S), stored or "
      "added; sq_norms (K, 4, 3, N) gets each block's, channel's and band's sum of squares added."},
-    {"interp", (PyCFunction)(void (*)(void))py_interp, METH_VARARGS | METH_KEYWORDS,
-     "interp(lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,stride >= 3*N*N), order, points (M,3), method, "
-     "coeffs=None | transfer (M,N*N) | normals (M,3) + band_weights (N,), albedo (M,3), radiance (M,3) out, "
-     "rows=None, accumulate=False, threads=0, isa=None, job=None, ranges=None): ranges (R, 2) i8 [start, end) "
-     "shades only those points (fused, with rows)"},
-    {"interp_f32", (PyCFunction)(void (*)(void))py_interp_f32, METH_VARARGS | METH_KEYWORDS,
-     "interp_f32(lo, spacing, node_slot, nodes, order, points (M,3), method, out (L,) f4 flat, offset, point_stride, "
-     "chan_stride, n_coeffs, threads=0, isa=None, job=None, add_rows=None, addend=None, ranges=None, "
-     "row_sumsq=None, mix=None, nodes_f32=None): float32 coefficients into out's layout (ranges (R, 2) i8 "
-     "[start, end): only those points; row_sumsq (M,) f8: each written point's sum of squares; nodes_f32 "
-     "(K, min(B, 4), S32) f4, S32 a multiple of 16: accumulate in float32 from that copy of the nodes)"},
+    {"interp_coeffs", (PyCFunction)(void (*)(void))py_interp_coeffs, METH_VARARGS | METH_KEYWORDS,
+     "interp_coeffs(ctx, lo (3,), spacing (3,), node_slot (nx,ny,nz) i4, nodes (K,blocks,stride >= 3*N*N), order, "
+     "points (M,3), method, coeffs (M,N*N,3) f8 out, job=None): the interpolated coefficients (SHG_OUT_COEFFS)"},
+    {"interp_fused", (PyCFunction)(void (*)(void))py_interp_fused, METH_VARARGS | METH_KEYWORDS,
+     "interp_fused(ctx, lo, spacing, node_slot, nodes, order, points, method, albedo (M,3), radiance (M,3) out, "
+     "transfer=None (M,Nt*Nt) rows or (ceil(M/8),Nt*Nt,8) interleaved | normals=None (M,3) + band_weights=None (N,), "
+     "rows=None (M,) i8, accumulate=False, ranges=None (R,2) i8 [start, end), job=None): fused PRT radiance, "
+     "stored or added (SHG_OUT_RADIANCE)"},
+    {"interp_fused_change", (PyCFunction)(void (*)(void))py_interp_fused_change, METH_VARARGS | METH_KEYWORDS,
+     "interp_fused_change(ctx, lo, spacing, node_slot, nodes, order, points, method, albedo, radiance out, rows, "
+     "ranges, mix (3,n_mix), transfer=None | normals=None + band_weights=None, nodes_f32=None, job=None): a change "
+     "of colour factors shaded, mixed and added to radiance (SHG_OUT_RADIANCE_CHANGE)"},
+    {"interp_coeffs_f32", (PyCFunction)(void (*)(void))py_interp_coeffs_f32, METH_VARARGS | METH_KEYWORDS,
+     "interp_coeffs_f32(ctx, lo, spacing, node_slot, nodes, order, points, method, out (L,) f4 flat, offset, "
+     "point_stride, chan_stride, n_coeffs, add_rows=None, addend=None, ranges=None, row_sumsq=None, nodes_f32=None, "
+     "job=None): float32 coefficients into out's layout (SHG_OUT_COEFFS_F32; nodes_f32 (K, min(B, 4), S32) f4, S32 "
+     "a multiple of 16: accumulate in float32 from that copy of the nodes)"},
+    {"interp_coeffs_f32_change", (PyCFunction)(void (*)(void))py_interp_coeffs_f32_change, METH_VARARGS | METH_KEYWORDS,
+     "interp_coeffs_f32_change(ctx, lo, spacing, node_slot, nodes, order, points, method, out, offset, point_stride, "
+     "chan_stride, n_coeffs, mix (3,n_mix), ranges=None, row_sumsq=None, nodes_f32=None, job=None): a change of "
+     "colour factors mixed and added to the float32 values in out (SHG_OUT_COEFFS_F32_CHANGE)"},
     {"default_isa", py_default_isa, METH_NOARGS, "The SIMD path used when none is asked for."},
     {"available_isas", py_available_isas, METH_NOARGS, "SIMD paths this CPU can run."},
     {"lobe_directions", py_lobe_directions, METH_NOARGS, "The nested lobe directions, flat xyz list."},
@@ -1012,6 +1216,8 @@ static PyMethodDef methods[] = {
 static int module_exec(PyObject *m) {
     g_job_type = PyType_FromSpec(&job_spec);
     if (!g_job_type || PyModule_AddObjectRef(m, "Job", g_job_type) < 0) return -1;
+    g_context_type = PyType_FromSpec(&context_spec);
+    if (!g_context_type || PyModule_AddObjectRef(m, "Context", g_context_type) < 0) return -1;
     PyObject *cancelled = PyErr_NewException("shgrad_native.Cancelled", PyExc_RuntimeError, NULL);
     if (!cancelled || PyModule_AddObject(m, "Cancelled", cancelled) < 0) return -1;
     if (PyModule_AddStringConstant(m, "__version__", SHG_VERSION_STRING) < 0) return -1;

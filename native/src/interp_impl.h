@@ -607,15 +607,21 @@ SHG_INLINE void store_radiance(const shg_radiance_out *out, size_t q, const doub
     for (int c = 0; c < 3; c++) row[c] = albedo[3 * q + c] * r[c] + (out->accumulate ? row[c] : 0.0);
 }
 
-/* The s sums last computed, for one cell (slot: its corner-0 node row, -1: none)
- * and one transfer vector (key: the normal or the transfer row it came from):
- * consecutive vertices of a flat receiver in one cell reuse them, whether they
- * come VW at a time or one by one (at the cell's borders). */
+/* The s sums last computed, for one cell (slots: its 8 corners' node rows, all of
+ * them: node_slot may give two nodes one row, so the corner-0 row alone does not name
+ * a cell; slots[0] = -1: none) and one transfer vector (key: the normal or the
+ * transfer row it came from): consecutive vertices of a flat receiver in one cell
+ * reuse them, whether they come VW at a time or one by one (at the cell's borders). */
 typedef struct s_cache {
     double s[8][8][3];
-    int32_t slot;
+    int32_t slots[8];
     double *key; /* src->key_len doubles of scratch */
 } s_cache;
+
+/* Whether a cache made for the corner rows `held` serves `cell` (held[0] = -1: never). */
+SHG_INLINE int same_corners(const int32_t held[8], const grid_cell *cell) {
+    return held[0] == cell->slot[0] && memcmp(held + 1, cell->slot + 1, 7 * sizeof(int32_t)) == 0;
+}
 
 /* Point p alone (a cell border in a vector of points, or points not in cell order).
  * Its s sums come from `sc` when they are there (same cell and transfer key:
@@ -633,12 +639,15 @@ SHG_INLINE int fused_point(const shg_grid_desc *g, const double inv_spacing[3], 
     vd w[8][8];
     const int nb = corner_weights(tv, g->spacing, method, w);
     const double *key = transfer_key(src, p);
-    if (!key || sc->slot != cell.slot[0] || !same_key(sc->key, key, src->key_len)) {
+    if (!key || !same_corners(sc->slots, &cell) || !same_key(sc->key, key, src->key_len)) {
         const double *corner[8];
         cell_corners(g, &cell, corner);
         if (key) memcpy(sc->key, key, src->key_len * sizeof(double));
         cell_sums(corner, nb, g->block_stride, point_transfer(src, p, t, tt), src, sc->s, n_ch);
-        sc->slot = key ? cell.slot[0] : -1;
+        if (key)
+            memcpy(sc->slots, cell.slot, sizeof sc->slots);
+        else
+            sc->slots[0] = -1;
     }
     double (*s)[8][3] = sc->s;
     double r[3] = {0.0, 0.0, 0.0};
@@ -688,7 +697,7 @@ SHG_INLINE size_t interp_fused_n(const shg_grid_desc *g, const double *points, s
     /* scratch (sized in shgrad.c): tt, the shared transfer, its key (a row, or a normal: >= 3), VW radiances */
     double *tt = scratch, *shared_t = tt + nc * VW, *radbuf = shared_t + nc + (nc > 3 ? nc : 3);
     s_cache sc;
-    sc.slot = -1;
+    for (int c = 0; c < 8; c++) sc.slots[c] = -1;
     sc.key = shared_t + nc;
     size_t bad = SIZE_MAX, p = first;
     const size_t end = first + count;
@@ -744,10 +753,10 @@ SHG_INLINE size_t interp_fused_n(const shg_grid_desc *g, const double *points, s
         for (int l = 1; l < VW && shared; l++) shared = same_key(key0, transfer_key(&src, p + (size_t)l), src.key_len);
         vd rad[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
         if (shared) {
-            if (sc.slot != cell.slot[0] || !same_key(sc.key, key0, src.key_len)) {
+            if (!same_corners(sc.slots, &cell) || !same_key(sc.key, key0, src.key_len)) {
                 memcpy(sc.key, key0, key_bytes);
                 cell_sums(corner, nb, bs, point_transfer(&src, p, shared_t, tt), &src, sc.s, n_ch);
-                sc.slot = cell.slot[0];
+                memcpy(sc.slots, cell.slot, sizeof sc.slots);
             }
             for (int b = 0; b < nb; b++) {
                 vd part[3] = {v_set1(0.0), v_set1(0.0), v_set1(0.0)};
@@ -791,7 +800,7 @@ static size_t interp_fused_change_f32(const shg_grid_desc *g, const double *poin
     double inv_spacing[3];
     grid_inv_spacing(g, inv_spacing);
     float *tf = (float *)scratch, *cf = tf + nc * 16; /* [coefficient][lane]; [block][coefficient][corner] */
-    int32_t cached_slot = -1;                          /* the cell whose corner rows cf holds */
+    int32_t cached[8] = {-1, -1, -1, -1, -1, -1, -1, -1}; /* the corner rows cf holds (all 8: see s_cache) */
     double *rest = scratch + SHG_FUSED_F32_SCRATCH(nc);
     size_t bad = SIZE_MAX;
     const size_t end = first + count;
@@ -853,13 +862,13 @@ static size_t interp_fused_change_f32(const shg_grid_desc *g, const double *poin
         }
         /* the cell's corner rows, [block][coefficient][corner] (one pointer for the loop below,
          * kept while consecutive groups stay in the cell) */
-        if (cached_slot != cell.slot[0]) {
+        if (!same_corners(cached, &cell)) {
             for (int c = 0; c < 8; c++) {
                 const float *corner = g->nodes_f32 + (size_t)cell.slot[c] * stride;
                 for (int b = 0; b < nb; b++)
                     for (size_t i = 0; i < nc; i++) cf[((size_t)b * nc + i) * 8 + (size_t)c] = corner[(size_t)b * bs + i];
             }
-            cached_slot = cell.slot[0];
+            memcpy(cached, cell.slot, sizeof cached);
         }
         vs rad = vs_set1(0.0f);
         for (int b = 0; b < nb; b++) {
@@ -901,7 +910,7 @@ static size_t interp_fused(const shg_grid_desc *g, const double *points, size_t 
 }
 
 /* Points [first, first+count): coefficients, or fused radiance. `scratch` is
- * sized by shg_interp (shgrad.c). Returns the index of the first point that
+ * sized by interp_run (shgrad.c). Returns the index of the first point that
  * is not in a stored cell (its outputs are zero), or SIZE_MAX. */
 static size_t interp_range(const shg_grid_desc *g, const double *points, size_t first, size_t count,
                            shg_interp_method method, double *coeffs, const double *transfer, const double *albedo,

@@ -112,9 +112,10 @@ typedef void (*shg_block_fn)(const struct shg_lightset *lights, const double *po
                              size_t n_points, size_t first, int n_bands,
                              const shg_eval_dest *dst, double *acc);
 
-/* Interpolates points [first, first+count) of a validated grid
- * (interp_impl.h); returns the first point outside the stored cells, or SIZE_MAX. */
-/* Where and how fused radiance is written (see shg_interp). */
+/* Where and how an interpolation's results are written: what shgrad.c makes of
+ * the public output descriptor (shg_interp_output, one prepare_* per kind) for
+ * the loops of interp_impl.h. Fused radiance (SHG_OUT_RADIANCE*), or the
+ * float32 layout (SHG_OUT_COEFFS_F32*); SHG_OUT_COEFFS uses none of it. */
 typedef struct shg_radiance_out {
     double *radiance;
     const int64_t *rows; /* NULL: row p */
@@ -137,19 +138,21 @@ typedef struct shg_radiance_out {
     /* float32 output only, or NULL: f32_row_sumsq[p] = the sum of squares of the values
      * written for point p (as rounded), so a caller can keep the output's norm. */
     double *f32_row_sumsq;
-    /* fused radiance only: 0, the grid's 3 channels are R, G, B; else the grid's first
+    /* the change outputs: 0, the grid's 3 channels are R, G, B; else the grid's first
      * n_mix (1..3) channels are colour factors and radiance channel c takes
-     * sum_j mix[c * n_mix + j] x channel j (shg_interp_fused_add_ranges). */
+     * sum_j mix[c * n_mix + j] x channel j (SHG_OUT_RADIANCE_CHANGE). */
     const double *mix;
     int n_mix;
     /* fused radiance with transfer rows: 0, [point][coefficient]; SHG_TRANSFER_LANES,
-     * interleaved (shg_interp_fused_ranges) */
+     * interleaved (SHG_TRANSFER_INTERLEAVED) */
     int transfer_lanes;
     /* fused radiance: the transfer's bands Nt (1..N; 0: N): rows of Nt*Nt coefficients,
      * contracted with the grid's first Nt*Nt coefficients of each channel */
     int transfer_bands;
 } shg_radiance_out;
 
+/* Interpolates points [first, first+count) of a validated grid
+ * (interp_impl.h); returns the first point outside the stored cells, or SIZE_MAX. */
 typedef size_t (*shg_interp_fn)(const shg_grid_desc *grid, const double *points, size_t first, size_t count,
                               shg_interp_method method, double *coeffs, const double *transfer,
                               const double *albedo, const shg_radiance_out *out, double *scratch);

@@ -514,6 +514,78 @@ shg_status shg_eval_nodes_factored(const shg_lightset *lights, const double *poi
 
 #define SHG_INTERP_CHUNK 512 /* points per task: a few microseconds of work each */
 
+struct shg_context {
+    int n_threads;             /* as asked (<= 0: one per CPU) */
+    shg_isa isa;               /* the path chosen */
+    const shg_kernel *kernel;
+    shg_job *job;              /* of the calls made now, or NULL */
+    double *scratch;           /* the workers' areas: 64-byte aligned, scratch_cap doubles */
+    size_t scratch_cap;
+    size_t *chunk_first;       /* a range call's chunk table, chunk_cap entries each */
+    uint32_t *chunk_count;
+    size_t chunk_cap;
+};
+
+shg_status shg_context_create(int n_threads, shg_isa isa, shg_context **out) {
+    if (!out) return fail(SHG_ERR_INVALID_ARGUMENT, "out is NULL");
+    *out = NULL;
+    const shg_kernel *kernel;
+    const shg_isa chosen = isa == SHG_ISA_AUTO ? shg_isa_default() : isa;
+    const shg_status st = pick_kernel(chosen, &kernel);
+    if (st != SHG_OK) return st;
+    shg_context *ctx = calloc(1, sizeof *ctx);
+    if (!ctx) return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory creating a context");
+    ctx->n_threads = n_threads;
+    ctx->isa = chosen;
+    ctx->kernel = kernel;
+    *out = ctx;
+    return SHG_OK;
+}
+
+void shg_context_destroy(shg_context *ctx) {
+    if (!ctx) return;
+    shg_aligned_free(ctx->scratch);
+    free(ctx->chunk_first);
+    free(ctx->chunk_count);
+    free(ctx);
+}
+
+void shg_context_set_job(shg_context *ctx, shg_job *job) {
+    if (ctx) ctx->job = job;
+}
+shg_job *shg_context_job(const shg_context *ctx) { return ctx ? ctx->job : NULL; }
+int shg_context_threads(const shg_context *ctx) { return ctx ? ctx->n_threads : 0; }
+shg_isa shg_context_isa(const shg_context *ctx) { return ctx ? ctx->isa : SHG_ISA_SCALAR; }
+
+/* At least `doubles` of scratch in ctx (its contents are not kept: every loop writes
+ * before it reads, as with the fresh allocation each call once made). */
+static shg_status context_scratch(shg_context *ctx, size_t doubles) {
+    if (doubles <= ctx->scratch_cap) return SHG_OK;
+    shg_aligned_free(ctx->scratch);
+    ctx->scratch = doubles <= SIZE_MAX / sizeof(double) ? shg_aligned_alloc(doubles * sizeof(double)) : NULL;
+    ctx->scratch_cap = ctx->scratch ? doubles : 0;
+    return ctx->scratch ? SHG_OK : fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for interpolation scratch");
+}
+
+/* A chunk table of at least n entries in ctx. */
+static shg_status context_chunks(shg_context *ctx, size_t n) {
+    if (n <= ctx->chunk_cap) return SHG_OK;
+    free(ctx->chunk_first);
+    free(ctx->chunk_count);
+    ctx->chunk_first = n <= SIZE_MAX / sizeof(size_t) ? malloc(n * sizeof *ctx->chunk_first) : NULL;
+    ctx->chunk_count = n <= SIZE_MAX / sizeof(size_t) ? malloc(n * sizeof *ctx->chunk_count) : NULL;
+    if (!ctx->chunk_first || !ctx->chunk_count) {
+        free(ctx->chunk_first);
+        free(ctx->chunk_count);
+        ctx->chunk_first = NULL;
+        ctx->chunk_count = NULL;
+        ctx->chunk_cap = 0;
+        return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for %zu interpolation chunks", n);
+    }
+    ctx->chunk_cap = n;
+    return SHG_OK;
+}
+
 typedef struct interp_ctx {
     const shg_kernel *kernel;
     const shg_grid_desc *grid;
@@ -587,13 +659,12 @@ typedef struct point_ranges {
     size_t n;
 } point_ranges;
 
-static const point_ranges ALL_POINTS = {NULL, 0};
-
-/* A caller's ranges (n pairs; NULL with n = 0: none at all, never "all points"). */
-static point_ranges ranges_of(const int64_t *ranges, size_t n) {
-    static const int64_t no_range[2] = {0, 0};
-    const point_ranges pr = {n ? ranges : no_range, n};
-    return pr;
+/* An output's ranges (shgrad.h: NULL with n = 0 is every point; n = 0 otherwise none). */
+static shg_status ranges_of(const int64_t *ranges, size_t n, point_ranges *pr) {
+    if (!ranges && n) return fail(SHG_ERR_INVALID_ARGUMENT, "ranges is NULL");
+    pr->bounds = ranges;
+    pr->n = n;
+    return SHG_OK;
 }
 
 #define FOR_EACH_POINT(pr, n_points, p)                                                                 \
@@ -619,24 +690,157 @@ static shg_status check_ranges(const point_ranges *pr, size_t n_points, size_t *
     return SHG_OK;
 }
 
-static shg_status interp_common(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                shg_interp_method method, double *coeffs, const double *transfer,
-                                const double *normals, const double *band_weights, const double *albedo,
-                                double *radiance, const int64_t *radiance_rows, int accumulate,
-                                const shg_radiance_out *f32, point_ranges pr, const double *mix, int n_mix,
-                                int transfer_lanes, int transfer_bands, int n_threads, shg_isa isa, shg_job *job) {
-    shg_status st = check_grid(grid);
-    if (st != SHG_OK) return st;
+/* What an output descriptor asks of the loops (interp_impl.h reads `out`): filled by
+ * one prepare_* function per output kind, run by interp_run. */
+typedef struct interp_plan {
+    double *coeffs;          /* SHG_OUT_COEFFS, else NULL */
+    const double *transfer;  /* fused: the caller's transfer rows, or NULL (made from normals) */
+    const double *albedo;    /* fused */
+    shg_radiance_out out;    /* fused radiance, or the float32 layout */
+    point_ranges pr;
+    int fused;
+} interp_plan;
+
+/* A fused output's transfer source. */
+static shg_status prepare_transfer(const shg_transfer *t, const shg_grid_desc *g, size_t n_points,
+                                   interp_plan *plan) {
+    if (t->bands < 0 || t->bands > g->n_bands)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "transfer_bands = %d: must be 0 (the grid's) or 1..%d", t->bands,
+                    g->n_bands);
+    switch (t->kind) {
+    case SHG_TRANSFER_ROWS:
+    case SHG_TRANSFER_INTERLEAVED:
+        if (n_points && !t->data) return fail(SHG_ERR_INVALID_ARGUMENT, "transfer data is NULL");
+        plan->transfer = t->data;
+        plan->out.transfer_lanes = t->kind == SHG_TRANSFER_INTERLEAVED ? SHG_TRANSFER_LANES : 0;
+        break;
+    case SHG_TRANSFER_NORMALS:
+        if (n_points && (!t->normals || !t->band_weights))
+            return fail(SHG_ERR_INVALID_ARGUMENT, "give normals and band_weights");
+        plan->out.normals = t->normals;
+        plan->out.band_weights = t->band_weights;
+        break;
+    default:
+        return fail(SHG_ERR_INVALID_ARGUMENT, "transfer kind %d is unknown", (int)t->kind);
+    }
+    plan->out.transfer_bands = t->bands;
+    return SHG_OK;
+}
+
+/* The fused outputs' radiance: albedo, radiance, rows, ranges. */
+static shg_status prepare_fused(const shg_transfer *t, const double *albedo, double *radiance, const int64_t *rows,
+                                const int64_t *ranges, size_t n_ranges, const shg_grid_desc *g, size_t n_points,
+                                interp_plan *plan) {
+    shg_status st = prepare_transfer(t, g, n_points, plan);
+    if (st != SHG_OK || (st = ranges_of(ranges, n_ranges, &plan->pr)) != SHG_OK) return st;
+    if (n_points && (!albedo || !radiance)) return fail(SHG_ERR_INVALID_ARGUMENT, "albedo and radiance must not be NULL");
+    plan->fused = 1;
+    plan->albedo = albedo;
+    plan->out.radiance = radiance;
+    plan->out.rows = rows;
+    return SHG_OK;
+}
+
+/* The float32 outputs' layout (and the float32 node copy's stride, holding `values` per block). */
+static shg_status prepare_f32(const shg_grid_desc *g, size_t n_points, float *out, size_t point_stride,
+                              size_t chan_stride, size_t n_coeffs, size_t values, const int64_t *ranges,
+                              size_t n_ranges, double *row_sumsq, interp_plan *plan) {
+    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands;
+    if (n_coeffs < 1 || n_coeffs > nc)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "n_coeffs = %zu: need 1..N*N = %zu", n_coeffs, nc);
+    if (chan_stride < n_coeffs)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "chan_stride %zu is below n_coeffs %zu (channels would overlap)",
+                    chan_stride, n_coeffs);
+    if (chan_stride > SIZE_MAX / 4 || point_stride < 2 * chan_stride + n_coeffs)
+        return fail(SHG_ERR_INVALID_ARGUMENT,
+                    "point_stride %zu is below 2*chan_stride + n_coeffs (points would overlap)", point_stride);
+    if (n_points && !out) return fail(SHG_ERR_INVALID_ARGUMENT, "out is NULL");
+    if (n_points && point_stride > SIZE_MAX / sizeof(float) / n_points)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "n_points * point_stride overflows");
+    if (g->nodes_f32 && g->block_stride_f32 < values)
+        return fail(SHG_ERR_INVALID_ARGUMENT, "grid float32 block stride %zu is below the %zu values read",
+                    g->block_stride_f32, values);
+    plan->out.coeffs_f32 = out;
+    plan->out.f32_point_stride = point_stride;
+    plan->out.f32_chan_stride = chan_stride;
+    plan->out.f32_coeffs = n_coeffs;
+    plan->out.f32_row_sumsq = row_sumsq;
+    return ranges_of(ranges, n_ranges, &plan->pr);
+}
+
+static shg_status prepare_output(const shg_interp_output *o, shg_grid_desc *g, size_t n_points, interp_plan *plan) {
+    const size_t nc = (size_t)g->n_bands * (size_t)g->n_bands;
+    switch (o->kind) {
+    case SHG_OUT_COEFFS: {
+        if (n_points && !o->as.coeffs.coeffs) return fail(SHG_ERR_INVALID_ARGUMENT, "coeffs is NULL");
+        plan->coeffs = o->as.coeffs.coeffs;
+        return SHG_OK;
+    }
+    case SHG_OUT_RADIANCE: {
+        const shg_out_radiance *r = &o->as.radiance;
+        plan->out.accumulate = r->accumulate != 0;
+        return prepare_fused(&r->transfer, r->albedo, r->radiance, r->rows, r->ranges, r->n_ranges, g, n_points,
+                             plan);
+    }
+    case SHG_OUT_RADIANCE_CHANGE: {
+        const shg_out_radiance_change *r = &o->as.radiance_change;
+        shg_status st = check_mix(r->mix, r->n_mix);
+        if (st != SHG_OK) return st;
+        if (g->nodes_f32 && g->block_stride_f32 < nc)
+            return fail(SHG_ERR_INVALID_ARGUMENT, "grid float32 block stride %zu is below N*N = %zu",
+                        g->block_stride_f32, nc);
+        plan->out.accumulate = 1;
+        plan->out.mix = r->mix;
+        plan->out.n_mix = r->n_mix;
+        return prepare_fused(&r->transfer, r->albedo, r->radiance, r->rows, r->ranges, r->n_ranges, g, n_points,
+                             plan);
+    }
+    case SHG_OUT_COEFFS_F32: {
+        const shg_out_coeffs_f32 *f = &o->as.coeffs_f32;
+        shg_status st = prepare_f32(g, n_points, f->out, f->point_stride, f->chan_stride, f->n_coeffs, 3 * nc,
+                                    f->ranges, f->n_ranges, f->row_sumsq, plan);
+        if (st != SHG_OK) return st;
+        if (f->n_add_rows && (!f->add_rows || !f->addend))
+            return fail(SHG_ERR_INVALID_ARGUMENT, "add_rows and addend are NULL");
+        for (size_t k = 0; k < f->n_add_rows; k++)
+            if (f->add_rows[k] < 0 || (size_t)f->add_rows[k] >= n_points ||
+                (k && f->add_rows[k] <= f->add_rows[k - 1]))
+                return fail(SHG_ERR_INVALID_ARGUMENT,
+                            "add_rows[%zu] = %lld: rows must be ascending point indices below %zu", k,
+                            (long long)f->add_rows[k], n_points);
+        plan->out.addend = f->addend;
+        plan->out.add_rows = f->n_add_rows ? f->add_rows : NULL;
+        plan->out.n_add_rows = f->n_add_rows;
+        return SHG_OK;
+    }
+    case SHG_OUT_COEFFS_F32_CHANGE: {
+        const shg_out_coeffs_f32_change *f = &o->as.coeffs_f32_change;
+        const shg_status st = check_mix(f->mix, f->n_mix);
+        if (st != SHG_OK) return st;
+        plan->out.mix = f->mix;
+        plan->out.n_mix = f->n_mix;
+        return prepare_f32(g, n_points, f->out, f->point_stride, f->chan_stride, f->n_coeffs,
+                           (size_t)f->n_mix * nc, f->ranges, f->n_ranges, f->row_sumsq, plan);
+    }
+    default:
+        return fail(SHG_ERR_INVALID_ARGUMENT, "output kind %d is unknown", (int)o->kind);
+    }
+}
+
+/* The checks every output shares, then the parallel loop over chunks of points. */
+static shg_status interp_run(shg_context *cx, const shg_grid_desc *grid, const double *points, size_t n_points,
+                             shg_interp_method method, const interp_plan *plan) {
+    shg_status st;
     size_t n_work;
+    const point_ranges pr = plan->pr;
     if ((st = check_ranges(&pr, n_points, &n_work)) != SHG_OK) return st;
     if (method < SHG_INTERP_TRILINEAR || method > SHG_INTERP_HERMITE_FD)
         return fail(SHG_ERR_INVALID_ARGUMENT, "unknown interpolation method %d", (int)method);
     if ((method == SHG_INTERP_HERMITE && grid->blocks < 4) || (method == SHG_INTERP_HERMITE_FD && grid->blocks < 8))
         return fail(SHG_ERR_INVALID_ARGUMENT, "the grid lacks the derivatives this interpolation method needs");
-    const int fused = coeffs == NULL && f32 == NULL;
-    if (n_points && (!points || (fused && ((!transfer && !(normals && band_weights)) || !albedo || !radiance))))
-        return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer (or normals), albedo and radiance");
-    if (fused && !transfer) {
+    if (n_points && !points) return fail(SHG_ERR_INVALID_ARGUMENT, "points is NULL");
+    const double *normals = plan->out.normals, *band_weights = plan->out.band_weights;
+    if (plan->fused && !plan->transfer && band_weights) {
         for (int l = 0; l < grid->n_bands; l++)
             if (!isfinite(band_weights[l]))
                 return fail(SHG_ERR_INVALID_ARGUMENT, "band_weights[%d] = %g is not finite", l, band_weights[l]);
@@ -655,16 +859,16 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
                                 n[1], n[2]);
             }
     }
-    if (fused && radiance_rows)
+    const int64_t *radiance_rows = plan->out.rows;
+    if (plan->fused && radiance_rows)
         FOR_EACH_POINT(pr, n_points, p)
             if (radiance_rows[p] < 0 || (size_t)radiance_rows[p] >= n_points)
                 return fail(SHG_ERR_INVALID_ARGUMENT, "radiance_rows[%zu] = %lld is not a row of the output", p,
                             (long long)radiance_rows[p]);
-    const shg_kernel *kernel;
-    shg_status picked = pick_kernel(isa, &kernel);
-    if (picked != SHG_OK) return picked;
+    shg_job *job = cx->job;
     if (job_begin(job, n_work) != SHG_OK) return SHG_ERR_CANCELLED;
     if (n_work == 0) return SHG_OK;
+    const shg_kernel *kernel = cx->kernel;
     interp_ctx ctx;
     memset(&ctx, 0, sizeof ctx);
     ctx.kernel = kernel;
@@ -672,8 +876,6 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     ctx.points = points;
     ctx.n_points = n_points;
     ctx.n_chunks = (n_points + SHG_INTERP_CHUNK - 1) / SHG_INTERP_CHUNK;
-    size_t *chunk_first = NULL;
-    uint32_t *chunk_count = NULL;
     if (pr.bounds) {
         /* chunks that never straddle a range's end, cut where a whole-array call cuts (at
          * multiples of SHG_INTERP_CHUNK): the points of a run of whole cells then meet the
@@ -683,73 +885,42 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
             const size_t a = (size_t)pr.bounds[2 * r], b = (size_t)pr.bounds[2 * r + 1];
             if (b > a) n_chunks += (b - 1) / SHG_INTERP_CHUNK - a / SHG_INTERP_CHUNK + 1;
         }
-        chunk_first = malloc(n_chunks * sizeof *chunk_first);
-        chunk_count = malloc(n_chunks * sizeof *chunk_count);
-        if (!chunk_first || !chunk_count) {
-            free(chunk_first);
-            free(chunk_count);
-            return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for %zu interpolation chunks", n_chunks);
-        }
+        if ((st = context_chunks(cx, n_chunks)) != SHG_OK) return st;
         size_t c = 0;
         for (size_t r = 0; r < pr.n; r++)
             for (size_t a = (size_t)pr.bounds[2 * r], b = (size_t)pr.bounds[2 * r + 1]; a < b;) {
                 const size_t cut = (a / SHG_INTERP_CHUNK + 1) * SHG_INTERP_CHUNK, stop = cut < b ? cut : b;
-                chunk_first[c] = a;
-                chunk_count[c++] = (uint32_t)(stop - a);
+                cx->chunk_first[c] = a;
+                cx->chunk_count[c++] = (uint32_t)(stop - a);
                 a = stop;
             }
         ctx.n_chunks = n_chunks;
-        ctx.chunk_first = chunk_first;
-        ctx.chunk_count = chunk_count;
+        ctx.chunk_first = cx->chunk_first;
+        ctx.chunk_count = cx->chunk_count;
     }
     ctx.method = method;
-    ctx.coeffs = coeffs;
-    ctx.transfer = transfer;
-    ctx.albedo = albedo;
-    ctx.out.radiance = radiance;
-    ctx.out.rows = radiance_rows;
-    ctx.out.accumulate = accumulate;
-    ctx.out.normals = normals;
-    ctx.out.band_weights = band_weights;
-    ctx.out.mix = mix;
-    ctx.out.n_mix = n_mix;
-    ctx.out.transfer_lanes = transfer_lanes;
-    ctx.out.transfer_bands = transfer_bands;
-    if (f32) {
-        ctx.out.coeffs_f32 = f32->coeffs_f32;
-        ctx.out.f32_point_stride = f32->f32_point_stride;
-        ctx.out.f32_chan_stride = f32->f32_chan_stride;
-        ctx.out.f32_coeffs = f32->f32_coeffs;
-        ctx.out.addend = f32->addend;
-        ctx.out.add_rows = f32->add_rows;
-        ctx.out.n_add_rows = f32->n_add_rows;
-        ctx.out.f32_row_sumsq = f32->f32_row_sumsq;
-    }
+    ctx.coeffs = plan->coeffs;
+    ctx.transfer = plan->transfer;
+    ctx.albedo = plan->albedo;
+    ctx.out = plan->out;
     ctx.job = job;
     ctx.first_bad = INT64_MAX;
-    n_threads = worker_count(n_threads, ctx.n_chunks);
+    const int n_threads = worker_count(cx->n_threads, ctx.n_chunks);
     /* per worker: SHG_GROUP_MAX (4) points' accumulators (coefficients), or (fused,
      * interp_impl.h) the transfer of `width` points, a shared transfer vector
      * and its key (row or normal), and `width` radiances */
     {
         const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands, lanes = (size_t)kernel->width;
-        const size_t need = fused ? nc * lanes + nc + (nc > 3 ? nc : 3) + 3 * lanes +
-                                        (grid->nodes_f32 ? SHG_FUSED_F32_SCRATCH(nc) : 0)
-                                  : 4 * (grid->block_stride > grid->block_stride_f32 ? grid->block_stride
-                                                                                     : grid->block_stride_f32);
+        const size_t need = plan->fused ? nc * lanes + nc + (nc > 3 ? nc : 3) + 3 * lanes +
+                                              (grid->nodes_f32 ? SHG_FUSED_F32_SCRATCH(nc) : 0)
+                                        : 4 * (grid->block_stride > grid->block_stride_f32 ? grid->block_stride
+                                                                                           : grid->block_stride_f32);
         /* (SHG_GROUP_MAX points of doubles, or of floats from the float32 copy) */
         ctx.scratch_stride = (need + 7) & ~(size_t)7;
     }
-    ctx.scratch = shg_aligned_alloc(ctx.scratch_stride * (size_t)n_threads * sizeof(double));
-    if (!ctx.scratch) {
-        free(chunk_first);
-        free(chunk_count);
-        return fail(SHG_ERR_OUT_OF_MEMORY, "out of memory for interpolation scratch");
-    }
+    if ((st = context_scratch(cx, ctx.scratch_stride * (size_t)n_threads)) != SHG_OK) return st;
+    ctx.scratch = cx->scratch;
     shg_pool_run(n_threads, interp_worker, &ctx);
-    shg_aligned_free(ctx.scratch);
-    free(chunk_first);
-    free(chunk_count);
     if (ctx.first_bad != INT64_MAX) {
         /* Validation rides along with the work (a separate pass cost as much
          * as trilinear interpolation itself); the outputs are then invalid. */
@@ -772,153 +943,23 @@ static shg_status interp_common(const shg_grid_desc *grid, const double *points,
     return SHG_OK;
 }
 
-/* The fused range shadings: stored (mix NULL), or a change of n_mix colour factors added. */
-static shg_status fused_ranges_common(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                      shg_interp_method method, const double *transfer, int transfer_lanes,
-                                      int transfer_bands, const double *normals, const double *band_weights,
-                                      const double *albedo, const double *mix, int n_mix, double *radiance,
-                                      const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
-                                      int n_threads, shg_isa isa, shg_job *job) {
-    if (!ranges && n_ranges) return fail(SHG_ERR_INVALID_ARGUMENT, "ranges is NULL");
-    if (!radiance_rows && n_points) return fail(SHG_ERR_INVALID_ARGUMENT, "radiance_rows is NULL");
-    if (!transfer && !(normals && band_weights))
-        return fail(SHG_ERR_INVALID_ARGUMENT, "give transfer, or normals and band_weights");
-    if (transfer_lanes != 0 && transfer_lanes != SHG_TRANSFER_LANES)
-        return fail(SHG_ERR_INVALID_ARGUMENT, "transfer_lanes = %d: must be 0 (rows) or %d (interleaved)",
-                    transfer_lanes, SHG_TRANSFER_LANES);
-    if (grid && (transfer_bands < 0 || transfer_bands > grid->n_bands))
-        return fail(SHG_ERR_INVALID_ARGUMENT, "transfer_bands = %d: must be 0 (the grid's) or 1..%d", transfer_bands,
-                    grid->n_bands);
-    if (mix) {
-        const shg_status st = check_mix(mix, n_mix);
-        if (st != SHG_OK) return st;
+shg_status shg_interp_sample(shg_context *ctx, const shg_grid_desc *grid, const double *points, size_t n_points,
+                             shg_interp_method method, const shg_interp_output *out) {
+    if (!ctx) return fail(SHG_ERR_INVALID_ARGUMENT, "ctx is NULL");
+    if (!grid) return fail(SHG_ERR_INVALID_ARGUMENT, "grid is NULL");
+    if (!out) return fail(SHG_ERR_INVALID_ARGUMENT, "out (the output descriptor) is NULL");
+    shg_grid_desc g = *grid;
+    if (out->kind == SHG_OUT_COEFFS || out->kind == SHG_OUT_RADIANCE) {
+        /* (outputs that never read the float32 copy) */
+        g.nodes_f32 = NULL;
+        g.block_stride_f32 = 0;
     }
-    if (grid && grid->nodes_f32 && grid->block_stride_f32 < (size_t)grid->n_bands * (size_t)grid->n_bands)
-        return fail(SHG_ERR_INVALID_ARGUMENT, "grid float32 block stride %zu is below N*N = %d",
-                    grid->block_stride_f32, grid->n_bands * grid->n_bands);
-    return interp_common(grid, points, n_points, method, NULL, transfer, transfer ? NULL : normals,
-                         transfer ? NULL : band_weights, albedo, radiance, radiance_rows, mix != NULL, NULL,
-                         ranges_of(ranges, n_ranges), mix, mix ? n_mix : 0, transfer ? transfer_lanes : 0,
-                         transfer_bands, n_threads, isa, job);
-}
-
-shg_status shg_interp_fused_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                   shg_interp_method method, const double *transfer, int transfer_lanes,
-                                   int transfer_bands, const double *normals,
-                                   const double *band_weights, const double *albedo, double *radiance,
-                                   const int64_t *radiance_rows, const int64_t *ranges, size_t n_ranges,
-                                   int n_threads, shg_isa isa, shg_job *job) {
-    return fused_ranges_common(grid, points, n_points, method, transfer, transfer_lanes, transfer_bands, normals,
-                               band_weights, albedo, NULL, 0, radiance, radiance_rows, ranges, n_ranges, n_threads,
-                               isa, job);
-}
-
-shg_status shg_interp_fused_add_ranges(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                       shg_interp_method method, const double *transfer, int transfer_lanes,
-                                       int transfer_bands, const double *normals,
-                                       const double *band_weights, const double *albedo, const double *mix,
-                                       int n_mix, double *radiance, const int64_t *radiance_rows,
-                                       const int64_t *ranges, size_t n_ranges, int n_threads, shg_isa isa,
-                                       shg_job *job) {
-    if (!mix) return fail(SHG_ERR_INVALID_ARGUMENT, "mix is NULL");   /* (not "stored": the common path checks the rest) */
-    return fused_ranges_common(grid, points, n_points, method, transfer, transfer_lanes, transfer_bands, normals,
-                               band_weights, albedo, mix, n_mix, radiance, radiance_rows, ranges, n_ranges, n_threads,
-                               isa, job);
-}
-
-shg_status shg_interp(const shg_grid_desc *grid, const double *points, size_t n_points, shg_interp_method method,
-                      double *coeffs, const double *transfer, const double *albedo, double *radiance,
-                      const int64_t *radiance_rows, int accumulate, int n_threads, shg_isa isa, shg_job *job) {
-    if (!coeffs && !transfer && n_points)
-        return fail(SHG_ERR_INVALID_ARGUMENT, "give coeffs, or transfer, albedo and radiance");
-    return interp_common(grid, points, n_points, method, coeffs, transfer, NULL, NULL, albedo, radiance,
-                         radiance_rows, accumulate, NULL, ALL_POINTS, NULL, 0, 0, 0, n_threads, isa, job);
-}
-
-shg_status shg_interp_diffuse(const shg_grid_desc *grid, const double *points, size_t n_points,
-                              shg_interp_method method, const double *normals, const double *band_weights,
-                              const double *albedo, double *radiance, const int64_t *radiance_rows, int accumulate,
-                              int n_threads, shg_isa isa, shg_job *job) {
-    if (n_points && (!normals || !band_weights))
-        return fail(SHG_ERR_INVALID_ARGUMENT, "give normals and band_weights");
-    return interp_common(grid, points, n_points, method, NULL, NULL, normals, band_weights, albedo, radiance,
-                         radiance_rows, accumulate, NULL, ALL_POINTS, NULL, 0, 0, 0, n_threads, isa, job);
-}
-
-static shg_status coeffs_f32_common(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                    shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
-                                    size_t n_coeffs, const int64_t *add_rows, size_t n_add_rows,
-                                    const double *addend, const int64_t *ranges, size_t n_ranges,
-                                    double *row_sumsq, const double *mix, int n_mix, int n_threads, shg_isa isa,
-                                    shg_job *job) {
-    shg_status st = check_grid(grid);
+    shg_status st = check_grid(&g);
     if (st != SHG_OK) return st;
-    const size_t nc = (size_t)grid->n_bands * (size_t)grid->n_bands;
-    if (n_coeffs < 1 || n_coeffs > nc)
-        return fail(SHG_ERR_INVALID_ARGUMENT, "n_coeffs = %zu: need 1..N*N = %zu", n_coeffs, nc);
-    if (chan_stride < n_coeffs)
-        return fail(SHG_ERR_INVALID_ARGUMENT, "chan_stride %zu is below n_coeffs %zu (channels would overlap)",
-                    chan_stride, n_coeffs);
-    if (chan_stride > SIZE_MAX / 4 || point_stride < 2 * chan_stride + n_coeffs)
-        return fail(SHG_ERR_INVALID_ARGUMENT,
-                    "point_stride %zu is below 2*chan_stride + n_coeffs (points would overlap)", point_stride);
-    if (n_points && !out) return fail(SHG_ERR_INVALID_ARGUMENT, "out is NULL");
-    if (n_points && point_stride > SIZE_MAX / sizeof(float) / n_points)
-        return fail(SHG_ERR_INVALID_ARGUMENT, "n_points * point_stride overflows");
-    if (n_add_rows && (!add_rows || !addend)) return fail(SHG_ERR_INVALID_ARGUMENT, "add_rows and addend are NULL");
-    for (size_t k = 0; k < n_add_rows; k++)
-        if (add_rows[k] < 0 || (size_t)add_rows[k] >= n_points || (k && add_rows[k] <= add_rows[k - 1]))
-            return fail(SHG_ERR_INVALID_ARGUMENT,
-                        "add_rows[%zu] = %lld: rows must be ascending point indices below %zu", k,
-                        (long long)add_rows[k], n_points);
-    if (grid->nodes_f32) {
-        const size_t need = (size_t)(mix ? n_mix : 3) * nc;
-        if (grid->block_stride_f32 < need)
-            return fail(SHG_ERR_INVALID_ARGUMENT, "grid float32 block stride %zu is below the %zu values read",
-                        grid->block_stride_f32, need);
-    }
-    shg_radiance_out f32;
-    memset(&f32, 0, sizeof f32);
-    f32.coeffs_f32 = out;
-    f32.f32_point_stride = point_stride;
-    f32.f32_chan_stride = chan_stride;
-    f32.f32_coeffs = n_coeffs;
-    f32.addend = addend;
-    f32.add_rows = n_add_rows ? add_rows : NULL;
-    f32.n_add_rows = n_add_rows;
-    f32.f32_row_sumsq = row_sumsq;
-    const point_ranges pr = ranges ? ranges_of(ranges, n_ranges) : ALL_POINTS;
-    return interp_common(grid, points, n_points, method, NULL, NULL, NULL, NULL, NULL, NULL, NULL, 0,
-                         n_points ? &f32 : NULL, pr, mix, n_mix, 0, 0, n_threads, isa, job);
-}
-
-shg_status shg_interp_coeffs_f32_add(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                     shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
-                                     size_t n_coeffs, const int64_t *add_rows, size_t n_add_rows,
-                                     const double *addend, const int64_t *ranges, size_t n_ranges,
-                                     double *row_sumsq, int n_threads, shg_isa isa, shg_job *job) {
-    return coeffs_f32_common(grid, points, n_points, method, out, point_stride, chan_stride, n_coeffs, add_rows,
-                             n_add_rows, addend, ranges, n_ranges, row_sumsq, NULL, 0, n_threads, isa, job);
-}
-
-shg_status shg_interp_coeffs_f32_add_change(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                            shg_interp_method method, float *out, size_t point_stride,
-                                            size_t chan_stride, size_t n_coeffs, const double *mix, int n_mix,
-                                            const int64_t *ranges, size_t n_ranges, double *row_sumsq,
-                                            int n_threads, shg_isa isa, shg_job *job) {
-    const shg_status st = check_mix(mix, n_mix);
-    if (st != SHG_OK) return st;
-    if (!ranges && n_ranges) return fail(SHG_ERR_INVALID_ARGUMENT, "ranges is NULL");
-    return coeffs_f32_common(grid, points, n_points, method, out, point_stride, chan_stride, n_coeffs, NULL, 0, NULL,
-                             ranges ? ranges : NULL, ranges ? n_ranges : 0, row_sumsq, mix, n_mix, n_threads, isa,
-                             job);
-}
-
-shg_status shg_interp_coeffs_f32(const shg_grid_desc *grid, const double *points, size_t n_points,
-                                 shg_interp_method method, float *out, size_t point_stride, size_t chan_stride,
-                                 size_t n_coeffs, int n_threads, shg_isa isa, shg_job *job) {
-    return shg_interp_coeffs_f32_add(grid, points, n_points, method, out, point_stride, chan_stride, n_coeffs, NULL,
-                                     0, NULL, NULL, 0, NULL, n_threads, isa, job);
+    interp_plan plan;
+    memset(&plan, 0, sizeof plan);
+    if ((st = prepare_output(out, &g, n_points, &plan)) != SHG_OK) return st;
+    return interp_run(ctx, &g, points, n_points, method, &plan);
 }
 
 /* ------------------------------------------------------------- lobes */

@@ -156,6 +156,74 @@ static int fuzz_occlusion(int iterations, int *ok_out, int *refused_out) {
     return 0;
 }
 
+/* Grid sampling (shg_interp_sample) on a context of n_threads and isa (a refused isa is the
+ * status): half the time a fresh one, else one kept per isa across iterations, so that
+ * scratch grown for one grid is reused by the next (ASan sees any undersized reuse). */
+static shg_context *g_kept[SHG_ISA_COUNT + 1];
+
+static shg_status sample(const shg_grid_desc *g, const double *pts, size_t M, shg_interp_method method,
+                         const shg_interp_output *out, int n_threads, shg_isa isa) {
+    const int slot = (int)isa + 1, keep = slot >= 0 && slot <= SHG_ISA_COUNT && below(2);
+    shg_context *ctx = keep ? g_kept[slot] : NULL;
+    shg_status st = SHG_OK;
+    if (!ctx) st = shg_context_create(n_threads, isa, &ctx);
+    if (st != SHG_OK) return st;
+    if (keep) g_kept[slot] = ctx;
+    st = shg_interp_sample(ctx, g, pts, M, method, out);
+    if (!keep) shg_context_destroy(ctx);
+    return st;
+}
+
+/* The fused radiance output of transfer rows (or, with normals, made from them). */
+static shg_interp_output radiance_out(const double *transfer, const double *normals, const double *weights,
+                                      const double *albedo, double *rad, const int64_t *rows, int accumulate,
+                                      const int64_t *ranges, size_t n_ranges) {
+    shg_interp_output o;
+    memset(&o, 0, sizeof o);
+    o.kind = SHG_OUT_RADIANCE;
+    o.as.radiance.transfer.kind = normals ? SHG_TRANSFER_NORMALS : SHG_TRANSFER_ROWS;
+    o.as.radiance.transfer.data = transfer;
+    o.as.radiance.transfer.normals = normals;
+    o.as.radiance.transfer.band_weights = weights;
+    o.as.radiance.albedo = albedo;
+    o.as.radiance.radiance = rad;
+    o.as.radiance.rows = rows;
+    o.as.radiance.accumulate = accumulate;
+    o.as.radiance.ranges = ranges;
+    o.as.radiance.n_ranges = n_ranges;
+    return o;
+}
+
+/* A change of n_mix colour factors on interleaved transfer rows, added to radiance. */
+static shg_interp_output change_out(const double *inter, const double *albedo, const double *mix, int n_mix,
+                                    double *rad, const int64_t *rows, const int64_t *ranges, size_t n_ranges) {
+    shg_interp_output o;
+    memset(&o, 0, sizeof o);
+    o.kind = SHG_OUT_RADIANCE_CHANGE;
+    o.as.radiance_change.transfer.kind = SHG_TRANSFER_INTERLEAVED;
+    o.as.radiance_change.transfer.data = inter;
+    o.as.radiance_change.albedo = albedo;
+    o.as.radiance_change.radiance = rad;
+    o.as.radiance_change.rows = rows;
+    o.as.radiance_change.mix = mix;
+    o.as.radiance_change.n_mix = n_mix;
+    o.as.radiance_change.ranges = ranges;
+    o.as.radiance_change.n_ranges = n_ranges;
+    return o;
+}
+
+/* float32 coefficients into a caller's layout. */
+static shg_interp_output f32_out(float *out, size_t ps, size_t cs, size_t n) {
+    shg_interp_output o;
+    memset(&o, 0, sizeof o);
+    o.kind = SHG_OUT_COEFFS_F32;
+    o.as.coeffs_f32.out = out;
+    o.as.coeffs_f32.point_stride = ps;
+    o.as.coeffs_f32.chan_stride = cs;
+    o.as.coeffs_f32.n_coeffs = n;
+    return o;
+}
+
 int main(int argc, char **argv) {
     const int iterations = argc > 1 ? atoi(argv[1]) : 1000;
     int ok = 0, refused = 0, sphere_evals = 0, sphere_refusals = 0;
@@ -378,12 +446,19 @@ int main(int argc, char **argv) {
                 for (int a = 0; a < 3; a++) n[a] = q > 0 && (sane || below(4)) ? n[a] / sqrt(q) : hostile();
             }
             for (int l = 0; l <= SHG_MAX_BANDS; l++) weights[l] = below(3) ? uniform() : sane || below(6) ? 0.0 : hostile();
-            st = shg_interp_diffuse(&g, pts, (size_t)M, method, normals, weights, albedo, rad, below(2) ? rows : NULL,
-                                    below(2), 1 + below(3), (shg_isa)(below(4) - 1), NULL);
+            const shg_interp_output o = radiance_out(NULL, normals, weights, albedo, rad, below(2) ? rows : NULL,
+                                                     below(2), NULL, 0);
+            st = sample(&g, pts, (size_t)M, method, &o, 1 + below(3), (shg_isa)(below(4) - 1));
             free(normals);
         } else {
-            st = shg_interp(&g, pts, (size_t)M, method, fused ? NULL : coeffs, transfer, albedo, rad,
-                            below(2) ? rows : NULL, below(2), 1 + below(3), (shg_isa)(below(4) - 1), NULL);
+            shg_interp_output o = radiance_out(transfer, NULL, NULL, albedo, rad, below(2) ? rows : NULL, below(2),
+                                               NULL, 0);
+            if (!fused) {
+                memset(&o, 0, sizeof o);
+                o.kind = SHG_OUT_COEFFS;
+                o.as.coeffs.coeffs = coeffs;
+            }
+            st = sample(&g, pts, (size_t)M, method, &o, 1 + below(3), (shg_isa)(below(4) - 1));
         }
         if (st == SHG_OK && fused && !diffuse && below(2)) {
             /* the range form: random (sometimes hostile) ranges; rows must be a permutation here.
@@ -402,10 +477,10 @@ int main(int argc, char **argv) {
             for (int k = 0; k < M; k++) perm[k] = M - 1 - k;
             double *whole = calloc((size_t)M * 3, sizeof(double)), *part = malloc((size_t)M * 3 * sizeof(double));
             for (int k = 0; k < 3 * M; k++) part[k] = -7.0;
-            const shg_status sw = shg_interp(&g, pts, (size_t)M, method, NULL, transfer, albedo, whole, perm, 0, 1, SHG_ISA_AUTO,
-                                             NULL);
-            const shg_status sr = shg_interp_fused_ranges(&g, pts, (size_t)M, method, transfer, 0, 0, NULL, NULL, albedo, part, perm,
-                                                          ranges, nr, 1 + below(3), (shg_isa)(below(4) - 1), NULL);
+            const shg_interp_output ow = radiance_out(transfer, NULL, NULL, albedo, whole, perm, 0, NULL, 0);
+            const shg_interp_output orr = radiance_out(transfer, NULL, NULL, albedo, part, perm, 0, ranges, nr);
+            const shg_status sw = sample(&g, pts, (size_t)M, method, &ow, 1, SHG_ISA_AUTO);
+            const shg_status sr = sample(&g, pts, (size_t)M, method, &orr, 1 + below(3), (shg_isa)(below(4) - 1));
             if (sr == SHG_OK && sw == SHG_OK) {
                 for (int p = 0; p < M; p++) {
                     int inside = 0;
@@ -437,9 +512,8 @@ int main(int argc, char **argv) {
                 const int spoilt = below(10) == 0;
                 if (spoilt) eye[below(9)] = hostile();
                 for (int k = 0; k < 3 * M; k++) part[k] = -7.0;
-                const shg_status sa = shg_interp_fused_add_ranges(&g, pts, (size_t)M, method, inter, (int)L, 0, NULL, NULL,
-                                                                  albedo, eye, nm, part, perm, ranges, nr, 1 + below(3),
-                                                                  (shg_isa)(below(4) - 1), NULL);
+                const shg_interp_output oa = change_out(inter, albedo, eye, nm, part, perm, ranges, nr);
+                const shg_status sa = sample(&g, pts, (size_t)M, method, &oa, 1 + below(3), (shg_isa)(below(4) - 1));
                 if (sa == SHG_OK && nm == 3 && !spoilt) {
                     for (int p = 0; p < M; p++) {
                         int inside = 0;
@@ -475,12 +549,10 @@ int main(int argc, char **argv) {
                     const double colour[3] = {uniform() * 2 - 1, uniform() * 2, -uniform()};
                     double *f64 = malloc((size_t)M * 3 * sizeof(double)), *f32 = malloc((size_t)M * 3 * sizeof(double));
                     for (int k = 0; k < 3 * M; k++) f64[k] = f32[k] = -7.0;
-                    const shg_status s64 = shg_interp_fused_add_ranges(&g, pts, (size_t)M, method, inter, (int)L, 0, NULL,
-                                                                       NULL, albedo, colour, 1, f64, perm, ranges, nr,
-                                                                       1 + below(3), (shg_isa)(below(4) - 1), NULL);
-                    const shg_status s32 = shg_interp_fused_add_ranges(&g32, pts, (size_t)M, method, inter, (int)L, 0,
-                                                                       NULL, NULL, albedo, colour, 1, f32, perm, ranges,
-                                                                       nr, 1 + below(3), (shg_isa)(below(4) - 1), NULL);
+                    const shg_interp_output o64 = change_out(inter, albedo, colour, 1, f64, perm, ranges, nr);
+                    const shg_interp_output o32 = change_out(inter, albedo, colour, 1, f32, perm, ranges, nr);
+                    const shg_status s64 = sample(&g, pts, (size_t)M, method, &o64, 1 + below(3), (shg_isa)(below(4) - 1));
+                    const shg_status s32 = sample(&g32, pts, (size_t)M, method, &o32, 1 + below(3), (shg_isa)(below(4) - 1));
                     if (s64 == SHG_OK && s32 == SHG_OK) {
                         double most = 0.0;
                         for (int a = 0; a < 3; a++) most = fmax(most, g.spacing[a]);
@@ -521,8 +593,8 @@ int main(int argc, char **argv) {
             const size_t ps = 2 * cs + n + (size_t)below(9) - (below(8) == 0 ? 1 + (size_t)below(3) : 0);
             const size_t len = (size_t)(M - 1) * ps + 2 * cs + n;
             float *f32 = malloc((len ? len : 1) * sizeof(float));
-            const shg_status s2 = shg_interp_coeffs_f32(&g, pts, (size_t)M, method, f32, ps, cs, n, 1 + below(3),
-                                                        (shg_isa)(below(4) - 1), NULL);
+            const shg_interp_output o2 = f32_out(f32, ps, cs, n);
+            const shg_status s2 = sample(&g, pts, (size_t)M, method, &o2, 1 + below(3), (shg_isa)(below(4) - 1));
             if (s2 == SHG_OK) {
                 for (int p = 0; p < M; p++)
                     for (int ch = 0; ch < 3; ch++)
@@ -551,8 +623,8 @@ int main(int argc, char **argv) {
             shg_grid_desc g32 = g;
             g32.nodes_f32 = n32;
             g32.block_stride_f32 = bs32;
-            const shg_status s3 = shg_interp_coeffs_f32(&g32, pts, (size_t)M, method, f32, ps, cs, n, 1 + below(3),
-                                                        (shg_isa)(below(4) - 1), NULL);
+            const shg_interp_output o3 = f32_out(f32, ps, cs, n);
+            const shg_status s3 = sample(&g32, pts, (size_t)M, method, &o3, 1 + below(3), (shg_isa)(below(4) - 1));
             if (s3 == SHG_OK) {
                 double most = 0.0;
                 for (int a = 0; a < 3; a++) most = fmax(most, g.spacing[a]);
@@ -589,6 +661,7 @@ int main(int argc, char **argv) {
         }
         free(slot); free(nodes); free(pts); free(coeffs); free(transfer); free(albedo); free(rad); free(rows);
     }
+    for (int k = 0; k <= SHG_ISA_COUNT; k++) shg_context_destroy(g_kept[k]);
     printf("fuzz: spheres ok (%d evaluations with spheres, %d sphere sets refused)\n", sphere_evals, sphere_refusals);
     if (iterations >= 200 && sphere_evals == 0) {
         fprintf(stderr, "sphere lights were never evaluated\n");

@@ -79,3 +79,10 @@ def available_isas() -> list[str]:
 
 def new_job():
     return module().Job()
+
+
+def new_context(threads: int = 0, isa: str | None = None):
+    """A shgrad_native.Context for the interp_* calls: its workers (0: one per CPU), SIMD path
+    (None: the default one) and the scratch its calls reuse. One calling thread at a time
+    (a call on another thread while one runs is refused); an unsupported isa is refused here."""
+    return call("Context", threads=threads, isa=isa)

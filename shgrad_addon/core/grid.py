@@ -22,6 +22,7 @@ alone (no (K, 4, S) temporary, no transposes, no whole-grid numpy passes).
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,8 +90,29 @@ def _transfer_kind(order: int, transfer, normals, bands: int | None = None) -> d
         raise InvalidInputError("give transfer or normals")
     if normals is not None:
         return dict(normals=xyz_array_unchecked(normals, "normals"), band_weights=diffuse_band_weights(order, bands))
-    tr = real_array(transfer, "transfer")
-    return dict(transfer=tr, transfer_lanes=TRANSFER_LANES) if tr.ndim == 3 else dict(transfer=tr)
+    return dict(transfer=real_array(transfer, "transfer"))   # (the native call tells the forms by ndim)
+
+
+# The native interpolation Contexts (threads, SIMD path, scratch the calls reuse): one per
+# thread and per (threads, isa) option pair, shared by every SHGrid that thread shades. Per
+# thread because a Context is one calling thread's at a time (its scratch and job belong to
+# the call in flight) and grids are shaded from the bake thread and the UI thread at once
+# (blender/state.py); shared across grids because a light edit shades short-lived part and
+# change grids, whose own Contexts would each grow their scratch afresh.
+_contexts = threading.local()
+
+
+def _context(threads, isa):
+    by_opts = getattr(_contexts, "by_opts", None)
+    if by_opts is None:
+        by_opts = _contexts.by_opts = {}
+    key = (int(threads or 0), isa)
+    ctx = by_opts.get(key)
+    if ctx is None:
+        ctx = by_opts[key] = _native.new_context(*key)
+    return ctx
+
+
 BLOCKS = 8  # value, dx, dy, dz, dxdy, dxdz, dydz, dxdydz
 
 
@@ -401,14 +423,22 @@ class SHGrid:
 
     # ------------------------------------------------------- interpolate
 
-    def _call_interp(self, points, method, **outputs):
+    def _sample(self, fn, points, method, *outputs, nodes=None, **options):
+        """One native interpolation, shgrad_native.<fn> (interp_coeffs, interp_fused, ...: one per
+        output kind, each taking its kind's outputs and options), of `nodes` (default: this grid's
+        blocks, all 8 in; each method reads the ones it needs) on this thread's Context."""
         if method not in METHODS:
             raise InvalidInputError(f"method must be one of {sorted(METHODS)}, got {method!r}")
-        # all 8 blocks go in; each method reads the ones it needs
-        if method == "hermite_fd":
-            self._ensure_cross_terms()
-        _native.call("interp", self.lo, self.spacing, self.node_slot, self._node_blocks, self.order, points,
-                     METHODS[method], **outputs, threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"))
+        if nodes is None:
+            if method == "hermite_fd":
+                self._ensure_cross_terms()
+            nodes = self._node_blocks
+        _native.call(fn, _context(self._opts.get("threads"), self._opts.get("isa")), self.lo, self.spacing,
+                     self.node_slot, nodes, self.order, points, METHODS[method], *outputs, **options)
+
+    def _call_interp(self, points, method, *, coeffs):
+        """The coefficients of points into coeffs (M, N*N, 3) float64 (bench_glossy_edit.py calls it)."""
+        self._sample("interp_coeffs", points, method, coeffs)
 
     def interpolate(self, points, method: str = "hermite") -> np.ndarray:
         """Coefficients (M, N*N, 3) at points inside stored cells."""
@@ -451,18 +481,19 @@ class SHGrid:
             extra["ranges"] = np.ascontiguousarray(ranges, dtype=np.int64).reshape(-1, 2)
         if row_sumsq is not None:
             extra["row_sumsq"] = row_sumsq
-        nodes = self._node_blocks
+        nodes, fn, mix = self._node_blocks, "interp_coeffs_f32", ()
         if change is not None:
             if method not in ("trilinear", "hermite"):
                 raise InvalidInputError(f"a change interpolates with 'trilinear' or 'hermite', got {method!r}")
-            nodes, extra["mix"] = change.nodes, change.mix
+            if add_rows is not None:
+                raise InvalidInputError("a change is added to what out holds: not with add_rows")
+            nodes, fn, mix = change.nodes, "interp_coeffs_f32_change", (change.mix,)
         _check_accumulation(accumulation)
         if accumulation == "float32" and method != "hermite_fd" and (change is None or change.mix.shape[1] == 1):
             extra["nodes_f32"] = self._float32_copy(nodes, (change.mix.shape[1] if change is not None else 3)
                                                     * self.order ** 2)
-        _native.call("interp_f32", self.lo, self.spacing, self.node_slot, nodes, self.order, pts,
-                     METHODS[method], out, int(offset), int(point_stride), int(chan_stride), int(n_coeffs),
-                     threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"), **extra)
+        self._sample(fn, pts, method, out, int(offset), int(point_stride), int(chan_stride), int(n_coeffs), *mix,
+                     nodes=nodes, **extra)
         return out
 
     def _float32_copy(self, nodes: np.ndarray, values: int) -> np.ndarray:
@@ -560,8 +591,8 @@ class SHGrid:
         row_index = None if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
         if row_index is not None and row_index.shape != (M,):
             raise InvalidInputError(f"rows must have shape ({M},), got {row_index.shape}")
-        self._call_interp(pts, method, albedo=alb, radiance=out, rows=row_index,
-                          accumulate=add_to is not None and accumulate, **transfer)
+        self._sample("interp_fused", pts, method, alb, out, rows=row_index,
+                     accumulate=add_to is not None and accumulate, **transfer)
         return out
 
     # ------------------------------------------------------------ update
@@ -584,13 +615,13 @@ class SHGrid:
         _check_accumulation(accumulation)
         pts = xyz_array_unchecked(points, "points")
         kind = _transfer_kind(self.order, transfer, normals, bands)
-        if accumulation == "float32" and change.mix.shape[1] == 1 and kind.get("transfer_lanes"):
+        interleaved = kind.get("transfer") is not None and kind["transfer"].ndim == 3   # (interleaved_transfer)
+        if accumulation == "float32" and change.mix.shape[1] == 1 and interleaved:
             kind["nodes_f32"] = self._float32_copy(change.nodes, self.order ** 2)
         alb = real_array(albedo, "albedo")
-        _native.call("interp", self.lo, self.spacing, self.node_slot, change.nodes, self.order, pts,
-                     METHODS[method], albedo=alb, radiance=out, rows=np.ascontiguousarray(rows, dtype=np.int64),
-                     ranges=np.ascontiguousarray(ranges, dtype=np.int64).reshape(-1, 2), mix=change.mix,
-                     threads=self._opts.get("threads") or 0, isa=self._opts.get("isa"), **kind)
+        self._sample("interp_fused_change", pts, method, alb, out, np.ascontiguousarray(rows, dtype=np.int64),
+                     np.ascontiguousarray(ranges, dtype=np.int64).reshape(-1, 2), change.mix, nodes=change.nodes,
+                     **kind)
         return out
 
     last_change = None   # NodeChange of the latest update(keep_change=True), None when it has none

@@ -129,9 +129,9 @@ def test_the_factored_evaluation_refuses_what_it_cannot_hold(scene):
     change = grid.last_change
     assert change is None
     with pytest.raises(ValueError, match="mix"):
-        _native.call("interp", grid.lo, grid.spacing, grid.node_slot, fac, 5, pts, 1, albedo=np.ones((len(pts), 3)),
-                     radiance=np.zeros((len(pts), 3)), rows=np.arange(len(pts)), normals=pts * 0 + [0, 0, 1.0],
-                     band_weights=np.ones(5), mix=np.ones((3, 1)))   # mix without ranges
+        _native.call("interp_fused_change", _native.new_context(), grid.lo, grid.spacing, grid.node_slot, fac, 5,
+                     pts, 1, np.ones((len(pts), 3)), np.zeros((len(pts), 3)), np.arange(len(pts)), None,
+                     np.ones((3, 1)), normals=pts * 0 + [0, 0, 1.0], band_weights=np.ones(5))   # mix without ranges
 
 
 @pytest.mark.parametrize("kind", ["move", "recolour"])
