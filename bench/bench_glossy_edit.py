@@ -109,13 +109,13 @@ def time_grid_updates(grid, st: dict, name: str):
 
     def timed(lights_, job=None, change=None, keep_change=False):
         t_all = time.perf_counter()
-        scratch, drift, old = grid._node_blocks.copy(), grid.drift_bound, grid.lights
+        scratch, drift, old = grid.node_blocks.copy(), grid.drift_bound, grid.lights
         t = time.perf_counter(); previous_grid_nodes(grid, old, lights_, scratch)
         st["grid nodes (previous)"].append(time.perf_counter() - t)
         t = time.perf_counter(); r = real(lights_, job=job, change=change, keep_change=keep_change)
         st["grid nodes"].append(time.perf_counter() - t)
         # the same bits, or (colour factors: the change made as colour x geometry) to rounding
-        a, b = scratch[:, :4], grid._node_blocks[:, :4]
+        a, b = scratch[:, :4], grid.node_blocks[:, :4]
         same = (np.abs(a - b).max() <= 1e-13 * np.abs(a).max()) if keep_change else np.array_equal(a, b)
         if grid.drift_bound > drift and not same:
             raise SystemExit(f"{name}: the in-place node update differs from the previous numpy path")
@@ -139,7 +139,7 @@ def previous_texture(bake, tex: np.ndarray, lay: dict, cache: dict) -> None:
         cache.update(rows=rows, pos=np.ascontiguousarray(bake.glossy.positions[rows]), corr=bake.corrections.glossy_correction[rows],
                      exact=np.empty_like(bake.corrections.glossy_correction[:len(rows)]))
     pos, corr, exact = cache["pos"], cache["corr"], cache["exact"]
-    bake.grid._call_interp(pos, bake.method, coeffs=exact)
+    bake.grid.interpolate(pos, bake.method, out=exact)
     exact += corr
     n, ps, cs, off = lay["n_coeffs"], lay["point_stride"], lay["chan_stride"], lay["offset"]
     vals = np.ascontiguousarray(np.transpose(exact[:, :n], (0, 2, 1)), dtype=np.float32)
@@ -233,7 +233,7 @@ def run(order: int, rec, lights, edits: int, rng) -> dict:
     med["_build_s"] = build_s
     med["_glossy"] = len(bake.glossy.index)
     med["_stiff_rows"] = len(bake.corrections.glossy_rows())
-    med["_nodes"] = grid._node_blocks.shape[0]
+    med["_nodes"] = grid.node_blocks.shape[0]
     return med
 
 

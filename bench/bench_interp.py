@@ -18,7 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from shgrad_addon.core import LightSet, SHGrid, default_isa  # noqa: E402
-from shgrad_addon.core.grid import cell_of_points, flat_cell_index  # noqa: E402
+from shgrad_addon.core.grid_layout import cell_of_points, flat_cell_index  # noqa: E402
 from shgrad_addon.core.transfer import diffuse_transfer_vectors  # noqa: E402
 
 

@@ -105,7 +105,7 @@ def curved_edits(receivers: int, lights: int, edits: int, orders=(5, 3)) -> None
         now = med["grid nodes"] + med["stiff cells"] + med["radiance"]
         before = med["grid nodes (previous)"] + med["stiff cells"] + med["radiance"]
         print(f"curved receivers (demo scene: {len(scene.lights)} lights, {len(scene.receivers)} vertices, "
-              f"{sum(scene.sphere_counts)} on spheres), N = {order}, {grid._node_blocks.shape[0]} nodes, "
+              f"{sum(scene.sphere_counts)} on spheres), N = {order}, {grid.node_blocks.shape[0]} nodes, "
               f"{len(plan.stiff_pairs)} stiff pairs, bake {build_s:.1f} s; median of {edits} edits")
         print("| stage | previous ms | now ms | previous / now |")
         print("|---|---|---|---|")

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from shgrad_addon.core import LightSet, Receivers, SHGrid, native_version, plan_scene, sh_eval  # noqa: E402
 from shgrad_addon.core.bake import PreviewBake  # noqa: E402
 from shgrad_addon.core.demo_scene import stained_glass  # noqa: E402
-from shgrad_addon.core.grid import cell_of_points, flat_cell_index  # noqa: E402
+from shgrad_addon.core.grid_layout import cell_of_points, flat_cell_index  # noqa: E402
 from shgrad_addon.core.metrics import relative_errors  # noqa: E402
 from shgrad_addon.core.transfer import diffuse_transfer_vectors  # noqa: E402
 

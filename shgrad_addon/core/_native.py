@@ -8,6 +8,7 @@ into the core exception family.
 from __future__ import annotations
 
 import functools
+import threading
 
 from .errors import Cancelled, InvalidInputError, InvalidTypeError, NativeModuleMissing
 
@@ -86,3 +87,23 @@ def new_context(threads: int = 0, isa: str | None = None):
     (None: the default one) and the scratch its calls reuse. One calling thread at a time
     (a call on another thread while one runs is refused); an unsupported isa is refused here."""
     return call("Context", threads=threads, isa=isa)
+
+
+# The native interpolation Contexts (threads, SIMD path, scratch the calls reuse): one per
+# thread and per (threads, isa) option pair, shared by every SHGrid that thread shades. Per
+# thread because a Context is one calling thread's at a time (its scratch and job belong to
+# the call in flight) and grids are shaded from the bake thread and the UI thread at once
+# (blender/state.py); shared across grids because a light edit shades short-lived part and
+# change grids, whose own Contexts would each grow their scratch afresh.
+_contexts = threading.local()
+
+
+def thread_context(threads=None, isa=None):
+    by_opts = getattr(_contexts, "by_opts", None)
+    if by_opts is None:
+        by_opts = _contexts.by_opts = {}
+    key = (int(threads or 0), isa)
+    ctx = by_opts.get(key)
+    if ctx is None:
+        ctx = by_opts[key] = new_context(*key)
+    return ctx

@@ -29,7 +29,8 @@ from .bake_shadows import BakeShadows, ShadowInputs, shadowed_transfer
 from .cells import CellOrder
 from .corrections import Corrections
 from .errors import InvalidInputError, InvalidTypeError
-from .grid import F32_CHANGE_GAMMA, SHGrid
+from .grid import SHGrid
+from .grid_layout import F32_CHANGE_GAMMA
 from . import incremental as policy
 from .incremental import (CHANGE_COST, EditBounds, FollowedOutput, SettlePolicy, ShadeAll,
                           ShadeReport, Writer, settle, upkeep)

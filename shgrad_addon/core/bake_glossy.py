@@ -15,7 +15,7 @@ import numpy as np
 
 from . import glossy as _glossy
 from . import glossy_materials
-from .grid import F32_ACCUMULATION_GAMMA, cell_of_points
+from .grid_layout import F32_ACCUMULATION_GAMMA, cell_of_points
 from . import incremental as policy
 from .incremental import FollowedOutput, SettlePolicy, ShadeReport, Writer, runs, settle
 from .transfer import diffuse_transfer_vectors

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import InvalidInputError, InvalidTypeError
-from .grid import TRANSFER_LANES, interleaved_transfer
+from .grid_layout import TRANSFER_LANES, interleaved_transfer
 from .lights import LightSet, environment_change
 from .receivers import Receivers
 from .sh import sh_eval
@@ -115,7 +115,7 @@ class BakeShadows:
 
     transfer (M, N*N): the rows, receivers' order (the cache's array); sorted: the diffuse
     bands of the same rows in cell order, interleaved for the fused shading's lanes
-    (grid.interleaved_transfer); band_error: shadow.shadow_band_limit's estimate at the plan's
+    (grid_layout.interleaved_transfer); band_error: shadow.shadow_band_limit's estimate at the plan's
     order; visibility_lights: the lights the rows end rays at."""
 
     def __init__(self, bake: "PreviewBake", vectors: np.ndarray, cache: ShadowedTransferCache, job=None,

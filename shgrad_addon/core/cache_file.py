@@ -235,14 +235,15 @@ class LightingCache:
 
     def grid(self):
         """The cached grid as a core SHGrid (interpolate it at any point inside the box)."""
-        from .grid import BLOCKS, SHGrid, block_stride
+        from .grid import SHGrid
+        from .grid_layout import BLOCKS, block_stride
 
         K, nb, nc, _ = self.node_blocks.shape
         blocks = np.zeros((K, BLOCKS, block_stride(self.order)))
         # the grid's native layout: per block [rgb][coefficient], channel-major, zero-padded
         blocks[:, :nb, :3 * nc] = self.node_blocks.transpose(0, 1, 3, 2).reshape(K, nb, 3 * nc)
         return SHGrid(self.lo.copy(), self.spacing.copy(), tuple(self.shape), self.order, self.node_slot.copy(),
-                      self.node_index.copy(), blocks, self.lights, _cross_stale=True)
+                      self.node_index.copy(), blocks, self.lights, cross_terms_stale=True)
 
 
 class CacheFormatError(Exception):

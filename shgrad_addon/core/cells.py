@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .grid import cell_of_points, flat_cell_index
+from .grid_layout import cell_of_points, flat_cell_index
 from .incremental import runs
 
 

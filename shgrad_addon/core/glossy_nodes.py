@@ -99,7 +99,7 @@ def draw_nodes(bake, *, order: int | None = None, window_kind: str = glossy.DEFA
     grid's interpolation plus the stiff corrections), each coefficient vector within
     GPU_INTERP_GAMMA x (its cell's magnitude + its correction's norm) of it. `previous` (of the same bake and order):
     its per-bake arrays are reused, so a light edit makes only the per-edit ones."""
-    from .grid import METHOD_BLOCKS
+    from .grid_layout import METHOD_BLOCKS
 
     gi = bake.glossy.index
     if len(gi) == 0:

@@ -22,7 +22,6 @@ alone (no (K, 4, S) temporary, no transposes, no whole-grid numpy passes).
 """
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,118 +29,16 @@ import numpy as np
 from . import _native
 from ._arrays import real_array, xyz_array, xyz_array_unchecked
 from .errors import InvalidInputError, InvalidTypeError
+from .grid_layout import (BLOCKS, F32_BLOCK_ALIGN, METHODS, FiniteDifferences, NodeChange, block_stride,
+                          check_accumulation, colour_factors, corner_offsets, corners_of_cells_holding,
+                          diffuse_band_weights, largest_over_corners, transfer_kind)
 from .lights import LightSet, Spheres, environment_difference, polygon_difference, sphere_difference
 from .sh import INTERRUPTIBLE_PAIRS, MAX_ORDER
-from .transfer import clamped_cosine_bands
-
-METHODS = {"trilinear": 0, "hermite": 1, "hermite_fd": 2}
-METHOD_BLOCKS = {"trilinear": 1, "hermite": 4, "hermite_fd": 8}   # node blocks each method reads
-TRANSFER_LANES = 8   # SHG_TRANSFER_LANES: points per block of interleaved transfer rows
-# float32 accumulation (interpolate_f32(accumulation="float32"), shgrad.h): the node copy's block
-# stride unit, and the error bound per written coefficient vector relative to its cell's corner
-# magnitude (40 roundings of 2^-24: gamma_40 = 40u / (1 - 40u), rounded up)
-_F32_BLOCK_ALIGN = 16
-F32_ACCUMULATION_GAMMA = 2.3841915e-06
-F32_CHANGE_GAMMA = 1.7644e-05   # SHG_F32_CHANGE_GAMMA: a float32 change added to fused radiance
-
-
-def interleaved_transfer(rows: np.ndarray) -> np.ndarray:
-    """Transfer rows (M, N*N) interleaved as the shading's SIMD lanes read them: (ceil(M/8),
-    N*N, 8), point p's coefficient i at [p // 8, i, p % 8] (the padding lanes zero). The
-    range shadings (shade_ranges, shade_change) take either form; this one reads as it lies."""
-    rows = real_array(rows, "transfer")
-    M, nc = rows.shape
-    out = np.zeros((-(-M // TRANSFER_LANES), nc, TRANSFER_LANES))
-    full = M // TRANSFER_LANES
-    out[:full] = rows[:full * TRANSFER_LANES].reshape(full, TRANSFER_LANES, nc).transpose(0, 2, 1)
-    if M > full * TRANSFER_LANES:
-        out[full, :, :M - full * TRANSFER_LANES] = rows[full * TRANSFER_LANES:].T
-    return out
-
-
-def diffuse_band_weights(order: int, bands: int | None = None) -> np.ndarray:
-    """The clamped cosine's band factors / pi for a grid of `order` bands, zero from `bands`
-    on (diffuse shading at its own order on a grid glossy receivers need at more)."""
-    w = clamped_cosine_bands(order) / np.pi
-    if bands is not None:
-        w[int(bands):] = 0.0
-    return w
-
-
-def _check_accumulation(accumulation: str) -> None:
-    if accumulation not in ("float64", "float32"):
-        raise InvalidInputError(f"accumulation must be 'float64' or 'float32', got {accumulation!r}")
-
-
-def _largest_over_corners(node: np.ndarray, corner_slots: np.ndarray) -> np.ndarray:
-    """(C, ...): per cell, the largest of a per-node quantity node (K, ...) over the cell's
-    corners (corner_slots (C, 8)), corner by corner (no (C, 8, ...) temporary)."""
-    at = node[corner_slots[:, 0]]
-    for k in range(1, corner_slots.shape[1]):
-        np.maximum(at, node[corner_slots[:, k]], out=at)
-    return at
-
-
-def _transfer_kind(order: int, transfer, normals, bands: int | None = None) -> dict:
-    """The interp keywords of a range shading's transfer: rows (M, Nt*Nt), Nt <= N, interleaved
-    rows (interleaved_transfer), or unit normals (the unshadowed diffuse transfer made
-    natively, of `bands` bands)."""
-    if (transfer is None) == (normals is None):
-        raise InvalidInputError("give transfer or normals")
-    if normals is not None:
-        return dict(normals=xyz_array_unchecked(normals, "normals"), band_weights=diffuse_band_weights(order, bands))
-    return dict(transfer=real_array(transfer, "transfer"))   # (the native call tells the forms by ndim)
-
-
-# The native interpolation Contexts (threads, SIMD path, scratch the calls reuse): one per
-# thread and per (threads, isa) option pair, shared by every SHGrid that thread shades. Per
-# thread because a Context is one calling thread's at a time (its scratch and job belong to
-# the call in flight) and grids are shaded from the bake thread and the UI thread at once
-# (blender/state.py); shared across grids because a light edit shades short-lived part and
-# change grids, whose own Contexts would each grow their scratch afresh.
-_contexts = threading.local()
-
-
-def _context(threads, isa):
-    by_opts = getattr(_contexts, "by_opts", None)
-    if by_opts is None:
-        by_opts = _contexts.by_opts = {}
-    key = (int(threads or 0), isa)
-    ctx = by_opts.get(key)
-    if ctx is None:
-        ctx = by_opts[key] = _native.new_context(*key)
-    return ctx
-
-
-BLOCKS = 8  # value, dx, dy, dz, dxdy, dxdz, dydz, dxdydz
-
-
-def block_stride(order: int) -> int:
-    """Doubles per node block: 3*N*N rounded up to 8, one AVX-512 vector (and two AVX2 ones)."""
-    return -(-3 * order * order // 8) * 8
 
 # Relative size of the rounding drift that update() tolerates before it
 # rebuilds exactly; the issue's promise is 1e-10 against a full rebuild.
 DRIFT_LIMIT = 1e-11
 _EPS = np.finfo(np.float64).eps
-
-
-def cell_of_points(points, lo, spacing, shape) -> np.ndarray:
-    """Cell indices (M, 3) of points, computed with exactly the native
-    interpolator's arithmetic ((x - lo) * (1/spacing), floor, clamp), so that
-    Python and C always agree on which cell a point on a boundary belongs to."""
-    f = (np.asarray(points, dtype=np.float64) - lo) * (1.0 / np.asarray(spacing, dtype=np.float64))
-    return np.clip(np.floor(f), 0, np.array(shape) - 2).astype(np.int64)
-
-
-def flat_cell_index(cells: np.ndarray, shape) -> np.ndarray:
-    """Row-major flat index of cells (M, 3) in a grid of `shape` nodes."""
-    last = np.array(shape) - 2
-    return (cells[:, 0] * (last[1] + 1) + cells[:, 1]) * (last[2] + 1) + cells[:, 2]
-
-
-def _corner_offsets() -> np.ndarray:
-    return np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=np.int64)
 
 
 @dataclass(eq=False)
@@ -152,7 +49,8 @@ class SHGrid:
     order: int              # SH bands N
     node_slot: np.ndarray   # (nx, ny, nz) int32: row in `nodes`, -1 where not stored
     node_index: np.ndarray  # (K, 3) grid indices of the stored nodes
-    _node_blocks: np.ndarray  # (K, 8, S): per block 3*N*N values [rgb][coefficient], zero-padded to S (see `nodes`)
+    node_blocks: np.ndarray  # (K, 8, S): per block 3*N*N values [rgb][coefficient], zero-padded to S; blocks
+                             # 4..7 may be stale (cross_terms_stale): `nodes` fills them
     lights: LightSet        # the lights the nodes currently represent
     updates_since_rebuild: int = 0
     drift_bound: float = 0.0
@@ -160,8 +58,9 @@ class SHGrid:
     # "hermite_fd" reads them, so builds and light edits leave them stale
     # (an edit then costs its own evaluation, not an FD pass over every node)
     # and they are filled on first use.
-    _cross_stale: bool = False
-    _opts: dict = field(default_factory=dict, repr=False)    # threads / isa for the native calls
+    cross_terms_stale: bool = False
+    threads: int | None = None   # native threads (None: all cores)
+    isa: str | None = None       # SIMD path of the native calls (None: the default)
     _cache: dict = field(default_factory=dict, repr=False)   # FD stencils (depend only on the stored nodes)
 
     # ------------------------------------------------------------ build
@@ -194,32 +93,15 @@ class SHGrid:
         if receivers is None:
             index = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), -1).reshape(-1, 3)
         else:
-            index = cls._corners_of_cells_holding(xyz_array(receivers, "receivers"), lo, spacing, shape)
+            index = corners_of_cells_holding(xyz_array(receivers, "receivers"), lo, spacing, shape)
         slot = np.full(shape, -1, dtype=np.int32)
         slot[tuple(index.T)] = np.arange(index.shape[0], dtype=np.int32)
         grid = cls(lo, spacing, shape, int(order), slot, index,
                    np.zeros((index.shape[0], BLOCKS, block_stride(int(order)))), lights,
-                   _opts=dict(threads=threads, isa=isa))
-        grid._eval_into(grid._node_blocks, lights, job)   # a fresh array: a cancel loses nothing
-        grid._cross_stale = True
+                   threads=threads, isa=isa)
+        grid._eval_into(grid.node_blocks, lights, job)   # a fresh array: a cancel loses nothing
+        grid.cross_terms_stale = True
         return grid
-
-    @staticmethod
-    def _corners_of_cells_holding(points, lo, spacing, shape) -> np.ndarray:
-        f = (points - lo) * (1.0 / spacing)
-        last = np.array(shape) - 2
-        outside = ((f < -1e-9) | (f > last + 1 + 1e-9)).any(1)
-        if outside.any():
-            bad = int(np.flatnonzero(outside)[0])
-            raise InvalidInputError(f"receivers[{bad}] = {points[bad].tolist()} lies outside the grid box")
-        cells = cell_of_points(points, lo, spacing, shape)
-        # Occupancy arrays rather than unique() over rows: O(points + cells).
-        occupied = np.zeros(tuple(last + 1), dtype=bool)
-        occupied[tuple(cells.T)] = True
-        corner = np.zeros(shape, dtype=bool)
-        for a, b, c in _corner_offsets():
-            corner[a:a + last[0] + 1, b:b + last[1] + 1, c:c + last[2] + 1] |= occupied
-        return np.argwhere(corner)
 
     def part_for(self, lights: LightSet, cells: np.ndarray, job=None, method: str = "hermite_fd") -> "SHGrid":
         """A grid holding only `lights`' contribution, on this grid's nodes around
@@ -252,9 +134,9 @@ class SHGrid:
         blocks = buf[:size].reshape(index.shape[0], BLOCKS, block_stride(self.order))
         blocks.fill(0.0)
         part = SHGrid(self.lo, self.spacing, self.shape, self.order, slot, index, blocks, lights,
-                      _opts=dict(self._opts))
-        part._eval_into(part._node_blocks, lights, job)
-        part._cross_stale = True
+                      threads=self.threads, isa=self.isa)
+        part._eval_into(part.node_blocks, lights, job)
+        part.cross_terms_stale = True
         return part
 
     # ---------------------------------------------------------- evaluate
@@ -263,30 +145,38 @@ class SHGrid:
     def nodes(self) -> np.ndarray:
         """All node blocks (K, 8, S), cross terms included (computed now if stale)."""
         self._ensure_cross_terms()
-        return self._node_blocks
+        return self.node_blocks
 
     @nodes.setter
     def nodes(self, data: np.ndarray) -> None:
         """Replaces all node data, cross terms included as given."""
-        self._node_blocks = data
-        self._cross_stale = False
+        self.node_blocks = data
+        self.cross_terms_stale = False
+
+    def _differences(self) -> FiniteDifferences:
+        """The finite differences over the stored nodes (kept: the stored nodes never change)."""
+        fd = self._cache.get("differences")
+        if fd is None:
+            fd = self._cache["differences"] = FiniteDifferences(self.node_index, self.node_slot, self.shape,
+                                                                 self.spacing)
+        return fd
 
     def _ensure_cross_terms(self) -> None:
-        if self._cross_stale:
-            self._cross_derivatives(self._node_blocks)
-            self._cross_stale = False
+        if self.cross_terms_stale:
+            self._differences().cross_derivatives(self.node_blocks)
+            self.cross_terms_stale = False
 
     def block(self, b: int) -> np.ndarray:
         """Node block b (0 value, 1-3 d/dx d/dy d/dz, 4-7 cross terms) as (K, N*N, 3) (a view)."""
         nc = self.order ** 2
-        data = self._node_blocks if b < 4 else self.nodes
+        data = self.node_blocks if b < 4 else self.nodes
         return data[:, b, :3 * nc].reshape(-1, 3, nc).transpose(0, 2, 1)
 
     def channel_blocks(self, blocks: int) -> np.ndarray:
         """The first `blocks` node blocks as (K, blocks, 3, N*N) [node, block, rgb, coefficient]
         (a view; cross terms computed now if stale and asked for)."""
         nc = self.order ** 2
-        data = self._node_blocks if blocks <= 4 else self.nodes
+        data = self.node_blocks if blocks <= 4 else self.nodes
         return data[:, :blocks, :3 * nc].reshape(-1, blocks, 3, nc)
 
     @property
@@ -300,14 +190,11 @@ class SHGrid:
         return np.stack([self.block(1 + a) for a in range(3)], axis=-1)
 
     def node_positions(self) -> np.ndarray:
-        """World positions (K, 3) of the stored nodes."""
-        return self.lo + self.node_index * self.spacing
-
-    def _positions(self) -> np.ndarray:
-        """node_positions(), computed once (the stored nodes never change)."""
+        """World positions (K, 3) of the stored nodes (made once: the stored nodes never change)."""
         pos = self._cache.get("positions")
         if pos is None:
-            pos = self._cache["positions"] = np.ascontiguousarray(self.node_positions())
+            pos = self._cache["positions"] = np.ascontiguousarray(self.lo + self.node_index * self.spacing)
+            pos.setflags(write=False)
         return pos
 
     def _eval_into(self, blocks: np.ndarray, lights: LightSet, job=None, accumulate: bool = False,
@@ -329,9 +216,9 @@ class SHGrid:
                 blocks[:, :4] = 0.0
             self._add_environment(blocks, lights.environment)
             return (0.0, 0.0, 0.0)
-        args = (lights._handle, self._positions(), self.order, blocks)
-        kwargs = dict(grads=True, accumulate=accumulate, threads=int(self._opts.get("threads") or 0),
-                      isa=self._opts.get("isa"), **({} if sq_norms is None else dict(sq_norms=sq_norms)),
+        args = (lights._handle, self.node_positions(), self.order, blocks)
+        kwargs = dict(grads=True, accumulate=accumulate, threads=int(self.threads or 0),
+                      isa=self.isa, **({} if sq_norms is None else dict(sq_norms=sq_norms)),
                       **({} if factors is None else dict(factor_nodes=factors.nodes, mix=factors.mix)))
         if blocks.shape[0] * lights.light_count < INTERRUPTIBLE_PAIRS:
             out = _native.call("eval_nodes", *args, job=job, **kwargs)
@@ -356,70 +243,12 @@ class SHGrid:
         """Node blocks for `lights`: kernel values and gradients, then (cross=True,
         all 8 blocks) the FD cross terms, else only blocks 0..3 (K, 4, S). sq_norms,
         factors: as _eval_into."""
-        K, S = self._node_blocks.shape[0], self._node_blocks.shape[2]
+        K, S = self.node_blocks.shape[0], self.node_blocks.shape[2]
         out = np.zeros((K, BLOCKS if cross else 4, S))
         self._eval_into(out, lights, job, sq_norms=sq_norms, factors=factors)
         if cross:
-            self._cross_derivatives(out)
+            self._differences().cross_derivatives(out)
         return out
-
-    def _axis_derivative(self, F: np.ndarray, axis: int) -> np.ndarray:
-        """d/d(axis) of node data F (K, ...) by finite differences over the stored nodes.
-
-        Central differences where both neighbours are stored; at the border
-        of the stored (sparse) region second-order one-sided differences
-        (-3 F0 + 4 F1 - F2) / 2h when two neighbours on one side are stored,
-        first-order ones when only one is. Every stored node is a corner of a
-        stored cell, so it always has at least one neighbour along each axis.
-        """
-        h = self.spacing[axis]
-        st = self._stencil(axis)
-        D = np.zeros_like(F)
-        c, f2, b2, f1, b1 = st["central"], st["fwd2"], st["bwd2"], st["fwd1"], st["bwd1"]
-        D[c] = (F[st["p1"][c]] - F[st["m1"][c]]) / (2 * h)
-        D[f2] = (-3 * F[f2] + 4 * F[st["p1"][f2]] - F[st["p2"][f2]]) / (2 * h)
-        D[b2] = (3 * F[b2] - 4 * F[st["m1"][b2]] + F[st["m2"][b2]]) / (2 * h)
-        D[f1] = (F[st["p1"][f1]] - F[f1]) / h
-        D[b1] = (F[b1] - F[st["m1"][b1]]) / h
-        return D
-
-    def _stencil(self, axis: int) -> dict:
-        """Neighbour rows and the stencil chosen at each stored node along `axis`
-        (cached: it depends only on which nodes are stored)."""
-        cache = self._cache
-        if axis in cache:
-            return cache[axis]
-        step = np.zeros(3, dtype=np.int64)
-        step[axis] = 1
-
-        def neighbour(k):
-            idx = self.node_index + k * step
-            inside = np.all((idx >= 0) & (idx < np.array(self.shape)), axis=1)
-            s = np.full(idx.shape[0], -1, dtype=np.int64)
-            s[inside] = self.node_slot[tuple(idx[inside].T)]
-            return s
-
-        p1, m1, p2, m2 = neighbour(1), neighbour(-1), neighbour(2), neighbour(-2)
-        central = (p1 >= 0) & (m1 >= 0)
-        fwd2 = ~central & (p1 >= 0) & (p2 >= 0)
-        bwd2 = ~central & ~fwd2 & (m1 >= 0) & (m2 >= 0)
-        fwd1 = ~central & ~fwd2 & ~bwd2 & (p1 >= 0)
-        bwd1 = ~central & ~fwd2 & ~bwd2 & ~fwd1 & (m1 >= 0)
-        cache[axis] = dict(p1=p1, m1=m1, p2=p2, m2=m2, central=np.flatnonzero(central), fwd2=np.flatnonzero(fwd2),
-                           bwd2=np.flatnonzero(bwd2), fwd1=np.flatnonzero(fwd1), bwd1=np.flatnonzero(bwd1))
-        return cache[axis]
-
-    def _cross_derivatives(self, blocks: np.ndarray) -> None:
-        """Fills blocks 4..7 from the analytic gradients in blocks 1..3 (MATH.md 4.3, variant B)."""
-        fx, fy, fz = blocks[:, 1], blocks[:, 2], blocks[:, 3]
-        d = self._axis_derivative
-        dy_fx, dx_fy = d(fx, 1), d(fy, 0)
-        dz_fx, dx_fz = d(fx, 2), d(fz, 0)
-        dz_fy, dy_fz = d(fy, 2), d(fz, 1)
-        blocks[:, 4] = 0.5 * (dy_fx + dx_fy)
-        blocks[:, 5] = 0.5 * (dz_fx + dx_fz)
-        blocks[:, 6] = 0.5 * (dz_fy + dy_fz)
-        blocks[:, 7] = (d(dy_fx, 2) + d(dx_fy, 2) + d(dx_fz, 1)) / 3.0
 
     # ------------------------------------------------------- interpolate
 
@@ -432,19 +261,17 @@ class SHGrid:
         if nodes is None:
             if method == "hermite_fd":
                 self._ensure_cross_terms()
-            nodes = self._node_blocks
-        _native.call(fn, _context(self._opts.get("threads"), self._opts.get("isa")), self.lo, self.spacing,
+            nodes = self.node_blocks
+        _native.call(fn, _native.thread_context(self.threads, self.isa), self.lo, self.spacing,
                      self.node_slot, nodes, self.order, points, METHODS[method], *outputs, **options)
 
-    def _call_interp(self, points, method, *, coeffs):
-        """The coefficients of points into coeffs (M, N*N, 3) float64 (bench_glossy_edit.py calls it)."""
-        self._sample("interp_coeffs", points, method, coeffs)
-
-    def interpolate(self, points, method: str = "hermite") -> np.ndarray:
-        """Coefficients (M, N*N, 3) at points inside stored cells."""
+    def interpolate(self, points, method: str = "hermite", *, out: np.ndarray | None = None) -> np.ndarray:
+        """Coefficients (M, N*N, 3) at points inside stored cells (into `out`, a C-contiguous
+        float64 array of that shape, when given)."""
         pts = xyz_array_unchecked(points, "points")
-        out = np.empty((pts.shape[0], self.order ** 2, 3))
-        self._call_interp(pts, method, coeffs=out)
+        if out is None:
+            out = np.empty((pts.shape[0], self.order ** 2, 3))
+        self._sample("interp_coeffs", pts, method, out)
         return out
 
     def interpolate_f32(self, points, out: np.ndarray, *, offset: int, point_stride: int, chan_stride: int,
@@ -481,14 +308,14 @@ class SHGrid:
             extra["ranges"] = np.ascontiguousarray(ranges, dtype=np.int64).reshape(-1, 2)
         if row_sumsq is not None:
             extra["row_sumsq"] = row_sumsq
-        nodes, fn, mix = self._node_blocks, "interp_coeffs_f32", ()
+        nodes, fn, mix = self.node_blocks, "interp_coeffs_f32", ()
         if change is not None:
             if method not in ("trilinear", "hermite"):
                 raise InvalidInputError(f"a change interpolates with 'trilinear' or 'hermite', got {method!r}")
             if add_rows is not None:
                 raise InvalidInputError("a change is added to what out holds: not with add_rows")
             nodes, fn, mix = change.nodes, "interp_coeffs_f32_change", (change.mix,)
-        _check_accumulation(accumulation)
+        check_accumulation(accumulation)
         if accumulation == "float32" and method != "hermite_fd" and (change is None or change.mix.shape[1] == 1):
             extra["nodes_f32"] = self._float32_copy(nodes, (change.mix.shape[1] if change is not None else 3)
                                                     * self.order ** 2)
@@ -499,10 +326,10 @@ class SHGrid:
     def _float32_copy(self, nodes: np.ndarray, values: int) -> np.ndarray:
         """The first `values` of blocks 0..3 of `nodes` (K, B, S) as the float32 copy the native
         float32 accumulation reads: (K, min(B, 4), S32), S32 the first multiple of
-        SHG_F32_BLOCK_ALIGN (16) >= values. Into a kept buffer (zero padding, pages touched
+        SHGF32_BLOCK_ALIGN (16) >= values. Into a kept buffer (zero padding, pages touched
         once), copied afresh at each call: the nodes change at every light edit."""
         K, B = nodes.shape[0], min(nodes.shape[1], 4)
-        shape = (K, B, -(-values // _F32_BLOCK_ALIGN) * _F32_BLOCK_ALIGN)
+        shape = (K, B, -(-values // F32_BLOCK_ALIGN) * F32_BLOCK_ALIGN)
         buf = self._cache.get(("nodes_f32", shape))
         if buf is None:
             buf = self._cache[("nodes_f32", shape)] = np.zeros(shape, np.float32)
@@ -520,12 +347,12 @@ class SHGrid:
         weight argument sum_k |w_k| ||x_k|| is at most this."""
         nc = self.order ** 2
         n = nc if n_coeffs is None else int(n_coeffs)
-        K = self._node_blocks.shape[0]
+        K = self.node_blocks.shape[0]
         blocks = 1 if method == "trilinear" else 4
-        rows = self._node_blocks[:, :blocks, :3 * nc].reshape(K, blocks, 3, nc)[..., :n]
+        rows = self.node_blocks[:, :blocks, :3 * nc].reshape(K, blocks, 3, nc)[..., :n]
         norms = np.sqrt(np.einsum("kbci,kbci->kbc", rows, rows))          # (K, blocks, 3)
         node = norms[:, 0] if blocks == 1 else norms[:, 0] + np.einsum("a,kac->kc", self.spacing / 3.0, norms[:, 1:])
-        return _largest_over_corners(node.max(axis=1), corner_slots)
+        return largest_over_corners(node.max(axis=1), corner_slots)
 
     def radiance(self, points, transfer, albedo, method: str = "hermite", *, rows=None, add_to=None) -> np.ndarray:
         """Fused PRT shading: RGB radiance (M, 3) = albedo * sum_i transfer_i L_i(x),
@@ -570,7 +397,7 @@ class SHGrid:
         edit changed. A range that is a run of whole cells (points in cell order) gets the
         bits the whole-array call gives those points; other ranges agree to rounding."""
         pts = xyz_array_unchecked(points, "points")
-        kind = _transfer_kind(self.order, transfer, normals, bands)
+        kind = transfer_kind(self.order, transfer, normals, bands)
         if rows is None:
             raise InvalidInputError("rows are required with ranges")
         return self._fused(pts, method, albedo, rows, out, accumulate=False,
@@ -612,9 +439,9 @@ class SHGrid:
         float64 one (B_l: change_bound_per_cell's band bound of the change; shgrad.h)."""
         if method not in ("trilinear", "hermite"):
             raise InvalidInputError(f"shade_change interpolates with 'trilinear' or 'hermite', got {method!r}")
-        _check_accumulation(accumulation)
+        check_accumulation(accumulation)
         pts = xyz_array_unchecked(points, "points")
-        kind = _transfer_kind(self.order, transfer, normals, bands)
+        kind = transfer_kind(self.order, transfer, normals, bands)
         interleaved = kind.get("transfer") is not None and kind["transfer"].ndim == 3   # (interleaved_transfer)
         if accumulation == "float32" and change.mix.shape[1] == 1 and interleaved:
             kind["nodes_f32"] = self._float32_copy(change.nodes, self.order ** 2)
@@ -631,14 +458,14 @@ class SHGrid:
         touched) once: fresh pages cost ~30 us each here, which a first edit should not pay."""
         buf = self._cache.get("factor_nodes")
         if buf is None:
-            buf = self._cache["factor_nodes"] = np.empty((self._node_blocks.shape[0], 4, self._node_blocks.shape[2]))
+            buf = self._cache["factor_nodes"] = np.empty((self.node_blocks.shape[0], 4, self.node_blocks.shape[2]))
             buf.fill(0.0)
             self._sq_norms()   # (and the per-node norms' scratch, likewise)
         return buf
 
     def _sq_norms(self) -> np.ndarray:
         """update's (K, 4, 3, N) scratch for the kernel's per-node change norms (kept)."""
-        K, N = self._node_blocks.shape[0], self.order
+        K, N = self.node_blocks.shape[0], self.order
         sq = self._cache.get("sq_norms")
         if sq is None or sq.shape != (K, 4, 3, N):
             sq = self._cache["sq_norms"] = np.empty((K, 4, 3, N))
@@ -663,7 +490,7 @@ class SHGrid:
         an update without it, one that changed nothing, or one that ended in a rebuild."""
         if not isinstance(lights, LightSet):
             raise InvalidTypeError(f"lights must be a LightSet, got {type(lights).__name__}")
-        K, N = self._node_blocks.shape[0], self.order
+        K, N = self.node_blocks.shape[0], self.order
         if change is not None and not (isinstance(change, np.ndarray) and change.shape == (K, 4, 3, N)
                                        and change.dtype == np.float64):
             raise InvalidInputError(f"change must be a float64 array of shape ({K}, 4, 3, {N})")
@@ -676,11 +503,11 @@ class SHGrid:
         if env_delta is not None:
             # the same change at every node: added to the values; every cell moved by it, so the
             # change bound says so and no colour-factor change is kept (the next shade is full)
-            self._node_blocks[:, 0, :3 * N * N] += env_delta.T.reshape(-1)[None, :]
+            self.node_blocks[:, 0, :3 * N * N] += env_delta.T.reshape(-1)[None, :]
             if change is not None:
                 bands = np.sqrt(np.stack([np.square(env_delta[l * l:(l + 1) ** 2]).sum(0) for l in range(N)], 1))
                 change[:, 0] += bands[None]
-            self._cross_stale = True
+            self.cross_terms_stale = True
             keep_change = False
             if not removed and not added and not s_removed and not s_added:
                 self.lights = lights
@@ -705,7 +532,7 @@ class SHGrid:
                                     if old_s.cones is not None or new_s.cones is not None else None)
                          if len(s_radiance) else None)
         delta_lights = LightSet.from_polygons(vertices, counts, radiance, two_sided, delta_spheres)
-        nodes = self._node_blocks
+        nodes = self.node_blocks
         sq = None
         if change is not None:   # kept between edits: first writes to fresh pages cost ~30 us a page here
             sq = self._sq_norms()
@@ -723,7 +550,7 @@ class SHGrid:
             new_max = np.abs(nodes[:, 0]).max(initial=0.0)
         if change is not None:
             change += np.sqrt(sq)
-        self._cross_stale = True
+        self.cross_terms_stale = True
         self.lights = lights
         self.updates_since_rebuild += 1
         # Each update rounds every node once, to about eps of the larger of the
@@ -740,7 +567,7 @@ class SHGrid:
         for cells that hold receivers)."""
         last = np.array(self.shape) - 2
         idx = np.stack(np.unravel_index(np.asarray(cells, dtype=np.int64), tuple(last + 1)), 1)
-        return np.stack([self.node_slot[tuple((idx + o).T)] for o in _corner_offsets()], 1).astype(np.int64)
+        return np.stack([self.node_slot[tuple((idx + o).T)] for o in corner_offsets()], 1).astype(np.int64)
 
     def change_bound_per_cell(self, change: np.ndarray, corner_slots: np.ndarray, method: str) -> np.ndarray:
         """(C, 3, N): for each cell (its corners' rows, cell_corner_slots), channel and band, a
@@ -764,47 +591,17 @@ class SHGrid:
             node = change[:, 0]
         else:
             node = change[:, 0] + np.einsum("a,kacl->kcl", self.spacing / 3.0, change[:, 1:])   # (K, 3, N)
-        return _largest_over_corners(node, corner_slots)   # (C, 3, N)
+        return largest_over_corners(node, corner_slots)   # (C, 3, N)
 
     def rebuild(self, job=None) -> None:
         """Re-evaluates every light exactly (clears the drift of incremental updates)."""
-        fresh = np.zeros((self._node_blocks.shape[0], 4, self._node_blocks.shape[2]))
+        fresh = np.zeros((self.node_blocks.shape[0], 4, self.node_blocks.shape[2]))
         self._eval_into(fresh, self.lights, job)
-        self._node_blocks[:, :4] = fresh  # (the old data survives a cancel)
-        self._cross_stale = True
+        self.node_blocks[:, :4] = fresh  # (the old data survives a cancel)
+        self.cross_terms_stale = True
         self.updates_since_rebuild = 0
         self.drift_bound = 0.0
 
     @property
     def memory_bytes(self) -> int:
-        return int(self._node_blocks.nbytes + self.node_slot.nbytes + self.node_index.nbytes)
-
-
-@dataclass(frozen=True)
-class NodeChange:
-    """What one grid update changed, as colour factors: nodes (K, 4, S) hold, in the node
-    layout, r channels of change (values and gradients); RGB channel c of the change is
-    sum_j mix[c, j] x channel j. mix (3, r), 1 <= r <= 3."""
-    nodes: np.ndarray
-    mix: np.ndarray
-
-
-def colour_factors(radiance: np.ndarray):
-    """(radiance', mix): the polygons' radiance (P, 3) as colour factors. Polygons whose
-    colours agree up to sign (exactly: a moved light's old copy, negated, and its new one)
-    share a factor, so radiance'[p] = +-(unit vector of its factor j < r), mix[:, j] = that
-    factor's colour, and mix @ radiance'[p, :r] = radiance[p] bit for bit. More than 3 colours:
-    the channels themselves (radiance' = radiance, mix = identity)."""
-    rad = np.asarray(radiance, dtype=np.float64).reshape(-1, 3)
-    nz = rad != 0
-    lead = np.where(nz.any(axis=1), nz.argmax(axis=1), 0)
-    sign = np.where(rad[np.arange(len(rad)), lead] < 0, -1.0, 1.0)
-    canon = rad * sign[:, None]
-    live = nz.any(axis=1)
-    colours, which = np.unique(canon[live], axis=0, return_inverse=True)
-    if len(colours) > 3:
-        return rad.copy(), np.eye(3)
-    out = np.zeros_like(rad)
-    out[np.flatnonzero(live), np.asarray(which).reshape(-1)] = sign[live]
-    mix = np.ascontiguousarray(colours.T) if len(colours) else np.zeros((3, 1))
-    return out, mix
+        return int(self.node_blocks.nbytes + self.node_slot.nbytes + self.node_index.nbytes)

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from .grid import diffuse_band_weights
+from .grid_layout import diffuse_band_weights
 
 if TYPE_CHECKING:
     from .bake import PreviewBake
@@ -68,7 +68,7 @@ class FollowedOutput:
     pending: np.ndarray
     sumsq: float         # sum of squares of the output as it stands
     # The light edits since the output was last brought up to date, and the one edit's own
-    # node change (grid.NodeChange) with its per-cell bound when there was exactly one:
+    # node change (grid_layout.NodeChange) with its per-cell bound when there was exactly one:
     # a cell it moved too far can then get that change added, not be recomputed.
     edits: int = 0
     edit: "tuple | None" = None
@@ -92,7 +92,7 @@ class FollowedOutput:
 
     def record_edit(self, change, bound: np.ndarray) -> None:
         """An edit moved each cell's exact values by at most `bound` (C,); its node change
-        (grid.NodeChange, or None when not kept) may be added where that is cheaper."""
+        (grid_layout.NodeChange, or None when not kept) may be added where that is cheaper."""
         self.pending += bound
         self.edits += 1
         self.edit = (change, bound) if self.edits == 1 and change is not None else None

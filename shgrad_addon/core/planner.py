@@ -25,7 +25,7 @@ import numpy as np
 from . import glossy as _glossy
 from . import glossy_materials
 from .errors import InvalidInputError
-from .grid import cell_of_points, flat_cell_index
+from .grid_layout import cell_of_points, flat_cell_index
 from .lights import LightSet, light_geometry, polygon_geometry
 from .plan import BakePlan, PlanRefused
 from .receivers import Receivers

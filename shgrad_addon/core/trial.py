@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from .bake import PreviewBake
-from .grid import cell_of_points, flat_cell_index
+from .grid_layout import cell_of_points, flat_cell_index
 from .metrics import relative_errors
 from .plan import BakePlan
 from .receivers import Receivers

@@ -70,7 +70,7 @@ def _float32_bound(bake, pts, n):
     ||value|| + sum over axes spacing/3 ||d/d axis|| (first n coefficients), computed here from
     the grid's public blocks, plus one float32 rounding of the float64 value (a row written in
     float64 instead differs from the exact value by that)."""
-    from shgrad_addon.core.grid import F32_ACCUMULATION_GAMMA, cell_of_points, flat_cell_index
+    from shgrad_addon.core.grid_layout import F32_ACCUMULATION_GAMMA, cell_of_points, flat_cell_index
 
     grid = bake.grid
     val = np.linalg.norm(grid.values[:, :n], axis=1)                       # (K, 3)
@@ -90,7 +90,7 @@ def test_float32_accumulation_is_within_its_bound(bake, isa, method):
     float64 pass (its cross terms are not copied): the same bits as the default."""
     grid, pts = bake.grid, bake.glossy.positions
     nc = bake.plan.order ** 2
-    grid._opts["isa"] = isa
+    grid.isa = isa
     try:
         lay = dict(offset=0, point_stride=3 * nc, chan_stride=nc, n_coeffs=nc)
         f64 = grid.interpolate_f32(pts, np.zeros(len(pts) * 3 * nc, np.float32), **lay, method=method)
@@ -108,7 +108,7 @@ def test_float32_accumulation_is_within_its_bound(bake, isa, method):
             bake.method = saved
         assert not np.array_equal(f32, f64)
     finally:
-        grid._opts["isa"] = None
+        grid.isa = None
     with pytest.raises(InvalidInputError, match="accumulation"):
         grid.interpolate_f32(pts, f32, **lay, accumulation="half")
 
@@ -154,7 +154,7 @@ def test_sparse_correction_matches_the_dense_one(bake):
 @pytest.mark.parametrize("method", ["trilinear", "hermite", "hermite_fd"])
 def test_interpolate_f32_is_interpolate_rounded_once(bake, isa, method):
     grid, pts = bake.grid, bake.glossy.positions
-    grid._opts["isa"] = isa
+    grid.isa = isa
     try:
         ref = grid.interpolate(pts, method)
         nc = bake.plan.order ** 2
@@ -168,7 +168,7 @@ def test_interpolate_f32_is_interpolate_rounded_once(bake, isa, method):
             untouched[idx.ravel()] = False
             assert np.all(out[untouched] == -7.0)   # nothing else written
     finally:
-        grid._opts["isa"] = None
+        grid.isa = None
 
 
 def test_interpolate_f32_refuses_bad_layouts(bake):
@@ -228,7 +228,7 @@ def test_interpolate_f32_adds_the_listed_rows_addends_before_its_one_rounding(ba
     addend = rng.normal(size=(len(pts), nc, 3)) * 1e-3
     rows = np.sort(rng.choice(len(pts), size=len(pts) // 5, replace=False)).astype(np.int64)
     rows = np.unique(np.r_[0, rows, len(pts) - 1])       # the first and last points too
-    grid._opts["isa"] = isa
+    grid.isa = isa
     try:
         want = grid.interpolate(pts, bake.method)
         want[rows] += addend[rows]
@@ -237,7 +237,7 @@ def test_interpolate_f32_adds_the_listed_rows_addends_before_its_one_rounding(ba
                              method=bake.method, add_rows=rows, addend=addend)
         assert np.array_equal(out.reshape(-1, 3, nc), np.transpose(want, (0, 2, 1)).astype(np.float32))
     finally:
-        grid._opts["isa"] = None
+        grid.isa = None
     ok = dict(offset=0, point_stride=3 * nc, chan_stride=nc, n_coeffs=nc)
     for bad_rows in (rows[::-1].copy(), np.array([0, 0], np.int64), np.array([len(pts)], np.int64),
                      np.array([-1], np.int64)):

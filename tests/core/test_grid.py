@@ -9,7 +9,7 @@ import pytest
 from oracle.interp import ORDERS_B, interpolate as ref_interpolate
 
 from shgrad_addon.core import Cancelled, InvalidInputError, LightSet, SHGrid, available_isas, new_job, sh_eval
-from shgrad_addon.core.grid import cell_of_points, flat_cell_index
+from shgrad_addon.core.grid_layout import cell_of_points, flat_cell_index
 from shgrad_addon.core.transfer import diffuse_transfer, diffuse_transfer_vectors, shade
 
 BLOCK_OF = {o: b for b, o in enumerate(ORDERS_B)}
@@ -72,7 +72,7 @@ def test_native_interpolation_matches_the_numpy_reference_on_random_cells(method
     lights = far_lights(rng, P=1)
     grid = SHGrid.build(lights, [-1, -2, 0.5], [2, 1, 1.5], (4, 5, 3), 3)
     grid.nodes = rng.normal(size=grid.nodes.shape)  # arbitrary node data: the interpolator must not care
-    grid._opts["isa"] = isa
+    grid.isa = isa
 
     def node_at(i, j, k, order):
         return grid.block(BLOCK_OF[order])[grid.node_slot[i, j, k]]  # (N*N, 3)
@@ -88,9 +88,9 @@ def test_every_isa_interpolates_the_same_numbers(setup, method):
     _, recv, grid = setup
     results = []
     for isa in available_isas():
-        grid._opts["isa"] = isa
+        grid.isa = isa
         results.append(grid.interpolate(recv, method))
-    grid._opts["isa"] = None
+    grid.isa = None
     for r in results[1:]:  # fused vs separate multiply-adds: rounding only
         np.testing.assert_allclose(r, results[0], rtol=0, atol=1e-14 * np.abs(results[0]).max())
 
@@ -291,7 +291,7 @@ def test_a_vertex_gets_the_same_bits_whatever_its_neighbours_and_wide_path(metho
         wide = [isa for isa in available_isas() if isa != "scalar"]
         results = []
         for isa in wide:
-            grid._opts["isa"] = isa
+            grid.isa = isa
             sorted_ = grid.radiance(pts, tr, alb, method)
             shuffled = grid.radiance(pts[perm], tr[perm], alb[perm], method, rows=perm)
             assert np.array_equal(sorted_, shuffled), (isa, order)
@@ -299,7 +299,7 @@ def test_a_vertex_gets_the_same_bits_whatever_its_neighbours_and_wide_path(metho
             assert np.array_equal(diffuse, grid.diffuse_radiance(pts[perm], normals[perm], alb[perm], method,
                                                                  rows=perm)), (isa, order)
             results.append((sorted_, diffuse))
-        grid._opts["isa"] = None
+        grid.isa = None
         for r in results[1:]:
             assert np.array_equal(r[0], results[0][0]) and np.array_equal(r[1], results[0][1]), order
 

@@ -120,21 +120,21 @@ def test_the_cell_bound_holds_against_the_interpolation_and_is_not_loose(demo):
             v[starts[i]:starts[i + 1]] += rng.normal(0, 0.2, 3)
             moved = LightSet.from_polygons(v, demo.lights.counts, demo.lights.radiance, demo.lights.two_sided)
             g = SHGrid(grid.lo, grid.spacing, grid.shape, grid.order, grid.node_slot, grid.node_index,
-                       grid._node_blocks.copy(), grid.lights)
+                       grid.node_blocks.copy(), grid.lights)
             pts = grid.lo + (idx[:, None, :] + rng.uniform(0, 1, (len(cells), 16, 3))) * grid.spacing
             pts = pts.reshape(-1, 3)
             before = g.interpolate(pts, method)
-            nodes_before = g._node_blocks[:, :4].copy()
+            nodes_before = g.node_blocks[:, :4].copy()
             N = g.order
-            change = np.zeros((g._node_blocks.shape[0], 4, 3, N))
+            change = np.zeros((g.node_blocks.shape[0], 4, 3, N))
             g.update(moved, change=change)
             nc = N * N   # the kernel's norms are those of the nodes' own change, band by band
             band = np.repeat(np.arange(N), 2 * np.arange(N) + 1)
-            diff = (g._node_blocks[:, :4] - nodes_before)[:, :, :3 * nc].reshape(-1, 4, 3, nc)
+            diff = (g.node_blocks[:, :4] - nodes_before)[:, :, :3 * nc].reshape(-1, 4, 3, nc)
             want = np.sqrt(np.stack([np.square(diff[..., band == l]).sum(-1) for l in range(N)], -1))
             assert np.allclose(change, want, rtol=1e-9, atol=1e-12 * change.max())
             after = g.interpolate(pts, method)
-            assert not g._node_blocks[:, :4, 3 * g.order ** 2:].any()   # the padding stays zero
+            assert not g.node_blocks[:, :4, 3 * g.order ** 2:].any()   # the padding stays zero
             moved_by = (after - before).reshape(len(cells), 16, nc, 3)
             actual = np.sqrt(np.stack([np.square(moved_by[:, :, band == l]).sum(2) for l in range(N)], -1))
             actual = actual.max(axis=1)                                   # (C, 3, N)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from shgrad_addon.core import LightSet, SHGrid
-from shgrad_addon.core.grid import colour_factors, interleaved_transfer
+from shgrad_addon.core.grid_layout import colour_factors, interleaved_transfer
 
 
 def _quads(rng, n):
@@ -115,16 +115,16 @@ def test_the_factored_evaluation_refuses_what_it_cannot_hold(scene):
     from shgrad_addon.core import _native
     lights, pts, _, _, _ = scene
     grid = _grid(lights, pts)
-    K, S = grid._node_blocks.shape[0], grid._node_blocks.shape[2]
+    K, S = grid.node_blocks.shape[0], grid.node_blocks.shape[2]
     nodes, fac = np.zeros((K, 8, S)), np.zeros((K, 4, S))
     two = LightSet.from_polygons(lights.vertices[:8], np.full(2, 4), np.array([[1.0, 0, 0], [0, 2.0, 0]]))
     with pytest.raises(ValueError, match="polygon 1 has radiance in channel 1"):
-        _native.call("eval_nodes", two._handle, grid._positions(), 5, nodes, factor_nodes=fac, mix=np.ones((3, 1)))
+        _native.call("eval_nodes", two._handle, grid.node_positions(), 5, nodes, factor_nodes=fac, mix=np.ones((3, 1)))
     with pytest.raises(ValueError, match="not finite"):
-        _native.call("eval_nodes", two._handle, grid._positions(), 5, nodes, factor_nodes=fac,
+        _native.call("eval_nodes", two._handle, grid.node_positions(), 5, nodes, factor_nodes=fac,
                      mix=np.array([[1.0, np.nan]] * 3))
     with pytest.raises(ValueError, match="both factor_nodes and mix"):
-        _native.call("eval_nodes", two._handle, grid._positions(), 5, nodes, factor_nodes=fac)
+        _native.call("eval_nodes", two._handle, grid.node_positions(), 5, nodes, factor_nodes=fac)
     assert not nodes.any() and not fac.any()
     change = grid.last_change
     assert change is None
@@ -223,7 +223,7 @@ def test_a_change_added_in_float32_is_within_its_stated_bound(scene, method):
     float32 lanes ran: points in cell order share cells eight at a time); rows outside the
     ranges untouched. Every ISA path."""
     from shgrad_addon.core import available_isas
-    from shgrad_addon.core.grid import F32_CHANGE_GAMMA, cell_of_points, flat_cell_index
+    from shgrad_addon.core.grid_layout import F32_CHANGE_GAMMA, cell_of_points, flat_cell_index
 
     lights, pts, T, _, alb = scene
     edited = _edited(lights, np.random.default_rng(1), "move")
@@ -249,7 +249,7 @@ def test_a_change_added_in_float32_is_within_its_stated_bound(scene, method):
     for lo, hi in ranges:
         inside[lo:hi] = True
     for isa in available_isas():
-        kept._opts["isa"] = isa
+        kept.isa = isa
         try:
             base = np.random.default_rng(3).normal(size=(len(pts), 3))
             f64, f32 = base.copy(), base.copy()
@@ -257,7 +257,7 @@ def test_a_change_added_in_float32_is_within_its_stated_bound(scene, method):
             kept.shade_change(p, a, rows, f64, ranges, method, **kw)
             kept.shade_change(p, a, rows, f32, ranges, method, accumulation="float32", **kw)
         finally:
-            kept._opts["isa"] = None
+            kept.isa = None
         err = np.abs(f32[rows] - f64[rows])
         assert np.all(err <= bound + 4 * 2.0 ** -53 * np.abs(f64[rows])), isa
         assert err[inside].max() > 0, isa                    # the float32 lanes ran

@@ -10,8 +10,7 @@ import pytest
 import shgrad_native as native
 
 from shgrad_addon.core import LightSet, SHGrid, available_isas
-from shgrad_addon.core.grid import (F32_ACCUMULATION_GAMMA, F32_CHANGE_GAMMA, METHODS, cell_of_points,
-                                    diffuse_band_weights, flat_cell_index, interleaved_transfer)
+from shgrad_addon.core.grid_layout import F32_ACCUMULATION_GAMMA, F32_CHANGE_GAMMA, METHODS, cell_of_points, diffuse_band_weights, flat_cell_index, interleaved_transfer
 from shgrad_addon.core.transfer import diffuse_transfer_vectors
 
 FMA_PATHS = [isa for isa in available_isas() if isa != "scalar"]

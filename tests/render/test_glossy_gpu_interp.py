@@ -95,7 +95,7 @@ def _bound(bake, N):
     the magnitude from the grid's public blocks: over the cell's corners, the largest
     sum_b s_b ||block_b|| with s the weights' largest sums over corners (1 for values, h/4 <=
     h/3 per derivative axis, products for the cross terms)."""
-    from shgrad_addon.core.grid import METHOD_BLOCKS
+    from shgrad_addon.core.grid_layout import METHOD_BLOCKS
 
     grid, nn = bake.grid, N * N
     h = np.asarray(grid.spacing) / 3.0
