@@ -2,7 +2,7 @@
 spheres) through plan, bake and a light edit, against exact per-vertex evaluation of every
 light at every receiver (sh_eval + the same transfer), measured in the same run.
 
-    .venv/bin/python bench/bench_point_lights.py            # 1000 point lights, 40 k receivers (~1 min)
+    .venv/bin/python bench/bench_point_lights.py            # 1000 point lights, 60 k receivers (~1 min)
     .venv/bin/python bench/bench_point_lights.py --smoke    # CI
 """
 from __future__ import annotations

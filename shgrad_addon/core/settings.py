@@ -76,8 +76,8 @@ OPTIONS = (
            "shadowed diffuse transfer: occlusion rays from every receiver vertex against the receivers' "
            "triangles, ending at the lights as Cycles' shadow rays do (emissive faces hide the lights behind "
            "them); the plan picks the ray count from the tolerance. Off by default: the first bake traces "
-           "about 256 rays per vertex (~80 s per million vertices on two cores) and holds 2 x N x N numbers "
-           "more per vertex"),
+           "about 256 rays per vertex (18-55 s per million vertices on two cores, by scene) and holds "
+           "2 x N x N numbers more per vertex"),
     Option("polygon_tolerance", "Curve Tolerance", float, 1e-3, "disk and ellipse area lights: how far the "
            "polygon standing for the curve may stray from it, as a fraction of its radius", 1e-6, 0.1,
            precision=5),
