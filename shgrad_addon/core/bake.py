@@ -22,7 +22,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import glossy as _glossy
 from . import glossy_materials
 from .bake_glossy import GlossyRows
 from .bake_shadows import BakeShadows, ShadowInputs, shadowed_transfer
@@ -219,8 +218,7 @@ class PreviewBake:
         self.corrections.clear()
         self.followed = self.glossy.followed = None   # everything recomputed: next shades are full
         if self.shadows is not None:
-            self.shadows.blocked_rows = None   # (its share of the corrections went with them)
-            self.shadows.take_through(self.shadows.through_all, kept, job)
+            self.shadows.rederive(kept, job)
         for light, cells in self._stiff_cells(kept):
             self._add_stiff(kept.one(light), cells, job)
 

@@ -211,6 +211,12 @@ class BakeShadows:
     def hidden_by_emitters(self) -> int:
         return 0 if self.blocked_rows is None else int(self.blocked_rows.size)
 
+    def rederive(self, kept: LightSet, job=None) -> None:
+        """The hidden lamp light anew after the bake's corrections were cleared (a rebuild): the
+        old share went with them."""
+        self.blocked_rows = None
+        self.take_through(self.through_all, kept, job)
+
     def take_through(self, through, kept: LightSet, job=None) -> None:
         """The hidden lamp light anew, for the through rows `through` (None: nothing hidden)."""
         corrections = self._bake.corrections

@@ -23,6 +23,7 @@ class Corrections:
         self._glossy_row = glossy_row        # receiver -> glossy row, -1: not glossy
         self._on_change = on_change          # receivers whose corrections changed (to reshade)
         self._shape = (n_receivers, n_glossy, n_coeffs)
+        self.glossy_version = -1   # counts glossy_correction's changes (what draws of it key on)
         self.clear()
 
     def clear(self) -> None:
@@ -31,7 +32,7 @@ class Corrections:
         self.glossy_entries: dict = {}   # light key -> [(glossy rows (W,), coefficient correction (W, N*N, 3))]
         self.correction = np.zeros((M, 3))             # the sum of every radiance correction
         self.glossy_correction = np.zeros((G, nc, 3))  # ... of every coefficient correction
-        self.glossy_version = getattr(self, "glossy_version", -1) + 1   # counts glossy_correction's changes
+        self.glossy_version += 1
         self.count = np.zeros(M, np.int32)   # entries correcting each receiver (a scan beats a sort per edit)
         self._rows = self._glossy_rows = None
 

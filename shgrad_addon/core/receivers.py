@@ -95,21 +95,23 @@ class Receivers:
                 rec.specular_tint = np.ascontiguousarray(np.broadcast_to(real_array(specular_tint, "specular_tint"),
                                                                          pos.shape))
             if multiscatter is not None:
-                flags = np.asarray(multiscatter)
-                if flags.dtype != bool:
-                    raise InvalidTypeError(f"multiscatter must be booleans, got {flags.dtype}")
-                rec.multiscatter = np.ascontiguousarray(np.broadcast_to(flags, (M,)))
+                rec.multiscatter = _flags(multiscatter, "multiscatter", M)
         if emission is not None:
             rec.emission = np.ascontiguousarray(np.broadcast_to(real_array(emission, "emission"), pos.shape))
         if emission_back is not None:
             rec.emission_back = np.ascontiguousarray(np.broadcast_to(real_array(emission_back, "emission_back"),
                                                                      pos.shape))
         if culled is not None:
-            flags = np.asarray(culled)
-            if flags.dtype != bool:
-                raise InvalidTypeError(f"culled must be booleans, got {flags.dtype}")
-            rec.culled = np.ascontiguousarray(np.broadcast_to(flags, (len(pos),)))
+            rec.culled = _flags(culled, "culled", len(pos))
         return rec
 
     def __len__(self) -> int:
         return int(self.positions.shape[0])
+
+
+def _flags(value, name: str, M: int) -> np.ndarray:
+    """(M,) bool from booleans broadcast to every receiver; anything else is refused by name."""
+    flags = np.asarray(value)
+    if flags.dtype != bool:
+        raise InvalidTypeError(f"{name} must be booleans, got {flags.dtype}")
+    return np.ascontiguousarray(np.broadcast_to(flags, (M,)))
